@@ -1,0 +1,283 @@
+"""Fixed-step RK4 for the dynamic form (eq. 9) and the inertia-free form of each model.
+
+Systems (per Lame part a, see :mod:`kernels.materials` for eta, alpha, g, k)::
+
+  DYN_ELASTIC  state (u, v):          M dv/dt - A lam = f - K u
+  DYN_VISCO    state (u, v, w_l, w_m): M dv/dt - A lam = f - sum_a J^a (eta_a v + w_a),
+                                        dw_a/dt = -alpha_a w_a + g_a v
+  QS_FLOW      state (u, w_l, w_m):    sum_a eta_a J^a v - A mu = f - sum_a J^a w_a,
+               (all eta_a > 0:          du/dt = v,  dw_a/dt = -alpha_a w_a + g_a v
+                three-element, Voigt, E = 0 flow)
+  QS_MAXWELL   state (uv_l, uv_m):     K u - A lam = f + sum_a k_a J^a uv_a   (u algebraic)
+               (eta_a = 0)              duv_a/dt = alpha_a (u - uv_a)
+  QS_ELASTIC   no state:               K u - A lam = f (solved at each output time)
+
+Constraints A^T u = b(t) enter the dynamic form through eq. (7) generalised to
+b(t): A^T (dv/dt) = -2 omega (A^T v - db/dt) - omega^2 (A^T u - b), and the
+QS_FLOW form at velocity level: A^T v = db/dt - omega (A^T u - b). QS_MAXWELL and
+QS_ELASTIC impose A^T u = b exactly.
+
+The whole time loop of a segment (an interval with no kink of any load or
+constraint profile, no constraint switch and no output time inside) runs in one
+jitted call; the loads and targets are linear in time there and reach the kernel
+as (value, slope) pairs.
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .kkt import _kkt_solve
+
+DYN_ELASTIC, DYN_VISCO, QS_FLOW, QS_MAXWELL, QS_ELASTIC = 0, 1, 2, 3, 4
+N_BLOCKS = {DYN_ELASTIC: 2, DYN_VISCO: 4, QS_FLOW: 3, QS_MAXWELL: 2, QS_ELASTIC: 0}
+KIND_NAMES = {DYN_ELASTIC: "dynamic/elastic", DYN_VISCO: "dynamic/viscous",
+              QS_FLOW: "quasi-static/flow", QS_MAXWELL: "quasi-static/maxwell",
+              QS_ELASTIC: "quasi-static/elastic"}
+
+#: RK4's stability interval on the negative real axis and on the imaginary axis.
+RK4_REAL_LIMIT = 2.785293563405282
+RK4_IMAG_LIMIT = 2.0 * np.sqrt(2.0)
+
+
+@nb.njit(cache=True)
+def _connection(ops, zl, zm, out):
+    """out = J^lam zl + J^mu zm, element by element (serial scatter)."""
+    J_lam, J_mu, dofs = ops[0], ops[1], ops[2]
+    n_points = out.shape[1]
+    out[:, :] = 0.0
+    for p in range(J_lam.shape[0]):
+        for a in range(6):
+            da = dofs[p, a]
+            for b in range(6):
+                db = dofs[p, b]
+                jl = J_lam[p, a, b]
+                jm = J_mu[p, a, b]
+                for q in range(n_points):
+                    out[da, q] += jl * zl[db, q] + jm * zm[db, q]
+
+
+@nb.njit(cache=True)
+def _constraint_residual(ops, u, ba, bb, tau, out):
+    """out[j, q] = (A^T u)[j, q] - b_j(tau), b = ba + tau bb."""
+    A_ptr, A_idx, A_val = ops[3], ops[4], ops[5]
+    m = A_ptr.shape[0] - 1
+    P = u.shape[1]
+    for j in range(m):
+        for q in range(P):
+            out[j, q] = -(ba[j, q] + tau * bb[j, q])
+        for k in range(A_ptr[j], A_ptr[j + 1]):
+            i = A_idx[k]
+            a = A_val[k]
+            for q in range(P):
+                out[j, q] += a * u[i, q]
+
+
+@nb.njit(cache=True)
+def _ATx(ops, x, out):
+    A_ptr, A_idx, A_val = ops[3], ops[4], ops[5]
+    m = A_ptr.shape[0] - 1
+    P = x.shape[1]
+    for j in range(m):
+        for q in range(P):
+            out[j, q] = 0.0
+        for k in range(A_ptr[j], A_ptr[j + 1]):
+            i = A_idx[k]
+            a = A_val[k]
+            for q in range(P):
+                out[j, q] += a * x[i, q]
+
+
+@nb.njit(cache=True)
+def _equilibrium(ops, lu, coef, seg, tau, uvl, uvm, use_uv, work, u_out):
+    """QS_MAXWELL / QS_ELASTIC: u from K u - A lam = f + sum_a k_a J^a uv_a, A^T u = b."""
+    k, s = coef[0], coef[4]
+    fa, fb, ba, bb = seg
+    z1, z2, frc, rhs, tmp = work[5], work[6], work[7], work[8], work[9]
+    n, P = u_out.shape
+    if use_uv:
+        for i in range(n):
+            for q in range(P):
+                z1[i, q] = k[0, q] * uvl[i, q]
+                z2[i, q] = k[1, q] * uvm[i, q]
+        _connection(ops, z1, z2, frc)
+    else:
+        frc[:, :] = 0.0
+    for i in range(n):
+        for q in range(P):
+            rhs[i, q] = (fa[i, q] + tau * fb[i, q] + frc[i, q]) / s[q]
+    m = ba.shape[0]
+    for j in range(m):
+        for q in range(P):
+            rhs[n + j, q] = -(ba[j, q] + tau * bb[j, q])
+    _kkt_solve(lu, rhs, tmp)
+    for i in range(n):
+        for q in range(P):
+            u_out[i, q] = rhs[i, q]
+
+
+@nb.njit(cache=True)
+def _rhs(kind, tau, Y, dY, ops, lu, coef, seg, work):
+    """dY = F(tau, Y) for one of the systems of the module docstring; Y, dY (n_blocks, n, P)."""
+    k, eta, alpha, g, s, omega = coef
+    fa, fb, ba, bb = seg
+    z1, z2, frc, rhs, tmp, cres = work[5], work[6], work[7], work[8], work[9], work[10]
+    n, P = Y.shape[1], Y.shape[2]
+    m = ba.shape[0]
+    if kind == QS_MAXWELL:
+        _equilibrium(ops, lu, coef, seg, tau, Y[0], Y[1], True, work, dY[0])
+        for i in range(n):
+            for q in range(P):
+                ui = dY[0, i, q]
+                dY[0, i, q] = alpha[0, q] * (ui - Y[0, i, q])
+                dY[1, i, q] = alpha[1, q] * (ui - Y[1, i, q])
+        return
+    u = Y[0]
+    if kind == QS_FLOW:
+        _connection(ops, Y[1], Y[2], frc)
+        _constraint_residual(ops, u, ba, bb, tau, cres)
+        for i in range(n):
+            for q in range(P):
+                rhs[i, q] = (fa[i, q] + tau * fb[i, q] - frc[i, q]) / s[q]
+        for j in range(m):
+            for q in range(P):
+                rhs[n + j, q] = -(bb[j, q] - omega[q] * cres[j, q])
+        _kkt_solve(lu, rhs, tmp)
+        for i in range(n):
+            for q in range(P):
+                vi = rhs[i, q]
+                dY[0, i, q] = vi
+                dY[1, i, q] = -alpha[0, q] * Y[1, i, q] + g[0, q] * vi
+                dY[2, i, q] = -alpha[1, q] * Y[2, i, q] + g[1, q] * vi
+        return
+    # dynamic forms, eq. (9)
+    v = Y[1]
+    if kind == DYN_ELASTIC:
+        for i in range(n):
+            for q in range(P):
+                z1[i, q] = k[0, q] * u[i, q]
+                z2[i, q] = k[1, q] * u[i, q]
+    else:
+        for i in range(n):
+            for q in range(P):
+                z1[i, q] = eta[0, q] * v[i, q] + Y[2, i, q]
+                z2[i, q] = eta[1, q] * v[i, q] + Y[3, i, q]
+    _connection(ops, z1, z2, frc)
+    _constraint_residual(ops, u, ba, bb, tau, cres)   # A^T u - b
+    _ATx(ops, v, tmp)                                  # A^T v (tmp rows 0..m-1)
+    for i in range(n):
+        for q in range(P):
+            rhs[i, q] = fa[i, q] + tau * fb[i, q] - frc[i, q]
+    for j in range(m):
+        for q in range(P):
+            w = omega[q]
+            rhs[n + j, q] = 2.0 * w * (tmp[j, q] - bb[j, q]) + w * w * cres[j, q]
+    _kkt_solve(lu, rhs, tmp)
+    for i in range(n):
+        for q in range(P):
+            dY[0, i, q] = v[i, q]
+            dY[1, i, q] = rhs[i, q]
+    if kind == DYN_VISCO:
+        for i in range(n):
+            for q in range(P):
+                vi = v[i, q]
+                dY[2, i, q] = -alpha[0, q] * Y[2, i, q] + g[0, q] * vi
+                dY[3, i, q] = -alpha[1, q] * Y[3, i, q] + g[1, q] * vi
+
+
+@nb.njit(cache=True)
+def _rk4_segment(kind, Y, dt, n_steps, ops, lu, coef, seg, work, limit, unstable, drift):
+    """Advance Y (n_blocks, n, P) by n_steps classical RK4 steps of size dt (s).
+
+    After each step a column whose displacement block is non-finite or exceeds
+    ``limit`` (m) in magnitude is flagged in ``unstable`` (P,) and zeroed so it
+    cannot overflow its neighbours' arithmetic; ``drift`` (P,) keeps the largest
+    constraint residual |A^T u - b| seen (CSM forms).
+    """
+    K1, K2, K3, K4, Yt = work[0], work[1], work[2], work[3], work[4]
+    cres = work[10]
+    ba, bb = seg[2], seg[3]
+    nb_, n, P = Y.shape
+    h2 = 0.5 * dt
+    h6 = dt / 6.0
+    for step in range(n_steps):
+        tau = step * dt
+        _rhs(kind, tau, Y, K1, ops, lu, coef, seg, work)
+        for b in range(nb_):
+            for i in range(n):
+                for q in range(P):
+                    Yt[b, i, q] = Y[b, i, q] + h2 * K1[b, i, q]
+        _rhs(kind, tau + h2, Yt, K2, ops, lu, coef, seg, work)
+        for b in range(nb_):
+            for i in range(n):
+                for q in range(P):
+                    Yt[b, i, q] = Y[b, i, q] + h2 * K2[b, i, q]
+        _rhs(kind, tau + h2, Yt, K3, ops, lu, coef, seg, work)
+        for b in range(nb_):
+            for i in range(n):
+                for q in range(P):
+                    Yt[b, i, q] = Y[b, i, q] + dt * K3[b, i, q]
+        _rhs(kind, tau + dt, Yt, K4, ops, lu, coef, seg, work)
+        for b in range(nb_):
+            for i in range(n):
+                for q in range(P):
+                    Y[b, i, q] += h6 * (K1[b, i, q] + 2.0 * K2[b, i, q]
+                                        + 2.0 * K3[b, i, q] + K4[b, i, q])
+        for q in range(P):
+            if unstable[q]:
+                continue
+            big = 0.0
+            for i in range(n):
+                a = abs(Y[0, i, q])
+                if not (a <= big):      # also catches NaN
+                    big = a
+            if not (big <= limit):
+                unstable[q] = True
+                for b in range(nb_):
+                    for i in range(n):
+                        Y[b, i, q] = 0.0
+        if kind != QS_MAXWELL:
+            _constraint_residual(ops, Y[0], ba, bb, tau + dt, cres)
+            for q in range(P):
+                if unstable[q]:
+                    continue
+                for j in range(cres.shape[0]):
+                    a = abs(cres[j, q])
+                    if a > drift[q]:
+                        drift[q] = a
+
+
+def rk4_amplification(z):
+    """RK4's stability function R(z) = 1 + z + z^2/2 + z^3/6 + z^4/24."""
+    z = np.asarray(z, dtype=np.complex128)
+    return 1.0 + z * (1.0 + z * (0.5 + z * (1.0 / 6.0 + z / 24.0)))
+
+
+def rk4_stable_step(eigenvalues) -> float:
+    """Largest dt with |R(dt s)| <= 1 for every eigenvalue s (1/s); inf if all are 0.
+
+    Bisection along the scaling ray of the whole spectrum, after a coarse scan
+    that finds the first failing multiple (RK4's region is not star-shaped near
+    the imaginary axis, so the scan guards against skipping a gap).
+    """
+    s = np.asarray(eigenvalues, dtype=np.complex128).ravel()
+    rho = float(np.abs(s).max()) if s.size else 0.0
+    if rho == 0.0:
+        return np.inf
+
+    def ok(dt):
+        return bool(np.all(np.abs(rk4_amplification(dt * s)) <= 1.0 + 1e-12))
+
+    scan = np.linspace(0.02, 3.0, 150) / rho
+    good = [ok(dt) for dt in scan]
+    if not good[0]:
+        hi, lo = scan[0], 0.0
+    else:
+        first_bad = next((i for i, gd in enumerate(good) if not gd), None)
+        if first_bad is None:
+            return float(scan[-1])
+        lo, hi = scan[first_bad - 1], scan[first_bad]
+    for _ in range(60):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if ok(mid) else (lo, mid)
+    return float(lo)

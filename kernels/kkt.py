@@ -1,0 +1,133 @@
+"""The KKT coefficient matrix of eq. (9), factorized once and solved inside Numba.
+
+    [[B, -A], [-A^T, 0]] [x; lam] = [r; c]
+
+B is the lumped mass M (dynamic form) or a unit-modulus stiffness-like matrix
+J^mu + r J^lambda (quasi-static forms; the per-point modulus enters as a scalar
+scale). SuperLU (scipy.sparse.linalg.splu) factorizes it once per mesh,
+constraint set and B; its L and U factors are handed to jitted triangular
+solves, so every RK4 stage of every parameter point reuses them without leaving
+Numba. Each column (parameter point) is solved with the same operations in the
+same order whatever the batch holds, so results are bit-identical for any
+chunking (SuperLU's own multi-right-hand-side solve is not: it uses BLAS-3).
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+import scipy.sparse as sp
+import scipy.sparse.linalg as spl
+
+
+class KKTFactorization:
+    """LU factors of ``[[B, -A], [-A^T, 0]]`` as plain arrays for :func:`_kkt_solve`.
+
+    Parameters
+    ----------
+    B : sparse (n, n)
+    A : sparse (n, m)
+
+    Attributes
+    ----------
+    n, m : sizes of the primal and multiplier blocks.
+    lu : tuple of arrays (L_ptr, L_idx, L_val, L_diag, U_ptr, U_idx, U_val, U_diag,
+         perm_r, perm_c), the strictly triangular parts in CSC and their diagonals.
+    """
+
+    def __init__(self, B, A):
+        B = sp.csc_matrix(B)
+        A = sp.csc_matrix(A)
+        self.n, self.m = A.shape
+        K = sp.bmat([[B, -A], [-A.T, None]], format="csc")
+        try:
+            f = spl.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1)
+        except RuntimeError as exc:   # "Factor is exactly singular"
+            raise ValueError(
+                "the KKT matrix is singular: the constraints leave the object free to drift, "
+                "or some constraints are redundant"
+            ) from exc
+        L, U = f.L.tocsc(), f.U.tocsc()
+        self.nnz = L.nnz + U.nnz
+        self.lu = (*_split_diag(L, lower=True), *_split_diag(U, lower=False),
+                   f.perm_r.astype(np.int64), f.perm_c.astype(np.int64))
+        d = np.abs(self.lu[3]) , np.abs(self.lu[7])
+        if not np.all(np.isfinite(d[1])) or d[1].min() <= 1e-13 * d[1].max():
+            raise ValueError(
+                "the KKT matrix is numerically singular: the constraints leave the object free "
+                "to drift, or some constraints are redundant"
+            )
+
+    def solve(self, r, c, scale=None):
+        """Solve for a batch: r (n, P), c (m, P) -> x (n, P), lam (m, P).
+
+        With ``scale`` (P,), solves ``[[scale_q B, -A], [-A^T, 0]]`` column by column.
+        """
+        r = np.atleast_2d(np.asarray(r, dtype=np.float64).T).T
+        P = r.shape[1]
+        c = np.asarray(c, dtype=np.float64).reshape(self.m, P)
+        scale = np.ones(P) if scale is None else np.asarray(scale, dtype=np.float64)
+        rhs = np.empty((self.n + self.m, P))
+        tmp = np.empty_like(rhs)
+        _kkt_fill_solve(self.lu, r, c, scale, self.n, rhs, tmp)
+        return rhs[: self.n], rhs[self.n:]
+
+
+def _split_diag(T, lower: bool):
+    T = T.tocsc()
+    T.sort_indices()
+    n = T.shape[0]
+    diag = T.diagonal().astype(np.float64)
+    coo = T.tocoo()
+    keep = coo.row > coo.col if lower else coo.row < coo.col
+    S = sp.csc_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=(n, n))
+    S.sort_indices()
+    return (S.indptr.astype(np.int64), S.indices.astype(np.int64), S.data.astype(np.float64), diag)
+
+
+@nb.njit(cache=True)
+def _kkt_solve(lu, X, tmp):
+    """In place: X (N, P) <- K^{-1} X with the factors ``lu``; tmp (N, P) is work space."""
+    L_ptr, L_idx, L_val, L_diag, U_ptr, U_idx, U_val, U_diag, perm_r, perm_c = lu
+    N, P = X.shape
+    for i in range(N):
+        pi = perm_r[i]
+        for q in range(P):
+            tmp[pi, q] = X[i, q]
+    for j in range(N):                      # forward: L y = Pr b
+        d = 1.0 / L_diag[j]
+        for q in range(P):
+            tmp[j, q] *= d
+        for k in range(L_ptr[j], L_ptr[j + 1]):
+            i = L_idx[k]
+            a = L_val[k]
+            for q in range(P):
+                tmp[i, q] -= a * tmp[j, q]
+    for j in range(N - 1, -1, -1):          # backward: U z = y
+        d = 1.0 / U_diag[j]
+        for q in range(P):
+            tmp[j, q] *= d
+        for k in range(U_ptr[j], U_ptr[j + 1]):
+            i = U_idx[k]
+            a = U_val[k]
+            for q in range(P):
+                tmp[i, q] -= a * tmp[j, q]
+    for i in range(N):                      # x = Pc z
+        pc = perm_c[i]
+        for q in range(P):
+            X[i, q] = tmp[pc, q]
+
+
+@nb.njit(cache=True)
+def _kkt_fill_solve(lu, r, c, scale, n, rhs, tmp):
+    """rhs <- [x; lam] solving [[s_q B, -A], [-A^T, 0]] [x; lam] = [r; c] per column q."""
+    N, P = rhs.shape
+    for i in range(n):
+        for q in range(P):
+            rhs[i, q] = r[i, q] / scale[q]
+    for i in range(n, N):
+        for q in range(P):
+            rhs[i, q] = c[i - n, q]
+    _kkt_solve(lu, rhs, tmp)
+    for i in range(n, N):
+        for q in range(P):
+            rhs[i, q] *= scale[q]

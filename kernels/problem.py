@@ -1,0 +1,427 @@
+"""An FE problem (mesh, material-independent operators, constraints, loads) and its batched solve.
+
+:class:`FEProblem` holds everything that parameter points share: the element
+matrices, the lumped mass, the constraint schedule and the loads, and a cache of
+KKT factorizations keyed by (constraint phase, B matrix). :func:`simulate`
+integrates a batch of material parameter points through it.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+import scipy.linalg as sla
+import scipy.sparse.linalg as spl
+
+from .constraints import ConstraintSchedule, Load
+from .elements import ConnectionOperator, lumped_mass
+from .integrators import (DYN_ELASTIC, DYN_VISCO, KIND_NAMES, N_BLOCKS, QS_ELASTIC, QS_FLOW,
+                          QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, _equilibrium, _rk4_segment,
+                          rk4_stable_step)
+from .kkt import KKTFactorization
+from .materials import MaterialBatch
+from .mesh import TriMesh
+
+FORMS = ("dynamic", "quasi_static")
+
+
+class UnstableError(RuntimeError):
+    """A run diverged (NaN/inf or growth past the divergence limit)."""
+
+
+class FEProblem:
+    """The material-independent part of a simulation.
+
+    Parameters
+    ----------
+    mesh : TriMesh
+    thickness : float
+        Out-of-plane thickness h (m), > 0.
+    density : float
+        Mass density rho (kg/m^3), > 0 (needed by the dynamic form only).
+    schedule : ConstraintSchedule
+        The constraint sets and when each is active. Every set must restrain the
+        rigid-body motions.
+    loads : sequence of Load
+        External nodal forces f0 phi(t) (N).
+    """
+
+    def __init__(self, mesh: TriMesh, thickness: float, density: float,
+                 schedule: ConstraintSchedule, loads=()):
+        self.mesh = mesh
+        self.thickness = float(thickness)
+        self.density = float(density)
+        self.mass = lumped_mass(mesh, thickness, density)
+        self.connection = ConnectionOperator(mesh, thickness)
+        self.J_lam, self.J_mu = self.connection.assembled()
+        self.schedule = schedule
+        self.loads = tuple(loads)
+        for ld in self.loads:
+            if not isinstance(ld, Load):
+                raise TypeError("loads must be kernels.constraints.Load objects")
+            if ld.f0.shape[0] != mesh.n_dofs or not np.all(np.isfinite(ld.f0)):
+                raise ValueError(f"load {ld.name!r}: f0 must be finite with {mesh.n_dofs} rows")
+        for _, cs in schedule.phases:
+            cs.check_restrains(mesh)
+            for g in cs.groups:
+                if not np.all(np.isfinite(g.b0)):
+                    raise ValueError(f"constraint {g.name!r}: target b0 must be finite")
+        self.size = float(np.ptp(mesh.nodes, axis=0).max())
+        self._kkt: dict = {}
+        self._kappa: dict = {}
+        self.n_factorizations = 0
+
+    # -- shared operators ---------------------------------------------------
+    def stiffness(self, ratio: float) -> sp.csr_matrix:
+        """J^mu + ratio J^lambda: the stiffness at mu = 1, lambda = ratio (N/m per Pa)."""
+        return (self.J_mu + ratio * self.J_lam).tocsr()
+
+    def kkt(self, phase: int, base: str, ratio: float = 0.0) -> KKTFactorization:
+        """The KKT factorization of one constraint phase, made once and cached.
+
+        base 'mass': B = M (dynamic form); base 'stiffness': B = J^mu + ratio J^lambda.
+        """
+        key = (phase, base, ratio if base == "stiffness" else 0.0)
+        if key not in self._kkt:
+            B = sp.diags(self.mass) if base == "mass" else self.stiffness(ratio)
+            self._kkt[key] = KKTFactorization(B, self.schedule.phases[phase][1].A)
+            self.n_factorizations += 1
+        return self._kkt[key]
+
+    def kappa_max(self, ratio: float) -> float:
+        """Largest eigenvalue of M^-1 (J^mu + ratio J^lambda) (1/s^2 per Pa), unconstrained."""
+        if ratio not in self._kappa:
+            d = 1.0 / np.sqrt(self.mass)
+            S = sp.diags(d) @ self.stiffness(ratio) @ sp.diags(d)
+            if S.shape[0] <= 1500:
+                val = sla.eigvalsh(S.toarray(), subset_by_index=[S.shape[0] - 1, S.shape[0] - 1])[0]
+            else:
+                val = spl.eigsh(S, k=1, which="LA", return_eigenvectors=False, tol=1e-6)[0]
+            self._kappa[ratio] = float(val)
+        return self._kappa[ratio]
+
+    def n_points_of_data(self):
+        """Number of parameter points that per-point loads / targets were built for (or None)."""
+        n = None
+        for ld in self.loads:
+            if ld.f0.ndim == 2:
+                n = ld.f0.shape[1]
+        for _, cs in self.schedule.phases:
+            for g in cs.groups:
+                if g.b0.ndim == 2:
+                    n = g.b0.shape[1]
+        return n
+
+    # -- time-dependent data of one segment --------------------------------
+    def load_at(self, t: float, cols: np.ndarray):
+        """f(t) and df/dt (n_dofs, len(cols)) (N, N/s)."""
+        P = len(cols)
+        f = np.zeros((self.mesh.n_dofs, P))
+        fd = np.zeros_like(f)
+        for ld in self.loads:
+            f0 = ld.f0[:, cols] if ld.f0.ndim == 2 else ld.f0[:, None]
+            f += f0 * ld.profile(t)
+            fd += f0 * ld.profile.slope(t)
+        return f, fd
+
+    def target_at(self, phase: int, t: float, cols: np.ndarray):
+        cs = self.schedule.phases[phase][1]
+        m = cs.n_constraints
+        b = np.zeros((m, len(cols)))
+        bd = np.zeros_like(b)
+        r = 0
+        for g in cs.groups:
+            mg = g.A.shape[1]
+            b0 = g.b0[:, cols] if g.b0.ndim == 2 else g.b0[:, None]
+            b[r:r + mg] = b0 * g.profile(t)
+            bd[r:r + mg] = b0 * g.profile.slope(t)
+            r += mg
+        return b, bd
+
+    def breakpoints(self, t_end: float) -> np.ndarray:
+        ks = list(self.schedule.kinks())
+        for ld in self.loads:
+            ks += list(ld.profile.kinks())
+        ks = np.array([k for k in ks if 0.0 < k < t_end] + [0.0, t_end])
+        return np.unique(ks)
+
+
+@dataclass
+class SimulationResult:
+    """Output of :func:`simulate` for n_points parameter points.
+
+    Attributes
+    ----------
+    t : (n_out,) output times (s).
+    u : (n_out, n_obs, n_points) observed displacements (m); NaN for unstable points.
+    status : (n_points,) 'ok' or 'unstable'.
+    reason : list of str, why a point is not ok ('' if ok).
+    kind : (n_points,) system solved (see kernels.integrators.KIND_NAMES).
+    dt : (n_points,) RK4 step used (s) (nan where no time stepping is needed).
+    dt_stable : (n_points,) estimated RK4 stability limit (s).
+    spectral_radius : (n_points,) estimated max |eigenvalue| (1/s), CSM included.
+    omega : (n_points,) CSM gain (1/s).
+    drift : (n_points,) max constraint residual |A^T u - b| over all steps (m).
+    n_steps : (n_points,) number of RK4 steps taken.
+    """
+
+    t: np.ndarray
+    u: np.ndarray
+    status: np.ndarray
+    reason: list
+    kind: np.ndarray
+    dt: np.ndarray
+    dt_stable: np.ndarray
+    spectral_radius: np.ndarray
+    omega: np.ndarray
+    drift: np.ndarray
+    n_steps: np.ndarray
+
+    @property
+    def ok(self) -> np.ndarray:
+        return self.status == "ok"
+
+
+def system_kind(materials: MaterialBatch, form: str) -> np.ndarray:
+    """Which system of kernels.integrators each point needs (n_points,) int."""
+    k, eta, alpha, g, c2 = materials.part_coefficients()
+    P = materials.n_points
+    if form == "dynamic":
+        return np.full(P, DYN_ELASTIC if materials.model == "elastic" else DYN_VISCO)
+    if materials.model == "elastic":
+        return np.full(P, QS_ELASTIC)
+    flow = np.all(eta > 0, axis=0)
+    return np.where(flow, QS_FLOW, QS_MAXWELL)
+
+
+def _ratio(num, den):
+    # 12 significant digits: points of one Poisson ratio share a factorization even though
+    # lambda/mu computed from different E differ in the last bits.
+    return float(f"{num / den:.12g}")
+
+
+def stability(problem: FEProblem, materials: MaterialBatch, form: str, t_end: float, omega=None):
+    """Per-point RK4 stability estimate: (kind, dt_stable, spectral_radius, omega).
+
+    Modal estimate. With one Poisson ratio per point, M^-1 K, M^-1 C and the
+    internal-variable couplings share eigenvectors, so every mode obeys a
+    3x3 ODE in (u, v, w) with modal stiffness kappa in (0, kappa_max]; the
+    spectrum is scanned over kappa. Quasi-static forms have mesh-independent rates:
+    k_a/c1_a (three-element retardation), alpha_a (Maxwell relaxation). The CSM
+    adds the double eigenvalue -omega (eq. 7). omega defaults to half the
+    physical spectral radius (so the CSM never sets the step), at least 1/t_end.
+    """
+    k, eta, alpha, g, c2 = materials.part_coefficients()
+    kind = system_kind(materials, form)
+    P = materials.n_points
+    phys = []          # per point: physical eigenvalues
+    for q in range(P):
+        if kind[q] == DYN_ELASTIC:
+            kap = problem.kappa_max(_ratio(k[0, q], k[1, q]))
+            phys.append(np.array([1j * np.sqrt(kap * k[1, q])]))
+        elif kind[q] == DYN_VISCO:
+            kap_k = problem.kappa_max(_ratio(k[0, q], k[1, q])) if k[1, q] > 0 else \
+                problem.kappa_max(_ratio(eta[0, q], eta[1, q]))
+            kap_e = problem.kappa_max(_ratio(eta[0, q], eta[1, q])) if eta[1, q] > 0 else kap_k
+            scale = np.geomspace(1e-6, 1.0, 48)
+            Mm = np.zeros((scale.size, 3, 3))
+            Mm[:, 0, 1] = 1.0
+            Mm[:, 1, 1] = -kap_e * scale * eta[1, q]
+            Mm[:, 1, 2] = -kap_k * scale
+            Mm[:, 2, 1] = g[1, q]
+            Mm[:, 2, 2] = -alpha[1, q]
+            phys.append(np.linalg.eigvals(Mm).ravel())
+        elif kind[q] == QS_FLOW:
+            phys.append(-(alpha[:, q] + g[:, q] / eta[:, q]).astype(complex))
+        elif kind[q] == QS_MAXWELL:
+            phys.append(-alpha[:, q].astype(complex))
+        else:
+            phys.append(np.zeros(1, complex))
+    rho_phys = np.array([np.abs(s).max() for s in phys])
+    if omega is None:
+        om = np.maximum(0.5 * rho_phys, 1.0 / t_end)
+    else:
+        om = np.broadcast_to(np.asarray(omega, dtype=np.float64), (P,)).copy()
+        if not np.all(np.isfinite(om)) or np.any(om < 0):
+            raise ValueError(f"omega (CSM gain, 1/s) must be finite and >= 0, got {omega}")
+    dt_stable = np.empty(P)
+    rho = np.empty(P)
+    for q in range(P):
+        s = phys[q]
+        if kind[q] in (DYN_ELASTIC, DYN_VISCO, QS_FLOW):
+            s = np.concatenate([s, [-om[q]]])
+        rho[q] = np.abs(s).max()
+        dt_stable[q] = np.inf if kind[q] == QS_ELASTIC else rk4_stable_step(s)
+    return kind, dt_stable, rho, om
+
+
+def _ladder(dt):
+    """Round a step down onto a half-octave ladder 2^(k/2) s, so that a point's step
+    depends on the point alone and never on which others share its batch."""
+    return 2.0 ** (np.floor(2.0 * np.log2(dt)) / 2.0)
+
+
+def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "quasi_static",
+             dt=None, omega=None, observe=None, on_unstable: str = "raise",
+             safety: float = 0.5, divergence_limit: float | None = None) -> SimulationResult:
+    """Integrate a batch of parameter points through ``problem`` with fixed-step RK4.
+
+    Parameters
+    ----------
+    problem : FEProblem
+    materials : MaterialBatch
+        n_points material parameter sets of one model.
+    t_out : array_like (n_out,)
+        Output times (s), >= 0, strictly increasing; the run ends at t_out[-1].
+    form : {'quasi_static', 'dynamic'}
+        Inertia-free form of each model, or the paper's eq. (9).
+    dt : float, optional
+        RK4 step (s). Refused if above any point's stability limit. Default:
+        ``safety`` x the limit, rounded down onto a half-octave ladder. Steps are
+        shortened to land on every load/constraint kink and output time.
+    omega : float or (n_points,), optional
+        CSM gain (1/s), eqs. (7)-(9). Default: see :func:`stability`.
+    observe : sparse (n_obs, n_dofs), optional
+        Output operator (e.g. marker interpolation); default the full u.
+    on_unstable : {'raise', 'flag'}
+        Raise :class:`UnstableError`, or return the point with status 'unstable'
+        and NaN displacements.
+    divergence_limit : float, optional
+        |u| (m) beyond which a run counts as diverged; default the object's size.
+    """
+    if form not in FORMS:
+        raise ValueError(f"form must be one of {FORMS}, got {form!r}")
+    if on_unstable not in ("raise", "flag"):
+        raise ValueError("on_unstable must be 'raise' or 'flag'")
+    t_out = np.atleast_1d(np.asarray(t_out, dtype=np.float64))
+    if (t_out.ndim != 1 or not np.all(np.isfinite(t_out)) or t_out[0] < 0
+            or np.any(np.diff(t_out) <= 0)):
+        raise ValueError("t_out must be finite, >= 0 and strictly increasing (s)")
+    t_end = float(t_out[-1])
+    if t_end <= 0:
+        raise ValueError("t_out must end after t = 0")
+    if not (0 < safety <= 1):
+        raise ValueError(f"safety must be in (0, 1], got {safety}")
+    P = materials.n_points
+    n_data = problem.n_points_of_data()
+    if n_data is not None and n_data != P:
+        raise ValueError(f"per-point loads/targets were built for {n_data} points, materials has {P}")
+    kind, dt_stable, rho, om = stability(problem, materials, form, t_end, omega)
+    if dt is not None:
+        dt = float(dt)
+        if not (np.isfinite(dt) and dt > 0):
+            raise ValueError(f"dt must be a positive step (s), got {dt}")
+        bad = np.flatnonzero(dt > dt_stable)
+        if bad.size:
+            q = bad[np.argmin(dt_stable[bad])]
+            raise ValueError(
+                f"dt = {dt:.4g} s exceeds the RK4 stability limit dt_max = {dt_stable[q]:.4g} s of "
+                f"point {q} (spectral radius {rho[q]:.4g} 1/s; RK4 is stable to |z| = "
+                f"{RK4_REAL_LIMIT:.4f} on the negative real axis and {RK4_IMAG_LIMIT:.4f} on the "
+                f"imaginary axis); {bad.size} point(s) affected"
+            )
+        dts = np.where(kind == QS_ELASTIC, np.nan, dt)
+    else:
+        dts = np.where(kind == QS_ELASTIC, np.nan, _ladder(np.minimum(safety * dt_stable, t_end)))
+    limit = problem.size if divergence_limit is None else float(divergence_limit)
+    k, eta, alpha, g, c2 = materials.part_coefficients()
+    n_obs = problem.mesh.n_dofs if observe is None else observe.shape[0]
+    u_out = np.empty((t_out.size, n_obs, P))
+    unstable = np.zeros(P, dtype=np.bool_)
+    drift = np.zeros(P)
+    n_steps = np.zeros(P, dtype=np.int64)
+    # batch key: system, B-matrix ratio, step
+    ratio = np.empty(P)
+    for q in range(P):
+        if kind[q] == QS_FLOW:
+            ratio[q] = _ratio(eta[0, q], eta[1, q])
+        elif kind[q] in (QS_MAXWELL, QS_ELASTIC):
+            ratio[q] = _ratio(k[0, q], k[1, q])
+        else:
+            ratio[q] = 0.0
+    keys = {}
+    for q in range(P):
+        keys.setdefault((int(kind[q]), ratio[q], float(np.nan_to_num(dts[q], nan=-1.0))), []).append(q)
+    for (kd, r, h), cols in sorted(keys.items()):
+        cols = np.array(cols)
+        s = eta[1, cols] if kd == QS_FLOW else (k[1, cols] if kd in (QS_MAXWELL, QS_ELASTIC)
+                                                else np.ones(cols.size))
+        coef = (np.ascontiguousarray(k[:, cols]), np.ascontiguousarray(eta[:, cols]),
+                np.ascontiguousarray(alpha[:, cols]), np.ascontiguousarray(g[:, cols]),
+                np.ascontiguousarray(s), np.ascontiguousarray(om[cols]))
+        _run_batch(problem, kd, r, h, cols, coef, t_out, observe, limit,
+                   u_out, unstable, drift, n_steps)
+    status = np.where(unstable, "unstable", "ok").astype(object)
+    reason = ["" if not unstable[q] else
+              f"diverged: displacement non-finite or above {limit:.3g} m with dt = {dts[q]:.4g} s "
+              f"(estimated stable limit {dt_stable[q]:.4g} s)" for q in range(P)]
+    u_out[:, :, unstable] = np.nan
+    if on_unstable == "raise" and unstable.any():
+        q = int(np.flatnonzero(unstable)[0])
+        raise UnstableError(f"point {q} of {P}: {reason[q]}")
+    return SimulationResult(t_out, u_out, status, reason, kind, dts, dt_stable, rho, om,
+                            drift, n_steps)
+
+
+def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
+               u_out, unstable, drift, n_steps):
+    P = cols.size
+    n = problem.mesh.n_dofs
+    t_end = float(t_out[-1])
+    bps = np.unique(np.concatenate([problem.breakpoints(t_end), t_out]))
+    base = "mass" if kd in (DYN_ELASTIC, DYN_VISCO) else "stiffness"
+    nbk = N_BLOCKS[kd]
+    Y = np.zeros((max(nbk, 1), n, P))
+    uns = np.zeros(P, dtype=np.bool_)
+    dr = np.zeros(P)
+    out_index = {float(t): i for i, t in enumerate(t_out)}
+    work_cache = {}
+
+    def phase_data(phase):
+        if phase not in work_cache:
+            kkt = problem.kkt(phase, base, ratio)
+            A = problem.schedule.phases[phase][1].A.tocsc()
+            A.sort_indices()
+            ops = (problem.connection.J_lam, problem.connection.J_mu, problem.connection.dofs,
+                   A.indptr.astype(np.int64), A.indices.astype(np.int64), A.data.astype(np.float64))
+            m = A.shape[1]
+            shp = (max(nbk, 1), n, P)
+            work = (np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp),
+                    np.zeros((n, P)), np.zeros((n, P)), np.zeros((n, P)),
+                    np.zeros((n + m, P)), np.zeros((n + m, P)), np.zeros((m, P)))
+            work_cache[phase] = (kkt, ops, work)
+        return work_cache[phase]
+
+    def segment_data(phase, t):
+        f, fd = problem.load_at(t, cols)
+        b, bd = problem.target_at(phase, t, cols)
+        return (f, fd, b, bd)
+
+    def record(t, phase):
+        i = out_index.get(float(t))
+        if i is None:
+            return
+        if kd in (QS_MAXWELL, QS_ELASTIC):
+            kkt, ops, work = phase_data(phase)
+            u = np.empty((n, P))
+            _equilibrium(ops, kkt.lu, coef, segment_data(phase, t), 0.0, Y[0], Y[-1],
+                         kd == QS_MAXWELL, work, u)
+        else:
+            u = Y[0]
+        u_out[i][:, cols] = u if observe is None else observe @ u
+
+    sched = problem.schedule
+    for t_a, t_b in zip(bps[:-1], bps[1:]):
+        phase = sched.active(t_a)
+        record(t_a, phase)
+        if kd == QS_ELASTIC:
+            continue
+        kkt, ops, work = phase_data(phase)
+        steps = int(np.ceil((t_b - t_a) / h - 1e-9))
+        _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ops, kkt.lu, coef,
+                     segment_data(phase, t_a), work, limit, uns, dr)
+        n_steps[cols] += steps
+    record(t_end, sched.active(t_end))
+    unstable[cols] = uns
+    drift[cols] = dr

@@ -1,0 +1,1 @@
+"""Orchestration: scenes, sweeps, storage, fitting, analysis (built on kernels/)."""
