@@ -418,9 +418,17 @@ def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
         if kd == QS_ELASTIC:
             continue
         kkt, ops, work = phase_data(phase)
+        seg = segment_data(phase, t_a)
+        if kd in (DYN_ELASTIC, DYN_VISCO):
+            # A prescribed velocity that jumps (start or end of a ramp, a constraint switched
+            # on) is an impulse: project v onto A^T v = db/dt with the M-weighted projection,
+            # the same KKT matrix, so the CSM is left only integration error to correct.
+            A = problem.schedule.phases[phase][1].A
+            dv, _ = kkt.solve(np.zeros((n, P)), (A.T @ Y[1]) - seg[3])
+            Y[1] += dv
         steps = int(np.ceil((t_b - t_a) / h - 1e-9))
-        _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ops, kkt.lu, coef,
-                     segment_data(phase, t_a), work, limit, uns, dr)
+        _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ops, kkt.lu, coef, seg, work,
+                     limit, uns, dr)
         n_steps[cols] += steps
     record(t_end, sched.active(t_end))
     unstable[cols] = uns
