@@ -34,8 +34,9 @@ class PiecewiseLinear:
             raise ValueError("profile times and values must be 1D arrays of one length >= 1")
         if not (np.all(np.isfinite(t)) and np.all(np.isfinite(v))):
             raise ValueError("profile times and values must be finite")
-        if np.any(np.diff(t) <= 0):
-            raise ValueError(f"profile times must increase strictly, got {t.tolist()}")
+        d = np.diff(t)
+        if np.any(d < 0) or np.any((d[1:] == 0) & (d[:-1] == 0)):
+            raise ValueError(f"profile times must not decrease (one repeat = a jump), got {t.tolist()}")
 
     @classmethod
     def constant(cls, value: float = 1.0) -> "PiecewiseLinear":
@@ -46,16 +47,31 @@ class PiecewiseLinear:
         """0 at t = 0, rising linearly to ``value`` at ``t_ramp``, then held."""
         return cls((0.0, float(t_ramp)), (0.0, float(value)))
 
+    @classmethod
+    def box(cls, t_off: float, value: float = 1.0) -> "PiecewiseLinear":
+        """``value`` from t = 0, switched off (a jump to 0) at ``t_off``: load then recovery."""
+        return cls((0.0, float(t_off), float(t_off)), (float(value), float(value), 0.0))
+
+    def _piece(self, t: float) -> int:
+        return int(np.searchsorted(self.times, t, side="right")) - 1
+
     def __call__(self, t: float) -> float:
-        return float(np.interp(t, self.times, self.values))
+        """Value at t; right-continuous at a jump."""
+        k = self._piece(t)
+        tt, vv = self.times, self.values
+        if k < 0:
+            return float(vv[0])
+        if k >= len(tt) - 1:
+            return float(vv[-1])
+        return float(vv[k] + (t - tt[k]) * (vv[k + 1] - vv[k]) / (tt[k + 1] - tt[k]))
 
     def slope(self, t: float) -> float:
         """Right-hand derivative d psi / dt at t (kinks take the slope that follows)."""
-        tt = self.times
-        if len(tt) < 2 or t < tt[0] or t >= tt[-1]:
+        k = self._piece(t)
+        tt, vv = self.times, self.values
+        if k < 0 or k >= len(tt) - 1:
             return 0.0
-        k = int(np.searchsorted(tt, t, side="right")) - 1
-        return (self.values[k + 1] - self.values[k]) / (tt[k + 1] - tt[k])
+        return (vv[k + 1] - vv[k]) / (tt[k + 1] - tt[k])
 
     def kinks(self) -> tuple:
         return tuple(self.times)

@@ -264,7 +264,8 @@ def _ladder(dt):
 
 def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "quasi_static",
              dt=None, omega=None, observe=None, on_unstable: str = "raise",
-             safety: float = 0.5, divergence_limit: float | None = None) -> SimulationResult:
+             safety: float = 0.5, divergence_limit: float | None = None,
+             enforce_stability: bool = True) -> SimulationResult:
     """Integrate a batch of parameter points through ``problem`` with fixed-step RK4.
 
     Parameters
@@ -289,6 +290,9 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         and NaN displacements.
     divergence_limit : float, optional
         |u| (m) beyond which a run counts as diverged; default the object's size.
+    enforce_stability : bool
+        Refuse a ``dt`` above the estimated limit (default). False runs it anyway, for
+        studies of where the method fails; divergence is still detected and reported.
     """
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
@@ -313,7 +317,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         if not (np.isfinite(dt) and dt > 0):
             raise ValueError(f"dt must be a positive step (s), got {dt}")
         bad = np.flatnonzero(dt > dt_stable)
-        if bad.size:
+        if bad.size and enforce_stability:
             q = bad[np.argmin(dt_stable[bad])]
             raise ValueError(
                 f"dt = {dt:.4g} s exceeds the RK4 stability limit dt_max = {dt_stable[q]:.4g} s of "
@@ -354,7 +358,8 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                    u_out, unstable, drift, n_steps)
     status = np.where(unstable, "unstable", "ok").astype(object)
     reason = ["" if not unstable[q] else
-              f"diverged: displacement non-finite or above {limit:.3g} m with dt = {dts[q]:.4g} s "
+              f"diverged or left small strain: |u| became non-finite or exceeded {limit:.3g} m "
+              f"(the divergence limit, default the object's size) with dt = {dts[q]:.4g} s "
               f"(estimated stable limit {dt_stable[q]:.4g} s)" for q in range(P)]
     u_out[:, :, unstable] = np.nan
     if on_unstable == "raise" and unstable.any():
