@@ -225,19 +225,6 @@ class ConstraintSet:
     def key(self) -> tuple:
         return tuple(g.name for g in self.groups)
 
-    def target(self, t: float, n_points: int):
-        """b(t) and db/dt, each (m, n_points) (m and m/s)."""
-        b = np.empty((self.n_constraints, n_points))
-        bd = np.empty_like(b)
-        r = 0
-        for g in self.groups:
-            m = g.A.shape[1]
-            b0 = g.b0 if g.b0.ndim == 2 else g.b0[:, None]
-            b[r:r + m] = b0 * g.profile(t)
-            bd[r:r + m] = b0 * g.profile.slope(t)
-            r += m
-        return b, bd
-
     def check_restrains(self, mesh: TriMesh):
         """Raise if the set leaves a rigid-body motion of the object free."""
         if not self.groups:

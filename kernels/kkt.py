@@ -50,8 +50,8 @@ class KKTFactorization:
         self.nnz = L.nnz + U.nnz
         self.lu = (*_split_diag(L, lower=True), *_split_diag(U, lower=False),
                    f.perm_r.astype(np.int64), f.perm_c.astype(np.int64))
-        d = np.abs(self.lu[3]) , np.abs(self.lu[7])
-        if not np.all(np.isfinite(d[1])) or d[1].min() <= 1e-13 * d[1].max():
+        d = np.abs(self.lu[7])   # U's diagonal: SuperLU's L has a unit one
+        if not np.all(np.isfinite(d)) or d.min() <= 1e-13 * d.max():
             raise ValueError(
                 "the KKT matrix is numerically singular: the constraints leave the object free "
                 "to drift, or some constraints are redundant"
