@@ -7,6 +7,7 @@ integrates a batch of material parameter points through it.
 """
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -57,11 +58,7 @@ class FEProblem:
         self.J_lam, self.J_mu = self.connection.assembled()
         self.schedule = schedule
         self.loads = tuple(loads)
-        for ld in self.loads:
-            if not isinstance(ld, Load):
-                raise TypeError("loads must be kernels.constraints.Load objects")
-            if ld.f0.shape[0] != mesh.n_dofs or not np.all(np.isfinite(ld.f0)):
-                raise ValueError(f"load {ld.name!r}: f0 must be finite with {mesh.n_dofs} rows")
+        self._check_loads()
         for _, cs in schedule.phases:
             cs.check_restrains(mesh)
             for g in cs.groups:
@@ -70,7 +67,25 @@ class FEProblem:
         self.size = float(np.ptp(mesh.nodes, axis=0).max())
         self._kkt: dict = {}
         self._kappa: dict = {}
-        self.n_factorizations = 0
+
+    @property
+    def n_factorizations(self) -> int:
+        """KKT factorizations made so far (shared with every :meth:`with_loads` copy)."""
+        return len(self._kkt)
+
+    def with_loads(self, loads) -> "FEProblem":
+        """The same problem with other loads; operators and the KKT cache are shared, not copied."""
+        other = copy.copy(self)
+        other.loads = tuple(loads)
+        other._check_loads()
+        return other
+
+    def _check_loads(self):
+        for ld in self.loads:
+            if not isinstance(ld, Load):
+                raise TypeError("loads must be kernels.constraints.Load objects")
+            if ld.f0.shape[0] != self.mesh.n_dofs or not np.all(np.isfinite(ld.f0)):
+                raise ValueError(f"load {ld.name!r}: f0 must be finite with {self.mesh.n_dofs} rows")
 
     # -- shared operators ---------------------------------------------------
     def stiffness(self, ratio: float) -> sp.csr_matrix:
@@ -86,7 +101,6 @@ class FEProblem:
         if key not in self._kkt:
             B = sp.diags(self.mass) if base == "mass" else self.stiffness(ratio)
             self._kkt[key] = KKTFactorization(B, self.schedule.phases[phase][1].A)
-            self.n_factorizations += 1
         return self._kkt[key]
 
     def kappa_max(self, ratio: float) -> float:

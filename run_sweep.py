@@ -1,0 +1,128 @@
+#!/usr/bin/env python
+"""Command line of the sweep engine.
+
+    python run_sweep.py                      # the embedded default sweep (ultrasonic, three-element)
+    python run_sweep.py run SPEC.toml        # a sweep from a spec file (TOML or JSON)
+    python run_sweep.py scenes               # the built-in scenes and their hypotheses
+    python run_sweep.py demo                 # the paper's Figs. 1-3 (push, hold, release)
+    python run_sweep.py table RESULTS.h5     # the best fits of a result file
+
+Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
+--scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
+written), 130 interrupted (resumable).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent
+sys.path.insert(0, str(ROOT))
+
+
+def _spec_from(args):
+    from sweep.spec import DEFAULT_SPEC, load_spec_file, validate_spec
+
+    if args.spec is None:
+        return validate_spec(DEFAULT_SPEC), ROOT / "results" / "default_sweep.h5"
+    spec = load_spec_file(args.spec)
+    return spec, ROOT / "results" / (Path(args.spec).stem + ".h5")
+
+
+def cmd_run(args) -> int:
+    from sweep.fitting import fit_table
+    from sweep.plots import plot_best_fits
+    from sweep.runner import run_sweep
+    from sweep.spec import SpecError
+    from sweep.storage import ResultFileError
+
+    try:
+        spec, default_out = _spec_from(args)
+    except SpecError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out) if args.out else default_out
+    if args.jobs < 1:
+        print("error: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    if not args.quiet:
+        print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
+              f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
+    try:
+        summary = run_sweep(spec, out, jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
+                            resume="require" if args.resume else "auto", quiet=args.quiet,
+                            argv=sys.argv, refine=not args.no_refine)
+    except ResultFileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if summary["interrupted"]:
+        again = " ".join(a for a in sys.argv)
+        print(f"\ninterrupted: finished chunks are saved in {out}.\nresume with: python {again}",
+              file=sys.stderr)
+        return 130
+    png = plot_best_fits(out, out.with_suffix(".png"))
+    if not args.quiet:
+        print(f"\n{summary['n_ok']} ok, {summary['n_unstable']} unstable, {summary['n_rejected']} rejected; "
+              f"grid {summary['grid_seconds']:.1f} s, JIT warm-up {summary['jit_seconds']:.1f} s"
+              + (" (resumed)" if summary["resumed"] else ""))
+        print(fit_table(out))
+        print(f"\nwrote {out} and {png}")
+    return 0
+
+
+def cmd_scenes(args) -> int:
+    from sweep.scenes import describe_scenes
+
+    print(describe_scenes())
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from sweep.demo import run_demo
+
+    summary = run_demo(args.out or ROOT / "results" / "demo")
+    print(json.dumps(summary, indent=1, default=str))
+    return 0
+
+
+def cmd_table(args) -> int:
+    from sweep.fitting import fit_table
+
+    try:
+        print(fit_table(args.results))
+    except (OSError, KeyError) as exc:
+        print(f"error: {args.results} is not a finished sweep result: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+def main(argv=None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    p = argparse.ArgumentParser(prog="run_sweep.py", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="cmd")
+    r = sub.add_parser("run", help="run a sweep (default: the embedded default spec)")
+    r.add_argument("spec", nargs="?", help="spec file (.toml or .json); omitted: the embedded default")
+    r.add_argument("--out", help="result file (.h5); default results/<spec name>.h5")
+    r.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    r.add_argument("--resume", action="store_true", help="continue an existing result file (required to exist)")
+    r.add_argument("--backend", choices=("loky", "dask"), default="loky")
+    r.add_argument("--scheduler", help="dask.distributed scheduler address (with --backend dask); "
+                                       "omitted: a LocalCluster on this machine")
+    r.add_argument("--quiet", action="store_true", help="no progress bar or table")
+    r.add_argument("--no-refine", action="store_true", help="skip the local refinement after the grid")
+    sub.add_parser("scenes", help="list the built-in scenes and their hypotheses")
+    d = sub.add_parser("demo", help="the paper's Figs. 1-3 (PNG + XDMF under results/demo)")
+    d.add_argument("--out", help="output folder")
+    t = sub.add_parser("table", help="print the best fits of a result file")
+    t.add_argument("results")
+    if not argv or argv[0].startswith("-"):
+        argv = ["run"] + argv
+    args = p.parse_args(argv)
+    return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table}[args.cmd](args)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,322 @@
+"""Best fits from a finished grid, and their refinement by local optimisation.
+
+Targets (see :func:`sweep.storage.targets_of`):
+
+* ``trial_<t>``: markers of trial t, the point's own load offset;
+* ``joint_same_offset``: both trials with one set of parameters and one offset;
+* ``joint``: both trials with shared material parameters and hypotheses but a
+  load offset per trial (each weight was put down by hand), the grid minimum over
+  offsets taken per trial;
+* ``paper_t1_m2-4``: trial 1, markers 2-4 only, the paper's own comparison
+  (Section V-d), to set beside its reported errors.
+
+The metric is the spec's ``metric``: RMS (over markers, x/y and states) or max of
+the marker displacement error, in mm.
+"""
+from __future__ import annotations
+
+import numpy as np
+import h5py
+from scipy.optimize import minimize
+
+from .evaluate import STATUS_OK, evaluate_points
+from .scenes import SCENES, paper_reported_errors
+from .storage import targets_of
+
+CONTINUOUS = ("E", "nu", "C", "C_ela", "C_vis", "offset_mm")
+NOT_REFINED = ("nx", "ny")
+
+
+def _cols(labels, trial, markers):
+    return [c for c, (t, m) in enumerate(labels) if t == trial and m in markers]
+
+
+def _metric(res, metric):
+    """res (..., n_values) residuals -> rms or max over the last axis."""
+    if metric == "rms":
+        return np.sqrt(np.mean(res**2, axis=-1))
+    return np.max(np.abs(res), axis=-1)
+
+
+def target_columns(spec, scene, target):
+    """{trial: marker columns} compared for a target."""
+    labels = scene.labels()
+    if target.startswith("trial_"):
+        t = int(target.split("_")[1])
+        return {t: _cols(labels, t, spec["markers"])}
+    if target == "paper_t1_m2-4":
+        return {1: _cols(labels, 1, [2, 3, 4])}
+    return {t: _cols(labels, t, spec["markers"]) for t in spec["trials"]}
+
+
+def _read_metric(f, spec, scene, target):
+    """Per-point metric (n_points,) for a single-offset target; inf where not ok."""
+    ok = f["points/status"][:] == STATUS_OK
+    if target in f["errors"]:
+        m = f[f"errors/{target}/{'rms_mm' if spec['metric'] == 'rms' else 'max_mm'}"][:]
+    else:                                        # computed from displacements, in slabs
+        meas = f["markers/measured_mm"][:]
+        cols = sum(target_columns(spec, scene, target).values(), [])
+        d = f["sim/displacement_mm"]
+        m = np.empty(d.shape[0])
+        for a in range(0, d.shape[0], 65536):
+            r = d[a:a + 65536][:, :, cols, :] - meas[None][:, :, cols, :]
+            m[a:a + 65536] = _metric(r.reshape(r.shape[0], -1), spec["metric"])
+    return np.where(ok & np.isfinite(m), m, np.inf)
+
+
+def _joint_grid(f, spec, scene):
+    """Joint target with per-trial offsets: (metric (n_groups,), index (n_groups, n_trials))."""
+    axes = spec.axes()
+    names = list(axes)
+    shape = [len(axes[n]) for n in names]
+    ax = names.index("offset_mm")
+    per_trial, idx = [], []
+    counts = []
+    order = np.arange(int(np.prod(shape))).reshape(shape)
+    for t in spec["trials"]:
+        m = _read_metric(f, spec, scene, f"trial_{t}").reshape(shape)
+        best = np.argmin(m, axis=ax)
+        per_trial.append(np.take_along_axis(m, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
+        idx.append(np.take_along_axis(order, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
+        counts.append(len(_cols(scene.labels(), t, spec["markers"])) * 2 * len(scene.state_names))
+    per_trial = np.array(per_trial)
+    counts = np.array(counts)[:, None]
+    if spec["metric"] == "rms":
+        with np.errstate(invalid="ignore"):
+            joint = np.sqrt(np.sum(counts * per_trial**2, axis=0) / counts.sum())
+    else:
+        joint = per_trial.max(axis=0)
+    return np.where(np.isfinite(joint), joint, np.inf), np.array(idx).T
+
+
+def _marker_error(f, index):
+    return f["sim/displacement_mm"][index] - f["markers/measured_mm"][:]
+
+
+def _both_metrics(err, cols_by_trial):
+    """(rms, max) over the compared columns; err (n_states, n_markers, 2) or per-trial stack."""
+    r = np.concatenate([err[t][:, c, :].ravel() for t, c in cols_by_trial.items()]) \
+        if isinstance(err, dict) else np.concatenate([err[:, c, :].ravel() for c in cols_by_trial.values()])
+    return float(np.sqrt(np.mean(r**2))), float(np.max(np.abs(r)))
+
+
+def best_fits(path, spec):
+    """Write the top-k grid points of every target into /best; return {target: rank-1 summary}."""
+    scene = SCENES[spec["scene"]]
+    k = spec["top_k"]
+    out = {}
+    with h5py.File(path, "r+") as f:
+        names = [n for n in spec.axes()]
+        cols_in_memory = {n: f[f"points/{n}"][:] for n in names}
+        for target in targets_of(spec):
+            g = f[f"best/{target}"]
+            cols = target_columns(spec, scene, target)
+            if target == "joint":
+                m, idx = _joint_grid(f, spec, scene)
+                top = np.argsort(m, kind="stable")[:k]
+                top = top[np.isfinite(m[top])]
+                rows = idx[top]
+            else:
+                m = _read_metric(f, spec, scene, target)
+                top = np.argsort(m, kind="stable")[:k]
+                top = top[np.isfinite(m[top])]
+                rows = top
+            for r, row in enumerate(rows):
+                if target == "joint":
+                    errs = {t: _marker_error(f, int(i)) for t, i in zip(spec["trials"], row)}
+                    rms, mx = _both_metrics(errs, cols)
+                    comb = np.full_like(errs[spec["trials"][0]], np.nan)
+                    for t, i in zip(spec["trials"], row):
+                        for c in _cols(scene.labels(), t, range(1, scene.n_markers + 1)):
+                            comb[:, c] = errs[t][:, c]
+                    g["marker_error_mm"][r] = comb
+                    g["index"][r] = row
+                    for nm in names:   # offsets per trial; everything else is shared
+                        g[nm][r] = cols_in_memory[nm][row] if nm == "offset_mm" else cols_in_memory[nm][row[0]]
+                else:
+                    err = _marker_error(f, int(row))
+                    rms, mx = _both_metrics(err, cols)
+                    g["marker_error_mm"][r] = err
+                    g["index"][r] = row
+                    for nm in names:
+                        g[nm][r] = cols_in_memory[nm][row]
+                g["rms_mm"][r] = rms
+                g["max_mm"][r] = mx
+            if len(rows):
+                out[target] = dict(rms_mm=float(g["rms_mm"][0]), max_mm=float(g["max_mm"][0]),
+                                   params=_row_params(g, names, 0))
+        f.flush()
+    return out
+
+
+def _row_params(g, names, r):
+    p = {}
+    for nm in names:
+        v = g[nm][r]
+        p[nm] = v.decode() if isinstance(v, bytes) else (v.tolist() if np.ndim(v) else float(v))
+    return p
+
+
+def _decode(v):
+    return v.decode() if isinstance(v, bytes) else v
+
+
+def refine(path, spec, quiet=True):
+    """Local optimisation (Powell, bounded) from the best grid points of every target.
+
+    Continuous parameters swept on the grid (moduli and viscosities in log space,
+    Poisson ratio, offset and numeric hypotheses other than mesh sizes) are
+    refined within the grid's range; categorical ones stay at the start point's.
+    """
+    scene = SCENES[spec["scene"]]
+    axes = spec.axes()
+    names = list(axes)
+    starts = spec["refine"]["starts"]
+    maxfev = spec["refine"]["maxfev"]
+    var = [n for n in names if len(axes[n]) > 1 and not isinstance(axes[n][0], str)
+           and n not in NOT_REFINED]
+    meas = scene.measured()
+    out = {}
+    for target in targets_of(spec):
+        cols = target_columns(spec, scene, target)
+        with h5py.File(path, "r") as f:
+            g = f[f"best/{target}"]
+            n_rows = int(np.sum(g["rms_mm"][:] == g["rms_mm"][:]))
+            rows = [_row_params(g, names, r) for r in range(min(starts, n_rows))]
+            start_idx = g["index"][:min(starts, n_rows)]
+        multi = target == "joint"
+        shared = [n for n in var if not (multi and n == "offset_mm")]
+        n_tr = len(spec["trials"])
+        results = []
+        for r, p0 in enumerate(rows):
+            lo = np.array([min(axes[n]) for n in shared] + ([min(axes["offset_mm"])] * n_tr if multi
+                                                             and "offset_mm" in var else []))
+            hi = np.array([max(axes[n]) for n in shared] + ([max(axes["offset_mm"])] * n_tr if multi
+                                                             and "offset_mm" in var else []))
+            logv = np.array([n in ("E", "C", "C_ela", "C_vis") and lo[i] > 0 for i, n in enumerate(shared)]
+                            + [False] * (len(lo) - len(shared)))
+            tlo, thi = np.where(logv, np.log(np.where(logv, lo, 1)), lo), np.where(logv, np.log(np.where(logv, hi, 1)), hi)
+            x0v = [p0[n] for n in shared] + (list(np.atleast_1d(p0["offset_mm"])) if multi and "offset_mm" in var else [])
+            x0 = (np.where(logv, np.log(np.where(logv, x0v, 1)), x0v) - tlo) / (thi - tlo)
+
+            def params_of(x):
+                v = tlo + np.clip(x, 0, 1) * (thi - tlo)
+                v = np.where(logv, np.exp(v), v)
+                base = {n: (p0[n] if not isinstance(p0[n], list) else p0[n][0]) for n in names}
+                base.update({n: v[i] for i, n in enumerate(shared)})
+                offs = list(v[len(shared):]) if multi and "offset_mm" in var else \
+                    (list(np.atleast_1d(p0["offset_mm"])) if multi else [base["offset_mm"]])
+                pts = {n: np.array([base[n]] * len(offs), dtype=object if isinstance(base[n], str) else float)
+                       for n in names}
+                pts["offset_mm"] = np.array(offs, dtype=float)
+                return pts
+
+            def evaluate(x):
+                pts = params_of(x)
+                res = evaluate_points(spec.data, pts)
+                if np.any(res["status"] != STATUS_OK):
+                    return None, None
+                if multi:
+                    err = {t: res["disp_mm"][i] - meas for i, t in enumerate(spec["trials"])}
+                else:
+                    err = res["disp_mm"][0] - meas
+                return _both_metrics(err, cols), err
+
+            def objective(x):
+                m, _ = evaluate(x)
+                if m is None:
+                    return 1e6
+                return m[0] if spec["metric"] == "rms" else m[1]
+
+            if len(x0):
+                sol = minimize(objective, x0, method="Powell", bounds=[(0, 1)] * len(x0),
+                               options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-6))
+                x, nfev = sol.x, int(sol.nfev)
+            else:
+                x, nfev = x0, 0
+            (rms, mx), err = evaluate(x)
+            pts = params_of(x)
+            if multi:
+                comb = np.full_like(err[spec["trials"][0]], np.nan)
+                for t in spec["trials"]:
+                    for c in _cols(scene.labels(), t, range(1, scene.n_markers + 1)):
+                        comb[:, c] = err[t][:, c]
+                err = comb
+            results.append(dict(pts=pts, rms=rms, mx=mx, nfev=nfev, err=err, start=start_idx[r]))
+        with h5py.File(path, "r+") as f:
+            g = f[f"refined/{target}"]
+            for r, res in enumerate(results):
+                g["rms_mm"][r] = res["rms"]
+                g["max_mm"][r] = res["mx"]
+                g["nfev"][r] = res["nfev"]
+                g["start_index"][r] = res["start"]
+                g["marker_error_mm"][r] = res["err"]
+                for n in names:
+                    v = res["pts"][n]
+                    if multi and n == "offset_mm":
+                        g[n][r] = v
+                    else:
+                        g[n][r] = v[0].encode() if isinstance(v[0], str) else v[0]
+            f.flush()
+        if results:
+            best = min(results, key=lambda d: d["rms"] if spec["metric"] == "rms" else d["mx"])
+            out[target] = dict(rms_mm=best["rms"], max_mm=best["mx"],
+                               params={n: (_decode(best["pts"][n][0]) if not (multi and n == "offset_mm")
+                                           else best["pts"][n].tolist()) for n in names})
+    return out
+
+
+def finalize(path, spec, quiet=False, do_refine=True) -> dict:
+    best = best_fits(path, spec)
+    refined = refine(path, spec, quiet=quiet) if do_refine and spec["refine"]["starts"] > 0 else {}
+    with h5py.File(path, "r+") as f:
+        f["complete"][()] = 1
+        f.flush()
+    return dict(best=best, refined=refined)
+
+
+def fit_table(path) -> str:
+    """The best fits of a result file as a text table, beside the paper's reported errors."""
+    lines = []
+    with h5py.File(path, "r") as f:
+        labels = [tuple(x) for x in f["markers/labels"][:]]
+        names = list(f["points"].keys())
+        pnames = [n for n in names if n not in ("status", "reason", "seconds", "dt", "n_steps")]
+        lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7}  parameters")
+        for target in f["best"]:
+            for kind in ("grid", "refined"):
+                g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
+                if not np.isfinite(g["rms_mm"][0]):
+                    continue
+                r = int(np.nanargmin(g["rms_mm"][:])) if kind == "refined" else 0
+                ps = []
+                for n in pnames:
+                    v = g[n][r]
+                    if isinstance(v, bytes):
+                        ps.append(f"{n}={v.decode()}")
+                    elif np.ndim(v):
+                        ps.append(f"{n}=[{', '.join(f'{x:.2f}' for x in v)}]")
+                    else:
+                        ps.append(f"{n}={v:.4g}")
+                lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f}  "
+                             + ", ".join(ps))
+        if "paper_t1_m2-4" in f["best"]:
+            rep = paper_reported_errors()
+            lines.append("")
+            lines.append("trial 1, markers 2-4: |error| x / y (mm), paper's best simulation vs this engine")
+            lines.append(f"{'marker':<7} {'paper':>13} {'grid best':>13} {'refined best':>13}")
+            gb, gr = f["best/paper_t1_m2-4"], f["refined/paper_t1_m2-4"]
+            rr = int(np.nanargmin(gr["rms_mm"][:])) if np.isfinite(gr["rms_mm"][:]).any() else None
+            for m in (2, 3, 4):
+                c = labels.index((1, m))
+                eb = np.abs(gb["marker_error_mm"][0][0, c])
+                s = f"#{m:<6} {rep[(1, m)][0]:6.1f}/{rep[(1, m)][1]:<6.1f} {eb[0]:6.2f}/{eb[1]:<6.2f}"
+                if rr is not None:
+                    er = np.abs(gr["marker_error_mm"][rr][0, c])
+                    s += f" {er[0]:6.2f}/{er[1]:<6.2f}"
+                lines.append(s)
+            paper_rms = np.sqrt(np.mean(np.square([rep[(1, m)] for m in (2, 3, 4)])))
+            lines.append(f"RMS     {paper_rms:13.2f} {gb['rms_mm'][0]:13.2f}"
+                         + (f" {gr['rms_mm'][rr]:13.2f}" if rr is not None else ""))
+    return "\n".join(lines)

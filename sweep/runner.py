@@ -1,0 +1,134 @@
+"""Run a sweep: chunks of points over processes (joblib), results streamed into HDF5 by the parent.
+
+Parallelism is at one level only: joblib processes over chunks, each running
+single-threaded Numba kernels. The parent alone writes the file. The JIT cache is
+warmed in the parent before workers start, so they load compiled kernels
+instead of compiling them.
+"""
+from __future__ import annotations
+
+import contextlib
+import os
+import time
+from pathlib import Path
+
+import h5py
+import joblib
+import numpy as np
+from tqdm import tqdm
+
+from . import storage
+from .evaluate import STATUS_OK, evaluate_points, marker_errors
+from .spec import SweepSpec
+
+
+def warm_jit() -> float:
+    """Compile (or load from cache) every kernel once in this process; return seconds taken."""
+    from kernels import (ConstraintSchedule, FEProblem, Load, edge_pressure_load, fixed_floor,
+                         material_batch, rectangle_mesh, simulate)
+
+    t0 = time.perf_counter()
+    mesh = rectangle_mesh(1.0, 0.5, 2, 1)
+    prob = FEProblem(mesh, 1.0, 1.0, ConstraintSchedule.always(fixed_floor(mesh)),
+                     [Load("p", edge_pressure_load(mesh, 1.0, 0.0, 1.0, 1.0))])
+    for model, kw in (("elastic", {}), ("maxwell", dict(C=1.0)), ("three_element", dict(C_ela=1.0, C_vis=1.0))):
+        for form in ("quasi_static", "dynamic"):
+            simulate(prob, material_batch(model, E=1.0, nu=0.3, **kw), [0.1], form=form)
+    return time.perf_counter() - t0
+
+
+def _evaluate_chunk(spec_data, c, params):
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return c, evaluate_points(spec_data, params)
+
+
+@contextlib.contextmanager
+def _backend(backend: str, scheduler: str | None, n_jobs: int):
+    if backend == "dask":
+        from dask.distributed import Client
+
+        client = Client(scheduler) if scheduler else Client(n_workers=n_jobs, threads_per_worker=1,
+                                                             processes=True, dashboard_address=None)
+        try:
+            with joblib.parallel_config(backend="dask"):
+                yield
+        finally:
+            client.close()
+    else:
+        yield
+
+
+def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", scheduler: str | None = None,
+              resume: str = "auto", quiet: bool = False, argv=None, refine: bool = True) -> dict:
+    """Run (or resume) ``spec`` into the HDF5 file ``out``; return a summary dict.
+
+    resume: 'auto' continues a file of the same spec and refuses one of another
+    spec; 'require' insists the file exists; 'never' refuses any existing file.
+    Ctrl-C stops after the chunks in flight are lost and leaves the file resumable.
+    """
+    from .fitting import finalize
+    from .scenes import SCENES
+
+    out = Path(out)
+    scene = SCENES[spec["scene"]]
+    if out.exists():
+        if resume == "never":
+            raise storage.ResultFileError(f"{out} exists; pass --resume to continue it or choose another --out")
+        storage.check_matches(out, spec)
+        resumed = True
+    else:
+        if resume == "require":
+            raise storage.ResultFileError(f"--resume: {out} does not exist")
+        storage.create(out, spec, scene, spec.points(), argv=argv)
+        resumed = False
+    points = spec.points()
+    P, cs = spec.n_points(), spec["chunk_size"]
+    done = storage.done_chunks(out)
+    todo = [c for c in range(len(done)) if not done[c]]
+    jit_s = warm_jit()
+    measured = scene.measured()
+    labels = scene.labels()
+    t0 = time.perf_counter()
+    interrupted = False
+    bar = tqdm(total=P, initial=P - sum(min(cs, P - c * cs) for c in todo), unit="pt", disable=quiet,
+               desc=spec["name"][:40], smoothing=0.05)
+
+    def tasks():
+        for c in todo:
+            lo, hi = c * cs, min((c + 1) * cs, P)
+            yield c, {k: v[lo:hi] for k, v in points.items()}
+
+    try:
+        with h5py.File(out, "r+") as f:
+            if jobs == 1 and backend == "loky":
+                results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
+            else:
+                ctx = _backend(backend, scheduler, jobs)
+                ctx.__enter__()
+                par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
+                                      backend=None if backend == "dask" else backend)
+                results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p) for c, p in tasks())
+            try:
+                for c, res in results:
+                    errs = marker_errors(res["disp_mm"], measured, labels, spec["trials"], spec["markers"])
+                    storage.write_chunk(f, c, c * cs, res, errs)
+                    bar.update(len(res["status"]))
+            finally:
+                if not (jobs == 1 and backend == "loky"):
+                    ctx.__exit__(None, None, None)
+    except KeyboardInterrupt:
+        interrupted = True
+    bar.close()
+    wall = time.perf_counter() - t0
+    summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall,
+                   interrupted=interrupted)
+    if interrupted:
+        return summary
+    if refine or spec["refine"]["starts"] == 0:
+        summary.update(finalize(out, spec, quiet=quiet, do_refine=refine))
+    with h5py.File(out, "r") as f:
+        st = f["points/status"][:]
+        summary["n_ok"] = int(np.sum(st == STATUS_OK))
+        summary["n_unstable"] = int(np.sum(st == 2))
+        summary["n_rejected"] = int(np.sum(st == 3))
+    return summary

@@ -1,0 +1,279 @@
+"""Sweep specifications: read (JSON or TOML), validate before any work, expand to a grid.
+
+A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
+
+    scene = "ultrasonic"              # see `run_sweep.py scenes`
+    model = "three_element"           # elastic | maxwell | three_element
+    form = "quasi_static"             # or "dynamic" (eq. 9)
+    trials = [1, 2]
+    markers = [1, 2, 3, 4, 5]
+    metric = "rms"                    # ranking: rms | max (of the marker displacement error)
+    top_k = 5
+    chunk_size = 32                   # points per task sent to a worker
+    [grid]                            # a value, a list, {lin = [lo, hi], n = k} or {log = [lo, hi], n = k}
+    E = {log = [3e3, 3e4], n = 5}
+    nu = [0.3, 0.45]
+    C_ela = {log = [1e3, 1e5], n = 3}
+    C_vis = {log = [1e4, 1e6], n = 3}
+    offset_mm = {lin = [-4, 4], n = 5}
+    marker_height_mm = [8, 12]        # scene hypotheses may be swept too
+    [hypotheses]                      # scene hypotheses held fixed
+    floor = "sliding"
+    [refine]
+    starts = 2                        # local optimisations from the best grid points (0: none)
+    maxfev = 200
+"""
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .scenes import SCENES
+
+MATERIAL_PARAMS = {
+    "elastic": ("E", "nu"),
+    "maxwell": ("E", "nu", "C"),
+    "three_element": ("E", "nu", "C_ela", "C_vis"),
+}
+PARAM_UNITS = {"E": "Pa", "nu": "", "C": "Pa s", "C_ela": "Pa s", "C_vis": "Pa s", "offset_mm": "mm"}
+TOP_KEYS = {"name", "scene", "model", "form", "trials", "markers", "metric", "top_k", "chunk_size",
+            "grid", "hypotheses", "refine"}
+METRICS = ("rms", "max")
+
+
+class SpecError(ValueError):
+    """A spec that cannot run; the message names the field."""
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    """A validated, normalised spec; ``canonical`` is its JSON text (hashed into ``digest``)."""
+
+    data: dict
+
+    @property
+    def canonical(self) -> str:
+        return json.dumps(self.data, sort_keys=True, separators=(",", ":"))
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(self.canonical.encode()).hexdigest()
+
+    def __getitem__(self, k):
+        return self.data[k]
+
+    @property
+    def scene(self):
+        return SCENES[self.data["scene"]]
+
+    def axes(self) -> dict:
+        """Grid axes in expansion order: {name: list of values}."""
+        return {k: v for k, v in self.data["grid_values"].items()}
+
+    def n_points(self) -> int:
+        return int(np.prod([len(v) for v in self.data["grid_values"].values()]))
+
+    def points(self) -> dict:
+        """Every grid point: {name: array (n_points,)}; the last axis varies fastest."""
+        names = list(self.data["grid_values"])
+        combos = list(itertools.product(*self.data["grid_values"].values()))
+        out = {}
+        for i, n in enumerate(names):
+            col = [c[i] for c in combos]
+            out[n] = np.array(col, dtype=object if isinstance(col[0], str) else np.float64)
+        return out
+
+
+def load_spec_file(path) -> SweepSpec:
+    path = Path(path)
+    if not path.is_file():
+        raise SpecError(f"spec file {str(path)!r} does not exist")
+    text = path.read_text()
+    try:
+        raw = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+        raise SpecError(f"spec file {str(path)!r} is malformed: {exc}") from exc
+    return validate_spec(raw)
+
+
+def _axis(name, value):
+    """Expand one grid entry to a list of values."""
+    if isinstance(value, dict):
+        keys = set(value)
+        kinds = keys & {"lin", "log"}
+        if len(kinds) != 1 or keys - {"lin", "log", "n"}:
+            raise SpecError(f"grid.{name}: a range is {{lin = [lo, hi], n = k}} or {{log = [lo, hi], n = k}}, "
+                            f"got {value}")
+        kind = kinds.pop()
+        rng = value[kind]
+        n = value.get("n")
+        if not (isinstance(rng, list) and len(rng) == 2 and all(isinstance(x, (int, float)) for x in rng)):
+            raise SpecError(f"grid.{name}.{kind} must be [lo, hi], got {rng}")
+        if not (isinstance(n, int) and n >= 1):
+            raise SpecError(f"grid.{name}.n must be an integer >= 1, got {n}")
+        lo, hi = float(rng[0]), float(rng[1])
+        if not (math.isfinite(lo) and math.isfinite(hi)):
+            raise SpecError(f"grid.{name}: range bounds must be finite")
+        if n > 1 and not lo < hi:
+            raise SpecError(f"grid.{name}: range [{lo}, {hi}] is empty or reversed (need lo < hi)")
+        if kind == "log":
+            if lo <= 0:
+                raise SpecError(f"grid.{name}: a log range needs lo > 0, got {lo}")
+            return [float(x) for x in np.geomspace(lo, hi, n)]
+        return [float(x) for x in np.linspace(lo, hi, n)]
+    vals = value if isinstance(value, list) else [value]
+    if not vals:
+        raise SpecError(f"grid.{name}: empty list")
+    return vals
+
+
+def _check_material_values(name, vals, model):
+    for v in vals:
+        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
+            raise SpecError(f"grid.{name}: values must be finite numbers ({PARAM_UNITS[name]}), got {v!r}")
+    arr = np.asarray(vals, dtype=float)
+    if name == "nu":
+        if np.any(arr >= 0.5):
+            raise SpecError(f"grid.nu: {arr.max()} >= 0.5 is incompressible, unsupported by this "
+                            "formulation; allowed -1 < nu < 0.5")
+        if np.any(arr <= -1):
+            raise SpecError(f"grid.nu: {arr.min()} must be > -1")
+    elif name == "E":
+        if np.any(arr < 0) or (model != "three_element" and np.any(arr == 0)):
+            lim = ">= 0" if model == "three_element" else "> 0"
+            raise SpecError(f"grid.E: moduli must be {lim} Pa, got {arr.min()}")
+    elif name in ("C", "C_vis"):
+        if np.any(arr <= 0):
+            raise SpecError(f"grid.{name}: viscosity must be > 0 Pa s, got {arr.min()}")
+    elif name == "C_ela":
+        if np.any(arr < 0):
+            raise SpecError(f"grid.C_ela: viscosity must be >= 0 Pa s, got {arr.min()}")
+
+
+def validate_spec(raw: dict) -> SweepSpec:
+    """Check every field of a spec and normalise it; raise :class:`SpecError` naming the field."""
+    if not isinstance(raw, dict):
+        raise SpecError("a spec must be a table/object at the top level")
+    unknown = set(raw) - TOP_KEYS
+    if unknown:
+        raise SpecError(f"unknown spec fields {sorted(unknown)}; allowed {sorted(TOP_KEYS)}")
+    scene_name = raw.get("scene")
+    if scene_name not in SCENES:
+        raise SpecError(f"scene must be one of {sorted(SCENES)}, got {scene_name!r}")
+    scene = SCENES[scene_name]
+    model = raw.get("model")
+    if model not in MATERIAL_PARAMS:
+        raise SpecError(f"model must be one of {sorted(MATERIAL_PARAMS)}, got {model!r}")
+    form = raw.get("form", "quasi_static")
+    if form not in ("quasi_static", "dynamic"):
+        raise SpecError(f"form must be 'quasi_static' or 'dynamic', got {form!r}")
+    trials = raw.get("trials", list(scene.trials))
+    if not (isinstance(trials, list) and trials and set(trials) <= set(scene.trials)):
+        raise SpecError(f"trials must be a non-empty subset of {list(scene.trials)}, got {trials!r}")
+    markers = raw.get("markers", list(range(1, scene.n_markers + 1)))
+    if not (isinstance(markers, list) and markers and set(markers) <= set(range(1, scene.n_markers + 1))):
+        raise SpecError(f"markers must be a non-empty subset of 1..{scene.n_markers}, got {markers!r}")
+    metric = raw.get("metric", "rms")
+    if metric not in METRICS:
+        raise SpecError(f"metric must be one of {METRICS}, got {metric!r}")
+    top_k = raw.get("top_k", 5)
+    if not (isinstance(top_k, int) and 1 <= top_k <= 100):
+        raise SpecError(f"top_k must be an integer in [1, 100], got {top_k!r}")
+    chunk = raw.get("chunk_size", 32)
+    if not (isinstance(chunk, int) and 1 <= chunk <= 4096):
+        raise SpecError(f"chunk_size must be an integer in [1, 4096], got {chunk!r}")
+    grid = raw.get("grid")
+    if not isinstance(grid, dict) or not grid:
+        raise SpecError("grid must be a non-empty table of parameters")
+    hyps_fixed = raw.get("hypotheses", {})
+    if not isinstance(hyps_fixed, dict):
+        raise SpecError("hypotheses must be a table")
+    hyp_names = [h.name for h in scene.hypotheses]
+    allowed = list(MATERIAL_PARAMS[model]) + ["offset_mm"] + hyp_names
+    for k in grid:
+        if k not in allowed:
+            raise SpecError(f"grid.{k}: unknown parameter for model {model!r} and scene {scene_name!r}; "
+                            f"allowed {allowed}")
+    for k in MATERIAL_PARAMS[model]:
+        if k not in grid:
+            raise SpecError(f"grid.{k}: required by model {model!r} (a value or a range)")
+    for k in hyps_fixed:
+        if k not in hyp_names:
+            raise SpecError(f"hypotheses.{k}: unknown for scene {scene_name!r}; known {hyp_names}")
+        if k in grid:
+            raise SpecError(f"hypotheses.{k}: also in grid; give it in one place")
+    values = {}
+    for k in allowed:
+        if k not in grid:
+            continue
+        vals = _axis(k, grid[k])
+        if k in PARAM_UNITS and k != "offset_mm":
+            _check_material_values(k, vals, model)
+        elif k == "offset_mm":
+            _check_material_values_offset(vals)
+        else:
+            h = scene.hypothesis(k)
+            try:
+                vals = [h.check(v) for v in vals]
+            except ValueError as exc:
+                raise SpecError(f"grid.{k}: {exc}") from exc
+        if len(set(map(repr, vals))) != len(vals):
+            raise SpecError(f"grid.{k}: repeated values {vals}")
+        values[k] = [float(v) if not isinstance(v, str) else v for v in vals]
+    if "offset_mm" not in values:
+        values["offset_mm"] = [0.0]
+    try:
+        fixed = scene.check(hyps_fixed)
+    except ValueError as exc:
+        raise SpecError(f"hypotheses: {exc}") from exc
+    refine = raw.get("refine", {"starts": 2, "maxfev": 200})
+    if refine is False:
+        refine = {"starts": 0, "maxfev": 0}
+    if not isinstance(refine, dict) or set(refine) - {"starts", "maxfev"}:
+        raise SpecError("refine must be false or {starts = n, maxfev = m}")
+    starts, maxfev = refine.get("starts", 2), refine.get("maxfev", 200)
+    if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
+        raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")
+    n_points = int(np.prod([len(v) for v in values.values()]))
+    if n_points > 50_000_000:
+        raise SpecError(f"grid has {n_points} points; more than 5e7 is not supported in one file")
+    data = dict(name=str(raw.get("name", f"{scene_name}-{model}")), scene=scene_name, model=model,
+                form=form, trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
+                chunk_size=chunk, grid_values=values,
+                hypotheses={k: v for k, v in fixed.items() if k not in values},
+                refine={"starts": starts, "maxfev": maxfev})
+    return SweepSpec(data)
+
+
+def _check_material_values_offset(vals):
+    for v in vals:
+        if not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise SpecError(f"grid.offset_mm: values must be finite numbers (mm), got {v!r}")
+
+
+DEFAULT_SPEC = {
+    "name": "default: ultrasonic weight, three-element, both trials",
+    "scene": "ultrasonic",
+    "model": "three_element",
+    "trials": [1, 2],
+    "markers": [1, 2, 3, 4, 5],
+    "metric": "rms",
+    "top_k": 5,
+    "grid": {
+        "E": {"log": [4e3, 3.2e4], "n": 7},
+        "nu": [0.3, 0.4, 0.45],
+        "C_ela": {"log": [3e3, 3e5], "n": 3},
+        "C_vis": {"log": [3e4, 3e6], "n": 3},
+        "offset_mm": {"lin": [-4.0, 4.0], "n": 9},
+        "marker_height_mm": [6.0, 10.0, 14.0],
+    },
+    "hypotheses": {"floor": "sliding", "load_model": "pressure"},
+    "refine": {"starts": 2, "maxfev": 200},
+}

@@ -1,0 +1,204 @@
+"""HDF5 results: one file per sweep, crash-safe, resumable, readable without this package.
+
+Crash safety rests on one rule: **after creation the file's structure never changes**.
+Every dataset (points, marker displacements, errors, best fits, refined fits) is
+created at full size, contiguous and filled, in a temporary file that is then
+renamed into place. From then on only raw data is overwritten, so HDF5's metadata
+is never rewritten and a ``kill -9`` at any moment leaves a file that opens. A chunk
+of points counts as done only when ``/chunks/done[c]`` is set, which happens after
+its rows are written and flushed; a chunk killed in flight is recomputed on resume.
+
+Layout (see README, "Result files"): attributes on ``/`` (spec, scene, provenance),
+``/points/*`` (one (n_points,) dataset per parameter, status, reason, timings),
+``/sim/displacement_mm`` (n_points, n_states, n_markers, 2), ``/errors/<target>/{rms_mm,max_mm}``,
+``/markers/*``, ``/best/<target>/*``, ``/refined/<target>/*``.
+"""
+from __future__ import annotations
+
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+from .evaluate import STATUS_NAMES
+
+FORMAT = "rheosweep-results"
+FORMAT_VERSION = 1
+REASON_LEN = 240
+SLAB = 65536
+
+
+class ResultFileError(ValueError):
+    """A result file that does not fit the request (other spec, not a sweep result, ...)."""
+
+
+def provenance(argv=None) -> dict:
+    import joblib
+    import numba
+    import scipy
+
+    import kernels
+
+    try:
+        commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                                cwd=Path(__file__).resolve().parent, timeout=5).stdout.strip() or "none"
+    except (OSError, subprocess.SubprocessError):
+        commit = "none"
+    return dict(package_version=kernels.__version__, git_commit=commit,
+                library_versions=json.dumps(dict(numpy=np.__version__, scipy=scipy.__version__,
+                                                 numba=numba.__version__, h5py=h5py.__version__,
+                                                 joblib=joblib.__version__,
+                                                 python=platform.python_version())),
+                command_line=" ".join(sys.argv if argv is None else argv),
+                machine=f"{platform.platform()} / {os.cpu_count()} cpus",
+                created=time.strftime("%Y-%m-%dT%H:%M:%S%z"))
+
+
+def targets_of(spec) -> list:
+    """Ranking targets: each trial, and jointly (shared material, per-trial offsets) with several."""
+    t = [f"trial_{x}" for x in spec["trials"]]
+    if len(spec["trials"]) > 1:
+        t += ["joint_same_offset", "joint"]
+    if spec["scene"] == "ultrasonic" and 1 in spec["trials"]:
+        t += ["paper_t1_m2-4"]
+    return t
+
+
+def _filled(g, name, shape, dtype, fill):
+    d = g.create_dataset(name, shape=shape, dtype=dtype, fillvalue=fill, track_times=False)
+    n = shape[0] if shape else 0
+    for a in range(0, max(n, 1), SLAB):           # allocate by writing: no later metadata change
+        d[a:min(a + SLAB, n)] = fill
+    return d
+
+
+def create(path, spec, scene, points: dict, argv=None) -> None:
+    """Create the full result file for ``spec`` atomically (temp file + rename)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(path.name + ".creating")
+    P = spec.n_points()
+    cs = spec["chunk_size"]
+    n_chunks = -(-P // cs)
+    labels = np.array(scene.labels())
+    n_states, n_obs = len(scene.state_names), len(labels)
+    k = spec["top_k"]
+    starts = max(spec["refine"]["starts"], 1)
+    names = list(points)
+    with h5py.File(tmp, "w", track_order=True) as f:
+        f.attrs["format"] = FORMAT
+        f.attrs["format_version"] = FORMAT_VERSION
+        f.attrs["spec_json"] = spec.canonical
+        f.attrs["spec_digest"] = spec.digest
+        f.attrs["scene"] = scene.name
+        f.attrs["scene_json"] = json.dumps(dict(facts=scene.facts, hypotheses={
+            h.name: dict(default=h.default, doc=h.doc, unit=h.unit, bounds=h.bounds, choices=h.choices)
+            for h in scene.hypotheses}, state_names=scene.state_names), default=str)
+        f.attrs["model"] = spec["model"]
+        f.attrs["form"] = spec["form"]
+        f.attrs["n_points"] = P
+        f.attrs["chunk_size"] = cs
+        f.attrs["units"] = "lengths and displacements mm, moduli Pa, viscosities Pa s, times s"
+        for key, val in provenance(argv).items():
+            f.attrs[key] = val
+        for key, val in spec["hypotheses"].items():
+            f.attrs[f"hypothesis.{key}"] = val
+        g = f.create_group("points")
+        for nm in names:
+            col = points[nm]
+            if col.dtype == object:
+                g.create_dataset(nm, data=col.astype("S64"), track_times=False)
+            else:
+                g.create_dataset(nm, data=col.astype(np.float64), track_times=False)
+        st = _filled(g, "status", (P,), np.int8, 0)
+        st.attrs["names"] = ",".join(STATUS_NAMES)
+        _filled(g, "reason", (P,), f"S{REASON_LEN}", b"")
+        _filled(g, "seconds", (P,), np.float64, np.nan)
+        _filled(g, "dt", (P,), np.float64, np.nan)
+        _filled(g, "n_steps", (P,), np.int64, 0)
+        _filled(f.create_group("chunks"), "done", (n_chunks,), np.int8, 0)
+        _filled(f.create_group("sim"), "displacement_mm", (P, n_states, n_obs, 2), np.float64, np.nan)
+        m = f.create_group("markers")
+        m.create_dataset("labels", data=labels, track_times=False)
+        m.create_dataset("measured_mm", data=scene.measured(), track_times=False)
+        m.attrs["state_names"] = ",".join(scene.state_names)
+        m.attrs["compared_trials"] = json.dumps(spec["trials"])
+        m.attrs["compared_markers"] = json.dumps(spec["markers"])
+        e = f.create_group("errors")
+        for t in targets_of(spec):
+            if t in ("joint", "paper_t1_m2-4"):
+                continue
+            ge = e.create_group(t)
+            _filled(ge, "rms_mm", (P,), np.float64, np.nan)
+            _filled(ge, "max_mm", (P,), np.float64, np.nan)
+        b = f.create_group("best")
+        r = f.create_group("refined")
+        n_tr = len(spec["trials"])
+        for t in targets_of(spec):
+            gb = b.create_group(t)
+            multi = t == "joint"
+            _filled(gb, "index", (k, n_tr) if multi else (k,), np.int64, -1)
+            _filled(gb, "rms_mm", (k,), np.float64, np.nan)
+            _filled(gb, "max_mm", (k,), np.float64, np.nan)
+            _filled(gb, "marker_error_mm", (k, n_states, n_obs, 2), np.float64, np.nan)
+            for nm in names:
+                dt = "S64" if points[nm].dtype == object else np.float64
+                shape = (k, n_tr) if (multi and nm == "offset_mm") else (k,)
+                _filled(gb, nm, shape, dt, b"" if dt == "S64" else np.nan)
+            gr = r.create_group(t)
+            _filled(gr, "rms_mm", (starts,), np.float64, np.nan)
+            _filled(gr, "max_mm", (starts,), np.float64, np.nan)
+            _filled(gr, "nfev", (starts,), np.int64, 0)
+            _filled(gr, "start_index", (starts, n_tr) if multi else (starts,), np.int64, -1)
+            _filled(gr, "marker_error_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
+            for nm in names:
+                dt = "S64" if points[nm].dtype == object else np.float64
+                shape = (starts, n_tr) if (multi and nm == "offset_mm") else (starts,)
+                _filled(gr, nm, shape, dt, b"" if dt == "S64" else np.nan)
+        f.create_dataset("complete", data=np.int8(0), track_times=False)
+    os.replace(tmp, path)
+
+
+def check_matches(path, spec) -> None:
+    """Raise ResultFileError unless ``path`` is a sweep result of exactly ``spec``."""
+    try:
+        with h5py.File(path, "r") as f:
+            fmt = f.attrs.get("format")
+            digest = f.attrs.get("spec_digest")
+    except OSError as exc:
+        raise ResultFileError(f"{path} is not a readable HDF5 file: {exc}") from exc
+    if fmt != FORMAT:
+        raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})")
+    if digest != spec.digest:
+        raise ResultFileError(
+            f"{path} holds a different sweep (spec digest {str(digest)[:12]} != {spec.digest[:12]}); "
+            "it is not overwritten: choose another --out, or delete it yourself")
+
+
+def done_chunks(path) -> np.ndarray:
+    with h5py.File(path, "r") as f:
+        return f["chunks/done"][:].astype(bool)
+
+
+def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict) -> None:
+    """Write one chunk's rows, flush, then mark it done and flush again."""
+    hi = lo + len(res["status"])
+    f["sim/displacement_mm"][lo:hi] = res["disp_mm"]
+    f["points/status"][lo:hi] = res["status"]
+    f["points/reason"][lo:hi] = np.array([s.encode()[:REASON_LEN] for s in res["reason"]],
+                                         dtype=f"S{REASON_LEN}")
+    f["points/seconds"][lo:hi] = res["seconds"]
+    f["points/dt"][lo:hi] = res["dt"]
+    f["points/n_steps"][lo:hi] = res["n_steps"]
+    for t, (rms, mx) in errors.items():
+        f[f"errors/{t}/rms_mm"][lo:hi] = rms
+        f[f"errors/{t}/max_mm"][lo:hi] = mx
+    f.flush()
+    f["chunks/done"][c] = 1
+    f.flush()
