@@ -57,9 +57,10 @@ def cmd_run(args) -> int:
     except ResultFileError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
-    if summary["interrupted"]:
-        again = " ".join(a for a in sys.argv)
-        print(f"\ninterrupted: finished chunks are saved in {out}.\nresume with: python {again}",
+    except KeyboardInterrupt:
+        again = " ".join(sys.argv)
+        print(f"\ninterrupted: finished chunks are saved in {out}.\n"
+              f"resume with: python {again}   (the same command continues where it stopped)",
               file=sys.stderr)
         return 130
     png = plot_best_fits(out, out.with_suffix(".png"))
@@ -125,4 +126,9 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    try:
+        sys.exit(main())
+    except KeyboardInterrupt:      # before any result was written (imports, set-up)
+        print(f"\ninterrupted before the sweep started; resume with: python {' '.join(sys.argv)}",
+              file=sys.stderr)
+        sys.exit(130)

@@ -236,6 +236,11 @@ def _rk4_segment(kind, Y, dt, n_steps, ops, lu, coef, seg, work, limit, unstable
                 for b in range(nb_):
                     for i in range(n):
                         Y[b, i, q] = 0.0
+        n_bad = 0
+        for q in range(P):
+            n_bad += unstable[q]
+        if n_bad == P:
+            return
         if kind != QS_MAXWELL:
             _constraint_residual(ops, Y[0], ba, bb, tau + dt, cres)
             for q in range(P):

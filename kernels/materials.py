@@ -166,13 +166,14 @@ def creep_compliance(model: str, t, E, C_ela=0.0, C_vis=np.inf):
     (t / C_ela + t / C_vis) and C_ela -> 0 (Maxwell).
     """
     t = np.asarray(t, dtype=np.float64)
+    E, C_ela, C_vis = (np.asarray(x, dtype=np.float64) for x in (E, C_ela, C_vis))
     if model == "elastic":
-        return np.full_like(t, 1.0 / E)
-    if model == "maxwell":
-        return 1.0 / E + t / C_vis
-    flow = t / C_vis if np.isfinite(C_vis) else 0.0 * t
-    if E == 0:
-        return t / C_ela + flow
-    if C_ela == 0:
-        return 1.0 / E + flow
-    return (1.0 - np.exp(-E * t / C_ela)) / E + flow
+        return np.broadcast_to(1.0 / E, np.broadcast(t, E).shape).copy()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        flow = np.where(np.isfinite(C_vis), t / C_vis, 0.0)
+        if model == "maxwell":
+            return 1.0 / E + flow
+        voigt = np.where(E == 0, t / np.where(C_ela > 0, C_ela, 1.0),
+                         np.where(C_ela == 0, 1.0 / np.where(E > 0, E, 1.0),
+                                  -np.expm1(-E * t / np.where(C_ela > 0, C_ela, 1.0)) / np.where(E > 0, E, 1.0)))
+    return voigt + flow

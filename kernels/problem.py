@@ -169,7 +169,7 @@ class SimulationResult:
     ----------
     t : (n_out,) output times (s).
     u : (n_out, n_obs, n_points) observed displacements (m); NaN for unstable points.
-    status : (n_points,) 'ok' or 'unstable'.
+    status : (n_points,) 'ok', 'unstable' (diverged) or 'refused' (too many steps).
     reason : list of str, why a point is not ok ('' if ok).
     kind : (n_points,) system solved (see kernels.integrators.KIND_NAMES).
     dt : (n_points,) RK4 step used (s) (nan where no time stepping is needed).
@@ -279,7 +279,7 @@ def _ladder(dt):
 def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "quasi_static",
              dt=None, omega=None, observe=None, on_unstable: str = "raise",
              safety: float = 0.5, divergence_limit: float | None = None,
-             enforce_stability: bool = True) -> SimulationResult:
+             enforce_stability: bool = True, max_steps: int = 1_000_000) -> SimulationResult:
     """Integrate a batch of parameter points through ``problem`` with fixed-step RK4.
 
     Parameters
@@ -307,6 +307,10 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     enforce_stability : bool
         Refuse a ``dt`` above the estimated limit (default). False runs it anyway, for
         studies of where the method fails; divergence is still detected and reported.
+    max_steps : int
+        Points that would need more RK4 steps are not run: status 'refused', with the
+        estimated step count in the reason (stiff internal variables, or the dynamic
+        form of a realistic material).
     """
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
@@ -342,6 +346,13 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         dts = np.where(kind == QS_ELASTIC, np.nan, dt)
     else:
         dts = np.where(kind == QS_ELASTIC, np.nan, _ladder(np.minimum(safety * dt_stable, t_end)))
+    est_steps = np.where(np.isnan(dts), 0, np.ceil(t_end / np.where(np.isnan(dts), 1.0, dts)))
+    refused = est_steps > max_steps
+    if refused.any() and on_unstable == "raise":
+        q = int(np.flatnonzero(refused)[0])
+        raise ValueError(f"point {q} would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, "
+                         f"stability limit {dt_stable[q]:.3g} s, spectral radius {rho[q]:.3g} 1/s) "
+                         f"> max_steps = {max_steps}")
     limit = problem.size if divergence_limit is None else float(divergence_limit)
     k, eta, alpha, g, c2 = materials.part_coefficients()
     n_obs = problem.mesh.n_dofs if observe is None else observe.shape[0]
@@ -360,6 +371,8 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
             ratio[q] = 0.0
     keys = {}
     for q in range(P):
+        if refused[q]:
+            continue
         keys.setdefault((int(kind[q]), ratio[q], float(np.nan_to_num(dts[q], nan=-1.0))), []).append(q)
     for (kd, r, h), cols in sorted(keys.items()):
         cols = np.array(cols)
@@ -370,12 +383,14 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                 np.ascontiguousarray(s), np.ascontiguousarray(om[cols]))
         _run_batch(problem, kd, r, h, cols, coef, t_out, observe, limit,
                    u_out, unstable, drift, n_steps)
-    status = np.where(unstable, "unstable", "ok").astype(object)
-    reason = ["" if not unstable[q] else
+    status = np.where(refused, "refused", np.where(unstable, "unstable", "ok")).astype(object)
+    reason = [f"refused: would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, stability "
+              f"limit {dt_stable[q]:.3g} s, spectral radius {rho[q]:.3g} 1/s) > max_steps = {max_steps}"
+              if refused[q] else
               f"diverged or left small strain: |u| became non-finite or exceeded {limit:.3g} m "
               f"(the divergence limit, default the object's size) with dt = {dts[q]:.4g} s "
-              f"(estimated stable limit {dt_stable[q]:.4g} s)" for q in range(P)]
-    u_out[:, :, unstable] = np.nan
+              f"(estimated stable limit {dt_stable[q]:.4g} s)" if unstable[q] else "" for q in range(P)]
+    u_out[:, :, unstable | refused] = np.nan
     if on_unstable == "raise" and unstable.any():
         q = int(np.flatnonzero(unstable)[0])
         raise UnstableError(f"point {q} of {P}: {reason[q]}")
@@ -449,6 +464,8 @@ def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
         _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ops, kkt.lu, coef, seg, work,
                      limit, uns, dr)
         n_steps[cols] += steps
+        if uns.all():      # every point diverged: nothing left worth integrating
+            break
     record(t_end, sched.active(t_end))
     unstable[cols] = uns
     drift[cols] = dr

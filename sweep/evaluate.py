@@ -111,7 +111,8 @@ def evaluate_points(spec: dict, params: dict) -> dict:
                                                        hyp0.get("plane", "strain")))
         try:
             prob = base.with_loads(list(base.loads) + scene.loads(hyp0, params["offset_mm"][sel], base.mesh))
-            res = simulate(prob, mats, scene.t_out(hyp0), form=form, on_unstable="flag")
+            res = simulate(prob, mats, scene.t_out(hyp0), form=form, on_unstable="flag",
+                           max_steps=spec.get("max_steps", 200_000))
         except ValueError as exc:
             for j in idx:
                 if valid[cols[idx.index(j)]]:
@@ -136,6 +137,9 @@ def evaluate_points(spec: dict, params: dict) -> dict:
             out["n_steps"][j] = res.n_steps[g]
             if isinstance(obs, Exception):
                 out["reason"][j] = f"scene: {obs}"
+                continue
+            if res.status[g] == "refused":
+                out["reason"][j] = res.reason[g]
                 continue
             if res.status[g] != "ok":
                 out["status"][j] = STATUS_UNSTABLE

@@ -38,7 +38,7 @@ def plot_best_fits(path, png) -> str:
             from .scenes import mr_markers
             start = mr_markers()[0][:, :2]
     panels = [(t, s) for t in trials for s in range(len(states))]
-    fig = Figure(figsize=(6.2 * len(panels), 4.6))
+    fig = Figure(figsize=(6.2 * len(panels), 5.2))
     FigureCanvasAgg(fig)
     for k, (t, s) in enumerate(panels):
         ax = fig.add_subplot(1, len(panels), k + 1)
@@ -67,7 +67,7 @@ def plot_best_fits(path, png) -> str:
         hi = np.maximum(p0.max(0), (p0 + meas[s, cols]).max(0)) + 3
         ax.set_xlim(lo[0], hi[0])
         ax.set_ylim(lo[1], hi[1])
-        ax.legend(fontsize=7, loc="best")
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
         ax.grid(alpha=0.3)
     fig.tight_layout()
     Path(png).parent.mkdir(parents=True, exist_ok=True)

@@ -9,6 +9,8 @@ from __future__ import annotations
 
 import contextlib
 import os
+import signal
+import threading
 import time
 from pathlib import Path
 
@@ -39,7 +41,25 @@ def warm_jit() -> float:
 
 def _evaluate_chunk(spec_data, c, params):
     os.environ.setdefault("OMP_NUM_THREADS", "1")
+    try:   # Ctrl-C in a terminal reaches the workers too: only the parent decides when to stop
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+    except ValueError:      # not the main thread (a dask worker thread)
+        pass
     return c, evaluate_points(spec_data, params)
+
+
+class _StopRequest:
+    """SIGINT handler: the first Ctrl-C asks to stop after the chunk being written, the second
+    stops at once. (A KeyboardInterrupt raised at an arbitrary bytecode can be swallowed, e.g.
+    inside a weakref callback; a flag checked between chunks cannot.)"""
+
+    def __init__(self):
+        self.requested = False
+
+    def __call__(self, signum, frame):
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
 
 
 @contextlib.contextmanager
@@ -64,9 +84,10 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
 
     resume: 'auto' continues a file of the same spec and refuses one of another
     spec; 'require' insists the file exists; 'never' refuses any existing file.
-    Ctrl-C stops after the chunks in flight are lost and leaves the file resumable.
+    The first Ctrl-C stops after the chunk being written (a second one at once) and
+    raises KeyboardInterrupt once the file is closed: chunks in flight are lost, the
+    file stays resumable.
     """
-    from .fitting import finalize
     from .scenes import SCENES
 
     out = Path(out)
@@ -85,11 +106,24 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
     P, cs = spec.n_points(), spec["chunk_size"]
     done = storage.done_chunks(out)
     todo = [c for c in range(len(done)) if not done[c]]
+    stop = _StopRequest()
+    main_thread = threading.current_thread() is threading.main_thread()
+    old_handler = signal.signal(signal.SIGINT, stop) if main_thread else None
+    try:
+        return _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet, refine,
+                    resumed, stop)
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGINT, old_handler)
+
+
+def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop):
+    from .fitting import finalize
+
     jit_s = warm_jit()
     measured = scene.measured()
     labels = scene.labels()
     t0 = time.perf_counter()
-    interrupted = False
     bar = tqdm(total=P, initial=P - sum(min(cs, P - c * cs) for c in todo), unit="pt", disable=quiet,
                desc=spec["name"][:40], smoothing=0.05)
 
@@ -109,21 +143,23 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
                                       backend=None if backend == "dask" else backend)
                 results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p) for c, p in tasks())
             try:
+                if stop.requested:
+                    raise KeyboardInterrupt
                 for c, res in results:
                     errs = marker_errors(res["disp_mm"], measured, labels, spec["trials"], spec["markers"])
                     storage.write_chunk(f, c, c * cs, res, errs)
                     bar.update(len(res["status"]))
+                    if stop.requested:
+                        raise KeyboardInterrupt
             finally:
                 if not (jobs == 1 and backend == "loky"):
                     ctx.__exit__(None, None, None)
-    except KeyboardInterrupt:
-        interrupted = True
-    bar.close()
+    finally:
+        bar.close()
+    if stop.requested:
+        raise KeyboardInterrupt
     wall = time.perf_counter() - t0
-    summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall,
-                   interrupted=interrupted)
-    if interrupted:
-        return summary
+    summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall)
     if refine or spec["refine"]["starts"] == 0:
         summary.update(finalize(out, spec, quiet=quiet, do_refine=refine))
     with h5py.File(out, "r") as f:

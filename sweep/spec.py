@@ -10,6 +10,7 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
     metric = "rms"                    # ranking: rms | max (of the marker displacement error)
     top_k = 5
     chunk_size = 32                   # points per task sent to a worker
+    max_steps = 200000                # points needing more RK4 steps are rejected, with the count
     [grid]                            # a value, a list, {lin = [lo, hi], n = k} or {log = [lo, hi], n = k}
     E = {log = [3e3, 3e4], n = 5}
     nu = [0.3, 0.45]
@@ -44,7 +45,7 @@ MATERIAL_PARAMS = {
 }
 PARAM_UNITS = {"E": "Pa", "nu": "", "C": "Pa s", "C_ela": "Pa s", "C_vis": "Pa s", "offset_mm": "mm"}
 TOP_KEYS = {"name", "scene", "model", "form", "trials", "markers", "metric", "top_k", "chunk_size",
-            "grid", "hypotheses", "refine"}
+            "max_steps", "grid", "hypotheses", "refine"}
 METRICS = ("rms", "max")
 
 
@@ -189,6 +190,9 @@ def validate_spec(raw: dict) -> SweepSpec:
     chunk = raw.get("chunk_size", 32)
     if not (isinstance(chunk, int) and 1 <= chunk <= 4096):
         raise SpecError(f"chunk_size must be an integer in [1, 4096], got {chunk!r}")
+    max_steps = raw.get("max_steps", 200_000)
+    if not (isinstance(max_steps, int) and 1 <= max_steps <= 10**9):
+        raise SpecError(f"max_steps must be an integer in [1, 1e9], got {max_steps!r}")
     grid = raw.get("grid")
     if not isinstance(grid, dict) or not grid:
         raise SpecError("grid must be a non-empty table of parameters")
@@ -246,7 +250,7 @@ def validate_spec(raw: dict) -> SweepSpec:
         raise SpecError(f"grid has {n_points} points; more than 5e7 is not supported in one file")
     data = dict(name=str(raw.get("name", f"{scene_name}-{model}")), scene=scene_name, model=model,
                 form=form, trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
-                chunk_size=chunk, grid_values=values,
+                chunk_size=chunk, max_steps=max_steps, grid_values=values,
                 hypotheses={k: v for k, v in fixed.items() if k not in values},
                 refine={"starts": starts, "maxfev": maxfev})
     return SweepSpec(data)

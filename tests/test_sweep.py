@@ -1,0 +1,292 @@
+"""The sweep engine end to end: specs, determinism, crash safety, backends, fit recovery."""
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from kernels import creep_compliance
+from sweep import scenes
+from sweep.evaluate import STATUS_OK, STATUS_REJECTED, STATUS_UNSTABLE, evaluate_points
+from sweep.runner import run_sweep
+from sweep.spec import DEFAULT_SPEC, SpecError, load_spec_file, validate_spec
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def small_spec(**over):
+    spec = {
+        "scene": "ultrasonic", "model": "three_element", "chunk_size": 4, "top_k": 3,
+        "grid": {"E": {"log": [6e3, 2e4], "n": 3}, "nu": [0.3, 0.45], "C_ela": [3e3, 3e4],
+                 "C_vis": [3e5], "offset_mm": [-2.0, 0.0, 2.0]},
+        "hypotheses": {"nx": 12, "ny": 5, "marker_height_mm": 12.0},
+        "refine": {"starts": 1, "maxfev": 40},
+    }
+    spec.update(over)
+    return spec
+
+
+def read_all(path):
+    with h5py.File(path, "r") as f:
+        return {k: f[k][()] for k in ("sim/displacement_mm", "points/status", "errors/trial_1/rms_mm",
+                                      "errors/joint_same_offset/max_mm", "best/joint/index",
+                                      "best/trial_2/rms_mm", "refined/trial_1/rms_mm")}
+
+
+# -- specs ------------------------------------------------------------------------------
+@pytest.mark.parametrize("mutate,field", [
+    (lambda s: s["grid"].update(Young=1.0), "grid.Young"),
+    (lambda s: s["grid"].update(E={"log": [2e4, 6e3], "n": 3}), "grid.E"),
+    (lambda s: s["grid"].update(E={"lin": [1.0, 1.0], "n": 3}), "grid.E"),
+    (lambda s: s["grid"].update(E=[]), "grid.E"),
+    (lambda s: s["grid"].update(nu=[0.3, 0.5]), "grid.nu"),
+    (lambda s: s["grid"].update(C_vis=[-1.0]), "grid.C_vis"),
+    (lambda s: s["grid"].update(E=[-5.0]), "grid.E"),
+    (lambda s: s["grid"].pop("C_ela"), "grid.C_ela"),
+    (lambda s: s.update(scene="moon"), "scene"),
+    (lambda s: s.update(model="kelvin"), "model"),
+    (lambda s: s.update(trials=[3]), "trials"),
+    (lambda s: s.update(colour="red"), "unknown spec fields"),
+    (lambda s: s["hypotheses"].update(floor="ice"), "floor"),
+    (lambda s: s["hypotheses"].update(marker_height_mm=45.0), "marker_height_mm"),
+])
+def test_bad_specs_name_the_field(mutate, field):
+    spec = small_spec()
+    spec["grid"] = dict(spec["grid"])
+    spec["hypotheses"] = dict(spec["hypotheses"])
+    mutate(spec)
+    with pytest.raises(SpecError, match=field.replace(".", r"\.")):
+        validate_spec(spec)
+
+
+def test_default_spec_is_valid_and_covers_the_five_mission_parameters():
+    spec = validate_spec(DEFAULT_SPEC)
+    for name in ("E", "nu", "C_ela", "C_vis", "offset_mm"):
+        assert len(spec.axes()[name]) > 1
+    assert spec["model"] == "three_element" and spec["trials"] == [1, 2]
+
+
+def test_cli_bad_spec_exits_2_and_writes_nothing(tmp_path):
+    bad = tmp_path / "bad.toml"
+    bad.write_text('scene = "ultrasonic"\nmodel = "three_element"\n[grid]\nE = 1e4\nnu = 0.7\nC_ela = 1e3\nC_vis = 1e5\n')
+    out = tmp_path / "out.h5"
+    p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "run", str(bad), "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "grid.nu" in p.stderr and not out.exists()
+    broken = tmp_path / "broken.json"
+    broken.write_text("{not json")
+    p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "run", str(broken), "--out", str(out)],
+                       capture_output=True, text=True)
+    assert p.returncode == 2 and "malformed" in p.stderr and not out.exists()
+
+
+def test_spec_files_toml_and_json_agree(tmp_path):
+    spec = small_spec()
+    (tmp_path / "a.json").write_text(json.dumps(spec))
+    toml = ['scene = "ultrasonic"', 'model = "three_element"', "chunk_size = 4", "top_k = 3", "[grid]",
+            'E = {log = [6e3, 2e4], n = 3}', "nu = [0.3, 0.45]", "C_ela = [3e3, 3e4]", "C_vis = [3e5]",
+            "offset_mm = [-2.0, 0.0, 2.0]", "[hypotheses]", "nx = 12", "ny = 5", "marker_height_mm = 12.0",
+            "[refine]", "starts = 1", "maxfev = 40"]
+    (tmp_path / "a.toml").write_text("\n".join(toml))
+    assert load_spec_file(tmp_path / "a.json").digest == load_spec_file(tmp_path / "a.toml").digest
+
+
+# -- points that fail never stop a sweep -----------------------------------------------
+def test_rejected_and_unstable_points_are_recorded_with_reasons():
+    spec = validate_spec(small_spec(grid={"E": [0.0, 1e4], "nu": [0.3], "C_ela": [0.0, 3e5],
+                                          "C_vis": [1e-2, 3e5], "offset_mm": [0.0]}))
+    pts = spec.points()
+    res = evaluate_points(spec.data, pts)
+    for i in range(spec.n_points()):
+        E, C_ela, C_vis = pts["E"][i], pts["C_ela"][i], pts["C_vis"][i]
+        if E == 0 and C_ela == 0:
+            assert res["status"][i] == STATUS_REJECTED and "C_ela" in res["reason"][i]
+        elif C_vis < 1 and C_ela == 0:   # Maxwell relaxing in 1e-6 s: ~1e7 steps, refused
+            assert res["status"][i] == STATUS_REJECTED and "would need about" in res["reason"][i]
+        elif C_vis < 1:      # 1e-2 Pa s: flows past the block's size within 6 s
+            assert res["status"][i] == STATUS_UNSTABLE and "exceeded" in res["reason"][i]
+            assert np.all(np.isnan(res["disp_mm"][i]))
+        else:
+            assert res["status"][i] == STATUS_OK and np.all(np.isfinite(res["disp_mm"][i]))
+    spec = validate_spec(small_spec(hypotheses={"nx": 12, "ny": 5, "marker_height_mm": 29.0}))
+    res = evaluate_points(spec.data, {k: v[:2] for k, v in spec.points().items()})
+    assert np.all(res["status"] == STATUS_REJECTED) and "outside the block" in res["reason"][0]
+
+
+# -- determinism, backends -------------------------------------------------------------
+def test_results_are_bit_identical_for_any_workers_and_chunking(tmp_path):
+    a = tmp_path / "a.h5"
+    run_sweep(validate_spec(small_spec()), a, jobs=1, quiet=True)
+    b = tmp_path / "b.h5"
+    run_sweep(validate_spec(small_spec(chunk_size=7)), b, jobs=2, quiet=True)
+    ra, rb = read_all(a), read_all(b)
+    for k in ra:
+        assert np.array_equal(ra[k], rb[k], equal_nan=True), k
+    assert np.all(ra["points/status"] == STATUS_OK)
+
+
+def test_dask_backend_on_a_local_cluster_gives_the_same_results(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster:
+        d = tmp_path / "dask.h5"
+        run_sweep(validate_spec(small_spec()), d, backend="dask", scheduler=cluster.scheduler_address,
+                  quiet=True)
+    l = tmp_path / "loky.h5"
+    run_sweep(validate_spec(small_spec()), l, jobs=2, quiet=True)
+    rd, rl = read_all(d), read_all(l)
+    for k in rd:
+        assert np.array_equal(rd[k], rl[k], equal_nan=True), k
+
+
+# -- crash safety ----------------------------------------------------------------------
+def _spec_file(tmp_path, **over):
+    spec = small_spec(chunk_size=2, grid={"E": {"log": [6e3, 2e4], "n": 4}, "nu": [0.3, 0.4, 0.45],
+                                          "C_ela": [3e3, 3e4], "C_vis": [3e5, 3e6],
+                                          "offset_mm": [-2.0, 0.0, 2.0]}, **over)
+    p = tmp_path / "spec.json"
+    p.write_text(json.dumps(spec))
+    return p
+
+
+def _cmd(spec_file, out, *extra):
+    return [sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec_file), "--out", str(out),
+            "--jobs", "2", "--quiet", *extra]
+
+
+def test_kill_9_at_any_moment_leaves_a_resumable_file_with_the_same_results(tmp_path):
+    spec_file = _spec_file(tmp_path)
+    ref = tmp_path / "ref.h5"
+    subprocess.run(_cmd(spec_file, ref), check=True, capture_output=True)
+    out = tmp_path / "killed.h5"
+    kills = 0
+    for delay in (2.5, 3.5, 4.5, 6.0):
+        proc = subprocess.Popen(_cmd(spec_file, out), stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                start_new_session=True)
+        time.sleep(delay)
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)     # the parent and its workers, no clean-up
+            proc.wait()
+            kills += 1
+        if out.exists():
+            with h5py.File(out, "r") as f:         # opens after every kill
+                assert f.attrs["format"] == "rheosweep-results"
+                done = f["chunks/done"][:].astype(bool)
+                st = f["points/status"][:]
+                cs = f.attrs["chunk_size"]
+                for c in np.flatnonzero(done):     # a chunk marked done is complete
+                    assert np.all(st[c * cs:(c + 1) * cs] != 0)
+    assert kills >= 1
+    p = subprocess.run(_cmd(spec_file, out), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+    r1, r2 = read_all(ref), read_all(out)
+    for k in r1:
+        assert np.array_equal(r1[k], r2[k], equal_nan=True), k
+    with h5py.File(out, "r") as f:
+        assert f["complete"][()] == 1 and f["chunks/done"][:].all()
+
+
+def _wait_for_done_chunks(out, proc, n=1, timeout=60.0):
+    """Poll (without taking the file lock) until n chunks are committed."""
+    t0 = time.time()
+    while time.time() - t0 < timeout and proc.poll() is None:
+        if out.exists():
+            try:
+                with h5py.File(out, "r", locking=False) as f:
+                    if f["chunks/done"][:].sum() >= n:
+                        return True
+            except (OSError, KeyError):
+                pass
+        time.sleep(0.1)
+    return False
+
+
+def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
+    spec = small_spec(chunk_size=2, grid={"E": {"log": [6e3, 2e4], "n": 12}, "nu": [0.3, 0.4, 0.45],
+                                          "C_ela": [3e3, 3e4], "C_vis": [3e5, 3e6],
+                                          "offset_mm": [-2.0, 0.0, 2.0]})
+    spec_file = tmp_path / "big.json"
+    spec_file.write_text(json.dumps(spec))
+    out = tmp_path / "int.h5"
+    proc = subprocess.Popen(_cmd(spec_file, out), stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert _wait_for_done_chunks(out, proc, n=3)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=60)
+    assert proc.returncode == 130 and "resume with" in err
+    with h5py.File(out, "r") as f:
+        n_done = int(f["chunks/done"][:].sum())
+        assert 3 <= n_done < len(f["chunks/done"])
+    p = subprocess.run(_cmd(spec_file, out, "--resume"), capture_output=True, text=True)
+    assert p.returncode == 0, p.stderr
+
+
+def test_a_result_file_of_another_spec_is_never_touched(tmp_path):
+    spec_file = _spec_file(tmp_path)
+    out = tmp_path / "x.h5"
+    subprocess.run(_cmd(spec_file, out, "--no-refine"), check=True, capture_output=True)
+    before = out.read_bytes()
+    other = _spec_file(tmp_path, top_k=2)
+    p = subprocess.run(_cmd(other, out), capture_output=True, text=True)
+    assert p.returncode == 2 and "different sweep" in p.stderr
+    assert out.read_bytes() == before
+    p = subprocess.run(_cmd(other, tmp_path / "none.h5", "--resume"), capture_output=True, text=True)
+    assert p.returncode == 2 and "does not exist" in p.stderr
+
+
+# -- fitting ---------------------------------------------------------------------------
+def _synthetic(monkeypatch, model, truth, noise_mm, seed=0):
+    """Replace Table I by data the engine generates itself, plus Gaussian reading noise."""
+    spec = validate_spec(small_spec(model=model, grid={k: [v] for k, v in truth.items()}))
+    res = evaluate_points(spec.data, spec.points())
+    assert res["status"][0] == STATUS_OK
+    rng = np.random.default_rng(seed)
+    data = res["disp_mm"][0] + noise_mm * rng.standard_normal(res["disp_mm"][0].shape)
+    monkeypatch.setattr(scenes.UltrasonicWeightScene, "measured", lambda self: data)
+
+
+def test_elastic_fit_recovers_known_parameters_from_noisy_synthetic_data(tmp_path, monkeypatch):
+    truth = dict(E=1.3e4, nu=0.38, offset_mm=1.2)
+    _synthetic(monkeypatch, "elastic", truth, noise_mm=0.05)
+    spec = validate_spec(small_spec(model="elastic", grid={"E": {"log": [5e3, 4e4], "n": 7},
+                                                           "nu": [0.25, 0.35, 0.45],
+                                                           "offset_mm": {"lin": [-4, 4], "n": 5}},
+                                    refine={"starts": 2, "maxfev": 300}))
+    out = tmp_path / "syn.h5"
+    s = run_sweep(spec, out, jobs=1, quiet=True)
+    fit = s["refined"]["joint_same_offset"]["params"]
+    assert abs(fit["E"] / truth["E"] - 1) < 0.03
+    assert abs(fit["nu"] - truth["nu"]) < 0.02
+    assert abs(fit["offset_mm"] - truth["offset_mm"]) < 0.3
+    assert s["refined"]["joint_same_offset"]["rms_mm"] < 0.07     # ~ the noise level
+    assert s["refined"]["joint_same_offset"]["rms_mm"] <= s["best"]["joint_same_offset"]["rms_mm"]
+
+
+def test_three_element_fit_recovers_the_identifiable_combination(tmp_path, monkeypatch):
+    """One snapshot at 6 s sees the creep compliance J(6 s), nu and the offset, not E, C_ela
+    and C_vis one by one (correspondence principle): recover those, and show the rest is free."""
+    truth = dict(E=1.2e4, nu=0.35, C_ela=2e4, C_vis=8e5, offset_mm=-1.0)
+    _synthetic(monkeypatch, "three_element", truth, noise_mm=0.02)
+    spec = validate_spec(small_spec(grid={"E": {"log": [6e3, 2.4e4], "n": 5}, "nu": [0.3, 0.35, 0.4],
+                                          "C_ela": {"log": [5e3, 8e4], "n": 3}, "C_vis": [2e5, 8e5, 3.2e6],
+                                          "offset_mm": {"lin": [-2, 2], "n": 5}},
+                                    refine={"starts": 2, "maxfev": 300}))
+    out = tmp_path / "syn3.h5"
+    s = run_sweep(spec, out, jobs=2, quiet=True)
+    fit = s["refined"]["joint_same_offset"]["params"]
+    J = lambda p: creep_compliance("three_element", 6.0, p["E"], p["C_ela"], p["C_vis"])
+    assert abs(J(fit) / J(truth) - 1) < 0.03
+    assert abs(fit["nu"] - truth["nu"]) < 0.02
+    assert abs(fit["offset_mm"] - truth["offset_mm"]) < 0.3
+    with h5py.File(out, "r") as f:     # grid points with equal J(6 s) fit equally well
+        E, Ce, Cv = (f[f"points/{k}"][:] for k in ("E", "C_ela", "C_vis"))
+        rms = f["errors/joint_same_offset/rms_mm"][:]
+    Jg = creep_compliance("three_element", 6.0, E, Ce, Cv)
+    good = rms < 2 * np.nanmin(rms) + 0.05
+    assert np.ptp(np.log(E[good])) > 0.5      # many different E fit ...
+    assert np.ptp(np.log(Jg[good])) < 0.25    # ... at nearly one J(6 s)
