@@ -134,48 +134,26 @@ def lumped_mass(mesh: TriMesh, thickness: float, density: float) -> np.ndarray:
     return np.repeat(m_node, 2)
 
 
-@nb.njit(cache=True)
-def _apply_connection(J_lam, J_mu, dofs, x_lam, x_mu, c_lam, c_mu, out):
-    """out[:, q] = c_lam[q] J^lam x_lam[:, q] + c_mu[q] J^mu x_mu[:, q], element by element.
-
-    J_lam, J_mu (n_tris, 6, 6); dofs (n_tris, 6); x_lam, x_mu, out (n_dofs, n_points);
-    c_lam, c_mu (n_points,). ``out`` is overwritten. Serial scatter: one writer.
-    """
-    n_points = out.shape[1]
-    out[:, :] = 0.0
-    xl = np.empty((6, n_points))
-    xm = np.empty((6, n_points))
-    for p in range(J_lam.shape[0]):
-        for a in range(6):
-            da = dofs[p, a]
-            for q in range(n_points):
-                xl[a, q] = c_lam[q] * x_lam[da, q]
-                xm[a, q] = c_mu[q] * x_mu[da, q]
-        for a in range(6):
-            da = dofs[p, a]
-            for b in range(6):
-                jl = J_lam[p, a, b]
-                jm = J_mu[p, a, b]
-                for q in range(n_points):
-                    out[da, q] += jl * xl[b, q] + jm * xm[b, q]
-
-
 class ConnectionOperator:
-    """Matrix-free action of coefficient-weighted connection matrices on a batch.
+    """J^lambda and J^mu of a mesh: element matrices and their assembled, shared-pattern CSR form.
 
-    ``apply(x_lam, x_mu, c_lam, c_mu, out)`` computes, for every column q (one
-    parameter point), ``c_lam[q] J^lambda x_lam[:, q] + c_mu[q] J^mu x_mu[:, q]``
-    into the preallocated ``out`` (n_dofs, n_points).
+    Attributes
+    ----------
+    J_lam, J_mu : ndarray (n_tris, 6, 6), eqs. (3)-(4).
+    dofs : ndarray (n_tris, 6), global DOFs of each triangle.
+    csr : tuple (indptr, indices, data_lam, data_mu): the assembled J^lambda and J^mu
+        on one sparsity pattern, so a jitted kernel applies both in one pass.
     """
 
     def __init__(self, mesh: TriMesh, thickness: float):
         self.mesh = mesh
         self.J_lam, self.J_mu = connection_matrices(mesh, thickness)
         self.dofs = element_dofs(mesh)
-
-    def apply(self, x_lam, x_mu, c_lam, c_mu, out):
-        _apply_connection(self.J_lam, self.J_mu, self.dofs, x_lam, x_mu, c_lam, c_mu, out)
-        return out
+        Jl, Jm = self.assembled()
+        # assembled from identical (row, col) triplets, so the patterns agree entry for entry
+        assert np.array_equal(Jl.indptr, Jm.indptr) and np.array_equal(Jl.indices, Jm.indices)
+        self.csr = (Jl.indptr.astype(np.int64), Jl.indices.astype(np.int64),
+                    Jl.data.astype(np.float64), Jm.data.astype(np.float64))
 
     def assembled(self):
         """Global sparse (J^lambda, J^mu), CSR (n_dofs, n_dofs)."""

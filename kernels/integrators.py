@@ -42,25 +42,24 @@ RK4_IMAG_LIMIT = 2.0 * np.sqrt(2.0)
 
 @nb.njit(cache=True)
 def _connection(ops, zl, zm, out):
-    """out = J^lam zl + J^mu zm, element by element (serial scatter)."""
-    J_lam, J_mu, dofs = ops[0], ops[1], ops[2]
-    n_points = out.shape[1]
-    out[:, :] = 0.0
-    for p in range(J_lam.shape[0]):
-        for a in range(6):
-            da = dofs[p, a]
-            for b in range(6):
-                db = dofs[p, b]
-                jl = J_lam[p, a, b]
-                jm = J_mu[p, a, b]
-                for q in range(n_points):
-                    out[da, q] += jl * zl[db, q] + jm * zm[db, q]
+    """out = J^lam zl + J^mu zm with the assembled matrices (one CSR pattern, two value arrays)."""
+    indptr, indices, d_lam, d_mu = ops[0], ops[1], ops[2], ops[3]
+    n, P = out.shape
+    for i in range(n):
+        for q in range(P):
+            out[i, q] = 0.0
+        for k in range(indptr[i], indptr[i + 1]):
+            j = indices[k]
+            a = d_lam[k]
+            b = d_mu[k]
+            for q in range(P):
+                out[i, q] += a * zl[j, q] + b * zm[j, q]
 
 
 @nb.njit(cache=True)
 def _constraint_residual(ops, u, ba, bb, tau, out):
     """out[j, q] = (A^T u)[j, q] - b_j(tau), b = ba + tau bb."""
-    A_ptr, A_idx, A_val = ops[3], ops[4], ops[5]
+    A_ptr, A_idx, A_val = ops[4], ops[5], ops[6]
     m = A_ptr.shape[0] - 1
     P = u.shape[1]
     for j in range(m):
@@ -75,7 +74,7 @@ def _constraint_residual(ops, u, ba, bb, tau, out):
 
 @nb.njit(cache=True)
 def _ATx(ops, x, out):
-    A_ptr, A_idx, A_val = ops[3], ops[4], ops[5]
+    A_ptr, A_idx, A_val = ops[4], ops[5], ops[6]
     m = A_ptr.shape[0] - 1
     P = x.shape[1]
     for j in range(m):

@@ -89,6 +89,9 @@ def _kkt_solve(lu, X, tmp):
     """In place: X (N, P) <- K^{-1} X with the factors ``lu``; tmp (N, P) is work space."""
     L_ptr, L_idx, L_val, L_diag, U_ptr, U_idx, U_val, U_diag, perm_r, perm_c = lu
     N, P = X.shape
+    if P == 1:       # one point: scalar loops (the batched inner loop of length 1 costs ~2x)
+        _kkt_solve_1(lu, X.reshape(N), tmp.reshape(tmp.size)[:N])
+        return
     for i in range(N):
         pi = perm_r[i]
         for q in range(P):
@@ -115,6 +118,27 @@ def _kkt_solve(lu, X, tmp):
         pc = perm_c[i]
         for q in range(P):
             X[i, q] = tmp[pc, q]
+
+
+@nb.njit(cache=True)
+def _kkt_solve_1(lu, x, t):
+    """_kkt_solve for a single right-hand side x (N,) in place; t (N,) work space."""
+    L_ptr, L_idx, L_val, L_diag, U_ptr, U_idx, U_val, U_diag, perm_r, perm_c = lu
+    N = x.shape[0]
+    for i in range(N):
+        t[perm_r[i]] = x[i]
+    for j in range(N):
+        tj = t[j] * (1.0 / L_diag[j])     # the batched path's operations, bit for bit
+        t[j] = tj
+        for k in range(L_ptr[j], L_ptr[j + 1]):
+            t[L_idx[k]] -= L_val[k] * tj
+    for j in range(N - 1, -1, -1):
+        tj = t[j] * (1.0 / U_diag[j])
+        t[j] = tj
+        for k in range(U_ptr[j], U_ptr[j + 1]):
+            t[U_idx[k]] -= U_val[k] * tj
+    for i in range(N):
+        x[i] = t[perm_c[i]]
 
 
 @nb.njit(cache=True)

@@ -398,48 +398,64 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                             drift, n_steps)
 
 
+class BatchInputs:
+    """Everything one batch of points hands to the jitted kernels, built once per phase.
+
+    Points of one batch share the system ``kind``, the KKT matrix (``ratio``) and
+    the step. ``phase(k)`` gives (KKT factorization, operator tuple, work arrays)
+    of constraint phase k, cached; ``segment(k, t)`` the loads and targets
+    (value and slope) at the start t of a segment.
+    """
+
+    def __init__(self, problem: FEProblem, kind: int, ratio: float, cols: np.ndarray, coef: tuple):
+        self.problem, self.kind, self.ratio, self.cols, self.coef = problem, kind, ratio, cols, coef
+        self.base = "mass" if kind in (DYN_ELASTIC, DYN_VISCO) else "stiffness"
+        self.n_blocks = max(N_BLOCKS[kind], 1)
+        self._phases = {}
+
+    def phase(self, phase: int):
+        if phase not in self._phases:
+            pr = self.problem
+            kkt = pr.kkt(phase, self.base, self.ratio)
+            A = pr.schedule.phases[phase][1].A.tocsc()
+            A.sort_indices()
+            ops = pr.connection.csr + (A.indptr.astype(np.int64), A.indices.astype(np.int64),
+                                       A.data.astype(np.float64))
+            n, m = A.shape
+            P = self.cols.size
+            shp = (self.n_blocks, n, P)
+            work = (np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp),
+                    np.zeros((n, P)), np.zeros((n, P)), np.zeros((n, P)),
+                    np.zeros((n + m, P)), np.zeros((n + m, P)), np.zeros((m, P)))
+            self._phases[phase] = (kkt, ops, work)
+        return self._phases[phase]
+
+    def segment(self, phase: int, t: float):
+        f, fd = self.problem.load_at(t, self.cols)
+        b, bd = self.problem.target_at(phase, t, self.cols)
+        return (f, fd, b, bd)
+
+
 def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
                u_out, unstable, drift, n_steps):
     P = cols.size
     n = problem.mesh.n_dofs
     t_end = float(t_out[-1])
     bps = np.unique(np.concatenate([problem.breakpoints(t_end), t_out]))
-    base = "mass" if kd in (DYN_ELASTIC, DYN_VISCO) else "stiffness"
-    nbk = N_BLOCKS[kd]
-    Y = np.zeros((max(nbk, 1), n, P))
+    batch = BatchInputs(problem, kd, ratio, cols, coef)
+    Y = np.zeros((batch.n_blocks, n, P))
     uns = np.zeros(P, dtype=np.bool_)
     dr = np.zeros(P)
     out_index = {float(t): i for i, t in enumerate(t_out)}
-    work_cache = {}
-
-    def phase_data(phase):
-        if phase not in work_cache:
-            kkt = problem.kkt(phase, base, ratio)
-            A = problem.schedule.phases[phase][1].A.tocsc()
-            A.sort_indices()
-            ops = (problem.connection.J_lam, problem.connection.J_mu, problem.connection.dofs,
-                   A.indptr.astype(np.int64), A.indices.astype(np.int64), A.data.astype(np.float64))
-            m = A.shape[1]
-            shp = (max(nbk, 1), n, P)
-            work = (np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp),
-                    np.zeros((n, P)), np.zeros((n, P)), np.zeros((n, P)),
-                    np.zeros((n + m, P)), np.zeros((n + m, P)), np.zeros((m, P)))
-            work_cache[phase] = (kkt, ops, work)
-        return work_cache[phase]
-
-    def segment_data(phase, t):
-        f, fd = problem.load_at(t, cols)
-        b, bd = problem.target_at(phase, t, cols)
-        return (f, fd, b, bd)
 
     def record(t, phase):
         i = out_index.get(float(t))
         if i is None:
             return
         if kd in (QS_MAXWELL, QS_ELASTIC):
-            kkt, ops, work = phase_data(phase)
+            kkt, ops, work = batch.phase(phase)
             u = np.empty((n, P))
-            _equilibrium(ops, kkt.lu, coef, segment_data(phase, t), 0.0, Y[0], Y[-1],
+            _equilibrium(ops, kkt.lu, coef, batch.segment(phase, t), 0.0, Y[0], Y[-1],
                          kd == QS_MAXWELL, work, u)
         else:
             u = Y[0]
@@ -451,8 +467,8 @@ def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
         record(t_a, phase)
         if kd == QS_ELASTIC:
             continue
-        kkt, ops, work = phase_data(phase)
-        seg = segment_data(phase, t_a)
+        kkt, ops, work = batch.phase(phase)
+        seg = batch.segment(phase, t_a)
         if kd in (DYN_ELASTIC, DYN_VISCO):
             # A prescribed velocity that jumps (start or end of a ramp, a constraint switched
             # on) is an impulse: project v onto A^T v = db/dt with the M-weighted projection,
