@@ -276,7 +276,7 @@ DEFAULT_SPEC = {
         "C_ela": {"log": [3e3, 3e5], "n": 3},
         "C_vis": {"log": [3e4, 3e6], "n": 3},
         "offset_mm": {"lin": [-4.0, 4.0], "n": 9},
-        "marker_height_mm": [6.0, 10.0, 14.0],
+        "marker_height_mm": [6.0, 10.0, 14.0, 18.0, 22.0],
     },
     "hypotheses": {"floor": "sliding", "load_model": "pressure"},
     "refine": {"starts": 2, "maxfev": 200},
