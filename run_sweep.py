@@ -88,6 +88,41 @@ def cmd_demo(args) -> int:
     return 0
 
 
+def cmd_study(args) -> int:
+    from sweep.study import run_study
+
+    rep = run_study(args.out or ROOT / "results" / "study", quick=args.quick)
+    conv, tconv = rep["convergence"], rep["time"]
+    print(f"mesh convergence order (max marker error, time exact): union_jack "
+          f"{conv['union_jack']['order']:.2f}, right {conv['right']['order']:.2f} (P1 expects 2)")
+    for pat in ("union_jack", "right"):
+        print(f"  {pat:<10} h (mm) " + "  ".join(f"{h:6.2f}" for h in conv[pat]["h_mm"])
+              + "\n             err (mm) " + "  ".join(f"{e:6.3f}" for e in conv[pat]["max_error_mm"]))
+    print(f"RK4 order in time (quasi-static): {tconv['order']:.2f} (expects 4); stability limit "
+          f"{tconv['dt_limit']:.3g} s")
+    for r in tconv["rk4"]:
+        print(f"  dt = {r['fraction']:.4g} x limit: error {r['error_mm']:.2e} mm, "
+              f"{1e3 * r['seconds_per_point']:.3f} ms/point")
+    for r in rep["peers"]["rows"]:
+        print(f"  solve_ivp {r['method']:<5} rtol {r['rtol']:.0e}: error {r['error_mm']:.2e} mm, "
+              f"{1e3 * r['seconds_per_point']:.1f} ms/point, {r['nfev']} RHS calls")
+    for r in rep["dynamic"]:
+        print(f"  dynamic RK4 {r['mesh']}: limit {r['dt_limit']:.2e} s, {r['steps_to_6s']} steps to 6 s, "
+              f"~{r['estimated_seconds']:.1f} s per point" + (f", error vs quasi-static "
+              f"{r['error_vs_quasi_static_mm']:.3f} mm" if r.get("ran") else " (not run)"))
+    for r in rep["stiffness"]:
+        print(f"  agar C_ela = {r['C_ela']:.0e} Pa s: dynamic {r['dynamic_steps_to_6s']:.2e} steps, "
+              f"quasi-static {r['quasi_static_steps_to_6s']:.0f} steps")
+    for r in rep["stability"]:
+        print(f"  stability {r['form']:<12} {json.dumps(r['variant']):<22} predicted {r['predicted_dt']:.3e} s, "
+              f"measured {r['measured_dt']:.3e} s (ratio {r['measured_dt'] / r['predicted_dt']:.3f})")
+    for r in rep["locking"]:
+        print(f"  locking nu = {r['nu']}: P1 union_jack {r['union_jack_error_mm']:.3f} mm, "
+              f"right {r['right_error_mm']:.3f} mm vs P2")
+    print("model choice:", json.dumps(rep["choice"], indent=1))
+    return 0
+
+
 def cmd_table(args) -> int:
     from sweep.fitting import fit_table
 
@@ -117,12 +152,16 @@ def main(argv=None) -> int:
     sub.add_parser("scenes", help="list the built-in scenes and their hypotheses")
     d = sub.add_parser("demo", help="the paper's Figs. 1-3 (PNG + XDMF under results/demo)")
     d.add_argument("--out", help="output folder")
+    st = sub.add_parser("study", help="speed/accuracy, stability, locking charts -> results/study/")
+    st.add_argument("--out", help="output folder")
+    st.add_argument("--quick", action="store_true", help="fewer levels and cases (for tests)")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results")
     if not argv or argv[0].startswith("-"):
         argv = ["run"] + argv
     args = p.parse_args(argv)
-    return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table}[args.cmd](args)
+    return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
+            "study": cmd_study}[args.cmd](args)
 
 
 if __name__ == "__main__":

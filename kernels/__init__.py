@@ -11,6 +11,7 @@ from .constraints import (ConstraintGroup, ConstraintSchedule, ConstraintSet, Lo
                           pushed_nodes, rigid_body_modes, rigid_punch, sliding_floor)
 from .elements import (ConnectionOperator, assemble, connection_matrices, element_dofs,
                        lame_parameters, lumped_mass)
+from .exact import correspondence_applies, creep_compliance_integral, simulate_exact
 from .integrators import (KIND_NAMES, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, rk4_amplification,
                           rk4_stable_step)
 from .kkt import KKTFactorization

@@ -117,13 +117,13 @@ class FEProblem:
 
     def n_points_of_data(self):
         """Number of parameter points that per-point loads / targets were built for (or None)."""
-        n = None
+        n = None     # a single column (n_dofs, 1) is shared by every point
         for ld in self.loads:
-            if ld.f0.ndim == 2:
+            if ld.f0.ndim == 2 and ld.f0.shape[1] > 1:
                 n = ld.f0.shape[1]
         for _, cs in self.schedule.phases:
             for g in cs.groups:
-                if g.b0.ndim == 2:
+                if g.b0.ndim == 2 and g.b0.shape[1] > 1:
                     n = g.b0.shape[1]
         return n
 
@@ -134,7 +134,7 @@ class FEProblem:
         f = np.zeros((self.mesh.n_dofs, P))
         fd = np.zeros_like(f)
         for ld in self.loads:
-            f0 = ld.f0[:, cols] if ld.f0.ndim == 2 else ld.f0[:, None]
+            f0 = ld.f0[:, cols] if ld.f0.ndim == 2 and ld.f0.shape[1] > 1 else ld.f0.reshape(-1, 1)
             f += f0 * ld.profile(t)
             fd += f0 * ld.profile.slope(t)
         return f, fd
@@ -147,7 +147,7 @@ class FEProblem:
         r = 0
         for g in cs.groups:
             mg = g.A.shape[1]
-            b0 = g.b0[:, cols] if g.b0.ndim == 2 else g.b0[:, None]
+            b0 = g.b0[:, cols] if g.b0.ndim == 2 and g.b0.shape[1] > 1 else g.b0.reshape(-1, 1)
             b[r:r + mg] = b0 * g.profile(t)
             bd[r:r + mg] = b0 * g.profile.slope(t)
             r += mg

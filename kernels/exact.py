@@ -1,0 +1,115 @@
+"""Exact quasi-static response by the correspondence principle, where a scene qualifies.
+
+With one Poisson ratio for every element of the model (nu_ela = nu_vis1 = nu_vis2),
+all stiffness and viscosity matrices are scalar multiples of one unit matrix
+K1 = J^mu + r J^lambda, so the quasi-static viscoelastic displacement under
+force control separates exactly (Boltzmann superposition of the 1D law):
+
+    u(t) = sum_l u1_l H_l(t),   H_l(t) = int_0^t J(t - s) d phi_l(s),
+
+where u1_l is the elastic displacement at E = 1 Pa under load l's f0, J the creep
+compliance (1/Pa) and phi_l the load's time profile (jumps and ramps). It is a
+test oracle for the RK4 forms and, for qualifying scenes, an exact fast path: one
+static KKT solve per load, then closed-form time functions.
+
+It does *not* apply (:func:`correspondence_applies` says why) to displacement
+control (non-zero constraint targets), constraints that switch (release), unequal
+Poisson ratios, or the dynamic form.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from .materials import MaterialBatch, creep_compliance
+from .problem import FEProblem, SimulationResult, _ratio
+
+
+def creep_compliance_integral(model: str, tau, E, C_ela=0.0, C_vis=np.inf):
+    """I(tau) = int_0^tau J(s) ds (s/Pa), the response to a unit-rate load ramp."""
+    tau = np.asarray(tau, dtype=np.float64)
+    E, C_ela, C_vis = (np.asarray(x, dtype=np.float64) for x in (E, C_ela, C_vis))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        flow = np.where(np.isfinite(C_vis), 0.5 * tau**2 / C_vis, 0.0)
+        if model == "elastic":
+            return tau / E
+        if model == "maxwell":
+            return tau / E + flow
+        Ce = np.where(C_ela > 0, C_ela, 1.0)
+        Ep = np.where(E > 0, E, 1.0)
+        voigt = np.where(E == 0, 0.5 * tau**2 / Ce,
+                         np.where(C_ela == 0, tau / Ep,
+                                  (tau + (Ce / Ep) * np.expm1(-Ep * tau / Ce)) / Ep))
+    return voigt + flow
+
+
+def correspondence_applies(problem: FEProblem, materials: MaterialBatch, form: str):
+    """(True, '') if the exact path is valid for every point, else (False, reason)."""
+    if form != "quasi_static":
+        return False, "the dynamic form has inertia: no correspondence with the 1D creep law"
+    if len(problem.schedule.phases) != 1:
+        return False, "constraints switch during the run (e.g. a release)"
+    for g in problem.schedule.phases[0][1].groups:
+        if np.any(g.b0 != 0):
+            return False, f"constraint {g.name!r} prescribes a displacement (displacement control)"
+    if not (np.array_equal(materials.nu_ela, materials.nu_vis1)
+            and np.array_equal(materials.nu_ela, materials.nu_vis2)):
+        return False, "unequal Poisson ratios of spring and dashpots"
+    if not problem.loads:
+        return False, "no loads"
+    return True, ""
+
+
+def _history(profile, model, t, E, C_ela, C_vis):
+    """H(t) = int_0^t J(t - s) d phi(s) for a piecewise-linear profile with jumps, (n_t, P)."""
+    tt = np.asarray(profile.times, dtype=np.float64)
+    vv = np.asarray(profile.values, dtype=np.float64)
+    t = np.asarray(t, dtype=np.float64)[:, None]
+    J = lambda tau: creep_compliance(model, np.maximum(tau, 0.0), E, C_ela, C_vis)
+    I = lambda tau: creep_compliance_integral(model, np.maximum(tau, 0.0), E, C_ela, C_vis)
+    # loads act from t = 0: phi jumps from 0 to phi(0) there, then follows its pieces
+    H = profile(0.0) * J(t)
+    for k in range(len(tt) - 1):
+        a, b = tt[k], tt[k + 1]
+        if b == a:
+            if a > 0:              # a later jump
+                H = H + np.where(t >= a, vv[k + 1] - vv[k], 0.0) * J(t - a)
+        elif b > 0:                # a ramp of slope s on [max(a, 0), b]
+            a = max(a, 0.0)
+            s = (vv[k + 1] - vv[k]) / (tt[k + 1] - tt[k])
+            H = H + s * np.where(t > a, I(t - a) - I(t - np.minimum(t, b)), 0.0)
+    return H
+
+
+def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=None) -> SimulationResult:
+    """The quasi-static response of every point in closed form in time (see module docstring).
+
+    Raises ValueError naming the reason when the scene does not qualify.
+    """
+    ok, why = correspondence_applies(problem, materials, "quasi_static")
+    if not ok:
+        raise ValueError(f"the correspondence principle does not apply: {why}")
+    t_out = np.atleast_1d(np.asarray(t_out, dtype=np.float64))
+    P = materials.n_points
+    n = problem.mesh.n_dofs
+    nu = materials.nu_ela
+    n_obs = n if observe is None else observe.shape[0]
+    u = np.zeros((t_out.size, n_obs, P))
+    cols = np.arange(P)
+    for nu_val in np.unique(nu):
+        sel = np.flatnonzero(nu == nu_val)
+        lam1 = nu_val / ((1 + nu_val) * (1 - 2 * nu_val))
+        mu1 = 1.0 / (2 * (1 + nu_val))
+        kkt = problem.kkt(0, "stiffness", _ratio(lam1, mu1))
+        m = problem.schedule.phases[0][1].n_constraints
+        for ld in problem.loads:
+            f0 = ld.f0[:, sel] if ld.f0.ndim == 2 and ld.f0.shape[1] > 1 else \
+                np.repeat(ld.f0.reshape(-1, 1), sel.size, axis=1)
+            u1, _ = kkt.solve(f0, np.zeros((m, sel.size)), scale=np.full(sel.size, mu1))  # E = 1 Pa
+            o1 = u1 if observe is None else observe @ u1
+            H = _history(ld.profile, materials.model, t_out, materials.E[sel], materials.C_ela[sel],
+                         materials.C_vis[sel])                                               # (n_t, P)
+            u[:, :, sel] += o1[None] * H[:, None, :]
+    nan = np.full(P, np.nan)
+    return SimulationResult(t_out, u, np.array(["ok"] * P, dtype=object), [""] * P,
+                            np.full(P, -1), nan, np.full(P, np.inf), nan, nan, np.zeros(P),
+                            np.zeros(P, dtype=np.int64))

@@ -1,0 +1,478 @@
+"""Speed against accuracy, where the methods fail, and how much model a scene needs.
+
+``python run_sweep.py study`` runs every part on the ultrasonic weight scene at a
+representative material point and writes PNG charts plus the numbers (JSON) under
+``results/study/``:
+
+* convergence: marker error against mesh size for both triangulations (time exact by
+  the correspondence principle), against a Richardson-extrapolated reference; RK4's
+  error against its step; the observed orders;
+* speed/accuracy: marker error against time per sweep point for the mesh series, RK4 at
+  several steps, scipy's BDF and Radau as peers, and the dynamic form; Pareto front and
+  the data's reading step (0.5 mm) drawn;
+* stability: measured critical RK4 step (bisection on divergence) against the engine's
+  prediction across E, viscosity, density, CSM gain and mesh size, both forms;
+* locking: marker error against nu -> 0.5 for both triangulations against a P2 reference
+  (scikit-fem);
+* stiffness: what the dynamic form would cost for realistic agar viscosities;
+* the model choice: coarsest mesh within 0.1 mm, the form, the largest safe step.
+
+Units: mm for marker errors, s for times, SI elsewhere.
+"""
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from kernels import (ConstraintSchedule, FEProblem, Load, material_batch, rectangle_mesh,
+                     simulate, simulate_exact, stability, sliding_floor, edge_pressure_load)
+
+from .scenes import ULTRASONIC
+
+READING_STEP_MM = 0.5     # Table I is read at 0.5 mm steps
+ERROR_BUDGET_MM = 0.1     # a fifth of the reading step: what the discretization may add
+
+
+@dataclass(frozen=True)
+class StudyPoint:
+    """The material and hypotheses the study is run at (near the default sweep's best fit)."""
+
+    E: float = 1.1e4          # Pa
+    nu: float = 0.35
+    C_ela: float = 3e4        # Pa s
+    C_vis: float = 3e5        # Pa s
+    marker_height_mm: float = 14.0
+    offset_mm: float = 0.0
+
+    def hyp(self, nx, ny, pattern):
+        return ULTRASONIC.check(dict(nx=nx, ny=ny, pattern=pattern, marker_height_mm=self.marker_height_mm))
+
+    def materials(self, n=1):
+        return material_batch("three_element", E=np.full(n, self.E), nu=self.nu, C_ela=self.C_ela,
+                              C_vis=self.C_vis)
+
+
+def scene_problem(point: StudyPoint, nx, ny, pattern="union_jack"):
+    hyp = point.hyp(nx, ny, pattern)
+    base = ULTRASONIC.problem(hyp, point.offset_mm)
+    prob = base.with_loads(ULTRASONIC.loads(hyp, [point.offset_mm], base.mesh))
+    return prob, ULTRASONIC.observation(hyp, prob.mesh), ULTRASONIC.t_out(hyp)
+
+
+def _markers_mm(u_obs):
+    return np.asarray(u_obs).reshape(-1, 2) * 1e3
+
+
+def _timed(fn, min_time=0.05):
+    """(result, seconds per call), repeating fn until min_time has passed."""
+    n, t0 = 0, time.perf_counter()
+    while True:
+        out = fn()
+        n += 1
+        el = time.perf_counter() - t0
+        if el >= min_time:
+            return out, el / n
+
+
+def observed_order(h, err):
+    """Least-squares slope of log(err) against log(h)."""
+    h, err = np.asarray(h, float), np.asarray(err, float)
+    ok = err > 0
+    return float(np.polyfit(np.log(h[ok]), np.log(err[ok]), 1)[0])
+
+
+# --------------------------------------------------------------------------- convergence
+MESH_LEVELS = ((12, 5), (24, 10), (48, 20), (96, 40))
+REFERENCE_LEVELS = ((96, 40), (192, 80))
+
+
+def mesh_convergence(point: StudyPoint, levels=MESH_LEVELS, ref_levels=REFERENCE_LEVELS,
+                     patterns=("union_jack", "right")):
+    """Marker displacement at 6 s (time exact) per mesh level and pattern, against a reference.
+
+    The reference is the Richardson extrapolation of the two finest union-jack levels with
+    the order observed on the series (P1: 2 expected). Returns a dict of arrays.
+    """
+    mats = point.materials()
+
+    def markers(nx, ny, pattern):
+        prob, obs, t = scene_problem(point, nx, ny, pattern)
+        res, sec = _timed(lambda: simulate_exact(prob, mats, t, observe=obs))
+        return _markers_mm(res.u[-1, :, 0]), sec, prob.mesh.h_max() * 1e3
+
+    fine = [markers(nx, ny, "union_jack")[0] for nx, ny in ref_levels]
+    out = {"levels": [list(l) for l in levels]}
+    raw = {}
+    for pat in patterns:
+        raw[pat] = [markers(nx, ny, pat) for nx, ny in levels]
+    # order from the union-jack series against the finest level, then Richardson
+    uj = raw["union_jack"]
+    p = observed_order([r[2] for r in uj[:-1]], [np.abs(r[0] - fine[-1]).max() for r in uj[:-1]])
+    p_use = p if 1.0 < p < 3.0 else 2.0
+    ref = fine[-1] + (fine[-1] - fine[-2]) / (2.0**p_use - 1.0)
+    out["reference_error_estimate_mm"] = float(np.abs(ref - fine[-1]).max())
+    out["reference_order_used"] = p_use
+    for pat in patterns:
+        h = [r[2] for r in raw[pat]]
+        err = [float(np.abs(r[0] - ref).max()) for r in raw[pat]]
+        out[pat] = dict(h_mm=h, max_error_mm=err, seconds_per_point=[r[1] for r in raw[pat]],
+                        order=observed_order(h, err))
+    return out
+
+
+def time_convergence(point: StudyPoint, nx=24, ny=10, fractions=(0.9, 0.5, 0.25, 0.125, 0.0625),
+                     batch=32):
+    """RK4 (quasi-static) marker error against its step, against the exact-in-time solution."""
+    prob, obs, t = scene_problem(point, nx, ny)
+    mats = point.materials(batch)
+    exact = _markers_mm(simulate_exact(prob, mats.take([0]), t, observe=obs).u[-1, :, 0])
+    _, dt_lim, _, _ = stability(prob, mats.take([0]), "quasi_static", float(t[-1]))
+    rows = []
+    for fr in fractions:
+        dt = fr * dt_lim[0]
+        res, sec = _timed(lambda: simulate(prob, mats, t, dt=dt, observe=obs))
+        rows.append(dict(fraction=fr, dt=dt, error_mm=float(np.abs(_markers_mm(res.u[-1, :, 0]) - exact).max()),
+                         seconds_per_point=sec / batch, n_steps=int(res.n_steps[0])))
+    ex, sec = _timed(lambda: simulate_exact(prob, mats, t, observe=obs))
+    asym = [r for r in rows if r["fraction"] <= 0.25]
+    return dict(dt_limit=float(dt_lim[0]), rk4=rows,
+                order=observed_order([r["dt"] for r in asym], [r["error_mm"] for r in asym]),
+                exact_seconds_per_point=sec / batch)
+
+
+def peers(point: StudyPoint, nx=24, ny=10, rtols=(1e-3, 1e-5, 1e-7, 1e-9)):
+    """scipy.integrate.solve_ivp (BDF, Radau) on the same quasi-static system, one point at a time.
+
+    The right-hand side is the engine's own (kernels' jitted _rhs) so that only the
+    integrator differs; the Jacobian is the constant matrix of the linear system, built
+    once by applying the RHS to unit vectors and passed as sparse.
+    """
+    import scipy.sparse as sp
+    from scipy.integrate import solve_ivp
+
+    from kernels.integrators import QS_FLOW, _rhs
+    from kernels.problem import BatchInputs, _ratio
+
+    prob, obs, t = scene_problem(point, nx, ny)
+    mats = point.materials()
+    exact = _markers_mm(simulate_exact(prob, mats, t, observe=obs).u[-1, :, 0])
+    k, eta, alpha, g, _ = mats.part_coefficients()
+    _, _, _, om = stability(prob, mats, "quasi_static", float(t[-1]))
+    n = prob.mesh.n_dofs
+
+    def batch_of(P):
+        rep = lambda a: np.ascontiguousarray(np.repeat(a, P, axis=-1))
+        coef = (rep(k), rep(eta), rep(alpha), rep(g), rep(eta[1]), rep(om))
+        b = BatchInputs(prob, QS_FLOW, _ratio(eta[0, 0], eta[1, 0]), np.zeros(P, dtype=np.int64), coef)
+        return b, b.phase(0), b.segment(0, 0.0)
+
+    b1, (kkt, ops, work), seg = batch_of(1)
+
+    def f(tt, y):
+        Y = y.reshape(3, n, 1).copy()
+        dY = np.empty_like(Y)
+        _rhs(QS_FLOW, tt, Y, dY, ops, kkt.lu, b1.coef, seg, work)
+        return dY.ravel()
+
+    N = 3 * n
+    bI, (kkt_I, ops_I, work_I), seg_I = batch_of(N)
+    Y = np.eye(N).reshape(3, n, N)
+    dY = np.empty_like(Y)
+    zero = tuple(np.zeros_like(a) for a in seg_I)
+    _rhs(QS_FLOW, 0.0, Y, dY, ops_I, kkt_I.lu, bI.coef, zero, work_I)
+    jac = sp.csr_matrix(np.where(np.abs(dY.reshape(N, N)) > 0, dY.reshape(N, N), 0.0))
+    rows = []
+    for method in ("BDF", "Radau"):
+        for rtol in rtols:
+            def run():
+                return solve_ivp(f, (0.0, float(t[-1])), np.zeros(N), method=method, rtol=rtol,
+                                 atol=rtol * 1e-6, jac=jac, t_eval=[float(t[-1])])
+            sol, sec = _timed(run, min_time=0.02)
+            u = sol.y[:n, -1]
+            rows.append(dict(method=method, rtol=rtol, seconds_per_point=sec,
+                             error_mm=float(np.abs(_markers_mm(obs @ u) - exact).max()), nfev=int(sol.nfev)))
+    return dict(rows=rows, jacobian_nnz=int(jac.nnz), n_state=N)
+
+
+def dynamic_cost(point: StudyPoint, meshes=((12, 5), (24, 10)), budget_steps=200_000):
+    """The dynamic form (eq. 9) of the same scene: stability limit, steps to 6 s, cost.
+
+    Runs it where the step count is affordable (error against the quasi-static exact
+    solution reported), otherwise estimates the cost from a measured step time.
+    """
+    out = []
+    mats = point.materials()
+    for nx, ny in meshes:
+        prob, obs, t = scene_problem(point, nx, ny)
+        _, dt_lim, rho, _ = stability(prob, mats, "dynamic", float(t[-1]))
+        dt = 0.5 * dt_lim[0]
+        steps = int(np.ceil(t[-1] / dt))
+        _, sec = _timed(lambda: simulate(prob, mats, [200 * dt], form="dynamic", dt=dt, observe=obs),
+                        min_time=0.05)
+        row = dict(mesh=[nx, ny], dt_limit=float(dt_lim[0]), spectral_radius=float(rho[0]),
+                   steps_to_6s=steps, seconds_per_step=sec / 200, estimated_seconds=sec / 200 * steps)
+        if steps <= budget_steps:
+            res, s = _timed(lambda: simulate(prob, mats, t, form="dynamic", dt=dt, observe=obs), 0.0)
+            exact = _markers_mm(simulate_exact(prob, mats, t, observe=obs).u[-1, :, 0])
+            row.update(ran=True, seconds=s, error_vs_quasi_static_mm=float(
+                np.abs(_markers_mm(res.u[-1, :, 0]) - exact).max()))
+        else:
+            row.update(ran=False)
+        out.append(row)
+    return out
+
+
+def stiffness_table(viscosities=(1e2, 1e3, 1e4), E=1.1e4, nx=30, ny=12):
+    """Dynamic-form RK4 cost for realistic agar viscosities on a 2.5 mm mesh (SI units)."""
+    rows = []
+    for C in viscosities:
+        point = StudyPoint(E=E, C_ela=C, C_vis=100 * C)
+        prob, obs, t = scene_problem(point, nx, ny)
+        mats = point.materials()
+        _, dt_d, rho_d, _ = stability(prob, mats, "dynamic", float(t[-1]))
+        _, dt_q, rho_q, _ = stability(prob, mats, "quasi_static", float(t[-1]))
+        rows.append(dict(C_ela=C, C_vis=100 * C, dynamic_dt_limit=float(dt_d[0]),
+                         dynamic_steps_to_6s=float(t[-1] / (0.5 * dt_d[0])),
+                         quasi_static_dt_limit=float(dt_q[0]),
+                         quasi_static_steps_to_6s=float(np.ceil(t[-1] / min(0.5 * dt_q[0], t[-1])))))
+    return rows
+
+
+# --------------------------------------------------------------------------- stability
+def measured_critical_step(prob, mats, form, omega, t_growth_steps=600, lo=0.5, hi=1.6, iters=14):
+    """Bisection on divergence for the RK4 step, as a multiple of the predicted limit."""
+    _, dt_pred, _, _ = stability(prob, mats, form, 1.0, omega)
+
+    def diverges(fr):
+        dt = fr * dt_pred[0]
+        r = simulate(prob, mats, [t_growth_steps * dt], form=form, dt=dt, omega=omega,
+                     enforce_stability=False, on_unstable="flag", divergence_limit=1e6)
+        return r.status[0] != "ok"
+
+    a, b = lo, hi
+    if diverges(a) or not diverges(b):
+        return float(dt_pred[0]), float("nan")
+    for _ in range(iters):
+        m = 0.5 * (a + b)
+        a, b = (a, m) if diverges(m) else (m, b)
+    return float(dt_pred[0]), float(0.5 * (a + b) * dt_pred[0])
+
+
+def stability_study():
+    """Predicted against measured critical steps across material, density, CSM gain and mesh."""
+    cases = []
+    base = dict(E=1e4, C_ela=50.0, C_vis=5e3, rho=1185.0, omega=None, nx=6, ny=3)
+    variants = [{}, dict(E=4e4), dict(E=2.5e3), dict(C_ela=500.0), dict(C_ela=5.0), dict(rho=4 * 1185.0),
+                dict(omega=2e3), dict(omega=20.0), dict(nx=12, ny=5)]
+    for form in ("dynamic", "quasi_static"):
+        for v in variants:
+            c = {**base, **v}
+            mesh = rectangle_mesh(0.075, 0.03, c["nx"], c["ny"], "union_jack")
+            f = edge_pressure_load(mesh, 0.075, 0.0, 0.075, 100.0)
+            prob = FEProblem(mesh, 0.075, c["rho"], ConstraintSchedule.always(sliding_floor(mesh)),
+                             [Load("p", f)])
+            mats = material_batch("three_element", E=c["E"], nu=0.35, C_ela=c["C_ela"], C_vis=c["C_vis"])
+            om = c["omega"]
+            pred, meas = measured_critical_step(prob, mats, form, om)
+            cases.append(dict(form=form, variant=v or {"base": True}, predicted_dt=pred, measured_dt=meas))
+    return cases
+
+
+# --------------------------------------------------------------------------- locking
+def locking_study(nus=(0.3, 0.4, 0.45, 0.48, 0.49, 0.495, 0.499), nx=24, ny=10):
+    """Elastic marker displacement error of P1 (both patterns) against scikit-fem P2, nu -> 0.5.
+
+    The same plane-strain scene (sliding floor, pressure over the 40 mm chord, E = 1.1e4 Pa);
+    P2 on a 2x finer mesh is the locking-free reference (quadratic elements do not lock in
+    this range). Errors in mm.
+    """
+    import skfem
+    from skfem.models.elasticity import linear_elasticity
+
+    rows = []
+    for nu in nus:
+        row = dict(nu=nu)
+        pt = StudyPoint(nu=nu)
+        mats = material_batch("elastic", E=pt.E, nu=nu)
+        for pat in ("union_jack", "right"):
+            prob, obs, t = scene_problem(pt, nx, ny, pat)
+            row[pat] = _markers_mm(simulate(prob, mats, t, observe=obs).u[-1, :, 0])
+        row["p2"] = _p2_reference(pt, nu, 2 * nx, 2 * ny, skfem, linear_elasticity)
+        for pat in ("union_jack", "right"):
+            row[f"{pat}_error_mm"] = float(np.abs(row[pat] - row["p2"]).max())
+            row[pat] = row[pat].tolist()
+        row["p2"] = row["p2"].tolist()
+        rows.append(row)
+    return rows
+
+
+def _p2_reference(point, nu, nx, ny, skfem, linear_elasticity):
+    """Static elastic marker displacements (mm) with P2 triangles (scikit-fem), same scene."""
+    from kernels import lame_parameters
+
+    hyp = point.hyp(nx, ny, "union_jack")
+    W, H, D = ULTRASONIC._geometry()
+    mesh = rectangle_mesh(W, H, nx, ny, "union_jack")
+    m = skfem.MeshTri(mesh.nodes.T.copy(), mesh.tris.T.copy())
+    e = skfem.ElementVector(skfem.ElementTriP2())
+    basis = skfem.Basis(m, e)
+    lam, mu = lame_parameters(point.E, nu)
+    K = D * skfem.asm(linear_elasticity(float(lam), float(mu)), basis)
+    p, R = ULTRASONIC._pressure(hyp)
+    xc = W / 2 + point.offset_mm * 1e-3
+    fb = skfem.FacetBasis(m, e, facets=m.facets_satisfying(lambda x: np.isclose(x[1], H)))
+
+    @skfem.LinearForm
+    def traction(v, w):
+        x = w.x[0]
+        return -D * p * ((x >= xc - R) & (x <= xc + R)) * v.value[1]
+
+    f = skfem.asm(traction, fb)
+    dofs_y = basis.get_dofs(lambda x: np.isclose(x[1], 0.0)).all("u^2")
+    # x pin at the bottom centre node (as the engine's sliding floor)
+    pin = m.nodes_satisfying(lambda x: np.isclose(x[1], 0.0) & np.isclose(x[0], W / 2))
+    centre = basis.get_dofs(nodes=pin).all("u^1")
+    assert centre.size == 1
+    D_ = np.concatenate([dofs_y, centre])
+    u = skfem.solve(*skfem.condense(K, f, D=D_))
+    pts = ULTRASONIC.marker_positions(hyp)
+    val = basis.probes(pts.T) @ u          # stacked by component: x of every point, then y
+    n = pts.shape[0]
+    return np.column_stack([val[:n], val[n:]]) * 1e3
+
+
+# --------------------------------------------------------------------------- choice
+def choose_model(conv, tconv):
+    """The coarsest mesh within the error budget, the form, the largest safe step (with reasons)."""
+    uj = conv["union_jack"]
+    ok = [i for i, e in enumerate(uj["max_error_mm"]) if e <= ERROR_BUDGET_MM]
+    level = conv["levels"][ok[0]] if ok else conv["levels"][-1]
+    safe = [r for r in tconv["rk4"] if r["error_mm"] <= 0.1 * ERROR_BUDGET_MM]
+    dt = max(r["dt"] for r in safe) if safe else min(r["dt"] for r in tconv["rk4"])
+    return dict(
+        mesh=level, pattern="union_jack",
+        mesh_reason=(f"coarsest level whose marker error {uj['max_error_mm'][ok[0]]:.3f} mm <= "
+                     f"{ERROR_BUDGET_MM} mm" if ok else "no level met the budget: finest used"),
+        form="quasi_static",
+        form_reason="the photo at 6 s is >100 lowest elastic periods after the load (period ~0.05 s), "
+                    "and the dynamic form needs 1e4-1e7 RK4 steps there",
+        dt=dt, dt_reason=f"largest tested step stable and within {0.1 * ERROR_BUDGET_MM} mm of the exact-in-time "
+                         f"solution ({dt / tconv['dt_limit']:.3g} of the stability limit)")
+
+
+# --------------------------------------------------------------------------- report
+def _pareto(points):
+    """Indices of non-dominated (time, error) pairs."""
+    idx = []
+    for i, (t, e) in enumerate(points):
+        if not any((t2 <= t and e2 <= e) and (t2 < t or e2 < e) for t2, e2 in points):
+            idx.append(i)
+    return idx
+
+
+def plot_speed_accuracy(conv, tconv, peer, dyn, png):
+    fig = Figure(figsize=(7.5, 5.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    series = []
+    for pat, mk in (("union_jack", "o-"), ("right", "s-")):
+        d = conv[pat]
+        series.append((f"mesh refinement, {pat} (time exact)", d["seconds_per_point"], d["max_error_mm"], mk))
+    series.append(("RK4 quasi-static (24x10), steps 0.06-0.9 of limit",
+                   [r["seconds_per_point"] for r in tconv["rk4"]], [r["error_mm"] for r in tconv["rk4"]], "^-"))
+    for m, mk in (("BDF", "v--"), ("Radau", "d--")):
+        rows = [r for r in peer["rows"] if r["method"] == m]
+        series.append((f"solve_ivp {m} (24x10), rtol 1e-3-1e-9", [r["seconds_per_point"] for r in rows],
+                       [max(r["error_mm"], 1e-12) for r in rows], mk))
+    for r in dyn:
+        lab = f"dynamic RK4 {r['mesh'][0]}x{r['mesh'][1]}" + ("" if r.get("ran") else " (estimated time)")
+        err = r.get("error_vs_quasi_static_mm", np.nan)
+        t = r["seconds"] if r.get("ran") else r["estimated_seconds"]
+        series.append((lab, [t], [err if np.isfinite(err) else READING_STEP_MM], "*"))
+    allpts = []
+    for lab, t, e, mk in series:
+        ax.loglog(t, e, mk, label=lab, ms=6)
+        allpts += list(zip(t, e))
+    par = _pareto(allpts)
+    pts = sorted(allpts[i] for i in par)
+    ax.loglog([p[0] for p in pts], [p[1] for p in pts], "k:", lw=2, label="Pareto front")
+    ax.axhline(READING_STEP_MM, color="tab:red", lw=1, label="Table I reading step 0.5 mm")
+    ax.axhline(ERROR_BUDGET_MM, color="tab:orange", lw=1, ls="--", label="budget 0.1 mm")
+    ax.set_xlabel("time per sweep point (s)")
+    ax.set_ylabel("max marker error at 6 s (mm)")
+    ax.set_title("ultrasonic scene, three-element: speed against accuracy")
+    ax.legend(fontsize=7)
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+
+
+def plot_stability(cases, png):
+    fig = Figure(figsize=(6.5, 5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    for form, mk in (("dynamic", "o"), ("quasi_static", "s")):
+        c = [x for x in cases if x["form"] == form and np.isfinite(x["measured_dt"])]
+        ax.loglog([x["predicted_dt"] for x in c], [x["measured_dt"] for x in c], mk, label=form)
+    lim = [min(x["predicted_dt"] for x in cases) / 2, max(x["predicted_dt"] for x in cases) * 2]
+    ax.loglog(lim, lim, "k-", lw=0.8, label="measured = predicted")
+    ax.set_xlabel("predicted RK4 limit (s)")
+    ax.set_ylabel("measured critical step (s)")
+    ax.set_title("RK4 stability across E, viscosity, rho, omega, mesh")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+
+
+def plot_locking(rows, png):
+    fig = Figure(figsize=(6.5, 4.5))
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot(1, 1, 1)
+    x = [0.5 - r["nu"] for r in rows]
+    for pat, mk in (("union_jack", "o-"), ("right", "s-")):
+        ax.loglog(x, [r[f"{pat}_error_mm"] for r in rows], mk, label=f"P1 {pat}")
+    ax.axhline(ERROR_BUDGET_MM, color="tab:orange", ls="--", lw=1, label="budget 0.1 mm")
+    ax.invert_xaxis()
+    ax.set_xlabel("0.5 - nu")
+    ax.set_ylabel("max marker error vs P2 (mm)")
+    ax.set_title("volumetric locking of linear triangles (24x10 mesh)")
+    ax.legend()
+    ax.grid(alpha=0.3, which="both")
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+
+
+def run_study(out_dir="results/study", quick=False) -> dict:
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    point = StudyPoint()
+    levels = MESH_LEVELS[:3] if quick else MESH_LEVELS
+    ref = ((48, 20), (96, 40)) if quick else REFERENCE_LEVELS
+    conv = mesh_convergence(point, levels, ref)
+    tconv = time_convergence(point)
+    peer = peers(point, rtols=(1e-3, 1e-6) if quick else (1e-3, 1e-5, 1e-7, 1e-9))
+    dyn = dynamic_cost(point, meshes=((12, 5),) if quick else ((12, 5), (24, 10)))
+    stiff = stiffness_table()
+    stab = stability_study() if not quick else []
+    try:
+        lock = locking_study(nus=(0.3, 0.45, 0.49, 0.499) if quick else
+                             (0.3, 0.4, 0.45, 0.48, 0.49, 0.495, 0.499))
+    except ImportError:
+        lock = []
+    choice = choose_model(conv, tconv)
+    report = dict(point=point.__dict__, convergence=conv, time=tconv, peers=peer, dynamic=dyn,
+                  stiffness=stiff, stability=stab, locking=lock, choice=choice)
+    (out_dir / "study.json").write_text(json.dumps(report, indent=1, default=float))
+    plot_speed_accuracy(conv, tconv, peer, dyn, out_dir / "speed_accuracy.png")
+    if stab:
+        plot_stability(stab, out_dir / "stability.png")
+    if lock:
+        plot_locking(lock, out_dir / "locking.png")
+    return report
