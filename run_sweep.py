@@ -50,6 +50,9 @@ def cmd_run(args) -> int:
     if not args.quiet:
         print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
               f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
+        print(f"form: {spec['form_reason']}")
+    for w in spec["warnings"]:
+        print(f"warning: {w}", file=sys.stderr)
     try:
         summary = run_sweep(spec, out, jobs=args.jobs, backend=args.backend, scheduler=args.scheduler,
                             resume="require" if args.resume else "auto", quiet=args.quiet,

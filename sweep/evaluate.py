@@ -12,7 +12,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from kernels import material_batch, simulate
+from kernels import correspondence_applies, material_batch, simulate, simulate_exact
 
 from .scenes import SCENES, plane_stress_equivalent
 
@@ -63,7 +63,8 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     n_obs = len(scene.labels())
     out = dict(status=np.full(n, STATUS_REJECTED, np.int8), reason=np.array([""] * n, dtype=object),
                disp_mm=np.full((n, n_states, n_obs, 2), np.nan), seconds=np.zeros(n),
-               dt=np.full(n, np.nan), n_steps=np.zeros(n, np.int64))
+               dt=np.full(n, np.nan), n_steps=np.zeros(n, np.int64),
+               integrator=np.zeros(n, np.int8), crosscheck=np.full(n, np.nan))
     groups: dict = {}
     hyps = []
     for i in range(n):
@@ -111,8 +112,20 @@ def evaluate_points(spec: dict, params: dict) -> dict:
                                                        hyp0.get("plane", "strain")))
         try:
             prob = base.with_loads(list(base.loads) + scene.loads(hyp0, params["offset_mm"][sel], base.mesh))
-            res = simulate(prob, mats, scene.t_out(hyp0), form=form, on_unstable="flag",
-                           max_steps=spec.get("max_steps", 200_000))
+            t_out = scene.t_out(hyp0)
+            rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, on_unstable="flag",
+                                         max_steps=spec["max_steps"], safety=spec["dt_fraction"])
+            exact = spec["time_integration"] == "exact" and correspondence_applies(prob, mats, form)[0]
+            if exact:
+                # the closed-form fast path, checked against RK4 on the group's first point
+                res = simulate_exact(prob, mats, t_out)
+                first_prob = base.with_loads(list(base.loads) + scene.loads(
+                    hyp0, params["offset_mm"][sel[:1]], base.mesh))
+                check = rk4(first_prob, mats.take([0]))
+                diff_mm = float(np.abs(check.u[..., 0] - res.u[..., 0]).max()) * 1e3 \
+                    if check.status[0] == "ok" else np.nan
+            else:
+                res = rk4(prob, mats)
         except ValueError as exc:
             for j in idx:
                 if valid[cols[idx.index(j)]]:
@@ -133,6 +146,9 @@ def evaluate_points(spec: dict, params: dict) -> dict:
                     obs_cache[okey] = exc
             obs = obs_cache[okey]
             out["seconds"][j] = spent / len(idx)
+            out["integrator"][j] = 1 if exact else 0
+            if exact and c == good[0]:
+                out["crosscheck"][j] = diff_mm
             out["dt"][j] = res.dt[g]
             out["n_steps"][j] = res.n_steps[g]
             if isinstance(obs, Exception):

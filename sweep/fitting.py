@@ -282,7 +282,8 @@ def fit_table(path) -> str:
     with h5py.File(path, "r") as f:
         labels = [tuple(x) for x in f["markers/labels"][:]]
         names = list(f["points"].keys())
-        pnames = [n for n in names if n not in ("status", "reason", "seconds", "dt", "n_steps")]
+        pnames = [n for n in names if n not in ("status", "reason", "seconds", "dt", "n_steps",
+                                                "integrator", "crosscheck_mm")]
         lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7}  parameters")
         for target in f["best"]:
             for kind in ("grid", "refined"):

@@ -4,7 +4,10 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
 
     scene = "ultrasonic"              # see `run_sweep.py scenes`
     model = "three_element"           # elastic | maxwell | three_element
-    form = "quasi_static"             # or "dynamic" (eq. 9)
+    form = "auto"                     # quasi_static | dynamic (eq. 9) | auto (see choose_form)
+    time_integration = "rk4"          # or "exact": correspondence principle where the scene
+                                      # qualifies (force control, one nu), cross-checked by RK4
+    dt_fraction = 0.25                # RK4 step as a fraction of its stability limit
     trials = [1, 2]
     markers = [1, 2, 3, 4, 5]
     metric = "rms"                    # ranking: rms | max (of the marker displacement error)
@@ -44,8 +47,12 @@ MATERIAL_PARAMS = {
     "three_element": ("E", "nu", "C_ela", "C_vis"),
 }
 PARAM_UNITS = {"E": "Pa", "nu": "", "C": "Pa s", "C_ela": "Pa s", "C_vis": "Pa s", "offset_mm": "mm"}
-TOP_KEYS = {"name", "scene", "model", "form", "trials", "markers", "metric", "top_k", "chunk_size",
-            "max_steps", "grid", "hypotheses", "refine"}
+TOP_KEYS = {"name", "scene", "model", "form", "time_integration", "dt_fraction", "trials", "markers",
+            "metric", "top_k", "chunk_size", "max_steps", "grid", "hypotheses", "refine"}
+#: P1 on one-direction diagonals locks as nu -> 0.5: on the default ultrasonic mesh its marker
+#: error passes the 0.1 mm budget between nu = 0.3 and 0.45 (0.26 mm at 0.45, 1.7 mm at 0.499
+#: against P2; crossed 'union_jack' stays at 0.03 mm), see `run_sweep.py study`
+LOCKING_NU = {"right": 0.35, "union_jack": 0.4999}
 METRICS = ("rms", "max")
 
 
@@ -172,9 +179,15 @@ def validate_spec(raw: dict) -> SweepSpec:
     model = raw.get("model")
     if model not in MATERIAL_PARAMS:
         raise SpecError(f"model must be one of {sorted(MATERIAL_PARAMS)}, got {model!r}")
-    form = raw.get("form", "quasi_static")
-    if form not in ("quasi_static", "dynamic"):
-        raise SpecError(f"form must be 'quasi_static' or 'dynamic', got {form!r}")
+    form = raw.get("form", "auto")
+    if form not in ("quasi_static", "dynamic", "auto"):
+        raise SpecError(f"form must be 'quasi_static', 'dynamic' or 'auto', got {form!r}")
+    integ = raw.get("time_integration", "rk4")
+    if integ not in ("rk4", "exact"):
+        raise SpecError(f"time_integration must be 'rk4' or 'exact', got {integ!r}")
+    dt_fraction = raw.get("dt_fraction", 0.25)
+    if not (isinstance(dt_fraction, (int, float)) and 0 < dt_fraction <= 1):
+        raise SpecError(f"dt_fraction must be in (0, 1] (of the RK4 stability limit), got {dt_fraction!r}")
     trials = raw.get("trials", list(scene.trials))
     if not (isinstance(trials, list) and trials and set(trials) <= set(scene.trials)):
         raise SpecError(f"trials must be a non-empty subset of {list(scene.trials)}, got {trials!r}")
@@ -245,15 +258,59 @@ def validate_spec(raw: dict) -> SweepSpec:
     starts, maxfev = refine.get("starts", 2), refine.get("maxfev", 200)
     if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
         raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")
+    if form == "auto":
+        form, form_reason = choose_form(scene, values, fixed)
+    else:
+        form_reason = "set by the spec"
     n_points = int(np.prod([len(v) for v in values.values()]))
     if n_points > 50_000_000:
         raise SpecError(f"grid has {n_points} points; more than 5e7 is not supported in one file")
     data = dict(name=str(raw.get("name", f"{scene_name}-{model}")), scene=scene_name, model=model,
-                form=form, trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
+                form=form, time_integration=integ, dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
                 chunk_size=chunk, max_steps=max_steps, grid_values=values,
                 hypotheses={k: v for k, v in fixed.items() if k not in values},
-                refine={"starts": starts, "maxfev": maxfev})
+                refine={"starts": starts, "maxfev": maxfev}, form_reason=form_reason,
+                warnings=locking_warnings(values, fixed))
     return SweepSpec(data)
+
+
+def choose_form(scene, values, fixed):
+    """Quasi-static when every comparison time is far (> 20x) beyond the lowest elastic period.
+
+    The period is bounded by the quarter-wave column mode T1 = 4 H / sqrt(E_min / rho) of the
+    block (H its height), at the smallest E of the grid (the slowest); below that ratio the
+    inertia-free form is not trusted and the dynamic form (eq. 9) is used.
+    """
+    H = scene.facts["height_mm"] * 1e-3
+    rho = scene.facts.get("density") or scene.facts["block_mass_g"] * 1e-3 / (
+        scene.facts["width_mm"] * scene.facts["depth_mm"] * scene.facts["height_mm"] * 1e-9)
+    E_pos = [e for e in values["E"] if e > 0]
+    if not E_pos:
+        return "quasi_static", "quasi-static: E = 0 everywhere, no elastic waves (pure viscous flow)"
+    E_min = min(E_pos)      # E = 0 points (pure flow) have no elastic period at all
+    T1 = 4 * H / np.sqrt(E_min / rho)
+    hyp = dict(fixed)
+    for k, v in values.items():
+        if k in hyp:
+            hyp[k] = v[0]
+    t_first = float(min(scene.t_out(hyp)))
+    ratio = t_first / T1
+    if ratio > 20:
+        return "quasi_static", (f"quasi-static: the first comparison at {t_first:g} s is {ratio:.0f} lowest "
+                                f"elastic periods (T1 <= 4 H / sqrt(E/rho) = {T1:.3g} s at E = {E_min:g} Pa) "
+                                "after the load: inertia has died out (the dynamic form's cost there: "
+                                "run_sweep.py study)")
+    return "dynamic", (f"dynamic: the first comparison at {t_first:g} s is only {ratio:.1f} lowest elastic "
+                       f"periods (T1 = {T1:.3g} s) after the load")
+
+
+def locking_warnings(values, fixed):
+    """Warnings where the chosen triangulation is no longer trustworthy (volumetric locking)."""
+    pats = values.get("pattern", [fixed.get("pattern", "union_jack")])
+    nu_max = max(values["nu"])
+    return [f"pattern {p!r} with nu up to {nu_max}: linear triangles on this pattern lock "
+            f"(marker error > 0.1 mm beyond nu = {LOCKING_NU[p]}); use pattern 'union_jack'"
+            for p in pats if nu_max > LOCKING_NU[p]]
 
 
 def _check_material_values_offset(vals):

@@ -102,6 +102,10 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
             for h in scene.hypotheses}, state_names=scene.state_names), default=str)
         f.attrs["model"] = spec["model"]
         f.attrs["form"] = spec["form"]
+        f.attrs["form_reason"] = spec["form_reason"]
+        f.attrs["warnings"] = json.dumps(spec["warnings"])
+        f.attrs["time_integration"] = spec["time_integration"]
+        f.attrs["dt_fraction"] = spec["dt_fraction"]
         f.attrs["n_points"] = P
         f.attrs["chunk_size"] = cs
         f.attrs["units"] = "lengths and displacements mm, moduli Pa, viscosities Pa s, times s"
@@ -122,6 +126,9 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
         _filled(g, "seconds", (P,), np.float64, np.nan)
         _filled(g, "dt", (P,), np.float64, np.nan)
         _filled(g, "n_steps", (P,), np.int64, 0)
+        it = _filled(g, "integrator", (P,), np.int8, -1)
+        it.attrs["names"] = "rk4,exact"
+        _filled(g, "crosscheck_mm", (P,), np.float64, np.nan)
         _filled(f.create_group("chunks"), "done", (n_chunks,), np.int8, 0)
         _filled(f.create_group("sim"), "displacement_mm", (P, n_states, n_obs, 2), np.float64, np.nan)
         m = f.create_group("markers")
@@ -196,6 +203,8 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict) -> None:
     f["points/seconds"][lo:hi] = res["seconds"]
     f["points/dt"][lo:hi] = res["dt"]
     f["points/n_steps"][lo:hi] = res["n_steps"]
+    f["points/integrator"][lo:hi] = res["integrator"]
+    f["points/crosscheck_mm"][lo:hi] = res["crosscheck"]
     for t, (rms, mx) in errors.items():
         f[f"errors/{t}/rms_mm"][lo:hi] = rms
         f[f"errors/{t}/max_mm"][lo:hi] = mx

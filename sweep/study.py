@@ -112,8 +112,9 @@ def mesh_convergence(point: StudyPoint, levels=MESH_LEVELS, ref_levels=REFERENCE
     for pat in patterns:
         raw[pat] = [markers(nx, ny, pat) for nx, ny in levels]
     # order from the union-jack series against the finest level, then Richardson
-    uj = raw["union_jack"]
-    p = observed_order([r[2] for r in uj[:-1]], [np.abs(r[0] - fine[-1]).max() for r in uj[:-1]])
+    finest = tuple(ref_levels[-1])
+    uj = [r for lv, r in zip(levels, raw["union_jack"]) if tuple(lv) != finest]
+    p = observed_order([r[2] for r in uj], [np.abs(r[0] - fine[-1]).max() for r in uj])
     p_use = p if 1.0 < p < 3.0 else 2.0
     ref = fine[-1] + (fine[-1] - fine[-2]) / (2.0**p_use - 1.0)
     out["reference_error_estimate_mm"] = float(np.abs(ref - fine[-1]).max())
@@ -331,7 +332,7 @@ def _p2_reference(point, nu, nx, ny, skfem, linear_elasticity):
     @skfem.LinearForm
     def traction(v, w):
         x = w.x[0]
-        return -D * p * ((x >= xc - R) & (x <= xc + R)) * v.value[1]
+        return -D * p * ((x >= xc - R) & (x <= xc + R)) * v[1]
 
     f = skfem.asm(traction, fb)
     dofs_y = basis.get_dofs(lambda x: np.isclose(x[1], 0.0)).all("u^2")

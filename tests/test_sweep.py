@@ -290,3 +290,23 @@ def test_three_element_fit_recovers_the_identifiable_combination(tmp_path, monke
     good = rms < 2 * np.nanmin(rms) + 0.05
     assert np.ptp(np.log(E[good])) > 0.5      # many different E fit ...
     assert np.ptp(np.log(Jg[good])) < 0.25    # ... at nearly one J(6 s)
+
+
+def test_exact_fast_path_agrees_with_rk4_and_records_its_cross_check(tmp_path):
+    a, b = tmp_path / "rk4.h5", tmp_path / "exact.h5"
+    run_sweep(validate_spec(small_spec(refine=False)), a, jobs=1, quiet=True)
+    run_sweep(validate_spec(small_spec(refine=False, time_integration="exact", dt_fraction=0.05)), b,
+              jobs=1, quiet=True)
+    with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
+        da, db = fa["sim/displacement_mm"][:], fb["sim/displacement_mm"][:]
+        assert np.all(fb["points/integrator"][:] == 1) and np.all(fa["points/integrator"][:] == 0)
+        cc = fb["points/crosscheck_mm"][:]
+        assert np.isfinite(cc).sum() >= 1 and np.nanmax(cc) < 1e-3     # RK4 at 0.05 of its limit
+        assert np.abs(da - db).max() < 0.02     # the default RK4 step (0.25 of the limit)
+        assert "quasi-static" in fa.attrs["form_reason"]
+
+
+def test_locking_guard_warns_for_the_right_diagonal_pattern(tmp_path):
+    s = validate_spec(small_spec(hypotheses={"nx": 12, "ny": 5, "pattern": "right"}))
+    assert s["warnings"] and "lock" in s["warnings"][0]
+    assert not validate_spec(small_spec())["warnings"]
