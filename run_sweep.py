@@ -51,6 +51,7 @@ def cmd_run(args) -> int:
         print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
               f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
         print(f"form: {spec['form_reason']}")
+        print(f"mesh: {spec['mesh_reason']}")
     for w in spec["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     try:

@@ -127,14 +127,21 @@ def pushed_nodes(mesh: TriMesh, nodes, displacement, profile: PiecewiseLinear | 
                  direction: str = "y") -> ConstraintGroup:
     """Nodes moved to a prescribed displacement ``displacement * psi(t)`` (m) along one axis.
 
-    ``displacement`` is a scalar or (n_points,) array (negative pushes down).
+    ``displacement``: a scalar (every node alike), (n_nodes,) per node, or
+    (n_nodes, n_points) per node and parameter point. Negative pushes down.
     """
     nodes = np.atleast_1d(np.asarray(nodes, dtype=np.int64))
     d = {"x": 0, "y": 1}[direction]
     disp = np.asarray(displacement, dtype=np.float64)
     if not np.all(np.isfinite(disp)):
         raise ValueError("pushed displacement must be finite")
-    b0 = np.ones(nodes.size) * disp if disp.ndim == 0 else np.outer(np.ones(nodes.size), disp)
+    if disp.ndim == 0:
+        b0 = np.full(nodes.size, float(disp))
+    elif disp.shape[0] != nodes.size or disp.ndim > 2:
+        raise ValueError(f"displacement must be a scalar, ({nodes.size},) or ({nodes.size}, n_points); "
+                         f"got shape {disp.shape}")
+    else:
+        b0 = disp.copy()
     return ConstraintGroup("push", _select(mesh.n_dofs, 2 * nodes + d), b0,
                            profile or PiecewiseLinear.constant())
 

@@ -234,7 +234,9 @@ ULTRASONIC = UltrasonicWeightScene(
     facts=dict(width_mm=75.0, height_mm=30.0, depth_mm=75.0, block_mass_g=200.0,
                weight_mass_g=500.0, weight_diameter_mm=40.0, t_photo_s=6.0,
                # ours: forces act as a step at t = 0; a prescribed push ramps over 0.1 s
-               t_place_s=0.1),
+               t_place_s=0.1,
+               # mesh levels the engine chooses from (sweep/choices.py), 6.25 mm down to 0.39 mm
+               mesh_levels=((12, 5), (24, 10), (48, 20), (96, 40), (192, 80))),
     hypotheses=(
         Hypothesis("floor", "sliding", "floor condition: the block stands on a wet probe/plate "
                    "(sliding) or is glued to it (fixed)", choices=("sliding", "fixed")),
@@ -339,7 +341,8 @@ MR_BAR = MRBarScene(
                # ours: agar's density is that of water within a few per cent
                density=1050.0,
                # ours: the bar is pushed down over 1 s
-               t_push_s=1.0),
+               t_push_s=1.0,
+               mesh_levels=((11, 5), (22, 10), (44, 20), (88, 40), (176, 80))),
     hypotheses=(
         Hypothesis("push_depth_mm", 2.0, "how far the bar was pushed below the top surface (marker 5 "
                    "under it moved 2 mm down)", "mm", (0.1, 10.0)),

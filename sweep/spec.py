@@ -30,7 +30,6 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
 from __future__ import annotations
 
 import hashlib
-import itertools
 import json
 import math
 import tomllib
@@ -90,12 +89,13 @@ class SweepSpec:
 
     def points(self) -> dict:
         """Every grid point: {name: array (n_points,)}; the last axis varies fastest."""
-        names = list(self.data["grid_values"])
-        combos = list(itertools.product(*self.data["grid_values"].values()))
+        axes = self.data["grid_values"]
+        shape = [len(v) for v in axes.values()]
+        idx = np.unravel_index(np.arange(int(np.prod(shape))), shape)   # C order = product order
         out = {}
-        for i, n in enumerate(names):
-            col = [c[i] for c in combos]
-            out[n] = np.array(col, dtype=object if isinstance(col[0], str) else np.float64)
+        for i, (n, vals) in enumerate(axes.items()):
+            arr = np.array(vals, dtype=object if isinstance(vals[0], str) else np.float64)
+            out[n] = arr[idx[i]]
         return out
 
 
@@ -258,6 +258,16 @@ def validate_spec(raw: dict) -> SweepSpec:
     starts, maxfev = refine.get("starts", 2), refine.get("maxfev", 200)
     if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
         raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")
+    if "nx" in values or "ny" in values or "nx" in hyps_fixed or "ny" in hyps_fixed:
+        mesh_reason = "set by the spec"
+    else:
+        from .choices import choose_mesh
+
+        try:
+            nx, ny, mesh_reason = choose_mesh(scene, fixed, values)
+        except ValueError as exc:
+            raise SpecError(f"hypotheses: the mesh check failed: {exc}") from exc
+        fixed = dict(fixed, nx=nx, ny=ny)
     if form == "auto":
         form, form_reason = choose_form(scene, values, fixed)
     else:
@@ -270,6 +280,10 @@ def validate_spec(raw: dict) -> SweepSpec:
                 chunk_size=chunk, max_steps=max_steps, grid_values=values,
                 hypotheses={k: v for k, v in fixed.items() if k not in values},
                 refine={"starts": starts, "maxfev": maxfev}, form_reason=form_reason,
+                mesh_reason=mesh_reason,
+                dt_reason=(f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder): at 0.25 the "
+                           "time error at the markers is ~1e-3 mm, a hundredth of the 0.1 mm budget "
+                           "(run_sweep.py study)"),
                 warnings=locking_warnings(values, fixed))
     return SweepSpec(data)
 

@@ -147,7 +147,7 @@ def time_convergence(point: StudyPoint, nx=24, ny=10, fractions=(0.9, 0.5, 0.25,
                 exact_seconds_per_point=sec / batch)
 
 
-def peers(point: StudyPoint, nx=24, ny=10, rtols=(1e-3, 1e-5, 1e-7, 1e-9)):
+def peers(point: StudyPoint, nx=24, ny=10, rtols=(1e-3, 1e-5, 1e-7)):
     """scipy.integrate.solve_ivp (BDF, Radau) on the same quasi-static system, one point at a time.
 
     The right-hand side is the engine's own (kernels' jitted _rhs) so that only the
@@ -349,8 +349,11 @@ def _p2_reference(point, nu, nx, ny, skfem, linear_elasticity):
 
 
 # --------------------------------------------------------------------------- choice
-def choose_model(conv, tconv):
+def choose_model(conv, tconv, point: StudyPoint = StudyPoint()):
     """The coarsest mesh within the error budget, the form, the largest safe step (with reasons)."""
+    from .spec import choose_form
+
+    form, form_reason = choose_form(ULTRASONIC, {"E": [point.E]}, ULTRASONIC.defaults())
     uj = conv["union_jack"]
     ok = [i for i, e in enumerate(uj["max_error_mm"]) if e <= ERROR_BUDGET_MM]
     level = conv["levels"][ok[0]] if ok else conv["levels"][-1]
@@ -360,9 +363,7 @@ def choose_model(conv, tconv):
         mesh=level, pattern="union_jack",
         mesh_reason=(f"coarsest level whose marker error {uj['max_error_mm'][ok[0]]:.3f} mm <= "
                      f"{ERROR_BUDGET_MM} mm" if ok else "no level met the budget: finest used"),
-        form="quasi_static",
-        form_reason="the photo at 6 s is >100 lowest elastic periods after the load (period ~0.05 s), "
-                    "and the dynamic form needs 1e4-1e7 RK4 steps there",
+        form=form, form_reason=form_reason,
         dt=dt, dt_reason=f"largest tested step stable and within {0.1 * ERROR_BUDGET_MM} mm of the exact-in-time "
                          f"solution ({dt / tconv['dt_limit']:.3g} of the stability limit)")
 
@@ -389,7 +390,7 @@ def plot_speed_accuracy(conv, tconv, peer, dyn, png):
                    [r["seconds_per_point"] for r in tconv["rk4"]], [r["error_mm"] for r in tconv["rk4"]], "^-"))
     for m, mk in (("BDF", "v--"), ("Radau", "d--")):
         rows = [r for r in peer["rows"] if r["method"] == m]
-        series.append((f"solve_ivp {m} (24x10), rtol 1e-3-1e-9", [r["seconds_per_point"] for r in rows],
+        series.append((f"solve_ivp {m} (24x10), rtol 1e-3-1e-7", [r["seconds_per_point"] for r in rows],
                        [max(r["error_mm"], 1e-12) for r in rows], mk))
     for r in dyn:
         lab = f"dynamic RK4 {r['mesh'][0]}x{r['mesh'][1]}" + ("" if r.get("ran") else " (estimated time)")
@@ -458,7 +459,7 @@ def run_study(out_dir="results/study", quick=False) -> dict:
     ref = ((48, 20), (96, 40)) if quick else REFERENCE_LEVELS
     conv = mesh_convergence(point, levels, ref)
     tconv = time_convergence(point)
-    peer = peers(point, rtols=(1e-3, 1e-6) if quick else (1e-3, 1e-5, 1e-7, 1e-9))
+    peer = peers(point, rtols=(1e-3, 1e-6) if quick else (1e-3, 1e-5, 1e-7))
     dyn = dynamic_cost(point, meshes=((12, 5),) if quick else ((12, 5), (24, 10)))
     stiff = stiffness_table()
     stab = stability_study() if not quick else []
@@ -467,7 +468,7 @@ def run_study(out_dir="results/study", quick=False) -> dict:
                              (0.3, 0.4, 0.45, 0.48, 0.49, 0.495, 0.499))
     except ImportError:
         lock = []
-    choice = choose_model(conv, tconv)
+    choice = choose_model(conv, tconv, point)
     report = dict(point=point.__dict__, convergence=conv, time=tconv, peers=peer, dynamic=dyn,
                   stiffness=stiff, stability=stab, locking=lock, choice=choice)
     (out_dir / "study.json").write_text(json.dumps(report, indent=1, default=float))

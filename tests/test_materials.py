@@ -168,3 +168,23 @@ def test_material_validation_names_field_and_range():
         material_batch("elastic", E=1.0, nu=np.inf)
     with pytest.raises(ValueError, match="model must be one of"):
         material_batch("kelvin", E=1.0, nu=0.3)
+
+
+def test_short_retardation_limit_approaches_maxwell_and_stiff_limits_are_refused():
+    """C_ela -> 0: the three-element response tends to the Maxwell one (the gap shrinks
+    with the retardation time C_ela / E); a Maxwell relaxation time far below the run's
+    length is refused with the step count, never run for hours."""
+    mesh, prob = block(PiecewiseLinear.constant(1.0))
+    t = np.array([1.0, 2.0])
+    mx = simulate(prob, material_batch("maxwell", E=1.5e4, C=4e4, nu=NU), t).u
+    gaps = []
+    for tau in (1e-1, 1e-2, 1e-3):
+        te = simulate(prob, material_batch("three_element", E=1.5e4, C_ela=1.5e4 * tau, C_vis=4e4, nu=NU),
+                      t).u
+        gaps.append(np.abs(te - mx).max() / np.abs(mx).max())
+    # the gap is the Voigt transient ~exp(-t / tau): visible at tau = 0.1 s (e^-10 at 1 s, plus
+    # RK4's error on it), gone to round-off for tau <= 0.01 s
+    assert 1e-6 < gaps[0] < 1e-4
+    assert gaps[1] < 1e-12 and gaps[2] < 1e-12
+    with pytest.raises(ValueError, match="would need about .* RK4 steps"):
+        simulate(prob, material_batch("maxwell", E=1.5e4, C=1e-4, nu=NU), t, max_steps=100_000)

@@ -310,3 +310,22 @@ def test_locking_guard_warns_for_the_right_diagonal_pattern(tmp_path):
     s = validate_spec(small_spec(hypotheses={"nx": 12, "ny": 5, "pattern": "right"}))
     assert s["warnings"] and "lock" in s["warnings"][0]
     assert not validate_spec(small_spec())["warnings"]
+
+
+def test_mr_bar_scene_pushes_marker_5_down_and_models_differ_on_release():
+    base = {"scene": "mr_bar", "chunk_size": 8, "top_k": 2, "refine": False,
+            "hypotheses": {"nx": 22, "ny": 10, "push_depth_mm": 2.0}}
+    out = {}
+    for model, grid in (("elastic", {"E": [1e4], "nu": [0.4]}),
+                        ("maxwell", {"E": [1e4], "nu": [0.4], "C": [1e5]})):
+        spec = validate_spec(dict(base, model=model, grid=grid))
+        res = evaluate_points(spec.data, spec.points())
+        assert res["status"][0] == STATUS_OK, res["reason"][0]
+        out[model] = res["disp_mm"][0]                      # (state, marker, xy)
+    el, mx = out["elastic"], out["maxwell"]
+    m5 = 4
+    assert -2.0 < el[0, m5, 1] < -0.5                       # pushed 2 mm at the top, 7 mm above it
+    assert abs(el[1, m5, 1]) < 1e-9                          # elastic: back after the release
+    assert mx[1, m5, 1] < 0.5 * mx[0, m5, 1] < 0             # Maxwell (tau = 10 s, 60 s held): stays down
+    far = 0                                                  # marker 1 at x = 12, far from the bar
+    assert abs(el[0, far, 1]) < abs(el[0, m5, 1])
