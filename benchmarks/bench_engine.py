@@ -74,7 +74,7 @@ def dynamic_solve_ivp(point, nx, ny, rtol):
     Jl = prob.J_lam.tocsr()[free][:, free]
     Jm = prob.J_mu.tocsr()[free][:, free]
     Minv = sp.diags(1.0 / prob.mass[free])
-    I, Z = sp.identity(n, format="csr"), None
+    I, Z = sp.identity(n, format="csr"), sp.csr_matrix((n, n))
     L = sp.bmat([[Z, I, Z, Z],
                  [Z, -Minv @ (eta[0] * Jl + eta[1] * Jm), -Minv @ Jl, -Minv @ Jm],
                  [Z, g[0] * I, -alpha[0] * I, Z],
@@ -176,6 +176,10 @@ def main(argv=None):
                               observe=scene_problem(point, nx, ny)[1]).u[-1, :, 0] * 1e3
     rep["engine"] = dict(seconds_per_point=eng_s, n_steps=steps,
                          error_vs_exact_mm=float(np.abs(eng_mm - exact_mm).max()))
+    prob_e, obs_e, t_e = scene_problem(point, nx, ny)
+    mats64 = point.materials(64)
+    _, ex_s = best_time(lambda: simulate_exact(prob_e, mats64, t_e, observe=obs_e))
+    rep["engine_exact_path"] = dict(seconds_per_point=ex_s / 64)
     ivp_mm, ivp_s, nfev, njev, ok = dynamic_solve_ivp(point, nx, ny, rtol=1e-6)
     rep["solve_ivp_bdf_dynamic"] = dict(seconds_per_point=ivp_s, nfev=nfev, njev=njev, success=ok,
                                         marker_difference_vs_engine_mm=float(np.abs(ivp_mm - eng_mm).max()))
@@ -183,6 +187,8 @@ def main(argv=None):
     rep["plain_rk4_quasi_static"] = dict(seconds_per_point=pl_s, n_steps=pl_steps)
     rep["ratio_solve_ivp_over_engine"] = ivp_s / eng_s
     rep["ratio_plain_over_engine"] = pl_s / eng_s
+    rep["ratio_plain_over_exact_path"] = pl_s / rep["engine_exact_path"]["seconds_per_point"]
+    rep["ratio_solve_ivp_over_exact_path"] = ivp_s / rep["engine_exact_path"]["seconds_per_point"]
     # scaling with nodes
     meshes = ((12, 5), (24, 10), (48, 20)) if args.quick else ((12, 5), (24, 10), (48, 20), (96, 40))
     nodes, per = [], []
@@ -235,6 +241,9 @@ def main(argv=None):
           f"{i['marker_difference_vs_engine_mm']:.2e} mm  -> ratio {rep['ratio_solve_ivp_over_engine']:.0f}x")
     print(f"plain NumPy/SciPy RK4 (same algorithm, one point): {1e3 * p['seconds_per_point']:.2f} ms/point "
           f"-> ratio {rep['ratio_plain_over_engine']:.1f}x")
+    print(f"engine exact path (correspondence principle, batched): "
+          f"{1e6 * rep['engine_exact_path']['seconds_per_point']:.1f} us/point -> plain RK4 / exact "
+          f"{rep['ratio_plain_over_exact_path']:.0f}x, solve_ivp / exact {rep['ratio_solve_ivp_over_exact_path']:.0f}x")
     s = rep["scaling_nodes"]
     print("time per point vs nodes: " + ", ".join(f"{n}: {1e3 * t:.2f} ms" for n, t in zip(s["nodes"], s["seconds_per_point"]))
           + f"; log-log slope {s['loglog_slope']:.2f}")

@@ -13,7 +13,7 @@ from .elements import (ConnectionOperator, assemble, connection_matrices, elemen
                        lame_parameters, lumped_mass)
 from .exact import correspondence_applies, creep_compliance_integral, simulate_exact
 from .integrators import (KIND_NAMES, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, rk4_amplification,
-                          rk4_stable_step)
+                          rk4_stable_step, rk4_stable_steps)
 from .kkt import KKTFactorization
 from .materials import MODELS, MaterialBatch, creep_compliance, material_batch
 from .mesh import TriMesh, check_mesh, interpolation_matrix, locate_points, rectangle_mesh

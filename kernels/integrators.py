@@ -285,3 +285,42 @@ def rk4_stable_step(eigenvalues) -> float:
         mid = 0.5 * (lo + hi)
         lo, hi = (mid, hi) if ok(mid) else (lo, mid)
     return float(lo)
+
+
+def _ray_table(n_theta: int = 2001):
+    """RK4's stability radius r(theta) along rays z = r e^{i theta}, theta in [pi/2, pi].
+
+    Each ray of the closed left half-plane meets RK4's region in one interval [0, r]:
+    a scan on r finds the first exit, bisection refines it (vectorized over theta).
+    """
+    theta = np.linspace(0.5 * np.pi, np.pi, n_theta)
+    e = np.exp(1j * theta)
+    r_scan = np.linspace(1e-3, 3.5, 3501)
+    bad = np.abs(rk4_amplification(r_scan[None, :] * e[:, None])) > 1.0 + 1e-12
+    first = np.argmax(bad, axis=1)
+    lo, hi = r_scan[np.maximum(first - 1, 0)], r_scan[first]
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        out = np.abs(rk4_amplification(mid * e)) > 1.0 + 1e-12
+        lo, hi = np.where(out, lo, mid), np.where(out, mid, hi)
+    return theta, lo
+
+
+_THETA, _RADIUS = _ray_table()
+
+
+def rk4_stable_steps(eigenvalues) -> np.ndarray:
+    """Largest stable RK4 step per row of eigenvalues (n_points, n_eig) (1/s) -> (n_points,) s.
+
+    Uses the tabulated radius r(theta) of RK4's region (the smaller of the two bracketing
+    table entries, so never optimistic); zero eigenvalues impose nothing; eigenvalues with
+    a round-off positive real part are taken on the imaginary axis.
+    """
+    s = np.atleast_2d(np.asarray(eigenvalues, dtype=np.complex128))
+    mag = np.abs(s)
+    th = np.clip(np.abs(np.angle(s)), 0.5 * np.pi, np.pi)
+    j = np.clip(np.searchsorted(_THETA, th), 1, _THETA.size - 1)
+    r = np.minimum(_RADIUS[j - 1], _RADIUS[j])
+    with np.errstate(divide="ignore"):
+        dt = np.where(mag > 0, r / np.where(mag > 0, mag, 1.0), np.inf)
+    return dt.min(axis=1)

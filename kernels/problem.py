@@ -19,7 +19,7 @@ from .constraints import ConstraintSchedule, Load
 from .elements import ConnectionOperator, lumped_mass
 from .integrators import (DYN_ELASTIC, DYN_VISCO, KIND_NAMES, N_BLOCKS, QS_ELASTIC, QS_FLOW,
                           QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, _equilibrium, _rk4_segment,
-                          rk4_stable_step)
+                          rk4_stable_steps)
 from .kkt import KKTFactorization
 from .materials import MaterialBatch
 from .mesh import TriMesh
@@ -229,44 +229,46 @@ def stability(problem: FEProblem, materials: MaterialBatch, form: str, t_end: fl
     k, eta, alpha, g, c2 = materials.part_coefficients()
     kind = system_kind(materials, form)
     P = materials.n_points
-    phys = []          # per point: physical eigenvalues
-    for q in range(P):
-        if kind[q] == DYN_ELASTIC:
-            kap = problem.kappa_max(_ratio(k[0, q], k[1, q]))
-            phys.append(np.array([1j * np.sqrt(kap * k[1, q])]))
-        elif kind[q] == DYN_VISCO:
-            kap_k = problem.kappa_max(_ratio(k[0, q], k[1, q])) if k[1, q] > 0 else \
-                problem.kappa_max(_ratio(eta[0, q], eta[1, q]))
-            kap_e = problem.kappa_max(_ratio(eta[0, q], eta[1, q])) if eta[1, q] > 0 else kap_k
-            scale = np.geomspace(1e-6, 1.0, 48)
-            Mm = np.zeros((scale.size, 3, 3))
-            Mm[:, 0, 1] = 1.0
-            Mm[:, 1, 1] = -kap_e * scale * eta[1, q]
-            Mm[:, 1, 2] = -kap_k * scale
-            Mm[:, 2, 1] = g[1, q]
-            Mm[:, 2, 2] = -alpha[1, q]
-            phys.append(np.linalg.eigvals(Mm).ravel())
-        elif kind[q] == QS_FLOW:
-            phys.append(-(alpha[:, q] + g[:, q] / eta[:, q]).astype(complex))
-        elif kind[q] == QS_MAXWELL:
-            phys.append(-alpha[:, q].astype(complex))
-        else:
-            phys.append(np.zeros(1, complex))
-    rho_phys = np.array([np.abs(s).max() for s in phys])
+    # physical eigenvalues, (P, n_eig) padded with zeros (a zero imposes nothing)
+    phys = np.zeros((P, 144), dtype=np.complex128)
+    ratio_k = np.array([_ratio(k[0, q], k[1, q]) if k[1, q] > 0 else 0.0 for q in range(P)])
+    ratio_e = np.array([_ratio(eta[0, q], eta[1, q]) if eta[1, q] > 0 else 0.0 for q in range(P)])
+    dyn = (kind == DYN_ELASTIC) | (kind == DYN_VISCO)
+    kap_k = np.zeros(P)
+    kap_e = np.zeros(P)
+    if dyn.any():
+        cache = {r: problem.kappa_max(r) for r in np.unique(np.concatenate([ratio_k[dyn], ratio_e[dyn]]))}
+        kap_k = np.array([cache.get(r, 0.0) if d else 0.0 for r, d in zip(ratio_k, dyn)])
+        kap_e = np.array([cache.get(r, 0.0) if d else 0.0 for r, d in zip(ratio_e, dyn)])
+        kap_k = np.where(k[1] > 0, kap_k, kap_e)
+        kap_e = np.where(eta[1] > 0, kap_e, kap_k)
+    q = np.flatnonzero(kind == DYN_ELASTIC)
+    phys[q, 0] = 1j * np.sqrt(kap_k[q] * k[1, q])
+    q = np.flatnonzero(kind == DYN_VISCO)
+    if q.size:
+        scale = np.geomspace(1e-6, 1.0, 48)
+        Mm = np.zeros((q.size, scale.size, 3, 3))
+        Mm[:, :, 0, 1] = 1.0
+        Mm[:, :, 1, 1] = -(kap_e[q] * eta[1, q])[:, None] * scale
+        Mm[:, :, 1, 2] = -kap_k[q][:, None] * scale
+        Mm[:, :, 2, 1] = g[1, q][:, None]
+        Mm[:, :, 2, 2] = -alpha[1, q][:, None]
+        phys[q] = np.linalg.eigvals(Mm).reshape(q.size, -1)
+    q = np.flatnonzero(kind == QS_FLOW)
+    phys[q, :2] = -(alpha[:, q] + g[:, q] / eta[:, q]).T
+    q = np.flatnonzero(kind == QS_MAXWELL)
+    phys[q, :2] = -alpha[:, q].T
+    rho_phys = np.abs(phys).max(axis=1)
     if omega is None:
         om = np.maximum(0.5 * rho_phys, 1.0 / t_end)
     else:
         om = np.broadcast_to(np.asarray(omega, dtype=np.float64), (P,)).copy()
         if not np.all(np.isfinite(om)) or np.any(om < 0):
             raise ValueError(f"omega (CSM gain, 1/s) must be finite and >= 0, got {omega}")
-    dt_stable = np.empty(P)
-    rho = np.empty(P)
-    for q in range(P):
-        s = phys[q]
-        if kind[q] in (DYN_ELASTIC, DYN_VISCO, QS_FLOW):
-            s = np.concatenate([s, [-om[q]]])
-        rho[q] = np.abs(s).max()
-        dt_stable[q] = np.inf if kind[q] == QS_ELASTIC else rk4_stable_step(s)
+    csm = np.isin(kind, (DYN_ELASTIC, DYN_VISCO, QS_FLOW))
+    spec = np.concatenate([phys, np.where(csm, -om, 0.0)[:, None]], axis=1)
+    rho = np.abs(spec).max(axis=1)
+    dt_stable = np.where(kind == QS_ELASTIC, np.inf, rk4_stable_steps(spec))
     return kind, dt_stable, rho, om
 
 

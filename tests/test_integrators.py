@@ -168,3 +168,14 @@ def test_bad_inputs_are_refused_before_work():
     f = np.full(mesh.n_dofs, np.nan)
     with pytest.raises(ValueError, match="finite"):
         FEProblem(mesh, THICK, RHO, prob.schedule, [Load("bad", f)])
+
+
+def test_tabulated_stability_radius_agrees_with_direct_search_and_is_never_optimistic():
+    from kernels import rk4_stable_steps
+
+    rng = np.random.default_rng(7)
+    ev = -rng.random((40, 5)) * 10 + 1j * rng.standard_normal((40, 5)) * 10
+    direct = np.array([rk4_stable_step(e) for e in ev])
+    table = rk4_stable_steps(ev)
+    assert np.all(table <= direct * (1 + 1e-9))
+    assert np.all(table >= direct * (1 - 1e-3))
