@@ -73,8 +73,12 @@ def targets_of(spec) -> list:
 def _filled(g, name, shape, dtype, fill):
     d = g.create_dataset(name, shape=shape, dtype=dtype, fillvalue=fill, track_times=False)
     n = shape[0] if shape else 0
-    for a in range(0, max(n, 1), SLAB):           # allocate by writing: no later metadata change
-        d[a:min(a + SLAB, n)] = fill
+    # allocate by writing (no later metadata change); an explicit array, because h5py's
+    # broadcast of a scalar into a multi-dimensional slab is ~3000x slower
+    slab = np.full((min(SLAB, max(n, 1)),) + tuple(shape[1:]), fill, dtype=dtype)
+    for a in range(0, max(n, 1), SLAB):
+        b = min(a + SLAB, n)
+        d[a:b] = slab[:b - a]
     return d
 
 
@@ -139,6 +143,14 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
         m.attrs["state_names"] = ",".join(scene.state_names)
         m.attrs["compared_trials"] = json.dumps(spec["trials"])
         m.attrs["compared_markers"] = json.dumps(spec["markers"])
+        if scene.name == "ultrasonic":
+            from .scenes import paper_reported_errors
+            rep = paper_reported_errors()
+            keys = sorted(rep)
+            m.create_dataset("paper_reported_labels", data=np.array(keys), track_times=False)
+            d = m.create_dataset("paper_reported_abs_error_mm", data=np.array([rep[k] for k in keys]),
+                                 track_times=False)
+            d.attrs["source"] = "seed paper, Section V-d: its best simulation against trial 1"
         e = f.create_group("errors")
         for t in targets_of(spec):
             if t in ("joint", "paper_t1_m2-4"):
