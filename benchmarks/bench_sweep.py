@@ -61,11 +61,18 @@ def batched(spec, points, lo, hi):
 
 
 def grid_rate(spec, jobs):
+    """Grid throughput with warm workers: loky keeps its worker processes between runs, so a
+    tiny sweep first takes their start-up (interpreter, imports, JIT cache load) out."""
+    tiny = validate_spec(dict(DEFAULT_SPEC, grid=dict(DEFAULT_SPEC["grid"], E=[1e4], nu=[0.3])))
     with tempfile.TemporaryDirectory() as d:
+        t0 = time.perf_counter()
+        run_sweep(tiny, Path(d) / "warm.h5", jobs=jobs, quiet=True, refine=False)
+        startup = time.perf_counter() - t0
         t0 = time.perf_counter()
         s = run_sweep(spec, Path(d) / "b.h5", jobs=jobs, quiet=True, refine=False)
         wall = time.perf_counter() - t0
-    return dict(wall_s=wall, grid_s=s["grid_seconds"], points_per_s=spec.n_points() / s["grid_seconds"])
+    return dict(wall_s=wall, grid_s=s["grid_seconds"], points_per_s=spec.n_points() / s["grid_seconds"],
+                warm_up_s=startup)
 
 
 def main(argv=None):
@@ -96,7 +103,8 @@ def main(argv=None):
           f"   -> {100 * t_batch / t_scratch:.1f} % of from scratch")
     print(f"default grid ({spec.n_points()} points, no refinement): jobs=1 {one['points_per_s']:.0f} pt/s, "
           f"jobs=2 {two['points_per_s']:.0f} pt/s, speed-up {out['speedup_1_to_2']:.2f} "
-          f"(efficiency {50 * out['speedup_1_to_2']:.0f} %)")
+          f"(efficiency {50 * out['speedup_1_to_2']:.0f} %); worker start-up apart: "
+          f"{one['warm_up_s']:.1f} s / {two['warm_up_s']:.1f} s")
     Path(args.out).write_text(json.dumps(out, indent=1))
     print(f"wrote {args.out}")
 

@@ -12,7 +12,7 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
     markers = [1, 2, 3, 4, 5]
     metric = "rms"                    # ranking: rms | max (of the marker displacement error)
     top_k = 5
-    chunk_size = 32                   # points per task sent to a worker
+    chunk_size = 128                  # points per task sent to a worker (and per commit)
     max_steps = 200000                # points needing more RK4 steps are rejected, with the count
     [grid]                            # a value, a list, {lin = [lo, hi], n = k} or {log = [lo, hi], n = k}
     E = {log = [3e3, 3e4], n = 5}
@@ -200,7 +200,7 @@ def validate_spec(raw: dict) -> SweepSpec:
     top_k = raw.get("top_k", 5)
     if not (isinstance(top_k, int) and 1 <= top_k <= 100):
         raise SpecError(f"top_k must be an integer in [1, 100], got {top_k!r}")
-    chunk = raw.get("chunk_size", 32)
+    chunk = raw.get("chunk_size", 128)
     if not (isinstance(chunk, int) and 1 <= chunk <= 4096):
         raise SpecError(f"chunk_size must be an integer in [1, 4096], got {chunk!r}")
     max_steps = raw.get("max_steps", 200_000)
