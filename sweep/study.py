@@ -393,10 +393,12 @@ def plot_speed_accuracy(conv, tconv, peer, dyn, png):
         series.append((f"solve_ivp {m} (24x10), rtol 1e-3-1e-7", [r["seconds_per_point"] for r in rows],
                        [max(r["error_mm"], 1e-12) for r in rows], mk))
     for r in dyn:
-        lab = f"dynamic RK4 {r['mesh'][0]}x{r['mesh'][1]}" + ("" if r.get("ran") else " (estimated time)")
-        err = r.get("error_vs_quasi_static_mm", np.nan)
-        t = r["seconds"] if r.get("ran") else r["estimated_seconds"]
-        series.append((lab, [t], [err if np.isfinite(err) else READING_STEP_MM], "*"))
+        lab = f"dynamic RK4 {r['mesh'][0]}x{r['mesh'][1]}"
+        if r.get("ran"):
+            series.append((lab, [r["seconds"]], [r["error_vs_quasi_static_mm"]], "*"))
+        else:     # not run: only its cost is known, so it is drawn as a time, not a point
+            ax.axvline(r["estimated_seconds"], color="tab:brown", ls="-." if r["mesh"][0] > 12 else ":",
+                       lw=1.2, label=f"{lab}: estimated time per point (not run, error not measured)")
     allpts = []
     for lab, t, e, mk in series:
         ax.loglog(t, e, mk, label=lab, ms=6)
