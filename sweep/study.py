@@ -468,8 +468,9 @@ def run_study(out_dir="results/study", quick=False) -> dict:
     try:
         lock = locking_study(nus=(0.3, 0.45, 0.49, 0.499) if quick else
                              (0.3, 0.4, 0.45, 0.48, 0.49, 0.495, 0.499))
-    except ImportError:
+    except ImportError:      # scikit-fem (the P2 reference) comes with the test extra
         lock = []
+        print("locking study skipped: scikit-fem is not installed (pip install -e '.[test]')")
     choice = choose_model(conv, tconv, point)
     report = dict(point=point.__dict__, convergence=conv, time=tconv, peers=peer, dynamic=dyn,
                   stiffness=stiff, stability=stab, locking=lock, choice=choice)
