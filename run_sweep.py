@@ -6,6 +6,7 @@
     python run_sweep.py scenes               # the built-in scenes and their hypotheses
     python run_sweep.py demo                 # the paper's Figs. 1-3 (push, hold, release)
     python run_sweep.py table RESULTS.h5     # the best fits of a result file
+    python run_sweep.py analyze RESULTS.h5   # Sobol/Morris sensitivity, local Jacobian -> report
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
@@ -127,6 +128,25 @@ def cmd_study(args) -> int:
     return 0
 
 
+def cmd_analyze(args) -> int:
+    from sweep.analysis import AnalysisError, analyze
+
+    try:
+        rep = analyze(args.results, args.out, n_base=args.n_base, n_trajectories=args.trajectories)
+    except AnalysisError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    names = rep["parameters"]
+    print(f"sensitivity of {args.results} around the best '{rep['target']}' fit "
+          f"({rep['sobol']['n_runs']} Sobol + {rep['morris']['n_runs']} Morris runs)")
+    for j, o in enumerate(rep["outputs"]):
+        st = rep["sobol"]["ST"][j]
+        print(f"  {o:<34} ST: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, st)))
+    print("  singular values of the marker Jacobian: " + ", ".join(f"{v:.3g}" for v in rep["singular_values"]))
+    print(f"wrote the report under {Path(args.out) if args.out else Path(args.results).with_name(Path(args.results).stem + '_analysis')}")
+    return 0
+
+
 def cmd_table(args) -> int:
     from sweep.fitting import fit_table
 
@@ -159,13 +179,18 @@ def main(argv=None) -> int:
     st = sub.add_parser("study", help="speed/accuracy, stability, locking charts -> results/study/")
     st.add_argument("--out", help="output folder")
     st.add_argument("--quick", action="store_true", help="fewer levels and cases (for tests)")
+    an = sub.add_parser("analyze", help="Sobol/Morris sensitivity and local Jacobian of a finished sweep")
+    an.add_argument("results")
+    an.add_argument("--out", help="report folder (default RESULTS_analysis/ beside the file)")
+    an.add_argument("--n-base", type=int, default=256, help="Saltelli base sample (power of 2)")
+    an.add_argument("--trajectories", type=int, default=20, help="Morris trajectories")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results")
     if not argv or argv[0].startswith("-"):
         argv = ["run"] + argv
     args = p.parse_args(argv)
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
-            "study": cmd_study}[args.cmd](args)
+            "study": cmd_study, "analyze": cmd_analyze}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -1,0 +1,285 @@
+"""Sensitivity of a finished sweep's scene: global (Sobol, Morris via SALib) and local (Jacobian SVD).
+
+``python run_sweep.py analyze RESULTS.h5`` reads a sweep result, takes its swept
+continuous parameters and their grid ranges as the input space (moduli and viscosities
+in log10), runs SALib's own sample designs through the same batched engine, and writes
+a Markdown report with bar charts plus the numbers (a separate ``*_analysis.h5``: the
+result file's structure is fixed at creation, see sweep.storage).
+
+Outputs analysed: each compared marker's x and y displacement of the first trial (mm)
+and the fit error (RMS over both trials with one offset, or the trial's own, mm).
+The local part differentiates the same outputs at the best refined fit by central
+differences in the scaled parameters, checks the step (h against h/2), and reports the
+singular values and the parameter combinations they belong to.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .evaluate import STATUS_OK, evaluate_points
+from .scenes import SCENES
+from .spec import validate_spec
+
+LOG_PARAMS = ("E", "C", "C_ela", "C_vis")
+NOT_ANALYSED = ("nx", "ny")
+
+
+class AnalysisError(ValueError):
+    """A file that cannot be analysed (not a sweep result, unfinished, too few points)."""
+
+
+# --------------------------------------------------------------------------- SALib pipeline
+def sobol_indices(model, problem: dict, n_base: int, seed: int = 0) -> dict:
+    """First and total Sobol indices with confidence intervals of every output of ``model``.
+
+    Parameters
+    ----------
+    model : callable X (n, D) -> Y (n, n_out)
+    problem : SALib problem dict (num_vars, names, bounds)
+    n_base : Saltelli base sample size (a power of 2); model runs = n_base (D + 2)
+
+    Returns {'S1', 'S1_conf', 'ST', 'ST_conf'}: arrays (n_out, D), and 'n_runs'.
+    """
+    from SALib.analyze import sobol as sobol_analyze
+    from SALib.sample import sobol as sobol_sample
+
+    X = sobol_sample.sample(problem, n_base, calc_second_order=False, seed=seed)
+    Y = np.atleast_2d(np.asarray(model(X), dtype=np.float64).T).T
+    if not np.all(np.isfinite(Y)):
+        raise AnalysisError(f"{int(np.sum(~np.isfinite(Y).all(axis=1)))} of {len(Y)} Sobol runs failed "
+                            "(unstable or rejected points): narrow the parameter ranges")
+    out = {k: np.empty((Y.shape[1], problem["num_vars"])) for k in ("S1", "S1_conf", "ST", "ST_conf")}
+    for j in range(Y.shape[1]):
+        if np.ptp(Y[:, j]) == 0:          # a constant output has no variance to apportion
+            for k in out:
+                out[k][j] = 0.0
+            continue
+        S = sobol_analyze.analyze(problem, Y[:, j], calc_second_order=False, seed=seed)
+        for k in out:
+            out[k][j] = S[k]
+    out["n_runs"] = len(X)
+    return out
+
+
+def morris_screening(model, problem: dict, n_trajectories: int, seed: int = 0) -> dict:
+    """Morris elementary effects: mu_star, mu_star_conf, sigma, arrays (n_out, D)."""
+    from SALib.analyze import morris as morris_analyze
+    from SALib.sample import morris as morris_sample
+
+    X = morris_sample.sample(problem, n_trajectories, seed=seed)
+    Y = np.atleast_2d(np.asarray(model(X), dtype=np.float64).T).T
+    if not np.all(np.isfinite(Y)):
+        raise AnalysisError("some Morris runs failed (unstable or rejected points)")
+    out = {k: np.empty((Y.shape[1], problem["num_vars"])) for k in ("mu_star", "mu_star_conf", "sigma")}
+    for j in range(Y.shape[1]):
+        S = morris_analyze.analyze(problem, X, Y[:, j], seed=seed)
+        for k in out:
+            out[k][j] = S[k]
+    out["n_runs"] = len(X)
+    return out
+
+
+# --------------------------------------------------------------------------- engine as a model
+class SceneModel:
+    """The sweep's scene as a function of its swept continuous parameters.
+
+    Inputs are in *scaled* units: log10 for moduli and viscosities, natural otherwise.
+    Fixed (categorical, or single-valued) parameters are held at ``base``.
+    """
+
+    def __init__(self, spec, base: dict, names: list, bounds: list, target: str):
+        self.spec, self.base, self.names, self.bounds, self.target = spec, base, names, bounds, target
+        scene = SCENES[spec["scene"]]
+        self.labels = scene.labels()
+        self.measured = scene.measured()
+        t0 = spec["trials"][0]
+        self.cols = [c for c, (t, m) in enumerate(self.labels) if t == t0 and m in spec["markers"]]
+        self.err_cols = [c for c, (t, m) in enumerate(self.labels)
+                         if (target != f"trial_{t0}" or t == t0) and m in spec["markers"]
+                         and t in spec["trials"]]
+        self.output_names = [f"marker {self.labels[c][1]} {ax} (mm)" for c in self.cols for ax in "xy"] \
+            + [f"fit error RMS, {target} (mm)"]
+
+    def points(self, X):
+        X = np.atleast_2d(X)
+        pts = {}
+        for n, v in self.base.items():
+            pts[n] = np.array([v] * len(X), dtype=object if isinstance(v, str) else np.float64)
+        for i, n in enumerate(self.names):
+            pts[n] = 10.0 ** X[:, i] if n in LOG_PARAMS else X[:, i].astype(np.float64)
+        return pts
+
+    def __call__(self, X, chunk=256):
+        X = np.atleast_2d(X)
+        Y = np.full((len(X), len(self.output_names)), np.nan)
+        for a in range(0, len(X), chunk):
+            pts = self.points(X[a:a + chunk])
+            res = evaluate_points(self.spec.data, pts)
+            ok = res["status"] == STATUS_OK
+            d = res["disp_mm"][:, 0]                                # first state (n, n_markers, 2)
+            Y[a:a + chunk, :-1] = d[:, self.cols, :].reshape(len(d), -1)
+            r = (res["disp_mm"] - self.measured[None])[:, :, self.err_cols, :].reshape(len(d), -1)
+            Y[a:a + chunk, -1] = np.sqrt(np.mean(r**2, axis=1))
+            Y[a:a + chunk][~ok] = np.nan
+        return Y
+
+
+def local_jacobian(model: SceneModel, x0, rel_step=1e-3):
+    """dY/dx at x0 by central differences in the scaled inputs, with a step check.
+
+    Returns (J (n_out, D), step_agreement): the largest relative difference between the
+    Jacobians with steps h and h/2 (h = rel_step x the input's range), small when the
+    step is in the range where truncation and round-off are both negligible.
+    """
+    x0 = np.asarray(x0, dtype=np.float64)
+    span = np.array([b[1] - b[0] for b in model.bounds])
+
+    def jac(h):
+        cols = []
+        X = []
+        for i in range(x0.size):
+            e = np.zeros_like(x0)
+            e[i] = h[i]
+            X += [x0 + e, x0 - e]
+        Y = model(np.array(X))
+        for i in range(x0.size):
+            cols.append((Y[2 * i] - Y[2 * i + 1]) / (2 * h[i]))
+        return np.array(cols).T
+
+    J1 = jac(rel_step * span)
+    J2 = jac(0.5 * rel_step * span)
+    agree = float(np.abs(J1 - J2).max() / max(np.abs(J2).max(), 1e-300))
+    return J2, agree
+
+
+# --------------------------------------------------------------------------- the command
+def _respec(spec_json_data):
+    """A spec dict from a stored canonical spec (grid values are already expanded lists)."""
+    d = dict(spec_json_data)
+    grid = d.pop("grid_values")
+    for k in ("form_reason", "mesh_reason", "dt_reason", "warnings"):
+        d.pop(k, None)
+    d["grid"] = grid
+    return d
+
+
+def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            raw = json.loads(f.attrs["spec_json"])
+    except (OSError, KeyError) as exc:
+        raise AnalysisError(f"{path} is not a sweep result file: {exc}") from exc
+    with h5py.File(path, "r") as f:
+        if f.attrs.get("format") != "rheosweep-results":
+            raise AnalysisError(f"{path} is not a sweep result file")
+        if int(f["complete"][()]) != 1:
+            raise AnalysisError(f"{path} is an unfinished sweep: rerun its command to finish it first")
+        n_ok = int(np.sum(f["points/status"][:] == STATUS_OK))
+        targets = list(f["refined"])
+        best = {}
+        for target in targets:
+            g = f[f"refined/{target}"]
+            if np.isfinite(g["rms_mm"][:]).any():
+                r = int(np.nanargmin(g["rms_mm"][:]))
+                best[target] = {n: (g[n][r].decode() if isinstance(g[n][r], bytes) else
+                                    (np.atleast_1d(g[n][r])[0].item()))
+                                for n in raw["grid_values"]}
+    spec = validate_spec(_respec(raw))
+    axes = spec.axes()
+    names = [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in NOT_ANALYSED]
+    if n_ok < 10 or not names:
+        raise AnalysisError(f"{path}: {n_ok} ok points and {len(names)} swept continuous parameters; "
+                            "an analysis needs >= 10 ok points and >= 1 swept parameter")
+    target = "joint_same_offset" if "joint_same_offset" in best else next(iter(best), None)
+    if target is None:
+        raise AnalysisError(f"{path} has no refined fit to analyse around (run without --no-refine)")
+    base = dict(best[target])
+    bounds = [[np.log10(min(axes[n])), np.log10(max(axes[n]))] if n in LOG_PARAMS and min(axes[n]) > 0
+              else [min(axes[n]), max(axes[n])] for n in names]
+    model = SceneModel(spec, base, names, bounds, target)
+    problem = dict(num_vars=len(names), names=names, bounds=bounds)
+    sob = sobol_indices(model, problem, n_base, seed)
+    mor = morris_screening(model, problem, n_trajectories, seed)
+    x0 = np.array([np.log10(base[n]) if n in LOG_PARAMS and min(axes[n]) > 0 else base[n] for n in names])
+    x0 = np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds])
+    J, agree = local_jacobian(model, x0)
+    U, s, Vt = np.linalg.svd(J[:-1], full_matrices=False)     # marker outputs only
+    out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rep = dict(source=str(path), target=target, parameters=names, bounds=bounds, base=base,
+               outputs=model.output_names, sobol={k: v.tolist() if isinstance(v, np.ndarray) else v
+                                                  for k, v in sob.items()},
+               morris={k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in mor.items()},
+               jacobian=J.tolist(), jacobian_step_agreement=agree, singular_values=s.tolist(),
+               singular_vectors=Vt.tolist())
+    _write(out_dir, rep, sob, mor, J, s, Vt, names, model.output_names)
+    return rep
+
+
+def _bars(ax, names, val, conf, title):
+    x = np.arange(len(names))
+    ax.bar(x, val, yerr=conf, capsize=3, color="tab:blue", alpha=0.8)
+    ax.set_xticks(x, names, rotation=30, fontsize=7)
+    ax.set_title(title, fontsize=8)
+    ax.grid(alpha=0.3, axis="y")
+
+
+def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
+    n_out = len(outputs)
+    fig = Figure(figsize=(2.6 * n_out, 5.2))
+    FigureCanvasAgg(fig)
+    for j in range(n_out):
+        ax = fig.add_subplot(2, n_out, j + 1)
+        _bars(ax, names, sob["ST"][j], sob["ST_conf"][j], f"total Sobol\n{outputs[j]}")
+        ax = fig.add_subplot(2, n_out, n_out + j + 1)
+        _bars(ax, names, sob["S1"][j], sob["S1_conf"][j], f"first-order Sobol\n{outputs[j]}")
+    fig.tight_layout()
+    fig.savefig(out_dir / "sobol.png", dpi=100)
+    fig = Figure(figsize=(2.6 * n_out, 2.8))
+    FigureCanvasAgg(fig)
+    for j in range(n_out):
+        ax = fig.add_subplot(1, n_out, j + 1)
+        _bars(ax, names, mor["mu_star"][j], mor["mu_star_conf"][j], f"Morris mu*\n{outputs[j]}")
+    fig.tight_layout()
+    fig.savefig(out_dir / "morris.png", dpi=100)
+    with h5py.File(out_dir / "analysis.h5", "w") as f:
+        f.attrs["report_json"] = json.dumps(rep)
+        for k in ("S1", "S1_conf", "ST", "ST_conf"):
+            f[f"sobol/{k}"] = sob[k]
+        for k in ("mu_star", "mu_star_conf", "sigma"):
+            f[f"morris/{k}"] = mor[k]
+        f["local/jacobian"] = J
+        f["local/singular_values"] = s
+        f["local/singular_vectors"] = Vt
+        f.attrs["parameters"] = json.dumps(names)
+        f.attrs["outputs"] = json.dumps(outputs)
+    lines = [f"# Sensitivity of {rep['source']}", "",
+             f"Input space: the sweep's swept continuous parameters over their grid ranges "
+             f"(log10 for moduli and viscosities): {', '.join(names)}. Other parameters held at the "
+             f"best refined fit of target `{rep['target']}`.", "",
+             f"## Global (SALib, {sob['n_runs']} Sobol runs, {mor['n_runs']} Morris runs)", "",
+             "Total-order Sobol index ST (95 % confidence) per output:", "",
+             "| output | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    for j, o in enumerate(outputs):
+        lines.append(f"| {o} | " + " | ".join(f"{sob['ST'][j, i]:.2f} +/- {sob['ST_conf'][j, i]:.2f}"
+                                             for i in range(len(names))) + " |")
+    lines += ["", "![Sobol](sobol.png)", "", "![Morris](morris.png)", "",
+              "## Local, at the best fit", "",
+              f"Central differences in the scaled inputs; steps h and h/2 agree to {rep['jacobian_step_agreement']:.1e} "
+              "(relative).", "",
+              "Singular values of the marker-displacement Jacobian (mm per scaled unit) and their parameter "
+              "combinations (rows of V^T):", ""]
+    for k, sv in enumerate(s):
+        comb = ", ".join(f"{Vt[k, i]:+.2f} {names[i]}" for i in range(len(names)))
+        lines.append(f"- sigma_{k + 1} = {sv:.3g}: {comb}")
+    ratio = s[0] / s[-1] if s[-1] > 0 else np.inf
+    lines += ["", f"Condition number sigma_1 / sigma_min = {ratio:.3g}: combinations with small singular values "
+              "move the markers little and are poorly identified by this data."]
+    (out_dir / "report.md").write_text("\n".join(lines) + "\n")
