@@ -172,13 +172,13 @@ def _respec(spec_json_data):
 def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
     path = Path(path)
     try:
-        with h5py.File(path, "r") as f:
-            raw = json.loads(f.attrs["spec_json"])
-    except (OSError, KeyError) as exc:
+        f = h5py.File(path, "r")
+    except OSError as exc:
         raise AnalysisError(f"{path} is not a sweep result file: {exc}") from exc
-    with h5py.File(path, "r") as f:
+    with f:
         if f.attrs.get("format") != "rheosweep-results":
             raise AnalysisError(f"{path} is not a sweep result file")
+        raw = json.loads(f.attrs["spec_json"])
         if int(f["complete"][()]) != 1:
             raise AnalysisError(f"{path} is an unfinished sweep: rerun its command to finish it first")
         n_ok = int(np.sum(f["points/status"][:] == STATUS_OK))

@@ -100,9 +100,10 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
     else:
         if resume == "require":
             raise storage.ResultFileError(f"--resume: {out} does not exist")
-        storage.create(out, spec, scene, spec.points(), argv=argv)
         resumed = False
     points = spec.points()
+    if not resumed:
+        storage.create(out, spec, scene, points, argv=argv)
     P, cs = spec.n_points(), spec["chunk_size"]
     done = storage.done_chunks(out)
     todo = [c for c in range(len(done)) if not done[c]]
@@ -133,35 +134,30 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
             yield c, {k: v[lo:hi] for k, v in points.items()}
 
     try:
-        with h5py.File(out, "r+") as f:
-            if jobs == 1 and backend == "loky":
+        with contextlib.ExitStack() as stack:
+            f = stack.enter_context(h5py.File(out, "r+"))
+            if jobs == 1 and backend == "loky":      # in-process: no pickling, same results
                 results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
             else:
-                ctx = _backend(backend, scheduler, jobs)
-                ctx.__enter__()
+                stack.enter_context(_backend(backend, scheduler, jobs))
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
                                       backend=None if backend == "dask" else backend)
                 results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p) for c, p in tasks())
-            try:
+            if stop.requested:
+                raise KeyboardInterrupt
+            for c, res in results:
+                errs = marker_errors(res["disp_mm"], measured, labels, spec["trials"], spec["markers"])
+                storage.write_chunk(f, c, c * cs, res, errs)
+                bar.update(len(res["status"]))
                 if stop.requested:
                     raise KeyboardInterrupt
-                for c, res in results:
-                    errs = marker_errors(res["disp_mm"], measured, labels, spec["trials"], spec["markers"])
-                    storage.write_chunk(f, c, c * cs, res, errs)
-                    bar.update(len(res["status"]))
-                    if stop.requested:
-                        raise KeyboardInterrupt
-            finally:
-                if not (jobs == 1 and backend == "loky"):
-                    ctx.__exit__(None, None, None)
     finally:
         bar.close()
     if stop.requested:
         raise KeyboardInterrupt
     wall = time.perf_counter() - t0
     summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall)
-    if refine or spec["refine"]["starts"] == 0:
-        summary.update(finalize(out, spec, quiet=quiet, do_refine=refine))
+    summary.update(finalize(out, spec, quiet=quiet, do_refine=refine))   # best fits even with --no-refine
     with h5py.File(out, "r") as f:
         st = f["points/status"][:]
         summary["n_ok"] = int(np.sum(st == STATUS_OK))
