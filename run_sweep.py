@@ -7,6 +7,7 @@
     python run_sweep.py demo                 # the paper's Figs. 1-3 (push, hold, release)
     python run_sweep.py table RESULTS.h5     # the best fits of a result file
     python run_sweep.py analyze RESULTS.h5   # Sobol/Morris sensitivity, local Jacobian -> report
+    python run_sweep.py compare A.h5 B.h5 ...  # AIC/BIC of sweeps fitted to the same data
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
@@ -147,6 +148,17 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from sweep.compare import CompareError, compare, table
+
+    try:
+        print(table(compare(args.results, args.target)))
+    except CompareError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
 def cmd_table(args) -> int:
     from sweep.fitting import fit_table
 
@@ -184,13 +196,16 @@ def main(argv=None) -> int:
     an.add_argument("--out", help="report folder (default RESULTS_analysis/ beside the file)")
     an.add_argument("--n-base", type=int, default=256, help="Saltelli base sample (power of 2)")
     an.add_argument("--trajectories", type=int, default=20, help="Morris trajectories")
+    cp = sub.add_parser("compare", help="AIC/BIC of finished sweeps fitted to the same data")
+    cp.add_argument("results", nargs="+")
+    cp.add_argument("--target", default="joint", help="fit target to compare (default joint)")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results")
     if not argv or argv[0].startswith("-"):
         argv = ["run"] + argv
     args = p.parse_args(argv)
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
-            "study": cmd_study, "analyze": cmd_analyze}[args.cmd](args)
+            "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare}[args.cmd](args)
 
 
 if __name__ == "__main__":

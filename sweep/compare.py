@@ -1,0 +1,88 @@
+"""Compare finished sweeps (models, load or floor hypotheses) fitted to the same data: AIC/BIC.
+
+Measurement-error model: Table I is read at 0.5 mm steps, so each coordinate carries a
+rounding error uniform on +-0.25 mm, sigma_read = 0.5 / sqrt(12) = 0.144 mm; a
+displacement is a difference of two readings, sigma = sqrt(2) sigma_read = 0.204 mm.
+(The trial-to-trial scatter of the same marker mixes in the weight's placement and is not
+a measurement error; it is not used.) With Gaussian errors of that sigma, a fit with
+residual sum of squares SSE over n values has log-likelihood
+-n/2 log(2 pi sigma^2) - SSE / (2 sigma^2); AIC = 2k - 2 logL, BIC = k log n - 2 logL,
+k the number of parameters the fit adjusted (swept continuous parameters, with one offset
+per trial for the 'joint' target).
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+
+SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
+SIGMA_MM = np.sqrt(2.0) * SIGMA_READ_MM
+
+
+class CompareError(ValueError):
+    """Files that cannot be compared."""
+
+
+def fit_summary(path, target: str = "joint"):
+    """(label, n values, k parameters, SSE mm^2, RMS mm) of a file's best refined fit for ``target``."""
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise CompareError(f"{path} is not a readable HDF5 file") from exc
+    with f:
+        if f.attrs.get("format") != "rheosweep-results" or int(f["complete"][()]) != 1:
+            raise CompareError(f"{path} is not a finished sweep result")
+        spec = json.loads(f.attrs["spec_json"])
+        if target not in f["refined"]:
+            raise CompareError(f"{path} has no target {target!r} (available: {list(f['refined'])})")
+        g = f[f"refined/{target}"]
+        if not np.isfinite(g["rms_mm"][:]).any():
+            raise CompareError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
+        r = int(np.nanargmin(g["rms_mm"][:]))
+        err = g["marker_error_mm"][r]
+        labels = [tuple(x) for x in f["markers/labels"][:]]
+        trials = spec["trials"] if target.startswith("joint") else [int(target.split("_")[1])]
+        markers = [2, 3, 4] if target == "paper_t1_m2-4" else spec["markers"]
+        cols = [c for c, (t, m) in enumerate(labels) if t in trials and m in markers]
+        res = err[:, cols, :].ravel()
+        axes = spec["grid_values"]
+        k = sum(1 for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in ("nx", "ny"))
+        if target == "joint" and len(axes.get("offset_mm", [])) > 1:
+            k += len(spec["trials"]) - 1          # one offset per trial
+        hyp = {kk: spec["hypotheses"].get(kk) for kk in ("floor", "load_model", "load_2d", "plane")
+               if kk in spec["hypotheses"]}
+        label = f"{spec['model']} " + ", ".join(f"{kk}={v}" for kk, v in hyp.items())
+    sse = float(np.sum(res**2))
+    return dict(file=str(path), label=label, n=int(res.size), k=int(k), sse=sse,
+                rms=float(np.sqrt(sse / res.size)))
+
+
+def compare(paths, target: str = "joint") -> list:
+    """AIC, BIC and likelihood ratio of each file's best fit, best (lowest AIC) first."""
+    rows = [fit_summary(p, target) for p in paths]
+    if len({r["n"] for r in rows}) != 1:
+        raise CompareError("the files compare different numbers of marker values; use the same trials/markers")
+    for r in rows:
+        n = r["n"]
+        r["logL"] = -0.5 * n * np.log(2 * np.pi * SIGMA_MM**2) - r["sse"] / (2 * SIGMA_MM**2)
+        r["AIC"] = 2 * r["k"] - 2 * r["logL"]
+        r["BIC"] = r["k"] * np.log(n) - 2 * r["logL"]
+    top = max(r["logL"] for r in rows)
+    for r in rows:
+        r["minus_2_log_LR"] = 2 * (top - r["logL"])
+    return sorted(rows, key=lambda r: r["AIC"])
+
+
+def table(rows) -> str:
+    lines = [f"measurement error sigma = {SIGMA_MM:.3f} mm per displacement component (0.5 mm reading step)",
+             f"{'hypothesis':<46} {'n':>3} {'k':>2} {'RMS mm':>7} {'-2logLR':>8} {'AIC':>8} {'BIC':>8}"]
+    for r in rows:
+        lines.append(f"{r['label'][:46]:<46} {r['n']:>3} {r['k']:>2} {r['rms']:7.3f} {r['minus_2_log_LR']:8.1f} "
+                     f"{r['AIC']:8.1f} {r['BIC']:8.1f}")
+    d = rows[1]["AIC"] - rows[0]["AIC"] if len(rows) > 1 else np.inf
+    lines.append(f"preferred: {rows[0]['label']} (AIC lower by {d:.1f} than the next; > 2 is positive, "
+                 "> 10 strong support)")
+    return "\n".join(lines)
