@@ -158,6 +158,69 @@ def local_jacobian(model: SceneModel, x0, rel_step=1e-3):
     return J2, agree
 
 
+# --------------------------------------------------------------------------- confidence regions
+def profile_grid(path, spec, target_errors="joint_same_offset"):
+    """Delta chi-square profiles over pairs of swept parameters, from the stored grid.
+
+    chi2 = SSE / sigma^2 with sigma the reading-step error (sweep.compare); for each pair
+    the other axes are minimized out. Returns {(a, b): (values_a, values_b, dchi2 (na, nb))}.
+    """
+    from .compare import SIGMA_MM
+
+    axes = spec.axes()
+    names = list(axes)
+    shape = [len(v) for v in axes.values()]
+    with h5py.File(path, "r") as f:
+        rms = f[f"errors/{target_errors}/rms_mm"][:]
+        n_val = 2 * len(spec["markers"]) * len(spec["trials"]) * f["sim/displacement_mm"].shape[1]
+    chi2 = np.where(np.isfinite(rms), n_val * rms**2 / SIGMA_MM**2, np.inf).reshape(shape)
+    swept = [i for i, n in enumerate(names) if shape[i] > 1 and not isinstance(axes[n][0], str)]
+    out = {}
+    for ia in range(len(swept)):
+        for ib in range(ia + 1, len(swept)):
+            a, b = swept[ia], swept[ib]
+            other = tuple(i for i in range(len(shape)) if i not in (a, b))
+            prof = chi2.min(axis=other) if other else chi2
+            if a > b:
+                prof = prof.T
+            out[(names[a], names[b])] = (np.array(axes[names[a]]), np.array(axes[names[b]]), prof - prof.min())
+    return out
+
+
+def covariance_from_jacobian(J, sigma):
+    """Gauss-Newton covariance sigma^2 (J^T J)^+ of the scaled parameters, and its rank."""
+    JtJ = J.T @ J
+    w, V = np.linalg.eigh(JtJ)
+    keep = w > 1e-10 * w.max()
+    inv = (V[:, keep] / w[keep]) @ V[:, keep].T
+    return sigma**2 * inv, int(keep.sum())
+
+
+def _plot_profiles(prof, png):
+    pairs = list(prof)[:6]
+    if not pairs:
+        return
+    fig = Figure(figsize=(3.6 * len(pairs), 3.4))
+    FigureCanvasAgg(fig)
+    for k, (a, b) in enumerate(pairs):
+        va, vb, d = prof[(a, b)]
+        ax = fig.add_subplot(1, len(pairs), k + 1)
+        A, B = np.meshgrid(va, vb, indexing="ij")
+        cs = ax.contourf(A, B, np.minimum(d, 100.0), levels=20, cmap="viridis_r")
+        if np.ptp(d[np.isfinite(d)]) > 0:
+            ax.contour(A, B, d, levels=[2.30, 6.18], colors=["w", "r"], linewidths=1.2)
+        if a in LOG_PARAMS:
+            ax.set_xscale("log")
+        if b in LOG_PARAMS:
+            ax.set_yscale("log")
+        ax.set_xlabel(a, fontsize=8)
+        ax.set_ylabel(b, fontsize=8)
+        ax.set_title("delta chi2 (68 / 95 %: white / red)", fontsize=7)
+        fig.colorbar(cs, ax=ax)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+
+
 # --------------------------------------------------------------------------- the command
 def _respec(spec_json_data):
     """A spec dict from a stored canonical spec (grid values are already expanded lists)."""
@@ -211,6 +274,10 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
     x0 = np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds])
     J, agree = local_jacobian(model, x0)
     U, s, Vt = np.linalg.svd(J[:-1], full_matrices=False)     # marker outputs only
+    from .compare import SIGMA_MM
+
+    cov, rank = covariance_from_jacobian(J[:-1], SIGMA_MM)
+    prof = profile_grid(path, spec) if "joint_same_offset" in target else {}
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
     out_dir.mkdir(parents=True, exist_ok=True)
     rep = dict(source=str(path), target=target, parameters=names, bounds=bounds, base=base,
@@ -218,7 +285,10 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
                                                   for k, v in sob.items()},
                morris={k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in mor.items()},
                jacobian=J.tolist(), jacobian_step_agreement=agree, singular_values=s.tolist(),
-               singular_vectors=Vt.tolist())
+               singular_vectors=Vt.tolist(), covariance=cov.tolist(), jacobian_rank=rank,
+               standard_errors=np.sqrt(np.clip(np.diag(cov), 0, None)).tolist())
+    if prof:
+        _plot_profiles(prof, out_dir / "profiles.png")
     _write(out_dir, rep, sob, mor, J, s, Vt, names, model.output_names)
     return rep
 
@@ -281,5 +351,11 @@ def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
         lines.append(f"- sigma_{k + 1} = {sv:.3g}: {comb}")
     ratio = s[0] / s[-1] if s[-1] > 0 else np.inf
     lines += ["", f"Condition number sigma_1 / sigma_min = {ratio:.3g}: combinations with small singular values "
-              "move the markers little and are poorly identified by this data."]
+              "move the markers little and are poorly identified by this data.", "",
+              f"Gauss-Newton standard errors (reading-step error 0.204 mm, rank {rep['jacobian_rank']} of "
+              f"{len(names)}; directions outside the rank are unidentified, not small): "
+              + ", ".join(f"{n} +/- {e:.3g}" for n, e in zip(names, rep["standard_errors"]))
+              + " (scaled units: log10 for moduli and viscosities).", "",
+              "![profiles](profiles.png) — grid profile likelihoods over parameter pairs (other axes "
+              "minimized out), delta chi-square contours at 2.30 / 6.18."]
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")

@@ -74,6 +74,9 @@ def test_analyze_command_writes_a_report_with_physically_sensible_indices(tmp_pa
         ST = f["sobol/ST"][:]
         s = f["local/singular_values"][:]
     assert names == ["E", "nu", "offset_mm"]
+    rep = __import__("json").loads(h5py.File(rep_dir / "analysis.h5", "r").attrs["report_json"])
+    assert rep["jacobian_rank"] == 3 and all(np.isfinite(rep["standard_errors"]))
+    assert (rep_dir / "profiles.png").stat().st_size > 0
     # elastic: the vertical displacement of marker 3 (under the load) is set by E, not the offset
     y3 = 2 * 2 + 1
     assert ST[y3, 0] > 0.5 and ST[y3, 0] > ST[y3, 2]
