@@ -8,6 +8,7 @@
     python run_sweep.py table RESULTS.h5     # the best fits of a result file
     python run_sweep.py analyze RESULTS.h5   # Sobol/Morris sensitivity, local Jacobian -> report
     python run_sweep.py compare A.h5 B.h5 ...  # AIC/BIC of sweeps fitted to the same data
+    python run_sweep.py hypotheses           # load/floor hypotheses compared -> results/hypotheses/
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
@@ -159,6 +160,16 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def cmd_hypotheses(args) -> int:
+    from sweep.hypotheses import run_hypotheses
+
+    rep = run_hypotheses(args.out or ROOT / "results" / "hypotheses", jobs=args.jobs, quick=args.quick)
+    for target, rows in rep["tables"].items():
+        print(f"{target}: " + "; ".join(f"{r['label']} RMS {r['rms']:.3f} mm AIC {r['AIC']:.1f}" for r in rows))
+    print(f"wrote {rep['report']}")
+    return 0
+
+
 def cmd_table(args) -> int:
     from sweep.fitting import fit_table
 
@@ -199,13 +210,18 @@ def main(argv=None) -> int:
     cp = sub.add_parser("compare", help="AIC/BIC of finished sweeps fitted to the same data")
     cp.add_argument("results", nargs="+")
     cp.add_argument("--target", default="joint", help="fit target to compare (default joint)")
+    hy = sub.add_parser("hypotheses", help="compare load and floor hypotheses of the ultrasonic scene")
+    hy.add_argument("--out", help="output folder (default results/hypotheses)")
+    hy.add_argument("--jobs", type=int, default=2)
+    hy.add_argument("--quick", action="store_true", help="small grids (for tests)")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results")
     if not argv or argv[0].startswith("-"):
         argv = ["run"] + argv
     args = p.parse_args(argv)
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
-            "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare}[args.cmd](args)
+            "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
+            "hypotheses": cmd_hypotheses}[args.cmd](args)
 
 
 if __name__ == "__main__":

@@ -39,3 +39,18 @@ def test_a_single_snapshot_prefers_the_elastic_model_by_parsimony(tmp_path):
     p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "compare", str(el), str(tmp_path / "none.h5")],
                        capture_output=True, text=True)
     assert p.returncode == 2 and "not a readable" in p.stderr
+
+
+def test_hypotheses_command_compares_load_models_and_reports_offsets(tmp_path):
+    from sweep.hypotheses import HYPOTHESES, run_hypotheses
+
+    rep = run_hypotheses(tmp_path / "hyp", jobs=1, quick=True)
+    for target in ("trial_1", "trial_2", "joint"):
+        rows = rep["tables"][target]
+        assert len(rows) == len(HYPOTHESES)
+        assert all(rows[i]["AIC"] <= rows[i + 1]["AIC"] for i in range(len(rows) - 1))
+        assert all(np.isfinite(r["rms"]) and r["rms"] > 0 for r in rows)
+    for (best, lo, hi) in rep["intervals"].values():
+        assert lo <= best <= hi
+    text = (tmp_path / "hyp" / "report.md").read_text()
+    assert "Verdict" in text and (tmp_path / "hyp" / "error_vs_offset.png").stat().st_size > 0
