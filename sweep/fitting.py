@@ -232,7 +232,11 @@ def refine(path, spec, quiet=True):
             if len(x0):
                 sol = minimize(objective, x0, method="Powell", bounds=[(0, 1)] * len(x0),
                                options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-6))
-                x, nfev = sol.x, int(sol.nfev)
+                # Powell's bounded line searches can end above a start that sits on a bound
+                # (a contact set that jumps with the push depth makes the objective rough):
+                # a refinement never returns worse than the grid point it started from
+                x = sol.x if objective(sol.x) <= objective(x0) else x0
+                nfev = int(sol.nfev)
             else:
                 x, nfev = x0, 0
             (rms, mx), err = evaluate(x)
