@@ -51,7 +51,7 @@ import scipy.sparse.linalg as spl  # noqa: E402
 
 from kernels import (ConstraintSchedule, FEProblem, Load, MaterialBatch,  # noqa: E402
                      edge_pressure_load, fixed_floor, material_batch, rectangle_mesh)
-from kernels.integrators import (DYN_ELASTIC, DYN_VISCO, KIND_NAMES, N_BLOCKS,  # noqa: E402
+from kernels.integrators import (DYN_ELASTIC, DYN_VISCO, KIND_NAMES,  # noqa: E402
                                  QS_FLOW, QS_MAXWELL, _rk4_segment)
 from kernels.problem import BatchInputs, _ladder, _ratio, stability  # noqa: E402
 

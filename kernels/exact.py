@@ -94,7 +94,6 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
     nu = materials.nu_ela
     n_obs = n if observe is None else observe.shape[0]
     u = np.zeros((t_out.size, n_obs, P))
-    cols = np.arange(P)
     for nu_val in np.unique(nu):
         sel = np.flatnonzero(nu == nu_val)
         lam1 = nu_val / ((1 + nu_val) * (1 - 2 * nu_val))

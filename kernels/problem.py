@@ -17,7 +17,7 @@ import scipy.sparse.linalg as spl
 
 from .constraints import ConstraintSchedule, Load
 from .elements import ConnectionOperator, lumped_mass
-from .integrators import (DYN_ELASTIC, DYN_VISCO, KIND_NAMES, N_BLOCKS, QS_ELASTIC, QS_FLOW,
+from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
                           QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, _equilibrium, _rk4_segment,
                           rk4_stable_steps)
 from .kkt import KKTFactorization

@@ -24,7 +24,7 @@ from matplotlib.figure import Figure
 
 from .evaluate import STATUS_OK, evaluate_points
 from .scenes import SCENES
-from .spec import validate_spec
+from .spec import restore_spec
 
 LOG_PARAMS = ("E", "C", "C_ela", "C_vis")
 NOT_ANALYSED = ("nx", "ny")
@@ -222,16 +222,6 @@ def _plot_profiles(prof, png):
 
 
 # --------------------------------------------------------------------------- the command
-def _respec(spec_json_data):
-    """A spec dict from a stored canonical spec (grid values are already expanded lists)."""
-    d = dict(spec_json_data)
-    grid = d.pop("grid_values")
-    for k in ("form_reason", "mesh_reason", "dt_reason", "warnings"):
-        d.pop(k, None)
-    d["grid"] = grid
-    return d
-
-
 def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
     path = Path(path)
     try:
@@ -254,7 +244,7 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
                 best[target] = {n: (g[n][r].decode() if isinstance(g[n][r], bytes) else
                                     (np.atleast_1d(g[n][r])[0].item()))
                                 for n in raw["grid_values"]}
-    spec = validate_spec(_respec(raw))
+    spec = restore_spec(raw)
     axes = spec.axes()
     names = [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in NOT_ANALYSED]
     if n_ok < 10 or not names:

@@ -13,8 +13,6 @@ per trial for the 'joint' target).
 from __future__ import annotations
 
 import json
-from pathlib import Path
-
 import h5py
 import numpy as np
 

@@ -13,6 +13,7 @@ correspondence principle; ``run_sweep.py compare`` on the default data shows equ
 from __future__ import annotations
 
 import copy
+import json
 from pathlib import Path
 
 import h5py
@@ -22,7 +23,7 @@ from matplotlib.figure import Figure
 
 from .compare import SIGMA_MM, compare
 from .runner import run_sweep
-from .spec import validate_spec
+from .spec import restore_spec, validate_spec
 
 HYPOTHESES = (
     ("pressure, sliding floor", {"load_model": "pressure", "floor": "sliding"}, {}),
@@ -45,9 +46,7 @@ def base_spec(quick=False):
 def offset_profile(path, trial):
     """Best RMS (mm) of a trial against the load offset, other axes minimized out."""
     with h5py.File(path, "r") as f:
-        import json
-
-        spec = validate_spec(_respec(json.loads(f.attrs["spec_json"])))
+        spec = restore_spec(json.loads(f.attrs["spec_json"]))
         rms = f[f"errors/trial_{trial}/rms_mm"][:]
     axes = spec.axes()
     names = list(axes)
@@ -56,14 +55,6 @@ def offset_profile(path, trial):
     m = np.where(np.isfinite(rms), rms, np.inf).reshape(shape)
     other = tuple(i for i in range(len(shape)) if i != a)
     return np.array(axes["offset_mm"]), m.min(axis=other) if other else m
-
-
-def _respec(d):
-    d = dict(d)
-    d["grid"] = d.pop("grid_values")
-    for k in ("form_reason", "mesh_reason", "dt_reason", "warnings"):
-        d.pop(k, None)
-    return d
 
 
 def offset_interval(offsets, best_rms, n_values):

@@ -296,7 +296,6 @@ class MRBarScene(Scene):
         contact = top[inside]
         if contact.size == 0:
             raise ValueError("the bar touches no top node: increase push_depth_mm or refine the mesh")
-        t_def = f["t_push_s"] + hyp["t_hold_s"]
         push = pushed_nodes(mesh, contact, -(d - gap[inside]), PiecewiseLinear.ramp_hold(f["t_push_s"]))
         floor = fixed_floor(mesh)
         sched = ConstraintSchedule(((0.0, ConstraintSet((floor, push))),

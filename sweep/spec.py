@@ -288,6 +288,16 @@ def validate_spec(raw: dict) -> SweepSpec:
     return SweepSpec(data)
 
 
+def restore_spec(stored: dict) -> SweepSpec:
+    """The spec of a result file (its ``spec_json``), validated again: grid values are already
+    expanded lists and the mesh/form choices are fixed, so it reproduces the stored sweep."""
+    d = dict(stored)
+    d["grid"] = d.pop("grid_values")
+    for k in ("form_reason", "mesh_reason", "dt_reason", "warnings"):
+        d.pop(k, None)
+    return validate_spec(d)
+
+
 def choose_form(scene, values, fixed):
     """Quasi-static when every comparison time is far (> 20x) beyond the lowest elastic period.
 

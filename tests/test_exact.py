@@ -6,7 +6,7 @@ from scipy.integrate import quad
 from kernels import (ConstraintSchedule, FEProblem, Load, PiecewiseLinear, creep_compliance,
                      creep_compliance_integral, correspondence_applies, edge_pressure_load,
                      fixed_floor, material_batch, pushed_nodes, rectangle_mesh, simulate,
-                     simulate_exact, sliding_floor)
+                     simulate_exact)
 
 
 @pytest.mark.parametrize("model,kw", [("elastic", dict(E=2e4, C_ela=0, C_vis=np.inf)),

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from kernels import (ConstraintSchedule, FEProblem, Load, PiecewiseLinear, UnstableError,
-                     edge_pressure_load, fixed_floor, lame_parameters, material_batch,
+from kernels import (ConstraintSchedule, FEProblem, Load, UnstableError,
+                     edge_pressure_load, fixed_floor, material_batch,
                      rectangle_mesh, rk4_amplification, rk4_stable_step, simulate, stability)
 
 W, H, THICK, RHO, NU = 1.0, 0.5, 1.0, 1.0, 0.3

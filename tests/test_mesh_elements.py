@@ -1,7 +1,6 @@
 """Meshes, element matrices (eqs. 1-6) and assembly against independent references."""
 import numpy as np
 import pytest
-import scipy.sparse as sp
 
 from kernels import (assemble, check_mesh, connection_matrices, interpolation_matrix,
                      lame_parameters, lumped_mass, rectangle_mesh, rigid_body_modes)
