@@ -9,6 +9,7 @@
     python run_sweep.py analyze RESULTS.h5   # Sobol/Morris sensitivity, local Jacobian -> report
     python run_sweep.py compare A.h5 B.h5 ...  # AIC/BIC of sweeps fitted to the same data
     python run_sweep.py hypotheses           # load/floor hypotheses compared -> results/hypotheses/
+    python run_sweep.py identifiability      # snapshot vs time series on synthetic data
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
@@ -170,6 +171,21 @@ def cmd_hypotheses(args) -> int:
     return 0
 
 
+def cmd_identifiability(args) -> int:
+    from sweep.identifiability import run_identifiability
+
+    if args.realizations < 2:
+        print("error: --realizations must be >= 2 (a spread needs at least two fits)", file=sys.stderr)
+        return 2
+    rep = run_identifiability(args.out or ROOT / "results" / "identifiability", realizations=args.realizations,
+                              seed=args.seed, quiet=args.quiet)
+    for r in rep["results"]:
+        print(f"{r['design'].name}: rank {r['rank']} of 6, singular values "
+              + ", ".join(f"{v:.3g}" for v in r["s"]))
+    print(f"wrote {rep['report']}")
+    return 0
+
+
 def cmd_table(args) -> int:
     from sweep.fitting import fit_table
 
@@ -214,6 +230,12 @@ def main(argv=None) -> int:
     hy.add_argument("--out", help="output folder (default results/hypotheses)")
     hy.add_argument("--jobs", type=int, default=2)
     hy.add_argument("--quick", action="store_true", help="small grids (for tests)")
+    ide = sub.add_parser("identifiability", help="which measurement separates E from the viscosities: "
+                         "synthetic snapshot vs time series -> results/identifiability/")
+    ide.add_argument("--out", help="output folder (default results/identifiability)")
+    ide.add_argument("--realizations", type=int, default=20, help="noise realizations per design (default 20)")
+    ide.add_argument("--seed", type=int, default=0)
+    ide.add_argument("--quiet", action="store_true")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results")
     if not argv or argv[0].startswith("-"):
@@ -221,7 +243,7 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
             "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
-            "hypotheses": cmd_hypotheses}[args.cmd](args)
+            "hypotheses": cmd_hypotheses, "identifiability": cmd_identifiability}[args.cmd](args)
 
 
 if __name__ == "__main__":
