@@ -10,6 +10,8 @@
     python run_sweep.py compare A.h5 B.h5 ...  # AIC/BIC of sweeps fitted to the same data
     python run_sweep.py hypotheses           # load/floor hypotheses compared -> results/hypotheses/
     python run_sweep.py identifiability      # snapshot vs time series on synthetic data
+    python run_sweep.py models               # which material model the data need -> results/models/
+    python run_sweep.py verdict RESULTS.h5   # marker by marker: reproduced, within resolution, or not
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
@@ -150,6 +152,21 @@ def cmd_analyze(args) -> int:
     return 0
 
 
+def cmd_verdict(args) -> int:
+    from sweep.verdict import VerdictError, verdict
+
+    try:
+        rep = verdict(args.results, args.out, target=args.target)
+    except VerdictError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    counts = {c: int((rep["cls"] == c).sum()) for c in ("reproduced", "within resolution", "not reproduced")}
+    print(f"{args.results}, target {rep['target']}: RMS {rep['rms']:.2f} mm; marker states "
+          + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    print(f"wrote {rep['report']}")
+    return 0
+
+
 def cmd_compare(args) -> int:
     from sweep.compare import CompareError, compare, table
 
@@ -182,6 +199,17 @@ def cmd_identifiability(args) -> int:
     for r in rep["results"]:
         print(f"{r['design'].name}: rank {r['rank']} of 6, singular values "
               + ", ".join(f"{v:.3g}" for v in r["s"]))
+    print(f"wrote {rep['report']}")
+    return 0
+
+
+def cmd_models(args) -> int:
+    from sweep.models import run_models
+
+    rep = run_models(args.out or ROOT / "results" / "models", jobs=args.jobs, quick=args.quick)
+    for target, rows in rep["tables"].items():
+        print(f"{target}: " + "; ".join(f"{r['label']} RMS {r['rms']:.3f} mm AIC {r['AIC']:.1f}" for r in rows))
+    print("cross-validation: " + "; ".join(f"{m} {c['1->2']:.3f} / {c['2->1']:.3f} mm" for m, c in rep["cv"].items()))
     print(f"wrote {rep['report']}")
     return 0
 
@@ -230,6 +258,15 @@ def main(argv=None) -> int:
     hy.add_argument("--out", help="output folder (default results/hypotheses)")
     hy.add_argument("--jobs", type=int, default=2)
     hy.add_argument("--quick", action="store_true", help="small grids (for tests)")
+    mo = sub.add_parser("models", help="elastic, Maxwell, three-element fitted to the same data: AIC/BIC, "
+                        "cross-validation -> results/models/")
+    mo.add_argument("--out", help="output folder (default results/models)")
+    mo.add_argument("--jobs", type=int, default=2)
+    mo.add_argument("--quick", action="store_true", help="small grids (for tests)")
+    ve = sub.add_parser("verdict", help="marker by marker: how well a finished sweep reproduces each marker")
+    ve.add_argument("results")
+    ve.add_argument("--out", help="report folder (default RESULTS_verdict/ beside the file)")
+    ve.add_argument("--target", help="fit target (default joint, or the file's only one)")
     ide = sub.add_parser("identifiability", help="which measurement separates E from the viscosities: "
                          "synthetic snapshot vs time series -> results/identifiability/")
     ide.add_argument("--out", help="output folder (default results/identifiability)")
@@ -243,7 +280,8 @@ def main(argv=None) -> int:
     args = p.parse_args(argv)
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
             "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
-            "hypotheses": cmd_hypotheses, "identifiability": cmd_identifiability}[args.cmd](args)
+            "hypotheses": cmd_hypotheses, "identifiability": cmd_identifiability,
+            "verdict": cmd_verdict, "models": cmd_models}[args.cmd](args)
 
 
 if __name__ == "__main__":

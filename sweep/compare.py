@@ -3,8 +3,13 @@
 Measurement-error model: Table I is read at 0.5 mm steps, so each coordinate carries a
 rounding error uniform on +-0.25 mm, sigma_read = 0.5 / sqrt(12) = 0.144 mm; a
 displacement is a difference of two readings, sigma = sqrt(2) sigma_read = 0.204 mm.
-(The trial-to-trial scatter of the same marker mixes in the weight's placement and is not
-a measurement error; it is not used.) With Gaussian errors of that sigma, a fit with
+This is the error model used: it is the one part of the scatter that is a measurement
+error by construction. The trial-to-trial scatter gives a second estimate,
+:func:`trial_scatter_sigma` (0.94 mm): the two trials repeat the experiment, but with
+markers at other heights and the weight set down again, so their difference mixes in what
+the model itself explains (and any model error); it is an upper bound, used by
+``run_sweep.py hypotheses`` to check that a verdict survives it. With Gaussian errors of
+sigma, a fit with
 residual sum of squares SSE over n values has log-likelihood
 -n/2 log(2 pi sigma^2) - SSE / (2 sigma^2); AIC = 2k - 2 logL, BIC = k log n - 2 logL,
 k the number of parameters the fit adjusted (swept continuous parameters, with one offset
@@ -18,6 +23,16 @@ import numpy as np
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
 SIGMA_MM = np.sqrt(2.0) * SIGMA_READ_MM
+
+
+def trial_scatter_sigma() -> float:
+    """Per-component sigma (mm) from the two ultrasonic trials as repeats: sqrt(mean(d^2) / 2),
+    d the difference of the same marker's displacement between trial 1 and trial 2."""
+    from .scenes import ultrasonic_markers
+
+    m = ultrasonic_markers()
+    d = (m[1][1] - m[1][0]) - (m[2][1] - m[2][0])
+    return float(np.sqrt(np.mean(d**2) / 2.0))
 
 
 class CompareError(ValueError):
@@ -58,14 +73,23 @@ def fit_summary(path, target: str = "joint"):
                 rms=float(np.sqrt(sse / res.size)))
 
 
-def compare(paths, target: str = "joint") -> list:
-    """AIC, BIC and likelihood ratio of each file's best fit, best (lowest AIC) first."""
+def compare(paths, target: str = "joint", sigma: float = SIGMA_MM) -> list:
+    """AIC, BIC and likelihood ratio of each file's best fit, best (lowest AIC) first.
+
+    ``sigma`` (mm) is the measurement error per displacement component (default the
+    reading-step model).
+    """
     rows = [fit_summary(p, target) for p in paths]
+    return rank(rows, sigma)
+
+
+def rank(rows, sigma: float = SIGMA_MM) -> list:
+    """Add logL, AIC, BIC, -2 log LR (Gaussian errors of ``sigma`` mm) to fit summaries; sort by AIC."""
     if len({r["n"] for r in rows}) != 1:
         raise CompareError("the files compare different numbers of marker values; use the same trials/markers")
     for r in rows:
         n = r["n"]
-        r["logL"] = -0.5 * n * np.log(2 * np.pi * SIGMA_MM**2) - r["sse"] / (2 * SIGMA_MM**2)
+        r["logL"] = -0.5 * n * np.log(2 * np.pi * sigma**2) - r["sse"] / (2 * sigma**2)
         r["AIC"] = 2 * r["k"] - 2 * r["logL"]
         r["BIC"] = r["k"] * np.log(n) - 2 * r["logL"]
     top = max(r["logL"] for r in rows)

@@ -1,14 +1,22 @@
-"""Where did the weight sit? Load and floor hypotheses of the ultrasonic scene, compared.
+"""Where did the weight sit? Load, floor and position hypotheses of the ultrasonic scene, compared.
 
-``python run_sweep.py hypotheses`` runs one sweep per hypothesis (load model: uniform
-pressure, rigid punch, the paper's single pushed node; floor: sliding, fixed), each over
-E, nu, the load offset and the marker height, and compares their best fits per trial and
-jointly (shared material, one offset per trial) by AIC/BIC (sweep.compare). It writes
-``results/hypotheses/report.md`` with the table, a plot of the best error against the
-offset for each hypothesis and trial, and the offset's profile-likelihood interval.
+``python run_sweep.py hypotheses`` runs, for each load model (uniform pressure over the
+weight's chord, rigid flat punch, the paper's single pushed node) on each floor (sliding,
+fixed), three sweeps over E, nu and the marker height that differ in the weight's
+position: centred (offset 0), the paper's own choice (one mesh node left of centre), and a
+fitted continuous offset (a grid of -10..10 mm, then the bounded refinement). It compares
+their best fits per trial and jointly (shared material, one offset per trial) by
+likelihood ratio and AIC/BIC (sweep.compare) under the reading-step error model, repeats
+the ranking under the trial-to-trial scatter (an upper bound on the error) to see which
+conclusions survive, and writes ``results/hypotheses/report.md`` with the tables, the best
+error against the offset per hypothesis and trial (PNG) and the offset's profile interval.
+
+"One mesh" is the paper's mesh spacing, which it does not give: here the top-node spacing of
+the engine's 24-cell mesh of the 75 mm block, 3.125 mm (:data:`NODE_SPACING_MM`). Left is -x
+of Table I.
 
 The elastic model is used: one 6 s snapshot cannot tell it from the viscous ones (the
-correspondence principle; ``run_sweep.py compare`` on the default data shows equal fits).
+correspondence principle; ``run_sweep.py identifiability`` and ``compare`` show it).
 """
 from __future__ import annotations
 
@@ -20,12 +28,14 @@ import h5py
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from scipy.stats import chi2 as chi2_dist
 
-from .compare import SIGMA_MM, compare
+from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
 from .runner import run_sweep
 from .spec import restore_spec, validate_spec
+from .storage import is_complete
 
-HYPOTHESES = (
+LOADS = (
     ("pressure, sliding floor", {"load_model": "pressure", "floor": "sliding"}, {}),
     ("pressure, fixed floor", {"load_model": "pressure", "floor": "fixed"}, {}),
     ("rigid punch, sliding floor", {"load_model": "punch", "floor": "sliding"}, {}),
@@ -33,14 +43,30 @@ HYPOTHESES = (
     ("pushed node, sliding floor", {"load_model": "node", "floor": "sliding"}, {"push_depth_mm": [3.0, 5.0, 7.0]}),
     ("pushed node, fixed floor", {"load_model": "node", "floor": "fixed"}, {"push_depth_mm": [3.0, 5.0, 7.0]}),
 )
+HYPOTHESES = LOADS       # the load and floor hypotheses (kept under the earlier name)
+
+MESH_CELLS = (24, 10)
+#: the paper's "one mesh" left of centre, on this engine's 24-cell mesh of the 75 mm block
+NODE_SPACING_MM = 75.0 / MESH_CELLS[0]
+#: the fitted offset's grid: 1 mm steps over +-16 mm (the 40 mm weight stays on the 75 mm
+#: block up to +-17.5 mm), plus the nodes next to the centre, where the paper's position is
+FITTED_OFFSETS_MM = sorted(set(np.round(np.linspace(-16.0, 16.0, 33), 9)) | {-NODE_SPACING_MM, NODE_SPACING_MM})
+POSITIONS = (("centred", [0.0]), ("one node left (the paper's)", [-NODE_SPACING_MM]),
+             ("fitted offset", FITTED_OFFSETS_MM))
 
 
 def base_spec(quick=False):
     grid = {"E": {"log": [4e3, 3.2e4], "n": 4 if quick else 7}, "nu": [0.3, 0.45] if quick else [0.3, 0.4, 0.45],
-            "offset_mm": {"lin": [-4.0, 4.0], "n": 5 if quick else 9},
             "marker_height_mm": [10.0, 16.0] if quick else [6.0, 10.0, 14.0, 18.0, 22.0]}
     return {"scene": "ultrasonic", "model": "elastic", "trials": [1, 2], "top_k": 3, "grid": grid,
-            "hypotheses": {"nx": 24, "ny": 10}, "refine": {"starts": 1, "maxfev": 60 if quick else 150}}
+            "hypotheses": {"nx": MESH_CELLS[0], "ny": MESH_CELLS[1]},
+            "refine": {"starts": 2 if quick else 3, "maxfev": 80 if quick else 400}}
+
+
+def positions(quick=False):
+    if not quick:
+        return POSITIONS
+    return POSITIONS[:2] + (("fitted offset", [-6.0, -NODE_SPACING_MM, 0.0, NODE_SPACING_MM, 6.0]),)
 
 
 def offset_profile(path, trial):
@@ -57,71 +83,229 @@ def offset_profile(path, trial):
     return np.array(axes["offset_mm"]), m.min(axis=other) if other else m
 
 
-def offset_interval(offsets, best_rms, n_values):
-    """Offsets whose profile is within delta chi2 = 1 of the best (a 68 % interval on the grid)."""
-    chi2 = n_values * best_rms**2 / SIGMA_MM**2
-    ok = chi2 - chi2.min() <= 1.0
-    return float(offsets[np.argmin(chi2)]), float(offsets[ok].min()), float(offsets[ok].max())
+def offset_interval(offsets, best_rms, n_values, sigma=SIGMA_MM, level=1.0):
+    """68 % profile interval of the offset: where delta chi2 <= ``level``, interpolated linearly
+    between grid offsets. Returns (best, lo, hi, at_edge); lo/hi are the grid's ends if the
+    interval reaches them (then it is open on that side)."""
+    chi2 = n_values * np.asarray(best_rms) ** 2 / sigma**2
+    d = chi2 - chi2.min()
+    i = int(np.argmin(d))
+
+    def cross(j, step):
+        while 0 <= j + step < len(d) and d[j + step] <= level:
+            j += step
+        if not 0 <= j + step < len(d):
+            return float(offsets[j])
+        a, b = d[j], d[j + step]                          # a <= level < b
+        return float(offsets[j] + (offsets[j + step] - offsets[j]) * (level - a) / (b - a))
+
+    lo, hi = cross(i, -1), cross(i, +1)
+    edge = lo <= offsets[0] or hi >= offsets[-1]
+    return float(offsets[i]), lo, hi, bool(edge)
+
+
+def _label(load, pos):
+    return f"{load}; {pos}"
+
+
+def _file(out_dir, load, pos):
+    name = f"{load}_{pos}".replace(", ", "_").replace("; ", "_").replace(" ", "_")
+    return out_dir / (name.replace("(", "").replace(")", "").replace("'", "") + ".h5")
 
 
 def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False) -> dict:
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    files = []
-    for label, hyp, extra in HYPOTHESES:
-        spec = copy.deepcopy(base_spec(quick))
-        spec["name"] = label
-        spec["hypotheses"].update(hyp)
-        spec["grid"].update(extra)
-        path = out_dir / (label.replace(", ", "_").replace(" ", "_") + ".h5")
-        run_sweep(validate_spec(spec), path, jobs=jobs, quiet=True)
-        files.append((label, path))
-    tables = {}
+    files = {}
+    for load, hyp, extra in LOADS:
+        for pos, offsets in positions(quick):
+            spec = copy.deepcopy(base_spec(quick))
+            spec["name"] = _label(load, pos)
+            spec["hypotheses"].update(hyp)
+            spec["grid"].update(extra)
+            spec["grid"]["offset_mm"] = [float(o) for o in offsets]
+            path = _file(out_dir, load, pos)
+            spec = validate_spec(spec)
+            if not is_complete(path, spec):         # a finished file of this spec is reused as it is
+                run_sweep(spec, path, jobs=jobs, quiet=True)
+            files[(load, pos)] = path
+    sig_rep = trial_scatter_sigma()
+    tables, tables_rep, offset_tests = {}, {}, {}
     for target in ("trial_1", "trial_2", "joint"):
-        rows = compare([p for _, p in files], target=target)
-        for r in rows:
-            r["label"] = next(lb for lb, p in files if str(p) == r["file"])
-        tables[target] = rows
-    fig = Figure(figsize=(11, 4))
-    FigureCanvasAgg(fig)
+        rows = []
+        for (load, pos), path in files.items():
+            r = fit_summary(path, target)
+            r.update(label=_label(load, pos), load=load, position=pos, note="")
+            rows.append(r)
+        _nest(rows)
+        tables[target] = rank([dict(r) for r in rows], SIGMA_MM)
+        tables_rep[target] = {r["label"]: r for r in rank([dict(r) for r in rows], sig_rep)}
+        for load, _, _ in LOADS:          # is an offset needed? centred (and the paper's) against fitted
+            by = {r["position"]: r for r in rows if r["load"] == load}
+            fitted = by["fitted offset"]
+            dof = 2 if target == "joint" else 1
+            for pos in ("centred", "one node left (the paper's)"):
+                dsse = by[pos]["sse"] - fitted["sse"]
+                offset_tests[(target, load, pos)] = dict(
+                    rms=by[pos]["rms"], rms_fitted=fitted["rms"], dchi2=dsse / SIGMA_MM**2,
+                    p=float(chi2_dist.sf(max(dsse, 0) / SIGMA_MM**2, dof)),
+                    dchi2_rep=dsse / sig_rep**2, p_rep=float(chi2_dist.sf(max(dsse, 0) / sig_rep**2, dof)))
     intervals = {}
+    fig = Figure(figsize=(11, 4.2))
+    FigureCanvasAgg(fig)
     for k, trial in enumerate((1, 2)):
         ax = fig.add_subplot(1, 2, k + 1)
-        for label, path in files:
-            off, prof = offset_profile(path, trial)
-            ax.plot(off, prof, "o-", label=label, ms=3)
-            intervals[(label, trial)] = offset_interval(off, prof, 10)
+        for load, _, _ in LOADS:
+            off, prof = offset_profile(files[(load, "fitted offset")], trial)
+            ax.plot(off, prof, "o-", label=load, ms=3)
+            n_val = fit_summary(files[(load, "fitted offset")], f"trial_{trial}")["n"]
+            intervals[(load, trial)] = dict(read=offset_interval(off, prof, n_val, SIGMA_MM),
+                                            rep=offset_interval(off, prof, n_val, sig_rep))
+        ax.axvline(0.0, color="k", lw=0.8, ls=":", label="centred")
+        ax.axvline(-NODE_SPACING_MM, color="r", lw=0.8, ls="--", label="one node left (the paper's)")
         ax.set_xlabel("load offset (mm, + is +x of Table I)")
         ax.set_ylabel(f"best RMS, trial {trial} (mm)")
+        ax.set_title(f"trial {trial}: best error over E, nu, marker height (and push depth)", fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=6, loc="upper center", ncol=2, framealpha=0.9)
     fig.tight_layout()
     fig.savefig(out_dir / "error_vs_offset.png", dpi=110)
-    lines = ["# Load-position and floor hypotheses, ultrasonic scene (elastic model)", "",
-             f"Measurement error: sigma = {SIGMA_MM:.3f} mm per displacement component (0.5 mm reading step).",
-             ""]
+    report = _report(tables, tables_rep, offset_tests, intervals, sig_rep, quick)
+    (out_dir / "report.md").write_text(report)
+    _store(out_dir / "hypotheses.h5", tables, tables_rep, offset_tests, intervals, sig_rep)
+    return dict(tables=tables, tables_rep=tables_rep, offset_tests=offset_tests, sigma_rep=sig_rep,
+                intervals={f"{k[0]} / trial {k[1]}": v["read"][:3] for k, v in intervals.items()},
+                intervals_full=intervals, report=str(out_dir / "report.md"))
+
+
+def _nest(rows):
+    """The fitted-offset family contains the fixed positions: where its local refinement stalled
+    above a nested fixed-position fit, that fit is the family's best known point (noted)."""
+    for load, _, _ in LOADS:
+        by = {r["position"]: r for r in rows if r["load"] == load}
+        fitted = by["fitted offset"]
+        nested = min((by[p] for p, _ in POSITIONS[:2]), key=lambda r: r["sse"])
+        if nested["sse"] < fitted["sse"]:
+            fitted["note"] = (f"refinement stalled at RMS {fitted['rms']:.3f} mm; the nested "
+                              f"'{nested['position']}' fit is used")
+            fitted["sse"], fitted["rms"] = nested["sse"], nested["rms"]
+
+
+def _report(tables, tables_rep, tests, intervals, sig_rep, quick) -> str:
+    L = ["# Load-position and floor hypotheses, ultrasonic scene (elastic model)", "",
+         "## Error model", "",
+         f"Used: sigma = {SIGMA_MM:.3f} mm per displacement component, from Table I's 0.5 mm reading step "
+         "(uniform rounding of two readings): the part of the scatter that is measurement error by "
+         f"construction. Check: the two trials as repeats give sigma = {sig_rep:.2f} mm (an upper bound: they "
+         "differ in marker heights and in where the weight was set down, which the model partly explains). "
+         "A conclusion is called robust when it also holds under the larger sigma (column AIC*).", "",
+         "Positions: centred (offset 0), one node left of centre (the paper's choice; -"
+         f"{NODE_SPACING_MM:.3f} mm, the top-node spacing of the {MESH_CELLS[0]}-cell mesh), and a fitted "
+         f"continuous offset (grid {FITTED_OFFSETS_MM[0]:+.0f}..{FITTED_OFFSETS_MM[-1]:+.0f} mm, then refined). "
+         "Swept with every hypothesis: E, nu, the marker height (and the push depth of the node model).", ""]
     for target, rows in tables.items():
-        lines += [f"## {target}", "", "| hypothesis | RMS (mm) | k | -2 log LR | AIC | BIC |", "|---|---|---|---|---|---|"]
+        L += [f"## {target.replace('_', ' ')}", "",
+              "| load, floor | position | RMS (mm) | k | -2 log LR | AIC | BIC | AIC* (sigma "
+              f"{sig_rep:.2f}) | note |", "|---|---|---|---|---|---|---|---|---|"]
+        best_rep = min(tables_rep[target].values(), key=lambda r: r["AIC"])
         for r in rows:
-            lines.append(f"| {r['label']} | {r['rms']:.3f} | {r['k']} | {r['minus_2_log_LR']:.1f} | "
-                         f"{r['AIC']:.1f} | {r['BIC']:.1f} |")
+            rr = tables_rep[target][r["label"]]
+            L.append(f"| {r['load']} | {r['position']} | {r['rms']:.3f} | {r['k']} | {r['minus_2_log_LR']:.1f} | "
+                     f"{r['AIC']:.1f} | {r['BIC']:.1f} | {rr['AIC'] - best_rep['AIC']:+.1f} | {r['note']} |")
         d = rows[1]["AIC"] - rows[0]["AIC"]
-        lines += ["", f"Preferred: **{rows[0]['label']}** (AIC {d:.1f} below the next).", ""]
-    lines += ["## Offset of the weight (grid profile, delta chi2 <= 1)", "",
-              "| hypothesis | trial 1: best [68 % range] mm | trial 2 |", "|---|---|---|"]
-    for label, _ in files:
-        i1, i2 = intervals[(label, 1)], intervals[(label, 2)]
-        lines.append(f"| {label} | {i1[0]:+.1f} [{i1[1]:+.1f}, {i1[2]:+.1f}] | {i2[0]:+.1f} [{i2[1]:+.1f}, {i2[2]:+.1f}] |")
-    best = tables["joint"][0]
-    grid_off = base_spec(quick)["grid"]["offset_mm"]["lin"]
-    edge = [f"{lb} (trial {t})" for (lb, t), v in intervals.items() if v[0] in grid_off]
-    if edge:
-        lines += ["", "At the edge of the offset grid (widen it before trusting these): " + ", ".join(edge) + "."]
-    lines += ["", "![error against offset](error_vs_offset.png)", "",
-              f"Verdict: jointly, **{best['label']}** explains the two trials best (RMS {best['rms']:.2f} mm); "
-              f"its residuals are {best['rms'] / SIGMA_MM:.1f} times the reading error, so every hypothesis "
-              "here leaves a misfit well above the data's precision. Offsets within the 68 % ranges above "
-              "are indistinguishable on this grid (a single value: narrower than its spacing)."]
-    (out_dir / "report.md").write_text("\n".join(lines) + "\n")
-    return dict(tables=tables, intervals={f"{k[0]} / trial {k[1]}": v for k, v in intervals.items()},
-                report=str(out_dir / "report.md"))
+        robust = best_rep["label"] == rows[0]["label"]
+        L += ["", f"Preferred: **{rows[0]['label']}** (AIC {d:.1f} below the next; under sigma {sig_rep:.2f} mm "
+              + ("the same, robust)." if robust else f"**{best_rep['label']}** instead: not robust)."), ""]
+    L += ["## Is an off-centre weight needed?", "",
+          "Likelihood ratio of the centred and the paper's position against the fitted offset (nested: "
+          "1 parameter per trial): delta chi2 and p-value under the reading-step sigma, and under the "
+          "trial scatter (*).", "",
+          "| target | load, floor | position | RMS (mm) | RMS fitted (mm) | delta chi2 | p | delta chi2* | p* |",
+          "|---|---|---|---|---|---|---|---|---|"]
+    for (target, load, pos), t in tests.items():
+        L.append(f"| {target.replace('_', ' ')} | {load} | {pos} | {t['rms']:.3f} | {t['rms_fitted']:.3f} | "
+                 f"{t['dchi2']:.1f} | {t['p']:.2g} | {t['dchi2_rep']:.2f} | {t['p_rep']:.2g} |")
+    L += ["", "## Offset of the weight (profile over the grid, delta chi2 <= 1, linear between grid points)", "",
+          "| load, floor | trial 1: best [68 % range] mm | trial 2 | trial 1, sigma* | trial 2, sigma* |",
+          "|---|---|---|---|---|"]
+
+    def cell(v):
+        best, lo, hi, edge = v
+        return f"{best:+.1f} [{lo:+.1f}, {hi:+.1f}]" + (" (grid edge)" if edge else "")
+
+    for load, _, _ in LOADS:
+        i1, i2 = intervals[(load, 1)], intervals[(load, 2)]
+        L.append(f"| {load} | {cell(i1['read'])} | {cell(i2['read'])} | {cell(i1['rep'])} | {cell(i2['rep'])} |")
+    L += ["", "![error against offset](error_vs_offset.png)", "", "## Verdict", "",
+          _verdict(tables, tables_rep, tests, intervals, sig_rep), ""]
+    if quick:
+        L += ["(quick run: small grids; not the figures to quote)", ""]
+    return "\n".join(L)
+
+
+def _verdict(tables, tables_rep, tests, intervals, sig_rep) -> str:
+    rows = tables["joint"]
+    best = rows[0]
+    load = best["load"]
+    rep = tables_rep["joint"]
+    a_best = min(r["AIC"] for r in rows)
+    a_rep = min(r["AIC"] for r in rep.values())
+    # Burnham & Anderson: delta AIC <= 2 substantial support, > 10 essentially none
+    close = [r["label"] for r in rows if rep[r["label"]]["AIC"] - a_rep <= 2.0]
+    out_loads = [ld for ld, _, _ in LOADS
+                 if all(r["AIC"] - a_best > 10 and rep[r["label"]]["AIC"] - a_rep > 10
+                        for r in rows if r["load"] == ld)]
+    i1, i2 = intervals[(load, 1)]["read"], intervals[(load, 2)]["read"]
+    c = tests[("joint", load, "centred")]
+    pp = tests[("joint", load, "one node left (the paper's)")]
+    txt = (f"Jointly (shared material, one offset per trial), **{best['label']}** explains the two trials best: "
+           f"RMS {best['rms']:.2f} mm, {best['rms'] / SIGMA_MM:.1f} times the reading error but "
+           f"{best['rms'] / sig_rep:.2f} times the trial-to-trial scatter. ")
+    if out_loads:
+        txt += ("Ruled out under both error models (AIC more than 10 above the best at every position): "
+                + "; ".join(out_loads) + ". ")
+    txt += ("With the larger error (the trial scatter) the hypotheses within 2 of the best AIC are: "
+            + "; ".join(close) + ". ")
+    txt += (f"With {load}, the weight sat at {i1[0]:+.1f} mm (68 %: {i1[1]:+.1f} to {i1[2]:+.1f}) in trial 1 and "
+            f"{i2[0]:+.1f} mm ({i2[1]:+.1f} to {i2[2]:+.1f}) in trial 2, negative = left of centre"
+            + (" (an interval reaches the grid's edge: open there)" if i1[3] or i2[3] else "")
+            + f"; the paper's one node left is {-NODE_SPACING_MM:+.2f} mm. ")
+    word = lambda p: "rejected" if p < 0.01 else "not rejected"
+    txt += (f"Against the fitted offset, the centred weight is {word(c['p'])} at the reading-step sigma "
+            f"(delta chi2 {c['dchi2']:.1f}, p {c['p']:.2g}) and {word(c['p_rep'])} at the trial scatter "
+            f"(p {c['p_rep']:.2g}); the paper's position is {word(pp['p'])} (p {pp['p']:.2g}) and "
+            f"{word(pp['p_rep'])} (p {pp['p_rep']:.2g}). ")
+    side = ("left of centre" if i1[0] < 0 and i2[0] < 0 else "right of centre" if i1[0] > 0 and i2[0] > 0
+            else "at different sides in the two trials")
+    txt += (f"In plain words: under the best load model the weight sat {side}, and the residual misfit is "
+            + ("far above the reading precision but within the experiment's own repeatability, so the data do "
+               "not support distinctions among the hypotheses listed as within 2 of the best AIC."
+               if best["rms"] <= sig_rep else "above even the trial-to-trial scatter: no hypothesis here "
+               "explains the data."))
+    return txt
+
+
+def _store(path, tables, tables_rep, tests, intervals, sig_rep):
+    tmp = Path(str(path) + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        f.attrs["sigma_read_mm"] = SIGMA_MM
+        f.attrs["sigma_trial_scatter_mm"] = sig_rep
+        f.attrs["node_spacing_mm"] = NODE_SPACING_MM
+        for target, rows in tables.items():
+            g = f.create_group(f"ranking/{target}")
+            g["label"] = np.array([r["label"] for r in rows], dtype="S")
+            for k in ("rms", "k", "n", "sse", "AIC", "BIC", "minus_2_log_LR"):
+                g[k] = np.array([r[k] for r in rows])
+            g["AIC_trial_scatter"] = np.array([tables_rep[target][r["label"]]["AIC"] for r in rows])
+        g = f.create_group("offset_tests")
+        keys = list(tests)
+        g["key"] = np.array([" | ".join(k) for k in keys], dtype="S")
+        for k in ("rms", "rms_fitted", "dchi2", "p", "dchi2_rep", "p_rep"):
+            g[k] = np.array([tests[kk][k] for kk in keys])
+        g = f.create_group("offset_intervals")
+        ik = list(intervals)
+        g["key"] = np.array([f"{a} | trial {t}" for a, t in ik], dtype="S")
+        g["reading_step"] = np.array([intervals[k]["read"] for k in ik], dtype=np.float64)
+        g["trial_scatter"] = np.array([intervals[k]["rep"] for k in ik], dtype=np.float64)
+        g.attrs["columns"] = "best, lo, hi, at_grid_edge (mm)"
+    tmp.replace(path)

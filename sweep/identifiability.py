@@ -321,10 +321,11 @@ def _verdict(results) -> str:
                  f"C_vis x/{f['C_vis']:.2f} at the reading-step noise"
                  + (f" ({', '.join(weak)} still weakly determined: worse than a factor 2)" if weak else "")
                  + ". ")
-    text += ("So the measurement that separates the elastic modulus from the viscosities is a time series of "
-             "the same markers (the 0.6 s frames of the paper's MR sequence would do for E and C_ela), with "
-             "the weight lifted again to see the flow dashpot's permanent set; Table I's single snapshot fixes "
-             "J(6 s), nu and the offset only.")
+    worst = lambda r: max(10 ** r["se"][i] for i in visc)
+    best = min((fr, cr), key=worst)
+    text += (f"So the measurement that separates the elastic modulus from the viscosities is a time series of the "
+             f"same markers: here best '{best['design'].name}' ({best['design'].doc}), which determines all three "
+             f"within a factor {worst(best):.2f}; Table I's single snapshot fixes J(6 s), nu and the offset only.")
     return text
 
 

@@ -233,6 +233,8 @@ ULTRASONIC = UltrasonicWeightScene(
     doc=UltrasonicWeightScene.__doc__,
     facts=dict(width_mm=75.0, height_mm=30.0, depth_mm=75.0, block_mass_g=200.0,
                weight_mass_g=500.0, weight_diameter_mm=40.0, t_photo_s=6.0,
+               # Table I's values are read at 0.5 mm steps
+               reading_step_mm=0.5,
                # ours: forces act as a step at t = 0; a prescribed push ramps over 0.1 s
                t_place_s=0.1,
                # mesh levels the engine chooses from (sweep/choices.py), 6.25 mm down to 0.39 mm
@@ -337,6 +339,9 @@ MR_BAR = MRBarScene(
     name="mr_bar",
     doc=MRBarScene.__doc__,
     facts=dict(width_mm=55.0, height_mm=25.0, depth_mm=55.0, bar_diameter_mm=20.0,
+               # Table II's coordinates are whole mm; the 3D images have a 2 mm slice interval
+               # and the markers are 2 mm plastic beads
+               reading_step_mm=1.0, slice_interval_mm=2.0, bead_diameter_mm=2.0,
                # ours: agar's density is that of water within a few per cent
                density=1050.0,
                # ours: the bar is pushed down over 1 s

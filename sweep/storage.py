@@ -202,6 +202,16 @@ def check_matches(path, spec) -> None:
             "it is not overwritten: choose another --out, or delete it yourself")
 
 
+def is_complete(path, spec) -> bool:
+    """True if ``path`` is a finished result (best fits written) of exactly ``spec``."""
+    try:
+        check_matches(path, spec)
+        with h5py.File(path, "r") as f:
+            return int(f["complete"][()]) == 1
+    except (ResultFileError, KeyError):
+        return False
+
+
 def done_chunks(path) -> np.ndarray:
     with h5py.File(path, "r") as f:
         return f["chunks/done"][:].astype(bool)

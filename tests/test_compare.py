@@ -41,16 +41,45 @@ def test_a_single_snapshot_prefers_the_elastic_model_by_parsimony(tmp_path):
     assert p.returncode == 2 and "not a readable" in p.stderr
 
 
-def test_hypotheses_command_compares_load_models_and_reports_offsets(tmp_path):
-    from sweep.hypotheses import HYPOTHESES, run_hypotheses
+def test_hypotheses_command_compares_load_models_positions_and_reports_offsets(tmp_path):
+    from sweep.compare import trial_scatter_sigma
+    from sweep.hypotheses import LOADS, POSITIONS, run_hypotheses
 
     rep = run_hypotheses(tmp_path / "hyp", jobs=1, quick=True)
     for target in ("trial_1", "trial_2", "joint"):
         rows = rep["tables"][target]
-        assert len(rows) == len(HYPOTHESES)
+        assert len(rows) == len(LOADS) * len(POSITIONS)
         assert all(rows[i]["AIC"] <= rows[i + 1]["AIC"] for i in range(len(rows) - 1))
         assert all(np.isfinite(r["rms"]) and r["rms"] > 0 for r in rows)
+        # a fixed position has one offset parameter per trial fewer than the fitted offset
+        by = {(r["load"], r["position"]): r for r in rows}
+        for load, _, _ in LOADS:
+            assert by[(load, "fitted offset")]["k"] - by[(load, "centred")]["k"] == (2 if target == "joint" else 1)
+            assert by[(load, "fitted offset")]["sse"] <= by[(load, "centred")]["sse"]
+    for t in rep["offset_tests"].values():
+        assert t["dchi2"] >= 0 and 0 <= t["p"] <= 1 and t["p_rep"] >= t["p"]   # a larger sigma rejects less
     for (best, lo, hi) in rep["intervals"].values():
         assert lo <= best <= hi
+    # the two trials as repeats: sqrt(mean(d^2) / 2) of Table I's displacement differences, by hand
+    assert np.isclose(trial_scatter_sigma(), np.sqrt(17.75 / 10 / 2))
     text = (tmp_path / "hyp" / "report.md").read_text()
-    assert "Verdict" in text and (tmp_path / "hyp" / "error_vs_offset.png").stat().st_size > 0
+    assert "## Verdict" in text and (tmp_path / "hyp" / "error_vs_offset.png").stat().st_size > 0
+
+
+def test_models_command_prefers_the_elastic_model_and_cross_validates(tmp_path):
+    """One snapshot: the three models fit equally (correspondence principle), so parsimony picks
+    the elastic one; a trial predicted from the other can never beat its own best grid fit."""
+    import h5py
+
+    from sweep.models import run_models
+
+    rep = run_models(tmp_path / "m", jobs=1, quick=True)
+    j = rep["tables"]["joint"]
+    assert j[0]["label"] == "elastic"
+    assert max(r["rms"] for r in j) - min(r["rms"] for r in j) < 0.05
+    assert [r["k"] for r in sorted(j, key=lambda r: r["label"])] == [5, 6, 7]    # elastic, maxwell, three-el.: E, nu, height, 2 offsets + viscosities
+    for m, c in rep["cv"].items():
+        with h5py.File(tmp_path / "m" / f"{m}.h5", "r") as f:
+            own = {t: np.nanmin(f[f"errors/trial_{t}/rms_mm"][:]) for t in (1, 2)}
+        assert c["1->2"] >= own[2] - 1e-12 and c["2->1"] >= own[1] - 1e-12
+    assert "## Verdict" in (tmp_path / "m" / "report.md").read_text()

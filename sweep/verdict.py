@@ -1,0 +1,240 @@
+"""Marker by marker: how well a finished sweep reproduces each measured marker, and could any point?
+
+``python run_sweep.py verdict RESULTS.h5`` reads the stored result only (no new simulation)
+and writes ``RESULTS_verdict/report.md`` with ``markers.png`` and ``verdict.h5``:
+
+* for the best refined fit of a target, each marker's measured and simulated displacement
+  per state, the residual, and a class:
+
+  - *reproduced*: every component of the residual within 2 sigma of the reading error
+    (sigma = sqrt(2) x step / sqrt(12) per displacement component, the scene's
+    ``reading_step_mm``);
+  - *within resolution*: the residual is larger than that but within the images'
+    resolution (the MR scene: max of its slice interval and bead diameter, 2 mm; the
+    ultrasonic scene: its reading step);
+  - *not reproduced*: beyond the resolution;
+
+  and whether the measured move itself reaches the resolution (if it does not, the paper's
+  "cannot be detected" applies and no model is asked to reproduce it). The paper does not
+  say along which axis its 2 mm slice interval lies; taking 2 mm for x and y too is the
+  cautious reading;
+* over *every* grid point of the sweep (every hypothesis and parameter value swept), the
+  smallest residual each marker alone could reach: a marker that no grid point reproduces,
+  even fitted on its own, is inconsistent with the whole swept family of hypotheses.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import h5py
+import numpy as np
+from matplotlib.backends.backend_agg import FigureCanvasAgg
+from matplotlib.figure import Figure
+
+from .evaluate import STATUS_OK
+from .scenes import SCENES
+
+BLOCK = 65536          # rows of /sim read at a time (a 1e6-point file does not fit in memory twice)
+
+
+class VerdictError(ValueError):
+    """A file that is not a finished sweep result, or an unknown target."""
+
+
+def resolution_mm(scene) -> float:
+    f = scene.facts
+    return float(max(f.get("slice_interval_mm", 0.0), f.get("bead_diameter_mm", 0.0), f["reading_step_mm"]))
+
+
+def reading_sigma_mm(scene) -> float:
+    return float(np.sqrt(2.0) * scene.facts["reading_step_mm"] / np.sqrt(12.0))
+
+
+def classify(residual, measured, sigma, resolution):
+    """Per (state, marker): 'reproduced' | 'within resolution' | 'not reproduced', and detectable."""
+    r = np.abs(residual).max(axis=-1)
+    cls = np.where(r <= 2 * sigma, "reproduced", np.where(r <= resolution, "within resolution", "not reproduced"))
+    detectable = np.abs(measured).max(axis=-1) >= resolution
+    return cls, detectable
+
+
+def verdict(path, out_dir=None, target=None) -> dict:
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise VerdictError(f"{path} is not a readable HDF5 file") from exc
+    with f:
+        if f.attrs.get("format") != "rheosweep-results" or "complete" not in f or int(f["complete"][()]) != 1:
+            raise VerdictError(f"{path} is not a finished sweep result (run the sweep to the end first)")
+        spec = json.loads(f.attrs["spec_json"])
+        scene = SCENES[f.attrs["scene"]]
+        targets = list(f["refined"])
+        if target is None:
+            target = "joint" if "joint" in targets else targets[0]
+        if target not in targets:
+            raise VerdictError(f"{path} has no target {target!r} (available: {targets})")
+        g = f[f"refined/{target}"]
+        rms = g["rms_mm"][:]
+        if not np.isfinite(rms).any():
+            raise VerdictError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
+        r = int(np.nanargmin(rms))
+        params = {k: _decode(g[k][r]) for k in g if k not in ("marker_error_mm", "rms_mm", "max_mm", "nfev",
+                                                                "start_index")}
+        err = g["marker_error_mm"][r]                              # (n_states, n_markers_total, 2)
+        measured = f["markers/measured_mm"][:]
+        labels = [tuple(int(v) for v in x) for x in f["markers/labels"][:]]
+        status = f["points/status"][:]
+        n_ok = int(np.sum(status == STATUS_OK))
+        best_single = np.full(measured.shape[:2], np.inf)          # per (state, marker), over all points
+        reach = np.zeros(measured.shape[:2])                        # largest simulated move
+        sim = f["sim/displacement_mm"]
+        for a in range(0, sim.shape[0], BLOCK):
+            d = sim[a:a + BLOCK]
+            ok = status[a:a + BLOCK] == STATUS_OK
+            if not ok.any():
+                continue
+            d = d[ok]
+            best_single = np.minimum(best_single, np.abs(d - measured[None]).max(axis=-1).min(axis=0))
+            reach = np.maximum(reach, np.abs(d).max(axis=-1).max(axis=0))
+    trials = spec["trials"] if target.startswith("joint") else [int(target.split("_")[1])]
+    cols = [c for c, (t, m) in enumerate(labels) if t in trials and m in spec["markers"]]
+    sigma, res = reading_sigma_mm(scene), resolution_mm(scene)
+    simulated = measured + err
+    cls, detectable = classify(err, measured, sigma, res)
+    single_cls = np.where(best_single <= 2 * sigma, "reproduced",
+                          np.where(best_single <= res, "within resolution", "not reproduced"))
+    out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_verdict")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rep = dict(file=str(path), scene=scene.name, target=target, rms=float(rms[r]), params=params,
+               sigma=sigma, resolution=res, labels=[labels[c] for c in cols], states=list(scene.state_names),
+               measured=measured[:, cols], simulated=simulated[:, cols], residual=err[:, cols],
+               cls=cls[:, cols], detectable=detectable[:, cols], best_single=best_single[:, cols],
+               single_cls=single_cls[:, cols], reach=reach[:, cols], n_points=int(status.size), n_ok=n_ok)
+    _plot(rep, scene, out_dir / "markers.png")
+    (out_dir / "report.md").write_text(_report(rep))
+    _store(rep, out_dir / "verdict.h5")
+    rep["report"] = str(out_dir / "report.md")
+    return rep
+
+
+def _decode(v):
+    if isinstance(v, bytes):
+        return v.decode()
+    v = np.asarray(v)
+    return v.tolist() if v.ndim else float(v)
+
+
+def _report(rep) -> str:
+    L = [f"# Marker by marker: {Path(rep['file']).name} (scene {rep['scene']}, target {rep['target']})", "",
+         f"Best refined fit: RMS {rep['rms']:.2f} mm; " + ", ".join(
+             f"{k} = {v if isinstance(v, (str, list)) else f'{v:.4g}'}" for k, v in rep["params"].items()) + ".", "",
+         f"Reading error sigma = {rep['sigma']:.2f} mm per component (the data's reading step); resolution "
+         f"{rep['resolution']:.1f} mm. Classes: reproduced (residual <= 2 sigma = {2 * rep['sigma']:.2f} mm in "
+         f"x and y), within resolution (<= {rep['resolution']:.1f} mm), not reproduced. 'Detectable': the measured "
+         f"move reaches the resolution. 'Any point': the smallest residual of this marker alone over all "
+         f"{rep['n_ok']} valid grid points ({rep['n_points']} in the sweep), and the largest move any of them gives.",
+         ""]
+    for s, state in enumerate(rep["states"]):
+        L += [f"## {state}", "", "| trial, marker | measured x, y (mm) | simulated x, y | residual x, y | class | "
+              "detectable | any point: best residual, class | any point: largest move |",
+              "|---|---|---|---|---|---|---|---|"]
+        for j, (t, m) in enumerate(rep["labels"]):
+            me, si, re = rep["measured"][s, j], rep["simulated"][s, j], rep["residual"][s, j]
+            L.append(f"| {t}, {m} | {me[0]:+.1f}, {me[1]:+.1f} | {si[0]:+.2f}, {si[1]:+.2f} | {re[0]:+.2f}, "
+                     f"{re[1]:+.2f} | {rep['cls'][s, j]} | {'yes' if rep['detectable'][s, j] else 'no'} | "
+                     f"{rep['best_single'][s, j]:.2f}, {rep['single_cls'][s, j]} | {rep['reach'][s, j]:.2f} |")
+        L.append("")
+    L += ["![measured and simulated marker displacements](markers.png)", "", "## Verdict", "", _text(rep), ""]
+    return "\n".join(L)
+
+
+def _text(rep) -> str:
+    cls, det = rep["cls"], rep["detectable"]
+    n = cls.size
+    name = lambda idx: ", ".join(f"{rep['labels'][j][1]} ({rep['states'][s]})" if rep["labels"][j][0] == 0
+                                 else f"trial {rep['labels'][j][0]} marker {rep['labels'][j][1]} ({rep['states'][s]})"
+                                 for s, j in idx)
+    rep_ok = list(zip(*np.nonzero(cls == "reproduced")))
+    within = list(zip(*np.nonzero(cls == "within resolution")))
+    bad = list(zip(*np.nonzero(cls == "not reproduced")))
+    bad_det = [(s, j) for s, j in bad if det[s, j]]
+    never = [(s, j) for s, j in zip(*np.nonzero(rep["single_cls"] == "not reproduced")) if det[s, j]]
+    t = (f"Of {n} marker states, {len(rep_ok)} are reproduced within the reading error, {len(within)} within the "
+         f"{rep['resolution']:.1f} mm resolution and {len(bad)} not"
+         + (f" ({name(bad)})" if bad else "") + ". ")
+    nd = int(np.sum(~det))
+    t += (f"{nd} of the measured moves are smaller than the resolution, so they cannot be told from no move. "
+          if nd else "Every measured move reaches the resolution. ")
+    if bad_det:
+        t += (f"Of the detectable moves not reproduced, "
+              + (f"{name(never)} cannot be reproduced by any point of the sweep even fitted alone (best residual "
+                 + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in never)
+                 + " mm; largest simulated move " + ", ".join(f"{rep['reach'][s, j]:.1f}" for s, j in never)
+                 + " mm): they are inconsistent with every hypothesis swept. " if never else
+                 "each could be matched by some grid point on its own, but not together with the others. "))
+    return t
+
+
+def _initial_positions(scene, labels):
+    from .scenes import mr_markers, ultrasonic_markers
+
+    if scene.name == "mr_bar":
+        ini = mr_markers()[0][:, :2]
+        return np.array([ini[m - 1] for _, m in labels])
+    um = ultrasonic_markers()
+    return np.array([um[t][0][m - 1] for t, m in labels])
+
+
+def _plot(rep, scene, png, amplify=3.0):
+    pos = _initial_positions(scene, rep["labels"])
+    ns = len(rep["states"])
+    fig = Figure(figsize=(5.5 * ns, 4.6))
+    FigureCanvasAgg(fig)
+    for s, state in enumerate(rep["states"]):
+        ax = fig.add_subplot(1, ns, s + 1)
+        ax.plot(pos[:, 0], pos[:, 1], "o", color="0.6", ms=5, label="initial")
+        for vec, c, lab in ((rep["measured"][s], "k", "measured"), (rep["simulated"][s], "r", "simulated")):
+            ax.quiver(pos[:, 0], pos[:, 1], vec[:, 0], vec[:, 1], color=c, angles="xy", scale_units="xy",
+                      scale=1.0 / amplify, width=0.005, label=f"{lab} (x{amplify:g})")
+        for j, (t, m) in enumerate(rep["labels"]):
+            ax.annotate(str(m) if t == 0 else f"{t}.{m}", pos[j], textcoords="offset points", xytext=(4, 4),
+                        fontsize=7)
+            circ = rep["resolution"] * amplify
+            ax.add_patch(_circle(pos[j] + rep["measured"][s, j] * amplify, circ))
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (mm, data frame)")
+        ax.set_ylabel("y (mm)")
+        ax.set_title(f"{state}: arrows x{amplify:g}; circles: resolution {rep['resolution']:.0f} mm around "
+                     "the measured end", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7, loc="lower right")
+        ax.autoscale_view()
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+
+
+def _circle(center, radius):
+    from matplotlib.patches import Circle
+
+    return Circle(center, radius, fill=False, edgecolor="0.5", lw=0.6, ls="--")
+
+
+def _store(rep, path):
+    tmp = Path(str(path) + ".tmp")
+    with h5py.File(tmp, "w") as f:
+        for k in ("file", "scene", "target"):
+            f.attrs[k] = rep[k]
+        f.attrs["params_json"] = json.dumps(rep["params"])
+        f.attrs["rms_mm"] = rep["rms"]
+        f.attrs["sigma_mm"] = rep["sigma"]
+        f.attrs["resolution_mm"] = rep["resolution"]
+        f.attrs["states"] = json.dumps(rep["states"])
+        f["labels"] = np.array(rep["labels"])
+        for k in ("measured", "simulated", "residual", "best_single", "reach"):
+            f[f"{k}_mm"] = rep[k]
+        f["detectable"] = rep["detectable"]
+        f["class"] = rep["cls"].astype("S")
+        f["any_point_class"] = rep["single_cls"].astype("S")
+    tmp.replace(path)
