@@ -156,7 +156,8 @@ def cmd_verdict(args) -> int:
     from sweep.verdict import VerdictError, verdict
 
     try:
-        rep = verdict(args.results, args.out, target=args.target)
+        markers = [int(m) for m in args.markers.split(",")] if args.markers else None
+        rep = verdict(args.results, args.out, target=args.target, markers=markers)
     except VerdictError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -180,8 +181,13 @@ def cmd_compare(args) -> int:
 
 def cmd_hypotheses(args) -> int:
     from sweep.hypotheses import run_hypotheses
+    from sweep.storage import ResultFileError
 
-    rep = run_hypotheses(args.out or ROOT / "results" / "hypotheses", jobs=args.jobs, quick=args.quick)
+    try:
+        rep = run_hypotheses(args.out or ROOT / "results" / "hypotheses", jobs=args.jobs, quick=args.quick)
+    except ResultFileError as exc:      # a file left by another version of these sweeps
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     for target, rows in rep["tables"].items():
         print(f"{target}: " + "; ".join(f"{r['label']} RMS {r['rms']:.3f} mm AIC {r['AIC']:.1f}" for r in rows))
     print(f"wrote {rep['report']}")
@@ -205,8 +211,13 @@ def cmd_identifiability(args) -> int:
 
 def cmd_models(args) -> int:
     from sweep.models import run_models
+    from sweep.storage import ResultFileError
 
-    rep = run_models(args.out or ROOT / "results" / "models", jobs=args.jobs, quick=args.quick)
+    try:
+        rep = run_models(args.out or ROOT / "results" / "models", jobs=args.jobs, quick=args.quick)
+    except ResultFileError as exc:      # a file left by another version of these sweeps
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     for target, rows in rep["tables"].items():
         print(f"{target}: " + "; ".join(f"{r['label']} RMS {r['rms']:.3f} mm AIC {r['AIC']:.1f}" for r in rows))
     print("cross-validation: " + "; ".join(f"{m} {c['1->2']:.3f} / {c['2->1']:.3f} mm" for m, c in rep["cv"].items()))
@@ -267,6 +278,7 @@ def main(argv=None) -> int:
     ve.add_argument("results")
     ve.add_argument("--out", help="report folder (default RESULTS_verdict/ beside the file)")
     ve.add_argument("--target", help="fit target (default joint, or the file's only one)")
+    ve.add_argument("--markers", help="fit to these markers only, e.g. 5 (best grid point), report all")
     ide = sub.add_parser("identifiability", help="which measurement separates E from the viscosities: "
                          "synthetic snapshot vs time series -> results/identifiability/")
     ide.add_argument("--out", help="output folder (default results/identifiability)")

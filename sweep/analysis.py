@@ -196,6 +196,13 @@ def covariance_from_jacobian(J, sigma):
     return sigma**2 * inv, int(keep.sum())
 
 
+def identified_parameters(Vt, s, rel=1e-6):
+    """Per parameter: True if its axis lies in the span of the determined right singular vectors
+    (singular value above ``rel`` x the largest), i.e. the data fix it on its own."""
+    good = s > rel * s[0]
+    return np.sum(Vt[good] ** 2, axis=0) > 1 - 1e-6
+
+
 def _plot_profiles(prof, png):
     pairs = list(prof)[:6]
     if not pairs:
@@ -347,5 +354,21 @@ def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
               + ", ".join(f"{n} +/- {e:.3g}" for n, e in zip(names, rep["standard_errors"]))
               + " (scaled units: log10 for moduli and viscosities).", "",
               "![profiles](profiles.png) — grid profile likelihoods over parameter pairs (other axes "
-              "minimized out), delta chi-square contours at 2.30 / 6.18."]
+              "minimized out), delta chi-square contours at 2.30 / 6.18.", "",
+              "## What the data identify", ""]
+    ident = identified_parameters(Vt, s)
+    se = rep["standard_errors"]
+    for i, n in enumerate(names):
+        lines.append(f"- {n}: " + (f"identified, +/- {se[i]:.3g} (Gauss-Newton)" if ident[i] else
+                                   "not identified on its own (it moves along an invisible combination)"))
+    null = [k for k in range(len(s)) if not s[k] > 1e-6 * s[0]]
+    for k in null:
+        big = [(Vt[k, i], names[i]) for i in range(len(names)) if abs(Vt[k, i]) > 0.05]
+        lines.append(f"- invisible combination (sigma_{k + 1} = {s[k]:.1e}): "
+                     + ", ".join(f"{v:+.2f} {n}" for v, n in big)
+                     + ": moving the parameters along it leaves every marker where it is")
+    if null:
+        lines += ["", "Which measurement would identify them: `python run_sweep.py identifiability` fits "
+                  "synthetic time series (frames every 0.6 s, and creep with recovery) against a single "
+                  "snapshot."]
     (out_dir / "report.md").write_text("\n".join(lines) + "\n")

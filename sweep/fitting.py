@@ -15,6 +15,7 @@ the marker displacement error, in mm.
 """
 from __future__ import annotations
 
+import json
 import numpy as np
 import h5py
 from scipy.optimize import minimize
@@ -325,3 +326,30 @@ def fit_table(path) -> str:
             lines.append(f"RMS     {paper_rms:13.2f} {gb['rms_mm'][0]:13.2f}"
                          + (f" {gr['rms_mm'][rr]:13.2f}" if rr is not None else ""))
     return "\n".join(lines)
+
+
+def grid_edges(path, target: str, rel: float = 1e-3) -> list:
+    """Swept continuous parameters of ``target``'s best refined fit that sit on the grid's edge.
+
+    Returns [(name, 'lower' | 'upper', value)]: a fit there may be limited by the grid, not
+    the data; widen that axis before trusting it. Mesh sizes are not checked.
+    """
+    with h5py.File(path, "r") as f:
+        spec = json.loads(f.attrs["spec_json"])
+        g = f[f"refined/{target}"]
+        rms = g["rms_mm"][:]
+        if not np.isfinite(rms).any():
+            return []
+        r = int(np.nanargmin(rms))
+        out = []
+        for n, vals in spec["grid_values"].items():
+            if len(vals) < 2 or isinstance(vals[0], str) or n in NOT_REFINED:
+                continue
+            lo, hi = min(vals), max(vals)
+            for v in np.atleast_1d(g[n][r]):
+                tol = rel * (hi - lo)
+                if v <= lo + tol:
+                    out.append((n, "lower", float(v)))
+                elif v >= hi - tol:
+                    out.append((n, "upper", float(v)))
+    return out

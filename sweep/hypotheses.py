@@ -31,6 +31,7 @@ from matplotlib.figure import Figure
 from scipy.stats import chi2 as chi2_dist
 
 from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
+from .fitting import grid_edges
 from .runner import run_sweep
 from .spec import restore_spec, validate_spec
 from .storage import is_complete
@@ -40,8 +41,8 @@ LOADS = (
     ("pressure, fixed floor", {"load_model": "pressure", "floor": "fixed"}, {}),
     ("rigid punch, sliding floor", {"load_model": "punch", "floor": "sliding"}, {}),
     ("rigid punch, fixed floor", {"load_model": "punch", "floor": "fixed"}, {}),
-    ("pushed node, sliding floor", {"load_model": "node", "floor": "sliding"}, {"push_depth_mm": [3.0, 5.0, 7.0]}),
-    ("pushed node, fixed floor", {"load_model": "node", "floor": "fixed"}, {"push_depth_mm": [3.0, 5.0, 7.0]}),
+    ("pushed node, sliding floor", {"load_model": "node", "floor": "sliding"}, {"push_depth_mm": [3.0, 6.0, 9.0, 12.0, 15.0]}),
+    ("pushed node, fixed floor", {"load_model": "node", "floor": "fixed"}, {"push_depth_mm": [3.0, 6.0, 9.0, 12.0, 15.0]}),
 )
 HYPOTHESES = LOADS       # the load and floor hypotheses (kept under the earlier name)
 
@@ -56,8 +57,12 @@ POSITIONS = (("centred", [0.0]), ("one node left (the paper's)", [-NODE_SPACING_
 
 
 def base_spec(quick=False):
-    grid = {"E": {"log": [4e3, 3.2e4], "n": 4 if quick else 7}, "nu": [0.3, 0.45] if quick else [0.3, 0.4, 0.45],
-            "marker_height_mm": [10.0, 16.0] if quick else [6.0, 10.0, 14.0, 18.0, 22.0]}
+    # wider than the default sweep's axes: on a fixed floor the best fits sat on E = 4 kPa,
+    # nu = 0.3 and a 6 mm marker height, the default's lower edges
+    grid = {"E": {"log": [1.5e3, 3.2e4], "n": 9}, "nu": [0.1, 0.2, 0.3, 0.4, 0.45],
+            "marker_height_mm": [4.0, 7.0, 10.0, 14.0, 18.0, 22.0]}
+    if quick:
+        grid = {"E": {"log": [4e3, 3.2e4], "n": 4}, "nu": [0.3, 0.45], "marker_height_mm": [10.0, 16.0]}
     return {"scene": "ultrasonic", "model": "elastic", "trials": [1, 2], "top_k": 3, "grid": grid,
             "hypotheses": {"nx": MESH_CELLS[0], "ny": MESH_CELLS[1]},
             "refine": {"starts": 2 if quick else 3, "maxfev": 80 if quick else 400}}
@@ -135,7 +140,9 @@ def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False) -> dict:
         rows = []
         for (load, pos), path in files.items():
             r = fit_summary(path, target)
-            r.update(label=_label(load, pos), load=load, position=pos, note="")
+            edges = [f"{n} {side} edge" for n, side, _ in grid_edges(path, target) if n != "offset_mm"
+                     or pos == "fitted offset"]
+            r.update(label=_label(load, pos), load=load, position=pos, note="; ".join(edges))
             rows.append(r)
         _nest(rows)
         tables[target] = rank([dict(r) for r in rows], SIGMA_MM)
@@ -186,7 +193,7 @@ def _nest(rows):
         fitted = by["fitted offset"]
         nested = min((by[p] for p, _ in POSITIONS[:2]), key=lambda r: r["sse"])
         if nested["sse"] < fitted["sse"]:
-            fitted["note"] = (f"refinement stalled at RMS {fitted['rms']:.3f} mm; the nested "
+            fitted["note"] = "; ".join([fitted["note"]] if fitted["note"] else []) + (f"refinement stalled at RMS {fitted['rms']:.3f} mm; the nested "
                               f"'{nested['position']}' fit is used")
             fitted["sse"], fitted["rms"] = nested["sse"], nested["rms"]
 
@@ -202,7 +209,10 @@ def _report(tables, tables_rep, tests, intervals, sig_rep, quick) -> str:
          "Positions: centred (offset 0), one node left of centre (the paper's choice; -"
          f"{NODE_SPACING_MM:.3f} mm, the top-node spacing of the {MESH_CELLS[0]}-cell mesh), and a fitted "
          f"continuous offset (grid {FITTED_OFFSETS_MM[0]:+.0f}..{FITTED_OFFSETS_MM[-1]:+.0f} mm, then refined). "
-         "Swept with every hypothesis: E, nu, the marker height (and the push depth of the node model).", ""]
+         "Swept with every hypothesis: E, nu, the marker height (and the push depth of the node model).", "",
+         "Fits on the edge of a swept axis (the grid, not the data, may limit them) are noted in the tables. "
+         "The pushed node prescribes a displacement, not a force: in the elastic model E then does not enter "
+         "the displacements at all, and its edge flags for E mean nothing.", ""]
     for target, rows in tables.items():
         L += [f"## {target.replace('_', ' ')}", "",
               "| load, floor | position | RMS (mm) | k | -2 log LR | AIC | BIC | AIC* (sigma "

@@ -37,7 +37,7 @@ from matplotlib.figure import Figure
 
 from kernels import Load, PiecewiseLinear, creep_compliance, material_batch, simulate, simulate_exact
 
-from .analysis import covariance_from_jacobian
+from .analysis import covariance_from_jacobian, identified_parameters
 from .compare import SIGMA_MM
 from .scenes import ULTRASONIC
 
@@ -180,7 +180,7 @@ def study_design(design: Design, truth=TRUTH, realizations=20, seed=0, sigma=SIG
     U, s, Vt = np.linalg.svd(J, full_matrices=False)
     cov, rank = covariance_from_jacobian(J, sigma)
     se = np.sqrt(np.diag(cov))
-    identified = _identified(Vt, s)
+    identified = identified_parameters(Vt, s)
     rng = np.random.default_rng([seed, DESIGNS.index(design) if design in DESIGNS else 99])
     starts = _starts(rng, realizations)
     noise = rng.normal(0.0, sigma, (realizations, y_true.size))
@@ -198,13 +198,6 @@ def study_design(design: Design, truth=TRUTH, realizations=20, seed=0, sigma=SIG
     return dict(design=design, y_true=y_true, J=J, step_agreement=agree, s=s, Vt=Vt, rank=rank, se=se,
                 cov=cov, identified=identified, starts=starts, noise=noise, recovered=rec, chi2=chi2,
                 clean=x_clean, chi2_clean=chi2_clean, rk4_vs_exact_mm=check)
-
-
-def _identified(Vt, s, rel=1e-6):
-    """Per parameter: is it inside the span of the well-determined right singular vectors?"""
-    good = s > rel * s[0]
-    proj = np.sum(Vt[good] ** 2, axis=0)        # squared norm of each unit axis's projection
-    return proj > 1 - 1e-6
 
 
 def snapshot_equivalents(truth=TRUTH, t1=6.0, E_factors=(0.85, 1.25)):

@@ -24,6 +24,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
+from .fitting import grid_edges
 from .runner import run_sweep
 from .spec import DEFAULT_SPEC, restore_spec, validate_spec
 from .storage import is_complete
@@ -42,8 +43,13 @@ def model_spec(model, extra, quick=False):
     spec["name"] = f"model choice: {model}"
     spec["model"] = model
     spec["hypotheses"] = dict(SCENE_HYPOTHESES)
-    grid = {"E": spec["grid"]["E"], "nu": spec["grid"]["nu"],
-            "offset_mm": {"lin": [-8.0, 8.0], "n": 17}, "marker_height_mm": spec["grid"]["marker_height_mm"]}
+    # more starts and evaluations than the default: the viscous models have up to two more
+    # parameters, and a stalled refinement would pass for a worse model
+    spec["refine"] = {"starts": 3, "maxfev": 600}
+    # the axes of `run_sweep.py hypotheses` (wider than the default sweep's: on a fixed floor the
+    # default's lower edges of E, nu and marker height bind)
+    grid = {"E": {"log": [1.5e3, 3.2e4], "n": 9}, "nu": [0.1, 0.2, 0.3, 0.4, 0.45],
+            "offset_mm": {"lin": [-16.0, 16.0], "n": 33}, "marker_height_mm": [4.0, 7.0, 10.0, 14.0, 18.0, 22.0]}
     if quick:
         grid = {"E": {"log": [4e3, 3.2e4], "n": 4}, "nu": [0.3, 0.45], "offset_mm": {"lin": [-6.0, 6.0], "n": 5},
                 "marker_height_mm": [10.0, 16.0]}
@@ -93,6 +99,7 @@ def run_models(out_dir="results/models", jobs=2, quick=False) -> dict:
         for model, path in files.items():
             r = fit_summary(path, target)
             r["label"] = model
+            r["edges"] = "; ".join(f"{n} {side} edge" for n, side, _ in grid_edges(path, target))
             rows.append(r)
         tables[target] = rank([dict(r) for r in rows], SIGMA_MM)
         tables_rep[target] = {r["label"]: r for r in rank([dict(r) for r in rows], sig_rep)}
@@ -110,12 +117,13 @@ def _report(tables, tables_rep, cv, sig_rep, quick) -> str:
          f"Error models: sigma = {SIGMA_MM:.3f} mm (reading step, used) and {sig_rep:.2f} mm (trial scatter, "
          "check, AIC*).", ""]
     for target, rows in tables.items():
-        L += [f"## {target.replace('_', ' ')}", "", "| model | k | RMS (mm) | -2 log LR | AIC | BIC | AIC* |",
-              "|---|---|---|---|---|---|---|"]
+        L += [f"## {target.replace('_', ' ')}", "",
+              "| model | k | RMS (mm) | -2 log LR | AIC | BIC | AIC* | fit on a grid edge |",
+              "|---|---|---|---|---|---|---|---|"]
         a_rep = min(r["AIC"] for r in tables_rep[target].values())
         for r in rows:
             L.append(f"| {r['label']} | {r['k']} | {r['rms']:.3f} | {r['minus_2_log_LR']:.2f} | {r['AIC']:.1f} | "
-                     f"{r['BIC']:.1f} | {tables_rep[target][r['label']]['AIC'] - a_rep:+.1f} |")
+                     f"{r['BIC']:.1f} | {tables_rep[target][r['label']]['AIC'] - a_rep:+.1f} | {r['edges']} |")
         L.append("")
     L += ["## Cross-validation between the trials", "",
           "The best grid material of one trial predicts the other (its own offset re-fitted):", "",

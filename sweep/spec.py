@@ -353,10 +353,12 @@ DEFAULT_SPEC = {
     "top_k": 5,
     "grid": {
         "E": {"log": [4e3, 3.2e4], "n": 7},
-        "nu": [0.3, 0.4, 0.45],
+        # nu from 0.2 and the offset to +-8 mm: on the first, narrower grid (nu >= 0.3,
+        # offset +-4 mm) best fits sat on those edges
+        "nu": [0.2, 0.3, 0.4, 0.45],
         "C_ela": {"log": [3e3, 3e5], "n": 3},
         "C_vis": {"log": [3e4, 3e6], "n": 3},
-        "offset_mm": {"lin": [-4.0, 4.0], "n": 9},
+        "offset_mm": {"lin": [-8.0, 8.0], "n": 17},
         "marker_height_mm": [6.0, 10.0, 14.0, 18.0, 22.0],
     },
     "hypotheses": {"floor": "sliding", "load_model": "pressure"},

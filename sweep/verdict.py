@@ -59,7 +59,13 @@ def classify(residual, measured, sigma, resolution):
     return cls, detectable
 
 
-def verdict(path, out_dir=None, target=None) -> dict:
+def verdict(path, out_dir=None, target=None, markers=None) -> dict:
+    """Write the marker-by-marker report of ``path``; see the module docstring.
+
+    ``markers``: marker numbers to fit to instead of the target's own (e.g. the MR scene's
+    marker 5, the one the paper calls detectable): the best *grid* point for those markers
+    (all states) is reported, against every marker of the target's trials.
+    """
     path = Path(path)
     try:
         f = h5py.File(path, "r")
@@ -86,6 +92,24 @@ def verdict(path, out_dir=None, target=None) -> dict:
         measured = f["markers/measured_mm"][:]
         labels = [tuple(int(v) for v in x) for x in f["markers/labels"][:]]
         status = f["points/status"][:]
+        fit_note = f"best refined fit of target {target}"
+        if markers is not None:
+            sel = [c for c, (t, m) in enumerate(labels) if m in markers]
+            if not sel:
+                raise VerdictError(f"markers {markers} are not in {path} (labels {labels})")
+            sim_all = f["sim/displacement_mm"]
+            best_i, best_v = -1, np.inf
+            for a in range(0, sim_all.shape[0], BLOCK):
+                d = sim_all[a:a + BLOCK][:, :, sel]
+                v = np.sqrt(np.mean((d - measured[None][:, :, sel]) ** 2, axis=(1, 2, 3)))
+                v = np.where(status[a:a + BLOCK] == STATUS_OK, v, np.inf)
+                if v.min() < best_v:
+                    best_i, best_v = a + int(np.argmin(v)), float(v.min())
+            if best_i < 0:
+                raise VerdictError(f"{path} has no valid grid point")
+            err = f["sim/displacement_mm"][best_i] - measured
+            params = {k: _decode(f[f"points/{k}"][best_i]) for k in spec["grid_values"]}
+            fit_note = f"best grid point for markers {list(markers)} (RMS {best_v:.2f} mm over them)"
         n_ok = int(np.sum(status == STATUS_OK))
         best_single = np.full(measured.shape[:2], np.inf)          # per (state, marker), over all points
         reach = np.zeros(measured.shape[:2])                        # largest simulated move
@@ -107,7 +131,8 @@ def verdict(path, out_dir=None, target=None) -> dict:
                           np.where(best_single <= res, "within resolution", "not reproduced"))
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_verdict")
     out_dir.mkdir(parents=True, exist_ok=True)
-    rep = dict(file=str(path), scene=scene.name, target=target, rms=float(rms[r]), params=params,
+    rms_all = float(np.sqrt(np.mean(err[:, cols] ** 2)))
+    rep = dict(file=str(path), scene=scene.name, target=target, rms=rms_all, params=params, fit_note=fit_note,
                sigma=sigma, resolution=res, labels=[labels[c] for c in cols], states=list(scene.state_names),
                measured=measured[:, cols], simulated=simulated[:, cols], residual=err[:, cols],
                cls=cls[:, cols], detectable=detectable[:, cols], best_single=best_single[:, cols],
@@ -128,7 +153,7 @@ def _decode(v):
 
 def _report(rep) -> str:
     L = [f"# Marker by marker: {Path(rep['file']).name} (scene {rep['scene']}, target {rep['target']})", "",
-         f"Best refined fit: RMS {rep['rms']:.2f} mm; " + ", ".join(
+         f"Fit shown: the {rep['fit_note']}; RMS over the target's markers {rep['rms']:.2f} mm; " + ", ".join(
              f"{k} = {v if isinstance(v, (str, list)) else f'{v:.4g}'}" for k, v in rep["params"].items()) + ".", "",
          f"Reading error sigma = {rep['sigma']:.2f} mm per component (the data's reading step); resolution "
          f"{rep['resolution']:.1f} mm. Classes: reproduced (residual <= 2 sigma = {2 * rep['sigma']:.2f} mm in "
@@ -153,7 +178,7 @@ def _report(rep) -> str:
 def _text(rep) -> str:
     cls, det = rep["cls"], rep["detectable"]
     n = cls.size
-    name = lambda idx: ", ".join(f"{rep['labels'][j][1]} ({rep['states'][s]})" if rep["labels"][j][0] == 0
+    name = lambda idx: ", ".join(f"marker {rep['labels'][j][1]} ({rep['states'][s]})" if rep["labels"][j][0] == 0
                                  else f"trial {rep['labels'][j][0]} marker {rep['labels'][j][1]} ({rep['states'][s]})"
                                  for s, j in idx)
     rep_ok = list(zip(*np.nonzero(cls == "reproduced")))
@@ -168,12 +193,17 @@ def _text(rep) -> str:
     t += (f"{nd} of the measured moves are smaller than the resolution, so they cannot be told from no move. "
           if nd else "Every measured move reaches the resolution. ")
     if bad_det:
-        t += (f"Of the detectable moves not reproduced, "
-              + (f"{name(never)} cannot be reproduced by any point of the sweep even fitted alone (best residual "
-                 + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in never)
-                 + " mm; largest simulated move " + ", ".join(f"{rep['reach'][s, j]:.1f}" for s, j in never)
-                 + " mm): they are inconsistent with every hypothesis swept. " if never else
-                 "each could be matched by some grid point on its own, but not together with the others. "))
+        never_set = set(never)
+        some = [sj for sj in bad_det if sj not in never_set]
+        if never:
+            t += (f"{name(never)} cannot be reproduced by any point of the sweep even fitted alone (best residual "
+                  + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in never)
+                  + " mm; largest simulated move " + ", ".join(f"{rep['reach'][s, j]:.1f}" for s, j in never)
+                  + " mm): they are inconsistent with every hypothesis swept. ")
+        if some:
+            t += (f"{name(some)} could be matched by some grid point on its own (best residual "
+                  + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in some)
+                  + " mm), but not together with the other markers. ")
     return t
 
 

@@ -34,6 +34,8 @@ def test_snapshot_sees_only_the_compliance_at_6s():
     others = [i for i in range(6) if i not in VISC]
     assert np.abs(null[:, others]).max() < 1e-6          # they live in (E, C_ela, C_vis) only ...
     assert np.abs(null[:, VISC] @ _log_J6_gradient()).max() < 1e-6   # ... and keep J(6 s) fixed
+    from sweep.analysis import identified_parameters
+    assert identified_parameters(Vt, s).tolist() == [False, True, False, False, True, True]
 
 
 @pytest.mark.parametrize("name", ["frames_0.6s", "creep_recovery"])
@@ -75,3 +77,11 @@ def test_rk4_converges_to_the_closed_form_through_the_weight_release():
     err = [np.abs(exp(x, method="rk4", dt_fraction=f) - exact).max() for f in (0.5, 0.25, 0.125)]
     assert err[0] / err[1] > 10 and err[1] / err[2] > 10      # fourth order: 16 per halving
     assert err[1] < 0.01 * SIGMA_MM                            # the sweeps' 0.25 is far below the noise
+
+
+def test_same_seed_same_numbers():
+    from sweep.identifiability import study_design
+
+    a, b = (study_design(BY_NAME["frames_0.6s"], realizations=2, seed=3) for _ in range(2))
+    for k in ("recovered", "noise", "starts", "s", "se"):
+        np.testing.assert_array_equal(a[k], b[k])

@@ -43,10 +43,20 @@ def test_verdict_reports_the_refined_fit_as_the_engine_computes_it(tmp_path):
         best = f["best/trial_1/index"][0]
         grid_res = np.abs(f["sim/displacement_mm"][best] - f["markers/measured_mm"][:]).max(axis=-1)[:, cols]
     assert np.all(rep["best_single"] <= grid_res + 1e-12)
+    # fitted to one marker: the grid point where that marker alone is closest, reported against all
+    one = verdict(out, tmp_path / "v3", target="trial_1", markers=[3])
+    with h5py.File(out, "r") as f:
+        d = f["sim/displacement_mm"][:][:, :, cols[2]] - f["markers/measured_mm"][:][:, cols[2]]
+    assert np.isclose(np.sqrt(np.mean(one["residual"][:, 2] ** 2)), np.sqrt(np.mean(d**2, axis=(1, 2))).min())
+    assert "markers [3]" in one["fit_note"]
     text = (tmp_path / "v" / "report.md").read_text()
     assert "## Verdict" in text and (tmp_path / "v" / "markers.png").stat().st_size > 0
     with h5py.File(tmp_path / "v" / "verdict.h5", "r") as f:
         assert f["class"].shape == (1, 5)
+        first = f["simulated_mm"][:]
+    verdict(out, tmp_path / "v", target="trial_1")           # same file in, same numbers out
+    with h5py.File(tmp_path / "v" / "verdict.h5", "r") as f:
+        np.testing.assert_array_equal(f["simulated_mm"][:], first)
 
 
 def test_verdict_refuses_bad_input(tmp_path):
