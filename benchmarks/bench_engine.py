@@ -198,7 +198,10 @@ def main(argv=None):
     rep["scaling_nodes"] = dict(nodes=nodes, seconds_per_point=per,
                                 loglog_slope=float(np.polyfit(np.log(nodes), np.log(per), 1)[0]))
     # time against number of points
-    spec = validate_spec(DEFAULT_SPEC)
+    # the grid this figure was measured on: the default sweep's before nu and the offset were
+    # widened (kept fixed so that the README's figure stays reproducible)
+    spec = validate_spec(dict(DEFAULT_SPEC, grid=dict(DEFAULT_SPEC["grid"], nu=[0.3, 0.4, 0.45],
+                                                      offset_mm={"lin": [-4.0, 4.0], "n": 9})))
     pts = spec.points()
     sizes, secs = [64, 256, 1024], []
     for n in sizes:

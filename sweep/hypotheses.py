@@ -193,8 +193,9 @@ def _nest(rows):
         fitted = by["fitted offset"]
         nested = min((by[p] for p, _ in POSITIONS[:2]), key=lambda r: r["sse"])
         if nested["sse"] < fitted["sse"]:
-            fitted["note"] = "; ".join([fitted["note"]] if fitted["note"] else []) + (f"refinement stalled at RMS {fitted['rms']:.3f} mm; the nested "
-                              f"'{nested['position']}' fit is used")
+            stalled = (f"refinement stalled at RMS {fitted['rms']:.3f} mm; the nested "
+                       f"'{nested['position']}' fit is used")
+            fitted["note"] = "; ".join(n for n in (fitted["note"], stalled) if n)
             fitted["sse"], fitted["rms"] = nested["sse"], nested["rms"]
 
 

@@ -196,15 +196,19 @@ def _text(rep) -> str:
         never_set = set(never)
         some = [sj for sj in bad_det if sj not in never_set]
         if never:
-            t += (f"{name(never)} cannot be reproduced by any point of the sweep even fitted alone (best residual "
+            t += (f"{_cap(name(never))} cannot be reproduced by any point of the sweep even fitted alone (best residual "
                   + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in never)
                   + " mm; largest simulated move " + ", ".join(f"{rep['reach'][s, j]:.1f}" for s, j in never)
                   + " mm): they are inconsistent with every hypothesis swept. ")
         if some:
-            t += (f"{name(some)} could be matched by some grid point on its own (best residual "
+            t += (f"{_cap(name(some))} could be matched by some grid point on its own (best residual "
                   + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in some)
                   + " mm), but not together with the other markers. ")
     return t
+
+
+def _cap(text):
+    return text[:1].upper() + text[1:]
 
 
 def _initial_positions(scene, labels):
