@@ -179,19 +179,28 @@ def cmd_compare(args) -> int:
     return 0
 
 
-def cmd_hypotheses(args) -> int:
-    from sweep.hypotheses import run_hypotheses
+def _ranked_study(run, folder, args) -> int:
+    """Run a study of several sweeps (hypotheses, models) and print its ranking per target."""
     from sweep.storage import ResultFileError
 
     try:
-        rep = run_hypotheses(args.out or ROOT / "results" / "hypotheses", jobs=args.jobs, quick=args.quick)
+        rep = run(args.out or ROOT / "results" / folder, jobs=args.jobs, quick=args.quick)
     except ResultFileError as exc:      # a file left by another version of these sweeps
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for target, rows in rep["tables"].items():
         print(f"{target}: " + "; ".join(f"{r['label']} RMS {r['rms']:.3f} mm AIC {r['AIC']:.1f}" for r in rows))
+    if "cv" in rep:
+        print("cross-validation: " + "; ".join(f"{m} {c['1->2']:.3f} / {c['2->1']:.3f} mm"
+                                               for m, c in rep["cv"].items()))
     print(f"wrote {rep['report']}")
     return 0
+
+
+def cmd_hypotheses(args) -> int:
+    from sweep.hypotheses import run_hypotheses
+
+    return _ranked_study(run_hypotheses, "hypotheses", args)
 
 
 def cmd_identifiability(args) -> int:
@@ -211,18 +220,8 @@ def cmd_identifiability(args) -> int:
 
 def cmd_models(args) -> int:
     from sweep.models import run_models
-    from sweep.storage import ResultFileError
 
-    try:
-        rep = run_models(args.out or ROOT / "results" / "models", jobs=args.jobs, quick=args.quick)
-    except ResultFileError as exc:      # a file left by another version of these sweeps
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    for target, rows in rep["tables"].items():
-        print(f"{target}: " + "; ".join(f"{r['label']} RMS {r['rms']:.3f} mm AIC {r['AIC']:.1f}" for r in rows))
-    print("cross-validation: " + "; ".join(f"{m} {c['1->2']:.3f} / {c['2->1']:.3f} mm" for m, c in rep["cv"].items()))
-    print(f"wrote {rep['report']}")
-    return 0
+    return _ranked_study(run_models, "models", args)
 
 
 def cmd_table(args) -> int:

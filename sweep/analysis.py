@@ -25,6 +25,7 @@ from matplotlib.figure import Figure
 from .evaluate import STATUS_OK, evaluate_points
 from .scenes import SCENES
 from .spec import restore_spec
+from .storage import open_finished
 
 LOG_PARAMS = ("E", "C", "C_ela", "C_vis")
 NOT_ANALYSED = ("nx", "ny")
@@ -231,16 +232,8 @@ def _plot_profiles(prof, png):
 # --------------------------------------------------------------------------- the command
 def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
     path = Path(path)
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise AnalysisError(f"{path} is not a sweep result file: {exc}") from exc
-    with f:
-        if f.attrs.get("format") != "rheosweep-results":
-            raise AnalysisError(f"{path} is not a sweep result file")
+    with open_finished(path, AnalysisError) as f:
         raw = json.loads(f.attrs["spec_json"])
-        if int(f["complete"][()]) != 1:
-            raise AnalysisError(f"{path} is an unfinished sweep: rerun its command to finish it first")
         n_ok = int(np.sum(f["points/status"][:] == STATUS_OK))
         targets = list(f["refined"])
         best = {}

@@ -18,8 +18,10 @@ per trial for the 'joint' target).
 from __future__ import annotations
 
 import json
-import h5py
+
 import numpy as np
+
+from .storage import open_finished
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
 SIGMA_MM = np.sqrt(2.0) * SIGMA_READ_MM
@@ -41,13 +43,7 @@ class CompareError(ValueError):
 
 def fit_summary(path, target: str = "joint"):
     """(label, n values, k parameters, SSE mm^2, RMS mm) of a file's best refined fit for ``target``."""
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise CompareError(f"{path} is not a readable HDF5 file") from exc
-    with f:
-        if f.attrs.get("format") != "rheosweep-results" or int(f["complete"][()]) != 1:
-            raise CompareError(f"{path} is not a finished sweep result")
+    with open_finished(path, CompareError) as f:
         spec = json.loads(f.attrs["spec_json"])
         if target not in f["refined"]:
             raise CompareError(f"{path} has no target {target!r} (available: {list(f['refined'])})")

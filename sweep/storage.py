@@ -202,6 +202,21 @@ def check_matches(path, spec) -> None:
             "it is not overwritten: choose another --out, or delete it yourself")
 
 
+def open_finished(path, error=ValueError) -> h5py.File:
+    """Open a finished sweep result for reading, or raise ``error`` saying what it is instead."""
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise error(f"{path} is not a readable HDF5 file (not a sweep result)") from exc
+    if f.attrs.get("format") != FORMAT:
+        f.close()
+        raise error(f"{path} is not a sweep result file")
+    if "complete" not in f or int(f["complete"][()]) != 1:
+        f.close()
+        raise error(f"{path} is an unfinished sweep: rerun its command to finish it first")
+    return f
+
+
 def is_complete(path, spec) -> bool:
     """True if ``path`` is a finished result (best fits written) of exactly ``spec``."""
     try:

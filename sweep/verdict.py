@@ -34,6 +34,7 @@ from matplotlib.figure import Figure
 
 from .evaluate import STATUS_OK
 from .scenes import SCENES
+from .storage import open_finished
 
 BLOCK = 65536          # rows of /sim read at a time (a 1e6-point file does not fit in memory twice)
 
@@ -67,13 +68,7 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
     (all states) is reported, against every marker of the target's trials.
     """
     path = Path(path)
-    try:
-        f = h5py.File(path, "r")
-    except OSError as exc:
-        raise VerdictError(f"{path} is not a readable HDF5 file") from exc
-    with f:
-        if f.attrs.get("format") != "rheosweep-results" or "complete" not in f or int(f["complete"][()]) != 1:
-            raise VerdictError(f"{path} is not a finished sweep result (run the sweep to the end first)")
+    with open_finished(path, VerdictError) as f:
         spec = json.loads(f.attrs["spec_json"])
         scene = SCENES[f.attrs["scene"]]
         targets = list(f["refined"])
