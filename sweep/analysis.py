@@ -197,9 +197,10 @@ def covariance_from_jacobian(J, sigma):
     return sigma**2 * inv, int(keep.sum())
 
 
-def identified_parameters(Vt, s, rel=1e-6):
+def identified_parameters(Vt, s, rel=1e-5):
     """Per parameter: True if its axis lies in the span of the determined right singular vectors
-    (singular value above ``rel`` x the largest), i.e. the data fix it on its own."""
+    (singular value above ``rel`` x the largest, the same cut as :func:`covariance_from_jacobian`'s
+    1e-10 on J^T J), i.e. the data fix it on its own (how precisely: the standard error)."""
     good = s > rel * s[0]
     return np.sum(Vt[good] ** 2, axis=0) > 1 - 1e-6
 
@@ -354,7 +355,7 @@ def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
     for i, n in enumerate(names):
         lines.append(f"- {n}: " + (f"identified, +/- {se[i]:.3g} (Gauss-Newton)" if ident[i] else
                                    "not identified on its own (it moves along an invisible combination)"))
-    null = [k for k in range(len(s)) if not s[k] > 1e-6 * s[0]]
+    null = [k for k in range(len(s)) if not s[k] > 1e-5 * s[0]]
     for k in null:
         big = [(Vt[k, i], names[i]) for i in range(len(names)) if abs(Vt[k, i]) > 0.05]
         lines.append(f"- invisible combination (sigma_{k + 1} = {s[k]:.1e}): "

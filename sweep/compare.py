@@ -61,6 +61,9 @@ def fit_summary(path, target: str = "joint"):
         k = sum(1 for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in ("nx", "ny"))
         if target == "joint" and len(axes.get("offset_mm", [])) > 1:
             k += len(spec["trials"]) - 1          # one offset per trial
+        if (spec["model"] == "elastic" and spec["hypotheses"].get("load_model") == "node"
+                and len(axes.get("E", [])) > 1):
+            k -= 1        # a prescribed push with no force: E does not enter the displacements
         hyp = {kk: spec["hypotheses"].get(kk) for kk in ("floor", "load_model", "load_2d", "plane")
                if kk in spec["hypotheses"]}
         label = f"{spec['model']} " + ", ".join(f"{kk}={v}" for kk, v in hyp.items())

@@ -334,8 +334,12 @@ def grid_edges(path, target: str, rel: float = 1e-3) -> list:
     Returns [(name, 'lower' | 'upper', value)]: a fit there may be limited by the grid, not
     the data; widen that axis before trusting it. Mesh sizes are not checked.
     """
-    with h5py.File(path, "r") as f:
+    from .storage import open_finished
+
+    with open_finished(path, ValueError) as f:
         spec = json.loads(f.attrs["spec_json"])
+        if target not in f["refined"]:
+            raise ValueError(f"{path} has no target {target!r} (available: {list(f['refined'])})")
         g = f[f"refined/{target}"]
         rms = g["rms_mm"][:]
         if not np.isfinite(rms).any():

@@ -29,12 +29,16 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.stats import chi2 as chi2_dist
+from scipy.stats import f as f_dist
 
+from .analysis import LOG_PARAMS
 from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
-from .fitting import grid_edges
+from .evaluate import STATUS_OK, evaluate_points
+from .fitting import NOT_REFINED, grid_edges, target_columns
+from .scenes import SCENES
 from .runner import run_sweep
 from .spec import restore_spec, validate_spec
-from .storage import is_complete
+from .storage import is_complete, open_finished
 
 LOADS = (
     ("pressure, sliding floor", {"load_model": "pressure", "floor": "sliding"}, {}),
@@ -75,11 +79,13 @@ def positions(quick=False):
 
 
 def offset_profile(path, trial):
-    """Best RMS (mm) of a trial against the load offset, other axes minimized out."""
-    with h5py.File(path, "r") as f:
+    """Best RMS (mm) of a trial against the grid's load offsets, other grid axes minimized out."""
+    with open_finished(path, ValueError) as f:
         spec = restore_spec(json.loads(f.attrs["spec_json"]))
         rms = f[f"errors/trial_{trial}/rms_mm"][:]
     axes = spec.axes()
+    if len(axes.get("offset_mm", [])) < 2:
+        raise ValueError(f"{path} does not sweep the load offset")
     names = list(axes)
     shape = [len(v) for v in axes.values()]
     a = names.index("offset_mm")
@@ -88,25 +94,84 @@ def offset_profile(path, trial):
     return np.array(axes["offset_mm"]), m.min(axis=other) if other else m
 
 
-def offset_interval(offsets, best_rms, n_values, sigma=SIGMA_MM, level=1.0):
-    """68 % profile interval of the offset: where delta chi2 <= ``level``, interpolated linearly
-    between grid offsets. Returns (best, lo, hi, at_edge); lo/hi are the grid's ends if the
-    interval reaches them (then it is open on that side)."""
-    chi2 = n_values * np.asarray(best_rms) ** 2 / sigma**2
-    d = chi2 - chi2.min()
-    i = int(np.argmin(d))
+def continuous_profile(path, trial, offsets, maxfev=200):
+    """SSE (mm^2) of one trial at each load offset, the other swept continuous parameters
+    re-minimized continuously there (bounded Powell from the best grid point of the nearest
+    grid offset; moduli in log). A grid profile minimizes only over grid values and is too
+    coarse for an interval; this is the profile likelihood proper.
+    """
+    from scipy.optimize import minimize
 
-    def cross(j, step):
-        while 0 <= j + step < len(d) and d[j + step] <= level:
-            j += step
-        if not 0 <= j + step < len(d):
-            return float(offsets[j])
-        a, b = d[j], d[j + step]                          # a <= level < b
-        return float(offsets[j] + (offsets[j + step] - offsets[j]) * (level - a) / (b - a))
+    with open_finished(path, ValueError) as f:
+        spec = restore_spec(json.loads(f.attrs["spec_json"]))
+        rms = f[f"errors/trial_{trial}/rms_mm"][:]
+    scene = SCENES[spec["scene"]]
+    cols = target_columns(spec, scene, f"trial_{trial}")[trial]
+    meas = scene.measured()
+    axes = spec.axes()
+    pts = spec.points()
+    var = [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str)
+           and n not in NOT_REFINED + ("offset_mm",)]
+    lo = np.array([min(axes[n]) for n in var], dtype=float)
+    hi = np.array([max(axes[n]) for n in var], dtype=float)
+    logv = np.array([n in LOG_PARAMS for n in var])
+    tlo, thi = np.where(logv, np.log(lo), lo), np.where(logv, np.log(hi), hi)
+    grid_off = np.array(axes["offset_mm"])
+    rms = np.where(np.isfinite(rms), rms, np.inf)
+    out = np.empty(len(offsets))
+    for k, o in enumerate(offsets):
+        near = grid_off[np.argmin(np.abs(grid_off - o))]
+        i0 = int(np.argmin(np.where(pts["offset_mm"] == near, rms, np.inf)))
+        base = {n: pts[n][i0] for n in pts}
 
-    lo, hi = cross(i, -1), cross(i, +1)
-    edge = lo <= offsets[0] or hi >= offsets[-1]
-    return float(offsets[i]), lo, hi, bool(edge)
+        def sse(x, o=o, base=base):
+            v = tlo + np.clip(x, 0, 1) * (thi - tlo)
+            v = np.where(logv, np.exp(v), v)
+            q = {n: np.array([base[n]], dtype=object if isinstance(base[n], str) else float) for n in base}
+            q.update({n: np.array([v[i]]) for i, n in enumerate(var)})
+            q["offset_mm"] = np.array([float(o)])
+            res = evaluate_points(spec.data, q)
+            if res["status"][0] != STATUS_OK:
+                return 1e6
+            return float(np.sum((res["disp_mm"][0] - meas)[:, cols, :] ** 2))
+
+        x0v = np.array([float(base[n]) for n in var])
+        x0 = (np.where(logv, np.log(x0v), x0v) - tlo) / (thi - tlo)
+        sol = minimize(sse, x0, method="Powell", bounds=[(0, 1)] * len(x0),
+                       options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-8))
+        out[k] = min(sse(sol.x), sse(x0))
+    return out
+
+
+def offset_interval(offsets, sse, sse_min, sigma, level=1.0):
+    """68 % profile-likelihood interval of the offset: delta chi2 = (SSE - SSE_min) / sigma^2 <= level.
+
+    ``offsets`` (any order) and ``sse`` a sampled profile; ``sse_min`` the best SSE known (the
+    refined fit may lie below every sample). The profile (smooth: the pressure load) is interpolated by a cubic
+    spline on a 0.01 mm grid. Returns (best, lo, hi, at_edge, several): ``at_edge`` if the region reaches the sampled
+    range's end (open there), ``several`` if the region within the level is not one interval.
+    """
+    o = np.asarray(offsets, dtype=float)
+    e = np.asarray(sse, dtype=float)
+    if not np.isfinite(e).any():
+        raise ValueError("the offset profile has no finite value")
+    order = np.argsort(o)
+    o, e = o[order], np.where(np.isfinite(e[order]), e[order], np.inf)
+    from scipy.interpolate import CubicSpline
+
+    fine = np.linspace(o[0], o[-1], int(round((o[-1] - o[0]) / 0.01)) + 1)
+    ok = np.isfinite(e)
+    # a cubic spline reproduces a smooth (near-parabolic) profile between samples, minimum
+    # included; linear interpolation would put the crossings too close to the sampled minimum
+    fe = CubicSpline(o[ok], e[ok])(fine) if ok.sum() >= 4 else np.interp(fine, o[ok], e[ok])
+    d = (fe - min(sse_min, fe.min())) / sigma**2
+    inside = d <= level
+    if not inside.any():                       # the known optimum is below the sampled profile
+        inside = d <= d.min() + level
+    idx = np.flatnonzero(inside)
+    several = bool(np.any(np.diff(idx) > 1))
+    lo, hi = fine[idx[0]], fine[idx[-1]]
+    return float(fine[np.argmin(d)]), float(lo), float(hi), bool(idx[0] == 0 or idx[-1] == fine.size - 1), several
 
 
 def _label(load, pos):
@@ -151,38 +216,68 @@ def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False) -> dict:
             by = {r["position"]: r for r in rows if r["load"] == load}
             fitted = by["fitted offset"]
             dof = 2 if target == "joint" else 1
+            resid_dof = fitted["n"] - fitted["k"]
             for pos in ("centred", "one node left (the paper's)"):
-                dsse = by[pos]["sse"] - fitted["sse"]
+                dsse = max(by[pos]["sse"] - fitted["sse"], 0.0)
+                # F-test: sigma^2 estimated from the fitted-offset fit's own residuals, so that a
+                # misfit well above the reading error (model error) does not inflate the evidence
+                F = (dsse / dof) / (fitted["sse"] / resid_dof)
                 offset_tests[(target, load, pos)] = dict(
                     rms=by[pos]["rms"], rms_fitted=fitted["rms"], dchi2=dsse / SIGMA_MM**2,
-                    p=float(chi2_dist.sf(max(dsse, 0) / SIGMA_MM**2, dof)),
-                    dchi2_rep=dsse / sig_rep**2, p_rep=float(chi2_dist.sf(max(dsse, 0) / sig_rep**2, dof)))
-    intervals = {}
-    fig = Figure(figsize=(11, 4.2))
+                    p=float(chi2_dist.sf(dsse / SIGMA_MM**2, dof)), F=float(F), df=(dof, int(resid_dof)),
+                    p_F=float(f_dist.sf(F, dof, resid_dof)),
+                    dchi2_rep=dsse / sig_rep**2, p_rep=float(chi2_dist.sf(dsse / sig_rep**2, dof)))
+    best_load = tables["joint"][0]["load"]
+    path_best = files[(best_load, "fitted offset")]
+    intervals, profiles = {}, {}
+    for trial in (1, 2):
+        summ = fit_summary(path_best, f"trial_{trial}")
+        off, prof = offset_profile(path_best, trial)
+        centre = off[int(np.argmin(prof))]
+        sample = off[np.abs(off - centre) <= (3.0 if quick else 6.0)]
+        sse = continuous_profile(path_best, trial, sample, maxfev=60 if quick else 200)
+        sse_min = min(summ["sse"], sse.min())
+        sig_fit = np.sqrt(sse_min / (summ["n"] - summ["k"]))      # sigma from the residuals
+        profiles[trial] = dict(offsets=sample, sse=sse, sse_min=sse_min, sigma_fit=float(sig_fit),
+                               n=summ["n"], k=summ["k"])
+        intervals[(best_load, trial)] = dict(fit=offset_interval(sample, sse, sse_min, sig_fit),
+                                             rep=offset_interval(sample, sse, sse_min, sig_rep),
+                                             read=offset_interval(sample, sse, sse_min, SIGMA_MM))
+    fig = Figure(figsize=(11, 7.6))
     FigureCanvasAgg(fig)
     for k, trial in enumerate((1, 2)):
-        ax = fig.add_subplot(1, 2, k + 1)
+        ax = fig.add_subplot(2, 2, k + 1)
         for load, _, _ in LOADS:
             off, prof = offset_profile(files[(load, "fitted offset")], trial)
             ax.plot(off, prof, "o-", label=load, ms=3)
-            n_val = fit_summary(files[(load, "fitted offset")], f"trial_{trial}")["n"]
-            intervals[(load, trial)] = dict(read=offset_interval(off, prof, n_val, SIGMA_MM),
-                                            rep=offset_interval(off, prof, n_val, sig_rep))
         ax.axvline(0.0, color="k", lw=0.8, ls=":", label="centred")
         ax.axvline(-NODE_SPACING_MM, color="r", lw=0.8, ls="--", label="one node left (the paper's)")
         ax.set_xlabel("load offset (mm, + is +x of Table I)")
-        ax.set_ylabel(f"best RMS, trial {trial} (mm)")
-        ax.set_title(f"trial {trial}: best error over E, nu, marker height (and push depth)", fontsize=9)
+        ax.set_ylabel(f"best RMS on the grid, trial {trial} (mm)")
+        ax.set_title(f"trial {trial}: best error over the grid's E, nu, marker height (and push depth)",
+                     fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6, loc="upper center", ncol=2, framealpha=0.9)
+        ax = fig.add_subplot(2, 2, k + 3)
+        pr = profiles[trial]
+        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / pr["sigma_fit"] ** 2, "o-", ms=3,
+                label=f"sigma from the residuals ({pr['sigma_fit']:.2f} mm)")
+        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / sig_rep**2, "s--", ms=3,
+                label=f"sigma of the trial scatter ({sig_rep:.2f} mm)")
+        ax.axhline(1.0, color="k", lw=0.8, label="delta chi2 = 1 (68 %)")
+        ax.set_ylim(0, 12)
+        ax.set_xlabel("load offset (mm)")
+        ax.set_ylabel("delta chi2 (profile)")
+        ax.set_title(f"trial {trial}: continuous profile likelihood, {best_load}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(out_dir / "error_vs_offset.png", dpi=110)
     report = _report(tables, tables_rep, offset_tests, intervals, sig_rep, quick)
     (out_dir / "report.md").write_text(report)
-    _store(out_dir / "hypotheses.h5", tables, tables_rep, offset_tests, intervals, sig_rep)
+    _store(out_dir / "hypotheses.h5", tables, tables_rep, offset_tests, intervals, sig_rep, profiles)
     return dict(tables=tables, tables_rep=tables_rep, offset_tests=offset_tests, sigma_rep=sig_rep,
-                intervals={f"{k[0]} / trial {k[1]}": v["read"][:3] for k, v in intervals.items()},
-                intervals_full=intervals, report=str(out_dir / "report.md"))
+                intervals=intervals, profiles=profiles, best_load=best_load, report=str(out_dir / "report.md"))
 
 
 def _nest(rows):
@@ -228,25 +323,32 @@ def _report(tables, tables_rep, tests, intervals, sig_rep, quick) -> str:
         L += ["", f"Preferred: **{rows[0]['label']}** (AIC {d:.1f} below the next; under sigma {sig_rep:.2f} mm "
               + ("the same, robust)." if robust else f"**{best_rep['label']}** instead: not robust)."), ""]
     L += ["## Is an off-centre weight needed?", "",
-          "Likelihood ratio of the centred and the paper's position against the fitted offset (nested: "
-          "1 parameter per trial): delta chi2 and p-value under the reading-step sigma, and under the "
-          "trial scatter (*).", "",
-          "| target | load, floor | position | RMS (mm) | RMS fitted (mm) | delta chi2 | p | delta chi2* | p* |",
-          "|---|---|---|---|---|---|---|---|---|"]
+          "The centred and the paper's position against the fitted offset (nested: 1 parameter per trial, 2 "
+          "jointly): delta chi2 and p under the reading-step sigma (valid only if the model were exact: the "
+          "residuals are several times that sigma), the F-test with sigma estimated from the fitted-offset "
+          "fit's own residuals (used for the verdict), and delta chi2 and p under the trial scatter (*).", "",
+          "| target | load, floor | position | RMS (mm) | RMS fitted (mm) | delta chi2 | p | F (df) | p_F | "
+          "delta chi2* | p* |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for (target, load, pos), t in tests.items():
         L.append(f"| {target.replace('_', ' ')} | {load} | {pos} | {t['rms']:.3f} | {t['rms_fitted']:.3f} | "
-                 f"{t['dchi2']:.1f} | {t['p']:.2g} | {t['dchi2_rep']:.2f} | {t['p_rep']:.2g} |")
-    L += ["", "## Offset of the weight (profile over the grid, delta chi2 <= 1, linear between grid points)", "",
-          "| load, floor | trial 1: best [68 % range] mm | trial 2 | trial 1, sigma* | trial 2, sigma* |",
-          "|---|---|---|---|---|"]
+                 f"{t['dchi2']:.1f} | {t['p']:.2g} | {t['F']:.2f} ({t['df'][0]}, {t['df'][1]}) | {t['p_F']:.2g} | "
+                 f"{t['dchi2_rep']:.2f} | {t['p_rep']:.2g} |")
+    load = next(k[0] for k in intervals)            # the preferred joint load model
+    L += ["", f"## Offset of the weight ({load})", "",
+          "Continuous profile likelihood: at each offset the other parameters are re-minimized (not only over "
+          "the grid), delta chi2 against the best fit, 68 % interval where delta chi2 <= 1 (cubic-spline "
+          "interpolation between the profiled offsets).", "",
+          "| trial | sigma from the residuals: best [68 %] mm | trial scatter sigma* | reading-step sigma (model "
+          "taken as exact) |", "|---|---|---|---|"]
 
     def cell(v):
-        best, lo, hi, edge = v
-        return f"{best:+.1f} [{lo:+.1f}, {hi:+.1f}]" + (" (grid edge)" if edge else "")
+        best, lo, hi, edge, several = v
+        return (f"{best:+.1f} [{lo:+.1f}, {hi:+.1f}]" + (" (open: profile range's end)" if edge else "")
+                + (" (not one interval)" if several else ""))
 
-    for load, _, _ in LOADS:
-        i1, i2 = intervals[(load, 1)], intervals[(load, 2)]
-        L.append(f"| {load} | {cell(i1['read'])} | {cell(i2['read'])} | {cell(i1['rep'])} | {cell(i2['rep'])} |")
+    for trial in (1, 2):
+        i = intervals[(load, trial)]
+        L.append(f"| {trial} | {cell(i['fit'])} | {cell(i['rep'])} | {cell(i['read'])} |")
     L += ["", "![error against offset](error_vs_offset.png)", "", "## Verdict", "",
           _verdict(tables, tables_rep, tests, intervals, sig_rep), ""]
     if quick:
@@ -266,7 +368,7 @@ def _verdict(tables, tables_rep, tests, intervals, sig_rep) -> str:
     out_loads = [ld for ld, _, _ in LOADS
                  if all(r["AIC"] - a_best > 10 and rep[r["label"]]["AIC"] - a_rep > 10
                         for r in rows if r["load"] == ld)]
-    i1, i2 = intervals[(load, 1)]["read"], intervals[(load, 2)]["read"]
+    i1, i2 = intervals[(load, 1)]["fit"], intervals[(load, 2)]["fit"]
     c = tests[("joint", load, "centred")]
     pp = tests[("joint", load, "one node left (the paper's)")]
     txt = (f"Jointly (shared material, one offset per trial), **{best['label']}** explains the two trials best: "
@@ -277,17 +379,17 @@ def _verdict(tables, tables_rep, tests, intervals, sig_rep) -> str:
                 + "; ".join(out_loads) + ". ")
     txt += ("With the larger error (the trial scatter) the hypotheses within 2 of the best AIC are: "
             + "; ".join(close) + ". ")
-    txt += (f"With {load}, the weight sat at {i1[0]:+.1f} mm (68 %: {i1[1]:+.1f} to {i1[2]:+.1f}) in trial 1 and "
-            f"{i2[0]:+.1f} mm ({i2[1]:+.1f} to {i2[2]:+.1f}) in trial 2, negative = left of centre"
-            + (" (an interval reaches the grid's edge: open there)" if i1[3] or i2[3] else "")
+    txt += (f"With {load}, the continuous profile (sigma from the residuals) puts the weight at {i1[0]:+.1f} mm "
+            f"(68 %: {i1[1]:+.1f} to {i1[2]:+.1f}) in trial 1 and {i2[0]:+.1f} mm ({i2[1]:+.1f} to {i2[2]:+.1f}) "
+            f"in trial 2, negative = left of centre"
+            + (" (an interval is open at the profiled range's end)" if i1[3] or i2[3] else "")
             + f"; the paper's one node left is {-NODE_SPACING_MM:+.2f} mm. ")
     word = lambda p: "rejected" if p < 0.01 else "not rejected"
-    txt += (f"Against the fitted offset, the centred weight is {word(c['p'])} at the reading-step sigma "
-            f"(delta chi2 {c['dchi2']:.1f}, p {c['p']:.2g}) and {word(c['p_rep'])} at the trial scatter "
-            f"(p {c['p_rep']:.2g}); the paper's position is {word(pp['p'])} (p {pp['p']:.2g}) and "
-            f"{word(pp['p_rep'])} (p {pp['p_rep']:.2g}). ")
-    side = ("left of centre" if i1[0] < 0 and i2[0] < 0 else "right of centre" if i1[0] > 0 and i2[0] > 0
-            else "at different sides in the two trials")
+    txt += (f"Against the fitted offset (F-test, sigma from the residuals), the centred weight is {word(c['p_F'])} "
+            f"(p {c['p_F']:.2g}) and the paper's position is {word(pp['p_F'])} (p {pp['p_F']:.2g}); taken at the "
+            f"reading-step sigma as if the model were exact, p would be {c['p']:.1g} and {pp['p']:.1g}. ")
+    side = ("left of centre" if i1[2] < 0 and i2[2] < 0 else "right of centre" if i1[1] > 0 and i2[1] > 0
+            else "not clearly off one side")
     txt += (f"In plain words: under the best load model the weight sat {side}, and the residual misfit is "
             + ("far above the reading precision but within the experiment's own repeatability, so the data do "
                "not support distinctions among the hypotheses listed as within 2 of the best AIC."
@@ -296,7 +398,7 @@ def _verdict(tables, tables_rep, tests, intervals, sig_rep) -> str:
     return txt
 
 
-def _store(path, tables, tables_rep, tests, intervals, sig_rep):
+def _store(path, tables, tables_rep, tests, intervals, sig_rep, profiles):
     tmp = Path(str(path) + ".tmp")
     with h5py.File(tmp, "w") as f:
         f.attrs["sigma_read_mm"] = SIGMA_MM
@@ -311,12 +413,18 @@ def _store(path, tables, tables_rep, tests, intervals, sig_rep):
         g = f.create_group("offset_tests")
         keys = list(tests)
         g["key"] = np.array([" | ".join(k) for k in keys], dtype="S")
-        for k in ("rms", "rms_fitted", "dchi2", "p", "dchi2_rep", "p_rep"):
+        for k in ("rms", "rms_fitted", "dchi2", "p", "F", "p_F", "dchi2_rep", "p_rep"):
             g[k] = np.array([tests[kk][k] for kk in keys])
         g = f.create_group("offset_intervals")
         ik = list(intervals)
         g["key"] = np.array([f"{a} | trial {t}" for a, t in ik], dtype="S")
-        g["reading_step"] = np.array([intervals[k]["read"] for k in ik], dtype=np.float64)
-        g["trial_scatter"] = np.array([intervals[k]["rep"] for k in ik], dtype=np.float64)
-        g.attrs["columns"] = "best, lo, hi, at_grid_edge (mm)"
+        for k in ("fit", "rep", "read"):
+            g[k] = np.array([intervals[kk][k] for kk in ik], dtype=np.float64)
+        g.attrs["columns"] = "best, lo, hi, open_at_edge, not_one_interval (mm / flags)"
+        for t, pr in profiles.items():
+            h = f.create_group(f"offset_profile/trial_{t}")
+            h["offsets_mm"] = pr["offsets"]
+            h["sse_mm2"] = pr["sse"]
+            h.attrs["sse_min_mm2"] = pr["sse_min"]
+            h.attrs["sigma_fit_mm"] = pr["sigma_fit"]
     tmp.replace(path)

@@ -302,10 +302,15 @@ def _verdict(results) -> str:
     snap, fr, cr = by["snapshot"], by["frames_0.6s"], by["creep_recovery"]
     visc = [PARAMS.index(k) for k in LOG]
     h = PARAMS.index("marker_height_mm")
-    text = (f"A single image at 6 s has rank {snap['rank']} of 6: nu, the offset and the marker height are "
-            f"identified (the height only to +/-{snap['se'][h]:.1f} mm), E, C_ela and C_vis only through "
-            f"J(6 s); their separate values are not identified at any precision (singular values "
-            f"{snap['s'][-2]:.1e}, {snap['s'][-1]:.1e}: round-off). ")
+    ids = [k for k, ok in zip(PARAMS, snap["identified"]) if ok]
+    nots = [k for k, ok in zip(PARAMS, snap["identified"]) if not ok]
+    n_null = int(np.sum(snap["s"] <= 1e-5 * snap["s"][0]))
+    text = (f"A single image at 6 s has rank {snap['rank']} of 6: identified on their own are "
+            f"{', '.join(ids) or 'none'}"
+            + (f" (the marker height only to +/-{snap['se'][h]:.1f} mm)" if snap["identified"][h] else "")
+            + f"; not identified: {', '.join(nots) or 'none'}, along {n_null} combination(s) with singular "
+            f"values {', '.join(f'{v:.1e}' for v in snap['s'][snap['s'] <= 1e-5 * snap['s'][0]])} "
+            "(round-off level: invisible at any precision). ")
     for name, r in (("Images every 0.6 s to 6 s give", fr),
                     ("Adding the recovery after the weight is lifted at 6 s gives", cr)):
         f = {k: 10 ** r["se"][i] for k, i in zip(LOG, visc)}

@@ -18,7 +18,6 @@ import copy
 import json
 from pathlib import Path
 
-import h5py
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -27,7 +26,7 @@ from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
 from .fitting import grid_edges
 from .runner import run_sweep
 from .spec import DEFAULT_SPEC, restore_spec, validate_spec
-from .storage import is_complete
+from .storage import is_complete, open_finished
 
 MODELS = (
     ("elastic", {}),
@@ -66,8 +65,10 @@ def cross_validation(path):
 
     Returns {'1->2': rms, '2->1': rms}.
     """
-    with h5py.File(path, "r") as f:
+    with open_finished(path, ValueError) as f:
         spec = restore_spec(json.loads(f.attrs["spec_json"]))
+        if sorted(spec["trials"]) != [1, 2] or len(spec.axes().get("offset_mm", [])) < 2:
+            raise ValueError(f"{path}: cross-validation needs both trials and a swept load offset")
         rms = {t: f[f"errors/trial_{t}/rms_mm"][:] for t in spec["trials"]}
     axes = spec.axes()
     shape = [len(v) for v in axes.values()]
@@ -144,8 +145,11 @@ def _verdict(tables, tables_rep, cv) -> str:
     cv_best = min(cv_mean, key=cv_mean.get)
     rep_best = min(tables_rep["joint"].values(), key=lambda r: r["AIC"])["label"]
     t = (f"Jointly the best RMS of the three models differ by {rms_spread * 1e3:.0f} um; AIC prefers "
-         f"**{best['label']}** ({j[1]['AIC'] - best['AIC']:.1f} below {j[1]['label']}), and so does the trial "
-         f"scatter's AIC*{'' if rep_best == best['label'] else ' not (it prefers ' + rep_best + ')'}. "
+         f"**{best['label']}** ({j[1]['AIC'] - best['AIC']:.1f} below {j[1]['label']})"
+         + (", and so does AIC* under the trial scatter. " if rep_best == best["label"]
+            else f"; AIC* under the trial scatter prefers {rep_best}. ")
+         + "(AIC counts every swept viscosity as a parameter although one snapshot does not identify them; "
+         "the plain finding is that they do not lower the misfit.) "
          f"Cross-validation between the trials is best for {cv_best} (mean predicted RMS "
          f"{cv_mean[cv_best]:.2f} mm; " + ", ".join(f"{m} {v:.2f}" for m, v in cv_mean.items()) + "). ")
     if best["label"] == "elastic":
@@ -153,7 +157,8 @@ def _verdict(tables, tables_rep, cv) -> str:
               "(run_sweep.py identifiability), which a spring alone can match, so the extra parameters buy "
               "nothing. This says nothing against viscoelasticity of agar; it says the measurement cannot show it.")
     else:
-        t += f"The data need the {best['label']} model."
+        t += (f"The data prefer the {best['label']} model; before reading it as evidence of viscosity, check "
+              "that its fit is not limited by a grid edge of the elastic model (table above).")
     return t
 
 

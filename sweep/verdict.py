@@ -89,7 +89,8 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
         status = f["points/status"][:]
         fit_note = f"best refined fit of target {target}"
         if markers is not None:
-            sel = [c for c, (t, m) in enumerate(labels) if m in markers]
+            trials_t = spec["trials"] if target.startswith("joint") else [int(target.split("_")[1])]
+            sel = [c for c, (t, m) in enumerate(labels) if m in markers and t in trials_t]
             if not sel:
                 raise VerdictError(f"markers {markers} are not in {path} (labels {labels})")
             sim_all = f["sim/displacement_mm"]
@@ -122,6 +123,8 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
     sigma, res = reading_sigma_mm(scene), resolution_mm(scene)
     simulated = measured + err
     cls, detectable = classify(err, measured, sigma, res)
+    # the fit shown is itself a candidate (a refined fit lies off the grid)
+    best_single = np.minimum(best_single, np.abs(err).max(axis=-1))
     single_cls = np.where(best_single <= 2 * sigma, "reproduced",
                           np.where(best_single <= res, "within resolution", "not reproduced"))
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_verdict")
@@ -153,8 +156,8 @@ def _report(rep) -> str:
          f"Reading error sigma = {rep['sigma']:.2f} mm per component (the data's reading step); resolution "
          f"{rep['resolution']:.1f} mm. Classes: reproduced (residual <= 2 sigma = {2 * rep['sigma']:.2f} mm in "
          f"x and y), within resolution (<= {rep['resolution']:.1f} mm), not reproduced. 'Detectable': the measured "
-         f"move reaches the resolution. 'Any point': the smallest residual of this marker alone over all "
-         f"{rep['n_ok']} valid grid points ({rep['n_points']} in the sweep), and the largest move any of them gives.",
+         f"move reaches the resolution. 'Any point': the smallest residual of this marker and state alone over "
+         f"the fit shown and all {rep['n_ok']} valid grid points ({rep['n_points']} in the sweep), and the largest move any of them gives.",
          ""]
     for s, state in enumerate(rep["states"]):
         L += [f"## {state}", "", "| trial, marker | measured x, y (mm) | simulated x, y | residual x, y | class | "
@@ -180,7 +183,7 @@ def _text(rep) -> str:
     within = list(zip(*np.nonzero(cls == "within resolution")))
     bad = list(zip(*np.nonzero(cls == "not reproduced")))
     bad_det = [(s, j) for s, j in bad if det[s, j]]
-    never = [(s, j) for s, j in zip(*np.nonzero(rep["single_cls"] == "not reproduced")) if det[s, j]]
+    never = [(s, j) for s, j in bad_det if rep["single_cls"][s, j] == "not reproduced"]
     t = (f"Of {n} marker states, {len(rep_ok)} are reproduced within the reading error, {len(within)} within the "
          f"{rep['resolution']:.1f} mm resolution and {len(bad)} not"
          + (f" ({name(bad)})" if bad else "") + ". ")
@@ -191,10 +194,11 @@ def _text(rep) -> str:
         never_set = set(never)
         some = [sj for sj in bad_det if sj not in never_set]
         if never:
-            t += (f"{_cap(name(never))} cannot be reproduced by any point of the sweep even fitted alone (best residual "
+            t += (f"{_cap(name(never))} cannot be reproduced by any grid point even fitted alone (best residual "
                   + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in never)
                   + " mm; largest simulated move " + ", ".join(f"{rep['reach'][s, j]:.1f}" for s, j in never)
-                  + " mm): they are inconsistent with every hypothesis swept. ")
+                  + " mm; each state on its own): no grid point of the sweep, that is no combination of the "
+                  "hypotheses and parameter values swept, reproduces them. ")
         if some:
             t += (f"{_cap(name(some))} could be matched by some grid point on its own (best residual "
                   + ", ".join(f"{rep['best_single'][s, j]:.1f}" for s, j in some)

@@ -5,6 +5,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sweep.compare import SIGMA_MM, compare
 
@@ -57,9 +58,13 @@ def test_hypotheses_command_compares_load_models_positions_and_reports_offsets(t
             assert by[(load, "fitted offset")]["k"] - by[(load, "centred")]["k"] == (2 if target == "joint" else 1)
             assert by[(load, "fitted offset")]["sse"] <= by[(load, "centred")]["sse"]
     for t in rep["offset_tests"].values():
-        assert t["dchi2"] >= 0 and 0 <= t["p"] <= 1 and t["p_rep"] >= t["p"]   # a larger sigma rejects less
-    for (best, lo, hi) in rep["intervals"].values():
-        assert lo <= best <= hi
+        assert t["dchi2"] >= 0 and 0 <= t["p_F"] <= 1 and t["df"][0] in (1, 2)
+    # the continuous profile re-minimizes the other parameters: never above the grid's own profile
+    from sweep.hypotheses import _file, offset_profile
+    for trial, pr in rep["profiles"].items():
+        off, grid_rms = offset_profile(_file(tmp_path / "hyp", rep["best_load"], "fitted offset"), trial)
+        g = {o: r for o, r in zip(off, grid_rms)}
+        assert all(sse <= pr["n"] * g[o] ** 2 + 1e-9 for o, sse in zip(pr["offsets"], pr["sse"]))
     # the two trials as repeats: sqrt(mean(d^2) / 2) of Table I's displacement differences, by hand
     assert np.isclose(trial_scatter_sigma(), np.sqrt(17.75 / 10 / 2))
     text = (tmp_path / "hyp" / "report.md").read_text()
@@ -83,3 +88,23 @@ def test_models_command_prefers_the_elastic_model_and_cross_validates(tmp_path):
             own = {t: np.nanmin(f[f"errors/trial_{t}/rms_mm"][:]) for t in (1, 2)}
         assert c["1->2"] >= own[2] - 1e-12 and c["2->1"] >= own[1] - 1e-12
     assert "## Verdict" in (tmp_path / "m" / "report.md").read_text()
+
+
+def test_offset_interval_of_a_known_profile():
+    """A parabola SSE = a (o - 1.3)^2 + c: delta chi2 = 1 at 1.3 +- sigma / sqrt(a)."""
+    from sweep.hypotheses import offset_interval
+
+    o = np.arange(-6.0, 6.5, 0.5)
+    a, c, sigma = 0.8, 2.0, 0.9
+    best, lo, hi, edge, several = offset_interval(o[::-1], a * (o[::-1] - 1.3) ** 2 + c, c, sigma)  # any order
+    half = sigma / np.sqrt(a)
+    assert abs(best - 1.3) < 0.02 and abs(lo - (1.3 - half)) < 0.05 and abs(hi - (1.3 + half)) < 0.05
+    assert not edge and not several
+    # a second minimum within the level is reported, not dropped
+    sse = np.minimum(a * (o - 1.3) ** 2, a * (o + 3.0) ** 2 + 0.1) + c
+    *_, several = offset_interval(o, sse, c, sigma)
+    assert several
+    # a region reaching the sampled range's end is open there
+    assert offset_interval(o, a * (o - 5.9) ** 2 + c, c, sigma)[3]
+    with pytest.raises(ValueError, match="no finite value"):
+        offset_interval(o, np.full(o.size, np.inf), c, sigma)
