@@ -48,7 +48,6 @@ LOADS = (
     ("pushed node, sliding floor", {"load_model": "node", "floor": "sliding"}, {"push_depth_mm": [3.0, 6.0, 9.0, 12.0, 15.0]}),
     ("pushed node, fixed floor", {"load_model": "node", "floor": "fixed"}, {"push_depth_mm": [3.0, 6.0, 9.0, 12.0, 15.0]}),
 )
-HYPOTHESES = LOADS       # the load and floor hypotheses (kept under the earlier name)
 
 MESH_CELLS = (24, 10)
 #: the paper's "one mesh" left of centre, on this engine's 24-cell mesh of the 75 mm block
