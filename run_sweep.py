@@ -29,7 +29,7 @@ sys.path.insert(0, str(ROOT))
 
 
 def _spec_from(args):
-    from sweep.spec import DEFAULT_SPEC, load_spec_file, validate_spec
+    from sweep.engine.spec import DEFAULT_SPEC, load_spec_file, validate_spec
 
     if args.spec is None:
         return validate_spec(DEFAULT_SPEC), ROOT / "results" / "default_sweep.h5"
@@ -38,11 +38,11 @@ def _spec_from(args):
 
 
 def cmd_run(args) -> int:
-    from sweep.fitting import fit_table
+    from sweep.engine.fitting import fit_table
     from sweep.plots import plot_best_fits
-    from sweep.runner import run_sweep
-    from sweep.spec import SpecError
-    from sweep.storage import ResultFileError
+    from sweep.engine.runner import run_sweep
+    from sweep.engine.spec import SpecError
+    from sweep.engine.storage import ResultFileError
 
     try:
         spec, default_out = _spec_from(args)
@@ -91,7 +91,7 @@ def cmd_scenes(args) -> int:
 
 
 def cmd_demo(args) -> int:
-    from sweep.demo import run_demo
+    from sweep.analyses.demo import run_demo
 
     summary = run_demo(args.out or ROOT / "results" / "demo")
     print(json.dumps(summary, indent=1, default=str))
@@ -99,7 +99,7 @@ def cmd_demo(args) -> int:
 
 
 def cmd_study(args) -> int:
-    from sweep.study import run_study
+    from sweep.analyses.study import run_study
 
     rep = run_study(args.out or ROOT / "results" / "study", quick=args.quick)
     conv, tconv = rep["convergence"], rep["time"]
@@ -134,7 +134,7 @@ def cmd_study(args) -> int:
 
 
 def cmd_analyze(args) -> int:
-    from sweep.analysis import AnalysisError, analyze
+    from sweep.analyses.sensitivity import AnalysisError, analyze
 
     try:
         rep = analyze(args.results, args.out, n_base=args.n_base, n_trajectories=args.trajectories)
@@ -153,7 +153,7 @@ def cmd_analyze(args) -> int:
 
 
 def cmd_verdict(args) -> int:
-    from sweep.verdict import VerdictError, verdict
+    from sweep.analyses.verdict import VerdictError, verdict
 
     try:
         markers = [int(m) for m in args.markers.split(",")] if args.markers else None
@@ -169,7 +169,7 @@ def cmd_verdict(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    from sweep.compare import CompareError, compare, table
+    from sweep.analyses.compare import CompareError, compare, table
 
     try:
         print(table(compare(args.results, args.target)))
@@ -181,7 +181,7 @@ def cmd_compare(args) -> int:
 
 def _ranked_study(run, folder, args) -> int:
     """Run a study of several sweeps (hypotheses, models) and print its ranking per target."""
-    from sweep.storage import ResultFileError
+    from sweep.engine.storage import ResultFileError
 
     try:
         rep = run(args.out or ROOT / "results" / folder, jobs=args.jobs, quick=args.quick)
@@ -198,13 +198,13 @@ def _ranked_study(run, folder, args) -> int:
 
 
 def cmd_hypotheses(args) -> int:
-    from sweep.hypotheses import run_hypotheses
+    from sweep.analyses.hypotheses import run_hypotheses
 
     return _ranked_study(run_hypotheses, "hypotheses", args)
 
 
 def cmd_identifiability(args) -> int:
-    from sweep.identifiability import run_identifiability
+    from sweep.analyses.identifiability import run_identifiability
 
     if args.realizations < 2:
         print("error: --realizations must be >= 2 (a spread needs at least two fits)", file=sys.stderr)
@@ -219,13 +219,13 @@ def cmd_identifiability(args) -> int:
 
 
 def cmd_models(args) -> int:
-    from sweep.models import run_models
+    from sweep.analyses.models import run_models
 
     return _ranked_study(run_models, "models", args)
 
 
 def cmd_table(args) -> int:
-    from sweep.fitting import fit_table
+    from sweep.engine.fitting import fit_table
 
     try:
         print(fit_table(args.results))

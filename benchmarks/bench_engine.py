@@ -36,10 +36,10 @@ import scipy.sparse as sp  # noqa: E402
 from scipy.integrate import solve_ivp  # noqa: E402
 
 from kernels import simulate, simulate_exact, stability  # noqa: E402
-from sweep.evaluate import evaluate_points  # noqa: E402
-from sweep.runner import warm_jit  # noqa: E402
-from sweep.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
-from sweep.study import StudyPoint, scene_problem  # noqa: E402
+from sweep.engine.evaluate import evaluate_points  # noqa: E402
+from sweep.engine.runner import warm_jit  # noqa: E402
+from sweep.engine.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
+from sweep.analyses.study import StudyPoint, scene_problem  # noqa: E402
 
 DT_FRACTION = 0.25
 
@@ -130,8 +130,8 @@ def step_traffic(prob, P, kkt_nnz, n, m):
 MEMORY_SCRIPT = r"""
 import json, sys, resource, time
 sys.path.insert(0, {root!r})
-from sweep.runner import run_sweep
-from sweep.spec import validate_spec
+from sweep.engine.runner import run_sweep
+from sweep.engine.spec import validate_spec
 spec = validate_spec({spec!r})
 t0 = time.perf_counter()
 run_sweep(spec, {out!r}, jobs=2, quiet=True, refine=False)

@@ -30,10 +30,10 @@ sys.path.insert(0, str(REPO_ROOT))
 import numpy as np  # noqa: E402
 
 from kernels import material_batch, simulate  # noqa: E402
-from sweep.evaluate import evaluate_points, material_arrays  # noqa: E402
-from sweep.runner import run_sweep, warm_jit  # noqa: E402
+from sweep.engine.evaluate import evaluate_points, material_arrays  # noqa: E402
+from sweep.engine.runner import run_sweep, warm_jit  # noqa: E402
 from sweep.scenes import SCENES  # noqa: E402
-from sweep.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
+from sweep.engine.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
 
 
 def from_scratch(spec, points, idx):

@@ -9,7 +9,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .scenes import SCENES
+from sweep.scenes import SCENES
 
 
 def plot_best_fits(path, png) -> str:
@@ -31,11 +31,11 @@ def plot_best_fits(path, png) -> str:
                 g = f[f"best/{target}"]
                 fits[target] = (g["marker_error_mm"][0] + meas, float(g["rms_mm"][0]), "grid")
         if scene.name == "ultrasonic":
-            from .scenes import ultrasonic_markers
+            from sweep.scenes import ultrasonic_markers
             um = ultrasonic_markers()
             start = np.vstack([um[t][0] for t in scene.trials])
         else:
-            from .scenes import mr_markers
+            from sweep.scenes import mr_markers
             start = mr_markers()[0][:, :2]
     panels = [(t, s) for t in trials for s in range(len(states))]
     fig = Figure(figsize=(6.2 * len(panels), 5.2))

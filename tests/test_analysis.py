@@ -9,7 +9,7 @@ import pytest
 
 pytest.importorskip("SALib")
 
-from sweep.analysis import local_jacobian, morris_screening, sobol_indices  # noqa: E402
+from sweep.analyses.sensitivity import local_jacobian, morris_screening, sobol_indices  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sweep.compare import SIGMA_MM, compare
+from sweep.analyses.compare import SIGMA_MM, compare
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -43,8 +43,8 @@ def test_a_single_snapshot_prefers_the_elastic_model_by_parsimony(tmp_path):
 
 
 def test_hypotheses_command_compares_load_models_positions_and_reports_offsets(tmp_path):
-    from sweep.compare import trial_scatter_sigma
-    from sweep.hypotheses import LOADS, POSITIONS, run_hypotheses
+    from sweep.analyses.compare import trial_scatter_sigma
+    from sweep.analyses.hypotheses import LOADS, POSITIONS, run_hypotheses
 
     rep = run_hypotheses(tmp_path / "hyp", jobs=1, quick=True)
     for target in ("trial_1", "trial_2", "joint"):
@@ -60,7 +60,7 @@ def test_hypotheses_command_compares_load_models_positions_and_reports_offsets(t
     for t in rep["offset_tests"].values():
         assert t["dchi2"] >= 0 and 0 <= t["p_F"] <= 1 and t["df"][0] in (1, 2)
     # the continuous profile re-minimizes the other parameters: never above the grid's own profile
-    from sweep.hypotheses import _file, offset_profile
+    from sweep.analyses.hypotheses import _file, offset_profile
     for trial, pr in rep["profiles"].items():
         off, grid_rms = offset_profile(_file(tmp_path / "hyp", rep["best_load"], "fitted offset"), trial)
         g = {o: r for o, r in zip(off, grid_rms)}
@@ -76,7 +76,7 @@ def test_models_command_prefers_the_elastic_model_and_cross_validates(tmp_path):
     the elastic one; a trial predicted from the other can never beat its own best grid fit."""
     import h5py
 
-    from sweep.models import run_models
+    from sweep.analyses.models import run_models
 
     rep = run_models(tmp_path / "m", jobs=1, quick=True)
     j = rep["tables"]["joint"]
@@ -92,7 +92,7 @@ def test_models_command_prefers_the_elastic_model_and_cross_validates(tmp_path):
 
 def test_offset_interval_of_a_known_profile():
     """A parabola SSE = a (o - 1.3)^2 + c: delta chi2 = 1 at 1.3 +- sigma / sqrt(a)."""
-    from sweep.hypotheses import offset_interval
+    from sweep.analyses.hypotheses import offset_interval
 
     o = np.arange(-6.0, 6.5, 0.5)
     a, c, sigma = 0.8, 2.0, 0.9

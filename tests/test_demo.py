@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from kernels import lame_parameters
-from sweep.demo import DemoScene, output_times, run_demo, simulate_model
+from sweep.analyses.demo import DemoScene, output_times, run_demo, simulate_model
 
 SCENE = DemoScene()
 DEPTH = SCENE.push_depth

@@ -3,8 +3,8 @@ import numpy as np
 import pytest
 
 from kernels import creep_compliance
-from sweep.compare import SIGMA_MM
-from sweep.identifiability import (DESIGNS, PARAMS, TRUTH, SyntheticExperiment, fit, jacobian, physical,
+from sweep.analyses.compare import SIGMA_MM
+from sweep.analyses.identifiability import (DESIGNS, PARAMS, TRUTH, SyntheticExperiment, fit, jacobian, physical,
                                    scaled, snapshot_equivalents)
 
 BY_NAME = {d.name: d for d in DESIGNS}
@@ -34,7 +34,7 @@ def test_snapshot_sees_only_the_compliance_at_6s():
     others = [i for i in range(6) if i not in VISC]
     assert np.abs(null[:, others]).max() < 1e-6          # they live in (E, C_ela, C_vis) only ...
     assert np.abs(null[:, VISC] @ _log_J6_gradient()).max() < 1e-6   # ... and keep J(6 s) fixed
-    from sweep.analysis import identified_parameters
+    from sweep.analyses.sensitivity import identified_parameters
     assert identified_parameters(Vt, s).tolist() == [False, True, False, False, True, True]
 
 
@@ -80,7 +80,7 @@ def test_rk4_converges_to_the_closed_form_through_the_weight_release():
 
 
 def test_same_seed_same_numbers():
-    from sweep.identifiability import study_design
+    from sweep.analyses.identifiability import study_design
 
     a, b = (study_design(BY_NAME["frames_0.6s"], realizations=2, seed=3) for _ in range(2))
     for k in ("recovered", "noise", "starts", "s", "se"):

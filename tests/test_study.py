@@ -2,7 +2,7 @@
 import numpy as np
 import pytest
 
-from sweep import study
+from sweep.analyses import study
 
 
 @pytest.fixture(scope="module")

@@ -13,9 +13,9 @@ import pytest
 
 from kernels import creep_compliance
 from sweep import scenes
-from sweep.evaluate import STATUS_OK, STATUS_REJECTED, STATUS_UNSTABLE, evaluate_points
-from sweep.runner import run_sweep
-from sweep.spec import DEFAULT_SPEC, SpecError, load_spec_file, validate_spec
+from sweep.engine.evaluate import STATUS_OK, STATUS_REJECTED, STATUS_UNSTABLE, evaluate_points
+from sweep.engine.runner import run_sweep
+from sweep.engine.spec import DEFAULT_SPEC, SpecError, load_spec_file, validate_spec
 
 ROOT = Path(__file__).resolve().parents[1]
 

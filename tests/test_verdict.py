@@ -7,10 +7,10 @@ from pathlib import Path
 import h5py
 import numpy as np
 
-from sweep.evaluate import evaluate_points
+from sweep.engine.evaluate import evaluate_points
 from sweep.scenes import MR_BAR, ULTRASONIC
-from sweep.spec import restore_spec
-from sweep.verdict import classify, reading_sigma_mm, resolution_mm, verdict
+from sweep.engine.spec import restore_spec
+from sweep.analyses.verdict import classify, reading_sigma_mm, resolution_mm, verdict
 from test_analysis import _small_sweep
 
 ROOT = Path(__file__).resolve().parents[1]

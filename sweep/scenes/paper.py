@@ -58,7 +58,7 @@ class Hypothesis:
 
 
 def _read_csv(name):
-    text = resources.files("sweep").joinpath("data", name).read_text()
+    text = resources.files("sweep.scenes").joinpath("data", name).read_text()
     rows = [r for r in csv.reader(line for line in text.splitlines() if not line.startswith("#"))]
     head, body = rows[0], rows[1:]
     return [dict(zip(head, r)) for r in body]

@@ -28,7 +28,7 @@ def _markers_mm(scene, hyp, offset_mm, E, nu):
 
 @lru_cache(maxsize=64)
 def _choose(scene_name, hyp_items, offset_mm, E, nu):
-    from .scenes import SCENES
+    from sweep.scenes import SCENES
 
     scene = SCENES[scene_name]
     hyp = dict(hyp_items)

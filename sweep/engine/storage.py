@@ -144,7 +144,7 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
         m.attrs["compared_trials"] = json.dumps(spec["trials"])
         m.attrs["compared_markers"] = json.dumps(spec["markers"])
         if scene.name == "ultrasonic":
-            from .scenes import paper_reported_errors
+            from sweep.scenes import paper_reported_errors
             rep = paper_reported_errors()
             keys = sorted(rep)
             m.create_dataset("paper_reported_labels", data=np.array(keys), track_times=False)

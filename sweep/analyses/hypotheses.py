@@ -31,14 +31,14 @@ from matplotlib.figure import Figure
 from scipy.stats import chi2 as chi2_dist
 from scipy.stats import f as f_dist
 
-from .analysis import LOG_PARAMS
+from .sensitivity import LOG_PARAMS
 from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
-from .evaluate import STATUS_OK, evaluate_points
-from .fitting import NOT_REFINED, grid_edges, target_columns
-from .scenes import SCENES
-from .runner import run_sweep
-from .spec import restore_spec, validate_spec
-from .storage import is_complete, open_finished
+from sweep.engine.evaluate import STATUS_OK, evaluate_points
+from sweep.engine.fitting import NOT_REFINED, grid_edges, target_columns
+from sweep.scenes import SCENES
+from sweep.engine.runner import run_sweep
+from sweep.engine.spec import restore_spec, validate_spec
+from sweep.engine.storage import is_complete, open_finished
 
 LOADS = (
     ("pressure, sliding floor", {"load_model": "pressure", "floor": "sliding"}, {}),

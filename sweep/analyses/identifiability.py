@@ -37,9 +37,9 @@ from matplotlib.figure import Figure
 
 from kernels import Load, PiecewiseLinear, creep_compliance, material_batch, simulate, simulate_exact
 
-from .analysis import covariance_from_jacobian, identified_parameters
+from .sensitivity import covariance_from_jacobian, identified_parameters
 from .compare import SIGMA_MM
-from .scenes import ULTRASONIC
+from sweep.scenes import ULTRASONIC
 
 PARAMS = ("E", "nu", "C_ela", "C_vis", "offset_mm", "marker_height_mm")
 LOG = ("E", "C_ela", "C_vis")

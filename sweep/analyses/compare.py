@@ -21,7 +21,7 @@ import json
 
 import numpy as np
 
-from .storage import open_finished
+from sweep.engine.storage import open_finished
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
 SIGMA_MM = np.sqrt(2.0) * SIGMA_READ_MM
@@ -30,7 +30,7 @@ SIGMA_MM = np.sqrt(2.0) * SIGMA_READ_MM
 def trial_scatter_sigma() -> float:
     """Per-component sigma (mm) from the two ultrasonic trials as repeats: sqrt(mean(d^2) / 2),
     d the difference of the same marker's displacement between trial 1 and trial 2."""
-    from .scenes import ultrasonic_markers
+    from sweep.scenes import ultrasonic_markers
 
     m = ultrasonic_markers()
     d = (m[1][1] - m[1][0]) - (m[2][1] - m[2][0])

@@ -21,7 +21,7 @@ import h5py
 from scipy.optimize import minimize
 
 from .evaluate import STATUS_OK, evaluate_points
-from .scenes import SCENES, paper_reported_errors
+from sweep.scenes import SCENES, paper_reported_errors
 from .storage import targets_of
 
 CONTINUOUS = ("E", "nu", "C", "C_ela", "C_vis", "offset_mm")

@@ -33,7 +33,7 @@ from matplotlib.figure import Figure
 from kernels import (ConstraintSchedule, FEProblem, Load, material_batch, rectangle_mesh,
                      simulate, simulate_exact, stability, sliding_floor, edge_pressure_load)
 
-from .scenes import ULTRASONIC
+from sweep.scenes import ULTRASONIC
 
 READING_STEP_MM = 0.5     # Table I is read at 0.5 mm steps
 ERROR_BUDGET_MM = 0.1     # a fifth of the reading step: what the discretization may add
@@ -351,7 +351,7 @@ def _p2_reference(point, nu, nx, ny, skfem, linear_elasticity):
 # --------------------------------------------------------------------------- choice
 def choose_model(conv, tconv, point: StudyPoint = StudyPoint()):
     """The coarsest mesh within the error budget, the form, the largest safe step (with reasons)."""
-    from .spec import choose_form
+    from sweep.engine.spec import choose_form
 
     form, form_reason = choose_form(ULTRASONIC, {"E": [point.E]}, ULTRASONIC.defaults())
     uj = conv["union_jack"]

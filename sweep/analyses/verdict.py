@@ -32,9 +32,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .evaluate import STATUS_OK
-from .scenes import SCENES
-from .storage import open_finished
+from sweep.engine.evaluate import STATUS_OK
+from sweep.scenes import SCENES
+from sweep.engine.storage import open_finished
 
 BLOCK = 65536          # rows of /sim read at a time (a 1e6-point file does not fit in memory twice)
 
@@ -211,7 +211,7 @@ def _cap(text):
 
 
 def _initial_positions(scene, labels):
-    from .scenes import mr_markers, ultrasonic_markers
+    from sweep.scenes import mr_markers, ultrasonic_markers
 
     if scene.name == "mr_bar":
         ini = mr_markers()[0][:, :2]

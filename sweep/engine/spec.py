@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .scenes import SCENES
+from sweep.scenes import SCENES
 
 MATERIAL_PARAMS = {
     "elastic": ("E", "nu"),

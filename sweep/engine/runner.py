@@ -88,7 +88,7 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
     raises KeyboardInterrupt once the file is closed: chunks in flight are lost, the
     file stays resumable.
     """
-    from .scenes import SCENES
+    from sweep.scenes import SCENES
 
     out = Path(out)
     scene = SCENES[spec["scene"]]

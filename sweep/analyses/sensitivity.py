@@ -22,10 +22,10 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .evaluate import STATUS_OK, evaluate_points
-from .scenes import SCENES
-from .spec import restore_spec
-from .storage import open_finished
+from sweep.engine.evaluate import STATUS_OK, evaluate_points
+from sweep.scenes import SCENES
+from sweep.engine.spec import restore_spec
+from sweep.engine.storage import open_finished
 
 LOG_PARAMS = ("E", "C", "C_ela", "C_vis")
 NOT_ANALYSED = ("nx", "ny")

@@ -23,10 +23,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
-from .fitting import grid_edges
-from .runner import run_sweep
-from .spec import DEFAULT_SPEC, restore_spec, validate_spec
-from .storage import is_complete, open_finished
+from sweep.engine.fitting import grid_edges
+from sweep.engine.runner import run_sweep
+from sweep.engine.spec import DEFAULT_SPEC, restore_spec, validate_spec
+from sweep.engine.storage import is_complete, open_finished
 
 MODELS = (
     ("elastic", {}),

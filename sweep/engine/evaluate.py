@@ -14,7 +14,7 @@ import numpy as np
 
 from kernels import correspondence_applies, material_batch, simulate, simulate_exact
 
-from .scenes import SCENES, plane_stress_equivalent
+from sweep.scenes import SCENES, plane_stress_equivalent
 
 STATUS_PENDING, STATUS_OK, STATUS_UNSTABLE, STATUS_REJECTED = 0, 1, 2, 3
 STATUS_NAMES = ("pending", "ok", "unstable", "rejected")
