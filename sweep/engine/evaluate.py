@@ -14,7 +14,7 @@ import numpy as np
 
 from kernels import correspondence_applies, material_batch, simulate, simulate_exact
 
-from sweep.scenes import SCENES, plane_stress_equivalent
+from .model import plane_stress_equivalent, scene_model
 
 STATUS_PENDING, STATUS_OK, STATUS_UNSTABLE, STATUS_REJECTED = 0, 1, 2, 3
 STATUS_NAMES = ("pending", "ok", "unstable", "rejected")
@@ -24,7 +24,7 @@ _PROBLEM_CACHE_SIZE = 16
 
 
 def cached_problem(scene, hyp: dict, offset_mm: float):
-    key = (scene.name,) + scene.problem_key(hyp, offset_mm)
+    key = (scene.scene.digest,) + scene.problem_key(hyp, offset_mm)
     if key in _PROBLEMS:
         _PROBLEMS.move_to_end(key)
         return _PROBLEMS[key]
@@ -54,8 +54,9 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     (n, n_states, n_markers_total, 2), seconds (n,), dt (n,), n_steps (n,).
     Never raises for a bad point: it is 'rejected' or 'unstable' with a reason.
     """
-    scene = SCENES[spec["scene"]]
+    scene = scene_model(spec["scene_source"])
     model, form = spec["model"], spec["form"]
+    compared = np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
     names = list(params)
     n = len(params[names[0]])
     hyp_names = [h.name for h in scene.hypotheses]
@@ -112,7 +113,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
                                                        hyp0.get("plane", "strain")))
         try:
             prob = base.with_loads(list(base.loads) + scene.loads(hyp0, params["offset_mm"][sel], base.mesh))
-            t_out = scene.t_out(hyp0)
+            t_out = scene.t_out(hyp0)      # ValueError for frame times out of order
             rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, on_unstable="flag",
                                          max_steps=spec["max_steps"], safety=spec["dt_fraction"])
             exact = spec["time_integration"] == "exact" and correspondence_applies(prob, mats, form)[0]
@@ -141,7 +142,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
             okey = tuple(hyp[k] for k in scene.observation_only)
             if okey not in obs_cache:
                 try:
-                    obs_cache[okey] = scene.observation(hyp, base.mesh)
+                    obs_cache[okey] = scene.observation(hyp, base.mesh, compared)
                 except ValueError as exc:
                     obs_cache[okey] = exc
             obs = obs_cache[okey]
@@ -162,7 +163,10 @@ def evaluate_points(spec: dict, params: dict) -> dict:
                 out["reason"][j] = res.reason[g]
                 continue
             u = res.u[:, :, g]                                  # (n_states, n_dofs) m
-            out["disp_mm"][j] = (obs @ u.T).T.reshape(n_states, n_obs, 2) * 1e3
+            op, inside = obs
+            d = (op @ u.T).T.reshape(n_states, n_obs, 2) * 1e3
+            d[:, ~inside] = np.nan          # uncompared markers outside the object: not observed
+            out["disp_mm"][j] = d
             out["status"][j] = STATUS_OK
     return out
 
@@ -181,14 +185,13 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers):
     -------
     {target: (rms (n,), max (n,))} for each 'trial_<t>' and, with several trials,
     'joint_same_offset' (all compared markers at once). RMS is over markers,
-    x/y components and states.
+    x/y components and states; readings missing from the data (NaN) are skipped.
     """
     res = np.asarray(disp_mm) - np.asarray(measured_mm)[None]
     out = {}
 
     def metric(cols):
-        r = res[:, :, cols, :].reshape(res.shape[0], -1)
-        return np.sqrt(np.mean(r**2, axis=1)), np.max(np.abs(r), axis=1)
+        return rms_max(res[:, :, cols, :].reshape(res.shape[0], -1))
 
     all_cols = []
     for t in trials:
@@ -198,3 +201,19 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers):
     if len(trials) > 1:
         out["joint_same_offset"] = metric(all_cols)
     return out
+
+
+def rms_max(r, axis=-1):
+    """(RMS, max |r|) over ``axis`` of residuals ``r`` (mm), skipping missing readings (NaN).
+
+    A point not simulated has NaN everywhere and gets NaN; a measured value missing
+    from the data leaves a NaN that is skipped.
+    """
+    r = np.asarray(r, dtype=np.float64)
+    valid = np.isfinite(r)
+    n = valid.sum(axis=axis)
+    r0 = np.where(valid, r, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rms = np.sqrt(np.sum(r0**2, axis=axis) / n)
+        mx = np.where(n > 0, np.max(np.abs(r0), axis=axis), np.nan)
+    return np.where(n > 0, rms, np.nan), mx

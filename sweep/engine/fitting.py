@@ -20,8 +20,8 @@ import numpy as np
 import h5py
 from scipy.optimize import minimize
 
-from .evaluate import STATUS_OK, evaluate_points
-from sweep.scenes import SCENES, paper_reported_errors
+from .evaluate import STATUS_OK, evaluate_points, rms_max
+from .model import scene_model
 from .storage import targets_of
 
 CONTINUOUS = ("E", "nu", "C", "C_ela", "C_vis", "offset_mm")
@@ -33,10 +33,9 @@ def _cols(labels, trial, markers):
 
 
 def _metric(res, metric):
-    """res (..., n_values) residuals -> rms or max over the last axis."""
-    if metric == "rms":
-        return np.sqrt(np.mean(res**2, axis=-1))
-    return np.max(np.abs(res), axis=-1)
+    """res (..., n_values) residuals -> rms or max over the last axis (missing readings skipped)."""
+    rms, mx = rms_max(res, axis=-1)
+    return rms if metric == "rms" else mx
 
 
 def target_columns(spec, scene, target):
@@ -45,8 +44,9 @@ def target_columns(spec, scene, target):
     if target.startswith("trial_"):
         t = int(target.split("_")[1])
         return {t: _cols(labels, t, spec["markers"])}
-    if target == "paper_t1_m2-4":
-        return {1: _cols(labels, 1, [2, 3, 4])}
+    pub = scene.scene.published
+    if pub is not None and target == pub["target"]:
+        return {pub["trial"]: _cols(labels, pub["trial"], pub["markers"])}
     return {t: _cols(labels, t, spec["markers"]) for t in spec["trials"]}
 
 
@@ -80,9 +80,10 @@ def _joint_grid(f, spec, scene):
         best = np.argmin(m, axis=ax)
         per_trial.append(np.take_along_axis(m, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
         idx.append(np.take_along_axis(order, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
-        counts.append(len(_cols(scene.labels(), t, spec["markers"])) * 2 * len(scene.state_names))
+        meas = f["markers/measured_mm"][:][:, _cols(scene.labels(), t, spec["markers"])]
+        counts.append(int(np.isfinite(meas).sum()))
     per_trial = np.array(per_trial)
-    counts = np.array(counts)[:, None]
+    counts = np.array(counts)[:, None]     # readings per trial (missing ones not counted)
     if spec["metric"] == "rms":
         with np.errstate(invalid="ignore"):
             joint = np.sqrt(np.sum(counts * per_trial**2, axis=0) / counts.sum())
@@ -99,12 +100,13 @@ def _both_metrics(err, cols_by_trial):
     """(rms, max) over the compared columns; err (n_states, n_markers, 2) or per-trial stack."""
     r = np.concatenate([err[t][:, c, :].ravel() for t, c in cols_by_trial.items()]) \
         if isinstance(err, dict) else np.concatenate([err[:, c, :].ravel() for c in cols_by_trial.values()])
-    return float(np.sqrt(np.mean(r**2))), float(np.max(np.abs(r)))
+    rms, mx = rms_max(r)
+    return float(rms), float(mx)
 
 
 def best_fits(path, spec):
     """Write the top-k grid points of every target into /best; return {target: rank-1 summary}."""
-    scene = SCENES[spec["scene"]]
+    scene = spec.scene
     k = spec["top_k"]
     out = {}
     with h5py.File(path, "r+") as f:
@@ -129,7 +131,7 @@ def best_fits(path, spec):
                     rms, mx = _both_metrics(errs, cols)
                     comb = np.full_like(errs[spec["trials"][0]], np.nan)
                     for t, i in zip(spec["trials"], row):
-                        for c in _cols(scene.labels(), t, range(1, scene.n_markers + 1)):
+                        for c in _cols(scene.labels(), t, scene.markers):
                             comb[:, c] = errs[t][:, c]
                     g["marker_error_mm"][r] = comb
                     g["index"][r] = row
@@ -170,7 +172,7 @@ def refine(path, spec, quiet=True):
     Poisson ratio, offset and numeric hypotheses other than mesh sizes) are
     refined within the grid's range; categorical ones stay at the start point's.
     """
-    scene = SCENES[spec["scene"]]
+    scene = spec.scene
     axes = spec.axes()
     names = list(axes)
     starts = spec["refine"]["starts"]
@@ -245,7 +247,7 @@ def refine(path, spec, quiet=True):
             if multi:
                 comb = np.full_like(err[spec["trials"][0]], np.nan)
                 for t in spec["trials"]:
-                    for c in _cols(scene.labels(), t, range(1, scene.n_markers + 1)):
+                    for c in _cols(scene.labels(), t, scene.markers):
                         comb[:, c] = err[t][:, c]
                 err = comb
             results.append(dict(pts=pts, rms=rms, mx=mx, nfev=nfev, err=err, start=start_idx[r]))
@@ -307,22 +309,24 @@ def fit_table(path) -> str:
                         ps.append(f"{n}={v:.4g}")
                 lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f}  "
                              + ", ".join(ps))
-        if "paper_t1_m2-4" in f["best"]:
-            rep = paper_reported_errors()
+        pub = scene_model(json.loads(f.attrs["spec_json"])["scene_source"]).scene.published
+        if pub is not None and pub["target"] in f["best"]:
+            rep, tr, ms = pub["errors"], pub["trial"], pub["markers"]
             lines.append("")
-            lines.append("trial 1, markers 2-4: |error| x / y (mm), paper's best simulation vs this engine")
-            lines.append(f"{'marker':<7} {'paper':>13} {'grid best':>13} {'refined best':>13}")
-            gb, gr = f["best/paper_t1_m2-4"], f["refined/paper_t1_m2-4"]
+            lines.append(f"trial {tr}, markers {', '.join(map(str, ms))}: |error| x / y (mm), published "
+                         "simulation vs this engine")
+            lines.append(f"{'marker':<7} {'published':>13} {'grid best':>13} {'refined best':>13}")
+            gb, gr = f[f"best/{pub['target']}"], f[f"refined/{pub['target']}"]
             rr = int(np.nanargmin(gr["rms_mm"][:])) if np.isfinite(gr["rms_mm"][:]).any() else None
-            for m in (2, 3, 4):
-                c = labels.index((1, m))
+            for m in ms:
+                c = labels.index((tr, m))
                 eb = np.abs(gb["marker_error_mm"][0][0, c])
-                s = f"#{m:<6} {rep[(1, m)][0]:6.1f}/{rep[(1, m)][1]:<6.1f} {eb[0]:6.2f}/{eb[1]:<6.2f}"
+                s = f"#{m:<6} {rep[(tr, m)][0]:6.1f}/{rep[(tr, m)][1]:<6.1f} {eb[0]:6.2f}/{eb[1]:<6.2f}"
                 if rr is not None:
                     er = np.abs(gr["marker_error_mm"][rr][0, c])
                     s += f" {er[0]:6.2f}/{er[1]:<6.2f}"
                 lines.append(s)
-            paper_rms = np.sqrt(np.mean(np.square([rep[(1, m)] for m in (2, 3, 4)])))
+            paper_rms = np.sqrt(np.mean(np.square([rep[(tr, m)] for m in ms])))
             lines.append(f"RMS     {paper_rms:13.2f} {gb['rms_mm'][0]:13.2f}"
                          + (f" {gr['rms_mm'][rr]:13.2f}" if rr is not None else ""))
     return "\n".join(lines)

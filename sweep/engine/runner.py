@@ -88,10 +88,8 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
     raises KeyboardInterrupt once the file is closed: chunks in flight are lost, the
     file stays resumable.
     """
-    from sweep.scenes import SCENES
-
     out = Path(out)
-    scene = SCENES[spec["scene"]]
+    scene = spec.scene
     if out.exists():
         if resume == "never":
             raise storage.ResultFileError(f"{out} exists; pass --resume to continue it or choose another --out")

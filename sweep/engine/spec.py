@@ -2,9 +2,10 @@
 
 A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
 
-    scene = "ultrasonic"              # see `run_sweep.py scenes`
+    scene = "ultrasonic"              # a shipped scene (`run_sweep.py scenes`) or a scene file,
+                                      # e.g. "my_block.toml" (relative to the spec file)
     model = "three_element"           # elastic | maxwell | three_element
-    form = "auto"                     # quasi_static | dynamic (eq. 9) | auto (see choose_form)
+    form = "auto"                     # quasi_static | dynamic (eq. 9) | auto (choices.choose_form)
     time_integration = "rk4"          # or "exact": correspondence principle where the scene
                                       # qualifies (force control, one nu), cross-checked by RK4
     dt_fraction = 0.25                # RK4 step as a fraction of its stability limit
@@ -38,7 +39,9 @@ from pathlib import Path
 
 import numpy as np
 
-from sweep.scenes import SCENES
+from sweep.scenes import SceneError, load_scene, scene_from_source
+
+from .model import SceneModel, scene_model
 
 MATERIAL_PARAMS = {
     "elastic": ("E", "nu"),
@@ -77,8 +80,8 @@ class SweepSpec:
         return self.data[k]
 
     @property
-    def scene(self):
-        return SCENES[self.data["scene"]]
+    def scene(self) -> SceneModel:
+        return scene_model(self.data["scene_source"])
 
     def axes(self) -> dict:
         """Grid axes in expansion order: {name: list of values}."""
@@ -100,6 +103,7 @@ class SweepSpec:
 
 
 def load_spec_file(path) -> SweepSpec:
+    """Read a spec (TOML or JSON); a scene file it names is read relative to the spec's folder."""
     path = Path(path)
     if not path.is_file():
         raise SpecError(f"spec file {str(path)!r} does not exist")
@@ -108,7 +112,7 @@ def load_spec_file(path) -> SweepSpec:
         raw = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
     except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
         raise SpecError(f"spec file {str(path)!r} is malformed: {exc}") from exc
-    return validate_spec(raw)
+    return validate_spec(raw, base_dir=path.parent)
 
 
 def _axis(name, value):
@@ -165,17 +169,24 @@ def _check_material_values(name, vals, model):
             raise SpecError(f"grid.C_ela: viscosity must be >= 0 Pa s, got {arr.min()}")
 
 
-def validate_spec(raw: dict) -> SweepSpec:
-    """Check every field of a spec and normalise it; raise :class:`SpecError` naming the field."""
+def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> SweepSpec:
+    """Check every field of a spec and normalise it; raise :class:`SpecError` naming the field.
+
+    ``base_dir``: where a scene file named by the spec is looked for; ``scene_source``:
+    the scene's carried source instead (a stored spec, see :func:`restore_spec`).
+    """
     if not isinstance(raw, dict):
         raise SpecError("a spec must be a table/object at the top level")
     unknown = set(raw) - TOP_KEYS
     if unknown:
         raise SpecError(f"unknown spec fields {sorted(unknown)}; allowed {sorted(TOP_KEYS)}")
-    scene_name = raw.get("scene")
-    if scene_name not in SCENES:
-        raise SpecError(f"scene must be one of {sorted(SCENES)}, got {scene_name!r}")
-    scene = SCENES[scene_name]
+    try:
+        sdef = scene_from_source(scene_source) if scene_source is not None else \
+            load_scene(raw.get("scene"), base_dir)
+    except SceneError as exc:
+        raise SpecError(f"scene: {exc}") from exc
+    scene = scene_model(sdef.source)
+    scene_name = sdef.name
     model = raw.get("model")
     if model not in MATERIAL_PARAMS:
         raise SpecError(f"model must be one of {sorted(MATERIAL_PARAMS)}, got {model!r}")
@@ -189,11 +200,18 @@ def validate_spec(raw: dict) -> SweepSpec:
     if not (isinstance(dt_fraction, (int, float)) and 0 < dt_fraction <= 1):
         raise SpecError(f"dt_fraction must be in (0, 1] (of the RK4 stability limit), got {dt_fraction!r}")
     trials = raw.get("trials", list(scene.trials))
-    if not (isinstance(trials, list) and trials and set(trials) <= set(scene.trials)):
-        raise SpecError(f"trials must be a non-empty subset of {list(scene.trials)}, got {trials!r}")
-    markers = raw.get("markers", list(range(1, scene.n_markers + 1)))
-    if not (isinstance(markers, list) and markers and set(markers) <= set(range(1, scene.n_markers + 1))):
-        raise SpecError(f"markers must be a non-empty subset of 1..{scene.n_markers}, got {markers!r}")
+    if not (isinstance(trials, list) and trials and all(_is_int(t) for t in trials)
+            and len(set(trials)) == len(trials) and set(trials) <= set(scene.trials)):
+        raise SpecError(f"trials must be a non-empty list of distinct trials among {list(scene.trials)} "
+                        f"(the scene's data file), got {trials!r}")
+    markers = raw.get("markers", list(scene.markers))
+    if not (isinstance(markers, list) and markers and all(_is_int(m) for m in markers)
+            and len(set(markers)) == len(markers) and set(markers) <= set(scene.markers)):
+        raise SpecError(f"markers must be a non-empty list of distinct marker numbers among "
+                        f"{list(scene.markers)}, got {markers!r}")
+    compared = [lab for lab in scene.labels() if lab[0] in trials and lab[1] in markers]
+    if not compared:
+        raise SpecError(f"no marker of trials {trials} is numbered {markers}: nothing to compare")
     metric = raw.get("metric", "rms")
     if metric not in METRICS:
         raise SpecError(f"metric must be one of {METRICS}, got {metric!r}")
@@ -235,6 +253,7 @@ def validate_spec(raw: dict) -> SweepSpec:
             _check_material_values(k, vals, model)
         elif k == "offset_mm":
             _check_material_values_offset(vals)
+            _check_offsets(scene, vals)
         else:
             h = scene.hypothesis(k)
             try:
@@ -258,24 +277,30 @@ def validate_spec(raw: dict) -> SweepSpec:
     starts, maxfev = refine.get("starts", 2), refine.get("maxfev", 200)
     if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
         raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")
+    compared_mask = np.array([lab in compared for lab in scene.labels()])
+    from .choices import choose_form, choose_mesh
+
     if "nx" in values or "ny" in values or "nx" in hyps_fixed or "ny" in hyps_fixed:
         mesh_reason = "set by the spec"
     else:
-        from .choices import choose_mesh
-
         try:
-            nx, ny, mesh_reason = choose_mesh(scene, fixed, values)
+            nx, ny, mesh_reason = choose_mesh(scene, fixed, values, compared_mask)
         except ValueError as exc:
             raise SpecError(f"hypotheses: the mesh check failed: {exc}") from exc
-        fixed = dict(fixed, nx=nx, ny=ny)
+        if nx is not None:
+            fixed = dict(fixed, nx=nx, ny=ny)
     if form == "auto":
-        form, form_reason = choose_form(scene, values, fixed)
+        try:
+            form, form_reason = choose_form(scene, model, values, fixed, compared_mask, max_steps, dt_fraction)
+        except ValueError as exc:
+            raise SpecError(f"hypotheses: the form check failed: {exc}") from exc
     else:
         form_reason = "set by the spec"
     n_points = int(np.prod([len(v) for v in values.values()]))
     if n_points > 50_000_000:
         raise SpecError(f"grid has {n_points} points; more than 5e7 is not supported in one file")
-    data = dict(name=str(raw.get("name", f"{scene_name}-{model}")), scene=scene_name, model=model,
+    data = dict(name=str(raw.get("name", f"{scene_name}-{model}")), scene=scene_name,
+                scene_source=sdef.source, model=model,
                 form=form, time_integration=integ, dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
                 chunk_size=chunk, max_steps=max_steps, grid_values=values,
                 hypotheses={k: v for k, v in fixed.items() if k not in values},
@@ -295,37 +320,8 @@ def restore_spec(stored: dict) -> SweepSpec:
     d["grid"] = d.pop("grid_values")
     for k in ("form_reason", "mesh_reason", "dt_reason", "warnings"):
         d.pop(k, None)
-    return validate_spec(d)
-
-
-def choose_form(scene, values, fixed):
-    """Quasi-static when every comparison time is far (> 20x) beyond the lowest elastic period.
-
-    The period is bounded by the quarter-wave column mode T1 = 4 H / sqrt(E_min / rho) of the
-    block (H its height), at the smallest E of the grid (the slowest); below that ratio the
-    inertia-free form is not trusted and the dynamic form (eq. 9) is used.
-    """
-    H = scene.facts["height_mm"] * 1e-3
-    rho = scene.facts.get("density") or scene.facts["block_mass_g"] * 1e-3 / (
-        scene.facts["width_mm"] * scene.facts["depth_mm"] * scene.facts["height_mm"] * 1e-9)
-    E_pos = [e for e in values["E"] if e > 0]
-    if not E_pos:
-        return "quasi_static", "quasi-static: E = 0 everywhere, no elastic waves (pure viscous flow)"
-    E_min = min(E_pos)      # E = 0 points (pure flow) have no elastic period at all
-    T1 = 4 * H / np.sqrt(E_min / rho)
-    hyp = dict(fixed)
-    for k, v in values.items():
-        if k in hyp:
-            hyp[k] = v[0]
-    t_first = float(min(scene.t_out(hyp)))
-    ratio = t_first / T1
-    if ratio > 20:
-        return "quasi_static", (f"quasi-static: the first comparison at {t_first:g} s is {ratio:.0f} lowest "
-                                f"elastic periods (T1 <= 4 H / sqrt(E/rho) = {T1:.3g} s at E = {E_min:g} Pa) "
-                                "after the load: inertia has died out (the dynamic form's cost there: "
-                                "run_sweep.py study)")
-    return "dynamic", (f"dynamic: the first comparison at {t_first:g} s is only {ratio:.1f} lowest elastic "
-                       f"periods (T1 = {T1:.3g} s) after the load")
+    source = d.pop("scene_source")
+    return validate_spec(d, scene_source=source)
 
 
 def locking_warnings(values, fixed):
@@ -335,6 +331,37 @@ def locking_warnings(values, fixed):
     return [f"pattern {p!r} with nu up to {nu_max}: linear triangles on this pattern lock "
             f"(marker error > 0.1 mm beyond nu = {LOCKING_NU[p]}); use pattern 'union_jack'"
             for p in pats if nu_max > LOCKING_NU[p]]
+
+
+def _is_int(x) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _check_offsets(scene, vals):
+    """Offsets that keep every load they move on the object."""
+    W = scene.width_mm
+    for ld in scene.scene.loads:
+        if not ld["moves_with_offset"] or "x_mm" not in ld:
+            continue
+        hyp = scene.defaults()
+        from sweep.scenes.format import Ref
+        if isinstance(ld["x_mm"], Ref):
+            names = ld["x_mm"].names
+            h = scene.hypothesis(names[0])
+            lo_x, hi_x = h.bounds[0] * ld["x_mm"].scale + ld["x_mm"].add, h.bounds[1] * ld["x_mm"].scale + ld["x_mm"].add
+            lo_x, hi_x = min(lo_x, hi_x), max(lo_x, hi_x)
+        else:
+            lo_x = hi_x = ld["x_mm"]
+        half = 0.0
+        if ld["kind"] == "weight" and not isinstance(ld["diameter_mm"], Ref):
+            half = ld["diameter_mm"] / 2
+        lo, hi = -lo_x, W - hi_x       # offsets keeping the load's centre on the object
+        if min(vals) < lo or max(vals) > hi:
+            raise SpecError(f"grid.offset_mm: {min(vals):g} to {max(vals):g} mm moves load {ld['name']!r} "
+                            f"(at x = {lo_x:g}{'' if lo_x == hi_x else f'-{hi_x:g}'} mm) off the "
+                            f"{W:g} mm object; allowed [{lo:g}, {hi:g}] mm"
+                            + (f" (its {2 * half:g} mm footprint may overhang)" if half else ""))
+        del hyp
 
 
 def _check_material_values_offset(vals):

@@ -15,6 +15,7 @@ Layout (see README, "Result files"): attributes on ``/`` (spec, scene, provenanc
 """
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -27,6 +28,7 @@ import h5py
 import numpy as np
 
 from .evaluate import STATUS_NAMES
+from .model import scene_model
 
 FORMAT = "rheosweep-results"
 FORMAT_VERSION = 1
@@ -45,12 +47,16 @@ def provenance(argv=None) -> dict:
 
     import kernels
 
+    here = Path(__file__).resolve().parent
     try:
         commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                                cwd=Path(__file__).resolve().parent, timeout=5).stdout.strip() or "none"
+                                cwd=here, timeout=5).stdout.strip() or "none"
+        st = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
+                            text=True, cwd=here, timeout=5)
+        dirty = ("yes" if st.stdout.strip() else "no") if st.returncode == 0 else "unknown"
     except (OSError, subprocess.SubprocessError):
-        commit = "none"
-    return dict(package_version=kernels.__version__, git_commit=commit,
+        commit, dirty = "none", "unknown"
+    return dict(package_version=kernels.__version__, git_commit=commit, git_uncommitted_changes=dirty,
                 library_versions=json.dumps(dict(numpy=np.__version__, scipy=scipy.__version__,
                                                  numba=numba.__version__, h5py=h5py.__version__,
                                                  joblib=joblib.__version__,
@@ -65,8 +71,9 @@ def targets_of(spec) -> list:
     t = [f"trial_{x}" for x in spec["trials"]]
     if len(spec["trials"]) > 1:
         t += ["joint_same_offset", "joint"]
-    if spec["scene"] == "ultrasonic" and 1 in spec["trials"]:
-        t += ["paper_t1_m2-4"]
+    pub = scene_model(spec["scene_source"]).scene.published
+    if pub is not None and pub["trial"] in spec["trials"]:
+        t += [pub["target"]]
     return t
 
 
@@ -101,7 +108,13 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
         f.attrs["spec_json"] = spec.canonical
         f.attrs["spec_digest"] = spec.digest
         f.attrs["scene"] = scene.name
-        f.attrs["scene_json"] = json.dumps(dict(facts=scene.facts, hypotheses={
+        sdef = scene.scene
+        f.attrs["scene_file"] = sdef.path
+        f.attrs["scene_toml"] = sdef.source["toml"]
+        f.attrs["scene_digest"] = hashlib.sha256(sdef.source["toml"].encode()).hexdigest()
+        f.attrs["markers_file"] = sdef.markers_file
+        f.attrs["markers_digest"] = sdef.data_digest()
+        f.attrs["scene_json"] = json.dumps(dict(obj=sdef.obj, hypotheses={
             h.name: dict(default=h.default, doc=h.doc, unit=h.unit, bounds=h.bounds, choices=h.choices)
             for h in scene.hypotheses}, state_names=scene.state_names), default=str)
         f.attrs["model"] = spec["model"]
@@ -141,19 +154,23 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
         m.create_dataset("labels", data=labels, track_times=False)
         m.create_dataset("measured_mm", data=scene.measured(), track_times=False)
         m.attrs["state_names"] = ",".join(scene.state_names)
+        m.create_dataset("initial_mm", data=scene.scene.markers.to_object(
+            dict(scene.defaults(), **spec["hypotheses"])), track_times=False).attrs["note"] = \
+            "initial positions in the object frame at the spec's fixed (or default) hypotheses"
+        m.create_dataset("nominal_times_s", data=scene.scene.markers.nominal_times_s, track_times=False)
         m.attrs["compared_trials"] = json.dumps(spec["trials"])
         m.attrs["compared_markers"] = json.dumps(spec["markers"])
-        if scene.name == "ultrasonic":
-            from sweep.scenes import paper_reported_errors
-            rep = paper_reported_errors()
+        pub = scene.scene.published
+        if pub is not None:
+            rep = pub["errors"]
             keys = sorted(rep)
             m.create_dataset("paper_reported_labels", data=np.array(keys), track_times=False)
             d = m.create_dataset("paper_reported_abs_error_mm", data=np.array([rep[k] for k in keys]),
                                  track_times=False)
-            d.attrs["source"] = "seed paper, Section V-d: its best simulation against trial 1"
+            d.attrs["source"] = pub["source"]
         e = f.create_group("errors")
         for t in targets_of(spec):
-            if t in ("joint", "paper_t1_m2-4"):
+            if t == "joint" or (pub is not None and t == pub["target"]):
                 continue
             ge = e.create_group(t)
             _filled(ge, "rms_mm", (P,), np.float64, np.nan)

@@ -1,0 +1,387 @@
+"""From a scene (data) to FE models: what the engine builds for a set of hypothesis values.
+
+:class:`SceneModel` wraps a :class:`sweep.scenes.format.SceneDef` and, for checked
+hypothesis values ``hyp``, builds
+
+* ``problem(hyp, offset_mm)``: the :class:`kernels.FEProblem` without the loads that
+  differ per point (mesh, supports, indenters as constraints, their schedule);
+* ``loads(hyp, offsets_mm, mesh)``: the force loads, one column per point;
+* ``observation(hyp, mesh, compared)``: the marker operator (2 n_obs, n_dofs) and the
+  mask of markers inside the object;
+* ``t_out(hyp)``: the comparison times (s); ``measured()``: (n_states, n_obs, 2) mm.
+
+Units: the scene is in mm, g, s; everything handed to ``kernels`` is SI (m, kg, s).
+"""
+from __future__ import annotations
+
+import math
+from collections import OrderedDict
+
+import numpy as np
+
+from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
+                     TriMesh, check_mesh, edge_pressure_load, fixed_floor, interpolation_matrix,
+                     point_load, pushed_nodes, rectangle_mesh, rigid_punch, sliding_floor)
+from kernels.constraints import _select
+
+from sweep.scenes.format import Ref, SceneDef, read_mesh_file, scene_from_source, value
+
+G = 9.80665          # standard gravity (m/s^2)
+
+_SCENES: OrderedDict = OrderedDict()     # per-process cache: scene digest -> SceneModel
+
+
+def mm(x):
+    """mm -> m."""
+    return np.asarray(x, dtype=np.float64) * 1e-3
+
+
+def scene_model(source: dict) -> "SceneModel":
+    """The SceneModel of a carried scene source, parsed once per process (keyed by digest)."""
+    import hashlib
+    import json
+
+    key = hashlib.sha256(json.dumps(source, sort_keys=True).encode()).hexdigest()
+    if key not in _SCENES:
+        _SCENES[key] = SceneModel(scene_from_source(source))
+        if len(_SCENES) > 8:
+            _SCENES.popitem(last=False)
+    return _SCENES[key]
+
+
+class SceneModel:
+    """The engine's view of one scene: hypotheses checked, FE problems built on request."""
+
+    def __init__(self, scene: SceneDef):
+        self.scene = scene
+        self.name = scene.name
+        self.doc = scene.doc
+        self.title = scene.title
+        self.hypotheses = scene.hypotheses
+        self.trials = scene.markers.trials
+        self.markers = scene.markers.markers
+        self.state_names = scene.markers.state_names
+        self.obj = scene.obj
+        obs = {n for n, places in self._places().items() if places == {"observation"}}
+        self.observation_only = tuple(h.name for h in scene.hypotheses if h.name in obs)
+        self._mesh_file = None
+
+    def _places(self):
+        out = {}
+        for h in self.hypotheses:
+            out[h.name] = set()
+        for o in self.scene.markers.origin:
+            if isinstance(o, Ref):
+                for n in o.names:
+                    out[n].add("observation")
+
+        def walk(x):
+            if isinstance(x, Ref):
+                for n in x.names:
+                    out[n].add("model")
+            elif isinstance(x, dict):
+                for v in x.values():
+                    walk(v)
+            elif isinstance(x, (list, tuple)):
+                for v in x:
+                    walk(v)
+        walk(self.obj)
+        walk(list(self.scene.supports))
+        walk(list(self.scene.loads))
+        walk(self.scene.markers.frame_times or ())
+        return out
+
+    # -- facts the engine and the analyses ask for --------------------------------------
+    @property
+    def reading_step_mm(self) -> float:
+        return self.scene.markers.reading_step_mm
+
+    @property
+    def resolution_mm(self) -> float:
+        return self.scene.markers.resolution_mm
+
+    @property
+    def height_mm(self) -> float:
+        return self.obj["height_mm"]
+
+    @property
+    def width_mm(self) -> float:
+        return self.obj["width_mm"]
+
+    def density(self) -> float:
+        """Mass density (kg/m^3)."""
+        W, H, D = self._geometry()
+        if self.obj["density_kg_m3"] is not None:
+            return self.obj["density_kg_m3"]
+        if self.obj["shape"] == "rectangle":
+            return self.obj["mass_g"] * 1e-3 / (W * D * H)
+        return self.obj["mass_g"] * 1e-3 / (self.obj["area_mm2"] * 1e-6 * D)
+
+    @property
+    def mesh_levels(self):
+        return self.obj.get("mesh_levels")
+
+    def hypothesis(self, name):
+        for h in self.hypotheses:
+            if h.name == name:
+                return h
+        raise KeyError(name)
+
+    def defaults(self) -> dict:
+        return {h.name: h.default for h in self.hypotheses}
+
+    def check(self, hyp: dict) -> dict:
+        """Fill defaults and validate each hypothesis value (ValueError names the field)."""
+        known = {h.name for h in self.hypotheses}
+        unknown = set(hyp) - known
+        if unknown:
+            raise ValueError(f"unknown hypotheses for scene {self.name!r}: {sorted(unknown)}; "
+                             f"known: {sorted(known)}")
+        full = self.defaults()
+        full.update(hyp)
+        return {k: self.hypothesis(k).check(v) for k, v in full.items()}
+
+    def labels(self) -> list:
+        """(trial, marker) of each observed marker, in observation order."""
+        return list(self.scene.markers.labels)
+
+    def measured(self) -> np.ndarray:
+        """Measured displacements (n_states, n_obs, 2) in mm, object axes; NaN = no reading."""
+        return self.scene.markers.measured_mm.copy()
+
+    def t_out(self, hyp) -> np.ndarray:
+        t = self.scene.markers.times(hyp)
+        if np.any(np.diff(t) <= 0) or t[0] <= 0:
+            raise ValueError(f"frame times {t.tolist()} s must be > 0 and increase")
+        return t
+
+    # -- which points share a problem -------------------------------------------------------
+    def offset_is_structural(self, hyp) -> bool:
+        """Does the load offset move constraints (so each offset needs its own problem)?"""
+        for ld in self.scene.loads:
+            if not ld["moves_with_offset"]:
+                continue
+            if ld["kind"] in ("cylinder", "point_force"):
+                return True
+            if ld["kind"] == "weight" and value(ld["model"], hyp) in ("punch", "node"):
+                return True
+        return False
+
+    def problem_key(self, hyp: dict, offset_mm: float) -> tuple:
+        """Points with equal keys share one FE problem (mesh, constraints, factorizations)."""
+        key = tuple((k, hyp[k]) for k in sorted(hyp) if k not in self.observation_only)
+        return key + ((("offset_mm", float(offset_mm)),) if self.offset_is_structural(hyp) else ())
+
+    # -- geometry ------------------------------------------------------------------------
+    def _geometry(self):
+        o = self.obj
+        return mm(o["width_mm"]), mm(o["height_mm"]), mm(o["thickness_mm"])
+
+    def mesh(self, hyp) -> TriMesh:
+        o = self.obj
+        if o["shape"] == "rectangle":
+            W, H, _ = self._geometry()
+            return rectangle_mesh(W, H, int(value(o["nx"], hyp)), int(value(o["ny"], hyp)),
+                                  value(o["pattern"], hyp))
+        if self._mesh_file is None:
+            nodes, tris = read_mesh_file(self.scene.source["files"], None, o["mesh_file"])
+            self._mesh_file = check_mesh(mm(nodes), tris)
+        return self._mesh_file
+
+    def _load_x(self, ld, hyp, offset_mm):
+        """Load centre x (m); ``offset_mm`` scalar or (n,) array."""
+        W = self._geometry()[0]
+        x = value(ld["x_mm"], hyp)
+        off = mm(offset_mm) if ld["moves_with_offset"] else 0.0
+        # a centred load keeps the paper scenes' arithmetic W / 2 + offset
+        return (W / 2 if x == self.obj["width_mm"] / 2 else mm(x)) + off
+
+    def _weight_pressure(self, ld, hyp):
+        """The weight's contact pressure on the 2D slice (Pa) and its radius (m)."""
+        W, H, D = self._geometry()
+        F = value(ld["mass_g"], hyp) * 1e-3 * G            # N, the weight's total force
+        R = mm(value(ld["diameter_mm"], hyp)) / 2
+        if ld["footprint"] == "disc" and value(ld["slice"], hyp) == "contact_pressure":
+            return F / (math.pi * R**2), R                 # the central slice feels F / (pi R^2)
+        return F / (2 * R * D), R                          # F spread over the depth (a strip's own load)
+
+    @staticmethod
+    def _profile(ld, hyp, t_place=None):
+        pts = [(float(value(t, hyp)), float(value(v, hyp))) for t, v in ld["history"]]
+        if t_place is not None and len(pts) == 1 and pts[0][0] == 0.0:
+            # a prescribed push cannot start with a jump: ramp over the placing time
+            return PiecewiseLinear.ramp_hold(t_place, pts[0][1])
+        if "lift_s" in ld and ld["kind"] in ("point_force", "pressure", "weight"):
+            tl = float(value(ld["lift_s"], hyp))
+            keep = [p for p in pts if p[0] < tl]
+            last = PiecewiseLinear(tuple(p[0] for p in pts), tuple(p[1] for p in pts))(tl)
+            pts = keep + [(tl, last), (tl, 0.0)]
+        return PiecewiseLinear(tuple(p[0] for p in pts), tuple(p[1] for p in pts))
+
+    def _support(self, mesh, s, hyp) -> ConstraintGroup:
+        kind = value(s["kind"], hyp)
+        if s["region"] == "bottom" and kind == "fixed":
+            return fixed_floor(mesh)
+        if s["region"] == "bottom" and kind == "sliding":
+            return sliding_floor(mesh)
+        nodes = self.region_nodes(mesh, s["region"])
+        if nodes.size == 0:
+            raise ValueError(f"support region {s['region']} selects no node")
+        comps = {"pinned": (0, 1), "sliding_x": (1,), "sliding_y": (0,)}[kind]
+        dofs = np.column_stack([2 * nodes + c for c in comps]).ravel()
+        return ConstraintGroup(f"{kind}_{s['region']}", _select(mesh.n_dofs, dofs), np.zeros(dofs.size))
+
+    @staticmethod
+    def region_nodes(mesh, region) -> np.ndarray:
+        if isinstance(region, str):
+            return mesh.boundary_nodes(region)
+        x, y = mesh.nodes[:, 0] * 1e3, mesh.nodes[:, 1] * 1e3
+        (x0, x1), (y0, y1) = region["x_mm"], region["y_mm"]
+        tol = 1e-9 * float(np.ptp(mesh.nodes)) * 1e3
+        return np.flatnonzero((x >= x0 - tol) & (x <= x1 + tol) & (y >= y0 - tol) & (y <= y1 + tol))
+
+    def problem(self, hyp, offset_mm=0.0) -> FEProblem:
+        """The FE problem of ``hyp`` at one load offset, without the per-point force loads."""
+        W, H, D = self._geometry()
+        mesh = self.mesh(hyp)
+        rho = self.density()
+        supports = [self._support(mesh, s, hyp) for s in self.scene.supports]
+        always, lifted, loads = [], [], []
+        top = mesh.boundary_nodes("top")
+        xt = mesh.nodes[top, 0]
+        for ld in self.scene.loads:
+            kind = ld["kind"]
+            if kind == "weight":
+                model = value(ld["model"], hyp)
+                if model == "pressure":
+                    continue                                    # a per-point force: loads()
+                p, R = self._weight_pressure(ld, hyp)
+                x_c = self._load_x(ld, hyp, offset_mm)
+                if model == "punch":
+                    contact = top[np.abs(xt - x_c) <= R + 1e-9 * W]
+                    if contact.size < 2:
+                        raise ValueError("the punch covers fewer than 2 top nodes: refine the mesh")
+                    groups = [rigid_punch(mesh, contact)]
+                    loads.append(Load(ld["name"], point_load(mesh, contact[0], -p * 2 * R * D),
+                                      self._profile(ld, hyp)))
+                else:   # 'node': the paper's single pushed node, pushed while the weight is set down
+                    node = top[np.argmin(np.abs(xt - x_c))]
+                    groups = [pushed_nodes(mesh, [node], -mm(value(ld["push_depth_mm"], hyp)),
+                                           self._profile(ld, hyp, t_place=ld["place_s"]))]
+            elif kind == "cylinder":
+                R = mm(value(ld["diameter_mm"], hyp)) / 2
+                d = mm(value(ld["depth_mm"], hyp))
+                xb = self._cylinder_x(ld, hyp, offset_mm)
+                # frictionless rigid cylinder: top nodes that the undeformed surface would
+                # penetrate follow its lower surface (contact set fixed at full depth)
+                gap = R - np.sqrt(np.maximum(R**2 - (xt - xb) ** 2, 0.0))
+                inside = (np.abs(xt - xb) < R) & (gap < d)
+                contact = top[inside]
+                if contact.size == 0:
+                    raise ValueError("the cylinder touches no top node: increase its depth or refine the mesh")
+                groups = [pushed_nodes(mesh, contact, -(d - gap[inside]), self._profile(ld, hyp))]
+            elif kind == "point_force":
+                x = self._load_x(ld, hyp, offset_mm) if ld["moves_with_offset"] else mm(value(ld["x_mm"], hyp))
+                y = mm(value(ld["y_mm"], hyp))
+                node = int(np.argmin((mesh.nodes[:, 0] - x) ** 2 + (mesh.nodes[:, 1] - y) ** 2))
+                f = point_load(mesh, node, value(ld["fx_N"], hyp), "x") + \
+                    point_load(mesh, node, value(ld["fy_N"], hyp), "y")
+                loads.append(Load(ld["name"], f, self._profile(ld, hyp)))
+                continue
+            else:
+                continue                                        # pressure: loads()
+            (lifted if "lift_s" in ld else always).append((ld, groups))
+        base = supports + [g for _, gs in always for g in gs]
+        if not lifted:
+            sched = ConstraintSchedule.always(*(base + [g for _, gs in lifted for g in gs]))
+        else:
+            # each indenter is removed (the surface set free) at its lift time
+            times = sorted({float(value(ld["lift_s"], hyp)) for ld, _ in lifted})
+            phases = []
+            for k, t0 in enumerate([0.0] + times):
+                on = [g for ld, gs in lifted if float(value(ld["lift_s"], hyp)) > t0 for g in gs]
+                phases.append((t0, ConstraintSet(tuple(base + on))))
+            sched = ConstraintSchedule(tuple(phases))
+        return FEProblem(mesh, D, rho, sched, loads)
+
+    def _cylinder_x(self, ld, hyp, offset_mm):
+        x = mm(value(ld["x_mm"], hyp) + (offset_mm if ld["moves_with_offset"] else 0.0))
+        return x
+
+    def loads(self, hyp, offsets_mm, mesh) -> list:
+        """Force loads that differ per point: one column per offset in ``offsets_mm`` (n,)."""
+        W, H, D = self._geometry()
+        out = []
+        offs = np.atleast_1d(np.asarray(offsets_mm, dtype=np.float64))
+        for ld in self.scene.loads:
+            if ld["kind"] == "weight" and value(ld["model"], hyp) == "pressure":
+                p, R = self._weight_pressure(ld, hyp)
+                x_c = self._load_x(ld, hyp, offs) * np.ones(offs.size)
+                out.append(Load(ld["name"], edge_pressure_load(mesh, D, x_c - R, x_c + R, p)
+                                .reshape(mesh.n_dofs, -1), self._profile(ld, hyp)))
+            elif ld["kind"] == "pressure":
+                sh = mm(offs) if ld["moves_with_offset"] else np.zeros(offs.size)
+                x0 = mm(value(ld["from_x_mm"], hyp)) + sh
+                x1 = mm(value(ld["to_x_mm"], hyp)) + sh
+                out.append(Load(ld["name"], edge_pressure_load(mesh, D, x0, x1, value(ld["pressure_Pa"], hyp))
+                                .reshape(mesh.n_dofs, -1), self._profile(ld, hyp)))
+        return out
+
+    # -- markers ------------------------------------------------------------------------
+    def marker_positions(self, hyp) -> np.ndarray:
+        """Initial marker positions in the object frame (m), (n_obs, 2)."""
+        return mm(self.scene.markers.to_object(hyp))
+
+    def observation(self, hyp, mesh, compared=None):
+        """(operator (2 n_obs, n_dofs) sparse, inside (n_obs,) bool).
+
+        Markers outside the object get zero rows and ``inside`` False; a compared
+        marker (``compared``: (n_obs,) bool, default all) outside raises ValueError
+        naming it.
+        """
+        pts = self.marker_positions(hyp)
+        W, H, _ = self._geometry()
+        labels = self.labels()
+        compared = np.ones(len(labels), bool) if compared is None else np.asarray(compared, bool)
+        if self.obj["shape"] == "rectangle":
+            tol = 1e-12
+            inside = (pts[:, 0] >= -tol * W) & (pts[:, 0] <= W * (1 + tol)) & \
+                     (pts[:, 1] >= -tol * H) & (pts[:, 1] <= H * (1 + tol))
+            pts = np.clip(pts, 0.0, [W, H])
+        else:
+            from kernels.mesh import locate_points
+            inside = np.ones(len(pts), bool)
+            for i, q in enumerate(pts):
+                try:
+                    locate_points(mesh, q[None])
+                except ValueError:
+                    inside[i] = False
+        bad = np.flatnonzero(~inside & compared)
+        if bad.size:
+            where = ", ".join(f"trial {labels[i][0]} marker {labels[i][1]} at ({1e3 * pts[i, 0]:.1f}, "
+                              f"{1e3 * pts[i, 1]:.1f}) mm" for i in bad[:4])
+            hs = {n: hyp[n] for n in self.observation_only}
+            raise ValueError(f"markers outside the object ({where}) with {hs}")
+        if inside.all():
+            return interpolation_matrix(mesh, pts), inside
+        import scipy.sparse as sp
+        P = interpolation_matrix(mesh, np.where(inside[:, None], pts, pts[np.flatnonzero(inside)[0]]))
+        keep = sp.diags(np.repeat(inside.astype(float), 2))
+        return (keep @ P).tocsr(), inside
+
+
+def plane_stress_equivalent(E, nu):
+    """Plane-strain constants that reproduce plane stress: E* = E (1 + 2 nu)/(1 + nu)^2, nu* = nu/(1 + nu).
+
+    Applies to a viscosity and its Poisson ratio in the same way.
+    """
+    E = np.asarray(E, dtype=np.float64)
+    nu = np.asarray(nu, dtype=np.float64)
+    return E * (1 + 2 * nu) / (1 + nu) ** 2, nu / (1 + nu)
+
+
+def shipped(name: str) -> SceneModel:
+    """The SceneModel of a shipped scene file ('ultrasonic', 'mr_bar', ...)."""
+    from sweep.scenes import load_scene
+
+    return scene_model(load_scene(name).source)

@@ -1,0 +1,789 @@
+"""The scene file: an experiment (object, supports, loads, markers, hypotheses) as data.
+
+A scene file is TOML. Units at this boundary: lengths mm, masses g, times s,
+forces N, pressures and moduli Pa, densities kg/m^3. The README ("Scene files")
+documents every table with a worked example; ``sweep/scenes/*.toml`` are the
+shipped ones (the seed paper's two experiments).
+
+:func:`parse_scene` validates a file's text (and the files it names) and returns a
+:class:`SceneDef`: plain data that travels with every task to the workers, which
+rebuild it from its text without any registry. Every error is a
+:class:`SceneError` whose message names the table and field.
+
+Any scalar field marked *hypothesis-able* below may be given as a reference to a
+hypothesis instead of a value::
+
+    kind = {hypothesis = "floor"}                            # the hypothesis' value
+    origin_x_mm = {hypothesis = "marker_x_mm", add = 37.5}   # scale * value + add
+    t = {hypothesis = ["t_hold_s", "t_relax_s"], add = 1.0}  # sum of several, + add
+
+A hypothesis is something the experiment does not fix: it has a default, a unit,
+and bounds or choices; a sweep may hold it fixed or vary it. Bounds left out of a
+numeric hypothesis that places something on the object (a marker origin, a load
+position) follow from the object's size.
+"""
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+class SceneError(ValueError):
+    """A scene file (or a file it names) that cannot be used; the message names the field."""
+
+
+# -- hypotheses --------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class Hypothesis:
+    """One thing the experiment does not fix: a default and what is allowed."""
+
+    name: str
+    default: object
+    doc: str
+    unit: str = ""
+    bounds: tuple | None = None      # numeric: (lo, hi) inclusive
+    choices: tuple | None = None     # categorical
+    integer: bool = False
+
+    def check(self, value):
+        """The value, validated (ValueError naming the hypothesis and the allowed range)."""
+        if self.choices is not None:
+            if not isinstance(value, str) or value not in self.choices:
+                raise ValueError(f"hypothesis {self.name!r} must be one of {list(self.choices)}, got {value!r}")
+            return value
+        if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+            raise ValueError(f"hypothesis {self.name!r} must be a number ({self.unit or 'no unit'}), got {value!r}")
+        v = float(value)
+        lo, hi = self.bounds
+        if not (math.isfinite(v) and lo <= v <= hi):
+            raise ValueError(f"hypothesis {self.name!r} = {v:g} {self.unit} outside the allowed range "
+                             f"[{lo:g}, {hi:g}] {self.unit}".rstrip())
+        if self.integer and v != int(v):
+            raise ValueError(f"hypothesis {self.name!r} must be a whole number, got {v:g}")
+        return v
+
+
+@dataclass(frozen=True)
+class Ref:
+    """A field given by hypotheses: ``scale * sum(hyp[n] for n in names) + add``."""
+
+    names: tuple
+    scale: float = 1.0
+    add: float = 0.0
+
+    def __call__(self, hyp):
+        vals = [hyp[n] for n in self.names]
+        if len(vals) == 1 and isinstance(vals[0], str):
+            return vals[0]
+        return self.scale * float(sum(vals)) + self.add
+
+
+def value(x, hyp):
+    """A field's value for hypothesis values ``hyp`` (a Ref is resolved, a literal returned)."""
+    return x(hyp) if isinstance(x, Ref) else x
+
+
+# -- the parsed scene ----------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MarkerData:
+    """Marker positions read from the data file, in the object frame.
+
+    Attributes
+    ----------
+    labels : tuple of (trial, marker)
+        One per observed marker, trials then markers in ascending order.
+    initial_image_mm : (n_obs, 2)
+        Initial positions (frame at t = 0) in the image frame (mm).
+    initial_z_mm : (n_obs,)
+        The data's z (mm), NaN where not given (a 2D scene ignores it).
+    measured_mm : (n_states, n_obs, 2)
+        Measured displacements in the object's axes (mm), NaN where a trial has no
+        reading at that state.
+    nominal_times_s : (n_states,)
+        Frame times of the data file (s), each state one distinct time > 0.
+    state_names : tuple of str
+    """
+
+    labels: tuple
+    initial_image_mm: np.ndarray
+    initial_z_mm: np.ndarray
+    measured_mm: np.ndarray
+    nominal_times_s: np.ndarray
+    state_names: tuple
+    reading_step_mm: float
+    resolution_mm: float
+    origin: tuple                    # (x, y): float or Ref, object frame (mm)
+    axes: tuple                      # image x and y axes as object unit vectors
+    frame_times: tuple | None        # per state: float or Ref, replacing nominal_times_s
+
+    @property
+    def trials(self) -> tuple:
+        return tuple(sorted({t for t, _ in self.labels}))
+
+    @property
+    def markers(self) -> tuple:
+        return tuple(sorted({m for _, m in self.labels}))
+
+    def to_object(self, hyp) -> np.ndarray:
+        """Initial marker positions in the object frame (mm), (n_obs, 2)."""
+        ox, oy = (float(value(o, hyp)) for o in self.origin)
+        ex, ey = (np.asarray(a, dtype=np.float64) for a in self.axes)
+        xi, yi = self.initial_image_mm[:, 0], self.initial_image_mm[:, 1]
+        # identity axes keep the paper scenes' arithmetic (origin + image coordinate)
+        x = ox + (xi if tuple(ex) == (1.0, 0.0) else ex[0] * xi + ey[0] * yi)
+        y = oy + (yi if tuple(ey) == (0.0, 1.0) else ex[1] * xi + ey[1] * yi)
+        return np.column_stack([x, y])
+
+    def times(self, hyp) -> np.ndarray:
+        """Comparison times (s), (n_states,)."""
+        if self.frame_times is None:
+            return self.nominal_times_s.copy()
+        return np.array([float(value(t, hyp)) for t in self.frame_times])
+
+
+@dataclass(frozen=True)
+class SceneDef:
+    """A validated scene file: everything the engine needs to model the experiment.
+
+    ``source`` is {'toml': text, 'files': {name: text}}: what a worker needs to
+    rebuild it (:func:`scene_from_source`), and what a result file stores.
+    """
+
+    name: str
+    title: str
+    doc: str
+    obj: dict
+    supports: tuple
+    loads: tuple
+    markers: MarkerData
+    hypotheses: tuple
+    published: dict | None
+    source: dict = field(repr=False)
+    path: str = ""
+
+    @property
+    def digest(self) -> str:
+        return hashlib.sha256(json.dumps(self.source, sort_keys=True).encode()).hexdigest()
+
+    def data_digest(self) -> str:
+        return hashlib.sha256(self.source["files"].get(self.markers_file, "").encode()).hexdigest()
+
+    @property
+    def markers_file(self) -> str:
+        return self.source["markers_file"]
+
+
+# -- parsing helpers -----------------------------------------------------------------------
+
+def _err(where, msg):
+    raise SceneError(f"{where}: {msg}")
+
+
+def _keys(tab, where, required=(), optional=()):
+    if not isinstance(tab, dict):
+        _err(where, f"must be a table, got {type(tab).__name__}")
+    unknown = set(tab) - set(required) - set(optional)
+    if unknown:
+        _err(where, f"unknown keys {sorted(unknown)}; allowed {sorted(set(required) | set(optional))}")
+    missing = [k for k in required if k not in tab]
+    if missing:
+        _err(where, f"missing {missing}")
+
+
+class _Parser:
+    def __init__(self, hyps: dict):
+        self.hyps = hyps
+        self.used: dict = {}          # hypothesis name -> set of places it is used
+        self.positions: list = []     # (Ref, (lo, hi) mm): references that place something
+
+    def ref(self, x, where, place):
+        if isinstance(x, dict) and "hypothesis" in x:
+            _keys(x, where, ("hypothesis",), ("scale", "add"))
+            names = x["hypothesis"]
+            names = [names] if isinstance(names, str) else names
+            if not (isinstance(names, list) and names and all(isinstance(n, str) for n in names)):
+                _err(where, "hypothesis must be a name or a list of names")
+            for n in names:
+                if n not in self.hyps:
+                    _err(where, f"unknown hypothesis {n!r}; declared: {sorted(self.hyps)}")
+                self.used.setdefault(n, set()).add(place)
+            scale, add = x.get("scale", 1.0), x.get("add", 0.0)
+            for k, v in (("scale", scale), ("add", add)):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                    _err(f"{where}.{k}", f"must be a finite number, got {v!r}")
+            return Ref(tuple(names), float(scale), float(add))
+        return x
+
+    def number(self, tab, key, where, default=None, lo=-math.inf, hi=math.inf, place="model",
+               strict_lo=False, ref=True):
+        x = tab.get(key, default)
+        if x is None:
+            _err(where, f"missing {key}")
+        r = self.ref(x, f"{where}.{key}", place) if ref else x
+        if isinstance(r, Ref):
+            for n in r.names:
+                if self.hyps[n].choices is not None:
+                    _err(f"{where}.{key}", f"hypothesis {n!r} is categorical; a number is needed")
+            return r
+        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r):
+            _err(f"{where}.{key}", f"must be a finite number, got {r!r}")
+        if r < lo or r > hi or (strict_lo and r <= lo):
+            rng = f"({lo:g}, {hi:g}]" if strict_lo else f"[{lo:g}, {hi:g}]"
+            _err(f"{where}.{key}", f"{r:g} outside the allowed range {rng}")
+        return float(r)
+
+    def choice(self, tab, key, where, choices, default=None, place="model"):
+        x = tab.get(key, default)
+        if x is None:
+            _err(where, f"missing {key} (one of {list(choices)})")
+        r = self.ref(x, f"{where}.{key}", place)
+        if isinstance(r, Ref):
+            h = self.hyps[r.names[0]]
+            if len(r.names) != 1 or h.choices is None or not set(h.choices) <= set(choices):
+                _err(f"{where}.{key}", f"hypothesis {r.names[0]!r} must be categorical with choices "
+                     f"among {list(choices)}")
+            return r
+        if r not in choices:
+            _err(f"{where}.{key}", f"must be one of {list(choices)}, got {r!r}")
+        return r
+
+
+def _hypothesis(name, tab):
+    where = f"hypotheses.{name}"
+    _keys(tab, where, ("default",), ("doc", "unit", "bounds", "choices"))
+    doc = tab.get("doc", "")
+    if not isinstance(doc, str):
+        _err(f"{where}.doc", "must be a string")
+    unit = tab.get("unit", "")
+    if not isinstance(unit, str):
+        _err(f"{where}.unit", "must be a string")
+    d = tab["default"]
+    if "choices" in tab:
+        ch = tab["choices"]
+        if "bounds" in tab:
+            _err(where, "give bounds (numeric) or choices (categorical), not both")
+        if not (isinstance(ch, list) and ch and all(isinstance(c, str) for c in ch)) or len(set(ch)) != len(ch):
+            _err(f"{where}.choices", f"must be a list of distinct strings, got {ch!r}")
+        h = Hypothesis(name, d, doc, unit, choices=tuple(ch))
+    else:
+        b = tab.get("bounds")
+        if b is not None and not (isinstance(b, list) and len(b) == 2 and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in b)
+                and b[0] <= b[1]):
+            _err(f"{where}.bounds", f"must be [lo, hi] with finite lo <= hi, got {b!r}")
+        h = Hypothesis(name, d, doc, unit, bounds=tuple(float(x) for x in b) if b else None)
+    return h
+
+
+#: hypotheses every rectangle scene has, unless its file declares them
+def _builtin_hypotheses(W, H):
+    ny = 10
+    nx = max(2, 2 * round(ny * W / H / 2))
+    return {
+        "plane": Hypothesis("plane", "strain", "plane strain (a slice of a long or deep object) or plane stress "
+                            "(a thin plate)", choices=("strain", "stress")),
+        "nx": Hypothesis("nx", nx, "mesh cells along the width (the engine chooses, see mesh_levels)", "",
+                         (1, 1000), integer=True),
+        "ny": Hypothesis("ny", ny, "mesh cells along the height", "", (1, 1000), integer=True),
+        "pattern": Hypothesis("pattern", "union_jack", "triangulation (union_jack: crossed diagonals, "
+                              "locks least)", choices=("union_jack", "right")),
+    }
+
+
+AXES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
+SUPPORT_KINDS = ("fixed", "sliding", "pinned", "sliding_x", "sliding_y")
+LOAD_KINDS = ("weight", "cylinder", "point_force", "pressure")
+WEIGHT_MODELS = ("pressure", "punch", "node")
+SLICES = ("contact_pressure", "depth_average")
+SIDES = ("bottom", "top", "left", "right")
+
+
+def _history(p, tab, key, where, default):
+    h = tab.get(key, default)
+    if not (isinstance(h, list) and h and all(isinstance(r, list) and len(r) == 2 for r in h)):
+        _err(f"{where}.{key}", "must be a list of [t_s, factor] pairs, e.g. [[0, 0], [1, 1]] "
+             "(ramp over 1 s, then hold); a repeated time is a jump")
+    out = []
+    for i, (t, v) in enumerate(h):
+        t = p.number({"t": t}, "t", f"{where}.{key}[{i}]", lo=0.0)
+        v = p.number({"f": v}, "f", f"{where}.{key}[{i}]")
+        out.append((t, v))
+    lit = [t for t, _ in out if not isinstance(t, Ref)]
+    if len(lit) == len(out):
+        d = np.diff(lit)
+        if np.any(d < 0) or np.any((d[1:] == 0) & (d[:-1] == 0)):
+            _err(f"{where}.{key}", f"times must not decrease (one repeat = a jump), got {lit}")
+    return tuple(out)
+
+
+def _region(p, tab, where):
+    r = tab.get("region")
+    if isinstance(r, str):
+        if r not in SIDES:
+            _err(f"{where}.region", f"a side is one of {list(SIDES)}, got {r!r}")
+        return r
+    if isinstance(r, dict):
+        _keys(r, f"{where}.region", (), ("x_mm", "y_mm"))
+        box = {}
+        for k in ("x_mm", "y_mm"):
+            v = r.get(k, [-math.inf, math.inf])
+            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(a, (int, float))
+                                                                and not isinstance(a, bool) for a in v)
+                    and v[0] <= v[1]):
+                _err(f"{where}.region.{k}", f"must be [lo, hi] (mm) with lo <= hi, got {v!r}")
+            box[k] = (float(v[0]), float(v[1]))
+        return box
+    _err(f"{where}.region", f"a side name {list(SIDES)} or a box {{x_mm = [lo, hi], y_mm = [lo, hi]}}, got {r!r}")
+
+
+# -- marker data ---------------------------------------------------------------------------
+
+REQUIRED_COLUMNS = ("trial", "marker", "t_s", "x_mm", "y_mm")
+OPTIONAL_COLUMNS = ("z_mm", "frame_name")
+
+
+def read_marker_table(text: str, where: str):
+    """Parse a marker CSV: {(trial, marker): [(t, x, y, z, name), ...]} in file order.
+
+    Columns: trial, marker (integers), t_s (s, >= 0), x_mm, y_mm (mm; empty or nan =
+    missing, skipped), optional z_mm and frame_name. Lines starting with '#' are
+    comments.
+    """
+    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
+    if not lines:
+        _err(where, "no header line")
+    rows = list(csv.reader(io.StringIO("\n".join(lines))))
+    head = [h.strip() for h in rows[0]]
+    missing = [c for c in REQUIRED_COLUMNS if c not in head]
+    unknown = [c for c in head if c not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
+    if missing or unknown or len(set(head)) != len(head):
+        _err(where, f"columns must be {list(REQUIRED_COLUMNS)} plus optional {list(OPTIONAL_COLUMNS)}; "
+             f"missing {missing}, unknown {unknown}" + (", repeated names" if len(set(head)) != len(head) else ""))
+    col = {c: i for i, c in enumerate(head)}
+    table: dict = {}
+    for ln, r in enumerate(rows[1:], start=2):
+        if len(r) != len(head):
+            _err(f"{where}, data line {ln - 1}", f"{len(r)} fields, the header has {len(head)}")
+        get = lambda c: r[col[c]].strip()
+        try:
+            trial, marker = int(get("trial")), int(get("marker"))
+        except ValueError:
+            _err(f"{where}, data line {ln - 1}", f"trial and marker must be integers, got {get('trial')!r}, "
+                 f"{get('marker')!r}")
+        try:
+            t = float(get("t_s"))
+        except ValueError:
+            _err(f"{where}, data line {ln - 1}", f"t_s must be a number (s), got {get('t_s')!r}")
+        if not (math.isfinite(t) and t >= 0):
+            _err(f"{where}, data line {ln - 1}", f"t_s must be finite and >= 0, got {t}")
+        vals = []
+        for c in ("x_mm", "y_mm", "z_mm"):
+            s = get(c) if c in col else ""
+            try:
+                v = float(s) if s not in ("", "nan", "NaN", "NA") else math.nan
+            except ValueError:
+                _err(f"{where}, data line {ln - 1}", f"{c} must be a number (mm) or empty, got {s!r}")
+            if math.isinf(v):
+                _err(f"{where}, data line {ln - 1}", f"{c} must be finite, got {s!r}")
+            vals.append(v)
+        name = get("frame_name") if "frame_name" in col else ""
+        seq = table.setdefault((trial, marker), [])
+        if seq and t <= seq[-1][0]:
+            _err(f"{where}, data line {ln - 1}", f"frames out of time order for trial {trial}, marker {marker}: "
+                 f"t = {t:g} s after t = {seq[-1][0]:g} s")
+        seq.append((t, vals[0], vals[1], vals[2], name))
+    if not table:
+        _err(where, "no data rows")
+    return table
+
+
+def _marker_data(p, tab, files, base, obj_axes):
+    where = "markers"
+    _keys(tab, where, ("file", "reading_step_mm"),
+          ("resolution_mm", "origin_x_mm", "origin_y_mm", "x_axis", "y_axis", "frame_times_s"))
+    fname = tab["file"]
+    if not isinstance(fname, str):
+        _err(f"{where}.file", "must be a path (relative to the scene file)")
+    text = _read_file(files, base, fname, f"{where}.file")
+    table = read_marker_table(text, f"marker file {fname!r}")
+    step = p.number(tab, "reading_step_mm", where, lo=0.0, strict_lo=True, ref=False)
+    res = p.number(tab, "resolution_mm", where, default=step, lo=0.0, strict_lo=True, ref=False)
+    origin = (p.number(tab, "origin_x_mm", where, default=0.0, place="observation"),
+              p.number(tab, "origin_y_mm", where, default=0.0, place="observation"))
+    ax = []
+    for k, d in (("x_axis", "+x"), ("y_axis", "+y")):
+        a = tab.get(k, d)
+        if a not in AXES:
+            _err(f"{where}.{k}", f"must be one of {list(AXES)} (the image axis in the object's axes), got {a!r}")
+        ax.append(AXES[a])
+    if abs(ax[0][0] * ax[1][0] + ax[0][1] * ax[1][1]) > 0:
+        _err(where, f"x_axis and y_axis must be perpendicular, got {tab.get('x_axis')!r}, {tab.get('y_axis')!r}")
+    labels = tuple(sorted(table))
+    times = sorted({r[0] for seq in table.values() for r in seq if r[0] > 0})
+    if not times:
+        _err(f"marker file {fname!r}", "no frame after t = 0: nothing to compare")
+    names = {}
+    for seq in table.values():
+        for t, *_, nm in seq:
+            if t > 0 and nm:
+                if names.setdefault(t, nm) != nm:
+                    _err(f"marker file {fname!r}", f"frame_name differs between rows at t = {t:g} s")
+    ini = np.full((len(labels), 2), np.nan)
+    z0 = np.full(len(labels), np.nan)
+    meas = np.full((len(times), len(labels), 2), np.nan)
+    t_index = {t: k for k, t in enumerate(times)}
+    for c, lab in enumerate(labels):
+        seq = table[lab]
+        if seq[0][0] != 0.0 or not (math.isfinite(seq[0][1]) and math.isfinite(seq[0][2])):
+            _err(f"marker file {fname!r}", f"trial {lab[0]}, marker {lab[1]} has no position at t = 0 "
+                 "(its initial position, frame 0): give it, or remove the marker's rows")
+        ini[c] = seq[0][1:3]
+        z0[c] = seq[0][3]
+        for t, x, y, *_ in seq[1:]:
+            meas[t_index[t], c] = (x - ini[c, 0], y - ini[c, 1])
+    # displacements in the object's axes: d_obj = ex d_x + ey d_y
+    ex, ey = np.array(ax[0]), np.array(ax[1])
+    if not (tuple(ex) == (1.0, 0.0) and tuple(ey) == (0.0, 1.0)):
+        meas = meas[..., 0:1] * ex + meas[..., 1:2] * ey
+    ft = tab.get("frame_times_s")
+    if ft is not None:
+        if not (isinstance(ft, list) and len(ft) == len(times) + 1):
+            _err(f"{where}.frame_times_s", f"must list one time per frame, t = 0 first ({len(times) + 1} "
+                 f"frames in the data file), got {ft!r}")
+        ft = tuple(p.number({"t": t}, "t", f"{where}.frame_times_s[{i}]", lo=0.0) for i, t in enumerate(ft))
+        if ft[0] != 0.0:
+            _err(f"{where}.frame_times_s[0]", "frame 0 (the initial positions) is at t = 0")
+        ft = ft[1:]
+    names = tuple(names.get(t, f"t={t:g}s") for t in times)
+    return MarkerData(labels, ini, z0, meas, np.array(times), names, step, res, origin, tuple(ax), ft), fname
+
+
+def _read_file(files, base, name, where):
+    if name in files:
+        return files[name]
+    if base is None:
+        _err(where, f"file {name!r} is not carried with the scene")
+    path = Path(base) / name
+    if not path.is_file():
+        _err(where, f"file {str(path)!r} does not exist")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        _err(where, f"cannot read {str(path)!r}: {exc}")
+    files[name] = text
+    return text
+
+
+# -- the scene file ------------------------------------------------------------------------
+
+TOP = ("scene", "object", "supports", "loads", "markers", "hypotheses", "published")
+
+
+def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDef:
+    """Validate a scene file's ``text`` and return its :class:`SceneDef`.
+
+    ``base_dir``: where the files it names are read from; ``files``: their texts
+    already read ({name: text}; a worker gets them with the scene).
+    """
+    files = dict(files or {})
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SceneError(f"scene file{' ' + repr(path) if path else ''} is not valid TOML: {exc}") from exc
+    _keys(raw, "scene file", ("scene", "object", "supports", "markers"), ("loads", "hypotheses", "published"))
+    sc = raw["scene"]
+    _keys(sc, "scene", ("name",), ("title", "doc"))
+    name = sc["name"]
+    if not (isinstance(name, str) and name.replace("_", "").replace("-", "").isalnum() and len(name) <= 64):
+        _err("scene.name", f"letters, digits, '_' or '-', at most 64 characters, got {name!r}")
+    title, doc = sc.get("title", name), sc.get("doc", "")
+    if not isinstance(title, str) or not isinstance(doc, str):
+        _err("scene", "title and doc must be strings")
+
+    # the object: its size first (built-in hypotheses and derived bounds depend on it)
+    ob = raw["object"]
+    _keys(ob, "object", ("thickness_mm",), ("shape", "width_mm", "height_mm", "mass_g", "density_kg_m3",
+                                              "mesh_file", "mesh_levels", "plane", "nx", "ny", "pattern"))
+    shape = ob.get("shape", "rectangle" if "mesh_file" not in ob else "mesh")
+    if shape not in ("rectangle", "mesh"):
+        _err("object.shape", f"must be 'rectangle' or 'mesh', got {shape!r}")
+    hyp_tab = raw.get("hypotheses", {})
+    if not isinstance(hyp_tab, dict):
+        _err("hypotheses", "must be a table of hypotheses")
+    declared = {}
+    for k, v in hyp_tab.items():
+        declared[k] = _hypothesis(k, v)
+    mesh_nodes = None
+    if shape == "rectangle":
+        if "mesh_file" in ob:
+            _err("object.mesh_file", "a rectangle has no mesh file (shape = 'mesh' reads one)")
+        p0 = _Parser({})
+        W = p0.number(ob, "width_mm", "object", lo=0.0, strict_lo=True, ref=False)
+        H = p0.number(ob, "height_mm", "object", lo=0.0, strict_lo=True, ref=False)
+    else:
+        for k in ("width_mm", "height_mm", "nx", "ny", "pattern", "mesh_levels"):
+            if k in ob:
+                _err(f"object.{k}", "not for shape = 'mesh' (the mesh file sets the geometry)")
+        if "mesh_file" not in ob or not isinstance(ob["mesh_file"], str):
+            _err("object.mesh_file", "shape = 'mesh' needs mesh_file = 'path.msh' (relative to the scene file)")
+        mesh_nodes, mesh_tris = read_mesh_file(files, base_dir, ob["mesh_file"])
+        lo, hi = mesh_nodes.min(axis=0), mesh_nodes.max(axis=0)
+        if np.any(np.abs(lo) > 1e-9 * np.ptp(mesh_nodes, axis=0).max()):
+            _err("object.mesh_file", f"the mesh's bounding box must start at (0, 0) mm (its lower-left "
+                 f"corner is the object frame's origin), got {lo.tolist()}")
+        W, H = float(hi[0]), float(hi[1])
+    builtin = _builtin_hypotheses(W, H)
+    if shape == "mesh":
+        builtin = {"plane": builtin["plane"]}
+    hyps = dict(builtin)
+    hyps.update(declared)
+    p = _Parser(hyps)
+    D = p.number(ob, "thickness_mm", "object", lo=0.0, strict_lo=True, ref=False)
+    if ("mass_g" in ob) == ("density_kg_m3" in ob):
+        _err("object", "give mass_g (the object's total mass) or density_kg_m3, exactly one")
+    if "mass_g" in ob:
+        mass = p.number(ob, "mass_g", "object", lo=0.0, strict_lo=True, ref=False)
+        area = W * H if shape == "rectangle" else _mesh_area(mesh_nodes, mesh_tris)
+        density = None
+    else:
+        density = p.number(ob, "density_kg_m3", "object", lo=0.0, strict_lo=True, ref=False)
+        mass, area = None, None
+    obj = dict(shape=shape, width_mm=W, height_mm=H, thickness_mm=D, mass_g=mass, density_kg_m3=density,
+               area_mm2=area, mesh_file=ob.get("mesh_file"),
+               plane=p.choice(ob, "plane", "object", ("strain", "stress"), default={"hypothesis": "plane"}))
+    if shape == "rectangle":
+        obj["nx"] = p.number(ob, "nx", "object", default={"hypothesis": "nx"}, lo=1)
+        obj["ny"] = p.number(ob, "ny", "object", default={"hypothesis": "ny"}, lo=1)
+        obj["pattern"] = p.choice(ob, "pattern", "object", ("union_jack", "right"),
+                                  default={"hypothesis": "pattern"})
+        lv = ob.get("mesh_levels")
+        if lv is None:
+            base_ny = (4, 8, 16, 32, 64)
+            lv = [[max(2, 2 * round(n * W / H / 2)), n] for n in base_ny]
+        if not (isinstance(lv, list) and len(lv) >= 3 and all(
+                isinstance(r, list) and len(r) == 2 and all(isinstance(a, int) and not isinstance(a, bool)
+                                                            and a >= 1 for a in r) for r in lv)):
+            _err("object.mesh_levels", "must be a list of at least 3 [nx, ny] levels, each twice as fine "
+                 "as the one before")
+        for a, b in zip(lv, lv[1:]):
+            if b[0] != 2 * a[0] or b[1] != 2 * a[1]:
+                _err("object.mesh_levels", f"each level must halve the previous one's cells ({a} -> {b})")
+        obj["mesh_levels"] = tuple(tuple(r) for r in lv)
+
+    # supports
+    sup = raw["supports"]
+    if not (isinstance(sup, list) and sup):
+        _err("supports", "must be a non-empty list of [[supports]] tables (something must hold the object)")
+    supports = []
+    for i, s in enumerate(sup):
+        w = f"supports[{i}]"
+        _keys(s, w, ("region", "kind"), ())
+        reg = _region(p, s, w)
+        kind = p.choice(s, "kind", w, SUPPORT_KINDS)
+        if isinstance(kind, str) and kind in ("fixed", "sliding") and reg != "bottom":
+            _err(f"{w}.kind", f"{kind!r} is a floor (region = 'bottom'); for other regions use "
+                 "'pinned', 'sliding_x' (free along x) or 'sliding_y'")
+        supports.append(dict(region=reg, kind=kind))
+
+    # loads
+    loads = []
+    names_seen = set()
+    for i, ld in enumerate(raw.get("loads", [])):
+        w = f"loads[{i}]"
+        if not isinstance(ld, dict):
+            _err(w, "must be a table")
+        kind = ld.get("kind")
+        if kind not in LOAD_KINDS:
+            _err(f"{w}.kind", f"must be one of {list(LOAD_KINDS)}, got {kind!r}")
+        common = ("name", "kind", "moves_with_offset", "history", "lift_s")
+        out = dict(kind=kind, name=ld.get("name", f"{kind}{i}"))
+        if not isinstance(out["name"], str) or out["name"] in names_seen:
+            _err(f"{w}.name", f"must be a unique string, got {out['name']!r}")
+        names_seen.add(out["name"])
+        mw = ld.get("moves_with_offset", True)
+        if not isinstance(mw, bool):
+            _err(f"{w}.moves_with_offset", "must be true or false")
+        out["moves_with_offset"] = mw
+        if "lift_s" in ld:
+            out["lift_s"] = p.number(ld, "lift_s", w, lo=0.0, strict_lo=True)
+        if kind == "weight":
+            _keys(ld, w, ("mass_g", "diameter_mm"), common + ("footprint", "slice", "model", "x_mm",
+                                                               "push_depth_mm", "place_s"))
+            out.update(mass_g=p.number(ld, "mass_g", w, lo=0.0, strict_lo=True),
+                       diameter_mm=p.number(ld, "diameter_mm", w, lo=0.0, strict_lo=True, hi=W),
+                       footprint=p.choice(ld, "footprint", w, ("disc", "strip"), default="disc"),
+                       slice=p.choice(ld, "slice", w, SLICES, default="contact_pressure"),
+                       model=p.choice(ld, "model", w, WEIGHT_MODELS, default="pressure"),
+                       x_mm=_position(p, ld, "x_mm", w, W / 2, (0.0, W)),
+                       push_depth_mm=p.number(ld, "push_depth_mm", w, default=1.0, lo=0.0, strict_lo=True, hi=H),
+                       place_s=p.number(ld, "place_s", w, default=0.1, lo=0.0, strict_lo=True, ref=False),
+                       history=_history(p, ld, "history", w, [[0.0, 1.0]]))
+        elif kind == "cylinder":
+            _keys(ld, w, ("diameter_mm", "depth_mm"), common + ("x_mm",))
+            out.update(diameter_mm=p.number(ld, "diameter_mm", w, lo=0.0, strict_lo=True),
+                       depth_mm=p.number(ld, "depth_mm", w, lo=0.0, strict_lo=True, hi=H),
+                       x_mm=_position(p, ld, "x_mm", w, W / 2, (0.0, W)),
+                       history=_history(p, ld, "history", w, [[0.0, 0.0], [1.0, 1.0]]))
+        elif kind == "point_force":
+            _keys(ld, w, ("x_mm", "y_mm"), common + ("fx_N", "fy_N"))
+            out.update(x_mm=_position(p, ld, "x_mm", w, None, (0.0, W)),
+                       y_mm=_position(p, ld, "y_mm", w, None, (0.0, H)),
+                       fx_N=p.number(ld, "fx_N", w, default=0.0), fy_N=p.number(ld, "fy_N", w, default=0.0),
+                       history=_history(p, ld, "history", w, [[0.0, 1.0]]))
+        else:   # pressure on part of the top
+            _keys(ld, w, ("from_x_mm", "to_x_mm", "pressure_Pa"), common)
+            out.update(from_x_mm=_position(p, ld, "from_x_mm", w, None, (0.0, W)),
+                       to_x_mm=_position(p, ld, "to_x_mm", w, None, (0.0, W)),
+                       pressure_Pa=p.number(ld, "pressure_Pa", w),
+                       history=_history(p, ld, "history", w, [[0.0, 1.0]]))
+            if isinstance(out["from_x_mm"], float) and isinstance(out["to_x_mm"], float) \
+                    and out["to_x_mm"] <= out["from_x_mm"]:
+                _err(w, f"to_x_mm ({out['to_x_mm']:g}) must exceed from_x_mm ({out['from_x_mm']:g})")
+        if kind == "weight" and isinstance(out["x_mm"], float) and isinstance(out["diameter_mm"], float):
+            r = out["diameter_mm"] / 2
+            if out["x_mm"] - r < -1e-9 * W or out["x_mm"] + r > W * (1 + 1e-9):
+                _err(f"{w}.x_mm", f"the weight ({out['diameter_mm']:g} mm) centred at {out['x_mm']:g} mm "
+                     f"overhangs the object (0 to {W:g} mm)")
+        loads.append(out)
+
+    markers, mfile = _marker_data(p, raw["markers"], files, base_dir, None)
+
+    # derived bounds for numeric hypotheses without bounds
+    final = {}
+    for n, h in hyps.items():
+        if h.choices is None and h.bounds is None:
+            b = _derive_bounds(n, p, W, H)
+            if b is None:
+                _err(f"hypotheses.{n}", "bounds = [lo, hi] needed (it does not place anything on the "
+                     "object, so they cannot follow from its size)")
+            h = Hypothesis(h.name, h.default, h.doc, h.unit, bounds=b, integer=h.integer)
+        try:
+            h.check(h.default)
+        except ValueError as exc:
+            _err(f"hypotheses.{n}.default", str(exc))
+        final[n] = h
+    unused = [n for n in declared if n not in p.used]
+    if unused:
+        _err("hypotheses", f"{unused} declared but used by no field (reference them as "
+             "{hypothesis = \"name\"})")
+
+    published = raw.get("published")
+    if published is not None:
+        _keys(published, "published", ("file", "target", "trial", "markers"), ("source",))
+        ptext = _read_file(files, base_dir, published["file"], "published.file")
+        rows = [r for r in csv.DictReader(io.StringIO("\n".join(
+            ln for ln in ptext.splitlines() if ln.strip() and not ln.startswith("#"))))]
+        try:
+            errs = {(int(r["trial"]), int(r["marker"])): (float(r["abs_error_x"]), float(r["abs_error_y"]))
+                    for r in rows}
+        except (KeyError, ValueError) as exc:
+            raise SceneError(f"published.file: columns trial, marker, abs_error_x, abs_error_y needed ({exc})")
+        published = dict(target=str(published["target"]), trial=int(published["trial"]),
+                         markers=[int(m) for m in published["markers"]], errors=errs,
+                         source=str(published.get("source", "")))
+
+    source = dict(toml=text, files=files, markers_file=mfile)
+    hyp_order = tuple(final[n] for n in list(declared) + [n for n in builtin if n not in declared])
+    return SceneDef(name=name, title=title, doc=doc, obj=obj, supports=tuple(supports), loads=tuple(loads),
+                    markers=markers, hypotheses=hyp_order, published=published, source=source, path=str(path))
+
+
+def _position(p, tab, key, where, default, span):
+    """A position on the object (mm): literal within ``span`` or a hypothesis reference."""
+    if key not in tab and default is None:
+        _err(where, f"missing {key}")
+    x = tab.get(key, default)
+    r = p.number({key: x}, key, where, lo=span[0], hi=span[1])
+    if isinstance(r, Ref):
+        p.positions.append((r, span))
+    return r
+
+
+def _derive_bounds(name, p, W, H):
+    """Bounds of a hypothesis that places something: the values keeping it on the object."""
+    spans = []
+    for r, span in p.positions:
+        if r.names == (name,) and r.scale != 0:
+            lo, hi = sorted(((span[0] - r.add) / r.scale, (span[1] - r.add) / r.scale))
+            spans.append((lo, hi))
+    if not spans:
+        return None
+    return (max(s[0] for s in spans), min(s[1] for s in spans))
+
+
+def _mesh_area(nodes, tris):
+    p = nodes[tris]
+    d1, d2 = p[:, 1] - p[:, 0], p[:, 2] - p[:, 0]
+    return float(np.sum(0.5 * np.abs(d1[:, 0] * d2[:, 1] - d1[:, 1] * d2[:, 0])))
+
+
+def read_mesh_file(files, base_dir, name):
+    """(nodes (n, 2) mm, tris (m, 3)) of a triangle mesh file read with meshio (gmsh .msh, ...)."""
+    import base64
+    import tempfile
+
+    import meshio
+
+    key = name
+    if key in files:
+        data = base64.b64decode(files[key].encode())
+    else:
+        path = Path(base_dir or ".") / name
+        if not path.is_file():
+            _err("object.mesh_file", f"file {str(path)!r} does not exist")
+        data = path.read_bytes()
+        files[key] = base64.b64encode(data).decode()
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / Path(name).name
+        f.write_bytes(data)
+        try:
+            m = meshio.read(f)
+        except Exception as exc:    # meshio raises many kinds for a bad file
+            raise SceneError(f"object.mesh_file: meshio cannot read {name!r}: {exc}") from exc
+    tris = [c.data for c in m.cells if c.type == "triangle"]
+    if not tris:
+        _err("object.mesh_file", f"{name!r} has no triangle cells (found {[c.type for c in m.cells]})")
+    tris = np.vstack(tris).astype(np.int64)
+    pts = np.asarray(m.points, dtype=np.float64)
+    if pts.shape[1] == 3 and np.ptp(pts[:, 2]) > 1e-9 * np.ptp(pts[:, :2]):
+        _err("object.mesh_file", f"{name!r} is not planar (z varies): a 2D scene needs a mesh in the x-y plane")
+    used = np.unique(tris)
+    remap = np.full(pts.shape[0], -1, dtype=np.int64)
+    remap[used] = np.arange(used.size)
+    nodes, tris = pts[used, :2].copy(), remap[tris]
+    from kernels import check_mesh
+
+    try:
+        check_mesh(nodes, tris)
+    except ValueError as exc:
+        raise SceneError(f"object.mesh_file: {name!r} fails the mesh check: {exc}") from exc
+    return nodes, tris
+
+
+def scene_from_source(source: dict, path: str = "") -> SceneDef:
+    """Rebuild a :class:`SceneDef` from its carried source (what workers and result files hold)."""
+    return parse_scene(source["toml"], None, source["files"], path=path)
+
+
+def load_scene_file(path) -> SceneDef:
+    """Read and validate a scene file from disk."""
+    path = Path(path)
+    if path.is_dir():
+        raise SceneError(f"scene file {str(path)!r} is a directory")
+    if not path.is_file():
+        raise SceneError(f"scene file {str(path)!r} does not exist")
+    try:
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SceneError(f"scene file {str(path)!r} cannot be read as text: {exc}") from exc
+    return parse_scene(text, path.parent, path=str(path))
