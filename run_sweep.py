@@ -15,7 +15,7 @@
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
-written), 130 interrupted (resumable).
+written), 3 no point could be computed (the reasons are printed), 130 interrupted (resumable).
 """
 from __future__ import annotations
 
@@ -73,6 +73,16 @@ def cmd_run(args) -> int:
               f"resume with: python {again}   (the same command continues where it stopped)",
               file=sys.stderr)
         return 130
+    if summary["n_ok"] == 0:
+        from sweep.engine.storage import reason_counts
+
+        print(f"error: no point of the sweep could be computed ({summary['n_unstable']} unstable, "
+              f"{summary['n_rejected']} rejected); the most common reasons:", file=sys.stderr)
+        for reason, n in reason_counts(out)[:3]:
+            print(f"  {n} x {reason}", file=sys.stderr)
+        print("change the grid (materials, hypotheses), the form or max_steps and rerun with another --out",
+              file=sys.stderr)
+        return 3
     png = plot_best_fits(out, out.with_suffix(".png"))
     if not args.quiet:
         print(f"\n{summary['n_ok']} ok, {summary['n_unstable']} unstable, {summary['n_rejected']} rejected; "
@@ -241,7 +251,8 @@ def main(argv=None) -> int:
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="cmd")
     r = sub.add_parser("run", help="run a sweep (default: the embedded default spec)")
-    r.add_argument("spec", nargs="?", help="spec file (.toml or .json); omitted: the embedded default")
+    r.add_argument("spec", nargs="?", help="spec file (.toml or .json) naming a shipped scene or a scene "
+                                           "file; omitted: the embedded default")
     r.add_argument("--out", help="result file (.h5); default results/<spec name>.h5")
     r.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     r.add_argument("--resume", action="store_true", help="continue an existing result file (required to exist)")
@@ -250,7 +261,7 @@ def main(argv=None) -> int:
                                        "omitted: a LocalCluster on this machine")
     r.add_argument("--quiet", action="store_true", help="no progress bar or table")
     r.add_argument("--no-refine", action="store_true", help="skip the local refinement after the grid")
-    sub.add_parser("scenes", help="list the built-in scenes and their hypotheses")
+    sub.add_parser("scenes", help="list the shipped scene files, their facts and hypotheses")
     d = sub.add_parser("demo", help="the paper's Figs. 1-3 (PNG + XDMF under results/demo)")
     d.add_argument("--out", help="output folder")
     st = sub.add_parser("study", help="speed/accuracy, stability, locking charts -> results/study/")

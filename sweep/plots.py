@@ -1,4 +1,5 @@
-"""Figures of a result file: measured against best-fit simulated marker displacements."""
+"""Figures of a result file, for any scene: the object, its loads and markers, measured
+against best-fit marker displacements, and for time series each marker's trajectory."""
 from __future__ import annotations
 
 import json
@@ -8,68 +9,157 @@ import h5py
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
+from matplotlib.patches import Circle, Rectangle
 
-from sweep.scenes import SCENES
+from sweep.engine.model import scene_model
+from sweep.scenes.format import value
+
+#: a scene with at least this many compared states gets trajectory panels
+SERIES_STATES = 3
+
+
+def _fits(f, meas):
+    fits = {}
+    for target in list(f["refined"]):
+        g = f[f"refined/{target}"]
+        if np.isfinite(g["rms_mm"][:]).any():
+            r = int(np.nanargmin(g["rms_mm"][:]))
+            fits[target] = (g["marker_error_mm"][r] + meas, float(g["rms_mm"][r]), "refined", g, r)
+        elif np.isfinite(f[f"best/{target}/rms_mm"][0]):
+            g = f[f"best/{target}"]
+            fits[target] = (g["marker_error_mm"][0] + meas, float(g["rms_mm"][0]), "grid", g, 0)
+    return fits
+
+
+def _params(g, r, names):
+    out = {}
+    for n in names:
+        v = g[n][r]
+        out[n] = v.decode() if isinstance(v, bytes) else (np.asarray(v) if np.ndim(v) else float(v))
+    return out
+
+
+def _draw_object(ax, scene, hyp, offset_mm):
+    o = scene.obj
+    if o["shape"] == "rectangle":
+        ax.add_patch(Rectangle((0, 0), o["width_mm"], o["height_mm"], fill=False, ec="0.3", lw=1.2))
+    else:
+        mesh = scene.mesh(hyp)
+        from matplotlib.collections import LineCollection
+        edges = np.sort(np.vstack([mesh.tris[:, [0, 1]], mesh.tris[:, [1, 2]], mesh.tris[:, [2, 0]]]), axis=1)
+        u, cnt = np.unique(edges, axis=0, return_counts=True)
+        seg = mesh.nodes[u[cnt == 1]] * 1e3
+        ax.add_collection(LineCollection(seg, colors="0.3", lw=1.2))
+    H = o["height_mm"]
+    for s in scene.scene.supports:
+        if s["region"] == "bottom":
+            ax.plot([0, o["width_mm"]], [0, 0], color="0.3", lw=4, alpha=0.4,
+                    label=f"support: {value(s['kind'], hyp)} floor")
+    for ld in scene.scene.loads:
+        off = offset_mm if ld["moves_with_offset"] else 0.0
+        if ld["kind"] == "weight":
+            x = value(ld["x_mm"], hyp) + off
+            R = value(ld["diameter_mm"], hyp) / 2
+            ax.add_patch(Rectangle((x - R, H), 2 * R, 0.08 * H, color="tab:orange", alpha=0.6,
+                                   label=f"{ld['name']} ({value(ld['model'], hyp)}), x = {x:.1f} mm"))
+        elif ld["kind"] == "cylinder":
+            x = value(ld["x_mm"], hyp) + off
+            R = value(ld["diameter_mm"], hyp) / 2
+            d = value(ld["depth_mm"], hyp)
+            ax.add_patch(Circle((x, H + R - d), R, fill=False, ec="tab:orange", lw=1.5,
+                                label=f"{ld['name']} at full depth {d:.1f} mm, x = {x:.1f} mm"))
+        elif ld["kind"] == "point_force":
+            ax.plot(value(ld["x_mm"], hyp) + off, value(ld["y_mm"], hyp), "v", color="tab:orange",
+                    label=ld["name"])
+        elif ld["kind"] == "pressure":
+            a, b = value(ld["from_x_mm"], hyp) + off, value(ld["to_x_mm"], hyp) + off
+            ax.plot([a, b], [H, H], color="tab:orange", lw=4, label=ld["name"])
 
 
 def plot_best_fits(path, png) -> str:
-    """One panel per trial (and state): arrows from each marker's initial position, measured
-    (black) and simulated by the best refined joint fit (red) and the trial's own best (blue)."""
+    """The best fits of a result file, one column per compared trial.
+
+    Top row: the object (outline, supports, loads at the best fit's position) and the
+    markers at their fitted initial positions, with arrows (true scale) of the measured
+    (black) and simulated displacements at the last compared state: the best joint fit
+    (red) and the trial's own best fit (blue). For time series (three or more states) a
+    second and third row show each marker's x and y displacement against time, measured
+    (dots) and fitted (lines, the trial's own best fit).
+    """
     with h5py.File(path, "r") as f:
-        scene = SCENES[f.attrs["scene"]]
-        labels = [tuple(x) for x in f["markers/labels"][:]]
+        spec = json.loads(f.attrs["spec_json"])
+        scene = scene_model(spec["scene_source"])
+        labels = [tuple(int(a) for a in x) for x in f["markers/labels"][:]]
         meas = f["markers/measured_mm"][:]
         trials = json.loads(f["markers"].attrs["compared_trials"])
+        markers = json.loads(f["markers"].attrs["compared_markers"])
         states = f["markers"].attrs["state_names"].split(",")
-        fits = {}
-        for target in list(f["refined"]):
-            g = f[f"refined/{target}"]
-            if np.isfinite(g["rms_mm"][:]).any():
-                r = int(np.nanargmin(g["rms_mm"][:]))
-                fits[target] = (g["marker_error_mm"][r] + meas, float(g["rms_mm"][r]), "refined")
-            elif np.isfinite(f[f"best/{target}/rms_mm"][0]):
-                g = f[f"best/{target}"]
-                fits[target] = (g["marker_error_mm"][0] + meas, float(g["rms_mm"][0]), "grid")
-        if scene.name == "ultrasonic":
-            from sweep.scenes import ultrasonic_markers
-            um = ultrasonic_markers()
-            start = np.vstack([um[t][0] for t in scene.trials])
-        else:
-            from sweep.scenes import mr_markers
-            start = mr_markers()[0][:, :2]
-    panels = [(t, s) for t in trials for s in range(len(states))]
-    fig = Figure(figsize=(6.2 * len(panels), 5.2))
+        names = list(spec["grid_values"])
+        fits = {k: v[:3] + (_params(v[3], v[4], names),) for k, v in _fits(f, meas).items()}
+        model = f.attrs["model"]
+    n_states = meas.shape[0]
+    series = n_states >= SERIES_STATES
+    rows = 3 if series else 1
+    fig = Figure(figsize=(6.0 * len(trials), 4.6 + (5.6 if series else 0.0)))
     FigureCanvasAgg(fig)
-    for k, (t, s) in enumerate(panels):
-        ax = fig.add_subplot(1, len(panels), k + 1)
-        cols = [c for c, (tt, m) in enumerate(labels) if tt == t]
-        p0 = start[cols]
-        ax.plot(p0[:, 0], p0[:, 1], "o", color="0.6", label="initial")
-        series = [("measured", meas[s, cols], "k", None)]
-        own = f"trial_{t}" if scene.name == "ultrasonic" else "trial_0"
+    for k, t in enumerate(trials):
+        own = f"trial_{t}"
+        ref = fits.get(own) or fits.get("joint")
+        hyp = dict(scene.defaults(), **spec["hypotheses"])
+        offset = 0.0
+        if ref is not None:
+            for n, v in ref[3].items():
+                if n in hyp:
+                    hyp[n] = v
+            offset = float(np.atleast_1d(ref[3].get("offset_mm", 0.0))[0])
+        hyp = scene.check(hyp)
+        cols = [c for c, (tt, m) in enumerate(labels) if tt == t and m in markers]
+        p0 = scene.scene.markers.to_object(hyp)[cols]
+        s = n_states - 1
+        ax = fig.add_subplot(rows, len(trials), k + 1)
+        _draw_object(ax, scene, hyp, offset)
+        ax.plot(p0[:, 0], p0[:, 1], "o", color="0.6", ms=4, label="markers, initial")
+        arrows = [("measured", meas[s, cols], "k")]
         if "joint" in fits:
-            series.append((f"joint fit ({fits['joint'][2]}, RMS {fits['joint'][1]:.2f} mm)",
-                           fits["joint"][0][s, cols], "tab:red", None))
+            arrows.append((f"joint fit ({fits['joint'][2]}, RMS {fits['joint'][1]:.2f} mm)",
+                           fits["joint"][0][s, cols], "tab:red"))
         if own in fits:
-            series.append((f"trial {t} fit ({fits[own][2]}, RMS {fits[own][1]:.2f} mm)",
-                           fits[own][0][s, cols], "tab:blue", None))
-        for name, d, colr, _ in series:
-            ax.quiver(p0[:, 0], p0[:, 1], d[:, 0], d[:, 1], angles="xy", scale_units="xy", scale=1,
-                      color=colr, width=0.006, label=name, alpha=0.85)
+            arrows.append((f"trial {t} fit ({fits[own][2]}, RMS {fits[own][1]:.2f} mm)",
+                           fits[own][0][s, cols], "tab:blue"))
+        for name, d, colr in arrows:
+            ok = np.isfinite(d).all(axis=1)
+            ax.quiver(p0[ok, 0], p0[ok, 1], d[ok, 0], d[ok, 1], angles="xy", scale_units="xy", scale=1,
+                      color=colr, width=0.005, label=name, alpha=0.85)
         for c, (x, y) in zip(cols, p0):
             ax.annotate(f"#{labels[c][1]}", (x, y), textcoords="offset points", xytext=(4, 6), fontsize=8)
+        W, H = scene.obj["width_mm"], scene.obj["height_mm"]
+        ax.set_xlim(-0.05 * W, 1.05 * W)
+        ax.set_ylim(-0.08 * H, 1.35 * H)
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        title = f"trial {t}" if scene.name == "ultrasonic" else "MR bar"
-        ax.set_title(f"{title}: {states[s]} (arrows at true scale)")
-        lo = np.minimum(p0.min(0), (p0 + meas[s, cols]).min(0)) - 3
-        hi = np.maximum(p0.max(0), (p0 + meas[s, cols]).max(0)) + 3
-        ax.set_xlim(lo[0], hi[0])
-        ax.set_ylim(lo[1], hi[1])
-        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.2), ncol=2)
+        ax.set_title(f"{scene.name}, trial {t}: {states[s]}\n{model} model; arrows at true scale", fontsize=9)
+        ax.legend(fontsize=6.5, loc="upper right", framealpha=0.85)
         ax.grid(alpha=0.3)
+        if series:
+            times = scene.t_out(hyp)
+            fit = fits.get(own) or fits.get("joint")
+            for comp, row in ((0, 1), (1, 2)):
+                axs = fig.add_subplot(rows, len(trials), row * len(trials) + k + 1)
+                for i, c in enumerate(cols):
+                    colr = f"C{i % 10}"
+                    axs.plot(times, meas[:, c, comp], ".", color=colr, ms=3)
+                    if fit is not None:
+                        axs.plot(times, fit[0][:, c, comp], "-", color=colr, lw=1.2,
+                                 label=f"#{labels[c][1]}")
+                axs.set_xlabel("time (s)")
+                axs.set_ylabel(f"{'xy'[comp]} displacement (mm)")
+                axs.set_title(f"trial {t}: marker {'xy'[comp]} over time (dots measured, lines "
+                              f"{fit[2] if fit else ''} fit)", fontsize=9)
+                axs.grid(alpha=0.3)
+                if fit is not None:
+                    axs.legend(fontsize=6.5, ncol=min(5, len(cols)), loc="best")
     fig.tight_layout()
     Path(png).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=120)
+    fig.savefig(png, dpi=110)
     return str(png)

@@ -267,3 +267,14 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict) -> None:
     f.flush()
     f["chunks/done"][c] = 1
     f.flush()
+
+
+def reason_counts(path) -> list:
+    """[(reason, count)] of the points not 'ok', most common first."""
+    from collections import Counter
+
+    with h5py.File(path, "r") as f:
+        st = f["points/status"][:]
+        rs = f["points/reason"][:]
+    c = Counter(r.decode(errors="replace") for r, s in zip(rs, st) if s not in (0, 1))
+    return c.most_common()
