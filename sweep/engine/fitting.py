@@ -309,7 +309,10 @@ def fit_table(path) -> str:
                         ps.append(f"{n}={v:.4g}")
                 lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f}  "
                              + ", ".join(ps))
-        pub = scene_model(json.loads(f.attrs["spec_json"])["scene_source"]).scene.published
+        spec_raw = json.loads(f.attrs["spec_json"])
+        scene = scene_model(spec_raw["scene_source"])
+        lines += _per_frame_lines(f, spec_raw, scene)
+        pub = scene.scene.published
         if pub is not None and pub["target"] in f["best"]:
             rep, tr, ms = pub["errors"], pub["trial"], pub["markers"]
             lines.append("")
@@ -330,6 +333,42 @@ def fit_table(path) -> str:
             lines.append(f"RMS     {paper_rms:13.2f} {gb['rms_mm'][0]:13.2f}"
                          + (f" {gr['rms_mm'][rr]:13.2f}" if rr is not None else ""))
     return "\n".join(lines)
+
+
+def per_frame_rms(f, spec, scene, target):
+    """RMS marker error per compared state (n_states,) mm of ``target``'s best fit (refined if
+    any, else the best grid point), and which it is."""
+    g = f[f"refined/{target}"]
+    kind = "refined"
+    if not np.isfinite(g["rms_mm"][:]).any():
+        g, kind = f[f"best/{target}"], "grid"
+        if not np.isfinite(g["rms_mm"][0]):
+            return None, None
+    r = int(np.nanargmin(g["rms_mm"][:]))
+    cols = sum(target_columns(spec, scene, target).values(), [])
+    err = g["marker_error_mm"][r][:, cols, :]                  # (n_states, n_cols, 2)
+    return rms_max(err.reshape(err.shape[0], -1))[0], kind
+
+
+def _per_frame_lines(f, spec, scene):
+    """Per-frame error of each target's best fit, for data with several frames."""
+    states = f["markers"].attrs["state_names"].split(",")
+    if len(states) < 2:
+        return []
+    times = f["markers/nominal_times_s"][:] if "nominal_times_s" in f["markers"] else np.arange(len(states))
+    out = ["", "per-frame RMS marker error of each target's best fit (mm)"]
+    for target in f["best"]:
+        rms, kind = per_frame_rms(f, spec, scene, target)
+        if rms is None:
+            continue
+        if len(states) <= 8:
+            out.append(f"{target:<20} {kind:<8} " + ", ".join(f"{n} {v:.3f}" for n, v in zip(states, rms)))
+        else:
+            k = int(np.nanargmax(rms))
+            out.append(f"{target:<20} {kind:<8} {len(states)} frames: median {np.nanmedian(rms):.3f}, "
+                       f"first {rms[0]:.3f}, last {rms[-1]:.3f}, worst {rms[k]:.3f} at frame {states[k]} "
+                       f"(t = {times[k]:g} s in the data file)")
+    return out
 
 
 def grid_edges(path, target: str, rel: float = 1e-3) -> list:
