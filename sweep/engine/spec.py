@@ -278,6 +278,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
         raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")
     compared_mask = np.array([lab in compared for lab in scene.labels()])
+    _check_markers_inside(scene, fixed, values, compared_mask)
     from .choices import choose_form, choose_mesh
 
     if "nx" in values or "ny" in values or "nx" in hyps_fixed or "ny" in hyps_fixed:
@@ -331,6 +332,29 @@ def locking_warnings(values, fixed):
     return [f"pattern {p!r} with nu up to {nu_max}: linear triangles on this pattern lock "
             f"(marker error > 0.1 mm beyond nu = {LOCKING_NU[p]}); use pattern 'union_jack'"
             for p in pats if nu_max > LOCKING_NU[p]]
+
+
+def _check_markers_inside(scene, fixed, values, compared_mask):
+    """Refuse a sweep none of whose marker placements puts every compared marker on the object."""
+    import itertools
+
+    obs_axes = {k: values[k] for k in scene.observation_only if k in values}
+    combos = list(itertools.product(*obs_axes.values()))[:64] or [()]
+    last = None
+    for combo in combos:
+        hyp = dict(fixed, **dict(zip(obs_axes, combo)))
+        for k, v in values.items():
+            if k in hyp and k not in obs_axes:
+                hyp[k] = v[0]
+        try:
+            hyp = scene.check(hyp)
+            mesh = scene.mesh(dict(hyp, nx=1, ny=1)) if scene.obj["shape"] == "rectangle" else scene.mesh(hyp)
+            scene.observation(hyp, mesh, compared_mask)
+            return
+        except ValueError as exc:
+            last = exc
+    raise SpecError(f"markers: compared markers lie outside the object for every marker placement of "
+                    f"the grid ({last})")
 
 
 def _is_int(x) -> bool:
