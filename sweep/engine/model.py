@@ -343,11 +343,12 @@ class SceneModel:
         W, H, _ = self._geometry()
         labels = self.labels()
         compared = np.ones(len(labels), bool) if compared is None else np.asarray(compared, bool)
+        raw = pts
         if self.obj["shape"] == "rectangle":
             tol = 1e-12
             inside = (pts[:, 0] >= -tol * W) & (pts[:, 0] <= W * (1 + tol)) & \
                      (pts[:, 1] >= -tol * H) & (pts[:, 1] <= H * (1 + tol))
-            pts = np.clip(pts, 0.0, [W, H])
+            pts = np.clip(pts, 0.0, [W, H])     # markers on the surface, within round-off
         else:
             from kernels.mesh import locate_points
             inside = np.ones(len(pts), bool)
@@ -358,10 +359,12 @@ class SceneModel:
                     inside[i] = False
         bad = np.flatnonzero(~inside & compared)
         if bad.size:
-            where = ", ".join(f"trial {labels[i][0]} marker {labels[i][1]} at ({1e3 * pts[i, 0]:.1f}, "
-                              f"{1e3 * pts[i, 1]:.1f}) mm" for i in bad[:4])
+            where = ", ".join(f"trial {labels[i][0]} marker {labels[i][1]} at ({1e3 * raw[i, 0]:.1f}, "
+                              f"{1e3 * raw[i, 1]:.1f}) mm" for i in bad[:4])
             hs = {n: hyp[n] for n in self.observation_only}
-            raise ValueError(f"markers outside the object ({where}) with {hs}")
+            raise ValueError(f"markers outside the object ({where}; the image origin and axes are "
+                             f"set by markers.origin_x_mm, origin_y_mm, x_axis, y_axis"
+                             + (f", here with {hs})" if hs else ")"))
         if inside.all():
             return interpolation_matrix(mesh, pts), inside
         import scipy.sparse as sp

@@ -353,8 +353,8 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
             return
         except ValueError as exc:
             last = exc
-    raise SpecError(f"markers: compared markers lie outside the object for every marker placement of "
-                    f"the grid ({last})")
+    raise SpecError(f"markers: compared markers lie outside the object"
+                    + (" for every marker placement of the grid" if len(combos) > 1 else "") + f": {last}")
 
 
 def _is_int(x) -> bool:

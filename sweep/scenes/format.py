@@ -215,7 +215,8 @@ class _Parser:
                 _err(where, "hypothesis must be a name or a list of names")
             for n in names:
                 if n not in self.hyps:
-                    _err(where, f"unknown hypothesis {n!r}; declared: {sorted(self.hyps)}")
+                    _err(where, f"unknown hypothesis {n!r} (declare it as [hypotheses.{n}]); known: "
+                         f"{sorted(self.hyps)}")
                 self.used.setdefault(n, set()).add(place)
             scale, add = x.get("scale", 1.0), x.get("add", 0.0)
             for k, v in (("scale", scale), ("add", add)):
@@ -359,10 +360,12 @@ def read_marker_table(text: str, where: str):
     missing, skipped), optional z_mm and frame_name. Lines starting with '#' are
     comments.
     """
-    lines = [ln for ln in text.splitlines() if ln.strip() and not ln.lstrip().startswith("#")]
-    if not lines:
+    numbered = [(k, ln) for k, ln in enumerate(text.splitlines(), start=1)
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    if not numbered:
         _err(where, "no header line")
-    rows = list(csv.reader(io.StringIO("\n".join(lines))))
+    lineno = [k for k, _ in numbered]
+    rows = list(csv.reader(io.StringIO("\n".join(ln for _, ln in numbered))))
     head = [h.strip() for h in rows[0]]
     missing = [c for c in REQUIRED_COLUMNS if c not in head]
     unknown = [c for c in head if c not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
@@ -371,35 +374,36 @@ def read_marker_table(text: str, where: str):
              f"missing {missing}, unknown {unknown}" + (", repeated names" if len(set(head)) != len(head) else ""))
     col = {c: i for i, c in enumerate(head)}
     table: dict = {}
-    for ln, r in enumerate(rows[1:], start=2):
+    for row_k, r in enumerate(rows[1:], start=1):
+        ln = lineno[row_k] + 1      # reported as 'line ln - 1': the file's line number
         if len(r) != len(head):
-            _err(f"{where}, data line {ln - 1}", f"{len(r)} fields, the header has {len(head)}")
+            _err(f"{where}, line {ln - 1}", f"{len(r)} fields, the header has {len(head)}")
         get = lambda c: r[col[c]].strip()
         try:
             trial, marker = int(get("trial")), int(get("marker"))
         except ValueError:
-            _err(f"{where}, data line {ln - 1}", f"trial and marker must be integers, got {get('trial')!r}, "
+            _err(f"{where}, line {ln - 1}", f"trial and marker must be integers, got {get('trial')!r}, "
                  f"{get('marker')!r}")
         try:
             t = float(get("t_s"))
         except ValueError:
-            _err(f"{where}, data line {ln - 1}", f"t_s must be a number (s), got {get('t_s')!r}")
+            _err(f"{where}, line {ln - 1}", f"t_s must be a number (s), got {get('t_s')!r}")
         if not (math.isfinite(t) and t >= 0):
-            _err(f"{where}, data line {ln - 1}", f"t_s must be finite and >= 0, got {t}")
+            _err(f"{where}, line {ln - 1}", f"t_s must be finite and >= 0, got {t}")
         vals = []
         for c in ("x_mm", "y_mm", "z_mm"):
             s = get(c) if c in col else ""
             try:
                 v = float(s) if s not in ("", "nan", "NaN", "NA") else math.nan
             except ValueError:
-                _err(f"{where}, data line {ln - 1}", f"{c} must be a number (mm) or empty, got {s!r}")
+                _err(f"{where}, line {ln - 1}", f"{c} must be a number (mm) or empty, got {s!r}")
             if math.isinf(v):
-                _err(f"{where}, data line {ln - 1}", f"{c} must be finite, got {s!r}")
+                _err(f"{where}, line {ln - 1}", f"{c} must be finite, got {s!r}")
             vals.append(v)
         name = get("frame_name") if "frame_name" in col else ""
         seq = table.setdefault((trial, marker), [])
         if seq and t <= seq[-1][0]:
-            _err(f"{where}, data line {ln - 1}", f"frames out of time order for trial {trial}, marker {marker}: "
+            _err(f"{where}, line {ln - 1}", f"frames out of time order for trial {trial}, marker {marker}: "
                  f"t = {t:g} s after t = {seq[-1][0]:g} s")
         seq.append((t, vals[0], vals[1], vals[2], name))
     if not table:
@@ -452,9 +456,13 @@ def _marker_data(p, tab, files, base, obj_axes):
         for t, x, y, *_ in seq[1:]:
             meas[t_index[t], c] = (x - ini[c, 0], y - ini[c, 1])
     # displacements in the object's axes: d_obj = ex d_x + ey d_y
-    ex, ey = np.array(ax[0]), np.array(ax[1])
-    if not (tuple(ex) == (1.0, 0.0) and tuple(ey) == (0.0, 1.0)):
-        meas = meas[..., 0:1] * ex + meas[..., 1:2] * ey
+    # the axes are signed permutations: each object component comes from one image component,
+    # so a reading missing in one component leaves the other intact
+    if not (ax[0] == (1.0, 0.0) and ax[1] == (0.0, 1.0)):
+        img = meas.copy()
+        for j, a in enumerate(ax):
+            i = 0 if a[0] != 0 else 1
+            meas[..., i] = a[i] * img[..., j]
     ft = tab.get("frame_times_s")
     if ft is not None:
         if not (isinstance(ft, list) and len(ft) == len(times) + 1):
@@ -567,9 +575,9 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         obj["pattern"] = p.choice(ob, "pattern", "object", ("union_jack", "right"),
                                   default={"hypothesis": "pattern"})
         lv = ob.get("mesh_levels")
-        if lv is None:
-            base_ny = (4, 8, 16, 32, 64)
-            lv = [[max(2, 2 * round(n * W / H / 2)), n] for n in base_ny]
+        if lv is None:      # five levels from cells about H / 4, each halving the last
+            nx0 = max(2, 2 * round(4 * W / H / 2))
+            lv = [[nx0 * 2**k, 4 * 2**k] for k in range(5)]
         if not (isinstance(lv, list) and len(lv) >= 3 and all(
                 isinstance(r, list) and len(r) == 2 and all(isinstance(a, int) and not isinstance(a, bool)
                                                             and a >= 1 for a in r) for r in lv)):
