@@ -10,7 +10,7 @@ import h5py
 import numpy as np
 import pytest
 
-from kernels import (ConstraintSchedule, FEProblem, Load, PiecewiseLinear, edge_pressure_load,
+from kernels import (ConstraintSchedule, FEProblem, Load, edge_pressure_load,
                      interpolation_matrix, material_batch, rectangle_mesh, simulate, sliding_floor)
 from sweep.engine.choices import INERTIA_BUDGET_MM, choose_form
 from sweep.engine.model import shipped

@@ -40,6 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from sweep.scenes import SceneError, load_scene, scene_from_source
+from sweep.scenes.format import Ref
 
 from .model import SceneModel, scene_model
 
@@ -353,7 +354,7 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
             return
         except ValueError as exc:
             last = exc
-    raise SpecError(f"markers: compared markers lie outside the object"
+    raise SpecError("markers: compared markers lie outside the object"
                     + (" for every marker placement of the grid" if len(combos) > 1 else "") + f": {last}")
 
 
@@ -362,30 +363,22 @@ def _is_int(x) -> bool:
 
 
 def _check_offsets(scene, vals):
-    """Offsets that keep every load they move on the object."""
+    """Refuse offsets that move a load's centre off the object (SpecError names the range)."""
     W = scene.width_mm
     for ld in scene.scene.loads:
         if not ld["moves_with_offset"] or "x_mm" not in ld:
             continue
-        hyp = scene.defaults()
-        from sweep.scenes.format import Ref
-        if isinstance(ld["x_mm"], Ref):
-            names = ld["x_mm"].names
-            h = scene.hypothesis(names[0])
-            lo_x, hi_x = h.bounds[0] * ld["x_mm"].scale + ld["x_mm"].add, h.bounds[1] * ld["x_mm"].scale + ld["x_mm"].add
-            lo_x, hi_x = min(lo_x, hi_x), max(lo_x, hi_x)
+        x = ld["x_mm"]
+        if isinstance(x, Ref):      # the load's own position hypothesis spans a range
+            h = scene.hypothesis(x.names[0])
+            lo_x, hi_x = sorted(b * x.scale + x.add for b in h.bounds)
         else:
-            lo_x = hi_x = ld["x_mm"]
-        half = 0.0
-        if ld["kind"] == "weight" and not isinstance(ld["diameter_mm"], Ref):
-            half = ld["diameter_mm"] / 2
-        lo, hi = -lo_x, W - hi_x       # offsets keeping the load's centre on the object
+            lo_x = hi_x = x
+        lo, hi = -lo_x, W - hi_x
         if min(vals) < lo or max(vals) > hi:
+            at = f"{lo_x:g}" if lo_x == hi_x else f"{lo_x:g}-{hi_x:g}"
             raise SpecError(f"grid.offset_mm: {min(vals):g} to {max(vals):g} mm moves load {ld['name']!r} "
-                            f"(at x = {lo_x:g}{'' if lo_x == hi_x else f'-{hi_x:g}'} mm) off the "
-                            f"{W:g} mm object; allowed [{lo:g}, {hi:g}] mm"
-                            + (f" (its {2 * half:g} mm footprint may overhang)" if half else ""))
-        del hyp
+                            f"(at x = {at} mm) off the {W:g} mm object; allowed [{lo:g}, {hi:g}] mm")
 
 
 def _check_material_values_offset(vals):

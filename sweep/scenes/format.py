@@ -411,7 +411,7 @@ def read_marker_table(text: str, where: str):
     return table
 
 
-def _marker_data(p, tab, files, base, obj_axes):
+def _marker_data(p, tab, files, base):
     where = "markers"
     _keys(tab, where, ("file", "reading_step_mm"),
           ("resolution_mm", "origin_x_mm", "origin_y_mm", "x_axis", "y_axis", "frame_times_s"))
@@ -664,7 +664,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                      f"overhangs the object (0 to {W:g} mm)")
         loads.append(out)
 
-    markers, mfile = _marker_data(p, raw["markers"], files, base_dir, None)
+    markers, mfile = _marker_data(p, raw["markers"], files, base_dir)
 
     # derived bounds for numeric hypotheses without bounds
     final = {}
