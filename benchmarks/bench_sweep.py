@@ -32,23 +32,23 @@ import numpy as np  # noqa: E402
 from kernels import material_batch, simulate  # noqa: E402
 from sweep.engine.evaluate import evaluate_points, material_arrays  # noqa: E402
 from sweep.engine.runner import run_sweep, warm_jit  # noqa: E402
-from sweep.scenes import SCENES  # noqa: E402
 from sweep.engine.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
 
 
 def from_scratch(spec, points, idx):
     """Seconds per point when each point builds its own problem and simulates alone."""
-    scene = SCENES[spec["scene"]]
+    scene = spec.scene
     t0 = time.perf_counter()
     for i in idx:
         hyp = dict(spec["hypotheses"])
         hyp.update({k: float(points[k][i]) for k in points if k in scene.defaults()})
         hyp = scene.check(hyp)
         prob = scene.problem(hyp, float(points["offset_mm"][i]))
-        prob = prob.with_loads(scene.loads(hyp, [points["offset_mm"][i]], prob.mesh))
+        prob = prob.with_loads(list(prob.loads) + scene.loads(hyp, [points["offset_mm"][i]], prob.mesh))
         mats = material_batch(spec["model"], **material_arrays(
-            spec["model"], {k: points[k][[i]] for k in ("E", "nu", "C_ela", "C_vis")}, "strain"))
-        res = simulate(prob, mats, scene.t_out(hyp), observe=scene.observation(hyp, prob.mesh))
+            spec["model"], {k: points[k][[i]] for k in ("E", "nu", "C_ela", "C_vis")}, hyp["plane"]))
+        obs, _ = scene.observation(hyp, prob.mesh)
+        res = simulate(prob, mats, scene.t_out(hyp), observe=obs)
         assert res.status[0] == "ok"
     return (time.perf_counter() - t0) / len(idx)
 

@@ -13,7 +13,10 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def _run(tmp_path, name, model, grid):
-    spec = {"scene": "ultrasonic", "model": model, "chunk_size": 32, "top_k": 2, "grid": grid,
+    # the inertia-free form, where the correspondence principle holds (auto runs Maxwell in the
+    # dynamic form here: the step-loaded weight rings, weakly damped by C >= 1e5 Pa s)
+    spec = {"scene": "ultrasonic", "model": model, "form": "quasi_static", "chunk_size": 32, "top_k": 2,
+            "grid": grid,
             "hypotheses": {"nx": 12, "ny": 5, "marker_height_mm": 12.0}, "refine": {"starts": 1, "maxfev": 60}}
     sf = tmp_path / f"{name}.json"
     sf.write_text(json.dumps(spec))

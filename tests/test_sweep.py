@@ -12,7 +12,6 @@ import numpy as np
 import pytest
 
 from kernels import creep_compliance
-from sweep import scenes
 from sweep.engine.evaluate import STATUS_OK, STATUS_REJECTED, STATUS_UNSTABLE, evaluate_points
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import DEFAULT_SPEC, SpecError, load_spec_file, validate_spec
@@ -114,9 +113,14 @@ def test_rejected_and_unstable_points_are_recorded_with_reasons():
             assert np.all(np.isnan(res["disp_mm"][i]))
         else:
             assert res["status"][i] == STATUS_OK and np.all(np.isfinite(res["disp_mm"][i]))
-    spec = validate_spec(small_spec(hypotheses={"nx": 12, "ny": 5, "marker_height_mm": 29.0}))
-    res = evaluate_points(spec.data, {k: v[:2] for k, v in spec.points().items()})
-    assert np.all(res["status"] == STATUS_REJECTED) and "outside the block" in res["reason"][0]
+    # markers off the block: with the image origin 20 mm right of centre, trial 1's marker 5
+    # sits at x = 78.5 mm on the 75 mm block (a marker on the surface itself, y = H at
+    # marker_height_mm = 29, is on the object and observed)
+    spec = validate_spec(small_spec(grid=dict(small_spec()["grid"], marker_x_mm=[20.0, 0.0])))
+    pts = spec.points()
+    off = np.flatnonzero(pts["marker_x_mm"] == 20.0)[:2]
+    res = evaluate_points(spec.data, {k: v[off] for k, v in pts.items()})
+    assert np.all(res["status"] == STATUS_REJECTED) and "outside the object" in res["reason"][0]
 
 
 # -- determinism, backends -------------------------------------------------------------
@@ -240,20 +244,45 @@ def test_a_result_file_of_another_spec_is_never_touched(tmp_path):
 
 
 # -- fitting ---------------------------------------------------------------------------
-def _synthetic(monkeypatch, model, truth, noise_mm, seed=0):
-    """Replace Table I by data the engine generates itself, plus Gaussian reading noise."""
+def _synthetic(tmp_path, model, truth, noise_mm, seed=0):
+    """Table I replaced by data the engine generates itself, plus Gaussian reading noise: a copy
+    of the ultrasonic scene file whose marker file holds the synthetic positions. Returns the
+    scene file's path (a spec's ``scene``)."""
     spec = validate_spec(small_spec(model=model, grid={k: [v] for k, v in truth.items()}))
     res = evaluate_points(spec.data, spec.points())
     assert res["status"][0] == STATUS_OK
     rng = np.random.default_rng(seed)
     data = res["disp_mm"][0] + noise_mm * rng.standard_normal(res["disp_mm"][0].shape)
-    monkeypatch.setattr(scenes.UltrasonicWeightScene, "measured", lambda self: data)
+    scene = spec.scene
+    src = scene.scene.source
+    ini = scene.scene.markers.initial_image_mm
+    times = scene.scene.markers.nominal_times_s
+    rows = ["trial,marker,t_s,x_mm,y_mm"]
+    num = lambda v: repr(float(v))                   # every digit: the file holds the data to round-off
+    for c, (t, m) in enumerate(scene.labels()):
+        rows.append(f"{t},{m},0,{num(ini[c, 0])},{num(ini[c, 1])}")
+        for k, ts in enumerate(times):
+            x, y = ini[c] + data[k, c]
+            rows.append(f"{t},{m},{num(ts)},{num(x)},{num(y)}")
+    (tmp_path / "data").mkdir(exist_ok=True)
+    (tmp_path / src["markers_file"]).write_text("\n".join(rows) + "\n")
+    for name, text in src["files"].items():         # the other files the scene names (published errors)
+        if name != src["markers_file"]:
+            (tmp_path / name).write_text(text)
+    path = tmp_path / "synthetic_ultrasonic.toml"
+    path.write_text(src["toml"])
+    from sweep.engine.model import scene_model
+    from sweep.scenes import load_scene_file
+
+    syn = scene_model(load_scene_file(path).source)
+    assert np.abs(syn.measured() - data).max() < 1e-12        # the data went in through the file
+    return str(path)
 
 
-def test_elastic_fit_recovers_known_parameters_from_noisy_synthetic_data(tmp_path, monkeypatch):
+def test_elastic_fit_recovers_known_parameters_from_noisy_synthetic_data(tmp_path):
     truth = dict(E=1.3e4, nu=0.38, offset_mm=1.2)
-    _synthetic(monkeypatch, "elastic", truth, noise_mm=0.05)
-    spec = validate_spec(small_spec(model="elastic", grid={"E": {"log": [5e3, 4e4], "n": 7},
+    scene = _synthetic(tmp_path, "elastic", truth, noise_mm=0.05)
+    spec = validate_spec(small_spec(scene=scene, model="elastic", grid={"E": {"log": [5e3, 4e4], "n": 7},
                                                            "nu": [0.25, 0.35, 0.45],
                                                            "offset_mm": {"lin": [-4, 4], "n": 5}},
                                     refine={"starts": 2, "maxfev": 300}))
@@ -267,12 +296,12 @@ def test_elastic_fit_recovers_known_parameters_from_noisy_synthetic_data(tmp_pat
     assert s["refined"]["joint_same_offset"]["rms_mm"] <= s["best"]["joint_same_offset"]["rms_mm"]
 
 
-def test_three_element_fit_recovers_the_identifiable_combination(tmp_path, monkeypatch):
+def test_three_element_fit_recovers_the_identifiable_combination(tmp_path):
     """One snapshot at 6 s sees the creep compliance J(6 s), nu and the offset, not E, C_ela
     and C_vis one by one (correspondence principle): recover those, and show the rest is free."""
     truth = dict(E=1.2e4, nu=0.35, C_ela=2e4, C_vis=8e5, offset_mm=-1.0)
-    _synthetic(monkeypatch, "three_element", truth, noise_mm=0.02)
-    spec = validate_spec(small_spec(grid={"E": {"log": [6e3, 2.4e4], "n": 5}, "nu": [0.3, 0.35, 0.4],
+    scene = _synthetic(tmp_path, "three_element", truth, noise_mm=0.02)
+    spec = validate_spec(small_spec(scene=scene, grid={"E": {"log": [6e3, 2.4e4], "n": 5}, "nu": [0.3, 0.35, 0.4],
                                           "C_ela": {"log": [5e3, 8e4], "n": 3}, "C_vis": [2e5, 8e5, 3.2e6],
                                           "offset_mm": {"lin": [-2, 2], "n": 5}},
                                     refine={"starts": 2, "maxfev": 300}))

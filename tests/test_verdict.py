@@ -8,12 +8,13 @@ import h5py
 import numpy as np
 
 from sweep.engine.evaluate import evaluate_points
-from sweep.scenes import MR_BAR, ULTRASONIC
+from sweep.engine.model import shipped
 from sweep.engine.spec import restore_spec
 from sweep.analyses.verdict import classify, reading_sigma_mm, resolution_mm, verdict
 from test_analysis import _small_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
+ULTRASONIC, MR_BAR = shipped("ultrasonic"), shipped("mr_bar")
 
 
 def test_classes_follow_the_reading_error_and_the_resolution():

@@ -21,6 +21,8 @@ import json
 
 import numpy as np
 
+from sweep.engine.fitting import target_columns
+from sweep.engine.model import scene_model
 from sweep.engine.storage import open_finished
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
@@ -30,11 +32,14 @@ SIGMA_MM = np.sqrt(2.0) * SIGMA_READ_MM
 def trial_scatter_sigma() -> float:
     """Per-component sigma (mm) from the two ultrasonic trials as repeats: sqrt(mean(d^2) / 2),
     d the difference of the same marker's displacement between trial 1 and trial 2."""
-    from sweep.scenes import ultrasonic_markers
+    from sweep.engine.model import shipped
 
-    m = ultrasonic_markers()
-    d = (m[1][1] - m[1][0]) - (m[2][1] - m[2][0])
-    return float(np.sqrt(np.mean(d**2) / 2.0))
+    scene = shipped("ultrasonic")
+    meas = scene.measured()                                     # (n_states, n_obs, 2)
+    col = {lab: c for c, lab in enumerate(scene.labels())}
+    both = [m for m in scene.markers if (1, m) in col and (2, m) in col]
+    d = meas[:, [col[(1, m)] for m in both]] - meas[:, [col[(2, m)] for m in both]]
+    return float(np.sqrt(np.nanmean(d**2) / 2.0))
 
 
 class CompareError(ValueError):
@@ -52,11 +57,10 @@ def fit_summary(path, target: str = "joint"):
             raise CompareError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
         r = int(np.nanargmin(g["rms_mm"][:]))
         err = g["marker_error_mm"][r]
-        labels = [tuple(x) for x in f["markers/labels"][:]]
-        trials = spec["trials"] if target.startswith("joint") else [int(target.split("_")[1])]
-        markers = [2, 3, 4] if target == "paper_t1_m2-4" else spec["markers"]
-        cols = [c for c, (t, m) in enumerate(labels) if t in trials and m in markers]
+        scene = scene_model(spec["scene_source"])
+        cols = [c for cs in target_columns(spec, scene, target).values() for c in cs]
         res = err[:, cols, :].ravel()
+        res = res[np.isfinite(res)]               # readings missing from the data are not fitted
         axes = spec["grid_values"]
         k = sum(1 for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in ("nx", "ny"))
         if target == "joint" and len(axes.get("offset_mm", [])) > 1:

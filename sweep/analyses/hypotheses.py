@@ -35,7 +35,6 @@ from .sensitivity import LOG_PARAMS
 from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
 from sweep.engine.evaluate import STATUS_OK, evaluate_points
 from sweep.engine.fitting import NOT_REFINED, grid_edges, target_columns
-from sweep.scenes import SCENES
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
@@ -104,7 +103,7 @@ def continuous_profile(path, trial, offsets, maxfev=200):
     with open_finished(path, ValueError) as f:
         spec = restore_spec(json.loads(f.attrs["spec_json"]))
         rms = f[f"errors/trial_{trial}/rms_mm"][:]
-    scene = SCENES[spec["scene"]]
+    scene = spec.scene
     cols = target_columns(spec, scene, f"trial_{trial}")[trial]
     meas = scene.measured()
     axes = spec.axes()
@@ -132,7 +131,7 @@ def continuous_profile(path, trial, offsets, maxfev=200):
             res = evaluate_points(spec.data, q)
             if res["status"][0] != STATUS_OK:
                 return 1e6
-            return float(np.sum((res["disp_mm"][0] - meas)[:, cols, :] ** 2))
+            return float(np.nansum((res["disp_mm"][0] - meas)[:, cols, :] ** 2))   # NaN: no reading
 
         x0v = np.array([float(base[n]) for n in var])
         x0 = (np.where(logv, np.log(x0v), x0v) - tlo) / (thi - tlo)

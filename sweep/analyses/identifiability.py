@@ -39,7 +39,9 @@ from kernels import Load, PiecewiseLinear, creep_compliance, material_batch, sim
 
 from .sensitivity import covariance_from_jacobian, identified_parameters
 from .compare import SIGMA_MM
-from sweep.scenes import ULTRASONIC
+from sweep.engine.model import shipped
+
+ULTRASONIC = shipped("ultrasonic")
 
 PARAMS = ("E", "nu", "C_ela", "C_vis", "offset_mm", "marker_height_mm")
 LOG = ("E", "C_ela", "C_vis")
@@ -102,7 +104,10 @@ class SyntheticExperiment:
         self.design = design
         self.scene = ULTRASONIC
         self.hyp = self.scene.check(dict(SCENE_HYPOTHESES, **(hypotheses or {})))
-        self.n_markers = self.scene.n_markers
+        # trial 1's markers: their columns of the scene's observation, in marker order
+        self.trial1 = np.array([t == 1 for t, _ in self.scene.labels()])
+        self._rows = np.flatnonzero(np.repeat(self.trial1, 2))      # (x, y) rows of each marker
+        self.n_markers = int(self.trial1.sum())
         self.reset()
 
     def reset(self):
@@ -113,7 +118,8 @@ class SyntheticExperiment:
     def _observation(self, height):
         if height not in self._obs:
             hyp = dict(self.hyp, marker_height_mm=float(height))
-            self._obs[height] = self.scene.observation(hyp, self.problem.mesh)[: 2 * self.n_markers]
+            op, _ = self.scene.observation(hyp, self.problem.mesh, compared=self.trial1)
+            self._obs[height] = op[self._rows]
         return self._obs[height]
 
     def __call__(self, X, method="exact", dt_fraction=0.25):

@@ -42,6 +42,10 @@ def model_spec(model, extra, quick=False):
     spec["name"] = f"model choice: {model}"
     spec["model"] = model
     spec["hypotheses"] = dict(SCENE_HYPOTHESES)
+    # the comparison rests on the correspondence principle (one snapshot sees J(6 s) only), which
+    # holds in the inertia-free form; the engine's measured choice would run Maxwell in the
+    # dynamic form, ringing from the idealised step placement of the weight (choices.choose_form)
+    spec["form"] = "quasi_static"
     # more starts and evaluations than the default: the viscous models have up to two more
     # parameters, and a stalled refinement would pass for a worse model
     spec["refine"] = {"starts": 3, "maxfev": 600}

@@ -22,8 +22,8 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from sweep.engine.evaluate import STATUS_OK, evaluate_points
-from sweep.scenes import SCENES
+from sweep.engine.evaluate import STATUS_OK, evaluate_points, rms_max
+from sweep.engine.fitting import target_columns
 from sweep.engine.spec import restore_spec
 from sweep.engine.storage import open_finished
 
@@ -96,7 +96,7 @@ class SceneModel:
 
     def __init__(self, spec, base: dict, names: list, bounds: list, target: str):
         self.spec, self.base, self.names, self.bounds, self.target = spec, base, names, bounds, target
-        scene = SCENES[spec["scene"]]
+        scene = spec.scene
         self.labels = scene.labels()
         self.measured = scene.measured()
         t0 = spec["trials"][0]
@@ -126,7 +126,7 @@ class SceneModel:
             d = res["disp_mm"][:, 0]                                # first state (n, n_markers, 2)
             Y[a:a + chunk, :-1] = d[:, self.cols, :].reshape(len(d), -1)
             r = (res["disp_mm"] - self.measured[None])[:, :, self.err_cols, :].reshape(len(d), -1)
-            Y[a:a + chunk, -1] = np.sqrt(np.mean(r**2, axis=1))
+            Y[a:a + chunk, -1] = rms_max(r, axis=1)[0]              # missing readings skipped
             Y[a:a + chunk][~ok] = np.nan
         return Y
 
@@ -171,9 +171,11 @@ def profile_grid(path, spec, target_errors="joint_same_offset"):
     axes = spec.axes()
     names = list(axes)
     shape = [len(v) for v in axes.values()]
+    scene = spec.scene
+    cols = [c for cs in target_columns(spec, scene, target_errors).values() for c in cs]
+    n_val = int(np.isfinite(scene.measured()[:, cols]).sum())     # the values the RMS is over
     with h5py.File(path, "r") as f:
         rms = f[f"errors/{target_errors}/rms_mm"][:]
-        n_val = 2 * len(spec["markers"]) * len(spec["trials"]) * f["sim/displacement_mm"].shape[1]
     chi2 = np.where(np.isfinite(rms), n_val * rms**2 / SIGMA_MM**2, np.inf).reshape(shape)
     swept = [i for i, n in enumerate(names) if shape[i] > 1 and not isinstance(axes[n][0], str)]
     out = {}

@@ -33,9 +33,10 @@ from matplotlib.figure import Figure
 from kernels import (ConstraintSchedule, FEProblem, Load, material_batch, rectangle_mesh,
                      simulate, simulate_exact, stability, sliding_floor, edge_pressure_load)
 
-from sweep.scenes import ULTRASONIC
+from sweep.engine.model import shipped
 
-READING_STEP_MM = 0.5     # Table I is read at 0.5 mm steps
+ULTRASONIC = shipped("ultrasonic")
+READING_STEP_MM = ULTRASONIC.reading_step_mm     # Table I is read at 0.5 mm steps
 ERROR_BUDGET_MM = 0.1     # a fifth of the reading step: what the discretization may add
 
 
@@ -61,8 +62,9 @@ class StudyPoint:
 def scene_problem(point: StudyPoint, nx, ny, pattern="union_jack"):
     hyp = point.hyp(nx, ny, pattern)
     base = ULTRASONIC.problem(hyp, point.offset_mm)
-    prob = base.with_loads(ULTRASONIC.loads(hyp, [point.offset_mm], base.mesh))
-    return prob, ULTRASONIC.observation(hyp, prob.mesh), ULTRASONIC.t_out(hyp)
+    prob = base.with_loads(list(base.loads) + ULTRASONIC.loads(hyp, [point.offset_mm], base.mesh))
+    obs, _ = ULTRASONIC.observation(hyp, prob.mesh)
+    return prob, obs, ULTRASONIC.t_out(hyp)
 
 
 def _markers_mm(u_obs):
@@ -325,7 +327,8 @@ def _p2_reference(point, nu, nx, ny, skfem, linear_elasticity):
     basis = skfem.Basis(m, e)
     lam, mu = lame_parameters(point.E, nu)
     K = D * skfem.asm(linear_elasticity(float(lam), float(mu)), basis)
-    p, R = ULTRASONIC._pressure(hyp)
+    (weight,) = (ld for ld in ULTRASONIC.scene.loads if ld["kind"] == "weight")
+    p, R = ULTRASONIC._weight_pressure(weight, hyp)
     xc = W / 2 + point.offset_mm * 1e-3
     fb = skfem.FacetBasis(m, e, facets=m.facets_satisfying(lambda x: np.isclose(x[1], H)))
 
@@ -351,9 +354,15 @@ def _p2_reference(point, nu, nx, ny, skfem, linear_elasticity):
 # --------------------------------------------------------------------------- choice
 def choose_model(conv, tconv, point: StudyPoint = StudyPoint()):
     """The coarsest mesh within the error budget, the form, the largest safe step (with reasons)."""
-    from sweep.engine.spec import choose_form
+    from sweep.engine.choices import choose_form
 
-    form, form_reason = choose_form(ULTRASONIC, {"E": [point.E]}, ULTRASONIC.defaults())
+    # the engine's own choice for a sweep of this one point (all markers compared, the
+    # spec's default step limit and RK4 step fraction)
+    values = {"E": [point.E], "nu": [point.nu], "C_ela": [point.C_ela], "C_vis": [point.C_vis],
+              "offset_mm": [point.offset_mm]}
+    fixed = point.hyp(*ULTRASONIC.mesh_levels[0], "union_jack")
+    form, form_reason = choose_form(ULTRASONIC, "three_element", values, fixed,
+                                    np.ones(len(ULTRASONIC.labels()), bool), 200_000, 0.25)
     uj = conv["union_jack"]
     ok = [i for i, e in enumerate(uj["max_error_mm"]) if e <= ERROR_BUDGET_MM]
     level = conv["levels"][ok[0]] if ok else conv["levels"][-1]

@@ -10,8 +10,8 @@ and writes ``RESULTS_verdict/report.md`` with ``markers.png`` and ``verdict.h5``
     (sigma = sqrt(2) x step / sqrt(12) per displacement component, the scene's
     ``reading_step_mm``);
   - *within resolution*: the residual is larger than that but within the images'
-    resolution (the MR scene: max of its slice interval and bead diameter, 2 mm; the
-    ultrasonic scene: its reading step);
+    resolution (the scene file's ``[markers] resolution_mm``, at least its reading step:
+    the MR scene's 2 mm slice interval and beads; the ultrasonic scene: its reading step);
   - *not reproduced*: beyond the resolution;
 
   and whether the measured move itself reaches the resolution (if it does not, the paper's
@@ -32,8 +32,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from sweep.engine.evaluate import STATUS_OK
-from sweep.scenes import SCENES
+from sweep.engine.evaluate import STATUS_OK, rms_max
+from sweep.engine.fitting import target_columns
+from sweep.engine.model import scene_model
 from sweep.engine.storage import open_finished
 
 BLOCK = 65536          # rows of /sim read at a time (a 1e6-point file does not fit in memory twice)
@@ -44,19 +45,26 @@ class VerdictError(ValueError):
 
 
 def resolution_mm(scene) -> float:
-    f = scene.facts
-    return float(max(f.get("slice_interval_mm", 0.0), f.get("bead_diameter_mm", 0.0), f["reading_step_mm"]))
+    """What the images resolve (mm): the scene's resolution, never finer than its reading step."""
+    return float(max(scene.resolution_mm, scene.reading_step_mm))
 
 
 def reading_sigma_mm(scene) -> float:
-    return float(np.sqrt(2.0) * scene.facts["reading_step_mm"] / np.sqrt(12.0))
+    """Reading error of a displacement component (mm): two readings rounded to the step."""
+    return float(np.sqrt(2.0) * scene.reading_step_mm / np.sqrt(12.0))
 
 
 def classify(residual, measured, sigma, resolution):
-    """Per (state, marker): 'reproduced' | 'within resolution' | 'not reproduced', and detectable."""
-    r = np.abs(residual).max(axis=-1)
-    cls = np.where(r <= 2 * sigma, "reproduced", np.where(r <= resolution, "within resolution", "not reproduced"))
-    detectable = np.abs(measured).max(axis=-1) >= resolution
+    """Per (state, marker): 'reproduced' | 'within resolution' | 'not reproduced' (or 'no reading'
+    where the data have none), and detectable."""
+    # a component the data do not give (NaN) is skipped; no component at all is 'no reading'
+    missing = ~np.isfinite(np.asarray(measured)).any(axis=-1)
+    with np.errstate(invalid="ignore"):
+        r = np.fmax.reduce(np.abs(residual), axis=-1)
+        cls = np.where(r <= 2 * sigma, "reproduced",
+                       np.where(r <= resolution, "within resolution", "not reproduced"))
+        detectable = (np.fmax.reduce(np.abs(measured), axis=-1) >= resolution) & ~missing
+    cls = np.where(missing, "no reading", cls)
     return cls, detectable
 
 
@@ -70,7 +78,7 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
     path = Path(path)
     with open_finished(path, VerdictError) as f:
         spec = json.loads(f.attrs["spec_json"])
-        scene = SCENES[f.attrs["scene"]]
+        scene = scene_model(spec["scene_source"])
         targets = list(f["refined"])
         if target is None:
             target = "joint" if "joint" in targets else targets[0]
@@ -88,17 +96,17 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
         labels = [tuple(int(v) for v in x) for x in f["markers/labels"][:]]
         status = f["points/status"][:]
         fit_note = f"best refined fit of target {target}"
+        trials = list(target_columns(spec, scene, target))      # the target's trials
         if markers is not None:
-            trials_t = spec["trials"] if target.startswith("joint") else [int(target.split("_")[1])]
-            sel = [c for c, (t, m) in enumerate(labels) if m in markers and t in trials_t]
+            sel = [c for c, (t, m) in enumerate(labels) if m in markers and t in trials]
             if not sel:
                 raise VerdictError(f"markers {markers} are not in {path} (labels {labels})")
             sim_all = f["sim/displacement_mm"]
             best_i, best_v = -1, np.inf
             for a in range(0, sim_all.shape[0], BLOCK):
                 d = sim_all[a:a + BLOCK][:, :, sel]
-                v = np.sqrt(np.mean((d - measured[None][:, :, sel]) ** 2, axis=(1, 2, 3)))
-                v = np.where(status[a:a + BLOCK] == STATUS_OK, v, np.inf)
+                v = rms_max((d - measured[None][:, :, sel]).reshape(len(d), -1), axis=1)[0]
+                v = np.where((status[a:a + BLOCK] == STATUS_OK) & np.isfinite(v), v, np.inf)
                 if v.min() < best_v:
                     best_i, best_v = a + int(np.argmin(v)), float(v.min())
             if best_i < 0:
@@ -116,22 +124,28 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
             if not ok.any():
                 continue
             d = d[ok]
-            best_single = np.minimum(best_single, np.abs(d - measured[None]).max(axis=-1).min(axis=0))
-            reach = np.maximum(reach, np.abs(d).max(axis=-1).max(axis=0))
-    trials = spec["trials"] if target.startswith("joint") else [int(target.split("_")[1])]
-    cols = [c for c, (t, m) in enumerate(labels) if t in trials and m in spec["markers"]]
+            # fmin/fmax skip what is not there (a missing reading, a marker outside the object)
+            best_single = np.fmin(best_single, np.fmin.reduce(
+                np.fmax.reduce(np.abs(d - measured[None]), axis=-1), axis=0))
+            reach = np.fmax(reach, np.fmax.reduce(np.fmax.reduce(np.abs(d), axis=-1), axis=0))
+    pub = scene.scene.published
+    shown = pub["markers"] if pub is not None and target == pub["target"] else spec["markers"]
+    cols = [c for c, (t, m) in enumerate(labels) if t in trials and m in shown]
     sigma, res = reading_sigma_mm(scene), resolution_mm(scene)
     simulated = measured + err
     cls, detectable = classify(err, measured, sigma, res)
     # the fit shown is itself a candidate (a refined fit lies off the grid)
-    best_single = np.minimum(best_single, np.abs(err).max(axis=-1))
+    best_single = np.fmin(best_single, np.fmax.reduce(np.abs(err), axis=-1))
+    missing = ~np.isfinite(measured).any(axis=-1)
+    best_single[missing] = np.nan
     single_cls = np.where(best_single <= 2 * sigma, "reproduced",
                           np.where(best_single <= res, "within resolution", "not reproduced"))
+    single_cls = np.where(missing, "no reading", single_cls)
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_verdict")
     out_dir.mkdir(parents=True, exist_ok=True)
-    rms_all = float(np.sqrt(np.mean(err[:, cols] ** 2)))
+    rms_all = float(rms_max(err[:, cols].ravel())[0])
     rep = dict(file=str(path), scene=scene.name, target=target, rms=rms_all, params=params, fit_note=fit_note,
-               sigma=sigma, resolution=res, labels=[labels[c] for c in cols], states=list(scene.state_names),
+               single_trial=len(scene.trials) == 1, sigma=sigma, resolution=res, labels=[labels[c] for c in cols], states=list(scene.state_names),
                measured=measured[:, cols], simulated=simulated[:, cols], residual=err[:, cols],
                cls=cls[:, cols], detectable=detectable[:, cols], best_single=best_single[:, cols],
                single_cls=single_cls[:, cols], reach=reach[:, cols], n_points=int(status.size), n_ok=n_ok)
@@ -175,10 +189,11 @@ def _report(rep) -> str:
 
 def _text(rep) -> str:
     cls, det = rep["cls"], rep["detectable"]
-    n = cls.size
-    name = lambda idx: ", ".join(f"marker {rep['labels'][j][1]} ({rep['states'][s]})" if rep["labels"][j][0] == 0
+    name = lambda idx: ", ".join(f"marker {rep['labels'][j][1]} ({rep['states'][s]})" if rep["single_trial"]
                                  else f"trial {rep['labels'][j][0]} marker {rep['labels'][j][1]} ({rep['states'][s]})"
                                  for s, j in idx)
+    missing = cls == "no reading"
+    n = int(np.sum(~missing))
     rep_ok = list(zip(*np.nonzero(cls == "reproduced")))
     within = list(zip(*np.nonzero(cls == "within resolution")))
     bad = list(zip(*np.nonzero(cls == "not reproduced")))
@@ -187,7 +202,10 @@ def _text(rep) -> str:
     t = (f"Of {n} marker states, {len(rep_ok)} are reproduced within the reading error, {len(within)} within the "
          f"{rep['resolution']:.1f} mm resolution and {len(bad)} not"
          + (f" ({name(bad)})" if bad else "") + ". ")
-    nd = int(np.sum(~det))
+    if missing.any():
+        k = int(missing.sum())
+        t += f"{k} marker state{' has' if k == 1 else 's have'} no reading in the data. "
+    nd = int(np.sum(~det & ~missing))
     t += (f"{nd} of the measured moves are smaller than the resolution, so they cannot be told from no move. "
           if nd else "Every measured move reaches the resolution. ")
     if bad_det:
@@ -211,13 +229,10 @@ def _cap(text):
 
 
 def _initial_positions(scene, labels):
-    from sweep.scenes import mr_markers, ultrasonic_markers
-
-    if scene.name == "mr_bar":
-        ini = mr_markers()[0][:, :2]
-        return np.array([ini[m - 1] for _, m in labels])
-    um = ultrasonic_markers()
-    return np.array([um[t][0][m - 1] for t, m in labels])
+    """Initial positions (mm) of the markers ``labels`` in the data's image frame."""
+    row = {lab: i for i, lab in enumerate(scene.labels())}
+    ini = scene.scene.markers.initial_image_mm
+    return np.array([ini[row[tuple(lab)]] for lab in labels])
 
 
 def _plot(rep, scene, png, amplify=3.0):
@@ -232,14 +247,15 @@ def _plot(rep, scene, png, amplify=3.0):
             ax.quiver(pos[:, 0], pos[:, 1], vec[:, 0], vec[:, 1], color=c, angles="xy", scale_units="xy",
                       scale=1.0 / amplify, width=0.005, label=f"{lab} (x{amplify:g})")
         for j, (t, m) in enumerate(rep["labels"]):
-            ax.annotate(str(m) if t == 0 else f"{t}.{m}", pos[j], textcoords="offset points", xytext=(4, 4),
+            ax.annotate(str(m) if rep["single_trial"] else f"{t}.{m}", pos[j], textcoords="offset points", xytext=(4, 4),
                         fontsize=7)
             circ = rep["resolution"] * amplify
-            ax.add_patch(_circle(pos[j] + rep["measured"][s, j] * amplify, circ))
+            if np.isfinite(rep["measured"][s, j]).all():
+                ax.add_patch(_circle(pos[j] + rep["measured"][s, j] * amplify, circ))
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm, data frame)")
         ax.set_ylabel("y (mm)")
-        ax.set_title(f"{state}: arrows x{amplify:g}; circles: resolution {rep['resolution']:.0f} mm around "
+        ax.set_title(f"{state}: arrows x{amplify:g}; circles: resolution {rep['resolution']:g} mm around "
                      "the measured end", fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7, loc="lower right")
