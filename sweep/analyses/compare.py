@@ -1,6 +1,8 @@
 """Compare finished sweeps (models, load or floor hypotheses) fitted to the same data: AIC/BIC.
 
-Measurement-error model: Table I is read at 0.5 mm steps, so each coordinate carries a
+Measurement-error model: the scene's reading step s sets sigma = sqrt(2) s / sqrt(12) per
+displacement component (a difference of two readings each rounded to s). For the
+ultrasonic scene: Table I is read at 0.5 mm steps, so each coordinate carries a
 rounding error uniform on +-0.25 mm, sigma_read = 0.5 / sqrt(12) = 0.144 mm; a
 displacement is a difference of two readings, sigma = sqrt(2) sigma_read = 0.204 mm.
 This is the error model used: it is the one part of the scatter that is a measurement
@@ -26,7 +28,13 @@ from sweep.engine.model import scene_model
 from sweep.engine.storage import open_finished
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
+#: the ultrasonic scene's (Table I) sigma per displacement component; other scenes: :func:`reading_sigma`
 SIGMA_MM = np.sqrt(2.0) * SIGMA_READ_MM
+
+
+def reading_sigma(scene) -> float:
+    """sigma (mm) per displacement component from a scene's reading step: sqrt(2) step / sqrt(12)."""
+    return float(np.sqrt(2.0) * scene.reading_step_mm / np.sqrt(12.0))
 
 
 def trial_scatter_sigma() -> float:
@@ -68,22 +76,27 @@ def fit_summary(path, target: str = "joint"):
         if (spec["model"] == "elastic" and spec["hypotheses"].get("load_model") == "node"
                 and len(axes.get("E", [])) > 1):
             k -= 1        # a prescribed push with no force: E does not enter the displacements
-        hyp = {kk: spec["hypotheses"].get(kk) for kk in ("floor", "load_model", "load_2d", "plane")
-               if kk in spec["hypotheses"]}
+        hyp = {kk: v for kk, v in spec["hypotheses"].items()
+               if isinstance(v, str) and kk not in ("pattern",)}         # the categorical hypotheses
         label = f"{spec['model']} " + ", ".join(f"{kk}={v}" for kk, v in hyp.items())
+        data = f.attrs.get("markers_digest", "")
     sse = float(np.sum(res**2))
     return dict(file=str(path), label=label, n=int(res.size), k=int(k), sse=sse,
-                rms=float(np.sqrt(sse / res.size)))
+                rms=float(np.sqrt(sse / res.size)), sigma=reading_sigma(scene), data=data)
 
 
-def compare(paths, target: str = "joint", sigma: float = SIGMA_MM) -> list:
+def compare(paths, target: str = "joint", sigma: float | None = None) -> list:
     """AIC, BIC and likelihood ratio of each file's best fit, best (lowest AIC) first.
 
     ``sigma`` (mm) is the measurement error per displacement component (default the
-    reading-step model).
+    scene's reading-step model, :func:`reading_sigma`). The files must fit the same data
+    (equal marker-data digests).
     """
     rows = [fit_summary(p, target) for p in paths]
-    return rank(rows, sigma)
+    if len({r["data"] for r in rows}) > 1:
+        raise CompareError("the files fit different marker data (their markers_digest differ): "
+                           + ", ".join(f"{r['file']} {r['data'][:12]}" for r in rows))
+    return rank(rows, rows[0]["sigma"] if sigma is None else sigma)
 
 
 def rank(rows, sigma: float = SIGMA_MM) -> list:
@@ -95,6 +108,8 @@ def rank(rows, sigma: float = SIGMA_MM) -> list:
         r["logL"] = -0.5 * n * np.log(2 * np.pi * sigma**2) - r["sse"] / (2 * sigma**2)
         r["AIC"] = 2 * r["k"] - 2 * r["logL"]
         r["BIC"] = r["k"] * np.log(n) - 2 * r["logL"]
+    for r in rows:
+        r["sigma_used"] = float(sigma)
     top = max(r["logL"] for r in rows)
     for r in rows:
         r["minus_2_log_LR"] = 2 * (top - r["logL"])
@@ -102,7 +117,8 @@ def rank(rows, sigma: float = SIGMA_MM) -> list:
 
 
 def table(rows) -> str:
-    lines = [f"measurement error sigma = {SIGMA_MM:.3f} mm per displacement component (0.5 mm reading step)",
+    sig = rows[0].get("sigma_used", SIGMA_MM)
+    lines = [f"measurement error sigma = {sig:.3f} mm per displacement component (from the scene's reading step)",
              f"{'hypothesis':<46} {'n':>3} {'k':>2} {'RMS mm':>7} {'-2logLR':>8} {'AIC':>8} {'BIC':>8}"]
     for r in rows:
         lines.append(f"{r['label'][:46]:<46} {r['n']:>3} {r['k']:>2} {r['rms']:7.3f} {r['minus_2_log_LR']:8.1f} "
