@@ -87,11 +87,17 @@ def morris_screening(model, problem: dict, n_trajectories: int, seed: int = 0) -
 
 
 # --------------------------------------------------------------------------- engine as a model
-class SceneModel:
+class SweepFunction:
     """The sweep's scene as a function of its swept continuous parameters.
 
     Inputs are in *scaled* units: log10 for moduli and viscosities, natural otherwise.
     Fixed (categorical, or single-valued) parameters are held at ``base``.
+
+    ``__call__`` gives the outputs shown by Sobol and Morris: each compared marker's x and
+    y displacement (mm) of the first compared trial at the last compared state, and the fit
+    error RMS (mm). :meth:`residuals` gives the whole residual vector the fit target
+    compares (every compared trial, marker, component and frame with a reading): the one
+    whose Jacobian says what the data identify.
     """
 
     def __init__(self, spec, base: dict, names: list, bounds: list, target: str):
@@ -101,11 +107,11 @@ class SceneModel:
         self.measured = scene.measured()
         t0 = spec["trials"][0]
         self.cols = [c for c, (t, m) in enumerate(self.labels) if t == t0 and m in spec["markers"]]
-        self.err_cols = [c for c, (t, m) in enumerate(self.labels)
-                         if (target != f"trial_{t0}" or t == t0) and m in spec["markers"]
-                         and t in spec["trials"]]
-        self.output_names = [f"marker {self.labels[c][1]} {ax} (mm)" for c in self.cols for ax in "xy"] \
-            + [f"fit error RMS, {target} (mm)"]
+        self.err_cols = [c for cs in target_columns(spec, scene, target).values() for c in cs]
+        self.valid = np.isfinite(self.measured[:, self.err_cols, :]).ravel()
+        last = scene.state_names[-1]
+        self.output_names = [f"trial {t0} marker {self.labels[c][1]} {ax} at {last} (mm)"
+                             for c in self.cols for ax in "xy"] + [f"fit error RMS, {target} (mm)"]
 
     def points(self, X):
         X = np.atleast_2d(X)
@@ -116,22 +122,33 @@ class SceneModel:
             pts[n] = 10.0 ** X[:, i] if n in LOG_PARAMS else X[:, i].astype(np.float64)
         return pts
 
-    def __call__(self, X, chunk=256):
+    def _run(self, X, chunk, fill):
         X = np.atleast_2d(X)
-        Y = np.full((len(X), len(self.output_names)), np.nan)
+        out = None
         for a in range(0, len(X), chunk):
-            pts = self.points(X[a:a + chunk])
-            res = evaluate_points(self.spec.data, pts)
-            ok = res["status"] == STATUS_OK
-            d = res["disp_mm"][:, 0]                                # first state (n, n_markers, 2)
-            Y[a:a + chunk, :-1] = d[:, self.cols, :].reshape(len(d), -1)
+            res = evaluate_points(self.spec.data, self.points(X[a:a + chunk]))
+            Y = fill(res)
+            Y[res["status"] != STATUS_OK] = np.nan
+            out = Y if out is None else np.vstack([out, Y])
+        return out
+
+    def __call__(self, X, chunk=256):
+        def fill(res):
+            d = res["disp_mm"][:, -1]                               # last state (n, n_markers, 2)
             r = (res["disp_mm"] - self.measured[None])[:, :, self.err_cols, :].reshape(len(d), -1)
-            Y[a:a + chunk, -1] = rms_max(r, axis=1)[0]              # missing readings skipped
-            Y[a:a + chunk][~ok] = np.nan
-        return Y
+            return np.column_stack([d[:, self.cols, :].reshape(len(d), -1),
+                                    rms_max(r, axis=1)[0]])         # missing readings skipped
+        return self._run(X, chunk, fill)
+
+    def residuals(self, X, chunk=256):
+        """(n, n_values) simulated minus measured (mm) over the target's compared readings."""
+        def fill(res):
+            r = (res["disp_mm"] - self.measured[None])[:, :, self.err_cols, :]
+            return r.reshape(len(r), -1)[:, self.valid]
+        return self._run(X, chunk, fill)
 
 
-def local_jacobian(model: SceneModel, x0, rel_step=1e-3):
+def local_jacobian(model, x0, rel_step=1e-3):
     """dY/dx at x0 by central differences in the scaled inputs, with a step check.
 
     Returns (J (n_out, D), step_agreement): the largest relative difference between the
@@ -159,6 +176,17 @@ def local_jacobian(model: SceneModel, x0, rel_step=1e-3):
     return J2, agree
 
 
+class _Residuals:
+    """A SweepFunction seen through its residual vector (for :func:`local_jacobian`)."""
+
+    def __init__(self, model):
+        self.model = model
+        self.bounds = model.bounds
+
+    def __call__(self, X):
+        return self.model.residuals(X)
+
+
 # --------------------------------------------------------------------------- confidence regions
 def profile_grid(path, spec, target_errors="joint_same_offset"):
     """Delta chi-square profiles over pairs of swept parameters, from the stored grid.
@@ -166,17 +194,18 @@ def profile_grid(path, spec, target_errors="joint_same_offset"):
     chi2 = SSE / sigma^2 with sigma the reading-step error (sweep.compare); for each pair
     the other axes are minimized out. Returns {(a, b): (values_a, values_b, dchi2 (na, nb))}.
     """
-    from .compare import SIGMA_MM
+    from .compare import reading_sigma
 
     axes = spec.axes()
     names = list(axes)
     shape = [len(v) for v in axes.values()]
     scene = spec.scene
+    sigma = reading_sigma(scene)
     cols = [c for cs in target_columns(spec, scene, target_errors).values() for c in cs]
     n_val = int(np.isfinite(scene.measured()[:, cols]).sum())     # the values the RMS is over
     with h5py.File(path, "r") as f:
         rms = f[f"errors/{target_errors}/rms_mm"][:]
-    chi2 = np.where(np.isfinite(rms), n_val * rms**2 / SIGMA_MM**2, np.inf).reshape(shape)
+    chi2 = np.where(np.isfinite(rms), n_val * rms**2 / sigma**2, np.inf).reshape(shape)
     swept = [i for i, n in enumerate(names) if shape[i] > 1 and not isinstance(axes[n][0], str)]
     out = {}
     for ia in range(len(swept)):
@@ -259,17 +288,20 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
     base = dict(best[target])
     bounds = [[np.log10(min(axes[n])), np.log10(max(axes[n]))] if n in LOG_PARAMS and min(axes[n]) > 0
               else [min(axes[n]), max(axes[n])] for n in names]
-    model = SceneModel(spec, base, names, bounds, target)
+    model = SweepFunction(spec, base, names, bounds, target)
     problem = dict(num_vars=len(names), names=names, bounds=bounds)
     sob = sobol_indices(model, problem, n_base, seed)
     mor = morris_screening(model, problem, n_trajectories, seed)
     x0 = np.array([np.log10(base[n]) if n in LOG_PARAMS and min(axes[n]) > 0 else base[n] for n in names])
     x0 = np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds])
     J, agree = local_jacobian(model, x0)
-    U, s, Vt = np.linalg.svd(J[:-1], full_matrices=False)     # marker outputs only
-    from .compare import SIGMA_MM
+    # what the data identify: the Jacobian of every compared reading (all trials and frames)
+    Jr, agree_r = local_jacobian(_Residuals(model), x0)
+    U, s, Vt = np.linalg.svd(Jr, full_matrices=False)
+    from .compare import reading_sigma
 
-    cov, rank = covariance_from_jacobian(J[:-1], SIGMA_MM)
+    sigma = reading_sigma(spec.scene)
+    cov, rank = covariance_from_jacobian(Jr, sigma)
     prof = profile_grid(path, spec) if "joint_same_offset" in target else {}
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -277,7 +309,8 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
                outputs=model.output_names, sobol={k: v.tolist() if isinstance(v, np.ndarray) else v
                                                   for k, v in sob.items()},
                morris={k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in mor.items()},
-               jacobian=J.tolist(), jacobian_step_agreement=agree, singular_values=s.tolist(),
+               jacobian=J.tolist(), jacobian_step_agreement=max(agree, agree_r), singular_values=s.tolist(),
+               n_residuals=int(Jr.shape[0]), sigma_mm=sigma, n_states=len(spec.scene.state_names),
                singular_vectors=Vt.tolist(), covariance=cov.tolist(), jacobian_rank=rank,
                standard_errors=np.sqrt(np.clip(np.diag(cov), 0, None)).tolist())
     if prof:
@@ -337,15 +370,16 @@ def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
               "## Local, at the best fit", "",
               f"Central differences in the scaled inputs; steps h and h/2 agree to {rep['jacobian_step_agreement']:.1e} "
               "(relative).", "",
-              "Singular values of the marker-displacement Jacobian (mm per scaled unit) and their parameter "
-              "combinations (rows of V^T):", ""]
+              f"Singular values of the Jacobian of the {rep['n_residuals']} compared readings (target "
+              f"`{rep['target']}`, every compared trial, marker and frame: {rep['n_states']} frame(s)), in mm "
+              "per scaled unit, and their parameter combinations (rows of V^T):", ""]
     for k, sv in enumerate(s):
         comb = ", ".join(f"{Vt[k, i]:+.2f} {names[i]}" for i in range(len(names)))
         lines.append(f"- sigma_{k + 1} = {sv:.3g}: {comb}")
     ratio = s[0] / s[-1] if s[-1] > 0 else np.inf
     lines += ["", f"Condition number sigma_1 / sigma_min = {ratio:.3g}: combinations with small singular values "
               "move the markers little and are poorly identified by this data.", "",
-              f"Gauss-Newton standard errors (reading-step error 0.204 mm, rank {rep['jacobian_rank']} of "
+              f"Gauss-Newton standard errors (reading-step error {rep['sigma_mm']:.3f} mm, rank {rep['jacobian_rank']} of "
               f"{len(names)}; directions outside the rank are unidentified, not small): "
               + ", ".join(f"{n} +/- {e:.3g}" for n, e in zip(names, rep["standard_errors"]))
               + " (scaled units: log10 for moduli and viscosities).", "",
