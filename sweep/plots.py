@@ -39,7 +39,7 @@ def _params(g, r, names):
     return out
 
 
-def _draw_object(ax, scene, hyp, offset_mm):
+def _draw_object(ax, scene, hyp, offset_mm, t_state=None):
     o = scene.obj
     if o["shape"] == "rectangle":
         ax.add_patch(Rectangle((0, 0), o["width_mm"], o["height_mm"], fill=False, ec="0.3", lw=1.2))
@@ -57,17 +57,20 @@ def _draw_object(ax, scene, hyp, offset_mm):
                     label=f"support: {value(s['kind'], hyp)} floor")
     for ld in scene.scene.loads:
         off = offset_mm if ld["moves_with_offset"] else 0.0
+        lifted = t_state is not None and "lift_s" in ld and t_state > float(value(ld["lift_s"], hyp))
+        ls = ":" if lifted else "-"
+        note = f" (lifted at {float(value(ld['lift_s'], hyp)):g} s)" if lifted else ""
         if ld["kind"] == "weight":
             x = value(ld["x_mm"], hyp) + off
             R = value(ld["diameter_mm"], hyp) / 2
-            ax.add_patch(Rectangle((x - R, H), 2 * R, 0.08 * H, color="tab:orange", alpha=0.6,
-                                   label=f"{ld['name']} ({value(ld['model'], hyp)}), x = {x:.1f} mm"))
+            ax.add_patch(Rectangle((x - R, H), 2 * R, 0.08 * H, color="tab:orange", alpha=0.25 if lifted else 0.6,
+                                   label=f"{ld['name']} ({value(ld['model'], hyp)}), x = {x:.1f} mm{note}"))
         elif ld["kind"] == "cylinder":
             x = value(ld["x_mm"], hyp) + off
             R = value(ld["diameter_mm"], hyp) / 2
             d = value(ld["depth_mm"], hyp)
-            ax.add_patch(Circle((x, H + R - d), R, fill=False, ec="tab:orange", lw=1.5,
-                                label=f"{ld['name']} at full depth {d:.1f} mm, x = {x:.1f} mm"))
+            ax.add_patch(Circle((x, H + R - d), R, fill=False, ec="tab:orange", lw=1.5, ls=ls,
+                                label=f"{ld['name']} at full depth {d:.1f} mm, x = {x:.1f} mm{note}"))
         elif ld["kind"] == "point_force":
             ax.plot(value(ld["x_mm"], hyp) + off, value(ld["y_mm"], hyp), "v", color="tab:orange",
                     label=ld["name"])
@@ -77,14 +80,15 @@ def _draw_object(ax, scene, hyp, offset_mm):
 
 
 def plot_best_fits(path, png) -> str:
-    """The best fits of a result file, one column per compared trial.
+    """The best fits of a result file.
 
-    Top row: the object (outline, supports, loads at the best fit's position) and the
-    markers at their fitted initial positions, with arrows (true scale) of the measured
-    (black) and simulated displacements at the last compared state: the best joint fit
-    (red) and the trial's own best fit (blue). For time series (three or more states) a
-    second and third row show each marker's x and y displacement against time, measured
-    (dots) and fitted (lines, the trial's own best fit).
+    A map per compared trial and state (for a time series, the last state only): the object
+    (outline, supports, loads at the trial's fitted position, an indenter dotted once lifted)
+    and the markers at their fitted initial positions, with arrows (true scale) of the
+    measured (black) and simulated displacements: the best joint fit (red) and the trial's
+    own best fit (blue). For time series (three or more states) a second and third row show
+    each marker's x and y displacement against time, measured (dots) and fitted (lines, the
+    trial's own best fit; a missing reading leaves a gap).
     """
     with h5py.File(path, "r") as f:
         spec = json.loads(f.attrs["spec_json"])
@@ -99,10 +103,14 @@ def plot_best_fits(path, png) -> str:
         model = f.attrs["model"]
     n_states = meas.shape[0]
     series = n_states >= SERIES_STATES
+    # few states: one map per trial and state; a time series: the last state's map over the
+    # trajectories of every marker in x and y
+    maps = [(t, s) for t in trials for s in ([n_states - 1] if series else range(n_states))]
+    ncol = len(trials) if series else len(maps)
     rows = 3 if series else 1
-    fig = Figure(figsize=(6.0 * len(trials), 4.6 + (5.6 if series else 0.0)))
+    fig = Figure(figsize=(5.6 * ncol, 4.3 + (6.4 if series else 0.0)))
     FigureCanvasAgg(fig)
-    for k, t in enumerate(trials):
+    for k, (t, s) in enumerate(maps):
         own = f"trial_{t}"
         ref = fits.get(own) or fits.get("joint")
         hyp = dict(scene.defaults(), **spec["hypotheses"])
@@ -111,13 +119,14 @@ def plot_best_fits(path, png) -> str:
             for n, v in ref[3].items():
                 if n in hyp:
                     hyp[n] = v
-            offset = float(np.atleast_1d(ref[3].get("offset_mm", 0.0))[0])
+            offs = np.atleast_1d(ref[3].get("offset_mm", 0.0))
+            offset = float(offs[trials.index(t)] if offs.size == len(trials) else offs[0])
         hyp = scene.check(hyp)
+        times = scene.t_out(hyp)
         cols = [c for c, (tt, m) in enumerate(labels) if tt == t and m in markers]
         p0 = scene.scene.markers.to_object(hyp)[cols]
-        s = n_states - 1
-        ax = fig.add_subplot(rows, len(trials), k + 1)
-        _draw_object(ax, scene, hyp, offset)
+        ax = fig.add_subplot(rows, ncol, k + 1)
+        _draw_object(ax, scene, hyp, offset, times[s])
         ax.plot(p0[:, 0], p0[:, 1], "o", color="0.6", ms=4, label="markers, initial")
         arrows = [("measured", meas[s, cols], "k")]
         if "joint" in fits:
@@ -134,18 +143,18 @@ def plot_best_fits(path, png) -> str:
             ax.annotate(f"#{labels[c][1]}", (x, y), textcoords="offset points", xytext=(4, 6), fontsize=8)
         W, H = scene.obj["width_mm"], scene.obj["height_mm"]
         ax.set_xlim(-0.05 * W, 1.05 * W)
-        ax.set_ylim(-0.08 * H, 1.35 * H)
+        ax.set_ylim(-0.08 * H, 1.3 * H)
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        ax.set_title(f"{scene.name}, trial {t}: {states[s]}\n{model} model; arrows at true scale", fontsize=9)
-        ax.legend(fontsize=6.5, loc="upper right", framealpha=0.85)
+        ax.set_title(f"{scene.name}, trial {t}: {states[s]} (t = {times[s]:g} s)\n{model} model, "
+                     f"arrows at true scale", fontsize=9)
+        ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
         ax.grid(alpha=0.3)
         if series:
-            times = scene.t_out(hyp)
             fit = fits.get(own) or fits.get("joint")
             for comp, row in ((0, 1), (1, 2)):
-                axs = fig.add_subplot(rows, len(trials), row * len(trials) + k + 1)
+                axs = fig.add_subplot(rows, ncol, row * ncol + k + 1)
                 for i, c in enumerate(cols):
                     colr = f"C{i % 10}"
                     axs.plot(times, meas[:, c, comp], ".", color=colr, ms=3)
@@ -158,8 +167,8 @@ def plot_best_fits(path, png) -> str:
                               f"{fit[2] if fit else ''} fit)", fontsize=9)
                 axs.grid(alpha=0.3)
                 if fit is not None:
-                    axs.legend(fontsize=6.5, ncol=min(5, len(cols)), loc="best")
-    fig.tight_layout()
+                    axs.legend(fontsize=6.5, ncol=min(6, len(cols)), loc="best")
+    fig.tight_layout(h_pad=3.5 if series else None)     # room for the legends under the maps
     Path(png).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=110)
+    fig.savefig(png, dpi=110, bbox_inches="tight")
     return str(png)
