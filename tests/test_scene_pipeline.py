@@ -59,6 +59,7 @@ def test_shipped_scenes_are_the_two_paper_experiments():
 
 # -- a scene file next to the spec, carried to two worker processes --------------------------
 def _copy_ultrasonic(tmp_path, csv_text=None, edit=None):
+    tmp_path.mkdir(parents=True, exist_ok=True)
     src = shipped_scenes()["ultrasonic"]
     text = src.read_text()
     if edit:
@@ -71,16 +72,27 @@ def _copy_ultrasonic(tmp_path, csv_text=None, edit=None):
     return tmp_path / "lab.toml"
 
 
-def test_a_scene_file_runs_in_two_workers_like_the_shipped_scene(tmp_path):
-    """No registration: the workers rebuild the scene from the text carried with each task."""
-    _copy_ultrasonic(tmp_path)
+@pytest.mark.parametrize("backend", ["loky", "dask"])
+def test_a_scene_file_runs_in_two_workers_like_the_shipped_scene(tmp_path, backend):
+    """No registration: the workers rebuild the scene from the text carried with each task
+    (the scene's folder is deleted before the run: nothing is read from disk)."""
+    if backend == "dask":
+        distributed = pytest.importorskip("dask.distributed")
+    _copy_ultrasonic(tmp_path / "lab")
     grid = {"E": [8e3, 1.6e4], "nu": [0.3, 0.45], "C_ela": [3e4], "C_vis": [3e5], "offset_mm": [-2.0, 2.0]}
     common = dict(model="three_element", grid=grid, chunk_size=2, hypotheses={"nx": 12, "ny": 5},
                   refine=False)
-    a = validate_spec(dict(common, scene="lab.toml"), base_dir=tmp_path)
+    a = validate_spec(dict(common, scene="lab.toml"), base_dir=tmp_path / "lab")
     b = validate_spec(dict(common, scene="ultrasonic"))
     assert a["scene"] == "lab_block"
-    run_sweep(a, tmp_path / "a.h5", jobs=2, quiet=True, refine=False)
+    shutil.rmtree(tmp_path / "lab")
+    if backend == "dask":
+        with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                      dashboard_address=None) as cluster:
+            run_sweep(a, tmp_path / "a.h5", backend="dask", scheduler=cluster.scheduler_address,
+                      quiet=True, refine=False)
+    else:
+        run_sweep(a, tmp_path / "a.h5", jobs=2, quiet=True, refine=False)
     run_sweep(b, tmp_path / "b.h5", jobs=1, quiet=True, refine=False)
     with h5py.File(tmp_path / "a.h5") as fa, h5py.File(tmp_path / "b.h5") as fb:
         np.testing.assert_array_equal(fa["sim/displacement_mm"][:], fb["sim/displacement_mm"][:])
