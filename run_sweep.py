@@ -3,14 +3,14 @@
 
     python run_sweep.py                      # the embedded default sweep (ultrasonic, three-element)
     python run_sweep.py run SPEC.toml        # a sweep from a spec file (TOML or JSON)
-    python run_sweep.py scenes               # the built-in scenes and their hypotheses
+    python run_sweep.py scenes [FILE.toml]   # check and describe scene files (default: the shipped)
     python run_sweep.py demo                 # the paper's Figs. 1-3 (push, hold, release)
     python run_sweep.py table RESULTS.h5     # the best fits of a result file
     python run_sweep.py analyze RESULTS.h5   # Sobol/Morris sensitivity, local Jacobian -> report
     python run_sweep.py compare A.h5 B.h5 ...  # AIC/BIC of sweeps fitted to the same data
-    python run_sweep.py hypotheses           # load/floor hypotheses compared -> results/hypotheses/
+    python run_sweep.py hypotheses [SPEC]    # load/floor hypotheses compared -> results/hypotheses/
     python run_sweep.py identifiability      # snapshot vs time series on synthetic data
-    python run_sweep.py models               # which material model the data need -> results/models/
+    python run_sweep.py models [SPEC]        # which material model the data need -> results/models/
     python run_sweep.py verdict RESULTS.h5   # marker by marker: reproduced, within resolution, or not
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
@@ -94,9 +94,13 @@ def cmd_run(args) -> int:
 
 
 def cmd_scenes(args) -> int:
-    from sweep.scenes import describe_scenes
+    from sweep.scenes import SceneError, describe_scenes
 
-    print(describe_scenes())
+    try:
+        print(describe_scenes(args.files))
+    except SceneError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
     return 0
 
 
@@ -191,18 +195,24 @@ def cmd_compare(args) -> int:
 
 def _ranked_study(run, folder, args) -> int:
     """Run a study of several sweeps (hypotheses, models) and print its ranking per target."""
+    from sweep.engine.spec import SpecError
     from sweep.engine.storage import ResultFileError
 
+    spec = getattr(args, "spec", None)
+    # a spec's study goes beside the ultrasonic one, named after the spec file
+    out = args.out or ROOT / "results" / (folder if spec is None else f"{folder}_{Path(spec).stem}")
     try:
-        rep = run(args.out or ROOT / "results" / folder, jobs=args.jobs, quick=args.quick)
-    except ResultFileError as exc:      # a file left by another version of these sweeps
+        rep = run(out, jobs=args.jobs, quick=args.quick, spec_path=spec)
+    except (ResultFileError, SpecError) as exc:      # a file left by another version of these sweeps; a bad spec
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for target, rows in rep["tables"].items():
         print(f"{target}: " + "; ".join(f"{r['label']} RMS {r['rms']:.3f} mm AIC {r['AIC']:.1f}" for r in rows))
     if "cv" in rep:
-        print("cross-validation: " + "; ".join(f"{m} {c['1->2']:.3f} / {c['2->1']:.3f} mm"
+        print("cross-validation: " + "; ".join(f"{m} " + " / ".join(f"{v:.3f}" for v in c.values()) + " mm"
                                                for m, c in rep["cv"].items()))
+    elif "cv_note" in rep:
+        print(f"cross-validation: skipped ({rep['cv_note']})")
     print(f"wrote {rep['report']}")
     return 0
 
@@ -261,7 +271,8 @@ def main(argv=None) -> int:
                                        "omitted: a LocalCluster on this machine")
     r.add_argument("--quiet", action="store_true", help="no progress bar or table")
     r.add_argument("--no-refine", action="store_true", help="skip the local refinement after the grid")
-    sub.add_parser("scenes", help="list the shipped scene files, their facts and hypotheses")
+    sc = sub.add_parser("scenes", help="check and describe scene files (default: the shipped ones)")
+    sc.add_argument("files", nargs="*", help="scene files (.toml) to validate and describe")
     d = sub.add_parser("demo", help="the paper's Figs. 1-3 (PNG + XDMF under results/demo)")
     d.add_argument("--out", help="output folder")
     st = sub.add_parser("study", help="speed/accuracy, stability, locking charts -> results/study/")
@@ -275,13 +286,19 @@ def main(argv=None) -> int:
     cp = sub.add_parser("compare", help="AIC/BIC of finished sweeps fitted to the same data")
     cp.add_argument("results", nargs="+")
     cp.add_argument("--target", default="joint", help="fit target to compare (default joint)")
-    hy = sub.add_parser("hypotheses", help="compare load and floor hypotheses of the ultrasonic scene")
-    hy.add_argument("--out", help="output folder (default results/hypotheses)")
+    hy = sub.add_parser("hypotheses", help="compare load and floor hypotheses of the ultrasonic scene, or the "
+                        "categorical hypotheses of a spec's scene")
+    hy.add_argument("spec", nargs="?", help="a spec file: compare hypotheses for its scene; omitted: the "
+                                            "ultrasonic study")
+    hy.add_argument("--out", help="output folder (default results/hypotheses, with a spec "
+                                  "results/hypotheses_<spec name>)")
     hy.add_argument("--jobs", type=int, default=2)
     hy.add_argument("--quick", action="store_true", help="small grids (for tests)")
     mo = sub.add_parser("models", help="elastic, Maxwell, three-element fitted to the same data: AIC/BIC, "
                         "cross-validation -> results/models/")
-    mo.add_argument("--out", help="output folder (default results/models)")
+    mo.add_argument("spec", nargs="?", help="a spec file: compare models for its scene; omitted: the "
+                                            "ultrasonic study")
+    mo.add_argument("--out", help="output folder (default results/models, with a spec results/models_<spec name>)")
     mo.add_argument("--jobs", type=int, default=2)
     mo.add_argument("--quick", action="store_true", help="small grids (for tests)")
     ve = sub.add_parser("verdict", help="marker by marker: how well a finished sweep reproduces each marker")

@@ -204,3 +204,14 @@ def test_offsets_that_move_the_load_off_the_object_are_refused():
     spec = dict(scene="ultrasonic", model="elastic", grid={"E": [1e4], "nu": [0.3], "offset_mm": [-40.0, 0.0]})
     with pytest.raises(SpecError, match=r"grid\.offset_mm.*allowed \[-37.5, 37.5\]"):
         validate_spec(spec)
+
+
+def test_scenes_command_checks_a_scene_file(tmp_path):
+    ok = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "scenes",
+                         str(ROOT / "tests" / "data" / "my_experiment" / "my_experiment.toml")],
+                        capture_output=True, text=True, timeout=120)
+    assert ok.returncode == 0 and "20 frames at t = 0.5 to 10 s" in ok.stdout and "3 readings missing" in ok.stdout
+    (tmp_path / "bad.toml").write_text("[scene]\nname = 'x'\n")
+    bad = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "scenes", str(tmp_path / "bad.toml")],
+                         capture_output=True, text=True, timeout=120)
+    assert bad.returncode == 2 and bad.stderr.startswith("error: scene file: missing") and "Traceback" not in bad.stderr

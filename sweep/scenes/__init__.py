@@ -11,6 +11,8 @@ from __future__ import annotations
 from importlib import resources
 from pathlib import Path
 
+import numpy as np
+
 from .format import Hypothesis, SceneDef, SceneError, load_scene_file, parse_scene, scene_from_source
 
 __all__ = ["Hypothesis", "SceneDef", "SceneError", "describe_scenes", "load_scene", "load_scene_file",
@@ -40,21 +42,26 @@ def load_scene(ref: str, base_dir=None) -> SceneDef:
     return load_scene_file(path)
 
 
-def describe_scenes() -> str:
-    """Human-readable list of the shipped scenes, their facts and hypotheses."""
+def describe_scenes(paths=None) -> str:
+    """Human-readable list of scene files (default: the shipped ones), their facts and hypotheses.
+
+    Each file is validated first: a bad one raises :class:`SceneError` naming the field.
+    """
     lines = []
-    for name, path in shipped_scenes().items():
+    for path in (shipped_scenes().values() if not paths else [Path(p) for p in paths]):
         s = load_scene_file(path)
         o = s.obj
-        lines.append(f"scene {s.name!r} ({path.name}): {s.title}")
+        lines.append(f"scene {s.name!r} ({path}): {s.title}")
         lines.append(f"  object: {o['shape']} {o['width_mm']:g} x {o['height_mm']:g} mm, thickness "
                      f"{o['thickness_mm']:g} mm; supports: "
                      + ", ".join(f"{sp['region']} {_show(sp['kind'])}" for sp in s.supports))
         lines.append("  loads: " + (", ".join(f"{ld['name']} ({ld['kind']})" for ld in s.loads) or "none"))
         m = s.markers
-        lines.append(f"  markers: {m.measured_mm.shape[1]} in trials {list(m.trials)}, states "
-                     f"{list(m.state_names)}; reading step {m.reading_step_mm:g} mm, resolution "
-                     f"{m.resolution_mm:g} mm")
+        states = (f"states {list(m.state_names)}" if len(m.state_names) <= 6 else
+                  f"{len(m.state_names)} frames at t = {m.nominal_times_s[0]:g} to {m.nominal_times_s[-1]:g} s")
+        lines.append(f"  markers: {m.measured_mm.shape[1]} in trials {list(m.trials)} ({m.markers_file_name}), "
+                     f"{states}; {int(np.isnan(m.measured_mm).any(axis=2).sum())} readings missing; reading "
+                     f"step {m.reading_step_mm:g} mm, resolution {m.resolution_mm:g} mm")
         for h in s.hypotheses:
             allowed = list(h.choices) if h.choices is not None else f"[{h.bounds[0]:g}, {h.bounds[1]:g}] {h.unit}"
             lines.append(f"  - {h.name} = {h.default!r}, allowed {allowed}".rstrip())

@@ -125,6 +125,7 @@ class MarkerData:
     origin: tuple                    # (x, y): float or Ref, object frame (mm)
     axes: tuple                      # image x and y axes as object unit vectors
     frame_times: tuple | None        # per state: float or Ref, replacing nominal_times_s
+    markers_file_name: str = ""
 
     @property
     def trials(self) -> tuple:
@@ -473,7 +474,8 @@ def _marker_data(p, tab, files, base):
             _err(f"{where}.frame_times_s[0]", "frame 0 (the initial positions) is at t = 0")
         ft = ft[1:]
     names = tuple(names.get(t, f"t={t:g}s") for t in times)
-    return MarkerData(labels, ini, z0, meas, np.array(times), names, step, res, origin, tuple(ax), ft), fname
+    return MarkerData(labels, ini, z0, meas, np.array(times), names, step, res, origin, tuple(ax), ft,
+                      fname), fname
 
 
 def _read_file(files, base, name, where):
