@@ -10,6 +10,7 @@
     python run_sweep.py compare A.h5 B.h5 ...  # AIC/BIC of sweeps fitted to the same data
     python run_sweep.py hypotheses [SPEC]    # load/floor hypotheses compared -> results/hypotheses/
     python run_sweep.py identifiability      # snapshot vs time series on synthetic data
+    python run_sweep.py timeseries           # the same through scene files: synthetic videos fitted
     python run_sweep.py models [SPEC]        # which material model the data need -> results/models/
     python run_sweep.py verdict RESULTS.h5   # marker by marker: reproduced, within resolution, or not
 
@@ -238,6 +239,17 @@ def cmd_identifiability(args) -> int:
     return 0
 
 
+def cmd_timeseries(args) -> int:
+    from sweep.analyses.timeseries import run_timeseries
+
+    if args.jobs < 1:
+        print("error: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    rep = run_timeseries(args.out or ROOT / "results" / "timeseries", quick=args.quick, jobs=args.jobs)
+    print(f"wrote {rep['report']} and {rep['figure']}")
+    return 0
+
+
 def cmd_models(args) -> int:
     from sweep.analyses.models import run_models
 
@@ -312,6 +324,11 @@ def main(argv=None) -> int:
     ide.add_argument("--realizations", type=int, default=20, help="noise realizations per design (default 20)")
     ide.add_argument("--seed", type=int, default=0)
     ide.add_argument("--quiet", action="store_true")
+    ts = sub.add_parser("timeseries", help="what marker time series identify that one snapshot cannot: "
+                        "synthetic ultrasound videos fitted through scene files -> results/timeseries/")
+    ts.add_argument("--out", help="output folder (default results/timeseries)")
+    ts.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ts.add_argument("--quick", action="store_true", help="small grids, no bootstrap (for tests)")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results")
     if not argv or argv[0].startswith("-"):
@@ -320,7 +337,7 @@ def main(argv=None) -> int:
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
             "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
             "hypotheses": cmd_hypotheses, "identifiability": cmd_identifiability,
-            "verdict": cmd_verdict, "models": cmd_models}[args.cmd](args)
+            "verdict": cmd_verdict, "timeseries": cmd_timeseries, "models": cmd_models}[args.cmd](args)
 
 
 if __name__ == "__main__":

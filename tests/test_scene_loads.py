@@ -1,7 +1,6 @@
 """Scene-file supports and loads against independent truth: a closed-form uniform compression
 (region supports, a pressure load) and scikit-fem (pinned region, point force), each through
 a scene file and the engine's evaluation."""
-from pathlib import Path
 
 import numpy as np
 import pytest

@@ -37,17 +37,47 @@ def reading_sigma(scene) -> float:
     return float(np.sqrt(2.0) * scene.reading_step_mm / np.sqrt(12.0))
 
 
-def trial_scatter_sigma() -> float:
-    """Per-component sigma (mm) from the two ultrasonic trials as repeats: sqrt(mean(d^2) / 2),
-    d the difference of the same marker's displacement between trial 1 and trial 2."""
+def trial_scatter_sigma(scene=None, trials=None, markers=None) -> float:
+    """Per-component sigma (mm) from a scene's trials as repeats of one experiment.
+
+    With no argument: the two ultrasonic trials, sqrt(mean(d^2) / 2), d the difference of the
+    same marker's displacement between trial 1 and trial 2. For any ``scene`` (a SceneModel),
+    over ``trials`` and ``markers`` (default all of the scene's): the pooled scatter of the
+    readings that two or more trials share (same marker number, same state), sqrt(sum of the
+    squared deviations from their trial mean / sum of (trials - 1)); with two trials the same
+    sqrt(mean(d^2) / 2). Raises ValueError, saying why, where no reading is shared by two trials.
+    """
     from sweep.engine.model import shipped
 
-    scene = shipped("ultrasonic")
+    scene = shipped("ultrasonic") if scene is None else scene
     meas = scene.measured()                                     # (n_states, n_obs, 2)
     col = {lab: c for c, lab in enumerate(scene.labels())}
-    both = [m for m in scene.markers if (1, m) in col and (2, m) in col]
-    d = meas[:, [col[(1, m)] for m in both]] - meas[:, [col[(2, m)] for m in both]]
-    return float(np.sqrt(np.nanmean(d**2) / 2.0))
+    trials = sorted(scene.trials if trials is None else trials)
+    markers = sorted(scene.markers if markers is None else markers)
+    if len(trials) < 2:
+        raise ValueError(f"one trial ({trials[0] if trials else 'none'}): no repeat to take a scatter from")
+    if len(trials) == 2:
+        a, b = trials
+        both = [m for m in markers if (a, m) in col and (b, m) in col]
+        d = meas[:, [col[(a, m)] for m in both]] - meas[:, [col[(b, m)] for m in both]]
+        if not np.isfinite(d).any():
+            raise ValueError(f"trials {a} and {b} share no reading of the same marker number at the same state")
+        return float(np.sqrt(np.nanmean(d**2) / 2.0))
+    ss, dof = 0.0, 0
+    for m in markers:
+        cols = [col[(t, m)] for t in trials if (t, m) in col]
+        if len(cols) < 2:
+            continue
+        x = meas[:, cols]                                       # (n_states, n_trials, 2)
+        k = np.isfinite(x).sum(axis=1)
+        mean = np.nansum(x, axis=1, keepdims=True) / np.maximum(k, 1)[:, None]
+        dev = x - mean
+        shared = k >= 2
+        ss += float(np.nansum(np.where(shared[:, None], dev, np.nan) ** 2))
+        dof += int((k - 1)[shared].sum())
+    if dof == 0:
+        raise ValueError(f"trials {trials} share no reading of the same marker number at the same state")
+    return float(np.sqrt(ss / dof))
 
 
 class CompareError(ValueError):
@@ -99,6 +129,31 @@ def compare(paths, target: str = "joint", sigma: float | None = None) -> list:
     return rank(rows, rows[0]["sigma"] if sigma is None else sigma)
 
 
+def rank_files(files: dict, targets, sigma: float, sigma_check: float | None = None, annotate=None):
+    """Rank finished sweeps {label: path} per target by AIC.
+
+    Returns (tables {target: ranked rows at ``sigma``}, tables_check {target: {label: row}} at
+    ``sigma_check``, empty without it). Each row carries the fit summary, its label and
+    ``edges`` (the best fit's grid-edge flags); ``annotate(label, path, target, row)`` may add more.
+    """
+    from sweep.engine.fitting import grid_edges
+
+    tables, tables_check = {}, {}
+    for target in targets:
+        rows = []
+        for label, path in files.items():
+            r = fit_summary(path, target)
+            r["label"] = label
+            r["edges"] = "; ".join(f"{n} {side} edge" for n, side, _ in grid_edges(path, target))
+            if annotate is not None:
+                annotate(label, path, target, r)
+            rows.append(r)
+        tables[target] = rank([dict(r) for r in rows], sigma)
+        if sigma_check is not None:
+            tables_check[target] = {r["label"]: r for r in rank([dict(r) for r in rows], sigma_check)}
+    return tables, tables_check
+
+
 def rank(rows, sigma: float = SIGMA_MM) -> list:
     """Add logL, AIC, BIC, -2 log LR (Gaussian errors of ``sigma`` mm) to fit summaries; sort by AIC."""
     if len({r["n"] for r in rows}) != 1:
@@ -127,3 +182,33 @@ def table(rows) -> str:
     lines.append(f"preferred: {rows[0]['label']} (AIC lower by {d:.1f} than the next; > 2 is positive, "
                  "> 10 strong support)")
     return "\n".join(lines)
+
+
+def read_spec(path):
+    """A user's spec file for a study of its scene: (raw table, its folder, the validated spec).
+
+    The raw table is what the studies vary (model, grid, hypotheses); the folder is where a
+    scene file the spec names is looked for; the spec is validated once as it stands, so that
+    a bad spec is refused (:class:`sweep.engine.spec.SpecError`, naming the field) before any work.
+    """
+    import tomllib
+    from pathlib import Path
+
+    from sweep.engine.spec import load_spec_file
+
+    path = Path(path)
+    spec = load_spec_file(path)                        # SpecError for a missing or malformed file
+    text = path.read_text()
+    raw = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
+    return raw, path.parent, spec
+
+
+def scene_sigmas(spec):
+    """(reading sigma, trial-scatter sigma or None, why the scatter is not available or '') of a spec."""
+    scene = spec.scene
+    try:
+        rep = trial_scatter_sigma(scene, spec["trials"], spec["markers"])
+        why = ""
+    except ValueError as exc:
+        rep, why = None, str(exc)
+    return reading_sigma(scene), rep, why

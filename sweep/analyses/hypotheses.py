@@ -17,10 +17,17 @@ of Table I.
 
 The elastic model is used: one 6 s snapshot cannot tell it from the viscous ones (the
 correspondence principle; ``run_sweep.py identifiability`` and ``compare`` show it).
+
+``python run_sweep.py hypotheses SPEC.toml`` compares the categorical hypotheses of any scene
+(:func:`spec_hypotheses`): one sweep of the spec (its model, grid, trials, markers,
+refinement) per combination of their values, ranked by AIC under the scene's reading-step
+sigma; where the spec sweeps the load offset, the best combination's per-trial offset
+interval from the same continuous profile as above.
 """
 from __future__ import annotations
 
 import copy
+import itertools
 import json
 from pathlib import Path
 
@@ -32,11 +39,11 @@ from scipy.stats import chi2 as chi2_dist
 from scipy.stats import f as f_dist
 
 from .sensitivity import LOG_PARAMS
-from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
+from .compare import SIGMA_MM, fit_summary, rank, rank_files, read_spec, scene_sigmas, trial_scatter_sigma
 from sweep.engine.evaluate import STATUS_OK, evaluate_points
 from sweep.engine.fitting import NOT_REFINED, grid_edges, target_columns
 from sweep.engine.runner import run_sweep
-from sweep.engine.spec import restore_spec, validate_spec
+from sweep.engine.spec import SpecError, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
 
 LOADS = (
@@ -181,9 +188,12 @@ def _file(out_dir, load, pos):
     return out_dir / (name.replace("(", "").replace(")", "").replace("'", "") + ".h5")
 
 
-def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False) -> dict:
+def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False, spec_path=None) -> dict:
+    """The hypotheses compared; ``spec_path``: for a user's spec's scene (else the ultrasonic study)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if spec_path is not None:
+        return _run_hypotheses_spec(out_dir, jobs, quick, spec_path)
     files = {}
     for load, hyp, extra in LOADS:
         for pos, offsets in positions(quick):
@@ -426,3 +436,291 @@ def _store(path, tables, tables_rep, tests, intervals, sig_rep, profiles):
             h.attrs["sse_min_mm2"] = pr["sse_min"]
             h.attrs["sigma_fit_mm"] = pr["sigma_fit"]
     tmp.replace(path)
+
+
+# -- any scene, from a user's spec -------------------------------------------------------------
+
+#: at most this many combinations of hypothesis values (one sweep each) in one study
+MAX_COMBINATIONS = 12
+#: categorical hypotheses that choose the mesh, not the experiment: never compared
+MESH_HYPOTHESES = ("pattern",)
+#: offsets profiled at most (the grid's nearest to its best, for the continuous profile)
+MAX_PROFILED_OFFSETS = 11
+
+
+def spec_hypotheses(raw, spec):
+    """Which categorical hypotheses of a spec's scene a study compares.
+
+    Every hypothesis with choices that the spec's grid does not list, whether the spec holds it
+    fixed under [hypotheses] (its value is one of those compared) or leaves it at its default;
+    not the mesh ones (:data:`MESH_HYPOTHESES`) nor those the scene uses nowhere. A hypothesis
+    listed in [grid] is the spec's to sweep or hold (one value there keeps it out of the study).
+    Returns ([(name, choices)], [notes on those left out]).
+    """
+    scene = spec.scene
+    used = scene._places()
+    grid = raw.get("grid", {})
+    out, notes = [], []
+    for h in scene.hypotheses:
+        if h.choices is None:
+            continue
+        if h.name in MESH_HYPOTHESES:
+            notes.append(f"{h.name} (a mesh choice)")
+        elif h.name in grid:
+            notes.append(f"{h.name} (in the spec's grid: {grid[h.name]})")
+        elif not used.get(h.name):
+            notes.append(f"{h.name} (the scene uses it nowhere)")
+        else:
+            out.append((h.name, tuple(h.choices)))
+    return out, notes
+
+
+def _combo_label(combo) -> str:
+    return ", ".join(f"{k}={v}" for k, v in combo.items())
+
+
+def _combo_file(out_dir, combo):
+    name = "_".join(f"{k}-{v}" for k, v in combo.items()) or "as_given"
+    return out_dir / ("".join(c if c.isalnum() or c in "-_." else "_" for c in name) + ".h5")
+
+
+def _run_hypotheses_spec(out_dir, jobs, quick, spec_path) -> dict:
+    raw, base, user = read_spec(spec_path)
+    scene = user.scene
+    names, left_out = spec_hypotheses(raw, user)
+    if not names:
+        raise SpecError("hypotheses: the scene has no categorical hypothesis to compare that the spec does not "
+                        "sweep (left out: " + (", ".join(left_out) or "none declared") + "); declare one with "
+                        "choices in the scene file, e.g. [hypotheses.floor] default = \"sliding\", "
+                        "choices = [\"sliding\", \"fixed\"]")
+    combos = [dict(zip([n for n, _ in names], vals)) for vals in itertools.product(*(c for _, c in names))]
+    if len(combos) > MAX_COMBINATIONS:
+        raise SpecError(f"hypotheses: {' x '.join(str(len(c)) for _, c in names)} = {len(combos)} combinations of "
+                        + ", ".join(f"{n} {list(c)}" for n, c in names)
+                        + f", more than {MAX_COMBINATIONS} (one sweep each); keep some out of the comparison by "
+                        "listing them in the spec's [grid] with one value, e.g. "
+                        f"{names[0][0]} = [\"{names[0][1][0]}\"]")
+    files, specs, skipped = {}, {}, {}
+    for combo in combos:
+        label = _combo_label(combo)
+        sp = copy.deepcopy(raw)
+        sp["name"] = f"hypotheses: {label} ({raw.get('name', 'spec')})"
+        sp["hypotheses"] = dict(raw.get("hypotheses", {}), **combo)
+        if quick:
+            sp["refine"] = {"starts": 1, "maxfev": 60}
+        try:
+            spec = validate_spec(sp, base_dir=base)
+        except SpecError as exc:                    # e.g. markers off the object for this combination
+            skipped[label] = str(exc)
+            continue
+        path = _combo_file(out_dir, combo)
+        if not is_complete(path, spec):             # a finished file of this spec is reused as it is
+            run_sweep(spec, path, jobs=jobs, quiet=True)
+        files[label], specs[label] = path, spec
+    if len(files) < 2:
+        raise SpecError("hypotheses: fewer than two combinations could run: "
+                        + "; ".join(f"{k}: {v}" for k, v in skipped.items()))
+    sigma, sig_rep, rep_note = scene_sigmas(user)
+    trials = user["trials"]
+    targets = [f"trial_{t}" for t in trials] + (["joint"] if len(trials) > 1 else [])
+    def annotate(label, path, target, r):
+        r.update(hyp={n: specs[label]["hypotheses"][n] for n, _ in names}, note=r["edges"])
+
+    tables, tables_rep = rank_files(files, targets, sigma, sig_rep, annotate)
+    main = "joint" if "joint" in tables else targets[0]
+    best = tables[main][0]["label"]
+    intervals, profiles = {}, {}
+    offsets = user.axes().get("offset_mm", [])
+    if len(offsets) > 1:
+        path_best = files[best]
+        maxfev = specs[best]["refine"]["maxfev"] or 200
+        for trial in trials:
+            summ = fit_summary(path_best, f"trial_{trial}")
+            off, prof = offset_profile(path_best, trial)
+            near = np.argsort(np.abs(off - off[int(np.argmin(prof))]), kind="stable")[:MAX_PROFILED_OFFSETS]
+            sample = np.sort(off[near])
+            sse = continuous_profile(path_best, trial, sample, maxfev=min(maxfev, 60) if quick else maxfev)
+            sse_min = min(summ["sse"], sse.min())
+            dof = summ["n"] - summ["k"]
+            sig_fit = float(np.sqrt(sse_min / dof)) if dof > 0 else np.nan
+            profiles[trial] = dict(offsets=sample, sse=sse, sse_min=sse_min, sigma_fit=sig_fit,
+                                   n=summ["n"], k=summ["k"])
+            iv = dict(read=offset_interval(sample, sse, sse_min, sigma))
+            if np.isfinite(sig_fit) and sig_fit > 0:
+                iv["fit"] = offset_interval(sample, sse, sse_min, sig_fit)
+            if sig_rep is not None:
+                iv["rep"] = offset_interval(sample, sse, sse_min, sig_rep)
+            intervals[trial] = iv
+    data_file = scene.scene.markers_file
+    info = dict(spec_path=str(spec_path), scene=scene.name, title=scene.title, data_file=data_file,
+                reading_step=scene.reading_step_mm, sigma=sigma, sigma_rep=sig_rep, rep_note=rep_note,
+                names=names, left_out=left_out, skipped=skipped, model=user["model"], trials=trials,
+                axes={k: len(v) for k, v in user.axes().items() if len(v) > 1},
+                forms={label: sp["form"] for label, sp in specs.items()}, main=main, best=best,
+                offsets_swept=len(offsets) > 1)
+    _plot_spec(tables, files, profiles, info, out_dir / "hypotheses.png")
+    (out_dir / "report.md").write_text(_report_spec(tables, tables_rep, intervals, profiles, info, quick))
+    return dict(tables=tables, tables_rep=tables_rep, sigma=sigma, sigma_rep=sig_rep, rep_note=rep_note,
+                compared=[n for n, _ in names], left_out=left_out, skipped=skipped, best=best,
+                best_hypotheses=tables[main][0]["hyp"], intervals=intervals, profiles=profiles,
+                scene=scene.name, data_file=data_file, files={k: str(v) for k, v in files.items()},
+                report=str(out_dir / "report.md"))
+
+
+def _plot_spec(tables, files, profiles, info, png):
+    trials = list(profiles)
+    rows = 3 if trials else 1
+    cols = max(len(trials), 1)
+    fig = Figure(figsize=(max(6.0 * cols, 9.0), 3.8 * rows))
+    FigureCanvasAgg(fig)
+    gs = fig.add_gridspec(rows, cols)
+    ax = fig.add_subplot(gs[0, :])
+    labels = [r["label"] for r in tables[info["main"]]]
+    w = 0.8 / len(tables)
+    for i, (target, rs) in enumerate(tables.items()):
+        by = {r["label"]: r for r in rs}
+        a0 = min(r["AIC"] for r in rs)
+        ax.barh(np.arange(len(labels)) + (i - (len(tables) - 1) / 2) * w, [by[lab]["AIC"] - a0 for lab in labels],
+                w, label=target)
+    ax.set_yticks(range(len(labels)))
+    ax.set_yticklabels(labels, fontsize=8)
+    ax.invert_yaxis()
+    ax.set_xlabel(f"AIC - best AIC (sigma {info['sigma']:.3f} mm, the reading step)")
+    ax.set_xscale("symlog", linthresh=10.0)
+    ax.grid(alpha=0.3, axis="x")
+    ax.legend(fontsize=8)
+    ax.set_title(f"Hypotheses of scene {info['scene']}, data {info['data_file']} ({info['model']} model)",
+                 fontsize=10)
+    for k, trial in enumerate(trials):
+        ax = fig.add_subplot(gs[1, k])
+        for label, path in files.items():
+            off, prof = offset_profile(path, trial)
+            ax.plot(off, prof, "o-", ms=3, label=label)
+        ax.set_xlabel("load offset (mm)")
+        ax.set_ylabel(f"best RMS on the grid, trial {trial} (mm)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=6)
+        ax = fig.add_subplot(gs[2, k])
+        pr = profiles[trial]
+        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / info["sigma"] ** 2, "o-", ms=3,
+                label=f"reading-step sigma ({info['sigma']:.3f} mm)")
+        if np.isfinite(pr["sigma_fit"]):
+            ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / pr["sigma_fit"] ** 2, "s--", ms=3,
+                    label=f"sigma from the residuals ({pr['sigma_fit']:.3f} mm)")
+        ax.axhline(1.0, color="k", lw=0.8, label="delta chi2 = 1 (68 %)")
+        ax.set_ylim(0, 12)
+        ax.set_xlabel("load offset (mm)")
+        ax.set_ylabel("delta chi2 (profile)")
+        ax.set_title(f"trial {trial}: continuous profile, {info['best']}", fontsize=9)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(png, dpi=110)
+
+
+def _report_spec(tables, tables_rep, intervals, profiles, info, quick) -> str:
+    sig, sig_rep = info["sigma"], info["sigma_rep"]
+    L = [f"# Hypotheses compared: scene {info['scene']}, data {info['data_file']} ({info['model']} model)", "",
+         f"Spec: `{info['spec_path']}`. Scene: {info['title']}. Data file: `{info['data_file']}` "
+         f"(trials {', '.join(map(str, info['trials']))}).", "",
+         "Compared: " + "; ".join(f"{n} {list(c)}" for n, c in info["names"])
+         + f", every combination ({len(tables[info['main']])} run) one sweep of the spec's grid ("
+         + ", ".join(f"{k} ({n})" for k, n in info["axes"].items()) + "), the same for each."
+         + (" Left out: " + ", ".join(info["left_out"]) + "." if info["left_out"] else ""), ""]
+    if info["skipped"]:
+        L += ["Not run (the spec refuses them): " + "; ".join(f"{k}: {v}" for k, v in info["skipped"].items()), ""]
+    if len(set(info["forms"].values())) > 1:
+        L += ["Forms differ between the combinations (the engine's automatic choice): "
+              + "; ".join(f"{k} {v}" for k, v in info["forms"].items()) + ".", ""]
+    L += ["## Error model", "",
+          f"Used: sigma = {sig:.3f} mm per displacement component, from the scene's {info['reading_step']:g} mm "
+          "reading step (sqrt(2) step / sqrt(12)). Every combination sweeps the same parameters, so AIC "
+          "differences are likelihood-ratio differences here.", ""]
+    if sig_rep is not None:
+        L += [f"Check: the trials as repeats of the same markers give sigma = {sig_rep:.2f} mm (an upper bound); "
+              "column AIC* ranks under it, and a preference is called robust when it holds there too.", ""]
+    else:
+        L += [f"Trial-scatter check skipped: {info['rep_note']}.", ""]
+    for target, rows in tables.items():
+        head = ("| hypotheses | RMS (mm) | k | -2 log LR | AIC | AIC - best | BIC |"
+                + (f" AIC* (sigma {sig_rep:.2f}) |" if sig_rep is not None else "") + " note |")
+        L += [f"## {target.replace('_', ' ')}", "", head, "|" + "---|" * (head.count("|") - 1)]
+        a0 = rows[0]["AIC"]
+        best_rep = min(tables_rep[target].values(), key=lambda r: r["AIC"]) if sig_rep is not None else None
+        for r in rows:
+            rep = (f" {tables_rep[target][r['label']]['AIC'] - best_rep['AIC']:+.1f} |" if sig_rep is not None
+                   else "")
+            L.append(f"| {r['label']} | {r['rms']:.3f} | {r['k']} | {r['minus_2_log_LR']:.1f} | {r['AIC']:.1f} | "
+                     f"{r['AIC'] - a0:+.1f} | {r['BIC']:.1f} |{rep} {r['note']} |")
+        d = rows[1]["AIC"] - rows[0]["AIC"]
+        pref = f"Preferred: **{rows[0]['label']}** (AIC {d:.1f} below the next"
+        if best_rep is not None:
+            pref += ("; the same under the trial scatter, robust)." if best_rep["label"] == rows[0]["label"]
+                     else f"; under the trial scatter **{best_rep['label']}** instead: not robust).")
+        else:
+            pref += ")."
+        L += ["", pref, ""]
+    L += [f"## Offset of the load ({info['best']})", ""]
+    if intervals:
+        L += ["Continuous profile likelihood of the best combination: at each offset (the grid's, nearest its "
+              "best) the other swept parameters are re-minimized, delta chi2 against the best fit, 68 % interval "
+              "where delta chi2 <= 1 (cubic-spline interpolation between the profiled offsets).", "",
+              "| trial | sigma from the residuals: best [68 %] mm | trial scatter sigma* | reading-step sigma "
+              "(model taken as exact) |", "|---|---|---|---|"]
+
+        def cell(v):
+            if v is None:
+                return "-"
+            best, lo, hi, edge, several = v
+            return (f"{best:+.2f} [{lo:+.2f}, {hi:+.2f}]" + (" (open: profile range's end)" if edge else "")
+                    + (" (not one interval)" if several else ""))
+
+        coarse = []
+        for trial, iv in intervals.items():
+            L.append(f"| {trial} | {cell(iv.get('fit'))} | {cell(iv.get('rep'))} | {cell(iv.get('read'))} |")
+            pr = profiles[trial]
+            step = float(np.min(np.diff(pr["offsets"]))) if len(pr["offsets"]) > 1 else np.inf
+            v = iv.get("fit") or iv["read"]
+            if v[2] - v[1] < step:
+                coarse.append(f"trial {trial} (68 % width {v[2] - v[1]:.2f} mm, samples {step:.2f} mm apart)")
+        if coarse:
+            L += ["", "Under-resolved: " + "; ".join(coarse) + ": the interval rests on the spline between the "
+                  "profiled offsets; sweep offset_mm finer around the best offset before quoting it."]
+    else:
+        L.append("The spec does not sweep the load offset (grid.offset_mm): no offset interval.")
+    L += ["", "![hypotheses](hypotheses.png)", "", "## Verdict", "",
+          _verdict_spec(tables, tables_rep, intervals, info), ""]
+    if quick:
+        L += ["(quick run: short refinements; not the figures to quote)", ""]
+    return "\n".join(L)
+
+
+def _verdict_spec(tables, tables_rep, intervals, info) -> str:
+    rows = tables[info["main"]]
+    best = rows[0]
+    where = "Jointly" if info["main"] == "joint" else f"For {info['main'].replace('_', ' ')}"
+    a0 = best["AIC"]
+    d = rows[1]["AIC"] - a0
+    support = ("essentially none for it" if d > 10 else "little" if d > 2 else "as much as for the best")
+    txt = (f"{where}, **{best['label']}** explains the data best: RMS {best['rms']:.3f} mm, "
+           f"{best['rms'] / info['sigma']:.1f} times the reading error; the next, {rows[1]['label']}, is "
+           f"{d:.1f} higher in AIC (support: {support}; Burnham & Anderson: > 2 positive, > 10 strong "
+           "evidence against). ")
+    out = [r["label"] for r in rows[1:] if r["AIC"] - a0 > 10]
+    close = [r["label"] for r in rows[1:] if r["AIC"] - a0 <= 2]
+    if out:
+        txt += "Ruled out (AIC more than 10 above the best): " + "; ".join(out) + ". "
+    if close:
+        txt += "Within 2 of the best (not distinguished by these data): " + "; ".join(close) + ". "
+    if info["sigma_rep"] is not None:
+        rep = tables_rep[info["main"]]
+        a_rep = min(r["AIC"] for r in rep.values())
+        close_rep = [r["label"] for r in rows if rep[r["label"]]["AIC"] - a_rep <= 2]
+        txt += (f"Under the trial scatter ({info['sigma_rep']:.2f} mm) the hypotheses within 2 of the best AIC are: "
+                + "; ".join(close_rep) + ". ")
+    if intervals:
+        txt += ("With the best combination the load sat at " + "; ".join(
+            f"{(iv.get('fit') or iv['read'])[0]:+.2f} mm (68 %: {(iv.get('fit') or iv['read'])[1]:+.2f} to "
+            f"{(iv.get('fit') or iv['read'])[2]:+.2f}) in trial {t}" for t, iv in intervals.items())
+            + " (sigma from the residuals; + is +x of the object).")
+    return txt

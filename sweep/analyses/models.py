@@ -11,6 +11,12 @@ same E, nu, load offset and marker height axes, plus each model's viscosities, a
   of the best grid fit to one trial predicts the other, with only that trial's own load
   offset re-fitted (the offset is a per-trial nuisance: the weight was set down again).
   Read from the stored grids: no extra simulation.
+
+``python run_sweep.py models SPEC.toml`` does the same for any scene: the spec's own grid,
+trials, markers, hypotheses and refinement, its viscosity axes replaced by each model's
+(:func:`spec_model_spec`), sigma from the scene's reading step (sweep.compare.reading_sigma),
+the trial scatter where two or more trials repeat the same markers, cross-validation where
+there are exactly two trials and a swept load offset (each else skipped, with a note).
 """
 from __future__ import annotations
 
@@ -22,8 +28,7 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from .compare import SIGMA_MM, fit_summary, rank, trial_scatter_sigma
-from sweep.engine.fitting import grid_edges
+from .compare import SIGMA_MM, rank_files, read_spec, scene_sigmas, trial_scatter_sigma
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import DEFAULT_SPEC, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
@@ -33,6 +38,8 @@ MODELS = (
     ("maxwell", {"C": {"log": [3e4, 3e6], "n": 5}}),
     ("three_element", {"C_ela": {"log": [3e3, 3e5], "n": 3}, "C_vis": {"log": [3e4, 3e6], "n": 3}}),
 )
+#: the viscosity axes a model adds to a spec's grid (the others are dropped)
+VISCOSITIES = ("C", "C_ela", "C_vis")
 #: the scene for the comparison: the preferred load and floor hypothesis of `run_sweep.py hypotheses`
 SCENE_HYPOTHESES = {"floor": "fixed", "load_model": "pressure"}
 
@@ -67,18 +74,20 @@ def model_spec(model, extra, quick=False):
 def cross_validation(path):
     """RMS (mm) of each trial predicted from the other's best grid material, own offset re-fitted.
 
-    Returns {'1->2': rms, '2->1': rms}.
+    Returns {'a->b': rms, 'b->a': rms} for the file's two trials a < b ({'1->2', '2->1'} for
+    the ultrasonic scene).
     """
     with open_finished(path, ValueError) as f:
         spec = restore_spec(json.loads(f.attrs["spec_json"]))
-        if sorted(spec["trials"]) != [1, 2] or len(spec.axes().get("offset_mm", [])) < 2:
-            raise ValueError(f"{path}: cross-validation needs both trials and a swept load offset")
+        if len(spec["trials"]) != 2 or len(spec.axes().get("offset_mm", [])) < 2:
+            raise ValueError(f"{path}: cross-validation needs two trials and a swept load offset")
         rms = {t: f[f"errors/trial_{t}/rms_mm"][:] for t in spec["trials"]}
     axes = spec.axes()
     shape = [len(v) for v in axes.values()]
     a = list(axes).index("offset_mm")
     out = {}
-    for src, dst in ((1, 2), (2, 1)):
+    t1, t2 = sorted(spec["trials"])
+    for src, dst in ((t1, t2), (t2, t1)):
         m_src = np.where(np.isfinite(rms[src]), rms[src], np.inf).reshape(shape)
         m_dst = np.where(np.isfinite(rms[dst]), rms[dst], np.inf).reshape(shape)
         idx = list(np.unravel_index(int(np.argmin(m_src)), shape))
@@ -87,9 +96,38 @@ def cross_validation(path):
     return out
 
 
-def run_models(out_dir="results/models", jobs=2, quick=False) -> dict:
+def spec_model_spec(raw, model, extra, quick=False):
+    """A user's spec (raw table) run with ``model``: its grid without the viscosity axes, plus the
+    model's (the spec's own C / C_ela / C_vis entries where it gives them, else ``extra``, the
+    :data:`MODELS` defaults); trials, markers, hypotheses, refinement as the spec has them.
+
+    The form: the spec's own if it names one; 'auto' (or none) becomes 'quasi_static' for every
+    model, as in the ultrasonic study: the engine's choice may run one model in the dynamic form
+    (Maxwell: its step-loaded dynamic form rings, weakly damped) and the others quasi-statically,
+    and the comparison would then compare forms as well as materials.
+    ``quick``: viscosity ranges of at most 2 values, refinement 1 start of 60 evaluations.
+    """
+    spec = copy.deepcopy(raw)
+    spec["name"] = f"model choice: {model} ({raw.get('name', 'spec')})"
+    spec["model"] = model
+    grid = {k: v for k, v in raw["grid"].items() if k not in VISCOSITIES}
+    visc = {k: copy.deepcopy(raw["grid"].get(k, v)) for k, v in extra.items()}
+    if quick:
+        visc = {k: dict(v, n=min(v["n"], 2)) if isinstance(v, dict) and "n" in v else v for k, v in visc.items()}
+        spec["refine"] = {"starts": 1, "maxfev": 60}
+    grid.update(visc)
+    spec["grid"] = grid
+    if spec.get("form", "auto") == "auto":
+        spec["form"] = "quasi_static"
+    return spec
+
+
+def run_models(out_dir="results/models", jobs=2, quick=False, spec_path=None) -> dict:
+    """The three models compared; ``spec_path``: for a user's spec's scene (else the ultrasonic study)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
+    if spec_path is not None:
+        return _run_models_spec(out_dir, jobs, quick, spec_path)
     files = {}
     for model, extra in MODELS:
         path = out_dir / f"{model}.h5"
@@ -98,16 +136,7 @@ def run_models(out_dir="results/models", jobs=2, quick=False) -> dict:
             run_sweep(spec, path, jobs=jobs, quiet=True)
         files[model] = path
     sig_rep = trial_scatter_sigma()
-    tables, tables_rep = {}, {}
-    for target in ("trial_1", "trial_2", "joint"):
-        rows = []
-        for model, path in files.items():
-            r = fit_summary(path, target)
-            r["label"] = model
-            r["edges"] = "; ".join(f"{n} {side} edge" for n, side, _ in grid_edges(path, target))
-            rows.append(r)
-        tables[target] = rank([dict(r) for r in rows], SIGMA_MM)
-        tables_rep[target] = {r["label"]: r for r in rank([dict(r) for r in rows], sig_rep)}
+    tables, tables_rep = rank_files(files, ("trial_1", "trial_2", "joint"), SIGMA_MM, sig_rep)
     cv = {m: cross_validation(p) for m, p in files.items()}
     _plot(tables, cv, out_dir / "model_choice.png")
     text = _report(tables, tables_rep, cv, sig_rep, quick)
@@ -166,28 +195,171 @@ def _verdict(tables, tables_rep, cv) -> str:
     return t
 
 
-def _plot(tables, cv, png):
-    fig = Figure(figsize=(10, 3.6))
+def _plot(tables, cv, png, title=None, cv_note=""):
+    fig = Figure(figsize=(10, 3.6 if title is None else 4.0))
     FigureCanvasAgg(fig)
     models = [m for m, _ in MODELS]
     ax = fig.add_subplot(1, 2, 1)
-    w = 0.25
+    w = 0.75 / len(tables)
     for i, target in enumerate(tables):
         by = {r["label"]: r for r in tables[target]}
         a0 = min(r["AIC"] for r in tables[target])
-        ax.bar(np.arange(len(models)) + (i - 1) * w, [by[m]["AIC"] - a0 for m in models], w, label=target)
+        ax.bar(np.arange(len(models)) + (i - (len(tables) - 1) / 2) * w, [by[m]["AIC"] - a0 for m in models], w,
+               label=target)
     ax.set_xticks(range(len(models)))
     ax.set_xticklabels(models)
     ax.set_ylabel("AIC - best AIC (reading-step sigma)")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     ax = fig.add_subplot(1, 2, 2)
-    ax.bar(np.arange(len(models)) - 0.2, [cv[m]["1->2"] for m in models], 0.4, label="trial 1 -> 2")
-    ax.bar(np.arange(len(models)) + 0.2, [cv[m]["2->1"] for m in models], 0.4, label="trial 2 -> 1")
+    if cv:
+        ab, ba = next(iter(cv.values()))             # '1->2', '2->1' for the ultrasonic trials
+        for sign, key in ((-1, ab), (1, ba)):
+            ax.bar(np.arange(len(models)) + sign * 0.2, [cv[m][key] for m in models], 0.4,
+                   label=f"trial {key.replace('->', ' -> ')}")
+        ax.set_ylabel("cross-validated RMS (mm)")
+        ax.legend(fontsize=8)
+    else:                        # no cross-validation (a spec's scene): the best RMS per target instead
+        for i, target in enumerate(tables):
+            by = {r["label"]: r for r in tables[target]}
+            ax.bar(np.arange(len(models)) + (i - (len(tables) - 1) / 2) * w, [by[m]["rms"] for m in models], w,
+                   label=target)
+        ax.set_ylabel("best RMS (mm)")
+        ax.set_title(f"cross-validation skipped: {cv_note}" if cv_note else "", fontsize=7, wrap=True)
+        ax.legend(fontsize=8)
     ax.set_xticks(range(len(models)))
     ax.set_xticklabels(models)
-    ax.set_ylabel("cross-validated RMS (mm)")
-    ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
+    if title is not None:
+        fig.suptitle(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(png, dpi=110)
+
+
+# -- any scene, from a user's spec -------------------------------------------------------------
+
+def _run_models_spec(out_dir, jobs, quick, spec_path) -> dict:
+    raw, base, user = read_spec(spec_path)
+    scene = user.scene
+    files, specs = {}, {}
+    for model, extra in MODELS:
+        path = out_dir / f"{model}.h5"
+        spec = validate_spec(spec_model_spec(raw, model, extra, quick), base_dir=base)
+        if not is_complete(path, spec):             # a finished file of this spec is reused as it is
+            run_sweep(spec, path, jobs=jobs, quiet=True)
+        files[model], specs[model] = path, spec
+    sigma, sig_rep, rep_note = scene_sigmas(user)
+    trials = user["trials"]
+    targets = [f"trial_{t}" for t in trials] + (["joint"] if len(trials) > 1 else [])
+    tables, tables_rep = rank_files(files, targets, sigma, sig_rep)
+    n_off = len(user.axes().get("offset_mm", []))
+    if len(trials) == 2 and n_off > 1:
+        cv, cv_note = {m: cross_validation(p) for m, p in files.items()}, ""
+    else:
+        cv = None
+        cv_note = (f"needs exactly two trials (the spec compares {len(trials)})" if len(trials) != 2
+                   else "needs a swept load offset (grid.offset_mm), which the spec does not sweep")
+    data_file = scene.scene.markers_file
+    title = f"Model choice: scene {scene.name}, data {data_file}, sigma {sigma:.3f} mm (reading step)"
+    _plot(tables, cv, out_dir / "model_choice.png", title=title, cv_note=cv_note)
+    info = dict(spec_path=str(spec_path), scene=scene.name, title=scene.title, data_file=data_file,
+                reading_step=scene.reading_step_mm, sigma=sigma, sigma_rep=sig_rep, rep_note=rep_note,
+                cv_note=cv_note, forms={m: (sp["form"], sp["form_reason"]) for m, sp in specs.items()},
+                axes={m: {k: len(v) for k, v in sp.axes().items() if len(v) > 1} for m, sp in specs.items()},
+                hypotheses=dict(specs["elastic"]["hypotheses"]), trials=trials, markers=user["markers"],
+                n_states=len(scene.state_names))
+    text = _report_spec(tables, tables_rep, cv, info, quick)
+    (out_dir / "report.md").write_text(text)
+    out = dict(tables=tables, tables_rep=tables_rep, sigma=sigma, sigma_rep=sig_rep, scene=scene.name,
+               data_file=data_file, report=str(out_dir / "report.md"), files={m: str(p) for m, p in files.items()})
+    if cv is not None:
+        out["cv"] = cv
+    else:
+        out["cv_note"] = cv_note
+    if sig_rep is None:
+        out["rep_note"] = rep_note
+    return out
+
+
+def _report_spec(tables, tables_rep, cv, info, quick) -> str:
+    sig, sig_rep = info["sigma"], info["sigma_rep"]
+    fixed = ", ".join(f"{k} = {v}" for k, v in info["hypotheses"].items() if k not in ("nx", "ny"))
+    mesh = {k: v for k, v in info["hypotheses"].items() if k in ("nx", "ny")}
+    L = [f"# Which material model do the data need? (scene {info['scene']}, data {info['data_file']})", "",
+         f"Spec: `{info['spec_path']}`. Scene: {info['title']}. Data file: `{info['data_file']}` "
+         f"(trials {', '.join(map(str, info['trials']))}; markers {', '.join(map(str, info['markers']))}; "
+         f"{info['n_states']} state(s)).", "",
+         "Every model swept over the spec's own grid without its viscosity axes, plus the model's viscosities "
+         "(the spec's C / C_ela / C_vis ranges where it gives them, else this study's defaults): "
+         + "; ".join(f"{m} " + ", ".join(f"{k} ({n})" for k, n in ax.items()) for m, ax in info["axes"].items())
+         + ". Hypotheses held fixed: " + (fixed or "the scene's defaults")
+         + (f"; mesh {mesh['nx']:g} x {mesh['ny']:g} cells" if len(mesh) == 2 else "") + ".", "",
+         "Forms: " + "; ".join(f"{m} {f}" for m, (f, _) in info["forms"].items())
+         + " (an automatic choice in the spec is replaced by the quasi-static form for every model, so that "
+         "the models are compared in one formulation; name a form in the spec to override).", "",
+         "## Error model", "",
+         f"Used: sigma = {sig:.3f} mm per displacement component, from the scene's {info['reading_step']:g} mm "
+         "reading step (sqrt(2) step / sqrt(12): a difference of two readings, each rounded).",
+         ""]
+    if sig_rep is not None:
+        L += [f"Check: the trials as repeats of the same markers give sigma = {sig_rep:.2f} mm (an upper bound: "
+              "the trials may differ in marker positions and set-up, which the model partly explains); "
+              "column AIC* ranks under it.", ""]
+    else:
+        L += [f"Trial-scatter check skipped: {info['rep_note']}.", ""]
+    for target, rows in tables.items():
+        head = "| model | k | RMS (mm) | -2 log LR | AIC | BIC |" + (" AIC* |" if sig_rep is not None else "") \
+            + " fit on a grid edge |"
+        L += [f"## {target.replace('_', ' ')}", "", head, "|" + "---|" * (head.count("|") - 1)]
+        a_rep = min(r["AIC"] for r in tables_rep[target].values()) if sig_rep is not None else None
+        for r in rows:
+            rep = f" {tables_rep[target][r['label']]['AIC'] - a_rep:+.1f} |" if sig_rep is not None else ""
+            L.append(f"| {r['label']} | {r['k']} | {r['rms']:.3f} | {r['minus_2_log_LR']:.2f} | {r['AIC']:.1f} | "
+                     f"{r['BIC']:.1f} |{rep} {r['edges']} |")
+        L.append("")
+    L += ["## Cross-validation between the trials", ""]
+    if cv is not None:
+        ab, ba = next(iter(cv.values()))
+        L += ["The best grid material of one trial predicts the other (its own offset re-fitted):", "",
+              f"| model | trial {ab.replace('->', ' -> trial ')} RMS (mm) | trial {ba.replace('->', ' -> trial ')} "
+              "| mean |", "|---|---|---|---|"]
+        for m, c in cv.items():
+            L.append(f"| {m} | {c[ab]:.3f} | {c[ba]:.3f} | {(c[ab] + c[ba]) / 2:.3f} |")
+    else:
+        L.append(f"Skipped: cross-validation {info['cv_note']}.")
+    L += ["", "![model choice](model_choice.png)", "", "## Verdict", "",
+          _verdict_spec(tables, tables_rep, cv, info), ""]
+    if quick:
+        L += ["(quick run: small viscosity grids and refinement; not the figures to quote)", ""]
+    return "\n".join(L)
+
+
+def _verdict_spec(tables, tables_rep, cv, info) -> str:
+    target = "joint" if "joint" in tables else next(iter(tables))
+    j = tables[target]
+    best = j[0]
+    by = {r["label"]: r for r in j}
+    where = "Jointly" if target == "joint" else f"For {target.replace('_', ' ')}"
+    t = (f"{where}, AIC prefers **{best['label']}** ({j[1]['AIC'] - best['AIC']:.1f} below {j[1]['label']}); best RMS "
+         + ", ".join(f"{r['label']} {r['rms']:.3f} mm" for r in j)
+         + f", against a reading error of {info['sigma']:.3f} mm. ")
+    if info["sigma_rep"] is not None:
+        rep_best = min(tables_rep[target].values(), key=lambda r: r["AIC"])["label"]
+        t += ("AIC* under the trial scatter prefers the same model. " if rep_best == best["label"]
+              else f"AIC* under the trial scatter prefers {rep_best}: the preference is not robust. ")
+    if cv is not None:
+        cv_mean = {m: sum(c.values()) / 2 for m, c in cv.items()}
+        cv_best = min(cv_mean, key=cv_mean.get)
+        t += (f"Cross-validation between the trials is best for {cv_best} (mean predicted RMS "
+              + ", ".join(f"{m} {v:.3f}" for m, v in cv_mean.items()) + " mm). ")
+    if best["label"] == "elastic":
+        t += ("The data need no viscosity: the viscous models do not lower the misfit enough to pay for their "
+              "parameters" + (" (one state sees the creep compliance at one time only, which a spring alone can "
+                              "match)" if info["n_states"] == 1 else "") + ".")
+    else:
+        el = by["elastic"]
+        t += (f"The data need viscosity: the elastic model's misfit is {el['rms'] / best['rms']:.1f} times the "
+              f"{best['label']} model's (AIC {el['AIC'] - best['AIC']:.0f} higher). Before reading this as the "
+              "material's law, check that no fit is limited by a grid edge (tables above) and that the "
+              "hypotheses held fixed are right (run_sweep.py hypotheses SPEC).")
+    return t
