@@ -268,17 +268,9 @@ def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False, spec_path=
         ax.legend(fontsize=6, loc="upper center", ncol=2, framealpha=0.9)
         ax = fig.add_subplot(2, 2, k + 3)
         pr = profiles[trial]
-        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / pr["sigma_fit"] ** 2, "o-", ms=3,
-                label=f"sigma from the residuals ({pr['sigma_fit']:.2f} mm)")
-        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / sig_rep**2, "s--", ms=3,
-                label=f"sigma of the trial scatter ({sig_rep:.2f} mm)")
-        ax.axhline(1.0, color="k", lw=0.8, label="delta chi2 = 1 (68 %)")
-        ax.set_ylim(0, 12)
-        ax.set_xlabel("load offset (mm)")
-        ax.set_ylabel("delta chi2 (profile)")
-        ax.set_title(f"trial {trial}: continuous profile likelihood, {best_load}", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+        _profile_panel(ax, pr, [(pr["sigma_fit"], "o-", f"sigma from the residuals ({pr['sigma_fit']:.2f} mm)"),
+                                (sig_rep, "s--", f"sigma of the trial scatter ({sig_rep:.2f} mm)")],
+                       f"trial {trial}: continuous profile likelihood, {best_load}")
     fig.tight_layout()
     fig.savefig(out_dir / "error_vs_offset.png", dpi=110)
     report = _report(tables, tables_rep, offset_tests, intervals, sig_rep, quick)
@@ -286,6 +278,19 @@ def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False, spec_path=
     _store(out_dir / "hypotheses.h5", tables, tables_rep, offset_tests, intervals, sig_rep, profiles)
     return dict(tables=tables, tables_rep=tables_rep, offset_tests=offset_tests, sigma_rep=sig_rep,
                 intervals=intervals, profiles=profiles, best_load=best_load, report=str(out_dir / "report.md"))
+
+
+def _profile_panel(ax, pr, curves, title):
+    """Delta chi2 of a continuous offset profile ``pr`` for each (sigma mm, style, label) in ``curves``."""
+    for sigma, style, label in curves:
+        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / sigma**2, style, ms=3, label=label)
+    ax.axhline(1.0, color="k", lw=0.8, label="delta chi2 = 1 (68 %)")
+    ax.set_ylim(0, 12)
+    ax.set_xlabel("load offset (mm)")
+    ax.set_ylabel("delta chi2 (profile)")
+    ax.set_title(title, fontsize=9)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
 
 
 def _nest(rows):
@@ -602,18 +607,10 @@ def _plot_spec(tables, files, profiles, info, png):
         ax.legend(fontsize=6)
         ax = fig.add_subplot(gs[2, k])
         pr = profiles[trial]
-        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / info["sigma"] ** 2, "o-", ms=3,
-                label=f"reading-step sigma ({info['sigma']:.3f} mm)")
+        curves = [(info["sigma"], "o-", f"reading-step sigma ({info['sigma']:.3f} mm)")]
         if np.isfinite(pr["sigma_fit"]):
-            ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / pr["sigma_fit"] ** 2, "s--", ms=3,
-                    label=f"sigma from the residuals ({pr['sigma_fit']:.3f} mm)")
-        ax.axhline(1.0, color="k", lw=0.8, label="delta chi2 = 1 (68 %)")
-        ax.set_ylim(0, 12)
-        ax.set_xlabel("load offset (mm)")
-        ax.set_ylabel("delta chi2 (profile)")
-        ax.set_title(f"trial {trial}: continuous profile, {info['best']}", fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=7)
+            curves.append((pr["sigma_fit"], "s--", f"sigma from the residuals ({pr['sigma_fit']:.3f} mm)"))
+        _profile_panel(ax, pr, curves, f"trial {trial}: continuous profile, {info['best']}")
     fig.tight_layout()
     fig.savefig(png, dpi=110)
 
