@@ -15,8 +15,9 @@
     python run_sweep.py verdict RESULTS.h5   # marker by marker: reproduced, within resolution, or not
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
---scheduler ADDRESS, --quiet, --no-refine. Exit codes: 0 done, 2 bad input (nothing
-written), 3 no point could be computed (the reasons are printed), 130 interrupted (resumable).
+--scheduler ADDRESS, --quiet, --silent, --no-refine. Exit codes: 0 done, 2 bad input
+(nothing written), 3 no point could be computed (the reasons are printed), 130
+interrupted (resumable).
 """
 from __future__ import annotations
 
@@ -54,6 +55,7 @@ def cmd_run(args) -> int:
     if args.jobs < 1:
         print("error: --jobs must be >= 1", file=sys.stderr)
         return 2
+    args.quiet = args.quiet or args.silent
     if not args.quiet:
         print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
               f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
@@ -74,6 +76,11 @@ def cmd_run(args) -> int:
               f"resume with: python {again}   (the same command continues where it stopped)",
               file=sys.stderr)
         return 130
+    if summary.get("already_complete"):
+        if not args.silent:
+            print(f"{out} is already complete ({summary['n_ok']} ok points); nothing to do. "
+                  f"Its best fits: python run_sweep.py table {out}")
+        return 0
     if summary["n_ok"] == 0:
         from sweep.engine.storage import reason_counts
 
@@ -90,6 +97,7 @@ def cmd_run(args) -> int:
               f"grid {summary['grid_seconds']:.1f} s, JIT warm-up {summary['jit_seconds']:.1f} s"
               + (" (resumed)" if summary["resumed"] else ""))
         print(fit_table(out))
+    if not args.silent:
         print(f"\nwrote {out} and {png}")
     return 0
 
@@ -258,11 +266,13 @@ def cmd_models(args) -> int:
 
 def cmd_table(args) -> int:
     from sweep.engine.fitting import fit_table
+    from sweep.engine.storage import ResultFileError, open_finished
 
     try:
+        open_finished(args.results, ResultFileError).close()
         print(fit_table(args.results))
-    except (OSError, KeyError) as exc:
-        print(f"error: {args.results} is not a finished sweep result: {exc}", file=sys.stderr)
+    except ResultFileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
         return 2
     return 0
 
@@ -271,32 +281,37 @@ def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(prog="run_sweep.py", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    sub = p.add_subparsers(dest="cmd")
+    sub = p.add_subparsers(dest="cmd", title="commands", metavar="COMMAND",
+                           description="`python run_sweep.py COMMAND --help` explains each one")
     r = sub.add_parser("run", help="run a sweep (default: the embedded default spec)")
     r.add_argument("spec", nargs="?", help="spec file (.toml or .json) naming a shipped scene or a scene "
                                            "file; omitted: the embedded default")
-    r.add_argument("--out", help="result file (.h5); default results/<spec name>.h5")
+    r.add_argument("--out", help="result file (.h5); default results/<spec file name>.h5 beside this "
+                                 "script (the embedded default: results/default_sweep.h5)")
     r.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     r.add_argument("--resume", action="store_true", help="continue an existing result file (required to exist)")
-    r.add_argument("--backend", choices=("loky", "dask"), default="loky")
+    r.add_argument("--backend", choices=("loky", "dask"), default="loky",
+                   help="worker processes on this machine (loky, default) or a dask.distributed cluster")
     r.add_argument("--scheduler", help="dask.distributed scheduler address (with --backend dask); "
                                        "omitted: a LocalCluster on this machine")
-    r.add_argument("--quiet", action="store_true", help="no progress bar or table")
+    r.add_argument("--quiet", action="store_true", help="no progress bar or table; still says where the "
+                                                         "result was written")
+    r.add_argument("--silent", action="store_true", help="print nothing but errors")
     r.add_argument("--no-refine", action="store_true", help="skip the local refinement after the grid")
     sc = sub.add_parser("scenes", help="check and describe scene files (default: the shipped ones)")
     sc.add_argument("files", nargs="*", help="scene files (.toml) to validate and describe")
     d = sub.add_parser("demo", help="the paper's Figs. 1-3 (PNG + XDMF under results/demo)")
-    d.add_argument("--out", help="output folder")
+    d.add_argument("--out", help="output folder (default results/demo)")
     st = sub.add_parser("study", help="speed/accuracy, stability, locking charts -> results/study/")
-    st.add_argument("--out", help="output folder")
+    st.add_argument("--out", help="output folder (default results/study)")
     st.add_argument("--quick", action="store_true", help="fewer levels and cases (for tests)")
     an = sub.add_parser("analyze", help="Sobol/Morris sensitivity and local Jacobian of a finished sweep")
-    an.add_argument("results")
+    an.add_argument("results", help="a finished sweep result file (.h5)")
     an.add_argument("--out", help="report folder (default RESULTS_analysis/ beside the file)")
     an.add_argument("--n-base", type=int, default=256, help="Saltelli base sample (power of 2)")
     an.add_argument("--trajectories", type=int, default=20, help="Morris trajectories")
     cp = sub.add_parser("compare", help="AIC/BIC of finished sweeps fitted to the same data")
-    cp.add_argument("results", nargs="+")
+    cp.add_argument("results", nargs="+", help="finished sweep result files (.h5) fitted to the same data")
     cp.add_argument("--target", default="joint", help="fit target to compare (default joint)")
     hy = sub.add_parser("hypotheses", help="compare load and floor hypotheses of the ultrasonic scene, or the "
                         "categorical hypotheses of a spec's scene")
@@ -304,17 +319,17 @@ def main(argv=None) -> int:
                                             "ultrasonic study")
     hy.add_argument("--out", help="output folder (default results/hypotheses, with a spec "
                                   "results/hypotheses_<spec name>)")
-    hy.add_argument("--jobs", type=int, default=2)
+    hy.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     hy.add_argument("--quick", action="store_true", help="small grids (for tests)")
     mo = sub.add_parser("models", help="elastic, Maxwell, three-element fitted to the same data: AIC/BIC, "
                         "cross-validation -> results/models/")
     mo.add_argument("spec", nargs="?", help="a spec file: compare models for its scene; omitted: the "
                                             "ultrasonic study")
     mo.add_argument("--out", help="output folder (default results/models, with a spec results/models_<spec name>)")
-    mo.add_argument("--jobs", type=int, default=2)
+    mo.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     mo.add_argument("--quick", action="store_true", help="small grids (for tests)")
     ve = sub.add_parser("verdict", help="marker by marker: how well a finished sweep reproduces each marker")
-    ve.add_argument("results")
+    ve.add_argument("results", help="a finished sweep result file (.h5)")
     ve.add_argument("--out", help="report folder (default RESULTS_verdict/ beside the file)")
     ve.add_argument("--target", help="fit target (default joint, or the file's only one)")
     ve.add_argument("--markers", help="fit to these markers only, e.g. 5 (best grid point), report all")
@@ -322,17 +337,17 @@ def main(argv=None) -> int:
                          "synthetic snapshot vs time series -> results/identifiability/")
     ide.add_argument("--out", help="output folder (default results/identifiability)")
     ide.add_argument("--realizations", type=int, default=20, help="noise realizations per design (default 20)")
-    ide.add_argument("--seed", type=int, default=0)
-    ide.add_argument("--quiet", action="store_true")
+    ide.add_argument("--seed", type=int, default=0, help="seed of the synthetic noise (default 0)")
+    ide.add_argument("--quiet", action="store_true", help="no progress output")
     ts = sub.add_parser("timeseries", help="what marker time series identify that one snapshot cannot: "
                         "synthetic ultrasound videos fitted through scene files -> results/timeseries/")
     ts.add_argument("--out", help="output folder (default results/timeseries)")
     ts.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ts.add_argument("--quick", action="store_true", help="small grids, no bootstrap (for tests)")
     t = sub.add_parser("table", help="print the best fits of a result file")
-    t.add_argument("results")
-    if not argv or argv[0].startswith("-"):
-        argv = ["run"] + argv
+    t.add_argument("results", help="a finished sweep result file (.h5)")
+    if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
+        argv = ["run"] + argv          # `run_sweep.py [run options]`: the default sweep
     args = p.parse_args(argv)
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
             "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
@@ -340,9 +355,17 @@ def main(argv=None) -> int:
             "verdict": cmd_verdict, "timeseries": cmd_timeseries, "models": cmd_models}[args.cmd](args)
 
 
+def _main() -> int:
+    try:
+        return main()
+    finally:       # no worker outlives the command
+        if "sweep.engine.runner" in sys.modules:
+            sys.modules["sweep.engine.runner"].shutdown_workers()
+
+
 if __name__ == "__main__":
     try:
-        sys.exit(main())
+        sys.exit(_main())
     except KeyboardInterrupt:      # before any result was written (imports, set-up)
         print(f"\ninterrupted before the sweep started; resume with: python {' '.join(sys.argv)}",
               file=sys.stderr)

@@ -283,32 +283,73 @@ def finalize(path, spec, quiet=False, do_refine=True) -> dict:
     return dict(best=best, refined=refined)
 
 
+def _show(name, v, unit):
+    """A parameter value with its unit: moduli in kPa, viscosities in Pa s, lengths in mm."""
+    if name == "E":
+        return f"E={v / 1e3:.4g} kPa"
+    return f"{name}={v:.4g}" + (f" {unit}" if unit else "")
+
+
+def edge_flags(axes: dict, params: dict, rel: float = 1e-3) -> list:
+    """[(name, 'lower' | 'upper')] of swept continuous parameters whose value sits on the grid's edge."""
+    out = []
+    for n, vals in axes.items():
+        if len(vals) < 2 or isinstance(vals[0], str) or n in NOT_REFINED:
+            continue
+        lo, hi = min(vals), max(vals)
+        logs = n in ("E", "C", "C_ela", "C_vis") and lo > 0      # log-spaced axes: compare in log
+        tr = np.log if logs else (lambda x: x)
+        for v in np.atleast_1d(params[n]):
+            if tr(v) <= tr(lo) + rel * (tr(hi) - tr(lo)):
+                out.append((n, "lower"))
+            elif tr(v) >= tr(hi) - rel * (tr(hi) - tr(lo)):
+                out.append((n, "upper"))
+    return sorted(set(out))
+
+
 def fit_table(path) -> str:
-    """The best fits of a result file as a text table, beside the paper's reported errors."""
+    """The best fits of a result file as a text table (units, grid-edge flags, per-frame error),
+    beside published errors where the scene has them."""
     lines = []
     with h5py.File(path, "r") as f:
         labels = [tuple(x) for x in f["markers/labels"][:]]
-        names = list(f["points"].keys())
-        pnames = [n for n in names if n not in ("status", "reason", "seconds", "dt", "n_steps",
-                                                "integrator", "crosscheck_mm")]
+        axes = json.loads(f.attrs["spec_json"])["grid_values"]
+        scene_units = {h.name: h.unit for h in scene_model(json.loads(f.attrs["spec_json"])["scene_source"]).hypotheses}
+        units = dict(scene_units, nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s", offset_mm="mm")
+        pnames = list(axes)
         lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7}  parameters")
+        flagged = []
         for target in f["best"]:
             for kind in ("grid", "refined"):
                 g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
-                if not np.isfinite(g["rms_mm"][0]):
+                if not np.isfinite(g["rms_mm"][:]).any():
                     continue
                 r = int(np.nanargmin(g["rms_mm"][:])) if kind == "refined" else 0
-                ps = []
+                ps, vals = [], {}
                 for n in pnames:
                     v = g[n][r]
                     if isinstance(v, bytes):
                         ps.append(f"{n}={v.decode()}")
+                        vals[n] = v.decode()
                     elif np.ndim(v):
-                        ps.append(f"{n}=[{', '.join(f'{x:.2f}' for x in v)}]")
+                        ps.append(f"{n}=[{', '.join(f'{x:.2f}' for x in v)}] {units.get(n, '')}".rstrip())
+                        vals[n] = v
                     else:
-                        ps.append(f"{n}={v:.4g}")
+                        ps.append(_show(n, float(v), units.get(n, "")))
+                        vals[n] = float(v)
+                edges = edge_flags(axes, vals)
+                mark = " *" if edges else ""
                 lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f}  "
-                             + ", ".join(ps))
+                             + ", ".join(ps) + mark)
+                if edges:
+                    flagged.append((target, kind, edges))
+        if flagged:
+            lines.append("* on a grid edge (the fit may be limited by the grid, not the data; widen that axis):")
+            for target, kind, edges in flagged:
+                lines.append(f"  {target} {kind}: " + ", ".join(
+                    f"{n} at its {side} edge {min(axes[n]) if side == 'lower' else max(axes[n]):g}"
+                    + (f" {units.get(n, '')}" if units.get(n) else "")
+                    + f" (extend it {'below' if side == 'lower' else 'above'})" for n, side in edges))
         spec_raw = json.loads(f.attrs["spec_json"])
         scene = scene_model(spec_raw["scene_source"])
         lines += _per_frame_lines(f, spec_raw, scene)

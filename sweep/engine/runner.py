@@ -12,15 +12,15 @@ import os
 import signal
 import threading
 import time
+import warnings
 from pathlib import Path
 
 import h5py
 import joblib
-import numpy as np
 from tqdm import tqdm
 
 from . import storage
-from .evaluate import STATUS_OK, evaluate_points, marker_errors
+from .evaluate import evaluate_points, marker_errors
 from .spec import SweepSpec
 
 
@@ -39,7 +39,38 @@ def warm_jit() -> float:
     return time.perf_counter() - t0
 
 
-def _evaluate_chunk(spec_data, c, params):
+_WATCHDOG = None
+
+
+def _watch_parent(parent: int):
+    """In a worker: exit as soon as the process that started it is gone (a kill -9 of the
+    command must not leave workers computing for nobody)."""
+    while True:
+        time.sleep(0.5)
+        if os.getppid() != parent:
+            os._exit(1)
+
+
+def _start_watchdog(runner_pid: int):
+    """Once per worker process (not in the runner itself, nor in a dask worker's threads)."""
+    global _WATCHDOG
+    if _WATCHDOG is None and os.getpid() != runner_pid \
+            and threading.current_thread() is threading.main_thread():
+        _WATCHDOG = threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True)
+        _WATCHDOG.start()
+
+
+def shutdown_workers() -> None:
+    """Stop joblib's reusable loky workers (at the end of a command, so that none outlives it)."""
+    from joblib.externals.loky import reusable_executor
+
+    executor = reusable_executor._executor      # None when no worker was started
+    if executor is not None:
+        executor.shutdown(wait=True, kill_workers=False)
+
+
+def _evaluate_chunk(spec_data, c, params, runner_pid=None):
+    _start_watchdog(os.getpid() if runner_pid is None else runner_pid)
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     try:   # Ctrl-C in a terminal reaches the workers too: only the parent decides when to stop
         signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -90,10 +121,14 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
     """
     out = Path(out)
     scene = spec.scene
+    storage.check_writable(out)
     if out.exists():
         if resume == "never":
             raise storage.ResultFileError(f"{out} exists; pass --resume to continue it or choose another --out")
         storage.check_matches(out, spec)
+        if storage.is_complete(out, spec):      # nothing to do: the sweep and its fits are there
+            return dict(out=str(out), n_points=spec.n_points(), resumed=True, already_complete=True,
+                        jit_seconds=0.0, grid_seconds=0.0, **storage.status_counts(out))
         resumed = True
     else:
         if resume == "require":
@@ -138,9 +173,14 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
                 results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
             else:
                 stack.enter_context(_backend(backend, scheduler, jobs))
+                # chunks in flight when Ctrl-C stops the run are recomputed on resume: joblib's
+                # warning that it cancelled them tells the user nothing to act on
+                stack.enter_context(warnings.catch_warnings())
+                warnings.filterwarnings("ignore", message=".*tasks which were still being processed.*")
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
                                       backend=None if backend == "dask" else backend)
-                results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p) for c, p in tasks())
+                pid = os.getpid()
+                results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p, pid) for c, p in tasks())
             if stop.requested:
                 raise KeyboardInterrupt
             for c, res in results:
@@ -156,9 +196,5 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
     wall = time.perf_counter() - t0
     summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall)
     summary.update(finalize(out, spec, quiet=quiet, do_refine=refine))   # best fits even with --no-refine
-    with h5py.File(out, "r") as f:
-        st = f["points/status"][:]
-        summary["n_ok"] = int(np.sum(st == STATUS_OK))
-        summary["n_unstable"] = int(np.sum(st == 2))
-        summary["n_rejected"] = int(np.sum(st == 3))
+    summary.update(storage.status_counts(out), already_complete=False)
     return summary

@@ -108,11 +108,23 @@ def load_spec_file(path) -> SweepSpec:
     path = Path(path)
     if not path.is_file():
         raise SpecError(f"spec file {str(path)!r} does not exist")
-    text = path.read_text()
     try:
-        raw = tomllib.loads(text) if path.suffix.lower() == ".toml" else json.loads(text)
-    except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
-        raise SpecError(f"spec file {str(path)!r} is malformed: {exc}") from exc
+        text = path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SpecError(f"spec file {str(path)!r} cannot be read as text: {exc}") from exc
+    suffix = path.suffix.lower()
+    # by extension where it says, else by content: TOML first, then JSON
+    readers = {".toml": ("TOML",), ".json": ("JSON",)}.get(suffix, ("TOML", "JSON"))
+    errors = []
+    for kind in readers:
+        try:
+            raw = tomllib.loads(text) if kind == "TOML" else json.loads(text)
+            break
+        except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
+            errors.append(f"as {kind}: {exc}")
+    else:
+        raise SpecError(f"spec file {str(path)!r} is malformed ({'; '.join(errors)}); a spec is TOML "
+                        "(.toml) or JSON (.json)")
     return validate_spec(raw, base_dir=path.parent)
 
 

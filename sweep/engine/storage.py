@@ -221,6 +221,10 @@ def check_matches(path, spec) -> None:
 
 def open_finished(path, error=ValueError) -> h5py.File:
     """Open a finished sweep result for reading, or raise ``error`` saying what it is instead."""
+    if not Path(path).exists():
+        raise error(f"{path} does not exist")
+    if Path(path).is_dir():
+        raise error(f"{path} is a directory, not a sweep result file")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
@@ -278,3 +282,29 @@ def reason_counts(path) -> list:
         rs = f["points/reason"][:]
     c = Counter(r.decode(errors="replace") for r, s in zip(rs, st) if s not in (0, 1))
     return c.most_common()
+
+
+def status_counts(path) -> dict:
+    """{'n_ok', 'n_unstable', 'n_rejected'} of a result file."""
+    with h5py.File(path, "r") as f:
+        st = f["points/status"][:]
+    return dict(n_ok=int(np.sum(st == 1)), n_unstable=int(np.sum(st == 2)), n_rejected=int(np.sum(st == 3)))
+
+
+def check_writable(path) -> None:
+    """Raise ResultFileError (one line: the path and the cause) unless a result can be written there."""
+    path = Path(path)
+    if path.is_dir():
+        raise ResultFileError(f"--out {path} is a directory; give a file name, e.g. {path / 'sweep.h5'}")
+    if path.exists():
+        if not os.access(path, os.R_OK | os.W_OK):
+            raise ResultFileError(f"--out {path}: the file is not readable and writable by this user")
+        return
+    parent = path.parent
+    try:
+        parent.mkdir(parents=True, exist_ok=True)
+        probe = parent / f".{path.name}.probe-{os.getpid()}"
+        probe.write_bytes(b"")
+        probe.unlink()
+    except OSError as exc:
+        raise ResultFileError(f"--out {path}: cannot write in {parent}: {exc.strerror or exc}") from None

@@ -1,0 +1,134 @@
+"""The command line as a user meets it: help, messages and exit codes, no process left behind."""
+import json
+import re
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+EXAMPLE = ROOT / "tests" / "data" / "my_experiment"
+SMALL = {"scene": str(EXAMPLE / "my_experiment.toml"), "model": "three_element", "chunk_size": 8,
+         "grid": {"E": {"log": [6e3, 2.4e4], "n": 3}, "nu": [0.3, 0.4], "C_ela": [2e4], "C_vis": [4e5]},
+         "hypotheses": {"nx": 12, "ny": 5}, "refine": {"starts": 1, "maxfev": 20}}
+
+
+def cli(*args, timeout=300, **kw):
+    return subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), *map(str, args)], capture_output=True,
+                          text=True, timeout=timeout, **kw)
+
+
+def one_line_error(p, *words):
+    assert p.returncode == 2, (p.returncode, p.stderr[-2000:])
+    err = p.stderr.strip().splitlines()
+    assert err and err[-1].startswith("error: ") and "Traceback" not in p.stderr, p.stderr
+    for w in words:
+        assert w in err[-1], (w, err[-1])
+
+
+def test_help_lists_every_command():
+    p = cli("--help")
+    assert p.returncode == 0
+    for cmd in ("run", "scenes", "demo", "study", "analyze", "compare", "hypotheses", "models", "verdict",
+                "identifiability", "timeseries", "table"):
+        assert re.search(rf"\n    {cmd}\s", p.stdout), cmd
+    r = cli("run", "--help")
+    assert "--out" in r.stdout and "results/default_sweep.h5" in r.stdout and "--silent" in r.stdout
+
+
+def test_spec_without_extension_is_read_by_content(tmp_path):
+    toml = tmp_path / "myspec"
+    toml.write_text('scene = "ultrasonic"\nmodel = "elastic"\nform = "quasi_static"\nrefine = false\n'
+                    '[grid]\nE = [1e4]\nnu = [0.3]\n[hypotheses]\nnx = 12\nny = 5\n')
+    p = cli("run", toml, "--out", tmp_path / "a.h5", "--jobs", "1", "--quiet")
+    assert p.returncode == 0, p.stderr[-2000:]
+    assert p.stdout.strip().endswith("a.png")                 # --quiet still says where it wrote
+    bad = tmp_path / "junk"
+    bad.write_text("not = [a spec\n")
+    one_line_error(cli("run", bad, "--out", tmp_path / "b.h5"), "is malformed", "as TOML", "as JSON")
+    assert not (tmp_path / "b.h5").exists()
+
+
+def test_unusable_out_paths_are_one_line_errors(tmp_path):
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps(SMALL))
+    one_line_error(cli("run", spec, "--out", tmp_path), "is a directory")
+    one_line_error(cli("run", spec, "--out", "/proc/x/y.h5"), "/proc/x/y.h5", "cannot write")
+
+
+def test_table_refuses_what_is_not_a_finished_result(tmp_path):
+    one_line_error(cli("table", tmp_path / "none.h5"), "does not exist")
+    (tmp_path / "junk.h5").write_text("hello")
+    one_line_error(cli("table", tmp_path / "junk.h5"), "not a readable HDF5 file")
+
+
+def test_a_finished_sweep_resumed_says_so_and_a_normal_run_leaves_no_worker(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps(SMALL))
+    out = tmp_path / "r.h5"
+    proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out", str(out),
+                             "--jobs", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    seen = set()
+    while proc.poll() is None:           # every process the command starts, while it runs
+        try:
+            seen |= {c.pid for c in psutil.Process(proc.pid).children(recursive=True)}
+        except psutil.NoSuchProcess:
+            break
+        time.sleep(0.2)
+    assert proc.wait(timeout=300) == 0, proc.stderr.read()[-2000:]
+    assert seen, "the run started no worker"
+    time.sleep(1.0)
+    alive = _alive(psutil, [psutil.Process(p) for p in seen if psutil.pid_exists(p)])
+    assert not alive, f"worker processes outlived the command: {alive}"
+    mtime = out.stat().st_mtime_ns
+    again = cli("run", spec, "--out", out, "--resume")
+    assert again.returncode == 0 and "already complete" in again.stdout
+    assert out.stat().st_mtime_ns == mtime                     # not rewritten
+
+
+def _alive(psutil, procs):
+    out = []
+    for w in procs:
+        try:
+            if w.is_running() and w.status() != psutil.STATUS_ZOMBIE:
+                out.append(w.pid)
+        except psutil.Error:            # gone, or a zombie: dead
+            pass
+    return out
+
+
+def test_kill_9_of_the_command_leaves_no_worker(tmp_path):
+    psutil = pytest.importorskip("psutil")
+    # slow chunks (a fine mesh, 30 points a task): the workers are computing when the command dies
+    spec = dict(SMALL, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 40}, nu=[0.3, 0.35, 0.4]),
+                chunk_size=30, form="quasi_static", hypotheses={"nx": 96, "ny": 40})
+    (tmp_path / "s.json").write_text(json.dumps(spec))
+    proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(tmp_path / "s.json"),
+                             "--out", str(tmp_path / "r.h5"), "--jobs", "2", "--quiet"],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    workers = []
+    t0 = time.time()
+    while time.time() - t0 < 120 and len(workers) < 2:
+        try:
+            workers = [c for c in psutil.Process(proc.pid).children(recursive=True)
+                       if "loky" in " ".join(c.cmdline())]
+        except psutil.Error:
+            pass
+        time.sleep(0.3)
+    assert len(workers) >= 2, "no workers appeared"
+    time.sleep(3.0)                                   # the workers are computing
+    assert proc.poll() is None, "the sweep ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    deadline = time.time() + 10
+    while time.time() < deadline and _alive(psutil, workers):
+        time.sleep(0.2)
+    alive = _alive(psutil, workers)
+    for pid in alive:
+        os.kill(pid, signal.SIGKILL)
+    assert not alive, f"workers {alive} outlived a kill -9 of their command by 10 s"
