@@ -215,3 +215,24 @@ def test_scenes_command_checks_a_scene_file(tmp_path):
     bad = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "scenes", str(tmp_path / "bad.toml")],
                          capture_output=True, text=True, timeout=120)
     assert bad.returncode == 2 and bad.stderr.startswith("error: scene file: missing") and "Traceback" not in bad.stderr
+
+
+def test_displacement_control_fixes_ratios_not_the_modulus_and_is_warned():
+    """The MR bar prescribes displacements only: scaling E, C_ela, C_vis together moves no marker
+    (the spec warns); under the ultrasonic weight (a force) it does."""
+    from sweep.engine.evaluate import evaluate_points
+
+    grid = {"E": [8e3, 1.6e4], "nu": [0.4], "C_ela": [2e4, 4e4], "C_vis": [3e5, 6e5]}
+    mr = validate_spec(dict(scene="mr_bar", model="three_element", grid=grid, form="quasi_static",
+                            hypotheses={"nx": 22, "ny": 10}, refine=False))
+    us = validate_spec(dict(scene="ultrasonic", model="three_element", grid=grid, form="quasi_static",
+                            hypotheses={"nx": 12, "ny": 5}, refine=False))
+    assert any("prescribes displacements only" in w for w in mr["warnings"])
+    assert not any("prescribes displacements only" in w for w in us["warnings"])
+    pts = {"E": np.array([8e3, 1.6e4]), "nu": np.array([0.4, 0.4]), "C_ela": np.array([2e4, 4e4]),
+           "C_vis": np.array([3e5, 6e5]), "offset_mm": np.zeros(2)}
+    d_mr = evaluate_points(mr.data, pts)["disp_mm"]
+    d_us = evaluate_points(us.data, pts)["disp_mm"]
+    assert np.abs(d_mr).max() > 0.5
+    np.testing.assert_allclose(d_mr[1], d_mr[0], rtol=1e-6, atol=1e-9)
+    assert np.abs(d_us[1] - d_us[0]).max() > 0.1 * np.abs(d_us[0]).max()

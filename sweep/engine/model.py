@@ -167,6 +167,16 @@ class SceneModel:
                 return True
         return False
 
+    def has_force(self, hyp) -> bool:
+        """Does any force act (a weight as pressure or punch, a point force, a pressure)? Without,
+        the loading is displacement control only."""
+        for ld in self.scene.loads:
+            if ld["kind"] in ("point_force", "pressure"):
+                return True
+            if ld["kind"] == "weight" and value(ld["model"], hyp) in ("pressure", "punch"):
+                return True
+        return False
+
     def problem_key(self, hyp: dict, offset_mm: float) -> tuple:
         """Points with equal keys share one FE problem (mesh, constraints, factorizations)."""
         key = tuple((k, hyp[k]) for k in sorted(hyp) if k not in self.observation_only)

@@ -323,7 +323,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
                 dt_reason=(f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder): at 0.25 the "
                            "time error at the markers is ~1e-3 mm, a hundredth of the 0.1 mm budget "
                            "(run_sweep.py study)"),
-                warnings=locking_warnings(values, fixed))
+                warnings=locking_warnings(values, fixed) + scale_warnings(scene, model, form, values, fixed))
     return SweepSpec(data)
 
 
@@ -345,6 +345,29 @@ def locking_warnings(values, fixed):
     return [f"pattern {p!r} with nu up to {nu_max}: linear triangles on this pattern lock "
             f"(marker error > 0.1 mm beyond nu = {LOCKING_NU[p]}); use pattern 'union_jack'"
             for p in pats if nu_max > LOCKING_NU[p]]
+
+
+def scale_warnings(scene, model, form, values, fixed):
+    """A warning where the data cannot fix the moduli' scale: with prescribed displacements only
+    (no force acts) and no inertia, multiplying E and every viscosity by one factor leaves the
+    equations of motion (and every marker) unchanged, so a fit fixes C/E ratios, not E."""
+    import itertools
+
+    if form != "quasi_static":
+        return []
+    cats = {k: v for k, v in values.items() if k in {h.name for h in scene.hypotheses}}
+    for combo in itertools.product(*cats.values()) if cats else [()]:
+        hyp = dict(fixed, **dict(zip(cats, combo)))
+        if scene.has_force(hyp):
+            return []
+    swept = [k for k in MATERIAL_PARAMS[model] if k != "nu" and len(values.get(k, [])) > 1]
+    if not swept:
+        return []
+    return [f"scene {scene.name!r} prescribes displacements only (no force acts): without inertia the "
+            f"markers depend on {', '.join(k for k in MATERIAL_PARAMS[model] if k != 'nu')} only through their "
+            f"ratios (scaling them together moves no marker), so this fit fixes " +
+            (", ".join(f"{k}/E" for k in MATERIAL_PARAMS[model] if k not in ("E", "nu")) or "nothing of E") +
+            ", not E itself; hold E fixed, or measure a force"]
 
 
 def _check_markers_inside(scene, fixed, values, compared_mask):
