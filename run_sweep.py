@@ -366,6 +366,9 @@ def _main() -> int:
 if __name__ == "__main__":
     try:
         sys.exit(_main())
+    except BrokenPipeError:        # output piped into `head`: stop quietly
+        sys.stderr.close()
+        sys.exit(0)
     except KeyboardInterrupt:      # before any result was written (imports, set-up)
         print(f"\ninterrupted before the sweep started; resume with: python {' '.join(sys.argv)}",
               file=sys.stderr)

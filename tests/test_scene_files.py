@@ -168,7 +168,7 @@ def test_new_user_experiment_finds_the_hidden_material(tmp_path):
     # refined material near the truth, within a grid step (E steps by 2^(1/2), nu by 0.05)
     assert abs(ref["E"] / TRUTH["E"] - 1) < 0.1
     assert abs(ref["nu"] - TRUTH["nu"]) < 0.025
-    # the image frame (y down from the top, origin at the bottom-left corner) was undone:
+    # the image frame (origin at the top-left corner, y pointing down) was undone:
     # markers start inside the block and the weight pushes the top-centre markers down
     assert np.all((init[:, 1] > 0) & (init[:, 1] < 25)) and np.all((init[:, 0] > 0) & (init[:, 0] < 60))
     top_centre = [4, 10]                         # marker 5 of each trial (the row order of the labels)

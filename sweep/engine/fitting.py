@@ -406,9 +406,10 @@ def _per_frame_lines(f, spec, scene):
             out.append(f"{target:<20} {kind:<8} " + ", ".join(f"{n} {v:.3f}" for n, v in zip(states, rms)))
         else:
             k = int(np.nanargmax(rms))
+            at = f"t = {times[k]:g} s in the data file"
             out.append(f"{target:<20} {kind:<8} {len(states)} frames: median {np.nanmedian(rms):.3f}, "
-                       f"first {rms[0]:.3f}, last {rms[-1]:.3f}, worst {rms[k]:.3f} at frame {states[k]} "
-                       f"(t = {times[k]:g} s in the data file)")
+                       f"first {rms[0]:.3f}, last {rms[-1]:.3f}, worst {rms[k]:.3f} at "
+                       + (at if states[k].startswith("t=") else f"frame {states[k]} ({at})"))
     return out
 
 

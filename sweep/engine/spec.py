@@ -286,7 +286,9 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     if refine is False:
         refine = {"starts": 0, "maxfev": 0}
     if not isinstance(refine, dict) or set(refine) - {"starts", "maxfev"}:
-        raise SpecError("refine must be false or {starts = n, maxfev = m}")
+        extra = sorted(set(refine) - {"starts", "maxfev"}) if isinstance(refine, dict) else []
+        raise SpecError("refine must be false or {starts = n, maxfev = m}"
+                        + (f"; unknown keys {extra}" if extra else f", got {refine!r}"))
     starts, maxfev = refine.get("starts", 2), refine.get("maxfev", 200)
     if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
         raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")

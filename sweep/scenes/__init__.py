@@ -55,14 +55,35 @@ def describe_scenes(paths=None) -> str:
         lines.append(f"  object: {o['shape']} {o['width_mm']:g} x {o['height_mm']:g} mm, thickness "
                      f"{o['thickness_mm']:g} mm; supports: "
                      + ", ".join(f"{sp['region']} {_show(sp['kind'])}" for sp in s.supports))
-        lines.append("  loads: " + (", ".join(f"{ld['name']} ({ld['kind']})" for ld in s.loads) or "none"))
+        lines.append("  loads: " + ("; ".join(_load_line(ld) for ld in s.loads) or "none"))
+        if o.get("mesh_levels"):
+            lines.append("  mesh: chosen per sweep from the levels " + ", ".join(f"{a} x {b}" for a, b in
+                                                                          o["mesh_levels"])
+                         + " (the coarsest within the 0.1 mm marker error budget; a spec's nx, ny override)")
+        else:
+            lines.append(f"  mesh: {o['mesh_file']} as given")
         m = s.markers
         states = (f"states {list(m.state_names)}" if len(m.state_names) <= 6 else
                   f"{len(m.state_names)} frames at t = {m.nominal_times_s[0]:g} to {m.nominal_times_s[-1]:g} s")
         lines.append(f"  markers: {m.measured_mm.shape[1]} in trials {list(m.trials)} ({m.markers_file_name}), "
                      f"{states}; {int(np.isnan(m.measured_mm).any(axis=2).sum())} readings missing; reading "
                      f"step {m.reading_step_mm:g} mm, resolution {m.resolution_mm:g} mm")
+        hyp = {h.name: h.default for h in s.hypotheses}
+        pos = m.to_object(hyp)
+        W, H = o["width_mm"], o["height_mm"]
+        out = [i for i, (x, y) in enumerate(pos) if not (-1e-9 <= x <= W * (1 + 1e-12) and -1e-9 <= y <= H * (1 + 1e-12))]
+        lines.append("  initial marker positions (x, y) in mm, object frame, at the default hypotheses:")
+        for t in m.trials:
+            lines.append(f"    trial {t}: " + ", ".join(f"#{k} ({x:.1f}, {y:.1f})" for (tt, k), (x, y)
+                                                    in zip(m.labels, pos) if tt == t))
+        if out and o["shape"] == "rectangle":
+            lines.append("  WARNING: at the default hypotheses markers "
+                         + ", ".join(f"trial {m.labels[i][0]} #{m.labels[i][1]}" for i in out)
+                         + f" lie outside the {W:g} x {H:g} mm object: check markers.origin_x_mm, "
+                         "origin_y_mm, x_axis, y_axis (a sweep comparing them is refused)")
         for h in s.hypotheses:
+            if h.name in ("nx", "ny") and o.get("mesh_levels"):
+                continue            # the engine chooses the mesh (line above)
             allowed = list(h.choices) if h.choices is not None else f"[{h.bounds[0]:g}, {h.bounds[1]:g}] {h.unit}"
             lines.append(f"  - {h.name} = {h.default!r}, allowed {allowed}".rstrip())
             if h.doc:
@@ -70,6 +91,19 @@ def describe_scenes(paths=None) -> str:
     return "\n".join(lines)
 
 
+def _load_line(ld) -> str:
+    """One load, its size, position and time history, as the scene file gives them."""
+    keys = {"weight": ("model", "mass_g", "diameter_mm", "x_mm", "slice"), "cylinder": ("diameter_mm", "x_mm", "depth_mm"),
+            "point_force": ("x_mm", "y_mm", "fx_N", "fy_N"), "pressure": ("from_x_mm", "to_x_mm", "pressure_Pa")}
+    parts = [f"{k} {_show(ld[k])}" for k in keys[ld["kind"]] if k in ld]
+    hist = ", ".join(f"({_show(t)} s, {_show(v)})" for t, v in ld["history"])
+    lift = f", lifted at {_show(ld['lift_s'])} s" if "lift_s" in ld else ""
+    return f"{ld['name']} ({ld['kind']}: {', '.join(parts)}; history {hist}{lift})"
+
+
 def _show(x):
     from .format import Ref
-    return f"{{hypothesis {', '.join(x.names)}}}" if isinstance(x, Ref) else str(x)
+    if isinstance(x, Ref):
+        extra = (f" x {x.scale:g}" if x.scale != 1.0 else "") + (f" + {x.add:g}" if x.add else "")
+        return f"{{hypothesis {' + '.join(x.names)}{extra}}}"
+    return f"{x:g}" if isinstance(x, float) else str(x)

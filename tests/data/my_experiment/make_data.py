@@ -4,8 +4,8 @@ The experiment (``my_experiment.toml``): a 60 mm wide x 25 mm high x 60 mm deep 
 block (150 g) on a sliding floor; a 300 g cylindrical weight of 30 mm diameter is put
 on the centre of its top face at t = 0 and left there. 6 markers per trial are read
 from video frames every 0.5 s from t = 0 to 10 s, in two trials. The video's image
-frame has its origin at the block's bottom-left corner but its y axis points DOWN
-from the top surface, so image (x, y) = (x_obj, 25 mm - y_obj). Readings are rounded
+frame has its origin at the block's top-left corner and its y axis points DOWN,
+so image (x, y) = (x_obj, 25 mm - y_obj). Readings are rounded
 to 0.5 mm and a few are missing.
 
 The data are made by a path INDEPENDENT of ``sweep.engine.model`` (only ``kernels``
@@ -88,7 +88,7 @@ def simulate_markers(positions_mm: dict, t_s: np.ndarray) -> dict:
 
 
 def to_image(xy_obj_mm):
-    """Object frame -> image frame: origin at the bottom-left corner, y down from the top."""
+    """Object frame -> image frame: origin at the top-left corner, y pointing down."""
     xy = np.asarray(xy_obj_mm, dtype=np.float64)
     return np.stack([xy[..., 0], H_MM - xy[..., 1]], axis=-1)
 
@@ -130,8 +130,8 @@ def make_csv() -> str:
     buf = io.StringIO()
     buf.write("# Synthetic data of tests/data/my_experiment (made by make_data.py, seed "
               f"{SEED}; do not edit by hand).\n"
-              "# Image frame: origin at the block's bottom-left corner, x to the right, y DOWN from the\n"
-              "# top surface (y = 25 mm at the floor). Readings in mm, rounded to 0.5 mm; empty = missing.\n"
+              "# Image frame: origin at the block's top-left corner, x to the right, y pointing DOWN\n"
+              "# (y = 25 mm at the floor). Readings in mm, rounded to 0.5 mm; empty = missing.\n"
               "trial,marker,t_s,x_mm,y_mm,frame_name\n")
     for trial, marker, k, x, y in rows:
         t = times[k]
