@@ -83,3 +83,63 @@ def test_a_pinned_base_under_a_point_force_matches_scikit_fem(tmp_path):
     ref = np.column_stack([val[:len(pts)], val[len(pts):]]) * 1e3
     assert np.abs(ref).max() > 0.1                               # a real response (mm)
     np.testing.assert_allclose(d, ref, rtol=1e-9, atol=1e-12)
+
+
+def test_a_literal_plane_in_the_object_is_used(tmp_path):
+    """plane = "stress" written in [object] gives what the plane hypothesis at "stress" gives."""
+    p = 2000.0
+    sup = '[[supports]]\nregion = {y_mm = [0, 0]}\nkind = "sliding_x"\n[[supports]]\nregion = "left"\nkind = "sliding_y"\n'
+    ld = f'[[loads]]\nname = "p"\nkind = "pressure"\nfrom_x_mm = 0.0\nto_x_mm = 40.0\npressure_Pa = {p}\n'
+    _scene(tmp_path, sup, ld)
+    strain, _ = _simulate(tmp_path, 1e4, 0.3)
+    text = (tmp_path / "s.toml").read_text()
+    (tmp_path / "s.toml").write_text(text.replace("density_kg_m3 = 1000.0", 'density_kg_m3 = 1000.0\nplane = "stress"'))
+    stress, _ = _simulate(tmp_path, 1e4, 0.3)
+    # plane stress, uniaxial: u_x = nu p x / E, u_y = -p y / E
+    xy = np.array([(x, y) for _, x, y in MARKERS])
+    np.testing.assert_allclose(stress, np.column_stack([0.3 * p / 1e4 * xy[:, 0], -p / 1e4 * xy[:, 1]]),
+                               rtol=1e-9, atol=1e-12)
+    assert np.abs(stress - strain).max() > 1e-3
+
+
+def test_field_ranges_hold_over_a_hypothesis_bounds_and_floors_stay_on_the_bottom(tmp_path):
+    from sweep.scenes import SceneError, load_scene_file
+
+    ld = '[[loads]]\nname = "w"\nkind = "weight"\nmass_g = {hypothesis = "m"}\ndiameter_mm = 10.0\n'
+    _scene(tmp_path, '[[supports]]\nregion = "bottom"\nkind = "fixed"\n', ld)
+    text = (tmp_path / "s.toml").read_text()
+    (tmp_path / "s.toml").write_text(text + '[hypotheses.m]\ndefault = 50.0\nbounds = [-100.0, 100.0]\n')
+    with pytest.raises(SceneError, match=r"loads\[0\]\.mass_g.*over the bounds of hypothesis m"):
+        load_scene_file(tmp_path / "s.toml")
+    _scene(tmp_path, '[[supports]]\nregion = "left"\nkind = {hypothesis = "k"}\n'
+                     '[[supports]]\nregion = "bottom"\nkind = "fixed"\n', "")
+    text = (tmp_path / "s.toml").read_text()
+    (tmp_path / "s.toml").write_text(text + '[hypotheses.k]\ndefault = "pinned"\nchoices = ["pinned", "fixed"]\n')
+    with pytest.raises(SceneError, match=r"supports\[0\]\.kind.*floors"):
+        load_scene_file(tmp_path / "s.toml")
+
+
+def test_offsets_follow_the_loads_actual_positions_and_chords(tmp_path):
+    from sweep.engine.spec import SpecError
+
+    # the MR bar held at x = 25 mm may move 12 mm (the bar's own bounds 10-45 mm do not matter)
+    spec = dict(scene="mr_bar", model="elastic", form="quasi_static", grid={"E": [1e4], "nu": [0.3],
+                "offset_mm": [-12.0, 12.0]}, hypotheses={"nx": 22, "ny": 10})
+    validate_spec(spec)
+    with pytest.raises(SpecError, match=r"grid\.offset_mm.*allowed \[-25, 30\]"):
+        validate_spec(dict(spec, grid=dict(spec["grid"], offset_mm=[0.0, 31.0])))
+    # a pressure chord 10-30 mm on the 40 mm block may move -10 to +10 mm
+    _scene(tmp_path, '[[supports]]\nregion = "bottom"\nkind = "fixed"\n',
+           '[[loads]]\nname = "p"\nkind = "pressure"\nfrom_x_mm = 10.0\nto_x_mm = 30.0\npressure_Pa = 100.0\n')
+    base = dict(scene="s.toml", model="elastic", form="quasi_static", hypotheses={"nx": 16, "ny": 6})
+    validate_spec(dict(base, grid={"E": [1e4], "nu": [0.3], "offset_mm": [-10.0, 10.0]}), base_dir=tmp_path)
+    with pytest.raises(SpecError, match=r"chord 10-30 mm.*allowed \[-10, 10\]"):
+        validate_spec(dict(base, grid={"E": [1e4], "nu": [0.3], "offset_mm": [35.0]}), base_dir=tmp_path)
+
+
+def test_a_lift_at_a_jump_keeps_the_value_before_it():
+    from sweep.engine.model import SceneModel
+
+    ld = {"kind": "point_force", "history": ((0.0, 1.0), (5.0, 1.0), (5.0, 2.0)), "lift_s": 5.0}
+    prof = SceneModel._profile(ld, {})
+    assert [prof(t) for t in (2.5, 4.999, 5.0, 7.0)] == [1.0, 1.0, 0.0, 0.0]

@@ -202,7 +202,7 @@ def test_a_sweep_with_no_computable_point_exits_3_and_says_why(tmp_path):
 
 def test_offsets_that_move_the_load_off_the_object_are_refused():
     spec = dict(scene="ultrasonic", model="elastic", grid={"E": [1e4], "nu": [0.3], "offset_mm": [-40.0, 0.0]})
-    with pytest.raises(SpecError, match=r"grid\.offset_mm.*allowed \[-37.5, 37.5\]"):
+    with pytest.raises(SpecError, match=r"grid\.offset_mm.*allowed \[-17.5, 17.5\]"):
         validate_spec(spec)
 
 

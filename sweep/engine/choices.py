@@ -54,7 +54,7 @@ def _choose(source_key, hyp_items, offset_mm, E, nu, compared):
     ok = [i for i, e in enumerate(errs) if e <= ERROR_BUDGET_MM]
     i = ok[0] if ok else len(errs) - 1
     nx, ny = levels[i]
-    reason = (f"mesh {nx} x {ny} ({hyp['pattern']}): the coarsest level with marker discretization "
+    reason = (f"mesh {nx} x {ny} ({scene.pattern(hyp)}): the coarsest level with marker discretization "
               f"error {errs[i]:.3f} mm <= {ERROR_BUDGET_MM} mm (errors by level "
               + ", ".join(f"{a}x{b}: {e:.3f}" for (a, b), e in zip(levels, errs))
               + f" mm, against a Richardson reference from {levels[-2]} and {levels[-1]}; checked on the "
@@ -89,6 +89,10 @@ def choose_mesh(scene, hyp: dict, values: dict, compared):
         return None, None, (f"mesh read from {scene.obj['mesh_file']!r}, used as given: its "
                             "discretization error is not estimated (give a rectangle's mesh_levels "
                             "for a checked choice)")
+    if not scene.mesh_is_chosen():
+        return None, None, (f"mesh {scene.obj['nx']} x {scene.obj['ny']} set by the scene file, used as "
+                            "given: its discretization error is not estimated (make nx, ny hypotheses, "
+                            "the default, for a checked choice)")
     E = values["E"]
     pos = [e for e in E if e > 0] or [1e4]
     E_mid = float(np.sqrt(min(pos) * max(pos)))

@@ -100,7 +100,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
         for c, i in enumerate(first):       # reject bad material points one by one
             try:
                 material_batch(model, **material_arrays(model, {k: params[k][[i]] for k in mat_names},
-                                                        hyp0.get("plane", "strain")))
+                                                        scene.plane(hyp0)))
             except ValueError as exc:
                 valid[c] = False
                 for j in np.array(idx)[cols == c]:
@@ -110,7 +110,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
             continue
         sel = first[good]
         mats = material_batch(model, **material_arrays(model, {k: params[k][sel] for k in mat_names},
-                                                       hyp0.get("plane", "strain")))
+                                                       scene.plane(hyp0)))
         try:
             prob = base.with_loads(list(base.loads) + scene.loads(hyp0, params["offset_mm"][sel], base.mesh))
             t_out = scene.t_out(hyp0)      # ValueError for frame times out of order

@@ -167,6 +167,18 @@ class SceneModel:
                 return True
         return False
 
+    def plane(self, hyp) -> str:
+        """'strain' or 'stress' for hypothesis values ``hyp`` (the scene file's value or hypothesis)."""
+        return value(self.obj["plane"], hyp)
+
+    def pattern(self, hyp) -> str:
+        return value(self.obj["pattern"], hyp) if "pattern" in self.obj else "mesh file"
+
+    def mesh_is_chosen(self) -> bool:
+        """Does the engine choose the mesh (a rectangle whose nx, ny are hypotheses)?"""
+        return self.obj["shape"] == "rectangle" and isinstance(self.obj["nx"], Ref) \
+            and isinstance(self.obj["ny"], Ref)
+
     def has_force(self, hyp) -> bool:
         """Does any force act (a weight as pressure or punch, a point force, a pressure)? Without,
         the loading is displacement control only."""
@@ -211,7 +223,7 @@ class SceneModel:
         W, H, D = self._geometry()
         F = value(ld["mass_g"], hyp) * 1e-3 * G            # N, the weight's total force
         R = mm(value(ld["diameter_mm"], hyp)) / 2
-        if ld["footprint"] == "disc" and value(ld["slice"], hyp) == "contact_pressure":
+        if value(ld["footprint"], hyp) == "disc" and value(ld["slice"], hyp) == "contact_pressure":
             return F / (math.pi * R**2), R                 # the central slice feels F / (pi R^2)
         return F / (2 * R * D), R                          # F spread over the depth (a strip's own load)
 
@@ -224,7 +236,8 @@ class SceneModel:
         if "lift_s" in ld and ld["kind"] in ("point_force", "pressure", "weight"):
             tl = float(value(ld["lift_s"], hyp))
             keep = [p for p in pts if p[0] < tl]
-            last = PiecewiseLinear(tuple(p[0] for p in pts), tuple(p[1] for p in pts))(tl)
+            at = [p[1] for p in pts if p[0] == tl]          # a jump at the lift: the value before it
+            last = at[0] if at else PiecewiseLinear(tuple(p[0] for p in pts), tuple(p[1] for p in pts))(tl)
             pts = keep + [(tl, last), (tl, 0.0)]
         return PiecewiseLinear(tuple(p[0] for p in pts), tuple(p[1] for p in pts))
 
@@ -237,6 +250,9 @@ class SceneModel:
         nodes = self.region_nodes(mesh, s["region"])
         if nodes.size == 0:
             raise ValueError(f"support region {s['region']} selects no node")
+        if kind not in ("pinned", "sliding_x", "sliding_y"):
+            raise ValueError(f"support kind {kind!r} is a floor (region 'bottom' only); on region "
+                             f"{s['region']} use pinned, sliding_x or sliding_y")
         comps = {"pinned": (0, 1), "sliding_x": (1,), "sliding_y": (0,)}[kind]
         dofs = np.column_stack([2 * nodes + c for c in comps]).ravel()
         return ConstraintGroup(f"{kind}_{s['region']}", _select(mesh.n_dofs, dofs), np.zeros(dofs.size))
@@ -267,6 +283,7 @@ class SceneModel:
                     continue                                    # a per-point force: loads()
                 p, R = self._weight_pressure(ld, hyp)
                 x_c = self._load_x(ld, hyp, offset_mm)
+                self._check_on_object(ld, x_c, R)
                 if model == "punch":
                     contact = top[np.abs(xt - x_c) <= R + 1e-9 * W]
                     if contact.size < 2:
@@ -314,6 +331,15 @@ class SceneModel:
             sched = ConstraintSchedule(tuple(phases))
         return FEProblem(mesh, D, rho, sched, loads)
 
+    def _check_on_object(self, ld, x_c, R):
+        """ValueError where a weight's footprint (centre x_c, radius R, m) leaves the object."""
+        W = self._geometry()[0]
+        x_c = np.atleast_1d(x_c)
+        if np.any(x_c - R < -1e-9 * W) or np.any(x_c + R > W * (1 + 1e-9)):
+            raise ValueError(f"load {ld['name']!r} ({2e3 * R:g} mm) centred at "
+                             f"{1e3 * float(x_c[np.argmax(np.abs(x_c - W / 2))]):.4g} mm overhangs the "
+                             f"{1e3 * W:g} mm object")
+
     def _cylinder_x(self, ld, hyp, offset_mm):
         x = mm(value(ld["x_mm"], hyp) + (offset_mm if ld["moves_with_offset"] else 0.0))
         return x
@@ -327,6 +353,7 @@ class SceneModel:
             if ld["kind"] == "weight" and value(ld["model"], hyp) == "pressure":
                 p, R = self._weight_pressure(ld, hyp)
                 x_c = self._load_x(ld, hyp, offs) * np.ones(offs.size)
+                self._check_on_object(ld, x_c, R)
                 out.append(Load(ld["name"], edge_pressure_load(mesh, D, x_c - R, x_c + R, p)
                                 .reshape(mesh.n_dofs, -1), self._profile(ld, hyp)))
             elif ld["kind"] == "pressure":

@@ -266,7 +266,6 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
             _check_material_values(k, vals, model)
         elif k == "offset_mm":
             _check_material_values_offset(vals)
-            _check_offsets(scene, vals)
         else:
             h = scene.hypothesis(k)
             try:
@@ -293,6 +292,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
         raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")
     compared_mask = np.array([lab in compared for lab in scene.labels()])
+    _check_offsets(scene, values["offset_mm"], fixed, values)
     _check_markers_inside(scene, fixed, values, compared_mask)
     from .choices import choose_form, choose_mesh
 
@@ -325,7 +325,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
                 dt_reason=(f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder): at 0.25 the "
                            "time error at the markers is ~1e-3 mm, a hundredth of the 0.1 mm budget "
                            "(run_sweep.py study)"),
-                warnings=locking_warnings(values, fixed) + scale_warnings(scene, model, form, values, fixed))
+                warnings=locking_warnings(scene, values, fixed) + scale_warnings(scene, model, form, values, fixed))
     return SweepSpec(data)
 
 
@@ -340,9 +340,11 @@ def restore_spec(stored: dict) -> SweepSpec:
     return validate_spec(d, scene_source=source)
 
 
-def locking_warnings(values, fixed):
+def locking_warnings(scene, values, fixed):
     """Warnings where the chosen triangulation is no longer trustworthy (volumetric locking)."""
-    pats = values.get("pattern", [fixed.get("pattern", "union_jack")])
+    if scene.obj["shape"] != "rectangle":
+        return []
+    pats = values.get("pattern", [scene.pattern(fixed)])
     nu_max = max(values["nu"])
     return [f"pattern {p!r} with nu up to {nu_max}: linear triangles on this pattern lock "
             f"(marker error > 0.1 mm beyond nu = {LOCKING_NU[p]}); use pattern 'union_jack'"
@@ -377,9 +379,10 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
     import itertools
 
     obs_axes = {k: values[k] for k in scene.observation_only if k in values}
-    combos = list(itertools.product(*obs_axes.values()))[:64] or [()]
-    last = None
+    combos = itertools.islice(itertools.product(*obs_axes.values()), 5000)
+    last, tried = None, 0
     for combo in combos:
+        tried += 1
         hyp = dict(fixed, **dict(zip(obs_axes, combo)))
         for k, v in values.items():
             if k in hyp and k not in obs_axes:
@@ -392,30 +395,44 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
         except ValueError as exc:
             last = exc
     raise SpecError("markers: compared markers lie outside the object"
-                    + (" for every marker placement of the grid" if len(combos) > 1 else "") + f": {last}")
+                    + (f" for every one of the grid's {tried} marker placements" if tried > 1 else "")
+                    + f": {last}")
 
 
 def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
-def _check_offsets(scene, vals):
-    """Refuse offsets that move a load's centre off the object (SpecError names the range)."""
+def _check_offsets(scene, vals, fixed, values):
+    """Refuse offsets that move a load off the object: a weight's footprint, a pressure's chord,
+    an indenter's or a force's centre must stay on it, at every value the grid gives its position."""
+    import itertools
+
     W = scene.width_mm
+
+    def resolved(x):
+        """Every value of a field over the grid (x literal, or a Ref of fixed or swept hypotheses)."""
+        if not isinstance(x, Ref):
+            return [float(x)]
+        axes = [values.get(n, [fixed.get(n, scene.hypothesis(n).default)]) for n in x.names]
+        return [x.scale * float(sum(c)) + x.add for c in itertools.product(*axes)]
+
     for ld in scene.scene.loads:
-        if not ld["moves_with_offset"] or "x_mm" not in ld:
+        if not ld["moves_with_offset"]:
             continue
-        x = ld["x_mm"]
-        if isinstance(x, Ref):      # the load's own position hypothesis spans a range
-            h = scene.hypothesis(x.names[0])
-            lo_x, hi_x = sorted(b * x.scale + x.add for b in h.bounds)
+        if ld["kind"] == "pressure":
+            lo_x, hi_x, half = min(resolved(ld["from_x_mm"])), max(resolved(ld["to_x_mm"])), 0.0
+            what = f"its chord {lo_x:g}-{hi_x:g} mm"
         else:
-            lo_x = hi_x = x
-        lo, hi = -lo_x, W - hi_x
+            xs = resolved(ld["x_mm"])
+            lo_x, hi_x = min(xs), max(xs)
+            half = max(resolved(ld["diameter_mm"])) / 2 if ld["kind"] == "weight" else 0.0
+            what = f"its centre x = {lo_x:g}" + ("" if lo_x == hi_x else f"-{hi_x:g}") + " mm" + \
+                (f" and {2 * half:g} mm footprint" if half else "")
+        lo, hi = half - lo_x, W - half - hi_x
         if min(vals) < lo or max(vals) > hi:
-            at = f"{lo_x:g}" if lo_x == hi_x else f"{lo_x:g}-{hi_x:g}"
             raise SpecError(f"grid.offset_mm: {min(vals):g} to {max(vals):g} mm moves load {ld['name']!r} "
-                            f"(at x = {at} mm) off the {W:g} mm object; allowed [{lo:g}, {hi:g}] mm")
+                            f"({what}) off the {W:g} mm object; allowed [{lo:g}, {hi:g}] mm")
 
 
 def _check_material_values_offset(vals):

@@ -31,7 +31,7 @@ from .evaluate import STATUS_NAMES
 from .model import scene_model
 
 FORMAT = "rheosweep-results"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2        # 2: the spec carries its scene file (scene_source)
 REASON_LEN = 240
 SLAB = 65536
 
@@ -208,11 +208,15 @@ def check_matches(path, spec) -> None:
     try:
         with h5py.File(path, "r") as f:
             fmt = f.attrs.get("format")
+            version = f.attrs.get("format_version")
             digest = f.attrs.get("spec_digest")
     except OSError as exc:
         raise ResultFileError(f"{path} is not a readable HDF5 file: {exc}") from exc
     if fmt != FORMAT:
         raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})")
+    if version != FORMAT_VERSION:
+        raise ResultFileError(f"{path} was written by another version of this engine (result format "
+                              f"{version}, this one reads {FORMAT_VERSION}): rerun its sweep into a new file")
     if digest != spec.digest:
         raise ResultFileError(
             f"{path} holds a different sweep (spec digest {str(digest)[:12]} != {spec.digest[:12]}); "
@@ -232,6 +236,11 @@ def open_finished(path, error=ValueError) -> h5py.File:
     if f.attrs.get("format") != FORMAT:
         f.close()
         raise error(f"{path} is not a sweep result file")
+    if f.attrs.get("format_version") != FORMAT_VERSION:
+        version = f.attrs.get("format_version")
+        f.close()
+        raise error(f"{path} was written by another version of this engine (result format {version}, this "
+                    f"one reads {FORMAT_VERSION}): rerun its sweep into a new file")
     if "complete" not in f or int(f["complete"][()]) != 1:
         f.close()
         raise error(f"{path} is an unfinished sweep: rerun its command to finish it first")

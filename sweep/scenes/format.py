@@ -10,8 +10,9 @@ shipped ones (the seed paper's two experiments).
 rebuild it from its text without any registry. Every error is a
 :class:`SceneError` whose message names the table and field.
 
-Any scalar field marked *hypothesis-able* below may be given as a reference to a
-hypothesis instead of a value::
+Most model fields (the object's plane and mesh, a support's kind, a load's sizes, positions,
+forces, depths, model, history and lift time, the marker origin and frame times; see the
+README for the list) may be given as a reference to a hypothesis instead of a value::
 
     kind = {hypothesis = "floor"}                            # the hypothesis' value
     origin_x_mm = {hypothesis = "marker_x_mm", add = 37.5}   # scale * value + add
@@ -236,6 +237,14 @@ class _Parser:
             for n in r.names:
                 if self.hyps[n].choices is not None:
                     _err(f"{where}.{key}", f"hypothesis {n!r} is categorical; a number is needed")
+            # the field's own range holds over the hypotheses' whole range (where it is declared)
+            bounds = [self.hyps[n].bounds for n in r.names]
+            if all(b is not None for b in bounds) and (math.isfinite(lo) or math.isfinite(hi)):
+                ends = sorted(r.scale * e + r.add for e in (sum(b[0] for b in bounds), sum(b[1] for b in bounds)))
+                if ends[0] < lo or ends[1] > hi or (strict_lo and ends[0] <= lo):
+                    rng = f"({lo:g}, {hi:g}]" if strict_lo else f"[{lo:g}, {hi:g}]"
+                    _err(f"{where}.{key}", f"over the bounds of hypothesis {' + '.join(r.names)} it spans "
+                         f"[{ends[0]:g}, {ends[1]:g}], outside the allowed range {rng}")
             return r
         if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r):
             _err(f"{where}.{key}", f"must be a finite number, got {r!r}")
@@ -412,7 +421,7 @@ def read_marker_table(text: str, where: str):
     return table
 
 
-def _marker_data(p, tab, files, base):
+def _marker_data(p, tab, files, base, size):
     where = "markers"
     _keys(tab, where, ("file", "reading_step_mm"),
           ("resolution_mm", "origin_x_mm", "origin_y_mm", "x_axis", "y_axis", "frame_times_s"))
@@ -428,12 +437,20 @@ def _marker_data(p, tab, files, base):
     ax = []
     for k, d in (("x_axis", "+x"), ("y_axis", "+y")):
         a = tab.get(k, d)
-        if a not in AXES:
+        if not isinstance(a, str) or a not in AXES:
             _err(f"{where}.{k}", f"must be one of {list(AXES)} (the image axis in the object's axes), got {a!r}")
         ax.append(AXES[a])
     if abs(ax[0][0] * ax[1][0] + ax[0][1] * ax[1][1]) > 0:
         _err(where, f"x_axis and y_axis must be perpendicular, got {tab.get('x_axis')!r}, {tab.get('y_axis')!r}")
     labels = tuple(sorted(table))
+    # a marker origin given by a hypothesis without bounds: the range keeping every marker on
+    # the object's bounding box (object coordinate = origin + the image coordinates along it)
+    for comp, (o, span) in enumerate(zip(origin, ((0.0, size[0]), (0.0, size[1])))):
+        if isinstance(o, Ref):
+            c = np.array([ax[0][comp] * seq[0][1] + ax[1][comp] * seq[0][2] for seq in
+                          (table[lab] for lab in labels) if math.isfinite(seq[0][1]) and math.isfinite(seq[0][2])])
+            if c.size:
+                p.positions.append((o, (span[0] - c.min(), span[1] - c.max())))
     times = sorted({r[0] for seq in table.values() for r in seq if r[0] > 0})
     if not times:
         _err(f"marker file {fname!r}", "no frame after t = 0: nothing to compare")
@@ -600,9 +617,10 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         _keys(s, w, ("region", "kind"), ())
         reg = _region(p, s, w)
         kind = p.choice(s, "kind", w, SUPPORT_KINDS)
-        if isinstance(kind, str) and kind in ("fixed", "sliding") and reg != "bottom":
-            _err(f"{w}.kind", f"{kind!r} is a floor (region = 'bottom'); for other regions use "
-                 "'pinned', 'sliding_x' (free along x) or 'sliding_y'")
+        kinds = set(hyps[kind.names[0]].choices) if isinstance(kind, Ref) else {kind}
+        if kinds & {"fixed", "sliding"} and reg != "bottom":
+            _err(f"{w}.kind", f"{sorted(kinds & {'fixed', 'sliding'})} are floors (region = 'bottom'); for "
+                 "other regions use 'pinned', 'sliding_x' (free along x) or 'sliding_y'")
         supports.append(dict(region=reg, kind=kind))
 
     # loads
@@ -666,11 +684,14 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                      f"overhangs the object (0 to {W:g} mm)")
         loads.append(out)
 
-    markers, mfile = _marker_data(p, raw["markers"], files, base_dir)
+    markers, mfile = _marker_data(p, raw["markers"], files, base_dir, (W, H))
 
     # derived bounds for numeric hypotheses without bounds
     final = {}
+    mesh_refs = {n for k in ("nx", "ny") if isinstance(obj.get(k), Ref) for n in obj[k].names}
     for n, h in hyps.items():
+        if n in mesh_refs and h.choices is None and not h.integer:
+            h = Hypothesis(h.name, h.default, h.doc, h.unit, bounds=h.bounds, integer=True)
         if h.choices is None and h.bounds is None:
             b = _derive_bounds(n, p, W, H)
             if b is None:
@@ -698,9 +719,18 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                     for r in rows}
         except (KeyError, ValueError) as exc:
             raise SceneError(f"published.file: columns trial, marker, abs_error_x, abs_error_y needed ({exc})")
-        published = dict(target=str(published["target"]), trial=int(published["trial"]),
-                         markers=[int(m) for m in published["markers"]], errors=errs,
-                         source=str(published.get("source", "")))
+        tgt, tr, ms = published["target"], published["trial"], published["markers"]
+        if not (isinstance(tgt, str) and tgt.replace("_", "").replace("-", "").isalnum()) \
+                or tgt in ("joint", "joint_same_offset") or tgt.startswith("trial_"):
+            _err("published.target", f"a name of letters, digits, '_' or '-', not a target of the engine's "
+                 f"own (joint, trial_<t>), got {tgt!r}")
+        if not (isinstance(tr, int) and isinstance(ms, list) and ms and all(isinstance(m, int) for m in ms)):
+            _err("published", f"trial must be an integer and markers a list of integers, got {tr!r}, {ms!r}")
+        missing = [m for m in ms if (tr, m) not in markers.labels or (tr, m) not in errs]
+        if missing:
+            _err("published.markers", f"trial {tr} markers {missing} are not in both the marker data and "
+                 "the published file")
+        published = dict(target=tgt, trial=tr, markers=ms, errors=errs, source=str(published.get("source", "")))
 
     source = dict(toml=text, files=files, markers_file=mfile)
     hyp_order = tuple(final[n] for n in list(declared) + [n for n in builtin if n not in declared])
