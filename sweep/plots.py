@@ -3,6 +3,7 @@ against best-fit marker displacements, and for time series each marker's traject
 from __future__ import annotations
 
 import json
+from contextlib import contextmanager
 from pathlib import Path
 
 import h5py
@@ -16,6 +17,32 @@ from sweep.scenes.format import value
 
 #: a scene with at least this many compared states gets trajectory panels
 SERIES_STATES = 3
+
+_RECORDERS: list = []
+
+
+@contextmanager
+def record_figures():
+    """Collect every figure :func:`save_figure` writes inside the block: {path: Figure}.
+
+    For tests and notebooks: the figures a command writes, to inspect their axes and labels.
+    """
+    figs: dict = {}
+    _RECORDERS.append(figs)
+    try:
+        yield figs
+    finally:
+        _RECORDERS.remove(figs)
+
+
+def save_figure(fig, png, dpi=110, **kwargs) -> str:
+    """Write ``fig`` to ``png`` (folders created); every figure of the commands goes through here."""
+    png = Path(png)
+    png.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(png, dpi=dpi, **kwargs)
+    for figs in _RECORDERS:
+        figs[str(png)] = fig
+    return str(png)
 
 
 def _fits(f, meas):
@@ -108,7 +135,9 @@ def plot_best_fits(path, png) -> str:
     maps = [(t, s) for t in trials for s in ([n_states - 1] if series else range(n_states))]
     ncol = len(trials) if series else len(maps)
     rows = 3 if series else 1
-    fig = Figure(figsize=(5.6 * ncol, 4.3 + (6.4 if series else 0.0)))
+    # constrained layout leaves room for the legends outside the axes (under the maps, right of the series)
+    fig = Figure(figsize=(5.6 * ncol + (1.0 if series else 0.0), 4.3 + (5.6 if series else 0.0)),
+                 layout="constrained")
     FigureCanvasAgg(fig)
     for k, (t, s) in enumerate(maps):
         own = f"trial_{t}"
@@ -167,8 +196,6 @@ def plot_best_fits(path, png) -> str:
                               f"{fit[2] if fit else ''} fit)", fontsize=9)
                 axs.grid(alpha=0.3)
                 if fit is not None:
-                    axs.legend(fontsize=6.5, ncol=min(6, len(cols)), loc="best")
-    fig.tight_layout(h_pad=3.5 if series else None)     # room for the legends under the maps
-    Path(png).parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=110, bbox_inches="tight")
-    return str(png)
+                    axs.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
+                               title="marker", title_fontsize=7, frameon=False)
+    return save_figure(fig, png, dpi=110, bbox_inches="tight")

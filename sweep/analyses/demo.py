@@ -31,6 +31,7 @@ from kernels import (MODELS, ConstraintSchedule, ConstraintSet, FEProblem, Mater
                      PiecewiseLinear, SimulationResult, TriMesh, fixed_floor, material_batch,
                      pushed_nodes, rectangle_mesh, simulate)
 from kernels.mesh import PATTERNS
+from sweep.plots import save_figure
 
 MODEL_LABELS = {"elastic": "elastic (Fig. 1)", "maxwell": "Maxwell (Fig. 2)",
                 "three_element": "three-element (Fig. 3)"}
@@ -323,10 +324,12 @@ def _plot_snapshots(scene, mesh, node, t_out, u_hist, path):
             if r == 0:
                 ax.set_title(f"t = {t_out[i]:g} s ({_phase_of(scene, t_out[i])})", fontsize=9)
             if c == 0:
-                ax.set_ylabel(MODEL_LABELS[model], fontsize=9)
+                ax.set_ylabel(f"{MODEL_LABELS[model]}\ny (m)", fontsize=9)
+            if r == len(MODELS) - 1:
+                ax.set_xlabel("x (m)", fontsize=9)
     fig.suptitle("Deformed meshes, displacement at true scale (dashed: initial shape; "
-                 "dot: pushed node)", fontsize=10)
-    fig.savefig(path, dpi=120)
+                 "dot: pushed node); the paper's unit-free numbers read as SI", fontsize=10)
+    save_figure(fig, path, dpi=120)
 
 
 def _plot_pushed_point(scene, node, t_out, u_hist, path):
@@ -350,4 +353,5 @@ def _plot_pushed_point(scene, node, t_out, u_hist, path):
     ax.set_xlabel("time t (s)")
     ax.set_ylabel("vertical displacement of pushed node (m)")
     ax.legend(fontsize=8, loc="upper center")
-    fig.savefig(path, dpi=120)
+    ax.set_title("Pushed node (centre of the top face): push, hold, release", fontsize=10, pad=18)
+    save_figure(fig, path, dpi=120)

@@ -603,6 +603,7 @@ def _plot_spec(tables, files, profiles, info, png):
             ax.plot(off, prof, "o-", ms=3, label=label)
         ax.set_xlabel("load offset (mm)")
         ax.set_ylabel(f"best RMS on the grid, trial {trial} (mm)")
+        ax.set_title(f"trial {trial}: best error over the grid's other parameters, per hypothesis", fontsize=9)
         ax.grid(alpha=0.3)
         ax.legend(fontsize=6)
         ax = fig.add_subplot(gs[2, k])

@@ -209,6 +209,8 @@ def _plot(tables, cv, png, title=None, cv_note=""):
     ax.set_xticks(range(len(models)))
     ax.set_xticklabels(models)
     ax.set_ylabel("AIC - best AIC (reading-step sigma)")
+    ax.set_xlabel("material model")
+    ax.set_title("AIC relative to the best model, per fit target", fontsize=9)
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     ax = fig.add_subplot(1, 2, 2)
@@ -218,6 +220,7 @@ def _plot(tables, cv, png, title=None, cv_note=""):
             ax.bar(np.arange(len(models)) + sign * 0.2, [cv[m][key] for m in models], 0.4,
                    label=f"trial {key.replace('->', ' -> ')}")
         ax.set_ylabel("cross-validated RMS (mm)")
+        ax.set_title("cross-validation: fitted to one trial, RMS on the other", fontsize=9)
         ax.legend(fontsize=8)
     else:                        # no cross-validation (a spec's scene): the best RMS per target instead
         for i, target in enumerate(tables):
@@ -225,10 +228,12 @@ def _plot(tables, cv, png, title=None, cv_note=""):
             ax.bar(np.arange(len(models)) + (i - (len(tables) - 1) / 2) * w, [by[m]["rms"] for m in models], w,
                    label=target)
         ax.set_ylabel("best RMS (mm)")
-        ax.set_title(f"cross-validation skipped: {cv_note}" if cv_note else "", fontsize=7, wrap=True)
+        ax.set_title(f"best RMS per fit target; cross-validation skipped: {cv_note}" if cv_note else
+                     "best RMS per fit target", fontsize=7, wrap=True)
         ax.legend(fontsize=8)
     ax.set_xticks(range(len(models)))
     ax.set_xticklabels(models)
+    ax.set_xlabel("material model")
     ax.grid(alpha=0.3, axis="y")
     if title is not None:
         fig.suptitle(title, fontsize=9)

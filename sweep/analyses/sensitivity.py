@@ -3,7 +3,7 @@
 ``python run_sweep.py analyze RESULTS.h5`` reads a sweep result, takes its swept
 continuous parameters and their grid ranges as the input space (moduli and viscosities
 in log10), runs SALib's own sample designs through the same batched engine, and writes
-a Markdown report with bar charts plus the numbers (a separate ``*_analysis.h5``: the
+a Markdown report with heat maps of the indices plus the numbers (a separate ``*_analysis.h5``: the
 result file's structure is fixed at creation, see sweep.storage).
 
 Outputs analysed: each compared marker's x and y displacement of the first trial (mm)
@@ -26,6 +26,7 @@ from sweep.engine.evaluate import STATUS_OK, evaluate_points, rms_max
 from sweep.engine.fitting import target_columns
 from sweep.engine.spec import restore_spec
 from sweep.engine.storage import open_finished
+from sweep.plots import save_figure
 
 LOG_PARAMS = ("E", "C", "C_ela", "C_vis")
 NOT_ANALYSED = ("nx", "ny")
@@ -236,29 +237,139 @@ def identified_parameters(Vt, s, rel=1e-5):
     return np.sum(Vt[good] ** 2, axis=0) > 1 - 1e-6
 
 
-def _plot_profiles(prof, png):
-    pairs = list(prof)[:6]
+def parameter_label(name, scene=None) -> str:
+    """Axis label of a swept parameter with its unit: the engine's materials and offset, else the
+    scene's hypothesis unit (none for a dimensionless one, e.g. nu)."""
+    from sweep.engine.spec import PARAM_UNITS
+
+    unit = PARAM_UNITS.get(name)
+    if unit is None and scene is not None:
+        try:
+            unit = scene.hypothesis(name).unit
+        except KeyError:
+            unit = None
+    if name == "offset_mm":
+        return "load offset (mm)"
+    if name == "nu":
+        return "nu (Poisson's ratio)"
+    return f"{name} ({unit})" if unit else (name if unit == "" else f"{name} (unit unknown)")
+
+
+def _log_ticks(axis, lo, hi):
+    """Readable ticks of a log axis over [lo, hi]: 1-2-5 within two decades (more under one), decades beyond,
+    written short (5e3, 1e4), no minor-tick labels (they overlap the major ones)."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    decades = np.log10(hi / lo) if lo > 0 and hi > lo else 1.0
+    subs = (1.0, 2.0, 3.0, 5.0, 7.0) if decades < 1.0 else (1.0, 2.0, 5.0) if decades <= 2.0 else (1.0,)
+    axis.set_major_locator(LogLocator(base=10.0, subs=subs, numticks=12))
+    axis.set_major_formatter(FuncFormatter(lambda v, _: f"{v:.0e}".replace("e+0", "e").replace("e-0", "e-")))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def profiles_figure(prof, scene=None, max_pairs=6) -> Figure | None:
+    """Delta chi-square maps over pairs of swept parameters (at most ``max_pairs``), three a row."""
+    pairs = list(prof)[:max_pairs]
     if not pairs:
-        return
-    fig = Figure(figsize=(3.6 * len(pairs), 3.4))
+        return None
+    ncol = min(len(pairs), 3)
+    nrow = -(-len(pairs) // ncol)
+    fig = Figure(figsize=(4.4 * ncol, 3.6 * nrow + 0.6), layout="constrained")
     FigureCanvasAgg(fig)
     for k, (a, b) in enumerate(pairs):
         va, vb, d = prof[(a, b)]
-        ax = fig.add_subplot(1, len(pairs), k + 1)
+        ax = fig.add_subplot(nrow, ncol, k + 1)
         A, B = np.meshgrid(va, vb, indexing="ij")
-        cs = ax.contourf(A, B, np.minimum(d, 100.0), levels=20, cmap="viridis_r")
+        cs = ax.contourf(A, B, np.minimum(d, 100.0), levels=np.linspace(0.0, 100.0, 21), cmap="viridis_r")
         if np.ptp(d[np.isfinite(d)]) > 0:
             ax.contour(A, B, d, levels=[2.30, 6.18], colors=["w", "r"], linewidths=1.2)
-        if a in LOG_PARAMS:
-            ax.set_xscale("log")
-        if b in LOG_PARAMS:
-            ax.set_yscale("log")
-        ax.set_xlabel(a, fontsize=8)
-        ax.set_ylabel(b, fontsize=8)
-        ax.set_title("delta chi2 (68 / 95 %: white / red)", fontsize=7)
-        fig.colorbar(cs, ax=ax)
-    fig.tight_layout()
-    fig.savefig(png, dpi=100)
+        i_best = np.unravel_index(np.argmin(np.where(np.isfinite(d), d, np.inf)), d.shape)
+        ax.plot(va[i_best[0]], vb[i_best[1]], "+", color="k", ms=9, mew=1.5)
+        for name, vals, axis, scale in ((a, va, ax.xaxis, ax.set_xscale), (b, vb, ax.yaxis, ax.set_yscale)):
+            if name in LOG_PARAMS and np.min(vals) > 0:
+                scale("log")
+                _log_ticks(axis, float(np.min(vals)), float(np.max(vals)))
+        ax.tick_params(labelsize=8)
+        ax.set_xlabel(parameter_label(a, scene), fontsize=9)
+        ax.set_ylabel(parameter_label(b, scene), fontsize=9)
+        ax.set_title(f"{b} against {a}", fontsize=9)
+        cb = fig.colorbar(cs, ax=ax, ticks=[0, 25, 50, 75, 100])
+        cb.set_label("delta chi2 (capped at 100)", fontsize=8)
+        cb.ax.tick_params(labelsize=8)
+    fig.suptitle("Grid profile likelihood over parameter pairs (other axes minimized out); contours: delta chi2 "
+                 "2.30 (white, 68 %) and 6.18 (red, 95 %); +: best grid point", fontsize=10)
+    return fig
+
+
+def _plot_profiles(prof, png, scene=None):
+    fig = profiles_figure(prof, scene)
+    if fig is not None:
+        save_figure(fig, png, dpi=110)
+
+
+def _tick(name) -> str:
+    """A parameter's tick label: a long name broken at the underscore nearest its middle, log10 noted."""
+    log = "\n(log10)" if name in LOG_PARAMS else ""
+    cuts = [i for i, c in enumerate(name) if c == "_"]
+    if len(name) > 9 and cuts:
+        k = min(cuts, key=lambda i: abs(i - len(name) / 2))
+        name = name[:k + 1] + "\n" + name[k + 1:]
+    return name + log
+
+
+def _heatmap(ax, values, names, outputs, vmax, cmap, fmt, show_y=True):
+    """An outputs x parameters map of ``values`` with each value written in its cell (``fmt``)."""
+    values = np.asarray(values, dtype=np.float64)
+    im = ax.imshow(values, aspect="auto", cmap=cmap, vmin=0.0, vmax=vmax, interpolation="nearest")
+    for (i, j), v in np.ndenumerate(values):
+        text = format(v, fmt)
+        ax.text(j, i, text[1:] if text.startswith("-") and float(text) == 0 else text, ha="center", va="center",
+                fontsize=8, color="w" if np.clip(v, 0, vmax) > 0.55 * vmax else "k")
+    ax.set_xticks(np.arange(len(names)), [_tick(n) for n in names], fontsize=8)
+    if show_y:
+        ax.set_yticks(np.arange(len(outputs)), outputs, fontsize=8)
+        ax.set_ylabel("output", fontsize=9)
+    else:                                       # the y axis is shared: keep its labels, hide them here
+        ax.tick_params(labelleft=False)
+    ax.tick_params(length=0)
+    ax.set_xlabel("parameter (sampled over its grid range)", fontsize=9)
+    return im
+
+
+def sobol_figure(sob, names, outputs) -> Figure:
+    """Total and first-order Sobol indices as two outputs x parameters heat maps."""
+    n_out = len(outputs)
+    fig = Figure(figsize=(3.6 + 2 * (0.75 * len(names) + 1.0), 0.34 * n_out + 2.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    axs = fig.subplots(1, 2, sharey=True)
+    for ax, key, what in ((axs[0], "ST", "total-order index ST"), (axs[1], "S1", "first-order index S1")):
+        im = _heatmap(ax, sob[key], names, outputs, 1.0, "Blues", ".2f", show_y=ax is axs[0])
+        ax.set_title(f"{what}", fontsize=10)
+        cb = fig.colorbar(im, ax=ax, shrink=0.9)
+        cb.set_label(f"Sobol {what} (share of the output's variance)", fontsize=8)
+        cb.ax.tick_params(labelsize=8)
+    fig.suptitle(f"Sobol sensitivity of the marker displacements and the fit error ({sob['n_runs']} runs; "
+                 "parameters not analysed held at the best fit); 95 % confidence intervals in report.md",
+                 fontsize=10)
+    return fig
+
+
+def morris_figure(mor, names, outputs) -> Figure:
+    """Morris mu* as an outputs x parameters heat map (every output is in mm)."""
+    n_out = len(outputs)
+    mu = np.asarray(mor["mu_star"], dtype=np.float64)
+    fig = Figure(figsize=(3.6 + 0.75 * len(names) + 1.4, 0.34 * n_out + 2.0), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    vmax = float(np.nanmax(mu)) if np.isfinite(mu).any() and np.nanmax(mu) > 0 else 1.0
+    im = _heatmap(ax, mu, names, outputs, vmax, "Oranges", ".2g")
+    ax.set_title("Morris mu*: mean |elementary effect|", fontsize=10)
+    cb = fig.colorbar(im, ax=ax, shrink=0.9)
+    cb.set_label("mu* (mm of output per full range of the parameter)", fontsize=8)
+    cb.ax.tick_params(labelsize=8)
+    fig.suptitle(f"Morris screening ({mor['n_runs']} runs; parameters not analysed held at the best fit)",
+                 fontsize=10)
+    return fig
 
 
 # --------------------------------------------------------------------------- the command
@@ -314,37 +425,14 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
                singular_vectors=Vt.tolist(), covariance=cov.tolist(), jacobian_rank=rank,
                standard_errors=np.sqrt(np.clip(np.diag(cov), 0, None)).tolist())
     if prof:
-        _plot_profiles(prof, out_dir / "profiles.png")
+        _plot_profiles(prof, out_dir / "profiles.png", spec.scene)
     _write(out_dir, rep, sob, mor, J, s, Vt, names, model.output_names)
     return rep
 
 
-def _bars(ax, names, val, conf, title):
-    x = np.arange(len(names))
-    ax.bar(x, val, yerr=conf, capsize=3, color="tab:blue", alpha=0.8)
-    ax.set_xticks(x, names, rotation=30, fontsize=7)
-    ax.set_title(title, fontsize=8)
-    ax.grid(alpha=0.3, axis="y")
-
-
 def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
-    n_out = len(outputs)
-    fig = Figure(figsize=(2.6 * n_out, 5.2))
-    FigureCanvasAgg(fig)
-    for j in range(n_out):
-        ax = fig.add_subplot(2, n_out, j + 1)
-        _bars(ax, names, sob["ST"][j], sob["ST_conf"][j], f"total Sobol\n{outputs[j]}")
-        ax = fig.add_subplot(2, n_out, n_out + j + 1)
-        _bars(ax, names, sob["S1"][j], sob["S1_conf"][j], f"first-order Sobol\n{outputs[j]}")
-    fig.tight_layout()
-    fig.savefig(out_dir / "sobol.png", dpi=100)
-    fig = Figure(figsize=(2.6 * n_out, 2.8))
-    FigureCanvasAgg(fig)
-    for j in range(n_out):
-        ax = fig.add_subplot(1, n_out, j + 1)
-        _bars(ax, names, mor["mu_star"][j], mor["mu_star_conf"][j], f"Morris mu*\n{outputs[j]}")
-    fig.tight_layout()
-    fig.savefig(out_dir / "morris.png", dpi=100)
+    save_figure(sobol_figure(sob, names, outputs), out_dir / "sobol.png", dpi=110)
+    save_figure(morris_figure(mor, names, outputs), out_dir / "morris.png", dpi=110)
     with h5py.File(out_dir / "analysis.h5", "w") as f:
         f.attrs["report_json"] = json.dumps(rep)
         for k in ("S1", "S1_conf", "ST", "ST_conf"):

@@ -844,6 +844,7 @@ def _figure(results, png):
     ax.set_xticks(range(len(names)))
     ax.set_xticklabels([SHORT[n] for n in names], fontsize=8)
     ax.set_xlim(-0.6, len(names) - 0.4)
+    ax.set_xlabel("measurement design")
     ax.set_ylabel("fitted / true value (ratio), with 95 % interval")
     ax.set_title("E, C_ela, C_vis: fits and 95 % intervals per design", fontsize=10)
     ax.legend(fontsize=7, loc="upper right", ncol=2, title="* centred on the full fit: widths only",

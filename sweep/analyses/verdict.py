@@ -36,6 +36,7 @@ from sweep.engine.evaluate import STATUS_OK, rms_max
 from sweep.engine.fitting import target_columns
 from sweep.engine.model import scene_model
 from sweep.engine.storage import open_finished
+from sweep.plots import save_figure
 
 BLOCK = 65536          # rows of /sim read at a time (a 1e6-point file does not fit in memory twice)
 
@@ -145,10 +146,12 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
     out_dir.mkdir(parents=True, exist_ok=True)
     rms_all = float(rms_max(err[:, cols].ravel())[0])
     rep = dict(file=str(path), scene=scene.name, target=target, rms=rms_all, params=params, fit_note=fit_note,
+               hypotheses=dict(spec["hypotheses"]),
                single_trial=len(scene.trials) == 1, sigma=sigma, resolution=res, labels=[labels[c] for c in cols], states=list(scene.state_names),
                measured=measured[:, cols], simulated=simulated[:, cols], residual=err[:, cols],
                cls=cls[:, cols], detectable=detectable[:, cols], best_single=best_single[:, cols],
-               single_cls=single_cls[:, cols], reach=reach[:, cols], n_points=int(status.size), n_ok=n_ok)
+               single_cls=single_cls[:, cols], reach=reach[:, cols], n_points=int(status.size), n_ok=n_ok,
+               height_mm=float(scene.height_mm))
     _plot(rep, scene, out_dir / "markers.png")
     (out_dir / "report.md").write_text(_report(rep))
     _store(rep, out_dir / "verdict.h5")
@@ -164,24 +167,36 @@ def _decode(v):
 
 
 def _report(rep) -> str:
+    H = rep["height_mm"]
+    over = rep["reach"] > H
     L = [f"# Marker by marker: {Path(rep['file']).name} (scene {rep['scene']}, target {rep['target']})", "",
          f"Fit shown: the {rep['fit_note']}; RMS over the target's markers {rep['rms']:.2f} mm; " + ", ".join(
              f"{k} = {v if isinstance(v, (str, list)) else f'{v:.4g}'}" for k, v in rep["params"].items()) + ".", "",
          f"Reading error sigma = {rep['sigma']:.2f} mm per component (the data's reading step); resolution "
-         f"{rep['resolution']:.1f} mm. Classes: reproduced (residual <= 2 sigma = {2 * rep['sigma']:.2f} mm in "
-         f"x and y), within resolution (<= {rep['resolution']:.1f} mm), not reproduced. 'Detectable': the measured "
-         f"move reaches the resolution. 'Any point': the smallest residual of this marker and state alone over "
-         f"the fit shown and all {rep['n_ok']} valid grid points ({rep['n_points']} in the sweep), and the largest move any of them gives.",
+         f"{rep['resolution']:g} mm. Classes: reproduced (residual <= 2 sigma = {2 * rep['sigma']:.2f} mm in "
+         f"x and y), within resolution (<= {rep['resolution']:g} mm), not reproduced. 'Detectable': the measured "
+         f"move reaches the resolution. 'Any point': over the fit shown and all {rep['n_ok']} valid grid points "
+         f"({rep['n_points']} in the sweep), this marker and state alone: the smallest residual (mm, the larger "
+         f"of |x|, |y|) and its class, and the largest simulated move (mm, the larger of |x|, |y| of the "
+         f"simulated displacement, at whichever grid point gives it): how far the swept family can move the "
+         f"marker at all, so a measured move beyond it cannot be reached by any point.",
          ""]
+    if over.any():
+        L += [f"Largest moves marked * exceed the object's height ({H:g} mm): they come from the grid's "
+              f"softest points (lowest moduli and viscosities, largest loads), where the linear small-strain "
+              f"model is outside its range (its displacements are not bounded by the object); they say the grid "
+              f"reaches far enough, not that the object can "
+              f"deform that much.", ""]
     for s, state in enumerate(rep["states"]):
-        L += [f"## {state}", "", "| trial, marker | measured x, y (mm) | simulated x, y | residual x, y | class | "
-              "detectable | any point: best residual, class | any point: largest move |",
-              "|---|---|---|---|---|---|---|---|"]
+        L += [f"## {state}", "", "| trial, marker | measured x, y (mm) | simulated x, y (mm) | residual x, y (mm) "
+              "| class | detectable | any point: best residual (mm), class | any point: largest simulated move "
+              "(mm) |", "|---|---|---|---|---|---|---|---|"]
         for j, (t, m) in enumerate(rep["labels"]):
             me, si, re = rep["measured"][s, j], rep["simulated"][s, j], rep["residual"][s, j]
             L.append(f"| {t}, {m} | {me[0]:+.1f}, {me[1]:+.1f} | {si[0]:+.2f}, {si[1]:+.2f} | {re[0]:+.2f}, "
                      f"{re[1]:+.2f} | {rep['cls'][s, j]} | {'yes' if rep['detectable'][s, j] else 'no'} | "
-                     f"{rep['best_single'][s, j]:.2f}, {rep['single_cls'][s, j]} | {rep['reach'][s, j]:.2f} |")
+                     f"{rep['best_single'][s, j]:.2f}, {rep['single_cls'][s, j]} | {rep['reach'][s, j]:.2f}"
+                     f"{' *' if over[s, j] else ''} |")
         L.append("")
     L += ["![measured and simulated marker displacements](markers.png)", "", "## Verdict", "", _text(rep), ""]
     return "\n".join(L)
@@ -200,7 +215,7 @@ def _text(rep) -> str:
     bad_det = [(s, j) for s, j in bad if det[s, j]]
     never = [(s, j) for s, j in bad_det if rep["single_cls"][s, j] == "not reproduced"]
     t = (f"Of {n} marker states, {len(rep_ok)} are reproduced within the reading error, {len(within)} within the "
-         f"{rep['resolution']:.1f} mm resolution and {len(bad)} not"
+         f"{rep['resolution']:g} mm resolution and {len(bad)} not"
          + (f" ({name(bad)})" if bad else "") + ". ")
     if missing.any():
         k = int(missing.sum())
@@ -228,40 +243,79 @@ def _cap(text):
     return text[:1].upper() + text[1:]
 
 
-def _initial_positions(scene, labels):
-    """Initial positions (mm) of the markers ``labels`` in the data's image frame."""
+def _initial_positions(scene, labels, params):
+    """Initial positions (mm) of the markers ``labels`` in the object frame, at the fit's
+    hypotheses (the frame the displacements are in: image axes may point otherwise)."""
     row = {lab: i for i, lab in enumerate(scene.labels())}
-    ini = scene.scene.markers.initial_image_mm
+    hyp = scene.defaults()
+    for k, v in params.items():
+        if k in hyp:
+            hyp[k] = v[0] if isinstance(v, list) else v
+    ini = scene.scene.markers.to_object(scene.check(hyp))
     return np.array([ini[row[tuple(lab)]] for lab in labels])
 
 
-def _plot(rep, scene, png, amplify=3.0):
-    pos = _initial_positions(scene, rep["labels"])
+#: at most this many states get a map in markers.png (evenly spaced, the last always); all are in the report
+MAX_MAPS = 6
+
+
+def markers_figure(rep, scene, amplify=3.0) -> Figure:
+    """Maps of measured and simulated marker displacements, one per state (a time series: up to
+    :data:`MAX_MAPS` of its states), one legend below them all."""
+    from matplotlib.lines import Line2D
+
+    pos = _initial_positions(scene, rep["labels"], dict(rep.get("hypotheses", {}), **rep["params"]))
     ns = len(rep["states"])
-    fig = Figure(figsize=(5.5 * ns, 4.6))
+    shown = np.unique(np.round(np.linspace(0, ns - 1, min(ns, MAX_MAPS))).astype(int))
+    circ = rep["resolution"] * amplify
+    # one extent for every map: initial positions, arrow ends and circles, with room for the labels
+    ends = [pos + amplify * np.nan_to_num(rep[k][s]) for s in shown for k in ("measured", "simulated")]
+    pts = np.vstack([pos] + ends)
+    lo, hi = pts.min(axis=0) - circ, pts.max(axis=0) + circ
+    pad = 0.06 * (hi - lo).max()
+    lo, hi = lo - pad, hi + pad
+    ncol = min(len(shown), 3)
+    nrow = -(-len(shown) // ncol)
+    w = 6.4 if ncol == 1 else 5.2              # inches a map, of which ~1 for its y label and ticks
+    h = float(np.clip((w - 0.8) * (hi[1] - lo[1]) / (hi[0] - lo[0]), 1.6, 5.0)) + 0.75
+    fig = Figure(figsize=(w * ncol, h * nrow + 1.0), layout="constrained")
     FigureCanvasAgg(fig)
-    for s, state in enumerate(rep["states"]):
-        ax = fig.add_subplot(1, ns, s + 1)
-        ax.plot(pos[:, 0], pos[:, 1], "o", color="0.6", ms=5, label="initial")
-        for vec, c, lab in ((rep["measured"][s], "k", "measured"), (rep["simulated"][s], "r", "simulated")):
-            ax.quiver(pos[:, 0], pos[:, 1], vec[:, 0], vec[:, 1], color=c, angles="xy", scale_units="xy",
-                      scale=1.0 / amplify, width=0.005, label=f"{lab} (x{amplify:g})")
+    for k, s in enumerate(shown):
+        state = rep["states"][s]
+        ax = fig.add_subplot(nrow, ncol, k + 1)
+        ax.plot(pos[:, 0], pos[:, 1], "o", color="0.6", ms=5)
+        for vec, c in ((rep["measured"][s], "k"), (rep["simulated"][s], "r")):
+            ok = np.isfinite(vec).all(axis=1)
+            ax.quiver(pos[ok, 0], pos[ok, 1], vec[ok, 0], vec[ok, 1], color=c, angles="xy", scale_units="xy",
+                      scale=1.0 / amplify, width=0.005)
         for j, (t, m) in enumerate(rep["labels"]):
-            ax.annotate(str(m) if rep["single_trial"] else f"{t}.{m}", pos[j], textcoords="offset points", xytext=(4, 4),
-                        fontsize=7)
-            circ = rep["resolution"] * amplify
+            ax.annotate(str(m) if rep["single_trial"] else f"{t}.{m}", pos[j], textcoords="offset points",
+                        xytext=(4, 4), fontsize=8)
             if np.isfinite(rep["measured"][s, j]).all():
                 ax.add_patch(_circle(pos[j] + rep["measured"][s, j] * amplify, circ))
+        ax.set_xlim(lo[0], hi[0])                   # one extent and scale for every map
+        ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
-        ax.set_xlabel("x (mm, data frame)")
-        ax.set_ylabel("y (mm)")
-        ax.set_title(f"{state}: arrows x{amplify:g}; circles: resolution {rep['resolution']:g} mm around "
-                     "the measured end", fontsize=9)
+        ax.set_xlabel("x (mm, object frame)")
+        ax.set_ylabel("y (mm, object frame, up)")
+        n_bad = int(np.sum(rep["cls"][s] == "not reproduced"))
+        ax.set_title(f"{state}: {n_bad} of {int(np.sum(rep['cls'][s] != 'no reading'))} markers not reproduced",
+                     fontsize=9)
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=7, loc="lower right")
-        ax.autoscale_view()
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
+    handles = [Line2D([], [], ls="", marker="o", color="0.6", ms=5, label="initial position"),
+               Line2D([], [], color="k", lw=2, label=f"measured displacement (x{amplify:g})"),
+               Line2D([], [], color="r", lw=2, label=f"simulated, {rep['fit_note']} (x{amplify:g})"),
+               Line2D([], [], ls="", marker="o", ms=10, mfc="none", mec="0.5", label=f"resolution "
+                      f"{rep['resolution']:g} mm (x{amplify:g}) around the measured end")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    more = f"; {len(shown)} of {ns} states shown (all in report.md)" if len(shown) < ns else ""
+    fig.suptitle(f"{rep['scene']}, target {rep['target']}: marker displacements measured and simulated\n"
+                 f"arrows x{amplify:g}, resolution {rep['resolution']:g} mm{more}", fontsize=10)
+    return fig
+
+
+def _plot(rep, scene, png, amplify=3.0):
+    return save_figure(markers_figure(rep, scene, amplify), png, dpi=110)
 
 
 def _circle(center, radius):
