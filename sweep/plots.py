@@ -49,12 +49,19 @@ def _fits(f, meas):
     fits = {}
     for target in list(f["refined"]):
         g = f[f"refined/{target}"]
+        # the simulated displacements themselves (also where a reading is missing): stored with
+        # the refined fit, and in /sim for a grid point
         if np.isfinite(g["rms_mm"][:]).any():
             r = int(np.nanargmin(g["rms_mm"][:]))
-            fits[target] = (g["marker_error_mm"][r] + meas, float(g["rms_mm"][r]), "refined", g, r)
+            sim = g["displacement_mm"][r] if "displacement_mm" in g else g["marker_error_mm"][r] + meas
+            fits[target] = (sim, float(g["rms_mm"][r]), "refined", g, r)
         elif np.isfinite(f[f"best/{target}/rms_mm"][0]):
             g = f[f"best/{target}"]
-            fits[target] = (g["marker_error_mm"][0] + meas, float(g["rms_mm"][0]), "grid", g, 0)
+            idx = np.atleast_1d(g["index"][0])
+            sim = g["marker_error_mm"][0] + meas
+            if idx.size == 1:
+                sim = f["sim/displacement_mm"][int(idx[0])]
+            fits[target] = (sim, float(g["rms_mm"][0]), "grid", g, 0)
     return fits
 
 
@@ -164,20 +171,24 @@ def plot_best_fits(path, png) -> str:
         if own in fits:
             arrows.append((f"trial {t} fit ({fits[own][2]}, RMS {fits[own][1]:.2f} mm)",
                            fits[own][0][s, cols], "tab:blue"))
+        W, H = scene.obj["width_mm"], scene.obj["height_mm"]
+        # moves small against the object are drawn enlarged (by 2, 5, 10, ...) and say so
+        big = np.nanmax(np.abs(meas[:, cols])) if np.isfinite(meas[:, cols]).any() else 0.0
+        amp = next((a for a in (1, 2, 5, 10, 20, 50, 100) if big * a >= 0.05 * W), 100) if big > 0 else 1
         for name, d, colr in arrows:
             ok = np.isfinite(d).all(axis=1)
-            ax.quiver(p0[ok, 0], p0[ok, 1], d[ok, 0], d[ok, 1], angles="xy", scale_units="xy", scale=1,
-                      color=colr, width=0.005, label=name, alpha=0.85)
+            ax.quiver(p0[ok, 0], p0[ok, 1], amp * d[ok, 0], amp * d[ok, 1], angles="xy", scale_units="xy",
+                      scale=1, color=colr, width=0.005, label=name, alpha=0.85)
         for c, (x, y) in zip(cols, p0):
             ax.annotate(f"#{labels[c][1]}", (x, y), textcoords="offset points", xytext=(4, 6), fontsize=8)
-        W, H = scene.obj["width_mm"], scene.obj["height_mm"]
         ax.set_xlim(-0.05 * W, 1.05 * W)
         ax.set_ylim(-0.08 * H, 1.3 * H)
         ax.set_aspect("equal")
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
-        ax.set_title(f"{scene.name}, trial {t}: {states[s]} (t = {times[s]:g} s)\n{model} model, "
-                     f"arrows at true scale", fontsize=9)
+        when = states[s] if states[s].startswith("t=") else f"{states[s]} (t = {times[s]:g} s)"
+        ax.set_title(f"{scene.name}, trial {t}: {when}\n{model} model, "
+                     + ("arrows at true scale" if amp == 1 else f"arrows enlarged x{amp}"), fontsize=9)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
         ax.grid(alpha=0.3)
         if series:
@@ -191,7 +202,7 @@ def plot_best_fits(path, png) -> str:
                         axs.plot(times, fit[0][:, c, comp], "-", color=colr, lw=1.2,
                                  label=f"#{labels[c][1]}")
                 axs.set_xlabel("time (s)")
-                axs.set_ylabel(f"{'xy'[comp]} displacement (mm)")
+                axs.set_ylabel(f"{'xy'[comp]} displacement (mm, object frame{', up' if comp else ''})")
                 axs.set_title(f"trial {t}: marker {'xy'[comp]} over time (dots measured, lines "
                               f"{fit[2] if fit else ''} fit)", fontsize=9)
                 axs.grid(alpha=0.3)

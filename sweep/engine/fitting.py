@@ -215,11 +215,14 @@ def refine(path, spec, quiet=True):
                 pts["offset_mm"] = np.array(offs, dtype=float)
                 return pts
 
+            last = {}
+
             def evaluate(x):
                 pts = params_of(x)
                 res = evaluate_points(spec.data, pts)
                 if np.any(res["status"] != STATUS_OK):
                     return None, None
+                last["disp"] = res["disp_mm"]          # (n_offsets, n_states, n_obs, 2)
                 if multi:
                     err = {t: res["disp_mm"][i] - meas for i, t in enumerate(spec["trials"])}
                 else:
@@ -243,14 +246,17 @@ def refine(path, spec, quiet=True):
             else:
                 x, nfev = x0, 0
             (rms, mx), err = evaluate(x)
+            disp = last["disp"][0]
             pts = params_of(x)
-            if multi:
+            if multi:      # each trial's columns from its own offset's simulation
                 comb = np.full_like(err[spec["trials"][0]], np.nan)
-                for t in spec["trials"]:
+                disp = np.full_like(comb, np.nan)
+                for i, t in enumerate(spec["trials"]):
                     for c in _cols(scene.labels(), t, scene.markers):
                         comb[:, c] = err[t][:, c]
+                        disp[:, c] = last["disp"][i][:, c]
                 err = comb
-            results.append(dict(pts=pts, rms=rms, mx=mx, nfev=nfev, err=err, start=start_idx[r]))
+            results.append(dict(pts=pts, rms=rms, mx=mx, nfev=nfev, err=err, disp=disp, start=start_idx[r]))
         with h5py.File(path, "r+") as f:
             g = f[f"refined/{target}"]
             for r, res in enumerate(results):
@@ -259,6 +265,7 @@ def refine(path, spec, quiet=True):
                 g["nfev"][r] = res["nfev"]
                 g["start_index"][r] = res["start"]
                 g["marker_error_mm"][r] = res["err"]
+                g["displacement_mm"][r] = res["disp"]
                 for n in names:
                     v = res["pts"][n]
                     if multi and n == "offset_mm":

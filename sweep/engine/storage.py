@@ -195,6 +195,7 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
             _filled(gr, "nfev", (starts,), np.int64, 0)
             _filled(gr, "start_index", (starts, n_tr) if multi else (starts,), np.int64, -1)
             _filled(gr, "marker_error_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
+            _filled(gr, "displacement_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
             for nm in names:
                 dt = "S64" if points[nm].dtype == object else np.float64
                 shape = (starts, n_tr) if (multi and nm == "offset_mm") else (starts,)
