@@ -42,7 +42,7 @@ def test_a_single_snapshot_prefers_the_elastic_model_by_parsimony(tmp_path):
     assert np.isclose(r["logL"], -0.5 * r["n"] * np.log(2 * np.pi * SIGMA_MM**2) - r["sse"] / (2 * SIGMA_MM**2))
     p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "compare", str(el), str(tmp_path / "none.h5")],
                        capture_output=True, text=True)
-    assert p.returncode == 2 and "not a readable" in p.stderr
+    assert p.returncode == 2 and "none.h5 does not exist" in p.stderr
 
 
 def test_hypotheses_command_compares_load_models_positions_and_reports_offsets(tmp_path):
