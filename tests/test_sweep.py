@@ -223,6 +223,7 @@ def test_ctrl_c_stops_cleanly_and_says_how_to_resume(tmp_path):
     proc.send_signal(signal.SIGINT)
     _, err = proc.communicate(timeout=60)
     assert proc.returncode == 130 and "resume with" in err
+    assert "Warning" not in err and "Traceback" not in err, err     # nothing the user cannot act on
     with h5py.File(out, "r") as f:
         n_done = int(f["chunks/done"][:].sum())
         assert 3 <= n_done < len(f["chunks/done"])

@@ -176,11 +176,13 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
                 # chunks in flight when Ctrl-C stops the run are recomputed on resume: joblib's
                 # warning that it cancelled them tells the user nothing to act on
                 stack.enter_context(warnings.catch_warnings())
-                warnings.filterwarnings("ignore", message=".*tasks which were still being processed.*")
+                warnings.filterwarnings("ignore", message=".*(tasks which were still being processed|"
+                                        "successfully executed +but not used).*")
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
                                       backend=None if backend == "dask" else backend)
                 pid = os.getpid()
                 results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p, pid) for c, p in tasks())
+                stack.callback(results.close)       # closed (and cancelled) inside the warning filter
             if stop.requested:
                 raise KeyboardInterrupt
             for c, res in results:
