@@ -117,7 +117,14 @@ def cmd_demo(args) -> int:
     from sweep.analyses.demo import run_demo
 
     summary = run_demo(args.out or ROOT / "results" / "demo")
-    print(json.dumps(summary, indent=1, default=str))
+    print(f"the paper's Figs. 1-3: push a top node {summary['scene']['push_depth']:g} deep, hold, release "
+          f"({summary['n_frames']} frames); pushed node's displacement / push depth:")
+    for model, m in summary["models"].items():
+        print(f"  {model:<14} at release {m['u_push_at_release'] / -summary['scene']['push_depth']:6.3f}, at the end "
+              f"{m['final_over_depth']:6.3f}  (RK4 dt {m['dt']:.3g} s, {m['n_steps']} steps, constraint drift "
+              f"{m['constraint_drift']:.1e}, {m['wall_s']:.2f} s)")
+    print("wrote " + ", ".join(list(summary["figures"].values()) + list(summary["time_series"].values()))
+          + " (ParaView opens the .xdmf files)")
     return 0
 
 
@@ -160,7 +167,8 @@ def cmd_analyze(args) -> int:
     from sweep.analyses.sensitivity import AnalysisError, analyze
 
     try:
-        rep = analyze(args.results, args.out, n_base=args.n_base, n_trajectories=args.trajectories)
+        rep = analyze(args.results, args.out, n_base=args.n_base, n_trajectories=args.trajectories,
+                      target=args.target)
     except AnalysisError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
@@ -308,6 +316,8 @@ def main(argv=None) -> int:
     an = sub.add_parser("analyze", help="Sobol/Morris sensitivity and local Jacobian of a finished sweep")
     an.add_argument("results", help="a finished sweep result file (.h5)")
     an.add_argument("--out", help="report folder (default RESULTS_analysis/ beside the file)")
+    an.add_argument("--target", help="fit target to analyse around (default joint, as verdict, or the "
+                                     "file's only one)")
     an.add_argument("--n-base", type=int, default=256, help="Saltelli base sample (power of 2)")
     an.add_argument("--trajectories", type=int, default=20, help="Morris trajectories")
     cp = sub.add_parser("compare", help="AIC/BIC of finished sweeps fitted to the same data")

@@ -132,3 +132,22 @@ def test_kill_9_of_the_command_leaves_no_worker(tmp_path):
     for pid in alive:
         os.kill(pid, signal.SIGKILL)
     assert not alive, f"workers {alive} outlived a kill -9 of their command by 10 s"
+
+
+def test_analyze_names_its_target_and_refuses_an_unknown_one(tmp_path):
+    spec = tmp_path / "s.json"
+    spec.write_text(json.dumps(dict(SMALL, grid=dict(SMALL["grid"], offset_mm=[-1.0, 0.0, 1.0]))))
+    out = tmp_path / "r.h5"
+    assert cli("run", spec, "--out", out, "--jobs", "1", "--silent").returncode == 0
+    one_line_error(cli("analyze", out, "--target", "nope"), "has no target 'nope'")
+    p = cli("analyze", out, "--n-base", "16", "--trajectories", "4", "--out", tmp_path / "an")
+    assert p.returncode == 0, p.stderr[-2000:]
+    report = (tmp_path / "an" / "report.md").read_text()
+    assert "target `joint`" in report and "trial 1:" in report          # per-trial offsets held, named
+    assert "Other parameters held" not in report
+
+
+def test_demo_prints_a_summary_and_where_it_wrote(tmp_path):
+    p = cli("demo", "--out", tmp_path)
+    assert p.returncode == 0 and "{" not in p.stdout
+    assert "three_element" in p.stdout and str(tmp_path / "deformed_meshes.png") in p.stdout

@@ -101,8 +101,9 @@ class SweepFunction:
     whose Jacobian says what the data identify.
     """
 
-    def __init__(self, spec, base: dict, names: list, bounds: list, target: str):
+    def __init__(self, spec, base: dict, names: list, bounds: list, target: str, trial_offsets=None):
         self.spec, self.base, self.names, self.bounds, self.target = spec, base, names, bounds, target
+        self.trial_offsets = dict(trial_offsets or {})      # {trial: offset mm} for the 'joint' target
         scene = spec.scene
         self.labels = scene.labels()
         self.measured = scene.measured()
@@ -123,11 +124,28 @@ class SweepFunction:
             pts[n] = 10.0 ** X[:, i] if n in LOG_PARAMS else X[:, i].astype(np.float64)
         return pts
 
+    def _evaluate(self, X):
+        """evaluate_points at scaled inputs X; with per-trial offsets (the 'joint' target) each
+        trial's markers come from a run at that trial's own offset."""
+        if not self.trial_offsets:
+            return evaluate_points(self.spec.data, self.points(X))
+        out = None
+        for t, off in self.trial_offsets.items():
+            pts = self.points(X)
+            pts["offset_mm"] = np.full(len(X), float(off))
+            res = evaluate_points(self.spec.data, pts)
+            if out is None:
+                out = {"disp_mm": res["disp_mm"].copy(), "status": res["status"].copy()}
+            cols = [c for c, (tt, _) in enumerate(self.labels) if tt == t]
+            out["disp_mm"][:, :, cols] = res["disp_mm"][:, :, cols]
+            out["status"] = np.where(res["status"] != STATUS_OK, res["status"], out["status"])
+        return out
+
     def _run(self, X, chunk, fill):
         X = np.atleast_2d(X)
         out = None
         for a in range(0, len(X), chunk):
-            res = evaluate_points(self.spec.data, self.points(X[a:a + chunk]))
+            res = self._evaluate(X[a:a + chunk])
             Y = fill(res)
             Y[res["status"] != STATUS_OK] = np.nan
             out = Y if out is None else np.vstack([out, Y])
@@ -373,33 +391,43 @@ def morris_figure(mor, names, outputs) -> Figure:
 
 
 # --------------------------------------------------------------------------- the command
-def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
+def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=None) -> dict:
+    """Sensitivity around a target's best refined fit (default: 'joint', as ``verdict``, or the
+    file's only target). For 'joint' each trial keeps its own fitted load offset, held fixed."""
     path = Path(path)
     with open_finished(path, AnalysisError) as f:
         raw = json.loads(f.attrs["spec_json"])
         n_ok = int(np.sum(f["points/status"][:] == STATUS_OK))
         targets = list(f["refined"])
-        best = {}
-        for target in targets:
-            g = f[f"refined/{target}"]
+        best, offsets = {}, {}
+        for tg in targets:
+            g = f[f"refined/{tg}"]
             if np.isfinite(g["rms_mm"][:]).any():
                 r = int(np.nanargmin(g["rms_mm"][:]))
-                best[target] = {n: (g[n][r].decode() if isinstance(g[n][r], bytes) else
-                                    (np.atleast_1d(g[n][r])[0].item()))
-                                for n in raw["grid_values"]}
+                best[tg] = {n: (g[n][r].decode() if isinstance(g[n][r], bytes) else
+                                (np.atleast_1d(g[n][r])[0].item()))
+                            for n in raw["grid_values"]}
+                offsets[tg] = np.atleast_1d(g["offset_mm"][r]).tolist()
+    if target is None:
+        target = "joint" if "joint" in best else next(iter(best), None)
+    elif target not in targets:
+        raise AnalysisError(f"{path} has no target {target!r} (available: {targets})")
+    if target is None or target not in best:
+        raise AnalysisError(f"{path} has no refined fit to analyse around (run without --no-refine)")
     spec = restore_spec(raw)
     axes = spec.axes()
     names = [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in NOT_ANALYSED]
+    trial_offsets = {}
+    if target == "joint":      # one offset per trial, held at its fit (a nuisance of each placement)
+        trial_offsets = dict(zip(spec["trials"], offsets[target]))
+        names = [n for n in names if n != "offset_mm"]
     if n_ok < 10 or not names:
         raise AnalysisError(f"{path}: {n_ok} ok points and {len(names)} swept continuous parameters; "
                             "an analysis needs >= 10 ok points and >= 1 swept parameter")
-    target = "joint_same_offset" if "joint_same_offset" in best else next(iter(best), None)
-    if target is None:
-        raise AnalysisError(f"{path} has no refined fit to analyse around (run without --no-refine)")
     base = dict(best[target])
     bounds = [[np.log10(min(axes[n])), np.log10(max(axes[n]))] if n in LOG_PARAMS and min(axes[n]) > 0
               else [min(axes[n]), max(axes[n])] for n in names]
-    model = SweepFunction(spec, base, names, bounds, target)
+    model = SweepFunction(spec, base, names, bounds, target, trial_offsets)
     problem = dict(num_vars=len(names), names=names, bounds=bounds)
     sob = sobol_indices(model, problem, n_base, seed)
     mor = morris_screening(model, problem, n_trajectories, seed)
@@ -413,10 +441,15 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0) -> dict:
 
     sigma = reading_sigma(spec.scene)
     cov, rank = covariance_from_jacobian(Jr, sigma)
-    prof = profile_grid(path, spec) if "joint_same_offset" in target else {}
+    # grid profile likelihoods over the stored per-point errors of the nearest stored target
+    prof_target = "joint_same_offset" if target in ("joint", "joint_same_offset") else target
+    prof = profile_grid(path, spec, prof_target) if len(spec["trials"]) > 1 or prof_target.startswith("trial_") \
+        else {}
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
     out_dir.mkdir(parents=True, exist_ok=True)
-    rep = dict(source=str(path), target=target, parameters=names, bounds=bounds, base=base,
+    held = [n for n, v in axes.items() if n not in names and n in base]
+    rep = dict(source=str(path), target=target, parameters=names, bounds=bounds, base=base, held=held,
+               trial_offsets=trial_offsets, profile_target=prof_target,
                outputs=model.output_names, sobol={k: v.tolist() if isinstance(v, np.ndarray) else v
                                                   for k, v in sob.items()},
                morris={k: v.tolist() if isinstance(v, np.ndarray) else v for k, v in mor.items()},
@@ -446,8 +479,12 @@ def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
         f.attrs["outputs"] = json.dumps(outputs)
     lines = [f"# Sensitivity of {rep['source']}", "",
              f"Input space: the sweep's swept continuous parameters over their grid ranges "
-             f"(log10 for moduli and viscosities): {', '.join(names)}. Other parameters held at the "
-             f"best refined fit of target `{rep['target']}`.", "",
+             f"(log10 for moduli and viscosities): {', '.join(names)}; around the best refined fit of "
+             f"target `{rep['target']}`"
+             + (f", the other swept parameters ({', '.join(rep['held'])}) held at its values" if rep["held"] else "")
+             + (". Each trial keeps its own fitted load offset (" + ", ".join(
+                 f"trial {t}: {o:.3g} mm" for t, o in rep["trial_offsets"].items()) + ")" if rep["trial_offsets"] else "")
+             + ".", "",
              f"## Global (SALib, {sob['n_runs']} Sobol runs, {mor['n_runs']} Morris runs)", "",
              "Total-order Sobol index ST (95 % confidence) per output:", "",
              "| output | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
@@ -472,7 +509,8 @@ def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
               + ", ".join(f"{n} +/- {e:.3g}" for n, e in zip(names, rep["standard_errors"]))
               + " (scaled units: log10 for moduli and viscosities).", "",
               "![profiles](profiles.png) — grid profile likelihoods over parameter pairs (other axes "
-              "minimized out), delta chi-square contours at 2.30 / 6.18.", "",
+              f"minimized out; the stored per-point errors of target `{rep['profile_target']}`), delta "
+              "chi-square contours at 2.30 / 6.18.", "",
               "## What the data identify", ""]
     ident = identified_parameters(Vt, s)
     se = rep["standard_errors"]
