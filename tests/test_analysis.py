@@ -66,7 +66,8 @@ def test_analyze_command_writes_a_report_with_physically_sensible_indices(tmp_pa
     out = _small_sweep(tmp_path)
     rep_dir = tmp_path / "rep"
     p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "analyze", str(out), "--out", str(rep_dir),
-                        "--n-base", "64", "--trajectories", "8"], capture_output=True, text=True)
+                        "--n-base", "64", "--trajectories", "8", "--target", "joint_same_offset"],
+                       capture_output=True, text=True)     # one offset for both trials: analysed too
     assert p.returncode == 0, p.stderr
     assert (rep_dir / "report.md").stat().st_size > 0 and (rep_dir / "sobol.png").stat().st_size > 0
     with h5py.File(rep_dir / "analysis.h5", "r") as f:

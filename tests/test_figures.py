@@ -48,7 +48,7 @@ def out(tmp_path_factory):
     with record_figures() as figs:
         plot_best_fits(h5, d / "s.png")
         rep = verdict(h5, d / "v")
-        analyze(h5, d / "a", n_base=16, n_trajectories=4)
+        analyze(h5, d / "a", n_base=16, n_trajectories=4, target="joint_same_offset")   # offset analysed
         run_demo(d / "demo", n_frames=31)
         plot_best_fits(ts, d / "series" / "t.png")
         verdict(ts, d / "series" / "v")
