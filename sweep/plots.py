@@ -146,6 +146,16 @@ def plot_best_fits(path, png) -> str:
     fig = Figure(figsize=(5.6 * ncol + (1.0 if series else 0.0), 4.3 + (5.6 if series else 0.0)),
                  layout="constrained")
     FigureCanvasAgg(fig)
+    held = {k: v for k, v in spec["hypotheses"].items() if isinstance(v, str) and k != "pattern"}
+    fig.suptitle(f"sweep {spec['name']!r}: {model} model, {spec['form'].replace('_', '-')} form"
+                 + (", " + ", ".join(f"{k} {v}" for k, v in held.items()) if held else "")
+                 + f" (scene file {Path(scene.scene.path).name or scene.name})", fontsize=9)
+    W, H = scene.obj["width_mm"], scene.obj["height_mm"]
+    # moves small against the object are drawn enlarged (by 2, 5, 10, ...; one factor for every
+    # map) and the titles say so
+    shown = meas[:, [c for c, (tt, m) in enumerate(labels) if tt in trials and m in markers]]
+    big = np.nanmax(np.abs(shown)) if np.isfinite(shown).any() else 0.0
+    amp = next((a for a in (1, 2, 5, 10, 20, 50, 100) if big * a >= 0.05 * W), 100) if big > 0 else 1
     for k, (t, s) in enumerate(maps):
         own = f"trial_{t}"
         ref = fits.get(own) or fits.get("joint")
@@ -171,10 +181,6 @@ def plot_best_fits(path, png) -> str:
         if own in fits:
             arrows.append((f"trial {t} fit ({fits[own][2]}, RMS {fits[own][1]:.2f} mm)",
                            fits[own][0][s, cols], "tab:blue"))
-        W, H = scene.obj["width_mm"], scene.obj["height_mm"]
-        # moves small against the object are drawn enlarged (by 2, 5, 10, ...) and say so
-        big = np.nanmax(np.abs(meas[:, cols])) if np.isfinite(meas[:, cols]).any() else 0.0
-        amp = next((a for a in (1, 2, 5, 10, 20, 50, 100) if big * a >= 0.05 * W), 100) if big > 0 else 1
         for name, d, colr in arrows:
             ok = np.isfinite(d).all(axis=1)
             ax.quiver(p0[ok, 0], p0[ok, 1], amp * d[ok, 0], amp * d[ok, 1], angles="xy", scale_units="xy",

@@ -60,10 +60,29 @@ def test_unusable_out_paths_are_one_line_errors(tmp_path):
     one_line_error(cli("run", spec, "--out", "/proc/x/y.h5"), "/proc/x/y.h5", "cannot write")
 
 
-def test_table_refuses_what_is_not_a_finished_result(tmp_path):
+def test_table_refuses_what_is_not_a_finished_result_and_shows_units(tmp_path):
     one_line_error(cli("table", tmp_path / "none.h5"), "does not exist")
     (tmp_path / "junk.h5").write_text("hello")
     one_line_error(cli("table", tmp_path / "junk.h5"), "not a readable HDF5 file")
+    sys.path.insert(0, str(ROOT))
+    from sweep.engine import storage
+    from sweep.engine.spec import validate_spec
+
+    spec = validate_spec(SMALL)
+    storage.create(tmp_path / "unfinished.h5", spec, spec.scene, spec.points())     # created, never run
+    one_line_error(cli("table", tmp_path / "unfinished.h5"), "unfinished sweep", "rerun its command")
+    out = tmp_path / "r.h5"
+    assert cli("run", _write(tmp_path, SMALL), "--out", out, "--jobs", "1",
+               "--silent").returncode == 0
+    t = cli("table", out)
+    assert t.returncode == 0 and " kPa" in t.stdout and " Pa s" in t.stdout
+    assert "on a grid edge" in t.stdout            # this small grid puts fits on its edges: flagged
+
+
+def _write(tmp_path, spec):
+    path = tmp_path / "spec.json"
+    path.write_text(json.dumps(spec))
+    return path
 
 
 def test_a_finished_sweep_resumed_says_so_and_a_normal_run_leaves_no_worker(tmp_path):
@@ -151,3 +170,29 @@ def test_demo_prints_a_summary_and_where_it_wrote(tmp_path):
     p = cli("demo", "--out", tmp_path)
     assert p.returncode == 0 and "{" not in p.stdout
     assert "three_element" in p.stdout and str(tmp_path / "deformed_meshes.png") in p.stdout
+
+
+def test_ctrl_c_of_a_dask_run_leaves_no_task_on_the_cluster(tmp_path):
+    distributed = pytest.importorskip("dask.distributed")
+    spec = dict(SMALL, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 40}, nu=[0.3, 0.35, 0.4]),
+                chunk_size=30, form="quasi_static", hypotheses={"nx": 96, "ny": 40})
+    (tmp_path / "s.json").write_text(json.dumps(spec))
+    out = tmp_path / "r.h5"
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True,
+                                  dashboard_address=None) as cluster, distributed.Client(cluster) as watcher:
+        proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(tmp_path / "s.json"),
+                                 "--out", str(out), "--backend", "dask", "--scheduler", cluster.scheduler_address,
+                                 "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        deadline = time.time() + 120
+        n_tasks = lambda: watcher.run_on_scheduler(lambda dask_scheduler: sum(
+            1 for ts in dask_scheduler.tasks.values() if ts.state in ("processing", "queued", "no-worker", "waiting")))
+        while time.time() < deadline and n_tasks() == 0 and proc.poll() is None:
+            time.sleep(0.3)
+        assert proc.poll() is None and n_tasks() > 0, "the run put no task on the cluster"
+        proc.send_signal(signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130 and "resume with" in err and "Traceback" not in err, err
+        deadline = time.time() + 30       # a chunk already running in a worker thread may finish
+        while time.time() < deadline and n_tasks():
+            time.sleep(0.3)
+        assert n_tasks() == 0, "tasks of the stopped run are still on the cluster"

@@ -104,6 +104,12 @@ def _backend(backend: str, scheduler: str | None, n_jobs: int):
             with joblib.parallel_config(backend="dask"):
                 yield
         finally:
+            # a run stopped early (Ctrl-C) leaves no task of ours queued or running on the cluster
+            from distributed import Future
+
+            pending = [Future(key, client) for key in list(client.futures)]
+            if pending:
+                client.cancel(pending, force=True)
             client.close()
     else:
         yield
