@@ -211,6 +211,10 @@ def test_scenes_command_checks_a_scene_file(tmp_path):
                          str(ROOT / "tests" / "data" / "my_experiment" / "my_experiment.toml")],
                         capture_output=True, text=True, timeout=120)
     assert ok.returncode == 0 and "20 frames at t = 0.5 to 10 s" in ok.stdout and "3 readings missing" in ok.stdout
+    shipped_list = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "scenes"], capture_output=True,
+                                  text=True, timeout=120).stdout
+    for h in shipped("ultrasonic").hypotheses:       # every description whole, not cut mid-sentence
+        assert h.doc in shipped_list, h.name
     (tmp_path / "bad.toml").write_text("[scene]\nname = 'x'\n")
     bad = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "scenes", str(tmp_path / "bad.toml")],
                          capture_output=True, text=True, timeout=120)
