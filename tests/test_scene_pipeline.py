@@ -214,6 +214,8 @@ def test_scenes_command_checks_a_scene_file(tmp_path):
     shipped_list = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "scenes"], capture_output=True,
                                   text=True, timeout=120).stdout
     for h in shipped("ultrasonic").hypotheses:       # every description whole, not cut mid-sentence
+        if h.name in ("nx", "ny"):                   # the mesh line replaces them
+            continue
         assert h.doc in shipped_list, h.name
     (tmp_path / "bad.toml").write_text("[scene]\nname = 'x'\n")
     bad = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "scenes", str(tmp_path / "bad.toml")],
