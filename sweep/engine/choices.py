@@ -68,8 +68,8 @@ _SOURCES: dict = {}
 
 
 def _source_key(scene):
-    _SOURCES[scene.scene.digest] = scene.scene.source
-    return scene.scene.digest
+    _SOURCES[scene.digest] = scene.scene.source
+    return scene.digest
 
 
 def _first_hyp(hyp, values):

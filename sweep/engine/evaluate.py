@@ -24,7 +24,7 @@ _PROBLEM_CACHE_SIZE = 16
 
 
 def cached_problem(scene, hyp: dict, offset_mm: float):
-    key = (scene.scene.digest,) + scene.problem_key(hyp, offset_mm)
+    key = (scene.digest,) + scene.problem_key(hyp, offset_mm)
     if key in _PROBLEMS:
         _PROBLEMS.move_to_end(key)
         return _PROBLEMS[key]

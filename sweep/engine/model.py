@@ -54,6 +54,7 @@ class SceneModel:
 
     def __init__(self, scene: SceneDef):
         self.scene = scene
+        self.digest = scene.digest          # hashed once: cache keys use it per group of points
         self.name = scene.name
         self.doc = scene.doc
         self.title = scene.title

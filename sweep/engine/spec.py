@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from sweep.scenes import SceneError, load_scene, scene_from_source
-from sweep.scenes.format import Ref
+from sweep.scenes.format import Ref, read_text_file
 
 from .model import SceneModel, scene_model
 
@@ -106,12 +106,7 @@ class SweepSpec:
 def load_spec_file(path) -> SweepSpec:
     """Read a spec (TOML or JSON); a scene file it names is read relative to the spec's folder."""
     path = Path(path)
-    if not path.is_file():
-        raise SpecError(f"spec file {str(path)!r} does not exist")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SpecError(f"spec file {str(path)!r} cannot be read as text: {exc}") from exc
+    text = read_text_file(path, "spec file", SpecError)
     suffix = path.suffix.lower()
     # by extension where it says, else by content: TOML first, then JSON
     readers = {".toml": ("TOML",), ".json": ("JSON",)}.get(suffix, ("TOML", "JSON"))

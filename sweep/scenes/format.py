@@ -815,15 +815,20 @@ def scene_from_source(source: dict, path: str = "") -> SceneDef:
     return parse_scene(source["toml"], None, source["files"], path=path)
 
 
+def read_text_file(path, what: str, error=SceneError) -> str:
+    """The text of ``path``, or ``error`` saying it is a directory, missing or unreadable."""
+    path = Path(path)
+    if path.is_dir():
+        raise error(f"{what} {str(path)!r} is a directory")
+    if not path.is_file():
+        raise error(f"{what} {str(path)!r} does not exist")
+    try:
+        return path.read_text()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise error(f"{what} {str(path)!r} cannot be read as text: {exc}") from exc
+
+
 def load_scene_file(path) -> SceneDef:
     """Read and validate a scene file from disk."""
     path = Path(path)
-    if path.is_dir():
-        raise SceneError(f"scene file {str(path)!r} is a directory")
-    if not path.is_file():
-        raise SceneError(f"scene file {str(path)!r} does not exist")
-    try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise SceneError(f"scene file {str(path)!r} cannot be read as text: {exc}") from exc
-    return parse_scene(text, path.parent, path=str(path))
+    return parse_scene(read_text_file(path, "scene file"), path.parent, path=str(path))
