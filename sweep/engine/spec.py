@@ -40,7 +40,7 @@ from pathlib import Path
 import numpy as np
 
 from sweep.scenes import SceneError, load_scene, scene_from_source
-from sweep.scenes.format import Ref, read_text_file
+from sweep.scenes.format import Ref, read_text_file, show
 
 from .model import SceneModel, scene_model
 
@@ -103,24 +103,85 @@ class SweepSpec:
         return out
 
 
+#: deepest nesting a spec can need (grid.E.log = [lo, hi] is 4 levels); deeper is refused
+#: before anything recurses into it
+MAX_DEPTH = 8
+MAX_NAME = 200
+MAX_POINTS = 50_000_000
+#: beyond any soft matter (steel is 2e11 Pa; pitch flows at ~1e8 Pa s, glass near 1e20)
+MAX_MODULUS, MAX_VISCOSITY = 1e12, 1e20
+
+
 def load_spec_file(path) -> SweepSpec:
     """Read a spec (TOML or JSON); a scene file it names is read relative to the spec's folder."""
     path = Path(path)
     text = read_text_file(path, "spec file", SpecError)
+    if not text.strip():
+        raise SpecError(f"spec file {str(path)!r} is empty; a spec names a scene, a model and a grid "
+                        "(README, 'Using it')")
     suffix = path.suffix.lower()
     # by extension where it says, else by content: TOML first, then JSON
     readers = {".toml": ("TOML",), ".json": ("JSON",)}.get(suffix, ("TOML", "JSON"))
     errors = []
     for kind in readers:
         try:
-            raw = tomllib.loads(text) if kind == "TOML" else json.loads(text)
+            raw = _parse(text, kind)
             break
         except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
             errors.append(f"as {kind}: {exc}")
+        except RecursionError:
+            raise SpecError(f"spec file {str(path)!r} nests tables or lists too deeply (a spec needs "
+                            f"at most {MAX_DEPTH} levels)") from None
+        except SpecError as exc:
+            raise SpecError(f"spec file {str(path)!r}: {exc}") from None
     else:
         raise SpecError(f"spec file {str(path)!r} is malformed ({'; '.join(errors)}); a spec is TOML "
                         "(.toml) or JSON (.json)")
+    if _depth(raw) > MAX_DEPTH:
+        raise SpecError(f"spec file {str(path)!r} nests tables or lists too deeply (a spec needs at most "
+                        f"{MAX_DEPTH} levels)")
     return validate_spec(raw, base_dir=path.parent)
+
+
+def _parse(text: str, kind: str):
+    if kind == "TOML":
+        return tomllib.loads(text)
+
+    def no_duplicates(pairs):
+        keys = [k for k, _ in pairs]
+        dup = sorted({k for k in keys if keys.count(k) > 1})
+        if dup:
+            raise SpecError(f"duplicate key(s) {', '.join(show(k) for k in dup)} in one JSON object: "
+                            "which one is meant is ambiguous")
+        return dict(pairs)
+
+    def no_constant(name):
+        raise SpecError(f"JSON {name} is not a number a spec accepts (values must be finite)")
+
+    return json.loads(text, object_pairs_hook=no_duplicates, parse_constant=no_constant)
+
+
+def _depth(obj) -> int:
+    """Nesting depth of parsed JSON/TOML, without recursion."""
+    deepest, stack = 0, [(obj, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if deepest > MAX_DEPTH:
+            break
+        children = node.values() if isinstance(node, dict) else node if isinstance(node, list) else ()
+        stack.extend((c, d + 1) for c in children if isinstance(c, (dict, list)))
+    return deepest
+
+
+def _axis_length(name, value) -> int:
+    """How many values a grid entry gives, checked without expanding it."""
+    if isinstance(value, dict):
+        n = value.get("n")
+        if not _is_int(n) or n < 1:
+            raise SpecError(f"grid.{name}.n must be an integer >= 1, got {show(n)}")
+        return n
+    return len(value) if isinstance(value, list) else 1
 
 
 def _axis(name, value):
@@ -130,14 +191,14 @@ def _axis(name, value):
         kinds = keys & {"lin", "log"}
         if len(kinds) != 1 or keys - {"lin", "log", "n"}:
             raise SpecError(f"grid.{name}: a range is {{lin = [lo, hi], n = k}} or {{log = [lo, hi], n = k}}, "
-                            f"got {value}")
+                            f"got {show(value)}")
         kind = kinds.pop()
         rng = value[kind]
         n = value.get("n")
-        if not (isinstance(rng, list) and len(rng) == 2 and all(isinstance(x, (int, float)) for x in rng)):
-            raise SpecError(f"grid.{name}.{kind} must be [lo, hi], got {rng}")
-        if not (isinstance(n, int) and n >= 1):
-            raise SpecError(f"grid.{name}.n must be an integer >= 1, got {n}")
+        if not (isinstance(rng, list) and len(rng) == 2 and all(_is_number(x) for x in rng)):
+            raise SpecError(f"grid.{name}.{kind} must be [lo, hi] (two numbers), got {show(rng)}")
+        if not _is_int(n) or n < 1:
+            raise SpecError(f"grid.{name}.n must be an integer >= 1, got {show(n)}")
         lo, hi = float(rng[0]), float(rng[1])
         if not (math.isfinite(lo) and math.isfinite(hi)):
             raise SpecError(f"grid.{name}: range bounds must be finite")
@@ -156,8 +217,8 @@ def _axis(name, value):
 
 def _check_material_values(name, vals, model):
     for v in vals:
-        if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-            raise SpecError(f"grid.{name}: values must be finite numbers ({PARAM_UNITS[name]}), got {v!r}")
+        if not _is_number(v) or not math.isfinite(v):
+            raise SpecError(f"grid.{name}: values must be finite numbers ({PARAM_UNITS[name]}), got {show(v)}")
     arr = np.asarray(vals, dtype=float)
     if name == "nu":
         if np.any(arr >= 0.5):
@@ -166,15 +227,16 @@ def _check_material_values(name, vals, model):
         if np.any(arr <= -1):
             raise SpecError(f"grid.nu: {arr.min()} must be > -1")
     elif name == "E":
-        if np.any(arr < 0) or (model != "three_element" and np.any(arr == 0)):
-            lim = ">= 0" if model == "three_element" else "> 0"
-            raise SpecError(f"grid.E: moduli must be {lim} Pa, got {arr.min()}")
-    elif name in ("C", "C_vis"):
-        if np.any(arr <= 0):
-            raise SpecError(f"grid.{name}: viscosity must be > 0 Pa s, got {arr.min()}")
-    elif name == "C_ela":
-        if np.any(arr < 0):
-            raise SpecError(f"grid.C_ela: viscosity must be >= 0 Pa s, got {arr.min()}")
+        if np.any(arr < 0) or (model != "three_element" and np.any(arr == 0)) or np.any(arr > MAX_MODULUS):
+            lim = "[0" if model == "three_element" else "(0"
+            raise SpecError(f"grid.E: moduli must be in {lim}, {MAX_MODULUS:.0e}] Pa, got "
+                            f"{arr.min() if arr.min() <= 0 else arr.max():g}")
+    elif name in ("C", "C_vis", "C_ela"):
+        lo_ok = arr > 0 if name != "C_ela" else arr >= 0
+        if not np.all(lo_ok & (arr <= MAX_VISCOSITY)):
+            lim = "[0" if name == "C_ela" else "(0"
+            raise SpecError(f"grid.{name}: viscosities must be in {lim}, {MAX_VISCOSITY:.0e}] Pa s, got "
+                            f"{arr[~(lo_ok & (arr <= MAX_VISCOSITY))][0]:g}")
 
 
 def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> SweepSpec:
@@ -184,72 +246,82 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     the scene's carried source instead (a stored spec, see :func:`restore_spec`).
     """
     if not isinstance(raw, dict):
-        raise SpecError("a spec must be a table/object at the top level")
+        raise SpecError("a spec must be a table/object at the top level, got "
+                        f"{type(raw).__name__}")
+    if _depth(raw) > MAX_DEPTH:
+        raise SpecError(f"the spec nests tables or lists too deeply (at most {MAX_DEPTH} levels)")
     unknown = set(raw) - TOP_KEYS
     if unknown:
-        raise SpecError(f"unknown spec fields {sorted(unknown)}; allowed {sorted(TOP_KEYS)}")
+        raise SpecError(f"unknown spec fields {[show(k) for k in sorted(unknown)]}; allowed {sorted(TOP_KEYS)}")
+    nulls = [k for k, v in raw.items() if v is None]
+    if nulls:
+        raise SpecError(f"{nulls[0]} is null; give it a value or leave it out")
+    # cheap checks first: types, names and the grid's size (counted, not expanded), so that
+    # no input reaches the scene files, the mesh check or memory before it is known to fit
+    name = raw.get("name")
+    if name is not None and not (isinstance(name, str) and 0 < len(name) <= MAX_NAME and name.isprintable()):
+        raise SpecError(f"name must be printable text of 1 to {MAX_NAME} characters (no control "
+                        f"characters), got {show(name)}")
+    scene_field = raw.get("scene")
+    if scene_source is None and not isinstance(scene_field, str):
+        raise SpecError(f"scene must be a shipped scene's name or a scene file's path (text), got "
+                        f"{show(scene_field)}")
+    model = _choice(raw, "model", sorted(MATERIAL_PARAMS), None)
+    form = _choice(raw, "form", ("quasi_static", "dynamic", "auto"), "auto")
+    integ = _choice(raw, "time_integration", ("rk4", "exact"), "rk4")
+    metric = _choice(raw, "metric", METRICS, "rms")
+    dt_fraction = raw.get("dt_fraction", 0.25)
+    if not (_is_number(dt_fraction) and 0 < dt_fraction <= 1):
+        raise SpecError(f"dt_fraction must be a number in (0, 1] (of the RK4 stability limit), got "
+                        f"{show(dt_fraction)}")
+    top_k = _int_field(raw, "top_k", 5, 1, 100)
+    chunk = _int_field(raw, "chunk_size", 128, 1, 4096)
+    max_steps = _int_field(raw, "max_steps", 200_000, 1, 10**9)
+    grid = raw.get("grid")
+    if not isinstance(grid, dict) or not grid:
+        raise SpecError("grid must be a non-empty table of parameters, e.g. [grid] E = 1e4, nu = 0.3")
+    for k in ("trials", "markers"):
+        v = raw.get(k)
+        if v is not None and not (isinstance(v, list) and v and all(_is_int(x) for x in v)
+                                  and len(set(v)) == len(v)):
+            raise SpecError(f"{k} must be a non-empty list of distinct integers, got {show(v)}")
+    sizes = {k: _axis_length(k, v) for k, v in grid.items()}
+    n_points = math.prod(sizes.values())          # Python ints: no wrap-around
+    if n_points > MAX_POINTS:
+        raise SpecError(f"grid has {' x '.join(f'{k} {n}' for k, n in sizes.items())} = {n_points:.3g} "
+                        f"points; at most {MAX_POINTS:,} fit one result file: split the sweep")
     try:
         sdef = scene_from_source(scene_source) if scene_source is not None else \
-            load_scene(raw.get("scene"), base_dir)
+            load_scene(scene_field, base_dir)
     except SceneError as exc:
         raise SpecError(f"scene: {exc}") from exc
     scene = scene_model(sdef.source)
     scene_name = sdef.name
-    model = raw.get("model")
-    if model not in MATERIAL_PARAMS:
-        raise SpecError(f"model must be one of {sorted(MATERIAL_PARAMS)}, got {model!r}")
-    form = raw.get("form", "auto")
-    if form not in ("quasi_static", "dynamic", "auto"):
-        raise SpecError(f"form must be 'quasi_static', 'dynamic' or 'auto', got {form!r}")
-    integ = raw.get("time_integration", "rk4")
-    if integ not in ("rk4", "exact"):
-        raise SpecError(f"time_integration must be 'rk4' or 'exact', got {integ!r}")
-    dt_fraction = raw.get("dt_fraction", 0.25)
-    if not (isinstance(dt_fraction, (int, float)) and 0 < dt_fraction <= 1):
-        raise SpecError(f"dt_fraction must be in (0, 1] (of the RK4 stability limit), got {dt_fraction!r}")
     trials = raw.get("trials", list(scene.trials))
-    if not (isinstance(trials, list) and trials and all(_is_int(t) for t in trials)
-            and len(set(trials)) == len(trials) and set(trials) <= set(scene.trials)):
-        raise SpecError(f"trials must be a non-empty list of distinct trials among {list(scene.trials)} "
-                        f"(the scene's data file), got {trials!r}")
+    if not set(trials) <= set(scene.trials):
+        raise SpecError(f"trials must be among {list(scene.trials)} (the scene's data file), got {show(trials)}")
     markers = raw.get("markers", list(scene.markers))
-    if not (isinstance(markers, list) and markers and all(_is_int(m) for m in markers)
-            and len(set(markers)) == len(markers) and set(markers) <= set(scene.markers)):
-        raise SpecError(f"markers must be a non-empty list of distinct marker numbers among "
-                        f"{list(scene.markers)}, got {markers!r}")
+    if not set(markers) <= set(scene.markers):
+        raise SpecError(f"markers must be among {list(scene.markers)} (the scene's data file), got "
+                        f"{show(markers)}")
     compared = [lab for lab in scene.labels() if lab[0] in trials and lab[1] in markers]
     if not compared:
         raise SpecError(f"no marker of trials {trials} is numbered {markers}: nothing to compare")
-    metric = raw.get("metric", "rms")
-    if metric not in METRICS:
-        raise SpecError(f"metric must be one of {METRICS}, got {metric!r}")
-    top_k = raw.get("top_k", 5)
-    if not (isinstance(top_k, int) and 1 <= top_k <= 100):
-        raise SpecError(f"top_k must be an integer in [1, 100], got {top_k!r}")
-    chunk = raw.get("chunk_size", 128)
-    if not (isinstance(chunk, int) and 1 <= chunk <= 4096):
-        raise SpecError(f"chunk_size must be an integer in [1, 4096], got {chunk!r}")
-    max_steps = raw.get("max_steps", 200_000)
-    if not (isinstance(max_steps, int) and 1 <= max_steps <= 10**9):
-        raise SpecError(f"max_steps must be an integer in [1, 1e9], got {max_steps!r}")
-    grid = raw.get("grid")
-    if not isinstance(grid, dict) or not grid:
-        raise SpecError("grid must be a non-empty table of parameters")
     hyps_fixed = raw.get("hypotheses", {})
     if not isinstance(hyps_fixed, dict):
-        raise SpecError("hypotheses must be a table")
+        raise SpecError(f"hypotheses must be a table of hypothesis = value, got {show(hyps_fixed)}")
     hyp_names = [h.name for h in scene.hypotheses]
     allowed = list(MATERIAL_PARAMS[model]) + ["offset_mm"] + hyp_names
     for k in grid:
         if k not in allowed:
-            raise SpecError(f"grid.{k}: unknown parameter for model {model!r} and scene {scene_name!r}; "
+            raise SpecError(f"grid.{show(k)}: unknown parameter for model {model!r} and scene {scene_name!r}; "
                             f"allowed {allowed}")
     for k in MATERIAL_PARAMS[model]:
         if k not in grid:
             raise SpecError(f"grid.{k}: required by model {model!r} (a value or a range)")
     for k in hyps_fixed:
         if k not in hyp_names:
-            raise SpecError(f"hypotheses.{k}: unknown for scene {scene_name!r}; known {hyp_names}")
+            raise SpecError(f"hypotheses.{show(k)}: unknown for scene {scene_name!r}; known {hyp_names}")
         if k in grid:
             raise SpecError(f"hypotheses.{k}: also in grid; give it in one place")
     values = {}
@@ -267,8 +339,9 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
                 vals = [h.check(v) for v in vals]
             except ValueError as exc:
                 raise SpecError(f"grid.{k}: {exc}") from exc
-        if len(set(map(repr, vals))) != len(vals):
-            raise SpecError(f"grid.{k}: repeated values {vals}")
+        # 1 and 1.0 are one value (as numbers), "1" and 1 cannot both pass the checks above
+        if len(set(vals)) != len(vals):
+            raise SpecError(f"grid.{k}: repeated values {show(vals)}")
         values[k] = [float(v) if not isinstance(v, str) else v for v in vals]
     if "offset_mm" not in values:
         values["offset_mm"] = [0.0]
@@ -282,10 +355,9 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     if not isinstance(refine, dict) or set(refine) - {"starts", "maxfev"}:
         extra = sorted(set(refine) - {"starts", "maxfev"}) if isinstance(refine, dict) else []
         raise SpecError("refine must be false or {starts = n, maxfev = m}"
-                        + (f"; unknown keys {extra}" if extra else f", got {refine!r}"))
-    starts, maxfev = refine.get("starts", 2), refine.get("maxfev", 200)
-    if not (isinstance(starts, int) and 0 <= starts <= 20 and isinstance(maxfev, int) and 0 <= maxfev <= 10000):
-        raise SpecError(f"refine.starts must be in [0, 20] and refine.maxfev in [0, 10000], got {refine}")
+                        + (f"; unknown keys {[show(k) for k in extra]}" if extra else f", got {show(refine)}"))
+    starts = _int_field(refine, "starts", 2, 0, 20, "refine.")
+    maxfev = _int_field(refine, "maxfev", 200, 0, 10000, "refine.")
     compared_mask = np.array([lab in compared for lab in scene.labels()])
     _check_offsets(scene, values["offset_mm"], fixed, values)
     _check_markers_inside(scene, fixed, values, compared_mask)
@@ -307,10 +379,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
             raise SpecError(f"hypotheses: the form check failed: {exc}") from exc
     else:
         form_reason = "set by the spec"
-    n_points = int(np.prod([len(v) for v in values.values()]))
-    if n_points > 50_000_000:
-        raise SpecError(f"grid has {n_points} points; more than 5e7 is not supported in one file")
-    data = dict(name=str(raw.get("name", f"{scene_name}-{model}")), scene=scene_name,
+    data = dict(name=name if name is not None else f"{scene_name}-{model}", scene=scene_name,
                 scene_source=sdef.source, model=model,
                 form=form, time_integration=integ, dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
                 chunk_size=chunk, max_steps=max_steps, grid_values=values,
@@ -398,6 +467,26 @@ def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
 
 
+def _is_number(x) -> bool:
+    """An int or float from JSON/TOML; booleans are not numbers here."""
+    return isinstance(x, (int, float)) and not isinstance(x, bool)
+
+
+def _choice(raw, key, allowed, default):
+    """A string field among ``allowed``: the value, or SpecError naming the field."""
+    v = raw.get(key, default)
+    if not isinstance(v, str) or v not in allowed:
+        raise SpecError(f"{key} must be one of {list(allowed)}, got {show(v)}")
+    return v
+
+
+def _int_field(raw, key, default, lo, hi, where=""):
+    v = raw.get(key, default)
+    if not _is_int(v) or not lo <= v <= hi:
+        raise SpecError(f"{where}{key} must be an integer in [{lo:g}, {hi:g}], got {show(v)}")
+    return v
+
+
 def _check_offsets(scene, vals, fixed, values):
     """Refuse offsets that move a load off the object: a weight's footprint, a pressure's chord,
     an indenter's or a force's centre must stay on it, at every value the grid gives its position."""
@@ -432,8 +521,8 @@ def _check_offsets(scene, vals, fixed, values):
 
 def _check_material_values_offset(vals):
     for v in vals:
-        if not isinstance(v, (int, float)) or not math.isfinite(v):
-            raise SpecError(f"grid.offset_mm: values must be finite numbers (mm), got {v!r}")
+        if not _is_number(v) or not math.isfinite(v):
+            raise SpecError(f"grid.offset_mm: values must be finite numbers (mm), got {show(v)}")
 
 
 DEFAULT_SPEC = {

@@ -304,13 +304,24 @@ def status_counts(path) -> dict:
 def check_writable(path) -> None:
     """Raise ResultFileError (one line: the path and the cause) unless a result can be written there."""
     path = Path(path)
-    if path.is_dir():
+    try:
+        kind = "dir" if path.is_dir() else "file" if path.is_file() else "other" if path.exists() else None
+    except (OSError, ValueError) as exc:
+        raise ResultFileError(f"--out {path}: not a usable path ({getattr(exc, 'strerror', None) or exc})") from None
+    if kind == "dir":
         raise ResultFileError(f"--out {path} is a directory; give a file name, e.g. {path / 'sweep.h5'}")
-    if path.exists():
+    if kind == "other":
+        raise ResultFileError(f"--out {path} is not a regular file (a device, a pipe or a socket)")
+    if kind == "file":
         if not os.access(path, os.R_OK | os.W_OK):
             raise ResultFileError(f"--out {path}: the file is not readable and writable by this user")
         return
     parent = path.parent
+    for up in [parent, *parent.parents]:          # the nearest existing folder must be a folder
+        if up.exists():
+            if not up.is_dir():
+                raise ResultFileError(f"--out {path}: {up} is a file, not a folder")
+            break
     try:
         parent.mkdir(parents=True, exist_ok=True)
         probe = parent / f".{path.name}.probe-{os.getpid()}"

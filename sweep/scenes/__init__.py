@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .format import Hypothesis, SceneDef, SceneError, load_scene_file, parse_scene, scene_from_source
+from .format import (Hypothesis, SceneDef, SceneError, load_scene_file, parse_scene, path_kind,
+                     scene_from_source, show)
 
 __all__ = ["Hypothesis", "SceneDef", "SceneError", "describe_scenes", "load_scene", "load_scene_file",
            "parse_scene", "scene_from_source", "shipped_scenes"]
@@ -29,15 +30,19 @@ def load_scene(ref: str, base_dir=None) -> SceneDef:
     """A shipped scene by name, or a scene file by path (relative to ``base_dir``)."""
     if not isinstance(ref, str) or not ref:
         raise SceneError(f"scene must be a shipped scene's name {sorted(shipped_scenes())} or a path "
-                         f"to a scene file (.toml), got {ref!r}")
+                         f"to a scene file (.toml), got {show(ref)}")
     shipped = shipped_scenes()
     if ref in shipped:
         return load_scene_file(shipped[ref])
     path = Path(ref)
     if not path.is_absolute() and base_dir is not None:
         path = Path(base_dir) / path
-    if path.suffix.lower() != ".toml" and not path.exists():
-        raise SceneError(f"scene {ref!r} is neither a shipped scene ({', '.join(sorted(shipped))}) nor "
+    try:
+        kind = path_kind(path)
+    except ValueError as exc:
+        raise SceneError(f"scene {exc}") from None
+    if path.suffix.lower() != ".toml" and kind == "missing":
+        raise SceneError(f"scene {show(ref)} is neither a shipped scene ({', '.join(sorted(shipped))}) nor "
                          "a scene file")
     return load_scene_file(path)
 

@@ -59,10 +59,13 @@ class Hypothesis:
         """The value, validated (ValueError naming the hypothesis and the allowed range)."""
         if self.choices is not None:
             if not isinstance(value, str) or value not in self.choices:
-                raise ValueError(f"hypothesis {self.name!r} must be one of {list(self.choices)}, got {value!r}")
+                raise ValueError(f"hypothesis {self.name!r} must be one of {list(self.choices)}, got {show(value)}")
             return value
+        if self.integer and (isinstance(value, bool) or not isinstance(value, (int, np.integer))) \
+                and not (isinstance(value, float) and value.is_integer()):
+            raise ValueError(f"hypothesis {self.name!r} must be a whole number, got {show(value)}")
         if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
-            raise ValueError(f"hypothesis {self.name!r} must be a number ({self.unit or 'no unit'}), got {value!r}")
+            raise ValueError(f"hypothesis {self.name!r} must be a number ({self.unit or 'no unit'}), got {show(value)}")
         v = float(value)
         lo, hi = self.bounds
         if not (math.isfinite(v) and lo <= v <= hi):
@@ -815,17 +818,51 @@ def scene_from_source(source: dict, path: str = "") -> SceneDef:
     return parse_scene(source["toml"], None, source["files"], path=path)
 
 
+#: spec and scene files are small; anything larger is not one (and is not read into memory)
+MAX_TEXT_BYTES = 16_000_000
+
+
+def path_kind(path) -> str:
+    """'file', 'dir' or 'missing'; ValueError with the reason for a path the OS refuses to look up
+    (a NUL byte, a name too long, a component that is a file)."""
+    try:
+        p = Path(path)
+        return "dir" if p.is_dir() else "file" if p.is_file() else "missing" if not p.exists() else "other"
+    except ValueError as exc:        # embedded NUL
+        raise ValueError(f"{show(str(path))} is not a usable path ({exc})") from None
+    except OSError as exc:
+        raise ValueError(f"{show(str(path))} is not a usable path ({exc.strerror or exc})") from None
+
+
 def read_text_file(path, what: str, error=SceneError) -> str:
     """The text of ``path``, or ``error`` saying it is a directory, missing or unreadable."""
     path = Path(path)
-    if path.is_dir():
-        raise error(f"{what} {str(path)!r} is a directory")
-    if not path.is_file():
-        raise error(f"{what} {str(path)!r} does not exist")
     try:
-        return path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        raise error(f"{what} {str(path)!r} cannot be read as text: {exc}") from exc
+        kind = path_kind(path)
+    except ValueError as exc:
+        raise error(f"{what} {exc}") from None
+    if kind == "dir":
+        raise error(f"{what} {show(str(path), 200)} is a directory")
+    if kind != "file":
+        raise error(f"{what} {show(str(path), 200)} does not exist" if kind == "missing" else
+                    f"{what} {show(str(path), 200)} is not a regular file")
+    try:
+        size = path.stat().st_size
+        if size > MAX_TEXT_BYTES:
+            raise error(f"{what} {str(path)!r} is {size / 1e6:.0f} MB; a text file here is at most "
+                        f"{MAX_TEXT_BYTES / 1e6:.0f} MB")
+        return path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise error(f"{what} {str(path)!r} is not UTF-8 text (byte {exc.start}: "
+                    f"{exc.object[exc.start:exc.start + 1]!r})") from None
+    except OSError as exc:
+        raise error(f"{what} {str(path)!r} cannot be read: {exc.strerror or exc}") from None
+
+
+def show(value, limit: int = 60) -> str:
+    """``repr(value)`` cut to ``limit`` characters, for messages that echo user input."""
+    r = repr(value)
+    return r if len(r) <= limit else f"{r[:limit]}... ({len(r)} characters)"
 
 
 def load_scene_file(path) -> SceneDef:

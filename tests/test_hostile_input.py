@@ -1,0 +1,278 @@
+"""Hostile and malformed input: one line naming the field or path, exit 2, before any work.
+
+Every case goes through the command line's own entry point (``run_sweep.main``) in this
+process, so that a case costs milliseconds: what is asserted is what a user sees —
+exit status 2, an ``error:`` line on stderr naming the field, no traceback (``main``
+returns instead of raising) and nothing written in the output folder. A handful of the
+cases are also run as real processes (``test_hostile_cases_as_processes``).
+"""
+import json
+import os
+import random
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+import run_sweep  # noqa: E402
+
+#: a valid, small spec (checked by test_the_base_spec_is_valid): every case breaks one thing
+BASE = {"name": "hostile", "scene": "ultrasonic", "model": "elastic", "form": "quasi_static",
+        "trials": [1, 2], "markers": [1, 2, 3], "top_k": 3, "chunk_size": 16,
+        "grid": {"E": {"log": [4e3, 3.2e4], "n": 3}, "nu": [0.3, 0.4], "offset_mm": [-1.0, 0.0, 1.0]},
+        "hypotheses": {"nx": 12, "ny": 5, "floor": "sliding"}, "refine": {"starts": 1, "maxfev": 10}}
+
+
+def _with(**changes):
+    spec = json.loads(json.dumps(BASE))
+    for path, value in changes.items():
+        node, keys = spec, path.split("__")
+        for k in keys[:-1]:
+            node = node[k]
+        node[keys[-1]] = value
+    return json.dumps(spec, allow_nan=True)
+
+
+def _toml(text):
+    """A TOML spec: the base's scene and model with ``text`` for the rest."""
+    return ('scene = "ultrasonic"\nmodel = "elastic"\nform = "quasi_static"\nrefine = false\n' + text)
+
+
+GRID_T = '[grid]\nE = 1e4\nnu = 0.3\n[hypotheses]\nnx = 12\nny = 5\n'
+_rng = random.Random(20261215)
+
+#: (id, file suffix, content (str or bytes), words the error line must contain)
+CASES = [
+    ("random_bytes", ".toml", bytes(_rng.randrange(256) for _ in range(600)), ["spec file", "UTF-8"]),
+    ("deep_json", ".json", "[" * 100_000 + "]" * 100_000, ["spec file", "nest"]),
+    ("deep_toml", ".toml", "a = " + "[" * 100_000 + "]" * 100_000 + "\n", ["spec file", "nest"]),
+    ("deep_toml_tables", ".toml", "a = " + "{b = " * 50_000 + "1" + "}" * 50_000 + "\n", ["spec file", "nest"]),
+    ("scene_list", ".json", _with(scene=[]), ["scene"]),
+    ("model_table", ".json", _with(model={"a": 1}), ["model"]),
+    ("form_list", ".json", _with(form=["auto"]), ["form"]),
+    ("metric_table", ".json", _with(metric={"rms": 1}), ["metric"]),
+    ("integration_number", ".json", _with(time_integration=4), ["time_integration"]),
+    ("trials_nested", ".json", _with(trials=[[1]]), ["trials"]),
+    ("trials_floats", ".json", _with(trials=[1.0, 2.0]), ["trials"]),
+    ("trials_bool", ".json", _with(trials=[True]), ["trials"]),
+    ("trials_repeated", ".json", _with(trials=[1, 1]), ["trials"]),
+    ("markers_repeated", ".json", _with(markers=[1, 1, 2]), ["markers"]),
+    ("top_k_bool", ".json", _with(top_k=True), ["top_k"]),
+    ("chunk_bool", ".json", _with(chunk_size=True), ["chunk_size"]),
+    ("max_steps_float", ".json", _with(max_steps=1e5), ["max_steps"]),
+    ("dt_fraction_bool", ".json", _with(dt_fraction=True), ["dt_fraction"]),
+    ("dt_fraction_nan", ".json", _with(dt_fraction=float("nan")), ["NaN"]),
+    ("wrapping_product", ".json", _with(grid={"E": {"log": [1e3, 1e5], "n": 65536},
+                                             "nu": {"lin": [0.1, 0.4], "n": 65536},
+                                             "offset_mm": {"lin": [-1, 1], "n": 65536},
+                                             "marker_height_mm": {"lin": [5, 15], "n": 65536}}),
+     ["grid", "points", "50,000,000"]),
+    ("huge_axis", ".json", _with(grid__E={"log": [1e3, 1e5], "n": 1_000_000_000}), ["grid", "points"]),
+    ("just_over_limit", ".json", _with(grid__E={"log": [1e3, 1e5], "n": 60_000_000}), ["grid", "points"]),
+    ("huge_list_product", ".json", _with(grid__E=[1e3 + i for i in range(4000)],
+                                        grid__offset_mm=[i / 1e3 for i in range(4000)],
+                                        grid__marker_height_mm=[5 + i / 1e3 for i in range(4000)]),
+     ["grid", "points"]),
+    ("offset_bool", ".json", _with(grid__offset_mm=[True]), ["grid.offset_mm"]),
+    ("n_bool", ".json", _with(grid__E={"log": [1e3, 1e5], "n": True}), ["grid.E.n"]),
+    ("n_string", ".json", _with(grid__E={"log": [1e3, 1e5], "n": "3"}), ["grid.E.n", "'3'"]),
+    ("range_bool", ".json", _with(grid__E={"log": [True, 1e5], "n": 3}), ["grid.E"]),
+    ("E_string", ".json", _with(grid__E="1e4"), ["grid.E"]),
+    ("push_depth_bool", ".json", _with(hypotheses__push_depth_mm=True), ["push_depth_mm"]),
+    ("nx_fraction", ".json", _with(hypotheses__nx=24.5), ["nx"]),
+    ("nx_string", ".json", _with(hypotheses__nx="24"), ["nx"]),
+    ("floor_number", ".json", _with(hypotheses__floor=1), ["floor"]),
+    ("hypotheses_list", ".json", _with(hypotheses=[1]), ["hypotheses"]),
+    ("duplicate_keys", ".json", _with()[:-1] + ', "model": "maxwell"}', ["duplicate", "model"]),
+    ("json_nan", ".json", _with(grid__E=[float("nan")]), ["NaN"]),
+    ("huge_name", ".json", _with(name="x" * 5_000_000), ["name", "characters"]),
+    ("name_nul", ".json", _with(name="a\x00b"), ["name"]),
+    ("name_surrogate", ".json", _with(name="SURROGATE").replace('"SURROGATE"', '"\\ud800"'), ["name"]),
+    ("scene_nul", ".json", _with(scene="ultra\x00sonic"), ["scene"]),
+    ("scene_long", ".json", _with(scene="s" * 100_000), ["scene"]),
+    ("scene_missing_file", ".json", _with(scene="no/such/scene.toml"), ["scene", "does not exist"]),
+    ("null_value", ".json", _with(top_k=None), ["top_k", "null"]),
+    ("E_absurd", ".json", _with(grid__E=[1e4, 2.0 ** 70]), ["grid.E"]),
+    ("offset_same_number", ".json", _with(grid__offset_mm=[-1, -1.0]), ["grid.offset_mm", "repeated"]),
+    ("unknown_field_huge", ".json", _with(**{"k" * 100_000: 1}), ["unknown spec fields"]),
+    ("name_number", ".json", _with(name=3), ["name"]),
+    ("offset_far", ".json", _with(grid__offset_mm=[-1e308, 1e308]), ["grid.offset_mm"]),
+    ("offset_inf", ".json", _with(grid__offset_mm=[12345.0]).replace("12345.0", "1e400"), ["grid.offset_mm"]),
+    ("refine_bool_starts", ".json", _with(refine={"starts": True, "maxfev": 10}), ["refine"]),
+    ("refine_list", ".json", _with(refine=[1]), ["refine"]),
+    ("grid_list", ".json", _with(grid=[1, 2]), ["grid"]),
+    ("toml_malformed", ".toml", _toml("[grid\nE = 1\n"), ["spec file", "malformed"]),
+    ("toml_datetime", ".toml", _toml("dt_fraction = 1979-05-27\n" + GRID_T), ["dt_fraction"]),
+    ("toml_bool_nx", ".toml", _toml('[grid]\nE = 1e4\nnu = 0.3\n[hypotheses]\nnx = true\nny = 5\n'), ["nx"]),
+    ("empty_file", ".toml", "", ["spec file", "empty"]),
+    ("top_level_list", ".json", "[1, 2]", ["top level"]),
+]
+
+
+def run_main(argv, capsys):
+    """``run_sweep.main(argv)`` as the process would: its exit status and stderr; any
+    exception escaping ``main`` (a traceback for the user) fails the test."""
+    try:
+        rc = run_sweep.main([str(a) for a in argv])
+    except SystemExit as exc:       # argparse's own refusals
+        rc = exc.code
+    cap = capsys.readouterr()
+    return rc, cap.out, cap.err
+
+
+def assert_refused(rc, err, words, out_dir):
+    lines = err.strip().splitlines()
+    assert rc == 2, (rc, err[-1000:])
+    assert len(lines) == 1 and lines[0].startswith("error: "), err[-2000:]
+    assert len(lines[0]) < 2000, "the message echoes its input"
+    for w in words:
+        assert w in lines[0], (w, lines[0])
+    assert not any(out_dir.iterdir()), sorted(out_dir.iterdir())
+
+
+def test_the_base_spec_is_valid():
+    from sweep.engine.spec import validate_spec
+
+    assert validate_spec(json.loads(_with())).n_points() == 18
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c[0] for c in CASES])
+def test_hostile_spec_is_one_line_and_exit_2(case, tmp_path, capsys):
+    name, suffix, content, words = case
+    spec = tmp_path / f"spec{suffix}"
+    (spec.write_bytes if isinstance(content, bytes) else spec.write_text)(content)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, words, out_dir)
+
+
+#: values no field of a spec accepts (JSON null, booleans, containers where a scalar goes and
+#: scalars where a container goes, control characters, astronomically large numbers)
+HOSTILE_VALUES = [None, True, False, [], [[1]], {"a": 1}, "\x00", "x" * 100_000, 2 ** 70, -1e308, 1e308]
+
+
+def _paths(node, prefix=()):
+    """Every position in a parsed spec: (path of keys/indices)."""
+    yield prefix
+    children = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+    for k, v in children:
+        yield from _paths(v, prefix + (k,))
+
+
+@pytest.mark.parametrize("seed", range(60))
+def test_random_mutation_of_a_valid_spec_is_refused(seed, tmp_path, capsys):
+    rng = random.Random(seed)
+    spec = json.loads(_with())
+    paths = [p for p in _paths(spec) if p and p[0] != "name"]   # any name that is text is valid
+    path = rng.choice(paths)
+    value = rng.choice(HOSTILE_VALUES)
+    node = spec
+    for k in path[:-1]:
+        node = node[k]
+    node[path[-1]] = value
+    f = tmp_path / "spec.json"
+    f.write_text(json.dumps(spec))
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["run", f, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, [], out_dir)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_random_bytes_are_refused(seed, tmp_path, capsys):
+    rng = random.Random(1000 + seed)
+    f = tmp_path / ("spec" + rng.choice([".toml", ".json", ""]))
+    f.write_bytes(bytes(rng.randrange(256) for _ in range(rng.randrange(1, 4000))))
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["run", f, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, ["spec file"], out_dir)
+
+
+def test_random_edits_of_a_spec_text_are_refused_or_valid(tmp_path):
+    """Byte edits of a TOML spec may leave it valid (a digit changed): each edit is either
+    refused with a SpecError or gives a spec that validates; nothing else escapes."""
+    from sweep.engine.spec import SpecError, load_spec_file
+
+    text = _toml('trials = [1, 2]\nmarkers = [1, 2, 3]\ntop_k = 3\n[grid]\nE = {log = [4e3, 3.2e4], n = 3}\n'
+                 'nu = [0.3, 0.4]\noffset_mm = [-1.0, 0.0, 1.0]\n[hypotheses]\nnx = 12\nny = 5\n')
+    rng = random.Random(7)
+    refused = 0
+    for i in range(150):
+        b = bytearray(text.encode())
+        for _ in range(rng.randrange(1, 4)):
+            j = rng.randrange(len(b))
+            op = rng.randrange(3)
+            if op == 0:
+                b[j] = rng.randrange(256)
+            elif op == 1:
+                del b[j]
+            else:
+                b.insert(j, rng.choice(b"[]{}=,.\"'\n0123456789-e"))
+        f = tmp_path / f"s{i}.toml"
+        f.write_bytes(bytes(b))
+        try:
+            load_spec_file(f)
+        except SpecError as exc:
+            refused += 1
+            assert "\n" not in str(exc) and len(str(exc)) < 2000
+    assert refused > 100, refused
+
+
+@pytest.fixture(scope="module")
+def unwritable_places(tmp_path_factory):
+    """Folders no result can be written in: a read-only filesystem and an immutable folder
+    (both need root; cases that cannot be set up here are skipped), /proc and /sys."""
+    base = tmp_path_factory.mktemp("places")
+    places = {"proc": Path("/proc/rheosweep.h5"), "proc_deep": Path("/proc/self/none/r.h5"),
+              "sys": Path("/sys/rheosweep.h5"), "device": Path("/dev/null")}
+    (base / "a_file").write_text("")
+    places["under_a_file"] = base / "a_file" / "r.h5"
+    ro = base / "ro"
+    ro.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "ro,size=1m", "tmpfs", str(ro)],
+                             capture_output=True).returncode == 0
+    if mounted:
+        places["read_only_fs"] = ro / "r.h5"
+    imm = base / "immutable"
+    imm.mkdir()
+    immutable = subprocess.run(["chattr", "+i", str(imm)], capture_output=True).returncode == 0
+    if immutable:
+        places["immutable_dir"] = imm / "r.h5"
+    yield places
+    if mounted:
+        subprocess.run(["umount", str(ro)])
+    if immutable:
+        subprocess.run(["chattr", "-i", str(imm)])
+
+
+@pytest.mark.parametrize("place", ["proc", "proc_deep", "sys", "device", "under_a_file", "read_only_fs",
+                                   "immutable_dir"])
+def test_unwritable_out_is_one_line_and_exit_2(place, unwritable_places, tmp_path, capsys):
+    if place not in unwritable_places:
+        pytest.skip(f"{place} cannot be set up on this machine (needs root)")
+    out = unwritable_places[place]
+    spec = tmp_path / "spec.json"
+    spec.write_text(_with())
+    rc, _, err = run_main(["run", spec, "--out", out, "--jobs", "1", "--quiet"], capsys)
+    (tmp_path / "nothing").mkdir()
+    assert_refused(rc, err, ["--out", str(out)], tmp_path / "nothing")
+    assert not out.exists() or place == "device"
+
+
+@pytest.mark.parametrize("case", ["random_bytes", "deep_json", "trials_floats", "huge_axis", "name_surrogate"])
+def test_hostile_cases_as_processes(case, tmp_path):
+    """The same refusals from a real process: exit 2, one line, no traceback."""
+    name, suffix, content, words = next(c for c in CASES if c[0] == case)
+    spec = tmp_path / f"spec{suffix}"
+    (spec.write_bytes if isinstance(content, bytes) else spec.write_text)(content)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out",
+                        str(out_dir / "r.h5")], capture_output=True, text=True, timeout=120)
+    assert "Traceback" not in p.stderr, p.stderr[-3000:]
+    assert_refused(p.returncode, p.stderr, words, out_dir)
