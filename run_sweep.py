@@ -13,11 +13,12 @@
     python run_sweep.py timeseries           # the same through scene files: synthetic videos fitted
     python run_sweep.py models [SPEC]        # which material model the data need -> results/models/
     python run_sweep.py verdict RESULTS.h5   # marker by marker: reproduced, within resolution, or not
+    python run_sweep.py check RESULTS.h5     # verify a result file's checksums (damage, truncation)
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --silent, --no-refine. Exit codes: 0 done, 2 bad input
-(nothing written), 3 no point could be computed (the reasons are printed), 130
-interrupted (resumable).
+(nothing written), 3 no point could be computed (the reasons are printed), 4 (``check``)
+a damaged result file, 130 interrupted (resumable).
 """
 from __future__ import annotations
 
@@ -71,6 +72,9 @@ def cmd_run(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)     # stopping: a further Ctrl-C changes nothing
         again = " ".join(sys.argv)
         print(f"\ninterrupted: finished chunks are saved in {out}.\n"
               f"resume with: python {again}   (the same command continues where it stopped)",
@@ -285,6 +289,32 @@ def cmd_table(args) -> int:
     return 0
 
 
+def cmd_check(args) -> int:
+    from sweep.engine.storage import ResultFileError, check_file
+
+    try:
+        rep = check_file(args.results)
+    except ResultFileError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    bad = rep["damaged"]
+    print(f"{rep['path']}: sweep {rep['spec_name']!r}, {rep['points']} points in {rep['n_chunks']} chunks; "
+          f"{rep['n_chunks'] - rep['pending']} done, {rep['pending']} pending; "
+          + ("finished" if rep["complete"] else "unfinished"))
+    print(f"  chunk checksums: " + ("all match" if not bad else f"{len(bad)} damaged (chunks "
+          + ", ".join(map(str, bad[:30])) + (" ..." if len(bad) > 30 else "") + ")"))
+    print("  measured markers: " + ("match" if rep["markers_ok"] else "DAMAGED"))
+    print("  best and refined fits: " + {True: "match", False: "DAMAGED", None: "not written yet"}[rep["final_ok"]])
+    if not rep["markers_ok"]:
+        print("the measured markers cannot be recomputed: move the file away and rerun its sweep", file=sys.stderr)
+        return 4
+    if bad or rep["final_ok"] is False:
+        print("rerun the sweep's command (or add --resume): the damaged chunks and fits are recomputed",
+              file=sys.stderr)
+        return 4
+    return 0
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     p = argparse.ArgumentParser(prog="run_sweep.py", description=__doc__,
@@ -356,13 +386,16 @@ def main(argv=None) -> int:
     ts.add_argument("--quick", action="store_true", help="small grids, no bootstrap (for tests)")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results", help="a finished sweep result file (.h5)")
+    ck = sub.add_parser("check", help="verify a result file's checksums (exit 0 intact, 4 damaged, 2 unreadable)")
+    ck.add_argument("results", help="a sweep result file (.h5), finished or not")
     if not argv or (argv[0].startswith("-") and argv[0] not in ("-h", "--help")):
         argv = ["run"] + argv          # `run_sweep.py [run options]`: the default sweep
     args = p.parse_args(argv)
     return {"run": cmd_run, "scenes": cmd_scenes, "demo": cmd_demo, "table": cmd_table,
             "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
             "hypotheses": cmd_hypotheses, "identifiability": cmd_identifiability,
-            "verdict": cmd_verdict, "timeseries": cmd_timeseries, "models": cmd_models}[args.cmd](args)
+            "verdict": cmd_verdict, "timeseries": cmd_timeseries, "models": cmd_models,
+            "check": cmd_check}[args.cmd](args)
 
 
 def _main() -> int:
@@ -380,6 +413,9 @@ if __name__ == "__main__":
         sys.stderr.close()
         sys.exit(0)
     except KeyboardInterrupt:      # before any result was written (imports, set-up)
-        print(f"\ninterrupted before the sweep started; resume with: python {' '.join(sys.argv)}",
-              file=sys.stderr)
+        import signal
+
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        print(f"\ninterrupted; finished work is kept (a sweep's result file continues where it stopped): "
+              f"rerun with: python {' '.join(sys.argv)}", file=sys.stderr)
         sys.exit(130)

@@ -80,10 +80,14 @@ def _history(profile, model, t, E, C_ela, C_vis):
     return H
 
 
-def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=None) -> SimulationResult:
+def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=None,
+                   divergence_limit: float | None = None) -> SimulationResult:
     """The quasi-static response of every point in closed form in time (see module docstring).
 
-    Raises ValueError naming the reason when the scene does not qualify.
+    A point whose displacement anywhere in the mesh exceeds ``divergence_limit`` (m,
+    default the object's size, as for :func:`simulate`) at an output time has left
+    small strain: it is 'unstable', its u NaN. Raises ValueError naming the reason when
+    the scene does not qualify.
     """
     ok, why = correspondence_applies(problem, materials, "quasi_static")
     if not ok:
@@ -94,12 +98,15 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
     nu = materials.nu_ela
     n_obs = n if observe is None else observe.shape[0]
     u = np.zeros((t_out.size, n_obs, P))
+    limit = problem.size if divergence_limit is None else float(divergence_limit)
+    peak = np.zeros(P)       # max over dofs and output times of |u| (m)
     for nu_val in np.unique(nu):
         sel = np.flatnonzero(nu == nu_val)
         lam1 = nu_val / ((1 + nu_val) * (1 - 2 * nu_val))
         mu1 = 1.0 / (2 * (1 + nu_val))
         kkt = problem.kkt(0, "stiffness", _ratio(lam1, mu1))
         m = problem.schedule.phases[0][1].n_constraints
+        parts = []
         for ld in problem.loads:
             f0 = ld.f0[:, sel] if ld.f0.ndim == 2 and ld.f0.shape[1] > 1 else \
                 np.repeat(ld.f0.reshape(-1, 1), sel.size, axis=1)
@@ -108,7 +115,27 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
             H = _history(ld.profile, materials.model, t_out, materials.E[sel], materials.C_ela[sel],
                          materials.C_vis[sel])                                               # (n_t, P)
             u[:, :, sel] += o1[None] * H[:, None, :]
+            parts.append((u1, H))
+        peak[sel] = _peak(parts) if parts else 0.0
+    unstable = ~(peak <= limit)
+    u[:, :, unstable] = np.nan
+    status = np.where(unstable, "unstable", "ok").astype(object)
+    reason = [f"left small strain: |u| reached {peak[q]:.3g} m > {limit:.3g} m (the divergence limit, "
+              "default the object's size): the material is too soft for this load" if unstable[q] else ""
+              for q in range(P)]
     nan = np.full(P, np.nan)
-    return SimulationResult(t_out, u, np.array(["ok"] * P, dtype=object), [""] * P,
-                            np.full(P, -1), nan, np.full(P, np.inf), nan, nan, np.zeros(P),
-                            np.zeros(P, dtype=np.int64))
+    return SimulationResult(t_out, u, status, reason, np.full(P, -1), nan, np.full(P, np.inf), nan, nan,
+                            np.zeros(P), np.zeros(P, dtype=np.int64))
+
+
+def _peak(parts, block: int = 256) -> np.ndarray:
+    """max over dofs and times of |sum_l u1_l H_l| per point, from [(u1 (n, P), H (n_t, P))]."""
+    if len(parts) == 1:        # one load: the maximum factors
+        u1, H = parts[0]
+        return np.abs(u1).max(axis=0) * np.abs(H).max(axis=0)
+    P = parts[0][0].shape[1]
+    out = np.empty(P)
+    for a in range(0, P, block):
+        acc = sum(u1[:, None, a:a + block] * H[None, :, a:a + block] for u1, H in parts)
+        out[a:a + block] = np.abs(acc).max(axis=(0, 1))
+    return out

@@ -389,9 +389,12 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     reason = [f"refused: would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, stability "
               f"limit {dt_stable[q]:.3g} s, spectral radius {rho[q]:.3g} 1/s) > max_steps = {max_steps}"
               if refused[q] else
-              f"diverged or left small strain: |u| became non-finite or exceeded {limit:.3g} m "
-              f"(the divergence limit, default the object's size) with dt = {dts[q]:.4g} s "
-              f"(estimated stable limit {dt_stable[q]:.4g} s)" if unstable[q] else "" for q in range(P)]
+              (f"left small strain: the equilibrium |u| exceeded {limit:.3g} m (the divergence limit, "
+               "default the object's size): the material is too soft for this load"
+               if np.isnan(dts[q]) else
+               f"diverged or left small strain: |u| became non-finite or exceeded {limit:.3g} m "
+               f"(the divergence limit, default the object's size) with dt = {dts[q]:.4g} s "
+               f"(estimated stable limit {dt_stable[q]:.4g} s)") if unstable[q] else "" for q in range(P)]
     u_out[:, :, unstable | refused] = np.nan
     if on_unstable == "raise" and unstable.any():
         q = int(np.flatnonzero(unstable)[0])
@@ -459,6 +462,9 @@ def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
             u = np.empty((n, P))
             _equilibrium(ops, kkt.lu, coef, batch.segment(phase, t), 0.0, Y[0], Y[-1],
                          kd == QS_MAXWELL, work, u)
+            # the same small-strain limit as the integrated forms: an equilibrium is not
+            # stepped, so it is checked where it is computed (E -> 0 gives |u| -> infinity)
+            uns[:] |= ~(np.abs(u).max(axis=0) <= limit)
         else:
             u = Y[0]
         u_out[i][:, cols] = u if observe is None else observe @ u

@@ -33,7 +33,7 @@ def one_line_error(p, *words):
 def test_help_lists_every_command():
     p = cli("--help")
     assert p.returncode == 0
-    for cmd in ("run", "scenes", "demo", "study", "analyze", "compare", "hypotheses", "models", "verdict",
+    for cmd in ("run", "scenes", "demo", "study", "analyze", "compare", "hypotheses", "models", "verdict", "check",
                 "identifiability", "timeseries", "table"):
         assert re.search(rf"\n    {cmd}\s", p.stdout), cmd
     r = cli("run", "--help")

@@ -22,7 +22,7 @@ from scipy.optimize import minimize
 
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
-from .storage import targets_of
+from .storage import seal, targets_of
 
 CONTINUOUS = ("E", "nu", "C", "C_ela", "C_vis", "offset_mm")
 NOT_REFINED = ("nx", "ny")
@@ -165,7 +165,7 @@ def _decode(v):
     return v.decode() if isinstance(v, bytes) else v
 
 
-def refine(path, spec, quiet=True):
+def refine(path, spec, quiet=True, stop=None):
     """Local optimisation (Powell, bounded) from the best grid points of every target.
 
     Continuous parameters swept on the grid (moduli and viscosities in log space,
@@ -218,6 +218,8 @@ def refine(path, spec, quiet=True):
             last = {}
 
             def evaluate(x):
+                if stop is not None and stop.requested:      # Ctrl-C: stop at this evaluation
+                    raise KeyboardInterrupt
                 pts = params_of(x)
                 res = evaluate_points(spec.data, pts)
                 if np.any(res["status"] != STATUS_OK):
@@ -281,12 +283,16 @@ def refine(path, spec, quiet=True):
     return out
 
 
-def finalize(path, spec, quiet=False, do_refine=True) -> dict:
+def finalize(path, spec, quiet=False, do_refine=True, stop=None) -> dict:
+    """Best fits, refinement, then the seal (fits' digest, ``complete``). ``stop``: an object
+    whose ``requested`` turns true on Ctrl-C; the refinement stops at its next evaluation
+    with KeyboardInterrupt (the file stays resumable: this phase runs again)."""
     best = best_fits(path, spec)
-    refined = refine(path, spec, quiet=quiet) if do_refine and spec["refine"]["starts"] > 0 else {}
+    refined = refine(path, spec, quiet=quiet, stop=stop) if do_refine and spec["refine"]["starts"] > 0 else {}
+    if stop is not None and stop.requested:
+        raise KeyboardInterrupt
     with h5py.File(path, "r+") as f:
-        f["complete"][()] = 1
-        f.flush()
+        seal(f)
     return dict(best=best, refined=refined)
 
 

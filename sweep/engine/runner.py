@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
+import sys
 import threading
 import time
 import warnings
@@ -19,7 +20,7 @@ import h5py
 import joblib
 from tqdm import tqdm
 
-from . import storage
+from . import filelock, storage
 from .evaluate import evaluate_points, marker_errors
 from .spec import SweepSpec
 
@@ -60,22 +61,25 @@ def _start_watchdog(runner_pid: int):
         _WATCHDOG.start()
 
 
-def shutdown_workers() -> None:
-    """Stop joblib's reusable loky workers (at the end of a command, so that none outlives it)."""
+def shutdown_workers(kill: bool = False) -> None:
+    """Stop joblib's reusable loky workers (at the end of a command, so that none outlives it);
+    ``kill``: at once, abandoning what they compute (a run stopped by Ctrl-C)."""
     from joblib.externals.loky import reusable_executor
 
     executor = reusable_executor._executor      # None when no worker was started
     if executor is not None:
-        executor.shutdown(wait=True, kill_workers=False)
+        executor.shutdown(wait=True, kill_workers=kill)
 
 
 def _evaluate_chunk(spec_data, c, params, runner_pid=None):
-    _start_watchdog(os.getpid() if runner_pid is None else runner_pid)
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
-    try:   # Ctrl-C in a terminal reaches the workers too: only the parent decides when to stop
-        signal.signal(signal.SIGINT, signal.SIG_IGN)
-    except ValueError:      # not the main thread (a dask worker thread)
-        pass
+    """One chunk, in a worker (``runner_pid``: the runner's pid) or in the runner itself (None)."""
+    if runner_pid is not None and os.getpid() != runner_pid:
+        _start_watchdog(runner_pid)
+        os.environ.setdefault("OMP_NUM_THREADS", "1")
+        try:   # Ctrl-C in a terminal reaches the workers too: only the parent decides when to stop
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        except ValueError:      # not the main thread (a dask worker thread)
+            pass
     return c, evaluate_points(spec_data, params)
 
 
@@ -121,40 +125,89 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
 
     resume: 'auto' continues a file of the same spec and refuses one of another
     spec; 'require' insists the file exists; 'never' refuses any existing file.
-    The first Ctrl-C stops after the chunk being written (a second one at once) and
-    raises KeyboardInterrupt once the file is closed: chunks in flight are lost, the
-    file stays resumable.
+    The run holds ``out``'s lock (:mod:`.filelock`) from its first look at the file to
+    its last write: a second run on the same file is refused at once. A resume
+    verifies every checksum and recomputes the chunks (and fits) found damaged.
+    The first Ctrl-C stops after the chunk being written, or at the refinement's next
+    evaluation (a second one at once) and raises KeyboardInterrupt once the file is
+    closed: chunks in flight are lost, the file stays resumable.
     """
     out = Path(out)
-    scene = spec.scene
     storage.check_writable(out)
+    try:
+        lock = filelock.ResultLock(out, argv)
+        lock.__enter__()
+    except filelock.ResultBusyError as exc:
+        raise storage.ResultFileError(str(exc)) from None
+    try:
+        return _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine)
+    finally:
+        lock.__exit__(None, None, None)
+
+
+def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine):
+    scene = spec.scene
+    stale = out.with_name(out.name + ".creating")
+    had_stale = stale.exists()
+    if had_stale:        # we hold the lock: no one else is creating it; a killed run left it
+        stale.unlink()
+    repaired = []
     if out.exists():
         if resume == "never":
             raise storage.ResultFileError(f"{out} exists; pass --resume to continue it or choose another --out")
-        storage.check_matches(out, spec)
-        if storage.is_complete(out, spec):      # nothing to do: the sweep and its fits are there
+        with storage.damage_guard(out, broad=True):
+            storage.check_matches(out, spec)
+            rep = storage.verify(out)
+        if not rep["markers_ok"]:
+            raise storage.ResultFileError(
+                f"{out}: its measured markers (/markers) no longer match their checksum: the file was damaged "
+                "where it cannot be recomputed; move it away and rerun the sweep into a new file")
+        repaired = rep["damaged"]
+        if repaired or rep["final_ok"] is False:
+            shown = ", ".join(map(str, repaired[:20])) + (" ..." if len(repaired) > 20 else "")
+            print(f"warning: {out} was damaged after it was written: "
+                  + (f"{len(repaired)} chunk(s) no longer match their checksum (chunks {shown}); "
+                     "recomputing them" if repaired else "its best fits no longer match their checksum; "
+                     "making them again"), file=sys.stderr)
+            with storage.damage_guard(out):
+                storage.repair(out, repaired)
+        elif rep["complete"]:      # nothing to do: the sweep and its fits are there, intact
+            with storage.damage_guard(out):
+                counts = storage.status_counts(out)
             return dict(out=str(out), n_points=spec.n_points(), resumed=True, already_complete=True,
-                        jit_seconds=0.0, grid_seconds=0.0, **storage.status_counts(out))
+                        jit_seconds=0.0, grid_seconds=0.0, repaired_chunks=[], **counts)
         resumed = True
     else:
         if resume == "require":
-            raise storage.ResultFileError(f"--resume: {out} does not exist")
+            raise storage.ResultFileError(
+                f"--resume: {out} does not exist" + (
+                    f" (a run was killed while creating it, before any point was computed; its stale "
+                    f"{stale.name} was removed): run the command without --resume to start it"
+                    if had_stale else ""))
         resumed = False
     points = spec.points()
     if not resumed:
         storage.create(out, spec, scene, points, argv=argv)
     P, cs = spec.n_points(), spec["chunk_size"]
-    done = storage.done_chunks(out)
+    with storage.damage_guard(out):
+        done = storage.done_chunks(out)
     todo = [c for c in range(len(done)) if not done[c]]
     stop = _StopRequest()
     main_thread = threading.current_thread() is threading.main_thread()
     old_handler = signal.signal(signal.SIGINT, stop) if main_thread else None
     try:
-        return _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet, refine,
-                    resumed, stop)
+        summary = _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet, refine,
+                       resumed, stop)
+    except KeyboardInterrupt:
+        if main_thread:      # stopping: a further Ctrl-C must not interrupt the clean-up
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+        shutdown_workers(kill=True)
+        raise
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, old_handler)
+    summary["repaired_chunks"] = repaired
+    return summary
 
 
 def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop):
@@ -174,7 +227,8 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
 
     try:
         with contextlib.ExitStack() as stack:
-            f = stack.enter_context(h5py.File(out, "r+"))
+            with storage.damage_guard(out):
+                f = stack.enter_context(h5py.File(out, "r+"))
             if jobs == 1 and backend == "loky":      # in-process: no pickling, same results
                 results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
             else:
@@ -193,7 +247,8 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
                 raise KeyboardInterrupt
             for c, res in results:
                 errs = marker_errors(res["disp_mm"], measured, labels, spec["trials"], spec["markers"])
-                storage.write_chunk(f, c, c * cs, res, errs)
+                with storage.damage_guard(out):
+                    storage.write_chunk(f, c, c * cs, res, errs)
                 bar.update(len(res["status"]))
                 if stop.requested:
                     raise KeyboardInterrupt
@@ -203,6 +258,7 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
         raise KeyboardInterrupt
     wall = time.perf_counter() - t0
     summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall)
-    summary.update(finalize(out, spec, quiet=quiet, do_refine=refine))   # best fits even with --no-refine
-    summary.update(storage.status_counts(out), already_complete=False)
+    with storage.damage_guard(out, kinds=(OSError,)):    # not KeyError: a refinement's own errors stay
+        summary.update(finalize(out, spec, quiet=quiet, do_refine=refine, stop=stop))   # best fits even with --no-refine
+        summary.update(storage.status_counts(out), already_complete=False)
     return summary

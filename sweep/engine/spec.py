@@ -252,7 +252,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
         raise SpecError(f"the spec nests tables or lists too deeply (at most {MAX_DEPTH} levels)")
     unknown = set(raw) - TOP_KEYS
     if unknown:
-        raise SpecError(f"unknown spec fields {[show(k) for k in sorted(unknown)]}; allowed {sorted(TOP_KEYS)}")
+        raise SpecError(f"unknown spec fields {[_key(k) for k in sorted(unknown)]}; allowed {sorted(TOP_KEYS)}")
     nulls = [k for k, v in raw.items() if v is None]
     if nulls:
         raise SpecError(f"{nulls[0]} is null; give it a value or leave it out")
@@ -314,14 +314,14 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     allowed = list(MATERIAL_PARAMS[model]) + ["offset_mm"] + hyp_names
     for k in grid:
         if k not in allowed:
-            raise SpecError(f"grid.{show(k)}: unknown parameter for model {model!r} and scene {scene_name!r}; "
+            raise SpecError(f"grid.{_key(k)}: unknown parameter for model {model!r} and scene {scene_name!r}; "
                             f"allowed {allowed}")
     for k in MATERIAL_PARAMS[model]:
         if k not in grid:
             raise SpecError(f"grid.{k}: required by model {model!r} (a value or a range)")
     for k in hyps_fixed:
         if k not in hyp_names:
-            raise SpecError(f"hypotheses.{show(k)}: unknown for scene {scene_name!r}; known {hyp_names}")
+            raise SpecError(f"hypotheses.{_key(k)}: unknown for scene {scene_name!r}; known {hyp_names}")
         if k in grid:
             raise SpecError(f"hypotheses.{k}: also in grid; give it in one place")
     values = {}
@@ -465,6 +465,11 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
 
 def _is_int(x) -> bool:
     return isinstance(x, int) and not isinstance(x, bool)
+
+
+def _key(k) -> str:
+    """A field name as typed, or cut and quoted where it is long or unprintable."""
+    return k if len(k) <= 60 and k.isprintable() else show(k)
 
 
 def _is_number(x) -> bool:

@@ -1,5 +1,11 @@
 """HDF5 results: one file per sweep, crash-safe, resumable, readable without this package.
 
+Damage is detected, not assumed away: each committed chunk carries a digest
+(BLAKE2b-128) of every one of its rows in every per-point dataset (``/chunks/digest``),
+the best and refined fits one over their groups (``/final_digest``), and the measured
+markers one taken at creation (attribute ``markers_checksum``). A resume verifies them
+all and recomputes what no longer matches; ``run_sweep.py check`` reports it.
+
 Crash safety rests on one rule: **after creation the file's structure never changes**.
 Every dataset (points, marker displacements, errors, best fits, refined fits) is
 created at full size, contiguous and filled, in a temporary file that is then
@@ -15,6 +21,7 @@ Layout (see README, "Result files"): attributes on ``/`` (spec, scene, provenanc
 """
 from __future__ import annotations
 
+import contextlib
 import hashlib
 import json
 import os
@@ -27,11 +34,13 @@ from pathlib import Path
 import h5py
 import numpy as np
 
+from . import filelock
 from .evaluate import STATUS_NAMES
 from .model import scene_model
 
 FORMAT = "rheosweep-results"
-FORMAT_VERSION = 2        # 2: the spec carries its scene file (scene_source)
+FORMAT_VERSION = 3        # 2: the spec carries its scene file (scene_source); 3: checksums
+READABLE_VERSIONS = (2, 3)      # what table, analyze, verdict ... read (2 lacks only the checksums)
 REASON_LEN = 240
 SLAB = 65536
 
@@ -102,6 +111,17 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
     k = spec["top_k"]
     starts = max(spec["refine"]["starts"], 1)
     names = list(points)
+    try:
+        _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv)
+    except BaseException as exc:
+        tmp.unlink(missing_ok=True)       # a half-written temporary is never left behind
+        if isinstance(exc, OSError):
+            raise ResultFileError(f"cannot create {path}: {exc.strerror or exc}") from None
+        raise
+    os.replace(tmp, path)
+
+
+def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv):
     with h5py.File(tmp, "w", track_order=True) as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
@@ -148,7 +168,9 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
         it = _filled(g, "integrator", (P,), np.int8, -1)
         it.attrs["names"] = "rk4,exact"
         _filled(g, "crosscheck_mm", (P,), np.float64, np.nan)
-        _filled(f.create_group("chunks"), "done", (n_chunks,), np.int8, 0)
+        gc = f.create_group("chunks")
+        _filled(gc, "done", (n_chunks,), np.int8, 0)
+        _filled(gc, "digest", (n_chunks,), f"S{DIGEST_LEN}", b"")
         _filled(f.create_group("sim"), "displacement_mm", (P, n_states, n_obs, 2), np.float64, np.nan)
         m = f.create_group("markers")
         m.create_dataset("labels", data=labels, track_times=False)
@@ -201,7 +223,8 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
                 shape = (starts, n_tr) if (multi and nm == "offset_mm") else (starts,)
                 _filled(gr, nm, shape, dt, b"" if dt == "S64" else np.nan)
         f.create_dataset("complete", data=np.int8(0), track_times=False)
-    os.replace(tmp, path)
+        f.create_dataset("final_digest", data=np.bytes_(b""), dtype=f"S{DIGEST_LEN}", track_times=False)
+        f.attrs["markers_checksum"] = group_digest(f["markers"])
 
 
 def check_matches(path, spec) -> None:
@@ -211,8 +234,9 @@ def check_matches(path, spec) -> None:
             fmt = f.attrs.get("format")
             version = f.attrs.get("format_version")
             digest = f.attrs.get("spec_digest")
-    except OSError as exc:
-        raise ResultFileError(f"{path} is not a readable HDF5 file: {exc}") from exc
+    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+        raise ResultFileError(f"{path} is not a readable HDF5 file (not a sweep result, or its structure is "
+                              f"damaged: {exc}); it is not overwritten: choose another --out") from None
     if fmt != FORMAT:
         raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})")
     if version != FORMAT_VERSION:
@@ -230,18 +254,21 @@ def open_finished(path, error=ValueError) -> h5py.File:
         raise error(f"{path} does not exist")
     if Path(path).is_dir():
         raise error(f"{path} is a directory, not a sweep result file")
+    busy = filelock.holder(path)
+    if busy:
+        raise error(f"{path} is being written by a run that has not finished ({busy}); wait for it")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        raise error(f"{path} is not a readable HDF5 file (not a sweep result)") from exc
+        raise error(f"{path} is not a readable HDF5 file (not a sweep result, or damaged: {exc})") from None
     if f.attrs.get("format") != FORMAT:
         f.close()
         raise error(f"{path} is not a sweep result file")
-    if f.attrs.get("format_version") != FORMAT_VERSION:
+    if f.attrs.get("format_version") not in READABLE_VERSIONS:
         version = f.attrs.get("format_version")
         f.close()
         raise error(f"{path} was written by another version of this engine (result format {version}, this "
-                    f"one reads {FORMAT_VERSION}): rerun its sweep into a new file")
+                    f"one reads {', '.join(map(str, READABLE_VERSIONS))}): rerun its sweep into a new file")
     if "complete" not in f or int(f["complete"][()]) != 1:
         f.close()
         raise error(f"{path} is an unfinished sweep: rerun its command to finish it first")
@@ -249,13 +276,31 @@ def open_finished(path, error=ValueError) -> h5py.File:
 
 
 def is_complete(path, spec) -> bool:
-    """True if ``path`` is a finished result (best fits written) of exactly ``spec``."""
+    """True if ``path`` is a finished result (best fits written) of exactly ``spec``, intact
+    (every checksum verified)."""
     try:
         check_matches(path, spec)
-        with h5py.File(path, "r") as f:
-            return int(f["complete"][()]) == 1
-    except (ResultFileError, KeyError):
+        rep = verify(path)
+    except (ResultFileError, OSError, KeyError, RuntimeError, ValueError):
         return False
+    return rep["complete"] and rep["markers_ok"] and not rep["damaged"] and rep["final_ok"] is True
+
+
+@contextlib.contextmanager
+def damage_guard(path, broad: bool = False, kinds=None):
+    """Turn h5py's errors on a damaged file (bad symbol table, misaligned message, ...) into one
+    ResultFileError naming the file. ``broad``: for pure reads of the file, where any error
+    (also ValueError, TypeError from garbled attributes) can only mean damage."""
+    if kinds is None:
+        kinds = (OSError, KeyError, RuntimeError) + ((ValueError, TypeError, AttributeError) if broad else ())
+    try:
+        yield
+    except ResultFileError:
+        raise
+    except kinds as exc:
+        raise ResultFileError(f"{path} is damaged where its data cannot be recovered (its HDF5 structure: "
+                              f"{type(exc).__name__}: {str(exc)[:200]}); move it away and rerun the sweep "
+                              "into a new file (`run_sweep.py check` reports what is damaged)") from None
 
 
 def done_chunks(path) -> np.ndarray:
@@ -264,22 +309,154 @@ def done_chunks(path) -> np.ndarray:
 
 
 def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict) -> None:
-    """Write one chunk's rows, flush, then mark it done and flush again."""
+    """Write one chunk's rows, flush, then its digest and done flag, and flush again."""
     hi = lo + len(res["status"])
-    f["sim/displacement_mm"][lo:hi] = res["disp_mm"]
-    f["points/status"][lo:hi] = res["status"]
-    f["points/reason"][lo:hi] = np.array([s.encode()[:REASON_LEN] for s in res["reason"]],
-                                         dtype=f"S{REASON_LEN}")
-    f["points/seconds"][lo:hi] = res["seconds"]
-    f["points/dt"][lo:hi] = res["dt"]
-    f["points/n_steps"][lo:hi] = res["n_steps"]
-    f["points/integrator"][lo:hi] = res["integrator"]
-    f["points/crosscheck_mm"][lo:hi] = res["crosscheck"]
+    rows = {"sim/displacement_mm": res["disp_mm"], "points/status": res["status"],
+            "points/reason": np.array([s.encode()[:REASON_LEN] for s in res["reason"]], dtype=f"S{REASON_LEN}"),
+            "points/seconds": res["seconds"], "points/dt": res["dt"], "points/n_steps": res["n_steps"],
+            "points/integrator": res["integrator"], "points/crosscheck_mm": res["crosscheck"]}
     for t, (rms, mx) in errors.items():
-        f[f"errors/{t}/rms_mm"][lo:hi] = rms
-        f[f"errors/{t}/max_mm"][lo:hi] = mx
+        rows[f"errors/{t}/rms_mm"] = rms
+        rows[f"errors/{t}/max_mm"] = mx
+    for name, arr in rows.items():
+        f[name][lo:hi] = arr
+    names = row_datasets(f)
+    stored = {n: (rows[n] if n in rows else f[n][lo:hi]) for n in names}   # parameters: from creation
+    digest = chunk_digest(c, {n: np.asarray(stored[n], dtype=f[n].dtype) for n in names})
     f.flush()
+    f["chunks/digest"][c] = digest
     f["chunks/done"][c] = 1
+    f.flush()
+
+
+DIGEST_LEN = 32      # hex characters of a BLAKE2b-128 digest
+
+
+def row_datasets(f: h5py.File) -> list:
+    """Names of every per-point dataset (first axis n_points), in a fixed order: what a
+    chunk's digest covers (its parameters, statuses, reasons, timings, displacements, errors)."""
+    P = int(f.attrs["n_points"])
+    names = []
+    for grp in ("points", "sim", "errors"):
+        f[grp].visititems(lambda n, obj: names.append(f"{grp}/{n}") if isinstance(obj, h5py.Dataset)
+                          and obj.ndim >= 1 and obj.shape[0] == P else None)
+    return sorted(names)
+
+
+def chunk_digest(c: int, rows: dict) -> bytes:
+    """Digest of chunk ``c`` from its rows {dataset name: array as stored}."""
+    h = hashlib.blake2b(digest_size=DIGEST_LEN // 2)
+    h.update(int(c).to_bytes(8, "little"))
+    for name in sorted(rows):
+        a = np.ascontiguousarray(rows[name])
+        h.update(name.encode())
+        h.update(str(a.dtype.str).encode())
+        h.update(a.tobytes())
+    return h.hexdigest().encode()
+
+
+def group_digest(g: h5py.Group) -> str:
+    """Digest of every dataset under ``g`` (names, dtypes, values)."""
+    h = hashlib.blake2b(digest_size=DIGEST_LEN // 2)
+    items = []
+    g.visititems(lambda n, obj: items.append(n) if isinstance(obj, h5py.Dataset) else None)
+    for n in sorted(items):
+        a = np.ascontiguousarray(g[n][()])
+        h.update(n.encode())
+        h.update(str(a.dtype.str).encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def final_digest(f: h5py.File) -> bytes:
+    """Digest of the best and refined fits (written by the last phase, before ``complete``)."""
+    both = (group_digest(f["best"]) + group_digest(f["refined"])).encode()
+    return hashlib.blake2b(both, digest_size=DIGEST_LEN // 2).hexdigest().encode()
+
+
+def verify(path, slab_points: int = 1 << 18) -> dict:
+    """Check every checksum of a result file; it is read, never changed.
+
+    Returns {'damaged': [chunk ids whose rows do not match their digest, or whose
+    statuses are not ok/unstable/rejected], 'pending': number of chunks not done,
+    'n_chunks', 'markers_ok', 'final_ok' (None while the file is not complete),
+    'complete'}. Memory is bounded by ``slab_points`` rows at a time.
+    """
+    with h5py.File(path, "r") as f:
+        if "chunks/digest" not in f:
+            raise ResultFileError(f"{path} has no checksums (result format {f.attrs.get('format_version')}, "
+                                  "before checksums): it cannot be verified")
+        done = f["chunks/done"][:] != 0
+        digests = f["chunks/digest"][:]
+        cs, P = int(f.attrs["chunk_size"]), int(f.attrs["n_points"])
+        names = row_datasets(f)
+        damaged = []
+        per_slab = max(1, slab_points // cs)
+        for c0 in range(0, len(done), per_slab):
+            c1 = min(c0 + per_slab, len(done))
+            if not done[c0:c1].any():
+                continue
+            lo, hi = c0 * cs, min(c1 * cs, P)
+            block = {n: f[n][lo:hi] for n in names}
+            for c in range(c0, c1):
+                if not done[c]:
+                    continue
+                a, b = c * cs - lo, min((c + 1) * cs, P) - lo
+                rows = {n: v[a:b] for n, v in block.items()}
+                st = rows["points/status"]
+                if chunk_digest(c, rows) != digests[c] or not np.all((st >= 1) & (st <= 3)):
+                    damaged.append(c)
+        complete = int(f["complete"][()]) == 1
+        markers_ok = group_digest(f["markers"]) == f.attrs.get("markers_checksum")
+        final_ok = (final_digest(f) == f["final_digest"][()]) if complete else None
+    return dict(damaged=damaged, pending=int((~done).sum()), n_chunks=int(done.size), markers_ok=markers_ok,
+                final_ok=final_ok, complete=complete)
+
+
+def check_file(path) -> dict:
+    """Verify a result file for ``run_sweep.py check``: :func:`verify`'s report plus 'path',
+    'points' and 'spec_name'; ResultFileError for what is not a readable result at all."""
+    p = Path(path)
+    if not p.exists():
+        raise ResultFileError(f"{path} does not exist")
+    if p.is_dir():
+        raise ResultFileError(f"{path} is a directory, not a sweep result file")
+    busy = filelock.holder(p)
+    if busy:
+        raise ResultFileError(f"{path} is being written by a run now ({busy}); check it when that run ends")
+    with damage_guard(path, broad=True):
+        try:
+            with h5py.File(path, "r") as f:
+                fmt, version = f.attrs.get("format"), f.attrs.get("format_version")
+                P = int(f.attrs["n_points"]) if "n_points" in f.attrs else None
+                name = json.loads(f.attrs["spec_json"]).get("name") if "spec_json" in f.attrs else None
+        except OSError as exc:
+            raise ResultFileError(f"{path} is not a readable HDF5 file (not a sweep result, or its "
+                                  f"structure is damaged: {exc})") from None
+        if fmt != FORMAT:
+            raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})")
+        if version != FORMAT_VERSION:
+            raise ResultFileError(f"{path} is result format {version}; only format {FORMAT_VERSION} files "
+                                  "carry checksums to verify")
+        rep = verify(path)
+    return dict(rep, path=str(path), points=P, spec_name=name)
+
+
+def repair(path, damaged: list) -> None:
+    """Mark damaged chunks not done (they are recomputed) and the file unfinished (its fits are
+    made again); raw data only, the structure is untouched."""
+    with h5py.File(path, "r+") as f:
+        for c in damaged:
+            f["chunks/done"][c] = 0
+        f["complete"][()] = 0
+        f.flush()
+
+
+def seal(f: h5py.File) -> None:
+    """The last write of a run: the fits' digest, then ``complete``."""
+    f["final_digest"][()] = final_digest(f)
+    f.flush()
+    f["complete"][()] = 1
     f.flush()
 
 

@@ -1,0 +1,103 @@
+"""One writer per result file: an exclusive lock of the engine's own, held for a whole run.
+
+HDF5's file locking is optional (``HDF5_USE_FILE_LOCKING=FALSE`` turns it off), is
+released whenever the file is closed between phases (the grid, the best fits, the
+refinement) and says "unable to lock file" where a user needs "another run is writing
+it". So a run takes ``flock(LOCK_EX)`` on ``<result>.lock`` before it reads or creates
+the result and keeps it until the command ends: the kernel releases it when the
+process dies, even by ``kill -9``, so a lock is never stale. The lock file holds who
+took it (pid, host, start time, command), for the message a second run prints.
+
+(``flock`` is advisory and local: two machines writing one file over NFS are not
+protected; that is what a scheduler's job arrays are for.)
+"""
+from __future__ import annotations
+
+import fcntl
+import os
+import socket
+import sys
+import time
+from pathlib import Path
+
+
+class ResultBusyError(ValueError):
+    """Another run holds the result file."""
+
+
+def lock_path(result) -> Path:
+    result = Path(result)
+    return result.with_name(result.name + ".lock")
+
+
+class ResultLock:
+    """``with ResultLock(out):`` — exclusive for the block, or :class:`ResultBusyError` at once."""
+
+    def __init__(self, result, argv=None):
+        self.result = Path(result)
+        self.path = lock_path(result)
+        self.argv = sys.argv if argv is None else argv
+        self.fd = None
+
+    def __enter__(self):
+        for _ in range(10):
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except OSError:     # BlockingIOError: held by a live process
+                holder = _read(fd)
+                os.close(fd)
+                raise ResultBusyError(
+                    f"{self.result} is being written by another run ({holder or 'holder unknown'}); "
+                    "wait for it to finish (or stop it), or choose another --out") from None
+            # the holder we waited on may have unlinked the file we opened: lock the live one
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if same:
+                os.ftruncate(fd, 0)
+                os.write(fd, (f"pid {os.getpid()} on {socket.gethostname()} since "
+                              f"{time.strftime('%Y-%m-%d %H:%M:%S')}: {' '.join(map(str, self.argv))}"[:2000]
+                              ).encode(errors="replace"))
+                self.fd = fd
+                return self
+            os.close(fd)
+        raise ResultBusyError(f"{self.result}: could not take its lock {self.path} (it keeps being replaced)")
+
+    def __exit__(self, *exc):
+        if self.fd is not None:
+            try:
+                os.unlink(self.path)        # before unlocking: a waiter then re-opens a fresh file
+            except FileNotFoundError:
+                pass
+            fcntl.flock(self.fd, fcntl.LOCK_UN)
+            os.close(self.fd)
+            self.fd = None
+        return False
+
+
+def holder(result) -> str | None:
+    """Who holds the lock of ``result`` now (its lock file's text), or None when nobody does."""
+    path = lock_path(result)
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except OSError:
+            return _read(fd) or "another process"
+        fcntl.flock(fd, fcntl.LOCK_UN)
+        return None
+    finally:
+        os.close(fd)
+
+
+def _read(fd) -> str:
+    try:
+        os.lseek(fd, 0, os.SEEK_SET)
+        return os.read(fd, 2000).decode(errors="replace").strip()
+    except OSError:
+        return ""
