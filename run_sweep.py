@@ -298,15 +298,18 @@ def cmd_check(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     bad = rep["damaged"]
-    print(f"{rep['path']}: sweep {rep['spec_name']!r}, {rep['points']} points in {rep['n_chunks']} chunks; "
+    name = repr(rep["spec_name"]) if rep["spec_name"] is not None else "(its name is unreadable)"
+    print(f"{rep['path']}: sweep {name}, {rep['points']} points in {rep['n_chunks']} chunks; "
           f"{rep['n_chunks'] - rep['pending']} done, {rep['pending']} pending; "
           + ("finished" if rep["complete"] else "unfinished"))
     print(f"  chunk checksums: " + ("all match" if not bad else f"{len(bad)} damaged (chunks "
           + ", ".join(map(str, bad[:30])) + (" ..." if len(bad) > 30 else "") + ")"))
-    print("  measured markers: " + ("match" if rep["markers_ok"] else "DAMAGED"))
+    print("  measured markers and attributes (spec, scene, provenance): " + ("match" if rep["markers_ok"]
+                                                                              else "DAMAGED"))
     print("  best and refined fits: " + {True: "match", False: "DAMAGED", None: "not written yet"}[rep["final_ok"]])
     if not rep["markers_ok"]:
-        print("the measured markers cannot be recomputed: move the file away and rerun its sweep", file=sys.stderr)
+        print("the measured markers and attributes cannot be recomputed: move the file away and rerun its sweep",
+              file=sys.stderr)
         return 4
     if bad or rep["final_ok"] is False:
         print("rerun the sweep's command (or add --resume): the damaged chunks and fits are recomputed",

@@ -55,3 +55,27 @@ def test_exact_path_refuses_scenes_that_do_not_qualify():
     assert "dynamic" in correspondence_applies(prob, mats, "dynamic")[1]
     uneq = material_batch("three_element", E=1e4, C_ela=1e4, C_vis=1e5, nu=0.3, nu_vis2=0.2)
     assert "Poisson" in correspondence_applies(prob, uneq, "quasi_static")[1]
+
+
+@pytest.mark.parametrize("model,soft,stiff", [
+    ("elastic", dict(E=1.0), dict(E=2e4)),
+    ("maxwell", dict(E=1.0, C=3e4), dict(E=2e4, C=3e4)),
+    ("three_element", dict(E=1.0, C_ela=2.0, C_vis=20.0), dict(E=2e4, C_ela=2e4, C_vis=2e5))])
+def test_every_form_and_path_applies_the_same_small_strain_limit(model, soft, stiff):
+    """E = 1 Pa under 3 kPa moves the top by metres: 'unstable' (beyond the object's size) in
+    the equilibrium, the integrated quasi-static form, the dynamic form and the exact path alike,
+    while a stiff point stays 'ok' and equal across the paths."""
+    prob = lopsided_problem(PiecewiseLinear.constant(1.0))
+    t = np.array([0.5, 1.0])
+    for kw, expect in ((soft, "unstable"), (stiff, "ok")):
+        mats = material_batch(model, nu=0.3, **kw)
+        qs = simulate(prob, mats, t, form="quasi_static", on_unstable="flag")
+        ex = simulate_exact(prob, mats, t)
+        assert list(qs.status) == [expect] and list(ex.status) == [expect], (qs.reason, ex.reason)
+        if expect == "unstable":
+            assert np.isnan(qs.u).all() and np.isnan(ex.u).all()
+            assert "small strain" in qs.reason[0] and "small strain" in ex.reason[0]
+            dyn = simulate(prob, mats, t, form="dynamic", on_unstable="flag", max_steps=10**7)
+            assert list(dyn.status) == ["unstable"], dyn.reason
+        else:
+            assert np.abs(qs.u - ex.u).max() <= 1e-3 * np.abs(ex.u).max()

@@ -160,8 +160,9 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
             rep = storage.verify(out)
         if not rep["markers_ok"]:
             raise storage.ResultFileError(
-                f"{out}: its measured markers (/markers) no longer match their checksum: the file was damaged "
-                "where it cannot be recomputed; move it away and rerun the sweep into a new file")
+                f"{out}: its measured markers (/markers) or its attributes (the spec, the scene, provenance) no "
+                "longer match their checksum: the file was damaged where it cannot be recomputed; move it "
+                "away and rerun the sweep into a new file")
         repaired = rep["damaged"]
         if repaired or rep["final_ok"] is False:
             shown = ", ".join(map(str, repaired[:20])) + (" ..." if len(repaired) > 20 else "")

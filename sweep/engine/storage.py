@@ -225,6 +225,7 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
         f.create_dataset("complete", data=np.int8(0), track_times=False)
         f.create_dataset("final_digest", data=np.bytes_(b""), dtype=f"S{DIGEST_LEN}", track_times=False)
         f.attrs["markers_checksum"] = group_digest(f["markers"])
+        f.attrs["attrs_checksum"] = attrs_digest(f)        # the last attribute written
 
 
 def check_matches(path, spec) -> None:
@@ -238,7 +239,9 @@ def check_matches(path, spec) -> None:
         raise ResultFileError(f"{path} is not a readable HDF5 file (not a sweep result, or its structure is "
                               f"damaged: {exc}); it is not overwritten: choose another --out") from None
     if fmt != FORMAT:
-        raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})")
+        raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})" if fmt is not None else
+                              f"{path} is not a sweep result file, or its attributes are damaged (no 'format' "
+                              "attribute)")
     if version != FORMAT_VERSION:
         raise ResultFileError(f"{path} was written by another version of this engine (result format "
                               f"{version}, this one reads {FORMAT_VERSION}): rerun its sweep into a new file")
@@ -368,6 +371,18 @@ def group_digest(g: h5py.Group) -> str:
     return h.hexdigest()
 
 
+def attrs_digest(f: h5py.File) -> str:
+    """Digest of the root attributes (the spec, scene, provenance, ...) but ``attrs_checksum``."""
+    h = hashlib.blake2b(digest_size=DIGEST_LEN // 2)
+    for name in sorted(f.attrs):
+        if name == "attrs_checksum":
+            continue
+        v = f.attrs[name]
+        h.update(name.encode())
+        h.update(v.encode("utf-8", "surrogatepass") if isinstance(v, str) else np.asarray(v).tobytes())
+    return h.hexdigest()
+
+
 def final_digest(f: h5py.File) -> bytes:
     """Digest of the best and refined fits (written by the last phase, before ``complete``)."""
     both = (group_digest(f["best"]) + group_digest(f["refined"])).encode()
@@ -379,7 +394,8 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
 
     Returns {'damaged': [chunk ids whose rows do not match their digest, or whose
     statuses are not ok/unstable/rejected], 'pending': number of chunks not done,
-    'n_chunks', 'markers_ok', 'final_ok' (None while the file is not complete),
+    'n_chunks', 'markers_ok' (the measured markers and the root attributes: the spec, scene and
+    provenance), 'final_ok' (None while the file is not complete),
     'complete'}. Memory is bounded by ``slab_points`` rows at a time.
     """
     with h5py.File(path, "r") as f:
@@ -407,7 +423,8 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
                 if chunk_digest(c, rows) != digests[c] or not np.all((st >= 1) & (st <= 3)):
                     damaged.append(c)
         complete = int(f["complete"][()]) == 1
-        markers_ok = group_digest(f["markers"]) == f.attrs.get("markers_checksum")
+        markers_ok = group_digest(f["markers"]) == f.attrs.get("markers_checksum") and \
+            attrs_digest(f) == f.attrs.get("attrs_checksum")
         final_ok = (final_digest(f) == f["final_digest"][()]) if complete else None
     return dict(damaged=damaged, pending=int((~done).sum()), n_chunks=int(done.size), markers_ok=markers_ok,
                 final_ok=final_ok, complete=complete)
@@ -429,7 +446,10 @@ def check_file(path) -> dict:
             with h5py.File(path, "r") as f:
                 fmt, version = f.attrs.get("format"), f.attrs.get("format_version")
                 P = int(f.attrs["n_points"]) if "n_points" in f.attrs else None
-                name = json.loads(f.attrs["spec_json"]).get("name") if "spec_json" in f.attrs else None
+                try:         # a damaged spec is reported by verify() below, with the rest
+                    name = json.loads(f.attrs["spec_json"]).get("name")
+                except (KeyError, ValueError, AttributeError):
+                    name = None
         except OSError as exc:
             raise ResultFileError(f"{path} is not a readable HDF5 file (not a sweep result, or its "
                                   f"structure is damaged: {exc})") from None
