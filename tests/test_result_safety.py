@@ -129,17 +129,26 @@ def test_a_second_run_is_refused_in_every_phase_of_the_first(hdf5_locking, refer
     seen = []
     for phases in (("grid",), ("refine",)):
         seen.append(wait_for(first, out, phases))
-        for extra in ((), ("--resume",)):
-            second = run(spec, out, "--jobs", "1", "--quiet", *extra, env=env)
-            no_traceback(second)
-            assert second.returncode == 2, (seen, second.stderr)
-            assert "being written by another run" in second.stderr and f"pid {first.pid}" in second.stderr, \
-                second.stderr
+        # all probes at once (each needs ~2 s to start): a second run, a second run resuming,
+        # and readers, which are told too rather than given HDF5's "unable to lock file"
+        probes = {"run": command(spec, out, "--jobs", "1", "--quiet"),
+                  "resume": command(spec, out, "--jobs", "1", "--quiet", "--resume"),
+                  "table": [sys.executable, str(ROOT / "run_sweep.py"), "table", str(out)],
+                  "check": [sys.executable, str(ROOT / "run_sweep.py"), "check", str(out)]}
+        procs = {k: subprocess.Popen(c, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                 for k, c in probes.items()}
+        for k, p in procs.items():
+            _, err = p.communicate(timeout=120)
+            assert "Traceback" not in err, err[-3000:]
+            assert p.returncode == 2, (seen, k, err)
+            if k in ("run", "resume"):
+                assert "being written by another run" in err and f"pid {first.pid}" in err, err
+            else:
+                assert "being written by a run" in err, (k, err)
     assert first.wait(timeout=300) == 0, first.stderr.read()[-3000:]
     assert seen == ["grid", "refine"]
     assert not (tmp_path / "r.h5.lock").exists()
     assert_identical(out, ref)
-    # readers too are told, not given an HDF5 locking error
     assert check(out).returncode == 0
 
 

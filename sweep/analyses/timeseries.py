@@ -282,6 +282,10 @@ def physical(x) -> dict:
     return {k: (np.exp(x[..., i]) if k in LOG else x[..., i]) for i, k in enumerate(PARAMS)}
 
 
+class NotSimulated(RuntimeError):
+    """A point the engine flags (e.g. one that flows beyond small strain): no residual exists."""
+
+
 def engine_residuals(spec, X, data_mm=None) -> np.ndarray:
     """Marker residuals (n, n_readings) in mm, simulated - measured, at the scaled points X (n, 6).
 
@@ -296,7 +300,7 @@ def engine_residuals(spec, X, data_mm=None) -> np.ndarray:
     res = evaluate_points(spec.data, {k: np.asarray(p[k], dtype=np.float64) for k in PARAMS})
     if np.any(res["status"] != STATUS_OK):
         bad = int(np.flatnonzero(res["status"] != STATUS_OK)[0])
-        raise RuntimeError(f"the engine did not simulate point {physical(X[bad])}: {res['reason'][bad]}")
+        raise NotSimulated(f"the engine did not simulate point {physical(X[bad])}: {res['reason'][bad]}")
     scene = spec.scene
     cols = [c for c, (t, m) in enumerate(scene.labels()) if t in spec["trials"] and m in spec["markers"]]
     meas = scene.measured()[:, cols, :].reshape(-1)
@@ -338,8 +342,19 @@ def polish_fit(spec, x_start, data_mm=None, max_nfev=40) -> tuple:
 
     lo = np.array([POLISH_BOUNDS[k][0] for k in PARAMS])
     hi = np.array([POLISH_BOUNDS[k][1] for k in PARAMS])
-    sol = least_squares(lambda x: engine_residuals(spec, x, data_mm)[0] / SIGMA_MM,
-                        np.clip(x_start, lo + 1e-9, hi - 1e-9),
+    x0 = np.clip(x_start, lo + 1e-9, hi - 1e-9)
+    n_res = engine_residuals(spec, x0, data_mm).shape[1]
+
+    def residuals(x):
+        # a trial step into a point the engine refuses (a dashpot so weak that the block flows
+        # beyond small strain) is a step to reject: a residual far above any fit's, so the
+        # trust region shrinks (its update depends only on the reduction's sign and ratio)
+        try:
+            return engine_residuals(spec, x, data_mm)[0] / SIGMA_MM
+        except NotSimulated:
+            return np.full(n_res, 1e6)
+
+    sol = least_squares(residuals, x0,
                         jac=lambda x: engine_jacobian(spec, x) / SIGMA_MM, bounds=(lo, hi), method="trf",
                         x_scale=np.array([0.1, 0.02, 0.1, 0.1, 0.5, 1.0]), xtol=1e-10, ftol=1e-10,
                         gtol=1e-10, max_nfev=max_nfev)
