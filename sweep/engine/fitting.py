@@ -18,7 +18,7 @@ from __future__ import annotations
 import json
 import numpy as np
 import h5py
-from scipy.optimize import minimize
+from scipy.optimize import least_squares, minimize
 
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
@@ -146,6 +146,7 @@ def best_fits(path, spec):
                         g[nm][r] = cols_in_memory[nm][row]
                 g["rms_mm"][r] = rms
                 g["max_mm"][r] = mx
+                g["on_edge"][r] = edge_vector(spec.axes(), _row_params(g, names, r))
             if len(rows):
                 out[target] = dict(rms_mm=float(g["rms_mm"][0]), max_mm=float(g["max_mm"][0]),
                                    params=_row_params(g, names, 0))
@@ -165,12 +166,33 @@ def _decode(v):
     return v.decode() if isinstance(v, bytes) else v
 
 
-def refine(path, spec, quiet=True, stop=None):
-    """Local optimisation (Powell, bounded) from the best grid points of every target.
+#: the refinement's stated tolerance (scipy.optimize.least_squares, parameters scaled to [0, 1]
+#: over the grid's range, log for moduli and viscosities): it stops when the cost changes by
+#: less than ftol relative, the step by less than xtol (relative to |x| + xtol), or the
+#: projected gradient's largest component falls below gtol
+REFINE_TOL = dict(ftol=1e-10, xtol=1e-8, gtol=1e-8)
+#: forward-difference step of the Jacobian, in the scaled [0, 1] units (1e-6 of an axis' range)
+FD_STEP = 1e-6
+#: least_squares' status codes, as the table states them
+LSQ_STATUS = {-1: "failed (improper input)", 0: "stopped at the evaluation cap (not converged)",
+              1: "converged (gradient, gtol)", 2: "converged (cost change, ftol)",
+              3: "converged (step size, xtol)", 4: "converged (ftol and xtol)"}
+#: the status stored when the optimiser's end was worse than its grid start (which is kept)
+STATUS_KEPT_START = 5
 
-    Continuous parameters swept on the grid (moduli and viscosities in log space,
-    Poisson ratio, offset and numeric hypotheses other than mesh sizes) are
-    refined within the grid's range; categorical ones stay at the start point's.
+
+def refine(path, spec, quiet=True, stop=None):
+    """Local optimisation from the best grid points of every target.
+
+    Metric 'rms': bounded least squares on the compared marker residual vector
+    (``scipy.optimize.least_squares``, trust-region reflective) to :data:`REFINE_TOL`,
+    with a forward-difference Jacobian whose columns are simulated as one batch of
+    points. Metric 'max' (not a sum of squares): bounded Powell. Continuous parameters
+    swept on the grid (moduli and viscosities in log space, Poisson ratio, offset and
+    numeric hypotheses other than mesh sizes) are refined within the grid's range;
+    categorical ones stay at the start point's. A refined fit is never worse than its
+    grid start (the start is kept, with status :data:`STATUS_KEPT_START`). Stored per
+    start: status, evaluations, Jacobians and the final projected gradient.
     """
     scene = spec.scene
     axes = spec.axes()
@@ -191,6 +213,9 @@ def refine(path, spec, quiet=True, stop=None):
         multi = target == "joint"
         shared = [n for n in var if not (multi and n == "offset_mm")]
         n_tr = len(spec["trials"])
+        trials_of_points = spec["trials"] if multi else [None]
+        # the residual vector: compared readings that exist (missing ones are no residuals)
+        keep = {t: np.isfinite(meas[:, c, :]) for t, c in cols.items()}
         results = []
         for r, p0 in enumerate(rows):
             lo = np.array([min(axes[n]) for n in shared] + ([min(axes["offset_mm"])] * n_tr if multi
@@ -201,70 +226,126 @@ def refine(path, spec, quiet=True, stop=None):
                             + [False] * (len(lo) - len(shared)))
             tlo, thi = np.where(logv, np.log(np.where(logv, lo, 1)), lo), np.where(logv, np.log(np.where(logv, hi, 1)), hi)
             x0v = [p0[n] for n in shared] + (list(np.atleast_1d(p0["offset_mm"])) if multi and "offset_mm" in var else [])
-            x0 = (np.where(logv, np.log(np.where(logv, x0v, 1)), x0v) - tlo) / (thi - tlo)
+            x0 = np.clip((np.where(logv, np.log(np.where(logv, x0v, 1)), x0v) - tlo) / (thi - tlo), 0.0, 1.0)
 
-            def params_of(x):
-                v = tlo + np.clip(x, 0, 1) * (thi - tlo)
+            def params_of(X):
+                """Scaled rows X (m, n) -> engine points: m blocks of one point per offset."""
+                X = np.atleast_2d(X)
+                v = tlo + np.clip(X, 0, 1) * (thi - tlo)
                 v = np.where(logv, np.exp(v), v)
-                base = {n: (p0[n] if not isinstance(p0[n], list) else p0[n][0]) for n in names}
-                base.update({n: v[i] for i, n in enumerate(shared)})
-                offs = list(v[len(shared):]) if multi and "offset_mm" in var else \
-                    (list(np.atleast_1d(p0["offset_mm"])) if multi else [base["offset_mm"]])
-                pts = {n: np.array([base[n]] * len(offs), dtype=object if isinstance(base[n], str) else float)
-                       for n in names}
-                pts["offset_mm"] = np.array(offs, dtype=float)
-                return pts
+                blocks = []
+                for row in v:
+                    base = {n: (p0[n] if not isinstance(p0[n], list) else p0[n][0]) for n in names}
+                    base.update({n: row[i] for i, n in enumerate(shared)})
+                    offs = list(row[len(shared):]) if multi and "offset_mm" in var else \
+                        (list(np.atleast_1d(p0["offset_mm"])) if multi else [base["offset_mm"]])
+                    blocks.append((base, offs))
+                pts = {n: np.array([b[n] for b, offs in blocks for _ in offs],
+                                   dtype=object if isinstance(blocks[0][0][n], str) else float) for n in names}
+                pts["offset_mm"] = np.array([o for _, offs in blocks for o in offs], dtype=float)
+                return pts, len(blocks[0][1])
 
-            last = {}
-
-            def evaluate(x):
+            def simulate_rows(X):
+                """[(residual vector or None, displacement per point-of-row)] for scaled rows X."""
                 if stop is not None and stop.requested:      # Ctrl-C: stop at this evaluation
                     raise KeyboardInterrupt
-                pts = params_of(x)
+                pts, per = params_of(X)
                 res = evaluate_points(spec.data, pts)
-                if np.any(res["status"] != STATUS_OK):
-                    return None, None
-                last["disp"] = res["disp_mm"]          # (n_offsets, n_states, n_obs, 2)
-                if multi:
-                    err = {t: res["disp_mm"][i] - meas for i, t in enumerate(spec["trials"])}
+                outs = []
+                for k in range(len(res["status"]) // per):
+                    sl = slice(k * per, (k + 1) * per)
+                    if np.any(res["status"][sl] != STATUS_OK):
+                        outs.append((None, None))
+                        continue
+                    disp = res["disp_mm"][sl]                  # (per, n_states, n_obs, 2)
+                    parts = []
+                    for i, t in enumerate(trials_of_points if multi else cols):
+                        d = disp[i if multi else 0]
+                        e = (d - meas)[:, cols[t], :][keep[t]]
+                        parts.append(e)
+                    vec = np.concatenate(parts)
+                    outs.append((vec if np.all(np.isfinite(vec)) else None, disp))
+                return outs
+
+            cache = {}
+
+            def residual(x):
+                key = np.asarray(x, dtype=float).tobytes()
+                if key not in cache:
+                    cache.clear()
+                    cache[key] = simulate_rows(x)[0]
+                vec, _ = cache[key]
+                # a point the engine refuses (unstable, rejected) is a step to reject
+                return vec if vec is not None else np.full(n_res, 1e3)
+
+            def jacobian(x):
+                x = np.asarray(x, dtype=float)
+                # forward differences, stepping inward at an upper bound; one batch of points
+                h = np.where(x + FD_STEP <= 1.0, FD_STEP, -FD_STEP)
+                X = x[None] + np.diag(h)
+                r0 = residual(x)
+                J = np.empty((r0.size, x.size))
+                for i, (vec, _) in enumerate(simulate_rows(X)):
+                    J[:, i] = ((vec if vec is not None else np.full(n_res, 1e3)) - r0) / h[i]
+                return J
+
+            start_vec, start_disp = simulate_rows(x0)[0]
+            n_res = start_vec.size if start_vec is not None else int(sum(k.sum() for k in keep.values()))
+
+            def score(vec):
+                if vec is None:
+                    return np.inf
+                return float(np.sqrt(np.mean(vec ** 2))) if spec["metric"] == "rms" else float(np.abs(vec).max())
+
+            nfev = njev = 0
+            grad, status = np.nan, STATUS_KEPT_START
+            x = x0
+            if len(x0) and maxfev > 0 and start_vec is not None:
+                if spec["metric"] == "rms":
+                    sol = least_squares(residual, x0, jac=jacobian, bounds=(0.0, 1.0), method="trf",
+                                        max_nfev=maxfev, **REFINE_TOL)
+                    nfev, njev, status = int(sol.nfev), int(sol.njev or 0), int(sol.status)
+                    grad = float(sol.optimality)       # inf-norm of the projected gradient (scaled)
+                    xs = sol.x
                 else:
-                    err = res["disp_mm"][0] - meas
-                return _both_metrics(err, cols), err
+                    def max_error(z):
+                        m = score(simulate_rows(z)[0][0])
+                        return m if np.isfinite(m) else 1e6
 
-            def objective(x):
-                m, _ = evaluate(x)
-                if m is None:
-                    return 1e6
-                return m[0] if spec["metric"] == "rms" else m[1]
-
-            if len(x0):
-                sol = minimize(objective, x0, method="Powell", bounds=[(0, 1)] * len(x0),
-                               options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-6))
-                # Powell's bounded line searches can end above a start that sits on a bound
-                # (a contact set that jumps with the push depth makes the objective rough):
-                # a refinement never returns worse than the grid point it started from
-                x = sol.x if objective(sol.x) <= objective(x0) else x0
-                nfev = int(sol.nfev)
-            else:
-                x, nfev = x0, 0
-            (rms, mx), err = evaluate(x)
-            disp = last["disp"][0]
-            pts = params_of(x)
+                    sol = minimize(max_error, x0, method="Powell", bounds=[(0, 1)] * len(x0),
+                                   options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-6))
+                    nfev, status = int(sol.nfev), (0 if sol.nfev >= maxfev else 2)
+                    xs = sol.x
+                end_vec, _ = simulate_rows(xs)[0]
+                if score(end_vec) <= score(start_vec):
+                    x = xs
+                else:          # the optimiser ended above its start: keep the grid point
+                    status = STATUS_KEPT_START
+            (vec, disp_all), = simulate_rows(x)
+            pts, per = params_of(x)
+            err_all = disp_all - meas[None]
             if multi:      # each trial's columns from its own offset's simulation
-                comb = np.full_like(err[spec["trials"][0]], np.nan)
-                disp = np.full_like(comb, np.nan)
+                err = np.full_like(err_all[0], np.nan)
+                disp = np.full_like(err, np.nan)
                 for i, t in enumerate(spec["trials"]):
                     for c in _cols(scene.labels(), t, scene.markers):
-                        comb[:, c] = err[t][:, c]
-                        disp[:, c] = last["disp"][i][:, c]
-                err = comb
-            results.append(dict(pts=pts, rms=rms, mx=mx, nfev=nfev, err=err, disp=disp, start=start_idx[r]))
+                        err[:, c] = err_all[i][:, c]
+                        disp[:, c] = disp_all[i][:, c]
+                rms, mx = _both_metrics({t: err for t in spec["trials"]}, cols)
+            else:
+                err, disp = err_all[0], disp_all[0]
+                rms, mx = _both_metrics(err, cols)
+            results.append(dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad,
+                                err=err, disp=disp, start=start_idx[r]))
         with h5py.File(path, "r+") as f:
             g = f[f"refined/{target}"]
             for r, res in enumerate(results):
                 g["rms_mm"][r] = res["rms"]
                 g["max_mm"][r] = res["mx"]
                 g["nfev"][r] = res["nfev"]
+                g["njev"][r] = res["njev"]
+                g["status"][r] = res["status"]
+                g["optimality"][r] = res["grad"]
                 g["start_index"][r] = res["start"]
                 g["marker_error_mm"][r] = res["err"]
                 g["displacement_mm"][r] = res["disp"]
@@ -274,10 +355,11 @@ def refine(path, spec, quiet=True, stop=None):
                         g[n][r] = v
                     else:
                         g[n][r] = v[0].encode() if isinstance(v[0], str) else v[0]
+                g["on_edge"][r] = edge_vector(axes, _row_params(g, names, r))
             f.flush()
         if results:
             best = min(results, key=lambda d: d["rms"] if spec["metric"] == "rms" else d["mx"])
-            out[target] = dict(rms_mm=best["rms"], max_mm=best["mx"],
+            out[target] = dict(rms_mm=best["rms"], max_mm=best["mx"], status=best["status"],
                                params={n: (_decode(best["pts"][n][0]) if not (multi and n == "offset_mm")
                                            else best["pts"][n].tolist()) for n in names})
     return out
@@ -320,6 +402,16 @@ def edge_flags(axes: dict, params: dict, rel: float = 1e-3) -> list:
     return sorted(set(out))
 
 
+def edge_vector(axes: dict, params: dict) -> np.ndarray:
+    """(n_params,) int8 in ``axes`` order: -1 / +1 where ``params`` sit on a lower / upper grid edge,
+    2 where per-trial offsets sit on both."""
+    sides = {}
+    for n, side in edge_flags(axes, params):
+        sides.setdefault(n, set()).add(side)
+    code = {frozenset({"lower"}): -1, frozenset({"upper"}): 1, frozenset({"lower", "upper"}): 2}
+    return np.array([code[frozenset(sides[n])] if n in sides else 0 for n in axes], dtype=np.int8)
+
+
 def fit_table(path) -> str:
     """The best fits of a result file as a text table (units, grid-edge flags, per-frame error),
     beside published errors where the scene has them."""
@@ -331,7 +423,7 @@ def fit_table(path) -> str:
         units = dict(scene_units, nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s", offset_mm="mm")
         pnames = list(axes)
         lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7}  parameters")
-        flagged = []
+        flagged, refinements = [], []
         for target in f["best"]:
             for kind in ("grid", "refined"):
                 g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
@@ -356,6 +448,21 @@ def fit_table(path) -> str:
                              + ", ".join(ps) + mark)
                 if edges:
                     flagged.append((target, kind, edges))
+                if kind == "refined" and "status" in g:
+                    refinements.append((target, int(g["status"][r]), int(g["nfev"][r]), int(g["njev"][r]),
+                                        float(g["optimality"][r])))
+        if refinements:
+            metric = json.loads(f.attrs["spec_json"])["metric"]
+            lines.append("refinement (" + ("least squares, ftol {ftol:g}, xtol {xtol:g}, gtol {gtol:g}"
+                                           .format(**REFINE_TOL) if metric == "rms" else "Powell, metric max")
+                         + "; parameters scaled to [0, 1] over the grid):")
+            for target, st, nfev, njev, opt in refinements:
+                what = LSQ_STATUS.get(st, "not refined") if st != STATUS_KEPT_START else \
+                    "the optimiser ended above its grid start, which is kept"
+                if metric != "rms" and st in (0, 2):
+                    what = "stopped at the evaluation cap" if st == 0 else "converged (Powell xtol 1e-4)"
+                lines.append(f"  {target:<20} {what}; {nfev} evaluations"
+                             + (f" + {njev} Jacobians, final |projected gradient| {opt:.2g}" if njev else ""))
         if flagged:
             lines.append("* on a grid edge (the fit may be limited by the grid, not the data; widen that axis):")
             for target, kind, edges in flagged:

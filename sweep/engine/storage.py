@@ -39,8 +39,9 @@ from .evaluate import STATUS_NAMES
 from .model import scene_model
 
 FORMAT = "rheosweep-results"
-FORMAT_VERSION = 3        # 2: the spec carries its scene file (scene_source); 3: checksums
-READABLE_VERSIONS = (2, 3)      # what table, analyze, verdict ... read (2 lacks only the checksums)
+FORMAT_VERSION = 4        # 2: the spec carries its scene file (scene_source); 3: checksums;
+#                           4: refinement status, error estimates, grid-edge flags
+READABLE_VERSIONS = (2, 3, 4)   # what table, analyze, verdict ... read (older ones lack only additions)
 REASON_LEN = 240
 SLAB = 65536
 
@@ -207,6 +208,7 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
             _filled(gb, "rms_mm", (k,), np.float64, np.nan)
             _filled(gb, "max_mm", (k,), np.float64, np.nan)
             _filled(gb, "marker_error_mm", (k, n_states, n_obs, 2), np.float64, np.nan)
+            _edge_dataset(gb, k, names)
             for nm in names:
                 dt = "S64" if points[nm].dtype == object else np.float64
                 shape = (k, n_tr) if (multi and nm == "offset_mm") else (k,)
@@ -215,9 +217,17 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
             _filled(gr, "rms_mm", (starts,), np.float64, np.nan)
             _filled(gr, "max_mm", (starts,), np.float64, np.nan)
             _filled(gr, "nfev", (starts,), np.int64, 0)
+            _filled(gr, "njev", (starts,), np.int64, 0)
+            st_r = _filled(gr, "status", (starts,), np.int8, -2)
+            st_r.attrs["meaning"] = ("scipy.optimize.least_squares status: 0 stopped at the evaluation cap, "
+                                     "1 gtol, 2 ftol, 3 xtol, 4 ftol and xtol; 5 the optimiser ended above its "
+                                     "grid start, which is kept; -2 not refined")
+            _filled(gr, "optimality", (starts,), np.float64, np.nan).attrs["meaning"] = \
+                "inf-norm of the final projected gradient of the cost, parameters scaled to [0, 1]"
             _filled(gr, "start_index", (starts, n_tr) if multi else (starts,), np.int64, -1)
             _filled(gr, "marker_error_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
             _filled(gr, "displacement_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
+            _edge_dataset(gr, starts, names)
             for nm in names:
                 dt = "S64" if points[nm].dtype == object else np.float64
                 shape = (starts, n_tr) if (multi and nm == "offset_mm") else (starts,)
@@ -226,6 +236,15 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
         f.create_dataset("final_digest", data=np.bytes_(b""), dtype=f"S{DIGEST_LEN}", track_times=False)
         f.attrs["markers_checksum"] = group_digest(f["markers"])
         f.attrs["attrs_checksum"] = attrs_digest(f)        # the last attribute written
+
+
+def _edge_dataset(g, rows, names):
+    d = _filled(g, "on_edge", (rows, len(names)), np.int8, 0)
+    d.attrs["parameters"] = ",".join(names)
+    d.attrs["meaning"] = ("-1: the fit sits on the grid's lower edge of that parameter (extend the axis below), "
+                          "+1: on its upper edge (extend it above), 2: per-trial offsets on both edges, 0: inside "
+                          "or not a swept continuous axis")
+    return d
 
 
 def check_matches(path, spec) -> None:
