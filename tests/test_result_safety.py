@@ -20,7 +20,7 @@ EXAMPLE = ROOT / "tests" / "data" / "my_experiment"
 #: about 3 s of grid (125 chunks) and 5 s of refinement on one core: long enough for a second
 #: command (2 s to start) to meet each phase
 SPEC = {"scene": str(EXAMPLE / "my_experiment.toml"), "model": "three_element", "chunk_size": 4,
-        "form": "quasi_static",
+        "form": "quasi_static", "metric": "max",    # Powell: a slower refinement than least squares
         "grid": {"E": {"log": [6e3, 2.4e4], "n": 100}, "nu": [0.3, 0.325, 0.35, 0.375, 0.4], "C_ela": [2e4],
                  "C_vis": [4e5]},
         "hypotheses": {"nx": 24, "ny": 10}, "refine": {"starts": 2, "maxfev": 400}}

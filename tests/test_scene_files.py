@@ -307,7 +307,7 @@ def test_mesh_file_of_the_rectangle_matches_the_rectangle_scene(tmp_path):
         assert p.returncode == 0, p.stderr[-2000:]
     with h5py.File(tmp_path / "rect" / "r.h5", "r") as a, h5py.File(tmp_path / "mesh" / "r.h5", "r") as b:
         da, db = a["sim/displacement_mm"][:], b["sim/displacement_mm"][:]
-        assert a.attrs["mesh_reason"] == "set by the spec" and "mesh read from 'm.msh'" in b.attrs["mesh_reason"]
+        assert a.attrs["mesh_reason"].startswith("set by the spec") and "mesh read from 'm.msh'" in b.attrs["mesh_reason"]
         assert np.all(a["points/status"][:] == 1) and np.all(b["points/status"][:] == 1)
     assert da.shape == db.shape == (4, 20, 12, 2)
     assert np.isfinite(da).sum() == da.size

@@ -28,7 +28,12 @@ def test_shipped_scene_files_reproduce_the_recorded_displacements(tmp_path, name
     """Displacements recorded (tests/data/regression_*.npz) from the code before scenes became
     files: the default grid (21,420 points) and a 96-point subset of specs/mr_bar.toml's grid.
     A later change of defaults (mesh, step, form) must show up here, deliberately."""
-    s = validate_spec(DEFAULT_SPEC) if spec is None else load_spec_file(DATA / spec)
+    # the recorded meshes (24 x 10, 44 x 20): the engine's own choice now measures the error at the
+    # grid's largest displacement and picks finer ones (issue 10), a deliberate change pinned here
+    if spec is None:
+        s = validate_spec(dict(DEFAULT_SPEC, hypotheses=dict(DEFAULT_SPEC["hypotheses"], nx=24, ny=10)))
+    else:
+        s = load_spec_file(DATA / spec)
     out = tmp_path / "r.h5"
     run_sweep(s, out, jobs=2, quiet=True, refine=False)
     ref = np.load(DATA / f"regression_{name}.npz")

@@ -32,36 +32,62 @@ def _problem(scene, hyp, offset_mm):
     return prob.with_loads(list(prob.loads) + scene.loads(hyp, [offset_mm], prob.mesh))
 
 
-def _markers_mm(scene, hyp, offset_mm, E, nu, compared):
+#: the modulus of the elastic runs that measure the mesh's relative error (the elastic field's
+#: shape does not depend on E; its amplitude is taken from the softest corner)
+E_REF = 1e4
+#: at most this many cases (extremes of the grid) in the mesh check, and how many of them (those
+#: of largest displacement) get the full convergence measurement
+MAX_CASES = 48
+TOP_CASES = 3
+
+
+def _markers_mm(scene, hyp, offset_mm, E, nu, compared, obs_hyps=None):
+    """Elastic quasi-static marker displacements (n_t, n_obs) mm on ``hyp``'s mesh, one array per
+    observation hypothesis set in ``obs_hyps`` (default: ``hyp``'s own); and h_max (mm)."""
     prob = _problem(scene, hyp, offset_mm)
-    obs, _ = scene.observation(hyp, prob.mesh, compared)
-    res = simulate(prob, material_batch("elastic", E=E, nu=nu), scene.t_out(hyp), observe=obs)
-    return res.u[:, :, 0] * 1e3, prob.mesh.h_max() * 1e3
+    obs_hyps = obs_hyps or [{}]
+    ops = [_observation_or_none(scene, dict(hyp, **oh), prob.mesh, compared) for oh in obs_hyps]
+    res = simulate(prob, material_batch("elastic", E=E, nu=nu), scene.t_out(hyp))
+    u = res.u[:, :, 0]                                   # (n_t, n_dofs) m
+    return [None if op is None else (u @ op.T) * 1e3 for op in ops], prob.mesh.h_max() * 1e3
 
 
-@lru_cache(maxsize=64)
-def _choose(source_key, hyp_items, offset_mm, E, nu, compared):
+def _observation_or_none(scene, hyp, mesh, compared):
+    """The observation operator, or None where a grid extreme puts a compared marker off the
+    object (the sweep rejects those points; the check skips them)."""
+    try:
+        return scene.observation(hyp, mesh, compared)[0]
+    except ValueError:
+        return None
+
+
+@lru_cache(maxsize=256)
+def _relative_errors(source_key, hyp_items, offset_mm, nu, compared, obs_items, extra_level):
+    """Relative marker error of every mesh level (and ``extra_level``) for one case:
+    {(nx, ny): [max|u - u_ref| / max|u_ref| per observation set]}, u_ref the Richardson
+    extrapolation of the two finest levels (P1: order 2), elastic response at E_REF."""
     scene = scene_model(_SOURCES[source_key])
     hyp = dict(hyp_items)
-    levels = scene.mesh_levels
-    vals = []
+    obs_hyps = [dict(o) for o in obs_items]
+    levels = list(scene.mesh_levels)
+    if extra_level is not None and tuple(extra_level) not in map(tuple, levels):
+        levels = levels + [list(extra_level)]
+    vals = {}
     for nx, ny in levels:
-        h = dict(hyp, nx=nx, ny=ny)
-        vals.append(_markers_mm(scene, scene.check(h), offset_mm, E, nu, np.array(compared)))
+        h = scene.check(dict(hyp, nx=nx, ny=ny))
+        vals[(nx, ny)] = _markers_mm(scene, h, offset_mm, E_REF, nu, np.array(compared), obs_hyps)[0]
+    fine, finest = map(tuple, scene.mesh_levels[-2:])
     p = 2.0                                   # P1 in displacement (observed 1.85-1.93, study)
-    ref = vals[-1][0] + (vals[-1][0] - vals[-2][0]) / (2**p - 1)
-    errs = [float(np.abs(v[0] - ref).max()) for v in vals[:-1]]
-    ok = [i for i, e in enumerate(errs) if e <= ERROR_BUDGET_MM]
-    i = ok[0] if ok else len(errs) - 1
-    nx, ny = levels[i]
-    reason = (f"mesh {nx} x {ny} ({scene.pattern(hyp)}): the coarsest level with marker discretization "
-              f"error {errs[i]:.3f} mm <= {ERROR_BUDGET_MM} mm (errors by level "
-              + ", ".join(f"{a}x{b}: {e:.3f}" for (a, b), e in zip(levels, errs))
-              + f" mm, against a Richardson reference from {levels[-2]} and {levels[-1]}; checked on the "
-              f"elastic response at E = {E:.4g} Pa, nu = {nu})")
-    if not ok:
-        reason = "no level met the budget; the finest checked level is used. " + reason
-    return int(nx), int(ny), reason
+    out = {lev: [] for lev in vals if lev != finest}
+    for k in range(len(obs_hyps)):
+        if any(v[k] is None for v in vals.values()):
+            for lev in out:
+                out[lev].append(np.nan)
+            continue
+        ref = vals[finest][k] + (vals[finest][k] - vals[fine][k]) / (2**p - 1)
+        for lev in out:
+            out[lev].append(float(np.abs(vals[lev][k] - ref).max() / max(np.abs(ref).max(), 1e-300)))
+    return out
 
 
 _SOURCES: dict = {}
@@ -80,27 +106,147 @@ def _first_hyp(hyp, values):
     return h
 
 
-def choose_mesh(scene, hyp: dict, values: dict, compared):
-    """(nx, ny, reason) for a sweep whose spec leaves the mesh to the engine.
+def _extremes(v):
+    """The values of a grid axis that bound it: all of a categorical one, min and max of a number."""
+    if isinstance(v[0], str):
+        return list(v)
+    return sorted({min(v), max(v)})
+
+
+def mesh_cases(scene, fixed, values):
+    """The grid's extremes for the mesh check: [(problem hypotheses, offset, nu, [observation
+    hypothesis sets])], every categorical value and both ends of every numeric axis."""
+    hyp_names = {h.name for h in scene.hypotheses}
+    obs = [k for k in scene.observation_only if k in values]
+    struct = [k for k in values if k in hyp_names and k not in obs and k not in ("nx", "ny")]
+    base = scene.check({k: v for k, v in _first_hyp(fixed, values).items() if k not in ("nx", "ny")})
+    obs_sets = [dict(zip(obs, c)) for c in itertools.product(*[_extremes(values[k]) for k in obs])]
+    cases = []
+    for combo in itertools.product(*[_extremes(values[k]) for k in struct],
+                                   _extremes(values.get("offset_mm", [0.0])), _extremes(values["nu"])):
+        h = dict(base, **dict(zip(struct, combo[:-2])))
+        for k in obs:
+            h.pop(k, None)
+        cases.append((h, float(combo[-2]), float(combo[-1]), obs_sets))
+    return cases[:MAX_CASES]
+
+
+def _softest(values, model):
+    """The grid's softest material corner (the largest compliance J(t)): every modulus and
+    viscosity at its minimum (J decreases in each)."""
+    mat = {"E": min(values["E"])}
+    for k in ("C", "C_ela", "C_vis"):
+        if k in values:
+            mat[k] = min(values[k])
+    if mat["E"] == 0 and mat.get("C_ela", 1.0) == 0:       # no such material: the softest valid one
+        pos = [c for c in values["C_ela"] if c > 0]
+        if pos:
+            mat["C_ela"] = min(pos)
+        else:
+            mat["E"] = min([e for e in values["E"] if e > 0] or [1.0])
+    return mat
+
+
+def _amplitude_mm(scene, model, hyp, offset_mm, nu, mat, compared, obs_hyps):
+    """The largest compared marker displacement (mm) at material ``mat`` on the coarsest level,
+    inertia-free (quasi-static), per observation set."""
+    h = scene.check(dict(hyp, nx=scene.mesh_levels[0][0], ny=scene.mesh_levels[0][1]))
+    prob = _problem(scene, h, offset_mm)
+    try:
+        mats = material_batch(model, nu=nu, **mat)
+    except ValueError:
+        return [np.nan] * len(obs_hyps)
+    res = simulate(prob, mats, scene.t_out(h), form="quasi_static", on_unstable="flag", max_steps=10**6)
+    if res.status[0] != "ok":
+        return [np.nan] * len(obs_hyps)
+    u = res.u[:, :, 0]
+    ops = [_observation_or_none(scene, dict(h, **oh), prob.mesh, compared) for oh in obs_hyps]
+    return [np.nan if op is None else float(np.abs(u @ op.T).max()) * 1e3 for op in ops]
+
+
+def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
+    """Estimated marker discretization error of every mesh level over the grid's extremes.
+
+    For one Poisson ratio the viscoelastic field is the elastic one times J(t)
+    (correspondence principle), so a level's relative marker error, measured on the
+    elastic response against a Richardson reference, times the largest compared marker
+    displacement the grid produces (its softest corner, per case), bounds the absolute
+    error of every point of the grid. Returns ({level: worst estimate mm}, {level: its
+    relative error}, the worst case's description)."""
+    compared = np.asarray(compared)
+    key = _source_key(scene)
+    worst, worst_rel = {}, {}
+    mat = _softest(values, model)
+    cases = mesh_cases(scene, fixed, values)
+    # the amplitude of every case on the coarsest level is cheap; the relative error (every level
+    # up to the finest) is measured on the TOP_CASES cases of largest displacement, which
+    # dominate the estimate (relative errors vary far less between cases than amplitudes)
+    amps = [_amplitude_mm(scene, model, hyp, off, nu, mat, compared, obs) for hyp, off, nu, obs in cases]
+    order = np.argsort([-np.nanmax(a) if np.isfinite(a).any() else np.inf for a in amps], kind="stable")
+    for i in order[:TOP_CASES]:
+        hyp, off, nu, obs_sets = cases[i]
+        amp = amps[i]
+        if not np.isfinite(amp).any():
+            continue
+        rel = _relative_errors(key, tuple(sorted(hyp.items())), off, nu, tuple(bool(c) for c in compared),
+                               tuple(tuple(sorted(o.items())) for o in obs_sets),
+                               None if level is None else tuple(level))
+        for lev, rs in rel.items():
+            for k, (r, a) in enumerate(zip(rs, amp)):
+                est = r * a
+                if not np.isfinite(est):
+                    continue
+                if lev not in worst or est > worst[lev][0]:
+                    worst[lev] = (est, r, a, dict(hyp, **obs_sets[k]), off, nu)
+                worst_rel[lev] = max(worst_rel.get(lev, 0.0), r)
+    # per point, the estimate is the worst relative error of the cases times its own amplitude
+    worst = {lev: (w[0], worst_rel[lev]) + w[2:] for lev, w in worst.items()}
+    return worst, mat
+
+
+def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic", level=None):
+    """(nx, ny, reason, estimate) for a sweep: the coarsest level whose estimated marker error
+    at the grid's largest displacement is within the budget (``level``: the spec's own mesh,
+    whose error is estimated instead). ``estimate``: {'error_mm', 'relative', 'amplitude_mm',
+    'level'} or None where the mesh is not a checked rectangle.
 
     ``compared``: (n_obs,) bool, the markers the sweep compares.
     """
     if scene.mesh_levels is None:
         return None, None, (f"mesh read from {scene.obj['mesh_file']!r}, used as given: its "
                             "discretization error is not estimated (give a rectangle's mesh_levels "
-                            "for a checked choice)")
+                            "for a checked choice)"), None
     if not scene.mesh_is_chosen():
         return None, None, (f"mesh {scene.obj['nx']} x {scene.obj['ny']} set by the scene file, used as "
                             "given: its discretization error is not estimated (make nx, ny hypotheses, "
-                            "the default, for a checked choice)")
-    E = values["E"]
-    pos = [e for e in E if e > 0] or [1e4]
-    E_mid = float(np.sqrt(min(pos) * max(pos)))
-    nu = float(max(values["nu"]))
-    h = _first_hyp(hyp, values)
-    off = float(values.get("offset_mm", [0.0])[len(values.get("offset_mm", [0.0])) // 2])
-    key = tuple(sorted((k, v) for k, v in h.items() if k not in ("nx", "ny")))
-    return _choose(_source_key(scene), key, off, E_mid, nu, tuple(bool(c) for c in compared))
+                            "the default, for a checked choice)"), None
+    worst, mat = mesh_error_estimate(scene, model, hyp, values, compared, level)
+    if not worst:
+        raise ValueError("no extreme of the grid could be simulated for the mesh check")
+    levels = [tuple(l) for l in scene.mesh_levels[:-1]]
+    if level is not None:
+        chosen = tuple(level)
+    else:
+        ok = [l for l in levels if l in worst and worst[l][0] <= ERROR_BUDGET_MM]
+        chosen = ok[0] if ok else levels[-1]
+    est, rel, amp, case, off, nu = worst[chosen]
+    where = (", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in case.items()
+                       if k in values or k in scene.observation_only)
+             + f", offset {off:g} mm, nu = {nu:g}, " + ", ".join(f"{k} = {v:.3g}" for k, v in mat.items()))
+    by_level = ", ".join(f"{a}x{b}: {worst[(a, b)][0]:.3f}" for a, b in levels if (a, b) in worst)
+    reason = (f"mesh {chosen[0]} x {chosen[1]} ({scene.pattern(dict(hyp))}): estimated marker discretization "
+              f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "
+              f"grid's largest displacement ({amp:.3g} mm at {where}): relative error up to {rel:.2%} of the "
+              f"elastic response against a Richardson reference from {scene.mesh_levels[-2]} and "
+              f"{scene.mesh_levels[-1]}, worst of the {min(TOP_CASES, len(mesh_cases(scene, hyp, values)))} of "
+              f"largest displacement among {len(mesh_cases(scene, hyp, values))} extreme cases "
+              f"(estimates by level {by_level} mm)")
+    if level is not None:
+        reason = "set by the spec; " + reason
+    elif est > ERROR_BUDGET_MM:
+        reason = "no level met the budget; the finest checked level is used. " + reason
+    return int(chosen[0]), int(chosen[1]), reason, dict(error_mm=est, relative=rel, amplitude_mm=amp,
+                                                        level=[int(chosen[0]), int(chosen[1])])
 
 
 def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_steps: int, dt_fraction: float):
@@ -154,3 +300,107 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
                                 f"<= {INERTIA_BUDGET_MM} mm ({where}; dynamic and inertia-free runs compared)")
     return "dynamic", (f"dynamic: inertia moves the compared markers by up to {diff:.2g} mm > "
                        f"{INERTIA_BUDGET_MM} mm ({where}; dynamic and inertia-free runs compared)")
+
+
+#: the default marker error budget of the time integration (mm): a tenth of the mesh budget,
+#: a fiftieth of Table I's 0.5 mm reading step
+TIME_BUDGET_MM = 0.01
+#: values per material axis in the time-step check (its ends and the points between)
+TIME_LEVELS = 5
+
+
+def _time_samples(values, model):
+    """Material points that bound the grid's time error: both ends and the (geometric) middle of
+    E and of each viscosity, both ends of nu. The error of a relaxation stepped at a fixed
+    fraction of its stability limit peaks where its time constant is near the compared times,
+    which may lie inside the grid, hence the middles."""
+    def three(v):
+        """Both ends and TIME_LEVELS - 2 (geometrically) spaced values between them."""
+        pos = [x for x in v if x > 0]
+        lo, hi = (min(pos), max(pos)) if pos else (min(v), max(v))
+        inner = np.geomspace(lo, hi, TIME_LEVELS)[1:-1] if lo > 0 else np.linspace(lo, hi, TIME_LEVELS)[1:-1]
+        return sorted({min(v), *map(float, inner), max(v)})
+
+    axes = {"E": three(values["E"]), "nu": sorted({min(values["nu"]), max(values["nu"])})}
+    for k in ("C", "C_ela", "C_vis"):
+        if k in values:
+            axes[k] = three(values[k])
+    names = list(axes)
+    combos = []
+    for c in itertools.product(*axes.values()):
+        try:          # a combination the sweep would reject (E = C_ela = 0) bounds nothing
+            material_batch(model, **{n: np.array([v]) for n, v in zip(names, c)})
+        except ValueError:
+            continue
+        combos.append(c)
+    return {n: np.array([c[i] for c in combos], dtype=np.float64) for i, n in enumerate(names)}
+
+
+def _marker_runs(prob, mats, t_out, obs, fraction, max_steps):
+    res = simulate(prob, mats, t_out, form="quasi_static", observe=obs, on_unstable="flag",
+                   max_steps=max_steps, safety=fraction)
+    ok = np.array([s == "ok" for s in res.status])
+    return res.u * 1e3, ok, res
+
+
+def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_fraction,
+                     budget_mm=TIME_BUDGET_MM):
+    """(fraction, reason, estimate) of the RK4 step for a quasi-static sweep: the largest step
+    (as a fraction of each point's stability limit, at most ``dt_fraction``) whose marker error,
+    measured by step halving on the grid's bounding material points (:func:`_time_samples`,
+    at the middle of its other axes), is within ``budget_mm``.
+
+    RK4's global error is O(dt^4), so u(dt) - u(dt/2) = (15/16) e(dt) (Richardson): the
+    estimate is 16/15 of the halving difference, its worst over the samples. A step that
+    misses the budget is shrunk by (budget / estimate)^(1/4) (with a 0.8 margin) and
+    measured again. ``estimate``: {'fraction', 'error_mm' (worst sample), 'relative' (worst
+    error / that sample's largest marker displacement), 'budget_mm', 'samples'}.
+    """
+    if form != "quasi_static" or model == "elastic":
+        why = ("no time stepping: the elastic quasi-static response is an equilibrium per compared time"
+               if model == "elastic" and form == "quasi_static" else
+               f"RK4 step {dt_fraction:g} x its stability limit (the dynamic form's stability limit is far "
+               "below its accuracy limit: elastic waves are resolved in time; not error-controlled)")
+        return float(dt_fraction), why, None
+    hyp = _first_hyp(fixed, values)
+    if scene.mesh_levels is not None:
+        # inertia-free with one Poisson ratio, every mode relaxes with the material's own time
+        # constants: the step's relative error does not depend on the mesh, so it is measured
+        # on the coarsest level (cheap), and scaled per point by its displacement
+        hyp["nx"], hyp["ny"] = scene.mesh_levels[0]
+    hyp = scene.check(hyp)
+    offs = values.get("offset_mm", [0.0])
+    off = float(offs[len(offs) // 2])
+    prob = _problem(scene, hyp, off)
+    obs, _ = scene.observation(hyp, prob.mesh, np.asarray(compared))
+    t_out = scene.t_out(hyp)
+    samples = _time_samples(values, model)
+    mats = material_batch(model, **samples)
+    f = float(dt_fraction)
+    tried = []
+    for _ in range(8):
+        u1, ok1, res = _marker_runs(prob, mats, t_out, obs, f, max_steps)
+        u2, ok2, _ = _marker_runs(prob, mats, t_out, obs, f / 2, 2 * max_steps)
+        ok = ok1 & ok2
+        if not ok.any():
+            return f, (f"RK4 step {f:g} x its stability limit: no bounding sample of the grid could be "
+                       "stepped to measure its time error (unstable or over max_steps)"), None
+        err = np.abs(u1[..., ok] - u2[..., ok]).max(axis=(0, 1)) * 16 / 15        # per sample, mm
+        amp = np.abs(u2[..., ok]).max(axis=(0, 1))
+        q = int(np.argmax(err))
+        tried.append((f, float(err[q])))
+        if err[q] <= budget_mm:
+            break
+        f = f * min(0.5, 0.8 * (budget_mm / err[q]) ** 0.25)
+    worst = {n: float(v[ok][q]) for n, v in samples.items()}
+    # per point, the estimate is this relative error (the samples' worst) times its own amplitude
+    est = dict(fraction=f, error_mm=float(err[q]), relative=float(np.max(err / np.maximum(amp, 1e-300))),
+               budget_mm=budget_mm, samples=int(ok.sum()))
+    reason = (f"RK4 step {f:.3g} x each point's stability limit (half-octave ladder): estimated marker time "
+              f"error {err[q]:.2g} mm {'<=' if err[q] <= budget_mm else '>'} {budget_mm:g} mm, by step halving "
+              f"on {int(ok.sum())} bounding material points of the grid (worst at "
+              + ", ".join(f"{k} = {v:.3g}" for k, v in worst.items())
+              + "; tried " + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried) + ")")
+    if err[q] > budget_mm:
+        reason = "the budget was not met in 8 halvings; " + reason
+    return f, reason, est

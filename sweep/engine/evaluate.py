@@ -65,7 +65,13 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     out = dict(status=np.full(n, STATUS_REJECTED, np.int8), reason=np.array([""] * n, dtype=object),
                disp_mm=np.full((n, n_states, n_obs, 2), np.nan), seconds=np.zeros(n),
                dt=np.full(n, np.nan), n_steps=np.zeros(n, np.int64),
-               integrator=np.zeros(n, np.int8), crosscheck=np.full(n, np.nan))
+               integrator=np.zeros(n, np.int8), crosscheck=np.full(n, np.nan),
+               mesh_error=np.full(n, np.nan), time_error=np.full(n, np.nan))
+    # error estimates per point: the sweep's relative errors (choices) times the point's own
+    # largest compared marker displacement
+    mesh_rel = (spec.get("mesh_estimate") or {}).get("relative", np.nan)
+    time_rel = (spec.get("time_estimate") or {}).get("relative", np.nan)
+    step_fraction = spec.get("step_fraction", spec["dt_fraction"])
     groups: dict = {}
     hyps = []
     for i in range(n):
@@ -115,7 +121,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
             prob = base.with_loads(list(base.loads) + scene.loads(hyp0, params["offset_mm"][sel], base.mesh))
             t_out = scene.t_out(hyp0)      # ValueError for frame times out of order
             rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, on_unstable="flag",
-                                         max_steps=spec["max_steps"], safety=spec["dt_fraction"])
+                                         max_steps=spec["max_steps"], safety=step_fraction)
             exact = spec["time_integration"] == "exact" and correspondence_applies(prob, mats, form)[0]
             if exact:
                 # the closed-form fast path, checked against RK4 on the group's first point
@@ -168,6 +174,10 @@ def evaluate_points(spec: dict, params: dict) -> dict:
             d[:, ~inside] = np.nan          # uncompared markers outside the object: not observed
             out["disp_mm"][j] = d
             out["status"][j] = STATUS_OK
+            amp = float(np.nanmax(np.abs(d[:, compared]))) if compared.any() else np.nan
+            out["mesh_error"][j] = mesh_rel * amp
+            # stepped by RK4 (a recorded step): the sweep's relative time error; else exact in time
+            out["time_error"][j] = time_rel * amp if np.isfinite(res.dt[g]) and not exact else 0.0
     return out
 
 

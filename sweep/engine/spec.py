@@ -8,7 +8,10 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
     form = "auto"                     # quasi_static | dynamic (eq. 9) | auto (choices.choose_form)
     time_integration = "rk4"          # or "exact": correspondence principle where the scene
                                       # qualifies (force control, one nu), cross-checked by RK4
-    dt_fraction = 0.25                # RK4 step as a fraction of its stability limit
+    dt_fraction = 0.25                # largest RK4 step, as a fraction of its stability limit
+    time_error_mm = 0.01              # marker error budget of the time integration: the step is
+                                      # chosen for it (choices.choose_time_step); false: step at
+                                      # dt_fraction unchecked
     trials = [1, 2]
     markers = [1, 2, 3, 4, 5]
     metric = "rms"                    # ranking: rms | max (of the marker displacement error)
@@ -42,6 +45,7 @@ import numpy as np
 from sweep.scenes import SceneError, load_scene, scene_from_source
 from sweep.scenes.format import Ref, read_text_file, show
 
+from .choices import TIME_BUDGET_MM
 from .model import SceneModel, scene_model
 
 MATERIAL_PARAMS = {
@@ -50,7 +54,7 @@ MATERIAL_PARAMS = {
     "three_element": ("E", "nu", "C_ela", "C_vis"),
 }
 PARAM_UNITS = {"E": "Pa", "nu": "", "C": "Pa s", "C_ela": "Pa s", "C_vis": "Pa s", "offset_mm": "mm"}
-TOP_KEYS = {"name", "scene", "model", "form", "time_integration", "dt_fraction", "trials", "markers",
+TOP_KEYS = {"name", "scene", "model", "form", "time_integration", "dt_fraction", "time_error_mm", "trials", "markers",
             "metric", "top_k", "chunk_size", "max_steps", "grid", "hypotheses", "refine"}
 #: P1 on one-direction diagonals locks as nu -> 0.5: on the default ultrasonic mesh its marker
 #: error passes the 0.1 mm budget between nu = 0.3 and 0.45 (0.26 mm at 0.45, 1.7 mm at 0.499
@@ -274,6 +278,10 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     if not (_is_number(dt_fraction) and 0 < dt_fraction <= 1):
         raise SpecError(f"dt_fraction must be a number in (0, 1] (of the RK4 stability limit), got "
                         f"{show(dt_fraction)}")
+    time_error = raw.get("time_error_mm", TIME_BUDGET_MM)
+    if time_error is not False and not (_is_number(time_error) and 0 < time_error <= 10):
+        raise SpecError(f"time_error_mm must be a number in (0, 10] mm (the marker error budget of the time "
+                        f"integration) or false, got {show(time_error)}")
     top_k = _int_field(raw, "top_k", 5, 1, 100)
     chunk = _int_field(raw, "chunk_size", 128, 1, 4096)
     max_steps = _int_field(raw, "max_steps", 200_000, 1, 10**9)
@@ -361,13 +369,15 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     compared_mask = np.array([lab in compared for lab in scene.labels()])
     _check_offsets(scene, values["offset_mm"], fixed, values)
     _check_markers_inside(scene, fixed, values, compared_mask)
-    from .choices import choose_form, choose_mesh
+    from .choices import choose_form, choose_mesh, choose_time_step
 
+    mesh_estimate = None
     if "nx" in values or "ny" in values or "nx" in hyps_fixed or "ny" in hyps_fixed:
-        mesh_reason = "set by the spec"
+        mesh_reason = ("set by the spec: its discretization error is not estimated (leave nx, ny to the "
+                       "engine for a checked choice)")
     else:
         try:
-            nx, ny, mesh_reason = choose_mesh(scene, fixed, values, compared_mask)
+            nx, ny, mesh_reason, mesh_estimate = choose_mesh(scene, fixed, values, compared_mask, model)
         except ValueError as exc:
             raise SpecError(f"hypotheses: the mesh check failed: {exc}") from exc
         if nx is not None:
@@ -379,16 +389,25 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
             raise SpecError(f"hypotheses: the form check failed: {exc}") from exc
     else:
         form_reason = "set by the spec"
+    if time_error is False:
+        step_fraction, time_estimate = float(dt_fraction), None
+        dt_reason = (f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder), set by the spec "
+                     "(time_error_mm = false): its time error is not estimated")
+    else:
+        try:
+            step_fraction, dt_reason, time_estimate = choose_time_step(
+                scene, model, form, values, fixed, compared_mask, max_steps, dt_fraction, float(time_error))
+        except ValueError as exc:
+            raise SpecError(f"hypotheses: the time-step check failed: {exc}") from exc
     data = dict(name=name if name is not None else f"{scene_name}-{model}", scene=scene_name,
                 scene_source=sdef.source, model=model,
                 form=form, time_integration=integ, dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
                 chunk_size=chunk, max_steps=max_steps, grid_values=values,
                 hypotheses={k: v for k, v in fixed.items() if k not in values},
                 refine={"starts": starts, "maxfev": maxfev}, form_reason=form_reason,
-                mesh_reason=mesh_reason,
-                dt_reason=(f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder): at 0.25 the "
-                           "time error at the markers is ~1e-3 mm, a hundredth of the 0.1 mm budget "
-                           "(run_sweep.py study)"),
+                mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
+                dt_reason=dt_reason, time_error_mm=time_error, step_fraction=step_fraction,
+                time_estimate=time_estimate,
                 warnings=locking_warnings(scene, values, fixed) + scale_warnings(scene, model, form, values, fixed))
     return SweepSpec(data)
 
@@ -398,10 +417,16 @@ def restore_spec(stored: dict) -> SweepSpec:
     expanded lists and the mesh/form choices are fixed, so it reproduces the stored sweep."""
     d = dict(stored)
     d["grid"] = d.pop("grid_values")
-    for k in ("form_reason", "mesh_reason", "dt_reason", "warnings"):
+    for k in ("form_reason", "mesh_reason", "dt_reason", "warnings", "mesh_estimate", "time_estimate",
+              "step_fraction"):
         d.pop(k, None)
     source = d.pop("scene_source")
-    return validate_spec(d, scene_source=source)
+    d["time_error_mm"] = False          # the sweep's step is stored: not chosen again
+    spec = validate_spec(d, scene_source=source)
+    for k in ("mesh_estimate", "time_estimate", "step_fraction", "dt_reason", "time_error_mm"):
+        if k in stored:                 # the sweep's own choices and estimates
+            spec.data[k] = stored[k]
+    return spec
 
 
 def locking_warnings(scene, values, fixed):

@@ -143,6 +143,8 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
         f.attrs["form_reason"] = spec["form_reason"]
         f.attrs["mesh_reason"] = spec["mesh_reason"]
         f.attrs["dt_reason"] = spec["dt_reason"]
+        for key in ("mesh_estimate", "time_estimate"):
+            f.attrs[key] = json.dumps(spec.data.get(key))
         f.attrs["warnings"] = json.dumps(spec["warnings"])
         f.attrs["time_integration"] = spec["time_integration"]
         f.attrs["dt_fraction"] = spec["dt_fraction"]
@@ -169,6 +171,12 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
         it = _filled(g, "integrator", (P,), np.int8, -1)
         it.attrs["names"] = "rk4,exact"
         _filled(g, "crosscheck_mm", (P,), np.float64, np.nan)
+        _filled(g, "mesh_error_mm", (P,), np.float64, np.nan).attrs["meaning"] = \
+            ("estimated marker discretization error (mm): the sweep's relative mesh error (spec mesh_estimate) "
+             "x the point's largest compared marker displacement; NaN where not estimated")
+        _filled(g, "time_error_mm", (P,), np.float64, np.nan).attrs["meaning"] = \
+            ("estimated marker error of the time integration (mm): the sweep's relative RK4 error (spec "
+             "time_estimate) x the point's largest compared displacement; 0 exact in time; NaN not estimated")
         gc = f.create_group("chunks")
         _filled(gc, "done", (n_chunks,), np.int8, 0)
         _filled(gc, "digest", (n_chunks,), f"S{DIGEST_LEN}", b"")
@@ -336,7 +344,8 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict) -> None:
     rows = {"sim/displacement_mm": res["disp_mm"], "points/status": res["status"],
             "points/reason": np.array([s.encode()[:REASON_LEN] for s in res["reason"]], dtype=f"S{REASON_LEN}"),
             "points/seconds": res["seconds"], "points/dt": res["dt"], "points/n_steps": res["n_steps"],
-            "points/integrator": res["integrator"], "points/crosscheck_mm": res["crosscheck"]}
+            "points/integrator": res["integrator"], "points/crosscheck_mm": res["crosscheck"],
+            "points/mesh_error_mm": res["mesh_error"], "points/time_error_mm": res["time_error"]}
     for t, (rms, mx) in errors.items():
         rows[f"errors/{t}/rms_mm"] = rms
         rows[f"errors/{t}/max_mm"] = mx

@@ -1,0 +1,123 @@
+"""The accuracy the engine now reaches per point, measured on random points of the default grid.
+
+Twelve points drawn (seeded) from the default sweep's ranges (ultrasonic scene, three-element
+model, sliding floor, pressure). For each:
+
+* **mesh error**: the exact-in-time markers (``kernels.simulate_exact``: no time error) on a
+  mesh level against a Richardson extrapolation of 96 x 40 and 192 x 80, at the old default
+  level (24 x 10) and at the level the engine now chooses;
+* **time error**: the sweep's RK4 (at the engine's chosen step) against the exact path on the
+  chosen mesh;
+* the engine's own per-point estimates of both (``/points/mesh_error_mm``, ``time_error_mm``),
+  which should bound the true errors;
+* cost: seconds per point of the engine's batched evaluation (``evaluate_points``, RK4) on the
+  old and the new mesh, same points, same process (medians of 3).
+
+    python benchmarks/accuracy_check.py [--out benchmarks/accuracy_check.json]
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+import numpy as np  # noqa: E402
+
+from kernels import material_batch, simulate_exact  # noqa: E402
+from sweep.engine.evaluate import evaluate_points  # noqa: E402
+from sweep.engine.runner import warm_jit  # noqa: E402
+from sweep.engine.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
+
+SEED = 10
+N_POINTS = 12
+OLD_LEVEL = (24, 10)
+
+
+def random_points(spec, rng, n):
+    ax = spec.axes()
+
+    def logu(k):
+        return np.exp(rng.uniform(np.log(min(ax[k])), np.log(max(ax[k])), n))
+
+    return dict(E=logu("E"), nu=rng.uniform(min(ax["nu"]), max(ax["nu"]), n), C_ela=logu("C_ela"),
+                C_vis=logu("C_vis"), offset_mm=rng.uniform(min(ax["offset_mm"]), max(ax["offset_mm"]), n),
+                marker_height_mm=rng.uniform(min(ax["marker_height_mm"]), max(ax["marker_height_mm"]), n))
+
+
+def exact_markers(scene, hyp, level, p, compared):
+    """(n_points, n_t, n_compared, 2) mm, exact in time, on mesh ``level``."""
+    h = scene.check(dict(hyp, nx=level[0], ny=level[1], marker_height_mm=float(p["marker_height_mm"][0])))
+    off = float(p["offset_mm"][0])
+    prob = scene.problem(h, off)
+    prob = prob.with_loads(list(prob.loads) + scene.loads(h, [off], prob.mesh))
+    obs, _ = scene.observation(h, prob.mesh, compared)
+    mats = material_batch("three_element", E=p["E"], nu=p["nu"], C_ela=p["C_ela"], C_vis=p["C_vis"])
+    u = simulate_exact(prob, mats, scene.t_out(h), observe=obs).u[:, :, 0]
+    return u.reshape(u.shape[0], -1, 2)[:, compared] * 1e3
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "accuracy_check.json"))
+    args = ap.parse_args(argv)
+    warm_jit()
+    spec = validate_spec(DEFAULT_SPEC)
+    scene = spec.scene
+    new_level = (int(spec["hypotheses"]["nx"]), int(spec["hypotheses"]["ny"]))
+    compared = np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
+    hyp = {k: v for k, v in spec["hypotheses"].items() if k not in ("nx", "ny")}
+    pts = random_points(spec, np.random.default_rng(SEED), N_POINTS)
+    rows = []
+    for i in range(N_POINTS):
+        p = {k: np.array([v[i]]) for k, v in pts.items()}
+        ref_a = exact_markers(scene, hyp, (96, 40), p, compared)
+        ref_b = exact_markers(scene, hyp, (192, 80), p, compared)
+        ref = ref_b + (ref_b - ref_a) / 3.0                  # Richardson, P1 order 2
+        mesh_old = float(np.abs(exact_markers(scene, hyp, OLD_LEVEL, p, compared) - ref).max())
+        ex_new = exact_markers(scene, hyp, new_level, p, compared)
+        mesh_new = float(np.abs(ex_new - ref).max())
+        res = evaluate_points(spec.data, {k: v.astype(float) for k, v in p.items()})
+        d = res["disp_mm"][0][:, compared]
+        time_new = float(np.abs(d - ex_new).max())
+        rows.append(dict(point={k: float(v[0]) for k, v in p.items()}, amplitude_mm=float(np.abs(ref).max()),
+                         mesh_error_old_mm=mesh_old, mesh_error_new_mm=mesh_new,
+                         mesh_estimate_mm=float(res["mesh_error"][0]), time_error_mm=time_new,
+                         time_estimate_mm=float(res["time_error"][0]), dt_s=float(res["dt"][0])))
+    # cost of the accuracy: the same 12 points through the engine on the old and the new mesh
+    cost = {}
+    for name, level in (("old", OLD_LEVEL), ("new", new_level)):
+        data = dict(spec.data, hypotheses=dict(spec["hypotheses"], nx=level[0], ny=level[1]))
+        times = []
+        for _ in range(3):
+            t0 = time.perf_counter()
+            evaluate_points(data, {k: v.astype(float) for k, v in pts.items()})
+            times.append(time.perf_counter() - t0)
+        cost[name] = dict(level=list(level), seconds_per_point=float(np.median(times)) / N_POINTS)
+    rep = dict(machine=f"{platform.platform()} / {platform.processor() or 'cpu'}", seed=SEED,
+               chosen_level=list(new_level), mesh_reason=spec["mesh_reason"], dt_reason=spec["dt_reason"],
+               rows=rows, cost=cost)
+    Path(args.out).write_text(json.dumps(rep, indent=1))
+    print(f"chosen mesh {new_level[0]} x {new_level[1]} (was {OLD_LEVEL[0]} x {OLD_LEVEL[1]}); step: "
+          f"{spec['step_fraction']:g} x stability limit")
+    print(f"{'E kPa':>7} {'nu':>5} {'C_ela':>8} {'C_vis':>8} {'amp mm':>7} | {'mesh old':>8} {'mesh new':>8} "
+          f"{'estimate':>8} | {'time':>8} {'estimate':>8}")
+    for r in rows:
+        q = r["point"]
+        print(f"{q['E'] / 1e3:7.2f} {q['nu']:5.3f} {q['C_ela']:8.3g} {q['C_vis']:8.3g} {r['amplitude_mm']:7.2f} | "
+              f"{r['mesh_error_old_mm']:8.3f} {r['mesh_error_new_mm']:8.3f} {r['mesh_estimate_mm']:8.3f} | "
+              f"{r['time_error_mm']:8.1e} {r['time_estimate_mm']:8.1e}")
+    print(f"cost per point: {cost['old']['seconds_per_point'] * 1e3:.2f} ms ({OLD_LEVEL[0]} x {OLD_LEVEL[1]}) -> "
+          f"{cost['new']['seconds_per_point'] * 1e3:.2f} ms ({new_level[0]} x {new_level[1]}), ratio "
+          f"{cost['new']['seconds_per_point'] / cost['old']['seconds_per_point']:.2f}")
+    print(f"wrote {args.out}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
