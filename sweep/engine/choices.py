@@ -326,14 +326,40 @@ def _time_samples(values, model):
         if k in values:
             axes[k] = three(values[k])
     names = list(axes)
-    combos = []
-    for c in itertools.product(*axes.values()):
+    combos, valid = list(itertools.product(*axes.values())), []
+    for c in combos:
         try:          # a combination the sweep would reject (E = C_ela = 0) bounds nothing
             material_batch(model, **{n: np.array([v]) for n, v in zip(names, c)})
+            valid.append(True)
         except ValueError:
-            continue
-        combos.append(c)
-    return {n: np.array([c[i] for c in combos], dtype=np.float64) for i, n in enumerate(names)}
+            valid.append(False)
+    valid = np.array(valid)
+    samples = {n: np.array([c[i] for c in combos], dtype=np.float64)[valid] for i, n in enumerate(names)}
+    return samples, axes, valid
+
+
+def time_relative(estimate, params) -> np.ndarray:
+    """Per point (n,): the largest relative time error of the sample lattice's nodes around each
+    point (the 2^d vertices of its cell in the time-step check's lattice), else the worst
+    overall. ``params``: {name: (n,) array} of the points' materials."""
+    lat = estimate.get("lattice")
+    n = len(next(iter(params.values())))
+    if not lat:
+        return np.full(n, estimate["relative"])
+    names = list(lat["axes"])
+    rel = np.array(lat["relative"], dtype=np.float64).reshape([len(lat["axes"][k]) for k in names])
+    bounds = []
+    for k in names:
+        ax = np.asarray(lat["axes"][k])
+        v = np.asarray(params[k], dtype=np.float64)
+        hi = np.clip(np.searchsorted(ax, v), 0, ax.size - 1)
+        lo = np.clip(hi - 1, 0, ax.size - 1)
+        bounds.append((lo, hi))
+    out = np.full(n, -np.inf)
+    for corner in itertools.product((0, 1), repeat=len(names)):
+        idx = tuple(bounds[d][c] for d, c in enumerate(corner))
+        out = np.fmax(out, rel[idx])
+    return np.where(np.isfinite(out), out, estimate["relative"])
 
 
 def _marker_runs(prob, mats, t_out, obs, fraction, max_steps):
@@ -374,7 +400,7 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     prob = _problem(scene, hyp, off)
     obs, _ = scene.observation(hyp, prob.mesh, np.asarray(compared))
     t_out = scene.t_out(hyp)
-    samples = _time_samples(values, model)
+    samples, lattice_axes, valid = _time_samples(values, model)
     mats = material_batch(model, **samples)
     f = float(dt_fraction)
     tried = []
@@ -393,9 +419,16 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
             break
         f = f * min(0.5, 0.8 * (budget_mm / err[q]) ** 0.25)
     worst = {n: float(v[ok][q]) for n, v in samples.items()}
-    # per point, the estimate is this relative error (the samples' worst) times its own amplitude
-    est = dict(fraction=f, error_mm=float(err[q]), relative=float(np.max(err / np.maximum(amp, 1e-300))),
-               budget_mm=budget_mm, samples=int(ok.sum()))
+    # per point, the estimate is the relative error of the lattice nodes around it (time_relative)
+    # times its own amplitude
+    rel_all = np.full(valid.size, np.nan)
+    rel_valid = np.full(int(valid.sum()), np.nan)
+    rel_valid[ok] = err / np.maximum(amp, 1e-300)
+    rel_all[valid] = rel_valid
+    est = dict(fraction=f, error_mm=float(err[q]), relative=float(np.nanmax(rel_all)),
+               budget_mm=budget_mm, samples=int(ok.sum()),
+               lattice=dict(axes={k: [float(x) for x in v] for k, v in lattice_axes.items()},
+                            relative=[None if not np.isfinite(r) else float(r) for r in rel_all]))
     reason = (f"RK4 step {f:.3g} x each point's stability limit (half-octave ladder): estimated marker time "
               f"error {err[q]:.2g} mm {'<=' if err[q] <= budget_mm else '>'} {budget_mm:g} mm, by step halving "
               f"on {int(ok.sum())} bounding material points of the grid (worst at "

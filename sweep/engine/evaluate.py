@@ -14,6 +14,7 @@ import numpy as np
 
 from kernels import correspondence_applies, material_batch, simulate, simulate_exact
 
+from .choices import time_relative
 from .model import plane_stress_equivalent, scene_model
 
 STATUS_PENDING, STATUS_OK, STATUS_UNSTABLE, STATUS_REJECTED = 0, 1, 2, 3
@@ -70,7 +71,9 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     # error estimates per point: the sweep's relative errors (choices) times the point's own
     # largest compared marker displacement
     mesh_rel = (spec.get("mesh_estimate") or {}).get("relative", np.nan)
-    time_rel = (spec.get("time_estimate") or {}).get("relative", np.nan)
+    time_est = spec.get("time_estimate")
+    time_rel = np.full(n, np.nan) if time_est is None else time_relative(
+        time_est, {k: np.asarray(params[k], dtype=np.float64) for k in time_est.get("lattice", {}).get("axes", {})})
     step_fraction = spec.get("step_fraction", spec["dt_fraction"])
     groups: dict = {}
     hyps = []
@@ -177,7 +180,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
             amp = float(np.nanmax(np.abs(d[:, compared]))) if compared.any() else np.nan
             out["mesh_error"][j] = mesh_rel * amp
             # stepped by RK4 (a recorded step): the sweep's relative time error; else exact in time
-            out["time_error"][j] = time_rel * amp if np.isfinite(res.dt[g]) and not exact else 0.0
+            out["time_error"][j] = time_rel[j] * amp if np.isfinite(res.dt[g]) and not exact else 0.0
     return out
 
 
