@@ -230,9 +230,9 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
         ok = [l for l in levels if l in worst and worst[l][0] <= ERROR_BUDGET_MM]
         chosen = ok[0] if ok else levels[-1]
     est, rel, amp, case, off, nu = worst[chosen]
-    where = (", ".join(f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in case.items()
-                       if k in values or k in scene.observation_only)
-             + f", offset {off:g} mm, nu = {nu:g}, " + ", ".join(f"{k} = {v:.3g}" for k, v in mat.items()))
+    where = ", ".join([f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in case.items()
+                       if k in values or k in scene.observation_only]
+                      + [f"offset {off:g} mm", f"nu = {nu:g}"] + [f"{k} = {v:.3g}" for k, v in mat.items()])
     by_level = ", ".join(f"{a}x{b}: {worst[(a, b)][0]:.3f}" for a, b in levels if (a, b) in worst)
     reason = (f"mesh {chosen[0]} x {chosen[1]} ({scene.pattern(dict(hyp))}): estimated marker discretization "
               f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "

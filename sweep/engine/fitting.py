@@ -177,6 +177,8 @@ FD_STEP = 1e-6
 LSQ_STATUS = {-1: "failed (improper input)", 0: "stopped at the evaluation cap (not converged)",
               1: "converged (gradient, gtol)", 2: "converged (cost change, ftol)",
               3: "converged (step size, xtol)", 4: "converged (ftol and xtol)"}
+#: a final projected gradient (scaled units) above which an xtol stop is reported as a kink
+KINK_GRADIENT = 1e-4
 #: the status stored when the optimiser's end was worse than its grid start (which is kept)
 STATUS_KEPT_START = 5
 
@@ -461,6 +463,10 @@ def fit_table(path) -> str:
                     "the optimiser ended above its grid start, which is kept"
                 if metric != "rms" and st in (0, 2):
                     what = "stopped at the evaluation cap" if st == 0 else "converged (Powell xtol 1e-4)"
+                elif st == 3 and opt > KINK_GRADIENT:
+                    what = ("stopped: the step shrank below xtol while the gradient is not small, a kink of "
+                            "the misfit (a marker crossing a triangle edge, or an RK4 step jumping a "
+                            "half-octave), not a smooth optimum")
                 lines.append(f"  {target:<20} {what}; {nfev} evaluations"
                              + (f" + {njev} Jacobians, final |projected gradient| {opt:.2g}" if njev else ""))
         if flagged:
