@@ -62,6 +62,7 @@ def cmd_run(args) -> int:
               f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
         print(f"form: {spec['form_reason']}")
         print(f"mesh: {spec['mesh_reason']}")
+        print(f"step: {spec['dt_reason']}")
     for w in spec["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     try:

@@ -64,6 +64,8 @@ CASES = [
     ("chunk_bool", ".json", _with(chunk_size=True), ["chunk_size"]),
     ("max_steps_float", ".json", _with(max_steps=1e5), ["max_steps"]),
     ("dt_fraction_bool", ".json", _with(dt_fraction=True), ["dt_fraction"]),
+    ("time_error_bool", ".json", _with(time_error_mm=True), ["time_error_mm"]),
+    ("time_error_negative", ".json", _with(time_error_mm=-0.01), ["time_error_mm"]),
     ("dt_fraction_nan", ".json", _with(dt_fraction=float("nan")), ["NaN"]),
     ("wrapping_product", ".json", _with(grid={"E": {"log": [1e3, 1e5], "n": 65536},
                                              "nu": {"lin": [0.1, 0.4], "n": 65536},
