@@ -221,6 +221,7 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
                             "given: its discretization error is not estimated (make nx, ny hypotheses, "
                             "the default, for a checked choice)"), None
     worst, mat = mesh_error_estimate(scene, model, hyp, values, compared, level)
+    n_cases = len(mesh_cases(scene, hyp, values))
     if not worst:
         raise ValueError("no extreme of the grid could be simulated for the mesh check")
     levels = [tuple(l) for l in scene.mesh_levels[:-1]]
@@ -238,8 +239,8 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
               f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "
               f"grid's largest displacement ({amp:.3g} mm at {where}): relative error up to {rel:.2%} of the "
               f"elastic response against a Richardson reference from {scene.mesh_levels[-2]} and "
-              f"{scene.mesh_levels[-1]}, worst of the {min(TOP_CASES, len(mesh_cases(scene, hyp, values)))} of "
-              f"largest displacement among {len(mesh_cases(scene, hyp, values))} extreme cases "
+              f"{scene.mesh_levels[-1]}, worst of the {min(TOP_CASES, n_cases)} of "
+              f"largest displacement among {n_cases} extreme cases "
               f"(estimates by level {by_level} mm)")
     if level is not None:
         reason = "set by the spec; " + reason

@@ -135,14 +135,10 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
     out = Path(out)
     storage.check_writable(out)
     try:
-        lock = filelock.ResultLock(out, argv)
-        lock.__enter__()
-    except filelock.ResultBusyError as exc:
+        with filelock.ResultLock(out, argv):
+            return _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine)
+    except filelock.ResultBusyError as exc:       # raised on entering, before any work
         raise storage.ResultFileError(str(exc)) from None
-    try:
-        return _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine)
-    finally:
-        lock.__exit__(None, None, None)
 
 
 def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine):
@@ -230,6 +226,7 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
         with contextlib.ExitStack() as stack:
             with storage.damage_guard(out):
                 f = stack.enter_context(h5py.File(out, "r+"))
+                row_names = storage.row_datasets(f)      # the file's structure never changes
             if jobs == 1 and backend == "loky":      # in-process: no pickling, same results
                 results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
             else:
@@ -249,7 +246,7 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
             for c, res in results:
                 errs = marker_errors(res["disp_mm"], measured, labels, spec["trials"], spec["markers"])
                 with storage.damage_guard(out):
-                    storage.write_chunk(f, c, c * cs, res, errs)
+                    storage.write_chunk(f, c, c * cs, res, errs, row_names)
                 bar.update(len(res["status"]))
                 if stop.requested:
                     raise KeyboardInterrupt

@@ -338,8 +338,9 @@ def done_chunks(path) -> np.ndarray:
         return f["chunks/done"][:].astype(bool)
 
 
-def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict) -> None:
-    """Write one chunk's rows, flush, then its digest and done flag, and flush again."""
+def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=None) -> None:
+    """Write one chunk's rows, flush, then its digest and done flag, and flush again.
+    ``names``: :func:`row_datasets` of ``f`` (walked once per run by the caller, else here)."""
     hi = lo + len(res["status"])
     rows = {"sim/displacement_mm": res["disp_mm"], "points/status": res["status"],
             "points/reason": np.array([s.encode()[:REASON_LEN] for s in res["reason"]], dtype=f"S{REASON_LEN}"),
@@ -351,7 +352,7 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict) -> None:
         rows[f"errors/{t}/max_mm"] = mx
     for name, arr in rows.items():
         f[name][lo:hi] = arr
-    names = row_datasets(f)
+    names = row_datasets(f) if names is None else names
     stored = {n: (rows[n] if n in rows else f[n][lo:hi]) for n in names}   # parameters: from creation
     digest = chunk_digest(c, {n: np.asarray(stored[n], dtype=f[n].dtype) for n in names})
     f.flush()
