@@ -196,3 +196,21 @@ def test_ctrl_c_of_a_dask_run_leaves_no_task_on_the_cluster(tmp_path):
         while time.time() < deadline and n_tasks():
             time.sleep(0.3)
         assert n_tasks() == 0, "tasks of the stopped run are still on the cluster"
+
+
+def test_the_shutdown_log_filter_drops_only_a_closed_comm():
+    distributed = pytest.importorskip("distributed")
+    import logging
+
+    from sweep.engine.runner import _closed_comm_filter
+
+    def record(exc):
+        try:
+            raise exc
+        except Exception:
+            return logging.LogRecord("tornado.application", logging.ERROR, __file__, 1,
+                                     "Exception in callback", None, sys.exc_info())
+
+    assert not _closed_comm_filter(record(distributed.comm.core.CommClosedError("Stream is closed")))
+    assert _closed_comm_filter(record(ValueError("a real error")))
+    assert _closed_comm_filter(logging.LogRecord("tornado.application", logging.ERROR, __file__, 1, "x", None, None))

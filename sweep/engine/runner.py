@@ -8,6 +8,7 @@ instead of compiling them.
 from __future__ import annotations
 
 import contextlib
+import logging
 import os
 import signal
 import sys
@@ -97,6 +98,12 @@ class _StopRequest:
         self.requested = True
 
 
+def _closed_comm_filter(record: logging.LogRecord) -> bool:
+    """Drop the log record of a comm closed by our own client shutdown (nothing to act on)."""
+    exc = record.exc_info[1] if record.exc_info else None
+    return not (exc is not None and type(exc).__name__ in ("CommClosedError", "StreamClosedError"))
+
+
 @contextlib.contextmanager
 def _backend(backend: str, scheduler: str | None, n_jobs: int):
     if backend == "dask":
@@ -114,6 +121,9 @@ def _backend(backend: str, scheduler: str | None, n_jobs: int):
             pending = [Future(key, client) for key in list(client.futures)]
             if pending:
                 client.cancel(pending, force=True)
+            # joblib's as_completed may still be fetching a result that finished as we stopped;
+            # closing the client breaks that fetch, and tornado would log its traceback
+            logging.getLogger("tornado.application").addFilter(_closed_comm_filter)
             client.close()
     else:
         yield
