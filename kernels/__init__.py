@@ -15,7 +15,7 @@ from .exact import correspondence_applies, creep_compliance_integral, simulate_e
 from .integrators import (KIND_NAMES, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, rk4_amplification,
                           rk4_stable_step, rk4_stable_steps)
 from .kkt import KKTFactorization
-from .materials import MODELS, MaterialBatch, creep_compliance, material_batch
+from .materials import MODELS, MaterialBatch, creep_compliance, material_batch, material_faults
 from .mesh import TriMesh, check_mesh, interpolation_matrix, locate_points, rectangle_mesh
 from .problem import FORMS, FEProblem, SimulationResult, UnstableError, simulate, stability
 

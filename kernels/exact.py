@@ -81,13 +81,19 @@ def _history(profile, model, t, E, C_ela, C_vis):
 
 
 def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=None,
-                   divergence_limit: float | None = None) -> SimulationResult:
+                   divergence_limit: float | None = None, load_column=None) -> SimulationResult:
     """The quasi-static response of every point in closed form in time (see module docstring).
 
     A point whose displacement anywhere in the mesh exceeds ``divergence_limit`` (m,
     default the object's size, as for :func:`simulate`) at an output time has left
     small strain: it is 'unstable', its u NaN. Raises ValueError naming the reason when
     the scene does not qualify.
+
+    load_column : (n_points,) int, optional
+        Point q takes column ``load_column[q]`` of every load's f0 (n_dofs, n_columns);
+        default column q (or the single column). Points sharing a column and a Poisson
+        ratio share one static solve: a sweep of many materials over a few load positions
+        costs one solve per (position, nu), the rest is the closed-form H(t) per point.
     """
     ok, why = correspondence_applies(problem, materials, "quasi_static")
     if not ok:
@@ -100,22 +106,32 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
     u = np.zeros((t_out.size, n_obs, P))
     limit = problem.size if divergence_limit is None else float(divergence_limit)
     peak = np.zeros(P)       # max over dofs and output times of |u| (m)
+    n_cols = [ld.f0.shape[1] if ld.f0.ndim == 2 else 1 for ld in problem.loads]
+    if load_column is None:
+        column = np.arange(P) if max(n_cols) > 1 else np.zeros(P, dtype=np.int64)
+    else:
+        column = np.asarray(load_column, dtype=np.int64).reshape(-1)
+        if column.shape != (P,) or np.any(column < 0) or np.any(column >= max(n_cols)):
+            raise ValueError(f"load_column must be ({P},) ints in [0, {max(n_cols)}), one per point")
+    for k, ld in zip(n_cols, problem.loads):
+        if k not in (1, max(n_cols)):
+            raise ValueError(f"load {ld.name!r} has {k} columns; the others have {max(n_cols)}")
     for nu_val in np.unique(nu):
         sel = np.flatnonzero(nu == nu_val)
+        cols, inv = np.unique(column[sel], return_inverse=True)     # the static solves needed
         lam1 = nu_val / ((1 + nu_val) * (1 - 2 * nu_val))
         mu1 = 1.0 / (2 * (1 + nu_val))
         kkt = problem.kkt(0, "stiffness", _ratio(lam1, mu1))
         m = problem.schedule.phases[0][1].n_constraints
         parts = []
-        for ld in problem.loads:
-            f0 = ld.f0[:, sel] if ld.f0.ndim == 2 and ld.f0.shape[1] > 1 else \
-                np.repeat(ld.f0.reshape(-1, 1), sel.size, axis=1)
-            u1, _ = kkt.solve(f0, np.zeros((m, sel.size)), scale=np.full(sel.size, mu1))  # E = 1 Pa
-            o1 = u1 if observe is None else observe @ u1
+        for k, ld in zip(n_cols, problem.loads):
+            f0 = ld.f0.reshape(-1, k)[:, cols] if k > 1 else np.repeat(ld.f0.reshape(-1, 1), cols.size, axis=1)
+            u1, _ = kkt.solve(f0, np.zeros((m, cols.size)), scale=np.full(cols.size, mu1))  # E = 1 Pa
+            o1 = u1 if observe is None else observe @ u1                        # (n_obs, n_cols)
             H = _history(ld.profile, materials.model, t_out, materials.E[sel], materials.C_ela[sel],
-                         materials.C_vis[sel])                                               # (n_t, P)
-            u[:, :, sel] += o1[None] * H[:, None, :]
-            parts.append((u1, H))
+                         materials.C_vis[sel])                                  # (n_t, n_sel)
+            u[:, :, sel] += o1[:, inv][None] * H[:, None, :]
+            parts.append((u1, inv, H))
         peak[sel] = _peak(parts) if parts else 0.0
     unstable = ~(peak <= limit)
     u[:, :, unstable] = np.nan
@@ -129,13 +145,14 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
 
 
 def _peak(parts, block: int = 256) -> np.ndarray:
-    """max over dofs and times of |sum_l u1_l H_l| per point, from [(u1 (n, P), H (n_t, P))]."""
+    """max over dofs and times of |sum_l u1_l H_l| per point, from [(u1 (n, n_cols), column (P,),
+    H (n_t, P))]: point q's static response is column ``column[q]`` of u1."""
     if len(parts) == 1:        # one load: the maximum factors
-        u1, H = parts[0]
-        return np.abs(u1).max(axis=0) * np.abs(H).max(axis=0)
-    P = parts[0][0].shape[1]
+        u1, column, H = parts[0]
+        return np.abs(u1).max(axis=0)[column] * np.abs(H).max(axis=0)
+    P = parts[0][2].shape[1]
     out = np.empty(P)
     for a in range(0, P, block):
-        acc = sum(u1[:, None, a:a + block] * H[None, :, a:a + block] for u1, H in parts)
+        acc = sum(u1[:, None, column[a:a + block]] * H[None, :, a:a + block] for u1, column, H in parts)
         out[a:a + block] = np.abs(acc).max(axis=(0, 1))
     return out

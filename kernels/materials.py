@@ -158,6 +158,30 @@ def material_batch(model: str, E, nu, C_ela=None, C_vis=None, C=None,
     return MaterialBatch(model, *(np.ascontiguousarray(a) for a in arrays))
 
 
+def material_faults(model: str, E, nu, C_ela=None, C_vis=None, C=None) -> np.ndarray:
+    """(n_points,) bool: the points :func:`material_batch` refuses, found in one array pass.
+
+    For sweeps: mask the faulty points, batch the rest, and ask :func:`material_batch`
+    about a faulty point alone for its message. Same rules as :func:`material_batch`
+    (dashpot Poisson ratios equal to ``nu``).
+    """
+    if model not in MODELS:
+        raise ValueError(f"model must be one of {MODELS}, got {model!r}")
+    f = lambda x: np.atleast_1d(np.asarray(np.nan if x is None else x, dtype=np.float64))
+    E, nu = f(E), f(nu)
+    bad = ~np.isfinite(nu) | ~(nu < 0.5) | ~(nu > -1.0) | ~np.isfinite(E)
+    if model == "three_element":
+        Ce, Cv = f(C_ela), f(C_vis)
+        bad = bad | ~(E >= 0) | ~(Ce >= 0) | ~np.isfinite(Ce) | np.isnan(Cv) | ~(Cv > 0) \
+            | ((Ce == 0) & (E == 0)) | (np.isinf(Cv) & (Ce == 0))
+    else:
+        bad = bad | ~(E > 0)
+        if model == "maxwell":
+            Cm = f(C)
+            bad = bad | ~np.isfinite(Cm) | ~(Cm > 0)
+    return bad
+
+
 def creep_compliance(model: str, t, E, C_ela=0.0, C_vis=np.inf):
     """One-dimensional creep compliance J(t) (1/Pa) of each model, t >= 0 (s).
 

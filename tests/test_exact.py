@@ -79,3 +79,25 @@ def test_every_form_and_path_applies_the_same_small_strain_limit(model, soft, st
             assert list(dyn.status) == ["unstable"], dyn.reason
         else:
             assert np.abs(qs.u - ex.u).max() <= 1e-3 * np.abs(ex.u).max()
+
+
+def test_shared_load_columns_give_the_per_point_columns_result():
+    """Points sharing a load position share one static solve (load_column); the result is the
+    one of giving every point its own copy of the column, and nonsense columns are refused."""
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    x0 = np.array([0.01, 0.03, 0.02])
+    f = edge_pressure_load(mesh, 0.075, x0, x0 + 0.03, 3000.0)          # (n_dofs, 3) positions
+    column = np.array([2, 0, 0, 1, 2, 1, 0])
+    mats = material_batch("three_element", E=np.linspace(8e3, 2e4, 7), C_ela=2e4, C_vis=2e5,
+                          nu=np.array([0.3, 0.42, 0.3, 0.3, 0.42, 0.42, 0.3]))
+    sched = ConstraintSchedule.always(fixed_floor(mesh))
+    prof = PiecewiseLinear.box(2.0)
+    t = np.linspace(0.5, 6.0, 5)
+    shared = simulate_exact(FEProblem(mesh, 0.075, 1185.0, sched, [Load("w", f, prof)]), mats, t,
+                            load_column=column)
+    own = simulate_exact(FEProblem(mesh, 0.075, 1185.0, sched, [Load("w", f[:, column], prof)]), mats, t)
+    assert np.abs(shared.u).max() > 0
+    assert np.allclose(shared.u, own.u, rtol=1e-13, atol=1e-13 * np.abs(own.u).max())
+    with pytest.raises(ValueError, match="load_column"):
+        simulate_exact(FEProblem(mesh, 0.075, 1185.0, sched, [Load("w", f, prof)]), mats, t,
+                       load_column=np.full(7, 3))

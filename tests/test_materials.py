@@ -188,3 +188,22 @@ def test_short_retardation_limit_approaches_maxwell_and_stiff_limits_are_refused
     assert gaps[1] < 1e-12 and gaps[2] < 1e-12
     with pytest.raises(ValueError, match="would need about .* RK4 steps"):
         simulate(prob, material_batch("maxwell", E=1.5e4, C=1e-4, nu=NU), t, max_steps=100_000)
+
+
+def test_the_vectorised_fault_mask_refuses_exactly_what_material_batch_refuses():
+    from kernels import material_faults
+
+    rng = np.random.default_rng(3)
+    pool = np.array([-1.0, 0.0, 1e-3, 5e3, 1e5, np.inf, -np.inf, np.nan])
+    nus = np.array([-1.0, -0.99, 0.0, 0.3, 0.4999, 0.5, 0.7, np.nan])
+    for model in ("elastic", "maxwell", "three_element"):
+        for _ in range(300):
+            E, Ce, Cv, C = rng.choice(pool, 4)
+            nu = rng.choice(nus)
+            kw = dict(C=C) if model == "maxwell" else dict(C_ela=Ce, C_vis=Cv) if model == "three_element" else {}
+            try:
+                material_batch(model, E=E, nu=nu, **kw)
+                refused = False
+            except ValueError:
+                refused = True
+            assert bool(material_faults(model, E=E, nu=nu, **kw)[0]) == refused, (model, E, nu, kw)

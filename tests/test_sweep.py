@@ -359,3 +359,43 @@ def test_mr_bar_scene_pushes_marker_5_down_and_models_differ_on_release():
     assert mx[1, m5, 1] < 0.5 * mx[0, m5, 1] < 0             # Maxwell (tau = 10 s, 60 s held): stays down
     far = 0                                                  # marker 1 at x = 12, far from the bar
     assert abs(el[0, far, 1]) < abs(el[0, m5, 1])
+
+
+# -- the vectorised evaluation against a per-point build --------------------------------
+@pytest.mark.parametrize("integration", ["rk4", "exact"])
+def test_batched_evaluation_equals_each_point_built_and_simulated_alone(integration):
+    """evaluate_points groups, dedupes and gathers by array indexing; every point must equal
+    the one built from scratch (its own problem, load, observation operator and simulation)."""
+    from kernels import material_batch, simulate, simulate_exact
+    from sweep.engine.evaluate import material_arrays
+
+    spec = validate_spec(dict(small_spec(), time_integration=integration, hypotheses=dict(nx=12, ny=5), grid=dict(
+        E=[6e3, 2e4], nu=[0.3, 0.45], C_ela=[3e3, 3e4], C_vis=[3e5], offset_mm=[-2.0, 2.0],
+        floor=["fixed", "sliding"], marker_height_mm=[10.0, 14.0])))
+    pts = spec.points()
+    order = np.random.default_rng(0).permutation(len(pts["E"]))[:40]      # scrambled, mixed groups
+    pts = {k: v[order] for k, v in pts.items()}
+    res = evaluate_points(spec.data, pts)
+    scene = spec.scene
+    hyp_names = set(scene.defaults())
+    n_exact = 0
+    for i in range(len(order)):
+        hyp = scene.check(dict(spec["hypotheses"], **{k: (v[i] if isinstance(v[i], str) else float(v[i]))
+                                                      for k, v in pts.items() if k in hyp_names}))
+        off = float(pts["offset_mm"][i])
+        prob = scene.problem(hyp, off)
+        prob = prob.with_loads(list(prob.loads) + scene.loads(hyp, [off], prob.mesh))
+        mats = material_batch("three_element", **material_arrays(
+            "three_element", {k: pts[k][[i]] for k in ("E", "nu", "C_ela", "C_vis")}, scene.plane(hyp)))
+        op, _ = scene.observation(hyp, prob.mesh)
+        exact = integration == "exact"              # force control on either floor: the exact path
+        if exact:
+            u = simulate_exact(prob, mats, scene.t_out(hyp)).u[:, :, 0]
+            n_exact += 1
+        else:
+            u = simulate(prob, mats, scene.t_out(hyp), safety=spec.data["step_fraction"]).u[:, :, 0]
+        ref = (op @ u.T).T.reshape(res["disp_mm"].shape[1:]) * 1e3
+        assert res["status"][i] == STATUS_OK
+        assert res["integrator"][i] == exact
+        assert np.allclose(res["disp_mm"][i], ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max()), i
+    assert (n_exact > 0) == (integration == "exact")

@@ -14,6 +14,7 @@ and the marker difference at the compared times decides (:func:`choose_form`).
 from __future__ import annotations
 
 import itertools
+import time
 from functools import lru_cache
 
 import numpy as np
@@ -438,3 +439,77 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     if err[q] > budget_mm:
         reason = "the budget was not met in 8 halvings; " + reason
     return f, reason, est
+
+
+#: what one task (a chunk of points) should cost: long enough that scheduling, pickling and the
+#: chunk's commit are a small part of it, short enough that a Ctrl-C or a kill loses little and
+#: 2 workers (or a cluster) stay balanced
+TASK_SECONDS = 1.0
+#: at least this many tasks per worker where the grid has the points (balance at the end)
+TASKS_PER_WORKER = 4
+MAX_CHUNK = 65536
+#: the RK4 batch's working memory per simulated point, in doubles per degree of freedom (state,
+#: four stages, the right-hand sides and the KKT work space), and the most a task may hold
+RK4_DOUBLES_PER_DOF = 16
+TASK_MEMORY_BYTES = 256 * 2**20
+
+
+def choose_chunk(spec, points: dict, jobs: int, clock=None):
+    """Points per task for ``spec``: (chunk_size, reason).
+
+    A spec's integer ``chunk_size`` is kept. ``"auto"`` measures the cost of the engine's
+    own evaluation on the grid: two samples (4 blocks of 4 and of 16 consecutive points,
+    spread over the grid, each timed after a warm-up that builds its FE problems) give a
+    cost per task ``a`` and per point ``b``; the chunk is the largest power of two with
+    ``a + b chunk <= TASK_SECONDS``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
+    within ``TASK_MEMORY_BYTES``. Results do not depend on the chunk (every point is
+    computed by the same operations in any batch), only the task overhead does.
+    """
+    from .evaluate import evaluate_points
+
+    P = spec.n_points()
+    if spec["chunk_size"] != "auto":
+        return int(spec["chunk_size"]), f"{spec['chunk_size']} points per task (set in the spec)"
+    clock = time.perf_counter if clock is None else clock
+    starts = np.unique(np.linspace(0, max(P - 16, 0), 4).astype(np.int64))
+
+    def sample(m):
+        rows = np.unique(np.concatenate([np.arange(s, min(s + m, P)) for s in starts]))
+        return {k: v[rows] for k, v in points.items()}, rows.size
+
+    small, n_small = sample(4)
+    large, n_large = sample(16)
+    evaluate_points(spec.data, large)              # warm-up: problems, factorizations, operators
+    t0 = clock()
+    evaluate_points(spec.data, small)
+    t1 = clock()
+    evaluate_points(spec.data, large)
+    t2 = clock()
+    per_point = max((t2 - t1) - (t1 - t0), 0.0) / max(n_large - n_small, 1)
+    per_task = max((t1 - t0) - per_point * n_small, 0.0)
+    fits = (TASK_SECONDS - per_task) / per_point if per_point > 0 else MAX_CHUNK
+    cap = max(-(-P // (TASKS_PER_WORKER * max(jobs, 1))), 1)
+    limits = {"a task of ~%g s" % TASK_SECONDS: fits, f"{TASKS_PER_WORKER} tasks per worker": cap,
+              "the largest chunk": MAX_CHUNK}
+    if spec["time_integration"] != "exact" or spec["form"] != "quasi_static":
+        dofs = _largest_dofs(spec)
+        if dofs:
+            limits[f"{TASK_MEMORY_BYTES >> 20} MB of RK4 work space"] = \
+                TASK_MEMORY_BYTES / (8 * RK4_DOUBLES_PER_DOF * dofs)
+    why = min(limits, key=limits.get)
+    chunk = int(2 ** np.floor(np.log2(max(min(limits.values()), 1.0))))
+    return chunk, (f"{chunk} points per task (measured {per_point * 1e3:.3g} ms per point + "
+                   f"{per_task * 1e3:.3g} ms per task; limited by {why})")
+
+
+def _largest_dofs(spec) -> int | None:
+    """Degrees of freedom of the sweep's largest mesh (None where it cannot be told cheaply)."""
+    scene = spec.scene
+    hyp = dict(spec["hypotheses"])
+    for k in ("nx", "ny"):
+        if k in spec["grid_values"]:
+            hyp[k] = max(spec["grid_values"][k])
+    try:
+        return scene.mesh(scene.check(hyp)).n_dofs
+    except (ValueError, TypeError):
+        return None

@@ -12,7 +12,7 @@ from collections import OrderedDict
 
 import numpy as np
 
-from kernels import correspondence_applies, material_batch, simulate, simulate_exact
+from kernels import correspondence_applies, material_batch, material_faults, simulate, simulate_exact
 
 from .choices import time_relative
 from .model import plane_stress_equivalent, scene_model
@@ -48,19 +48,69 @@ def material_arrays(model: str, params: dict, plane: str):
     return dict(E=E, nu=nu, **visc)
 
 
+def _scalar(v):
+    """A hypothesis value as the scene checks it: text stays text, numbers become float."""
+    return v if isinstance(v, str) else float(v)
+
+
+def row_codes(columns, n: int):
+    """Equal rows of ``columns`` [(n,) arrays] share one code: (codes (n,), first (k,)).
+
+    ``first[c]`` is the first row of code c; codes follow the sorted order of the rows'
+    values (the same for any chunking of the rows). One array pass per column.
+    """
+    code = np.zeros(n, dtype=np.int64)
+    for col in columns:
+        _, inv = np.unique(np.asarray(col), return_inverse=True)
+        _, code = np.unique(code * (int(inv.max()) + 1 if n else 1) + inv.reshape(-1), return_inverse=True)
+    _, first, code = np.unique(code, return_index=True, return_inverse=True)
+    return code.reshape(-1), first
+
+
+_OBSERVATIONS: OrderedDict = OrderedDict()   # per-process cache of marker operators
+_OBSERVATION_CACHE_SIZE = 64
+
+
+def cached_observation(scene, hyp: dict, mesh, compared):
+    """scene.observation(hyp, mesh, compared), built once per process; a ValueError is returned."""
+    key = (scene.digest, tuple(sorted(hyp.items())), compared.tobytes())
+    if key in _OBSERVATIONS:
+        _OBSERVATIONS.move_to_end(key)
+        return _OBSERVATIONS[key]
+    try:
+        obs = scene.observation(hyp, mesh, compared)
+    except ValueError as exc:
+        obs = exc
+    _OBSERVATIONS[key] = obs
+    if len(_OBSERVATIONS) > _OBSERVATION_CACHE_SIZE:
+        _OBSERVATIONS.popitem(last=False)
+    return obs
+
+
 def evaluate_points(spec: dict, params: dict) -> dict:
     """Simulate the points ``params`` ({name: (n,) array}) of a validated spec's ``data``.
 
     Returns a dict of arrays: status (n,) int8, reason (n,) str, disp_mm
-    (n, n_states, n_markers_total, 2), seconds (n,), dt (n,), n_steps (n,).
-    Never raises for a bad point: it is 'rejected' or 'unstable' with a reason.
+    (n, n_states, n_markers_total, 2), seconds (n,), dt (n,), n_steps (n,), integrator,
+    crosscheck (largest marker difference exact vs RK4, mm, on each group's first
+    simulation), mesh_error and time_error (mm). Never raises for a bad point: it is
+    'rejected' or 'unstable' with a reason.
+
+    The work is array work per group of points that share one FE problem: each distinct
+    combination of hypotheses is checked once, each distinct material once, each group
+    simulates its distinct (material, offset) pairs in one batch observed at every
+    marker placement of the group at once (a stacked operator), and the points'
+    displacements, statuses and error estimates are gathered from it by indexing.
     """
     scene = scene_model(spec["scene_source"])
     model, form = spec["model"], spec["form"]
     compared = np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
-    names = list(params)
-    n = len(params[names[0]])
-    hyp_names = [h.name for h in scene.hypotheses]
+    cols = {k: np.asarray(v) for k, v in params.items()}
+    names = list(cols)
+    n = len(cols[names[0]])
+    hyp_names = {h.name for h in scene.hypotheses}
+    hyp_cols = [k for k in names if k in hyp_names]
+    mat_names = [k for k in ("E", "nu", "C", "C_ela", "C_vis") if k in cols]
     n_states = len(scene.state_names)
     n_obs = len(scene.labels())
     out = dict(status=np.full(n, STATUS_REJECTED, np.int8), reason=np.array([""] * n, dtype=object),
@@ -68,120 +118,169 @@ def evaluate_points(spec: dict, params: dict) -> dict:
                dt=np.full(n, np.nan), n_steps=np.zeros(n, np.int64),
                integrator=np.zeros(n, np.int8), crosscheck=np.full(n, np.nan),
                mesh_error=np.full(n, np.nan), time_error=np.full(n, np.nan))
+    if n == 0:
+        return out
     # error estimates per point: the sweep's relative errors (choices) times the point's own
     # largest compared marker displacement
     mesh_rel = (spec.get("mesh_estimate") or {}).get("relative", np.nan)
     time_est = spec.get("time_estimate")
     time_rel = np.full(n, np.nan) if time_est is None else time_relative(
-        time_est, {k: np.asarray(params[k], dtype=np.float64) for k in time_est.get("lattice", {}).get("axes", {})})
+        time_est, {k: cols[k].astype(np.float64) for k in time_est.get("lattice", {}).get("axes", {})})
     step_fraction = spec.get("step_fraction", spec["dt_fraction"])
-    groups: dict = {}
-    hyps = []
-    for i in range(n):
+    offsets = cols["offset_mm"].astype(np.float64)
+
+    # each distinct combination of hypothesis values is checked once
+    combo, first = row_codes([cols[k] for k in hyp_cols], n)
+    checked = []
+    for i in first:
         hyp = dict(spec["hypotheses"])
-        hyp.update({k: (params[k][i] if isinstance(params[k][i], str) else float(params[k][i]))
-                    for k in names if k in hyp_names})
+        hyp.update({k: _scalar(cols[k][i]) for k in hyp_cols})
         try:
-            hyp = scene.check(hyp)
+            checked.append(scene.check(hyp))
         except ValueError as exc:
-            out["reason"][i] = str(exc)
-            hyps.append(None)
+            checked.append(exc)
+    # groups: points that share one FE problem (the offset too where it moves constraints)
+    off_code, _ = row_codes([offsets], n)
+    key_code, combo_group = {}, np.full(len(checked), -1, np.int64)
+    structural = np.zeros(len(checked), bool)
+    for c, hyp in enumerate(checked):
+        if isinstance(hyp, Exception):
+            out["reason"][combo == c] = str(hyp)
             continue
-        hyps.append(hyp)
-        off = float(params["offset_mm"][i])
-        groups.setdefault(scene.problem_key(hyp, off), []).append(i)
-    for key, idx in groups.items():
-        t0 = time.perf_counter()
-        hyp0 = hyps[idx[0]]
-        try:
-            base = cached_problem(scene, hyp0, float(params["offset_mm"][idx[0]]))
-        except ValueError as exc:
-            out["reason"][idx] = f"scene: {exc}"
-            continue
-        # one simulation per distinct (material, offset); observation-only hypotheses share it
-        mat_names = [k for k in ("E", "nu", "C", "C_ela", "C_vis") if k in params]
-        sim_key = [tuple(float(params[k][i]) for k in mat_names + ["offset_mm"]) for i in idx]
-        uniq = list(OrderedDict.fromkeys(sim_key))
-        col_of = {k: c for c, k in enumerate(uniq)}
-        cols = np.array([col_of[k] for k in sim_key])
-        first = np.array([idx[sim_key.index(k)] for k in uniq])
-        valid = np.ones(len(uniq), dtype=bool)
-        for c, i in enumerate(first):       # reject bad material points one by one
-            try:
-                material_batch(model, **material_arrays(model, {k: params[k][[i]] for k in mat_names},
-                                                        scene.plane(hyp0)))
-            except ValueError as exc:
-                valid[c] = False
-                for j in np.array(idx)[cols == c]:
-                    out["reason"][j] = f"material: {exc}"
-        good = np.flatnonzero(valid)
-        if good.size == 0:
-            continue
-        sel = first[good]
-        mats = material_batch(model, **material_arrays(model, {k: params[k][sel] for k in mat_names},
-                                                       scene.plane(hyp0)))
-        try:
-            prob = base.with_loads(list(base.loads) + scene.loads(hyp0, params["offset_mm"][sel], base.mesh))
-            t_out = scene.t_out(hyp0)      # ValueError for frame times out of order
-            rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, on_unstable="flag",
-                                         max_steps=spec["max_steps"], safety=step_fraction)
-            exact = spec["time_integration"] == "exact" and correspondence_applies(prob, mats, form)[0]
-            if exact:
-                # the closed-form fast path, checked against RK4 on the group's first point
-                res = simulate_exact(prob, mats, t_out)
-                first_prob = base.with_loads(list(base.loads) + scene.loads(
-                    hyp0, params["offset_mm"][sel[:1]], base.mesh))
-                check = rk4(first_prob, mats.take([0]))
-                diff_mm = float(np.abs(check.u[..., 0] - res.u[..., 0]).max()) * 1e3 \
-                    if check.status[0] == "ok" else np.nan
-            else:
-                res = rk4(prob, mats)
-        except ValueError as exc:
-            for j in idx:
-                if valid[cols[idx.index(j)]]:
-                    out["reason"][j] = f"simulation refused: {exc}"
-            continue
-        obs_cache = {}
-        spent = time.perf_counter() - t0
-        for j, c in zip(idx, cols):
-            if not valid[c]:
-                continue
-            g = int(np.searchsorted(good, c))
-            hyp = hyps[j]
-            okey = tuple(hyp[k] for k in scene.observation_only)
-            if okey not in obs_cache:
-                try:
-                    obs_cache[okey] = scene.observation(hyp, base.mesh, compared)
-                except ValueError as exc:
-                    obs_cache[okey] = exc
-            obs = obs_cache[okey]
-            out["seconds"][j] = spent / len(idx)
-            out["integrator"][j] = 1 if exact else 0
-            if exact and c == good[0]:
-                out["crosscheck"][j] = diff_mm
-            out["dt"][j] = res.dt[g]
-            out["n_steps"][j] = res.n_steps[g]
-            if isinstance(obs, Exception):
-                out["reason"][j] = f"scene: {obs}"
-                continue
-            if res.status[g] == "refused":
-                out["reason"][j] = res.reason[g]
-                continue
-            if res.status[g] != "ok":
-                out["status"][j] = STATUS_UNSTABLE
-                out["reason"][j] = res.reason[g]
-                continue
-            u = res.u[:, :, g]                                  # (n_states, n_dofs) m
-            op, inside = obs
-            d = (op @ u.T).T.reshape(n_states, n_obs, 2) * 1e3
-            d[:, ~inside] = np.nan          # uncompared markers outside the object: not observed
-            out["disp_mm"][j] = d
-            out["status"][j] = STATUS_OK
-            amp = float(np.nanmax(np.abs(d[:, compared]))) if compared.any() else np.nan
-            out["mesh_error"][j] = mesh_rel * amp
-            # stepped by RK4 (a recorded step): the sweep's relative time error; else exact in time
-            out["time_error"][j] = time_rel[j] * amp if np.isfinite(res.dt[g]) and not exact else 0.0
+        combo_group[c] = key_code.setdefault(scene.problem_key(hyp, 0.0), len(key_code))
+        structural[c] = scene.offset_is_structural(hyp)
+    group = np.where(combo_group[combo] < 0, -1,
+                     combo_group[combo] * (int(off_code.max()) + 1) + np.where(structural[combo], off_code, 0))
+    order = np.argsort(group, kind="stable")
+    bounds = np.flatnonzero(np.diff(group[order])) + 1
+    for idx in np.split(order, bounds):
+        if group[idx[0]] >= 0:
+            _evaluate_group(scene, spec, cols, offsets, idx, combo, checked, mat_names, compared, model, form,
+                            step_fraction, mesh_rel, time_rel, out)
     return out
+
+
+def _evaluate_group(scene, spec, cols, offsets, idx, combo, checked, mat_names, compared, model, form,
+                    step_fraction, mesh_rel, time_rel, out):
+    """Points ``idx`` (sharing one FE problem) into ``out``; see :func:`evaluate_points`."""
+    import scipy.sparse as sp
+
+    t0 = time.perf_counter()
+    n_states, n_obs = out["disp_mm"].shape[1:3]
+    hyp0 = checked[combo[idx[0]]]
+    try:
+        base = cached_problem(scene, hyp0, float(offsets[idx[0]]))
+    except ValueError as exc:
+        out["reason"][idx] = f"scene: {exc}"
+        return
+    plane = scene.plane(hyp0)
+    # one simulation per distinct (material, offset); observation-only hypotheses share it
+    sim, sim_first = row_codes([cols[k][idx] for k in mat_names] + [offsets[idx]], idx.size)
+    sel = idx[sim_first]
+    faulty = material_faults(model, **material_arrays(model, {k: cols[k][sel] for k in mat_names}, plane))
+    for c in np.flatnonzero(faulty):           # the rare refused material, alone for its message
+        try:
+            material_batch(model, **material_arrays(model, {k: cols[k][sel[[c]]] for k in mat_names}, plane))
+            msg = "refused"
+        except ValueError as exc:
+            msg = str(exc)
+        out["reason"][idx[sim == c]] = f"material: {msg}"
+    good = np.flatnonzero(~faulty)
+    if good.size == 0:
+        return
+    gsel = sel[good]
+    pos = np.full(sel.size, -1)
+    pos[good] = np.arange(good.size)
+    gp = pos[sim]                                 # each point's column in the batch (-1: refused)
+    live = idx[gp >= 0]
+    gp_live = gp[gp >= 0]
+    mats = material_batch(model, **material_arrays(model, {k: cols[k][gsel] for k in mat_names}, plane))
+    # every marker placement of the group observed at once: a stacked operator
+    combos = np.unique(combo[live])
+    obs_of_combo, blocks, placement = {}, [], {}
+    for c in combos:
+        h = checked[c]
+        okey = tuple(h[k] for k in scene.observation_only)
+        if okey not in placement:
+            placement[okey] = cached_observation(scene, h, base.mesh, compared)
+            if not isinstance(placement[okey], Exception):
+                blocks.append(okey)
+        obs_of_combo[c] = okey
+    stack = sp.vstack([placement[k][0] for k in blocks], format="csr") if blocks else None
+    row0 = {k: 2 * n_obs * b for b, k in enumerate(blocks)}
+    offs, off_col = np.unique(offsets[gsel], return_inverse=True)
+    try:
+        loads = scene.loads(hyp0, offs, base.mesh)           # one column per distinct offset
+        t_out = scene.t_out(hyp0)      # ValueError for frame times out of order
+        rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
+                                     max_steps=spec["max_steps"], safety=step_fraction)
+        exact = (spec["time_integration"] == "exact" and stack is not None
+                 and correspondence_applies(base.with_loads(list(base.loads) + loads), mats, form)[0])
+        if stack is None:
+            res = None
+        elif exact:
+            # the closed-form fast path: one static solve per (offset, nu), checked against RK4 on
+            # the group's first simulation
+            res = simulate_exact(base.with_loads(list(base.loads) + loads), mats, t_out, observe=stack,
+                                 load_column=off_col)
+            check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[:1]) for ld in loads]),
+                        mats.take([0]))
+            diff_mm = float(np.abs(check.u[..., 0] - res.u[..., 0]).max()) * 1e3 \
+                if check.status[0] == "ok" else np.nan
+        else:
+            res = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col) for ld in loads]), mats)
+    except ValueError as exc:
+        out["reason"][live] = f"simulation refused: {exc}"
+        return
+    spent = time.perf_counter() - t0
+    out["seconds"][live] = spent / idx.size
+    out["integrator"][live] = 1 if exact else 0
+    if res is None:                      # no marker placement of the group lies in the object
+        for c in combos:
+            out["reason"][live[combo[live] == c]] = f"scene: {placement[obs_of_combo[c]]}"
+        return
+    if exact:
+        out["crosscheck"][live[gp_live == 0]] = diff_mm
+    out["dt"][live] = res.dt[gp_live]
+    out["n_steps"][live] = res.n_steps[gp_live]
+    status = np.asarray(res.status, dtype=object)
+    reason = np.asarray(res.reason, dtype=object)
+    for c in combos:
+        pts = combo[live] == c
+        q, g = live[pts], gp_live[pts]
+        okey = obs_of_combo[c]
+        if okey not in row0:
+            out["reason"][q] = f"scene: {placement[okey]}"
+            continue
+        st = status[g]
+        refused = st == "refused"
+        out["reason"][q[refused]] = reason[g[refused]]
+        unstable = ~refused & (st != "ok")
+        out["status"][q[unstable]] = STATUS_UNSTABLE
+        out["reason"][q[unstable]] = reason[g[unstable]]
+        ok = st == "ok"
+        q, g = q[ok], g[ok]
+        if q.size == 0:
+            continue
+        r = row0[okey]
+        d = np.moveaxis(res.u[:, r:r + 2 * n_obs][:, :, g], 2, 0).reshape(q.size, n_states, n_obs, 2) * 1e3
+        d[:, :, ~placement[okey][1]] = np.nan     # uncompared markers outside the object: not observed
+        out["disp_mm"][q] = d
+        out["status"][q] = STATUS_OK
+        amp = np.fmax.reduce(np.abs(d[:, :, compared]).reshape(q.size, -1), axis=1) if compared.any() \
+            else np.full(q.size, np.nan)
+        out["mesh_error"][q] = mesh_rel * amp
+        # stepped by RK4 (a recorded step): the sweep's relative time error; else exact in time
+        stepped = np.isfinite(res.dt[g]) & (not exact)
+        out["time_error"][q] = np.where(stepped, time_rel[q] * amp, 0.0)
+
+
+def _column(load, columns):
+    """``load`` with one f0 column per point: column ``columns[q]`` of the distinct ones."""
+    f0 = load.f0
+    if f0.ndim == 2:
+        return type(load)(load.name, np.ascontiguousarray(f0[:, columns]), load.profile)
+    return load
 
 
 def marker_errors(disp_mm, measured_mm, labels, trials, markers):

@@ -22,12 +22,18 @@ import joblib
 from tqdm import tqdm
 
 from . import filelock, storage
+from .choices import choose_chunk
 from .evaluate import evaluate_points, marker_errors
 from .spec import SweepSpec
 
 
+_JIT_SECONDS: list = []
+
+
 def warm_jit() -> float:
-    """Compile (or load from cache) every kernel once in this process; return seconds taken."""
+    """Compile (or load from cache) every kernel once in this process; return the seconds that took."""
+    if _JIT_SECONDS:
+        return _JIT_SECONDS[0]
     from kernels import (ConstraintSchedule, FEProblem, Load, edge_pressure_load, fixed_floor,
                          material_batch, rectangle_mesh, simulate)
 
@@ -38,7 +44,8 @@ def warm_jit() -> float:
     for model, kw in (("elastic", {}), ("maxwell", dict(C=1.0)), ("three_element", dict(C_ela=1.0, C_vis=1.0))):
         for form in ("quasi_static", "dynamic"):
             simulate(prob, material_batch(model, E=1.0, nu=0.3, **kw), [0.1], form=form)
-    return time.perf_counter() - t0
+    _JIT_SECONDS.append(time.perf_counter() - t0)
+    return _JIT_SECONDS[0]
 
 
 _WATCHDOG = None
@@ -194,10 +201,16 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
         resumed = False
     points = spec.points()
     if not resumed:
-        storage.create(out, spec, scene, points, argv=argv)
-    P, cs = spec.n_points(), spec["chunk_size"]
+        warm_jit()                  # the chunk's measured cost must not include compiling
+        cs, why = choose_chunk(spec, points, jobs)
+        if not quiet:
+            print(f"chunks: {why}")
+        storage.create(out, spec, scene, points, argv=argv, chunk_size=cs, chunk_reason=why)
+    P = spec.n_points()
     with storage.damage_guard(out):
         done = storage.done_chunks(out)
+        with h5py.File(out, "r") as f:
+            cs = int(f.attrs["chunk_size"])       # a resume keeps the file's chunks
     todo = [c for c in range(len(done)) if not done[c]]
     stop = _StopRequest()
     main_thread = threading.current_thread() is threading.main_thread()

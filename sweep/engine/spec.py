@@ -16,7 +16,7 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
     markers = [1, 2, 3, 4, 5]
     metric = "rms"                    # ranking: rms | max (of the marker displacement error)
     top_k = 5
-    chunk_size = 128                  # points per task sent to a worker (and per commit)
+    chunk_size = "auto"               # points per task (and per commit): "auto" sizes tasks to ~1 s
     max_steps = 200000                # points needing more RK4 steps are rejected, with the count
     [grid]                            # a value, a list, {lin = [lo, hi], n = k} or {log = [lo, hi], n = k}
     E = {log = [3e3, 3e4], n = 5}
@@ -283,7 +283,10 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
         raise SpecError(f"time_error_mm must be a number in (0, 10] mm (the marker error budget of the time "
                         f"integration) or false, got {show(time_error)}")
     top_k = _int_field(raw, "top_k", 5, 1, 100)
-    chunk = _int_field(raw, "chunk_size", 128, 1, 4096)
+    chunk = raw.get("chunk_size", "auto")
+    if not (chunk == "auto" or (_is_int(chunk) and 1 <= chunk <= 65536)):
+        raise SpecError(f'chunk_size must be "auto" (tasks of about a second, measured) or an integer in '
+                        f"[1, 65536], got {show(chunk)}")
     max_steps = _int_field(raw, "max_steps", 200_000, 1, 10**9)
     grid = raw.get("grid")
     if not isinstance(grid, dict) or not grid:

@@ -99,13 +99,14 @@ def _filled(g, name, shape, dtype, fill):
     return d
 
 
-def create(path, spec, scene, points: dict, argv=None) -> None:
-    """Create the full result file for ``spec`` atomically (temp file + rename)."""
+def create(path, spec, scene, points: dict, argv=None, chunk_size=None, chunk_reason="") -> None:
+    """Create the full result file for ``spec`` atomically (temp file + rename), committed in
+    chunks of ``chunk_size`` points (default the spec's; :func:`sweep.engine.choices.choose_chunk`)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(path.name + ".creating")
     P = spec.n_points()
-    cs = spec["chunk_size"]
+    cs = int(spec["chunk_size"] if chunk_size is None else chunk_size)
     n_chunks = -(-P // cs)
     labels = np.array(scene.labels())
     n_states, n_obs = len(scene.state_names), len(labels)
@@ -113,7 +114,8 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
     starts = max(spec["refine"]["starts"], 1)
     names = list(points)
     try:
-        _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv)
+        _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv,
+                chunk_reason)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)       # a half-written temporary is never left behind
         if isinstance(exc, OSError):
@@ -122,7 +124,8 @@ def create(path, spec, scene, points: dict, argv=None) -> None:
     os.replace(tmp, path)
 
 
-def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv):
+def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv,
+            chunk_reason):
     with h5py.File(tmp, "w", track_order=True) as f:
         f.attrs["format"] = FORMAT
         f.attrs["format_version"] = FORMAT_VERSION
@@ -150,6 +153,7 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
         f.attrs["dt_fraction"] = spec["dt_fraction"]
         f.attrs["n_points"] = P
         f.attrs["chunk_size"] = cs
+        f.attrs["chunk_reason"] = chunk_reason or f"{cs} points per task"
         f.attrs["units"] = "lengths and displacements mm, moduli Pa, viscosities Pa s, times s"
         for key, val in provenance(argv).items():
             f.attrs[key] = val
