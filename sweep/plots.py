@@ -59,7 +59,7 @@ def _fits(f, meas):
             g = f[f"best/{target}"]
             idx = np.atleast_1d(g["index"][0])
             sim = g["marker_error_mm"][0] + meas
-            if idx.size == 1:
+            if idx.size == 1 and "sim/displacement_mm" in f:     # (errors-only files: from the error)
                 sim = f["sim/displacement_mm"][int(idx[0])]
             fits[target] = (sim, float(g["rms_mm"][0]), "grid", g, 0)
     return fits

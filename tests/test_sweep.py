@@ -399,3 +399,53 @@ def test_batched_evaluation_equals_each_point_built_and_simulated_alone(integrat
         assert res["integrator"][i] == exact
         assert np.allclose(res["disp_mm"][i], ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max()), i
     assert (n_exact > 0) == (integration == "exact")
+
+
+# -- what a result file keeps -------------------------------------------------------------
+def test_an_errors_only_file_holds_the_same_errors_and_fits_and_is_smaller(tmp_path):
+    """store = "errors": no per-point displacements, reasons as codes; every stored error, status,
+    reason and fit (the top-k displacements recomputed) equals the full file's, bit for bit."""
+    from sweep.engine.storage import reason_counts, verify
+
+    grid = {"E": [0.0, 1e4], "nu": [0.3], "C_ela": [0.0, 3e5], "C_vis": [1e-2, 3e5], "offset_mm": [-2.0, 0.0]}
+    full, lean = tmp_path / "full.h5", tmp_path / "lean.h5"
+    run_sweep(validate_spec(small_spec(grid=grid)), full, jobs=1, quiet=True)
+    run_sweep(validate_spec(small_spec(grid=grid, store="errors", chunk_size=3)), lean, jobs=2, quiet=True)
+    with h5py.File(full, "r") as a, h5py.File(lean, "r") as b:
+        assert "sim/displacement_mm" not in b and "points/reason" not in b
+        for grp in ("errors", "best", "refined"):
+            names = []
+            a[grp].visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+            assert names
+            for n in names:
+                assert np.array_equal(a[grp][n][()], b[grp][n][()], equal_nan=True), (grp, n)
+        assert "paper_t1_m2-4" in b["errors"] and "paper_t1_m2-4" not in a["errors"]
+        assert np.array_equal(a["points/status"][:], b["points/status"][:])
+        text = b["reasons/text"][:][b["points/reason_code"][:].astype(int)]
+        assert list(text) == [r[:len(r)] for r in a["points/reason"][:]]
+        assert (a["points/status"][:] != 1).sum() >= 3          # the grid's rejected and unstable points
+    assert reason_counts(full) == reason_counts(lean)
+    assert verify(lean)["damaged"] == []
+    per_point = lambda path: sum(h5py.File(path, "r")[n].id.get_storage_size() for n in _row_names(path))
+    assert per_point(lean) < 0.4 * per_point(full)       # 240-byte reasons and displacements gone
+    with h5py.File(lean, "r+") as f:         # damage a reason's text: the chunks using it are caught
+        code = int(f["points/reason_code"][:].max())
+        f["reasons/text"][code] = b"tampered"
+        users = np.unique(np.flatnonzero(f["points/reason_code"][:] == code) // int(f.attrs["chunk_size"]))
+    assert verify(lean)["damaged"] == users.tolist()
+
+
+def _row_names(path):
+    from sweep.engine.storage import row_datasets
+
+    with h5py.File(path, "r") as f:
+        return row_datasets(f)
+
+
+def test_an_errors_only_file_refuses_the_verdict_with_a_reason(tmp_path):
+    from sweep.analyses.verdict import VerdictError, verdict
+
+    out = tmp_path / "lean.h5"
+    run_sweep(validate_spec(small_spec(store="errors")), out, jobs=1, quiet=True)
+    with pytest.raises(VerdictError, match='store = "displacements"'):
+        verdict(out, tmp_path / "v")

@@ -79,6 +79,10 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
     path = Path(path)
     with open_finished(path, VerdictError) as f:
         spec = json.loads(f.attrs["spec_json"])
+        if "sim/displacement_mm" not in f:
+            raise VerdictError(f"{path} stores only each point's errors (store = \"errors\"); the verdict "
+                               "reads every point's marker displacements: rerun the sweep with "
+                               "store = \"displacements\" (the default)")
         scene = scene_model(spec["scene_source"])
         targets = list(f["refined"])
         if target is None:

@@ -454,7 +454,7 @@ RK4_DOUBLES_PER_DOF = 16
 TASK_MEMORY_BYTES = 256 * 2**20
 
 
-def choose_chunk(spec, points: dict, jobs: int, clock=None):
+def choose_chunk(spec, jobs: int, clock=None):
     """Points per task for ``spec``: (chunk_size, reason).
 
     A spec's integer ``chunk_size`` is kept. ``"auto"`` measures the cost of the engine's
@@ -475,7 +475,7 @@ def choose_chunk(spec, points: dict, jobs: int, clock=None):
 
     def sample(m):
         rows = np.unique(np.concatenate([np.arange(s, min(s + m, P)) for s in starts]))
-        return {k: v[rows] for k, v in points.items()}, rows.size
+        return spec.points_at(rows), rows.size
 
     small, n_small = sample(4)
     large, n_large = sample(16)

@@ -283,7 +283,7 @@ def _column(load, columns):
     return load
 
 
-def marker_errors(disp_mm, measured_mm, labels, trials, markers):
+def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None):
     """Error metrics of simulated against measured marker displacements (mm).
 
     Parameters
@@ -296,7 +296,8 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers):
     Returns
     -------
     {target: (rms (n,), max (n,))} for each 'trial_<t>' and, with several trials,
-    'joint_same_offset' (all compared markers at once). RMS is over markers,
+    'joint_same_offset' (all compared markers at once), and each of ``extra``
+    ({target: marker columns}, e.g. a published subset). RMS is over markers,
     x/y components and states; readings missing from the data (NaN) are skipped.
     """
     res = np.asarray(disp_mm) - np.asarray(measured_mm)[None]
@@ -312,6 +313,8 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers):
         out[f"trial_{t}"] = metric(cols)
     if len(trials) > 1:
         out["joint_same_offset"] = metric(all_cols)
+    for name, cols in (extra or {}).items():
+        out[name] = metric(list(cols))
     return out
 
 

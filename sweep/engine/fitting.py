@@ -46,7 +46,7 @@ def target_columns(spec, scene, target):
         return {t: _cols(labels, t, spec["markers"])}
     pub = scene.scene.published
     if pub is not None and target == pub["target"]:
-        return {pub["trial"]: _cols(labels, pub["trial"], pub["markers"])}
+        return {pub["trial"]: scene.published_columns()}
     return {t: _cols(labels, t, spec["markers"]) for t in spec["trials"]}
 
 
@@ -93,7 +93,39 @@ def _joint_grid(f, spec, scene):
 
 
 def _marker_error(f, index):
-    return f["sim/displacement_mm"][index] - f["markers/measured_mm"][:]
+    return point_displacements(f, None, index) - f["markers/measured_mm"][:]
+
+
+def point_displacements(f, spec, index) -> np.ndarray:
+    """(n_states, n_markers, 2) mm of grid point ``index``: read from ``/sim``, or for an
+    errors-only file (``store = "errors"``) recomputed by the engine. Recomputing is bit for
+    bit what the sweep computed (every point gets the same operations in any batch);
+    :func:`prefetch_displacements` does a file's points in one batch."""
+    if "sim/displacement_mm" in f:
+        return f["sim/displacement_mm"][index]
+    cache = getattr(f, "_displacements", None)
+    if cache is None or int(index) not in cache:
+        prefetch_displacements(f, spec, [index])
+    return f._displacements[int(index)]
+
+
+def prefetch_displacements(f, spec, indices) -> None:
+    """Recompute (once per open file) the displacements of the grid points ``indices`` of an
+    errors-only file."""
+    from .spec import restore_spec
+
+    if "sim/displacement_mm" in f:
+        return
+    cache = getattr(f, "_displacements", None)
+    if cache is None:
+        cache = f._displacements = {}
+    todo = sorted({int(i) for i in np.ravel(indices)} - set(cache))
+    if not todo:
+        return
+    spec = spec if spec is not None else restore_spec(json.loads(f.attrs["spec_json"]))
+    res = evaluate_points(spec.data, spec.points_at(np.array(todo)))
+    for i, d in zip(todo, res["disp_mm"]):
+        cache[i] = d
 
 
 def _both_metrics(err, cols_by_trial):
@@ -125,6 +157,7 @@ def best_fits(path, spec):
                 top = np.argsort(m, kind="stable")[:k]
                 top = top[np.isfinite(m[top])]
                 rows = top
+            prefetch_displacements(f, spec, rows)
             for r, row in enumerate(rows):
                 if target == "joint":
                     errs = {t: _marker_error(f, int(i)) for t, i in zip(spec["trials"], row)}

@@ -146,6 +146,13 @@ class SceneModel:
         """(trial, marker) of each observed marker, in observation order."""
         return list(self.scene.markers.labels)
 
+    def published_columns(self) -> list:
+        """Marker columns of the scene's published comparison (its trial and markers), [] if none."""
+        pub = self.scene.published
+        if pub is None:
+            return []
+        return [c for c, (t, m) in enumerate(self.labels()) if t == pub["trial"] and m in pub["markers"]]
+
     def measured(self) -> np.ndarray:
         """Measured displacements (n_states, n_obs, 2) in mm, object axes; NaN = no reading."""
         return self.scene.markers.measured_mm.copy()

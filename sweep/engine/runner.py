@@ -24,6 +24,7 @@ from tqdm import tqdm
 from . import filelock, storage
 from .choices import choose_chunk
 from .evaluate import evaluate_points, marker_errors
+from .model import scene_model
 from .spec import SweepSpec
 
 
@@ -88,7 +89,21 @@ def _evaluate_chunk(spec_data, c, params, runner_pid=None):
             signal.signal(signal.SIGINT, signal.SIG_IGN)
         except ValueError:      # not the main thread (a dask worker thread)
             pass
-    return c, evaluate_points(spec_data, params)
+    res = evaluate_points(spec_data, params)
+    errs = chunk_errors(spec_data, res["disp_mm"])
+    if spec_data["store"] == "errors":        # nothing to send back or keep but the errors
+        del res["disp_mm"]
+    return c, res, errs
+
+
+def chunk_errors(spec_data, disp_mm) -> dict:
+    """{target: (rms (n,), max (n,))} of a chunk's displacements, every target the file stores
+    (computed where the chunk was, so the runner only writes)."""
+    scene = scene_model(spec_data["scene_source"])
+    pub = scene.scene.published
+    extra = {pub["target"]: scene.published_columns()} if spec_data["store"] == "errors" and pub else {}
+    return marker_errors(disp_mm, scene.measured(), scene.labels(), spec_data["trials"], spec_data["markers"],
+                         extra)
 
 
 class _StopRequest:
@@ -199,13 +214,12 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
                     f"{stale.name} was removed): run the command without --resume to start it"
                     if had_stale else ""))
         resumed = False
-    points = spec.points()
     if not resumed:
         warm_jit()                  # the chunk's measured cost must not include compiling
-        cs, why = choose_chunk(spec, points, jobs)
+        cs, why = choose_chunk(spec, jobs)
         if not quiet:
             print(f"chunks: {why}")
-        storage.create(out, spec, scene, points, argv=argv, chunk_size=cs, chunk_reason=why)
+        storage.create(out, spec, scene, spec.points_at(slice(0, 1)), argv=argv, chunk_size=cs, chunk_reason=why)
     P = spec.n_points()
     with storage.damage_guard(out):
         done = storage.done_chunks(out)
@@ -216,8 +230,7 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     main_thread = threading.current_thread() is threading.main_thread()
     old_handler = signal.signal(signal.SIGINT, stop) if main_thread else None
     try:
-        summary = _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet, refine,
-                       resumed, stop)
+        summary = _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop)
     except KeyboardInterrupt:
         if main_thread:      # stopping: a further Ctrl-C must not interrupt the clean-up
             signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -230,12 +243,10 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     return summary
 
 
-def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop):
+def _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop):
     from .fitting import finalize
 
     jit_s = warm_jit()
-    measured = scene.measured()
-    labels = scene.labels()
     t0 = time.perf_counter()
     bar = tqdm(total=P, initial=P - sum(min(cs, P - c * cs) for c in todo), unit="pt", disable=quiet,
                desc=spec["name"][:40], smoothing=0.05)
@@ -243,7 +254,7 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
     def tasks():
         for c in todo:
             lo, hi = c * cs, min((c + 1) * cs, P)
-            yield c, {k: v[lo:hi] for k, v in points.items()}
+            yield c, spec.points_at(slice(lo, hi))
 
     try:
         with contextlib.ExitStack() as stack:
@@ -266,8 +277,7 @@ def _run(spec, out, scene, points, P, cs, todo, jobs, backend, scheduler, quiet,
                 stack.callback(results.close)       # closed (and cancelled) inside the warning filter
             if stop.requested:
                 raise KeyboardInterrupt
-            for c, res in results:
-                errs = marker_errors(res["disp_mm"], measured, labels, spec["trials"], spec["markers"])
+            for c, res, errs in results:
                 with storage.damage_guard(out):
                     storage.write_chunk(f, c, c * cs, res, errs, row_names)
                 bar.update(len(res["status"]))

@@ -17,6 +17,7 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
     metric = "rms"                    # ranking: rms | max (of the marker displacement error)
     top_k = 5
     chunk_size = "auto"               # points per task (and per commit): "auto" sizes tasks to ~1 s
+    store = "displacements"           # per point: every marker displacement | only its "errors"
     max_steps = 200000                # points needing more RK4 steps are rejected, with the count
     [grid]                            # a value, a list, {lin = [lo, hi], n = k} or {log = [lo, hi], n = k}
     E = {log = [3e3, 3e4], n = 5}
@@ -55,7 +56,10 @@ MATERIAL_PARAMS = {
 }
 PARAM_UNITS = {"E": "Pa", "nu": "", "C": "Pa s", "C_ela": "Pa s", "C_vis": "Pa s", "offset_mm": "mm"}
 TOP_KEYS = {"name", "scene", "model", "form", "time_integration", "dt_fraction", "time_error_mm", "trials", "markers",
-            "metric", "top_k", "chunk_size", "max_steps", "grid", "hypotheses", "refine"}
+            "metric", "top_k", "chunk_size", "store", "max_steps", "grid", "hypotheses", "refine"}
+#: what a result file keeps per point: every marker displacement, or only the errors (the top-k
+#: points' displacements are recomputed, bit for bit, for the best fits)
+STORES = ("displacements", "errors")
 #: P1 on one-direction diagonals locks as nu -> 0.5: on the default ultrasonic mesh its marker
 #: error passes the 0.1 mm budget between nu = 0.3 and 0.45 (0.26 mm at 0.45, 1.7 mm at 0.499
 #: against P2; crossed 'union_jack' stays at 0.03 mm), see `run_sweep.py study`
@@ -97,9 +101,16 @@ class SweepSpec:
 
     def points(self) -> dict:
         """Every grid point: {name: array (n_points,)}; the last axis varies fastest."""
+        return self.points_at(np.arange(self.n_points()))
+
+    def points_at(self, rows) -> dict:
+        """Grid points ``rows`` ((k,) ints, or a slice of the point range): {name: array (k,)}.
+        A run builds each chunk's points from its rows, never the whole grid at once."""
         axes = self.data["grid_values"]
         shape = [len(v) for v in axes.values()]
-        idx = np.unravel_index(np.arange(int(np.prod(shape))), shape)   # C order = product order
+        if isinstance(rows, slice):
+            rows = np.arange(*rows.indices(self.n_points()))
+        idx = np.unravel_index(np.asarray(rows, dtype=np.int64), shape)   # C order = product order
         out = {}
         for i, (n, vals) in enumerate(axes.items()):
             arr = np.array(vals, dtype=object if isinstance(vals[0], str) else np.float64)
@@ -288,6 +299,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
         raise SpecError(f'chunk_size must be "auto" (tasks of about a second, measured) or an integer in '
                         f"[1, 65536], got {show(chunk)}")
     max_steps = _int_field(raw, "max_steps", 200_000, 1, 10**9)
+    store = _choice(raw, "store", STORES, "displacements")
     grid = raw.get("grid")
     if not isinstance(grid, dict) or not grid:
         raise SpecError("grid must be a non-empty table of parameters, e.g. [grid] E = 1e4, nu = 0.3")
@@ -405,7 +417,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     data = dict(name=name if name is not None else f"{scene_name}-{model}", scene=scene_name,
                 scene_source=sdef.source, model=model,
                 form=form, time_integration=integ, dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric, top_k=top_k,
-                chunk_size=chunk, max_steps=max_steps, grid_values=values,
+                chunk_size=chunk, store=store, max_steps=max_steps, grid_values=values,
                 hypotheses={k: v for k, v in fixed.items() if k not in values},
                 refine={"starts": starts, "maxfev": maxfev}, form_reason=form_reason,
                 mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,

@@ -17,7 +17,10 @@ its rows are written and flushed; a chunk killed in flight is recomputed on resu
 Layout (see README, "Result files"): attributes on ``/`` (spec, scene, provenance),
 ``/points/*`` (one (n_points,) dataset per parameter, status, reason, timings),
 ``/sim/displacement_mm`` (n_points, n_states, n_markers, 2), ``/errors/<target>/{rms_mm,max_mm}``,
-``/markers/*``, ``/best/<target>/*``, ``/refined/<target>/*``.
+``/markers/*``, ``/best/<target>/*``, ``/refined/<target>/*``. A spec with ``store = "errors"``
+keeps no ``/sim/displacement_mm`` (the best fits' displacements are recomputed) and stores
+reasons as ``/points/reason_code`` (int16) into ``/reasons/text``; its file is about a
+tenth of the size.
 """
 from __future__ import annotations
 
@@ -44,6 +47,17 @@ FORMAT_VERSION = 4        # 2: the spec carries its scene file (scene_source); 3
 READABLE_VERSIONS = (2, 3, 4)   # what table, analyze, verdict ... read (older ones lack only additions)
 REASON_LEN = 240
 SLAB = 65536
+#: rows of the reason table of an errors-only file (``store = "errors"``)
+MAX_REASONS = 1024
+
+
+def stored_targets(spec) -> list:
+    """The targets whose per-point errors a result file stores (``/errors/<target>``): every
+    single-offset target; the published one (a subset of markers) only where the displacements
+    it is computed from are not stored."""
+    pub = spec.scene.scene.published
+    return [t for t in targets_of(spec) if t != "joint" and not (
+        pub is not None and t == pub["target"] and spec["store"] == "displacements")]
 
 
 class ResultFileError(ValueError):
@@ -160,15 +174,24 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
         for key, val in spec["hypotheses"].items():
             f.attrs[f"hypothesis.{key}"] = val
         g = f.create_group("points")
-        for nm in names:
-            col = points[nm]
-            if col.dtype == object:
-                g.create_dataset(nm, data=col.astype("S64"), track_times=False)
-            else:
-                g.create_dataset(nm, data=col.astype(np.float64), track_times=False)
+        for nm in names:            # from the grid's axes, a slab at a time (never the whole grid)
+            text = points[nm].dtype == object
+            d = g.create_dataset(nm, shape=(P,), dtype="S64" if text else np.float64, track_times=False)
+            for a in range(0, P, SLAB):
+                col = spec.points_at(slice(a, min(a + SLAB, P)))[nm]
+                d[a:a + col.size] = col.astype("S64") if text else col
         st = _filled(g, "status", (P,), np.int8, 0)
         st.attrs["names"] = ",".join(STATUS_NAMES)
-        _filled(g, "reason", (P,), f"S{REASON_LEN}", b"")
+        if spec["store"] == "errors":
+            # a short code per point into a table of the distinct reasons (240 bytes per point
+            # would be most of the file); the table is preallocated like everything else
+            _filled(g, "reason_code", (P,), np.int16, 0).attrs["meaning"] = \
+                "row of /reasons/text (0: no reason, the point is ok)"
+            _filled(f.create_group("reasons"), "text", (MAX_REASONS,), f"S{REASON_LEN}", b"").attrs["note"] = \
+                (f"the distinct reasons of the points not ok, in the order first met; row {MAX_REASONS - 1} "
+                 "stands for any further one (evaluate the point again for its own)")
+        else:
+            _filled(g, "reason", (P,), f"S{REASON_LEN}", b"")
         _filled(g, "seconds", (P,), np.float64, np.nan)
         _filled(g, "dt", (P,), np.float64, np.nan)
         _filled(g, "n_steps", (P,), np.int64, 0)
@@ -184,7 +207,10 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
         gc = f.create_group("chunks")
         _filled(gc, "done", (n_chunks,), np.int8, 0)
         _filled(gc, "digest", (n_chunks,), f"S{DIGEST_LEN}", b"")
-        _filled(f.create_group("sim"), "displacement_mm", (P, n_states, n_obs, 2), np.float64, np.nan)
+        sim = f.create_group("sim")
+        sim.attrs["store"] = spec["store"]
+        if spec["store"] == "displacements":
+            _filled(sim, "displacement_mm", (P, n_states, n_obs, 2), np.float64, np.nan)
         m = f.create_group("markers")
         m.create_dataset("labels", data=labels, track_times=False)
         m.create_dataset("measured_mm", data=scene.measured(), track_times=False)
@@ -204,9 +230,7 @@ def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, 
                                  track_times=False)
             d.attrs["source"] = pub["source"]
         e = f.create_group("errors")
-        for t in targets_of(spec):
-            if t == "joint" or (pub is not None and t == pub["target"]):
-                continue
+        for t in stored_targets(spec):
             ge = e.create_group(t)
             _filled(ge, "rms_mm", (P,), np.float64, np.nan)
             _filled(ge, "max_mm", (P,), np.float64, np.nan)
@@ -346,11 +370,16 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=No
     """Write one chunk's rows, flush, then its digest and done flag, and flush again.
     ``names``: :func:`row_datasets` of ``f`` (walked once per run by the caller, else here)."""
     hi = lo + len(res["status"])
-    rows = {"sim/displacement_mm": res["disp_mm"], "points/status": res["status"],
-            "points/reason": np.array([s.encode()[:REASON_LEN] for s in res["reason"]], dtype=f"S{REASON_LEN}"),
+    rows = {"points/status": res["status"],
             "points/seconds": res["seconds"], "points/dt": res["dt"], "points/n_steps": res["n_steps"],
             "points/integrator": res["integrator"], "points/crosscheck_mm": res["crosscheck"],
             "points/mesh_error_mm": res["mesh_error"], "points/time_error_mm": res["time_error"]}
+    if "sim/displacement_mm" in f:
+        rows["sim/displacement_mm"] = res["disp_mm"]
+    if "points/reason" in f:
+        rows["points/reason"] = np.array([s.encode()[:REASON_LEN] for s in res["reason"]], dtype=f"S{REASON_LEN}")
+    else:
+        rows["points/reason_code"] = reason_codes(f, res["reason"])
     for t, (rms, mx) in errors.items():
         rows[f"errors/{t}/rms_mm"] = rms
         rows[f"errors/{t}/max_mm"] = mx
@@ -358,7 +387,7 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=No
         f[name][lo:hi] = arr
     names = row_datasets(f) if names is None else names
     stored = {n: (rows[n] if n in rows else f[n][lo:hi]) for n in names}   # parameters: from creation
-    digest = chunk_digest(c, {n: np.asarray(stored[n], dtype=f[n].dtype) for n in names})
+    digest = chunk_digest(c, _digested(f, {n: np.asarray(stored[n], dtype=f[n].dtype) for n in names}))
     f.flush()
     f["chunks/digest"][c] = digest
     f["chunks/done"][c] = 1
@@ -366,6 +395,33 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=No
 
 
 DIGEST_LEN = 32      # hex characters of a BLAKE2b-128 digest
+
+
+def reason_codes(f: h5py.File, reasons) -> np.ndarray:
+    """(n,) int16 rows of ``/reasons/text`` for the reasons (n,) str, adding new ones to the table."""
+    table = f["reasons/text"]
+    rows = getattr(f, "_reason_rows", None)
+    if rows is None:                     # read once per open file (a resume continues its table)
+        rows = {t.decode(errors="replace"): i for i, t in enumerate(table[:]) if i == 0 or t}
+        f._reason_rows = rows
+    uniq, inv = np.unique(np.asarray(reasons, dtype=object).astype(str), return_inverse=True)
+    codes = np.empty(uniq.size, dtype=np.int16)
+    for k, text in enumerate(uniq):
+        text = text[:REASON_LEN]
+        if text not in rows and len(rows) < MAX_REASONS - 1:
+            table[len(rows)] = text.encode()[:REASON_LEN]
+            rows[text] = len(rows)
+        codes[k] = rows.get(text, MAX_REASONS - 1) if text else 0
+    return codes[inv.reshape(-1)]
+
+
+def _digested(f: h5py.File, rows: dict, table=None) -> dict:
+    """What a chunk's digest covers: its rows, with reason codes resolved to their text (so that
+    damage to the reason table is caught by the chunks that use it)."""
+    if "points/reason_code" in rows:
+        table = f["reasons/text"][:] if table is None else table
+        rows = dict(rows, **{"reasons/text": table[rows["points/reason_code"].astype(np.int64)]})
+    return rows
 
 
 def row_datasets(f: h5py.File) -> list:
@@ -439,6 +495,7 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
         digests = f["chunks/digest"][:]
         cs, P = int(f.attrs["chunk_size"]), int(f.attrs["n_points"])
         names = row_datasets(f)
+        table = f["reasons/text"][:] if "reasons" in f else None
         damaged = []
         per_slab = max(1, slab_points // cs)
         for c0 in range(0, len(done), per_slab):
@@ -453,7 +510,7 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
                 a, b = c * cs - lo, min((c + 1) * cs, P) - lo
                 rows = {n: v[a:b] for n, v in block.items()}
                 st = rows["points/status"]
-                if chunk_digest(c, rows) != digests[c] or not np.all((st >= 1) & (st <= 3)):
+                if chunk_digest(c, _digested(f, rows, table)) != digests[c] or not np.all((st >= 1) & (st <= 3)):
                     damaged.append(c)
         complete = int(f["complete"][()]) == 1
         markers_ok = group_digest(f["markers"]) == f.attrs.get("markers_checksum") and \
@@ -519,8 +576,12 @@ def reason_counts(path) -> list:
 
     with h5py.File(path, "r") as f:
         st = f["points/status"][:]
-        rs = f["points/reason"][:]
-    c = Counter(r.decode(errors="replace") for r, s in zip(rs, st) if s not in (0, 1))
+        bad = (st != 0) & (st != 1)
+        if "points/reason" in f:
+            rs = f["points/reason"][:][bad]
+        else:                                   # errors-only file: codes into the reason table
+            rs = f["reasons/text"][:][f["points/reason_code"][:][bad].astype(np.int64)]
+    c = Counter(r.decode(errors="replace") for r in rs)
     return c.most_common()
 
 
