@@ -291,15 +291,17 @@ def _ray_table(n_theta: int = 2001):
     """RK4's stability radius r(theta) along rays z = r e^{i theta}, theta in [pi/2, pi].
 
     Each ray of the closed left half-plane meets RK4's region in one interval [0, r]:
-    a scan on r finds the first exit, bisection refines it (vectorized over theta).
+    a scan on r (steps of 0.01) finds the first exit, bisection refines it to round-off
+    (vectorized over theta). Built at import by every process (each sweep worker too): the
+    coarse scan keeps that to ~20 ms, and gives the table of a 0.001 scan bit for bit.
     """
     theta = np.linspace(0.5 * np.pi, np.pi, n_theta)
     e = np.exp(1j * theta)
-    r_scan = np.linspace(1e-3, 3.5, 3501)
+    r_scan = np.linspace(1e-3, 3.5, 351)
     bad = np.abs(rk4_amplification(r_scan[None, :] * e[:, None])) > 1.0 + 1e-12
     first = np.argmax(bad, axis=1)
     lo, hi = r_scan[np.maximum(first - 1, 0)], r_scan[first]
-    for _ in range(50):
+    for _ in range(60):
         mid = 0.5 * (lo + hi)
         out = np.abs(rk4_amplification(mid * e)) > 1.0 + 1e-12
         lo, hi = np.where(out, lo, mid), np.where(out, mid, hi)

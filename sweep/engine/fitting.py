@@ -18,7 +18,6 @@ from __future__ import annotations
 import json
 import numpy as np
 import h5py
-from scipy.optimize import least_squares, minimize
 
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
@@ -267,7 +266,7 @@ def refine(path, spec, quiet=True, stop=None):
                 """Scaled rows X (m, n) -> engine points: m blocks of one point per offset."""
                 X = np.atleast_2d(X)
                 v = tlo + np.clip(X, 0, 1) * (thi - tlo)
-                v = np.where(logv, np.exp(v), v)
+                v = np.where(logv, np.exp(np.where(logv, v, 0.0)), v)     # exp only of log axes
                 blocks = []
                 for row in v:
                     base = {n: (p0[n] if not isinstance(p0[n], list) else p0[n][0]) for n in names}
@@ -331,6 +330,8 @@ def refine(path, spec, quiet=True, stop=None):
                 if vec is None:
                     return np.inf
                 return float(np.sqrt(np.mean(vec ** 2))) if spec["metric"] == "rms" else float(np.abs(vec).max())
+
+            from scipy.optimize import least_squares, minimize    # only a refining run pays its import
 
             nfev = njev = 0
             grad, status = np.nan, STATUS_KEPT_START

@@ -119,6 +119,17 @@ class _StopRequest:
             raise KeyboardInterrupt
         self.requested = True
 
+    def unraisable(self, hook):
+        """A sys.unraisablehook: the second Ctrl-C's KeyboardInterrupt, where it landed in a
+        callback that cannot raise (a weakref's), is not printed as a traceback; the stop stays
+        requested and the run stops at its next check (the next chunk or evaluation)."""
+        def quiet(arg):
+            if arg.exc_type is KeyboardInterrupt:
+                self.requested = True
+                return
+            hook(arg)
+        return quiet
+
 
 def _closed_comm_filter(record: logging.LogRecord) -> bool:
     """Drop the log record of a comm closed by our own client shutdown (nothing to act on)."""
@@ -229,6 +240,8 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     stop = _StopRequest()
     main_thread = threading.current_thread() is threading.main_thread()
     old_handler = signal.signal(signal.SIGINT, stop) if main_thread else None
+    old_hook = sys.unraisablehook
+    sys.unraisablehook = stop.unraisable(old_hook)
     try:
         summary = _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop)
     except KeyboardInterrupt:
@@ -239,6 +252,7 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     finally:
         if main_thread:
             signal.signal(signal.SIGINT, old_handler)
+        sys.unraisablehook = old_hook
     summary["repaired_chunks"] = repaired
     return summary
 
