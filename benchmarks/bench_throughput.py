@@ -84,7 +84,8 @@ PLAIN_EXACT = textwrap.dedent(r'''
         f[2 * top[s] + 1] -= np.where(on, p * D * ((xb - a) ** 2 - (xb - b) ** 2) / (2 * L), 0)
         f[2 * top[s + 1] + 1] -= np.where(on, p * D * ((b - xa) ** 2 - (a - xa) ** 2) / (2 * L), 0)
     # markers: Table I's initial positions about the image origin (37.5 mm, height)
-    rec = np.genfromtxt(csv, delimiter=",", comments="#", names=True, dtype=None, encoding=None)
+    rec = np.genfromtxt([ln for ln in open(csv) if not ln.startswith("#")], delimiter=",", names=True,
+                        dtype=None, encoding=None)
     ini = np.sort(rec[rec["t_s"] == 0], order=["trial", "marker"])
     fin = np.sort(rec[rec["t_s"] > 0], order=["trial", "marker"])
     meas = np.stack([fin["x_mm"] - ini["x_mm"], fin["y_mm"] - ini["y_mm"]], 1)          # (n_mk, 2) mm
@@ -137,7 +138,7 @@ def timed(cmd, env=None):
     p = subprocess.run(cmd, capture_output=True, text=True, env=env)
     dt = time.perf_counter() - t0
     if p.returncode != 0:
-        raise RuntimeError(f"{' '.join(map(str, cmd))} failed:\n{p.stderr[-3000:]}")
+        raise RuntimeError(f"{' '.join(map(str, cmd))[:300]} failed:\n{p.stderr[-3000:]}")
     return dt
 
 

@@ -449,3 +449,47 @@ def test_an_errors_only_file_refuses_the_verdict_with_a_reason(tmp_path):
     run_sweep(validate_spec(small_spec(store="errors")), out, jobs=1, quiet=True)
     with pytest.raises(VerdictError, match='store = "displacements"'):
         verdict(out, tmp_path / "v")
+
+
+def test_the_joint_best_fit_is_the_brute_force_one(tmp_path):
+    """joint: shared materials and hypotheses, each trial at its own best offset; checked
+    against a loop over every combination (the engine reduces over the offset axis by strides)."""
+    import itertools
+
+    out = tmp_path / "r.h5"
+    spec = validate_spec(small_spec(grid=dict(small_spec()["grid"], marker_height_mm=[10.0, 14.0]),
+                                    hypotheses={"nx": 12, "ny": 5}))
+    run_sweep(spec, out, jobs=1, quiet=True, refine=False)
+    axes = spec.axes()
+    names = list(axes)
+    shape = [len(axes[n]) for n in names]
+    ax = names.index("offset_mm")
+    with h5py.File(out, "r") as f:
+        e = {t: f[f"errors/trial_{t}/rms_mm"][:].reshape(shape) for t in (1, 2)}
+        n = {t: np.isfinite(f["markers/measured_mm"][:][:, [c for c, (tt, m) in enumerate(spec.scene.labels())
+                                                            if tt == t]]).sum() for t in (1, 2)}
+        best = []
+        for combo in itertools.product(*[range(k) for i, k in enumerate(shape) if i != ax]):
+            rows, errs = [], []
+            for t in (1, 2):
+                cut = list(combo[:ax]) + [slice(None)] + list(combo[ax:])
+                k = int(np.argmin(e[t][tuple(cut)]))
+                errs.append(e[t][tuple(cut)][k])
+                cut[ax] = k
+                rows.append(int(np.ravel_multi_index(tuple(cut), shape)))
+            best.append((np.sqrt((n[1] * errs[0] ** 2 + n[2] * errs[1] ** 2) / (n[1] + n[2])), rows))
+        best.sort(key=lambda b: b[0])
+        assert np.isclose(f["best/joint/rms_mm"][0], best[0][0], rtol=1e-12)
+        assert f["best/joint/index"][0].tolist() == best[0][1]
+        assert f["best/joint/E"][0] == f["points/E"][best[0][1][0]]
+
+
+def test_top_k_is_the_stable_sort_prefix():
+    from sweep.engine.fitting import top_k
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        m = rng.choice([0.1, 0.2, 0.3, np.inf], size=rng.integers(1, 60)) if rng.random() < 0.5 \
+            else rng.random(rng.integers(1, 60))
+        k = int(rng.integers(1, 8))
+        assert top_k(m, k).tolist() == np.argsort(m, kind="stable")[:k].tolist()

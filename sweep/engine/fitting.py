@@ -73,12 +73,18 @@ def _joint_grid(f, spec, scene):
     ax = names.index("offset_mm")
     per_trial, idx = [], []
     counts = []
-    order = np.arange(int(np.prod(shape))).reshape(shape)
+    # the grid index of the point at offset 0 of every other combination, and the offset's stride
+    reduced = [n for i, n in enumerate(shape) if i != ax]
+    stride = int(np.prod(shape[ax + 1:]))
+    coords = list(np.unravel_index(np.arange(int(np.prod(reduced))), reduced))
+    base = np.ravel_multi_index(tuple(coords[:ax] + [0] + coords[ax:]), shape)
+    del coords
     for t in spec["trials"]:
         m = _read_metric(f, spec, scene, f"trial_{t}").reshape(shape)
         best = np.argmin(m, axis=ax)
         per_trial.append(np.take_along_axis(m, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
-        idx.append(np.take_along_axis(order, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
+        idx.append(base + best.ravel() * stride)
+        del m
         meas = f["markers/measured_mm"][:][:, _cols(scene.labels(), t, spec["markers"])]
         counts.append(int(np.isfinite(meas).sum()))
     per_trial = np.array(per_trial)
@@ -135,6 +141,17 @@ def _both_metrics(err, cols_by_trial):
     return float(rms), float(mx)
 
 
+def top_k(m, k: int) -> np.ndarray:
+    """Indices of the k smallest values of ``m`` (n,), ties in index order: ``argsort(m,
+    kind='stable')[:k]`` without sorting all n (a partition finds the k-th value first)."""
+    m = np.asarray(m)
+    if k >= m.size:
+        return np.argsort(m, kind="stable")
+    kth = np.partition(m, k - 1)[k - 1]
+    cand = np.flatnonzero(m <= kth)
+    return cand[np.argsort(m[cand], kind="stable")][:k]
+
+
 def best_fits(path, spec):
     """Write the top-k grid points of every target into /best; return {target: rank-1 summary}."""
     scene = spec.scene
@@ -142,18 +159,21 @@ def best_fits(path, spec):
     out = {}
     with h5py.File(path, "r+") as f:
         names = [n for n in spec.axes()]
-        cols_in_memory = {n: f[f"points/{n}"][:] for n in names}
+        def param(nm, rows):           # a parameter at grid rows, from the grid (never a whole column)
+            v = spec.points_at(np.atleast_1d(np.asarray(rows, dtype=np.int64)))[nm]
+            v = np.array([x.encode() for x in v], dtype="S64") if v.dtype == object else v
+            return v if np.ndim(rows) else v[0]
         for target in targets_of(spec):
             g = f[f"best/{target}"]
             cols = target_columns(spec, scene, target)
             if target == "joint":
                 m, idx = _joint_grid(f, spec, scene)
-                top = np.argsort(m, kind="stable")[:k]
+                top = top_k(m, k)
                 top = top[np.isfinite(m[top])]
                 rows = idx[top]
             else:
                 m = _read_metric(f, spec, scene, target)
-                top = np.argsort(m, kind="stable")[:k]
+                top = top_k(m, k)
                 top = top[np.isfinite(m[top])]
                 rows = top
             prefetch_displacements(f, spec, rows)
@@ -168,14 +188,14 @@ def best_fits(path, spec):
                     g["marker_error_mm"][r] = comb
                     g["index"][r] = row
                     for nm in names:   # offsets per trial; everything else is shared
-                        g[nm][r] = cols_in_memory[nm][row] if nm == "offset_mm" else cols_in_memory[nm][row[0]]
+                        g[nm][r] = param(nm, row) if nm == "offset_mm" else param(nm, int(row[0]))
                 else:
                     err = _marker_error(f, int(row))
                     rms, mx = _both_metrics(err, cols)
                     g["marker_error_mm"][r] = err
                     g["index"][r] = row
                     for nm in names:
-                        g[nm][r] = cols_in_memory[nm][row]
+                        g[nm][r] = param(nm, int(row))
                 g["rms_mm"][r] = rms
                 g["max_mm"][r] = mx
                 g["on_edge"][r] = edge_vector(spec.axes(), _row_params(g, names, r))

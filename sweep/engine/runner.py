@@ -275,7 +275,9 @@ def _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine,
             with storage.damage_guard(out):
                 f = stack.enter_context(h5py.File(out, "r+"))
                 row_names = storage.row_datasets(f)      # the file's structure never changes
-            if jobs == 1 and backend == "loky":      # in-process: no pickling, same results
+            # in-process (no pickling, same results) for one job, or where one chunk is left: starting
+            # workers for a single task would cost more than the task
+            if backend == "loky" and (jobs == 1 or len(todo) <= 1):
                 results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
             else:
                 stack.enter_context(_backend(backend, scheduler, jobs))
