@@ -88,7 +88,8 @@ def _write(tmp_path, spec):
 def test_a_finished_sweep_resumed_says_so_and_a_normal_run_leaves_no_worker(tmp_path):
     psutil = pytest.importorskip("psutil")
     spec = tmp_path / "s.json"
-    spec.write_text(json.dumps(SMALL))
+    # 64 points in 4 chunks: workers are started ahead of the grid (prestart_workers), then used
+    spec.write_text(json.dumps(dict(SMALL, chunk_size=16, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 32}))))
     out = tmp_path / "r.h5"
     proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out", str(out),
                              "--jobs", "2", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

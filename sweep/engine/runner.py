@@ -80,8 +80,7 @@ def shutdown_workers(kill: bool = False) -> None:
         executor.shutdown(wait=True, kill_workers=kill)
 
 
-def _evaluate_chunk(spec_data, c, params, runner_pid=None):
-    """One chunk, in a worker (``runner_pid``: the runner's pid) or in the runner itself (None)."""
+def _worker_setup(runner_pid):
     if runner_pid is not None and os.getpid() != runner_pid:
         _start_watchdog(runner_pid)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -89,6 +88,39 @@ def _evaluate_chunk(spec_data, c, params, runner_pid=None):
             signal.signal(signal.SIGINT, signal.SIG_IGN)
         except ValueError:      # not the main thread (a dask worker thread)
             pass
+
+
+def _warm_worker(runner_pid) -> int:
+    """A worker's start: imports and the JIT cache (what its first chunk would otherwise pay)."""
+    _worker_setup(runner_pid)
+    warm_jit()
+    return os.getpid()
+
+
+#: grids smaller than this run without starting workers ahead of the grid
+PRESTART_MIN_POINTS = 64
+
+
+def prestart_workers(jobs: int) -> threading.Thread:
+    """Start joblib's loky workers now, in a thread, while the runner sets up (the chunk
+    measurement, the file): worker start (interpreter, imports, JIT cache, ~1 s) then overlaps
+    it. The grid's own ``joblib.Parallel`` reuses them (same executor arguments)."""
+    pid = os.getpid()
+
+    def start():
+        try:
+            joblib.Parallel(n_jobs=jobs, backend="loky")(joblib.delayed(_warm_worker)(pid) for _ in range(jobs))
+        except BaseException:        # (a start that fails is reported by the grid's own Parallel)
+            pass
+
+    thread = threading.Thread(target=start, name="rheosweep-prestart", daemon=True)
+    thread.start()
+    return thread
+
+
+def _evaluate_chunk(spec_data, c, params, runner_pid=None):
+    """One chunk, in a worker (``runner_pid``: the runner's pid) or in the runner itself (None)."""
+    _worker_setup(runner_pid)
     res = evaluate_points(spec_data, params)
     errs = chunk_errors(spec_data, res["disp_mm"])
     if spec_data["store"] == "errors":        # nothing to send back or keep but the errors
@@ -225,6 +257,8 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
                     f"{stale.name} was removed): run the command without --resume to start it"
                     if had_stale else ""))
         resumed = False
+    prestart = prestart_workers(jobs) if backend == "loky" and jobs > 1 and \
+        spec.n_points() >= PRESTART_MIN_POINTS else None
     if not resumed:
         warm_jit()                  # the chunk's measured cost must not include compiling
         cs, why = choose_chunk(spec, jobs)
@@ -243,7 +277,8 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     old_hook = sys.unraisablehook
     sys.unraisablehook = stop.unraisable(old_hook)
     try:
-        summary = _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop)
+        summary = _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop,
+                       prestart)
     except KeyboardInterrupt:
         if main_thread:      # stopping: a further Ctrl-C must not interrupt the clean-up
             signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -257,7 +292,7 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     return summary
 
 
-def _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop):
+def _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop, prestart=None):
     from .fitting import finalize
 
     jit_s = warm_jit()
@@ -280,6 +315,8 @@ def _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine,
             if backend == "loky" and (jobs == 1 or len(todo) <= 1):
                 results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
             else:
+                if prestart is not None:
+                    prestart.join()        # its workers are the grid's
                 stack.enter_context(_backend(backend, scheduler, jobs))
                 # chunks in flight when Ctrl-C stops the run are recomputed on resume: joblib's
                 # warning that it cancelled them tells the user nothing to act on
