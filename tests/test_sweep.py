@@ -493,3 +493,17 @@ def test_top_k_is_the_stable_sort_prefix():
             else rng.random(rng.integers(1, 60))
         k = int(rng.integers(1, 8))
         assert top_k(m, k).tolist() == np.argsort(m, kind="stable")[:k].tolist()
+
+
+def test_auto_chunks_are_powers_of_two_within_their_limits_and_small_grids_stay_in_process():
+    from sweep.engine.choices import MAX_CHUNK, TASKS_PER_WORKER, choose_chunk
+
+    spec = validate_spec(small_spec(chunk_size="auto"))
+    P = spec.n_points()
+    for jobs in (1, 2, 3):
+        cs, why = choose_chunk(spec, jobs)
+        assert cs & (cs - 1) == 0 and 1 <= cs <= min(MAX_CHUNK, -(-P // (TASKS_PER_WORKER * jobs))), (cs, why)
+        assert ("computed in-process" in why) == (jobs > 1)          # 12 points: far less than a worker's start
+    assert choose_chunk(validate_spec(small_spec(chunk_size=5)), 2) == (5, "5 points per task (set in the spec)")
+    with pytest.raises(SpecError, match="chunk_size"):
+        validate_spec(small_spec(chunk_size="big"))

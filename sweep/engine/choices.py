@@ -448,6 +448,9 @@ TASK_SECONDS = 1.0
 #: at least this many tasks per worker where the grid has the points (balance at the end)
 TASKS_PER_WORKER = 4
 MAX_CHUNK = 65536
+#: what starting one worker process costs (interpreter, imports, JIT cache: measured ~1 s on the
+#: 2-core development machine); a grid of less work than that per worker runs in-process
+WORKER_START_SECONDS = 1.0
 #: the RK4 batch's working memory per simulated point, in doubles per degree of freedom (state,
 #: four stages, the right-hand sides and the KKT work space), and the most a task may hold
 RK4_DOUBLES_PER_DOF = 16
@@ -458,12 +461,14 @@ def choose_chunk(spec, jobs: int, clock=None):
     """Points per task for ``spec``: (chunk_size, reason).
 
     A spec's integer ``chunk_size`` is kept. ``"auto"`` measures the cost of the engine's
-    own evaluation on the grid: two samples (4 blocks of 4 and of 16 consecutive points,
-    spread over the grid, each timed after a warm-up that builds its FE problems) give a
+    own evaluation on the grid: two samples (4 blocks of 8 and of 128 consecutive points,
+    spread over the grid, timed after a warm-up on the first that builds its FE problems) give a
     cost per task ``a`` and per point ``b``; the chunk is the largest power of two with
     ``a + b chunk <= TASK_SECONDS``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
-    within ``TASK_MEMORY_BYTES``. Results do not depend on the chunk (every point is
-    computed by the same operations in any batch), only the task overhead does.
+    within ``TASK_MEMORY_BYTES``. Where the whole grid is less work than starting the
+    workers (``WORKER_START_SECONDS`` each) the reason says so and ends in "computed
+    in-process", and the runner does not start them. Results do not depend on the chunk
+    (every point is computed by the same operations in any batch), nor on where it runs.
     """
     from .evaluate import evaluate_points
 
@@ -471,15 +476,15 @@ def choose_chunk(spec, jobs: int, clock=None):
     if spec["chunk_size"] != "auto":
         return int(spec["chunk_size"]), f"{spec['chunk_size']} points per task (set in the spec)"
     clock = time.perf_counter if clock is None else clock
-    starts = np.unique(np.linspace(0, max(P - 16, 0), 4).astype(np.int64))
+    starts = np.unique(np.linspace(0, max(P - 128, 0), 4).astype(np.int64))
 
     def sample(m):
         rows = np.unique(np.concatenate([np.arange(s, min(s + m, P)) for s in starts]))
         return spec.points_at(rows), rows.size
 
-    small, n_small = sample(4)
-    large, n_large = sample(16)
-    evaluate_points(spec.data, large)              # warm-up: problems, factorizations, operators
+    small, n_small = sample(8)
+    large, n_large = sample(128)
+    evaluate_points(spec.data, small)              # warm-up: problems, factorizations, operators
     t0 = clock()
     evaluate_points(spec.data, small)
     t1 = clock()
@@ -498,6 +503,12 @@ def choose_chunk(spec, jobs: int, clock=None):
                 TASK_MEMORY_BYTES / (8 * RK4_DOUBLES_PER_DOF * dofs)
     why = min(limits, key=limits.get)
     chunk = int(2 ** np.floor(np.log2(max(min(limits.values()), 1.0))))
+    total = per_point * P + per_task * -(-P // chunk)
+    if jobs > 1 and total < WORKER_START_SECONDS * jobs:
+        # less work than starting the workers would cost: the runner computes it itself
+        return chunk, (f"{chunk} points per task (measured {per_point * 1e3:.3g} ms per point + "
+                       f"{per_task * 1e3:.3g} ms per task; limited by {why}); about {total:.2g} s of work in "
+                       f"all, less than starting {jobs} workers: computed in-process")
     return chunk, (f"{chunk} points per task (measured {per_point * 1e3:.3g} ms per point + "
                    f"{per_task * 1e3:.3g} ms per task; limited by {why})")
 

@@ -257,13 +257,16 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
                     f"{stale.name} was removed): run the command without --resume to start it"
                     if had_stale else ""))
         resumed = False
-    prestart = prestart_workers(jobs) if backend == "loky" and jobs > 1 and \
-        spec.n_points() >= PRESTART_MIN_POINTS else None
+    in_process = False
     if not resumed:
         warm_jit()                  # the chunk's measured cost must not include compiling
         cs, why = choose_chunk(spec, jobs)
+        in_process = why.endswith("computed in-process")
         if not quiet:
             print(f"chunks: {why}")
+    prestart = prestart_workers(jobs) if backend == "loky" and jobs > 1 and not in_process and \
+        spec.n_points() >= PRESTART_MIN_POINTS else None
+    if not resumed:
         storage.create(out, spec, scene, spec.points_at(slice(0, 1)), argv=argv, chunk_size=cs, chunk_reason=why)
     P = spec.n_points()
     with storage.damage_guard(out):
@@ -277,8 +280,8 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     old_hook = sys.unraisablehook
     sys.unraisablehook = stop.unraisable(old_hook)
     try:
-        summary = _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine, resumed, stop,
-                       prestart)
+        summary = _run(spec, out, scene, P, cs, todo, 1 if in_process else jobs, backend, scheduler, quiet,
+                       refine, resumed, stop, prestart)
     except KeyboardInterrupt:
         if main_thread:      # stopping: a further Ctrl-C must not interrupt the clean-up
             signal.signal(signal.SIGINT, signal.SIG_IGN)

@@ -19,8 +19,8 @@ Layout (see README, "Result files"): attributes on ``/`` (spec, scene, provenanc
 ``/sim/displacement_mm`` (n_points, n_states, n_markers, 2), ``/errors/<target>/{rms_mm,max_mm}``,
 ``/markers/*``, ``/best/<target>/*``, ``/refined/<target>/*``. A spec with ``store = "errors"``
 keeps no ``/sim/displacement_mm`` (the best fits' displacements are recomputed) and stores
-reasons as ``/points/reason_code`` (int16) into ``/reasons/text``; its file is about a
-tenth of the size.
+reasons as ``/points/reason_code`` (int16) into ``/reasons/text``: 164 instead of 546 bytes
+per point for the ultrasonic scene's 10 markers.
 """
 from __future__ import annotations
 
