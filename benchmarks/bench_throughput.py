@@ -19,7 +19,11 @@ spread, are reported):
    model (one factorized K1 per nu, the engine's own step count), on a sample of the RK4 grid;
 4. ``solve_ivp``: per point, SciPy's BDF with the (sparse) Jacobian, rtol 1e-4, on a sample.
 
+5. with ``--memory`` (alone): a 10,000,000-point errors-only and a 1,000,000-point full exact-path
+   sweep, with the peak memory of the runner and its workers sampled from /proc.
+
     python benchmarks/bench_throughput.py [--repeats 3] [--out benchmarks/bench_throughput.json]
+    python benchmarks/bench_throughput.py --memory
 """
 from __future__ import annotations
 
@@ -226,12 +230,78 @@ def plain_bdf(model, E, Ce, Cv, t_end=6.0):
     return sol.y[:n, -1] + sol.y[n:, -1]
 
 
+def _rss(pid) -> int:
+    try:
+        with open(f"/proc/{pid}/status") as fh:
+            for ln in fh:
+                if ln.startswith("VmRSS"):
+                    return int(ln.split()[1]) * 1024
+    except OSError:
+        pass
+    return 0
+
+
+def _descendants(pid) -> list:
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        try:
+            for t in os.listdir(f"/proc/{p}/task"):
+                with open(f"/proc/{p}/task/{t}/children") as fh:
+                    kids = [int(c) for c in fh.read().split()]
+                out += kids
+                todo += kids
+        except OSError:
+            pass
+    return out
+
+
+def memory_run(spec, out, jobs):
+    """Wall time, file size and peak RSS (sampled every 0.1 s from /proc: the runner, its largest
+    worker, all together) of one CLI run."""
+    Path(out).unlink(missing_ok=True)
+    t0 = time.perf_counter()
+    p = subprocess.Popen([sys.executable, str(REPO / "run_sweep.py"), "run", str(spec), "--out", str(out),
+                          "--jobs", str(jobs), "--no-refine", "--quiet"], stdout=subprocess.DEVNULL)
+    parent = worker = total = 0
+    while p.poll() is None:
+        kids = [_rss(k) for k in _descendants(p.pid)]
+        rp = _rss(p.pid)
+        parent, worker, total = max(parent, rp), max([worker] + kids), max(total, rp + sum(kids))
+        time.sleep(0.1)
+    if p.returncode != 0:
+        raise RuntimeError(f"memory run of {spec} failed")
+    return dict(wall_s=time.perf_counter() - t0, file_bytes=Path(out).stat().st_size,
+                peak_rss_runner_mib=parent / 2**20, peak_rss_largest_worker_mib=worker / 2**20,
+                peak_rss_all_mib=total / 2**20)
+
+
+def memory(out_json):
+    with tempfile.TemporaryDirectory() as tmp:
+        big = spec_file(tmp, "exact_10M_errors", dict(EXACT_GRID, E={"log": [4e3, 3.2e4], "n": 1000}),
+                        time_integration="exact", store="errors")
+        full = spec_file(tmp, "exact_1M", dict(EXACT_GRID, E={"log": [4e3, 3.2e4], "n": 100}),
+                         time_integration="exact")
+        rep = dict(exact_10M_errors_j2=memory_run(big, Path(tmp) / "big.h5", 2),
+                   exact_1M_displacements_j2=memory_run(full, Path(tmp) / "full.h5", 2))
+    data = json.loads(Path(out_json).read_text()) if Path(out_json).exists() else {}
+    data["memory"] = rep
+    Path(out_json).write_text(json.dumps(data, indent=1))
+    for k, v in rep.items():
+        print(f"{k}: {v['wall_s']:.1f} s, file {v['file_bytes'] / 1e9:.2f} GB, peak RSS runner "
+              f"{v['peak_rss_runner_mib']:.0f} MiB, largest worker {v['peak_rss_largest_worker_mib']:.0f} MiB")
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--samples", type=int, default=20, help="points per sample of the plain RK4 and BDF")
     ap.add_argument("--out", default=str(REPO / "benchmarks" / "bench_throughput.json"))
+    ap.add_argument("--memory", action="store_true",
+                    help="only the memory runs (10M points errors-only, 1M with displacements), into --out's JSON")
     args = ap.parse_args(argv)
+    if args.memory:
+        return memory(args.out)
     out = dict(machine=dict(platform=platform.platform(), cpus=os.cpu_count(), python=platform.python_version()),
                date=time.strftime("%Y-%m-%d %H:%M"))
     with tempfile.TemporaryDirectory() as tmp:

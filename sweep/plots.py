@@ -181,10 +181,11 @@ def plot_best_fits(path, png) -> str:
         if own in fits:
             arrows.append((f"trial {t} fit ({fits[own][2]}, RMS {fits[own][1]:.2f} mm)",
                            fits[own][0][s, cols], "tab:blue"))
-        for name, d, colr in arrows:
+        # each arrow set narrower than the one below it: fits that nearly coincide stay visible
+        for (name, d, colr), width in zip(arrows, (0.008, 0.0055, 0.003)):
             ok = np.isfinite(d).all(axis=1)
             ax.quiver(p0[ok, 0], p0[ok, 1], amp * d[ok, 0], amp * d[ok, 1], angles="xy", scale_units="xy",
-                      scale=1, color=colr, width=0.005, label=name, alpha=0.85)
+                      scale=1, color=colr, width=width, label=name, alpha=0.9)
         for c, (x, y) in zip(cols, p0):
             ax.annotate(f"#{labels[c][1]}", (x, y), textcoords="offset points", xytext=(4, 6), fontsize=8)
         ax.set_xlim(-0.05 * W, 1.05 * W)
