@@ -27,7 +27,9 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
-from .kkt import _kkt_solve
+from .kkt import _kkt_solve   # numba's cache keys a function on its own file's stamp, not on the
+#                               jitted functions it calls: a change to the solves in kkt.py must
+#                               touch this file too (the last one: the row-oriented solves)
 
 DYN_ELASTIC, DYN_VISCO, QS_FLOW, QS_MAXWELL, QS_ELASTIC = 0, 1, 2, 3, 4
 N_BLOCKS = {DYN_ELASTIC: 2, DYN_VISCO: 4, QS_FLOW: 3, QS_MAXWELL: 2, QS_ELASTIC: 0}

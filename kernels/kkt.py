@@ -10,6 +10,11 @@ solves, so every RK4 stage of every parameter point reuses them without leaving
 Numba. Each column (parameter point) is solved with the same operations in the
 same order whatever the batch holds, so results are bit-identical for any
 chunking (SuperLU's own multi-right-hand-side solve is not: it uses BLAS-3).
+
+The solves run by rows (the strictly triangular parts in CSR): each unknown gathers its
+row's products into one accumulator, instead of scattering every product into memory
+(the column form). The floating-point operations and their order are those of the
+column form, so the results are the same to the bit; the gather is the faster pattern.
 """
 from __future__ import annotations
 
@@ -31,7 +36,8 @@ class KKTFactorization:
     ----------
     n, m : sizes of the primal and multiplier blocks.
     lu : tuple of arrays (L_ptr, L_idx, L_val, L_diag, U_ptr, U_idx, U_val, U_diag,
-         perm_r, perm_c), the strictly triangular parts in CSC and their diagonals.
+         perm_r, perm_c), the strictly triangular parts in CSR (columns ascending in
+         each row) and their diagonals.
     """
 
     def __init__(self, B, A):
@@ -79,7 +85,7 @@ def _split_diag(T, lower: bool):
     diag = T.diagonal().astype(np.float64)
     coo = T.tocoo()
     keep = coo.row > coo.col if lower else coo.row < coo.col
-    S = sp.csc_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=(n, n))
+    S = sp.csr_matrix((coo.data[keep], (coo.row[keep], coo.col[keep])), shape=(n, n))
     S.sort_indices()
     return (S.indptr.astype(np.int64), S.indices.astype(np.int64), S.data.astype(np.float64), diag)
 
@@ -96,24 +102,24 @@ def _kkt_solve(lu, X, tmp):
         pi = perm_r[i]
         for q in range(P):
             tmp[pi, q] = X[i, q]
-    for j in range(N):                      # forward: L y = Pr b
-        d = 1.0 / L_diag[j]
-        for q in range(P):
-            tmp[j, q] *= d
-        for k in range(L_ptr[j], L_ptr[j + 1]):
-            i = L_idx[k]
+    for i in range(N):                      # forward: L y = Pr b; row i gathers y_j, j < i ascending
+        for k in range(L_ptr[i], L_ptr[i + 1]):
+            j = L_idx[k]
             a = L_val[k]
             for q in range(P):
                 tmp[i, q] -= a * tmp[j, q]
-    for j in range(N - 1, -1, -1):          # backward: U z = y
-        d = 1.0 / U_diag[j]
+        d = 1.0 / L_diag[i]
         for q in range(P):
-            tmp[j, q] *= d
-        for k in range(U_ptr[j], U_ptr[j + 1]):
-            i = U_idx[k]
+            tmp[i, q] *= d
+    for i in range(N - 1, -1, -1):          # backward: U z = y; row i gathers z_j, j > i descending
+        for k in range(U_ptr[i + 1] - 1, U_ptr[i] - 1, -1):
+            j = U_idx[k]
             a = U_val[k]
             for q in range(P):
                 tmp[i, q] -= a * tmp[j, q]
+        d = 1.0 / U_diag[i]
+        for q in range(P):
+            tmp[i, q] *= d
     for i in range(N):                      # x = Pc z
         pc = perm_c[i]
         for q in range(P):
@@ -127,16 +133,16 @@ def _kkt_solve_1(lu, x, t):
     N = x.shape[0]
     for i in range(N):
         t[perm_r[i]] = x[i]
-    for j in range(N):
-        tj = t[j] * (1.0 / L_diag[j])     # the batched path's operations, bit for bit
-        t[j] = tj
-        for k in range(L_ptr[j], L_ptr[j + 1]):
-            t[L_idx[k]] -= L_val[k] * tj
-    for j in range(N - 1, -1, -1):
-        tj = t[j] * (1.0 / U_diag[j])
-        t[j] = tj
-        for k in range(U_ptr[j], U_ptr[j + 1]):
-            t[U_idx[k]] -= U_val[k] * tj
+    for i in range(N):
+        acc = t[i]                          # the batched path's operations, bit for bit
+        for k in range(L_ptr[i], L_ptr[i + 1]):
+            acc -= L_val[k] * t[L_idx[k]]
+        t[i] = acc * (1.0 / L_diag[i])
+    for i in range(N - 1, -1, -1):
+        acc = t[i]
+        for k in range(U_ptr[i + 1] - 1, U_ptr[i] - 1, -1):
+            acc -= U_val[k] * t[U_idx[k]]
+        t[i] = acc * (1.0 / U_diag[i])
     for i in range(N):
         x[i] = t[perm_c[i]]
 
