@@ -501,9 +501,10 @@ def test_auto_chunks_are_powers_of_two_within_their_limits_and_small_grids_stay_
     spec = validate_spec(small_spec(chunk_size="auto"))
     P = spec.n_points()
     for jobs in (1, 2, 3):
-        cs, why = choose_chunk(spec, jobs)
+        cs, why, in_process = choose_chunk(spec, jobs)
         assert cs & (cs - 1) == 0 and 1 <= cs <= min(MAX_CHUNK, -(-P // (TASKS_PER_WORKER * jobs))), (cs, why)
-        assert ("computed in-process" in why) == (jobs > 1)          # 12 points: far less than a worker's start
-    assert choose_chunk(validate_spec(small_spec(chunk_size=5)), 2) == (5, "5 points per task (set in the spec)")
+        assert in_process == (jobs > 1) == ("computed in-process" in why)   # 36 points: less than a worker's start
+    assert choose_chunk(validate_spec(small_spec(chunk_size=5)), 2) == (5, "5 points per task (set in the spec)",
+                                                                        False)
     with pytest.raises(SpecError, match="chunk_size"):
         validate_spec(small_spec(chunk_size="big"))

@@ -458,7 +458,7 @@ TASK_MEMORY_BYTES = 256 * 2**20
 
 
 def choose_chunk(spec, jobs: int, clock=None):
-    """Points per task for ``spec``: (chunk_size, reason).
+    """Points per task for ``spec``: (chunk_size, reason, in_process).
 
     A spec's integer ``chunk_size`` is kept. ``"auto"`` measures the cost of the engine's
     own evaluation on the grid: two samples (4 blocks of 8 and of 128 consecutive points,
@@ -466,15 +466,15 @@ def choose_chunk(spec, jobs: int, clock=None):
     cost per task ``a`` and per point ``b``; the chunk is the largest power of two with
     ``a + b chunk <= TASK_SECONDS``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
     within ``TASK_MEMORY_BYTES``. Where the whole grid is less work than starting the
-    workers (``WORKER_START_SECONDS`` each) the reason says so and ends in "computed
-    in-process", and the runner does not start them. Results do not depend on the chunk
+    workers (``WORKER_START_SECONDS`` each) ``in_process`` is True (and the reason says
+    so): the runner does not start them. Results do not depend on the chunk
     (every point is computed by the same operations in any batch), nor on where it runs.
     """
     from .evaluate import evaluate_points
 
     P = spec.n_points()
     if spec["chunk_size"] != "auto":
-        return int(spec["chunk_size"]), f"{spec['chunk_size']} points per task (set in the spec)"
+        return int(spec["chunk_size"]), f"{spec['chunk_size']} points per task (set in the spec)", False
     clock = time.perf_counter if clock is None else clock
     starts = np.unique(np.linspace(0, max(P - 128, 0), 4).astype(np.int64))
 
@@ -504,13 +504,13 @@ def choose_chunk(spec, jobs: int, clock=None):
     why = min(limits, key=limits.get)
     chunk = int(2 ** np.floor(np.log2(max(min(limits.values()), 1.0))))
     total = per_point * P + per_task * -(-P // chunk)
-    if jobs > 1 and total < WORKER_START_SECONDS * jobs:
-        # less work than starting the workers would cost: the runner computes it itself
-        return chunk, (f"{chunk} points per task (measured {per_point * 1e3:.3g} ms per point + "
-                       f"{per_task * 1e3:.3g} ms per task; limited by {why}); about {total:.2g} s of work in "
-                       f"all, less than starting {jobs} workers: computed in-process")
-    return chunk, (f"{chunk} points per task (measured {per_point * 1e3:.3g} ms per point + "
-                   f"{per_task * 1e3:.3g} ms per task; limited by {why})")
+    # less work than starting the workers would cost: the runner computes it itself
+    in_process = jobs > 1 and total < WORKER_START_SECONDS * jobs
+    reason = (f"{chunk} points per task (measured {per_point * 1e3:.3g} ms per point + "
+              f"{per_task * 1e3:.3g} ms per task; limited by {why})")
+    if in_process:
+        reason += f"; about {total:.2g} s of work in all, less than starting {jobs} workers: computed in-process"
+    return chunk, reason, in_process
 
 
 def _largest_dofs(spec) -> int | None:

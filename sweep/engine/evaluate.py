@@ -214,15 +214,15 @@ def _evaluate_group(scene, spec, cols, offsets, idx, combo, checked, mat_names, 
         t_out = scene.t_out(hyp0)      # ValueError for frame times out of order
         rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
                                      max_steps=spec["max_steps"], safety=step_fraction)
+        per_offset = base.with_loads(list(base.loads) + loads)     # the load columns of distinct offsets
         exact = (spec["time_integration"] == "exact" and stack is not None
-                 and correspondence_applies(base.with_loads(list(base.loads) + loads), mats, form)[0])
+                 and correspondence_applies(per_offset, mats, form)[0])
         if stack is None:
             res = None
         elif exact:
             # the closed-form fast path: one static solve per (offset, nu), checked against RK4 on
             # the group's first simulation
-            res = simulate_exact(base.with_loads(list(base.loads) + loads), mats, t_out, observe=stack,
-                                 load_column=off_col)
+            res = simulate_exact(per_offset, mats, t_out, observe=stack, load_column=off_col)
             check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[:1]) for ld in loads]),
                         mats.take([0]))
             diff_mm = float(np.abs(check.u[..., 0] - res.u[..., 0]).max()) * 1e3 \

@@ -260,8 +260,7 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
     in_process = False
     if not resumed:
         warm_jit()                  # the chunk's measured cost must not include compiling
-        cs, why = choose_chunk(spec, jobs)
-        in_process = why.endswith("computed in-process")
+        cs, why, in_process = choose_chunk(spec, jobs)
         if not quiet:
             print(f"chunks: {why}")
     prestart = prestart_workers(jobs) if backend == "loky" and jobs > 1 and not in_process and \
