@@ -15,6 +15,8 @@ import scipy.sparse as sp
 
 from .mesh import TriMesh
 
+AXES = {"x": 0, "y": 1, "z": 2}
+
 
 @dataclass(frozen=True)
 class PiecewiseLinear:
@@ -102,24 +104,42 @@ def _select(n_dofs: int, dofs) -> sp.csc_matrix:
     return sp.csc_matrix((np.ones(m), (dofs, np.arange(m))), shape=(n_dofs, m))
 
 
-def fixed_floor(mesh: TriMesh) -> ConstraintGroup:
-    """Bottom nodes held in x and y (a floor with full friction)."""
+def _axis(mesh, direction: str) -> int:
+    if direction not in AXES or AXES[direction] >= mesh.dim:
+        raise ValueError(f"direction must be one of {list(AXES)[:mesh.dim]} for a {mesh.dim}D mesh, "
+                         f"got {direction!r}")
+    return AXES[direction]
+
+
+def fixed_floor(mesh) -> ConstraintGroup:
+    """Bottom nodes (y = min) held in every direction (a floor with full friction)."""
     b = mesh.boundary_nodes("bottom")
-    dofs = np.column_stack([2 * b, 2 * b + 1]).ravel()
+    d = mesh.dim
+    dofs = np.column_stack([d * b + c for c in range(d)]).ravel()
     return ConstraintGroup("fixed_floor", _select(mesh.n_dofs, dofs), np.zeros(dofs.size))
 
 
-def sliding_floor(mesh: TriMesh) -> ConstraintGroup:
-    """Bottom nodes held vertically only (frictionless floor), plus one x pin.
+def sliding_floor(mesh) -> ConstraintGroup:
+    """Bottom nodes held vertically only (frictionless floor), plus pins for the rigid motions
+    the floor leaves free.
 
-    A frictionless floor alone leaves a rigid horizontal translation free; the
-    bottom node nearest the centre is also held in x. Under vertical loads the
-    pin's reaction is zero, so it does not change the solution.
+    2D: the bottom node nearest the centre is also held in x. 3D: that node is held in x
+    and z, and the bottom node nearest the middle of the right edge in z (the rotation
+    about y). Under vertical loads the pins' reactions are zero (no horizontal force and
+    no moment about y to balance), so they do not change the solution.
     """
     b = mesh.boundary_nodes("bottom")
-    xc = 0.5 * (mesh.nodes[:, 0].min() + mesh.nodes[:, 0].max())
-    pin = b[np.argmin(np.abs(mesh.nodes[b, 0] - xc))]
-    dofs = np.concatenate([2 * b + 1, [2 * pin]])
+    d = mesh.dim
+    c = 0.5 * (mesh.nodes.min(axis=0) + mesh.nodes.max(axis=0))
+    dist = ((mesh.nodes[b] - c) ** 2)[:, [0] + ([2] if d == 3 else [])].sum(axis=1)
+    pin = b[np.argmin(dist)]
+    if d == 2:
+        dofs = np.concatenate([2 * b + 1, [2 * pin]])
+    else:
+        far = c.copy()
+        far[0] = mesh.nodes[:, 0].max()
+        pin2 = b[np.argmin(((mesh.nodes[b] - far) ** 2)[:, [0, 2]].sum(axis=1))]
+        dofs = np.concatenate([3 * b + 1, [3 * pin, 3 * pin + 2, 3 * pin2 + 2]])
     return ConstraintGroup("sliding_floor", _select(mesh.n_dofs, dofs), np.zeros(dofs.size))
 
 
@@ -131,7 +151,7 @@ def pushed_nodes(mesh: TriMesh, nodes, displacement, profile: PiecewiseLinear | 
     (n_nodes, n_points) per node and parameter point. Negative pushes down.
     """
     nodes = np.atleast_1d(np.asarray(nodes, dtype=np.int64))
-    d = {"x": 0, "y": 1}[direction]
+    d = _axis(mesh, direction)
     disp = np.asarray(displacement, dtype=np.float64)
     if not np.all(np.isfinite(disp)):
         raise ValueError("pushed displacement must be finite")
@@ -142,7 +162,7 @@ def pushed_nodes(mesh: TriMesh, nodes, displacement, profile: PiecewiseLinear | 
                          f"got shape {disp.shape}")
     else:
         b0 = disp.copy()
-    return ConstraintGroup("push", _select(mesh.n_dofs, 2 * nodes + d), b0,
+    return ConstraintGroup("push", _select(mesh.n_dofs, mesh.dim * nodes + d), b0,
                            profile or PiecewiseLinear.constant())
 
 
@@ -156,7 +176,8 @@ def rigid_punch(mesh: TriMesh, nodes) -> ConstraintGroup:
     if nodes.size < 2:
         raise ValueError("a rigid punch needs at least 2 nodes")
     m = nodes.size - 1
-    rows = np.concatenate([2 * nodes[1:] + 1, np.full(m, 2 * nodes[0] + 1)])
+    d = mesh.dim
+    rows = np.concatenate([d * nodes[1:] + 1, np.full(m, d * nodes[0] + 1)])
     cols = np.concatenate([np.arange(m), np.arange(m)])
     vals = np.concatenate([np.ones(m), -np.ones(m)])
     return ConstraintGroup("rigid_punch", sp.csc_matrix((vals, (rows, cols)), shape=(mesh.n_dofs, m)),
@@ -167,7 +188,7 @@ def point_load(mesh: TriMesh, node: int, force, direction: str = "y") -> np.ndar
     """Nodal force vector (n_dofs,) or (n_dofs, n_points) with ``force`` (N) at one node."""
     force = np.asarray(force, dtype=np.float64)
     f = np.zeros((mesh.n_dofs,) + force.shape)
-    f[2 * int(node) + {"x": 0, "y": 1}[direction]] = force
+    f[mesh.dim * int(node) + _axis(mesh, direction)] = force
     return f
 
 
@@ -204,14 +225,26 @@ def edge_pressure_load(mesh: TriMesh, thickness: float, x_lo, x_hi, pressure, si
     return f[:, 0] if f.shape[1] == 1 else f
 
 
-def rigid_body_modes(mesh: TriMesh) -> np.ndarray:
-    """Translations in x, y and the infinitesimal rotation about the centroid, (n_dofs, 3)."""
-    x, y = (mesh.nodes - mesh.nodes.mean(axis=0)).T
-    R = np.zeros((mesh.n_dofs, 3))
-    R[0::2, 0] = 1.0
-    R[1::2, 1] = 1.0
-    R[0::2, 2] = -y
-    R[1::2, 2] = x
+def rigid_body_modes(mesh) -> np.ndarray:
+    """Translations and infinitesimal rotations about the centroid: (n_dofs, 3) in 2D
+    (x, y, rotation about z), (n_dofs, 6) in 3D (x, y, z, rotations about x, y, z)."""
+    d = mesh.dim
+    X = mesh.nodes - mesh.nodes.mean(axis=0)
+    if d == 2:
+        x, y = X.T
+        R = np.zeros((mesh.n_dofs, 3))
+        R[0::2, 0] = 1.0
+        R[1::2, 1] = 1.0
+        R[0::2, 2] = -y
+        R[1::2, 2] = x
+        return R
+    R = np.zeros((mesh.n_dofs, 6))
+    for a in range(3):
+        R[a::3, a] = 1.0
+        # rotation about axis a: u = e_a x X
+        b, c = (a + 1) % 3, (a + 2) % 3
+        R[b::3, 3 + a] = -X[:, c]
+        R[c::3, 3 + a] = X[:, b]
     return R
 
 
@@ -236,12 +269,15 @@ class ConstraintSet:
         """Raise if the set leaves a rigid-body motion of the object free."""
         if not self.groups:
             raise ValueError("no constraints: the object is free to drift (needs a floor)")
-        M = self.A.T @ rigid_body_modes(mesh)
+        R = rigid_body_modes(mesh)
+        M = self.A.T @ R
         s = np.linalg.svd(np.asarray(M), compute_uv=False)
-        if s.size < 3 or s[-1] <= 1e-10 * s[0]:
+        if s.size < R.shape[1] or s[-1] <= 1e-10 * s[0]:
+            motions = "x, y translation and rotation" if mesh.dim == 2 else \
+                "x, y, z translations and rotations"
             raise ValueError(
                 f"constraint set {self.key()} leaves the object free to drift: "
-                "it does not restrain every rigid-body motion (x, y translation and rotation)"
+                f"it does not restrain every rigid-body motion ({motions})"
             )
 
 
@@ -274,3 +310,62 @@ class ConstraintSchedule:
             for g in cs.groups:
                 ks += list(g.profile.kinks())
         return tuple(ks)
+
+
+def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16) -> np.ndarray:
+    """Nodal forces of a uniform pressure on a disc of the top face (y = max) of a 3D mesh.
+
+    Parameters
+    ----------
+    centres : array_like (n_points, 2) or (2,)
+        Disc centres (x, z) (m).
+    radius : float
+        Disc radius R (m), > 0.
+    pressure : float or (n_points,)
+        p (Pa), positive pushes into the body (-y).
+    levels : int
+        Each top-face triangle is cut into ``levels**2`` sub-triangles whose centroids carry
+        the quadrature (the disc's edge cuts through elements, so no low-order rule is exact);
+        the column is then scaled so that its total is exactly p pi R^2 (the weight's force),
+        leaving a quadrature error in how it is spread, O(h / levels) at the disc's rim.
+
+    Returns
+    -------
+    f : (n_dofs, n_points) (N).
+    """
+    if mesh.dim != 3:
+        raise ValueError("disc_pressure_load needs a 3D mesh; a 2D slice uses edge_pressure_load")
+    if not (np.isfinite(radius) and radius > 0):
+        raise ValueError(f"radius must be a positive length (m), got {radius}")
+    C = np.atleast_2d(np.asarray(centres, dtype=np.float64))
+    p = np.broadcast_to(np.asarray(pressure, dtype=np.float64), (C.shape[0],))
+    y_top = mesh.nodes[:, 1].max()
+    tol = 1e-9 * float(np.ptp(mesh.nodes, axis=0).max())
+    faces = mesh.boundary_faces()
+    faces = faces[np.all(np.abs(mesh.nodes[faces, 1] - y_top) <= tol, axis=1)]
+    xz = mesh.nodes[faces][:, :, [0, 2]]                                   # (n_f, 3, 2)
+    e1, e2 = xz[:, 1] - xz[:, 0], xz[:, 2] - xz[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    # centroids of the levels^2 sub-triangles, as barycentric coordinates (n_q, 3)
+    L = int(levels)
+    bary = []
+    for i in range(L):
+        for j in range(L - i):
+            bary.append(((i + 1 / 3) / L, (j + 1 / 3) / L))                 # upward sub-triangles
+            if i + j < L - 1:
+                bary.append(((i + 2 / 3) / L, (j + 2 / 3) / L))             # downward ones
+    bary = np.array(bary)
+    bary = np.column_stack([1 - bary.sum(axis=1), bary])                   # (L^2, 3)
+    q = np.einsum("qa,fad->fqd", bary, xz)                                 # (n_f, n_q, 2)
+    w = area[:, None] / bary.shape[0]                                      # (n_f, 1)
+    f = np.zeros((mesh.n_dofs, C.shape[0]))
+    rows = 3 * faces + 1                                                   # (n_f, 3) y DOFs
+    for k in range(C.shape[0]):
+        inside = ((q - C[k]) ** 2).sum(axis=2) <= radius**2               # (n_f, n_q)
+        share = np.einsum("fq,qa->fa", inside * w, bary)                   # (n_f, 3)
+        np.add.at(f[:, k], rows.ravel(), share.ravel())
+        total = f[:, k].sum()
+        if total <= 0:
+            raise ValueError(f"the disc at (x, z) = {C[k].tolist()} m covers no part of the top face")
+        f[:, k] *= -p[k] * np.pi * radius**2 / total
+    return f

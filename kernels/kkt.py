@@ -31,6 +31,13 @@ class KKTFactorization:
     ----------
     B : sparse (n, n)
     A : sparse (n, m)
+    dof_order : (n,) int, optional
+        A fill-reducing order of the n primal unknowns (e.g. :func:`nested_dissection_order`
+        of a 3D mesh). Each multiplier is placed right after the last unknown of its
+        constraint, so that every pivot of the saddle-point matrix is nonzero, and SuperLU
+        factorizes in that order. Default: SuperLU's own MMD ordering of A^T + A, good in 2D
+        but slow to compute and fill-heavy for 3D meshes (233 s and 21.6M vs 2.2 s and 8.0M
+        factor entries... see ``benchmarks/bench_3d.py``).
 
     Attributes
     ----------
@@ -40,13 +47,18 @@ class KKTFactorization:
          each row) and their diagonals.
     """
 
-    def __init__(self, B, A):
+    def __init__(self, B, A, dof_order=None):
         B = sp.csc_matrix(B)
         A = sp.csc_matrix(A)
         self.n, self.m = A.shape
         K = sp.bmat([[B, -A], [-A.T, None]], format="csc")
+        order = None
+        if dof_order is not None:
+            order = _saddle_order(np.asarray(dof_order, dtype=np.int64), A)
+            K = K[order][:, order].tocsc()
         try:
-            f = spl.splu(K, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.1)
+            f = spl.splu(K, permc_spec="MMD_AT_PLUS_A" if order is None else "NATURAL",
+                         diag_pivot_thresh=0.1)
         except RuntimeError as exc:   # "Factor is exactly singular"
             raise ValueError(
                 "the KKT matrix is singular: the constraints leave the object free to drift, "
@@ -54,8 +66,12 @@ class KKTFactorization:
             ) from exc
         L, U = f.L.tocsc(), f.U.tocsc()
         self.nnz = L.nnz + U.nnz
-        self.lu = (*_split_diag(L, lower=True), *_split_diag(U, lower=False),
-                   f.perm_r.astype(np.int64), f.perm_c.astype(np.int64))
+        perm_r, perm_c = f.perm_r.astype(np.int64), f.perm_c.astype(np.int64)
+        if order is not None:
+            # K[order][:, order] = Kp: b's entry j is Kp's row inv[j] and x_j its unknown inv[j]
+            inv = np.argsort(order)
+            perm_r, perm_c = perm_r[inv], perm_c[inv]
+        self.lu = (*_split_diag(L, lower=True), *_split_diag(U, lower=False), perm_r, perm_c)
         d = np.abs(self.lu[7])   # U's diagonal: SuperLU's L has a unit one
         if not np.all(np.isfinite(d)) or d.min() <= 1e-13 * d.max():
             raise ValueError(
@@ -76,6 +92,42 @@ class KKTFactorization:
         tmp = np.empty_like(rhs)
         _kkt_fill_solve(self.lu, r, c, scale, self.n, rhs, tmp)
         return rhs[: self.n], rhs[self.n:]
+
+
+def _saddle_order(dof_order, A):
+    """Order of the n + m KKT unknowns: the primal ones in ``dof_order``, each multiplier
+    right after the last primal unknown its constraint involves."""
+    n, m = A.shape
+    if dof_order.shape != (n,) or not np.array_equal(np.sort(dof_order), np.arange(n)):
+        raise ValueError(f"dof_order must be a permutation of the {n} primal unknowns")
+    pos = np.empty(n, dtype=np.int64)
+    pos[dof_order] = np.arange(n)
+    A = sp.csc_matrix(A)
+    nnz_col = np.diff(A.indptr)
+    if np.any(nnz_col == 0):
+        raise ValueError("a constraint involves no unknown (an empty column of A)")
+    last = np.maximum.reduceat(pos[A.indices], A.indptr[:-1])
+    key = np.empty(n + m)
+    key[dof_order] = 2.0 * np.arange(n)
+    key[n:] = 2.0 * last + 1.0
+    return np.argsort(key, kind="stable")
+
+
+def nested_dissection_order(mesh) -> np.ndarray:
+    """A fill-reducing order of the DOFs (n_dofs,): METIS nested dissection of the node graph
+    (nodes that share an element), each node's components kept together."""
+    import pymetis
+
+    e = mesh.cells
+    k = e.shape[1]
+    G = sp.csr_matrix((np.ones(e.size * k), (np.repeat(e, k, axis=1).ravel(), np.tile(e, (1, k)).ravel())),
+                      shape=(mesh.n_nodes, mesh.n_nodes))
+    G.setdiag(0)
+    G.eliminate_zeros()
+    G.sort_indices()
+    perm, _ = pymetis.nested_dissection(pymetis.CSRAdjacency(G.indptr, G.indices))
+    perm = np.asarray(perm, dtype=np.int64)
+    return (mesh.dim * perm[:, None] + np.arange(mesh.dim)).ravel()
 
 
 def _split_diag(T, lower: bool):

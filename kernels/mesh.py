@@ -31,6 +31,11 @@ class TriMesh:
 
     nodes: np.ndarray
     tris: np.ndarray
+    dim = 2
+
+    @property
+    def cells(self) -> np.ndarray:
+        return self.tris
 
     @property
     def n_nodes(self) -> int:

@@ -20,7 +20,7 @@ from .elements import ConnectionOperator, lumped_mass
 from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
                           QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, _equilibrium, _rk4_segment,
                           rk4_stable_steps)
-from .kkt import KKTFactorization
+from .kkt import KKTFactorization, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
 
@@ -36,9 +36,9 @@ class FEProblem:
 
     Parameters
     ----------
-    mesh : TriMesh
-    thickness : float
-        Out-of-plane thickness h (m), > 0.
+    mesh : TriMesh or TetMesh
+    thickness : float or None
+        Out-of-plane thickness h (m), > 0, of a 2D mesh; None for a 3D (TetMesh) mesh.
     density : float
         Mass density rho (kg/m^3), > 0 (needed by the dynamic form only).
     schedule : ConstraintSchedule
@@ -51,7 +51,7 @@ class FEProblem:
     def __init__(self, mesh: TriMesh, thickness: float, density: float,
                  schedule: ConstraintSchedule, loads=()):
         self.mesh = mesh
-        self.thickness = float(thickness)
+        self.thickness = None if thickness is None else float(thickness)
         self.density = float(density)
         self.mass = lumped_mass(mesh, thickness, density)
         self.connection = ConnectionOperator(mesh, thickness)
@@ -67,6 +67,9 @@ class FEProblem:
         self.size = float(np.ptp(mesh.nodes, axis=0).max())
         self._kkt: dict = {}
         self._kappa: dict = {}
+        # 3D: SuperLU's MMD ordering is slow and fill-heavy there; METIS nested dissection
+        # (2D keeps SuperLU's ordering, and so its results to the bit)
+        self._dof_order = nested_dissection_order(mesh) if mesh.dim == 3 else None
 
     @property
     def n_factorizations(self) -> int:
@@ -100,7 +103,7 @@ class FEProblem:
         key = (phase, base, ratio if base == "stiffness" else 0.0)
         if key not in self._kkt:
             B = sp.diags(self.mass) if base == "mass" else self.stiffness(ratio)
-            self._kkt[key] = KKTFactorization(B, self.schedule.phases[phase][1].A)
+            self._kkt[key] = KKTFactorization(B, self.schedule.phases[phase][1].A, self._dof_order)
         return self._kkt[key]
 
     def kappa_max(self, ratio: float) -> float:
