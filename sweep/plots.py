@@ -75,7 +75,7 @@ def _params(g, r, names):
 
 def _draw_object(ax, scene, hyp, offset_mm, t_state=None):
     o = scene.obj
-    if o["shape"] == "rectangle":
+    if o["shape"] in ("rectangle", "box"):     # a box: its x-y section, where the markers are drawn
         ax.add_patch(Rectangle((0, 0), o["width_mm"], o["height_mm"], fill=False, ec="0.3", lw=1.2))
     else:
         mesh = scene.mesh(hyp)
@@ -97,14 +97,18 @@ def _draw_object(ax, scene, hyp, offset_mm, t_state=None):
         if ld["kind"] == "weight":
             x = value(ld["x_mm"], hyp) + off
             R = value(ld["diameter_mm"], hyp) / 2
+            at = f", z = {value(ld['z_mm'], hyp):.1f} mm" if "z_mm" in ld else ""
             ax.add_patch(Rectangle((x - R, H), 2 * R, 0.08 * H, color="tab:orange", alpha=0.25 if lifted else 0.6,
-                                   label=f"{ld['name']} ({value(ld['model'], hyp)}), x = {x:.1f} mm{note}"))
+                                   label=f"{ld['name']} ({value(ld['model'], hyp)}), x = {x:.1f} mm{at}{note}"))
         elif ld["kind"] == "cylinder":
             x = value(ld["x_mm"], hyp) + off
             R = value(ld["diameter_mm"], hyp) / 2
             d = value(ld["depth_mm"], hyp)
+            end = value(ld["fixed_end"], hyp) if "fixed_end" in ld else "none"
+            lever = "" if end == "none" else (f" at its pushed end (fixed at the {end}, fulcrum "
+                                              f"{value(ld['pivot_beyond_mm'], hyp):g} mm beyond)")
             ax.add_patch(Circle((x, H + R - d), R, fill=False, ec="tab:orange", lw=1.5, ls=ls,
-                                label=f"{ld['name']} at full depth {d:.1f} mm, x = {x:.1f} mm{note}"))
+                                label=f"{ld['name']} at full depth {d:.1f} mm{lever}, x = {x:.1f} mm{note}"))
         elif ld["kind"] == "point_force":
             ax.plot(value(ld["x_mm"], hyp) + off, value(ld["y_mm"], hyp), "v", color="tab:orange",
                     label=ld["name"])

@@ -74,9 +74,9 @@ def _relative_errors(source_key, hyp_items, offset_mm, nu, compared, obs_items, 
     if extra_level is not None and tuple(extra_level) not in map(tuple, levels):
         levels = levels + [list(extra_level)]
     vals = {}
-    for nx, ny in levels:
-        h = scene.check(dict(hyp, nx=nx, ny=ny))
-        vals[(nx, ny)] = _markers_mm(scene, h, offset_mm, E_REF, nu, np.array(compared), obs_hyps)[0]
+    for lev in levels:
+        h = scene.check(dict(hyp, **scene.level_hyp(lev)))
+        vals[tuple(lev)] = _markers_mm(scene, h, offset_mm, E_REF, nu, np.array(compared), obs_hyps)[0]
     fine, finest = map(tuple, scene.mesh_levels[-2:])
     p = 2.0                                   # P1 in displacement (observed 1.85-1.93, study)
     out = {lev: [] for lev in vals if lev != finest}
@@ -119,8 +119,8 @@ def mesh_cases(scene, fixed, values):
     hypothesis sets])], every categorical value and both ends of every numeric axis."""
     hyp_names = {h.name for h in scene.hypotheses}
     obs = [k for k in scene.observation_only if k in values]
-    struct = [k for k in values if k in hyp_names and k not in obs and k not in ("nx", "ny")]
-    base = scene.check({k: v for k, v in _first_hyp(fixed, values).items() if k not in ("nx", "ny")})
+    struct = [k for k in values if k in hyp_names and k not in obs and k not in scene.mesh_keys]
+    base = scene.check({k: v for k, v in _first_hyp(fixed, values).items() if k not in scene.mesh_keys})
     obs_sets = [dict(zip(obs, c)) for c in itertools.product(*[_extremes(values[k]) for k in obs])]
     cases = []
     for combo in itertools.product(*[_extremes(values[k]) for k in struct],
@@ -151,7 +151,7 @@ def _softest(values, model):
 def _amplitude_mm(scene, model, hyp, offset_mm, nu, mat, compared, obs_hyps):
     """The largest compared marker displacement (mm) at material ``mat`` on the coarsest level,
     inertia-free (quasi-static), per observation set."""
-    h = scene.check(dict(hyp, nx=scene.mesh_levels[0][0], ny=scene.mesh_levels[0][1]))
+    h = scene.check(dict(hyp, **scene.level_hyp(scene.mesh_levels[0])))
     prob = _problem(scene, h, offset_mm)
     try:
         mats = material_batch(model, nu=nu, **mat)
@@ -206,7 +206,7 @@ def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
 
 
 def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic", level=None):
-    """(nx, ny, reason, estimate) for a sweep: the coarsest level whose estimated marker error
+    """(level, reason, estimate) for a sweep, level the chosen (nx, ny) or (nx, ny, nz): the coarsest level whose estimated marker error
     at the grid's largest displacement is within the budget (``level``: the spec's own mesh,
     whose error is estimated instead). ``estimate``: {'error_mm', 'relative', 'amplitude_mm',
     'level'} or None where the mesh is not a checked rectangle.
@@ -214,13 +214,13 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
     ``compared``: (n_obs,) bool, the markers the sweep compares.
     """
     if scene.mesh_levels is None:
-        return None, None, (f"mesh read from {scene.obj['mesh_file']!r}, used as given: its "
+        return None, (f"mesh read from {scene.obj['mesh_file']!r}, used as given: its "
                             "discretization error is not estimated (give a rectangle's mesh_levels "
                             "for a checked choice)"), None
     if not scene.mesh_is_chosen():
-        return None, None, (f"mesh {scene.obj['nx']} x {scene.obj['ny']} set by the scene file, used as "
-                            "given: its discretization error is not estimated (make nx, ny hypotheses, "
-                            "the default, for a checked choice)"), None
+        return None, (f"mesh {' x '.join(str(scene.obj[k]) for k in scene.mesh_keys)} set by the "
+                            "scene file, used as given: its discretization error is not estimated (make "
+                            f"{', '.join(scene.mesh_keys)} hypotheses, the default, for a checked choice)"), None
     worst, mat = mesh_error_estimate(scene, model, hyp, values, compared, level)
     n_cases = len(mesh_cases(scene, hyp, values))
     if not worst:
@@ -235,8 +235,8 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
     where = ", ".join([f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in case.items()
                        if k in values or k in scene.observation_only]
                       + [f"offset {off:g} mm", f"nu = {nu:g}"] + [f"{k} = {v:.3g}" for k, v in mat.items()])
-    by_level = ", ".join(f"{a}x{b}: {worst[(a, b)][0]:.3f}" for a, b in levels if (a, b) in worst)
-    reason = (f"mesh {chosen[0]} x {chosen[1]} ({scene.pattern(dict(hyp))}): estimated marker discretization "
+    by_level = ", ".join(f"{'x'.join(map(str, lv))}: {worst[lv][0]:.3f}" for lv in levels if lv in worst)
+    reason = (f"mesh {' x '.join(map(str, chosen))} ({scene.pattern(dict(hyp))}): estimated marker discretization "
               f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "
               f"grid's largest displacement ({amp:.3g} mm at {where}): relative error up to {rel:.2%} of the "
               f"elastic response against a Richardson reference from {scene.mesh_levels[-2]} and "
@@ -247,8 +247,8 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
         reason = "set by the spec; " + reason
     elif est > ERROR_BUDGET_MM:
         reason = "no level met the budget; the finest checked level is used. " + reason
-    return int(chosen[0]), int(chosen[1]), reason, dict(error_mm=est, relative=rel, amplitude_mm=amp,
-                                                        level=[int(chosen[0]), int(chosen[1])])
+    return tuple(int(a) for a in chosen), reason, dict(error_mm=est, relative=rel, amplitude_mm=amp,
+                                                       level=[int(a) for a in chosen])
 
 
 def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_steps: int, dt_fraction: float):
@@ -262,7 +262,7 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
     """
     hyp = _first_hyp(fixed, values)
     if scene.mesh_levels is not None:
-        hyp["nx"], hyp["ny"] = scene.mesh_levels[0]
+        hyp.update(scene.level_hyp(scene.mesh_levels[0]))
     hyp = scene.check({k: v for k, v in hyp.items()})
     E_pos = [e for e in values["E"] if e > 0]
     if not E_pos:
@@ -395,7 +395,7 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
         # inertia-free with one Poisson ratio, every mode relaxes with the material's own time
         # constants: the step's relative error does not depend on the mesh, so it is measured
         # on the coarsest level (cheap), and scaled per point by its displacement
-        hyp["nx"], hyp["ny"] = scene.mesh_levels[0]
+        hyp.update(scene.level_hyp(scene.mesh_levels[0]))
     hyp = scene.check(hyp)
     offs = values.get("offset_mm", [0.0])
     off = float(offs[len(offs) // 2])
@@ -517,7 +517,7 @@ def _largest_dofs(spec) -> int | None:
     """Degrees of freedom of the sweep's largest mesh (None where it cannot be told cheaply)."""
     scene = spec.scene
     hyp = dict(spec["hypotheses"])
-    for k in ("nx", "ny"):
+    for k in scene.mesh_keys:
         if k in spec["grid_values"]:
             hyp[k] = max(spec["grid_values"][k])
     try:

@@ -24,7 +24,7 @@ from .model import scene_model
 from .storage import seal, targets_of
 
 CONTINUOUS = ("E", "nu", "C", "C_ela", "C_vis", "offset_mm")
-NOT_REFINED = ("nx", "ny")
+NOT_REFINED = ("nx", "ny", "nz")
 
 
 def _cols(labels, trial, markers):

@@ -7,8 +7,13 @@ hypothesis values ``hyp``, builds
   differ per point (mesh, supports, indenters as constraints, their schedule);
 * ``loads(hyp, offsets_mm, mesh)``: the force loads, one column per point;
 * ``observation(hyp, mesh, compared)``: the marker operator (2 n_obs, n_dofs) and the
-  mask of markers inside the object;
+  mask of markers inside the object (in 3D too: the x and y components, the two the
+  marker data and the result files carry);
 * ``t_out(hyp)``: the comparison times (s); ``measured()``: (n_states, n_obs, 2) mm.
+
+A 3D scene (``shape = 'box'``) gets a tetrahedral box mesh, the weight as a pressure disc,
+a rigid flat punch or a pushed node anywhere on the top face, and the bar as a rigid
+cylinder along z whose push depth may vary linearly along it (a lever).
 
 Units: the scene is in mm, g, s; everything handed to ``kernels`` is SI (m, kg, s).
 """
@@ -20,8 +25,9 @@ from collections import OrderedDict
 import numpy as np
 
 from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
-                     TriMesh, check_mesh, edge_pressure_load, fixed_floor, interpolation_matrix,
-                     point_load, pushed_nodes, rectangle_mesh, rigid_punch, sliding_floor)
+                     TriMesh, box_mesh, check_mesh, disc_pressure_load, edge_pressure_load, fixed_floor,
+                     interpolation_matrix, point_load, pushed_nodes, rectangle_mesh, rigid_punch,
+                     sliding_floor, tet_interpolation_matrix)
 from kernels.constraints import _select
 
 from sweep.scenes.format import Ref, SceneDef, read_mesh_file, scene_from_source, value
@@ -94,6 +100,20 @@ class SceneModel:
 
     # -- facts the engine and the analyses ask for --------------------------------------
     @property
+    def dim(self) -> int:
+        """2 for a plane model, 3 for a box."""
+        return 3 if self.obj["shape"] == "box" else 2
+
+    @property
+    def mesh_keys(self) -> tuple:
+        """The hypotheses that set the mesh's cell counts."""
+        return ("nx", "ny", "nz") if self.dim == 3 else ("nx", "ny")
+
+    def level_hyp(self, level) -> dict:
+        """Hypothesis values of one mesh level, e.g. {'nx': 24, 'ny': 10}."""
+        return dict(zip(self.mesh_keys, (int(a) for a in level)))
+
+    @property
     def reading_step_mm(self) -> float:
         return self.scene.markers.reading_step_mm
 
@@ -114,7 +134,7 @@ class SceneModel:
         W, H, D = self._geometry()
         if self.obj["density_kg_m3"] is not None:
             return self.obj["density_kg_m3"]
-        if self.obj["shape"] == "rectangle":
+        if self.obj["shape"] in ("rectangle", "box"):
             return self.obj["mass_g"] * 1e-3 / (W * D * H)
         return self.obj["mass_g"] * 1e-3 / (self.obj["area_mm2"] * 1e-6 * D)
 
@@ -176,7 +196,8 @@ class SceneModel:
         return False
 
     def plane(self, hyp) -> str:
-        """'strain' or 'stress' for hypothesis values ``hyp`` (the scene file's value or hypothesis)."""
+        """'strain' or 'stress' for hypothesis values ``hyp`` (the scene file's value or hypothesis);
+        '3d' for a box."""
         return value(self.obj["plane"], hyp)
 
     def pattern(self, hyp) -> str:
@@ -184,8 +205,8 @@ class SceneModel:
 
     def mesh_is_chosen(self) -> bool:
         """Does the engine choose the mesh (a rectangle whose nx, ny are hypotheses)?"""
-        return self.obj["shape"] == "rectangle" and isinstance(self.obj["nx"], Ref) \
-            and isinstance(self.obj["ny"], Ref)
+        return self.obj["shape"] in ("rectangle", "box") and all(
+            isinstance(self.obj[k], Ref) for k in self.mesh_keys)
 
     def has_force(self, hyp) -> bool:
         """Does any force act (a weight as pressure or punch, a point force, a pressure)? Without,
@@ -204,11 +225,15 @@ class SceneModel:
 
     # -- geometry ------------------------------------------------------------------------
     def _geometry(self):
+        """(W, H, D) (m): D the 2D object's thickness or the box's depth."""
         o = self.obj
-        return mm(o["width_mm"]), mm(o["height_mm"]), mm(o["thickness_mm"])
+        return mm(o["width_mm"]), mm(o["height_mm"]), mm(o["depth_mm"] if self.dim == 3 else o["thickness_mm"])
 
-    def mesh(self, hyp) -> TriMesh:
+    def mesh(self, hyp):
         o = self.obj
+        if self.dim == 3:
+            W, H, D = self._geometry()
+            return box_mesh(W, H, D, *(int(value(o[k], hyp)) for k in self.mesh_keys), value(o["pattern"], hyp))
         if o["shape"] == "rectangle":
             W, H, _ = self._geometry()
             return rectangle_mesh(W, H, int(value(o["nx"], hyp)), int(value(o["ny"], hyp)),
@@ -261,8 +286,10 @@ class SceneModel:
         if kind not in ("pinned", "sliding_x", "sliding_y"):
             raise ValueError(f"support kind {kind!r} is a floor (region 'bottom' only); on region "
                              f"{s['region']} use pinned, sliding_x or sliding_y")
-        comps = {"pinned": (0, 1), "sliding_x": (1,), "sliding_y": (0,)}[kind]
-        dofs = np.column_stack([2 * nodes + c for c in comps]).ravel()
+        comps = {"pinned": tuple(range(mesh.dim)), "sliding_x": (1,), "sliding_y": (0,)}[kind]
+        if mesh.dim == 3 and kind != "pinned":
+            raise ValueError(f"support kind {kind!r} is 2D only; a 3D face takes 'pinned' (or a floor)")
+        dofs = np.column_stack([mesh.dim * nodes + c for c in comps]).ravel()
         return ConstraintGroup(f"{kind}_{s['region']}", _select(mesh.n_dofs, dofs), np.zeros(dofs.size))
 
     @staticmethod
@@ -283,6 +310,8 @@ class SceneModel:
         always, lifted, loads = [], [], []
         top = mesh.boundary_nodes("top")
         xt = mesh.nodes[top, 0]
+        # 3D: distance of each top node from a load's centre line (x) or centre (x, z)
+        zt = mesh.nodes[top, 2] if mesh.dim == 3 else None
         for ld in self.scene.loads:
             kind = ld["kind"]
             if kind == "weight":
@@ -291,26 +320,36 @@ class SceneModel:
                     continue                                    # a per-point force: loads()
                 p, R = self._weight_pressure(ld, hyp)
                 x_c = self._load_x(ld, hyp, offset_mm)
-                self._check_on_object(ld, x_c, R)
+                self._check_on_object(ld, x_c, R, self._load_z(ld, hyp))
+                if mesh.dim == 3:
+                    r2 = (xt - x_c) ** 2 + (zt - self._load_z(ld, hyp)) ** 2
+                    under = r2 <= (R + 1e-9 * W) ** 2
+                else:
+                    r2 = (xt - x_c) ** 2
+                    under = np.abs(xt - x_c) <= R + 1e-9 * W
                 if model == "punch":
-                    contact = top[np.abs(xt - x_c) <= R + 1e-9 * W]
+                    contact = top[under]
                     if contact.size < 2:
                         raise ValueError("the punch covers fewer than 2 top nodes: refine the mesh")
                     groups = [rigid_punch(mesh, contact)]
-                    loads.append(Load(ld["name"], point_load(mesh, contact[0], -p * 2 * R * D),
-                                      self._profile(ld, hyp)))
+                    F = p * np.pi * R**2 if mesh.dim == 3 else p * 2 * R * D
+                    loads.append(Load(ld["name"], point_load(mesh, contact[0], -F), self._profile(ld, hyp)))
                 else:   # 'node': the paper's single pushed node, pushed while the weight is set down
-                    node = top[np.argmin(np.abs(xt - x_c))]
+                    node = top[np.argmin(r2)]
                     groups = [pushed_nodes(mesh, [node], -mm(value(ld["push_depth_mm"], hyp)),
                                            self._profile(ld, hyp, t_place=ld["place_s"]))]
             elif kind == "cylinder":
                 R = mm(value(ld["diameter_mm"], hyp)) / 2
                 d = mm(value(ld["depth_mm"], hyp))
                 xb = self._cylinder_x(ld, hyp, offset_mm)
+                if mesh.dim == 3:
+                    d = d * self._lever(ld, hyp, zt)          # the push depth along the bar
                 # frictionless rigid cylinder: top nodes that the undeformed surface would
                 # penetrate follow its lower surface (contact set fixed at full depth)
                 gap = R - np.sqrt(np.maximum(R**2 - (xt - xb) ** 2, 0.0))
                 inside = (np.abs(xt - xb) < R) & (gap < d)
+                if mesh.dim == 3:
+                    d = d[inside]
                 contact = top[inside]
                 if contact.size == 0:
                     raise ValueError("the cylinder touches no top node: increase its depth or refine the mesh")
@@ -337,16 +376,36 @@ class SceneModel:
                 on = [g for ld, gs in lifted if float(value(ld["lift_s"], hyp)) > t0 for g in gs]
                 phases.append((t0, ConstraintSet(tuple(base + on))))
             sched = ConstraintSchedule(tuple(phases))
-        return FEProblem(mesh, D, rho, sched, loads)
+        return FEProblem(mesh, None if mesh.dim == 3 else D, rho, sched, loads)
 
-    def _check_on_object(self, ld, x_c, R):
-        """ValueError where a weight's footprint (centre x_c, radius R, m) leaves the object."""
-        W = self._geometry()[0]
+    def _load_z(self, ld, hyp):
+        """A 3D weight's centre z (m); None in 2D."""
+        return mm(value(ld["z_mm"], hyp)) if self.dim == 3 else None
+
+    def _lever(self, ld, hyp, z):
+        """A 3D bar's push depth along z as a fraction of its depth_mm (n,): 1 everywhere without
+        a fixed end; else linear from 0 at the fulcrum, pivot_beyond_mm outside the fixed end's
+        face, to 1 at the opposite face (the pushed end), and 0 beyond the fulcrum (lifted off)."""
+        end = value(ld["fixed_end"], hyp)
+        if end == "none":
+            return np.ones_like(z)
+        D = self._geometry()[2]
+        g = mm(value(ld["pivot_beyond_mm"], hyp))
+        z_f, z_p = (-g, D) if end == "front" else (D + g, 0.0)
+        return np.clip((z - z_f) / (z_p - z_f), 0.0, None)
+
+    def _check_on_object(self, ld, x_c, R, z_c=None):
+        """ValueError where a weight's footprint (centre x_c (and z_c in 3D), radius R, m) leaves
+        the object."""
+        W, _, D = self._geometry()
         x_c = np.atleast_1d(x_c)
         if np.any(x_c - R < -1e-9 * W) or np.any(x_c + R > W * (1 + 1e-9)):
             raise ValueError(f"load {ld['name']!r} ({2e3 * R:g} mm) centred at "
                              f"{1e3 * float(x_c[np.argmax(np.abs(x_c - W / 2))]):.4g} mm overhangs the "
                              f"{1e3 * W:g} mm object")
+        if z_c is not None and (z_c - R < -1e-9 * D or z_c + R > D * (1 + 1e-9)):
+            raise ValueError(f"load {ld['name']!r} ({2e3 * R:g} mm) centred at z = {1e3 * z_c:.4g} mm "
+                             f"overhangs the object's {1e3 * D:g} mm depth")
 
     def _cylinder_x(self, ld, hyp, offset_mm):
         x = mm(value(ld["x_mm"], hyp) + (offset_mm if ld["moves_with_offset"] else 0.0))
@@ -361,7 +420,14 @@ class SceneModel:
             if ld["kind"] == "weight" and value(ld["model"], hyp) == "pressure":
                 p, R = self._weight_pressure(ld, hyp)
                 x_c = self._load_x(ld, hyp, offs) * np.ones(offs.size)
-                self._check_on_object(ld, x_c, R)
+                self._check_on_object(ld, x_c, R, self._load_z(ld, hyp))
+                if mesh.dim == 3:
+                    # the whole weight on its disc: F / (pi R^2) over the disc
+                    F = value(ld["mass_g"], hyp) * 1e-3 * G
+                    C = np.column_stack([x_c, np.full(offs.size, self._load_z(ld, hyp))])
+                    out.append(Load(ld["name"], disc_pressure_load(mesh, C, R, F / (math.pi * R**2)),
+                                    self._profile(ld, hyp)))
+                    continue
                 out.append(Load(ld["name"], edge_pressure_load(mesh, D, x_c - R, x_c + R, p)
                                 .reshape(mesh.n_dofs, -1), self._profile(ld, hyp)))
             elif ld["kind"] == "pressure":
@@ -374,7 +440,9 @@ class SceneModel:
 
     # -- markers ------------------------------------------------------------------------
     def marker_positions(self, hyp) -> np.ndarray:
-        """Initial marker positions in the object frame (m), (n_obs, 2)."""
+        """Initial marker positions in the object frame (m), (n_obs, 2), or (n_obs, 3) in 3D."""
+        if self.dim == 3:
+            return mm(self.scene.markers.to_object_3d(hyp))
         return mm(self.scene.markers.to_object(hyp))
 
     def observation(self, hyp, mesh, compared=None):
@@ -389,11 +457,11 @@ class SceneModel:
         labels = self.labels()
         compared = np.ones(len(labels), bool) if compared is None else np.asarray(compared, bool)
         raw = pts
-        if self.obj["shape"] == "rectangle":
+        if self.obj["shape"] in ("rectangle", "box"):
             tol = 1e-12
-            inside = (pts[:, 0] >= -tol * W) & (pts[:, 0] <= W * (1 + tol)) & \
-                     (pts[:, 1] >= -tol * H) & (pts[:, 1] <= H * (1 + tol))
-            pts = np.clip(pts, 0.0, [W, H])     # markers on the surface, within round-off
+            size = np.array([W, H, self._geometry()[2]][:pts.shape[1]])
+            inside = np.all((pts >= -tol * size) & (pts <= size * (1 + tol)), axis=1)
+            pts = np.clip(pts, 0.0, size)       # markers on the surface, within round-off
         else:
             from kernels.mesh import locate_points
             inside = np.ones(len(pts), bool)
@@ -410,10 +478,12 @@ class SceneModel:
             raise ValueError(f"markers outside the object ({where}; the image origin and axes are "
                              f"set by markers.origin_x_mm, origin_y_mm, x_axis, y_axis"
                              + (f", here with {hs})" if hs else ")"))
+        interp = interpolation_matrix if mesh.dim == 2 else \
+            (lambda m, q: tet_interpolation_matrix(m, q, components=(0, 1)))
         if inside.all():
-            return interpolation_matrix(mesh, pts), inside
+            return interp(mesh, pts), inside
         import scipy.sparse as sp
-        P = interpolation_matrix(mesh, np.where(inside[:, None], pts, pts[np.flatnonzero(inside)[0]]))
+        P = interp(mesh, np.where(inside[:, None], pts, pts[np.flatnonzero(inside)[0]]))
         keep = sp.diags(np.repeat(inside.astype(float), 2))
         return (keep @ P).tocsr(), inside
 

@@ -387,16 +387,16 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     from .choices import choose_form, choose_mesh, choose_time_step
 
     mesh_estimate = None
-    if "nx" in values or "ny" in values or "nx" in hyps_fixed or "ny" in hyps_fixed:
-        mesh_reason = ("set by the spec: its discretization error is not estimated (leave nx, ny to the "
-                       "engine for a checked choice)")
+    if any(k in values or k in hyps_fixed for k in scene.mesh_keys):
+        mesh_reason = (f"set by the spec: its discretization error is not estimated (leave "
+                       f"{', '.join(scene.mesh_keys)} to the engine for a checked choice)")
     else:
         try:
-            nx, ny, mesh_reason, mesh_estimate = choose_mesh(scene, fixed, values, compared_mask, model)
+            level, mesh_reason, mesh_estimate = choose_mesh(scene, fixed, values, compared_mask, model)
         except ValueError as exc:
             raise SpecError(f"hypotheses: the mesh check failed: {exc}") from exc
-        if nx is not None:
-            fixed = dict(fixed, nx=nx, ny=ny)
+        if level is not None:
+            fixed = dict(fixed, **scene.level_hyp(level))
     if form == "auto":
         try:
             form, form_reason = choose_form(scene, model, values, fixed, compared_mask, max_steps, dt_fraction)
@@ -493,7 +493,8 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
                 hyp[k] = v[0]
         try:
             hyp = scene.check(hyp)
-            mesh = scene.mesh(dict(hyp, nx=1, ny=1)) if scene.obj["shape"] == "rectangle" else scene.mesh(hyp)
+            mesh = scene.mesh(dict(hyp, **scene.level_hyp([1] * scene.dim))) \
+                if scene.obj["shape"] in ("rectangle", "box") else scene.mesh(hyp)
             scene.observation(hyp, mesh, compared_mask)
             return
         except ValueError as exc:

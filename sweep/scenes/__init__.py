@@ -57,14 +57,16 @@ def describe_scenes(paths=None) -> str:
         s = load_scene_file(path)
         o = s.obj
         lines.append(f"scene {s.name!r} ({path}): {s.title}")
-        lines.append(f"  object: {o['shape']} {o['width_mm']:g} x {o['height_mm']:g} mm, thickness "
-                     f"{o['thickness_mm']:g} mm; supports: "
+        size = (f"{o['width_mm']:g} x {o['height_mm']:g} x {o['depth_mm']:g} mm (x, y, z; 3D)"
+                if o["shape"] == "box" else
+                f"{o['width_mm']:g} x {o['height_mm']:g} mm, thickness {o['thickness_mm']:g} mm")
+        lines.append(f"  object: {o['shape']} {size}; supports: "
                      + ", ".join(f"{sp['region']} {_show(sp['kind'])}" for sp in s.supports))
         lines.append("  loads: " + ("; ".join(_load_line(ld) for ld in s.loads) or "none"))
         if o.get("mesh_levels"):
-            lines.append("  mesh: chosen per sweep from the levels " + ", ".join(f"{a} x {b}" for a, b in
+            lines.append("  mesh: chosen per sweep from the levels " + ", ".join(" x ".join(map(str, lv)) for lv in
                                                                           o["mesh_levels"])
-                         + " (the coarsest within the 0.1 mm marker error budget; a spec's nx, ny override)")
+                         + " (the coarsest within the 0.1 mm marker error budget; a spec's mesh cells override)")
         else:
             lines.append(f"  mesh: {o['mesh_file']} as given")
         m = s.markers
@@ -81,13 +83,13 @@ def describe_scenes(paths=None) -> str:
         for t in m.trials:
             lines.append(f"    trial {t}: " + ", ".join(f"#{k} ({x:.1f}, {y:.1f})" for (tt, k), (x, y)
                                                     in zip(m.labels, pos) if tt == t))
-        if out and o["shape"] == "rectangle":
+        if out and o["shape"] in ("rectangle", "box"):
             lines.append("  WARNING: at the default hypotheses markers "
                          + ", ".join(f"trial {m.labels[i][0]} #{m.labels[i][1]}" for i in out)
                          + f" lie outside the {W:g} x {H:g} mm object: check markers.origin_x_mm, "
                          "origin_y_mm, x_axis, y_axis (a sweep comparing them is refused)")
         for h in s.hypotheses:
-            if h.name in ("nx", "ny") and o.get("mesh_levels"):
+            if h.name in ("nx", "ny", "nz") and o.get("mesh_levels"):
                 continue            # the engine chooses the mesh (line above)
             allowed = list(h.choices) if h.choices is not None else f"[{h.bounds[0]:g}, {h.bounds[1]:g}] {h.unit}"
             lines.append(f"  - {h.name} = {h.default!r}, allowed {allowed}".rstrip())
@@ -98,9 +100,10 @@ def describe_scenes(paths=None) -> str:
 
 def _load_line(ld) -> str:
     """One load, its size, position and time history, as the scene file gives them."""
-    keys = {"weight": ("model", "mass_g", "diameter_mm", "x_mm", "slice"), "cylinder": ("diameter_mm", "x_mm", "depth_mm"),
+    keys = {"weight": ("model", "mass_g", "diameter_mm", "x_mm", "z_mm", "slice"),
+            "cylinder": ("diameter_mm", "x_mm", "depth_mm", "fixed_end", "pivot_beyond_mm"),
             "point_force": ("x_mm", "y_mm", "fx_N", "fy_N"), "pressure": ("from_x_mm", "to_x_mm", "pressure_Pa")}
-    parts = [f"{k} {_show(ld[k])}" for k in keys[ld["kind"]] if k in ld]
+    parts = [f"{k} {_show(ld[k])}" for k in keys[ld["kind"]] if k in ld and not (k == "slice" and "z_mm" in ld)]
     hist = ", ".join(f"({_show(t)} s, {_show(v)})" for t, v in ld["history"])
     lift = f", lifted at {_show(ld['lift_s'])} s" if "lift_s" in ld else ""
     return f"{ld['name']} ({ld['kind']}: {', '.join(parts)}; history {hist}{lift})"

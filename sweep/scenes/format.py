@@ -126,7 +126,7 @@ class MarkerData:
     state_names: tuple
     reading_step_mm: float
     resolution_mm: float
-    origin: tuple                    # (x, y): float or Ref, object frame (mm)
+    origin: tuple                    # (x, y) or (x, y, z) in 3D: float or Ref, object frame (mm)
     axes: tuple                      # image x and y axes as object unit vectors
     frame_times: tuple | None        # per state: float or Ref, replacing nominal_times_s
     markers_file_name: str = ""
@@ -141,13 +141,19 @@ class MarkerData:
 
     def to_object(self, hyp) -> np.ndarray:
         """Initial marker positions in the object frame (mm), (n_obs, 2)."""
-        ox, oy = (float(value(o, hyp)) for o in self.origin)
+        ox, oy = (float(value(o, hyp)) for o in self.origin[:2])
         ex, ey = (np.asarray(a, dtype=np.float64) for a in self.axes)
         xi, yi = self.initial_image_mm[:, 0], self.initial_image_mm[:, 1]
         # identity axes keep the paper scenes' arithmetic (origin + image coordinate)
         x = ox + (xi if tuple(ex) == (1.0, 0.0) else ex[0] * xi + ey[0] * yi)
         y = oy + (yi if tuple(ey) == (0.0, 1.0) else ex[1] * xi + ey[1] * yi)
         return np.column_stack([x, y])
+
+    def to_object_3d(self, hyp) -> np.ndarray:
+        """Initial marker positions of a 3D scene in the object frame (mm), (n_obs, 3): x, y as
+        :meth:`to_object`, z = origin_z_mm + the data's z (0 where the file gives none)."""
+        z = float(value(self.origin[2], hyp)) + np.nan_to_num(self.initial_z_mm)
+        return np.column_stack([self.to_object(hyp), z])
 
     def times(self, hyp) -> np.ndarray:
         """Comparison times (s), (n_states,)."""
@@ -299,6 +305,19 @@ def _hypothesis(name, tab):
     return h
 
 
+#: hypotheses every box (3D) scene has, unless its file declares them
+def _builtin_box_hypotheses(W, H, D):
+    ny = 4
+    nx, nz = (max(2, 2 * round(ny * a / H / 2)) for a in (W, D))
+    return {
+        "nx": Hypothesis("nx", nx, "mesh cells along the width (x)", "", (1, 400), integer=True),
+        "ny": Hypothesis("ny", ny, "mesh cells along the height (y)", "", (1, 400), integer=True),
+        "nz": Hypothesis("nz", nz, "mesh cells along the depth (z)", "", (1, 400), integer=True),
+        "pattern": Hypothesis("pattern", "mirrored", "tetrahedra of each cell (mirrored: Kuhn's 6 tets "
+                              "reflected cell by cell, mirror-symmetric)", choices=TET_PATTERNS),
+    }
+
+
 #: hypotheses every rectangle scene has, unless its file declares them
 def _builtin_hypotheses(W, H):
     ny = 10
@@ -315,6 +334,10 @@ def _builtin_hypotheses(W, H):
 
 
 AXES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
+SHAPES = ("rectangle", "mesh", "box")
+TET_PATTERNS = ("mirrored", "kuhn")
+LOAD_KINDS_3D = ("weight", "cylinder")
+FIXED_ENDS = ("none", "front", "back")
 SUPPORT_KINDS = ("fixed", "sliding", "pinned", "sliding_x", "sliding_y")
 LOAD_KINDS = ("weight", "cylinder", "point_force", "pressure")
 WEIGHT_MODELS = ("pressure", "punch", "node")
@@ -427,7 +450,9 @@ def read_marker_table(text: str, where: str):
 def _marker_data(p, tab, files, base, size):
     where = "markers"
     _keys(tab, where, ("file", "reading_step_mm"),
-          ("resolution_mm", "origin_x_mm", "origin_y_mm", "x_axis", "y_axis", "frame_times_s"))
+          ("resolution_mm", "origin_x_mm", "origin_y_mm", "origin_z_mm", "x_axis", "y_axis", "frame_times_s"))
+    if len(size) == 2 and "origin_z_mm" in tab:
+        _err(f"{where}.origin_z_mm", "only for a 3D object (shape = 'box'); a 2D scene ignores the markers' z")
     fname = tab["file"]
     if not isinstance(fname, str):
         _err(f"{where}.file", "must be a path (relative to the scene file)")
@@ -437,6 +462,8 @@ def _marker_data(p, tab, files, base, size):
     res = p.number(tab, "resolution_mm", where, default=step, lo=0.0, strict_lo=True, ref=False)
     origin = (p.number(tab, "origin_x_mm", where, default=0.0, place="observation"),
               p.number(tab, "origin_y_mm", where, default=0.0, place="observation"))
+    if len(size) == 3:
+        origin = origin + (p.number(tab, "origin_z_mm", where, default=0.0, place="observation"),)
     ax = []
     for k, d in (("x_axis", "+x"), ("y_axis", "+y")):
         a = tab.get(k, d)
@@ -448,7 +475,7 @@ def _marker_data(p, tab, files, base, size):
     labels = tuple(sorted(table))
     # a marker origin given by a hypothesis without bounds: the range keeping every marker on
     # the object's bounding box (object coordinate = origin + the image coordinates along it)
-    for comp, (o, span) in enumerate(zip(origin, ((0.0, size[0]), (0.0, size[1])))):
+    for comp, (o, span) in enumerate(zip(origin[:2], ((0.0, size[0]), (0.0, size[1])))):
         if isinstance(o, Ref):
             c = np.array([ax[0][comp] * seq[0][1] + ax[1][comp] * seq[0][2] for seq in
                           (table[lab] for lab in labels) if math.isfinite(seq[0][1]) and math.isfinite(seq[0][2])])
@@ -494,6 +521,13 @@ def _marker_data(p, tab, files, base, size):
             _err(f"{where}.frame_times_s[0]", "frame 0 (the initial positions) is at t = 0")
         ft = ft[1:]
     names = tuple(names.get(t, f"t={t:g}s") for t in times)
+    if len(size) == 3:
+        zi = np.nan_to_num(z0)
+        if isinstance(origin[2], Ref):
+            p.positions.append((origin[2], (-zi.min(), size[2] - zi.max())))
+        elif np.any(origin[2] + zi < -1e-9 * size[2]) or np.any(origin[2] + zi > size[2] * (1 + 1e-9)):
+            _err(f"{where}.origin_z_mm", f"markers at z = origin_z_mm + the file's z_mm must lie within the "
+                 f"object's depth (0 to {size[2]:g} mm)")
     return MarkerData(labels, ini, z0, meas, np.array(times), names, step, res, origin, tuple(ax), ft,
                       fname), fname
 
@@ -542,11 +576,23 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
 
     # the object: its size first (built-in hypotheses and derived bounds depend on it)
     ob = raw["object"]
-    _keys(ob, "object", ("thickness_mm",), ("shape", "width_mm", "height_mm", "mass_g", "density_kg_m3",
-                                              "mesh_file", "mesh_levels", "plane", "nx", "ny", "pattern"))
+    _keys(ob, "object", (), ("shape", "width_mm", "height_mm", "thickness_mm", "depth_mm", "mass_g",
+                             "density_kg_m3", "mesh_file", "mesh_levels", "plane", "nx", "ny", "nz", "pattern"))
     shape = ob.get("shape", "rectangle" if "mesh_file" not in ob else "mesh")
-    if shape not in ("rectangle", "mesh"):
-        _err("object.shape", f"must be 'rectangle' or 'mesh', got {shape!r}")
+    if shape not in SHAPES:
+        _err("object.shape", f"must be one of {list(SHAPES)}, got {show(shape)}")
+    box = shape == "box"
+    if box:
+        for k in ("thickness_mm", "plane", "mesh_file"):
+            if k in ob:
+                _err(f"object.{k}", "not for shape = 'box' (a 3D object: its depth is depth_mm, it has no "
+                     "plane and its mesh is built from nx, ny, nz)")
+    else:
+        if "thickness_mm" not in ob:
+            _err("object", "missing thickness_mm (the out-of-plane thickness of a 2D object)")
+        for k in ("depth_mm", "nz"):
+            if k in ob:
+                _err(f"object.{k}", "only for shape = 'box' (a 3D object); a 2D object has thickness_mm")
     hyp_tab = raw.get("hypotheses", {})
     if not isinstance(hyp_tab, dict):
         _err("hypotheses", "must be a table of hypotheses")
@@ -554,7 +600,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     for k, v in hyp_tab.items():
         declared[k] = _hypothesis(k, v)
     mesh_nodes = None
-    if shape == "rectangle":
+    if shape in ("rectangle", "box"):
         if "mesh_file" in ob:
             _err("object.mesh_file", "a rectangle has no mesh file (shape = 'mesh' reads one)")
         p0 = _Parser({})
@@ -572,41 +618,52 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
             _err("object.mesh_file", f"the mesh's bounding box must start at (0, 0) mm (its lower-left "
                  f"corner is the object frame's origin), got {lo.tolist()}")
         W, H = float(hi[0]), float(hi[1])
-    builtin = _builtin_hypotheses(W, H)
+    if box:
+        D = _Parser({}).number(ob, "depth_mm", "object", lo=0.0, strict_lo=True, ref=False)
+        builtin = _builtin_box_hypotheses(W, H, D)
+    else:
+        builtin = _builtin_hypotheses(W, H)
     if shape == "mesh":
         builtin = {"plane": builtin["plane"]}
     hyps = dict(builtin)
     hyps.update(declared)
     p = _Parser(hyps)
-    D = p.number(ob, "thickness_mm", "object", lo=0.0, strict_lo=True, ref=False)
+    if not box:
+        D = p.number(ob, "thickness_mm", "object", lo=0.0, strict_lo=True, ref=False)
     if ("mass_g" in ob) == ("density_kg_m3" in ob):
         _err("object", "give mass_g (the object's total mass) or density_kg_m3, exactly one")
     if "mass_g" in ob:
         mass = p.number(ob, "mass_g", "object", lo=0.0, strict_lo=True, ref=False)
-        area = W * H if shape == "rectangle" else _mesh_area(mesh_nodes, mesh_tris)
+        area = W * H if shape in ("rectangle", "box") else _mesh_area(mesh_nodes, mesh_tris)
         density = None
     else:
         density = p.number(ob, "density_kg_m3", "object", lo=0.0, strict_lo=True, ref=False)
         mass, area = None, None
-    obj = dict(shape=shape, width_mm=W, height_mm=H, thickness_mm=D, mass_g=mass, density_kg_m3=density,
-               area_mm2=area, mesh_file=ob.get("mesh_file"),
-               plane=p.choice(ob, "plane", "object", ("strain", "stress"), default={"hypothesis": "plane"}))
-    if shape == "rectangle":
-        obj["nx"] = p.number(ob, "nx", "object", default={"hypothesis": "nx"}, lo=1)
-        obj["ny"] = p.number(ob, "ny", "object", default={"hypothesis": "ny"}, lo=1)
-        obj["pattern"] = p.choice(ob, "pattern", "object", ("union_jack", "right"),
+    obj = dict(shape=shape, width_mm=W, height_mm=H, thickness_mm=None if box else D, depth_mm=D if box else None,
+               mass_g=mass, density_kg_m3=density, area_mm2=area, mesh_file=ob.get("mesh_file"),
+               plane="3d" if box else
+               p.choice(ob, "plane", "object", ("strain", "stress"), default={"hypothesis": "plane"}))
+    if shape in ("rectangle", "box"):
+        keys = ("nx", "ny", "nz") if box else ("nx", "ny")
+        for k in keys:
+            obj[k] = p.number(ob, k, "object", default={"hypothesis": k}, lo=1)
+        obj["pattern"] = p.choice(ob, "pattern", "object", TET_PATTERNS if box else ("union_jack", "right"),
                                   default={"hypothesis": "pattern"})
         lv = ob.get("mesh_levels")
-        if lv is None:      # five levels from cells about H / 4, each halving the last
+        if lv is None and box:   # four levels from cells about H / 2, each halving the last
+            lv = [[max(2, 2 * round(a / H)) * 2**k for a in (W, H, D)] for k in range(4)]
+            lv = [[r[0], 2 * 2**k, r[2]] for k, r in enumerate(lv)]
+        elif lv is None:         # five levels from cells about H / 4, each halving the last
             nx0 = max(2, 2 * round(4 * W / H / 2))
             lv = [[nx0 * 2**k, 4 * 2**k] for k in range(5)]
+        names = "[" + ", ".join(keys) + "]"
         if not (isinstance(lv, list) and len(lv) >= 3 and all(
-                isinstance(r, list) and len(r) == 2 and all(isinstance(a, int) and not isinstance(a, bool)
-                                                            and a >= 1 for a in r) for r in lv)):
-            _err("object.mesh_levels", "must be a list of at least 3 [nx, ny] levels, each twice as fine "
+                isinstance(r, list) and len(r) == len(keys) and all(
+                    isinstance(a, int) and not isinstance(a, bool) and a >= 1 for a in r) for r in lv)):
+            _err("object.mesh_levels", f"must be a list of at least 3 {names} levels, each twice as fine "
                  "as the one before")
         for a, b in zip(lv, lv[1:]):
-            if b[0] != 2 * a[0] or b[1] != 2 * a[1]:
+            if any(bb != 2 * aa for aa, bb in zip(a, b)):
                 _err("object.mesh_levels", f"each level must halve the previous one's cells ({a} -> {b})")
         obj["mesh_levels"] = tuple(tuple(r) for r in lv)
 
@@ -624,6 +681,9 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         if kinds & {"fixed", "sliding"} and reg != "bottom":
             _err(f"{w}.kind", f"{sorted(kinds & {'fixed', 'sliding'})} are floors (region = 'bottom'); for "
                  "other regions use 'pinned', 'sliding_x' (free along x) or 'sliding_y'")
+        if box and not isinstance(reg, str):
+            _err(f"{w}.region", "a 3D object's supports are named faces ('bottom', 'top', 'left', 'right', "
+                 "'front', 'back'); boxes of x_mm, y_mm are 2D only")
         supports.append(dict(region=reg, kind=kind))
 
     # loads
@@ -647,8 +707,16 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         out["moves_with_offset"] = mw
         if "lift_s" in ld:
             out["lift_s"] = p.number(ld, "lift_s", w, lo=0.0, strict_lo=True)
+        if box and kind not in LOAD_KINDS_3D:
+            _err(f"{w}.kind", f"{kind!r} is a 2D load; a 3D object (shape = 'box') takes {list(LOAD_KINDS_3D)}")
+        if not box:
+            for k in ("z_mm", "fixed_end", "pivot_beyond_mm"):
+                if k in ld:
+                    _err(f"{w}.{k}", "only for a 3D object (shape = 'box')")
+        elif "slice" in ld:
+            _err(f"{w}.slice", "a 3D object has no slice: the weight acts on its disc (or strip) of the top face")
         if kind == "weight":
-            _keys(ld, w, ("mass_g", "diameter_mm"), common + ("footprint", "slice", "model", "x_mm",
+            _keys(ld, w, ("mass_g", "diameter_mm"), common + ("footprint", "slice", "model", "x_mm", "z_mm",
                                                                "push_depth_mm", "place_s"))
             out.update(mass_g=p.number(ld, "mass_g", w, lo=0.0, strict_lo=True),
                        diameter_mm=p.number(ld, "diameter_mm", w, lo=0.0, strict_lo=True, hi=W),
@@ -659,12 +727,21 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                        push_depth_mm=p.number(ld, "push_depth_mm", w, default=1.0, lo=0.0, strict_lo=True, hi=H),
                        place_s=p.number(ld, "place_s", w, default=0.1, lo=0.0, strict_lo=True, ref=False),
                        history=_history(p, ld, "history", w, [[0.0, 1.0]]))
+            if box:
+                out["z_mm"] = _position(p, ld, "z_mm", w, D / 2, (0.0, D))
+                if out["footprint"] != "disc":
+                    _err(f"{w}.footprint", "a 3D weight stands on its disc (footprint = 'disc')")
         elif kind == "cylinder":
-            _keys(ld, w, ("diameter_mm", "depth_mm"), common + ("x_mm",))
+            _keys(ld, w, ("diameter_mm", "depth_mm"), common + ("x_mm", "fixed_end", "pivot_beyond_mm"))
             out.update(diameter_mm=p.number(ld, "diameter_mm", w, lo=0.0, strict_lo=True),
                        depth_mm=p.number(ld, "depth_mm", w, lo=0.0, strict_lo=True, hi=H),
                        x_mm=_position(p, ld, "x_mm", w, W / 2, (0.0, W)),
                        history=_history(p, ld, "history", w, [[0.0, 0.0], [1.0, 1.0]]))
+            if box:
+                # a lever: the bar pivots about a fulcrum beyond one face (z = 0 'front' or z = D
+                # 'back'); its push depth grows linearly from 0 there to depth_mm at the other face
+                out["fixed_end"] = p.choice(ld, "fixed_end", w, FIXED_ENDS, default="none")
+                out["pivot_beyond_mm"] = p.number(ld, "pivot_beyond_mm", w, default=0.0, lo=0.0)
         elif kind == "point_force":
             _keys(ld, w, ("x_mm", "y_mm"), common + ("fx_N", "fy_N"))
             out.update(x_mm=_position(p, ld, "x_mm", w, None, (0.0, W)),
@@ -687,11 +764,11 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                      f"overhangs the object (0 to {W:g} mm)")
         loads.append(out)
 
-    markers, mfile = _marker_data(p, raw["markers"], files, base_dir, (W, H))
+    markers, mfile = _marker_data(p, raw["markers"], files, base_dir, (W, H, D) if box else (W, H))
 
     # derived bounds for numeric hypotheses without bounds
     final = {}
-    mesh_refs = {n for k in ("nx", "ny") if isinstance(obj.get(k), Ref) for n in obj[k].names}
+    mesh_refs = {n for k in ("nx", "ny", "nz") if isinstance(obj.get(k), Ref) for n in obj[k].names}
     for n, h in hyps.items():
         if n in mesh_refs and h.choices is None and not h.integer:
             h = Hypothesis(h.name, h.default, h.doc, h.unit, bounds=h.bounds, integer=True)
