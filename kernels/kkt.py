@@ -36,8 +36,10 @@ class KKTFactorization:
         of a 3D mesh). Each multiplier is placed right after the last unknown of its
         constraint, so that every pivot of the saddle-point matrix is nonzero, and SuperLU
         factorizes in that order. Default: SuperLU's own MMD ordering of A^T + A, good in 2D
-        but slow to compute and fill-heavy for 3D meshes (233 s and 21.6M vs 2.2 s and 8.0M
-        factor entries... see ``benchmarks/bench_3d.py``).
+        but slow and fill-heavy on 3D meshes: on a 20 x 9 x 20-cell box (4,410 nodes) it took
+        12.9 s for 8.0M factor entries, nested dissection 0.36 s for 5.5M; on 28 x 12 x 28
+        cells (10,933 nodes) 233 s against 2.2 s (21.6M entries). On small meshes (12 x 6 x 12
+        cells) MMD fills less (0.83M against 0.96M entries); both are fast there.
 
     Attributes
     ----------

@@ -122,6 +122,13 @@ def check_tet_mesh(nodes, tets, where: str = "the mesh") -> TetMesh:
         raise ValueError(f"{where}: {bad.size} degenerate (zero-volume) tetrahedra, e.g. {bad[:10].tolist()}")
     neg = V < 0
     tets[neg] = tets[neg][:, [0, 2, 1, 3]]
+    faces_b = TetMesh(nodes, tets).boundary_faces()
+    p = nodes[faces_b]
+    enclosed = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
+    if abs(np.abs(V).sum() - enclosed) > 1e-9 * np.abs(V).sum():
+        # reoriented tets that overlap their neighbours: the tets fill more than their surface
+        raise ValueError(f"{where}: the tetrahedra overlap (their volumes sum to {np.abs(V).sum():.6g}, "
+                         f"the surface encloses {enclosed:.6g}): a tangled or inverted mesh")
     used = np.zeros(nodes.shape[0], bool)
     used[tets.ravel()] = True
     if not used.all():
@@ -214,7 +221,8 @@ def read_tet_mesh(path, scale: float = 1.0) -> TetMesh:
 
     try:
         m = meshio.read(str(path))
-    except Exception as exc:   # meshio raises several types (ReadError, KeyError, ...)
+    except (Exception, SystemExit) as exc:   # meshio raises several types, and its VTK/Gmsh
+        # readers call sys.exit(1) on a file they cannot parse: a bad file must not end the run
         raise ValueError(f"mesh file {path}: meshio cannot read it ({type(exc).__name__}: {exc})") from None
     blocks = [c.data for c in m.cells if c.type == "tetra"]
     if not blocks:
