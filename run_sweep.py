@@ -277,6 +277,27 @@ def cmd_models(args) -> int:
     return _ranked_study(run_models, "models", args)
 
 
+def cmd_reduction(args) -> int:
+    from sweep.analyses.reduction import run_reduction
+
+    if args.jobs < 1:
+        print("error: --jobs must be >= 1", file=sys.stderr)
+        return 2
+    rep = run_reduction(args.out or ROOT / "results" / ("reduction_quick" if args.quick else "reduction"),
+                        jobs=args.jobs, quick=args.quick)
+    us = rep["ultrasonic"]
+    for lab, d in us["differences"].items():
+        print(f"ultrasonic, 2D {lab}: largest marker difference from 3D {d['max_diff_mm']:.3f} mm"
+              + (" (within 0.1 mm)" if d["within_budget"] else ""))
+    print("no 2D reduction within 0.1 mm of 3D: the ultrasonic scene needs 3D" if not us["within"] else
+          f"within 0.1 mm of 3D: {', '.join(us['within'])}")
+    for lab, r in rep["mr"].items():
+        print(f"MR {lab}: " + "; ".join(f"marker {m}: {'/'.join(r['markers'][m]['fit'])}"
+                                        for m in (2, 3, 7, 8) if m in r["markers"]))
+    print(f"wrote {rep['report']}")
+    return 0
+
+
 def cmd_table(args) -> int:
     from sweep.engine.fitting import fit_table
     from sweep.engine.storage import ResultFileError, open_finished
@@ -388,6 +409,11 @@ def main(argv=None) -> int:
     ts.add_argument("--out", help="output folder (default results/timeseries)")
     ts.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
     ts.add_argument("--quick", action="store_true", help="small grids, no bootstrap (for tests)")
+    rd = sub.add_parser("reduction", help="3D scenes against their 2D reductions: which does each scene need? "
+                        "-> results/reduction/")
+    rd.add_argument("--out", help="output folder (default results/reduction)")
+    rd.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    rd.add_argument("--quick", action="store_true", help="small grids and coarse meshes (for tests)")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results", help="a finished sweep result file (.h5)")
     ck = sub.add_parser("check", help="verify a result file's checksums (exit 0 intact, 4 damaged, 2 unreadable)")
@@ -399,7 +425,7 @@ def main(argv=None) -> int:
             "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
             "hypotheses": cmd_hypotheses, "identifiability": cmd_identifiability,
             "verdict": cmd_verdict, "timeseries": cmd_timeseries, "models": cmd_models,
-            "check": cmd_check}[args.cmd](args)
+            "check": cmd_check, "reduction": cmd_reduction}[args.cmd](args)
 
 
 def _main() -> int:

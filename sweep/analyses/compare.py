@@ -100,7 +100,7 @@ def fit_summary(path, target: str = "joint"):
         res = err[:, cols, :].ravel()
         res = res[np.isfinite(res)]               # readings missing from the data are not fitted
         axes = spec["grid_values"]
-        k = sum(1 for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in ("nx", "ny"))
+        k = sum(1 for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in ("nx", "ny", "nz"))
         if target == "joint" and len(axes.get("offset_mm", [])) > 1:
             k += len(spec["trials"]) - 1          # one offset per trial
         if (spec["model"] == "elastic" and spec["hypotheses"].get("load_model") == "node"
