@@ -325,8 +325,11 @@ def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16)
         p (Pa), positive pushes into the body (-y).
     levels : int
         Each top-face triangle is cut into ``levels**2`` sub-triangles whose centroids carry
-        the quadrature (the disc's edge cuts through elements, so no low-order rule is exact);
-        the column is then scaled so that its total is exactly p pi R^2 (the weight's force),
+        the quadrature (the disc's edge cuts through elements, so no low-order rule is exact).
+        At the rim the disc's indicator ramps linearly over one sub-triangle's size, so the
+        forces move continuously with the centre (a sweep's refinement differentiates them by
+        finite differences; a sharp indicator would be piecewise constant in the centre). The
+        column is then scaled so that its total is exactly p pi R^2 (the weight's force),
         leaving a quadrature error in how it is spread, O(h / levels) at the disc's rim.
 
     Returns
@@ -360,8 +363,10 @@ def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16)
     w = area[:, None] / bary.shape[0]                                      # (n_f, 1)
     f = np.zeros((mesh.n_dofs, C.shape[0]))
     rows = 3 * faces + 1                                                   # (n_f, 3) y DOFs
+    ramp = np.sqrt(2.0 * area)[:, None] / L                                # (n_f, 1) sub-triangle size
     for k in range(C.shape[0]):
-        inside = ((q - C[k]) ** 2).sum(axis=2) <= radius**2               # (n_f, n_q)
+        r = np.sqrt(((q - C[k]) ** 2).sum(axis=2))                          # (n_f, n_q)
+        inside = np.clip(0.5 + (radius - r) / ramp, 0.0, 1.0)
         share = np.einsum("fq,qa->fa", inside * w, bary)                   # (n_f, 3)
         np.add.at(f[:, k], rows.ravel(), share.ravel())
         total = f[:, k].sum()
