@@ -224,3 +224,65 @@ def test_2d_scenes_refuse_3d_fields():
         assert text != us
         with pytest.raises(SceneError, match=field):
             parse_scene(text, files=files)
+
+
+def _tet_scene(tmp_path, mesh, name="block.vtu"):
+    from kernels import write_tet_mesh
+
+    write_tet_mesh(tmp_path / name, mesh)
+    text = SCENE.replace('''shape = "box"
+width_mm = 60.0
+height_mm = 24.0
+depth_mm = 48.0''', f'''shape = "tet_mesh"
+mesh_file = "{name}"''').replace("nx = 10\nny = 4\nnz = 8\n", "")
+    assert "tet_mesh" in text and "nx =" not in text
+    return text
+
+
+def test_a_tet_mesh_file_gives_the_box_scenes_markers(tmp_path):
+    from sweep.analyses.reduction import markers_at
+    from sweep.engine.spec import validate_spec
+    from sweep.scenes.format import load_scene_file
+
+    (tmp_path / "markers.csv").write_text(synthetic_markers())
+    # the box scene's own mesh, in mm, as a file a lab would bring (gmsh, or any meshio format)
+    text = _tet_scene(tmp_path, box_mesh(W, H, D, 10, 4, 8))
+    (tmp_path / "scene_file.toml").write_text(text)
+    (tmp_path / "scene.toml").write_text(SCENE)
+    params = dict(E=9e3, nu=0.3, offset_mm=2.0, weight_z_mm=21.0)
+    out = []
+    for sc in ("scene.toml", "scene_file.toml"):
+        spec = validate_spec({"scene": sc, "model": "elastic", "time_integration": "exact", "refine": False,
+                              "grid": {k: [v] for k, v in params.items()}}, base_dir=tmp_path)
+        out.append(markers_at(spec, params))
+    assert np.allclose(out[0], out[1], rtol=1e-10, atol=1e-13)
+    s = load_scene_file(tmp_path / "scene_file.toml")
+    assert (s.obj["width_mm"], s.obj["height_mm"], s.obj["depth_mm"]) == (W, H, D)
+
+
+def test_bad_tet_mesh_files_are_refused_naming_the_file(tmp_path):
+    from sweep.scenes.format import load_scene_file
+
+    (tmp_path / "markers.csv").write_text(synthetic_markers())
+    m = box_mesh(W, H, D, 2, 2, 2)
+    cases = {
+        "junk.vtu": None,                                            # not a mesh at all
+        "flat.vtu": (m.nodes, [("triangle", m.boundary_faces())]),   # no tetrahedra
+        "shifted.vtu": (m.nodes + 5.0, [("tetra", m.tets)]),          # not at the origin
+        "free.vtu": (np.vstack([m.nodes, [[1.0, 1.0, 1.0]]]), [("tetra", m.tets)]),
+    }
+    msgs = {"junk.vtu": "meshio cannot read", "flat.vtu": "tetra", "shifted.vtu": "origin",
+            "free.vtu": None}
+    for name, content in cases.items():
+        if content is None:
+            (tmp_path / name).write_text("not a mesh\n")
+        else:
+            meshio.write(tmp_path / name, meshio.Mesh(content[0], content[1]))
+        text = _tet_scene(tmp_path, m, "ok.vtu").replace('mesh_file = "ok.vtu"', f'mesh_file = "{name}"')
+        (tmp_path / "s.toml").write_text(text)
+        if msgs[name] is None:      # an unused point is dropped (a file's geometry points), not an error
+            load_scene_file(tmp_path / "s.toml")
+            continue
+        with pytest.raises(SceneError, match="object.mesh_file") as exc:
+            load_scene_file(tmp_path / "s.toml")
+        assert msgs[name] in str(exc.value) and name in str(exc.value)

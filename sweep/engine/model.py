@@ -25,12 +25,12 @@ from collections import OrderedDict
 import numpy as np
 
 from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
-                     TriMesh, box_mesh, check_mesh, disc_pressure_load, edge_pressure_load, fixed_floor,
+                     TriMesh, barycentric, box_mesh, check_mesh, check_tet_mesh, disc_pressure_load, edge_pressure_load, fixed_floor,
                      interpolation_matrix, point_load, pushed_nodes, rectangle_mesh, rigid_punch,
                      sliding_floor, tet_interpolation_matrix)
 from kernels.constraints import _select
 
-from sweep.scenes.format import Ref, SceneDef, read_mesh_file, scene_from_source, value
+from sweep.scenes.format import Ref, SceneDef, read_mesh_file, read_tet_file, scene_from_source, value
 
 G = 9.80665          # standard gravity (m/s^2)
 
@@ -102,7 +102,7 @@ class SceneModel:
     @property
     def dim(self) -> int:
         """2 for a plane model, 3 for a box."""
-        return 3 if self.obj["shape"] == "box" else 2
+        return 3 if self.obj["shape"] in ("box", "tet_mesh") else 2
 
     @property
     def mesh_keys(self) -> tuple:
@@ -136,6 +136,8 @@ class SceneModel:
             return self.obj["density_kg_m3"]
         if self.obj["shape"] in ("rectangle", "box"):
             return self.obj["mass_g"] * 1e-3 / (W * D * H)
+        if self.obj["shape"] == "tet_mesh":        # area_mm2 holds the mesh's volume / depth
+            return self.obj["mass_g"] * 1e-3 / (self.obj["area_mm2"] * 1e-6 * D)
         return self.obj["mass_g"] * 1e-3 / (self.obj["area_mm2"] * 1e-6 * D)
 
     @property
@@ -231,6 +233,11 @@ class SceneModel:
 
     def mesh(self, hyp):
         o = self.obj
+        if o["shape"] == "tet_mesh":
+            if self._mesh_file is None:
+                t = read_tet_file(self.scene.source["files"], None, o["mesh_file"])
+                self._mesh_file = check_tet_mesh(mm(t.nodes), t.tets)
+            return self._mesh_file
         if self.dim == 3:
             W, H, D = self._geometry()
             return box_mesh(W, H, D, *(int(value(o[k], hyp)) for k in self.mesh_keys), value(o["pattern"], hyp))
@@ -464,10 +471,11 @@ class SceneModel:
             pts = np.clip(pts, 0.0, size)       # markers on the surface, within round-off
         else:
             from kernels.mesh import locate_points
+            locate = locate_points if mesh.dim == 2 else barycentric
             inside = np.ones(len(pts), bool)
             for i, q in enumerate(pts):
                 try:
-                    locate_points(mesh, q[None])
+                    locate(mesh, q[None])
                 except ValueError:
                     inside[i] = False
         bad = np.flatnonzero(~inside & compared)

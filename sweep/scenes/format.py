@@ -334,7 +334,7 @@ def _builtin_hypotheses(W, H):
 
 
 AXES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
-SHAPES = ("rectangle", "mesh", "box")
+SHAPES = ("rectangle", "mesh", "box", "tet_mesh")
 TET_PATTERNS = ("mirrored", "kuhn")
 LOAD_KINDS_3D = ("weight", "cylinder")
 FIXED_ENDS = ("none", "front", "back")
@@ -581,13 +581,18 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     shape = ob.get("shape", "rectangle" if "mesh_file" not in ob else "mesh")
     if shape not in SHAPES:
         _err("object.shape", f"must be one of {list(SHAPES)}, got {show(shape)}")
-    box = shape == "box"
-    if box:
+    box = shape in ("box", "tet_mesh")         # a 3D object
+    if shape == "box":
         for k in ("thickness_mm", "plane", "mesh_file"):
             if k in ob:
                 _err(f"object.{k}", "not for shape = 'box' (a 3D object: its depth is depth_mm, it has no "
                      "plane and its mesh is built from nx, ny, nz)")
-    else:
+    if shape == "tet_mesh":
+        for k in ("thickness_mm", "plane", "width_mm", "height_mm", "depth_mm", "nx", "ny", "nz", "pattern",
+                  "mesh_levels"):
+            if k in ob:
+                _err(f"object.{k}", "not for shape = 'tet_mesh' (the mesh file sets the 3D geometry and mesh)")
+    if not box:
         if "thickness_mm" not in ob:
             _err("object", "missing thickness_mm (the out-of-plane thickness of a 2D object)")
         for k in ("depth_mm", "nz"):
@@ -600,7 +605,18 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     for k, v in hyp_tab.items():
         declared[k] = _hypothesis(k, v)
     mesh_nodes = None
-    if shape in ("rectangle", "box"):
+    tet_volume = None
+    if shape == "tet_mesh":
+        if "mesh_file" not in ob or not isinstance(ob["mesh_file"], str):
+            _err("object.mesh_file", "shape = 'tet_mesh' needs mesh_file = 'path.msh' (relative to the scene file)")
+        tet = read_tet_file(files, base_dir, ob["mesh_file"])
+        lo, hi = tet.nodes.min(axis=0), tet.nodes.max(axis=0)
+        if np.any(np.abs(lo) > 1e-9 * np.ptp(tet.nodes, axis=0).max()):
+            _err("object.mesh_file", f"{ob['mesh_file']!r}: the mesh's bounding box must start at (0, 0, 0) mm "
+                 f"(its corner is the object frame's origin), got {lo.tolist()}")
+        W, H, D = (float(a) for a in hi)
+        tet_volume = float(tet.volumes().sum())
+    elif shape in ("rectangle", "box"):
         if "mesh_file" in ob:
             _err("object.mesh_file", "a rectangle has no mesh file (shape = 'mesh' reads one)")
         p0 = _Parser({})
@@ -618,7 +634,9 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
             _err("object.mesh_file", f"the mesh's bounding box must start at (0, 0) mm (its lower-left "
                  f"corner is the object frame's origin), got {lo.tolist()}")
         W, H = float(hi[0]), float(hi[1])
-    if box:
+    if shape == "tet_mesh":
+        builtin = {}
+    elif box:
         D = _Parser({}).number(ob, "depth_mm", "object", lo=0.0, strict_lo=True, ref=False)
         builtin = _builtin_box_hypotheses(W, H, D)
     else:
@@ -634,7 +652,8 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         _err("object", "give mass_g (the object's total mass) or density_kg_m3, exactly one")
     if "mass_g" in ob:
         mass = p.number(ob, "mass_g", "object", lo=0.0, strict_lo=True, ref=False)
-        area = W * H if shape in ("rectangle", "box") else _mesh_area(mesh_nodes, mesh_tris)
+        area = W * H if shape in ("rectangle", "box") else \
+            tet_volume / D if shape == "tet_mesh" else _mesh_area(mesh_nodes, mesh_tris)   # volume / D
         density = None
     else:
         density = p.number(ob, "density_kg_m3", "object", lo=0.0, strict_lo=True, ref=False)
@@ -888,6 +907,36 @@ def read_mesh_file(files, base_dir, name):
     except ValueError as exc:
         raise SceneError(f"object.mesh_file: {name!r} fails the mesh check: {exc}") from exc
     return nodes, tris
+
+
+def _mesh_bytes(files, base_dir, name) -> bytes:
+    """A mesh file's bytes, carried with the scene (base64 in ``files``) once read."""
+    import base64
+
+    if name in files:
+        return base64.b64decode(files[name].encode())
+    path = Path(base_dir or ".") / name
+    if not path.is_file():
+        _err("object.mesh_file", f"file {str(path)!r} does not exist")
+    data = path.read_bytes()
+    files[name] = base64.b64encode(data).decode()
+    return data
+
+
+def read_tet_file(files, base_dir, name):
+    """The :class:`kernels.TetMesh` (coordinates in mm) of a tetrahedral mesh file read with meshio."""
+    import tempfile
+
+    from kernels import read_tet_mesh
+
+    data = _mesh_bytes(files, base_dir, name)
+    with tempfile.TemporaryDirectory() as tmp:
+        f = Path(tmp) / Path(name).name
+        f.write_bytes(data)
+        try:
+            return read_tet_mesh(f)
+        except ValueError as exc:
+            raise SceneError(f"object.mesh_file: {str(exc).replace(str(f), repr(name))}") from None
 
 
 def scene_from_source(source: dict, path: str = "") -> SceneDef:
