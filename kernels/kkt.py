@@ -74,6 +74,7 @@ class KKTFactorization:
             inv = np.argsort(order)
             perm_r, perm_c = perm_r[inv], perm_c[inv]
         self.lu = (*_split_diag(L, lower=True), *_split_diag(U, lower=False), perm_r, perm_c)
+        self.nbytes = int(sum(a.nbytes for a in self.lu))
         d = np.abs(self.lu[7])   # U's diagonal: SuperLU's L has a unit one
         if not np.all(np.isfinite(d)) or d.min() <= 1e-13 * d.max():
             raise ValueError(

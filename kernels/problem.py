@@ -8,6 +8,7 @@ integrates a batch of material parameter points through it.
 from __future__ import annotations
 
 import copy
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -25,6 +26,10 @@ from .materials import MaterialBatch
 from .mesh import TriMesh
 
 FORMS = ("dynamic", "quasi_static")
+
+#: factorizations one problem keeps (least recently used dropped first) beyond this many bytes
+#: of factors: a continuous refinement over nu makes one per value, and a 3D one holds 100s of MB
+KKT_CACHE_BYTES = 1 << 30
 
 
 class UnstableError(RuntimeError):
@@ -65,7 +70,8 @@ class FEProblem:
                 if not np.all(np.isfinite(g.b0)):
                     raise ValueError(f"constraint {g.name!r}: target b0 must be finite")
         self.size = float(np.ptp(mesh.nodes, axis=0).max())
-        self._kkt: dict = {}
+        self._kkt: OrderedDict = OrderedDict()
+        self._made = [0]                    # a list: shared with every with_loads copy
         self._kappa: dict = {}
         # 3D: SuperLU's MMD ordering is slow and fill-heavy there; METIS nested dissection
         # (2D keeps SuperLU's ordering, and so its results to the bit)
@@ -74,7 +80,13 @@ class FEProblem:
     @property
     def n_factorizations(self) -> int:
         """KKT factorizations made so far (shared with every :meth:`with_loads` copy)."""
-        return len(self._kkt)
+        return self._made[0]
+
+    def nbytes(self) -> int:
+        """Memory held by the problem's operators and cached factorizations (bytes)."""
+        c = self.connection
+        arrays = [c.J_lam, c.J_mu, self.mass, *c.csr, self.J_lam.data, self.J_mu.data]
+        return int(sum(a.nbytes for a in arrays) + sum(k.nbytes for k in self._kkt.values()))
 
     def with_loads(self, loads) -> "FEProblem":
         """The same problem with other loads; operators and the KKT cache are shared, not copied."""
@@ -101,10 +113,17 @@ class FEProblem:
         base 'mass': B = M (dynamic form); base 'stiffness': B = J^mu + ratio J^lambda.
         """
         key = (phase, base, ratio if base == "stiffness" else 0.0)
-        if key not in self._kkt:
-            B = sp.diags(self.mass) if base == "mass" else self.stiffness(ratio)
-            self._kkt[key] = KKTFactorization(B, self.schedule.phases[phase][1].A, self._dof_order)
-        return self._kkt[key]
+        if key in self._kkt:
+            self._kkt.move_to_end(key)
+            return self._kkt[key]
+        B = sp.diags(self.mass) if base == "mass" else self.stiffness(ratio)
+        f = KKTFactorization(B, self.schedule.phases[phase][1].A, self._dof_order)
+        self._kkt[key] = f
+        self._made[0] += 1
+        # bounded: drop the least recently used (a dropped one is made again, bit for bit, if needed)
+        while len(self._kkt) > 1 and sum(k.nbytes for k in self._kkt.values()) > KKT_CACHE_BYTES:
+            self._kkt.popitem(last=False)
+        return f
 
     def kappa_max(self, ratio: float) -> float:
         """Largest eigenvalue of M^-1 (J^mu + ratio J^lambda) (1/s^2 per Pa), unconstrained."""

@@ -445,6 +445,8 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
 #: chunk's commit are a small part of it, short enough that a Ctrl-C or a kill loses little and
 #: 2 workers (or a cluster) stay balanced
 TASK_SECONDS = 1.0
+#: the largest share of a task's time its fixed cost (problems, factorizations) may take
+FIXED_SHARE = 0.25
 #: at least this many tasks per worker where the grid has the points (balance at the end)
 TASKS_PER_WORKER = 4
 MAX_CHUNK = 65536
@@ -464,7 +466,7 @@ def choose_chunk(spec, jobs: int, clock=None):
     own evaluation on the grid: two samples (4 blocks of 8 and of 128 consecutive points,
     spread over the grid, timed after a warm-up on the first that builds its FE problems) give a
     cost per task ``a`` and per point ``b``; the chunk is the largest power of two with
-    ``a + b chunk <= TASK_SECONDS``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
+    ``a + b chunk <= max(TASK_SECONDS, a / FIXED_SHARE)``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
     within ``TASK_MEMORY_BYTES``. Where the whole grid is less work than starting the
     workers (``WORKER_START_SECONDS`` each) ``in_process`` is True (and the reason says
     so): the runner does not start them. Results do not depend on the chunk
@@ -492,9 +494,13 @@ def choose_chunk(spec, jobs: int, clock=None):
     t2 = clock()
     per_point = max((t2 - t1) - (t1 - t0), 0.0) / max(n_large - n_small, 1)
     per_task = max((t1 - t0) - per_point * n_small, 0.0)
-    fits = (TASK_SECONDS - per_task) / per_point if per_point > 0 else MAX_CHUNK
+    # a task of ~TASK_SECONDS, or where the fixed cost alone comes near that (a 3D mesh's
+    # factorizations and cross-check), of 1 / FIXED_SHARE of its time: never a chunk of 1 that
+    # pays the fixed cost point by point
+    budget = max(TASK_SECONDS, per_task / FIXED_SHARE)
+    fits = (budget - per_task) / per_point if per_point > 0 else MAX_CHUNK
     cap = max(-(-P // (TASKS_PER_WORKER * max(jobs, 1))), 1)
-    limits = {"a task of ~%g s" % TASK_SECONDS: fits, f"{TASKS_PER_WORKER} tasks per worker": cap,
+    limits = {"a task of ~%.3g s" % budget: fits, f"{TASKS_PER_WORKER} tasks per worker": cap,
               "the largest chunk": MAX_CHUNK}
     if spec["time_integration"] != "exact" or spec["form"] != "quasi_static":
         dofs = _largest_dofs(spec)

@@ -22,16 +22,21 @@ STATUS_NAMES = ("pending", "ok", "unstable", "rejected")
 
 _PROBLEMS: OrderedDict = OrderedDict()     # per-process cache of FE problems
 _PROBLEM_CACHE_SIZE = 16
+#: and no more than this many bytes of operators and factorizations (a 3D problem holds 100s of MB)
+_PROBLEM_CACHE_BYTES = 2 << 30
 
 
 def cached_problem(scene, hyp: dict, offset_mm: float):
     key = (scene.digest,) + scene.problem_key(hyp, offset_mm)
     if key in _PROBLEMS:
         _PROBLEMS.move_to_end(key)
-        return _PROBLEMS[key]
-    prob = scene.problem(hyp, offset_mm)
-    _PROBLEMS[key] = prob
-    if len(_PROBLEMS) > _PROBLEM_CACHE_SIZE:
+        prob = _PROBLEMS[key]
+    else:
+        prob = scene.problem(hyp, offset_mm)
+        _PROBLEMS[key] = prob
+    # factorizations are made after a problem is cached, so the bound is checked at every use
+    while len(_PROBLEMS) > 1 and (len(_PROBLEMS) > _PROBLEM_CACHE_SIZE or
+                                  sum(p.nbytes() for p in _PROBLEMS.values()) > _PROBLEM_CACHE_BYTES):
         _PROBLEMS.popitem(last=False)
     return prob
 
