@@ -97,6 +97,10 @@ def cmd_run(args) -> int:
               file=sys.stderr)
         return 3
     png = plot_best_fits(out, out.with_suffix(".png"))
+    if spec.scene.dim == 3:       # the best fit's deformed mesh, for ParaView
+        from sweep.engine.export import write_best_fit
+
+        png = f"{png}, {write_best_fit(out, out.with_name(out.stem + '_best_fit.vtu'))}"
     if not args.quiet:
         print(f"\n{summary['n_ok']} ok, {summary['n_unstable']} unstable, {summary['n_rejected']} rejected; "
               f"grid {summary['grid_seconds']:.1f} s, JIT warm-up {summary['jit_seconds']:.1f} s"

@@ -109,6 +109,15 @@ def test_a_synthetic_3d_experiment_recovers_its_modulus_and_weight_position(tmp_
         r = int(np.nanargmin(g["rms_mm"][:]))
         E, off, z = (float(g[k][r]) for k in ("E", "offset_mm", "weight_z_mm"))
         rms = float(g["rms_mm"][r])
+        err = g["marker_error_mm"][r][-1]                   # (n_markers, 2): simulated - measured
+        measured = f["markers/measured_mm"][-1]
+    # the run wrote the best fit's deformed mesh: its field at the markers is the fit
+    m = meshio.read(tmp_path / "r_best_fit.vtu")
+    from kernels import check_tet_mesh
+    mesh = check_tet_mesh(m.points * 1e-3, m.cells_dict["tetra"])
+    P = tet_interpolation_matrix(mesh, np.array(MARKERS) * 1e-3, (0, 1))
+    at_markers = (P @ m.point_data["displacement_mm"].ravel()).reshape(-1, 2)
+    assert np.allclose(at_markers, measured + err, rtol=1e-9, atol=1e-9)
     # the grid holds none of the truth (E = 9 kPa between 8.94 and 13.4 kPa, offset 2 mm between
     # 0 and 3 mm, z = 21 mm between 20 and 25 mm): the refinement must reach it
     assert rms < 1e-3

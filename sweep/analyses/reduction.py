@@ -42,7 +42,6 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from kernels import material_batch, simulate_exact, write_tet_mesh
 from sweep.engine.evaluate import STATUS_OK, evaluate_points
 from sweep.engine.fitting import target_columns
 from sweep.engine.model import scene_model
@@ -215,20 +214,16 @@ def mesh_error_3d(spec, params, levels) -> dict:
 
 
 def write_best_fit_vtu(spec, params, path) -> str:
-    """The deformed mesh of a 3D best fit at the last compared time: ParaView reads the .vtu
-    (point data 'displacement_mm'; Warp By Vector shows the deformation)."""
-    scene = spec.scene
-    hyp = dict(spec["hypotheses"])
-    hyp.update({k: v for k, v in params.items() if k in {h.name for h in scene.hypotheses}})
-    hyp = scene.check(hyp)
-    off = float(params.get("offset_mm", 0.0))
-    prob = scene.problem(hyp, off)
-    prob = prob.with_loads(list(prob.loads) + scene.loads(hyp, [off], prob.mesh))
-    mats = material_batch("elastic", E=float(params["E"]), nu=float(params["nu"]))
-    res = simulate_exact(prob, mats, scene.t_out(hyp))
-    u = res.u[-1, :, 0].reshape(-1, 3) * 1e3
+    """The deformed mesh of a 3D best fit at the compared times (ParaView reads the .vtu; point
+    data 'displacement_mm', the last state; Warp By Vector shows the deformation)."""
+    import meshio
+
+    from sweep.engine.export import deformed_field
+
+    mesh, _, u = deformed_field(spec, params)
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    write_tet_mesh(path, prob.mesh, {"displacement_mm": u}, scale=1e3)
+    meshio.write(str(path), meshio.Mesh(mesh.nodes * 1e3, [("tetra", mesh.tets)],
+                                        point_data={"displacement_mm": u[-1] * 1e3}))
     return str(path)
 
 
