@@ -295,3 +295,14 @@ def test_bad_tet_mesh_files_are_refused_naming_the_file(tmp_path):
         with pytest.raises(SceneError, match="object.mesh_file") as exc:
             load_scene_file(tmp_path / "s.toml")
         assert msgs[name] in str(exc.value) and name in str(exc.value)
+
+
+def test_a_locking_tet_pattern_is_warned_about_with_its_measured_error():
+    from sweep.engine.spec import validate_spec
+
+    raw = {"scene": "ultrasonic_3d", "model": "elastic", "time_integration": "exact", "refine": False,
+           "trials": [1], "grid": {"E": [1e4], "nu": [0.3, 0.45], "marker_height_mm": [10.0]},
+           "hypotheses": {"nx": 6, "ny": 2, "nz": 6}}
+    assert not validate_spec(dict(raw, hypotheses=dict(raw["hypotheses"], pattern="mirrored")))["warnings"]
+    w = validate_spec(dict(raw, hypotheses=dict(raw["hypotheses"], pattern="kuhn")))["warnings"]
+    assert len(w) == 1 and "lock" in w[0] and "0.21 mm" in w[0]

@@ -64,6 +64,12 @@ STORES = ("displacements", "errors")
 #: error passes the 0.1 mm budget between nu = 0.3 and 0.45 (0.26 mm at 0.45, 1.7 mm at 0.499
 #: against P2; crossed 'union_jack' stays at 0.03 mm), see `run_sweep.py study`
 LOCKING_NU = {"right": 0.35, "union_jack": 0.4999}
+#: P1 tetrahedra against P2 (scikit-fem) on the ultrasonic 3D block, sliding and fixed floor
+#: (``benchmarks/locking_3d.py``): Kuhn's one-diagonal tets lock (30 x 12 x 30 cells: 0.10 mm at
+#: nu = 0.3, 0.21 mm at 0.45, 0.65 mm at 0.49); the mirrored pattern does not (0.06-0.07 mm at
+#: every nu from 0.2 to 0.49: its error is the mesh size's, not locking)
+LOCKING_NU_3D = {"kuhn": 0.3, "mirrored": 0.4999}
+LOCKING_ERROR_3D = {"kuhn": "0.21 mm at nu = 0.45 and 0.65 mm at 0.49 on 30 x 12 x 30 cells, against P2"}
 METRICS = ("rms", "max")
 
 
@@ -446,6 +452,11 @@ def restore_spec(stored: dict) -> SweepSpec:
 
 def locking_warnings(scene, values, fixed):
     """Warnings where the chosen triangulation is no longer trustworthy (volumetric locking)."""
+    if scene.obj["shape"] == "box":
+        pats = values.get("pattern", [scene.pattern(fixed)])
+        nu_max = max(values["nu"])
+        return [f"pattern {p!r} with nu up to {nu_max}: its tetrahedra lock (marker error "
+                f"{LOCKING_ERROR_3D[p]}); use pattern 'mirrored'" for p in pats if nu_max > LOCKING_NU_3D[p]]
     if scene.obj["shape"] != "rectangle":
         return []
     pats = values.get("pattern", [scene.pattern(fixed)])
