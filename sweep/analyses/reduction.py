@@ -295,7 +295,7 @@ def mr_answer(out_dir, jobs=2, quick=False) -> dict:
 
 
 def _chart(sa, diffs, png):
-    fig = Figure(figsize=(7.0, 4.6))
+    fig = Figure(figsize=(7.0, 5.6))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111)
     for (label, rows), mk in zip(sa.items(), ("o-", "s-")):
@@ -306,12 +306,13 @@ def _chart(sa, diffs, png):
             ax.annotate(" x ".join(map(str, r["level"])), (xx, yy), textcoords="offset points", xytext=(4, 4),
                         fontsize=7)
     for (label, d), ls in zip(diffs.items(), (":", "--", "-.")):
-        ax.axhline(d["max_diff_mm"], color="0.4", ls=ls, lw=1, label=f"2D {label}: its difference from 3D")
+        ax.axhline(d["max_diff_mm"], color="0.4", ls=ls, lw=1,
+                   label=f"2D {label}: its difference from 3D at the same parameters")
     ax.axhline(BUDGET_MM, color="tab:red", lw=1, label=f"marker error budget {BUDGET_MM} mm")
-    ax.set_xlabel("cost per point, batched exact path (ms, 2 cores' one process)")
+    ax.set_xlabel("cost per point, batched exact path, factorization included (ms, one process)")
     ax.set_ylabel("largest marker error (mm)")
     ax.set_title("Ultrasonic scene: cost against marker accuracy, 2D and 3D")
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
     fig.tight_layout()
     return save_figure(fig, png, dpi=120)
 
