@@ -306,3 +306,45 @@ def test_a_locking_tet_pattern_is_warned_about_with_its_measured_error():
     assert not validate_spec(dict(raw, hypotheses=dict(raw["hypotheses"], pattern="mirrored")))["warnings"]
     w = validate_spec(dict(raw, hypotheses=dict(raw["hypotheses"], pattern="kuhn")))["warnings"]
     assert len(w) == 1 and "lock" in w[0] and "0.21 mm" in w[0]
+
+
+def test_the_best_fit_file_of_an_rk4_sweep_is_its_fit(tmp_path):
+    """The RK4 path of the ParaView export (a three-element sweep): the field at the markers is
+    the stored fit at every compared time."""
+    from sweep.engine.export import write_best_fit
+
+    (tmp_path / "scene.toml").write_text(SCENE.replace("nx = 10\nny = 4\nnz = 8", "nx = 4\nny = 2\nnz = 4"))
+    csv = synthetic_markers().splitlines()                # a second frame at 3 s (its readings as at 1 s)
+    rows = csv + [r.replace(",1.0,", ",3.0,") for r in csv[1:] if ",1.0," in r]
+    (tmp_path / "markers.csv").write_text("\n".join(rows) + "\n")
+    (tmp_path / "spec.toml").write_text("""\
+scene = "scene.toml"
+model = "three_element"
+time_integration = "rk4"
+refine = false
+[grid]
+E = [8e3, 1.2e4]
+nu = 0.3
+C_ela = 5e4
+C_vis = 1e6
+""")
+    out = tmp_path / "r.h5"
+    p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "run", str(tmp_path / "spec.toml"),
+                        "--out", str(out), "--jobs", "1", "--quiet"], capture_output=True, text=True,
+                       cwd=ROOT, timeout=600)
+    assert p.returncode == 0, p.stderr
+    vtu = write_best_fit(out, tmp_path / "fit.vtu", "trial_1")
+    m = meshio.read(vtu)
+    from kernels import check_tet_mesh
+    mesh = check_tet_mesh(m.points * 1e-3, m.cells_dict["tetra"])
+    P = tet_interpolation_matrix(mesh, np.array(MARKERS) * 1e-3, (0, 1))
+    with h5py.File(out, "r") as f:
+        g = f["best/trial_1"]
+        sim = g["marker_error_mm"][0] + f["markers/measured_mm"][:]       # (n_states, n_markers, 2)
+    names = [k for k in m.point_data if k.startswith("displacement_mm_")]
+    assert len(names) == 2
+    for k, name in enumerate(names):
+        at = (P @ m.point_data[name].ravel()).reshape(-1, 2)
+        assert np.allclose(at, sim[k], rtol=1e-9, atol=1e-9)
+    # creep between the frames: the later state is further down (three-element, load held)
+    assert np.all(sim[1][:, 1] < sim[0][:, 1])

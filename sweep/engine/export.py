@@ -58,7 +58,7 @@ def deformed_field(spec, params: dict):
         res = simulate_exact(prob, mats, t)
     else:
         res = simulate(prob, mats, t, form=spec["form"], max_steps=spec["max_steps"],
-                       safety=spec.get("step_fraction", spec["dt_fraction"]))
+                       safety=spec.data.get("step_fraction", spec["dt_fraction"]))
     d = prob.mesh.dim
     return prob.mesh, t, res.u[:, :, 0].reshape(len(t), -1, d)
 
