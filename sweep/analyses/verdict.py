@@ -269,6 +269,12 @@ def markers_figure(rep, scene, amplify=3.0) -> Figure:
     from matplotlib.lines import Line2D
 
     pos = _initial_positions(scene, rep["labels"], dict(rep.get("hypotheses", {}), **rep["params"]))
+    z = None
+    if scene.dim == 3:
+        h = scene.check({k: v for k, v in dict(rep.get("hypotheses", {}), **rep["params"]).items()
+                         if k in {hh.name for hh in scene.hypotheses}})
+        row = {lab: i for i, lab in enumerate(scene.labels())}
+        z = scene.marker_positions(h)[[row[tuple(lab)] for lab in rep["labels"]], 2] * 1e3
     ns = len(rep["states"])
     shown = np.unique(np.round(np.linspace(0, ns - 1, min(ns, MAX_MAPS))).astype(int))
     circ = rep["resolution"] * amplify
@@ -293,14 +299,18 @@ def markers_figure(rep, scene, amplify=3.0) -> Figure:
             ax.quiver(pos[ok, 0], pos[ok, 1], vec[ok, 0], vec[ok, 1], color=c, angles="xy", scale_units="xy",
                       scale=1.0 / amplify, width=0.005)
         for j, (t, m) in enumerate(rep["labels"]):
-            ax.annotate(str(m) if rep["single_trial"] else f"{t}.{m}", pos[j], textcoords="offset points",
-                        xytext=(4, 4), fontsize=8)
+            text = str(m) if rep["single_trial"] else f"{t}.{m}"
+            if z is not None:                       # a 3D scene's x-y projection: say where in z
+                text += f" (z {z[j]:.0f})"
+            # markers that coincide in the projection get their labels one above the other
+            k = int(np.sum(np.all(np.abs(pos[:j] - pos[j]) < 0.5, axis=1)))
+            ax.annotate(text, pos[j], textcoords="offset points", xytext=(4, 4 - 10 * k), fontsize=8)
             if np.isfinite(rep["measured"][s, j]).all():
                 ax.add_patch(_circle(pos[j] + rep["measured"][s, j] * amplify, circ))
         ax.set_xlim(lo[0], hi[0])                   # one extent and scale for every map
         ax.set_ylim(lo[1], hi[1])
         ax.set_aspect("equal")
-        ax.set_xlabel("x (mm, object frame)")
+        ax.set_xlabel("x (mm, object frame)" + ("; x-y projection of the 3D scene" if z is not None else ""))
         ax.set_ylabel("y (mm, object frame, up)")
         n_bad = int(np.sum(rep["cls"][s] == "not reproduced"))
         ax.set_title(f"{state}: {n_bad} of {int(np.sum(rep['cls'][s] != 'no reading'))} markers not reproduced",
