@@ -199,7 +199,8 @@ def plot_best_fits(path, png) -> str:
         ax.set_ylabel("y (mm)")
         when = states[s] if states[s].startswith("t=") else f"{states[s]} (t = {times[s]:g} s)"
         ax.set_title(f"{scene.name}, trial {t}: {when}\n{model} model, "
-                     + ("arrows at true scale" if amp == 1 else f"arrows enlarged x{amp}"), fontsize=9)
+                     + ("arrows at true scale" if amp == 1 else f"arrows enlarged x{amp}")
+                     + ("; 3D scene, x-y projection" if scene.dim == 3 else ""), fontsize=9)
         ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=2, frameon=False)
         ax.grid(alpha=0.3)
         if series:
