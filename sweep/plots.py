@@ -75,7 +75,7 @@ def _params(g, r, names):
 
 def _draw_object(ax, scene, hyp, offset_mm, t_state=None):
     o = scene.obj
-    if o["shape"] in ("rectangle", "box"):     # a box: its x-y section, where the markers are drawn
+    if o["shape"] in ("rectangle", "box", "tet_mesh"):   # 3D: the x-y outline of its bounding box
         ax.add_patch(Rectangle((0, 0), o["width_mm"], o["height_mm"], fill=False, ec="0.3", lw=1.2))
     else:
         mesh = scene.mesh(hyp)

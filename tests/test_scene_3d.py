@@ -348,3 +348,20 @@ C_vis = 1e6
         assert np.allclose(at, sim[k], rtol=1e-9, atol=1e-9)
     # creep between the frames: the later state is further down (three-element, load held)
     assert np.all(sim[1][:, 1] < sim[0][:, 1])
+
+
+def test_a_tet_mesh_scene_runs_through_the_command_line(tmp_path):
+    """The whole command on a lab's own tet mesh: figure and ParaView file on that mesh."""
+    (tmp_path / "markers.csv").write_text(synthetic_markers())
+    mesh = box_mesh(W, H, D, 6, 3, 5)
+    (tmp_path / "scene.toml").write_text(_tet_scene(tmp_path, mesh))
+    (tmp_path / "spec.toml").write_text('scene = "scene.toml"\nmodel = "elastic"\ntime_integration = "exact"\n'
+                                        'refine = false\n[grid]\nE = [9e3]\nnu = 0.3\n')
+    p = subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), "run", str(tmp_path / "spec.toml"),
+                        "--out", str(tmp_path / "r.h5"), "--jobs", "1", "--quiet"], capture_output=True,
+                       text=True, cwd=ROOT, timeout=600)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "r.png").stat().st_size > 10_000
+    m = meshio.read(tmp_path / "r_best_fit.vtu")
+    assert np.array_equal(m.points, mesh.nodes) and np.array_equal(m.cells_dict["tetra"], mesh.tets)
+    assert np.abs(m.point_data["displacement_mm"]).max() > 0.1
