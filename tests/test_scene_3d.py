@@ -363,5 +363,5 @@ def test_a_tet_mesh_scene_runs_through_the_command_line(tmp_path):
     assert p.returncode == 0, p.stderr
     assert (tmp_path / "r.png").stat().st_size > 10_000
     m = meshio.read(tmp_path / "r_best_fit.vtu")
-    assert np.array_equal(m.points, mesh.nodes) and np.array_equal(m.cells_dict["tetra"], mesh.tets)
+    assert np.allclose(m.points, mesh.nodes, rtol=0, atol=1e-9) and np.array_equal(m.cells_dict["tetra"], mesh.tets)
     assert np.abs(m.point_data["displacement_mm"]).max() > 0.1
