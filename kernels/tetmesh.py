@@ -78,12 +78,17 @@ class TetMesh:
     def boundary_faces(self) -> np.ndarray:
         """Triangles (n_faces, 3) of the surface: tet faces that belong to one tet only,
         oriented with outward normals."""
-        t = self.tets
-        # face opposite vertex k, ordered so that (b - a) x (c - a) points away from vertex k
-        faces = np.concatenate([t[:, [1, 2, 3]], t[:, [0, 3, 2]], t[:, [0, 1, 3]], t[:, [0, 2, 1]]])
-        key = np.sort(faces, axis=1)
-        _, inv, cnt = np.unique(key, axis=0, return_inverse=True, return_counts=True)
-        return faces[cnt[inv.ravel()] == 1]
+        faces, shared = _faces(self.tets)
+        return faces[shared == 1]
+
+
+def _faces(tets):
+    """Every tet's four faces (4 n_tets, 3), each ordered so that (b - a) x (c - a) points away
+    from the opposite vertex (outward for a positive tet), and how many tets share each."""
+    t = tets
+    faces = np.concatenate([t[:, [1, 2, 3]], t[:, [0, 3, 2]], t[:, [0, 1, 3]], t[:, [0, 2, 1]]])
+    _, inv, cnt = np.unique(np.sort(faces, axis=1), axis=0, return_inverse=True, return_counts=True)
+    return faces, cnt[inv.ravel()]
 
 
 def signed_volumes(nodes: np.ndarray, tets: np.ndarray) -> np.ndarray:
@@ -122,25 +127,22 @@ def check_tet_mesh(nodes, tets, where: str = "the mesh") -> TetMesh:
         raise ValueError(f"{where}: {bad.size} degenerate (zero-volume) tetrahedra, e.g. {bad[:10].tolist()}")
     neg = V < 0
     tets[neg] = tets[neg][:, [0, 2, 1, 3]]
-    faces_b = TetMesh(nodes, tets).boundary_faces()
-    p = nodes[faces_b]
-    enclosed = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
-    if abs(np.abs(V).sum() - enclosed) > 1e-9 * np.abs(V).sum():
-        # reoriented tets that overlap their neighbours: the tets fill more than their surface
-        raise ValueError(f"{where}: the tetrahedra overlap (their volumes sum to {np.abs(V).sum():.6g}, "
-                         f"the surface encloses {enclosed:.6g}): a tangled or inverted mesh")
     used = np.zeros(nodes.shape[0], bool)
     used[tets.ravel()] = True
     if not used.all():
         free = np.flatnonzero(~used)
         raise ValueError(f"{where}: {free.size} node(s) belong to no tetrahedron, e.g. {free[:10].tolist()} "
                          "(remove them: a free node makes the stiffness singular)")
-    faces = np.sort(np.concatenate([tets[:, [1, 2, 3]], tets[:, [0, 2, 3]],
-                                    tets[:, [0, 1, 3]], tets[:, [0, 1, 2]]]), axis=1)
-    _, cnt = np.unique(faces, axis=0, return_counts=True)
-    if cnt.max() > 2:
-        raise ValueError(f"{where}: {int((cnt > 2).sum())} face(s) shared by more than two tetrahedra "
+    faces, shared = _faces(tets)
+    if shared.max() > 2:
+        raise ValueError(f"{where}: {np.unique(np.sort(faces[shared > 2], axis=1), axis=0).shape[0]} face(s) shared by more than two tetrahedra "
                          "(overlapping or non-manifold mesh)")
+    p = nodes[faces[shared == 1]]
+    enclosed = np.einsum("ij,ij->i", p[:, 0], np.cross(p[:, 1], p[:, 2])).sum() / 6.0
+    if abs(np.abs(V).sum() - enclosed) > 1e-9 * np.abs(V).sum():
+        # reoriented tets that overlap their neighbours: the tets fill more than their surface
+        raise ValueError(f"{where}: the tetrahedra overlap (their volumes sum to {np.abs(V).sum():.6g}, "
+                         f"the surface encloses {enclosed:.6g}): a tangled or inverted mesh")
     return TetMesh(nodes, np.ascontiguousarray(tets))
 
 

@@ -178,7 +178,8 @@ def test_the_bar_lever_pushes_linearly_from_its_fulcrum():
 
 
 def test_the_3d_best_fit_vtu_holds_the_field_the_markers_see(tmp_path):
-    from sweep.analyses.reduction import markers_at, write_best_fit_vtu
+    from sweep.analyses.reduction import markers_at
+    from sweep.engine.export import write_point
     from sweep.engine.spec import validate_spec
 
     spec = validate_spec({"scene": "ultrasonic_3d", "model": "elastic", "time_integration": "exact",
@@ -186,7 +187,7 @@ def test_the_3d_best_fit_vtu_holds_the_field_the_markers_see(tmp_path):
                           "grid": {"E": [1.1e4], "nu": [0.4], "offset_mm": [3.0], "marker_height_mm": [12.0]},
                           "hypotheses": {"nx": 6, "ny": 2, "nz": 6, "weight_z_mm": 30.0, "floor": "fixed"}})
     params = dict(E=1.1e4, nu=0.4, offset_mm=3.0, marker_height_mm=12.0)
-    vtu = write_best_fit_vtu(spec, params, tmp_path / "fit.vtu")
+    vtu = write_point(spec, params, tmp_path / "fit.vtu")
     m = meshio.read(vtu)
     u = m.point_data["displacement_mm"]                     # (n_nodes, 3) mm
     from kernels import check_tet_mesh

@@ -37,14 +37,13 @@ import json
 import time
 from pathlib import Path
 
-import h5py
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from sweep.engine.evaluate import STATUS_OK, evaluate_points
+from sweep.engine.export import write_point
 from sweep.engine.fitting import target_columns
-from sweep.engine.model import scene_model
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import validate_spec
 from sweep.engine.storage import is_complete, open_finished
@@ -82,7 +81,7 @@ def _settings(quick: bool) -> dict:
                 mr_mesh_3d=(12, 6, 12), mr_mesh_2d=(44, 20), mr_refine={"starts": 2, "maxfev": 60})
 
 
-def _cells(scene_name, cells):
+def _cells(cells):
     keys = ("nx", "ny", "nz") if len(cells) == 3 else ("nx", "ny")
     return dict(zip(keys, (int(c) for c in cells)))
 
@@ -93,11 +92,11 @@ def ultrasonic_specs(quick=False) -> dict:
     base = {"model": "elastic", "trials": [1, 2], "markers": [1, 2, 3, 4, 5], "metric": "rms", "top_k": 3,
             "time_integration": "exact", "grid": st["grid"], "refine": st["refine"]}
     out = {"3D": dict(base, name="reduction: ultrasonic 3D", scene="ultrasonic_3d",
-                      hypotheses=dict(floor="sliding", load_model="pressure", **_cells("3d", st["mesh_3d"])))}
+                      hypotheses=dict(floor="sliding", load_model="pressure", **_cells(st["mesh_3d"])))}
     for label, hyp in REDUCTIONS:
         out[label] = dict(base, name=f"reduction: ultrasonic 2D, {label}", scene="ultrasonic",
                           hypotheses=dict(floor="sliding", load_model="pressure", **hyp,
-                                          **_cells("2d", st["mesh_2d"])))
+                                          **_cells(st["mesh_2d"])))
     return out
 
 
@@ -106,9 +105,9 @@ def mr_specs(quick=False) -> dict:
     base = {"model": "elastic", "trials": [0], "metric": "rms", "top_k": 3, "refine": st["mr_refine"]}
     g2 = {k: v for k, v in st["mr_grid"].items() if k not in ("fixed_end", "pivot_beyond_mm", "plate")}
     return {"3D lever": dict(base, name="reduction: MR bar 3D lever", scene="mr_bar_3d", grid=st["mr_grid"],
-                             hypotheses=_cells("3d", st["mr_mesh_3d"])),
+                             hypotheses=_cells(st["mr_mesh_3d"])),
             "2D plane strain": dict(base, name="reduction: MR bar 2D", scene="mr_bar", grid=g2,
-                                    hypotheses=_cells("2d", st["mr_mesh_2d"]))}
+                                    hypotheses=_cells(st["mr_mesh_2d"]))}
 
 
 def _file(out_dir, label):
@@ -188,7 +187,7 @@ def ultrasonic_answer(out_dir, jobs=2, quick=False) -> dict:
         diffs[label] = dict(per_trial=per, max_diff_mm=m, within_budget=bool(m <= BUDGET_MM))
     mesh = mesh_error_3d(specs["3D"], fits["3D"]["trial_1"][1], _settings(quick)["levels_3d"])
     vtu = out_dir / "ultrasonic_3d_best_fit.vtu"
-    write_best_fit_vtu(specs["3D"], fits["3D"]["trial_1"][1], vtu)
+    write_point(specs["3D"], fits["3D"]["trial_1"][1], vtu)
     return dict(files={k: str(v) for k, v in files.items()},
                 fits={lab: {t: dict(rms_mm=r, params=p) for t, (r, p) in fv.items()} for lab, fv in fits.items()},
                 differences=diffs, mesh_error_3d=mesh, vtu=str(vtu),
@@ -202,7 +201,7 @@ def mesh_error_3d(spec, params, levels) -> dict:
     cols = [c for t in spec["trials"] for c in _trial_cols(spec, t)]
     for lev in levels:
         # the same validated sweep with another mesh: only the fixed hypotheses differ
-        data = dict(spec.data, hypotheses=dict(spec["hypotheses"], **_cells("3d", lev)))
+        data = dict(spec.data, hypotheses=dict(spec["hypotheses"], **_cells(lev)))
         t0 = time.perf_counter()
         vals.append(markers_at(data, params)[:, cols])
         print(f"  3D mesh {lev}: {time.perf_counter() - t0:.1f} s", flush=True)
@@ -211,20 +210,6 @@ def mesh_error_3d(spec, params, levels) -> dict:
     order = float(np.log2(np.nanmax(np.abs(vals[0] - vals[1])) / max(np.nanmax(np.abs(vals[1] - vals[2])), 1e-300)))
     return dict(levels=[list(l) for l in levels], error_mm=err, observed_order=order,
                 reference=f"Richardson (order 2) from {list(levels[-2])} and {list(levels[-1])}")
-
-
-def write_best_fit_vtu(spec, params, path) -> str:
-    """The deformed mesh of a 3D best fit at the compared times (ParaView reads the .vtu; point
-    data 'displacement_mm', the last state; Warp By Vector shows the deformation)."""
-    import meshio
-
-    from sweep.engine.export import deformed_field
-
-    mesh, _, u = deformed_field(spec, params)
-    Path(path).parent.mkdir(parents=True, exist_ok=True)
-    meshio.write(str(path), meshio.Mesh(mesh.nodes * 1e3, [("tetra", mesh.tets)],
-                                        point_data={"displacement_mm": u[-1] * 1e3}))
-    return str(path)
 
 
 def speed_accuracy(quick=False, n_points=64) -> dict:
@@ -248,7 +233,7 @@ def speed_accuracy(quick=False, n_points=64) -> dict:
                    "time_integration": "exact", "refine": False,
                    "grid": {"E": [1e4], "nu": [0.45], "offset_mm": [0.0], "marker_height_mm": [10.0]},
                    "hypotheses": dict(floor="sliding", load_model="pressure", **extra,
-                                      **_cells(scene, lev))}
+                                      **_cells(lev))}
             spec = validate_spec(raw)
             q = {"E": E, "nu": np.full(n_points, 0.45), "offset_mm": off,
                  "marker_height_mm": np.full(n_points, 10.0)}

@@ -63,21 +63,11 @@ def deformed_field(spec, params: dict):
     return prob.mesh, t, res.u[:, :, 0].reshape(len(t), -1, d)
 
 
-def write_best_fit(path, out, target: str | None = None) -> str:
-    """Write ``target``'s best fit of the result file ``path`` as a mesh file ``out`` (.vtu, .xdmf)."""
+def write_point(spec, params: dict, out) -> str:
+    """Write one point of a validated spec as a mesh file ``out`` (.vtu, .xdmf): point data
+    ``displacement_mm_<state>`` per compared time and ``displacement_mm`` (the last one)."""
     import meshio
 
-    from .spec import restore_spec
-
-    with open_finished(path, ValueError) as f:
-        spec = restore_spec(json.loads(f.attrs["spec_json"]))
-        targets = list(f["refined"]) if "refined" in f else list(f["best"])
-    if target is None:
-        trial = [t for t in targets if t.startswith("trial_")]
-        target = trial[0] if trial else targets[0]
-    params = best_point(path, target)
-    if isinstance(params.get("offset_mm"), list):
-        raise ValueError(f"target {target!r} has one load offset per trial: write a trial's target instead")
     mesh, t, u = deformed_field(spec, params)
     pts = mesh.nodes * 1e3
     if mesh.dim == 2:
@@ -92,3 +82,19 @@ def write_best_fit(path, out, target: str | None = None) -> str:
     Path(out).parent.mkdir(parents=True, exist_ok=True)
     meshio.write(str(out), meshio.Mesh(pts, cells, point_data={**field, **data}))
     return str(out)
+
+
+def write_best_fit(path, out, target: str | None = None) -> str:
+    """Write ``target``'s best fit of the result file ``path`` as a mesh file ``out`` (.vtu, .xdmf)."""
+    from .spec import restore_spec
+
+    with open_finished(path, ValueError) as f:
+        spec = restore_spec(json.loads(f.attrs["spec_json"]))
+        targets = list(f["refined"]) if "refined" in f else list(f["best"])
+    if target is None:
+        trial = [t for t in targets if t.startswith("trial_")]
+        target = trial[0] if trial else targets[0]
+    params = best_point(path, target)
+    if isinstance(params.get("offset_mm"), list):
+        raise ValueError(f"target {target!r} has one load offset per trial: write a trial's target instead")
+    return write_point(spec, params, out)

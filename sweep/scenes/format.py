@@ -868,20 +868,11 @@ def _mesh_area(nodes, tris):
 
 def read_mesh_file(files, base_dir, name):
     """(nodes (n, 2) mm, tris (m, 3)) of a triangle mesh file read with meshio (gmsh .msh, ...)."""
-    import base64
     import tempfile
 
     import meshio
 
-    key = name
-    if key in files:
-        data = base64.b64decode(files[key].encode())
-    else:
-        path = Path(base_dir or ".") / name
-        if not path.is_file():
-            _err("object.mesh_file", f"file {str(path)!r} does not exist")
-        data = path.read_bytes()
-        files[key] = base64.b64encode(data).decode()
+    data = _mesh_bytes(files, base_dir, name)
     with tempfile.TemporaryDirectory() as tmp:
         f = Path(tmp) / Path(name).name
         f.write_bytes(data)
