@@ -4,14 +4,16 @@ Twelve points drawn (seeded) from the default sweep's ranges (ultrasonic scene, 
 model, sliding floor, pressure). For each:
 
 * **mesh error**: the exact-in-time markers (``kernels.simulate_exact``: no time error) on a
-  mesh level against a Richardson extrapolation of 96 x 40 and 192 x 80, at the old default
-  level (24 x 10) and at the level the engine now chooses;
+  mesh level against a Richardson extrapolation of 192 x 80 and 384 x 160 (finer than any
+  level the engine checks, so independent of its choice), at the first default level (24 x 10,
+  a check at the grid's middle E), the second (48 x 20, a check at both ends of the offset
+  only) and the level the engine now chooses (every load position);
 * **time error**: the sweep's RK4 (at the engine's chosen step) against the exact path on the
   chosen mesh;
 * the engine's own per-point estimates of both (``/points/mesh_error_mm``, ``time_error_mm``),
   which should bound the true errors;
-* cost: seconds per point of the engine's batched evaluation (``evaluate_points``, RK4) on the
-  old and the new mesh, same points, same process (medians of 3).
+* cost: seconds per point of the engine's batched evaluation (``evaluate_points``, RK4) on
+  each of those meshes, same points, same process (medians of 3).
 
     python benchmarks/accuracy_check.py [--out benchmarks/accuracy_check.json]
 """
@@ -36,7 +38,8 @@ from sweep.engine.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
 
 SEED = 10
 N_POINTS = 12
-OLD_LEVEL = (24, 10)
+OLD_LEVELS = {"first": (24, 10), "second": (48, 20)}
+REF_LEVELS = ((192, 80), (384, 160))
 
 
 def random_points(spec, rng, n):
@@ -76,10 +79,11 @@ def main(argv=None) -> int:
     rows = []
     for i in range(N_POINTS):
         p = {k: np.array([v[i]]) for k, v in pts.items()}
-        ref_a = exact_markers(scene, hyp, (96, 40), p, compared)
-        ref_b = exact_markers(scene, hyp, (192, 80), p, compared)
+        ref_a = exact_markers(scene, hyp, REF_LEVELS[0], p, compared)
+        ref_b = exact_markers(scene, hyp, REF_LEVELS[1], p, compared)
         ref = ref_b + (ref_b - ref_a) / 3.0                  # Richardson, P1 order 2
-        mesh_old = float(np.abs(exact_markers(scene, hyp, OLD_LEVEL, p, compared) - ref).max())
+        mesh_old = {k: float(np.abs(exact_markers(scene, hyp, lv, p, compared) - ref).max())
+                    for k, lv in OLD_LEVELS.items()}
         ex_new = exact_markers(scene, hyp, new_level, p, compared)
         mesh_new = float(np.abs(ex_new - ref).max())
         res = evaluate_points(spec.data, {k: v.astype(float) for k, v in p.items()})
@@ -89,9 +93,36 @@ def main(argv=None) -> int:
                          mesh_error_old_mm=mesh_old, mesh_error_new_mm=mesh_new,
                          mesh_estimate_mm=float(res["mesh_error"][0]), time_error_mm=time_new,
                          time_estimate_mm=float(res["time_error"][0]), dt_s=float(res["dt"][0])))
+    # the grid's worst case: its softest material at every load position, both ends of nu, the
+    # highest marker placement (largest displacements); the pressure is a load, so one problem
+    # per level serves every offset
+    ax = spec.axes()
+    levels = list(OLD_LEVELS.values()) + [new_level] + list(REF_LEVELS)
+    probs = {}
+    for lv in levels:
+        h = scene.check(dict(hyp, nx=lv[0], ny=lv[1], marker_height_mm=max(ax["marker_height_mm"])))
+        prob = scene.problem(h, 0.0)
+        probs[lv] = (h, prob, scene.observation(h, prob.mesh, compared)[0])
+    soft = dict(E=min(ax["E"]), C_ela=min(ax["C_ela"]), C_vis=min(ax["C_vis"]))
+    corner = []
+    for nu in (min(ax["nu"]), max(ax["nu"])):
+        mats = material_batch("three_element", nu=nu, **soft)
+        for off in sorted(ax["offset_mm"]):
+            vals = {}
+            for lv, (h, prob, obs) in probs.items():
+                p_off = prob.with_loads(list(prob.loads) + scene.loads(h, [off], prob.mesh))
+                vals[lv] = simulate_exact(p_off, mats, scene.t_out(h), observe=obs).u[:, :, 0] * 1e3
+            ref = vals[REF_LEVELS[1]] + (vals[REF_LEVELS[1]] - vals[REF_LEVELS[0]]) / 3.0
+            est = evaluate_points(spec.data, {k: np.array([v], dtype=float) for k, v in
+                                              dict(soft, nu=nu, offset_mm=off,
+                                                   marker_height_mm=max(ax["marker_height_mm"])).items()})
+            corner.append(dict(nu=nu, offset_mm=off, amplitude_mm=float(np.abs(ref).max()),
+                               errors_mm={f"{lv[0]}x{lv[1]}": float(np.abs(vals[lv] - ref).max())
+                                          for lv in levels[:3]},
+                               mesh_estimate_mm=float(est["mesh_error"][0])))
     # cost of the accuracy: the same 12 points through the engine on the old and the new mesh
     cost = {}
-    for name, level in (("old", OLD_LEVEL), ("new", new_level)):
+    for name, level in list(OLD_LEVELS.items()) + [("new", new_level)]:
         data = dict(spec.data, hypotheses=dict(spec["hypotheses"], nx=level[0], ny=level[1]))
         times = []
         for _ in range(3):
@@ -101,20 +132,35 @@ def main(argv=None) -> int:
         cost[name] = dict(level=list(level), seconds_per_point=float(np.median(times)) / N_POINTS)
     rep = dict(machine=f"{platform.platform()} / {platform.processor() or 'cpu'}", seed=SEED,
                chosen_level=list(new_level), mesh_reason=spec["mesh_reason"], dt_reason=spec["dt_reason"],
-               rows=rows, cost=cost)
+               rows=rows, corner=corner, corner_material=soft, sweep_mesh_estimate_mm=spec["mesh_estimate"]["error_mm"],
+               cost=cost)
     Path(args.out).write_text(json.dumps(rep, indent=1))
-    print(f"chosen mesh {new_level[0]} x {new_level[1]} (was {OLD_LEVEL[0]} x {OLD_LEVEL[1]}); step: "
-          f"{spec['step_fraction']:g} x stability limit")
-    print(f"{'E kPa':>7} {'nu':>5} {'C_ela':>8} {'C_vis':>8} {'amp mm':>7} | {'mesh old':>8} {'mesh new':>8} "
-          f"{'estimate':>8} | {'time':>8} {'estimate':>8}")
+    names = [f"{lv[0]}x{lv[1]}" for lv in OLD_LEVELS.values()] + [f"{new_level[0]}x{new_level[1]}"]
+    print(f"chosen mesh {names[-1]} (earlier choices {names[0]}, {names[1]}); step: "
+          f"{spec['step_fraction']:g} x stability limit; mesh errors against Richardson of "
+          f"{REF_LEVELS[0][0]}x{REF_LEVELS[0][1]} and {REF_LEVELS[1][0]}x{REF_LEVELS[1][1]}")
+    print(f"{'E kPa':>7} {'nu':>5} {'C_ela':>8} {'C_vis':>8} {'amp mm':>7} | " + " ".join(f"{n:>8}" for n in names)
+          + f" {'estimate':>8} | {'time':>8} {'estimate':>8}")
     for r in rows:
         q = r["point"]
         print(f"{q['E'] / 1e3:7.2f} {q['nu']:5.3f} {q['C_ela']:8.3g} {q['C_vis']:8.3g} {r['amplitude_mm']:7.2f} | "
-              f"{r['mesh_error_old_mm']:8.3f} {r['mesh_error_new_mm']:8.3f} {r['mesh_estimate_mm']:8.3f} | "
+              + " ".join(f"{r['mesh_error_old_mm'][k]:8.3f}" for k in OLD_LEVELS)
+              + f" {r['mesh_error_new_mm']:8.3f} {r['mesh_estimate_mm']:8.3f} | "
               f"{r['time_error_mm']:8.1e} {r['time_estimate_mm']:8.1e}")
-    print(f"cost per point: {cost['old']['seconds_per_point'] * 1e3:.2f} ms ({OLD_LEVEL[0]} x {OLD_LEVEL[1]}) -> "
-          f"{cost['new']['seconds_per_point'] * 1e3:.2f} ms ({new_level[0]} x {new_level[1]}), ratio "
-          f"{cost['new']['seconds_per_point'] / cost['old']['seconds_per_point']:.2f}")
+    print(f"softest corner (E {soft['E']:g} Pa, C_ela {soft['C_ela']:g}, C_vis {soft['C_vis']:g} Pa s, marker height "
+          f"{max(ax['marker_height_mm']):g} mm), every load position: largest mesh error "
+          + ", ".join(f"{n} {max(c['errors_mm'][n] for c in corner):.3f} mm" for n in names)
+          + f"; engine's per-point estimate at the chosen level up to {max(c['mesh_estimate_mm'] for c in corner):.3f}"
+          f" mm (sweep estimate {spec['mesh_estimate']['error_mm']:.3f} mm)")
+    w = max(corner, key=lambda c: c["errors_mm"][names[1]])
+    print(f"  worst for {names[1]}: offset {w['offset_mm']:g} mm, nu {w['nu']:g}: {w['errors_mm'][names[1]]:.3f} mm "
+          f"(ends of the offset: " + ", ".join(f"{c['errors_mm'][names[1]]:.3f}" for c in corner
+                                              if c["offset_mm"] in (min(ax['offset_mm']), max(ax['offset_mm'])))
+          + " mm)")
+    print("cost per point: " + ", ".join(f"{cost[k]['seconds_per_point'] * 1e3:.2f} ms ({n})"
+                                         for k, n in zip(list(OLD_LEVELS) + ["new"], names))
+          + f"; now / first {cost['new']['seconds_per_point'] / cost['first']['seconds_per_point']:.2f}, "
+          f"now / second {cost['new']['seconds_per_point'] / cost['second']['seconds_per_point']:.2f}")
     print(f"wrote {args.out}")
     return 0
 

@@ -93,8 +93,14 @@ def test_chosen_step_meets_the_time_budget_on_the_mr_scene(model):
         assert np.abs(d - ref).max() <= TIME_BUDGET_MM
 
 
-def test_chosen_mesh_meets_the_budget_at_the_grids_extreme_corner():
-    grid = dict(US_GRID, **VISC["three_element"])
+def test_chosen_mesh_meets_the_budget_at_every_load_position_of_the_softest_corner():
+    """The largest error need not sit at an end of the offset axis (on 48 x 20 it is at +4 mm,
+    where the ends give 0.09 mm): every load position is checked, for the model itself, exact in
+    time, against Richardson from the finest level and one twice as fine (independent of the
+    levels the engine checks); the level below the choice misses the
+    budget somewhere (the choice is the coarsest that meets it); the per-point estimates cover
+    the measured errors."""
+    grid = dict(US_GRID, offset_mm={"lin": [-8.0, 8.0], "n": 9}, **VISC["three_element"])
     spec = validate_spec({"scene": "ultrasonic", "model": "three_element", "form": "quasi_static", "grid": grid,
                           "hypotheses": {"floor": "sliding"}, "refine": False})
     est = spec["mesh_estimate"]
@@ -102,23 +108,37 @@ def test_chosen_mesh_meets_the_budget_at_the_grids_extreme_corner():
     scene = spec.scene
     compared = np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
     chosen = (int(spec["hypotheses"]["nx"]), int(spec["hypotheses"]["ny"]))
-    assert chosen != tuple(scene.mesh_levels[0])
-    # the softest corner at both ends of nu and of the offset, with the model itself, exact in time
-    worst = 0.0
+    levels = [tuple(lv) for lv in scene.mesh_levels]
+    below = levels[levels.index(chosen) - 1]
+    assert chosen != levels[0]
+    worst = {chosen: 0.0, below: 0.0}
+    pts = {"E": [], "nu": [], "C_ela": [], "C_vis": [], "offset_mm": []}
+    # the reference is two levels finer than any the engine checks, so it is independent of them
+    # (the pressure's position is a load: one problem per level serves every offset)
+    ref_levels = (levels[-1], (2 * levels[-1][0], 2 * levels[-1][1]))
+    probs = {}
+    for level in (below, chosen) + ref_levels:
+        hyp = scene.check(dict(spec["hypotheses"], nx=level[0], ny=level[1]))
+        prob = scene.problem(hyp, 0.0)
+        probs[level] = (hyp, prob, scene.observation(hyp, prob.mesh, compared)[0])
+    measured = []
     for nu in (0.2, 0.45):
-        for off in (-8.0, 8.0):
+        mats = material_batch("three_element", E=4e3, nu=nu, C_ela=3e3, C_vis=3e4)
+        for off in np.linspace(-8.0, 8.0, 9):
             vals = {}
-            for level in (chosen, (96, 40), (192, 80)):
-                hyp = scene.check(dict(spec["hypotheses"], nx=level[0], ny=level[1]))
-                prob = scene.problem(hyp, off)
-                prob = prob.with_loads(list(prob.loads) + scene.loads(hyp, [off], prob.mesh))
-                obs, _ = scene.observation(hyp, prob.mesh, compared)
-                mats = material_batch("three_element", E=4e3, nu=nu, C_ela=3e3, C_vis=3e4)
-                vals[level] = simulate_exact(prob, mats, scene.t_out(hyp), observe=obs).u[:, :, 0] * 1e3
-            ref = vals[(192, 80)] + (vals[(192, 80)] - vals[(96, 40)]) / 3.0
-            worst = max(worst, float(np.abs(vals[chosen] - ref).max()))
-    assert worst <= ERROR_BUDGET_MM, worst
-    assert worst <= 1.5 * est["error_mm"], (worst, est)
-    # and the level below would not have met it: the choice is the coarsest
-    assert any(e > ERROR_BUDGET_MM for e in [float(s.split(": ")[1]) for s in
-               spec["mesh_reason"].split("estimates by level ")[1].rstrip(" mm)").split(", ")][:1])
+            for level, (hyp, prob, obs) in probs.items():
+                p_off = prob.with_loads(list(prob.loads) + scene.loads(hyp, [off], prob.mesh))
+                vals[level] = simulate_exact(p_off, mats, scene.t_out(hyp), observe=obs).u[:, :, 0] * 1e3
+            a, b = (vals[lv] for lv in ref_levels)
+            ref = b + (b - a) / 3.0
+            for lv in worst:
+                worst[lv] = max(worst[lv], float(np.abs(vals[lv] - ref).max()))
+            measured.append(float(np.abs(vals[chosen] - ref).max()))
+            for k, v in (("E", 4e3), ("nu", nu), ("C_ela", 3e3), ("C_vis", 3e4), ("offset_mm", off)):
+                pts[k].append(v)
+    assert worst[chosen] <= ERROR_BUDGET_MM, worst
+    assert worst[below] > ERROR_BUDGET_MM, worst
+    assert worst[chosen] <= est["error_mm"], (worst, est)          # the sweep's estimate bounds them
+    per_point = evaluate_points(spec.data, {k: np.array(v) for k, v in pts.items()})["mesh_error"]
+    assert np.all(np.array(measured) <= 1.5 * per_point), (measured, per_point)
+    assert np.all(per_point <= est["error_mm"] * (1 + 1e-9))

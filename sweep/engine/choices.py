@@ -1,15 +1,23 @@
-"""No more model than a scene needs: the coarsest mesh within the error budget, and the
-inertia-free form where inertia is measured not to matter, chosen per sweep.
+"""No more model than a scene needs: the coarsest mesh within the error budget, the
+inertia-free form where inertia is measured not to matter, and the RK4 step within its
+time-error budget, chosen per sweep.
 
-Mesh: the marker error of a mesh level is measured on the scene's elastic quasi-static
-response at the grid's middle modulus and largest Poisson ratio (locking is worst
-there), against a Richardson extrapolation of the two finest levels. The elastic
-response is algebraic (one KKT solve per comparison time, no time stepping), so the
-check costs a few static solves; the viscous models share its spatial operator (with
-one Poisson ratio their field is the elastic one scaled by J(t)), so its error is theirs.
+Mesh (:func:`choose_mesh`): with one Poisson ratio the viscoelastic field is the elastic
+one scaled by J(t) (correspondence principle), so a level's *relative* marker error is
+measured on the elastic quasi-static response (algebraic: a few static solves) against a
+Richardson extrapolation of the two finest levels, at every load position of the grid,
+both ends of nu and of every marker-placement hypothesis and every categorical value: a
+lattice of relative errors. A point's estimate is the largest relative error of the
+lattice nodes around it times its own largest compared marker displacement; the sweep's
+estimate is the largest of those over the grid (each lattice cell's worst relative error
+times its largest displacement at the softest material corner), so it bounds every
+point's.
 
 Form: both forms are run at the grid's least damped corners on the coarsest mesh level,
 and the marker difference at the compared times decides (:func:`choose_form`).
+
+Step: step halving (Richardson, RK4 order 4) on a lattice of material points
+(:func:`choose_time_step`).
 """
 from __future__ import annotations
 
@@ -29,17 +37,22 @@ INERTIA_BUDGET_MM = 0.01
 
 
 def _problem(scene, hyp, offset_mm):
-    prob = scene.problem(hyp, offset_mm)
+    # the engine's per-process cache: a problem whose structure does not move with the load
+    # (a pressure) is assembled and factorized once for every load position of the checks
+    from .evaluate import cached_problem
+
+    prob = cached_problem(scene, hyp, offset_mm)
     return prob.with_loads(list(prob.loads) + scene.loads(hyp, [offset_mm], prob.mesh))
 
 
 #: the modulus of the elastic runs that measure the mesh's relative error (the elastic field's
 #: shape does not depend on E; its amplitude is taken from the softest corner)
 E_REF = 1e4
-#: at most this many cases (extremes of the grid) in the mesh check, and how many of them (those
-#: of largest displacement) get the full convergence measurement
+#: at most this many cases (lattice nodes of the grid) in the mesh check, and at most this many
+#: load positions among them (every grid offset when there are no more; else evenly spaced ones,
+#: both ends included: the lattice's cells then bracket the others)
 MAX_CASES = 48
-TOP_CASES = 3
+MAX_POSITIONS = 9
 
 
 def _markers_mm(scene, hyp, offset_mm, E, nu, compared, obs_hyps=None):
@@ -65,8 +78,10 @@ def _observation_or_none(scene, hyp, mesh, compared):
 @lru_cache(maxsize=256)
 def _relative_errors(source_key, hyp_items, offset_mm, nu, compared, obs_items, extra_level):
     """Relative marker error of every mesh level (and ``extra_level``) for one case:
-    {(nx, ny): [max|u - u_ref| / max|u_ref| per observation set]}, u_ref the Richardson
-    extrapolation of the two finest levels (P1: order 2), elastic response at E_REF."""
+    ({(nx, ny): [max|u - u_ref| / max|u_ref| per observation set]}, [max|u_ref| / max|u_coarsest|
+    per observation set]), u_ref the Richardson extrapolation of the two finest levels (P1:
+    order 2), elastic response at E_REF. The second list turns an amplitude measured on the
+    coarsest level into the converged one (P1 is too stiff on coarse meshes)."""
     scene = scene_model(_SOURCES[source_key])
     hyp = dict(hyp_items)
     obs_hyps = [dict(o) for o in obs_items]
@@ -80,15 +95,19 @@ def _relative_errors(source_key, hyp_items, offset_mm, nu, compared, obs_items, 
     fine, finest = map(tuple, scene.mesh_levels[-2:])
     p = 2.0                                   # P1 in displacement (observed 1.85-1.93, study)
     out = {lev: [] for lev in vals if lev != finest}
+    growth = []
+    coarsest = tuple(scene.mesh_levels[0])
     for k in range(len(obs_hyps)):
         if any(v[k] is None for v in vals.values()):
             for lev in out:
                 out[lev].append(np.nan)
+            growth.append(np.nan)
             continue
         ref = vals[finest][k] + (vals[finest][k] - vals[fine][k]) / (2**p - 1)
         for lev in out:
             out[lev].append(float(np.abs(vals[lev][k] - ref).max() / max(np.abs(ref).max(), 1e-300)))
-    return out
+        growth.append(float(np.abs(ref).max() / max(np.abs(vals[coarsest][k]).max(), 1e-300)))
+    return out, growth
 
 
 _SOURCES: dict = {}
@@ -114,9 +133,22 @@ def _extremes(v):
     return sorted({min(v), max(v)})
 
 
+def _positions(v):
+    """The load positions of the mesh check: every value of the offset axis, or MAX_POSITIONS
+    evenly spaced ones (both ends included) of a longer axis."""
+    v = sorted(set(float(x) for x in v))
+    if len(v) <= MAX_POSITIONS:
+        return v
+    return [v[i] for i in np.unique(np.round(np.linspace(0, len(v) - 1, MAX_POSITIONS)).astype(int))]
+
+
 def mesh_cases(scene, fixed, values):
-    """The grid's extremes for the mesh check: [(problem hypotheses, offset, nu, [observation
-    hypothesis sets])], every categorical value and both ends of every numeric axis."""
+    """The lattice of the mesh check: [(problem hypotheses, offset, nu, [observation
+    hypothesis sets])] over every categorical value, every load position (:func:`_positions`),
+    both ends of nu and of every other numeric axis; the observation sets are both ends of each
+    marker-placement hypothesis. The largest marker displacement, and the largest relative
+    error, need not sit at an end of the offset (a weight right above a marker), so every
+    position is a node."""
     hyp_names = {h.name for h in scene.hypotheses}
     obs = [k for k in scene.observation_only if k in values]
     struct = [k for k in values if k in hyp_names and k not in obs and k not in scene.mesh_keys]
@@ -124,7 +156,7 @@ def mesh_cases(scene, fixed, values):
     obs_sets = [dict(zip(obs, c)) for c in itertools.product(*[_extremes(values[k]) for k in obs])]
     cases = []
     for combo in itertools.product(*[_extremes(values[k]) for k in struct],
-                                   _extremes(values.get("offset_mm", [0.0])), _extremes(values["nu"])):
+                                   _positions(values.get("offset_mm", [0.0])), _extremes(values["nu"])):
         h = dict(base, **dict(zip(struct, combo[:-2])))
         for k in obs:
             h.pop(k, None)
@@ -165,44 +197,80 @@ def _amplitude_mm(scene, model, hyp, offset_mm, nu, mat, compared, obs_hyps):
     return [np.nan if op is None else float(np.abs(u @ op.T).max()) * 1e3 for op in ops]
 
 
-def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
-    """Estimated marker discretization error of every mesh level over the grid's extremes.
+def _cell_max(a):
+    """Largest value over each lattice cell's corners: a (n_1, ..., n_d) -> (n_1 - 1, ...), axes
+    of one node kept as they are."""
+    for ax in range(a.ndim):
+        if a.shape[ax] > 1:
+            a = np.fmax(np.take(a, range(a.shape[ax] - 1), axis=ax), np.take(a, range(1, a.shape[ax]), axis=ax))
+    return a
 
-    For one Poisson ratio the viscoelastic field is the elastic one times J(t)
-    (correspondence principle), so a level's relative marker error, measured on the
-    elastic response against a Richardson reference, times the largest compared marker
-    displacement the grid produces (its softest corner, per case), bounds the absolute
-    error of every point of the grid. Returns ({level: worst estimate mm}, {level: its
-    relative error}, the worst case's description)."""
+
+def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
+    """Estimated marker discretization error of every mesh level over the grid.
+
+    Every case of :func:`mesh_cases` is a lattice node (offset x nu x marker placement; the
+    categorical values' worst taken at each node). Per node: the relative marker error of each
+    level (elastic response against a Richardson reference) and the largest compared marker
+    displacement at the grid's softest material corner (coarsest level, scaled to the converged
+    amplitude). Returns ({level: (estimate mm, worst relative error, amplitude mm, description
+    of the worst cell)}, the softest material, {level: lattice}), where the estimate is the
+    largest over the lattice's cells of (largest relative error of its corners) x (largest
+    amplitude of its corners), and a lattice is {'axes': {name: node values}, 'relative':
+    flat list} (what :func:`lattice_relative` reads per point)."""
     compared = np.asarray(compared)
     key = _source_key(scene)
-    worst, worst_rel = {}, {}
     mat = _softest(values, model)
     cases = mesh_cases(scene, fixed, values)
-    # the amplitude of every case on the coarsest level is cheap; the relative error (every level
-    # up to the finest) is measured on the TOP_CASES cases of largest displacement, which
-    # dominate the estimate (relative errors vary far less between cases than amplitudes)
-    amps = [_amplitude_mm(scene, model, hyp, off, nu, mat, compared, obs) for hyp, off, nu, obs in cases]
-    order = np.argsort([-np.nanmax(a) if np.isfinite(a).any() else np.inf for a in amps], kind="stable")
-    for i in order[:TOP_CASES]:
-        hyp, off, nu, obs_sets = cases[i]
-        amp = amps[i]
-        if not np.isfinite(amp).any():
+    obs = [k for k in scene.observation_only if k in values]
+    pos = sorted({c[1] for c in cases})
+    nus = sorted({c[2] for c in cases})
+    obs_axes = {k: _extremes(values[k]) for k in obs}
+    axes = dict({"offset_mm": pos, "nu": nus}, **obs_axes)
+    shape = [len(v) for v in axes.values()]
+    rel, amp = {}, np.full(shape, np.nan)
+    where = {}
+    for hyp, off, nu, obs_sets in cases:
+        a0 = _amplitude_mm(scene, model, hyp, off, nu, mat, compared, obs_sets)
+        if not np.isfinite(a0).any():
             continue
-        rel = _relative_errors(key, tuple(sorted(hyp.items())), off, nu, tuple(bool(c) for c in compared),
-                               tuple(tuple(sorted(o.items())) for o in obs_sets),
-                               None if level is None else tuple(level))
-        for lev, rs in rel.items():
-            for k, (r, a) in enumerate(zip(rs, amp)):
-                est = r * a
-                if not np.isfinite(est):
-                    continue
-                if lev not in worst or est > worst[lev][0]:
-                    worst[lev] = (est, r, a, dict(hyp, **obs_sets[k]), off, nu)
-                worst_rel[lev] = max(worst_rel.get(lev, 0.0), r)
-    # per point, the estimate is the worst relative error of the cases times its own amplitude
-    worst = {lev: (w[0], worst_rel[lev]) + w[2:] for lev, w in worst.items()}
-    return worst, mat
+        rels, growth = _relative_errors(key, tuple(sorted(hyp.items())), off, nu, tuple(bool(c) for c in compared),
+                                        tuple(tuple(sorted(o.items())) for o in obs_sets),
+                                        None if level is None else tuple(level))
+        for k, o in enumerate(obs_sets):
+            node = (pos.index(off), nus.index(nu)) + tuple(obs_axes[n].index(o[n]) for n in obs)
+            a = a0[k] * growth[k]
+            if np.isfinite(a) and not a <= amp[node]:
+                amp[node] = a
+                where[node] = dict(hyp, **o)
+            for lev, rs in rels.items():
+                r = rel.setdefault(lev, np.full(shape, np.nan))
+                if np.isfinite(rs[k]) and not rs[k] <= r[node]:
+                    r[node] = rs[k]
+    out, lattices = {}, {}
+    amp_cell = _cell_max(amp)
+    for lev, r in rel.items():
+        est = _cell_max(r) * amp_cell
+        if not np.isfinite(est).any():
+            continue
+        c = np.unravel_index(int(np.nanargmax(est)), est.shape)
+        # the cell's node of largest displacement describes where
+        nodes = [tuple(ci + d if shape[ax] > 1 else ci for ax, (ci, d) in enumerate(zip(c, corner)))
+                 for corner in itertools.product((0, 1), repeat=len(shape))]
+        nodes = [n for n in nodes if np.isfinite(amp[n])]
+        big = max(nodes, key=lambda n: amp[n])
+        out[lev] = (float(est[c]), float(np.nanmax(r)), float(amp_cell[c]),
+                    dict(where[big], offset_mm=axes["offset_mm"][big[0]], nu=axes["nu"][big[1]]))
+        fill = float(np.nanmax(r))          # a node no case reached (off the object): the worst
+        lattices[lev] = {"axes": axes, "relative": np.where(np.isfinite(r), r, fill).ravel().tolist()}
+    return out, mat, lattices
+
+
+def lattice_relative(estimate, params) -> np.ndarray:
+    """Per point (n,): the largest relative error of the lattice nodes around each point (the
+    2^d corners of its cell), else the estimate's worst overall. ``estimate``: a mesh or time
+    estimate with an optional 'lattice' {'axes', 'relative'}; ``params``: {name: (n,) array}."""
+    return time_relative(estimate, params)
 
 
 def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic", level=None):
@@ -221,7 +289,7 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
         return None, (f"mesh {' x '.join(str(scene.obj[k]) for k in scene.mesh_keys)} set by the "
                             "scene file, used as given: its discretization error is not estimated (make "
                             f"{', '.join(scene.mesh_keys)} hypotheses, the default, for a checked choice)"), None
-    worst, mat = mesh_error_estimate(scene, model, hyp, values, compared, level)
+    worst, mat, lattices = mesh_error_estimate(scene, model, hyp, values, compared, level)
     n_cases = len(mesh_cases(scene, hyp, values))
     if not worst:
         raise ValueError("no extreme of the grid could be simulated for the mesh check")
@@ -231,24 +299,24 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
     else:
         ok = [l for l in levels if l in worst and worst[l][0] <= ERROR_BUDGET_MM]
         chosen = ok[0] if ok else levels[-1]
-    est, rel, amp, case, off, nu = worst[chosen]
+    est, rel, amp, case = worst[chosen]
     where = ", ".join([f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in case.items()
                        if k in values or k in scene.observation_only]
-                      + [f"offset {off:g} mm", f"nu = {nu:g}"] + [f"{k} = {v:.3g}" for k, v in mat.items()])
+                      + [f"{k} = {v:.3g}" for k, v in mat.items()])
     by_level = ", ".join(f"{'x'.join(map(str, lv))}: {worst[lv][0]:.3f}" for lv in levels if lv in worst)
+    n_pos = len(lattices[chosen]["axes"]["offset_mm"])
     reason = (f"mesh {' x '.join(map(str, chosen))} ({scene.pattern(dict(hyp))}): estimated marker discretization "
               f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "
-              f"grid's largest displacement ({amp:.3g} mm at {where}): relative error up to {rel:.2%} of the "
-              f"elastic response against a Richardson reference from {scene.mesh_levels[-2]} and "
-              f"{scene.mesh_levels[-1]}, worst of the {min(TOP_CASES, n_cases)} of "
-              f"largest displacement among {n_cases} extreme cases "
+              f"grid's worst case (largest displacement {amp:.3g} mm near {where}; relative error up to "
+              f"{rel:.2%} of the elastic response against a Richardson reference from {scene.mesh_levels[-2]} "
+              f"and {scene.mesh_levels[-1]}), over a lattice of {n_cases} cases ({n_pos} load positions) "
               f"(estimates by level {by_level} mm)")
     if level is not None:
         reason = "set by the spec; " + reason
     elif est > ERROR_BUDGET_MM:
         reason = "no level met the budget; the finest checked level is used. " + reason
     return tuple(int(a) for a in chosen), reason, dict(error_mm=est, relative=rel, amplitude_mm=amp,
-                                                       level=[int(a) for a in chosen])
+                                                       level=[int(a) for a in chosen], lattice=lattices[chosen])
 
 
 def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_steps: int, dt_fraction: float):

@@ -14,7 +14,7 @@ import numpy as np
 
 from kernels import correspondence_applies, material_batch, material_faults, simulate, simulate_exact
 
-from .choices import time_relative
+from .choices import lattice_relative, time_relative
 from .model import plane_stress_equivalent, scene_model
 
 STATUS_PENDING, STATUS_OK, STATUS_UNSTABLE, STATUS_REJECTED = 0, 1, 2, 3
@@ -127,7 +127,9 @@ def evaluate_points(spec: dict, params: dict) -> dict:
         return out
     # error estimates per point: the sweep's relative errors (choices) times the point's own
     # largest compared marker displacement
-    mesh_rel = (spec.get("mesh_estimate") or {}).get("relative", np.nan)
+    mesh_est = spec.get("mesh_estimate")
+    mesh_rel = np.full(n, np.nan) if not mesh_est else lattice_relative(
+        mesh_est, {k: cols[k].astype(np.float64) for k in mesh_est.get("lattice", {}).get("axes", {})})
     time_est = spec.get("time_estimate")
     time_rel = np.full(n, np.nan) if time_est is None else time_relative(
         time_est, {k: cols[k].astype(np.float64) for k in time_est.get("lattice", {}).get("axes", {})})
@@ -274,7 +276,7 @@ def _evaluate_group(scene, spec, cols, offsets, idx, combo, checked, mat_names, 
         out["status"][q] = STATUS_OK
         amp = np.fmax.reduce(np.abs(d[:, :, compared]).reshape(q.size, -1), axis=1) if compared.any() \
             else np.full(q.size, np.nan)
-        out["mesh_error"][q] = mesh_rel * amp
+        out["mesh_error"][q] = mesh_rel[q] * amp
         # stepped by RK4 (a recorded step): the sweep's relative time error; else exact in time
         stepped = np.isfinite(res.dt[g]) & (not exact)
         out["time_error"][q] = np.where(stepped, time_rel[q] * amp, 0.0)

@@ -19,6 +19,7 @@ import json
 import numpy as np
 import h5py
 
+from .choices import ERROR_BUDGET_MM, TIME_BUDGET_MM, lattice_relative
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
 from .storage import seal, targets_of
@@ -467,6 +468,72 @@ def edge_vector(axes: dict, params: dict) -> np.ndarray:
     code = {frozenset({"lower"}): -1, frozenset({"upper"}): 1, frozenset({"lower", "upper"}): 2}
     return np.array([code[frozenset(sides[n])] if n in sides else 0 for n in axes], dtype=np.int8)
 
+def fit_method_errors(f, spec_raw: dict, g, r: int, kind: str) -> tuple:
+    """(mesh, time): the engine's estimated marker error (mm) of the mesh and of the time
+    integration at row ``r`` of a best (``kind`` 'grid') or refined fit group ``g``. NaN: not
+    estimated (a mesh used as given, ``time_error_mm = false``); time 0: exact in time.
+
+    A grid fit is a grid point, so its estimates are the stored per-point ones
+    (``/points/mesh_error_mm``, ``time_error_mm``; the joint fit: the worse of its per-trial
+    points). A refined fit is the same estimate at its own parameters: the sweep's relative
+    errors (``mesh_estimate``, ``time_estimate``) times the fit's largest compared marker
+    displacement, as :func:`sweep.engine.evaluate.evaluate_points` does for every point."""
+    if kind == "grid":
+        idx = np.unique(np.atleast_1d(g["index"][r]))
+        return (float(np.max(f["points/mesh_error_mm"][idx])), float(np.max(f["points/time_error_mm"][idx])))
+    labels = [tuple(x) for x in f["markers/labels"][:]]
+    compared = np.array([t in spec_raw["trials"] and m in spec_raw["markers"] for t, m in labels])
+    d = g["displacement_mm"][r][:, compared, :]
+    amp = float(np.nanmax(np.abs(d))) if np.isfinite(d).any() else np.nan
+    def at_fit(est):          # the estimate's relative error at the fit's own parameters
+        axes = est.get("lattice", {}).get("axes", {})
+        pars = {k: np.atleast_1d(np.asarray(g[k][r], dtype=np.float64)) for k in axes}
+        if "offset_mm" in pars and pars["offset_mm"].size > 1:       # per-trial offsets: the worst
+            m = pars["offset_mm"].size
+            pars = {k: (v if k == "offset_mm" else np.repeat(v[:1], m)) for k, v in pars.items()}
+            return float(np.max(lattice_relative(est, pars)))
+        return float(lattice_relative(est, {k: v[:1] for k, v in pars.items()})[0]) if axes else est["relative"]
+
+    mest = spec_raw.get("mesh_estimate")
+    mesh = at_fit(mest) * amp if mest else np.nan
+    start = np.unique(np.atleast_1d(g["start_index"][r]))
+    t_start = f["points/time_error_mm"][start[start >= 0]]
+    test = spec_raw.get("time_estimate")
+    if t_start.size and np.all(t_start == 0):          # its start was exact in time, and so is it
+        time = 0.0
+    elif test is None:
+        time = np.nan
+    else:
+        time = at_fit(test) * amp
+    return mesh, time
+
+
+def _estimate(v, budget) -> str:
+    """A method-error estimate for the table: '-' not estimated, '!' above its budget."""
+    if not np.isfinite(v):
+        return "-"
+    return (f"{v:.3f}" if v >= 1e-3 or v == 0 else f"{v:.0e}") + ("!" if v > budget else "")
+
+
+def over_budget_counts(f, spec_raw: dict, slab: int = 1 << 20) -> dict:
+    """Over the ok points: {'mesh': (n above the mesh budget, largest estimate), 'time': (...),
+    'n_ok': n}, read in slabs of ``slab`` rows (bounded memory on any grid)."""
+    budget = {"mesh": ERROR_BUDGET_MM, "time": spec_raw.get("time_error_mm") or TIME_BUDGET_MM}
+    out = {k: [0, -np.inf, 0] for k in budget}        # n above, largest, n estimated
+    n_ok = 0
+    n = f["points/status"].shape[0]
+    for a in range(0, n, slab):
+        ok = f["points/status"][a:a + slab] == STATUS_OK
+        n_ok += int(ok.sum())
+        for k in budget:
+            v = f[f"points/{k}_error_mm"][a:a + slab][ok]
+            v = v[np.isfinite(v)]
+            if v.size:
+                out[k][0] += int(np.sum(v > budget[k]))
+                out[k][1] = max(out[k][1], float(v.max()))
+                out[k][2] += v.size
+    return dict({k: (v[0], v[1] if v[2] else np.nan, v[2], budget[k]) for k, v in out.items()}, n_ok=n_ok)
+
 
 def fit_table(path) -> str:
     """The best fits of a result file as a text table (units, grid-edge flags, per-frame error),
@@ -478,7 +545,10 @@ def fit_table(path) -> str:
         scene_units = {h.name: h.unit for h in scene_model(json.loads(f.attrs["spec_json"])["scene_source"]).hypotheses}
         units = dict(scene_units, nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s", offset_mm="mm")
         pnames = list(axes)
-        lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7}  parameters")
+        spec_raw = json.loads(f.attrs["spec_json"])
+        tbudget = spec_raw.get("time_error_mm") or TIME_BUDGET_MM
+        lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7} {'mesh mm':>8} {'time mm':>8}  "
+                     "parameters")
         flagged, refinements = [], []
         for target in f["best"]:
             for kind in ("grid", "refined"):
@@ -500,15 +570,29 @@ def fit_table(path) -> str:
                         vals[n] = float(v)
                 edges = edge_flags(axes, vals)
                 mark = " *" if edges else ""
-                lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f}  "
+                em, et = fit_method_errors(f, spec_raw, g, r, kind)
+                lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f} "
+                             f"{_estimate(em, ERROR_BUDGET_MM):>8} {_estimate(et, tbudget):>8}  "
                              + ", ".join(ps) + mark)
                 if edges:
                     flagged.append((target, kind, edges))
                 if kind == "refined" and "status" in g:
                     refinements.append((target, int(g["status"][r]), int(g["nfev"][r]), int(g["njev"][r]),
                                         float(g["optimality"][r])))
+        c = over_budget_counts(f, spec_raw)
+        lines.append(f"mesh, time: the estimated marker error of the mesh and of the RK4 step at each fit (0: exact "
+                     f"in time; -: not estimated; !: above its budget, mesh {ERROR_BUDGET_MM:g} mm, time "
+                     f"{tbudget:g} mm)")
+        for k, what in (("mesh", "mesh"), ("time", "time integration")):
+            n_above, largest, n_est, b = c[k]
+            if n_est:
+                lines.append(f"  {what}: estimated on {n_est} of {c['n_ok']} ok points, largest {largest:.2g} mm; "
+                             + (f"{n_above} above the {b:g} mm budget (their fits and sensitivities carry that "
+                                "error)" if n_above else f"none above the {b:g} mm budget"))
+            else:
+                lines.append(f"  {what}: not estimated for this sweep (see its {k if k == 'mesh' else 'dt'}_reason)")
         if refinements:
-            metric = json.loads(f.attrs["spec_json"])["metric"]
+            metric = spec_raw["metric"]
             lines.append("refinement (" + ("least squares, ftol {ftol:g}, xtol {xtol:g}, gtol {gtol:g}"
                                            .format(**REFINE_TOL) if metric == "rms" else "Powell, metric max")
                          + "; parameters scaled to [0, 1] over the grid):")
@@ -530,7 +614,6 @@ def fit_table(path) -> str:
                     f"{n} at its {side} edge {min(axes[n]) if side == 'lower' else max(axes[n]):g}"
                     + (f" {units.get(n, '')}" if units.get(n) else "")
                     + f" (extend it {'below' if side == 'lower' else 'above'})" for n, side in edges))
-        spec_raw = json.loads(f.attrs["spec_json"])
         scene = scene_model(spec_raw["scene_source"])
         lines += _per_frame_lines(f, spec_raw, scene)
         pub = scene.scene.published
