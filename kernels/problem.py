@@ -303,7 +303,8 @@ def _ladder(dt):
 def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "quasi_static",
              dt=None, omega=None, observe=None, on_unstable: str = "raise",
              safety: float = 0.5, divergence_limit: float | None = None,
-             enforce_stability: bool = True, max_steps: int = 1_000_000) -> SimulationResult:
+             enforce_stability: bool = True, max_steps: int = 1_000_000,
+             substeps: int = 1) -> SimulationResult:
     """Integrate a batch of parameter points through ``problem`` with fixed-step RK4.
 
     Parameters
@@ -318,7 +319,13 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     dt : float, optional
         RK4 step (s). Refused if above any point's stability limit. Default:
         ``safety`` x the limit, rounded down onto a half-octave ladder. Steps are
-        shortened to land on every load/constraint kink and output time.
+        shortened to land on every load/constraint kink and output time. The default
+        step is chosen for stability, not accuracy: on the homogeneous three-element block
+        of ``tests/test_materials.py`` (E 15 kPa, C_ela 6e3, C_vis 5e4 Pa s) it is off by
+        7.5e-3 of the peak strain in creep and 1.1e-2 in creep and recovery at
+        ``safety = 0.5``, and 2.8e-4 / 4.1e-4 at 0.25 (the quasi-static Maxwell model
+        is exact: its strain is linear in time). The sweep engine chooses its step for a
+        stated marker error (``sweep.engine.choices.choose_time_step``).
     omega : float or (n_points,), optional
         CSM gain (1/s), eqs. (7)-(9). Default: see :func:`stability`.
     observe : sparse (n_obs, n_dofs), optional
@@ -335,6 +342,11 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         Points that would need more RK4 steps are not run: status 'refused', with the
         estimated step count in the reason (stiff internal variables, or the dynamic
         form of a realistic material).
+    substeps : int
+        Every step (after the shortening onto kinks and output times) is split into this
+        many equal ones: ``substeps = 2`` halves every step exactly, which step-halving
+        error estimates need (halving ``dt`` alone does not, where the output times
+        already cut the steps).
     """
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
@@ -349,6 +361,9 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         raise ValueError("t_out must end after t = 0")
     if not (0 < safety <= 1):
         raise ValueError(f"safety must be in (0, 1], got {safety}")
+    if int(substeps) != substeps or substeps < 1:
+        raise ValueError(f"substeps must be an integer >= 1, got {substeps}")
+    substeps = int(substeps)
     P = materials.n_points
     n_data = problem.n_points_of_data()
     if n_data is not None and n_data != P:
@@ -370,7 +385,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         dts = np.where(kind == QS_ELASTIC, np.nan, dt)
     else:
         dts = np.where(kind == QS_ELASTIC, np.nan, _ladder(np.minimum(safety * dt_stable, t_end)))
-    est_steps = np.where(np.isnan(dts), 0, np.ceil(t_end / np.where(np.isnan(dts), 1.0, dts)))
+    est_steps = np.where(np.isnan(dts), 0, substeps * np.ceil(t_end / np.where(np.isnan(dts), 1.0, dts)))
     refused = est_steps > max_steps
     if refused.any() and on_unstable == "raise":
         q = int(np.flatnonzero(refused)[0])
@@ -406,7 +421,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                 np.ascontiguousarray(alpha[:, cols]), np.ascontiguousarray(g[:, cols]),
                 np.ascontiguousarray(s), np.ascontiguousarray(om[cols]))
         _run_batch(problem, kd, r, h, cols, coef, t_out, observe, limit,
-                   u_out, unstable, drift, n_steps)
+                   u_out, unstable, drift, n_steps, substeps)
     status = np.where(refused, "refused", np.where(unstable, "unstable", "ok")).astype(object)
     reason = [f"refused: would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, stability "
               f"limit {dt_stable[q]:.3g} s, spectral radius {rho[q]:.3g} 1/s) > max_steps = {max_steps}"
@@ -464,7 +479,7 @@ class BatchInputs:
 
 
 def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
-               u_out, unstable, drift, n_steps):
+               u_out, unstable, drift, n_steps, substeps=1):
     P = cols.size
     n = problem.mesh.n_dofs
     t_end = float(t_out[-1])
@@ -506,7 +521,7 @@ def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
             A = problem.schedule.phases[phase][1].A
             dv, _ = kkt.solve(np.zeros((n, P)), (A.T @ Y[1]) - seg[3])
             Y[1] += dv
-        steps = int(np.ceil((t_b - t_a) / h - 1e-9))
+        steps = substeps * int(np.ceil((t_b - t_a) / h - 1e-9))
         _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ops, kkt.lu, coef, seg, work,
                      limit, uns, dr)
         n_steps[cols] += steps

@@ -142,3 +142,106 @@ def test_chosen_mesh_meets_the_budget_at_every_load_position_of_the_softest_corn
     per_point = evaluate_points(spec.data, {k: np.array(v) for k, v in pts.items()})["mesh_error"]
     assert np.all(np.array(measured) <= 1.5 * per_point), (measured, per_point)
     assert np.all(per_point <= est["error_mm"] * (1 + 1e-9))
+
+
+def test_table_states_each_fits_method_error_and_flags_those_above_the_budget(tmp_path):
+    """A scene whose mesh levels cannot meet the budget: ``table`` prints every fit's estimated
+    mesh and time error (grid fits: the stored per-point estimates; refined fits: the same
+    estimate recomputed at the fit, equal to the engine's per-point path at those parameters),
+    marks those above the budget with '!', and counts the points above it."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    import h5py
+
+    from sweep.engine.spec import restore_spec
+
+    root = Path(__file__).resolve().parents[1]
+    data = root / "tests" / "data" / "my_experiment"
+    scene = (data / "my_experiment.toml").read_text()
+    levels = "mesh_levels = [[12, 5], [24, 10], [48, 20], [96, 40], [192, 80]]\n"
+    assert scene.count(levels) == 1
+    (tmp_path / "scene.toml").write_text(scene.replace(levels, "mesh_levels = [[6, 2], [12, 4], [24, 8]]\n"))
+    (tmp_path / "markers.csv").write_text((data / "markers.csv").read_text())
+    (tmp_path / "spec.toml").write_text('scene = "scene.toml"\nmodel = "three_element"\ntrials = [1]\n'
+                                        '[grid]\nE = {log = [6e3, 2.4e4], n = 3}\nnu = [0.3, 0.4]\n'
+                                        'C_ela = 2e4\nC_vis = 4e5\n[refine]\nstarts = 1\nmaxfev = 20\n')
+    out = tmp_path / "x.h5"
+    run = subprocess.run([sys.executable, str(root / "run_sweep.py"), "run", str(tmp_path / "spec.toml"),
+                          "--out", str(out), "--jobs", "1", "--quiet"], capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stderr
+    table = subprocess.run([sys.executable, str(root / "run_sweep.py"), "table", str(out)], capture_output=True,
+                           text=True, timeout=120)
+    assert table.returncode == 0, table.stderr
+    rows = {}
+    for ln in table.stdout.splitlines():      # the fit table's rows (the per-frame lines come later)
+        if ln.split()[1:2] in (["grid"], ["refined"]):
+            rows.setdefault(tuple(ln.split()[:2]), ln.split())
+    with h5py.File(out, "r") as f:
+        spec_raw = json.loads(f.attrs["spec_json"])
+        assert "no level met the budget" in spec_raw["mesh_reason"]
+        m = f["points/mesh_error_mm"][:]
+        ok = f["points/status"][:] == 1
+        n_above = int(np.sum(m[ok] > ERROR_BUDGET_MM))
+        assert n_above > 0
+        i = int(f["best/trial_1/index"][0])
+        grid_mesh, grid_time = m[i], f["points/time_error_mm"][i]
+        g = f["refined/trial_1"]
+        r = int(np.nanargmin(g["rms_mm"][:]))
+        refined = {k: np.array([g[k][r]], dtype=float) for k in ("E", "nu", "C_ela", "C_vis", "offset_mm")}
+    cells = rows[("trial_1", "grid")]
+    assert float(cells[4].rstrip("!")) == pytest.approx(grid_mesh, rel=5e-3, abs=1e-3)
+    assert cells[4].endswith("!") == (grid_mesh > ERROR_BUDGET_MM)
+    assert float(cells[5].rstrip("!")) == pytest.approx(grid_time, rel=0.1, abs=1e-3)
+    # the refined fit's estimate, against the engine's own per-point path at its parameters
+    engine = evaluate_points(restore_spec(spec_raw).data, refined)
+    cells = rows[("trial_1", "refined")]
+    assert float(cells[4].rstrip("!")) == pytest.approx(engine["mesh_error"][0], rel=5e-3, abs=1e-3)
+    assert float(cells[5].rstrip("!")) == pytest.approx(engine["time_error"][0], rel=0.1, abs=1e-3)
+    assert f"{n_above} above the {ERROR_BUDGET_MM:g} mm budget" in table.stdout
+
+
+def test_the_time_check_halves_steps_that_output_times_cut_short():
+    """Video frames every 0.5 s cut every RK4 step of a stiff-enough point to 0.5 s: a check that
+    only halved ``dt`` would run the same steps twice and estimate 0. The chosen step's error
+    against the closed form stays within the budget and within 1.5x of a non-zero estimate."""
+    from pathlib import Path
+
+    from kernels import simulate as kernels_simulate
+
+    root = Path(__file__).resolve().parents[1]
+    spec = validate_spec({"scene": str(root / "tests" / "data" / "my_experiment" / "my_experiment.toml"),
+                          "model": "three_element", "form": "quasi_static",
+                          "grid": {"E": {"log": [6e3, 2.4e4], "n": 3}, "nu": [0.3, 0.4],
+                                   "C_ela": {"log": [1e4, 4e4], "n": 3}, "C_vis": {"log": [2e5, 8e5], "n": 3}},
+                          "hypotheses": {"nx": 24, "ny": 10}, "refine": False})
+    scene = spec.scene
+    compared = np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
+    p = _random_points(spec, np.random.default_rng(5), 8)
+    res = evaluate_points(spec.data, p)
+    assert (res["status"] == 1).all()
+    errs, cut = [], 0
+    for i in range(8):
+        prob, hyp = _problem(scene, spec, p, i)
+        obs, _ = scene.observation(hyp, prob.mesh, compared)
+        mats = material_batch("three_element", **{k: np.array([v[i]]) for k, v in p.items()
+                                                  if k in ("E", "nu", "C_ela", "C_vis")})
+        t_out = scene.t_out(hyp)
+        cut += bool(res["dt"][i] > np.diff(t_out).min())
+        ex = simulate_exact(prob, mats, t_out, observe=obs).u[:, :, 0] * 1e3
+        errs.append(np.abs(res["disp_mm"][i][:, compared].reshape(ex.shape) - ex).max())
+    errs = np.array(errs)
+    assert cut > 0                                  # the case: steps longer than the frame spacing
+    assert np.all(res["time_error"] > 0)
+    assert errs.max() <= TIME_BUDGET_MM, errs
+    assert np.all(errs <= 1.5 * res["time_error"]), (errs, res["time_error"])
+    # substeps = 2 is an exact halving: the same as dt / 2 where dt / 2 divides every interval
+    prob, hyp = _problem(scene, spec, p, 0)
+    mats = material_batch("three_element", **{k: np.array([v[0]]) for k, v in p.items()
+                                              if k in ("E", "nu", "C_ela", "C_vis")})
+    a = kernels_simulate(prob, mats, scene.t_out(hyp), dt=0.25, substeps=2).u
+    b = kernels_simulate(prob, mats, scene.t_out(hyp), dt=0.125).u
+    np.testing.assert_array_equal(a, b)

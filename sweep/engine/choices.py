@@ -432,9 +432,9 @@ def time_relative(estimate, params) -> np.ndarray:
     return np.where(np.isfinite(out), out, estimate["relative"])
 
 
-def _marker_runs(prob, mats, t_out, obs, fraction, max_steps):
+def _marker_runs(prob, mats, t_out, obs, fraction, max_steps, substeps=1):
     res = simulate(prob, mats, t_out, form="quasi_static", observe=obs, on_unstable="flag",
-                   max_steps=max_steps, safety=fraction)
+                   max_steps=max_steps, safety=fraction, substeps=substeps)
     ok = np.array([s == "ok" for s in res.status])
     return res.u * 1e3, ok, res
 
@@ -476,7 +476,9 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     tried = []
     for _ in range(8):
         u1, ok1, res = _marker_runs(prob, mats, t_out, obs, f, max_steps)
-        u2, ok2, _ = _marker_runs(prob, mats, t_out, obs, f / 2, 2 * max_steps)
+        # every step of the first run exactly halved (dt / 2 alone may not halve a step that an
+        # output time already cut short: then both runs would agree and the estimate be 0)
+        u2, ok2, _ = _marker_runs(prob, mats, t_out, obs, f, 2 * max_steps, substeps=2)
         ok = ok1 & ok2
         if not ok.any():
             return f, (f"RK4 step {f:g} x its stability limit: no bounding sample of the grid could be "
