@@ -278,3 +278,156 @@ def test_hostile_cases_as_processes(case, tmp_path):
                         str(out_dir / "r.h5")], capture_output=True, text=True, timeout=120)
     assert "Traceback" not in p.stderr, p.stderr[-3000:]
     assert_refused(p.returncode, p.stderr, words, out_dir)
+
+
+# -- scene files and the files they name ----------------------------------------------------------
+SCENES = ROOT / "sweep" / "scenes"
+MY = ROOT / "tests" / "data" / "my_experiment"
+#: a one-point spec of the scene file beside it (cheap, should a case run after all)
+SCENE_SPEC = ('scene = "scene.toml"\nmodel = "elastic"\nform = "quasi_static"\nrefine = false\n'
+              '[grid]\nE = 1e4\nnu = 0.3\n')
+BIG = "1" + "0" * 400         # an integer literal beyond every float (TOML and JSON allow it)
+
+
+def _scene_case(folder, scene_text, files):
+    """scene.toml and the files it names, with a one-point spec beside them."""
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "scene.toml").write_text(scene_text)
+    for name, content in files.items():
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_bytes(content) if isinstance(content, bytes) else (folder / name).write_text(content)
+    (folder / "spec.toml").write_text(SCENE_SPEC)
+    return folder / "spec.toml"
+
+
+def _ultrasonic_3d(old=None, new=None):
+    text = (SCENES / "ultrasonic_3d.toml").read_text()
+    if old is not None:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    files = {"data/ultrasonic_markers.csv": (SCENES / "data" / "ultrasonic_markers.csv").read_text(),
+             "data/paper_reported.csv": (SCENES / "data" / "paper_reported.csv").read_text()}
+    return text, files
+
+
+def _my(old=None, new=None, csv=None):
+    text = (MY / "my_experiment.toml").read_text()
+    if old is not None:
+        assert text.count(old) == 1, old
+        text = text.replace(old, new)
+    return text, {"markers.csv": csv if csv is not None else (MY / "markers.csv").read_text()}
+
+
+_CSV = (MY / "markers.csv").read_text()
+_CSV_ROW = next(ln for ln in _CSV.splitlines() if ln and not ln.startswith("#") and ln[0].isdigit())
+_PUB = (SCENES / "data" / "paper_reported.csv").read_text()
+
+#: (id, (scene text, files), words the error line must contain): the later fields (3D objects,
+#: mesh files, marker and published files) get the same treatment as the spec's
+SCENE_CASES = [
+    ("width_bigint", _my("width_mm = 60.0", f"width_mm = {BIG}"), ["object.width_mm", "digits"]),
+    ("width_1e308", _my("width_mm = 60.0", "width_mm = 1e308"), ["object.width_mm"]),
+    ("depth_1e308", _ultrasonic_3d("depth_mm = 75.0", "depth_mm = 1e308"), ["object.depth_mm"]),
+    ("depth_bigint", _ultrasonic_3d("depth_mm = 75.0", f"depth_mm = {BIG}"), ["object.depth_mm"]),
+    ("deep_array", _my("width_mm = 60.0", "width_mm = " + "[" * 100_000 + "]" * 100_000), ["scene file", "nest"]),
+    ("deep_inline", _my("width_mm = 60.0", "width_mm = " + "{a = " * 50_000 + "1" + "}" * 50_000),
+     ["scene file", "nest"]),
+    ("deep_500", _my("width_mm = 60.0", "width_mm = " + "[" * 500 + "]" * 500), ["scene file", "nest"]),
+    ("deep_dotted", _my("width_mm = 60.0", "width_mm = 60.0\n" + ".".join(["a"] * 100_000) + " = 1"),
+     ["scene file", "nest"]),
+    ("nx_fraction", _my("height_mm = 25.0", "height_mm = 25.0\nnx = 24.5"), ["object.nx", "whole number"]),
+    ("nx_text", _my("height_mm = 25.0", 'height_mm = 25.0\nnx = "24"'), ["object.nx"]),
+    ("nx_huge", _my("height_mm = 25.0", "height_mm = 25.0\nnx = 100000"), ["object.nx"]),
+    ("nz_huge", _ultrasonic_3d("depth_mm = 75.0", "depth_mm = 75.0\nnz = 100000"), ["object.nz"]),
+    ("box_400_cubed", _ultrasonic_3d("depth_mm = 75.0", "depth_mm = 75.0\nnx = 400\nny = 400\nnz = 400"),
+     ["object.nx/ny/nz", "nodes"]),
+    ("levels_huge", _ultrasonic_3d("mesh_levels = [[6, 2, 6], [12, 4, 12], [24, 8, 24]]",
+                                   "mesh_levels = [[60, 20, 60], [120, 40, 120], [240, 80, 240]]"),
+     ["object.mesh_levels", "nodes"]),
+    ("nx_bounds_wide", (lambda t: (t[0] + "\n[hypotheses.cells]\ndefault = 100000\nbounds = [1, 1e9]\n", t[1]))(
+        _ultrasonic_3d("depth_mm = 75.0", 'depth_mm = 75.0\nnx = {hypothesis = "cells"}')), ["nodes"]),
+    ("reading_step_bigint", _my("reading_step_mm = 0.5", f"reading_step_mm = {BIG}"), ["reading_step_mm"]),
+    ("markers_file_long", _my('file = "markers.csv"', 'file = "' + "a" * 5000 + '.csv"'), ["markers.file"]),
+    ("markers_file_dir", _my('file = "markers.csv"', 'file = "."'), ["markers.file", "directory"]),
+    ("markers_file_dev", _my('file = "markers.csv"', 'file = "/dev/zero"'), ["markers.file", "not a regular"]),
+    ("markers_file_number", _my('file = "markers.csv"', "file = 3"), ["markers.file"]),
+    ("csv_huge_field", _my(csv=_CSV + _CSV_ROW + "," + "9" * 200_000 + "\n"), ["marker file"]),
+    ("csv_huge_quoted", _my(csv=_CSV + '"' + "1" * 200_000 + '",1,0,1,1\n'), ["marker file"]),
+    ("csv_nul_frame", _my(csv=_CSV.replace(_CSV_ROW, _CSV_ROW + ",a\x00b", 1).replace(
+        _CSV.splitlines()[next(i for i, ln in enumerate(_CSV.splitlines()) if not ln.startswith("#"))],
+        _CSV.splitlines()[next(i for i, ln in enumerate(_CSV.splitlines()) if not ln.startswith("#"))]
+        + ",frame_name", 1)), ["marker file"]),
+    ("csv_bytes", (lambda t: (t[0], {"markers.csv": bytes(range(256)) * 10}))(_my()), ["markers.file", "UTF-8"]),
+    ("published_file_number", _ultrasonic_3d('file = "data/paper_reported.csv"', "file = 1"), ["published.file"]),
+    ("published_trial_bool", _ultrasonic_3d("trial = 1", "trial = true"), ["published", "trial"]),
+    ("published_short_row", (lambda t: (t[0], dict(t[1], **{"data/paper_reported.csv": _PUB + "1,2,1.0\n"})))(
+        _ultrasonic_3d()), ["published.file"]),
+    ("published_nan", (lambda t: (t[0], dict(t[1], **{"data/paper_reported.csv": _PUB.replace(
+        _PUB.strip().splitlines()[-1], ",".join(_PUB.strip().splitlines()[-1].split(",")[:2] + ["nan", "0.5"]))})))(
+        _ultrasonic_3d()), ["published.file", "finite"]),
+]
+
+
+def test_the_scene_bases_are_valid(tmp_path, capsys):
+    for name, (text, files) in (("my", _my()), ("us3d", _ultrasonic_3d())):
+        _scene_case(tmp_path / name, text, files)
+        rc, out, err = run_main(["scenes", tmp_path / name / "scene.toml"], capsys)
+        assert rc == 0, err
+
+
+@pytest.mark.parametrize("case", SCENE_CASES, ids=[c[0] for c in SCENE_CASES])
+def test_hostile_scene_file_is_one_line_and_exit_2(case, tmp_path, capsys):
+    name, (text, files), words = case
+    spec = _scene_case(tmp_path / "case", text, files)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, words, out_dir)
+    rc, _, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    assert_refused(rc, err, words, out_dir)
+
+
+@pytest.mark.parametrize("grid_or_hyp", [
+    {"hypotheses": {"nx": 400, "ny": 400, "nz": 400}},
+    {"hypotheses": {"nx": 200, "ny": 100}, "grid": {"nz": [2, 200]}},
+    {"hypotheses": {"nx": BIG}},
+    {"grid": {"E": {"log": [1e3, 1e4], "n": BIG}}},
+])
+def test_hostile_3d_spec_values_are_refused_before_any_mesh_is_built(grid_or_hyp, tmp_path, capsys):
+    """Meshes are counted before they are built (a 400^3 box would take tens of GB), and integers
+    beyond floats are refused by name, in a spec of a 3D scene."""
+    spec = {"scene": "ultrasonic_3d", "model": "elastic", "form": "quasi_static", "refine": False,
+            "grid": dict({"E": 1e4, "nu": 0.3}, **grid_or_hyp.get("grid", {})),
+            "hypotheses": grid_or_hyp.get("hypotheses", {})}
+    f = tmp_path / "spec.json"
+    f.write_text(json.dumps(spec).replace(f'"{BIG}"', BIG))
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["run", f, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, [], out_dir)
+    assert "nodes" in err or "digits" in err
+
+
+#: values no scene field accepts
+SCENE_HOSTILE = ["true", "1e308", "-1e308", BIG, "nan", "inf", '"x"', "[]", "{}", '"' + "x" * 5000 + '"', "-1",
+                 "[[1, 2], [3]]", "{hypothesis = \"nope\"}"]
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_random_value_edits_of_a_scene_file_are_refused_or_valid(seed, tmp_path, capsys):
+    """A random ``key = value`` line of a valid 2D or 3D scene given a hostile value: ``scenes``
+    either accepts the file (some values are legal there) or refuses it with one line and exit
+    2; nothing else escapes."""
+    rng = random.Random(7000 + seed)
+    text, files = (_my if seed % 2 else _ultrasonic_3d)()
+    lines = text.splitlines()
+    idx = [i for i, ln in enumerate(lines) if "=" in ln and not ln.lstrip().startswith(("#", "["))]
+    i = rng.choice(idx)
+    key = lines[i].split("=", 1)[0]
+    lines[i] = f"{key}= {rng.choice(SCENE_HOSTILE)}"
+    _scene_case(tmp_path / "case", "\n".join(lines) + "\n", files)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, out, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    if rc != 0:
+        assert_refused(rc, err, [], out_dir)

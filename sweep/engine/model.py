@@ -30,7 +30,8 @@ from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProbl
                      sliding_floor, tet_interpolation_matrix)
 from kernels.constraints import _select
 
-from sweep.scenes.format import Ref, SceneDef, read_mesh_file, read_tet_file, scene_from_source, value
+from sweep.scenes.format import (Ref, SceneDef, check_mesh_size, read_mesh_file, read_tet_file, scene_from_source,
+                                 value)
 
 G = 9.80665          # standard gravity (m/s^2)
 
@@ -162,7 +163,11 @@ class SceneModel:
                              f"known: {sorted(known)}")
         full = self.defaults()
         full.update(hyp)
-        return {k: self.hypothesis(k).check(v) for k, v in full.items()}
+        out = {k: self.hypothesis(k).check(v) for k, v in full.items()}
+        if self.obj["shape"] in ("rectangle", "box"):     # the mesh's size, before anything is built
+            check_mesh_size([value(self.obj[k], out) for k in self.mesh_keys], "hypotheses " + ", ".join(
+                self.mesh_keys), ValueError)
+        return out
 
     def labels(self) -> list:
         """(trial, marker) of each observed marker, in observation order."""

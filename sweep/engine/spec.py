@@ -44,7 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from sweep.scenes import SceneError, load_scene, scene_from_source
-from sweep.scenes.format import Ref, read_text_file, show
+from sweep.scenes.format import Ref, check_nesting, check_parsed, read_text_file, show
 
 from .choices import TIME_BUDGET_MM
 from .model import SceneModel, scene_model
@@ -140,6 +140,7 @@ def load_spec_file(path) -> SweepSpec:
     if not text.strip():
         raise SpecError(f"spec file {str(path)!r} is empty; a spec names a scene, a model and a grid "
                         "(README, 'Using it')")
+    check_nesting(text, f"spec file {str(path)!r}", SpecError, MAX_DEPTH)
     suffix = path.suffix.lower()
     # by extension where it says, else by content: TOML first, then JSON
     readers = {".toml": ("TOML",), ".json": ("JSON",)}.get(suffix, ("TOML", "JSON"))
@@ -150,7 +151,7 @@ def load_spec_file(path) -> SweepSpec:
             break
         except (tomllib.TOMLDecodeError, json.JSONDecodeError) as exc:
             errors.append(f"as {kind}: {exc}")
-        except RecursionError:
+        except (RecursionError, MemoryError):
             raise SpecError(f"spec file {str(path)!r} nests tables or lists too deeply (a spec needs "
                             f"at most {MAX_DEPTH} levels)") from None
         except SpecError as exc:
@@ -271,6 +272,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
                         f"{type(raw).__name__}")
     if _depth(raw) > MAX_DEPTH:
         raise SpecError(f"the spec nests tables or lists too deeply (at most {MAX_DEPTH} levels)")
+    check_parsed(raw, "spec", SpecError)
     unknown = set(raw) - TOP_KEYS
     if unknown:
         raise SpecError(f"unknown spec fields {[_key(k) for k in sorted(unknown)]}; allowed {sorted(TOP_KEYS)}")
@@ -317,7 +319,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     sizes = {k: _axis_length(k, v) for k, v in grid.items()}
     n_points = math.prod(sizes.values())          # Python ints: no wrap-around
     if n_points > MAX_POINTS:
-        raise SpecError(f"grid has {' x '.join(f'{k} {n}' for k, n in sizes.items())} = {n_points:.3g} "
+        raise SpecError(f"grid has {' x '.join(f'{k} {n}' for k, n in sizes.items())} = {_count(n_points)} "
                         f"points; at most {MAX_POINTS:,} fit one result file: split the sweep")
     try:
         sdef = scene_from_source(scene_source) if scene_source is not None else \
@@ -378,6 +380,12 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
         fixed = scene.check(hyps_fixed)
     except ValueError as exc:
         raise SpecError(f"hypotheses: {exc}") from exc
+    swept_cells = {k: max(values[k]) for k in scene.mesh_keys if k in values}
+    if swept_cells:                # the largest mesh the grid asks for, before anything is built
+        try:
+            scene.check(dict(hyps_fixed, **{k: int(v) for k, v in swept_cells.items()}))
+        except ValueError as exc:
+            raise SpecError(f"grid.{'/'.join(swept_cells)}: {exc}") from exc
     refine = raw.get("refine", {"starts": 2, "maxfev": 200})
     if refine is False:
         refine = {"starts": 0, "maxfev": 0}
@@ -513,6 +521,11 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
     raise SpecError("markers: compared markers lie outside the object"
                     + (f" for every one of the grid's {tried} marker placements" if tried > 1 else "")
                     + f": {last}")
+
+
+def _count(n: int) -> str:
+    """A count of any size for a message (3 digits; a power of ten beyond floats)."""
+    return f"{n:.3g}" if n < 1e300 else f"about 1e{len(str(n)) - 1}"
 
 
 def _is_int(x) -> bool:

@@ -58,7 +58,8 @@ def describe_scenes(paths=None) -> str:
         o = s.obj
         lines.append(f"scene {s.name!r} ({path}): {s.title}")
         size = (f"{o['width_mm']:g} x {o['height_mm']:g} x {o['depth_mm']:g} mm (x, y, z; 3D)"
-                if o["shape"] == "box" else
+                + (f", tetrahedra from {o['mesh_file']!r}" if o["shape"] == "tet_mesh" else "")
+                if o["shape"] in ("box", "tet_mesh") else
                 f"{o['width_mm']:g} x {o['height_mm']:g} mm, thickness {o['thickness_mm']:g} mm")
         lines.append(f"  object: {o['shape']} {size}; supports: "
                      + ", ".join(f"{sp['region']} {_show(sp['kind'])}" for sp in s.supports))

@@ -30,6 +30,7 @@ import hashlib
 import io
 import json
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -198,6 +199,26 @@ class SceneDef:
 
 def _err(where, msg):
     raise SceneError(f"{where}: {msg}")
+
+
+def _whole(x) -> bool:
+    """An integer of the file (a boolean is not one)."""
+    return isinstance(x, int) and not isinstance(x, bool)
+
+
+def mesh_nodes(cells) -> int:
+    """Nodes of a structured mesh of ``cells`` = (nx, ny) or (nx, ny, nz)."""
+    return math.prod(int(c) + 1 for c in cells)
+
+
+def check_mesh_size(cells, where, error=None) -> None:
+    """Refuse a structured mesh beyond :data:`MAX_NODES` before anything is allocated."""
+    n = mesh_nodes(cells)
+    lim = MAX_NODES[len(cells)]
+    if n > lim:
+        raise (error or SceneError)(
+            f"{where}: {' x '.join(str(int(c)) for c in cells)} cells make {n:,} nodes; at most {lim:,} in "
+            f"{len(cells)}D (a 3D box of 48 x 16 x 48 cells, 39,200 nodes, needs 8 GB to factorize)")
 
 
 def _keys(tab, where, required=(), optional=()):
@@ -401,7 +422,10 @@ def read_marker_table(text: str, where: str):
     if not numbered:
         _err(where, "no header line")
     lineno = [k for k, _ in numbered]
-    rows = list(csv.reader(io.StringIO("\n".join(ln for _, ln in numbered))))
+    try:
+        rows = list(csv.reader(io.StringIO("\n".join(ln for _, ln in numbered))))
+    except csv.Error as exc:          # a field beyond csv's 131,072-character limit, a stray NUL
+        _err(where, f"is not a marker table ({exc})")
     head = [h.strip() for h in rows[0]]
     missing = [c for c in REQUIRED_COLUMNS if c not in head]
     unknown = [c for c in head if c not in REQUIRED_COLUMNS + OPTIONAL_COLUMNS]
@@ -437,6 +461,8 @@ def read_marker_table(text: str, where: str):
                 _err(f"{where}, line {ln - 1}", f"{c} must be finite, got {s!r}")
             vals.append(v)
         name = get("frame_name") if "frame_name" in col else ""
+        if len(name) > 200 or not name.isprintable():
+            _err(f"{where}, line {ln - 1}", f"frame_name must be at most 200 printable characters, got {show(name)}")
         seq = table.setdefault((trial, marker), [])
         if seq and t <= seq[-1][0]:
             _err(f"{where}, line {ln - 1}", f"frames out of time order for trial {trial}, marker {marker}: "
@@ -537,15 +563,32 @@ def _read_file(files, base, name, where):
         return files[name]
     if base is None:
         _err(where, f"file {name!r} is not carried with the scene")
+    if not isinstance(name, str):
+        _err(where, f"must be a path (text, relative to the scene file), got {show(name)}")
     path = Path(base) / name
-    if not path.is_file():
-        _err(where, f"file {str(path)!r} does not exist")
+    _check_data_path(path, where, MAX_DATA_BYTES)
     try:
-        text = path.read_text()
-    except (OSError, UnicodeDecodeError) as exc:
-        _err(where, f"cannot read {str(path)!r}: {exc}")
+        text = path.read_bytes().decode("utf-8")
+    except UnicodeDecodeError as exc:
+        _err(where, f"{show(str(path), 200)} is not UTF-8 text (byte {exc.start})")
+    except OSError as exc:
+        _err(where, f"cannot read {show(str(path), 200)}: {exc.strerror or exc}")
     files[name] = text
     return text
+
+
+def _check_data_path(path, where, max_bytes):
+    """A file a scene names: a regular file of at most ``max_bytes``, else SceneError saying what it is."""
+    try:
+        kind = path_kind(path)
+    except ValueError as exc:
+        _err(where, str(exc))
+    if kind != "file":
+        _err(where, f"{show(str(path), 200)} " + {"dir": "is a directory", "missing": "does not exist"}.get(
+            kind, "is not a regular file"))
+    size = path.stat().st_size
+    if size > max_bytes:
+        _err(where, f"{show(str(path), 200)} is {size / 1e6:.0f} MB; at most {max_bytes / 1e6:.0f} MB")
 
 
 # -- the scene file ------------------------------------------------------------------------
@@ -560,10 +603,15 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     already read ({name: text}; a worker gets them with the scene).
     """
     files = dict(files or {})
+    what = f"scene file{' ' + repr(path) if path else ''}"
+    check_nesting(text, what)
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise SceneError(f"scene file{' ' + repr(path) if path else ''} is not valid TOML: {exc}") from exc
+        raise SceneError(f"{what} is not valid TOML: {exc}") from exc
+    except (RecursionError, MemoryError):
+        raise SceneError(f"{what} nests too deeply for a scene file") from None
+    check_parsed(raw, what)
     _keys(raw, "scene file", ("scene", "object", "supports", "markers"), ("loads", "hypotheses", "published"))
     sc = raw["scene"]
     _keys(sc, "scene", ("name",), ("title", "doc"))
@@ -620,8 +668,8 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         if "mesh_file" in ob:
             _err("object.mesh_file", "a rectangle has no mesh file (shape = 'mesh' reads one)")
         p0 = _Parser({})
-        W = p0.number(ob, "width_mm", "object", lo=0.0, strict_lo=True, ref=False)
-        H = p0.number(ob, "height_mm", "object", lo=0.0, strict_lo=True, ref=False)
+        W = p0.number(ob, "width_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
+        H = p0.number(ob, "height_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
     else:
         for k in ("width_mm", "height_mm", "nx", "ny", "pattern", "mesh_levels"):
             if k in ob:
@@ -637,7 +685,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     if shape == "tet_mesh":
         builtin = {}
     elif box:
-        D = _Parser({}).number(ob, "depth_mm", "object", lo=0.0, strict_lo=True, ref=False)
+        D = _Parser({}).number(ob, "depth_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
         builtin = _builtin_box_hypotheses(W, H, D)
     else:
         builtin = _builtin_hypotheses(W, H)
@@ -647,16 +695,16 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     hyps.update(declared)
     p = _Parser(hyps)
     if not box:
-        D = p.number(ob, "thickness_mm", "object", lo=0.0, strict_lo=True, ref=False)
+        D = p.number(ob, "thickness_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
     if ("mass_g" in ob) == ("density_kg_m3" in ob):
         _err("object", "give mass_g (the object's total mass) or density_kg_m3, exactly one")
     if "mass_g" in ob:
-        mass = p.number(ob, "mass_g", "object", lo=0.0, strict_lo=True, ref=False)
+        mass = p.number(ob, "mass_g", "object", lo=0.0, hi=MAX_MASS_G, strict_lo=True, ref=False)
         area = W * H if shape in ("rectangle", "box") else \
             tet_volume / D if shape == "tet_mesh" else _mesh_area(mesh_nodes, mesh_tris)   # volume / D
         density = None
     else:
-        density = p.number(ob, "density_kg_m3", "object", lo=0.0, strict_lo=True, ref=False)
+        density = p.number(ob, "density_kg_m3", "object", lo=0.0, hi=1e5, strict_lo=True, ref=False)
         mass, area = None, None
     obj = dict(shape=shape, width_mm=W, height_mm=H, thickness_mm=None if box else D, depth_mm=D if box else None,
                mass_g=mass, density_kg_m3=density, area_mm2=area, mesh_file=ob.get("mesh_file"),
@@ -666,6 +714,14 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         keys = ("nx", "ny", "nz") if box else ("nx", "ny")
         for k in keys:
             obj[k] = p.number(ob, k, "object", default={"hypothesis": k}, lo=1)
+            hi_cells = int(builtin[k].bounds[1])
+            if not isinstance(obj[k], Ref):       # cells as given: a whole number within the built-in range
+                if not (isinstance(ob[k], int) and not isinstance(ob[k], bool) and 1 <= ob[k] <= hi_cells):
+                    _err(f"object.{k}", f"must be a whole number of cells in [1, {hi_cells}], got {show(ob[k])}")
+                obj[k] = int(ob[k])
+        fixed_cells = [obj[k] for k in keys if not isinstance(obj[k], Ref)]
+        if len(fixed_cells) == len(keys):
+            check_mesh_size(fixed_cells, "object." + "/".join(keys))
         obj["pattern"] = p.choice(ob, "pattern", "object", TET_PATTERNS if box else ("union_jack", "right"),
                                   default={"hypothesis": "pattern"})
         lv = ob.get("mesh_levels")
@@ -684,6 +740,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         for a, b in zip(lv, lv[1:]):
             if any(bb != 2 * aa for aa, bb in zip(a, b)):
                 _err("object.mesh_levels", f"each level must halve the previous one's cells ({a} -> {b})")
+        check_mesh_size(lv[-1], "object.mesh_levels (its finest level, the error check's reference)")
         obj["mesh_levels"] = tuple(tuple(r) for r in lv)
 
     # supports
@@ -811,19 +868,24 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     if published is not None:
         _keys(published, "published", ("file", "target", "trial", "markers"), ("source",))
         ptext = _read_file(files, base_dir, published["file"], "published.file")
-        rows = [r for r in csv.DictReader(io.StringIO("\n".join(
-            ln for ln in ptext.splitlines() if ln.strip() and not ln.startswith("#"))))]
         try:
+            rows = [r for r in csv.DictReader(io.StringIO("\n".join(
+                ln for ln in ptext.splitlines() if ln.strip() and not ln.startswith("#"))))]
             errs = {(int(r["trial"]), int(r["marker"])): (float(r["abs_error_x"]), float(r["abs_error_y"]))
                     for r in rows}
-        except (KeyError, ValueError) as exc:
-            raise SceneError(f"published.file: columns trial, marker, abs_error_x, abs_error_y needed ({exc})")
+        except (KeyError, ValueError, TypeError, csv.Error) as exc:     # TypeError: a short row's None
+            raise SceneError(f"published.file: every row needs trial, marker, abs_error_x, abs_error_y "
+                             f"({show(str(exc))})") from None
+        bad = [k for k, v in errs.items() if not all(math.isfinite(x) and x >= 0 for x in v)]
+        if bad:
+            _err("published.file", f"published errors must be finite and >= 0 (mm); trial, marker {bad[0]} "
+                 f"has {errs[bad[0]]}")
         tgt, tr, ms = published["target"], published["trial"], published["markers"]
         if not (isinstance(tgt, str) and tgt.replace("_", "").replace("-", "").isalnum()) \
                 or tgt in ("joint", "joint_same_offset") or tgt.startswith("trial_"):
             _err("published.target", f"a name of letters, digits, '_' or '-', not a target of the engine's "
                  f"own (joint, trial_<t>), got {tgt!r}")
-        if not (isinstance(tr, int) and isinstance(ms, list) and ms and all(isinstance(m, int) for m in ms)):
+        if not (_whole(tr) and isinstance(ms, list) and ms and all(_whole(m) for m in ms)):
             _err("published", f"trial must be an integer and markers a list of integers, got {tr!r}, {ms!r}")
         missing = [m for m in ms if (tr, m) not in markers.labels or (tr, m) not in errs]
         if missing:
@@ -831,6 +893,10 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                  "the published file")
         published = dict(target=tgt, trial=tr, markers=ms, errors=errs, source=str(published.get("source", "")))
 
+    if shape in ("rectangle", "box"):          # the mesh of the hypotheses' defaults
+        dflt = {n: h.default for n, h in final.items()}
+        check_mesh_size([value(obj[k], dflt) for k in (("nx", "ny", "nz") if box else ("nx", "ny"))],
+                        "object (its cells at the hypotheses' defaults)")
     source = dict(toml=text, files=files, markers_file=mfile)
     hyp_order = tuple(final[n] for n in list(declared) + [n for n in builtin if n not in declared])
     return SceneDef(name=name, title=title, doc=doc, obj=obj, supports=tuple(supports), loads=tuple(loads),
@@ -907,9 +973,11 @@ def _mesh_bytes(files, base_dir, name) -> bytes:
     if name in files:
         return base64.b64decode(files[name].encode())
     path = Path(base_dir or ".") / name
-    if not path.is_file():
-        _err("object.mesh_file", f"file {str(path)!r} does not exist")
-    data = path.read_bytes()
+    _check_data_path(path, "object.mesh_file", MAX_MESH_BYTES)
+    try:
+        data = path.read_bytes()
+    except OSError as exc:
+        _err("object.mesh_file", f"cannot read {show(str(path), 200)}: {exc.strerror or exc}")
     files[name] = base64.b64encode(data).decode()
     return data
 
@@ -937,6 +1005,61 @@ def scene_from_source(source: dict, path: str = "") -> SceneDef:
 
 #: spec and scene files are small; anything larger is not one (and is not read into memory)
 MAX_TEXT_BYTES = 16_000_000
+#: data files a scene names (marker and published CSVs) and mesh files: larger ones are refused
+#: before they are read (a video's marker table of 1,000 frames x 50 markers is about 4 MB)
+MAX_DATA_BYTES = 64_000_000
+MAX_MESH_BYTES = 256_000_000
+#: an object's sizes (mm) and mass (g) at most: larger ones are typing errors, not agar
+MAX_SIZE_MM = 1e5
+MAX_MASS_G = 1e9
+#: the most nodes a mesh may have: a 3D box of 48 x 16 x 48 cells (39,200 nodes) needs 8 GB and
+#: 51 s to factorize on the 2-core development machine; a 2D mesh of 1,000 x 1,000 cells ~2 GB
+MAX_NODES = {2: 1_100_000, 3: 60_000}
+#: parsed spec and scene files nest at most this deep (arrays, tables, dotted keys)
+MAX_NESTING = 8
+#: integers beyond this are no count or size this engine takes (and do not fit a float exactly)
+MAX_INT = 2**53
+
+#: string literals of TOML and JSON (multi-line, basic, literal), removed before counting nesting
+_STRINGS = re.compile(r'"""[\s\S]*?"""' + r"|'''[\s\S]*?'''" + r'|"(?:[^"\\\n]|\\.)*"' + r"|'[^'\n]*'")
+#: a bare or dotted key before '=' (or in a [table] header): its parts nest like tables
+_KEY_LINE = re.compile(r"^[ \t]*\[{0,2}[ \t]*([A-Za-z0-9_\-. \t]+?)[ \t]*(?:\]{0,2}[ \t]*$|=)", re.M)
+
+
+def check_nesting(text: str, what: str, error=None, limit: int = MAX_NESTING) -> None:
+    """Refuse ``text`` (TOML or JSON) that nests deeper than ``limit`` before any parser sees it:
+    brackets and braces outside strings, and dotted keys (``a.b.c = 1``). Python's parsers
+    recurse (a 100,000-deep array is a RecursionError) or build the tree first (a 100,000-part
+    dotted key costs a minute and gigabytes), so the check is lexical and linear."""
+    error = error or SceneError
+    bare = _STRINGS.sub('""', text)
+    b = np.frombuffer(bare.encode("utf-8", "replace"), dtype=np.uint8)
+    step = np.zeros(b.size, dtype=np.int64)
+    step[(b == ord("[")) | (b == ord("{"))] = 1
+    step[(b == ord("]")) | (b == ord("}"))] = -1
+    depth = int(np.cumsum(step).max()) if step.size else 0
+    dots = max((m.group(1).count(".") for m in _KEY_LINE.finditer(bare)), default=0)
+    if depth > limit + 1 or dots >= limit:
+        raise error(f"{what} nests deeper than {limit} levels (arrays, tables or dotted keys); "
+                    "a spec or scene is a few flat tables")
+
+
+def check_parsed(obj, what: str, error=None) -> None:
+    """Refuse integers beyond :data:`MAX_INT` anywhere in a parsed file, naming the field (TOML
+    and JSON allow integers of any length; no count or size here is one, and they overflow
+    floats)."""
+    error = error or SceneError
+    stack = [(obj, "")]
+    while stack:
+        node, where = stack.pop()
+        items = node.items() if isinstance(node, dict) else enumerate(node) if isinstance(node, list) else ()
+        for k, v in items:
+            at = (f"{where}.{k}" if where else str(k)) if isinstance(k, str) else f"{where}[{k}]"
+            if isinstance(v, int) and not isinstance(v, bool) and abs(v) > MAX_INT:
+                raise error(f"{what}: {at} = an integer of {len(str(abs(v)))} digits; numbers here are at most "
+                            f"{MAX_INT:.3g} in magnitude")
+            if isinstance(v, (dict, list)):
+                stack.append((v, at))
 
 
 def path_kind(path) -> str:
