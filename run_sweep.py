@@ -169,6 +169,10 @@ def cmd_study(args) -> int:
         print(f"  locking nu = {r['nu']}: P1 union_jack {r['union_jack_error_mm']:.3f} mm, "
               f"right {r['right_error_mm']:.3f} mm vs P2")
     print("model choice:", json.dumps(rep["choice"], indent=1))
+    print("the engine's operating point for the default sweep (its mesh and step checks), at this point:")
+    for r in rep["engine"]["rows"]:
+        print(f"  {r['name']:<17} {r['level'][0]}x{r['level'][1]}, RK4 at {r['fraction']:g} x limit: error "
+              f"{r['error_mm']:.2e} mm (mesh and step), {1e3 * r['seconds_per_point']:.2f} ms/point")
     return 0
 
 

@@ -60,3 +60,20 @@ def test_right_diagonal_mesh_locks_and_union_jack_does_not():
 def test_the_dynamic_form_is_unaffordable_for_agar_and_the_engine_says_so():
     rows = study.stiffness_table(viscosities=(1e3,), nx=30, ny=12)
     assert rows[0]["dynamic_steps_to_6s"] > 1e6 and rows[0]["quasi_static_steps_to_6s"] < 100
+
+
+def test_the_engines_operating_point_moves_to_within_the_budget_at_its_cost(point):
+    """The speed/accuracy chart's engine points: the default sweep's chosen mesh and step (its
+    checks, not this test's) against an independent Richardson reference at the study point;
+    each finer choice is more accurate and costs more; the current one is within the budget."""
+    conv = study.mesh_convergence(point, levels=((12, 5), (24, 10)), ref_levels=((96, 40), (192, 80)),
+                                  patterns=("union_jack",))
+    eng = study.engine_operating_points(point, conv, batch=2)
+    rows = {r["name"]: r for r in eng["rows"]}
+    assert rows["now"]["level"] == [96, 40], eng["mesh_reason"]
+    errs = [rows[k]["error_mm"] for k in ("first default", "previous default", "now")]
+    cost = [rows[k]["seconds_per_point"] for k in ("first default", "previous default", "now")]
+    assert errs[0] > errs[1] > errs[2] and errs[2] <= study.ERROR_BUDGET_MM, errs
+    assert cost[0] < cost[2], cost
+    # 24 x 10's error at this point is the mesh series' own (exact in time) plus the step's
+    assert abs(errs[0] - conv["union_jack"]["max_error_mm"][1]) < 0.01

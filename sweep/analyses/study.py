@@ -15,7 +15,9 @@ representative material point and writes PNG charts plus the numbers (JSON) unde
 * locking: marker error against nu -> 0.5 for both triangulations against a P2 reference
   (scikit-fem);
 * stiffness: what the dynamic form would cost for realistic agar viscosities;
-* the model choice: coarsest mesh within 0.1 mm, the form, the largest safe step.
+* the model choice: coarsest mesh within 0.1 mm, the form, the largest safe step; and the
+  engine's own operating point for the default sweep (its checks' mesh and step, and its
+  earlier choices) on the speed/accuracy chart.
 
 Units: mm for marker errors, s for times, SI elsewhere.
 """
@@ -121,6 +123,7 @@ def mesh_convergence(point: StudyPoint, levels=MESH_LEVELS, ref_levels=REFERENCE
     ref = fine[-1] + (fine[-1] - fine[-2]) / (2.0**p_use - 1.0)
     out["reference_error_estimate_mm"] = float(np.abs(ref - fine[-1]).max())
     out["reference_order_used"] = p_use
+    out["reference_mm"] = ref.tolist()
     for pat in patterns:
         h = [r[2] for r in raw[pat]]
         err = [float(np.abs(r[0] - ref).max()) for r in raw[pat]]
@@ -147,6 +150,33 @@ def time_convergence(point: StudyPoint, nx=24, ny=10, fractions=(0.9, 0.5, 0.25,
     return dict(dt_limit=float(dt_lim[0]), rk4=rows,
                 order=observed_order([r["dt"] for r in asym], [r["error_mm"] for r in asym]),
                 exact_seconds_per_point=sec / batch)
+
+
+#: the default sweep's meshes over the project's history: the first (a check at the grid's middle
+#: E), the second (its largest displacement, the ends of the offset only)
+EARLIER_DEFAULT_LEVELS = {"first default": (24, 10), "previous default": (48, 20)}
+
+
+def engine_operating_points(point: StudyPoint, conv, batch=32):
+    """Where the engine runs the default sweep on the speed/accuracy chart: the mesh and RK4 step
+    its checks choose for ``DEFAULT_SPEC`` (and its earlier choices), each timed at this point
+    (RK4 at the chosen step fraction, batched) and measured against the mesh series' reference
+    (so the error is the mesh's and the step's together)."""
+    from sweep.engine.spec import DEFAULT_SPEC, validate_spec
+
+    spec = validate_spec(DEFAULT_SPEC)
+    now = (int(spec["hypotheses"]["nx"]), int(spec["hypotheses"]["ny"]))
+    fraction = float(spec["step_fraction"])
+    ref = np.asarray(conv["reference_mm"])
+    levels = dict(EARLIER_DEFAULT_LEVELS, **{"now": now})
+    mats = point.materials(batch)
+    rows = []
+    for name, (nx, ny) in levels.items():
+        prob, obs, t = scene_problem(point, nx, ny)
+        res, sec = _timed(lambda: simulate(prob, mats, t, safety=fraction, observe=obs))
+        rows.append(dict(name=name, level=[nx, ny], fraction=fraction, seconds_per_point=sec / batch,
+                         error_mm=float(np.abs(_markers_mm(res.u[-1, :, 0]) - ref).max())))
+    return dict(rows=rows, mesh_reason=spec["mesh_reason"], dt_reason=spec["dt_reason"])
 
 
 def peers(point: StudyPoint, nx=24, ny=10, rtols=(1e-3, 1e-5, 1e-7)):
@@ -387,7 +417,7 @@ def _pareto(points):
     return idx
 
 
-def plot_speed_accuracy(conv, tconv, peer, dyn, png):
+def plot_speed_accuracy(conv, tconv, peer, dyn, png, engine=None):
     fig = Figure(figsize=(7.5, 5.5))
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
@@ -415,6 +445,14 @@ def plot_speed_accuracy(conv, tconv, peer, dyn, png):
     par = _pareto(allpts)
     pts = sorted(allpts[i] for i in par)
     ax.loglog([p[0] for p in pts], [p[1] for p in pts], "k:", lw=2, label="Pareto front")
+    if engine:       # the engine's own operating point for the default sweep, and where it was
+        rows = engine["rows"]
+        ax.loglog([r["seconds_per_point"] for r in rows], [r["error_mm"] for r in rows], "-", color="0.5", lw=1,
+                  zorder=2)
+        for r, mk in zip(rows, ("X", "P", "*")):
+            ax.loglog([r["seconds_per_point"]], [r["error_mm"]], mk, ms=13, mec="k", zorder=5,
+                      label=f"engine, default sweep ({r['name']}): {r['level'][0]}x{r['level'][1]}, RK4 at "
+                            f"{r['fraction']:g} of its limit")
     ax.axhline(READING_STEP_MM, color="tab:red", lw=1, label="Table I reading step 0.5 mm")
     ax.axhline(ERROR_BUDGET_MM, color="tab:orange", lw=1, ls="--", label="budget 0.1 mm")
     ax.set_xlabel("time per sweep point (s)")
@@ -481,10 +519,11 @@ def run_study(out_dir="results/study", quick=False) -> dict:
         lock = []
         print("locking study skipped: scikit-fem is not installed (pip install -e '.[test]')")
     choice = choose_model(conv, tconv, point)
+    engine = engine_operating_points(point, conv, batch=4 if quick else 32)
     report = dict(point=point.__dict__, convergence=conv, time=tconv, peers=peer, dynamic=dyn,
-                  stiffness=stiff, stability=stab, locking=lock, choice=choice)
+                  stiffness=stiff, stability=stab, locking=lock, choice=choice, engine=engine)
     (out_dir / "study.json").write_text(json.dumps(report, indent=1, default=float))
-    plot_speed_accuracy(conv, tconv, peer, dyn, out_dir / "speed_accuracy.png")
+    plot_speed_accuracy(conv, tconv, peer, dyn, out_dir / "speed_accuracy.png", engine)
     if stab:
         plot_stability(stab, out_dir / "stability.png")
     if lock:

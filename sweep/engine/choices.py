@@ -309,7 +309,8 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
               f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "
               f"grid's worst case (largest displacement {amp:.3g} mm near {where}; relative error up to "
               f"{rel:.2%} of the elastic response against a Richardson reference from {scene.mesh_levels[-2]} "
-              f"and {scene.mesh_levels[-1]}), over a lattice of {n_cases} cases ({n_pos} load positions) "
+              f"and {scene.mesh_levels[-1]}), over a lattice of {n_cases} case{'s' * (n_cases != 1)} ({n_pos} load "
+              f"position{'s' * (n_pos != 1)}) "
               f"(estimates by level {by_level} mm)")
     if level is not None:
         reason = "set by the spec; " + reason
