@@ -424,12 +424,13 @@ def plot_speed_accuracy(conv, tconv, peer, dyn, png, engine=None):
     series = []
     for pat, mk in (("union_jack", "o-"), ("right", "s-")):
         d = conv[pat]
-        series.append((f"mesh refinement, {pat} (time exact)", d["seconds_per_point"], d["max_error_mm"], mk))
-    series.append(("RK4 quasi-static (24x10), steps 0.06-0.9 of limit",
+        series.append((f"mesh refinement, {pat} (time exact): mesh error", d["seconds_per_point"], d["max_error_mm"],
+                       mk))
+    series.append(("RK4 quasi-static (24x10), steps 0.06-0.9 of limit: time error only",
                    [r["seconds_per_point"] for r in tconv["rk4"]], [r["error_mm"] for r in tconv["rk4"]], "^-"))
     for m, mk in (("BDF", "v--"), ("Radau", "d--")):
         rows = [r for r in peer["rows"] if r["method"] == m]
-        series.append((f"solve_ivp {m} (24x10), rtol 1e-3-1e-7", [r["seconds_per_point"] for r in rows],
+        series.append((f"solve_ivp {m} (24x10), rtol 1e-3-1e-7: time error only", [r["seconds_per_point"] for r in rows],
                        [max(r["error_mm"], 1e-12) for r in rows], mk))
     for r in dyn:
         lab = f"dynamic RK4 {r['mesh'][0]}x{r['mesh'][1]}"
@@ -444,7 +445,7 @@ def plot_speed_accuracy(conv, tconv, peer, dyn, png, engine=None):
         allpts += list(zip(t, e))
     par = _pareto(allpts)
     pts = sorted(allpts[i] for i in par)
-    ax.loglog([p[0] for p in pts], [p[1] for p in pts], "k:", lw=2, label="Pareto front")
+    ax.loglog([p[0] for p in pts], [p[1] for p in pts], "k:", lw=2, label="Pareto front of the points drawn")
     if engine:       # the engine's own operating point for the default sweep, and where it was
         rows = engine["rows"]
         ax.loglog([r["seconds_per_point"] for r in rows], [r["error_mm"] for r in rows], "-", color="0.5", lw=1,
@@ -452,16 +453,15 @@ def plot_speed_accuracy(conv, tconv, peer, dyn, png, engine=None):
         for r, mk in zip(rows, ("X", "P", "*")):
             ax.loglog([r["seconds_per_point"]], [r["error_mm"]], mk, ms=13, mec="k", zorder=5,
                       label=f"engine, default sweep ({r['name']}): {r['level'][0]}x{r['level'][1]}, RK4 at "
-                            f"{r['fraction']:g} of its limit")
+                            f"{r['fraction']:g} of its limit: mesh + time error")
     ax.axhline(READING_STEP_MM, color="tab:red", lw=1, label="Table I reading step 0.5 mm")
     ax.axhline(ERROR_BUDGET_MM, color="tab:orange", lw=1, ls="--", label="budget 0.1 mm")
     ax.set_xlabel("time per sweep point (s)")
     ax.set_ylabel("max marker error at 6 s (mm)")
     ax.set_title("ultrasonic scene, three-element: speed against accuracy")
-    ax.legend(fontsize=7)
+    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
+    fig.savefig(png, dpi=120, bbox_inches="tight")
 
 
 def plot_stability(cases, png):
