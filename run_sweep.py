@@ -46,7 +46,17 @@ def cmd_run(args) -> int:
     from sweep.engine.runner import run_sweep
     from sweep.engine.spec import SpecError
     from sweep.engine.storage import ResultFileError
+    from sweep.engine.filelock import holder
 
+    # a file another run is writing is refused before the spec's checks (seconds of mesh and
+    # step checks): the runner takes the lock itself, this only answers sooner
+    early = Path(args.out) if args.out else ROOT / "results" / (
+        "default_sweep.h5" if args.spec is None else Path(args.spec).stem + ".h5")
+    busy = holder(early)
+    if busy:
+        print(f"error: {early} is being written by another run ({busy}); wait for it to finish (or stop it), "
+              "or choose another --out", file=sys.stderr)
+        return 2
     try:
         spec, default_out = _spec_from(args)
     except SpecError as exc:
@@ -77,7 +87,9 @@ def cmd_run(args) -> int:
 
         signal.signal(signal.SIGINT, signal.SIG_IGN)     # stopping: a further Ctrl-C changes nothing
         again = " ".join(sys.argv)
-        print(f"\ninterrupted: finished chunks are saved in {out}.\n"
+        saved = (f"finished chunks are saved in {out}" if out.exists() else
+                 f"stopped before {out} was created; nothing was computed")
+        print(f"\ninterrupted: {saved}.\n"
               f"resume with: python {again}   (the same command continues where it stopped)",
               file=sys.stderr)
         return 130

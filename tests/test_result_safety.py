@@ -295,3 +295,20 @@ def test_a_stale_temporary_is_removed_and_resume_says_why(reference, tmp_path):
     assert not (tmp_path / "r.h5.creating").exists()
     assert run(spec, out, "--jobs", "1", "--quiet").returncode == 0
     assert_identical(out, ref)
+
+
+def test_a_file_being_written_is_refused_before_the_specs_checks(tmp_path, capsys):
+    """The answer to a second run comes before its spec's seconds of mesh and step checks: a
+    spec that would fail validation still gets the 'being written' refusal, and nothing is
+    created."""
+    import run_sweep
+    from sweep.engine.filelock import ResultLock
+
+    out = tmp_path / "x.h5"
+    bad = tmp_path / "bad.toml"
+    bad.write_text("not a spec")
+    with ResultLock(out, argv=["first", "run"]):
+        rc = run_sweep.main(["run", str(bad), "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "being written by another run" in err[0] and "first run" in err[0], err
+    assert not out.exists()
