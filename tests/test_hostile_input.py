@@ -431,3 +431,26 @@ def test_random_value_edits_of_a_scene_file_are_refused_or_valid(seed, tmp_path,
     rc, out, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
     if rc != 0:
         assert_refused(rc, err, [], out_dir)
+
+
+def test_brackets_in_comments_and_strings_are_not_nesting(tmp_path, capsys):
+    """The lexical nesting check skips TOML comments and strings: a valid scene whose comments
+    open brackets they never close (``# range [0, 1)``) and whose title holds ``[[[`` is valid."""
+    text, files = _my()
+    text = "".join(f"# note {k}: range [0, 1) of [[[[ \n" for k in range(12)) + text.replace(
+        'title = "', 'title = "[[[[[[[[[[ ', 1)
+    _scene_case(tmp_path / "case", text, files)
+    rc, out, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    assert rc == 0, err
+    assert "[[[[[[[[[[" in out
+
+
+def test_every_shipped_and_documented_file_passes_the_nesting_check():
+    from sweep.scenes.format import check_nesting
+
+    files = list((ROOT / "sweep" / "scenes").glob("*.toml")) + list((ROOT / "specs").glob("*")) + \
+        list((ROOT / "tests" / "data").rglob("*.toml"))
+    assert len(files) >= 6
+    for f in files:
+        if f.suffix in (".toml", ".json"):
+            check_nesting(f.read_text(), str(f))

@@ -1020,8 +1020,10 @@ MAX_NESTING = 8
 #: integers beyond this are no count or size this engine takes (and do not fit a float exactly)
 MAX_INT = 2**53
 
-#: string literals of TOML and JSON (multi-line, basic, literal), removed before counting nesting
-_STRINGS = re.compile(r'"""[\s\S]*?"""' + r"|'''[\s\S]*?'''" + r'|"(?:[^"\\\n]|\\.)*"' + r"|'[^'\n]*'")
+#: string literals of TOML and JSON (multi-line, basic, literal) and TOML comments, removed
+#: (whichever starts first, scanning left to right) before counting nesting
+_STRINGS = re.compile(r'"""[\s\S]*?"""' + r"|'''[\s\S]*?'''" + r'|"(?:[^"\\\n]|\\.)*"' + r"|'[^'\n]*'"
+                      + r"|#[^\n]*")
 #: a bare or dotted key before '=' (or in a [table] header): its parts nest like tables
 _KEY_LINE = re.compile(r"^[ \t]*\[{0,2}[ \t]*([A-Za-z0-9_\-. \t]+?)[ \t]*(?:\]{0,2}[ \t]*$|=)", re.M)
 
