@@ -245,3 +245,43 @@ def test_the_time_check_halves_steps_that_output_times_cut_short():
     a = kernels_simulate(prob, mats, scene.t_out(hyp), dt=0.25, substeps=2).u
     b = kernels_simulate(prob, mats, scene.t_out(hyp), dt=0.125).u
     np.testing.assert_array_equal(a, b)
+
+
+def test_a_stored_spec_gives_the_same_per_point_estimates():
+    """A result file keeps its spec as canonical JSON (sorted keys): the lattices' axis order
+    must survive it, or every reader of a stored spec (a resume, ``table``, the analyses)
+    indexes them wrongly while the reshape still succeeds."""
+    import json
+
+    from sweep.engine.spec import restore_spec
+
+    grid = dict(US_GRID, marker_height_mm=[10.0, 18.0], **VISC["three_element"])
+    spec = validate_spec({"scene": "ultrasonic", "model": "three_element", "form": "quasi_static", "grid": grid,
+                          "hypotheses": {"floor": "sliding", "nx": 24, "ny": 10}, "refine": False})
+    spec2 = validate_spec({"scene": "ultrasonic", "model": "three_element", "form": "quasi_static", "grid": grid,
+                           "hypotheses": {"floor": "sliding"}, "refine": False})
+    for s in (spec, spec2):
+        restored = restore_spec(json.loads(s.canonical))
+        p = _random_points(s, np.random.default_rng(11), 16)
+        a, b = evaluate_points(s.data, p), evaluate_points(restored.data, p)
+        for k in ("mesh_error", "time_error"):
+            np.testing.assert_array_equal(a[k], b[k])
+        assert np.isfinite(a["time_error"]).all()
+    assert np.isfinite(evaluate_points(spec2.data, p)["mesh_error"]).all()
+
+
+def test_the_mesh_check_keeps_every_categorical_value():
+    """Load positions share the case budget; categorical values are never dropped from it."""
+    from collections import Counter
+
+    from sweep.engine.choices import mesh_cases
+
+    spec = validate_spec({"scene": "ultrasonic", "model": "elastic", "form": "quasi_static",
+                          "grid": {"E": 1e4, "nu": [0.3, 0.45], "offset_mm": {"lin": [-8.0, 8.0], "n": 17},
+                                   "floor": ["sliding", "fixed"], "load_model": ["pressure", "punch", "node"]},
+                          "hypotheses": {"nx": 24, "ny": 10}, "refine": False})
+    cases = mesh_cases(spec.scene, {"nx": 24, "ny": 10}, spec.axes())
+    combos = Counter((h["floor"], h["load_model"]) for h, off, nu, obs in cases)
+    assert len(combos) == 6 and len(set(combos.values())) == 1, combos
+    offs = sorted({off for h, off, nu, obs in cases})
+    assert offs[0] == -8.0 and offs[-1] == 8.0 and len(offs) >= 2

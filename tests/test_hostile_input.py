@@ -50,6 +50,10 @@ CASES = [
     ("deep_json", ".json", "[" * 100_000 + "]" * 100_000, ["spec file", "nest"]),
     ("deep_toml", ".toml", "a = " + "[" * 100_000 + "]" * 100_000 + "\n", ["spec file", "nest"]),
     ("deep_toml_tables", ".toml", "a = " + "{b = " * 50_000 + "1" + "}" * 50_000 + "\n", ["spec file", "nest"]),
+    ("deep_dotted_quoted", ".toml", ".".join(['"a"'] * 40_000) + " = 1\n", ["spec file", "nest"]),
+    ("deep_dotted_inline", ".toml", "x = {" + ".".join(["a"] * 40_000) + " = 1}\n", ["spec file", "nest"]),
+    # strings that never close, escaped quotes: the nesting scan stays linear (this was quadratic)
+    ("unclosed_strings", ".toml", '"a\\' * 1_000_000, ["spec file"]),
     ("scene_list", ".json", _with(scene=[]), ["scene"]),
     ("model_table", ".json", _with(model={"a": 1}), ["model"]),
     ("form_list", ".json", _with(form=["auto"]), ["form"]),

@@ -48,9 +48,10 @@ def _problem(scene, hyp, offset_mm):
 #: the modulus of the elastic runs that measure the mesh's relative error (the elastic field's
 #: shape does not depend on E; its amplitude is taken from the softest corner)
 E_REF = 1e4
-#: at most this many cases (lattice nodes of the grid) in the mesh check, and at most this many
-#: load positions among them (every grid offset when there are no more; else evenly spaced ones,
-#: both ends included: the lattice's cells then bracket the others)
+#: about this many cases (lattice nodes of the grid) in the mesh check: every categorical value
+#: and numeric end is always kept, and the load positions (at most MAX_POSITIONS: every grid
+#: offset when there are no more, else evenly spaced ones with both ends, whose cells bracket
+#: the others) share the rest
 MAX_CASES = 48
 MAX_POSITIONS = 9
 
@@ -133,13 +134,13 @@ def _extremes(v):
     return sorted({min(v), max(v)})
 
 
-def _positions(v):
-    """The load positions of the mesh check: every value of the offset axis, or MAX_POSITIONS
+def _positions(v, at_most=MAX_POSITIONS):
+    """The load positions of the mesh check: every value of the offset axis, or ``at_most``
     evenly spaced ones (both ends included) of a longer axis."""
     v = sorted(set(float(x) for x in v))
-    if len(v) <= MAX_POSITIONS:
+    if len(v) <= at_most:
         return v
-    return [v[i] for i in np.unique(np.round(np.linspace(0, len(v) - 1, MAX_POSITIONS)).astype(int))]
+    return [v[i] for i in np.unique(np.round(np.linspace(0, len(v) - 1, max(2, at_most))).astype(int))]
 
 
 def mesh_cases(scene, fixed, values):
@@ -154,14 +155,19 @@ def mesh_cases(scene, fixed, values):
     struct = [k for k in values if k in hyp_names and k not in obs and k not in scene.mesh_keys]
     base = scene.check({k: v for k, v in _first_hyp(fixed, values).items() if k not in scene.mesh_keys})
     obs_sets = [dict(zip(obs, c)) for c in itertools.product(*[_extremes(values[k]) for k in obs])]
+    ends = [_extremes(values[k]) for k in struct]
+    n_struct = int(np.prod([len(e) for e in ends])) if ends else 1
+    nus = _extremes(values["nu"])
+    # every categorical value and numeric end is kept; the load positions share what is left of
+    # MAX_CASES (at least both ends of the offset)
+    positions = _positions(values.get("offset_mm", [0.0]), min(MAX_POSITIONS, MAX_CASES // (n_struct * len(nus))))
     cases = []
-    for combo in itertools.product(*[_extremes(values[k]) for k in struct],
-                                   _positions(values.get("offset_mm", [0.0])), _extremes(values["nu"])):
+    for combo in itertools.product(*ends, positions, nus):
         h = dict(base, **dict(zip(struct, combo[:-2])))
         for k in obs:
             h.pop(k, None)
         cases.append((h, float(combo[-2]), float(combo[-1]), obs_sets))
-    return cases[:MAX_CASES]
+    return cases
 
 
 def _softest(values, model):
@@ -262,15 +268,18 @@ def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
         out[lev] = (float(est[c]), float(np.nanmax(r)), float(amp_cell[c]),
                     dict(where[big], offset_mm=axes["offset_mm"][big[0]], nu=axes["nu"][big[1]]))
         fill = float(np.nanmax(r))          # a node no case reached (off the object): the worst
-        lattices[lev] = {"axes": axes, "relative": np.where(np.isfinite(r), r, fill).ravel().tolist()}
+        # 'names' keeps the axes' order: a stored spec is canonical JSON with sorted keys
+        lattices[lev] = {"names": list(axes), "axes": axes,
+                         "relative": np.where(np.isfinite(r), r, fill).ravel().tolist()}
     return out, mat, lattices
 
 
-def lattice_relative(estimate, params) -> np.ndarray:
+def lattice_relative(estimate, params, n: int) -> np.ndarray:
     """Per point (n,): the largest relative error of the lattice nodes around each point (the
     2^d corners of its cell), else the estimate's worst overall. ``estimate``: a mesh or time
-    estimate with an optional 'lattice' {'axes', 'relative'}; ``params``: {name: (n,) array}."""
-    return time_relative(estimate, params)
+    estimate with an optional 'lattice' {'names', 'axes', 'relative'}; ``params``: {name: (n,)
+    array}."""
+    return time_relative(estimate, params, n)
 
 
 def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic", level=None):
@@ -409,15 +418,27 @@ def _time_samples(values, model):
     return samples, axes, valid
 
 
-def time_relative(estimate, params) -> np.ndarray:
-    """Per point (n,): the largest relative time error of the sample lattice's nodes around each
-    point (the 2^d vertices of its cell in the time-step check's lattice), else the worst
-    overall. ``params``: {name: (n,) array} of the points' materials."""
+#: the order of the time-step check's lattice axes (``_time_samples``), for estimates stored before
+#: the lattice carried its 'names' (a stored spec's JSON sorts the keys of 'axes')
+_TIME_AXES = ("E", "nu", "C", "C_ela", "C_vis")
+
+
+def _lattice_names(lat) -> list:
+    if "names" in lat:
+        return list(lat["names"])
+    return [k for k in _TIME_AXES if k in lat["axes"]] + [k for k in lat["axes"] if k not in _TIME_AXES]
+
+
+def time_relative(estimate, params, n: int | None = None) -> np.ndarray:
+    """Per point (n,): the largest relative error of the estimate's lattice nodes around each
+    point (the 2^d vertices of its cell), else the worst overall. ``params``: {name: (n,)
+    array} of the points' lattice coordinates (``n`` given where ``params`` may be empty)."""
     lat = estimate.get("lattice")
-    n = len(next(iter(params.values())))
+    if n is None:
+        n = len(next(iter(params.values())))
     if not lat:
         return np.full(n, estimate["relative"])
-    names = list(lat["axes"])
+    names = _lattice_names(lat)
     rel = np.array(lat["relative"], dtype=np.float64).reshape([len(lat["axes"][k]) for k in names])
     bounds = []
     for k in names:
@@ -500,7 +521,8 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     rel_all[valid] = rel_valid
     est = dict(fraction=f, error_mm=float(err[q]), relative=float(np.nanmax(rel_all)),
                budget_mm=budget_mm, samples=int(ok.sum()),
-               lattice=dict(axes={k: [float(x) for x in v] for k, v in lattice_axes.items()},
+               lattice=dict(names=list(lattice_axes),
+                            axes={k: [float(x) for x in v] for k, v in lattice_axes.items()},
                             relative=[None if not np.isfinite(r) else float(r) for r in rel_all]))
     reason = (f"RK4 step {f:.3g} x each point's stability limit (half-octave ladder): estimated marker time "
               f"error {err[q]:.2g} mm {'<=' if err[q] <= budget_mm else '>'} {budget_mm:g} mm, by step halving "

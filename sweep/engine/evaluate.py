@@ -129,10 +129,10 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     # largest compared marker displacement
     mesh_est = spec.get("mesh_estimate")
     mesh_rel = np.full(n, np.nan) if not mesh_est else lattice_relative(
-        mesh_est, {k: cols[k].astype(np.float64) for k in mesh_est.get("lattice", {}).get("axes", {})})
+        mesh_est, {k: cols[k].astype(np.float64) for k in mesh_est.get("lattice", {}).get("axes", {})}, n)
     time_est = spec.get("time_estimate")
     time_rel = np.full(n, np.nan) if time_est is None else time_relative(
-        time_est, {k: cols[k].astype(np.float64) for k in time_est.get("lattice", {}).get("axes", {})})
+        time_est, {k: cols[k].astype(np.float64) for k in time_est.get("lattice", {}).get("axes", {})}, n)
     step_fraction = spec.get("step_fraction", spec["dt_fraction"])
     offsets = cols["offset_mm"].astype(np.float64)
 

@@ -42,9 +42,7 @@ class ResultLock:
     def __enter__(self):
         for _ in range(10):
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-            try:
-                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-            except OSError:     # BlockingIOError: held by a live process
+            if not _take(fd):     # held by a live process (beyond a probe's momentary shared lock)
                 holder = _read(fd)
                 os.close(fd)
                 raise ResultBusyError(
@@ -93,6 +91,20 @@ def holder(result) -> str | None:
         return None
     finally:
         os.close(fd)
+
+
+def _take(fd, tries: int = 5, wait_s: float = 0.02) -> bool:
+    """``flock(LOCK_EX | LOCK_NB)``, retried briefly: :func:`holder` (``table``, ``check``, a run's
+    early check) holds a shared lock for an instant, which must not make a starting run look
+    refused by 'another run'."""
+    for k in range(tries):
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            return True
+        except OSError:
+            if k + 1 < tries:
+                time.sleep(wait_s)
+    return False
 
 
 def _read(fd) -> str:

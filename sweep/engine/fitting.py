@@ -491,8 +491,8 @@ def fit_method_errors(f, spec_raw: dict, g, r: int, kind: str) -> tuple:
         if "offset_mm" in pars and pars["offset_mm"].size > 1:       # per-trial offsets: the worst
             m = pars["offset_mm"].size
             pars = {k: (v if k == "offset_mm" else np.repeat(v[:1], m)) for k, v in pars.items()}
-            return float(np.max(lattice_relative(est, pars)))
-        return float(lattice_relative(est, {k: v[:1] for k, v in pars.items()})[0]) if axes else est["relative"]
+            return float(np.max(lattice_relative(est, pars, m)))
+        return float(lattice_relative(est, {k: v[:1] for k, v in pars.items()}, 1)[0])
 
     mest = spec_raw.get("mesh_estimate")
     mesh = at_fit(mest) * amp if mest else np.nan

@@ -568,7 +568,7 @@ def _read_file(files, base, name, where):
     path = Path(base) / name
     _check_data_path(path, where, MAX_DATA_BYTES)
     try:
-        text = path.read_bytes().decode("utf-8")
+        text = path.read_text(encoding="utf-8")     # universal newlines, as the carried texts always were
     except UnicodeDecodeError as exc:
         _err(where, f"{show(str(path), 200)} is not UTF-8 text (byte {exc.start})")
     except OSError as exc:
@@ -1020,12 +1020,19 @@ MAX_NESTING = 8
 #: integers beyond this are no count or size this engine takes (and do not fit a float exactly)
 MAX_INT = 2**53
 
-#: string literals of TOML and JSON (multi-line, basic, literal) and TOML comments, removed
-#: (whichever starts first, scanning left to right) before counting nesting
-_STRINGS = re.compile(r'"""[\s\S]*?"""' + r"|'''[\s\S]*?'''" + r'|"(?:[^"\\\n]|\\.)*"' + r"|'[^'\n]*'"
-                      + r"|#[^\n]*")
-#: a bare or dotted key before '=' (or in a [table] header): its parts nest like tables
-_KEY_LINE = re.compile(r"^[ \t]*\[{0,2}[ \t]*([A-Za-z0-9_\-. \t]+?)[ \t]*(?:\]{0,2}[ \t]*$|=)", re.M)
+#: string literals of TOML and JSON (multi-line, basic, literal; an escape takes the character
+#: after it, so an escaped quote ends nothing) and TOML comments, removed (whichever starts first,
+#: scanning left to right) before counting nesting. Every alternative consumes what it starts
+#: (possessive loops; a string never closed ends at its line's end, or the text's for the
+#: multi-line kinds), so no match fails part-way and the scan is linear in the text
+_STRINGS = re.compile(r'"""(?:[^"\\]|\\[\s\S]|\\\Z|"(?!""))*+(?:"""|\Z)'
+                      r"|'''(?:[^']|'(?!''))*+(?:'''|\Z)"
+                      r'|"(?:[^"\\\n]|\\.|\\$)*+(?:"|$)'
+                      r"|'[^'\n]*+(?:'|$)"
+                      r"|#[^\n]*+", re.M)
+#: runs of key characters and dots (strings are "" by then): a dotted key, bare or quoted, at a
+#: line's start, in a [table] header or inside an inline table; numbers have one dot at most
+_KEY_RUN = re.compile(r'[A-Za-z0-9_\-". \t]+')
 
 
 def check_nesting(text: str, what: str, error=None, limit: int = MAX_NESTING) -> None:
@@ -1040,7 +1047,7 @@ def check_nesting(text: str, what: str, error=None, limit: int = MAX_NESTING) ->
     step[(b == ord("[")) | (b == ord("{"))] = 1
     step[(b == ord("]")) | (b == ord("}"))] = -1
     depth = int(np.cumsum(step).max()) if step.size else 0
-    dots = max((m.group(1).count(".") for m in _KEY_LINE.finditer(bare)), default=0)
+    dots = max((m.group(0).count(".") for m in _KEY_RUN.finditer(bare)), default=0)
     if depth > limit + 1 or dots >= limit:
         raise error(f"{what} nests deeper than {limit} levels (arrays, tables or dotted keys); "
                     "a spec or scene is a few flat tables")
