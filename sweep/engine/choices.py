@@ -424,9 +424,13 @@ _TIME_AXES = ("E", "nu", "C", "C_ela", "C_vis")
 
 
 def _lattice_names(lat) -> list:
+    """The lattice's axes in the order of its flat 'relative' list."""
     if "names" in lat:
         return list(lat["names"])
-    return [k for k in _TIME_AXES if k in lat["axes"]] + [k for k in lat["axes"] if k not in _TIME_AXES]
+    axes = lat["axes"]
+    if "offset_mm" in axes:       # a mesh lattice: offset, nu, then the marker placements
+        return ["offset_mm", "nu"] + [k for k in axes if k not in ("offset_mm", "nu")]
+    return [k for k in _TIME_AXES if k in axes] + [k for k in axes if k not in _TIME_AXES]
 
 
 def time_relative(estimate, params, n: int | None = None) -> np.ndarray:
