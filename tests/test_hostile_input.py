@@ -458,3 +458,37 @@ def test_every_shipped_and_documented_file_passes_the_nesting_check():
     for f in files:
         if f.suffix in (".toml", ".json"):
             check_nesting(f.read_text(), str(f))
+
+
+#: valid TOML whose strings and comments hold brackets, dots and escaped triple quotes
+TRICKY_VALID = '''# a comment with [[[[[[[[[[ unbalanced
+a = "x[[[[[[[[[[ # not a comment"
+b = """multi
+[[[[[[[[[[
+line with \\""" escaped and "quotes" """
+c = [1, 2] # [[[[[[[[[[
+d = '[[[[[[[[[[.a.b.c.d.e.f.g.h.i'
+e = \'\'\'
+[[[[[[[[[[[ a.b.c.d.e.f.g.h.i.j
+\'\'\'
+f = """ends with quotes"" """
+"g"."h" = 1
+[t.u]
+v = [[1.5, 2.5], [3.5]]
+w = {x.y = 1, z = "]]]]"}
+'''
+
+
+def test_valid_toml_with_tricky_strings_passes_the_nesting_check():
+    import tomllib
+
+    from sweep.scenes.format import check_nesting
+
+    parsed = tomllib.loads(TRICKY_VALID)           # it is valid TOML
+    assert parsed["b"].count('"""') == 1 and parsed["t"]["u"]["w"]["z"] == "]]]]"
+    check_nesting(TRICKY_VALID, "tricky")
+    # an escaped triple quote inside a nested array's string: a scan that ended the string there
+    # opened a phantom one that swallowed the closing brackets and refused the file
+    escaped = 'a = [[[[[["""x\\"""y"""]]]]]]\nb = """z"""\nc = [[[[1]]]]\n'
+    assert tomllib.loads(escaped)["a"] == [[[[[['x"""y']]]]]]
+    check_nesting(escaped, "escaped")
