@@ -46,7 +46,7 @@ def cmd_run(args) -> int:
     from sweep.engine.runner import run_sweep
     from sweep.engine.spec import SpecError
     from sweep.engine.storage import ResultFileError
-    from sweep.engine.filelock import holder
+    from sweep.engine.filelock import busy_message, holder
 
     # a file another run is writing is refused before the spec's checks (seconds of mesh and
     # step checks): the runner takes the lock itself, this only answers sooner
@@ -54,8 +54,7 @@ def cmd_run(args) -> int:
         "default_sweep.h5" if args.spec is None else Path(args.spec).stem + ".h5")
     busy = holder(early)
     if busy:
-        print(f"error: {early} is being written by another run ({busy}); wait for it to finish (or stop it), "
-              "or choose another --out", file=sys.stderr)
+        print(f"error: {busy_message(early, busy)}", file=sys.stderr)
         return 2
     try:
         spec, default_out = _spec_from(args)

@@ -274,14 +274,6 @@ def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
     return out, mat, lattices
 
 
-def lattice_relative(estimate, params, n: int) -> np.ndarray:
-    """Per point (n,): the largest relative error of the lattice nodes around each point (the
-    2^d corners of its cell), else the estimate's worst overall. ``estimate``: a mesh or time
-    estimate with an optional 'lattice' {'names', 'axes', 'relative'}; ``params``: {name: (n,)
-    array}."""
-    return time_relative(estimate, params, n)
-
-
 def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic", level=None):
     """(level, reason, estimate) for a sweep, level the chosen (nx, ny) or (nx, ny, nz): the coarsest level whose estimated marker error
     at the grid's largest displacement is within the budget (``level``: the spec's own mesh,
@@ -433,10 +425,11 @@ def _lattice_names(lat) -> list:
     return [k for k in _TIME_AXES if k in axes] + [k for k in axes if k not in _TIME_AXES]
 
 
-def time_relative(estimate, params, n: int | None = None) -> np.ndarray:
-    """Per point (n,): the largest relative error of the estimate's lattice nodes around each
-    point (the 2^d vertices of its cell), else the worst overall. ``params``: {name: (n,)
-    array} of the points' lattice coordinates (``n`` given where ``params`` may be empty)."""
+def lattice_relative(estimate, params, n: int | None = None) -> np.ndarray:
+    """Per point (n,): the largest relative error of a mesh or time estimate's lattice nodes
+    around each point (the 2^d vertices of its cell), else the estimate's worst overall.
+    ``params``: {name: (n,) array} of the points' lattice coordinates (``n`` given where
+    ``params`` may be empty: an estimate without a lattice)."""
     lat = estimate.get("lattice")
     if n is None:
         n = len(next(iter(params.values())))
@@ -517,7 +510,7 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
             break
         f = f * min(0.5, 0.8 * (budget_mm / err[q]) ** 0.25)
     worst = {n: float(v[ok][q]) for n, v in samples.items()}
-    # per point, the estimate is the relative error of the lattice nodes around it (time_relative)
+    # per point, the estimate is the relative error of the lattice nodes around it (lattice_relative)
     # times its own amplitude
     rel_all = np.full(valid.size, np.nan)
     rel_valid = np.full(int(valid.sum()), np.nan)

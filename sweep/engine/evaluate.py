@@ -14,7 +14,7 @@ import numpy as np
 
 from kernels import correspondence_applies, material_batch, material_faults, simulate, simulate_exact
 
-from .choices import lattice_relative, time_relative
+from .choices import lattice_relative
 from .model import plane_stress_equivalent, scene_model
 
 STATUS_PENDING, STATUS_OK, STATUS_UNSTABLE, STATUS_REJECTED = 0, 1, 2, 3
@@ -131,7 +131,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     mesh_rel = np.full(n, np.nan) if not mesh_est else lattice_relative(
         mesh_est, {k: cols[k].astype(np.float64) for k in mesh_est.get("lattice", {}).get("axes", {})}, n)
     time_est = spec.get("time_estimate")
-    time_rel = np.full(n, np.nan) if time_est is None else time_relative(
+    time_rel = np.full(n, np.nan) if time_est is None else lattice_relative(
         time_est, {k: cols[k].astype(np.float64) for k in time_est.get("lattice", {}).get("axes", {})}, n)
     step_fraction = spec.get("step_fraction", spec["dt_fraction"])
     offsets = cols["offset_mm"].astype(np.float64)

@@ -45,9 +45,7 @@ class ResultLock:
             if not _take(fd):     # held by a live process (beyond a probe's momentary shared lock)
                 holder = _read(fd)
                 os.close(fd)
-                raise ResultBusyError(
-                    f"{self.result} is being written by another run ({holder or 'holder unknown'}); "
-                    "wait for it to finish (or stop it), or choose another --out") from None
+                raise ResultBusyError(busy_message(self.result, holder)) from None
             # the holder we waited on may have unlinked the file we opened: lock the live one
             try:
                 same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
@@ -73,6 +71,12 @@ class ResultLock:
             os.close(self.fd)
             self.fd = None
         return False
+
+
+def busy_message(result, who: str | None) -> str:
+    """What a run is told about a result file another run holds."""
+    return (f"{result} is being written by another run ({who or 'holder unknown'}); "
+            "wait for it to finish (or stop it), or choose another --out")
 
 
 def holder(result) -> str | None:
