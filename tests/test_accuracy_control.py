@@ -285,3 +285,60 @@ def test_the_mesh_check_keeps_every_categorical_value():
     assert len(combos) == 6 and len(set(combos.values())) == 1, combos
     offs = sorted({off for h, off, nu, obs in cases})
     assert offs[0] == -8.0 and offs[-1] == 8.0 and len(offs) >= 2
+
+
+def test_a_hypothesis_that_places_the_load_is_checked_at_every_grid_position(tmp_path):
+    """A weight placed by a hypothesis (``x_mm = {hypothesis = "weight_x_mm"}``) moves the load
+    as the offset does: every grid value of it is a lattice node of the mesh check (not its ends
+    only, which missed the worst cell), so the estimate equals, to round-off, that of the same
+    positions through ``offset_mm`` on the original scene, lattice and per-point estimates
+    included. With both swept, their nodes share the case budget, each keeping its ends."""
+    from pathlib import Path
+
+    from sweep.engine.choices import MAX_CASES, load_position_hypotheses, mesh_cases
+
+    data = Path(__file__).resolve().parent / "data" / "my_experiment"
+    scene = (data / "my_experiment.toml").read_text()
+    levels = "mesh_levels = [[12, 5], [24, 10], [48, 20], [96, 40], [192, 80]]\n"
+    weight = "x_mm = 30.0                  # centred on the top face\n"
+    assert scene.count(levels) == 1 and scene.count(weight) == 1
+    scene = scene.replace(levels, "mesh_levels = [[12, 5], [24, 10], [48, 20]]\n")
+    (tmp_path / "markers.csv").write_text((data / "markers.csv").read_text())
+    (tmp_path / "offset.toml").write_text(scene)
+    (tmp_path / "placed.toml").write_text(scene.replace(weight, 'x_mm = {hypothesis = "weight_x_mm"}\n')
+                                          + '\n[hypotheses.weight_x_mm]\ndefault = 30.0\nunit = "mm"\n')
+    xs = [22.0, 26.0, 30.0, 34.0, 38.0]
+
+    def spec(name, grid):
+        return validate_spec({"scene": str(tmp_path / name), "model": "elastic", "form": "quasi_static",
+                              "grid": dict({"E": 1e4, "nu": [0.3, 0.4]}, **grid), "refine": False})
+
+    by_offset = spec("offset.toml", {"offset_mm": [x - 30.0 for x in xs]})
+    placed = spec("placed.toml", {"weight_x_mm": xs})
+    assert load_position_hypotheses(placed.scene) == ("weight_x_mm",)
+    assert load_position_hypotheses(by_offset.scene) == ()
+    a, b = by_offset["mesh_estimate"], placed["mesh_estimate"]
+    assert b["lattice"]["axes"]["weight_x_mm"] == xs and b["lattice"]["axes"]["offset_mm"] == [0.0]
+    assert a["lattice"]["axes"]["offset_mm"] == [x - 30.0 for x in xs]
+    assert b["level"] == a["level"]
+    for k in ("error_mm", "relative", "amplitude_mm"):
+        assert b[k] == pytest.approx(a[k], rel=1e-9), (k, a, b)
+    assert a["lattice"]["names"] == ["offset_mm", "nu"] and b["lattice"]["names"] == ["offset_mm", "nu", "weight_x_mm"]
+    np.testing.assert_allclose(np.reshape(b["lattice"]["relative"], (2, 5)),
+                               np.reshape(a["lattice"]["relative"], (5, 2)).T, rtol=1e-9)
+    assert "(5 load positions)" in placed["mesh_reason"]
+    # per point, between the nodes too: the lattice is read along weight_x_mm as along the offset
+    x = np.array([22.0, 25.0, 31.5, 38.0])
+    pa = evaluate_points(by_offset.data, {"E": np.full(4, 1e4), "nu": np.full(4, 0.35), "offset_mm": x - 30.0})
+    pb = evaluate_points(placed.data, {"E": np.full(4, 1e4), "nu": np.full(4, 0.35), "offset_mm": np.zeros(4),
+                                       "weight_x_mm": x})
+    assert (pa["status"] == 1).all() and (pb["status"] == 1).all()
+    np.testing.assert_allclose(pb["mesh_error"], pa["mesh_error"], rtol=1e-9)
+    # swept with the offset: both axes' nodes share the budget fairly, ends kept, within MAX_CASES
+    values = dict(placed.axes(), offset_mm=list(np.linspace(-4.0, 4.0, 17)), weight_x_mm=list(np.linspace(22, 38, 17)))
+    cases = mesh_cases(placed.scene, dict(placed["hypotheses"]), values)
+    offs = sorted({off for h, off, nu, obs in cases})
+    wxs = sorted({h["weight_x_mm"] for h, off, nu, obs in cases})
+    assert len(cases) <= MAX_CASES and len(cases) == len(offs) * len(wxs) * 2
+    assert abs(len(offs) - len(wxs)) <= 1 and min(len(offs), len(wxs)) > 2
+    assert (offs[0], offs[-1], wxs[0], wxs[-1]) == (-4.0, 4.0, 22.0, 38.0)

@@ -5,7 +5,8 @@ time-error budget, chosen per sweep.
 Mesh (:func:`choose_mesh`): with one Poisson ratio the viscoelastic field is the elastic
 one scaled by J(t) (correspondence principle), so a level's *relative* marker error is
 measured on the elastic quasi-static response (algebraic: a few static solves) against a
-Richardson extrapolation of the two finest levels, at every load position of the grid,
+Richardson extrapolation of the two finest levels, at every load position of the grid (the
+offset's and those of every hypothesis that places a load, :func:`load_position_hypotheses`),
 both ends of nu and of every marker-placement hypothesis and every categorical value: a
 lattice of relative errors. A point's estimate is the largest relative error of the
 lattice nodes around it times its own largest compared marker displacement; the sweep's
@@ -49,11 +50,15 @@ def _problem(scene, hyp, offset_mm):
 #: shape does not depend on E; its amplitude is taken from the softest corner)
 E_REF = 1e4
 #: about this many cases (lattice nodes of the grid) in the mesh check: every categorical value
-#: and numeric end is always kept, and the load positions (at most MAX_POSITIONS: every grid
-#: offset when there are no more, else evenly spaced ones with both ends, whose cells bracket
-#: the others) share the rest
+#: and numeric end is always kept, and the load positions share the rest: per load-position axis
+#: (the offset, each hypothesis that places a load) at most MAX_POSITIONS values, every grid value
+#: when there are no more, else evenly spaced ones with both ends, whose cells bracket the others;
+#: with several such axes the largest share shrinks first (:func:`_position_counts`)
 MAX_CASES = 48
 MAX_POSITIONS = 9
+#: the fields of a scene's load (sweep.scenes.format) that place it on the object: a weight's,
+#: cylinder's or point force's x_mm (and y_mm), a 3D weight's z_mm, a pressure's from_x_mm and to_x_mm
+LOAD_POSITION_FIELDS = ("x_mm", "y_mm", "z_mm", "from_x_mm", "to_x_mm")
 
 
 def _markers_mm(scene, hyp, offset_mm, E, nu, compared, obs_hyps=None):
@@ -135,38 +140,71 @@ def _extremes(v):
 
 
 def _positions(v, at_most=MAX_POSITIONS):
-    """The load positions of the mesh check: every value of the offset axis, or ``at_most``
-    evenly spaced ones (both ends included) of a longer axis."""
+    """The load positions of the mesh check along one axis (the offset, or a hypothesis that
+    places a load): every value of the axis, or ``at_most`` evenly spaced ones (both ends
+    included) of a longer axis."""
     v = sorted(set(float(x) for x in v))
     if len(v) <= at_most:
         return v
     return [v[i] for i in np.unique(np.round(np.linspace(0, len(v) - 1, max(2, at_most))).astype(int))]
 
 
+def load_position_hypotheses(scene) -> tuple:
+    """The numeric hypotheses that place a load, in the scene's hypothesis order: those a load's
+    position field (``LOAD_POSITION_FIELDS``) refers to, e.g. ``x_mm = {hypothesis =
+    "weight_x_mm"}``. Like the offset, they move the load over the object."""
+    from sweep.scenes.format import Ref
+
+    named = set()
+    for ld in scene.scene.loads:
+        for k in LOAD_POSITION_FIELDS:
+            if isinstance(ld.get(k), Ref):
+                named.update(ld[k].names)
+    return tuple(h.name for h in scene.hypotheses
+                 if h.name in named and h.choices is None and h.name not in scene.mesh_keys)
+
+
+def _position_counts(lengths, budget, at_most=MAX_POSITIONS):
+    """Nodes per load-position axis (``lengths``: its distinct grid values): all of them up to
+    ``at_most``; where their product exceeds ``budget``, the largest share is cut by one until it
+    fits (a fair share of the budget), never below both ends."""
+    n = [min(int(m), at_most) for m in lengths]
+    while int(np.prod(n)) > budget and max(n) > 2:
+        n[n.index(max(n))] -= 1
+    return n
+
+
 def mesh_cases(scene, fixed, values):
     """The lattice of the mesh check: [(problem hypotheses, offset, nu, [observation
-    hypothesis sets])] over every categorical value, every load position (:func:`_positions`),
+    hypothesis sets])] over every categorical value, every load position (:func:`_positions`
+    along the offset and along each swept hypothesis that places a load,
+    :func:`load_position_hypotheses`: their nodes share the case budget, :func:`_position_counts`),
     both ends of nu and of every other numeric axis; the observation sets are both ends of each
     marker-placement hypothesis. The largest marker displacement, and the largest relative
-    error, need not sit at an end of the offset (a weight right above a marker), so every
+    error, need not sit at an end of a load's position (a weight right above a marker), so every
     position is a node."""
     hyp_names = {h.name for h in scene.hypotheses}
     obs = [k for k in scene.observation_only if k in values]
-    struct = [k for k in values if k in hyp_names and k not in obs and k not in scene.mesh_keys]
+    placing = [k for k in load_position_hypotheses(scene) if k in values]
+    struct = [k for k in values if k in hyp_names and k not in obs and k not in scene.mesh_keys
+              and k not in placing]
     base = scene.check({k: v for k, v in _first_hyp(fixed, values).items() if k not in scene.mesh_keys})
     obs_sets = [dict(zip(obs, c)) for c in itertools.product(*[_extremes(values[k]) for k in obs])]
     ends = [_extremes(values[k]) for k in struct]
     n_struct = int(np.prod([len(e) for e in ends])) if ends else 1
     nus = _extremes(values["nu"])
-    # every categorical value and numeric end is kept; the load positions share what is left of
-    # MAX_CASES (at least both ends of the offset)
-    positions = _positions(values.get("offset_mm", [0.0]), min(MAX_POSITIONS, MAX_CASES // (n_struct * len(nus))))
+    # every categorical value and numeric end is kept; the load positions (the offset's, then
+    # each load-placing hypothesis's) share what is left of MAX_CASES (at least both ends of each)
+    pos_axes = [values.get("offset_mm", [0.0])] + [values[k] for k in placing]
+    counts = _position_counts([len({float(x) for x in v}) for v in pos_axes], MAX_CASES // (n_struct * len(nus)))
+    positions = [_positions(v, c) for v, c in zip(pos_axes, counts)]
     cases = []
-    for combo in itertools.product(*ends, positions, nus):
-        h = dict(base, **dict(zip(struct, combo[:-2])))
+    for combo in itertools.product(*ends, *positions, nus):
+        h = dict(base, **dict(zip(struct, combo[:len(struct)])))
+        h.update(zip(placing, combo[len(struct) + 1:-1]))
         for k in obs:
             h.pop(k, None)
-        cases.append((h, float(combo[-2]), float(combo[-1]), obs_sets))
+        cases.append((h, float(combo[len(struct)]), float(combo[-1]), obs_sets))
     return cases
 
 
@@ -215,8 +253,9 @@ def _cell_max(a):
 def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
     """Estimated marker discretization error of every mesh level over the grid.
 
-    Every case of :func:`mesh_cases` is a lattice node (offset x nu x marker placement; the
-    categorical values' worst taken at each node). Per node: the relative marker error of each
+    Every case of :func:`mesh_cases` is a lattice node (offset x nu x each swept hypothesis that
+    places a load x marker placement; the worst of the other hypotheses' values taken at each
+    node). Per node: the relative marker error of each
     level (elastic response against a Richardson reference) and the largest compared marker
     displacement at the grid's softest material corner (coarsest level, scaled to the converged
     amplitude). Returns ({level: (estimate mm, worst relative error, amplitude mm, description
@@ -229,10 +268,12 @@ def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
     mat = _softest(values, model)
     cases = mesh_cases(scene, fixed, values)
     obs = [k for k in scene.observation_only if k in values]
+    placing = [k for k in load_position_hypotheses(scene) if k in values]
     pos = sorted({c[1] for c in cases})
     nus = sorted({c[2] for c in cases})
+    place_axes = {k: sorted({c[0][k] for c in cases}) for k in placing}
     obs_axes = {k: _extremes(values[k]) for k in obs}
-    axes = dict({"offset_mm": pos, "nu": nus}, **obs_axes)
+    axes = dict({"offset_mm": pos, "nu": nus}, **place_axes, **obs_axes)
     shape = [len(v) for v in axes.values()]
     rel, amp = {}, np.full(shape, np.nan)
     where = {}
@@ -244,7 +285,8 @@ def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
                                         tuple(tuple(sorted(o.items())) for o in obs_sets),
                                         None if level is None else tuple(level))
         for k, o in enumerate(obs_sets):
-            node = (pos.index(off), nus.index(nu)) + tuple(obs_axes[n].index(o[n]) for n in obs)
+            node = ((pos.index(off), nus.index(nu)) + tuple(place_axes[n].index(hyp[n]) for n in placing)
+                    + tuple(obs_axes[n].index(o[n]) for n in obs))
             a = a0[k] * growth[k]
             if np.isfinite(a) and not a <= amp[node]:
                 amp[node] = a
@@ -305,7 +347,9 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
                        if k in values or k in scene.observation_only]
                       + [f"{k} = {v:.3g}" for k, v in mat.items()])
     by_level = ", ".join(f"{'x'.join(map(str, lv))}: {worst[lv][0]:.3f}" for lv in levels if lv in worst)
-    n_pos = len(lattices[chosen]["axes"]["offset_mm"])
+    # load positions: the nodes of the offset and of every load-placing hypothesis
+    n_pos = int(np.prod([len(v) for k, v in lattices[chosen]["axes"].items()
+                         if k == "offset_mm" or k in load_position_hypotheses(scene)]))
     reason = (f"mesh {' x '.join(map(str, chosen))} ({scene.pattern(dict(hyp))}): estimated marker discretization "
               f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "
               f"grid's worst case (largest displacement {amp:.3g} mm near {where}; relative error up to "
