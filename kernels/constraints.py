@@ -228,17 +228,23 @@ def edge_pressure_load(mesh: TriMesh, thickness: float, x_lo, x_hi, pressure, si
 def rigid_body_modes(mesh) -> np.ndarray:
     """Translations and infinitesimal rotations about the centroid: (n_dofs, 3) in 2D
     (x, y, rotation about z), (n_dofs, 6) in 3D (x, y, z, rotations about x, y, z)."""
-    d = mesh.dim
-    X = mesh.nodes - mesh.nodes.mean(axis=0)
+    return rigid_modes_of(mesh.nodes)
+
+
+def rigid_modes_of(nodes) -> np.ndarray:
+    """:func:`rigid_body_modes` of the points ``nodes`` (n, 2 or 3), about their centroid:
+    (2 n, 3) or (3 n, 6), DOFs interleaved."""
+    n, d = nodes.shape
+    X = nodes - nodes.mean(axis=0)
     if d == 2:
         x, y = X.T
-        R = np.zeros((mesh.n_dofs, 3))
+        R = np.zeros((2 * n, 3))
         R[0::2, 0] = 1.0
         R[1::2, 1] = 1.0
         R[0::2, 2] = -y
         R[1::2, 2] = x
         return R
-    R = np.zeros((mesh.n_dofs, 6))
+    R = np.zeros((3 * n, 6))
     for a in range(3):
         R[a::3, a] = 1.0
         # rotation about axis a: u = e_a x X
@@ -266,19 +272,86 @@ class ConstraintSet:
         return tuple(g.name for g in self.groups)
 
     def check_restrains(self, mesh: TriMesh):
-        """Raise if the set leaves a rigid-body motion of the object free."""
+        """Raise if the set leaves a rigid-body motion of any connected part of the object free
+        (see :func:`free_rigid_motions`)."""
         if not self.groups:
             raise ValueError("no constraints: the object is free to drift (needs a floor)")
-        R = rigid_body_modes(mesh)
-        M = self.A.T @ R
-        s = np.linalg.svd(np.asarray(M), compute_uv=False)
-        if s.size < R.shape[1] or s[-1] <= 1e-10 * s[0]:
-            motions = "x, y translation and rotation" if mesh.dim == 2 else \
-                "x, y, z translations and rotations"
-            raise ValueError(
-                f"constraint set {self.key()} leaves the object free to drift: "
-                f"it does not restrain every rigid-body motion ({motions})"
-            )
+        free = free_rigid_motions(mesh, self.A)
+        if free:
+            raise ValueError(f"constraint set {self.key()} leaves the object free to drift: it does not "
+                             f"restrain every rigid-body motion ({describe_free(mesh, free)})")
+
+
+def connected_parts(mesh) -> tuple[int, np.ndarray]:
+    """(number of parts, part of each node (n_nodes,)): the mesh's cells joined by shared nodes."""
+    from scipy.sparse.csgraph import connected_components
+
+    c = mesh.cells
+    rows = np.repeat(c[:, 0], c.shape[1] - 1)
+    cols = c[:, 1:].ravel()
+    G = sp.coo_matrix((np.ones(rows.size), (rows, cols)), shape=(mesh.n_nodes, mesh.n_nodes))
+    return connected_components(G, directed=False)
+
+
+#: names of the rigid motions in :func:`rigid_body_modes`' order
+MOTIONS = {2: ("translation along x", "translation along y", "rotation in the x-y plane"),
+           3: ("translation along x", "translation along y", "translation along z", "rotation about x",
+               "rotation about y", "rotation about z")}
+
+
+def free_rigid_motions(mesh, A) -> list:
+    """The rigid-body motions that constraints ``A`` (n_dofs, m) leave free, part by part.
+
+    Each connected part of the mesh (:func:`connected_parts`) moves rigidly without straining:
+    its translations and rotations about its own centroid, scaled to a largest displacement of 1,
+    are free unless ``A^T r != 0``. Returns [(part, n_parts, nodes of the part (k,), free
+    motions (n_free, 3 or 6) in the basis of :data:`MOTIONS`)]; [] when every part is held. The
+    KKT system of the quasi-static form is singular exactly when this is not empty.
+    """
+    n_parts, part = connected_parts(mesh)
+    A = sp.csc_matrix(A)
+    out = []
+    for p in range(n_parts):
+        nodes = np.flatnonzero(part == p)
+        Rp = rigid_modes_of(mesh.nodes[nodes])
+        Rp /= np.abs(Rp).max(axis=0)          # each motion's largest nodal displacement 1
+        R = np.zeros((mesh.n_dofs, Rp.shape[1]))
+        R[(mesh.dim * nodes[:, None] + np.arange(mesh.dim)).ravel()] = Rp
+        M = np.asarray(A.T @ R)
+        if M.size == 0 or not np.any(M):
+            out.append((p, n_parts, nodes, np.eye(R.shape[1])))
+            continue
+        if M.shape[0] < M.shape[1]:              # fewer constraints than motions: pad with zeros
+            M = np.vstack([M, np.zeros((M.shape[1] - M.shape[0], M.shape[1]))])
+        _, s, Vt = np.linalg.svd(M, full_matrices=False)
+        free = Vt[s <= 1e-9 * max(1.0, s[0])]
+        if free.size:
+            out.append((p, n_parts, nodes, free))
+    return out
+
+
+def describe_free(mesh, free, scale: float = 1.0, unit: str = "m") -> str:
+    """The free motions of :func:`free_rigid_motions` in words, naming the part where the mesh has
+    several (its node count and centroid, the coordinates times ``scale``, in ``unit``)."""
+    parts = []
+    for p, n_parts, nodes, F in free:
+        names = MOTIONS[mesh.dim]
+        words = []
+        for v in F:
+            big = np.flatnonzero(np.abs(v) > 0.3 * np.abs(v).max())
+            # a rotation about another point than the centroid has translations too: name the rotation
+            rot = big[big >= mesh.dim]
+            w = " and ".join(names[i] for i in (rot if rot.size else big))
+            if w not in words:
+                words.append(w)
+        what = ", ".join(words) if len(F) < len(names) else "every rigid motion (nothing holds it)"
+        if n_parts > 1:
+            c = scale * mesh.nodes[nodes].mean(axis=0)
+            parts.append(f"part {p + 1} of {n_parts} ({nodes.size} nodes around "
+                         f"({', '.join(f'{x:.4g}' for x in c)}) {unit}): {what}")
+        else:
+            parts.append(f"free: {what}")
+    return "; ".join(parts)
 
 
 @dataclass(frozen=True)

@@ -10,6 +10,7 @@ Degrees of freedom are interleaved: node ``i`` owns DOFs ``2 i`` (x) and
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 import scipy.sparse as sp
@@ -59,22 +60,81 @@ class TriMesh:
         edges = np.stack([p[:, 1] - p[:, 0], p[:, 2] - p[:, 1], p[:, 0] - p[:, 2]], axis=1)
         return float(np.sqrt((edges**2).sum(axis=2)).max())
 
-    def boundary_nodes(self, side: str, tol: float | None = None) -> np.ndarray:
-        """Indices of nodes on one side of the bounding box ('bottom', 'top', 'left', 'right')."""
-        x, y = self.nodes[:, 0], self.nodes[:, 1]
-        lo, hi = self.nodes.min(axis=0), self.nodes.max(axis=0)
-        tol = 1e-9 * float(max(hi - lo)) if tol is None else tol
-        sel = {
-            "bottom": np.abs(y - lo[1]) <= tol,
-            "top": np.abs(y - hi[1]) <= tol,
-            "left": np.abs(x - lo[0]) <= tol,
-            "right": np.abs(x - hi[0]) <= tol,
-        }
-        if side not in sel:
-            raise ValueError(f"side must be one of {sorted(sel)}, got {side!r}")
-        idx = np.flatnonzero(sel[side])
-        key = x[idx] if side in ("bottom", "top") else y[idx]
+    def boundary_nodes(self, side: str) -> np.ndarray:
+        """Indices of the nodes on one side ('bottom', 'top', 'left', 'right'), sorted along it.
+
+        A side is found from the mesh's own boundary edges (edges of one triangle only), not
+        from exact coordinates: an edge belongs to 'top' when its outward normal lies within
+        :data:`SIDE_ANGLE_DEG` of +y and both its nodes lie within :data:`SIDE_BAND` (a fraction
+        of the mesh's extent along y) of the bounding box's top; likewise for the other sides.
+        A mesh file whose flat top is off by round-off or a few micrometres at one node keeps its
+        whole top edge (with exact coordinates only the highest node was 'top'). A structured
+        rectangle gets exactly its four sides.
+        """
+        return side_nodes(self.nodes, self.boundary_edges, side, SIDES_2D)
+
+    @cached_property
+    def boundary_edges(self) -> np.ndarray:
+        """Edges (n_edges, 2) that belong to one triangle only, counter-clockwise around the
+        mesh (the outward normal of (a, b) is (y_b - y_a, x_a - x_b))."""
+        t = self.tris
+        e = np.concatenate([t[:, [0, 1]], t[:, [1, 2]], t[:, [2, 0]]])
+        return e[facet_counts(e, self.n_nodes) == 1]
+
+
+#: a boundary facet belongs to a side when its outward normal is within this angle of the
+#: side's axis ...
+SIDE_ANGLE_DEG = 10.0
+#: ... and each of its nodes lies within this fraction of the mesh's extent along that axis
+#: of the bounding box's face (0.5 % of a 25 mm block is 0.125 mm)
+SIDE_BAND = 5e-3
+#: side -> (axis, +1 for the max face / -1 for the min face)
+SIDES_2D = {"left": (0, -1), "right": (0, 1), "bottom": (1, -1), "top": (1, 1)}
+
+
+def facet_counts(facets: np.ndarray, n_nodes: int) -> np.ndarray:
+    """How many times each facet (an edge or a triangle: rows of node indices, in any order)
+    occurs in ``facets`` (n_facets,): 1 on the boundary, 2 inside, more where cells overlap.
+    One integer key per sorted facet (a row-wise ``np.unique`` is ten times slower)."""
+    s = np.sort(facets, axis=1).astype(np.int64)
+    key = s[:, 0]
+    for k in range(1, s.shape[1]):
+        key = key * np.int64(n_nodes) + s[:, k]
+    _, inv, cnt = np.unique(key, return_inverse=True, return_counts=True)
+    return cnt[inv.ravel()]
+
+
+def facet_normals(nodes: np.ndarray, facets: np.ndarray) -> np.ndarray:
+    """Outward unit normals (n_facets, dim) of boundary facets: 2D edges listed counter-clockwise
+    around the mesh, 3D triangles with (b - a) x (c - a) outward."""
+    p = nodes[facets]
+    if nodes.shape[1] == 2:
+        d = p[:, 1] - p[:, 0]
+        n = np.column_stack([d[:, 1], -d[:, 0]])
+    else:
+        n = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    return n / np.linalg.norm(n, axis=1, keepdims=True)
+
+
+def side_nodes(nodes: np.ndarray, facets: np.ndarray, side: str, sides: dict) -> np.ndarray:
+    """Nodes of the boundary ``facets`` on one side of the bounding box (see
+    :meth:`TriMesh.boundary_nodes`), sorted by x, then z, then y (the 2D top and bottom by x,
+    the 2D left and right by y)."""
+    if side not in sides:
+        raise ValueError(f"side must be one of {sorted(sides)}, got {side!r}")
+    axis, sign = sides[side]
+    lo, hi = nodes.min(axis=0), nodes.max(axis=0)
+    face = hi[axis] if sign > 0 else lo[axis]
+    band = SIDE_BAND * float(hi[axis] - lo[axis]) + 1e-9 * float(max(hi - lo))
+    n = facet_normals(nodes, facets)
+    near = np.all(np.abs(nodes[facets][:, :, axis] - face) <= band, axis=1)
+    facing = sign * n[:, axis] >= np.cos(np.radians(SIDE_ANGLE_DEG))
+    idx = np.unique(facets[near & facing])
+    if nodes.shape[1] == 2:
+        key = nodes[idx, 0] if axis == 1 else nodes[idx, 1]
         return idx[np.argsort(key, kind="stable")]
+    x, y, z = nodes[idx].T
+    return idx[np.lexsort((y, z, x))]
 
 
 def signed_areas(nodes: np.ndarray, tris: np.ndarray) -> np.ndarray:
@@ -88,7 +148,9 @@ def check_mesh(nodes, tris) -> TriMesh:
     """Validate a triangulation and return it as a :class:`TriMesh`.
 
     Raises ``ValueError`` for an empty mesh, bad shapes, non-finite coordinates,
-    out-of-range vertex indices, and clockwise or degenerate triangles.
+    out-of-range vertex indices, clockwise or degenerate triangles, a triangle listed twice,
+    an edge shared by more than two triangles, triangles that overlap (their areas sum to more
+    than their boundary encloses) and nodes of no triangle.
     """
     nodes = np.ascontiguousarray(nodes, dtype=np.float64)
     tris = np.ascontiguousarray(tris, dtype=np.int64)
@@ -111,6 +173,33 @@ def check_mesh(nodes, tris) -> TriMesh:
             f"clockwise triangles {cw[:10].tolist()}: vertices must follow each triangle "
             "counter-clockwise (seed paper, Section II-a)"
         )
+    # the geometry as a whole: a triangle listed twice, or two that overlap, would add their
+    # stiffness where the object has one layer of material (and pass every check above)
+    dup = facet_counts(tris, nodes.shape[0])
+    if dup.max() > 1:
+        first = np.flatnonzero(dup > 1)[:10].tolist()
+        raise ValueError(f"{int((dup > 1).sum())} triangles listed more than once (the same three nodes), "
+                         f"e.g. {first}: remove the repeats")
+    e = np.concatenate([tris[:, [0, 1]], tris[:, [1, 2]], tris[:, [2, 0]]])
+    shared = facet_counts(e, nodes.shape[0])
+    if shared.max() > 2:
+        bad_e = np.unique(np.sort(e[shared > 2], axis=1), axis=0)
+        raise ValueError(f"{bad_e.shape[0]} edge(s) shared by more than two triangles, e.g. nodes "
+                         f"{bad_e[0].tolist()} (overlapping or non-manifold mesh)")
+    b = e[shared == 1]
+    p = nodes[b]
+    # the boundary's enclosed area (shoelace over the counter-clockwise boundary edges) equals the
+    # triangles' total area exactly when no triangle overlaps another
+    enclosed = 0.5 * float(np.sum(p[:, 0, 0] * p[:, 1, 1] - p[:, 1, 0] * p[:, 0, 1]))
+    if abs(S.sum() - enclosed) > 1e-9 * S.sum():
+        raise ValueError(f"the triangles overlap (their areas sum to {S.sum():.6g}, the boundary encloses "
+                         f"{enclosed:.6g}): a tangled or folded mesh")
+    used = np.zeros(nodes.shape[0], bool)
+    used[tris.ravel()] = True
+    if not used.all():
+        free = np.flatnonzero(~used)
+        raise ValueError(f"{free.size} node(s) belong to no triangle, e.g. {free[:10].tolist()} (remove "
+                         "them: a free node makes the stiffness singular)")
     return TriMesh(nodes, tris)
 
 

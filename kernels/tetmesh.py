@@ -10,14 +10,23 @@ Degrees of freedom are interleaved: node ``i`` owns DOFs ``3 i`` (x), ``3 i + 1`
 """
 from __future__ import annotations
 
+import contextlib
+import io
 from dataclasses import dataclass
+from functools import cached_property
 from itertools import permutations
 
 import numpy as np
 import scipy.sparse as sp
 
+from .mesh import facet_counts, side_nodes
+
 TET_PATTERNS = ("kuhn", "mirrored")
 SIDES = {"left": (0, 0), "right": (0, 1), "bottom": (1, 0), "top": (1, 1), "front": (2, 0), "back": (2, 1)}
+#: cell types of meshio below a volume: boundary tags in a mesh file, ignored by the 3D reader
+SURFACE_CELLS = ("vertex", "line", "triangle", "quad", "polygon")
+#: side -> (axis, +1 for the max face / -1 for the min face), as kernels.mesh.side_nodes takes them
+SIDES_SIGNED = {k: (a, 1 if hi else -1) for k, (a, hi) in SIDES.items()}
 
 
 @dataclass(frozen=True)
@@ -62,22 +71,23 @@ class TetMesh:
         e = np.stack([p[:, b] - p[:, a] for a in range(4) for b in range(a + 1, 4)], axis=1)
         return float(np.sqrt((e**2).sum(axis=2)).max())
 
-    def boundary_nodes(self, side: str, tol: float | None = None) -> np.ndarray:
+    def boundary_nodes(self, side: str) -> np.ndarray:
         """Nodes on one face of the bounding box: 'left'/'right' (x), 'bottom'/'top' (y),
-        'front'/'back' (z min/max); sorted by their coordinates (x, then z, then y)."""
-        if side not in SIDES:
-            raise ValueError(f"side must be one of {sorted(SIDES)}, got {side!r}")
-        axis, hi = SIDES[side]
-        lo_, hi_ = self.nodes.min(axis=0), self.nodes.max(axis=0)
-        tol = 1e-9 * float(max(hi_ - lo_)) if tol is None else tol
-        c = self.nodes[:, axis]
-        idx = np.flatnonzero(np.abs(c - (hi_[axis] if hi else lo_[axis])) <= tol)
-        x, y, z = self.nodes[idx].T
-        return idx[np.lexsort((y, z, x))]
+        'front'/'back' (z min/max); sorted by their coordinates (x, then z, then y).
+
+        Found from the surface triangles (:meth:`boundary_faces`) whose outward normal lies
+        within :data:`kernels.mesh.SIDE_ANGLE_DEG` of the face's axis and whose nodes lie within
+        :data:`kernels.mesh.SIDE_BAND` of the bounding box's face, as in 2D
+        (:meth:`kernels.mesh.TriMesh.boundary_nodes`); a structured box gets exactly its faces."""
+        return side_nodes(self.nodes, self.boundary_faces(), side, SIDES_SIGNED)
 
     def boundary_faces(self) -> np.ndarray:
         """Triangles (n_faces, 3) of the surface: tet faces that belong to one tet only,
         oriented with outward normals."""
+        return self._boundary_faces
+
+    @cached_property
+    def _boundary_faces(self) -> np.ndarray:
         faces, shared = _faces(self.tets)
         return faces[shared == 1]
 
@@ -87,6 +97,9 @@ def _faces(tets):
     from the opposite vertex (outward for a positive tet), and how many tets share each."""
     t = tets
     faces = np.concatenate([t[:, [1, 2, 3]], t[:, [0, 3, 2]], t[:, [0, 1, 3]], t[:, [0, 2, 1]]])
+    n = int(t.max()) + 1 if t.size else 1
+    if float(n) ** 3 < 2.0**62:          # one integer key per face (MAX_NODES keeps 3D meshes here)
+        return faces, facet_counts(faces, n)
     _, inv, cnt = np.unique(np.sort(faces, axis=1), axis=0, return_inverse=True, return_counts=True)
     return faces, cnt[inv.ravel()]
 
@@ -214,19 +227,29 @@ def read_tet_mesh(path, scale: float = 1.0) -> TetMesh:
     """A tetrahedral mesh from any file meshio reads (Gmsh .msh, .vtu, .xdmf, ...).
 
     ``scale`` multiplies the coordinates (e.g. 1e-3 for a file in mm). Every cell block
-    of type 'tetra' is used; other blocks (surface triangles, lines) are ignored.
+    of type 'tetra' is used; surface and line blocks (boundary tags) are ignored, and any
+    other volume cell (hexahedra, wedges, 'tetra10') is refused by name, never dropped.
     Raises ``ValueError`` naming the file for an unreadable file, a file without
     tetrahedra (a 2D mesh, or second-order 'tetra10' cells: P1 needs 4-node tets), and
     every fault :func:`check_tet_mesh` finds.
     """
     import meshio
 
-    try:
-        m = meshio.read(str(path))
+    said = io.StringIO()
+    try:     # meshio prints its readers' complaints (and a coloured 'Error:') before it gives up
+        with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+            m = meshio.read(str(path))
     except (Exception, SystemExit) as exc:   # meshio raises several types, and its VTK/Gmsh
         # readers call sys.exit(1) on a file they cannot parse: a bad file must not end the run
-        raise ValueError(f"mesh file {path}: meshio cannot read it ({type(exc).__name__}: {exc})") from None
+        why = " ".join((said.getvalue() or f"{type(exc).__name__}: {exc}").split())[:300]
+        raise ValueError(f"mesh file {path}: meshio cannot read it ({why})") from None
     blocks = [c.data for c in m.cells if c.type == "tetra"]
+    other = sorted({c.type for c in m.cells if c.type != "tetra" and not c.type.startswith(SURFACE_CELLS)})
+    if other:
+        # a hexahedron or second-order tet dropped without a word would leave a hole in the object
+        raise ValueError(f"mesh file {path}: cells of type {other} are not modelled (the engine takes "
+                         "4-node 'tetra' cells only; surface and line cells are ignored): convert them to "
+                         "tetrahedra or remove them")
     if not blocks:
         kinds = sorted({c.type for c in m.cells}) or ["none"]
         raise ValueError(f"mesh file {path}: no 4-node tetrahedra ('tetra' cells); it has {kinds}")

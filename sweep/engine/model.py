@@ -38,6 +38,17 @@ G = 9.80665          # standard gravity (m/s^2)
 _SCENES: OrderedDict = OrderedDict()     # per-process cache: scene digest -> SceneModel
 
 
+class SceneFault(ValueError):
+    """A scene that cannot be modelled as given (a support that holds nothing, a punch on fewer
+    than two nodes, a weight off the object); ``field`` names the scene file's field to change
+    ('supports[0].region', 'loads[1]'). Its text is the reason a point is rejected, and what
+    :mod:`sweep.engine.scene_check` reports before any work."""
+
+    def __init__(self, field: str, message: str):
+        super().__init__(message)
+        self.field = field
+
+
 def mm(x):
     """mm -> m."""
     return np.asarray(x, dtype=np.float64) * 1e-3
@@ -286,7 +297,7 @@ class SceneModel:
             pts = keep + [(tl, last), (tl, 0.0)]
         return PiecewiseLinear(tuple(p[0] for p in pts), tuple(p[1] for p in pts))
 
-    def _support(self, mesh, s, hyp) -> ConstraintGroup:
+    def _support(self, mesh, s, hyp, i=0) -> ConstraintGroup:
         kind = value(s["kind"], hyp)
         if s["region"] == "bottom" and kind == "fixed":
             return fixed_floor(mesh)
@@ -294,7 +305,10 @@ class SceneModel:
             return sliding_floor(mesh)
         nodes = self.region_nodes(mesh, s["region"])
         if nodes.size == 0:
-            raise ValueError(f"support region {s['region']} selects no node")
+            lo, hi = 1e3 * mesh.nodes.min(axis=0), 1e3 * mesh.nodes.max(axis=0)
+            extent = ", ".join(f"{a} {l:.4g} to {h:.4g}" for a, l, h in zip("xyz", lo, hi))
+            raise SceneFault(f"supports[{i}].region", f"support region {_region_text(s['region'])} selects no "
+                             f"node of the object ({extent} mm): move the box onto the object")
         if kind not in ("pinned", "sliding_x", "sliding_y"):
             raise ValueError(f"support kind {kind!r} is a floor (region 'bottom' only); on region "
                              f"{s['region']} use pinned, sliding_x or sliding_y")
@@ -317,14 +331,22 @@ class SceneModel:
         """The FE problem of ``hyp`` at one load offset, without the per-point force loads."""
         W, H, D = self._geometry()
         mesh = self.mesh(hyp)
-        rho = self.density()
-        supports = [self._support(mesh, s, hyp) for s in self.scene.supports]
+        sched, loads = self.constraints(hyp, offset_mm, mesh)
+        return FEProblem(mesh, None if mesh.dim == 3 else D, self.density(), sched, loads)
+
+    def constraints(self, hyp, offset_mm, mesh):
+        """(ConstraintSchedule, [Load]) of ``hyp`` at one load offset on ``mesh``: the supports and
+        indenters as constraints, switched off at their lift times, and the forces that move with
+        the constraints (a punch's weight, point forces). Raises :class:`SceneFault` naming the
+        field of a support or load that cannot act on this mesh."""
+        W, H, D = self._geometry()
+        supports = [self._support(mesh, s, hyp, i) for i, s in enumerate(self.scene.supports)]
         always, lifted, loads = [], [], []
         top = mesh.boundary_nodes("top")
         xt = mesh.nodes[top, 0]
         # 3D: distance of each top node from a load's centre line (x) or centre (x, z)
         zt = mesh.nodes[top, 2] if mesh.dim == 3 else None
-        for ld in self.scene.loads:
+        for i, ld in enumerate(self.scene.loads):
             kind = ld["kind"]
             if kind == "weight":
                 model = value(ld["model"], hyp)
@@ -332,7 +354,7 @@ class SceneModel:
                     continue                                    # a per-point force: loads()
                 p, R = self._weight_pressure(ld, hyp)
                 x_c = self._load_x(ld, hyp, offset_mm)
-                self._check_on_object(ld, x_c, R, self._load_z(ld, hyp))
+                self._check_on_object(ld, x_c, R, self._load_z(ld, hyp), i)
                 if mesh.dim == 3:
                     r2 = (xt - x_c) ** 2 + (zt - self._load_z(ld, hyp)) ** 2
                     under = r2 <= (R + 1e-9 * W) ** 2
@@ -342,7 +364,10 @@ class SceneModel:
                 if model == "punch":
                     contact = top[under]
                     if contact.size < 2:
-                        raise ValueError("the punch covers fewer than 2 top nodes: refine the mesh")
+                        raise SceneFault(f"loads[{i}]", f"the punch of load {ld['name']!r} ({2e3 * R:g} mm wide) "
+                                         f"covers {contact.size} top node{'s' * (contact.size != 1)} of the "
+                                         f"mesh ({_spacing(mesh, top)}); it needs at least 2: widen it "
+                                         "(diameter_mm) or give finer mesh cells")
                     groups = [rigid_punch(mesh, contact)]
                     F = p * np.pi * R**2 if mesh.dim == 3 else p * 2 * R * D
                     loads.append(Load(ld["name"], point_load(mesh, contact[0], -F), self._profile(ld, hyp)))
@@ -364,7 +389,10 @@ class SceneModel:
                     d = d[inside]
                 contact = top[inside]
                 if contact.size == 0:
-                    raise ValueError("the cylinder touches no top node: increase its depth or refine the mesh")
+                    raise SceneFault(f"loads[{i}]", f"the cylinder of load {ld['name']!r} ({2e3 * R:g} mm, "
+                                     f"pushed {value(ld['depth_mm'], hyp):g} mm deep) touches no top node of the mesh "
+                                     f"({_spacing(mesh, top)}): push it deeper (depth_mm), make it wider "
+                                     "(diameter_mm) or give finer mesh cells")
                 groups = [pushed_nodes(mesh, contact, -(d - gap[inside]), self._profile(ld, hyp))]
             elif kind == "point_force":
                 x = self._load_x(ld, hyp, offset_mm) if ld["moves_with_offset"] else mm(value(ld["x_mm"], hyp))
@@ -388,7 +416,7 @@ class SceneModel:
                 on = [g for ld, gs in lifted if float(value(ld["lift_s"], hyp)) > t0 for g in gs]
                 phases.append((t0, ConstraintSet(tuple(base + on))))
             sched = ConstraintSchedule(tuple(phases))
-        return FEProblem(mesh, None if mesh.dim == 3 else D, rho, sched, loads)
+        return sched, loads
 
     def _load_z(self, ld, hyp):
         """A 3D weight's centre z (m); None in 2D."""
@@ -406,18 +434,20 @@ class SceneModel:
         z_f, z_p = (-g, D) if end == "front" else (D + g, 0.0)
         return np.clip((z - z_f) / (z_p - z_f), 0.0, None)
 
-    def _check_on_object(self, ld, x_c, R, z_c=None):
-        """ValueError where a weight's footprint (centre x_c (and z_c in 3D), radius R, m) leaves
-        the object."""
+    def _check_on_object(self, ld, x_c, R, z_c=None, i=None):
+        """:class:`SceneFault` where a weight's footprint (centre x_c (and z_c in 3D), radius R, m)
+        leaves the object; ``i`` the load's index in the scene file."""
         W, _, D = self._geometry()
         x_c = np.atleast_1d(x_c)
+        if i is None:
+            i = next(k for k, other in enumerate(self.scene.loads) if other is ld)
         if np.any(x_c - R < -1e-9 * W) or np.any(x_c + R > W * (1 + 1e-9)):
-            raise ValueError(f"load {ld['name']!r} ({2e3 * R:g} mm) centred at "
+            raise SceneFault(f"loads[{i}].x_mm", f"load {ld['name']!r} ({2e3 * R:g} mm) centred at "
                              f"{1e3 * float(x_c[np.argmax(np.abs(x_c - W / 2))]):.4g} mm overhangs the "
                              f"{1e3 * W:g} mm object")
         if z_c is not None and (z_c - R < -1e-9 * D or z_c + R > D * (1 + 1e-9)):
-            raise ValueError(f"load {ld['name']!r} ({2e3 * R:g} mm) centred at z = {1e3 * z_c:.4g} mm "
-                             f"overhangs the object's {1e3 * D:g} mm depth")
+            raise SceneFault(f"loads[{i}].z_mm", f"load {ld['name']!r} ({2e3 * R:g} mm) centred at z = "
+                             f"{1e3 * z_c:.4g} mm overhangs the object's {1e3 * D:g} mm depth")
 
     def _cylinder_x(self, ld, hyp, offset_mm):
         x = mm(value(ld["x_mm"], hyp) + (offset_mm if ld["moves_with_offset"] else 0.0))
@@ -499,6 +529,20 @@ class SceneModel:
         P = interp(mesh, np.where(inside[:, None], pts, pts[np.flatnonzero(inside)[0]]))
         keep = sp.diags(np.repeat(inside.astype(float), 2))
         return (keep @ P).tocsr(), inside
+
+
+def _region_text(region) -> str:
+    """A support region as the scene file gives it (a side, or a box in mm)."""
+    if isinstance(region, str):
+        return repr(region)
+    return "{" + ", ".join(f"{k} = [{a:g}, {b:g}]" for k, (a, b) in region.items()) + "}"
+
+
+def _spacing(mesh, top) -> str:
+    """The spacing of the top nodes, for messages: '12 top nodes, 5 mm apart'."""
+    x = np.sort(1e3 * mesh.nodes[top, 0])
+    gaps = np.diff(x)
+    return f"{x.size} top nodes, up to {gaps.max():.3g} mm apart" if gaps.size else f"{x.size} top node"
 
 
 def plane_stress_equivalent(E, nu):

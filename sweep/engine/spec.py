@@ -396,7 +396,16 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
     starts = _int_field(refine, "starts", 2, 0, 20, "refine.")
     maxfev = _int_field(refine, "maxfev", 200, 0, 10000, "refine.")
     compared_mask = np.array([lab in compared for lab in scene.labels()])
+    _check_readings(scene, trials, compared_mask)
     _check_offsets(scene, values["offset_mm"], fixed, values)
+    # the scene's physics on the meshes the sweep may use, before any FE work (milliseconds)
+    from .scene_check import SceneCheckError, check_levels, check_scene, spec_cases
+
+    try:
+        check_scene(scene, spec_cases(scene, fixed, values),
+                    check_levels(scene, any(k in values or k in hyps_fixed for k in scene.mesh_keys)))
+    except SceneCheckError as exc:
+        raise SpecError(f"scene {scene_name!r}: {exc}") from None
     _check_markers_inside(scene, fixed, values, compared_mask)
     from .choices import choose_form, choose_mesh, choose_time_step
 
@@ -437,7 +446,8 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
                 mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, time_error_mm=time_error, step_fraction=step_fraction,
                 time_estimate=time_estimate,
-                warnings=locking_warnings(scene, values, fixed) + scale_warnings(scene, model, form, values, fixed))
+                warnings=list(sdef.markers.notes) + locking_warnings(scene, values, fixed)
+                + scale_warnings(scene, model, form, values, fixed))
     return SweepSpec(data)
 
 
@@ -518,9 +528,22 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
             return
         except ValueError as exc:
             last = exc
-    raise SpecError("markers: compared markers lie outside the object"
-                    + (f" for every one of the grid's {tried} marker placements" if tried > 1 else "")
-                    + f": {last}")
+    from .scene_check import markers_outside
+
+    raise SpecError(f"markers: {markers_outside(last, tried)}")
+
+
+def _check_readings(scene, trials, compared_mask):
+    """Refuse a compared trial none of whose compared markers has a reading after t = 0 (it would
+    vanish from the fits, and the joint fit with it, without a word)."""
+    read = np.isfinite(scene.measured()).any(axis=2).any(axis=0)      # (n_obs,) some reading
+    labels = scene.labels()
+    for t in trials:
+        cols = [c for c, lab in enumerate(labels) if lab[0] == t and compared_mask[c]]
+        if not read[cols].any():
+            raise SpecError(f"trials: trial {t} has no reading after t = 0 of its compared markers "
+                            f"{sorted(labels[c][1] for c in cols)}: nothing of it can be compared; leave it out "
+                            "of trials (or give its readings)")
 
 
 def _count(n: int) -> str:

@@ -76,6 +76,8 @@ def describe_scenes(paths=None) -> str:
         lines.append(f"  markers: {m.measured_mm.shape[1]} in trials {list(m.trials)} ({m.markers_file_name}), "
                      f"{states}; {int(np.isnan(m.measured_mm).any(axis=2).sum())} readings missing; reading "
                      f"step {m.reading_step_mm:g} mm, resolution {m.resolution_mm:g} mm")
+        for note in m.notes:
+            lines.append(f"  WARNING: {note}")
         hyp = {h.name: h.default for h in s.hypotheses}
         pos = m.to_object(hyp)
         W, H = o["width_mm"], o["height_mm"]

@@ -25,6 +25,7 @@ position) follow from the object's size.
 """
 from __future__ import annotations
 
+import contextlib
 import csv
 import hashlib
 import io
@@ -131,6 +132,7 @@ class MarkerData:
     axes: tuple                      # image x and y axes as object unit vectors
     frame_times: tuple | None        # per state: float or Ref, replacing nominal_times_s
     markers_file_name: str = ""
+    notes: tuple = ()                # what the data hold that the engine does not compare (warnings)
 
     @property
     def trials(self) -> tuple:
@@ -299,8 +301,26 @@ class _Parser:
         return r
 
 
+#: names a hypothesis may not take: the models' parameters and the load offset (a spec's grid
+#: axes; a hypothesis named 'E' would place a load while E is swept) and the other per-point
+#: datasets of a result file's /points group (tests/test_scene_check.py checks this list against
+#: sweep.engine.spec.MATERIAL_PARAMS and what sweep.engine.storage writes)
+RESERVED_NAMES = frozenset({"E", "nu", "C", "C_ela", "C_vis", "offset_mm", "status", "reason", "reason_code",
+                            "seconds", "dt", "n_steps", "integrator", "crosscheck_mm", "mesh_error_mm",
+                            "time_error_mm"})
+#: a hypothesis' name: a Python identifier of at most 64 characters (it becomes an HDF5 dataset
+#: name, an attribute name and a spec key)
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+
+
 def _hypothesis(name, tab):
+    if not _NAME.fullmatch(name):
+        _err("hypotheses", f"a hypothesis name is a letter or '_' then letters, digits or '_', at most 64 "
+             f"characters (it names a dataset of the result file), got {show(name)}")
     where = f"hypotheses.{name}"
+    if name in RESERVED_NAMES:
+        _err(where, f"{name!r} is a model parameter or a per-point dataset of the result file "
+             f"({sorted(RESERVED_NAMES)}); name the hypothesis after what it places, e.g. 'weight_x_mm'")
     _keys(tab, where, ("default",), ("doc", "unit", "bounds", "choices"))
     doc = tab.get("doc", "")
     if not isinstance(doc, str):
@@ -364,6 +384,7 @@ LOAD_KINDS = ("weight", "cylinder", "point_force", "pressure")
 WEIGHT_MODELS = ("pressure", "punch", "node")
 SLICES = ("contact_pressure", "depth_average")
 SIDES = ("bottom", "top", "left", "right")
+SIDES_3D = SIDES + ("front", "back")      # a 3D object's faces at z = 0 and z = depth_mm
 
 
 def _history(p, tab, key, where, default):
@@ -384,11 +405,12 @@ def _history(p, tab, key, where, default):
     return tuple(out)
 
 
-def _region(p, tab, where):
+def _region(p, tab, where, sides=None):
+    sides = sides or SIDES
     r = tab.get("region")
     if isinstance(r, str):
-        if r not in SIDES:
-            _err(f"{where}.region", f"a side is one of {list(SIDES)}, got {r!r}")
+        if r not in sides:
+            _err(f"{where}.region", f"a side is one of {list(sides)}, got {show(r)}")
         return r
     if isinstance(r, dict):
         _keys(r, f"{where}.region", (), ("x_mm", "y_mm"))
@@ -417,6 +439,8 @@ def read_marker_table(text: str, where: str):
     missing, skipped), optional z_mm and frame_name. Lines starting with '#' are
     comments.
     """
+    if text.startswith("\ufeff"):     # a spreadsheet's UTF-8 byte-order mark: not part of 'trial'
+        text = text[1:]
     numbered = [(k, ln) for k, ln in enumerate(text.splitlines(), start=1)
                 if ln.strip() and not ln.lstrip().startswith("#")]
     if not numbered:
@@ -442,8 +466,11 @@ def read_marker_table(text: str, where: str):
         try:
             trial, marker = int(get("trial")), int(get("marker"))
         except ValueError:
-            _err(f"{where}, line {ln - 1}", f"trial and marker must be integers, got {get('trial')!r}, "
-                 f"{get('marker')!r}")
+            _err(f"{where}, line {ln - 1}", f"trial and marker must be integers, got {show(get('trial'))}, "
+                 f"{show(get('marker'))}")
+        if not (0 <= trial <= MAX_LABEL and 0 <= marker <= MAX_LABEL):
+            _err(f"{where}, line {ln - 1}", f"trial and marker must be whole numbers from 0 to {MAX_LABEL:,} "
+                 f"(they are stored as 32-bit integers), got {show(get('trial'))}, {show(get('marker'))}")
         try:
             t = float(get("t_s"))
         except ValueError:
@@ -484,6 +511,15 @@ def _marker_data(p, tab, files, base, size):
         _err(f"{where}.file", "must be a path (relative to the scene file)")
     text = _read_file(files, base, fname, f"{where}.file")
     table = read_marker_table(text, f"marker file {fname!r}")
+    lim = MAX_READING_SIZES * max(size)
+    for (tr, mk), seq in table.items():
+        for t, *xyz, _ in seq:
+            far = [(c, v) for c, v in zip(("x_mm", "y_mm", "z_mm"), xyz) if abs(v) > lim]
+            if far:
+                c, v = far[0]
+                _err(f"marker file {fname!r}", f"trial {tr}, marker {mk} at t = {t:g} s: {c} = {v:g} mm is more "
+                     f"than {MAX_READING_SIZES} times the object's largest size ({max(size):g} mm) from the "
+                     "image origin: a typing error? (fix the reading, or leave it empty for a missing one)")
     step = p.number(tab, "reading_step_mm", where, lo=0.0, strict_lo=True, ref=False)
     res = p.number(tab, "resolution_mm", where, default=step, lo=0.0, strict_lo=True, ref=False)
     origin = (p.number(tab, "origin_x_mm", where, default=0.0, place="observation"),
@@ -529,6 +565,21 @@ def _marker_data(p, tab, files, base, size):
         z0[c] = seq[0][3]
         for t, x, y, *_ in seq[1:]:
             meas[t_index[t], c] = (x - ini[c, 0], y - ini[c, 1])
+    if np.isnan(meas).all():
+        _err(f"marker file {fname!r}", "every reading after t = 0 is empty: nothing to compare (give the "
+             "markers' positions in the later frames)")
+    read = np.isfinite(meas).any(axis=2).any(axis=0)      # (n_obs,) some component read
+    for tr in sorted({t for t, _ in labels}):
+        if not any(read[c] for c, lab in enumerate(labels) if lab[0] == tr):
+            _err(f"marker file {fname!r}", f"trial {tr} has no reading after t = 0 (every later x_mm or y_mm is "
+                 "empty): nothing of it can be compared; give its readings, or remove its rows")
+    notes = []
+    z_later = sum(1 for seq in table.values() for t, *xyz, _ in seq[1:] if math.isfinite(xyz[2]))
+    if z_later:
+        notes.append(f"the marker file gives {z_later} z_mm readings after t = 0; they are not compared (the "
+                     "engine compares the x and y displacements" + ("" if len(size) == 3 else
+                                                                   " of a 2D section") + "; z at t = 0 places "
+                     "a marker" + (" in depth)" if len(size) == 3 else ", and is ignored in 2D)"))
     # displacements in the object's axes: d_obj = ex d_x + ey d_y
     # the axes are signed permutations: each object component comes from one image component,
     # so a reading missing in one component leaves the other intact
@@ -555,7 +606,7 @@ def _marker_data(p, tab, files, base, size):
             _err(f"{where}.origin_z_mm", f"markers at z = origin_z_mm + the file's z_mm must lie within the "
                  f"object's depth (0 to {size[2]:g} mm)")
     return MarkerData(labels, ini, z0, meas, np.array(times), names, step, res, origin, tuple(ax), ft,
-                      fname), fname
+                      fname, tuple(notes)), fname
 
 
 def _read_file(files, base, name, where):
@@ -751,7 +802,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     for i, s in enumerate(sup):
         w = f"supports[{i}]"
         _keys(s, w, ("region", "kind"), ())
-        reg = _region(p, s, w)
+        reg = _region(p, s, w, SIDES_3D if box else SIDES)
         kind = p.choice(s, "kind", w, SUPPORT_KINDS)
         kinds = set(hyps[kind.names[0]].choices) if isinstance(kind, Ref) else {kind}
         if kinds & {"fixed", "sliding"} and reg != "bottom":
@@ -765,6 +816,8 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     # loads
     loads = []
     names_seen = set()
+    if not isinstance(raw.get("loads", []), list):
+        _err("loads", f"must be a list of [[loads]] tables, got {show(raw['loads'])}")
     for i, ld in enumerate(raw.get("loads", [])):
         w = f"loads[{i}]"
         if not isinstance(ld, dict):
@@ -838,6 +891,13 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
             if out["x_mm"] - r < -1e-9 * W or out["x_mm"] + r > W * (1 + 1e-9):
                 _err(f"{w}.x_mm", f"the weight ({out['diameter_mm']:g} mm) centred at {out['x_mm']:g} mm "
                      f"overhangs the object (0 to {W:g} mm)")
+            if box and isinstance(out["z_mm"], float) and (out["z_mm"] - r < -1e-9 * D or
+                                                           out["z_mm"] + r > D * (1 + 1e-9)):
+                _err(f"{w}.z_mm", f"the weight ({out['diameter_mm']:g} mm) centred at z = {out['z_mm']:g} mm "
+                     f"overhangs the object's depth (0 to {D:g} mm): move it (z_mm) or give a smaller diameter")
+        problem = history_fault(out, {})
+        if problem:
+            _err(f"{w}.{problem[0]}", problem[1])
         loads.append(out)
 
     markers, mfile = _marker_data(p, raw["markers"], files, base_dir, (W, H, D) if box else (W, H))
@@ -903,6 +963,27 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                     markers=markers, hypotheses=hyp_order, published=published, source=source, path=str(path))
 
 
+def history_fault(ld, hyp):
+    """(field, message) where a load's history and lift time cannot describe an experiment at
+    hypothesis values ``hyp`` (a history whose factor is 0 at every time; a lift at or before the
+    load is placed), else None. Fields given by a hypothesis missing from ``hyp`` are not checked
+    (the scene check runs this at the ends of their ranges)."""
+    try:
+        pts = [(float(value(t, hyp)), float(value(v, hyp))) for t, v in ld["history"]]
+        lift = float(value(ld["lift_s"], hyp)) if "lift_s" in ld else None
+    except KeyError:            # a hypothesis not given: checked where its values are known
+        return None
+    if all(v == 0.0 for _, v in pts):
+        return "history", (f"the factor is 0 at every time ({[list(p) for p in pts]}): the load never acts; "
+                           "give it a nonzero factor (1 = its full size) or remove the load")
+    k = next(i for i, (_, v) in enumerate(pts) if v != 0.0)
+    t_on = pts[k - 1][0] if k > 0 else 0.0       # the factor leaves 0 after this time
+    if lift is not None and lift <= t_on:
+        return "lift_s", (f"the load is lifted at {lift:g} s, before it is placed (its history is 0 until "
+                          f"{t_on:g} s): lift it later, or place it earlier")
+    return None
+
+
 def _position(p, tab, key, where, default, span):
     """A position on the object (mm): literal within ``span`` or a hypothesis reference."""
     if key not in tab and default is None:
@@ -942,11 +1023,21 @@ def read_mesh_file(files, base_dir, name):
     with tempfile.TemporaryDirectory() as tmp:
         f = Path(tmp) / Path(name).name
         f.write_bytes(data)
-        try:
-            m = meshio.read(f)
-        except Exception as exc:    # meshio raises many kinds for a bad file
-            raise SceneError(f"object.mesh_file: meshio cannot read {name!r}: {exc}") from exc
+        said = io.StringIO()
+        try:     # meshio prints its readers' complaints (and a coloured 'Error:') before it gives up
+            with contextlib.redirect_stdout(said), contextlib.redirect_stderr(said):
+                m = meshio.read(f)
+        except (Exception, SystemExit) as exc:   # meshio raises many kinds for a bad file, and its
+            # VTK and Gmsh readers call sys.exit(1) on one they cannot parse
+            why = one_line(said.getvalue().replace(str(f), repr(name)) or exc)
+            raise SceneError(f"object.mesh_file: {show(name, 200)} is not a readable mesh ({mesh_format(name)}, "
+                             f"tried by its extension): meshio says {why}") from None
     tris = [c.data for c in m.cells if c.type == "triangle"]
+    other = sorted({c.type for c in m.cells if c.type not in ("triangle", "vertex") and not c.type.startswith("line")})
+    if other:
+        # a quad dropped without a word leaves a hole in the object (and its error then blames the load)
+        _err("object.mesh_file", f"{show(name, 200)} has cells of type {other}, which the engine does not model "
+             "(it takes 3-node 'triangle' cells; lines and vertices are ignored): split them into triangles")
     if not tris:
         _err("object.mesh_file", f"{name!r} has no triangle cells (found {[c.type for c in m.cells]})")
     tris = np.vstack(tris).astype(np.int64)
@@ -995,7 +1086,30 @@ def read_tet_file(files, base_dir, name):
         try:
             return read_tet_mesh(f)
         except ValueError as exc:
-            raise SceneError(f"object.mesh_file: {str(exc).replace(str(f), repr(name))}") from None
+            msg = one_line(str(exc).replace(str(f), repr(name)))
+            if "meshio cannot read" in msg:
+                msg = msg.replace("meshio cannot read it", f"not a readable mesh ({mesh_format(name)}, tried by "
+                                  "its extension): meshio cannot read it")
+            raise SceneError(f"object.mesh_file: {msg}") from None
+
+
+def mesh_format(name) -> str:
+    """The file format meshio reads ``name`` as (by its extension), for messages."""
+    suffix = Path(str(name)).suffix.lower()
+    try:
+        from meshio._helpers import _filetypes_from_path
+
+        kinds = _filetypes_from_path(Path(str(name)))
+        return f"{suffix or 'no extension'}: {' or '.join(kinds)}"
+    except Exception:           # an extension meshio does not know, or a meshio without the helper
+        return f"{suffix or 'no extension'}: a format meshio does not know"
+
+
+def one_line(x, limit: int = 300) -> str:
+    """``str(x)`` (an exception shows its type) on one line, cut to ``limit`` characters."""
+    text = f"{type(x).__name__}: {x}" if isinstance(x, BaseException) else str(x)
+    text = " ".join(text.split())
+    return text if len(text) <= limit else text[:limit] + "..."
 
 
 def scene_from_source(source: dict, path: str = "") -> SceneDef:
@@ -1017,6 +1131,11 @@ MAX_MASS_G = 1e9
 MAX_NODES = {2: 1_100_000, 3: 60_000}
 #: parsed spec and scene files nest at most this deep (arrays, tables, dotted keys)
 MAX_NESTING = 8
+#: trial and marker numbers at most (the result file stores them as integers)
+MAX_LABEL = 2**31 - 1
+#: readings (mm) farther than this many times the object's largest size from the image origin
+#: are typing errors (a misplaced exponent), not positions on the object
+MAX_READING_SIZES = 100
 #: integers beyond this are no count or size this engine takes (and do not fit a float exactly)
 MAX_INT = 2**53
 
@@ -1100,7 +1219,8 @@ def read_text_file(path, what: str, error=SceneError) -> str:
         if size > MAX_TEXT_BYTES:
             raise error(f"{what} {str(path)!r} is {size / 1e6:.0f} MB; a text file here is at most "
                         f"{MAX_TEXT_BYTES / 1e6:.0f} MB")
-        return path.read_bytes().decode("utf-8")
+        text = path.read_bytes().decode("utf-8")
+        return text[1:] if text.startswith("\ufeff") else text      # an editor's byte-order mark
     except UnicodeDecodeError as exc:
         raise error(f"{what} {str(path)!r} is not UTF-8 text (byte {exc.start}: "
                     f"{exc.object[exc.start:exc.start + 1]!r})") from None
@@ -1117,4 +1237,6 @@ def show(value, limit: int = 60) -> str:
 def load_scene_file(path) -> SceneDef:
     """Read and validate a scene file from disk."""
     path = Path(path)
-    return parse_scene(read_text_file(path, "scene file"), path.parent, path=str(path))
+    text = read_text_file(path, "scene file")
+    # the files a scene names lie beside the file itself, also when it is reached through a link
+    return parse_scene(text, path.resolve().parent, path=str(path))
