@@ -16,6 +16,7 @@ from __future__ import annotations
 import fcntl
 import os
 import socket
+import stat
 import sys
 import time
 from pathlib import Path
@@ -23,6 +24,40 @@ from pathlib import Path
 
 class ResultBusyError(ValueError):
     """Another run holds the result file."""
+
+
+class LockPathError(ResultBusyError):
+    """The lock path (or another sibling the engine writes) is there but is no regular file (a
+    directory, a FIFO, a device): nothing can take the lock; refused before anything opens it."""
+
+
+def kind_of(mode: int) -> str | None:
+    """What a ``st_mode`` is, in words, where it is not a regular file (None for a regular file)."""
+    if stat.S_ISREG(mode):
+        return None
+    return ("a directory" if stat.S_ISDIR(mode) else "a named pipe (FIFO)" if stat.S_ISFIFO(mode) else
+            "a socket" if stat.S_ISSOCK(mode) else "a device" if stat.S_ISCHR(mode) or stat.S_ISBLK(mode)
+            else "not a regular file")
+
+
+def path_kind(path) -> str | None:
+    """None where ``path`` is missing or a regular file (symbolic links followed), else what it is
+    (:func:`kind_of`); it is looked at with ``stat`` only, never opened (opening a FIFO blocks)."""
+    try:
+        return kind_of(os.stat(path).st_mode)
+    except FileNotFoundError:
+        return None
+    except (OSError, ValueError) as exc:
+        return f"not usable ({getattr(exc, 'strerror', None) or exc})"
+
+
+def check_lock_path(result) -> None:
+    """:class:`LockPathError` unless ``result``'s lock path is missing or a regular file."""
+    path = lock_path(result)
+    kind = path_kind(path)
+    if kind:
+        raise LockPathError(f"{path}, the lock file of {result}, is {kind}: no run can take the lock of "
+                            f"{Path(result).name} while it is there; move it away")
 
 
 def lock_path(result) -> Path:
@@ -40,6 +75,7 @@ class ResultLock:
         self.fd = None
 
     def __enter__(self):
+        check_lock_path(self.result)      # a directory or FIFO there: one message, not EISDIR
         for _ in range(10):
             fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
             if not _take(fd):     # held by a live process (beyond a probe's momentary shared lock)
@@ -82,11 +118,13 @@ def busy_message(result, who: str | None) -> str:
 def holder(result) -> str | None:
     """Who holds the lock of ``result`` now (its lock file's text), or None when nobody does."""
     path = lock_path(result)
-    try:
-        fd = os.open(path, os.O_RDONLY)
+    try:       # never blocks on a FIFO; what is no regular file holds no lock (the callers refuse it)
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | os.O_NOCTTY)
     except OSError:
         return None
     try:
+        if kind_of(os.fstat(fd).st_mode):
+            return None
         try:
             fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
         except OSError:

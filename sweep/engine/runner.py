@@ -218,7 +218,9 @@ def run_sweep(spec: SweepSpec, out, jobs: int = 2, backend: str = "loky", schedu
 
 def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine):
     scene = spec.scene
-    stale = out.with_name(out.name + ".creating")
+    # its creation temporary (and lock) a directory, a FIFO: refused before anything touches them
+    storage.refuse_odd_paths(out, result_too=False)
+    stale = storage.creating_path(out)
     had_stale = stale.exists()
     if had_stale:        # we hold the lock: no one else is creating it; a killed run left it
         stale.unlink()
@@ -237,8 +239,9 @@ def _locked_run(spec, out, jobs, backend, scheduler, resume, quiet, argv, refine
         repaired = rep["damaged"]
         if repaired or rep["final_ok"] is False:
             shown = ", ".join(map(str, repaired[:20])) + (" ..." if len(repaired) > 20 else "")
+            flags = " or done flag" if rep.get("flag_damaged") else ""
             print(f"warning: {out} was damaged after it was written: "
-                  + (f"{len(repaired)} chunk(s) no longer match their checksum (chunks {shown}); "
+                  + (f"{len(repaired)} chunk(s) no longer match their checksum{flags} (chunks {shown}); "
                      "recomputing them" if repaired else "its best fits no longer match their checksum; "
                      "making them again"), file=sys.stderr)
             with storage.damage_guard(out):
@@ -333,8 +336,11 @@ def _run(spec, out, scene, P, cs, todo, jobs, backend, scheduler, quiet, refine,
             if stop.requested:
                 raise KeyboardInterrupt
             for c, res, errs in results:
+                # the chunk's grid points from the spec, written with its rows (a damaged
+                # /points/<parameter> is restored, never digested as it is)
+                params = spec.points_at(slice(c * cs, min((c + 1) * cs, P)))
                 with storage.damage_guard(out):
-                    storage.write_chunk(f, c, c * cs, res, errs, row_names)
+                    storage.write_chunk(f, c, c * cs, res, errs, row_names, params)
                 bar.update(len(res["status"]))
                 if stop.requested:
                     raise KeyboardInterrupt

@@ -29,6 +29,7 @@ import hashlib
 import json
 import os
 import platform
+import shutil
 import subprocess
 import sys
 import time
@@ -127,15 +128,57 @@ def create(path, spec, scene, points: dict, argv=None, chunk_size=None, chunk_re
     k = spec["top_k"]
     starts = max(spec["refine"]["starts"], 1)
     names = list(points)
+    # room for it first: HDF5 meeting a full disk mid-creation fails to close the file, and h5py
+    # then crashes (a segmentation fault) freeing its objects
+    need = estimated_bytes(spec, points, P, n_chunks, n_states, n_obs, k, starts)
+    try:
+        free = shutil.disk_usage(path.parent).free
+    except OSError:
+        free = None
+    if free is not None and free < need:
+        raise ResultFileError(f"cannot create {path}: it needs about {need / 1e6:.1f} MB and its file system "
+                              f"has {free / 1e6:.1f} MB free; free some space or choose another --out")
     try:
         _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv,
                 chunk_reason)
     except BaseException as exc:
         tmp.unlink(missing_ok=True)       # a half-written temporary is never left behind
-        if isinstance(exc, OSError):
-            raise ResultFileError(f"cannot create {path}: {exc.strerror or exc}") from None
+        if isinstance(exc, (OSError, RuntimeError)):     # RuntimeError: HDF5's close after a failed write
+            raise ResultFileError(f"cannot create {path}: {_os_reason(exc)}") from None
         raise
     os.replace(tmp, path)
+
+
+def estimated_bytes(spec, points, P, n_chunks, n_states, n_obs, k, starts) -> int:
+    """Bytes a result file of ``spec`` takes (every dataset is allocated at creation), with a
+    margin for HDF5's metadata and the attributes."""
+    n_par = len(points)
+    par = sum(64 if points[n].dtype == object else 8 for n in points)
+    row = par + 1 + 8 * 6 + 1 + (2 if spec["store"] == "errors" else REASON_LEN) \
+        + 16 * len(stored_targets(spec)) + (n_states * n_obs * 16 if spec["store"] == "displacements" else 0)
+    n_tr = len(spec["trials"])
+    per_target = k * (8 * n_tr + 16 + n_states * n_obs * 16 + n_par + par + 8 * n_tr) \
+        + starts * (8 * 4 + 1 + 8 + 8 * n_tr + 2 * n_states * n_obs * 16 + n_par + par + 8 * n_tr)
+    total = P * row + n_chunks * (1 + DIGEST_LEN) + len(targets_of(spec)) * per_target \
+        + (MAX_REASONS * REASON_LEN if spec["store"] == "errors" else 0) + 4 * n_states * n_obs * 16
+    return int(total * 1.02) + (1 << 20)
+
+
+def one_line(exc, n: int = 200) -> str:
+    """An exception's message on one line, at most ``n`` characters (HDF5's span lines)."""
+    return " ".join(str(exc).split())[:n]
+
+
+def _os_reason(exc) -> str:
+    """The cause of an OSError (or HDF5's RuntimeError around one) in one short line: HDF5's own
+    messages span lines and carry buffers, offsets and times."""
+    if getattr(exc, "strerror", None):
+        return exc.strerror
+    text = str(exc)
+    at = text.find("error message = '")
+    if at >= 0:
+        return text[at + 17:].split("'", 1)[0]
+    return " ".join(text.split())[:200]
 
 
 def _create(tmp, spec, scene, points, names, P, cs, n_chunks, labels, n_states, n_obs, k, starts, argv,
@@ -292,7 +335,7 @@ def check_matches(path, spec) -> None:
             digest = f.attrs.get("spec_digest")
     except (OSError, KeyError, RuntimeError, ValueError) as exc:
         raise ResultFileError(f"{path} is not a readable HDF5 file (not a sweep result, or its structure is "
-                              f"damaged: {exc}); it is not overwritten: choose another --out") from None
+                              f"damaged: {one_line(exc)}); it is not overwritten: choose another --out") from None
     if fmt != FORMAT:
         raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})" if fmt is not None else
                               f"{path} is not a sweep result file, or its attributes are damaged (no 'format' "
@@ -306,31 +349,97 @@ def check_matches(path, spec) -> None:
             "it is not overwritten: choose another --out, or delete it yourself")
 
 
+def creating_path(path) -> Path:
+    """The temporary a run creates ``path`` in (renamed into place when whole)."""
+    path = Path(path)
+    return path.with_name(path.name + ".creating")
+
+
+def refuse_odd_paths(path, error=None, result_too: bool = True) -> None:
+    """``error`` (default :class:`ResultFileError`) in one line where the result ``path`` (with
+    ``result_too``), its lock file or its creation temporary is there but is no regular file (a
+    directory, a FIFO, a device): looked at with ``stat`` before anything opens it (opening a
+    FIFO blocks for ever; HDF5 and ``flock`` on a directory give tracebacks or a false 'intact')."""
+    error = ResultFileError if error is None else error
+    kind = filelock.path_kind(path) if result_too else None
+    if kind:
+        raise error(f"{path} is {kind}, not a sweep result file")
+    for sib, what in ((filelock.lock_path(path), "lock file"), (creating_path(path), "creation temporary")):
+        kind = filelock.path_kind(sib)
+        if kind:
+            raise error(f"{sib}, the {what} of {Path(path).name}, is {kind} (the engine writes only a "
+                        f"regular file there): no run can use {Path(path).name} while it is there; move it away")
+
+
 def open_finished(path, error=ValueError) -> h5py.File:
-    """Open a finished sweep result for reading, or raise ``error`` saying what it is instead."""
+    """Open a finished sweep result for reading, or raise ``error`` saying what it is instead
+    (one line; also where its attributes, markers or fits no longer match their checksums, or a
+    part every reader needs is missing: :func:`finished_damage`)."""
+    refuse_odd_paths(path, error)
     if not Path(path).exists():
         raise error(f"{path} does not exist")
-    if Path(path).is_dir():
-        raise error(f"{path} is a directory, not a sweep result file")
     busy = filelock.holder(path)
     if busy:
         raise error(f"{path} is being written by a run that has not finished ({busy}); wait for it")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
-        raise error(f"{path} is not a readable HDF5 file (not a sweep result, or damaged: {exc})") from None
-    if f.attrs.get("format") != FORMAT:
+        raise error(f"{path} is not a readable HDF5 file (not a sweep result, or damaged: {one_line(exc)})") from None
+    try:
+        fmt, version = f.attrs.get("format"), f.attrs.get("format_version")
+        complete = int(f["complete"][()]) if "complete" in f else None
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError) as exc:
+        f.close()
+        raise error(f"{path} is damaged: its format attributes or completion flag cannot be read "
+                    f"({type(exc).__name__}: {one_line(exc, 160)}); `run_sweep.py check {path}` reports what") from None
+    if fmt != FORMAT:
         f.close()
         raise error(f"{path} is not a sweep result file")
-    if f.attrs.get("format_version") not in READABLE_VERSIONS:
-        version = f.attrs.get("format_version")
+    if version not in READABLE_VERSIONS:
         f.close()
         raise error(f"{path} was written by another version of this engine (result format {version}, this "
                     f"one reads {', '.join(map(str, READABLE_VERSIONS))}): rerun its sweep into a new file")
-    if "complete" not in f or int(f["complete"][()]) != 1:
+    if complete != 1:
         f.close()
         raise error(f"{path} is an unfinished sweep: rerun its command to finish it first")
+    damage = finished_damage(f)
+    if damage:
+        f.close()
+        raise error(f"{path} is damaged: {damage}; nothing was read from it (`run_sweep.py check {path}` "
+                    "reports what is damaged; rerun its sweep's command to recompute what can be)")
     return f
+
+
+#: what every reader of a finished file needs (attributes, datasets and groups)
+FINISHED_ATTRS = ("spec_json", "n_points", "chunk_size", "scene")
+FINISHED_PARTS = ("points/status", "markers/labels", "markers/measured_mm", "best", "refined", "complete")
+
+
+def finished_damage(f: h5py.File) -> str | None:
+    """What a finished file lacks or no longer matches (its attributes, markers, fits: the cheap
+    checksums, not the per-point chunks ``check`` verifies), in words, or None where it is whole."""
+    version = f.attrs.get("format_version")
+    current = version == FORMAT_VERSION
+    try:
+        for key in FINISHED_ATTRS + (("attrs_checksum", "markers_checksum") if current else ()):
+            if key not in f.attrs:
+                return f"its attribute {key!r} is missing"
+        for name in FINISHED_PARTS + (("final_digest", "chunks/done", "chunks/digest") if current else ()):
+            if name not in f:
+                return f"its {'group' if name in ('best', 'refined') else 'dataset'} /{name} is missing"
+        if "attrs_checksum" in f.attrs and attrs_digest(f) != f.attrs["attrs_checksum"]:
+            return "its attributes (the spec, the scene, provenance) no longer match their checksum"
+        if "markers_checksum" in f.attrs and group_digest(f["markers"]) != f.attrs["markers_checksum"]:
+            return "its measured markers (/markers) no longer match their checksum"
+        if "final_digest" in f and final_digest(f) != f["final_digest"][()]:
+            return "its best and refined fits (/best, /refined) no longer match their checksum"
+        spec = json.loads(f.attrs["spec_json"])
+        if not isinstance(spec, dict) or not isinstance(spec.get("grid_values"), dict) \
+                or "scene_source" not in spec:
+            return "its attribute 'spec_json' (the stored spec) lacks its grid or scene"
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError, AttributeError) as exc:
+        return f"its HDF5 structure or attributes cannot be read ({type(exc).__name__}: {one_line(exc, 160)})"
+    return None
 
 
 def is_complete(path, spec) -> bool:
@@ -357,8 +466,24 @@ def damage_guard(path, broad: bool = False, kinds=None):
         raise
     except kinds as exc:
         raise ResultFileError(f"{path} is damaged where its data cannot be recovered (its HDF5 structure: "
-                              f"{type(exc).__name__}: {str(exc)[:200]}); move it away and rerun the sweep "
+                              f"{type(exc).__name__}: {one_line(exc)}); move it away and rerun the sweep "
                               "into a new file (`run_sweep.py check` reports what is damaged)") from None
+
+
+@contextlib.contextmanager
+def read_guard(path, error, what: str = "its data"):
+    """For the readers of a finished file (``table``, ``verdict``, ``analyze``): any failure of
+    reading it (a missing or garbled dataset or attribute, damaged HDF5 structure) becomes one
+    ``error`` naming the file and ``what`` was being read; ``error`` itself passes through."""
+    try:
+        yield
+    except (error, ResultFileError):
+        raise
+    except (OSError, KeyError, RuntimeError, ValueError, TypeError, AttributeError, IndexError) as exc:
+        msg = one_line(exc)
+        raise error(f"{path} is damaged or incomplete: {what} cannot be read ({type(exc).__name__}"
+                    + (f": {msg}" if msg else "") + f"); `run_sweep.py check {path}` reports what is damaged") \
+            from None
 
 
 def done_chunks(path) -> np.ndarray:
@@ -366,9 +491,12 @@ def done_chunks(path) -> np.ndarray:
         return f["chunks/done"][:].astype(bool)
 
 
-def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=None) -> None:
+def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=None, params=None) -> None:
     """Write one chunk's rows, flush, then its digest and done flag, and flush again.
-    ``names``: :func:`row_datasets` of ``f`` (walked once per run by the caller, else here)."""
+    ``names``: :func:`row_datasets` of ``f`` (walked once per run by the caller, else here).
+    ``params``: the chunk's grid points {name: (n,) array} from the spec (what the rows were
+    computed at): written over ``/points/<name>`` so that the digest covers the true grid, never a
+    damaged copy (a flipped bit in /points/E must not be blessed by a resume's new digest)."""
     hi = lo + len(res["status"])
     rows = {"points/status": res["status"],
             "points/seconds": res["seconds"], "points/dt": res["dt"], "points/n_steps": res["n_steps"],
@@ -383,6 +511,12 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=No
     for t, (rms, mx) in errors.items():
         rows[f"errors/{t}/rms_mm"] = rms
         rows[f"errors/{t}/max_mm"] = mx
+    for nm, col in (params or {}).items():
+        d = f[f"points/{nm}"]
+        col = np.asarray(col)
+        rows[f"points/{nm}"] = col.astype(d.dtype) if d.dtype.kind == "S" else np.asarray(col, dtype=d.dtype)
+        if len(col) != hi - lo:
+            raise ValueError(f"chunk {c}: {len(col)} grid points for {hi - lo} rows")
     for name, arr in rows.items():
         f[name][lo:hi] = arr
     names = row_datasets(f) if names is None else names
@@ -482,16 +616,32 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
     """Check every checksum of a result file; it is read, never changed.
 
     Returns {'damaged': [chunk ids whose rows do not match their digest, or whose
-    statuses are not ok/unstable/rejected], 'pending': number of chunks not done,
-    'n_chunks', 'markers_ok' (the measured markers and the root attributes: the spec, scene and
-    provenance), 'final_ok' (None while the file is not complete),
-    'complete'}. Memory is bounded by ``slab_points`` rows at a time.
+    statuses are not ok/unstable/rejected, or whose done flag is damaged], 'flag_damaged': [chunk
+    ids whose done flag is neither 0 nor 1, or 0 in a finished file], 'pending': number of chunks
+    whose flag is 0, 'n_chunks', 'markers_ok' (the measured
+    markers and the root attributes: the spec, scene and provenance), 'final_ok' (None while the
+    file is not complete), 'complete', 'complete_flag_ok' (the completion flag is 0 or 1)}.
+    Memory is bounded by ``slab_points`` rows at a time.
+
+    Every byte that decides what a resume does is covered: a done flag of 1 holds its chunk to
+    the chunk's digest, any other non-zero flag is damage, and a finished file (completion 1)
+    with a flag of 0 is damage too; a 0 in an unfinished file only makes the chunk computed again
+    (the same rows, as a run killed before it set the flag), the chunk digests cover their rows
+    (the grid's parameters too, which a resume rewrites from the spec), and the fits' digest the
+    fits.
     """
     with h5py.File(path, "r") as f:
         if "chunks/digest" not in f:
             raise ResultFileError(f"{path} has no checksums (result format {f.attrs.get('format_version')}, "
                                   "before checksums): it cannot be verified")
-        done = f["chunks/done"][:] != 0
+        flags = f["chunks/done"][:]
+        complete_flag = int(f["complete"][()])
+        # a done flag is 0 or 1, and a finished file has every chunk done: any other byte there is
+        # damage (a chunk whose flag says done is then held to its digest like any other)
+        bad_flags = (flags != 0) & (flags != 1)
+        if complete_flag == 1:
+            bad_flags |= flags == 0
+        done = flags != 0
         digests = f["chunks/digest"][:]
         cs, P = int(f.attrs["chunk_size"]), int(f.attrs["n_points"])
         names = row_datasets(f)
@@ -512,22 +662,32 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
                 st = rows["points/status"]
                 if chunk_digest(c, _digested(f, rows, table)) != digests[c] or not np.all((st >= 1) & (st <= 3)):
                     damaged.append(c)
-        complete = int(f["complete"][()]) == 1
+        flag_damaged = np.flatnonzero(bad_flags).tolist()
+        damaged = sorted(set(damaged) | set(flag_damaged))
+        # the completion flag is 0 or 1 too: another byte there is read as finished, so that the
+        # fits are held to their digest (and made again by a resume)
+        complete = complete_flag != 0
         markers_ok = group_digest(f["markers"]) == f.attrs.get("markers_checksum") and \
             attrs_digest(f) == f.attrs.get("attrs_checksum")
-        final_ok = (final_digest(f) == f["final_digest"][()]) if complete else None
+        final_ok = (complete_flag == 1 and final_digest(f) == f["final_digest"][()]) if complete else None
     return dict(damaged=damaged, pending=int((~done).sum()), n_chunks=int(done.size), markers_ok=markers_ok,
-                final_ok=final_ok, complete=complete)
+                final_ok=final_ok, complete=complete, flag_damaged=flag_damaged,
+                complete_flag_ok=complete_flag in (0, 1))
+
+
+#: what :func:`verify` reads: a file of the current format lacking one is damaged
+CHECKED_ATTRS = ("n_points", "chunk_size", "markers_checksum", "attrs_checksum")
+CHECKED_PARTS = ("chunks/done", "chunks/digest", "complete", "final_digest", "points/status", "markers",
+                 "best", "refined", "points", "sim", "errors")
 
 
 def check_file(path) -> dict:
     """Verify a result file for ``run_sweep.py check``: :func:`verify`'s report plus 'path',
     'points' and 'spec_name'; ResultFileError for what is not a readable result at all."""
     p = Path(path)
+    refuse_odd_paths(p)          # a FIFO, a directory: before anything opens them
     if not p.exists():
         raise ResultFileError(f"{path} does not exist")
-    if p.is_dir():
-        raise ResultFileError(f"{path} is a directory, not a sweep result file")
     busy = filelock.holder(p)
     if busy:
         raise ResultFileError(f"{path} is being written by a run now ({busy}); check it when that run ends")
@@ -542,12 +702,19 @@ def check_file(path) -> dict:
                     name = None
         except OSError as exc:
             raise ResultFileError(f"{path} is not a readable HDF5 file (not a sweep result, or its "
-                                  f"structure is damaged: {exc})") from None
+                                  f"structure is damaged: {one_line(exc)})") from None
         if fmt != FORMAT:
             raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})")
         if version != FORMAT_VERSION:
             raise ResultFileError(f"{path} is result format {version}; only format {FORMAT_VERSION} files "
                                   "carry checksums to verify")
+        with h5py.File(path, "r") as f:      # what verify reads, named where it is missing
+            missing = next((f"attribute {k!r}" for k in CHECKED_ATTRS if k not in f.attrs), None) or \
+                next((f"/{n}" for n in CHECKED_PARTS if n not in f), None)
+        if missing:
+            raise ResultFileError(f"{path} is damaged (or not a whole sweep result): its {missing} is missing; "
+                                  "it cannot be verified or resumed: move it away and rerun its sweep into a "
+                                  "new file")
         rep = verify(path)
     return dict(rep, path=str(path), points=P, spec_name=name)
 
