@@ -3,6 +3,7 @@ against best-fit marker displacements, and for time series each marker's traject
 from __future__ import annotations
 
 import json
+import os
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -36,13 +37,32 @@ def record_figures():
 
 
 def save_figure(fig, png, dpi=110, **kwargs) -> str:
-    """Write ``fig`` to ``png`` (folders created); every figure of the commands goes through here."""
+    """Write ``fig`` to ``png`` (folders created); every figure of the commands goes through here.
+    Written beside it and renamed into place: a full disk leaves no half figure (an older figure
+    stays as it was) and raises OSError."""
     png = Path(png)
     png.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(png, dpi=dpi, **kwargs)
+    tmp = png.with_name(f".{png.stem}.partial{png.suffix}")     # same suffix: the same format
+    try:
+        fig.savefig(tmp, dpi=dpi, **kwargs)
+        os.replace(tmp, png)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
     for figs in _RECORDERS:
         figs[str(png)] = fig
     return str(png)
+
+
+@contextmanager
+def write_guard(where, error):
+    """OSError while a command writes its outputs under ``where`` (a full disk, no permission):
+    one ``error`` saying so, never a traceback."""
+    try:
+        yield
+    except OSError as exc:
+        raise error(f"cannot write the outputs under {where}: {exc.strerror or exc}; what was written "
+                    "there is incomplete (free some space, or choose another --out, and rerun)") from None
 
 
 def _fits(f, meas):

@@ -24,9 +24,9 @@ from matplotlib.figure import Figure
 
 from sweep.engine.evaluate import STATUS_OK, evaluate_points, rms_max
 from sweep.engine.fitting import target_columns
-from sweep.engine.spec import restore_spec
-from sweep.engine.storage import open_finished
-from sweep.plots import save_figure
+from sweep.engine.spec import SpecError, restore_spec
+from sweep.engine.storage import open_finished, read_guard
+from sweep.plots import save_figure, write_guard
 
 LOG_PARAMS = ("E", "C", "C_ela", "C_vis")
 NOT_ANALYSED = ("nx", "ny")
@@ -395,7 +395,9 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
     """Sensitivity around a target's best refined fit (default: 'joint', as ``verdict``, or the
     file's only target). For 'joint' each trial keeps its own fitted load offset, held fixed."""
     path = Path(path)
-    with open_finished(path, AnalysisError) as f:
+    # a part that cannot be read (missing, garbled): one AnalysisError naming it, nothing written
+    with open_finished(path, AnalysisError) as f, \
+            read_guard(path, AnalysisError, "its refined fits, statuses or stored spec"):
         raw = json.loads(f.attrs["spec_json"])
         n_ok = int(np.sum(f["points/status"][:] == STATUS_OK))
         targets = list(f["refined"])
@@ -414,7 +416,11 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
         raise AnalysisError(f"{path} has no target {target!r} (available: {targets})")
     if target is None or target not in best:
         raise AnalysisError(f"{path} has no refined fit to analyse around (run without --no-refine)")
-    spec = restore_spec(raw)
+    try:
+        spec = restore_spec(raw)
+    except SpecError as exc:
+        raise AnalysisError(f"{path}: its stored spec is not valid for this engine ({exc}); rerun its "
+                            "sweep into a new file") from None
     axes = spec.axes()
     names = [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in NOT_ANALYSED]
     trial_offsets = {}
@@ -443,10 +449,12 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
     cov, rank = covariance_from_jacobian(Jr, sigma)
     # grid profile likelihoods over the stored per-point errors of the nearest stored target
     prof_target = "joint_same_offset" if target in ("joint", "joint_same_offset") else target
-    prof = profile_grid(path, spec, prof_target) if len(spec["trials"]) > 1 or prof_target.startswith("trial_") \
-        else {}
+    with read_guard(path, AnalysisError, f"its per-point errors (/errors/{prof_target})"):
+        prof = profile_grid(path, spec, prof_target) if len(spec["trials"]) > 1 or \
+            prof_target.startswith("trial_") else {}
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with write_guard(out_dir, AnalysisError):
+        out_dir.mkdir(parents=True, exist_ok=True)
     held = [n for n, v in axes.items() if n not in names and n in base]
     rep = dict(source=str(path), target=target, parameters=names, bounds=bounds, base=base, held=held,
                trial_offsets=trial_offsets, profile_target=prof_target,
@@ -457,9 +465,10 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
                n_residuals=int(Jr.shape[0]), sigma_mm=sigma, n_states=len(spec.scene.state_names),
                singular_vectors=Vt.tolist(), covariance=cov.tolist(), jacobian_rank=rank,
                standard_errors=np.sqrt(np.clip(np.diag(cov), 0, None)).tolist())
-    if prof:
-        _plot_profiles(prof, out_dir / "profiles.png", spec.scene)
-    _write(out_dir, rep, sob, mor, J, s, Vt, names, model.output_names)
+    with write_guard(out_dir, AnalysisError):         # a full disk: one line, not a traceback
+        if prof:
+            _plot_profiles(prof, out_dir / "profiles.png", spec.scene)
+        _write(out_dir, rep, sob, mor, J, s, Vt, names, model.output_names)
     return rep
 
 

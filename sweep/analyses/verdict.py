@@ -35,8 +35,8 @@ from matplotlib.figure import Figure
 from sweep.engine.evaluate import STATUS_OK, rms_max
 from sweep.engine.fitting import target_columns
 from sweep.engine.model import scene_model
-from sweep.engine.storage import open_finished
-from sweep.plots import save_figure
+from sweep.engine.storage import open_finished, read_guard
+from sweep.plots import save_figure, write_guard
 
 BLOCK = 65536          # rows of /sim read at a time (a 1e6-point file does not fit in memory twice)
 
@@ -77,7 +77,9 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
     (all states) is reported, against every marker of the target's trials.
     """
     path = Path(path)
-    with open_finished(path, VerdictError) as f:
+    # a part that cannot be read (missing, garbled): one VerdictError naming it, nothing written
+    with open_finished(path, VerdictError) as f, \
+            read_guard(path, VerdictError, "its fits, markers or per-point displacements"):
         spec = json.loads(f.attrs["spec_json"])
         if "sim/displacement_mm" not in f:
             raise VerdictError(f"{path} stores only each point's errors (store = \"errors\"); the verdict "
@@ -147,7 +149,8 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
                           np.where(best_single <= res, "within resolution", "not reproduced"))
     single_cls = np.where(missing, "no reading", single_cls)
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_verdict")
-    out_dir.mkdir(parents=True, exist_ok=True)
+    with write_guard(out_dir, VerdictError):
+        out_dir.mkdir(parents=True, exist_ok=True)
     rms_all = float(rms_max(err[:, cols].ravel())[0])
     rep = dict(file=str(path), scene=scene.name, target=target, rms=rms_all, params=params, fit_note=fit_note,
                hypotheses=dict(spec["hypotheses"]),
@@ -156,9 +159,10 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
                cls=cls[:, cols], detectable=detectable[:, cols], best_single=best_single[:, cols],
                single_cls=single_cls[:, cols], reach=reach[:, cols], n_points=int(status.size), n_ok=n_ok,
                height_mm=float(scene.height_mm))
-    _plot(rep, scene, out_dir / "markers.png")
-    (out_dir / "report.md").write_text(_report(rep))
-    _store(rep, out_dir / "verdict.h5")
+    with write_guard(out_dir, VerdictError):          # a full disk: one line, not a traceback
+        _plot(rep, scene, out_dir / "markers.png")
+        (out_dir / "report.md").write_text(_report(rep))
+        _store(rep, out_dir / "verdict.h5")
     rep["report"] = str(out_dir / "report.md")
     return rep
 

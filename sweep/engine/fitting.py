@@ -537,7 +537,15 @@ def over_budget_counts(f, spec_raw: dict, slab: int = 1 << 20) -> dict:
 
 def fit_table(path) -> str:
     """The best fits of a result file as a text table (units, grid-edge flags, per-frame error),
-    beside published errors where the scene has them."""
+    beside published errors where the scene has them. A file that cannot be read (a missing or
+    garbled part): one :class:`~sweep.engine.storage.ResultFileError` naming it, no traceback."""
+    from .storage import ResultFileError, read_guard
+
+    with read_guard(path, ResultFileError, "its best fits, markers or stored spec"):
+        return _fit_table(path)
+
+
+def _fit_table(path) -> str:
     lines = []
     with h5py.File(path, "r") as f:
         labels = [tuple(x) for x in f["markers/labels"][:]]
