@@ -18,7 +18,8 @@
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --silent, --no-refine. Exit codes: 0 done, 2 bad input
 (nothing written), 3 no point could be computed (the reasons are printed), 4 (``check``)
-a damaged result file, 130 interrupted (resumable).
+a damaged result file, 5 (``run``) the result file is complete and intact but its figure
+could not be written (a full disk), 130 interrupted (resumable).
 """
 from __future__ import annotations
 
@@ -107,11 +108,17 @@ def cmd_run(args) -> int:
         print("change the grid (materials, hypotheses), the form or max_steps and rerun with another --out",
               file=sys.stderr)
         return 3
-    png = plot_best_fits(out, out.with_suffix(".png"))
-    if spec.scene.dim == 3:       # the best fit's deformed mesh, for ParaView
-        from sweep.engine.export import write_best_fit
+    try:
+        png = plot_best_fits(out, out.with_suffix(".png"))
+        if spec.scene.dim == 3:       # the best fit's deformed mesh, for ParaView
+            from sweep.engine.export import write_best_fit
 
-        png = f"{png}, {write_best_fit(out, out.with_name(out.stem + '_best_fit.vtu'))}"
+            png = f"{png}, {write_best_fit(out, out.with_name(out.stem + '_best_fit.vtu'))}"
+    except OSError as exc:        # a full disk after the result was sealed: the result stands
+        print(f"error: {out} is complete and intact, but its figure could not be written "
+              f"({exc.strerror or exc}); free some space (its best fits: python run_sweep.py table {out})",
+              file=sys.stderr)
+        return 5
     if not args.quiet:
         print(f"\n{summary['n_ok']} ok, {summary['n_unstable']} unstable, {summary['n_rejected']} rejected; "
               f"grid {summary['grid_seconds']:.1f} s, JIT warm-up {summary['jit_seconds']:.1f} s"
@@ -123,13 +130,24 @@ def cmd_run(args) -> int:
 
 
 def cmd_scenes(args) -> int:
-    from sweep.scenes import SceneError, describe_scenes
+    from sweep.engine.model import SceneModel
+    from sweep.engine.scene_check import SceneCheckError, check_scene_file
+    from sweep.scenes import SceneError, describe_scenes, load_scene_file, shipped_scenes
 
+    warnings = []
     try:
+        for path in args.files or shipped_scenes().values():
+            sdef = load_scene_file(path)
+            try:         # what a sweep of it would refuse, with the same message
+                warnings += [f"scene {sdef.name!r}: {w}" for w in check_scene_file(SceneModel(sdef))]
+            except SceneCheckError as exc:
+                raise SceneError(f"scene {sdef.name!r}: {exc}") from None
         print(describe_scenes(args.files))
     except SceneError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
+    for w in warnings:
+        print(f"warning: {w}", file=sys.stderr)
     return 0
 
 
@@ -212,6 +230,11 @@ def cmd_verdict(args) -> int:
 
     try:
         markers = [int(m) for m in args.markers.split(",")] if args.markers else None
+    except ValueError:
+        print(f"error: --markers {args.markers!r}: marker numbers separated by commas, e.g. 2,3,5",
+              file=sys.stderr)
+        return 2
+    try:
         rep = verdict(args.results, args.out, target=args.target, markers=markers)
     except VerdictError as exc:
         print(f"error: {exc}", file=sys.stderr)
@@ -345,6 +368,11 @@ def cmd_check(args) -> int:
           + ("finished" if rep["complete"] else "unfinished"))
     print(f"  chunk checksums: " + ("all match" if not bad else f"{len(bad)} damaged (chunks "
           + ", ".join(map(str, bad[:30])) + (" ..." if len(bad) > 30 else "") + ")"))
+    flags = rep.get("flag_damaged") or []
+    if flags or not rep.get("complete_flag_ok", True):
+        print("  done and completion flags: DAMAGED (" + ", ".join(
+            ([f"the done flag of chunks {', '.join(map(str, flags[:30]))}" + (" ..." if len(flags) > 30 else "")]
+             if flags else []) + ([] if rep.get("complete_flag_ok", True) else ["the completion flag"])) + ")")
     print("  measured markers and attributes (spec, scene, provenance): " + ("match" if rep["markers_ok"]
                                                                               else "DAMAGED"))
     print("  best and refined fits: " + {True: "match", False: "DAMAGED", None: "not written yet"}[rep["final_ok"]])

@@ -118,6 +118,11 @@ PHYSICS_CASES = [
     ("pressure_on_no_edge", lambda tmp: (_mesh_scene()[0].replace("x_mm = 30.0", "x_mm = 45.0"),
                                          dict(_my()[1], **_case_files(tmp, _l_shape()))),
      ["loads[0]", "puts 0 N on the mesh"]),
+    ("point_force_off_the_mesh", lambda tmp: (_mesh_scene(_with_load(
+        'name = "poke"\nkind = "point_force"\nx_mm = 45.0\ny_mm = 24.0\nfx_N = 0.0\nfy_N = -1.0\n')[0])[0],
+        dict(_my()[1], **_case_files(tmp, _l_shape()))), ["loads[0]", "outside the object's mesh"]),
+    ("markers_above_the_object", _my("origin_y_mm = 25.0", "origin_y_mm = 40.0"),
+     ["markers", "outside the object", "origin_y_mm"]),
     ("hypothesis_named_E", _append(_my("x_mm = 30.0", 'x_mm = {hypothesis = "E"}'),
                                    '\n[hypotheses.E]\ndefault = 30.0\nunit = "mm"\n'), ["hypotheses.E", "model parameter"]),
     ("hypothesis_named_offset", _append(_my("x_mm = 30.0", 'x_mm = {hypothesis = "offset_mm"}'),
@@ -356,3 +361,78 @@ def test_reserved_names_cover_the_result_files_datasets_and_the_models_parameter
     with h5py.File(tmp_path / "r.h5") as f:
         written = set(f["points"])
     assert written - {"E", "nu"} <= RESERVED_NAMES, written - RESERVED_NAMES
+
+
+# -- 3D: a tetrahedral mesh file with a loose part, or cells the engine does not model -------------
+
+def _tet_case(tmp_path, nodes_mm, cells):
+    """A tet_mesh scene (test_scene_3d's synthetic block) on the mesh file 'm.vtu' of ``cells``."""
+    import meshio
+
+    from test_scene_3d import SCENE, synthetic_markers
+
+    folder = tmp_path / "case"
+    folder.mkdir()
+    meshio.write(folder / "m.vtu", meshio.Mesh(np.asarray(nodes_mm, float), cells))
+    text = SCENE.replace('shape = "box"\nwidth_mm = 60.0\nheight_mm = 24.0\ndepth_mm = 48.0',
+                         'shape = "tet_mesh"\nmesh_file = "m.vtu"').replace("nx = 10\nny = 4\nnz = 8\n", "")
+    assert "tet_mesh" in text
+    (folder / "scene.toml").write_text(text)
+    (folder / "markers.csv").write_text(synthetic_markers())
+    (folder / "spec.toml").write_text('scene = "scene.toml"\nmodel = "elastic"\nform = "quasi_static"\n'
+                                      'refine = false\n[grid]\nE = 1e4\nnu = 0.3\n')
+    return folder
+
+
+def test_a_loose_part_of_a_tet_mesh_is_refused_by_run_and_scenes(tmp_path, capsys):
+    from kernels import box_mesh
+
+    from test_scene_3d import D, H, W
+
+    block = box_mesh(W, H, D, 4, 2, 4)
+    loose = box_mesh(6.0, 6.0, 6.0, 1, 1, 1)           # a cube floating beside the block
+    nodes = np.vstack([block.nodes, loose.nodes + [W + 4.0, 8.0, 10.0]])
+    tets = np.vstack([block.tets, loose.tets + len(block.nodes)])
+    folder = _tet_case(tmp_path, nodes, [("tetra", tets)])
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    words = ["object.mesh_file", "2 disconnected parts", "part 2 of 2", "support each"]
+    rc, _, err = run_main(["run", folder / "spec.toml", "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, words, out_dir)
+    rc, _, err2 = run_main(["scenes", folder / "scene.toml"], capsys)
+    assert_refused(rc, err2, words, out_dir)
+    assert err2.strip().removeprefix("error: ") in err
+    # the block alone: accepted by the same check
+    (tmp_path / "case").rename(tmp_path / "bad")
+    folder = _tet_case(tmp_path, block.nodes, [("tetra", block.tets)])
+    rc, _, err = run_main(["scenes", folder / "scene.toml"], capsys)
+    assert rc == 0, err
+
+
+def test_hexahedra_in_a_tet_mesh_are_refused_by_name(tmp_path, capsys):
+    from kernels import box_mesh
+
+    from test_scene_3d import D, H, W
+
+    block = box_mesh(W, H, D, 2, 2, 2)
+    hexa = np.array([[0, 1, 4, 3, 9, 10, 13, 12]])          # any 8 nodes: refused before geometry
+    folder = _tet_case(tmp_path, block.nodes, [("tetra", block.tets), ("hexahedron", hexa)])
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["scenes", folder / "scene.toml"], capsys)
+    assert_refused(rc, err, ["object.mesh_file", "'hexahedron'", "not modelled"], out_dir)
+
+
+def test_a_compared_trial_without_readings_is_refused_by_the_sweep(tmp_path, capsys):
+    """Trial 2's markers 1-3 have no reading after t = 0 (4-6 have): the scene is valid, but a
+    sweep comparing only markers 1-3 would fit trial 2 to nothing and drop it (and the joint
+    fit) without a word; it is refused naming the trial."""
+    csv = _csv_rows(lambda f: f[:3] + ["", ""] + f[5:] if f[0] == "2" and f[1] in "123" and f[2] != "0" else f)
+    spec = _scene_case(tmp_path / "case", _my()[0], {"markers.csv": csv})
+    rc, _, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    assert rc == 0, err
+    spec.write_text(spec.read_text().replace("refine = false", "refine = false\nmarkers = [1, 2, 3]"))
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, ["trials", "trial 2 has no reading", "[1, 2, 3]"], out_dir)

@@ -273,7 +273,7 @@ def test_markers_outside_the_object_are_refused(tmp_path):
     spec = write_case(tmp_path, scene=MARKERS_ABOVE)
     err = assert_refused(run_cli(spec, tmp_path / "r.h5"), tmp_path, "markers outside the object",
                          "trial 1 marker 4")
-    assert err.startswith("error: markers")
+    assert err.startswith("error: scene 'my_experiment': markers")     # worded as `scenes FILE` words it
 
 
 def test_markers_outside_are_refused_with_the_mesh_and_form_fixed(tmp_path):

@@ -21,6 +21,7 @@ import itertools
 import numpy as np
 
 from kernels.constraints import describe_free, free_rigid_motions
+from kernels.mesh import locate_points
 from sweep.scenes.format import Ref, history_fault, value
 
 from .model import G, SceneFault, SceneModel
@@ -163,6 +164,15 @@ def _check_case(scene: SceneModel, hyp: dict, offset: float, mesh) -> None:
                                   "no equilibrium exists under a load: hold it in both directions and against "
                                   "rotation (a floor, or pinned or sliding supports on two sides)"
                                   + _level(scene, hyp))
+    for i, ld in enumerate(scene.scene.loads):
+        if ld["kind"] == "point_force":     # the node nearest a point off the object is no place for it
+            x = scene._load_x(ld, hyp, offset) if ld["moves_with_offset"] else 1e-3 * value(ld["x_mm"], hyp)
+            y = 1e-3 * value(ld["y_mm"], hyp)
+            try:
+                locate_points(mesh, np.array([[x, y]]))
+            except ValueError:
+                raise SceneCheckError(f"loads[{i}]", f"point force {ld['name']!r} at ({1e3 * x:.4g}, {1e3 * y:.4g}) "
+                                      "mm lies outside the object's mesh: move it onto the object") from None
     for ld in loads + list(point_loads):
         i = next(k for k, d in enumerate(scene.scene.loads) if d["name"] == ld.name)
         spec_ld = scene.scene.loads[i]

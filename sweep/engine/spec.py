@@ -406,7 +406,7 @@ def validate_spec(raw: dict, base_dir=None, scene_source: dict | None = None) ->
                     check_levels(scene, any(k in values or k in hyps_fixed for k in scene.mesh_keys)))
     except SceneCheckError as exc:
         raise SpecError(f"scene {scene_name!r}: {exc}") from None
-    _check_markers_inside(scene, fixed, values, compared_mask)
+    _check_markers_inside(scene, fixed, values, compared_mask, scene_name)
     from .choices import choose_form, choose_mesh, choose_time_step
 
     mesh_estimate = None
@@ -507,7 +507,7 @@ def scale_warnings(scene, model, form, values, fixed):
             ", not E itself; hold E fixed, or measure a force"]
 
 
-def _check_markers_inside(scene, fixed, values, compared_mask):
+def _check_markers_inside(scene, fixed, values, compared_mask, scene_name):
     """Refuse a sweep none of whose marker placements puts every compared marker on the object."""
     import itertools
 
@@ -530,7 +530,8 @@ def _check_markers_inside(scene, fixed, values, compared_mask):
             last = exc
     from .scene_check import markers_outside
 
-    raise SpecError(f"markers: {markers_outside(last, tried)}")
+    # worded as ``scenes FILE`` words it (sweep.engine.scene_check.check_markers)
+    raise SpecError(f"scene {scene_name!r}: markers: {markers_outside(last, tried)}")
 
 
 def _check_readings(scene, trials, compared_mask):

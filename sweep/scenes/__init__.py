@@ -90,7 +90,7 @@ def describe_scenes(paths=None) -> str:
             lines.append("  WARNING: at the default hypotheses markers "
                          + ", ".join(f"trial {m.labels[i][0]} #{m.labels[i][1]}" for i in out)
                          + f" lie outside the {W:g} x {H:g} mm object: check markers.origin_x_mm, "
-                         "origin_y_mm, x_axis, y_axis (a sweep comparing them is refused)")
+                         "origin_y_mm, x_axis, y_axis (a sweep comparing them there is refused)")
         for h in s.hypotheses:
             if h.name in ("nx", "ny", "nz") and o.get("mesh_levels"):
                 continue            # the engine chooses the mesh (line above)
