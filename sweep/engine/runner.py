@@ -62,12 +62,29 @@ def _watch_parent(parent: int):
 
 
 def _start_watchdog(runner_pid: int):
-    """Once per worker process (not in the runner itself, nor in a dask worker's threads)."""
+    """Once per worker process (not in the runner itself, nor in a dask worker's threads).
+
+    The parent watched is the runner (a loky worker's parent), not whatever ``os.getppid()``
+    says when the first task arrives: a worker still importing when the command was killed
+    gets its first task after it was reparented, and watching its new parent kept it alive."""
     global _WATCHDOG
     if _WATCHDOG is None and os.getpid() != runner_pid \
             and threading.current_thread() is threading.main_thread():
-        _WATCHDOG = threading.Thread(target=_watch_parent, args=(os.getppid(),), daemon=True)
+        parent = os.getppid()
+        if parent != runner_pid and not _is_alive(runner_pid):
+            parent = runner_pid             # already reparented: the watchdog exits at once
+        _WATCHDOG = threading.Thread(target=_watch_parent, args=(parent,), daemon=True)
         _WATCHDOG.start()
+
+
+def _is_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+        return True
+    except ProcessLookupError:
+        return False
+    except PermissionError:       # alive, another user's
+        return True
 
 
 def shutdown_workers(kill: bool = False) -> None:
