@@ -194,13 +194,18 @@ def check_mesh(nodes, tris) -> TriMesh:
     if abs(S.sum() - enclosed) > 1e-9 * S.sum():
         raise ValueError(f"the triangles overlap (their areas sum to {S.sum():.6g}, the boundary encloses "
                          f"{enclosed:.6g}): a tangled or folded mesh")
-    used = np.zeros(nodes.shape[0], bool)
-    used[tris.ravel()] = True
+    check_nodes_used(nodes.shape[0], tris, "triangle")
+    return TriMesh(nodes, tris)
+
+
+def check_nodes_used(n_nodes: int, cells: np.ndarray, cell: str, where: str = "") -> None:
+    """ValueError for nodes that belong to no cell (a free node makes the stiffness singular)."""
+    used = np.zeros(n_nodes, bool)
+    used[cells.ravel()] = True
     if not used.all():
         free = np.flatnonzero(~used)
-        raise ValueError(f"{free.size} node(s) belong to no triangle, e.g. {free[:10].tolist()} (remove "
-                         "them: a free node makes the stiffness singular)")
-    return TriMesh(nodes, tris)
+        raise ValueError(f"{where + ': ' if where else ''}{free.size} node(s) belong to no {cell}, e.g. "
+                         f"{free[:10].tolist()} (remove them: a free node makes the stiffness singular)")
 
 
 def rectangle_mesh(width: float, height: float, nx: int, ny: int,

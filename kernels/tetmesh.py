@@ -19,7 +19,7 @@ from itertools import permutations
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import facet_counts, side_nodes
+from .mesh import check_nodes_used, facet_counts, side_nodes
 
 TET_PATTERNS = ("kuhn", "mirrored")
 SIDES = {"left": (0, 0), "right": (0, 1), "bottom": (1, 0), "top": (1, 1), "front": (2, 0), "back": (2, 1)}
@@ -140,12 +140,7 @@ def check_tet_mesh(nodes, tets, where: str = "the mesh") -> TetMesh:
         raise ValueError(f"{where}: {bad.size} degenerate (zero-volume) tetrahedra, e.g. {bad[:10].tolist()}")
     neg = V < 0
     tets[neg] = tets[neg][:, [0, 2, 1, 3]]
-    used = np.zeros(nodes.shape[0], bool)
-    used[tets.ravel()] = True
-    if not used.all():
-        free = np.flatnonzero(~used)
-        raise ValueError(f"{where}: {free.size} node(s) belong to no tetrahedron, e.g. {free[:10].tolist()} "
-                         "(remove them: a free node makes the stiffness singular)")
+    check_nodes_used(nodes.shape[0], tets, "tetrahedron", where)
     faces, shared = _faces(tets)
     if shared.max() > 2:
         raise ValueError(f"{where}: {np.unique(np.sort(faces[shared > 2], axis=1), axis=0).shape[0]} face(s) shared by more than two tetrahedra "

@@ -379,16 +379,23 @@ def test_the_scene_bases_are_valid(tmp_path, capsys):
         assert rc == 0, err
 
 
-@pytest.mark.parametrize("case", SCENE_CASES, ids=[c[0] for c in SCENE_CASES])
-def test_hostile_scene_file_is_one_line_and_exit_2(case, tmp_path, capsys):
-    name, (text, files), words = case
+def run_and_scenes_refuse(tmp_path, text, files, words, capsys):
+    """A scene file (and its files) refused by ``run`` of a one-point spec and by ``scenes``
+    alike (:func:`assert_refused`); their error lines."""
     spec = _scene_case(tmp_path / "case", text, files)
     out_dir = tmp_path / "out"
     out_dir.mkdir()
-    rc, _, err = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
-    assert_refused(rc, err, words, out_dir)
-    rc, _, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
-    assert_refused(rc, err, words, out_dir)
+    rc, _, err_run = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err_run, words, out_dir)
+    rc, _, err_scenes = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    assert_refused(rc, err_scenes, words, out_dir)
+    return err_run, err_scenes
+
+
+@pytest.mark.parametrize("case", SCENE_CASES, ids=[c[0] for c in SCENE_CASES])
+def test_hostile_scene_file_is_one_line_and_exit_2(case, tmp_path, capsys):
+    name, (text, files), words = case
+    run_and_scenes_refuse(tmp_path, text, files, words, capsys)
 
 
 @pytest.mark.parametrize("grid_or_hyp", [

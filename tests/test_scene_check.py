@@ -14,7 +14,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from test_hostile_input import ROOT, _my, _scene_case, _ultrasonic_3d, assert_refused, run_main
+from test_hostile_input import (ROOT, _my, _scene_case, _ultrasonic_3d, assert_refused, run_and_scenes_refuse,
+                                run_main)
 from test_scene_files import rectangle_mm
 
 MY_LEVELS = "mesh_levels = [[12, 5], [24, 10], [48, 20], [96, 40], [192, 80]]"
@@ -170,14 +171,7 @@ def _materialize(case, tmp_path):
 @pytest.mark.parametrize("case", PHYSICS_CASES, ids=[c[0] for c in PHYSICS_CASES])
 def test_scene_defect_is_refused_before_work_by_run_and_scenes(case, tmp_path, capsys):
     name, files_of, words = case
-    text, files = _materialize(files_of, tmp_path)
-    spec = _scene_case(tmp_path / "case", text, files)
-    out_dir = tmp_path / "out"
-    out_dir.mkdir()
-    rc, _, err_run = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
-    assert_refused(rc, err_run, words, out_dir)
-    rc, _, err_scenes = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
-    assert_refused(rc, err_scenes, words, out_dir)
+    err_run, err_scenes = run_and_scenes_refuse(tmp_path, *_materialize(files_of, tmp_path), words, capsys)
     # the same message: run wraps it as 'scene: ...' where the file's fields fail, and both name
     # the scene where its physics fails
     assert err_scenes.strip().removeprefix("error: ") in err_run, (err_run, err_scenes)
