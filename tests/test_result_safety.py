@@ -312,3 +312,241 @@ def test_a_file_being_written_is_refused_before_the_specs_checks(tmp_path, capsy
     err = capsys.readouterr().err.strip().splitlines()
     assert rc == 2 and len(err) == 1 and "being written by another run" in err[0] and "first run" in err[0], err
     assert not out.exists()
+
+
+# -- issue 25: no silently wrong result ------------------------------------------------------------
+
+def cli(*args, timeout=60):
+    """A command of run_sweep.py; a hang is a failure (never waited for past ``timeout``)."""
+    try:
+        return subprocess.run([sys.executable, str(ROOT / "run_sweep.py"), *map(str, args)], capture_output=True,
+                              text=True, timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise AssertionError(f"run_sweep.py {' '.join(map(str, args))} hung ({timeout} s)") from None
+
+
+def one_error_line(p, *names):
+    """Exactly one line on stderr, ``error: ...``, naming each of ``names``; no traceback."""
+    no_traceback(p)
+    lines = p.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), p.stderr
+    for n in names:
+        assert str(n) in lines[0], (n, lines[0])
+    return lines[0]
+
+
+def _flip(path, name, row, byte, mask):
+    """XOR one byte of row ``row`` of dataset ``name``, in the file's raw bytes."""
+    off, size = _offset(path, name)
+    with h5py.File(path, "r") as f:
+        row_bytes = size // f[name].shape[0]
+    with open(path, "r+b") as fh:
+        fh.seek(off + row * row_bytes + byte)
+        b = fh.read(1)
+        fh.seek(-1, 1)
+        fh.write(bytes([b[0] ^ mask]))
+
+
+def test_a_flipped_bit_in_a_parameter_column_is_restored_from_the_spec(reference, tmp_path):
+    """/points/E of chunk 7 read as another modulus: `check` finds it, a resume recomputes the chunk
+    at the grid's true E and writes that E back (never digests the damaged value), and the file is
+    then bit-identical to the undisturbed run, /points/E included."""
+    spec, ref = reference
+    out = tmp_path / "r.h5"
+    shutil.copy(ref, out)
+    with h5py.File(out, "r") as f:
+        cs = int(f.attrs["chunk_size"])
+        true_e = f["points/E"][7 * cs + 1]
+    _flip(out, "points/E", 7 * cs + 1, 6, 0x10)            # an exponent bit: E doubled or halved
+    with h5py.File(out, "r") as f:
+        assert f["points/E"][7 * cs + 1] in (2 * true_e, true_e / 2)
+    p = check(out)
+    no_traceback(p)
+    assert p.returncode == 4 and "1 damaged (chunks 7)" in p.stdout, (p.stdout, p.stderr)
+    again = run(spec, out, "--jobs", "1", "--quiet", "--resume")
+    no_traceback(again)
+    assert again.returncode == 0 and "chunks 7" in again.stderr, again.stderr
+    assert_identical(out, ref)
+    with h5py.File(out, "r") as f, h5py.File(ref, "r") as g:
+        assert f["points/E"][:].tobytes() == g["points/E"][:].tobytes()
+    assert check(out).returncode == 0
+
+
+def test_every_flipped_bit_of_a_done_flag_is_found(reference, tmp_path):
+    """A finished file: each of the 8 single-bit flips of one done byte is damage `verify` names
+    (the chunk is then recomputed by a resume), never 'all match'."""
+    from sweep.engine.storage import verify
+
+    _, ref = reference
+    off, _ = _offset(ref, "chunks/done")
+    for bit in range(8):
+        out = tmp_path / f"b{bit}.h5"
+        shutil.copy(ref, out)
+        with open(out, "r+b") as fh:
+            fh.seek(off + 3)
+            b = fh.read(1)
+            fh.seek(-1, 1)
+            fh.write(bytes([b[0] ^ (1 << bit)]))
+        rep = verify(out)
+        assert rep["damaged"] == [3] and rep["flag_damaged"] == [3], (bit, rep)
+
+
+def test_damaged_done_flags_are_reported_and_a_resume_restores_the_file(reference, tmp_path):
+    """One done flag cleared, one set to 0x41, in a finished file: `check` says DAMAGED naming both
+    (exit 4), a resume recomputes those chunks and gives the undisturbed file bit for bit."""
+    spec, ref = reference
+    out = tmp_path / "r.h5"
+    shutil.copy(ref, out)
+    off, _ = _offset(out, "chunks/done")
+    with open(out, "r+b") as fh:
+        for c, v in ((5, 0), (9, 0x41)):
+            fh.seek(off + c)
+            fh.write(bytes([v]))
+    p = check(out)
+    no_traceback(p)
+    assert p.returncode == 4 and "2 damaged (chunks 5, 9)" in p.stdout, (p.stdout, p.stderr)
+    assert "done flag of chunks 5, 9" in p.stdout, p.stdout
+    again = run(spec, out, "--jobs", "1", "--quiet", "--resume")
+    no_traceback(again)
+    assert again.returncode == 0 and "chunks 5, 9" in again.stderr and "done flag" in again.stderr, again.stderr
+    assert_identical(out, ref)
+    assert check(out).returncode == 0
+
+
+def _damage_metadata(kind, path):
+    if kind == "spec_byte":                  # one byte of the stored spec, in the raw file
+        data = bytearray(path.read_bytes())
+        at = data.find(b'"grid_values"')
+        assert at > 0
+        data[at + 3] ^= 0x01
+        path.write_bytes(bytes(data))
+        return "attributes"
+    if kind == "only_format":                # the format attributes and complete = 1, nothing else
+        path.unlink()
+        with h5py.File(path, "w") as f:
+            f.attrs["format"] = "rheosweep-results"
+            f.attrs["format_version"] = 4
+            f.create_dataset("complete", data=np.int8(1))
+        return "missing"
+    with h5py.File(path, "r+") as f:
+        if kind == "spec_not_json":
+            f.attrs["spec_json"] = "{not json"
+            return "attributes"
+        if kind == "no_labels":
+            del f["markers/labels"]
+            return "/markers/labels"
+        if kind == "no_refined":
+            del f["refined"]
+            return "/refined"
+        if kind == "no_status":
+            del f["points/status"]
+            return "/points/status"
+    raise ValueError(kind)
+
+
+@pytest.mark.parametrize("kind", ["spec_byte", "only_format", "spec_not_json", "no_labels", "no_refined",
+                                  "no_status"])
+def test_damaged_metadata_is_one_line_from_every_reader(kind, reference, tmp_path):
+    """`check` says damaged (exit 4) or unreadable (exit 2); `table`, `verdict`, `analyze` each say in
+    one `error:` line which file and which part, exit 2, no traceback, and write nothing."""
+    _, ref = reference
+    out = tmp_path / "r.h5"
+    shutil.copy(ref, out)
+    part = _damage_metadata(kind, out)
+    before = out.read_bytes()
+    c = check(out)
+    no_traceback(c)
+    assert c.returncode in (2, 4), (c.returncode, c.stdout, c.stderr)
+    if c.returncode == 2:
+        one_error_line(c, out)
+    else:
+        assert "DAMAGED" in c.stdout, c.stdout
+    for cmd in ("table", "verdict", "analyze"):
+        p = cli(cmd, out)
+        assert p.returncode == 2, (cmd, p.returncode, p.stdout, p.stderr)
+        line = one_error_line(p, out, part)
+        assert "check" in line, line
+    assert out.read_bytes() == before
+    assert sorted(x.name for x in tmp_path.iterdir()) == ["r.h5"]      # no report folder, no lock left
+
+
+@pytest.mark.parametrize("odd", ["result_fifo", "result_dir", "lock_fifo", "lock_dir", "creating_dir",
+                                 "creating_fifo"])
+def test_odd_result_paths_are_one_line_and_never_hang(odd, reference, tmp_path):
+    """A result path, its .lock or its .creating that is a FIFO or a directory: `check`, `table`,
+    `verdict`, `analyze` and `run --resume` each answer in one `error:` line naming it, within their
+    timeout, exit 2, and leave everything as it was (the FIFO still a FIFO, the file unchanged)."""
+    spec, ref = reference
+    out = tmp_path / "r.h5"
+    what, kind = odd.split("_")
+    target = {"result": out, "lock": tmp_path / "r.h5.lock", "creating": tmp_path / "r.h5.creating"}[what]
+    if what != "result":
+        shutil.copy(ref, out)
+    if kind == "fifo":
+        os.mkfifo(target)
+    else:
+        target.mkdir()
+    before = sorted(x.name for x in tmp_path.iterdir())
+    data = out.read_bytes() if what != "result" else None
+    for args in (["check", out], ["table", out], ["verdict", out], ["analyze", out],
+                 ["run", spec, "--out", out, "--resume", "--jobs", "1", "--quiet"]):
+        p = cli(*args, timeout=120 if args[0] == "run" else 60)
+        assert p.returncode == 2, (args[0], p.returncode, p.stdout, p.stderr)
+        one_error_line(p, target.name)
+        assert sorted(x.name for x in tmp_path.iterdir()) == before, args[0]
+        assert (target.is_fifo() if kind == "fifo" else target.is_dir()), args[0]
+        if data is not None:
+            assert out.read_bytes() == data, args[0]
+
+
+@pytest.fixture
+def small_fs(tmp_path):
+    """A tmpfs of 4 MB (skipped where it cannot be mounted)."""
+    d = tmp_path / "fs"
+    d.mkdir()
+    if subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(d)],
+                      capture_output=True).returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    yield d
+    subprocess.run(["umount", str(d)])
+
+
+def test_no_room_for_the_result_file_is_one_line(reference, small_fs):
+    """A file system too small for the result: one `error:` line (how much is needed, how much is
+    free), exit 2, no traceback, no crash, nothing left there."""
+    spec, _ = reference
+    (small_fs / "filler").write_bytes(b"\0" * (3 << 20))         # 1 MB left: the result needs ~3.4
+    out = small_fs / "r.h5"
+    p = run(spec, out, "--jobs", "1", "--quiet")
+    assert p.returncode == 2, (p.returncode, p.stderr[-3000:])
+    one_error_line(p, out, "free")
+    assert sorted(x.name for x in small_fs.iterdir()) == ["filler"]
+
+
+def test_a_full_disk_at_the_figure_leaves_the_result_and_says_so(reference, small_fs, monkeypatch, capsys):
+    """The result file is complete and intact when the disk fills as the figure is written: one
+    `error:` line saying so (exit 5, as the CLI's docstring lists), no traceback, no half figure,
+    the result untouched."""
+    import run_sweep
+    import sweep.engine.runner as runner
+
+    spec, ref = reference
+    out = small_fs / "r.h5"
+    shutil.copy(ref, out)
+    free = shutil.disk_usage(small_fs).free
+    (small_fs / "filler").write_bytes(b"\0" * max(free - (16 << 10), 0))     # 16 kB left: no figure fits
+    data = out.read_bytes()
+
+    def finished(spec_, out_, **kw):          # the sweep ran (the copied file is its result)
+        return dict(out=str(out_), n_points=spec_.n_points(), resumed=False, already_complete=False,
+                    jit_seconds=0.0, grid_seconds=0.0, repaired_chunks=[], n_ok=500, n_unstable=0, n_rejected=0)
+
+    monkeypatch.setattr(runner, "run_sweep", finished)
+    rc = run_sweep.main(["run", str(spec), "--out", str(out), "--jobs", "1", "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 5, err
+    assert len(err) == 1 and err[0].startswith("error: ") and "complete and intact" in err[0] \
+        and "figure" in err[0] and "No space left" in err[0], err
+    assert "5" in run_sweep.__doc__.split("Exit codes:")[1].split("130")[0]
+    assert sorted(x.name for x in small_fs.iterdir()) == ["filler", "r.h5"]
+    assert out.read_bytes() == data
