@@ -43,7 +43,6 @@ def _spec_from(args):
 
 def cmd_run(args) -> int:
     from sweep.engine.fitting import fit_table
-    from sweep.plots import plot_best_fits
     from sweep.engine.runner import run_sweep
     from sweep.engine.spec import SpecError
     from sweep.engine.storage import ResultFileError
@@ -94,9 +93,15 @@ def cmd_run(args) -> int:
               file=sys.stderr)
         return 130
     if summary.get("already_complete"):
+        missing = summary["n_ok"] > 0 and not out.with_suffix(".png").exists()
+        if missing:          # a figure a full disk kept from being written (exit 5): drawn now
+            png = _figures(spec, out)
+            if png is None:
+                return 5
         if not args.silent:
-            print(f"{out} is already complete ({summary['n_ok']} ok points); nothing to do. "
-                  f"Its best fits: python run_sweep.py table {out}")
+            print(f"{out} is already complete ({summary['n_ok']} ok points); "
+                  + (f"drew its missing figure {png}. " if missing else "nothing to do. ")
+                  + f"Its best fits: python run_sweep.py table {out}")
         return 0
     if summary["n_ok"] == 0:
         from sweep.engine.storage import reason_counts
@@ -108,16 +113,8 @@ def cmd_run(args) -> int:
         print("change the grid (materials, hypotheses), the form or max_steps and rerun with another --out",
               file=sys.stderr)
         return 3
-    try:
-        png = plot_best_fits(out, out.with_suffix(".png"))
-        if spec.scene.dim == 3:       # the best fit's deformed mesh, for ParaView
-            from sweep.engine.export import write_best_fit
-
-            png = f"{png}, {write_best_fit(out, out.with_name(out.stem + '_best_fit.vtu'))}"
-    except OSError as exc:        # a full disk after the result was sealed: the result stands
-        print(f"error: {out} is complete and intact, but its figure could not be written "
-              f"({exc.strerror or exc}); free some space (its best fits: python run_sweep.py table {out})",
-              file=sys.stderr)
+    png = _figures(spec, out)
+    if png is None:
         return 5
     if not args.quiet:
         print(f"\n{summary['n_ok']} ok, {summary['n_unstable']} unstable, {summary['n_rejected']} rejected; "
@@ -127,6 +124,25 @@ def cmd_run(args) -> int:
     if not args.silent:
         print(f"\nwrote {out} and {png}")
     return 0
+
+
+def _figures(spec, out: Path):
+    """Draw a finished result's figure (and a 3D best fit's .vtu); what was written, or None after
+    saying in one line that they could not be (a full disk: the result file stands)."""
+    from sweep.plots import plot_best_fits
+
+    try:
+        png = plot_best_fits(out, out.with_suffix(".png"))
+        if spec.scene.dim == 3:       # the best fit's deformed mesh, for ParaView
+            from sweep.engine.export import write_best_fit
+
+            png = f"{png}, {write_best_fit(out, out.with_name(out.stem + '_best_fit.vtu'))}"
+    except OSError as exc:        # a full disk after the result was sealed: the result stands
+        print(f"error: {out} is complete and intact, but its figure could not be written "
+              f"({exc.strerror or exc}); free some space and rerun the same command to draw it (its best "
+              f"fits: python run_sweep.py table {out})", file=sys.stderr)
+        return None
+    return png
 
 
 def cmd_scenes(args) -> int:

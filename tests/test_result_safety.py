@@ -550,3 +550,12 @@ def test_a_full_disk_at_the_figure_leaves_the_result_and_says_so(reference, smal
     assert "5" in run_sweep.__doc__.split("Exit codes:")[1].split("130")[0]
     assert sorted(x.name for x in small_fs.iterdir()) == ["filler", "r.h5"]
     assert out.read_bytes() == data
+    # room again: the same command finds the result complete and draws the missing figure
+    (small_fs / "filler").unlink()
+    monkeypatch.setattr(runner, "run_sweep", lambda spec_, out_, **kw: dict(finished(spec_, out_),
+                                                                             already_complete=True))
+    rc = run_sweep.main(["run", str(spec), "--out", str(out), "--jobs", "1"])
+    cap = capsys.readouterr()
+    assert rc == 0, cap.err
+    assert "drew its missing figure" in cap.out and out.with_suffix(".png").stat().st_size > 10_000
+    assert out.read_bytes() == data
