@@ -415,10 +415,7 @@ def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16)
         raise ValueError(f"radius must be a positive length (m), got {radius}")
     C = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     p = np.broadcast_to(np.asarray(pressure, dtype=np.float64), (C.shape[0],))
-    y_top = mesh.nodes[:, 1].max()
-    tol = 1e-9 * float(np.ptp(mesh.nodes, axis=0).max())
-    faces = mesh.boundary_faces()
-    faces = faces[np.all(np.abs(mesh.nodes[faces, 1] - y_top) <= tol, axis=1)]
+    faces = mesh.side_faces("top")       # the top side as boundary_nodes('top') finds it
     xz = mesh.nodes[faces][:, :, [0, 2]]                                   # (n_f, 3, 2)
     e1, e2 = xz[:, 1] - xz[:, 0], xz[:, 2] - xz[:, 0]
     area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])

@@ -116,10 +116,9 @@ def facet_normals(nodes: np.ndarray, facets: np.ndarray) -> np.ndarray:
     return n / np.linalg.norm(n, axis=1, keepdims=True)
 
 
-def side_nodes(nodes: np.ndarray, facets: np.ndarray, side: str, sides: dict) -> np.ndarray:
-    """Nodes of the boundary ``facets`` on one side of the bounding box (see
-    :meth:`TriMesh.boundary_nodes`), sorted by x, then z, then y (the 2D top and bottom by x,
-    the 2D left and right by y)."""
+def side_facets(nodes: np.ndarray, facets: np.ndarray, side: str, sides: dict) -> np.ndarray:
+    """The boundary ``facets`` (rows) on one side of the bounding box: outward normal within
+    :data:`SIDE_ANGLE_DEG` of the side's axis, every node within :data:`SIDE_BAND` of its face."""
     if side not in sides:
         raise ValueError(f"side must be one of {sorted(sides)}, got {side!r}")
     axis, sign = sides[side]
@@ -129,7 +128,15 @@ def side_nodes(nodes: np.ndarray, facets: np.ndarray, side: str, sides: dict) ->
     n = facet_normals(nodes, facets)
     near = np.all(np.abs(nodes[facets][:, :, axis] - face) <= band, axis=1)
     facing = sign * n[:, axis] >= np.cos(np.radians(SIDE_ANGLE_DEG))
-    idx = np.unique(facets[near & facing])
+    return facets[near & facing]
+
+
+def side_nodes(nodes: np.ndarray, facets: np.ndarray, side: str, sides: dict) -> np.ndarray:
+    """Nodes of the boundary ``facets`` on one side of the bounding box (see
+    :meth:`TriMesh.boundary_nodes`), sorted by x, then z, then y (the 2D top and bottom by x,
+    the 2D left and right by y)."""
+    idx = np.unique(side_facets(nodes, facets, side, sides))
+    axis = sides[side][0]
     if nodes.shape[1] == 2:
         key = nodes[idx, 0] if axis == 1 else nodes[idx, 1]
         return idx[np.argsort(key, kind="stable")]

@@ -19,7 +19,7 @@ from itertools import permutations
 import numpy as np
 import scipy.sparse as sp
 
-from .mesh import check_nodes_used, facet_counts, side_nodes
+from .mesh import check_nodes_used, facet_counts, side_facets, side_nodes
 
 TET_PATTERNS = ("kuhn", "mirrored")
 SIDES = {"left": (0, 0), "right": (0, 1), "bottom": (1, 0), "top": (1, 1), "front": (2, 0), "back": (2, 1)}
@@ -80,6 +80,11 @@ class TetMesh:
         :data:`kernels.mesh.SIDE_BAND` of the bounding box's face, as in 2D
         (:meth:`kernels.mesh.TriMesh.boundary_nodes`); a structured box gets exactly its faces."""
         return side_nodes(self.nodes, self.boundary_faces(), side, SIDES_SIGNED)
+
+    def side_faces(self, side: str) -> np.ndarray:
+        """Surface triangles (n, 3), outward-oriented, on one face of the bounding box, by the
+        rule of :meth:`boundary_nodes` (the weight's disc acts on the 'top' ones)."""
+        return side_facets(self.nodes, self.boundary_faces(), side, SIDES_SIGNED)
 
     def boundary_faces(self) -> np.ndarray:
         """Triangles (n_faces, 3) of the surface: tet faces that belong to one tet only,

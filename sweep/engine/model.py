@@ -455,10 +455,14 @@ class SceneModel:
 
     def loads(self, hyp, offsets_mm, mesh) -> list:
         """Force loads that differ per point: one column per offset in ``offsets_mm`` (n,)."""
+        return self.loads_of(self.scene.loads, hyp, offsets_mm, mesh)
+
+    def loads_of(self, scene_loads, hyp, offsets_mm, mesh) -> list:
+        """:meth:`loads` of some of the scene's loads (``scene_loads``: its load dicts)."""
         W, H, D = self._geometry()
         out = []
         offs = np.atleast_1d(np.asarray(offsets_mm, dtype=np.float64))
-        for ld in self.scene.loads:
+        for ld in scene_loads:
             if ld["kind"] == "weight" and value(ld["model"], hyp) == "pressure":
                 p, R = self._weight_pressure(ld, hyp)
                 x_c = self._load_x(ld, hyp, offs) * np.ones(offs.size)

@@ -144,7 +144,7 @@ def _check_case(scene: SceneModel, hyp: dict, offset: float, mesh) -> None:
             raise SceneCheckError(f"loads[{i}].{fault[0]}", fault[1] + _at(scene, hyp, ld))
     try:
         sched, point_loads = scene.constraints(hyp, offset, mesh)
-        loads = scene.loads(hyp, [offset], mesh)
+        loads = _force_loads(scene, hyp, offset, mesh)
     except SceneFault as exc:
         raise SceneCheckError(exc.field, str(exc) + _level(scene, hyp)) from None
     for k, (t0, cs) in enumerate(sched.phases):
@@ -185,6 +185,20 @@ def _check_case(scene: SceneModel, hyp: dict, offset: float, mesh) -> None:
                                   f"{want:.4g} N: its footprint misses the flat top edge the load acts on "
                                   f"(the top side of the mesh, found by its boundary edges facing up): "
                                   f"check its position and the mesh's top{_level(scene, hyp)}")
+
+
+def _force_loads(scene: SceneModel, hyp: dict, offset: float, mesh) -> list:
+    """The per-point force loads at one offset; a kernel's refusal (a 3D disc covering no part of
+    the top face) as the :class:`SceneFault` of the load that caused it."""
+    out = []
+    for i, ld in enumerate(scene.scene.loads):
+        try:
+            out += scene.loads_of([ld], hyp, [offset], mesh)
+        except SceneFault:
+            raise
+        except ValueError as exc:          # one load at a time: the message names it
+            raise SceneFault(f"loads[{i}]", f"load {ld['name']!r}: {exc}") from None
+    return out
 
 
 def _declared_force(scene: SceneModel, ld: dict, hyp: dict):
