@@ -385,6 +385,12 @@ class ConstraintSchedule:
         return tuple(ks)
 
 
+#: a weight's disc must find at least this share of its area on the top face: a disc wholly on a
+#: flat top integrates to 0.996-1.026 of pi R^2 by the sub-triangle rule (measured on boxes of
+#: 2 x 1 x 2 to 12 x 4 x 12 cells, radii 5-37.5 mm); less means part of it hangs off the top
+MIN_DISC_COVERAGE = 0.9
+
+
 def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16) -> np.ndarray:
     """Nodal forces of a uniform pressure on a disc of the top face (y = max) of a 3D mesh.
 
@@ -408,13 +414,36 @@ def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16)
     Returns
     -------
     f : (n_dofs, n_points) (N).
+
+    Raises ``ValueError`` where a disc covers less than :data:`MIN_DISC_COVERAGE` of its area
+    on the top face (:func:`disc_coverage`): scaling its sliver to the whole weight would put
+    the load where it is not.
     """
+    f, covered = _disc_shares(mesh, centres, radius, levels)
+    C = np.atleast_2d(np.asarray(centres, dtype=np.float64))
+    p = np.broadcast_to(np.asarray(pressure, dtype=np.float64), (C.shape[0],))
+    for k in range(C.shape[0]):
+        if covered[k] < MIN_DISC_COVERAGE * np.pi * radius**2:
+            raise ValueError(f"the disc at (x, z) = {C[k].tolist()} m covers {covered[k] / (np.pi * radius**2):.0%} "
+                             "of its area on the top face")
+        f[:, k] *= -p[k] * np.pi * radius**2 / covered[k]
+    return f
+
+
+def disc_coverage(mesh, centres, radius: float, levels: int = 16) -> np.ndarray:
+    """The share of each disc's area pi R^2 that lies on the top face (n_points,), by the
+    quadrature of :func:`disc_pressure_load` (about 1 where the disc lies wholly on it)."""
+    return _disc_shares(mesh, centres, radius, levels)[1] / (np.pi * radius**2)
+
+
+def _disc_shares(mesh, centres, radius, levels):
+    """(unscaled nodal shares (n_dofs, n_points), covered area (n_points,) m^2) of discs on the top
+    face: the quadrature of :func:`disc_pressure_load` before it scales to the weight."""
     if mesh.dim != 3:
         raise ValueError("disc_pressure_load needs a 3D mesh; a 2D slice uses edge_pressure_load")
     if not (np.isfinite(radius) and radius > 0):
         raise ValueError(f"radius must be a positive length (m), got {radius}")
     C = np.atleast_2d(np.asarray(centres, dtype=np.float64))
-    p = np.broadcast_to(np.asarray(pressure, dtype=np.float64), (C.shape[0],))
     faces = mesh.side_faces("top")       # the top side as boundary_nodes('top') finds it
     xz = mesh.nodes[faces][:, :, [0, 2]]                                   # (n_f, 3, 2)
     e1, e2 = xz[:, 1] - xz[:, 0], xz[:, 2] - xz[:, 0]
@@ -434,13 +463,11 @@ def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16)
     f = np.zeros((mesh.n_dofs, C.shape[0]))
     rows = 3 * faces + 1                                                   # (n_f, 3) y DOFs
     ramp = np.sqrt(2.0 * area)[:, None] / L                                # (n_f, 1) sub-triangle size
+    covered = np.zeros(C.shape[0])
     for k in range(C.shape[0]):
         r = np.sqrt(((q - C[k]) ** 2).sum(axis=2))                          # (n_f, n_q)
         inside = np.clip(0.5 + (radius - r) / ramp, 0.0, 1.0)
         share = np.einsum("fq,qa->fa", inside * w, bary)                   # (n_f, 3)
         np.add.at(f[:, k], rows.ravel(), share.ravel())
-        total = f[:, k].sum()
-        if total <= 0:
-            raise ValueError(f"the disc at (x, z) = {C[k].tolist()} m covers no part of the top face")
-        f[:, k] *= -p[k] * np.pi * radius**2 / total
-    return f
+        covered[k] = f[:, k].sum()
+    return f, covered

@@ -65,6 +65,14 @@ def _l_shape():
     return nodes, tris[~((c[:, 0] > 30) & (c[:, 1] > 20))]
 
 
+def _v_bottom():
+    """The rectangle whose floor is a V of slope 0.25 (14 degrees) with its tip at x = 30 mm: no
+    boundary edge faces down within SIDE_ANGLE_DEG, so it has no flat bottom for a floor."""
+    nodes, tris = rectangle_mm(12, 5)
+    x, y = nodes.T
+    return np.column_stack([x, y + 0.25 * np.abs(x - 30.0) * (1 - y / 25.0)]), tris
+
+
 def _two_parts():
     """The rectangle and a second 10 x 10 mm block beside it at x = 62-72 mm, y = 5-15 mm,
     touching nothing (no support reaches it)."""
@@ -101,6 +109,8 @@ PHYSICS_CASES = [
      ["supports", "free to move rigidly", "rotation"]),
     ("disconnected_part", lambda tmp: (_mesh_scene()[0], dict(_my()[1], **_case_files(tmp, _two_parts()))),
      ["object.mesh_file", "2 disconnected parts", "support each"]),
+    ("v_shaped_floor", lambda tmp: (_mesh_scene()[0], dict(_my()[1], **_case_files(tmp, _v_bottom()))),
+     ["supports[0].region", "no flat 'bottom' side"]),
     ("punch_1mm_on_15mm_cells", (_my(MY_LEVELS, "mesh_levels = [[4, 2], [8, 4], [16, 8]]\n")[0].replace(
         'model = "pressure"', 'model = "punch"').replace("diameter_mm = 30.0", "diameter_mm = 1.0"), _my()[1]),
      ["loads[0]", "punch", "covers 1 top node", "at least 2"]),
@@ -138,8 +148,6 @@ PHYSICS_CASES = [
     # accepted although nothing can be compared
     ("no_reading_after_0", _my(csv=_csv_rows(lambda f: f if f[2] == "0" else f[:3] + ["", ""] + f[5:])),
      ["marker file", "every reading after t = 0 is empty"]),
-    ("one_trial_empty", _my(csv=_csv_rows(lambda f: f if f[2] == "0" or f[0] == "1" else f[:3] + ["", ""] + f[5:])),
-     ["marker file", "trial 2 has no reading"]),
     # tracebacks before
     ("loads_a_number", (lambda t: ("loads = 3\n" + t[0][:t[0].index("[[loads]]")] + t[0][t[0].index("[markers]"):],
                                    t[1]))(_my()), ["loads", "list of [[loads]] tables"]),
@@ -242,7 +250,8 @@ def test_top_edge_off_by_10_micrometres_keeps_the_load_and_the_results(tmp_path)
     """A mesh file whose top-right corner is 0.01 mm high: the top side is found by its boundary
     edges (within SIDE_ANGLE_DEG of +y, within SIDE_BAND of the top), so every top node stays
     on it, the weight's pressure keeps its full force, and the marker displacements equal the
-    flat mesh's to within the bump's own effect (before: one 'top' node, no force, 0 mm)."""
+    flat mesh's to within the bump's own effect (with exact coordinates the corner alone was
+    'top': no force, every displacement 0 mm)."""
     from kernels import FEProblem, check_mesh, edge_pressure_load, fixed_floor
     from kernels.constraints import ConstraintSchedule
     from kernels.problem import simulate  # noqa: F401  (the static solve below uses the KKT directly)
@@ -430,3 +439,83 @@ def test_a_compared_trial_without_readings_is_refused_by_the_sweep(tmp_path, cap
     out_dir.mkdir()
     rc, _, err = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
     assert_refused(rc, err, ["trials", "trial 2 has no reading", "[1, 2, 3]"], out_dir)
+
+
+def test_a_trial_without_readings_is_refused_where_it_is_compared_only(tmp_path, capsys):
+    """Every later reading of trial 2 empty: ``scenes`` warns, a sweep of every trial (the
+    default) is refused naming the trial (it and the joint fit vanished without a word), and a
+    sweep of trial 1 alone is not refused for it."""
+    csv = _csv_rows(lambda f: f if f[2] == "0" or f[0] == "1" else f[:3] + ["", ""] + f[5:])
+    spec = _scene_case(tmp_path / "case", _my()[0], {"markers.csv": csv})
+    rc, _, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    assert rc == 0, err
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, out, _ = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    assert "WARNING: trial 2 has no reading after t = 0" in out
+    rc, _, err = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, ["trials", "trial 2 has no reading"], out_dir)
+    from sweep.engine.spec import load_spec_file
+
+    spec.write_text(spec.read_text().replace("refine = false", "refine = false\ntrials = [1]\n"
+                                             "time_error_mm = false\n[hypotheses]\nnx = 12\nny = 5"))
+    assert load_spec_file(spec)["trials"] == [1]
+
+
+def test_mesh_cells_swept_in_the_grid_are_the_meshes_checked(tmp_path, capsys):
+    """A 3 mm punch: the grid's own meshes are checked (48 and 96 cells across 60 mm hold it),
+    not the scene's default (24 cells, 2.5 mm apart: one node); a grid that reaches 4 cells is
+    refused on that mesh."""
+    text = _my()[0].replace('model = "pressure"', 'model = "punch"').replace("diameter_mm = 30.0", "diameter_mm = 3.0")
+    spec = _scene_case(tmp_path / "case", text, _my()[1])
+    base = spec.read_text().replace("refine = false", "refine = false\ntime_error_mm = false")
+    from sweep.engine.model import SceneModel
+    from sweep.engine.scene_check import check_levels, check_scene, spec_cases
+    from sweep.scenes import load_scene_file
+
+    scene = SceneModel(load_scene_file(tmp_path / "case" / "scene.toml"))
+    values = {"nx": [48.0, 96.0], "ny": [20.0], "offset_mm": [0.0]}
+    cases = spec_cases(scene, scene.check({}), values)
+    assert sorted({c[0]["nx"] for c in cases}) == [48.0, 96.0]
+    check_scene(scene, cases, check_levels(scene, mesh_given=True))          # no complaint
+    spec.write_text(base + "nx = [4, 48]\nny = 2\n")
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["run", spec, "--out", out_dir / "r.h5", "--jobs", "1", "--quiet"], capsys)
+    assert_refused(rc, err, ["loads[0]", "covers 1 top node", "on the 4 x 2 mesh"], out_dir)
+
+
+def test_a_3d_disc_partly_off_the_top_is_refused(tmp_path, capsys):
+    """An L-shaped tet mesh whose top (y = 24 mm) spans x = 0-30 mm, the 20 mm weight at x = 36:
+    inside the bounding box, but most of its disc hangs beside the top. Its forces used to be
+    scaled to the whole weight on the covered sliver; now refused, naming the load."""
+    from kernels import box_mesh, check_tet_mesh
+
+    from test_scene_3d import D, H, W, SCENE, synthetic_markers
+
+    block = box_mesh(W, H, D, 4, 2, 4)
+    c = block.nodes[block.tets].mean(axis=1)
+    tets = block.tets[~((c[:, 0] > W / 2) & (c[:, 1] > H / 2))]
+    used = np.unique(tets)
+    renum = np.full(len(block.nodes), -1)
+    renum[used] = np.arange(used.size)
+    m = check_tet_mesh(block.nodes[used], renum[tets])
+    folder = _tet_case(tmp_path, m.nodes, [("tetra", m.tets)])
+    scene = folder / "scene.toml"
+    scene.write_text(scene.read_text().replace("x_mm = 30.0", "x_mm = 36.0"))
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    rc, _, err = run_main(["scenes", scene], capsys)
+    assert_refused(rc, err, ["loads[0]", "covers", "of its area on the mesh's flat top", "(36, 24) mm"], out_dir)
+    scene.write_text(scene.read_text().replace("x_mm = 36.0", "x_mm = 15.0"))      # on the top: accepted
+    rc, _, err = run_main(["scenes", scene], capsys)
+    assert rc == 0, err
+
+
+def test_a_hyphen_in_a_hypothesis_name_is_still_valid(tmp_path, capsys):
+    text, files = _append(_my("x_mm = 30.0", 'x_mm = {hypothesis = "weight-x"}'),
+                          '\n[hypotheses.weight-x]\ndefault = 30.0\nunit = "mm"\n')
+    _scene_case(tmp_path / "case", text, files)
+    rc, out, err = run_main(["scenes", tmp_path / "case" / "scene.toml"], capsys)
+    assert rc == 0, err
+    assert "weight-x = 30.0" in out

@@ -29,6 +29,7 @@ from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProbl
                      interpolation_matrix, point_load, pushed_nodes, rectangle_mesh, rigid_punch,
                      sliding_floor, tet_interpolation_matrix)
 from kernels.constraints import _select
+from kernels.mesh import SIDE_ANGLE_DEG, SIDE_BAND
 
 from sweep.scenes.format import (Ref, SceneDef, check_mesh_size, read_mesh_file, read_tet_file, scene_from_source,
                                  value)
@@ -299,16 +300,21 @@ class SceneModel:
 
     def _support(self, mesh, s, hyp, i=0) -> ConstraintGroup:
         kind = value(s["kind"], hyp)
-        if s["region"] == "bottom" and kind == "fixed":
-            return fixed_floor(mesh)
-        if s["region"] == "bottom" and kind == "sliding":
-            return sliding_floor(mesh)
         nodes = self.region_nodes(mesh, s["region"])
+        if nodes.size == 0 and isinstance(s["region"], str):
+            raise SceneFault(f"supports[{i}].region", f"the mesh has no flat {s['region']!r} side (no boundary "
+                             f"{'edge' if mesh.dim == 2 else 'face'} facing it within {SIDE_ANGLE_DEG:g} degrees and "
+                             f"{100 * SIDE_BAND:g} % of the mesh's extent of its bounding box), so the support holds "
+                             "nothing: give the mesh a flat side there, or support a box region (2D)")
         if nodes.size == 0:
             lo, hi = 1e3 * mesh.nodes.min(axis=0), 1e3 * mesh.nodes.max(axis=0)
             extent = ", ".join(f"{a} {l:.4g} to {h:.4g}" for a, l, h in zip("xyz", lo, hi))
             raise SceneFault(f"supports[{i}].region", f"support region {_region_text(s['region'])} selects no "
                              f"node of the object ({extent} mm): move the box onto the object")
+        if s["region"] == "bottom" and kind == "fixed":
+            return fixed_floor(mesh)
+        if s["region"] == "bottom" and kind == "sliding":
+            return sliding_floor(mesh)
         if kind not in ("pinned", "sliding_x", "sliding_y"):
             raise ValueError(f"support kind {kind!r} is a floor (region 'bottom' only); on region "
                              f"{s['region']} use pinned, sliding_x or sliding_y")

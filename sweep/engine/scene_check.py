@@ -20,7 +20,7 @@ import itertools
 
 import numpy as np
 
-from kernels.constraints import describe_free, free_rigid_motions
+from kernels.constraints import MIN_DISC_COVERAGE, describe_free, disc_coverage, free_rigid_motions
 from kernels.mesh import locate_points
 from sweep.scenes.format import Ref, history_fault, value
 
@@ -73,10 +73,11 @@ def spec_cases(scene: SceneModel, fixed: dict, values: dict) -> list:
     """[(hypotheses, offset)] of a sweep: ``fixed`` with every swept model hypothesis at both ends of
     its grid axis (every value of a categorical one) and the offset at both ends; every corner
     while there are at most :data:`MAX_COMBINATIONS`, else each axis' ends one at a time."""
-    names = {h.name for h in _model_hypotheses(scene)}
+    # the mesh cells too where the grid sweeps them: each swept mesh is one the sweep uses
+    names = {h.name for h in _model_hypotheses(scene)} | set(scene.mesh_keys)
     axes = {k: _ends(v) for k, v in values.items() if k in names or k == "offset_mm"}
     axes.setdefault("offset_mm", [0.0])
-    first = {k: v[0] for k, v in values.items() if k in names}
+    first = {k: v[0] for k, v in values.items() if k not in PARAMETERS}   # every swept hypothesis
     n = int(np.prod([len(v) for v in axes.values()]))
     if n <= MAX_COMBINATIONS:
         combos = [dict(zip(axes, c)) for c in itertools.product(*axes.values())]
@@ -87,9 +88,6 @@ def spec_cases(scene: SceneModel, fixed: dict, values: dict) -> list:
         hyp = dict(fixed)
         hyp.update(first)
         hyp.update({k: v for k, v in c.items() if k != "offset_mm"})
-        for k, v in values.items():          # observation and mesh axes: their first value
-            if k not in hyp and k != "offset_mm" and k not in PARAMETERS:
-                hyp[k] = v[0]
         out.append((scene.check(hyp), float(c.get("offset_mm", first.get("offset_mm", axes["offset_mm"][0])))))
     return out
 
@@ -197,6 +195,14 @@ def _force_loads(scene: SceneModel, hyp: dict, offset: float, mesh) -> list:
         except SceneFault:
             raise
         except ValueError as exc:          # one load at a time: the message names it
+            if mesh.dim == 3 and ld["kind"] == "weight":
+                x_c, z_c = scene._load_x(ld, hyp, offset), scene._load_z(ld, hyp)
+                R = 0.5e-3 * value(ld["diameter_mm"], hyp)
+                share = float(disc_coverage(mesh, [[x_c, z_c]], R)[0])
+                raise SceneFault(f"loads[{i}]", f"the disc of load {ld['name']!r} ({2e3 * R:g} mm) at (x, z) = "
+                                 f"({1e3 * x_c:.4g}, {1e3 * z_c:.4g}) mm covers {share:.0%} of its area on the "
+                                 f"mesh's flat top (its boundary faces facing up; at least "
+                                 f"{MIN_DISC_COVERAGE:.0%} needed): move it onto the top") from None
             raise SceneFault(f"loads[{i}]", f"load {ld['name']!r}: {exc}") from None
     return out
 

@@ -308,14 +308,14 @@ class _Parser:
 RESERVED_NAMES = frozenset({"E", "nu", "C", "C_ela", "C_vis", "offset_mm", "status", "reason", "reason_code",
                             "seconds", "dt", "n_steps", "integrator", "crosscheck_mm", "mesh_error_mm",
                             "time_error_mm"})
-#: a hypothesis' name: a Python identifier of at most 64 characters (it becomes an HDF5 dataset
-#: name, an attribute name and a spec key)
-_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_]{0,63}")
+#: a hypothesis' name: a letter or '_', then letters, digits, '_' or '-', at most 64 characters (it
+#: becomes an HDF5 dataset name, an attribute name and a spec's bare TOML key)
+_NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]{0,63}")
 
 
 def _hypothesis(name, tab):
     if not _NAME.fullmatch(name):
-        _err("hypotheses", f"a hypothesis name is a letter or '_' then letters, digits or '_', at most 64 "
+        _err("hypotheses", f"a hypothesis name is a letter or '_' then letters, digits, '_' or '-', at most 64 "
              f"characters (it names a dataset of the result file), got {show(name)}")
     where = f"hypotheses.{name}"
     if name in RESERVED_NAMES:
@@ -568,12 +568,13 @@ def _marker_data(p, tab, files, base, size):
     if np.isnan(meas).all():
         _err(f"marker file {fname!r}", "every reading after t = 0 is empty: nothing to compare (give the "
              "markers' positions in the later frames)")
+    notes = []
     read = np.isfinite(meas).any(axis=2).any(axis=0)      # (n_obs,) some component read
     for tr in sorted({t for t, _ in labels}):
         if not any(read[c] for c, lab in enumerate(labels) if lab[0] == tr):
-            _err(f"marker file {fname!r}", f"trial {tr} has no reading after t = 0 (every later x_mm or y_mm is "
-                 "empty): nothing of it can be compared; give its readings, or remove its rows")
-    notes = []
+            # a sweep comparing it is refused (sweep.engine.spec); one that leaves it out is not
+            notes.append(f"trial {tr} has no reading after t = 0 (every later x_mm or y_mm is empty): a sweep "
+                         "comparing it is refused; leave it out of the spec's trials, or give its readings")
     z_later = sum(1 for seq in table.values() for t, *xyz, _ in seq[1:] if math.isfinite(xyz[2]))
     if z_later:
         notes.append(f"the marker file gives {z_later} z_mm readings after t = 0; they are not compared (the "
