@@ -423,6 +423,8 @@ def disc_pressure_load(mesh, centres, radius: float, pressure, levels: int = 16)
     C = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     p = np.broadcast_to(np.asarray(pressure, dtype=np.float64), (C.shape[0],))
     for k in range(C.shape[0]):
+        if covered[k] <= 0:
+            raise ValueError(f"the disc at (x, z) = {C[k].tolist()} m covers no part of the top face")
         if covered[k] < MIN_DISC_COVERAGE * np.pi * radius**2:
             raise ValueError(f"the disc at (x, z) = {C[k].tolist()} m covers {covered[k] / (np.pi * radius**2):.0%} "
                              "of its area on the top face")
