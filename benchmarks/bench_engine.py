@@ -214,19 +214,18 @@ def main(argv=None):
     P = 64
     mats = point.materials(P)
     from kernels.problem import BatchInputs, _ratio
-    from kernels.integrators import QS_FLOW, _rk4_segment
+    from kernels.integrators import QS_FLOW, Coefficients, Segment, StepGuard, _rk4_segment
     k, eta, alpha, g, _ = mats.part_coefficients()
     _, _, _, om = stability(prob, mats, "quasi_static", 6.0)
-    coef = (k, eta, alpha, g, np.ascontiguousarray(eta[1]), om)
+    coef = Coefficients(k, eta, alpha, g, np.ascontiguousarray(eta[1]), om)
     b = BatchInputs(prob, QS_FLOW, _ratio(eta[0, 0], eta[1, 0]), np.arange(P), coef)
-    kkt, ops, work = b.phase(0)
-    seg = tuple(np.ascontiguousarray(np.repeat(x, P, axis=1)) if x.shape[1] == 1 else x
-                for x in b.segment(0, 0.0))
+    kkt, ph = b.phase(0)
+    seg = Segment(*(np.ascontiguousarray(np.repeat(x, P, axis=1)) if x.shape[1] == 1 else x
+                    for x in b.segment(0, 0.0)))
     Y = np.zeros((3, prob.mesh.n_dofs, P))
-    uns, dr = np.zeros(P, dtype=np.bool_), np.zeros(P)
+    guard = StepGuard(np.inf, np.zeros(P, dtype=np.bool_), np.zeros(P))
     n_steps = 50
-    _, t_step = best_time(lambda: _rk4_segment(QS_FLOW, Y, 0.01, n_steps, ops, kkt.lu, coef, seg, work,
-                                               np.inf, uns, dr), 3)
+    _, t_step = best_time(lambda: _rk4_segment(QS_FLOW, Y, 0.01, n_steps, ph, coef, seg, guard), 3)
     t_step /= n_steps
     fl, by = step_traffic(prob, P, kkt.nnz, prob.mesh.n_dofs, prob.schedule.phases[0][1].n_constraints)
     rep["roofline"] = dict(points=P, seconds_per_step=t_step, flops_per_step=fl, bytes_per_step=by,

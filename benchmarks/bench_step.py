@@ -52,7 +52,8 @@ import scipy.sparse.linalg as spl  # noqa: E402
 from kernels import (ConstraintSchedule, FEProblem, Load, MaterialBatch,  # noqa: E402
                      edge_pressure_load, fixed_floor, material_batch, rectangle_mesh)
 from kernels.integrators import (DYN_ELASTIC, DYN_VISCO, KIND_NAMES,  # noqa: E402
-                                 QS_FLOW, QS_MAXWELL, _rk4_segment)
+                                 QS_FLOW, QS_MAXWELL, Coefficients,
+                                 Phase, Segment, StepGuard, _rk4_segment)
 from kernels.problem import BatchInputs, _ladder, _ratio, stability  # noqa: E402
 
 # -- the benchmark problem (SI units) ------------------------------------------
@@ -139,22 +140,20 @@ class SegmentInputs:
     kind: int
     ratio: float         # B-matrix ratio of the quasi-static KKT matrix (0 for dynamic)
     dt: float            # RK4 step (s)
-    ops: tuple
-    lu: tuple
-    coef: tuple
-    seg: tuple
-    work: tuple
+    phase: Phase         # operators, KKT factors and work arrays
+    coef: Coefficients
+    seg: Segment
     limit: float         # divergence limit on |u| (m)
 
     def fresh_state(self):
         """Zero state Y (n_blocks, n_dofs, P) and zeroed unstable (P,), drift (P,) flags."""
-        shp = self.work[0].shape
+        shp = self.phase.work.k1.shape
         return np.zeros(shp), np.zeros(shp[2], dtype=np.bool_), np.zeros(shp[2])
 
     def run(self, Y, n_steps, unstable, drift):
         """n_steps RK4 steps of the engine, in place on Y."""
-        _rk4_segment(self.kind, Y, self.dt, n_steps, self.ops, self.lu, self.coef, self.seg,
-                     self.work, self.limit, unstable, drift)
+        _rk4_segment(self.kind, Y, self.dt, n_steps, self.phase, self.coef, self.seg,
+                     StepGuard(self.limit, unstable, drift))
 
 
 def segment_inputs(problem: FEProblem, materials: MaterialBatch, form: str) -> SegmentInputs:
@@ -182,13 +181,11 @@ def segment_inputs(problem: FEProblem, materials: MaterialBatch, form: str) -> S
         raise ValueError("the batch needs more than one KKT factorization")
     ratio = ratios.pop()
     dt = float(_ladder(min(SAFETY * dt_stable.min(), T_END)))
-    coef = tuple(np.ascontiguousarray(a) for a in (k, eta, alpha, g, s, om))
+    coef = Coefficients(*(np.ascontiguousarray(a) for a in (k, eta, alpha, g, s, om)))
 
     batch = BatchInputs(problem, kd, ratio, np.arange(P), coef)
-    kkt, ops, work = batch.phase(0)
-    f, fd, b, bd = batch.segment(0, 0.0)
-    return SegmentInputs(kd, ratio, dt, ops, kkt.lu, coef, (f, fd, b, bd), work,
-                         DIVERGENCE_LIMIT)
+    _, phase = batch.phase(0)
+    return SegmentInputs(kd, ratio, dt, phase, coef, batch.segment(0, 0.0), DIVERGENCE_LIMIT)
 
 
 # -- the plain NumPy/SciPy implementation ---------------------------------------
@@ -320,7 +317,7 @@ def bench_case(problem, form, model, min_time, n_min, repeats):
     plain = PlainRK4(problem, one)
     Y, uns, dr = one.fresh_state()
     Yb, unsb, drb = batch.fresh_state()
-    Yp = np.zeros(one.work[0].shape[:2])
+    Yp = np.zeros(one.phase.work.k1.shape[:2])
     state = {"unstable": False, "drift": 0.0}
     timed = time_steps({"numba_1": lambda n: one.run(Y, n, uns, dr),
                         "numba_batch": lambda n: batch.run(Yb, n, unsb, drb),

@@ -24,10 +24,12 @@ as (value, slope) pairs.
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 
-from .kkt import _kkt_solve   # numba's cache keys a function on its own file's stamp, not on the
+from .kkt import LUFactors, _kkt_solve   # numba's cache keys a function on its own file's stamp, not on the
 #                               jitted functions it calls: a change to the solves in kkt.py must
 #                               touch this file too (the last one: the row-oriented solves)
 
@@ -42,10 +44,88 @@ RK4_REAL_LIMIT = 2.785293563405282
 RK4_IMAG_LIMIT = 2.0 * np.sqrt(2.0)
 
 
+# -- what the jitted kernels take, by name (Numba compiles a NamedTuple to a plain struct:
+#    attribute access costs nothing, and the kernels read ``ops.a_ptr``, not a position)
+class Operators(NamedTuple):
+    """The assembled operators of one constraint phase (n dofs, m constraints).
+
+    J^lambda and J^mu (eqs. 4-5) share one CSR pattern; A is stored by columns (CSC), so
+    its column j is row j of A^T, the j-th constraint.
+    """
+
+    j_ptr: np.ndarray    # (n + 1,) int64, CSR row pointers of J^lambda and J^mu
+    j_idx: np.ndarray    # (nnz,) int64, their column indices
+    j_lam: np.ndarray    # (nnz,) float64, J^lambda's values (m)
+    j_mu: np.ndarray     # (nnz,) float64, J^mu's values (m)
+    a_ptr: np.ndarray    # (m + 1,) int64, CSC column pointers of A
+    a_idx: np.ndarray    # (nnz_A,) int64, their row (dof) indices
+    a_val: np.ndarray    # (nnz_A,) float64, A's values
+
+
+class Coefficients(NamedTuple):
+    """Per Lame part a (row 0 lambda, row 1 mu) and point q (column), see :mod:`kernels.materials`."""
+
+    k: np.ndarray        # (2, P) elastic moduli of the parts (Pa)
+    eta: np.ndarray      # (2, P) their dashpot viscosities (Pa s)
+    alpha: np.ndarray    # (2, P) relaxation rates of the internal variables (1/s)
+    g: np.ndarray        # (2, P) gains of the internal variables (Pa)
+    scale: np.ndarray    # (P,) the scalar the point's KKT block was divided by (its eta_mu or k_mu; 1 dynamic)
+    omega: np.ndarray    # (P,) CSM gain (1/s), eqs. (7)-(9)
+
+
+class Segment(NamedTuple):
+    """Loads and constraint targets on a segment, linear in tau = t - t_start (s)."""
+
+    f: np.ndarray        # (n, P) load vector at the segment's start (N)
+    f_rate: np.ndarray   # (n, P) its slope (N/s)
+    b: np.ndarray        # (m, P) constraint targets A^T u = b at the start (m)
+    b_rate: np.ndarray   # (m, P) their slope (m/s)
+
+
+class Workspace(NamedTuple):
+    """Preallocated work arrays of one batch and phase; the kernels allocate nothing."""
+
+    k1: np.ndarray       # (n_blocks, n, P) RK4 stage slopes
+    k2: np.ndarray
+    k3: np.ndarray
+    k4: np.ndarray
+    y_stage: np.ndarray  # (n_blocks, n, P) the state at a stage
+    z_lam: np.ndarray    # (n, P) the lambda part's argument of the connection product
+    z_mu: np.ndarray     # (n, P) the mu part's
+    force: np.ndarray    # (n, P) internal force J^lam z_lam + J^mu z_mu
+    rhs: np.ndarray      # (n + m, P) KKT right-hand side, solution in place
+    tmp: np.ndarray      # (n + m, P) the solve's work space
+    c_res: np.ndarray    # (m, P) constraint residual A^T u - b
+
+
+class Phase(NamedTuple):
+    """One constraint phase as the kernels see it: operators, KKT factors, work arrays."""
+
+    ops: Operators
+    lu: LUFactors
+    work: Workspace
+
+
+class StepGuard(NamedTuple):
+    """What the time loop watches: divergence and constraint drift, per point."""
+
+    limit: float             # |u| (m) beyond which a point counts as diverged
+    unstable: np.ndarray     # (P,) bool, set when a point diverges (its state is zeroed)
+    drift: np.ndarray        # (P,) float64, largest |A^T u - b| seen (m)
+
+
+def workspace(n_blocks: int, n: int, m: int, P: int) -> Workspace:
+    """Zeroed work arrays for a batch of P points of a phase with n dofs and m constraints."""
+    shp = (n_blocks, n, P)
+    return Workspace(*(np.zeros(shp) for _ in range(5)),
+                     *(np.zeros((n, P)) for _ in range(3)),
+                     np.zeros((n + m, P)), np.zeros((n + m, P)), np.zeros((m, P)))
+
+
 @nb.njit(cache=True)
 def _connection(ops, zl, zm, out):
     """out = J^lam zl + J^mu zm with the assembled matrices (one CSR pattern, two value arrays)."""
-    indptr, indices, d_lam, d_mu = ops[0], ops[1], ops[2], ops[3]
+    indptr, indices, d_lam, d_mu = ops.j_ptr, ops.j_idx, ops.j_lam, ops.j_mu
     n, P = out.shape
     for i in range(n):
         for q in range(P):
@@ -61,7 +141,7 @@ def _connection(ops, zl, zm, out):
 @nb.njit(cache=True)
 def _constraint_residual(ops, u, ba, bb, tau, out):
     """out[j, q] = (A^T u)[j, q] - b_j(tau), b = ba + tau bb."""
-    A_ptr, A_idx, A_val = ops[4], ops[5], ops[6]
+    A_ptr, A_idx, A_val = ops.a_ptr, ops.a_idx, ops.a_val
     m = A_ptr.shape[0] - 1
     P = u.shape[1]
     for j in range(m):
@@ -76,7 +156,8 @@ def _constraint_residual(ops, u, ba, bb, tau, out):
 
 @nb.njit(cache=True)
 def _ATx(ops, x, out):
-    A_ptr, A_idx, A_val = ops[4], ops[5], ops[6]
+    """out (m, P) = A^T x for x (n, P)."""
+    A_ptr, A_idx, A_val = ops.a_ptr, ops.a_idx, ops.a_val
     m = A_ptr.shape[0] - 1
     P = x.shape[1]
     for j in range(m):
@@ -90,11 +171,15 @@ def _ATx(ops, x, out):
 
 
 @nb.njit(cache=True)
-def _equilibrium(ops, lu, coef, seg, tau, uvl, uvm, use_uv, work, u_out):
-    """QS_MAXWELL / QS_ELASTIC: u from K u - A lam = f + sum_a k_a J^a uv_a, A^T u = b."""
-    k, s = coef[0], coef[4]
+def _equilibrium(phase, coef, seg, tau, uvl, uvm, use_uv, u_out):
+    """QS_MAXWELL / QS_ELASTIC: u from K u - A lam = f + sum_a k_a J^a uv_a, A^T u = b.
+
+    ``use_uv`` False drops the internal-variable term (the elastic system); u_out (n, P).
+    """
+    ops, lu, work = phase
+    k, s = coef.k, coef.scale
     fa, fb, ba, bb = seg
-    z1, z2, frc, rhs, tmp = work[5], work[6], work[7], work[8], work[9]
+    z1, z2, frc, rhs, tmp = work.z_lam, work.z_mu, work.force, work.rhs, work.tmp
     n, P = u_out.shape
     if use_uv:
         for i in range(n):
@@ -118,15 +203,16 @@ def _equilibrium(ops, lu, coef, seg, tau, uvl, uvm, use_uv, work, u_out):
 
 
 @nb.njit(cache=True)
-def _rhs(kind, tau, Y, dY, ops, lu, coef, seg, work):
+def _rhs(kind, tau, Y, dY, phase, coef, seg):
     """dY = F(tau, Y) for one of the systems of the module docstring; Y, dY (n_blocks, n, P)."""
+    ops, lu, work = phase
     k, eta, alpha, g, s, omega = coef
     fa, fb, ba, bb = seg
-    z1, z2, frc, rhs, tmp, cres = work[5], work[6], work[7], work[8], work[9], work[10]
+    z1, z2, frc, rhs, tmp, cres = work.z_lam, work.z_mu, work.force, work.rhs, work.tmp, work.c_res
     n, P = Y.shape[1], Y.shape[2]
     m = ba.shape[0]
     if kind == QS_MAXWELL:
-        _equilibrium(ops, lu, coef, seg, tau, Y[0], Y[1], True, work, dY[0])
+        _equilibrium(phase, coef, seg, tau, Y[0], Y[1], True, dY[0])
         for i in range(n):
             for q in range(P):
                 ui = dY[0, i, q]
@@ -187,38 +273,40 @@ def _rhs(kind, tau, Y, dY, ops, lu, coef, seg, work):
 
 
 @nb.njit(cache=True)
-def _rk4_segment(kind, Y, dt, n_steps, ops, lu, coef, seg, work, limit, unstable, drift):
+def _rk4_segment(kind, Y, dt, n_steps, phase, coef, seg, guard):
     """Advance Y (n_blocks, n, P) by n_steps classical RK4 steps of size dt (s).
 
     After each step a column whose displacement block is non-finite or exceeds
-    ``limit`` (m) in magnitude is flagged in ``unstable`` (P,) and zeroed so it
-    cannot overflow its neighbours' arithmetic; ``drift`` (P,) keeps the largest
+    ``guard.limit`` (m) in magnitude is flagged in ``guard.unstable`` (P,) and zeroed so it
+    cannot overflow its neighbours' arithmetic; ``guard.drift`` (P,) keeps the largest
     constraint residual |A^T u - b| seen (CSM forms).
     """
-    K1, K2, K3, K4, Yt = work[0], work[1], work[2], work[3], work[4]
-    cres = work[10]
-    ba, bb = seg[2], seg[3]
+    ops, work = phase.ops, phase.work
+    K1, K2, K3, K4, Yt = work.k1, work.k2, work.k3, work.k4, work.y_stage
+    cres = work.c_res
+    ba, bb = seg.b, seg.b_rate
+    limit, unstable, drift = guard
     nb_, n, P = Y.shape
     h2 = 0.5 * dt
     h6 = dt / 6.0
     for step in range(n_steps):
         tau = step * dt
-        _rhs(kind, tau, Y, K1, ops, lu, coef, seg, work)
+        _rhs(kind, tau, Y, K1, phase, coef, seg)
         for b in range(nb_):
             for i in range(n):
                 for q in range(P):
                     Yt[b, i, q] = Y[b, i, q] + h2 * K1[b, i, q]
-        _rhs(kind, tau + h2, Yt, K2, ops, lu, coef, seg, work)
+        _rhs(kind, tau + h2, Yt, K2, phase, coef, seg)
         for b in range(nb_):
             for i in range(n):
                 for q in range(P):
                     Yt[b, i, q] = Y[b, i, q] + h2 * K2[b, i, q]
-        _rhs(kind, tau + h2, Yt, K3, ops, lu, coef, seg, work)
+        _rhs(kind, tau + h2, Yt, K3, phase, coef, seg)
         for b in range(nb_):
             for i in range(n):
                 for q in range(P):
                     Yt[b, i, q] = Y[b, i, q] + dt * K3[b, i, q]
-        _rhs(kind, tau + dt, Yt, K4, ops, lu, coef, seg, work)
+        _rhs(kind, tau + dt, Yt, K4, phase, coef, seg)
         for b in range(nb_):
             for i in range(n):
                 for q in range(P):

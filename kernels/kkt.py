@@ -18,10 +18,31 @@ column form, so the results are the same to the bit; the gather is the faster pa
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 import scipy.sparse as sp
 import scipy.sparse.linalg as spl
+
+
+class LUFactors(NamedTuple):
+    """SuperLU's factors of the N x N KKT matrix, Pr K Pc = L U, as plain arrays.
+
+    The strictly triangular parts in CSR (columns ascending in each row), their diagonals
+    apart (L's is SuperLU's unit one), and the row and column permutations.
+    """
+
+    L_ptr: np.ndarray    # (N + 1,) int64
+    L_idx: np.ndarray    # (nnz_L,) int64
+    L_val: np.ndarray    # (nnz_L,) float64
+    L_diag: np.ndarray   # (N,) float64
+    U_ptr: np.ndarray    # (N + 1,) int64
+    U_idx: np.ndarray    # (nnz_U,) int64
+    U_val: np.ndarray    # (nnz_U,) float64
+    U_diag: np.ndarray   # (N,) float64
+    perm_r: np.ndarray   # (N,) int64, row i of K goes to row perm_r[i] of L U
+    perm_c: np.ndarray   # (N,) int64, unknown i is column perm_c[i]
 
 
 class KKTFactorization:
@@ -44,9 +65,7 @@ class KKTFactorization:
     Attributes
     ----------
     n, m : sizes of the primal and multiplier blocks.
-    lu : tuple of arrays (L_ptr, L_idx, L_val, L_diag, U_ptr, U_idx, U_val, U_diag,
-         perm_r, perm_c), the strictly triangular parts in CSR (columns ascending in
-         each row) and their diagonals.
+    lu : LUFactors, the factors as the jitted solves take them.
     """
 
     def __init__(self, B, A, dof_order=None):
@@ -73,9 +92,10 @@ class KKTFactorization:
             # K[order][:, order] = Kp: b's entry j is Kp's row inv[j] and x_j its unknown inv[j]
             inv = np.argsort(order)
             perm_r, perm_c = perm_r[inv], perm_c[inv]
-        self.lu = (*_split_diag(L, lower=True), *_split_diag(U, lower=False), perm_r, perm_c)
+        self.lu = LUFactors(*_split_diag(L, lower=True), *_split_diag(U, lower=False),
+                            perm_r, perm_c)
         self.nbytes = int(sum(a.nbytes for a in self.lu))
-        d = np.abs(self.lu[7])   # U's diagonal: SuperLU's L has a unit one
+        d = np.abs(self.lu.U_diag)   # SuperLU's L has a unit diagonal: U's carries the pivots
         if not np.all(np.isfinite(d)) or d.min() <= 1e-13 * d.max():
             raise ValueError(
                 "the KKT matrix is numerically singular: the constraints leave the object free "

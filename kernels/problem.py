@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 from collections import OrderedDict
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 import scipy.sparse as sp
@@ -19,8 +20,9 @@ import scipy.sparse.linalg as spl
 from .constraints import ConstraintSchedule, Load
 from .elements import ConnectionOperator, lumped_mass
 from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
-                          QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, _equilibrium, _rk4_segment,
-                          rk4_stable_steps)
+                          QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, Coefficients, Operators,
+                          Phase, Segment, StepGuard, _equilibrium, _rk4_segment,
+                          rk4_stable_steps, workspace)
 from .kkt import KKTFactorization, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
@@ -301,7 +303,7 @@ def _ladder(dt):
 
 
 def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "quasi_static",
-             dt=None, omega=None, observe=None, on_unstable: str = "raise",
+             *, dt=None, omega=None, observe=None, on_unstable: str = "raise",
              safety: float = 0.5, divergence_limit: float | None = None,
              enforce_stability: bool = True, max_steps: int = 1_000_000,
              substeps: int = 1) -> SimulationResult:
@@ -417,11 +419,10 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         cols = np.array(cols)
         s = eta[1, cols] if kd == QS_FLOW else (k[1, cols] if kd in (QS_MAXWELL, QS_ELASTIC)
                                                 else np.ones(cols.size))
-        coef = (np.ascontiguousarray(k[:, cols]), np.ascontiguousarray(eta[:, cols]),
-                np.ascontiguousarray(alpha[:, cols]), np.ascontiguousarray(g[:, cols]),
-                np.ascontiguousarray(s), np.ascontiguousarray(om[cols]))
-        _run_batch(problem, kd, r, h, cols, coef, t_out, observe, limit,
-                   u_out, unstable, drift, n_steps, substeps)
+        coef = Coefficients(*(np.ascontiguousarray(a) for a in
+                              (k[:, cols], eta[:, cols], alpha[:, cols], g[:, cols], s, om[cols])))
+        _run_batch(BatchInputs(problem, kd, r, cols, coef), h, t_out, observe, limit,
+                   BatchOutputs(u_out, unstable, drift, n_steps), substeps)
     status = np.where(refused, "refused", np.where(unstable, "unstable", "ok")).astype(object)
     reason = [f"refused: would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, stability "
               f"limit {dt_stable[q]:.3g} s, spectral radius {rho[q]:.3g} 1/s) > max_steps = {max_steps}"
@@ -444,12 +445,14 @@ class BatchInputs:
     """Everything one batch of points hands to the jitted kernels, built once per phase.
 
     Points of one batch share the system ``kind``, the KKT matrix (``ratio``) and
-    the step. ``phase(k)`` gives (KKT factorization, operator tuple, work arrays)
-    of constraint phase k, cached; ``segment(k, t)`` the loads and targets
-    (value and slope) at the start t of a segment.
+    the step. ``phase(k)`` gives (KKT factorization, :class:`~kernels.integrators.Phase`:
+    operators, factors and work arrays) of constraint phase k, cached; ``segment(k, t)``
+    the loads and targets (value and slope, a :class:`~kernels.integrators.Segment`) at
+    the start t of a segment.
     """
 
-    def __init__(self, problem: FEProblem, kind: int, ratio: float, cols: np.ndarray, coef: tuple):
+    def __init__(self, problem: FEProblem, kind: int, ratio: float, cols: np.ndarray,
+                 coef: Coefficients):
         self.problem, self.kind, self.ratio, self.cols, self.coef = problem, kind, ratio, cols, coef
         self.base = "mass" if kind in (DYN_ELASTIC, DYN_VISCO) else "stiffness"
         self.n_blocks = max(N_BLOCKS[kind], 1)
@@ -461,33 +464,38 @@ class BatchInputs:
             kkt = pr.kkt(phase, self.base, self.ratio)
             A = pr.schedule.phases[phase][1].A.tocsc()
             A.sort_indices()
-            ops = pr.connection.csr + (A.indptr.astype(np.int64), A.indices.astype(np.int64),
-                                       A.data.astype(np.float64))
+            ops = Operators(*pr.connection.csr, A.indptr.astype(np.int64),
+                            A.indices.astype(np.int64), A.data.astype(np.float64))
             n, m = A.shape
-            P = self.cols.size
-            shp = (self.n_blocks, n, P)
-            work = (np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp), np.zeros(shp),
-                    np.zeros((n, P)), np.zeros((n, P)), np.zeros((n, P)),
-                    np.zeros((n + m, P)), np.zeros((n + m, P)), np.zeros((m, P)))
-            self._phases[phase] = (kkt, ops, work)
+            work = workspace(self.n_blocks, n, m, self.cols.size)
+            self._phases[phase] = (kkt, Phase(ops, kkt.lu, work))
         return self._phases[phase]
 
-    def segment(self, phase: int, t: float):
+    def segment(self, phase: int, t: float) -> Segment:
         f, fd = self.problem.load_at(t, self.cols)
         b, bd = self.problem.target_at(phase, t, self.cols)
-        return (f, fd, b, bd)
+        return Segment(f, fd, b, bd)
 
 
-def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
-               u_out, unstable, drift, n_steps, substeps=1):
+class BatchOutputs(NamedTuple):
+    """The arrays :func:`simulate` fills, over all P points; each batch writes its columns."""
+
+    u: np.ndarray          # (n_out, n_obs, P) displacements at the output times (m)
+    unstable: np.ndarray   # (P,) bool
+    drift: np.ndarray      # (P,) largest constraint residual |A^T u - b| (m)
+    n_steps: np.ndarray    # (P,) int64 RK4 steps taken
+
+
+def _run_batch(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs, substeps=1):
+    """Integrate one batch (one system, KKT matrix and step h (s)) to the output times."""
+    problem, kd, cols, coef = batch.problem, batch.kind, batch.cols, batch.coef
     P = cols.size
     n = problem.mesh.n_dofs
     t_end = float(t_out[-1])
     bps = np.unique(np.concatenate([problem.breakpoints(t_end), t_out]))
-    batch = BatchInputs(problem, kd, ratio, cols, coef)
     Y = np.zeros((batch.n_blocks, n, P))
-    uns = np.zeros(P, dtype=np.bool_)
-    dr = np.zeros(P)
+    guard = StepGuard(limit, np.zeros(P, dtype=np.bool_), np.zeros(P))
+    uns = guard.unstable
     out_index = {float(t): i for i, t in enumerate(t_out)}
 
     def record(t, phase):
@@ -495,16 +503,16 @@ def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
         if i is None:
             return
         if kd in (QS_MAXWELL, QS_ELASTIC):
-            kkt, ops, work = batch.phase(phase)
+            _, ph = batch.phase(phase)
             u = np.empty((n, P))
-            _equilibrium(ops, kkt.lu, coef, batch.segment(phase, t), 0.0, Y[0], Y[-1],
-                         kd == QS_MAXWELL, work, u)
+            _equilibrium(ph, coef, batch.segment(phase, t), 0.0, Y[0], Y[-1],
+                         kd == QS_MAXWELL, u)
             # the same small-strain limit as the integrated forms: an equilibrium is not
             # stepped, so it is checked where it is computed (E -> 0 gives |u| -> infinity)
             uns[:] |= ~(np.abs(u).max(axis=0) <= limit)
         else:
             u = Y[0]
-        u_out[i][:, cols] = u if observe is None else observe @ u
+        out.u[i][:, cols] = u if observe is None else observe @ u
 
     sched = problem.schedule
     for t_a, t_b in zip(bps[:-1], bps[1:]):
@@ -512,21 +520,20 @@ def _run_batch(problem, kd, ratio, h, cols, coef, t_out, observe, limit,
         record(t_a, phase)
         if kd == QS_ELASTIC:
             continue
-        kkt, ops, work = batch.phase(phase)
+        kkt, ph = batch.phase(phase)
         seg = batch.segment(phase, t_a)
         if kd in (DYN_ELASTIC, DYN_VISCO):
             # A prescribed velocity that jumps (start or end of a ramp, a constraint switched
             # on) is an impulse: project v onto A^T v = db/dt with the M-weighted projection,
             # the same KKT matrix, so the CSM is left only integration error to correct.
             A = problem.schedule.phases[phase][1].A
-            dv, _ = kkt.solve(np.zeros((n, P)), (A.T @ Y[1]) - seg[3])
+            dv, _ = kkt.solve(np.zeros((n, P)), (A.T @ Y[1]) - seg.b_rate)
             Y[1] += dv
         steps = substeps * int(np.ceil((t_b - t_a) / h - 1e-9))
-        _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ops, kkt.lu, coef, seg, work,
-                     limit, uns, dr)
-        n_steps[cols] += steps
+        _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ph, coef, seg, guard)
+        out.n_steps[cols] += steps
         if uns.all():      # every point diverged: nothing left worth integrating
             break
     record(t_end, sched.active(t_end))
-    unstable[cols] = uns
-    drift[cols] = dr
+    out.unstable[cols] = uns
+    out.drift[cols] = guard.drift

@@ -2,6 +2,7 @@
 never imports sweep/, and the engine's modules import each other without a circle (lazy
 imports inside functions count: a circle there is still one)."""
 import ast
+import re
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -122,6 +123,23 @@ def code_shape(root: Path = ROOT) -> list:
 def test_no_long_argument_lists_in_sweep():
     long = [r for r in code_shape() if r[2].startswith("sweep") and r[1] > MAX_SWEEP_ARGS]
     assert not long, long
+
+
+def test_kernels_take_named_structures_not_long_positional_lists():
+    """kernels/: at most MAX_SWEEP_ARGS positional arguments (the jitted kernels take
+    integrators.Phase, Coefficients, Segment, Workspace, StepGuard, kkt.LUFactors; a public
+    function's run options, as simulate's, are keyword-only: named at every call), and no
+    tuple of arrays indexed by position."""
+    long = []
+    for p in sorted((ROOT / "kernels").glob("*.py")):
+        for n in ast.walk(ast.parse(p.read_text())):
+            if isinstance(n, ast.FunctionDef):
+                k = len(n.args.posonlyargs) + len(n.args.args) + bool(n.args.vararg)
+                if k > MAX_SWEEP_ARGS:
+                    long.append(f"{p.name}:{n.lineno} {n.name} ({k})")
+    assert not long, long
+    src = (ROOT / "kernels" / "integrators.py").read_text()
+    assert not re.search(r"\b(ops|work|coef|seg|lu)\[\d+\]", src)
 
 
 if __name__ == "__main__":       # the figures docs/architecture.md quotes

@@ -191,7 +191,7 @@ def peers(point: StudyPoint, nx=24, ny=10, rtols=(1e-3, 1e-5, 1e-7)):
     import scipy.sparse as sp
     from scipy.integrate import solve_ivp
 
-    from kernels.integrators import QS_FLOW, _rhs
+    from kernels.integrators import QS_FLOW, Coefficients, Segment, _rhs
     from kernels.problem import BatchInputs, _ratio
 
     prob, obs, t = scene_problem(point, nx, ny)
@@ -203,24 +203,24 @@ def peers(point: StudyPoint, nx=24, ny=10, rtols=(1e-3, 1e-5, 1e-7)):
 
     def batch_of(P):
         rep = lambda a: np.ascontiguousarray(np.repeat(a, P, axis=-1))
-        coef = (rep(k), rep(eta), rep(alpha), rep(g), rep(eta[1]), rep(om))
+        coef = Coefficients(rep(k), rep(eta), rep(alpha), rep(g), rep(eta[1]), rep(om))
         b = BatchInputs(prob, QS_FLOW, _ratio(eta[0, 0], eta[1, 0]), np.zeros(P, dtype=np.int64), coef)
         return b, b.phase(0), b.segment(0, 0.0)
 
-    b1, (kkt, ops, work), seg = batch_of(1)
+    b1, (_, ph), seg = batch_of(1)
 
     def f(tt, y):
         Y = y.reshape(3, n, 1).copy()
         dY = np.empty_like(Y)
-        _rhs(QS_FLOW, tt, Y, dY, ops, kkt.lu, b1.coef, seg, work)
+        _rhs(QS_FLOW, tt, Y, dY, ph, b1.coef, seg)
         return dY.ravel()
 
     N = 3 * n
-    bI, (kkt_I, ops_I, work_I), seg_I = batch_of(N)
+    bI, (_, ph_I), seg_I = batch_of(N)
     Y = np.eye(N).reshape(3, n, N)
     dY = np.empty_like(Y)
-    zero = tuple(np.zeros_like(a) for a in seg_I)
-    _rhs(QS_FLOW, 0.0, Y, dY, ops_I, kkt_I.lu, bI.coef, zero, work_I)
+    zero = Segment(*(np.zeros_like(a) for a in seg_I))
+    _rhs(QS_FLOW, 0.0, Y, dY, ph_I, bI.coef, zero)
     jac = sp.csr_matrix(np.where(np.abs(dY.reshape(N, N)) > 0, dY.reshape(N, N), 0.0))
     rows = []
     for method in ("BDF", "Radau"):
