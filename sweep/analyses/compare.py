@@ -14,7 +14,8 @@ the model itself explains (and any model error); it is an upper bound, used by
 sigma, a fit with
 residual sum of squares SSE over n values has log-likelihood
 -n/2 log(2 pi sigma^2) - SSE / (2 sigma^2); AIC = 2k - 2 logL, BIC = k log n - 2 logL,
-k the number of parameters the fit adjusted (swept continuous parameters, with one offset
+k the number of parameters the fit adjusted (the size of its
+:class:`~sweep.engine.objective.ParameterSpace`: swept continuous parameters, with one offset
 per trial for the 'joint' target).
 """
 from __future__ import annotations
@@ -23,8 +24,8 @@ import json
 
 import numpy as np
 
-from sweep.engine.fitting import target_columns
 from sweep.engine.model import scene_model
+from sweep.engine.objective import ParameterSpace, target_columns
 from sweep.engine.storage import open_finished
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
@@ -100,9 +101,8 @@ def fit_summary(path, target: str = "joint"):
         res = err[:, cols, :].ravel()
         res = res[np.isfinite(res)]               # readings missing from the data are not fitted
         axes = spec["grid_values"]
-        k = sum(1 for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in ("nx", "ny", "nz"))
-        if target == "joint" and len(axes.get("offset_mm", [])) > 1:
-            k += len(spec["trials"]) - 1          # one offset per trial
+        # the fitted coordinates: the swept continuous parameters, one offset per trial for 'joint'
+        k = ParameterSpace.of_grid(axes, target, spec["trials"]).size
         if (spec["model"] == "elastic" and spec["hypotheses"].get("load_model") == "node"
                 and len(axes.get("E", [])) > 1):
             k -= 1        # a prescribed push with no force: E does not enter the displacements

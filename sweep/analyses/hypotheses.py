@@ -38,10 +38,9 @@ from matplotlib.figure import Figure
 from scipy.stats import chi2 as chi2_dist
 from scipy.stats import f as f_dist
 
-from .sensitivity import LOG_PARAMS
 from .compare import SIGMA_MM, fit_summary, rank, rank_files, read_spec, scene_sigmas, trial_scatter_sigma
-from sweep.engine.evaluate import STATUS_OK, evaluate_points
-from sweep.engine.fitting import NOT_REFINED, grid_edges, target_columns
+from sweep.engine.fitting import grid_edges
+from sweep.engine.objective import ParameterSpace, residuals
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import SpecError, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
@@ -104,47 +103,32 @@ def offset_profile(path, trial):
 
 def continuous_profile(path, trial, offsets, maxfev=200):
     """SSE (mm^2) of one trial at each load offset, the other swept continuous parameters
-    re-minimized continuously there (bounded Powell from the best grid point of the nearest
-    grid offset; moduli in log). A grid profile minimizes only over grid values and is too
-    coarse for an interval; this is the profile likelihood proper.
+    re-minimized continuously there (bounded Powell in the unit scale of their
+    :class:`~sweep.engine.objective.ParameterSpace`, moduli in log, from the best grid point of
+    the nearest grid offset). A grid profile minimizes only over grid values and is too coarse
+    for an interval; this is the profile likelihood proper.
     """
     from scipy.optimize import minimize
 
     with open_finished(path, ValueError) as f:
         spec = restore_spec(json.loads(f.attrs["spec_json"]))
         rms = f[f"errors/trial_{trial}/rms_mm"][:]
-    scene = spec.scene
-    cols = target_columns(spec, scene, f"trial_{trial}")[trial]
-    meas = scene.measured()
     axes = spec.axes()
     pts = spec.points()
-    var = [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str)
-           and n not in NOT_REFINED + ("offset_mm",)]
-    lo = np.array([min(axes[n]) for n in var], dtype=float)
-    hi = np.array([max(axes[n]) for n in var], dtype=float)
-    logv = np.array([n in LOG_PARAMS for n in var])
-    tlo, thi = np.where(logv, np.log(lo), lo), np.where(logv, np.log(hi), hi)
     grid_off = np.array(axes["offset_mm"])
     rms = np.where(np.isfinite(rms), rms, np.inf)
     out = np.empty(len(offsets))
     for k, o in enumerate(offsets):
         near = grid_off[np.argmin(np.abs(grid_off - o))]
         i0 = int(np.argmin(np.where(pts["offset_mm"] == near, rms, np.inf)))
-        base = {n: pts[n][i0] for n in pts}
+        start = dict({n: pts[n][i0] for n in pts}, offset_mm=float(o))
+        space = ParameterSpace.of_grid(axes, f"trial_{trial}", spec["trials"], start, exclude=("offset_mm",))
 
-        def sse(x, o=o, base=base):
-            v = tlo + np.clip(x, 0, 1) * (thi - tlo)
-            v = np.where(logv, np.exp(v), v)
-            q = {n: np.array([base[n]], dtype=object if isinstance(base[n], str) else float) for n in base}
-            q.update({n: np.array([v[i]]) for i, n in enumerate(var)})
-            q["offset_mm"] = np.array([float(o)])
-            res = evaluate_points(spec.data, q)
-            if res["status"][0] != STATUS_OK:
-                return 1e6
-            return float(np.nansum((res["disp_mm"][0] - meas)[:, cols, :] ** 2))   # NaN: no reading
+        def sse(x, space=space):
+            r = residuals(space, spec, x)[0]       # missing readings are no residuals
+            return float(np.sum(r ** 2)) if np.all(np.isfinite(r)) else 1e6
 
-        x0v = np.array([float(base[n]) for n in var])
-        x0 = (np.where(logv, np.log(x0v), x0v) - tlo) / (thi - tlo)
+        x0 = space.scaled(start)
         sol = minimize(sse, x0, method="Powell", bounds=[(0, 1)] * len(x0),
                        options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-8))
         out[k] = min(sse(sol.x), sse(x0))

@@ -40,6 +40,7 @@ from kernels import Load, PiecewiseLinear, creep_compliance, material_batch, sim
 from .sensitivity import covariance_from_jacobian, identified_parameters
 from .compare import SIGMA_MM
 from sweep.engine.model import shipped
+from sweep.engine.objective import ParameterSpace, central_jacobian
 
 ULTRASONIC = shipped("ultrasonic")
 
@@ -81,15 +82,15 @@ DESIGNS = (
 )
 
 
-def scaled(params: dict) -> np.ndarray:
-    """Physical parameters -> the scaled vector (log10 for E, C_ela, C_vis)."""
-    return np.array([np.log10(params[k]) if k in LOG else float(params[k]) for k in PARAMS])
-
-
-def physical(x) -> dict:
-    """Scaled (..., 6) -> {name: array} in physical units."""
-    x = np.asarray(x, dtype=np.float64)
-    return {k: (10.0 ** x[..., i] if k in LOG else x[..., i]) for i, k in enumerate(PARAMS)}
+#: the six parameters in the scaled units of :data:`BOUNDS` (log10 for E, C_ela, C_vis); its bounds
+#: are BOUNDS' in physical units (the fits and steps use BOUNDS as declared)
+SPACE = ParameterSpace.of_names(PARAMS, [10.0 ** BOUNDS[k][0] if k in LOG else BOUNDS[k][0] for k in PARAMS],
+                                [10.0 ** BOUNDS[k][1] if k in LOG else BOUNDS[k][1] for k in PARAMS],
+                                scale="log10", log_names=LOG)
+#: scaled(params): physical parameters -> the scaled vector (6,) (log10 for E, C_ela, C_vis)
+scaled = SPACE.scaled
+#: physical(x): scaled (..., 6) -> {name: array} in physical units
+physical = SPACE.physical_dict
 
 
 class SyntheticExperiment:
@@ -143,16 +144,10 @@ class SyntheticExperiment:
 
 
 def jacobian(exp: SyntheticExperiment, x0, rel_step=1e-4):
-    """dY/dx (n_out, 6) by central differences in the scaled parameters, and the h vs h/2 check."""
+    """dY/dx (n_out, 6) by central differences in the scaled parameters (step rel_step x the
+    :data:`BOUNDS` range; :func:`sweep.engine.objective.central_jacobian`), and the h vs h/2 check."""
     span = np.array([BOUNDS[k][1] - BOUNDS[k][0] for k in PARAMS])
-
-    def central(h):
-        X = np.concatenate([x0 + np.diag(h), x0 - np.diag(h)])
-        Y = exp(X)
-        return ((Y[:6] - Y[6:]) / (2 * h[:, None])).T
-
-    J1, J2 = central(rel_step * span), central(0.5 * rel_step * span)
-    return J2, float(np.abs(J1 - J2).max() / np.abs(J2).max())
+    return central_jacobian(exp, x0, rel_step * span, check=True)
 
 
 def fit(exp: SyntheticExperiment, data, x_start, sigma=SIGMA_MM):

@@ -22,14 +22,14 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
-from sweep.engine.evaluate import STATUS_OK, evaluate_points, rms_max
-from sweep.engine.fitting import target_columns
+from sweep.engine.evaluate import STATUS_OK, rms_max
+from sweep.engine.objective import (LOG_PARAMETERS, ParameterSpace, central_jacobian, evaluate,
+                                    target_columns)
 from sweep.engine.spec import SpecError, restore_spec
 from sweep.engine.storage import open_finished, read_guard
 from sweep.plots import save_figure, write_guard
 
-LOG_PARAMS = ("E", "C", "C_ela", "C_vis")
-NOT_ANALYSED = ("nx", "ny")
+LOG_PARAMS = LOG_PARAMETERS
 
 
 class AnalysisError(ValueError):
@@ -89,121 +89,63 @@ def morris_screening(model, problem: dict, n_trajectories: int, seed: int = 0) -
 
 # --------------------------------------------------------------------------- engine as a model
 class SweepFunction:
-    """The sweep's scene as a function of its swept continuous parameters.
-
-    Inputs are in *scaled* units: log10 for moduli and viscosities, natural otherwise.
-    Fixed (categorical, or single-valued) parameters are held at ``base``.
+    """The sweep's scene as a function of the coordinates of a
+    :class:`~sweep.engine.objective.ParameterSpace` (scale 'log10': log10 for moduli and
+    viscosities, natural otherwise; what it holds, categorical and per-trial offsets included,
+    held at its values).
 
     ``__call__`` gives the outputs shown by Sobol and Morris: each compared marker's x and
     y displacement (mm) of the first compared trial at the last compared state, and the fit
     error RMS (mm). :meth:`residuals` gives the whole residual vector the fit target
-    compares (every compared trial, marker, component and frame with a reading): the one
-    whose Jacobian says what the data identify.
+    compares (:func:`sweep.engine.objective.residuals`): the one whose Jacobian says what the
+    data identify.
     """
 
-    def __init__(self, spec, base: dict, names: list, bounds: list, target: str, trial_offsets=None):
-        self.spec, self.base, self.names, self.bounds, self.target = spec, base, names, bounds, target
-        self.trial_offsets = dict(trial_offsets or {})      # {trial: offset mm} for the 'joint' target
+    def __init__(self, spec, space):
+        self.spec, self.space, self.target = spec, space, space.target
+        self.names = [n for n in space.names]
+        self.bounds = [[float(lo), float(hi)] for lo, hi in zip(*space.scaled_bounds())]
         scene = spec.scene
         self.labels = scene.labels()
-        self.measured = scene.measured()
         t0 = spec["trials"][0]
         self.cols = [c for c, (t, m) in enumerate(self.labels) if t == t0 and m in spec["markers"]]
-        self.err_cols = [c for cs in target_columns(spec, scene, target).values() for c in cs]
-        self.valid = np.isfinite(self.measured[:, self.err_cols, :]).ravel()
         last = scene.state_names[-1]
         self.output_names = [f"trial {t0} marker {self.labels[c][1]} {ax} at {last} (mm)"
-                             for c in self.cols for ax in "xy"] + [f"fit error RMS, {target} (mm)"]
-
-    def points(self, X):
-        X = np.atleast_2d(X)
-        pts = {}
-        for n, v in self.base.items():
-            pts[n] = np.array([v] * len(X), dtype=object if isinstance(v, str) else np.float64)
-        for i, n in enumerate(self.names):
-            pts[n] = 10.0 ** X[:, i] if n in LOG_PARAMS else X[:, i].astype(np.float64)
-        return pts
-
-    def _evaluate(self, X):
-        """evaluate_points at scaled inputs X; with per-trial offsets (the 'joint' target) each
-        trial's markers come from a run at that trial's own offset."""
-        if not self.trial_offsets:
-            return evaluate_points(self.spec.data, self.points(X))
-        out = None
-        for t, off in self.trial_offsets.items():
-            pts = self.points(X)
-            pts["offset_mm"] = np.full(len(X), float(off))
-            res = evaluate_points(self.spec.data, pts)
-            if out is None:
-                out = {"disp_mm": res["disp_mm"].copy(), "status": res["status"].copy()}
-            cols = [c for c, (tt, _) in enumerate(self.labels) if tt == t]
-            out["disp_mm"][:, :, cols] = res["disp_mm"][:, :, cols]
-            out["status"] = np.where(res["status"] != STATUS_OK, res["status"], out["status"])
-        return out
+                             for c in self.cols for ax in "xy"] + [f"fit error RMS, {space.target} (mm)"]
 
     def _run(self, X, chunk, fill):
         X = np.atleast_2d(X)
         out = None
         for a in range(0, len(X), chunk):
-            res = self._evaluate(X[a:a + chunk])
-            Y = fill(res)
-            Y[res["status"] != STATUS_OK] = np.nan
+            ev = evaluate(self.space, self.spec, X[a:a + chunk])
+            Y = fill(ev)
+            Y[~ev.ok] = np.nan
             out = Y if out is None else np.vstack([out, Y])
         return out
 
     def __call__(self, X, chunk=256):
-        def fill(res):
-            d = res["disp_mm"][:, -1]                               # last state (n, n_markers, 2)
-            r = (res["disp_mm"] - self.measured[None])[:, :, self.err_cols, :].reshape(len(d), -1)
-            return np.column_stack([d[:, self.cols, :].reshape(len(d), -1),
-                                    rms_max(r, axis=1)[0]])         # missing readings skipped
+        def fill(ev):
+            d = ev.displacement[:, -1]                              # last state (n, n_markers, 2)
+            with np.errstate(invalid="ignore"):
+                rms = rms_max(ev.residuals, axis=1)[0]
+            return np.column_stack([d[:, self.cols, :].reshape(len(d), -1), rms])
         return self._run(X, chunk, fill)
 
     def residuals(self, X, chunk=256):
         """(n, n_values) simulated minus measured (mm) over the target's compared readings."""
-        def fill(res):
-            r = (res["disp_mm"] - self.measured[None])[:, :, self.err_cols, :]
-            return r.reshape(len(r), -1)[:, self.valid]
-        return self._run(X, chunk, fill)
+        return self._run(X, chunk, lambda ev: ev.residuals.copy())
 
 
 def local_jacobian(model, x0, rel_step=1e-3):
-    """dY/dx at x0 by central differences in the scaled inputs, with a step check.
+    """dY/dx at x0 by central differences in the scaled inputs, with a step check
+    (:func:`sweep.engine.objective.central_jacobian`, h = rel_step x each input's range).
 
-    Returns (J (n_out, D), step_agreement): the largest relative difference between the
-    Jacobians with steps h and h/2 (h = rel_step x the input's range), small when the
-    step is in the range where truncation and round-off are both negligible.
+    Returns (J (n_out, D), step_agreement): the Jacobian with step h/2 and the largest relative
+    difference between the Jacobians with steps h and h/2, small when the step is in the range
+    where truncation and round-off are both negligible.
     """
-    x0 = np.asarray(x0, dtype=np.float64)
     span = np.array([b[1] - b[0] for b in model.bounds])
-
-    def jac(h):
-        cols = []
-        X = []
-        for i in range(x0.size):
-            e = np.zeros_like(x0)
-            e[i] = h[i]
-            X += [x0 + e, x0 - e]
-        Y = model(np.array(X))
-        for i in range(x0.size):
-            cols.append((Y[2 * i] - Y[2 * i + 1]) / (2 * h[i]))
-        return np.array(cols).T
-
-    J1 = jac(rel_step * span)
-    J2 = jac(0.5 * rel_step * span)
-    agree = float(np.abs(J1 - J2).max() / max(np.abs(J2).max(), 1e-300))
-    return J2, agree
-
-
-class _Residuals:
-    """A SweepFunction seen through its residual vector (for :func:`local_jacobian`)."""
-
-    def __init__(self, model):
-        self.model = model
-        self.bounds = model.bounds
-
-    def __call__(self, X):
-        return self.model.residuals(X)
+    return central_jacobian(model, x0, rel_step * span, check=True)
 
 
 # --------------------------------------------------------------------------- confidence regions
@@ -393,7 +335,26 @@ def morris_figure(mor, names, outputs) -> Figure:
 # --------------------------------------------------------------------------- the command
 def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=None) -> dict:
     """Sensitivity around a target's best refined fit (default: 'joint', as ``verdict``, or the
-    file's only target). For 'joint' each trial keeps its own fitted load offset, held fixed."""
+    file's only target), written to ``out_dir`` (default ``<file>_analysis/``): report.md,
+    sobol.png, morris.png, profiles.png, analysis.h5. For 'joint' each trial keeps its own fitted
+    load offset, held fixed. Returns the report's numbers (:func:`sensitivity`'s ``rep``)."""
+    path = Path(path)
+    res = sensitivity(path, n_base, n_trajectories, seed, target)
+    out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
+    with write_guard(out_dir, AnalysisError):
+        out_dir.mkdir(parents=True, exist_ok=True)
+    with write_guard(out_dir, AnalysisError):         # a full disk: one line, not a traceback
+        if res["profiles"]:
+            _plot_profiles(res["profiles"], out_dir / "profiles.png", res["scene"])
+        _write(out_dir, res["rep"], res["sobol"], res["morris"], res["J"], res["s"], res["Vt"], res["names"],
+               res["outputs"])
+    return res["rep"]
+
+
+def sensitivity(path, n_base=256, n_trajectories=20, seed=0, target=None) -> dict:
+    """The numbers of :func:`analyze`, computed and not written: {rep (the report's numbers, JSON
+    ready), sobol, morris (SALib's indices), J (outputs x parameters), s, Vt (the SVD of the
+    residual Jacobian), names, outputs, profiles (:func:`profile_grid`), scene}."""
     path = Path(path)
     # a part that cannot be read (missing, garbled): one AnalysisError naming it, nothing written
     with open_finished(path, AnalysisError) as f, \
@@ -422,26 +383,25 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
         raise AnalysisError(f"{path}: its stored spec is not valid for this engine ({exc}); rerun its "
                             "sweep into a new file") from None
     axes = spec.axes()
-    names = [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str) and n not in NOT_ANALYSED]
-    trial_offsets = {}
-    if target == "joint":      # one offset per trial, held at its fit (a nuisance of each placement)
-        trial_offsets = dict(zip(spec["trials"], offsets[target]))
-        names = [n for n in names if n != "offset_mm"]
+    base = dict(best[target])
+    # 'joint': one offset per trial, held at its fit (a nuisance of each placement)
+    start = dict(base, offset_mm=offsets[target]) if target == "joint" else base
+    space = ParameterSpace.of_grid(axes, target, spec["trials"], start, scale="log10", hold_offsets=True)
+    names = list(space.names)
+    trial_offsets = dict(zip(space.offset_trials, space.base["offset_mm"])) if space.offset_trials else {}
     if n_ok < 10 or not names:
         raise AnalysisError(f"{path}: {n_ok} ok points and {len(names)} swept continuous parameters; "
                             "an analysis needs >= 10 ok points and >= 1 swept parameter")
-    base = dict(best[target])
-    bounds = [[np.log10(min(axes[n])), np.log10(max(axes[n]))] if n in LOG_PARAMS and min(axes[n]) > 0
-              else [min(axes[n]), max(axes[n])] for n in names]
-    model = SweepFunction(spec, base, names, bounds, target, trial_offsets)
+    model = SweepFunction(spec, space)
+    bounds = model.bounds
     problem = dict(num_vars=len(names), names=names, bounds=bounds)
     sob = sobol_indices(model, problem, n_base, seed)
     mor = morris_screening(model, problem, n_trajectories, seed)
-    x0 = np.array([np.log10(base[n]) if n in LOG_PARAMS and min(axes[n]) > 0 else base[n] for n in names])
-    x0 = np.clip(x0, [b[0] for b in bounds], [b[1] for b in bounds])
+    lo, hi = space.scaled_bounds()
+    x0 = np.clip(space.scaled(base), lo, hi)
     J, agree = local_jacobian(model, x0)
     # what the data identify: the Jacobian of every compared reading (all trials and frames)
-    Jr, agree_r = local_jacobian(_Residuals(model), x0)
+    Jr, agree_r = central_jacobian(model.residuals, x0, 1e-3 * space.span(), check=True)
     U, s, Vt = np.linalg.svd(Jr, full_matrices=False)
     from .compare import reading_sigma
 
@@ -452,9 +412,6 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
     with read_guard(path, AnalysisError, f"its per-point errors (/errors/{prof_target})"):
         prof = profile_grid(path, spec, prof_target) if len(spec["trials"]) > 1 or \
             prof_target.startswith("trial_") else {}
-    out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
-    with write_guard(out_dir, AnalysisError):
-        out_dir.mkdir(parents=True, exist_ok=True)
     held = [n for n, v in axes.items() if n not in names and n in base]
     rep = dict(source=str(path), target=target, parameters=names, bounds=bounds, base=base, held=held,
                trial_offsets=trial_offsets, profile_target=prof_target,
@@ -465,11 +422,8 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
                n_residuals=int(Jr.shape[0]), sigma_mm=sigma, n_states=len(spec.scene.state_names),
                singular_vectors=Vt.tolist(), covariance=cov.tolist(), jacobian_rank=rank,
                standard_errors=np.sqrt(np.clip(np.diag(cov), 0, None)).tolist())
-    with write_guard(out_dir, AnalysisError):         # a full disk: one line, not a traceback
-        if prof:
-            _plot_profiles(prof, out_dir / "profiles.png", spec.scene)
-        _write(out_dir, rep, sob, mor, J, s, Vt, names, model.output_names)
-    return rep
+    return dict(rep=rep, sobol=sob, morris=mor, J=J, s=s, Vt=Vt, names=names, outputs=model.output_names,
+                profiles=prof, scene=spec.scene)
 
 
 def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):

@@ -70,6 +70,7 @@ import numpy as np
 from kernels import (ConstraintSchedule, FEProblem, Load, PiecewiseLinear, creep_compliance,
                      edge_pressure_load, interpolation_matrix, material_batch, rectangle_mesh,
                      simulate_exact, sliding_floor)
+from sweep.engine.objective import ParameterSpace, central_jacobian, evaluate, measured_vector
 
 # ------------------------------------------------------------------ the experiment, in SI
 #: Table I's experiment restated for the independent generator (SI: m, kg)
@@ -270,16 +271,21 @@ def write_spec(design: Design, folder, quick: bool) -> Path:
 
 
 # ------------------------------------------------------------------ fits through the engine
-def scaled(p: dict) -> np.ndarray:
-    """Physical parameters -> the fitted vector (6,) in :data:`PARAMS` order: natural log for
-    E (Pa), C_ela and C_vis (Pa s); nu; offset and marker height in mm."""
-    return np.array([math.log(p[k]) if k in LOG else float(p[k]) for k in PARAMS])
-
-
-def physical(x) -> dict:
-    """Scaled (..., 6) -> {name: array (...)} in physical units (Pa, Pa s, mm)."""
-    x = np.asarray(x, dtype=np.float64)
-    return {k: (np.exp(x[..., i]) if k in LOG else x[..., i]) for i, k in enumerate(PARAMS)}
+#: the physical limits of the Gauss-Newton polish (Pa, Pa s, mm): physical limits and the scene's
+#: hypothesis bounds, wider than any grid (the engine's own refinement stays inside its grid)
+POLISH_LIMITS = dict(E=(1e2, 1e7), nu=(0.0, 0.499), C_ela=(1e2, 1e8), C_vis=(1e3, 1e9), offset_mm=(-15.0, 15.0),
+                     marker_height_mm=(1.0, 29.0))
+#: the fitted parameters (:data:`PARAMS`, natural log for E, C_ela and C_vis) with those limits; the
+#: residual is trial 1's compared readings (the study's specs compare one trial, one offset)
+SPACE = ParameterSpace.of_names(PARAMS, [POLISH_LIMITS[k][0] for k in PARAMS], [POLISH_LIMITS[k][1] for k in PARAMS],
+                                scale="ln", log_names=LOG, target="joint_same_offset")
+#: the polish's bounds in the fitted units
+POLISH_BOUNDS = dict(zip(PARAMS, zip(*(b.tolist() for b in SPACE.scaled_bounds()))))
+#: scaled(p): physical parameters -> the fitted vector (6,) in :data:`PARAMS` order (ln E, nu, ln C_ela,
+#: ln C_vis, offset mm, marker height mm)
+scaled = SPACE.scaled
+#: physical(x): fitted vectors (..., 6) -> {name: array (...)} in physical units (Pa, Pa s, mm)
+physical = SPACE.physical_dict
 
 
 class NotSimulated(RuntimeError):
@@ -287,61 +293,39 @@ class NotSimulated(RuntimeError):
 
 
 def engine_residuals(spec, X, data_mm=None) -> np.ndarray:
-    """Marker residuals (n, n_readings) in mm, simulated - measured, at the scaled points X (n, 6).
-
-    Simulated by the engine (``evaluate_points`` with the spec's scene, mesh and integrator);
-    measured: the scene's data or ``data_mm`` (n_readings,). Ordered (frame, marker, x/y) over
-    the compared markers; readings missing from the data (NaN) left out.
+    """Marker residuals (n, n_readings) in mm, simulated - measured, at the scaled points X (n, 6):
+    :func:`sweep.engine.objective.residuals` over :data:`SPACE` (order: frame, marker, x/y over
+    the compared markers; readings missing from the data left out), against the scene's data or
+    ``data_mm`` (n_readings,). Raises :class:`NotSimulated` where the engine refuses a point.
     """
-    from sweep.engine.evaluate import STATUS_OK, evaluate_points
-
-    X = np.atleast_2d(np.asarray(X, dtype=np.float64))
-    p = physical(X)
-    res = evaluate_points(spec.data, {k: np.asarray(p[k], dtype=np.float64) for k in PARAMS})
-    if np.any(res["status"] != STATUS_OK):
-        bad = int(np.flatnonzero(res["status"] != STATUS_OK)[0])
-        raise NotSimulated(f"the engine did not simulate point {physical(X[bad])}: {res['reason'][bad]}")
-    scene = spec.scene
-    cols = [c for c, (t, m) in enumerate(scene.labels()) if t in spec["trials"] and m in spec["markers"]]
-    meas = scene.measured()[:, cols, :].reshape(-1)
-    keep = np.isfinite(meas)
-    sim = res["disp_mm"][:, :, cols, :].reshape(len(X), -1)[:, keep]
-    return sim - (meas[keep] if data_mm is None else np.asarray(data_mm, dtype=np.float64))
+    ev = evaluate(SPACE, spec, X, data_mm)
+    if not ev.ok.all():
+        bad = int(np.flatnonzero(~ev.ok)[0])
+        raise NotSimulated(f"the engine did not simulate point {physical(np.atleast_2d(X)[bad])}: {ev.reason[bad]}")
+    return ev.residuals
 
 
 STEPS = np.array([1e-4, 1e-4, 1e-4, 1e-4, 1e-3, 1e-3])   # difference steps (ln units, nu, mm, mm)
 
 
 def engine_jacobian(spec, x0, check=False):
-    """d residual / d x (n_readings, 6) at x0 by central differences through the engine.
+    """d residual / d x (n_readings, 6) at x0 by central differences through the engine, steps
+    :data:`STEPS` (:func:`sweep.engine.objective.central_jacobian`).
 
-    With ``check``, also the relative change between steps h and h/2 (max over entries / max
-    |J|): a small number says the step is in the clean range. Returns J or (J, change).
+    With ``check``, the step-h/2 Jacobian and the relative change between steps h and h/2 (max
+    over entries / max |J|): a small number says the step is in the clean range. Returns J or
+    (J, change).
     """
-    h = STEPS
-    pts = [x0 + np.diag(h), x0 - np.diag(h)] + ([x0 + np.diag(h / 2), x0 - np.diag(h / 2)] if check else [])
-    R = engine_residuals(spec, np.concatenate(pts))
-    J = ((R[:6] - R[6:12]) / (2 * h[:, None])).T
-    if not check:
-        return J
-    J2 = ((R[12:18] - R[18:]) / h[:, None]).T
-    return J2, float(np.abs(J - J2).max() / np.abs(J2).max())
-
-
-#: bounds of the Gauss-Newton polish (scaled units): physical limits and the scene's hypothesis
-#: bounds, wider than any grid (the engine's own refinement stays inside its grid)
-POLISH_BOUNDS = dict(E=(math.log(1e2), math.log(1e7)), nu=(0.0, 0.499), C_ela=(math.log(1e2), math.log(1e8)),
-                     C_vis=(math.log(1e3), math.log(1e9)), offset_mm=(-15.0, 15.0), marker_height_mm=(1.0, 29.0))
+    return central_jacobian(lambda X: engine_residuals(spec, X), x0, STEPS, check)
 
 
 def polish_fit(spec, x_start, data_mm=None, max_nfev=40) -> tuple:
     """Bounded Gauss-Newton (scipy's trust-region least squares) of the six scaled parameters
-    from ``x_start`` (6,); residuals and Jacobians through the engine. Returns (x (6,),
-    chi2 = sum (r / sigma)^2, residual evaluations)."""
+    from ``x_start`` (6,) within :data:`POLISH_BOUNDS`; residuals and Jacobians through the
+    engine. Returns (x (6,), chi2 = sum (r / sigma)^2, residual evaluations)."""
     from scipy.optimize import least_squares
 
-    lo = np.array([POLISH_BOUNDS[k][0] for k in PARAMS])
-    hi = np.array([POLISH_BOUNDS[k][1] for k in PARAMS])
+    lo, hi = SPACE.scaled_bounds()
     x0 = np.clip(x_start, lo + 1e-9, hi - 1e-9)
     n_res = engine_residuals(spec, x0, data_mm).shape[1]
 
@@ -528,7 +512,7 @@ def fit_design(design: Design, out_dir, quick=False, jobs=2, quiet=True, bootstr
     gn = gauss_newton(J)
     x_true = scaled(TRUTH)
     n_c = 2 * len(spec["markers"])
-    d_fit = (r0 + _measured(spec)).reshape(-1, n_c)      # the fitted displacements (n_t, n_c) mm
+    d_fit = (r0 + measured_vector(SPACE, spec)).reshape(-1, n_c)      # the fitted displacements (n_t, n_c) mm
     iid = _intervals(x, gn["cov"], gn["identified"], x_true)
     rnd = _intervals(x, rounding_covariance(gn["pinv"], d_fit), gn["identified"], x_true)
     # what the hidden marker height costs: the same intervals with the height known (not fitted)
@@ -559,14 +543,6 @@ def fit_design(design: Design, out_dir, quick=False, jobs=2, quiet=True, bootstr
     if not quiet:
         print(_line(out), flush=True)
     return out
-
-
-def _measured(spec) -> np.ndarray:
-    """The scene's measured displacements of the compared markers (n_readings,) mm."""
-    scene = spec.scene
-    cols = [c for c, (t, m) in enumerate(scene.labels()) if t in spec["trials"] and m in spec["markers"]]
-    m = scene.measured()[:, cols, :].reshape(-1)
-    return m[np.isfinite(m)]
 
 
 def _line(r) -> str:

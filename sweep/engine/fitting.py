@@ -23,32 +23,15 @@ from .choices import ERROR_BUDGET_MM, TIME_BUDGET_MM
 from .estimates import lattice_relative
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
+from .objective import (EDGE_REL, FD_STEP, ParameterSpace, edges, evaluate, forward_jacobian, measured_vector,
+                        target_columns, trial_columns)
 from .storage import seal, targets_of
-
-CONTINUOUS = ("E", "nu", "C", "C_ela", "C_vis", "offset_mm")
-NOT_REFINED = ("nx", "ny", "nz")
-
-
-def _cols(labels, trial, markers):
-    return [c for c, (t, m) in enumerate(labels) if t == trial and m in markers]
 
 
 def _metric(res, metric):
     """res (..., n_values) residuals -> rms or max over the last axis (missing readings skipped)."""
     rms, mx = rms_max(res, axis=-1)
     return rms if metric == "rms" else mx
-
-
-def target_columns(spec, scene, target):
-    """{trial: marker columns} compared for a target."""
-    labels = scene.labels()
-    if target.startswith("trial_"):
-        t = int(target.split("_")[1])
-        return {t: _cols(labels, t, spec["markers"])}
-    pub = scene.scene.published
-    if pub is not None and target == pub["target"]:
-        return {pub["trial"]: scene.published_columns()}
-    return {t: _cols(labels, t, spec["markers"]) for t in spec["trials"]}
 
 
 def _read_metric(f, spec, scene, target):
@@ -87,7 +70,7 @@ def _joint_grid(f, spec, scene):
         per_trial.append(np.take_along_axis(m, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
         idx.append(base + best.ravel() * stride)
         del m
-        meas = f["markers/measured_mm"][:][:, _cols(scene.labels(), t, spec["markers"])]
+        meas = f["markers/measured_mm"][:][:, target_columns(spec, scene, f"trial_{t}")[t]]
         counts.append(int(np.isfinite(meas).sum()))
     per_trial = np.array(per_trial)
     counts = np.array(counts)[:, None]     # readings per trial (missing ones not counted)
@@ -185,7 +168,7 @@ def best_fits(path, spec):
                     rms, mx = _both_metrics(errs, cols)
                     comb = np.full_like(errs[spec["trials"][0]], np.nan)
                     for t, i in zip(spec["trials"], row):
-                        for c in _cols(scene.labels(), t, scene.markers):
+                        for c in trial_columns(scene, t):
                             comb[:, c] = errs[t][:, c]
                     g["marker_error_mm"][r] = comb
                     g["index"][r] = row
@@ -223,10 +206,9 @@ def _decode(v):
 #: the refinement's stated tolerance (scipy.optimize.least_squares, parameters scaled to [0, 1]
 #: over the grid's range, log for moduli and viscosities): it stops when the cost changes by
 #: less than ftol relative, the step by less than xtol (relative to |x| + xtol), or the
-#: projected gradient's largest component falls below gtol
+#: projected gradient's largest component falls below gtol. Its Jacobian: forward differences
+#: of :data:`sweep.engine.objective.FD_STEP` (1e-6 of an axis' range)
 REFINE_TOL = dict(ftol=1e-10, xtol=1e-8, gtol=1e-8)
-#: forward-difference step of the Jacobian, in the scaled [0, 1] units (1e-6 of an axis' range)
-FD_STEP = 1e-6
 #: least_squares' status codes, as the table states them
 LSQ_STATUS = {-1: "failed (improper input)", 0: "stopped at the evaluation cap (not converged)",
               1: "converged (gradient, gtol)", 2: "converged (cost change, ftol)",
@@ -235,166 +217,37 @@ LSQ_STATUS = {-1: "failed (improper input)", 0: "stopped at the evaluation cap (
 KINK_GRADIENT = 1e-4
 #: the status stored when the optimiser's end was worse than its grid start (which is kept)
 STATUS_KEPT_START = 5
+#: the residual of a point the engine refuses (unstable, rejected), mm: a step to reject
+REFUSED_RESIDUAL_MM = 1e3
 
 
 def refine(path, spec, quiet=True, stop=None):
     """Local optimisation from the best grid points of every target.
 
-    Metric 'rms': bounded least squares on the compared marker residual vector
-    (``scipy.optimize.least_squares``, trust-region reflective) to :data:`REFINE_TOL`,
-    with a forward-difference Jacobian whose columns are simulated as one batch of
-    points. Metric 'max' (not a sum of squares): bounded Powell. Continuous parameters
-    swept on the grid (moduli and viscosities in log space, Poisson ratio, offset and
-    numeric hypotheses other than mesh sizes) are refined within the grid's range;
-    categorical ones stay at the start point's. A refined fit is never worse than its
-    grid start (the start is kept, with status :data:`STATUS_KEPT_START`). Stored per
-    start: status, evaluations, Jacobians and the final projected gradient.
+    Metric 'rms': bounded least squares on the target's residual vector
+    (:func:`sweep.engine.objective.evaluate`; ``scipy.optimize.least_squares``, trust-region
+    reflective) to :data:`REFINE_TOL`, with the forward-difference Jacobian of
+    :func:`sweep.engine.objective.forward_jacobian`, its columns simulated as one batch of
+    points. Metric 'max' (not a sum of squares): bounded Powell. The coordinates are the
+    target's :class:`~sweep.engine.objective.ParameterSpace` in the unit scale (the grid's
+    swept continuous parameters, moduli and viscosities in log, one offset per trial for
+    ``joint``), refined within the grid's range; categorical ones stay at the start point's. A
+    refined fit is never worse than its grid start (the start is kept, with status
+    :data:`STATUS_KEPT_START`). Stored per start: status, evaluations, Jacobians and the final
+    projected gradient.
     """
-    scene = spec.scene
     axes = spec.axes()
     names = list(axes)
     starts = spec["refine"]["starts"]
-    maxfev = spec["refine"]["maxfev"]
-    var = [n for n in names if len(axes[n]) > 1 and not isinstance(axes[n][0], str)
-           and n not in NOT_REFINED]
-    meas = scene.measured()
     out = {}
     for target in targets_of(spec):
-        cols = target_columns(spec, scene, target)
         with h5py.File(path, "r") as f:
             g = f[f"best/{target}"]
             n_rows = int(np.sum(g["rms_mm"][:] == g["rms_mm"][:]))
             rows = [_row_params(g, names, r) for r in range(min(starts, n_rows))]
             start_idx = g["index"][:min(starts, n_rows)]
+        results = [_refine_start(spec, target, p0, stop) | dict(start=start_idx[r]) for r, p0 in enumerate(rows)]
         multi = target == "joint"
-        shared = [n for n in var if not (multi and n == "offset_mm")]
-        n_tr = len(spec["trials"])
-        trials_of_points = spec["trials"] if multi else [None]
-        # the residual vector: compared readings that exist (missing ones are no residuals)
-        keep = {t: np.isfinite(meas[:, c, :]) for t, c in cols.items()}
-        results = []
-        for r, p0 in enumerate(rows):
-            lo = np.array([min(axes[n]) for n in shared] + ([min(axes["offset_mm"])] * n_tr if multi
-                                                             and "offset_mm" in var else []))
-            hi = np.array([max(axes[n]) for n in shared] + ([max(axes["offset_mm"])] * n_tr if multi
-                                                             and "offset_mm" in var else []))
-            logv = np.array([n in ("E", "C", "C_ela", "C_vis") and lo[i] > 0 for i, n in enumerate(shared)]
-                            + [False] * (len(lo) - len(shared)))
-            tlo, thi = np.where(logv, np.log(np.where(logv, lo, 1)), lo), np.where(logv, np.log(np.where(logv, hi, 1)), hi)
-            x0v = [p0[n] for n in shared] + (list(np.atleast_1d(p0["offset_mm"])) if multi and "offset_mm" in var else [])
-            x0 = np.clip((np.where(logv, np.log(np.where(logv, x0v, 1)), x0v) - tlo) / (thi - tlo), 0.0, 1.0)
-
-            def params_of(X):
-                """Scaled rows X (m, n) -> engine points: m blocks of one point per offset."""
-                X = np.atleast_2d(X)
-                v = tlo + np.clip(X, 0, 1) * (thi - tlo)
-                v = np.where(logv, np.exp(np.where(logv, v, 0.0)), v)     # exp only of log axes
-                blocks = []
-                for row in v:
-                    base = {n: (p0[n] if not isinstance(p0[n], list) else p0[n][0]) for n in names}
-                    base.update({n: row[i] for i, n in enumerate(shared)})
-                    offs = list(row[len(shared):]) if multi and "offset_mm" in var else \
-                        (list(np.atleast_1d(p0["offset_mm"])) if multi else [base["offset_mm"]])
-                    blocks.append((base, offs))
-                pts = {n: np.array([b[n] for b, offs in blocks for _ in offs],
-                                   dtype=object if isinstance(blocks[0][0][n], str) else float) for n in names}
-                pts["offset_mm"] = np.array([o for _, offs in blocks for o in offs], dtype=float)
-                return pts, len(blocks[0][1])
-
-            def simulate_rows(X):
-                """[(residual vector or None, displacement per point-of-row)] for scaled rows X."""
-                if stop is not None and stop.requested:      # Ctrl-C: stop at this evaluation
-                    raise KeyboardInterrupt
-                pts, per = params_of(X)
-                res = evaluate_points(spec.data, pts)
-                outs = []
-                for k in range(len(res["status"]) // per):
-                    sl = slice(k * per, (k + 1) * per)
-                    if np.any(res["status"][sl] != STATUS_OK):
-                        outs.append((None, None))
-                        continue
-                    disp = res["disp_mm"][sl]                  # (per, n_states, n_obs, 2)
-                    parts = []
-                    for i, t in enumerate(trials_of_points if multi else cols):
-                        d = disp[i if multi else 0]
-                        e = (d - meas)[:, cols[t], :][keep[t]]
-                        parts.append(e)
-                    vec = np.concatenate(parts)
-                    outs.append((vec if np.all(np.isfinite(vec)) else None, disp))
-                return outs
-
-            cache = {}
-
-            def residual(x):
-                key = np.asarray(x, dtype=float).tobytes()
-                if key not in cache:
-                    cache.clear()
-                    cache[key] = simulate_rows(x)[0]
-                vec, _ = cache[key]
-                # a point the engine refuses (unstable, rejected) is a step to reject
-                return vec if vec is not None else np.full(n_res, 1e3)
-
-            def jacobian(x):
-                x = np.asarray(x, dtype=float)
-                # forward differences, stepping inward at an upper bound; one batch of points
-                h = np.where(x + FD_STEP <= 1.0, FD_STEP, -FD_STEP)
-                X = x[None] + np.diag(h)
-                r0 = residual(x)
-                J = np.empty((r0.size, x.size))
-                for i, (vec, _) in enumerate(simulate_rows(X)):
-                    J[:, i] = ((vec if vec is not None else np.full(n_res, 1e3)) - r0) / h[i]
-                return J
-
-            start_vec, start_disp = simulate_rows(x0)[0]
-            n_res = start_vec.size if start_vec is not None else int(sum(k.sum() for k in keep.values()))
-
-            def score(vec):
-                if vec is None:
-                    return np.inf
-                return float(np.sqrt(np.mean(vec ** 2))) if spec["metric"] == "rms" else float(np.abs(vec).max())
-
-            from scipy.optimize import least_squares, minimize    # only a refining run pays its import
-
-            nfev = njev = 0
-            grad, status = np.nan, STATUS_KEPT_START
-            x = x0
-            if len(x0) and maxfev > 0 and start_vec is not None:
-                if spec["metric"] == "rms":
-                    sol = least_squares(residual, x0, jac=jacobian, bounds=(0.0, 1.0), method="trf",
-                                        max_nfev=maxfev, **REFINE_TOL)
-                    nfev, njev, status = int(sol.nfev), int(sol.njev or 0), int(sol.status)
-                    grad = float(sol.optimality)       # inf-norm of the projected gradient (scaled)
-                    xs = sol.x
-                else:
-                    def max_error(z):
-                        m = score(simulate_rows(z)[0][0])
-                        return m if np.isfinite(m) else 1e6
-
-                    sol = minimize(max_error, x0, method="Powell", bounds=[(0, 1)] * len(x0),
-                                   options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-6))
-                    nfev, status = int(sol.nfev), (0 if sol.nfev >= maxfev else 2)
-                    xs = sol.x
-                end_vec, _ = simulate_rows(xs)[0]
-                if score(end_vec) <= score(start_vec):
-                    x = xs
-                else:          # the optimiser ended above its start: keep the grid point
-                    status = STATUS_KEPT_START
-            (vec, disp_all), = simulate_rows(x)
-            pts, per = params_of(x)
-            err_all = disp_all - meas[None]
-            if multi:      # each trial's columns from its own offset's simulation
-                err = np.full_like(err_all[0], np.nan)
-                disp = np.full_like(err, np.nan)
-                for i, t in enumerate(spec["trials"]):
-                    for c in _cols(scene.labels(), t, scene.markers):
-                        err[:, c] = err_all[i][:, c]
-                        disp[:, c] = disp_all[i][:, c]
-                rms, mx = _both_metrics({t: err for t in spec["trials"]}, cols)
-            else:
-                err, disp = err_all[0], disp_all[0]
-                rms, mx = _both_metrics(err, cols)
-            results.append(dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad,
-                                err=err, disp=disp, start=start_idx[r]))
         with h5py.File(path, "r+") as f:
             g = f[f"refined/{target}"]
             for r, res in enumerate(results):
@@ -423,6 +276,72 @@ def refine(path, spec, quiet=True, stop=None):
     return out
 
 
+def _refine_start(spec, target, p0, stop) -> dict:
+    """One refinement of ``target`` from the grid point ``p0`` (physical values by name)."""
+    maxfev = spec["refine"]["maxfev"]
+    space = ParameterSpace.of_grid(spec.axes(), target, spec["trials"], start=p0)
+    x0 = space.scaled(p0)
+    n_res = measured_vector(space, spec).size
+
+    def simulate_rows(X):
+        if stop is not None and stop.requested:      # Ctrl-C: stop at this evaluation
+            raise KeyboardInterrupt
+        return evaluate(space, spec, X)
+
+    def filled(R):            # a point the engine refuses (unstable, rejected) is a step to reject
+        return np.where(np.isfinite(R).all(axis=-1, keepdims=True), R, REFUSED_RESIDUAL_MM)
+
+    cache = {}
+
+    def residual(x):
+        key = np.asarray(x, dtype=float).tobytes()
+        if key not in cache:
+            cache.clear()
+            cache[key] = filled(simulate_rows(x).residuals[0])
+        return cache[key]
+
+    def jacobian(x):
+        return forward_jacobian(lambda X: filled(simulate_rows(X).residuals), x, residual(x), FD_STEP)
+
+    def score(vec):
+        if not np.all(np.isfinite(vec)):
+            return np.inf
+        return float(np.sqrt(np.mean(vec ** 2))) if spec["metric"] == "rms" else float(np.abs(vec).max())
+
+    from scipy.optimize import least_squares, minimize    # only a refining run pays its import
+
+    start_vec = simulate_rows(x0).residuals[0]
+    nfev = njev = 0
+    grad, status = np.nan, STATUS_KEPT_START
+    x = x0
+    if len(x0) and maxfev > 0 and np.all(np.isfinite(start_vec)):
+        if spec["metric"] == "rms":
+            sol = least_squares(residual, x0, jac=jacobian, bounds=(0.0, 1.0), method="trf",
+                                max_nfev=maxfev, **REFINE_TOL)
+            nfev, njev, status = int(sol.nfev), int(sol.njev or 0), int(sol.status)
+            grad = float(sol.optimality)       # inf-norm of the projected gradient (scaled)
+            xs = sol.x
+        else:
+            def max_error(z):
+                m = score(simulate_rows(z).residuals[0])
+                return m if np.isfinite(m) else 1e6
+
+            sol = minimize(max_error, x0, method="Powell", bounds=[(0, 1)] * len(x0),
+                           options=dict(maxfev=maxfev, xtol=1e-4, ftol=1e-6))
+            nfev, status = int(sol.nfev), (0 if sol.nfev >= maxfev else 2)
+            xs = sol.x
+        if score(simulate_rows(xs).residuals[0]) <= score(start_vec):
+            x = xs
+        else:          # the optimiser ended above its start: keep the grid point
+            status = STATUS_KEPT_START
+    ev = simulate_rows(x)
+    pts, _ = space.points(x)
+    disp = ev.displacement[0]          # each trial's columns from its own offset's run ('joint')
+    err = disp - spec.scene.measured()
+    rms, mx = _both_metrics(err, target_columns(spec, spec.scene, target))
+    return dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad, err=err, disp=disp)
+
+
 def finalize(path, spec, quiet=False, do_refine=True, stop=None) -> dict:
     """Best fits, refinement, then the seal (fits' digest, ``complete``). ``stop``: an object
     whose ``requested`` turns true on Ctrl-C; the refinement stops at its next evaluation
@@ -443,31 +362,15 @@ def _show(name, v, unit):
     return f"{name}={v:.4g}" + (f" {unit}" if unit else "")
 
 
-def edge_flags(axes: dict, params: dict, rel: float = 1e-3) -> list:
-    """[(name, 'lower' | 'upper')] of swept continuous parameters whose value sits on the grid's edge."""
-    out = []
-    for n, vals in axes.items():
-        if len(vals) < 2 or isinstance(vals[0], str) or n in NOT_REFINED:
-            continue
-        lo, hi = min(vals), max(vals)
-        logs = n in ("E", "C", "C_ela", "C_vis") and lo > 0      # log-spaced axes: compare in log
-        tr = np.log if logs else (lambda x: x)
-        for v in np.atleast_1d(params[n]):
-            if tr(v) <= tr(lo) + rel * (tr(hi) - tr(lo)):
-                out.append((n, "lower"))
-            elif tr(v) >= tr(hi) - rel * (tr(hi) - tr(lo)):
-                out.append((n, "upper"))
-    return sorted(set(out))
-
-
 def edge_vector(axes: dict, params: dict) -> np.ndarray:
-    """(n_params,) int8 in ``axes`` order: -1 / +1 where ``params`` sit on a lower / upper grid edge,
-    2 where per-trial offsets sit on both."""
+    """(n_params,) int8 in ``axes`` order: -1 / +1 where ``params`` sit on a lower / upper grid edge
+    (:func:`sweep.engine.objective.edges`), 2 where per-trial offsets sit on both."""
     sides = {}
-    for n, side in edge_flags(axes, params):
+    for n, side, _ in edges(axes, params):
         sides.setdefault(n, set()).add(side)
     code = {frozenset({"lower"}): -1, frozenset({"upper"}): 1, frozenset({"lower", "upper"}): 2}
     return np.array([code[frozenset(sides[n])] if n in sides else 0 for n in axes], dtype=np.int8)
+
 
 def fit_method_errors(f, spec_raw: dict, g, r: int, kind: str) -> tuple:
     """(mesh, time): the engine's estimated marker error (mm) of the mesh and of the time
@@ -577,14 +480,14 @@ def _fit_table(path) -> str:
                     else:
                         ps.append(_show(n, float(v), units.get(n, "")))
                         vals[n] = float(v)
-                edges = edge_flags(axes, vals)
-                mark = " *" if edges else ""
+                on_edge = sorted({(n, side) for n, side, _ in edges(axes, vals)})
+                mark = " *" if on_edge else ""
                 em, et = fit_method_errors(f, spec_raw, g, r, kind)
                 lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f} "
                              f"{_estimate(em, ERROR_BUDGET_MM):>8} {_estimate(et, tbudget):>8}  "
                              + ", ".join(ps) + mark)
-                if edges:
-                    flagged.append((target, kind, edges))
+                if on_edge:
+                    flagged.append((target, kind, on_edge))
                 if kind == "refined" and "status" in g:
                     refinements.append((target, int(g["status"][r]), int(g["nfev"][r]), int(g["njev"][r]),
                                         float(g["optimality"][r])))
@@ -618,11 +521,11 @@ def _fit_table(path) -> str:
                              + (f" + {njev} Jacobians, final |projected gradient| {opt:.2g}" if njev else ""))
         if flagged:
             lines.append("* on a grid edge (the fit may be limited by the grid, not the data; widen that axis):")
-            for target, kind, edges in flagged:
+            for target, kind, sides in flagged:
                 lines.append(f"  {target} {kind}: " + ", ".join(
                     f"{n} at its {side} edge {min(axes[n]) if side == 'lower' else max(axes[n]):g}"
                     + (f" {units.get(n, '')}" if units.get(n) else "")
-                    + f" (extend it {'below' if side == 'lower' else 'above'})" for n, side in edges))
+                    + f" (extend it {'below' if side == 'lower' else 'above'})" for n, side in sides))
         scene = scene_model(spec_raw["scene_source"])
         lines += _per_frame_lines(f, spec_raw, scene)
         pub = scene.scene.published
@@ -685,11 +588,12 @@ def _per_frame_lines(f, spec, scene):
     return out
 
 
-def grid_edges(path, target: str, rel: float = 1e-3) -> list:
-    """Swept continuous parameters of ``target``'s best refined fit that sit on the grid's edge.
+def grid_edges(path, target: str, rel: float = EDGE_REL) -> list:
+    """Swept continuous parameters of ``target``'s best refined fit that sit on the grid's edge:
+    [(name, 'lower' | 'upper', value)] (:func:`sweep.engine.objective.edges`, the one test).
 
-    Returns [(name, 'lower' | 'upper', value)]: a fit there may be limited by the grid, not
-    the data; widen that axis before trusting it. Mesh sizes are not checked.
+    A fit there may be limited by the grid, not the data; widen that axis before trusting it.
+    Mesh sizes are not checked.
     """
     from .storage import open_finished
 
@@ -702,15 +606,5 @@ def grid_edges(path, target: str, rel: float = 1e-3) -> list:
         if not np.isfinite(rms).any():
             return []
         r = int(np.nanargmin(rms))
-        out = []
-        for n, vals in spec["grid_values"].items():
-            if len(vals) < 2 or isinstance(vals[0], str) or n in NOT_REFINED:
-                continue
-            lo, hi = min(vals), max(vals)
-            for v in np.atleast_1d(g[n][r]):
-                tol = rel * (hi - lo)
-                if v <= lo + tol:
-                    out.append((n, "lower", float(v)))
-                elif v >= hi - tol:
-                    out.append((n, "upper", float(v)))
-    return out
+        axes = spec["grid_values"]
+        return edges(axes, {n: g[n][r] for n in axes if not isinstance(axes[n][0], str)}, rel)

@@ -1,0 +1,377 @@
+"""The fit objective, once: the parameter space, the marker residual vector, its Jacobian, and
+the grid-edge test.
+
+Every fit of the package (the refinement of :mod:`sweep.engine.fitting`, the profiles and
+sensitivities of :mod:`sweep.analyses.sensitivity` and :mod:`sweep.analyses.hypotheses`, the
+Gauss-Newton fits of :mod:`sweep.analyses.timeseries`, the parameter counts of
+:mod:`sweep.analyses.compare` and :mod:`sweep.analyses.models`) minimises or differentiates
+the residual vector defined here, over a :class:`ParameterSpace` built here.
+
+**Parameters.** The fitted parameters of a grid are its swept continuous axes
+(:func:`swept_continuous`: more than one value, numeric, not a mesh size). Moduli and
+viscosities (:data:`LOG_PARAMETERS`) are transformed by a logarithm where their lower bound is
+positive. A space has one of three *scales*, the coordinates its caller works in:
+
+* ``"unit"``: each coordinate mapped to [0, 1] over its bounds, after the natural log of a log
+  parameter (the refinement and the continuous profiles; bounds = the grid's range);
+* ``"log10"``: log10 of a log parameter, the others as they are (sensitivity reports are per
+  decade);
+* ``"ln"``: natural log of a log parameter, the others as they are (the time-series fits:
+  95 % factors exp(1.96 SE)).
+
+**Per-trial offsets.** Each trial's weight was set down by hand, so the target ``joint`` gives
+every trial its own load offset (a nuisance parameter per trial) while the material is shared:
+its space has ``offset_trials`` = the spec's trials and, where the grid sweeps the offset,
+one offset coordinate per trial after the shared ones (all named ``offset_mm``); otherwise the
+offsets are held per trial (``held['offset_mm']``, a tuple in trial order). Every other target
+(``trial_<t>``, ``joint_same_offset``, a scene's published one) has one offset, fitted like
+any other parameter or held. A point of a per-trial space is simulated once per trial, at
+that trial's offset, and each trial's markers are read from its own run.
+
+**Residuals** (:func:`evaluate`, :func:`residuals`): simulated minus measured marker
+displacement, mm, over the target's compared readings, in this order: trial by trial in the
+order :func:`target_columns` gives them; within a trial, state (frame) by state, then marker
+column in label order, then x before y; readings missing from the data (NaN) are left out.
+
+**Jacobians.** :func:`forward_jacobian` (the refinement's: forward differences of step
+:data:`FD_STEP` in unit coordinates, stepping inward at an upper bound, one batch of points)
+and :func:`central_jacobian` (the analyses': central differences of step ``h`` per coordinate,
+optionally checked against step h/2 in the same batch: the h/2 Jacobian is returned with the
+largest relative change). :func:`jacobian` is the central one of :func:`residuals`.
+
+**Grid edges** (:func:`edges`): whether a fitted value sits on its grid axis' edge, compared in
+the unit scale (log for moduli and viscosities), within ``rel`` of the axis' range.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from .evaluate import STATUS_OK, evaluate_points
+
+#: moduli and viscosities: fitted in log (where their lower bound is positive)
+LOG_PARAMETERS = ("E", "C", "C_ela", "C_vis")
+#: mesh sizes: never fitted or analysed as continuous parameters
+MESH_SIZES = ("nx", "ny", "nz")
+#: the coordinates a space can work in (see the module docstring)
+SCALES = ("unit", "log10", "ln")
+#: forward-difference step of the refinement's Jacobian, in unit coordinates (1e-6 of an axis' range)
+FD_STEP = 1e-6
+#: a fitted value within this fraction of its axis' range (unit scale) of an end is on the grid's edge
+EDGE_REL = 1e-3
+
+
+def _cols(labels, trial, markers):
+    return [c for c, (t, m) in enumerate(labels) if t == trial and m in markers]
+
+
+def target_columns(spec, scene, target):
+    """{trial: marker columns} compared for a target (``spec`` a spec or its stored JSON)."""
+    labels = scene.labels()
+    if target.startswith("trial_"):
+        t = int(target.split("_")[1])
+        return {t: _cols(labels, t, spec["markers"])}
+    pub = scene.scene.published
+    if pub is not None and target == pub["target"]:
+        return {pub["trial"]: scene.published_columns()}
+    return {t: _cols(labels, t, spec["markers"]) for t in spec["trials"]}
+
+
+def trial_columns(scene, trial):
+    """Every marker column of ``trial`` (compared or not): where a per-trial run's markers go."""
+    return _cols(scene.labels(), trial, scene.markers)
+
+
+def swept_continuous(axes: dict, exclude=()) -> list:
+    """The names of a grid's swept continuous parameters, in axis order: more than one value,
+    numeric, not a mesh size (:data:`MESH_SIZES`) nor in ``exclude``."""
+    return [n for n, v in axes.items() if len(v) > 1 and not isinstance(v[0], str)
+            and n not in MESH_SIZES and n not in exclude]
+
+
+@dataclass(frozen=True)
+class ParameterSpace:
+    """The coordinates of a fit and their transforms (plain data: tuples only).
+
+    names (n,) : the parameter of each coordinate; per-trial offsets are the last
+        ``len(offset_trials)`` coordinates, each named ``offset_mm``.
+    lower, upper (n,) : physical bounds (Pa, Pa s, mm, ...).
+    log (n,) : whether the coordinate is the logarithm of the parameter.
+    scale : one of :data:`SCALES`.
+    offset_trials : the trials run each at its own offset (target ``joint``); () for one offset.
+    held : ((name, value), ...) the parameters held fixed (categorical ones, unswept or
+        excluded ones; with per-trial offsets held, ``offset_mm`` a tuple in trial order).
+    target : the fit target whose compared readings the residual covers.
+    """
+
+    names: tuple
+    lower: tuple
+    upper: tuple
+    log: tuple
+    scale: str = "unit"
+    offset_trials: tuple = ()
+    held: tuple = ()
+    target: str = "joint_same_offset"
+
+    def __post_init__(self):
+        if self.scale not in SCALES:
+            raise ValueError(f"scale {self.scale!r}: one of {SCALES}")
+        if not len(self.names) == len(self.lower) == len(self.upper) == len(self.log):
+            raise ValueError("names, lower, upper and log need one entry per coordinate")
+
+    # -- construction
+    @classmethod
+    def of_grid(cls, axes: dict, target: str, trials, start: dict | None = None, scale: str = "unit",
+                exclude=(), hold_offsets: bool = False) -> "ParameterSpace":
+        """The space of a grid's swept continuous parameters (bounds: the axes' ranges) for
+        ``target``, held values from ``start`` (physical values of every axis; for ``joint``
+        a per-trial ``offset_mm`` list). ``exclude``: swept parameters held at ``start``
+        instead; ``hold_offsets``: the ``joint`` target's per-trial offsets held at ``start``'s.
+        """
+        swept = swept_continuous(axes, exclude)
+        per_trial = target == "joint"
+        shared = [n for n in swept if not (per_trial and n == "offset_mm")]
+        fit_offsets = per_trial and "offset_mm" in swept and not hold_offsets
+        names = shared + (["offset_mm"] * len(trials) if fit_offsets else [])
+        lower = [float(min(axes[n])) for n in names]
+        upper = [float(max(axes[n])) for n in names]
+        log = [n in LOG_PARAMETERS and lo > 0 for n, lo in zip(names, lower)]
+        held = []
+        if start is not None:
+            for n in axes:
+                if n in shared:
+                    continue
+                v = start[n]
+                if n == "offset_mm" and per_trial:
+                    if fit_offsets:
+                        continue
+                    held.append((n, tuple(float(o) for o in np.broadcast_to(np.atleast_1d(v), (len(trials),)))))
+                else:
+                    held.append((n, v[0] if isinstance(v, (list, tuple)) else v))
+        return cls(tuple(names), tuple(lower), tuple(upper), tuple(log), scale,
+                   tuple(trials) if per_trial else (), tuple(held), target)
+
+    @classmethod
+    def of_names(cls, names, lower, upper, scale: str, log_names=LOG_PARAMETERS, target="joint_same_offset",
+                 held: dict | None = None) -> "ParameterSpace":
+        """A space of named parameters with physical bounds, one offset (no grid)."""
+        log = tuple(n in log_names for n in names)
+        return cls(tuple(names), tuple(float(v) for v in lower), tuple(float(v) for v in upper), log, scale,
+                   (), tuple((held or {}).items()), target)
+
+    # -- facts
+    @property
+    def size(self) -> int:
+        """The number of fitted coordinates (per-trial offsets counted per trial)."""
+        return len(self.names)
+
+    @property
+    def base(self) -> dict:
+        """The held parameters as a dict."""
+        return dict(self.held)
+
+    @property
+    def n_shared(self) -> int:
+        """Coordinates before the per-trial offsets."""
+        return self.size - (len(self.offset_trials) if self.fits_offsets_per_trial else 0)
+
+    @property
+    def fits_offsets_per_trial(self) -> bool:
+        return bool(self.offset_trials) and "offset_mm" not in self.base
+
+    def scaled_bounds(self):
+        """(lower (n,), upper (n,)) in this space's coordinates."""
+        if self.scale == "unit":
+            return np.zeros(self.size), np.ones(self.size)
+        return self._forward(np.asarray(self.lower)), self._forward(np.asarray(self.upper))
+
+    def span(self) -> np.ndarray:
+        """(n,) the coordinates' ranges (upper - lower scaled bounds)."""
+        lo, hi = self.scaled_bounds()
+        return hi - lo
+
+    # -- transforms
+    def _logs(self):
+        logv = np.array(self.log, dtype=bool)
+        lo, hi = np.array(self.lower, dtype=float), np.array(self.upper, dtype=float)
+        tlo = np.where(logv, np.log(np.where(logv, lo, 1)), lo)
+        thi = np.where(logv, np.log(np.where(logv, hi, 1)), hi)
+        return logv, tlo, thi
+
+    def _forward(self, v):
+        """Physical values (n,) -> log10 or ln coordinates (not 'unit')."""
+        if self.scale == "log10":
+            return np.array([np.log10(x) if lg else float(x) for x, lg in zip(v, self.log)])
+        return np.array([math.log(x) if lg else float(x) for x, lg in zip(v, self.log)])
+
+    def scaled(self, params: dict) -> np.ndarray:
+        """Physical parameters -> coordinates (n,); ``params`` by name (``offset_mm`` a per-trial
+        list where the space fits one offset per trial). 'unit': clipped to [0, 1]."""
+        v = [params[n] for n in self.names[:self.n_shared]]
+        if self.fits_offsets_per_trial:
+            v += list(np.atleast_1d(params["offset_mm"]))
+        if self.scale != "unit":
+            return self._forward(v)
+        logv, tlo, thi = self._logs()
+        return np.clip((np.where(logv, np.log(np.where(logv, v, 1)), v) - tlo) / (thi - tlo), 0.0, 1.0)
+
+    def physical(self, X) -> np.ndarray:
+        """Coordinates X (..., n) -> physical values (..., n). 'unit': X clipped to [0, 1] first."""
+        X = np.asarray(X, dtype=np.float64)
+        if self.scale == "unit":
+            logv, tlo, thi = self._logs()
+            v = tlo + np.clip(X, 0, 1) * (thi - tlo)
+            return np.where(logv, np.exp(np.where(logv, v, 0.0)), v)     # exp only of log coordinates
+        out = np.array(X, dtype=np.float64)
+        for i, lg in enumerate(self.log):          # column by column, as each caller did before
+            if lg:
+                out[..., i] = 10.0 ** X[..., i] if self.scale == "log10" else np.exp(X[..., i])
+        return out
+
+    def physical_dict(self, X) -> dict:
+        """Coordinates X (..., n) -> {name: array (...)} (one offset: no per-trial coordinates)."""
+        v = self.physical(X)
+        return {n: v[..., i] for i, n in enumerate(self.names)}
+
+    def points(self, X) -> tuple:
+        """Coordinates X (m, n) -> (engine points {name: (m * per,)}, per): ``per`` points per
+        row, one per offset trial (row-major: row 0's trials first), else one."""
+        X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+        m = len(X)
+        v = self.physical(X)
+        per = max(len(self.offset_trials), 1)
+        pts = {}
+        for n, val in self.held:
+            if n == "offset_mm" and self.offset_trials:
+                continue
+            pts[n] = np.array([val] * (m * per), dtype=object if isinstance(val, str) else float)
+        for i, n in enumerate(self.names[:self.n_shared]):
+            pts[n] = np.repeat(v[:, i], per) if per > 1 else v[:, i].astype(np.float64)
+        if self.offset_trials:
+            offs = v[:, self.n_shared:] if self.fits_offsets_per_trial else \
+                np.broadcast_to(np.array(self.base["offset_mm"], dtype=float), (m, per))
+            pts["offset_mm"] = np.asarray(offs, dtype=float).reshape(-1)
+        return pts, per
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """What :func:`evaluate` gives for m coordinate rows.
+
+    residuals (m, n_res) mm in the module's order, NaN rows where ``ok`` is false;
+    displacement (m, n_states, n_obs, 2) mm, each trial's columns from its own run (per-trial
+    offsets; other columns NaN there); runs (m, per, n_states, n_obs, 2) every run as simulated;
+    ok (m,) the engine simulated every run of the row and every residual is finite;
+    reason (m,) the engine's reason of the first refused run ('' where ok).
+    """
+
+    residuals: np.ndarray
+    displacement: np.ndarray
+    runs: np.ndarray
+    ok: np.ndarray
+    reason: tuple
+
+
+def measured_vector(space, spec) -> np.ndarray:
+    """The scene's measured displacements (n_res,) mm of the target's readings, in residual order."""
+    meas = spec.scene.measured()
+    cols = target_columns(spec, spec.scene, space.target)
+    parts = [meas[:, c, :][np.isfinite(meas[:, c, :])] for c in cols.values()]
+    return np.concatenate(parts) if parts else np.empty(0)
+
+
+def evaluate(space: ParameterSpace, spec, X, data_mm=None) -> Evaluation:
+    """Simulate the coordinate rows X (m, n) through the engine (``evaluate_points`` with the
+    spec's scene, mesh and integrator) and form their residual vectors against the scene's data
+    or ``data_mm`` (n_res,) mm in residual order (its readings: those the scene has)."""
+    scene = spec.scene
+    X = np.atleast_2d(np.asarray(X, dtype=np.float64))
+    m = len(X)
+    pts, per = space.points(X)
+    res = evaluate_points(spec.data, pts)
+    runs = res["disp_mm"].reshape((m, per) + res["disp_mm"].shape[1:])
+    status = np.asarray(res["status"]).reshape(m, per)
+    reasons = np.asarray(res.get("reason", [""] * (m * per)), dtype=object).reshape(m, per)
+    if space.offset_trials:
+        disp = np.full(runs.shape[:1] + runs.shape[2:], np.nan)
+        for i, t in enumerate(space.offset_trials):
+            c = trial_columns(scene, t)
+            disp[:, :, c] = runs[:, i][:, :, c]
+    else:
+        disp = runs[:, 0]
+    meas = scene.measured()
+    cols = target_columns(spec, scene, space.target)
+    keep = {t: np.isfinite(meas[:, c, :]) for t, c in cols.items()}
+    if data_mm is None:
+        parts = [(disp - meas[None])[:, :, c, :][:, keep[t]] for t, c in cols.items()]
+        R = np.concatenate(parts, axis=1)
+    else:
+        R = np.concatenate([disp[:, :, c, :][:, keep[t]] for t, c in cols.items()], axis=1) \
+            - np.asarray(data_mm, dtype=np.float64)
+    ok = np.all(status == STATUS_OK, axis=1) & np.all(np.isfinite(R), axis=1)
+    R = np.where(ok[:, None], R, np.nan)
+    reason = tuple("" if ok[k] else next((str(reasons[k, i]) for i in range(per) if status[k, i] != STATUS_OK),
+                                         "a residual is not finite") for k in range(m))
+    return Evaluation(R, disp, runs, ok, reason)
+
+
+def residuals(space: ParameterSpace, spec, X, data_mm=None) -> np.ndarray:
+    """Residual vectors (m, n_res) mm of the coordinate rows X (m, n); NaN rows: not simulated."""
+    return evaluate(space, spec, X, data_mm).residuals
+
+
+def forward_jacobian(rows, x, r0, step: float = FD_STEP, upper: float = 1.0) -> np.ndarray:
+    """d r / d x (n_res, n) by forward differences of ``step``, stepping inward (-step) where
+    x + step would pass ``upper``; ``rows(X (n, n)) -> (n, n_res)`` evaluates one batch, ``r0``
+    (n_res,) the residual at x."""
+    x = np.asarray(x, dtype=float)
+    h = np.where(x + step <= upper, step, -step)
+    R = rows(x[None] + np.diag(h))
+    J = np.empty((np.size(r0), x.size))
+    for i in range(x.size):
+        J[:, i] = (R[i] - r0) / h[i]
+    return J
+
+
+def central_jacobian(rows, x, h, check: bool = False):
+    """d r / d x (n_res, n) by central differences of step ``h`` (n,) in one batch of 2n rows
+    (``rows(X (k, n)) -> (k, n_res)``). With ``check``, the batch also holds the steps h/2 and
+    the h/2 Jacobian is returned with the largest relative change between the two (max over
+    entries / max |J|): small where the step is clear of both truncation and round-off."""
+    x = np.asarray(x, dtype=np.float64)
+    h = np.asarray(h, dtype=np.float64)
+    n = x.size
+    pts = [x + np.diag(h), x - np.diag(h)] + ([x + np.diag(h / 2), x - np.diag(h / 2)] if check else [])
+    R = np.asarray(rows(np.concatenate(pts)), dtype=np.float64)
+    J = ((R[:n] - R[n:2 * n]) / (2 * h[:, None])).T
+    if not check:
+        return J
+    J2 = ((R[2 * n:3 * n] - R[3 * n:]) / h[:, None]).T
+    return J2, float(np.abs(J - J2).max() / max(np.abs(J2).max(), 1e-300))
+
+
+def jacobian(space: ParameterSpace, spec, x, h=None, check: bool = False, data_mm=None):
+    """The central-difference Jacobian (n_res, n) of :func:`residuals` at x, mm per coordinate
+    unit; ``h`` (n,) default 1e-3 of each coordinate's range (see :func:`central_jacobian`)."""
+    h = 1e-3 * space.span() if h is None else h
+    return central_jacobian(lambda X: residuals(space, spec, X, data_mm), x, h, check)
+
+
+def edges(axes: dict, params: dict, rel: float = EDGE_REL) -> list:
+    """[(name, 'lower' | 'upper', value)] of swept continuous parameters whose value in ``params``
+    (per-trial offsets: each of the list) sits on its grid axis' edge: within ``rel`` of the
+    axis' range of an end, in the unit scale (log for moduli and viscosities with a positive
+    lower end). A fit there may be limited by the grid, not the data: widen that axis."""
+    out = []
+    for n in swept_continuous(axes):
+        vals = axes[n]
+        lo, hi = min(vals), max(vals)
+        tr = np.log if n in LOG_PARAMETERS and lo > 0 else (lambda x: x)
+        for v in np.atleast_1d(params[n]):
+            if tr(v) <= tr(lo) + rel * (tr(hi) - tr(lo)):
+                out.append((n, "lower", float(v)))
+            elif tr(v) >= tr(hi) - rel * (tr(hi) - tr(lo)):
+                out.append((n, "upper", float(v)))
+    return out
