@@ -247,3 +247,34 @@ def test_the_stored_edge_flags_the_table_and_grid_edges_agree(sweep):
             for n, side, _ in got:
                 assert flags[n] in ((-1 if side == "lower" else 1), 2)
                 assert f"{n} at its {side} edge" in table
+
+
+def test_per_trial_offsets_on_the_grid_are_each_trials_best_offset(sweep):
+    """min_over_offsets, by brute force; the joint best grid point and the models' cross-validation
+    both use it."""
+    from sweep.analyses.models import cross_validation
+    from sweep.engine.objective import min_over_offsets
+
+    path, spec = sweep
+    axes = spec.axes()
+    pts = spec.points()
+    with h5py.File(path, "r") as f:
+        rms = {t: f[f"errors/trial_{t}/rms_mm"][:] for t in spec["trials"]}
+        joint_idx = f["best/joint/index"][0]
+    material = [n for n in axes if n != "offset_mm"]
+    key = lambda i: tuple(pts[n][i] for n in material)
+    brute = {}
+    for t, m in rms.items():
+        for i in range(m.size):
+            k = key(i)
+            if k not in brute.get(t, {}) or m[i] < m[brute[t][k]]:
+                brute.setdefault(t, {})[k] = i
+        value, index = min_over_offsets(m, axes)
+        assert sorted(index.tolist()) == sorted(brute[t].values())
+        np.testing.assert_array_equal(value, m[index])
+    assert len({key(int(i)) for i in joint_idx}) == 1                  # one material ...
+    assert [int(i) for i in joint_idx] == [brute[t][key(int(joint_idx[0]))] for t in spec["trials"]]
+    cv = cross_validation(path)
+    for src, dst in ((1, 2), (2, 1)):
+        best_src = key(int(np.argmin(rms[src])))
+        assert cv[f"{src}->{dst}"] == rms[dst][brute[dst][best_src]]

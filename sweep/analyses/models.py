@@ -29,6 +29,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from .compare import SIGMA_MM, rank_files, read_spec, scene_sigmas, trial_scatter_sigma
+from sweep.engine.objective import min_over_offsets
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import DEFAULT_SPEC, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
@@ -72,7 +73,8 @@ def model_spec(model, extra, quick=False):
 
 
 def cross_validation(path):
-    """RMS (mm) of each trial predicted from the other's best grid material, own offset re-fitted.
+    """RMS (mm) of each trial predicted from the other's best grid material, own offset re-fitted
+    (the per-trial offset on the grid, :func:`sweep.engine.objective.min_over_offsets`).
 
     Returns {'a->b': rms, 'b->a': rms} for the file's two trials a < b ({'1->2', '2->1'} for
     the ultrasonic scene).
@@ -88,11 +90,11 @@ def cross_validation(path):
     out = {}
     t1, t2 = sorted(spec["trials"])
     for src, dst in ((t1, t2), (t2, t1)):
-        m_src = np.where(np.isfinite(rms[src]), rms[src], np.inf).reshape(shape)
-        m_dst = np.where(np.isfinite(rms[dst]), rms[dst], np.inf).reshape(shape)
+        m_src = np.where(np.isfinite(rms[src]), rms[src], np.inf)
+        best_dst, _ = min_over_offsets(np.where(np.isfinite(rms[dst]), rms[dst], np.inf), axes)
         idx = list(np.unravel_index(int(np.argmin(m_src)), shape))
-        idx[a] = slice(None)                       # the predicted trial's own offset is re-fitted
-        out[f"{src}->{dst}"] = float(m_dst[tuple(idx)].min())
+        del idx[a]                                 # the predicted trial's own offset is re-fitted
+        out[f"{src}->{dst}"] = float(best_dst[np.ravel_multi_index(idx, shape[:a] + shape[a + 1:])])
     return out
 
 

@@ -24,7 +24,7 @@ from .estimates import lattice_relative
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
 from .objective import (EDGE_REL, FD_STEP, ParameterSpace, edges, evaluate, forward_jacobian, measured_vector,
-                        target_columns, trial_columns)
+                        min_over_offsets, target_columns, trial_columns)
 from .storage import seal, targets_of
 
 
@@ -51,25 +51,13 @@ def _read_metric(f, spec, scene, target):
 
 
 def _joint_grid(f, spec, scene):
-    """Joint target with per-trial offsets: (metric (n_groups,), index (n_groups, n_trials))."""
-    axes = spec.axes()
-    names = list(axes)
-    shape = [len(axes[n]) for n in names]
-    ax = names.index("offset_mm")
-    per_trial, idx = [], []
-    counts = []
-    # the grid index of the point at offset 0 of every other combination, and the offset's stride
-    reduced = [n for i, n in enumerate(shape) if i != ax]
-    stride = int(np.prod(shape[ax + 1:]))
-    coords = list(np.unravel_index(np.arange(int(np.prod(reduced))), reduced))
-    base = np.ravel_multi_index(tuple(coords[:ax] + [0] + coords[ax:]), shape)
-    del coords
+    """Joint target with per-trial offsets: (metric (n_groups,), index (n_groups, n_trials)), each
+    trial at its own best grid offset (:func:`sweep.engine.objective.min_over_offsets`)."""
+    per_trial, idx, counts = [], [], []
     for t in spec["trials"]:
-        m = _read_metric(f, spec, scene, f"trial_{t}").reshape(shape)
-        best = np.argmin(m, axis=ax)
-        per_trial.append(np.take_along_axis(m, np.expand_dims(best, ax), ax).squeeze(ax).ravel())
-        idx.append(base + best.ravel() * stride)
-        del m
+        m, i = min_over_offsets(_read_metric(f, spec, scene, f"trial_{t}"), spec.axes())
+        per_trial.append(m)
+        idx.append(i)
         meas = f["markers/measured_mm"][:][:, target_columns(spec, scene, f"trial_{t}")[t]]
         counts.append(int(np.isfinite(meas).sum()))
     per_trial = np.array(per_trial)

@@ -26,7 +26,8 @@ one offset coordinate per trial after the shared ones (all named ``offset_mm``);
 offsets are held per trial (``held['offset_mm']``, a tuple in trial order). Every other target
 (``trial_<t>``, ``joint_same_offset``, a scene's published one) has one offset, fitted like
 any other parameter or held. A point of a per-trial space is simulated once per trial, at
-that trial's offset, and each trial's markers are read from its own run.
+that trial's offset, and each trial's markers are read from its own run. On a stored grid
+the same convention is :func:`min_over_offsets` (each trial's best offset at every material).
 
 **Residuals** (:func:`evaluate`, :func:`residuals`): simulated minus measured marker
 displacement, mm, over the target's compared readings, in this order: trial by trial in the
@@ -357,6 +358,24 @@ def jacobian(space: ParameterSpace, spec, x, h=None, check: bool = False, data_m
     unit; ``h`` (n,) default 1e-3 of each coordinate's range (see :func:`central_jacobian`)."""
     h = 1e-3 * space.span() if h is None else h
     return central_jacobian(lambda X: residuals(space, spec, X, data_mm), x, h, check)
+
+
+def min_over_offsets(metric, axes: dict) -> tuple:
+    """A grid's per-trial offset on the grid itself: ``metric`` (n_points,) of one trial over
+    the grid (C order of ``axes``) minimized over the ``offset_mm`` axis at every combination of
+    the other axes. Returns (minimum (n_rest,), grid index of the minimizing point (n_rest,)),
+    n_rest the other axes' combinations in C order (first offset on ties)."""
+    names = list(axes)
+    shape = [len(axes[n]) for n in names]
+    ax = names.index("offset_mm")
+    m = np.asarray(metric).reshape(shape)
+    best = np.argmin(m, axis=ax)
+    value = np.take_along_axis(m, np.expand_dims(best, ax), ax).squeeze(ax).ravel()
+    # the grid index of the point at offset 0 of every other combination, and the offset's stride
+    reduced = [k for i, k in enumerate(shape) if i != ax]
+    coords = list(np.unravel_index(np.arange(int(np.prod(reduced))), reduced))
+    base = np.ravel_multi_index(tuple(coords[:ax] + [0] + coords[ax:]), shape)
+    return value, base + best.ravel() * int(np.prod(shape[ax + 1:]))
 
 
 def edges(axes: dict, params: dict, rel: float = EDGE_REL) -> list:
