@@ -38,6 +38,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .schema import (AXES, LOAD_KINDS_3D, SIDES, SUPPORT_KINDS, TET_PATTERNS, HypRef, RegionBox, SchemaError,
+                     _allowed, check_scene_fields, show)
+
 
 class SceneError(ValueError):
     """A scene file (or a file it names) that cannot be used; the message names the field."""
@@ -203,11 +206,6 @@ def _err(where, msg):
     raise SceneError(f"{where}: {msg}")
 
 
-def _whole(x) -> bool:
-    """An integer of the file (a boolean is not one)."""
-    return isinstance(x, int) and not isinstance(x, bool)
-
-
 def mesh_nodes(cells) -> int:
     """Nodes of a structured mesh of ``cells`` = (nx, ny) or (nx, ny, nz)."""
     return math.prod(int(c) + 1 for c in cells)
@@ -223,81 +221,67 @@ def check_mesh_size(cells, where, error=None) -> None:
             f"{len(cells)}D (a 3D box of 48 x 16 x 48 cells, 39,200 nodes, needs 8 GB to factorize)")
 
 
-def _keys(tab, where, required=(), optional=()):
-    if not isinstance(tab, dict):
-        _err(where, f"must be a table, got {type(tab).__name__}")
-    unknown = set(tab) - set(required) - set(optional)
-    if unknown:
-        _err(where, f"unknown keys {sorted(unknown)}; allowed {sorted(set(required) | set(optional))}")
-    missing = [k for k in required if k not in tab]
-    if missing:
-        _err(where, f"missing {missing}")
-
-
 class _Parser:
+    """Turns the schema's validated values into the scene's: a hypothesis reference becomes a
+    :class:`Ref` (its hypotheses declared, the field's range held over their bounds)."""
+
     def __init__(self, hyps: dict):
         self.hyps = hyps
         self.used: dict = {}          # hypothesis name -> set of places it is used
         self.positions: list = []     # (Ref, (lo, hi) mm): references that place something
 
     def ref(self, x, where, place):
-        if isinstance(x, dict) and "hypothesis" in x:
-            _keys(x, where, ("hypothesis",), ("scale", "add"))
-            names = x["hypothesis"]
-            names = [names] if isinstance(names, str) else names
-            if not (isinstance(names, list) and names and all(isinstance(n, str) for n in names)):
-                _err(where, "hypothesis must be a name or a list of names")
-            for n in names:
-                if n not in self.hyps:
-                    _err(where, f"unknown hypothesis {n!r} (declare it as [hypotheses.{n}]); known: "
-                         f"{sorted(self.hyps)}")
-                self.used.setdefault(n, set()).add(place)
-            scale, add = x.get("scale", 1.0), x.get("add", 0.0)
-            for k, v in (("scale", scale), ("add", add)):
-                if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
-                    _err(f"{where}.{k}", f"must be a finite number, got {v!r}")
-            return Ref(tuple(names), float(scale), float(add))
-        return x
+        if not isinstance(x, HypRef):
+            return x
+        names = [x.hypothesis] if isinstance(x.hypothesis, str) else x.hypothesis
+        for n in names:
+            if n not in self.hyps:
+                _err(where, f"unknown hypothesis {n!r} (declare it as [hypotheses.{n}]); known: {sorted(self.hyps)}")
+            self.used.setdefault(n, set()).add(place)
+        return Ref(tuple(names), float(x.scale), float(x.add))
 
-    def number(self, tab, key, where, default=None, lo=-math.inf, hi=math.inf, place="model",
-               strict_lo=False, ref=True):
-        x = tab.get(key, default)
-        if x is None:
-            _err(where, f"missing {key}")
-        r = self.ref(x, f"{where}.{key}", place) if ref else x
+    def number(self, sec, key, where, lo=None, hi=None, place="model"):
+        """``sec.key`` (a float or a Ref) in the schema's range, or in ``lo``, ``hi`` where the range
+        depends on the object (a position on it, a depth within its height)."""
+        allowed = _allowed(type(sec).model_fields[key])
+        return self.checked(getattr(sec, key), f"{where}.{key}", allowed.lo if lo is None else lo,
+                            allowed.hi if hi is None else hi, allowed.open_lo, place)
+
+    def checked(self, x, where, lo=-math.inf, hi=math.inf, open_lo=False, place="model"):
+        rng = f"({lo:g}, {hi:g}]" if open_lo else f"[{lo:g}, {hi:g}]"
+        r = self.ref(x, where, place)
+        if not isinstance(r, Ref):
+            if r < lo or r > hi or (open_lo and r <= lo):
+                _err(where, f"{r:g} outside the allowed range {rng}")
+            return float(r)
+        for n in r.names:
+            if self.hyps[n].choices is not None:
+                _err(where, f"hypothesis {n!r} is categorical; a number is needed")
+        # the field's own range holds over the hypotheses' whole range (where it is declared)
+        bounds = [self.hyps[n].bounds for n in r.names]
+        if all(b is not None for b in bounds) and (math.isfinite(lo) or math.isfinite(hi)):
+            ends = sorted(r.scale * e + r.add for e in (sum(b[0] for b in bounds), sum(b[1] for b in bounds)))
+            if ends[0] < lo or ends[1] > hi or (open_lo and ends[0] <= lo):
+                _err(where, f"over the bounds of hypothesis {' + '.join(r.names)} it spans "
+                     f"[{ends[0]:g}, {ends[1]:g}], outside the allowed range {rng}")
+        return r
+
+    def position(self, sec, key, where, span, default=None):
+        """A position on the object (mm): ``sec.key`` (``default`` where not given) within ``span``."""
+        x = getattr(sec, key)
+        r = self.checked(default if x is None else x, f"{where}.{key}", *span)
         if isinstance(r, Ref):
-            for n in r.names:
-                if self.hyps[n].choices is not None:
-                    _err(f"{where}.{key}", f"hypothesis {n!r} is categorical; a number is needed")
-            # the field's own range holds over the hypotheses' whole range (where it is declared)
-            bounds = [self.hyps[n].bounds for n in r.names]
-            if all(b is not None for b in bounds) and (math.isfinite(lo) or math.isfinite(hi)):
-                ends = sorted(r.scale * e + r.add for e in (sum(b[0] for b in bounds), sum(b[1] for b in bounds)))
-                if ends[0] < lo or ends[1] > hi or (strict_lo and ends[0] <= lo):
-                    rng = f"({lo:g}, {hi:g}]" if strict_lo else f"[{lo:g}, {hi:g}]"
-                    _err(f"{where}.{key}", f"over the bounds of hypothesis {' + '.join(r.names)} it spans "
-                         f"[{ends[0]:g}, {ends[1]:g}], outside the allowed range {rng}")
-            return r
-        if isinstance(r, bool) or not isinstance(r, (int, float)) or not math.isfinite(r):
-            _err(f"{where}.{key}", f"must be a finite number, got {r!r}")
-        if r < lo or r > hi or (strict_lo and r <= lo):
-            rng = f"({lo:g}, {hi:g}]" if strict_lo else f"[{lo:g}, {hi:g}]"
-            _err(f"{where}.{key}", f"{r:g} outside the allowed range {rng}")
-        return float(r)
+            self.positions.append((r, span))
+        return r
 
-    def choice(self, tab, key, where, choices, default=None, place="model"):
-        x = tab.get(key, default)
-        if x is None:
-            _err(where, f"missing {key} (one of {list(choices)})")
-        r = self.ref(x, f"{where}.{key}", place)
+    def choice(self, sec, key, where, options=None, place="model"):
+        options = options or _allowed(type(sec).model_fields[key]).options
+        r = self.ref(getattr(sec, key), f"{where}.{key}", place)
         if isinstance(r, Ref):
             h = self.hyps[r.names[0]]
-            if len(r.names) != 1 or h.choices is None or not set(h.choices) <= set(choices):
+            if len(r.names) != 1 or h.choices is None or not set(h.choices) <= set(options):
                 _err(f"{where}.{key}", f"hypothesis {r.names[0]!r} must be categorical with choices "
-                     f"among {list(choices)}")
-            return r
-        if r not in choices:
-            _err(f"{where}.{key}", f"must be one of {list(choices)}, got {r!r}")
+                     f"among {list(options)}")
         return r
 
 
@@ -313,37 +297,20 @@ RESERVED_NAMES = frozenset({"E", "nu", "C", "C_ela", "C_vis", "offset_mm", "stat
 _NAME = re.compile(r"[A-Za-z_][A-Za-z0-9_-]{0,63}")
 
 
-def _hypothesis(name, tab):
+def _check_hypothesis_name(name):
     if not _NAME.fullmatch(name):
         _err("hypotheses", f"a hypothesis name is a letter or '_' then letters, digits, '_' or '-', at most 64 "
              f"characters (it names a dataset of the result file), got {show(name)}")
-    where = f"hypotheses.{name}"
     if name in RESERVED_NAMES:
-        _err(where, f"{name!r} is a model parameter or a per-point dataset of the result file "
+        _err(f"hypotheses.{name}", f"{name!r} is a model parameter or a per-point dataset of the result file "
              f"({sorted(RESERVED_NAMES)}); name the hypothesis after what it places, e.g. 'weight_x_mm'")
-    _keys(tab, where, ("default",), ("doc", "unit", "bounds", "choices"))
-    doc = tab.get("doc", "")
-    if not isinstance(doc, str):
-        _err(f"{where}.doc", "must be a string")
-    unit = tab.get("unit", "")
-    if not isinstance(unit, str):
-        _err(f"{where}.unit", "must be a string")
-    d = tab["default"]
-    if "choices" in tab:
-        ch = tab["choices"]
-        if "bounds" in tab:
-            _err(where, "give bounds (numeric) or choices (categorical), not both")
-        if not (isinstance(ch, list) and ch and all(isinstance(c, str) for c in ch)) or len(set(ch)) != len(ch):
-            _err(f"{where}.choices", f"must be a list of distinct strings, got {ch!r}")
-        h = Hypothesis(name, d, doc, unit, choices=tuple(ch))
-    else:
-        b = tab.get("bounds")
-        if b is not None and not (isinstance(b, list) and len(b) == 2 and all(
-                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x) for x in b)
-                and b[0] <= b[1]):
-            _err(f"{where}.bounds", f"must be [lo, hi] with finite lo <= hi, got {b!r}")
-        h = Hypothesis(name, d, doc, unit, bounds=tuple(float(x) for x in b) if b else None)
-    return h
+
+
+def _hypothesis(name, h):
+    """The :class:`Hypothesis` of a validated ``[hypotheses.NAME]`` table."""
+    if h.choices is not None:
+        return Hypothesis(name, h.default, h.doc, h.unit, choices=tuple(h.choices))
+    return Hypothesis(name, h.default, h.doc, h.unit, bounds=tuple(float(x) for x in h.bounds) if h.bounds else None)
 
 
 #: hypotheses every box (3D) scene has, unless its file declares them
@@ -374,56 +341,24 @@ def _builtin_hypotheses(W, H):
     }
 
 
-AXES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
-SHAPES = ("rectangle", "mesh", "box", "tet_mesh")
-TET_PATTERNS = ("mirrored", "kuhn")
-LOAD_KINDS_3D = ("weight", "cylinder")
-FIXED_ENDS = ("none", "front", "back")
-SUPPORT_KINDS = ("fixed", "sliding", "pinned", "sliding_x", "sliding_y")
-LOAD_KINDS = ("weight", "cylinder", "point_force", "pressure")
-WEIGHT_MODELS = ("pressure", "punch", "node")
-SLICES = ("contact_pressure", "depth_average")
-SIDES = ("bottom", "top", "left", "right")
-SIDES_3D = SIDES + ("front", "back")      # a 3D object's faces at z = 0 and z = depth_mm
-
-
-def _history(p, tab, key, where, default):
-    h = tab.get(key, default)
-    if not (isinstance(h, list) and h and all(isinstance(r, list) and len(r) == 2 for r in h)):
-        _err(f"{where}.{key}", "must be a list of [t_s, factor] pairs, e.g. [[0, 0], [1, 1]] "
-             "(ramp over 1 s, then hold); a repeated time is a jump")
+def _history(p, ld, where):
     out = []
-    for i, (t, v) in enumerate(h):
-        t = p.number({"t": t}, "t", f"{where}.{key}[{i}]", lo=0.0)
-        v = p.number({"f": v}, "f", f"{where}.{key}[{i}]")
-        out.append((t, v))
+    for i, (t, v) in enumerate(ld.history):
+        out.append((p.checked(t, f"{where}.history[{i}].t", lo=0.0), p.checked(v, f"{where}.history[{i}].f")))
     lit = [t for t, _ in out if not isinstance(t, Ref)]
     if len(lit) == len(out):
         d = np.diff(lit)
         if np.any(d < 0) or np.any((d[1:] == 0) & (d[:-1] == 0)):
-            _err(f"{where}.{key}", f"times must not decrease (one repeat = a jump), got {lit}")
+            _err(f"{where}.history", f"times must not decrease (one repeat = a jump), got {lit}")
     return tuple(out)
 
 
-def _region(p, tab, where, sides=None):
-    sides = sides or SIDES
-    r = tab.get("region")
-    if isinstance(r, str):
-        if r not in sides:
-            _err(f"{where}.region", f"a side is one of {list(sides)}, got {show(r)}")
-        return r
-    if isinstance(r, dict):
-        _keys(r, f"{where}.region", (), ("x_mm", "y_mm"))
-        box = {}
-        for k in ("x_mm", "y_mm"):
-            v = r.get(k, [-math.inf, math.inf])
-            if not (isinstance(v, list) and len(v) == 2 and all(isinstance(a, (int, float))
-                                                                and not isinstance(a, bool) for a in v)
-                    and v[0] <= v[1]):
-                _err(f"{where}.region.{k}", f"must be [lo, hi] (mm) with lo <= hi, got {v!r}")
-            box[k] = (float(v[0]), float(v[1]))
-        return box
-    _err(f"{where}.region", f"a side name {list(SIDES)} or a box {{x_mm = [lo, hi], y_mm = [lo, hi]}}, got {r!r}")
+def _region(reg, where, box):
+    if isinstance(reg, RegionBox):
+        return {"x_mm": tuple(float(a) for a in reg.x_mm), "y_mm": tuple(float(a) for a in reg.y_mm)}
+    if not box and reg not in SIDES:
+        _err(f"{where}.region", f"a side is one of {list(SIDES)}, got {show(reg)}")
+    return reg
 
 
 # -- marker data ---------------------------------------------------------------------------
@@ -500,15 +435,11 @@ def read_marker_table(text: str, where: str):
     return table
 
 
-def _marker_data(p, tab, files, base, size):
+def _marker_data(p, m, files, base, size):
     where = "markers"
-    _keys(tab, where, ("file", "reading_step_mm"),
-          ("resolution_mm", "origin_x_mm", "origin_y_mm", "origin_z_mm", "x_axis", "y_axis", "frame_times_s"))
-    if len(size) == 2 and "origin_z_mm" in tab:
+    if len(size) == 2 and "origin_z_mm" in m.model_fields_set:
         _err(f"{where}.origin_z_mm", "only for a 3D object (shape = 'box'); a 2D scene ignores the markers' z")
-    fname = tab["file"]
-    if not isinstance(fname, str):
-        _err(f"{where}.file", "must be a path (relative to the scene file)")
+    fname = m.file
     text = _read_file(files, base, fname, f"{where}.file")
     table = read_marker_table(text, f"marker file {fname!r}")
     lim = MAX_READING_SIZES * max(size)
@@ -520,20 +451,12 @@ def _marker_data(p, tab, files, base, size):
                 _err(f"marker file {fname!r}", f"trial {tr}, marker {mk} at t = {t:g} s: {c} = {v:g} mm is more "
                      f"than {MAX_READING_SIZES} times the object's largest size ({max(size):g} mm) from the "
                      "image origin: a typing error? (fix the reading, or leave it empty for a missing one)")
-    step = p.number(tab, "reading_step_mm", where, lo=0.0, strict_lo=True, ref=False)
-    res = p.number(tab, "resolution_mm", where, default=step, lo=0.0, strict_lo=True, ref=False)
-    origin = (p.number(tab, "origin_x_mm", where, default=0.0, place="observation"),
-              p.number(tab, "origin_y_mm", where, default=0.0, place="observation"))
-    if len(size) == 3:
-        origin = origin + (p.number(tab, "origin_z_mm", where, default=0.0, place="observation"),)
-    ax = []
-    for k, d in (("x_axis", "+x"), ("y_axis", "+y")):
-        a = tab.get(k, d)
-        if not isinstance(a, str) or a not in AXES:
-            _err(f"{where}.{k}", f"must be one of {list(AXES)} (the image axis in the object's axes), got {a!r}")
-        ax.append(AXES[a])
+    step = m.reading_step_mm
+    res = step if m.resolution_mm is None else m.resolution_mm
+    origin = tuple(p.number(m, f"origin_{c}_mm", where, place="observation") for c in "xyz"[:len(size)])
+    ax = [AXES[m.x_axis], AXES[m.y_axis]]
     if abs(ax[0][0] * ax[1][0] + ax[0][1] * ax[1][1]) > 0:
-        _err(where, f"x_axis and y_axis must be perpendicular, got {tab.get('x_axis')!r}, {tab.get('y_axis')!r}")
+        _err(where, f"x_axis and y_axis must be perpendicular, got {m.x_axis!r}, {m.y_axis!r}")
     labels = tuple(sorted(table))
     # a marker origin given by a hypothesis without bounds: the range keeping every marker on
     # the object's bounding box (object coordinate = origin + the image coordinates along it)
@@ -589,12 +512,12 @@ def _marker_data(p, tab, files, base, size):
         for j, a in enumerate(ax):
             i = 0 if a[0] != 0 else 1
             meas[..., i] = a[i] * img[..., j]
-    ft = tab.get("frame_times_s")
+    ft = m.frame_times_s
     if ft is not None:
-        if not (isinstance(ft, list) and len(ft) == len(times) + 1):
+        if len(ft) != len(times) + 1:
             _err(f"{where}.frame_times_s", f"must list one time per frame, t = 0 first ({len(times) + 1} "
-                 f"frames in the data file), got {ft!r}")
-        ft = tuple(p.number({"t": t}, "t", f"{where}.frame_times_s[{i}]", lo=0.0) for i, t in enumerate(ft))
+                 f"frames in the data file), got {show(ft)}")
+        ft = tuple(p.checked(t, f"{where}.frame_times_s[{i}].t", lo=0.0) for i, t in enumerate(ft))
         if ft[0] != 0.0:
             _err(f"{where}.frame_times_s[0]", "frame 0 (the initial positions) is at t = 0")
         ft = ft[1:]
@@ -645,14 +568,13 @@ def _check_data_path(path, where, max_bytes):
 
 # -- the scene file ------------------------------------------------------------------------
 
-TOP = ("scene", "object", "supports", "loads", "markers", "hypotheses", "published")
-
-
 def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDef:
     """Validate a scene file's ``text`` and return its :class:`SceneDef`.
 
     ``base_dir``: where the files it names are read from; ``files``: their texts
-    already read ({name: text}; a worker gets them with the scene).
+    already read ({name: text}; a worker gets them with the scene). Each field is checked
+    against :mod:`sweep.scenes.schema` (types, ranges, unknown keys, defaults); what follows
+    here needs several fields, the hypotheses or the files the scene names.
     """
     files = dict(files or {})
     what = f"scene file{' ' + repr(path) if path else ''}"
@@ -664,146 +586,69 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     except (RecursionError, MemoryError):
         raise SceneError(f"{what} nests too deeply for a scene file") from None
     check_parsed(raw, what)
-    _keys(raw, "scene file", ("scene", "object", "supports", "markers"), ("loads", "hypotheses", "published"))
-    sc = raw["scene"]
-    _keys(sc, "scene", ("name",), ("title", "doc"))
-    name = sc["name"]
-    if not (isinstance(name, str) and name.replace("_", "").replace("-", "").isalnum() and len(name) <= 64):
-        _err("scene.name", f"letters, digits, '_' or '-', at most 64 characters, got {name!r}")
-    title, doc = sc.get("title", name), sc.get("doc", "")
-    if not isinstance(title, str) or not isinstance(doc, str):
-        _err("scene", "title and doc must be strings")
+    for k in raw.get("hypotheses", {}) if isinstance(raw.get("hypotheses"), dict) else ():
+        _check_hypothesis_name(k)      # before any message echoes a name
+    try:
+        f = check_scene_fields(raw)
+    except SchemaError as exc:
+        raise SceneError(str(exc)) from None
+    name, ob = f.scene.name, f.object
+    shape, given = ob.shape, ob.model_fields_set
+    box = shape in ("box", "tet_mesh")         # a 3D object
+    declared = {k: _hypothesis(k, h) for k, h in f.hypotheses.items()}
 
     # the object: its size first (built-in hypotheses and derived bounds depend on it)
-    ob = raw["object"]
-    _keys(ob, "object", (), ("shape", "width_mm", "height_mm", "thickness_mm", "depth_mm", "mass_g",
-                             "density_kg_m3", "mesh_file", "mesh_levels", "plane", "nx", "ny", "nz", "pattern"))
-    shape = ob.get("shape", "rectangle" if "mesh_file" not in ob else "mesh")
-    if shape not in SHAPES:
-        _err("object.shape", f"must be one of {list(SHAPES)}, got {show(shape)}")
-    box = shape in ("box", "tet_mesh")         # a 3D object
-    if shape == "box":
-        for k in ("thickness_mm", "plane", "mesh_file"):
-            if k in ob:
-                _err(f"object.{k}", "not for shape = 'box' (a 3D object: its depth is depth_mm, it has no "
-                     "plane and its mesh is built from nx, ny, nz)")
     if shape == "tet_mesh":
-        for k in ("thickness_mm", "plane", "width_mm", "height_mm", "depth_mm", "nx", "ny", "nz", "pattern",
-                  "mesh_levels"):
-            if k in ob:
-                _err(f"object.{k}", "not for shape = 'tet_mesh' (the mesh file sets the 3D geometry and mesh)")
-    if not box:
-        if "thickness_mm" not in ob:
-            _err("object", "missing thickness_mm (the out-of-plane thickness of a 2D object)")
-        for k in ("depth_mm", "nz"):
-            if k in ob:
-                _err(f"object.{k}", "only for shape = 'box' (a 3D object); a 2D object has thickness_mm")
-    hyp_tab = raw.get("hypotheses", {})
-    if not isinstance(hyp_tab, dict):
-        _err("hypotheses", "must be a table of hypotheses")
-    declared = {}
-    for k, v in hyp_tab.items():
-        declared[k] = _hypothesis(k, v)
-    mesh_nodes = None
-    tet_volume = None
-    if shape == "tet_mesh":
-        if "mesh_file" not in ob or not isinstance(ob["mesh_file"], str):
-            _err("object.mesh_file", "shape = 'tet_mesh' needs mesh_file = 'path.msh' (relative to the scene file)")
-        tet = read_tet_file(files, base_dir, ob["mesh_file"])
+        tet = read_tet_file(files, base_dir, ob.mesh_file)
         lo, hi = tet.nodes.min(axis=0), tet.nodes.max(axis=0)
         if np.any(np.abs(lo) > 1e-9 * np.ptp(tet.nodes, axis=0).max()):
-            _err("object.mesh_file", f"{ob['mesh_file']!r}: the mesh's bounding box must start at (0, 0, 0) mm "
+            _err("object.mesh_file", f"{ob.mesh_file!r}: the mesh's bounding box must start at (0, 0, 0) mm "
                  f"(its corner is the object frame's origin), got {lo.tolist()}")
         W, H, D = (float(a) for a in hi)
-        tet_volume = float(tet.volumes().sum())
-    elif shape in ("rectangle", "box"):
-        if "mesh_file" in ob:
-            _err("object.mesh_file", "a rectangle has no mesh file (shape = 'mesh' reads one)")
-        p0 = _Parser({})
-        W = p0.number(ob, "width_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
-        H = p0.number(ob, "height_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
-    else:
-        for k in ("width_mm", "height_mm", "nx", "ny", "pattern", "mesh_levels"):
-            if k in ob:
-                _err(f"object.{k}", "not for shape = 'mesh' (the mesh file sets the geometry)")
-        if "mesh_file" not in ob or not isinstance(ob["mesh_file"], str):
-            _err("object.mesh_file", "shape = 'mesh' needs mesh_file = 'path.msh' (relative to the scene file)")
-        mesh_nodes, mesh_tris = read_mesh_file(files, base_dir, ob["mesh_file"])
+        area, builtin = float(tet.volumes().sum()), {}
+    elif shape == "mesh":
+        mesh_nodes, mesh_tris = read_mesh_file(files, base_dir, ob.mesh_file)
         lo, hi = mesh_nodes.min(axis=0), mesh_nodes.max(axis=0)
         if np.any(np.abs(lo) > 1e-9 * np.ptp(mesh_nodes, axis=0).max()):
             _err("object.mesh_file", f"the mesh's bounding box must start at (0, 0) mm (its lower-left "
                  f"corner is the object frame's origin), got {lo.tolist()}")
-        W, H = float(hi[0]), float(hi[1])
-    if shape == "tet_mesh":
-        builtin = {}
-    elif box:
-        D = _Parser({}).number(ob, "depth_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
-        builtin = _builtin_box_hypotheses(W, H, D)
+        W, H, D = float(hi[0]), float(hi[1]), ob.thickness_mm
+        area, builtin = _mesh_area(mesh_nodes, mesh_tris), {"plane": _builtin_hypotheses(W, H)["plane"]}
     else:
-        builtin = _builtin_hypotheses(W, H)
-    if shape == "mesh":
-        builtin = {"plane": builtin["plane"]}
+        W, H, D = ob.width_mm, ob.height_mm, ob.depth_mm if box else ob.thickness_mm
+        area = W * H
+        builtin = _builtin_box_hypotheses(W, H, D) if box else _builtin_hypotheses(W, H)
     hyps = dict(builtin)
     hyps.update(declared)
     p = _Parser(hyps)
-    if not box:
-        D = p.number(ob, "thickness_mm", "object", lo=0.0, hi=MAX_SIZE_MM, strict_lo=True, ref=False)
-    if ("mass_g" in ob) == ("density_kg_m3" in ob):
-        _err("object", "give mass_g (the object's total mass) or density_kg_m3, exactly one")
-    if "mass_g" in ob:
-        mass = p.number(ob, "mass_g", "object", lo=0.0, hi=MAX_MASS_G, strict_lo=True, ref=False)
-        area = W * H if shape in ("rectangle", "box") else \
-            tet_volume / D if shape == "tet_mesh" else _mesh_area(mesh_nodes, mesh_tris)   # volume / D
-        density = None
-    else:
-        density = p.number(ob, "density_kg_m3", "object", lo=0.0, hi=1e5, strict_lo=True, ref=False)
-        mass, area = None, None
+    mass = ob.mass_g
     obj = dict(shape=shape, width_mm=W, height_mm=H, thickness_mm=None if box else D, depth_mm=D if box else None,
-               mass_g=mass, density_kg_m3=density, area_mm2=area, mesh_file=ob.get("mesh_file"),
-               plane="3d" if box else
-               p.choice(ob, "plane", "object", ("strain", "stress"), default={"hypothesis": "plane"}))
+               mass_g=mass, density_kg_m3=ob.density_kg_m3, area_mm2=None if mass is None else
+               area / D if shape == "tet_mesh" else area, mesh_file=getattr(ob, "mesh_file", None),
+               plane="3d" if box else p.choice(ob, "plane", "object"))
     if shape in ("rectangle", "box"):
         keys = ("nx", "ny", "nz") if box else ("nx", "ny")
-        for k in keys:
-            obj[k] = p.number(ob, k, "object", default={"hypothesis": k}, lo=1)
-            hi_cells = int(builtin[k].bounds[1])
-            if not isinstance(obj[k], Ref):       # cells as given: a whole number within the built-in range
-                if not (isinstance(ob[k], int) and not isinstance(ob[k], bool) and 1 <= ob[k] <= hi_cells):
-                    _err(f"object.{k}", f"must be a whole number of cells in [1, {hi_cells}], got {show(ob[k])}")
-                obj[k] = int(ob[k])
+        for k in keys:        # a hypothesis' bounds may exceed the cells allowed: its mesh is counted below
+            obj[k] = p.checked(getattr(ob, k), f"object.{k}", lo=1)
+            obj[k] = obj[k] if isinstance(obj[k], Ref) else getattr(ob, k)
         fixed_cells = [obj[k] for k in keys if not isinstance(obj[k], Ref)]
         if len(fixed_cells) == len(keys):
             check_mesh_size(fixed_cells, "object." + "/".join(keys))
-        obj["pattern"] = p.choice(ob, "pattern", "object", TET_PATTERNS if box else ("union_jack", "right"),
-                                  default={"hypothesis": "pattern"})
-        lv = ob.get("mesh_levels")
+        obj["pattern"] = p.choice(ob, "pattern", "object")
+        lv = ob.mesh_levels
         if lv is None and box:   # four levels from cells about H / 2, each halving the last
             lv = [[max(2, 2 * round(a / H)) * 2**k for a in (W, H, D)] for k in range(4)]
             lv = [[r[0], 2 * 2**k, r[2]] for k, r in enumerate(lv)]
         elif lv is None:         # five levels from cells about H / 4, each halving the last
             nx0 = max(2, 2 * round(4 * W / H / 2))
             lv = [[nx0 * 2**k, 4 * 2**k] for k in range(5)]
-        names = "[" + ", ".join(keys) + "]"
-        if not (isinstance(lv, list) and len(lv) >= 3 and all(
-                isinstance(r, list) and len(r) == len(keys) and all(
-                    isinstance(a, int) and not isinstance(a, bool) and a >= 1 for a in r) for r in lv)):
-            _err("object.mesh_levels", f"must be a list of at least 3 {names} levels, each twice as fine "
-                 "as the one before")
-        for a, b in zip(lv, lv[1:]):
-            if any(bb != 2 * aa for aa, bb in zip(a, b)):
-                _err("object.mesh_levels", f"each level must halve the previous one's cells ({a} -> {b})")
         check_mesh_size(lv[-1], "object.mesh_levels (its finest level, the error check's reference)")
         obj["mesh_levels"] = tuple(tuple(r) for r in lv)
 
-    # supports
-    sup = raw["supports"]
-    if not (isinstance(sup, list) and sup):
-        _err("supports", "must be a non-empty list of [[supports]] tables (something must hold the object)")
     supports = []
-    for i, s in enumerate(sup):
+    for i, s in enumerate(f.supports):
         w = f"supports[{i}]"
-        _keys(s, w, ("region", "kind"), ())
-        reg = _region(p, s, w, SIDES_3D if box else SIDES)
+        reg = _region(s.region, w, box)
         kind = p.choice(s, "kind", w, SUPPORT_KINDS)
         kinds = set(hyps[kind.names[0]].choices) if isinstance(kind, Ref) else {kind}
         if kinds & {"fixed", "sliding"} and reg != "bottom":
@@ -814,76 +659,47 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
                  "'front', 'back'); boxes of x_mm, y_mm are 2D only")
         supports.append(dict(region=reg, kind=kind))
 
-    # loads
     loads = []
-    names_seen = set()
-    if not isinstance(raw.get("loads", []), list):
-        _err("loads", f"must be a list of [[loads]] tables, got {show(raw['loads'])}")
-    for i, ld in enumerate(raw.get("loads", [])):
-        w = f"loads[{i}]"
-        if not isinstance(ld, dict):
-            _err(w, "must be a table")
-        kind = ld.get("kind")
-        if kind not in LOAD_KINDS:
-            _err(f"{w}.kind", f"must be one of {list(LOAD_KINDS)}, got {kind!r}")
-        common = ("name", "kind", "moves_with_offset", "history", "lift_s")
-        out = dict(kind=kind, name=ld.get("name", f"{kind}{i}"))
-        if not isinstance(out["name"], str) or out["name"] in names_seen:
+    for i, ld in enumerate(f.loads):
+        w, kind = f"loads[{i}]", ld.kind
+        out = dict(kind=kind, name=f"{kind}{i}" if ld.name is None else ld.name)
+        if out["name"] in [other["name"] for other in loads]:
             _err(f"{w}.name", f"must be a unique string, got {out['name']!r}")
-        names_seen.add(out["name"])
-        mw = ld.get("moves_with_offset", True)
-        if not isinstance(mw, bool):
-            _err(f"{w}.moves_with_offset", "must be true or false")
-        out["moves_with_offset"] = mw
-        if "lift_s" in ld:
-            out["lift_s"] = p.number(ld, "lift_s", w, lo=0.0, strict_lo=True)
+        out["moves_with_offset"] = ld.moves_with_offset
+        if ld.lift_s is not None:
+            out["lift_s"] = p.number(ld, "lift_s", w)
         if box and kind not in LOAD_KINDS_3D:
             _err(f"{w}.kind", f"{kind!r} is a 2D load; a 3D object (shape = 'box') takes {list(LOAD_KINDS_3D)}")
-        if not box:
-            for k in ("z_mm", "fixed_end", "pivot_beyond_mm"):
-                if k in ld:
-                    _err(f"{w}.{k}", "only for a 3D object (shape = 'box')")
-        elif "slice" in ld:
+        for k in ("z_mm", "fixed_end", "pivot_beyond_mm") if not box else ():
+            if k in ld.model_fields_set:
+                _err(f"{w}.{k}", "only for a 3D object (shape = 'box')")
+        if box and "slice" in ld.model_fields_set:
             _err(f"{w}.slice", "a 3D object has no slice: the weight acts on its disc (or strip) of the top face")
         if kind == "weight":
-            _keys(ld, w, ("mass_g", "diameter_mm"), common + ("footprint", "slice", "model", "x_mm", "z_mm",
-                                                               "push_depth_mm", "place_s"))
-            out.update(mass_g=p.number(ld, "mass_g", w, lo=0.0, strict_lo=True),
-                       diameter_mm=p.number(ld, "diameter_mm", w, lo=0.0, strict_lo=True, hi=W),
-                       footprint=p.choice(ld, "footprint", w, ("disc", "strip"), default="disc"),
-                       slice=p.choice(ld, "slice", w, SLICES, default="contact_pressure"),
-                       model=p.choice(ld, "model", w, WEIGHT_MODELS, default="pressure"),
-                       x_mm=_position(p, ld, "x_mm", w, W / 2, (0.0, W)),
-                       push_depth_mm=p.number(ld, "push_depth_mm", w, default=1.0, lo=0.0, strict_lo=True, hi=H),
-                       place_s=p.number(ld, "place_s", w, default=0.1, lo=0.0, strict_lo=True, ref=False),
-                       history=_history(p, ld, "history", w, [[0.0, 1.0]]))
+            out.update(mass_g=p.number(ld, "mass_g", w), diameter_mm=p.number(ld, "diameter_mm", w, hi=W),
+                       footprint=p.choice(ld, "footprint", w), slice=p.choice(ld, "slice", w),
+                       model=p.choice(ld, "model", w), x_mm=p.position(ld, "x_mm", w, (0.0, W), W / 2),
+                       push_depth_mm=p.number(ld, "push_depth_mm", w, hi=H), place_s=ld.place_s,
+                       history=_history(p, ld, w))
             if box:
-                out["z_mm"] = _position(p, ld, "z_mm", w, D / 2, (0.0, D))
+                out["z_mm"] = p.position(ld, "z_mm", w, (0.0, D), D / 2)
                 if out["footprint"] != "disc":
                     _err(f"{w}.footprint", "a 3D weight stands on its disc (footprint = 'disc')")
         elif kind == "cylinder":
-            _keys(ld, w, ("diameter_mm", "depth_mm"), common + ("x_mm", "fixed_end", "pivot_beyond_mm"))
-            out.update(diameter_mm=p.number(ld, "diameter_mm", w, lo=0.0, strict_lo=True),
-                       depth_mm=p.number(ld, "depth_mm", w, lo=0.0, strict_lo=True, hi=H),
-                       x_mm=_position(p, ld, "x_mm", w, W / 2, (0.0, W)),
-                       history=_history(p, ld, "history", w, [[0.0, 0.0], [1.0, 1.0]]))
+            out.update(diameter_mm=p.number(ld, "diameter_mm", w), depth_mm=p.number(ld, "depth_mm", w, hi=H),
+                       x_mm=p.position(ld, "x_mm", w, (0.0, W), W / 2), history=_history(p, ld, w))
             if box:
                 # a lever: the bar pivots about a fulcrum beyond one face (z = 0 'front' or z = D
                 # 'back'); its push depth grows linearly from 0 there to depth_mm at the other face
-                out["fixed_end"] = p.choice(ld, "fixed_end", w, FIXED_ENDS, default="none")
-                out["pivot_beyond_mm"] = p.number(ld, "pivot_beyond_mm", w, default=0.0, lo=0.0)
+                out["fixed_end"] = p.choice(ld, "fixed_end", w)
+                out["pivot_beyond_mm"] = p.number(ld, "pivot_beyond_mm", w)
         elif kind == "point_force":
-            _keys(ld, w, ("x_mm", "y_mm"), common + ("fx_N", "fy_N"))
-            out.update(x_mm=_position(p, ld, "x_mm", w, None, (0.0, W)),
-                       y_mm=_position(p, ld, "y_mm", w, None, (0.0, H)),
-                       fx_N=p.number(ld, "fx_N", w, default=0.0), fy_N=p.number(ld, "fy_N", w, default=0.0),
-                       history=_history(p, ld, "history", w, [[0.0, 1.0]]))
+            out.update(x_mm=p.position(ld, "x_mm", w, (0.0, W)), y_mm=p.position(ld, "y_mm", w, (0.0, H)),
+                       fx_N=p.number(ld, "fx_N", w), fy_N=p.number(ld, "fy_N", w), history=_history(p, ld, w))
         else:   # pressure on part of the top
-            _keys(ld, w, ("from_x_mm", "to_x_mm", "pressure_Pa"), common)
-            out.update(from_x_mm=_position(p, ld, "from_x_mm", w, None, (0.0, W)),
-                       to_x_mm=_position(p, ld, "to_x_mm", w, None, (0.0, W)),
-                       pressure_Pa=p.number(ld, "pressure_Pa", w),
-                       history=_history(p, ld, "history", w, [[0.0, 1.0]]))
+            out.update(from_x_mm=p.position(ld, "from_x_mm", w, (0.0, W)),
+                       to_x_mm=p.position(ld, "to_x_mm", w, (0.0, W)),
+                       pressure_Pa=p.number(ld, "pressure_Pa", w), history=_history(p, ld, w))
             if isinstance(out["from_x_mm"], float) and isinstance(out["to_x_mm"], float) \
                     and out["to_x_mm"] <= out["from_x_mm"]:
                 _err(w, f"to_x_mm ({out['to_x_mm']:g}) must exceed from_x_mm ({out['from_x_mm']:g})")
@@ -901,7 +717,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
             _err(f"{w}.{problem[0]}", problem[1])
         loads.append(out)
 
-    markers, mfile = _marker_data(p, raw["markers"], files, base_dir, (W, H, D) if box else (W, H))
+    markers, mfile = _marker_data(p, f.markers, files, base_dir, (W, H, D) if box else (W, H))
 
     # derived bounds for numeric hypotheses without bounds
     final = {}
@@ -925,43 +741,38 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         _err("hypotheses", f"{unused} declared but used by no field (reference them as "
              "{hypothesis = \"name\"})")
 
-    published = raw.get("published")
-    if published is not None:
-        _keys(published, "published", ("file", "target", "trial", "markers"), ("source",))
-        ptext = _read_file(files, base_dir, published["file"], "published.file")
-        try:
-            rows = [r for r in csv.DictReader(io.StringIO("\n".join(
-                ln for ln in ptext.splitlines() if ln.strip() and not ln.startswith("#"))))]
-            errs = {(int(r["trial"]), int(r["marker"])): (float(r["abs_error_x"]), float(r["abs_error_y"]))
-                    for r in rows}
-        except (KeyError, ValueError, TypeError, csv.Error) as exc:     # TypeError: a short row's None
-            raise SceneError(f"published.file: every row needs trial, marker, abs_error_x, abs_error_y "
-                             f"({show(str(exc))})") from None
-        bad = [k for k, v in errs.items() if not all(math.isfinite(x) and x >= 0 for x in v)]
-        if bad:
-            _err("published.file", f"published errors must be finite and >= 0 (mm); trial, marker {bad[0]} "
-                 f"has {errs[bad[0]]}")
-        tgt, tr, ms = published["target"], published["trial"], published["markers"]
-        if not (isinstance(tgt, str) and tgt.replace("_", "").replace("-", "").isalnum()) \
-                or tgt in ("joint", "joint_same_offset") or tgt.startswith("trial_"):
-            _err("published.target", f"a name of letters, digits, '_' or '-', not a target of the engine's "
-                 f"own (joint, trial_<t>), got {tgt!r}")
-        if not (_whole(tr) and isinstance(ms, list) and ms and all(_whole(m) for m in ms)):
-            _err("published", f"trial must be an integer and markers a list of integers, got {tr!r}, {ms!r}")
-        missing = [m for m in ms if (tr, m) not in markers.labels or (tr, m) not in errs]
-        if missing:
-            _err("published.markers", f"trial {tr} markers {missing} are not in both the marker data and "
-                 "the published file")
-        published = dict(target=tgt, trial=tr, markers=ms, errors=errs, source=str(published.get("source", "")))
-
+    published = f.published and _published(f.published, files, base_dir, markers)
     if shape in ("rectangle", "box"):          # the mesh of the hypotheses' defaults
         dflt = {n: h.default for n, h in final.items()}
         check_mesh_size([value(obj[k], dflt) for k in (("nx", "ny", "nz") if box else ("nx", "ny"))],
                         "object (its cells at the hypotheses' defaults)")
     source = dict(toml=text, files=files, markers_file=mfile)
     hyp_order = tuple(final[n] for n in list(declared) + [n for n in builtin if n not in declared])
-    return SceneDef(name=name, title=title, doc=doc, obj=obj, supports=tuple(supports), loads=tuple(loads),
-                    markers=markers, hypotheses=hyp_order, published=published, source=source, path=str(path))
+    return SceneDef(name=name, title=name if f.scene.title is None else f.scene.title, doc=f.scene.doc, obj=obj,
+                    supports=tuple(supports), loads=tuple(loads), markers=markers, hypotheses=hyp_order,
+                    published=published, source=source, path=str(path))
+
+
+def _published(pub, files, base_dir, markers):
+    """The ``[published]`` errors read from their file, for the trial and markers it names."""
+    ptext = _read_file(files, base_dir, pub.file, "published.file")
+    try:
+        rows = [r for r in csv.DictReader(io.StringIO("\n".join(
+            ln for ln in ptext.splitlines() if ln.strip() and not ln.startswith("#"))))]
+        errs = {(int(r["trial"]), int(r["marker"])): (float(r["abs_error_x"]), float(r["abs_error_y"]))
+                for r in rows}
+    except (KeyError, ValueError, TypeError, csv.Error) as exc:     # TypeError: a short row's None
+        raise SceneError(f"published.file: every row needs trial, marker, abs_error_x, abs_error_y "
+                         f"({show(str(exc))})") from None
+    bad = [k for k, v in errs.items() if not all(math.isfinite(x) and x >= 0 for x in v)]
+    if bad:
+        _err("published.file", f"published errors must be finite and >= 0 (mm); trial, marker {bad[0]} "
+             f"has {errs[bad[0]]}")
+    missing = [m for m in pub.markers if (pub.trial, m) not in markers.labels or (pub.trial, m) not in errs]
+    if missing:
+        _err("published.markers", f"trial {pub.trial} markers {missing} are not in both the marker data and "
+             "the published file")
+    return dict(target=pub.target, trial=pub.trial, markers=list(pub.markers), errors=errs, source=pub.source)
 
 
 def history_fault(ld, hyp):
@@ -983,17 +794,6 @@ def history_fault(ld, hyp):
         return "lift_s", (f"the load is lifted at {lift:g} s, before it is placed (its history is 0 until "
                           f"{t_on:g} s): lift it later, or place it earlier")
     return None
-
-
-def _position(p, tab, key, where, default, span):
-    """A position on the object (mm): literal within ``span`` or a hypothesis reference."""
-    if key not in tab and default is None:
-        _err(where, f"missing {key}")
-    x = tab.get(key, default)
-    r = p.number({key: x}, key, where, lo=span[0], hi=span[1])
-    if isinstance(r, Ref):
-        p.positions.append((r, span))
-    return r
 
 
 def _derive_bounds(name, p, W, H):
@@ -1124,9 +924,6 @@ MAX_TEXT_BYTES = 16_000_000
 #: before they are read (a video's marker table of 1,000 frames x 50 markers is about 4 MB)
 MAX_DATA_BYTES = 64_000_000
 MAX_MESH_BYTES = 256_000_000
-#: an object's sizes (mm) and mass (g) at most: larger ones are typing errors, not agar
-MAX_SIZE_MM = 1e5
-MAX_MASS_G = 1e9
 #: the most nodes a mesh may have: a 3D box of 48 x 16 x 48 cells (39,200 nodes) needs 8 GB and
 #: 51 s to factorize on the 2-core development machine; a 2D mesh of 1,000 x 1,000 cells ~2 GB
 MAX_NODES = {2: 1_100_000, 3: 60_000}
@@ -1227,12 +1024,6 @@ def read_text_file(path, what: str, error=SceneError) -> str:
                     f"{exc.object[exc.start:exc.start + 1]!r})") from None
     except OSError as exc:
         raise error(f"{what} {str(path)!r} cannot be read: {exc.strerror or exc}") from None
-
-
-def show(value, limit: int = 60) -> str:
-    """``repr(value)`` cut to ``limit`` characters, for messages that echo user input."""
-    r = repr(value)
-    return r if len(r) <= limit else f"{r[:limit]}... ({len(r)} characters)"
 
 
 def load_scene_file(path) -> SceneDef:
