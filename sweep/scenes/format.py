@@ -1,8 +1,9 @@
 """The scene file: an experiment (object, supports, loads, markers, hypotheses) as data.
 
 A scene file is TOML. Units at this boundary: lengths mm, masses g, times s,
-forces N, pressures and moduli Pa, densities kg/m^3. docs/scenes.md
-documents every table with a worked example; ``sweep/scenes/*.toml`` are the
+forces N, pressures and moduli Pa, densities kg/m^3. Every field's type, default, range
+and meaning is declared in :mod:`sweep.scenes.schema` (docs/scene_reference.md is generated
+from it); docs/scenes.md documents every table with a worked example; ``sweep/scenes/*.toml`` are the
 shipped ones (the seed paper's two experiments).
 
 :func:`parse_scene` validates a file's text (and the files it names) and returns a
@@ -607,13 +608,13 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
         W, H, D = (float(a) for a in hi)
         area, builtin = float(tet.volumes().sum()), {}
     elif shape == "mesh":
-        mesh_nodes, mesh_tris = read_mesh_file(files, base_dir, ob.mesh_file)
-        lo, hi = mesh_nodes.min(axis=0), mesh_nodes.max(axis=0)
-        if np.any(np.abs(lo) > 1e-9 * np.ptp(mesh_nodes, axis=0).max()):
+        nodes, tris = read_mesh_file(files, base_dir, ob.mesh_file)
+        lo, hi = nodes.min(axis=0), nodes.max(axis=0)
+        if np.any(np.abs(lo) > 1e-9 * np.ptp(nodes, axis=0).max()):
             _err("object.mesh_file", f"the mesh's bounding box must start at (0, 0) mm (its lower-left "
                  f"corner is the object frame's origin), got {lo.tolist()}")
         W, H, D = float(hi[0]), float(hi[1]), ob.thickness_mm
-        area, builtin = _mesh_area(mesh_nodes, mesh_tris), {"plane": _builtin_hypotheses(W, H)["plane"]}
+        area, builtin = _mesh_area(nodes, tris), {"plane": _builtin_hypotheses(W, H)["plane"]}
     else:
         W, H, D = ob.width_mm, ob.height_mm, ob.depth_mm if box else ob.thickness_mm
         area = W * H

@@ -75,26 +75,34 @@ def F(default, unit: str = "", meaning: str = "", must: str = "", default_text: 
                  json_schema_extra={"unit": unit, "must": must, "default_text": default_text})
 
 
+Finite = Annotated[float, Field(allow_inf_nan=False)]
+
+
 class HypRef(_Strict):
     """``{hypothesis = "name" or ["a", "b"], scale = s, add = a}``: ``scale * sum(values) + add``."""
 
     hypothesis: Union[str, list[str]] = F(..., "", "the hypothesis (or hypotheses, summed) giving the value",
                                           must="a name or a list of names")
-    scale: Annotated[float, Field(allow_inf_nan=False)] = F(1.0, "", "multiplies the (summed) value",
-                                                            must="a finite number")
-    add: Annotated[float, Field(allow_inf_nan=False)] = F(0.0, "the field's", "added after scaling",
-                                                          must="a finite number")
+    scale: Finite = F(1.0, "", "multiplies the (summed) value", must="a finite number")
+    add: Finite = F(0.0, "the field's", "added after scaling", must="a finite number")
 
     @field_validator("hypothesis")
     @classmethod
     def _names(cls, v):
         if isinstance(v, list) and not v:
-            raise ValueError("hypothesis must be a name or a list of names")
+            raise ValueError("must be a name or a list of names, got []")
         return v
 
 
 def _value_or_ref(v):
     return "@ref" if isinstance(v, dict) and "hypothesis" in v else "@value"
+
+
+def _or_ref(value):
+    """``value`` or a hypothesis reference, told apart before either is tried (so that a failure
+    has one path: ``x_mm`` or ``x_mm.add``, not one per member of the union)."""
+    return Annotated[Union[Annotated[value, Tag("@value")], Annotated[HypRef, Tag("@ref")]],
+                     Discriminator(_value_or_ref)]
 
 
 REF_WORDS = 'or {hypothesis = "name", scale = s, add = a}'
@@ -104,40 +112,31 @@ def Num(lo=-math.inf, hi=math.inf, open_lo=False, ref=True, upto=""):
     """A finite number in its range (``open_lo``: lo itself excluded), or a hypothesis reference.
     ``upto`` names the object's size that bounds it ("width_mm"): then parse_scene checks the
     range, with the size it reads (the message says the whole range)."""
-    value = Annotated[float, Field(allow_inf_nan=False)] if upto or lo == -math.inf else Annotated[
+    value = Finite if upto or lo == -math.inf else Annotated[
         float, Field(gt=lo if open_lo else None, ge=None if open_lo else lo, le=None if hi == math.inf else hi,
                      allow_inf_nan=False)]
     words = "a finite number" + (f" in {'(' if open_lo else '['}{lo:g}, {upto}]" if upto else "" if (
         lo, hi) == (-math.inf, math.inf) else f" in {_Allowed('', lo, hi, open_lo).range_text()}")
-    typ = Annotated[Union[Annotated[value, Tag("@value")], Annotated[HypRef, Tag("@ref")]],
-                    Discriminator(_value_or_ref)] if ref else value
-    return Annotated[typ, _Allowed(words + (f" {REF_WORDS}" if ref else ""), lo, hi, open_lo, number=True)]
+    return Annotated[_or_ref(value) if ref else value,
+                     _Allowed(words + (f" {REF_WORDS}" if ref else ""), lo, hi, open_lo, number=True)]
 
 
 def Cells(hi):
     """Mesh cells along one axis: a whole number in [1, hi], or a hypothesis reference."""
-    value = Annotated[int, Field(ge=1, le=hi)]
-    return Annotated[Union[Annotated[value, Tag("@value")], Annotated[HypRef, Tag("@ref")]],
-                     Discriminator(_value_or_ref), _Allowed(f"a whole number of cells in [1, {hi}] {REF_WORDS}")]
+    return Annotated[_or_ref(Annotated[int, Field(ge=1, le=hi)]),
+                     _Allowed(f"a whole number of cells in [1, {hi}] {REF_WORDS}")]
 
 
 def Choice(*options, ref=True):
     """One of ``options``, or a hypothesis reference (a categorical hypothesis among them)."""
-    lit = Literal[options]
-    typ = Annotated[Union[Annotated[lit, Tag("@value")], Annotated[HypRef, Tag("@ref")]],
-                    Discriminator(_value_or_ref)] if ref else lit
-    return Annotated[typ, _Allowed(f"one of {list(options)}" + (f" {REF_WORDS}" if ref else ""), options=options)]
+    words = f"one of {list(options)}" + (f" {REF_WORDS}" if ref else "")
+    return Annotated[_or_ref(Literal[options]) if ref else Literal[options], _Allowed(words, options=options)]
 
 
 Text = Annotated[str, _Allowed("text")]
 Path_ = Annotated[str, _Allowed("a path (text, relative to the scene file)")]
 #: a time history: [t_s, factor] pairs, each a number or a hypothesis reference
-History = Annotated[list[Annotated[list[Annotated[Union[Annotated[Annotated[float, Field(allow_inf_nan=False)],
-                                                                  Tag("@value")],
-                                                        Annotated[HypRef, Tag("@ref")]],
-                                                  Discriminator(_value_or_ref)]],
-                                   Field(min_length=2, max_length=2)]],
-                    Field(min_length=1),
+History = Annotated[list[Annotated[list[_or_ref(Finite)], Field(min_length=2, max_length=2)]], Field(min_length=1),
                     _Allowed("a list of [t_s, factor] pairs, e.g. [[0, 0], [1, 1]] (ramp over 1 s, then hold); "
                              "a repeated time is a jump; t_s >= 0")]
 Levels = Annotated[list[list[Annotated[int, Field(ge=1)]]], _Allowed("")]   # words per shape (below)
@@ -313,7 +312,7 @@ class HypothesisSupport(_Support):
     """``kind = {hypothesis = "name"}``: a categorical hypothesis chooses the kind."""
 
     kind: HypRef = F(..., "", "a categorical hypothesis whose choices are support kinds (floors: "
-                     "region = 'bottom')")
+                     "region = 'bottom')", must='{hypothesis = "name"}')
 
 
 def _support_kind(v):
@@ -441,8 +440,7 @@ class HypothesisDecl(_Strict):
         ..., "the unit", "the value where a spec says nothing")
     unit: Text = F("", "", "its unit, for messages and tables")
     doc: Text = F("", "", "one line of meaning")
-    bounds: Optional[Annotated[list[Annotated[float, Field(allow_inf_nan=False)]],
-                               Field(min_length=2, max_length=2)]] = F(
+    bounds: Optional[Annotated[list[Finite], Field(min_length=2, max_length=2)]] = F(
         None, "the unit", "[lo, hi], numeric", must="[lo, hi] with finite lo <= hi",
         default_text="what keeps what it places on the object")
     choices: Optional[Annotated[list[str], Field(min_length=1)]] = F(
@@ -547,7 +545,9 @@ def _allowed(info) -> _Allowed | None:
 
 
 def _walk(raw, loc):
-    """(path words, raw value, model, field info) of the deepest declared field on ``loc``."""
+    """Follow an error's ``loc`` through the input ``raw`` and the schema: (the path's words, the
+    value there, the model there, the deepest declared field's info, (its depth in the path,
+    its value))."""
     path, node, model, info, field_at = [], raw, SceneFile, None, (0, raw)
     keyed = False                       # the next key names an entry of a table (a hypothesis)
     for el in loc:
@@ -593,7 +593,8 @@ def _message(raw: dict, errors: list) -> str:
             if key in model.elsewhere or (owners and "*" in model.elsewhere):
                 why = model.elsewhere.get(key) or model.elsewhere["*"]
                 if model in _LOADS.values():
-                    why += f" ({key!r} is a key of kind {' and '.join(repr(m.model_fields['kind'].annotation.__args__[0]) for m in owners)})"
+                    kinds = [k for k, m in _LOADS.items() if m in owners]
+                    why += f" (a key of {', '.join(map(repr, kinds))})"
                 return f"{_where(path)}.{key}: {why}"
         return f"{_where(path)}: unknown keys {[str(k) for k in extra]}; allowed {sorted(model.model_fields)}"
     if kind == "missing":
@@ -668,7 +669,7 @@ def _allowed_text(info) -> str:
 
 
 def _table(model, title) -> list:
-    lines = [f"### {title}", "", (model.__doc__ or "").strip().replace("``", "`"), "",
+    lines = ([f"### {title}", ""] if title else []) + [(model.__doc__ or "").strip().replace("``", "`"), "",
              "| key | allowed | default | unit | meaning |", "|---|---|---|---|---|"]
     for key, info in sorted(model.model_fields.items(), key=lambda kv: kv[0] not in ("shape", "kind")):
         extra = info.json_schema_extra or {}
@@ -709,7 +710,7 @@ def reference_markdown() -> str:
     for heading, models in SECTIONS:
         lines += [f"## {heading}", ""]
         for model, title in models:
-            lines += _table(model, title)
+            lines += _table(model, "" if title == heading else title)
     return "\n".join(lines)
 
 
