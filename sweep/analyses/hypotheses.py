@@ -176,11 +176,26 @@ def _file(out_dir, load, pos):
 
 
 def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False, spec_path=None) -> dict:
-    """The hypotheses compared; ``spec_path``: for a user's spec's scene (else the ultrasonic study)."""
+    """The hypotheses compared (:func:`compare_hypotheses`, or :func:`compare_spec_hypotheses`
+    for a user's spec's scene ``spec_path``), then reported: report.md, the figure, and for the
+    ultrasonic study hypotheses.h5, in ``out_dir`` (its sweeps are there too)."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if spec_path is not None:
-        return _run_hypotheses_spec(out_dir, jobs, quick, spec_path)
+        res = compare_spec_hypotheses(out_dir, jobs, quick, spec_path)
+        write_spec_report(res, out_dir, quick)
+        return {k: v for k, v in res.items() if k != "info"}
+    res = compare_hypotheses(out_dir, jobs, quick)
+    write_report(res, out_dir, quick)
+    return {k: v for k, v in res.items() if k != "files"} | dict(report=str(out_dir / "report.md"))
+
+
+def compare_hypotheses(out_dir, jobs=2, quick=False) -> dict:
+    """The ultrasonic study's sweeps (run into ``out_dir`` where not already finished there),
+    ranked and tested, and the preferred load's continuous offset profiles: {files {(load,
+    position): path}, tables, tables_rep, offset_tests, sigma_rep, intervals, profiles,
+    best_load}. Computes only; :func:`write_report` reports it."""
+    out_dir = Path(out_dir)
     files = {}
     for load, hyp, extra in LOADS:
         for pos, offsets in positions(quick):
@@ -238,6 +253,15 @@ def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False, spec_path=
         intervals[(best_load, trial)] = dict(fit=offset_interval(sample, sse, sse_min, sig_fit),
                                              rep=offset_interval(sample, sse, sse_min, sig_rep),
                                              read=offset_interval(sample, sse, sse_min, SIGMA_MM))
+    return dict(files=files, tables=tables, tables_rep=tables_rep, offset_tests=offset_tests, sigma_rep=sig_rep,
+                intervals=intervals, profiles=profiles, best_load=best_load)
+
+
+def write_report(res, out_dir, quick=False) -> None:
+    """:func:`compare_hypotheses`' result as ``out_dir``/report.md, error_vs_offset.png (the grid
+    profiles read from its sweeps) and hypotheses.h5."""
+    out_dir = Path(out_dir)
+    files, profiles, sig_rep, best_load = res["files"], res["profiles"], res["sigma_rep"], res["best_load"]
     fig = Figure(figsize=(11, 7.6))
     FigureCanvasAgg(fig)
     for k, trial in enumerate((1, 2)):
@@ -260,11 +284,10 @@ def run_hypotheses(out_dir="results/hypotheses", jobs=2, quick=False, spec_path=
                        f"trial {trial}: continuous profile likelihood, {best_load}")
     fig.tight_layout()
     fig.savefig(out_dir / "error_vs_offset.png", dpi=110)
+    tables, tables_rep, offset_tests, intervals = res["tables"], res["tables_rep"], res["offset_tests"], res["intervals"]
     report = _report(tables, tables_rep, offset_tests, intervals, sig_rep, quick)
     (out_dir / "report.md").write_text(report)
     _store(out_dir / "hypotheses.h5", tables, tables_rep, offset_tests, intervals, sig_rep, profiles)
-    return dict(tables=tables, tables_rep=tables_rep, offset_tests=offset_tests, sigma_rep=sig_rep,
-                intervals=intervals, profiles=profiles, best_load=best_load, report=str(out_dir / "report.md"))
 
 
 def _profile_panel(ax, pr, curves, title):
@@ -476,7 +499,11 @@ def _combo_file(out_dir, combo):
     return out_dir / ("".join(c if c.isalnum() or c in "-_." else "_" for c in name) + ".h5")
 
 
-def _run_hypotheses_spec(out_dir, jobs, quick, spec_path) -> dict:
+def compare_spec_hypotheses(out_dir, jobs, quick, spec_path) -> dict:
+    """A spec's scene's categorical hypotheses (:func:`spec_hypotheses`), one sweep each of the
+    spec into ``out_dir``, ranked by AIC; where the spec sweeps the offset, the best combination's
+    continuous offset profile per trial. Computes only (:func:`write_spec_report` reports it);
+    returns what ``run_hypotheses SPEC`` returns, with ``info`` for the report."""
     raw, base, user = read_spec(spec_path)
     scene = user.scene
     names, left_out = spec_hypotheses(raw, user)
@@ -550,13 +577,20 @@ def _run_hypotheses_spec(out_dir, jobs, quick, spec_path) -> dict:
                 axes={k: len(v) for k, v in user.axes().items() if len(v) > 1},
                 forms={label: sp["form"] for label, sp in specs.items()}, main=main, best=best,
                 offsets_swept=len(offsets) > 1)
-    _plot_spec(tables, files, profiles, info, out_dir / "hypotheses.png")
-    (out_dir / "report.md").write_text(_report_spec(tables, tables_rep, intervals, profiles, info, quick))
     return dict(tables=tables, tables_rep=tables_rep, sigma=sigma, sigma_rep=sig_rep, rep_note=rep_note,
                 compared=[n for n, _ in names], left_out=left_out, skipped=skipped, best=best,
                 best_hypotheses=tables[main][0]["hyp"], intervals=intervals, profiles=profiles,
                 scene=scene.name, data_file=data_file, files={k: str(v) for k, v in files.items()},
-                report=str(out_dir / "report.md"))
+                report=str(Path(out_dir) / "report.md"), info=info)
+
+
+def write_spec_report(res, out_dir, quick=False) -> None:
+    """:func:`compare_spec_hypotheses`' result as ``out_dir``/report.md and hypotheses.png."""
+    out_dir = Path(out_dir)
+    files = {k: Path(v) for k, v in res["files"].items()}
+    _plot_spec(res["tables"], files, res["profiles"], res["info"], out_dir / "hypotheses.png")
+    (out_dir / "report.md").write_text(_report_spec(res["tables"], res["tables_rep"], res["intervals"],
+                                                    res["profiles"], res["info"], quick))
 
 
 def _plot_spec(tables, files, profiles, info, png):

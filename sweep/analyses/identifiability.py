@@ -219,15 +219,11 @@ def snapshot_equivalents(truth=TRUTH, t1=6.0, E_factors=(0.85, 1.25)):
 
 
 def run_identifiability(out_dir="results/identifiability", realizations=20, seed=0, quiet=False) -> dict:
-    """All designs: report.md, curves.png, recovery.png, singular_values.png, identifiability.h5."""
-    from tqdm import tqdm
-
+    """All designs (:func:`study`), reported: report.md, curves.png, recovery.png,
+    singular_values.png, identifiability.h5."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    results = []
-    with tqdm(total=realizations * len(DESIGNS), desc="synthetic fits", unit="fit", disable=quiet) as bar:
-        for d in DESIGNS:
-            results.append(study_design(d, realizations=realizations, seed=seed, progress=bar))
+    results = study(realizations, seed, quiet)
     _plot_curves(out_dir / "curves.png")
     _plot_recovery(results, out_dir / "recovery.png")
     _plot_singular(results, out_dir / "singular_values.png")
@@ -235,6 +231,17 @@ def run_identifiability(out_dir="results/identifiability", realizations=20, seed
     report = _report(results, realizations, seed)
     (out_dir / "report.md").write_text(report)
     return dict(results=results, report=str(out_dir / "report.md"))
+
+
+def study(realizations=20, seed=0, quiet=True) -> list:
+    """:func:`study_design` of every design (the computing of :func:`run_identifiability`)."""
+    from tqdm import tqdm
+
+    results = []
+    with tqdm(total=realizations * len(DESIGNS), desc="synthetic fits", unit="fit", disable=quiet) as bar:
+        for d in DESIGNS:
+            results.append(study_design(d, realizations=realizations, seed=seed, progress=bar))
+    return results
 
 
 # --------------------------------------------------------------------------- report

@@ -125,11 +125,24 @@ def spec_model_spec(raw, model, extra, quick=False):
 
 
 def run_models(out_dir="results/models", jobs=2, quick=False, spec_path=None) -> dict:
-    """The three models compared; ``spec_path``: for a user's spec's scene (else the ultrasonic study)."""
+    """The three models compared (:func:`compare_models`, or :func:`compare_spec_models` for a
+    user's spec's scene ``spec_path``), then reported: ``out_dir``/report.md and model_choice.png."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     if spec_path is not None:
-        return _run_models_spec(out_dir, jobs, quick, spec_path)
+        res = compare_spec_models(out_dir, jobs, quick, spec_path)
+        write_spec_report(res, out_dir, quick)
+        return {k: v for k, v in res.items() if k != "info"}
+    res = compare_models(out_dir, jobs, quick)
+    _plot(res["tables"], res["cv"], out_dir / "model_choice.png")
+    (out_dir / "report.md").write_text(_report(res["tables"], res["tables_rep"], res["cv"], res["sigma_rep"], quick))
+    return dict(res, report=str(out_dir / "report.md"))
+
+
+def compare_models(out_dir, jobs=2, quick=False) -> dict:
+    """The ultrasonic study's three sweeps (run into ``out_dir`` where not already finished
+    there) ranked per target, and cross-validated: {tables, tables_rep, cv, sigma_rep}."""
+    out_dir = Path(out_dir)
     files = {}
     for model, extra in MODELS:
         path = out_dir / f"{model}.h5"
@@ -140,10 +153,7 @@ def run_models(out_dir="results/models", jobs=2, quick=False, spec_path=None) ->
     sig_rep = trial_scatter_sigma()
     tables, tables_rep = rank_files(files, ("trial_1", "trial_2", "joint"), SIGMA_MM, sig_rep)
     cv = {m: cross_validation(p) for m, p in files.items()}
-    _plot(tables, cv, out_dir / "model_choice.png")
-    text = _report(tables, tables_rep, cv, sig_rep, quick)
-    (out_dir / "report.md").write_text(text)
-    return dict(tables=tables, tables_rep=tables_rep, cv=cv, sigma_rep=sig_rep, report=str(out_dir / "report.md"))
+    return dict(tables=tables, tables_rep=tables_rep, cv=cv, sigma_rep=sig_rep)
 
 
 def _report(tables, tables_rep, cv, sig_rep, quick) -> str:
@@ -245,7 +255,11 @@ def _plot(tables, cv, png, title=None, cv_note=""):
 
 # -- any scene, from a user's spec -------------------------------------------------------------
 
-def _run_models_spec(out_dir, jobs, quick, spec_path) -> dict:
+def compare_spec_models(out_dir, jobs, quick, spec_path) -> dict:
+    """A user's spec run with each model (:func:`spec_model_spec`) into ``out_dir``, ranked per
+    target at the scene's sigmas, cross-validated where it can be: what ``run_models SPEC``
+    returns, with ``info`` for the report (:func:`write_spec_report`)."""
+    out_dir = Path(out_dir)
     raw, base, user = read_spec(spec_path)
     scene = user.scene
     files, specs = {}, {}
@@ -267,18 +281,15 @@ def _run_models_spec(out_dir, jobs, quick, spec_path) -> dict:
         cv_note = (f"needs exactly two trials (the spec compares {len(trials)})" if len(trials) != 2
                    else "needs a swept load offset (grid.offset_mm), which the spec does not sweep")
     data_file = scene.scene.markers_file
-    title = f"Model choice: scene {scene.name}, data {data_file}, sigma {sigma:.3f} mm (reading step)"
-    _plot(tables, cv, out_dir / "model_choice.png", title=title, cv_note=cv_note)
     info = dict(spec_path=str(spec_path), scene=scene.name, title=scene.title, data_file=data_file,
                 reading_step=scene.reading_step_mm, sigma=sigma, sigma_rep=sig_rep, rep_note=rep_note,
                 cv_note=cv_note, forms={m: (sp["form"], sp["form_reason"]) for m, sp in specs.items()},
                 axes={m: {k: len(v) for k, v in sp.axes().items() if len(v) > 1} for m, sp in specs.items()},
                 hypotheses=dict(specs["elastic"]["hypotheses"]), trials=trials, markers=user["markers"],
                 n_states=len(scene.state_names))
-    text = _report_spec(tables, tables_rep, cv, info, quick)
-    (out_dir / "report.md").write_text(text)
     out = dict(tables=tables, tables_rep=tables_rep, sigma=sigma, sigma_rep=sig_rep, scene=scene.name,
-               data_file=data_file, report=str(out_dir / "report.md"), files={m: str(p) for m, p in files.items()})
+               data_file=data_file, report=str(out_dir / "report.md"), files={m: str(p) for m, p in files.items()},
+               info=info)
     if cv is not None:
         out["cv"] = cv
     else:
@@ -286,6 +297,16 @@ def _run_models_spec(out_dir, jobs, quick, spec_path) -> dict:
     if sig_rep is None:
         out["rep_note"] = rep_note
     return out
+
+
+def write_spec_report(res, out_dir, quick=False) -> None:
+    """:func:`compare_spec_models`' result as ``out_dir``/report.md and model_choice.png."""
+    out_dir = Path(out_dir)
+    info = res["info"]
+    cv = res.get("cv")
+    title = f"Model choice: scene {info['scene']}, data {info['data_file']}, sigma {info['sigma']:.3f} mm (reading step)"
+    _plot(res["tables"], cv, out_dir / "model_choice.png", title=title, cv_note=info["cv_note"])
+    (out_dir / "report.md").write_text(_report_spec(res["tables"], res["tables_rep"], cv, info, quick))
 
 
 def _report_spec(tables, tables_rep, cv, info, quick) -> str:

@@ -578,6 +578,20 @@ def run_timeseries(out_dir="results/timeseries", quick=False, jobs=2, quiet=Fals
     within x/ 1.5]}} ('bootstrap' for the video designs of the full study only),
     report, figure (paths), seconds.
     """
+    out_dir = Path(out_dir)
+    res = study(out_dir, quick=quick, jobs=jobs, quiet=quiet)
+    png = out_dir / "timeseries.png"
+    _figure(res["results"], png)
+    report = out_dir / "report.md"
+    report.write_text(_report(res["results"], res["twins"], res["pinned"], quick, res["seconds"]))
+    if not quiet:
+        print(f"report: {report}", flush=True)
+    return dict(res, report=str(report), figure=str(png))
+
+
+def study(out_dir, quick=False, jobs=2, quiet=True) -> dict:
+    """The computing of :func:`run_timeseries` (its designs' files and sweeps go to ``out_dir``;
+    no report or figure): {results, twins, pinned, seconds}."""
     t0 = time.perf_counter()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -589,15 +603,7 @@ def run_timeseries(out_dir="results/timeseries", quick=False, jobs=2, quiet=Fals
                   for n, r in results.items() if m in r} for m in MODEL_NAMES}
     pinned["rounding_height_known"] = {n: [k for k, f in r["height_known"]["rounding"].items() if f <= PIN_FACTOR]
                                        for n, r in results.items()}
-    png = out_dir / "timeseries.png"
-    _figure(results, png)
-    seconds = time.perf_counter() - t0
-    report = out_dir / "report.md"
-    report.write_text(_report(results, twins, pinned, quick, seconds))
-    if not quiet:
-        print(f"report: {report}", flush=True)
-    return dict(results=results, twins=twins, pinned=pinned, report=str(report), figure=str(png),
-                seconds=seconds)
+    return dict(results=results, twins=twins, pinned=pinned, seconds=time.perf_counter() - t0)
 
 
 # ------------------------------------------------------------------ report and figure

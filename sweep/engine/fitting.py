@@ -23,7 +23,7 @@ from .choices import ERROR_BUDGET_MM, TIME_BUDGET_MM
 from .estimates import lattice_relative
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
-from .objective import (EDGE_REL, FD_STEP, ParameterSpace, edges, evaluate, forward_jacobian, measured_vector,
+from .objective import (EDGE_REL, FD_STEP, ParameterSpace, edges, evaluate, forward_jacobian,
                         min_over_offsets, target_columns, trial_columns)
 from .storage import seal, targets_of
 
@@ -269,7 +269,6 @@ def _refine_start(spec, target, p0, stop) -> dict:
     maxfev = spec["refine"]["maxfev"]
     space = ParameterSpace.of_grid(spec.axes(), target, spec["trials"], start=p0)
     x0 = space.scaled(p0)
-    n_res = measured_vector(space, spec).size
 
     def simulate_rows(X):
         if stop is not None and stop.requested:      # Ctrl-C: stop at this evaluation
