@@ -39,8 +39,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .schema import (AXES, LOAD_KINDS_3D, SIDES, SUPPORT_KINDS, TET_PATTERNS, HypRef, RegionBox, SchemaError,
-                     _allowed, check_scene_fields, show)
+from .schema import (AXES, LOAD_KINDS_3D, MAX_CELLS, PLANES, SIDES, SUPPORT_KINDS, TET_PATTERNS, TRI_PATTERNS,
+                     HypRef, RegionBox, SchemaError, _allowed, check_scene_fields, show)
 
 
 class SceneError(ValueError):
@@ -319,9 +319,9 @@ def _builtin_box_hypotheses(W, H, D):
     ny = 4
     nx, nz = (max(2, 2 * round(ny * a / H / 2)) for a in (W, D))
     return {
-        "nx": Hypothesis("nx", nx, "mesh cells along the width (x)", "", (1, 400), integer=True),
-        "ny": Hypothesis("ny", ny, "mesh cells along the height (y)", "", (1, 400), integer=True),
-        "nz": Hypothesis("nz", nz, "mesh cells along the depth (z)", "", (1, 400), integer=True),
+        "nx": Hypothesis("nx", nx, "mesh cells along the width (x)", "", (1, MAX_CELLS[3]), integer=True),
+        "ny": Hypothesis("ny", ny, "mesh cells along the height (y)", "", (1, MAX_CELLS[3]), integer=True),
+        "nz": Hypothesis("nz", nz, "mesh cells along the depth (z)", "", (1, MAX_CELLS[3]), integer=True),
         "pattern": Hypothesis("pattern", "mirrored", "tetrahedra of each cell (mirrored: Kuhn's 6 tets "
                               "reflected cell by cell, mirror-symmetric)", choices=TET_PATTERNS),
     }
@@ -333,12 +333,12 @@ def _builtin_hypotheses(W, H):
     nx = max(2, 2 * round(ny * W / H / 2))
     return {
         "plane": Hypothesis("plane", "strain", "plane strain (a slice of a long or deep object) or plane stress "
-                            "(a thin plate)", choices=("strain", "stress")),
+                            "(a thin plate)", choices=PLANES),
         "nx": Hypothesis("nx", nx, "mesh cells along the width (the engine chooses, see mesh_levels)", "",
-                         (1, 1000), integer=True),
-        "ny": Hypothesis("ny", ny, "mesh cells along the height", "", (1, 1000), integer=True),
+                         (1, MAX_CELLS[2]), integer=True),
+        "ny": Hypothesis("ny", ny, "mesh cells along the height", "", (1, MAX_CELLS[2]), integer=True),
         "pattern": Hypothesis("pattern", "union_jack", "triangulation (union_jack: crossed diagonals, "
-                              "locks least)", choices=("union_jack", "right")),
+                              "locks least)", choices=TRI_PATTERNS),
     }
 
 

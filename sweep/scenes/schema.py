@@ -29,6 +29,8 @@ from pydantic_core import PydanticUndefined
 MAX_SIZE_MM = 1e5
 MAX_MASS_G = 1e9
 MAX_DENSITY = 1e5
+#: mesh cells along one axis at most, 2D and 3D (a box's mesh is also counted: MAX_NODES in format.py)
+MAX_CELLS = {2: 1000, 3: 400}
 AXES = {"+x": (1.0, 0.0), "-x": (-1.0, 0.0), "+y": (0.0, 1.0), "-y": (0.0, -1.0)}
 SHAPES = ("rectangle", "mesh", "box", "tet_mesh")
 TRI_PATTERNS = ("union_jack", "right")
@@ -193,8 +195,8 @@ class RectangleObject(_Object):
     thickness_mm: _SIZE = F(..., "mm", "the out-of-plane thickness of a 2D object (the slice's depth)")
     plane: Choice(*PLANES) = F(HypRef(hypothesis="plane"), "", "plane strain (a slice of a deep object) or "
                                "plane stress (a thin plate)")
-    nx: Cells(1000) = F(HypRef(hypothesis="nx"), "", "mesh cells along x (the engine chooses among mesh_levels)")
-    ny: Cells(1000) = F(HypRef(hypothesis="ny"), "", "mesh cells along y")
+    nx: Cells(MAX_CELLS[2]) = F(HypRef(hypothesis="nx"), "", "mesh cells along x (the engine chooses among mesh_levels)")
+    ny: Cells(MAX_CELLS[2]) = F(HypRef(hypothesis="ny"), "", "mesh cells along y")
     pattern: Choice(*TRI_PATTERNS) = F(HypRef(hypothesis="pattern"), "",
                                        "triangulation (union_jack: crossed diagonals, locks least)")
     mesh_levels: Optional[Levels] = F(None, "", "the meshes the engine chooses from, [nx, ny] each, each "
@@ -229,9 +231,9 @@ class BoxObject(_Object):
     width_mm: _SIZE = F(..., "mm", "size along x")
     height_mm: _SIZE = F(..., "mm", "size along y (vertical)")
     depth_mm: _SIZE = F(..., "mm", "size along z")
-    nx: Cells(400) = F(HypRef(hypothesis="nx"), "", "mesh cells along x, each cut into 6 tetrahedra")
-    ny: Cells(400) = F(HypRef(hypothesis="ny"), "", "mesh cells along y")
-    nz: Cells(400) = F(HypRef(hypothesis="nz"), "", "mesh cells along z")
+    nx: Cells(MAX_CELLS[3]) = F(HypRef(hypothesis="nx"), "", "mesh cells along x, each cut into 6 tetrahedra")
+    ny: Cells(MAX_CELLS[3]) = F(HypRef(hypothesis="ny"), "", "mesh cells along y")
+    nz: Cells(MAX_CELLS[3]) = F(HypRef(hypothesis="nz"), "", "mesh cells along z")
     pattern: Choice(*TET_PATTERNS) = F(HypRef(hypothesis="pattern"), "", "tetrahedra of each cell (mirrored: "
                                        "Kuhn's six reflected cell by cell, mirror-symmetric; or kuhn)")
     mesh_levels: Optional[Levels] = F(None, "", "the meshes the engine chooses from, [nx, ny, nz] each",
@@ -610,7 +612,7 @@ def _message(raw: dict, errors: list) -> str:
         top = path[0].lstrip(".")
         field, choices = _TAGGED[top]
         return f"{_where(path)}.{field}: must be one of {list(choices)}, got {show(node.get(field))}"
-    if kind in ("model_type", "model_attributes_type", "dict_type") and depth == len(path):
+    if kind in ("model_type", "model_attributes_type", "dict_type"):
         return f"{_where(path)}: must be a table, got {type(node).__name__}"
     if kind == "value_error":
         return f"{_where(path)}: {err['ctx']['error']}"
