@@ -143,6 +143,12 @@ def test_residual_of_a_stored_fit_is_its_stored_marker_error(sweep, kind):
             stored = _stored_vector(spec, target, g["marker_error_mm"][0])
             np.testing.assert_allclose(ev.residuals[0], stored, rtol=0, atol=1e-9)
             assert math.sqrt(np.mean(ev.residuals[0] ** 2)) == pytest.approx(float(g["rms_mm"][0]), abs=1e-9)
+            if kind == "refined":      # what AIC is computed from: the same residuals, the same count
+                from sweep.analyses.compare import fit_summary
+
+                summ = fit_summary(path, target)
+                assert summ["n"] == ev.residuals.shape[1] and summ["k"] == sp.size
+                assert summ["sse"] == pytest.approx(float(np.sum(ev.residuals[0] ** 2)), abs=1e-9)
             if kind == "best":         # each trial's run is the grid point of its own offset (the
                 # parameters pass through the transforms: equal to round-off)
                 idx = np.atleast_1d(g["index"][0])

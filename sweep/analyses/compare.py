@@ -25,7 +25,7 @@ import json
 import numpy as np
 
 from sweep.engine.model import scene_model
-from sweep.engine.objective import ParameterSpace, target_columns
+from sweep.engine.objective import ParameterSpace, as_residuals
 from sweep.engine.storage import open_finished
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
@@ -95,11 +95,9 @@ def fit_summary(path, target: str = "joint"):
         if not np.isfinite(g["rms_mm"][:]).any():
             raise CompareError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
         r = int(np.nanargmin(g["rms_mm"][:]))
-        err = g["marker_error_mm"][r]
         scene = scene_model(spec["scene_source"])
-        cols = [c for cs in target_columns(spec, scene, target).values() for c in cs]
-        res = err[:, cols, :].ravel()
-        res = res[np.isfinite(res)]               # readings missing from the data are not fitted
+        # the fit's residual vector (readings missing from the data are not fitted)
+        res = as_residuals(spec, scene, target, g["marker_error_mm"][r])
         axes = spec["grid_values"]
         # the fitted coordinates: the swept continuous parameters, one offset per trial for 'joint'
         k = ParameterSpace.of_grid(axes, target, spec["trials"]).size

@@ -275,12 +275,21 @@ class Evaluation:
     reason: tuple
 
 
+def as_residuals(spec, scene, target, marker_mm) -> np.ndarray:
+    """Per-marker values ``marker_mm`` (..., n_states, n_obs, 2) (a marker error, a displacement)
+    -> (..., n_res): ``target``'s readings in the residual order (trial by trial, state, marker
+    column, x/y; readings missing from the scene's data left out). ``spec``: a spec or its stored
+    JSON."""
+    meas = scene.measured()
+    marker_mm = np.asarray(marker_mm)
+    parts = [marker_mm[..., c, :][..., np.isfinite(meas[:, c, :])]
+             for c in target_columns(spec, scene, target).values()]
+    return np.concatenate(parts, axis=-1) if parts else np.empty(marker_mm.shape[:-3] + (0,))
+
+
 def measured_vector(space, spec) -> np.ndarray:
     """The scene's measured displacements (n_res,) mm of the target's readings, in residual order."""
-    meas = spec.scene.measured()
-    cols = target_columns(spec, spec.scene, space.target)
-    parts = [meas[:, c, :][np.isfinite(meas[:, c, :])] for c in cols.values()]
-    return np.concatenate(parts) if parts else np.empty(0)
+    return as_residuals(spec, spec.scene, space.target, spec.scene.measured())
 
 
 def evaluate(space: ParameterSpace, spec, X, data_mm=None) -> Evaluation:
@@ -302,15 +311,10 @@ def evaluate(space: ParameterSpace, spec, X, data_mm=None) -> Evaluation:
             disp[:, :, c] = runs[:, i][:, :, c]
     else:
         disp = runs[:, 0]
-    meas = scene.measured()
-    cols = target_columns(spec, scene, space.target)
-    keep = {t: np.isfinite(meas[:, c, :]) for t, c in cols.items()}
     if data_mm is None:
-        parts = [(disp - meas[None])[:, :, c, :][:, keep[t]] for t, c in cols.items()]
-        R = np.concatenate(parts, axis=1)
+        R = as_residuals(spec, scene, space.target, disp - scene.measured()[None])
     else:
-        R = np.concatenate([disp[:, :, c, :][:, keep[t]] for t, c in cols.items()], axis=1) \
-            - np.asarray(data_mm, dtype=np.float64)
+        R = as_residuals(spec, scene, space.target, disp) - np.asarray(data_mm, dtype=np.float64)
     ok = np.all(status == STATUS_OK, axis=1) & np.all(np.isfinite(R), axis=1)
     R = np.where(ok[:, None], R, np.nan)
     reason = tuple("" if ok[k] else next((str(reasons[k, i]) for i in range(per) if status[k, i] != STATUS_OK),
