@@ -180,7 +180,8 @@ class ParameterSpace:
 
     @property
     def fits_offsets_per_trial(self) -> bool:
-        return bool(self.offset_trials) and "offset_mm" not in self.base
+        """Whether the per-trial offsets are coordinates (else held, or one offset)."""
+        return bool(self.offset_trials) and "offset_mm" in self.names
 
     def scaled_bounds(self):
         """(lower (n,), upper (n,)) in this space's coordinates."""
