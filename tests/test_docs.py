@@ -294,3 +294,32 @@ def test_spec_reference_lists_every_field_the_reader_accepts():
     text = (ROOT / "docs" / "spec_reference.md").read_text()
     listed = set(re.findall(r"^\| `(\w+)` \|", text, flags=re.M))
     assert TOP_KEYS | {"starts", "maxfev"} == listed
+
+
+# ------------------------------------------------------------------ figures quoted from the JSON
+def _quote_module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("quote", ROOT / "benchmarks" / "quote.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_quoted_tables_are_what_their_json_renders():
+    """Every <!-- quote benchmarks/NAME.json --> block of docs/ equals its JSON's rendering."""
+    quote = _quote_module()
+    for page in sorted((ROOT / "docs").glob("*.md")):
+        _, changed = quote.quote(page.read_text())
+        assert not changed, f"{page.name}: stale quotes of {changed}: python benchmarks/quote.py"
+    quoted = {n for page in PAGES
+              for n in re.findall(r"^<!-- quote benchmarks/([\w.]+) -->$", page.read_text(), flags=re.M)}
+    assert quoted == set(quote.RENDER), "each committed benchmark JSON is quoted somewhere"
+
+
+def test_a_retyped_figure_in_a_quote_is_found(tmp_path):
+    quote = _quote_module()
+    text = (ROOT / "docs" / "accuracy.md").read_text()
+    assert "| 0.130 | 0.122 |" in text
+    _, changed = quote.quote(text.replace("| 0.130 | 0.122 |", "| 0.130 | 0.121 |"))
+    assert changed == ["locking_3d.json"]

@@ -1,0 +1,169 @@
+"""The docs' tables of measured figures, rendered from the benchmarks' JSON.
+
+A figure is measured once, by the script that writes ``benchmarks/NAME.json``, and quoted
+from there: each table the docs show of such a file sits between two markers,
+
+    <!-- quote benchmarks/NAME.json -->
+    ... (the table, as :data:`RENDER` renders it from the file)
+    <!-- end quote -->
+
+``python benchmarks/quote.py`` rewrites every such block of ``docs/*.md`` from its JSON (after
+a benchmark is rerun); ``python benchmarks/quote.py --check`` exits 1 naming each block that
+differs, which ``tests/test_docs.py`` runs: a number in a quoted table cannot be retyped by
+hand, nor outlive the measurement it came from.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import re
+import sys
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
+BLOCK = re.compile(r"(<!-- quote benchmarks/(?P<name>[\w.]+\.json) -->\n)(?P<body>.*?)(<!-- end quote -->)",
+                   re.S)
+
+
+def _g(x, digits=3) -> str:
+    """x with ``digits`` significant figures (whole numbers of more digits as they are, with
+    thousands separators)."""
+    if x == 0:
+        return "0"
+    e = math.floor(math.log10(abs(x)))
+    if e >= digits - 1:
+        return f"{x:,.0f}"
+    if e < -4:
+        return f"{x:.{digits - 1}e}"
+    return f"{x:.{digits - 1 - e}f}"
+
+
+def _level(lv) -> str:
+    return " x ".join(str(int(c)) for c in lv)
+
+
+def render_locking_3d(d: dict) -> str:
+    """P1 marker error against the P2 reference, sliding floor, per pattern, level and nu."""
+    nus = d["nus"]
+    head = "| pattern, cells | " + " | ".join(f"nu = {nus[0]:g}" if i == 0 else f"{nu:g}"
+                                            for i, nu in enumerate(nus)) + " |"
+    lines = [head, "|---|" + "---|" * len(nus)]
+    for pattern in ("mirrored", "kuhn"):
+        levels = sorted({tuple(r["level"]) for r in d["rows"]
+                         if r["floor"] == "sliding" and r["pattern"] == pattern and r["variant"] == "p1"
+                         and tuple(r["level"]) in ((24, 10, 24), (30, 12, 30))})
+        for lv in levels:
+            err = {r["nu"]: r["err_mm"] for r in d["rows"] if r["floor"] == "sliding"
+                   and r["pattern"] == pattern and r["variant"] == "p1" and tuple(r["level"]) == lv}
+            lines.append(f"| {pattern}, {_level(lv)} | " + " | ".join(f"{err[nu]:.3f}" for nu in nus) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def render_bench_3d(d: dict) -> str:
+    """End to end and in-process 3D throughput against the per-point baselines."""
+    t = d["table"]
+    rows = [("`run_sweep.py run`, exact path, three-element, 2 jobs", "engine e2e exact (CLI, 2 jobs)"),
+            ("`run_sweep.py run`, RK4 (inertia-free), three-element, 2 jobs", "engine e2e RK4 (CLI, 2 jobs)"),
+            ("in-process `evaluate_points`, exact path, factorizations cached", "engine in-process exact (warm)"),
+            ("in-process `evaluate_points`, RK4, factorizations cached", "engine in-process RK4 (warm)"),
+            ("per-point scikit-fem assembly + `splu` (elastic)", "baseline skfem+splu (per point)"),
+            ("per-point `solve_ivp` (RK45, rtol 1e-6, one `splu` per point)", "baseline solve_ivp RK45 (per point)")]
+    lines = ["| | points | median s (min-max) | points per minute |", "|---|---|---|---|"]
+    for label, key in rows:
+        r = t[key]
+        spread = (f" ({r['wall_min_s']:.1f}-{r['wall_max_s']:.1f})"
+                  if r["wall_max_s"] - r["wall_min_s"] > 0.05 * r["wall_median_s"] else "")
+        lines.append(f"| {label} | {r['points']:,} | {_g(r['wall_median_s'])}{spread} | "
+                     f"{_g(r['points_per_minute'])} |")
+    m = d["mesh"]
+    return (f"{len(rows)} runs on {_level(d['cells'])} cells ({m['nodes']:,} nodes, {m['dofs']:,} DOFs), "
+            f"{d['date']}, medians of {d['rounds']} rounds:\n\n" + "\n".join(lines) + "\n")
+
+
+def render_bench_sweep(d: dict) -> str:
+    """The default grid's cost per point and its throughput with 1 and 2 workers."""
+    j1, j2 = d["jobs_1"], d["jobs_2"]
+    return (f"- a default-grid point costs {d['per_point_batched_s'] * 1e3:.2f} ms inside the engine's "
+            f"batched evaluation (a chunk of 512 points) against {d['per_point_from_scratch_s'] * 1e3:.1f} ms "
+            f"simulated from scratch (own mesh, assembly, factorization): "
+            f"{d['batched_over_scratch'] * 100:.1f} %;\n"
+            f"- the default grid ({d['default_grid_points']:,} points, automatic chunks, no refinement), "
+            f"workers already started: {j1['points_per_s']:,.0f} points/s with `--jobs 1` and "
+            f"{j2['points_per_s']:,.0f} with `--jobs 2`, a speed-up of {d['speedup_1_to_2']:.2f} "
+            f"(efficiency {d['speedup_1_to_2'] / 2 * 100:.0f} %). Starting the workers costs "
+            f"{min(j1['warm_up_s'], j2['warm_up_s']):.1f}-{max(j1['warm_up_s'], j2['warm_up_s']):.1f} s, "
+            f"measured apart ({d['created'][:10]}).\n")
+
+
+def render_accuracy_check(d: dict) -> str:
+    """Mesh and time errors of the three mesh rules against independent references."""
+    rows, corner, cost = d["rows"], d["corner"], d["cost"]
+    first = [r["mesh_error_old_mm"]["first"] for r in rows]
+    second = [r["mesh_error_old_mm"]["second"] for r in rows]
+    new = [r["mesh_error_new_mm"] for r in rows]
+    med = lambda v: sorted(v)[len(v) // 2] if len(v) % 2 else 0.5 * sum(sorted(v)[len(v) // 2 - 1:len(v) // 2 + 1])
+    over = sum(e > 0.1 for e in first)
+    keys = list(corner[0]["errors_mm"])         # the three levels, coarse to fine
+    worst = [max(c["errors_mm"][k] for c in corner) for k in keys]
+    ratio = [r["mesh_estimate_mm"] / r["mesh_error_new_mm"] for r in rows]
+    t_err = max(r["time_error_mm"] for r in rows)
+    t_ratio = max(r["time_error_mm"] / r["time_estimate_mm"] for r in rows)
+    c = [cost[k]["seconds_per_point"] * 1e3 for k in ("first", "second", "new")]
+    lv = [_level(cost[k]["level"]) for k in ("first", "second", "new")]
+    lines = [f"| | first ({lv[0]}, mid-E check) | second ({lv[1]}, ends of the offset) | "
+             f"now ({lv[2]}, every load position) |", "|---|---|---|---|",
+             f"| mesh error, {len(rows)} random points, max / median (mm) | {max(first):.3f} / {med(first):.3f}"
+             f"{f' ({over} over 0.1)' if over else ''} | {max(second):.3f} / {med(second):.3f} | "
+             f"{max(new):.4f} / {med(new):.4f} |",
+             f"| mesh error at the worst case (mm) | {worst[0]:.3f} | {worst[1]:.3f} | {worst[2]:.3f} "
+             f"(estimated {d['sweep_mesh_estimate_mm']:.3f}) |",
+             f"| engine's per-point mesh estimate / measured | not estimated | | "
+             f"{min(ratio):.2f}-{max(ratio):.2f} |",
+             f"| time error, max of {len(rows)} (mm), step {re.search(r'RK4 step ([0-9.]+) x', d['dt_reason']).group(1)} x limit | | | "
+             f"{t_err:.1e} (budget 0.01) |",
+             f"| engine's per-point time estimate / measured | not estimated | | "
+             f"measured <= {t_ratio:.2f} x estimate |",
+             f"| engine cost per point (RK4, batched, same process) | {c[0]:.2f} ms | {c[1]:.2f} ms | "
+             f"{c[2]:.1f} ms (x {c[2] / c[1]:.1f}, x {c[2] / c[0]:.1f}) |"]
+    return "\n".join(lines) + "\n"
+
+
+RENDER = {"locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+          "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check}
+
+
+def quote(text: str) -> tuple[str, list]:
+    """(text with every quote block rendered from its JSON, names of the blocks that changed)."""
+    changed = []
+
+    def sub(m):
+        name = m.group("name")
+        if name not in RENDER:
+            raise KeyError(f"no renderer for benchmarks/{name} (known: {', '.join(sorted(RENDER))})")
+        body = RENDER[name](json.loads((ROOT / "benchmarks" / name).read_text()))
+        if body != m.group("body"):
+            changed.append(name)
+        return m.group(1) + body + m.group(4)
+
+    return BLOCK.sub(sub, text), changed
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--check", action="store_true", help="change nothing; exit 1 if a block differs")
+    args = ap.parse_args(argv)
+    stale = []
+    for path in sorted((ROOT / "docs").glob("*.md")):
+        old = path.read_text()
+        new, changed = quote(old)
+        stale += [f"{path.relative_to(ROOT)}: benchmarks/{c}" for c in changed]
+        if changed and not args.check:
+            path.write_text(new)
+    if stale:
+        print(("stale: " if args.check else "rewrote: ") + "; ".join(stale))
+    return 1 if (stale and args.check) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
