@@ -346,8 +346,7 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
     with write_guard(out_dir, AnalysisError):         # a full disk: one line, not a traceback
         if res["profiles"]:
             _plot_profiles(res["profiles"], out_dir / "profiles.png", res["scene"])
-        _write(out_dir, res["rep"], res["sobol"], res["morris"], res["J"], res["s"], res["Vt"], res["names"],
-               res["outputs"])
+        _write(out_dir, res)
     return res["rep"]
 
 
@@ -426,7 +425,10 @@ def sensitivity(path, n_base=256, n_trajectories=20, seed=0, target=None) -> dic
                 profiles=prof, scene=spec.scene)
 
 
-def _write(out_dir, rep, sob, mor, J, s, Vt, names, outputs):
+def _write(out_dir, res):
+    """:func:`sensitivity`'s result as sobol.png, morris.png, analysis.h5 and report.md."""
+    rep, sob, mor, J, s, Vt = (res[k] for k in ("rep", "sobol", "morris", "J", "s", "Vt"))
+    names, outputs = res["names"], res["outputs"]
     save_figure(sobol_figure(sob, names, outputs), out_dir / "sobol.png", dpi=110)
     save_figure(morris_figure(mor, names, outputs), out_dir / "morris.png", dpi=110)
     with h5py.File(out_dir / "analysis.h5", "w") as f:
