@@ -62,7 +62,7 @@ def _refusal(text) -> str:
 def test_scene_reference_is_current():
     """docs/scene_reference.md is what the schema generates (regenerate with the command it names)."""
     assert PAGE.read_text() == S.reference_markdown(), \
-        "docs/scene_reference.md is stale: python -m sweep.scenes.schema docs/scene_reference.md"
+        "docs/scene_reference.md is stale: python -m sweep.scenes docs/scene_reference.md"
 
 
 def _schema_models(model, seen=None) -> set:

@@ -12,13 +12,12 @@ What needs more than one field or the files a scene names (a load on the object,
 the hypotheses' bounds, frame counts, mesh sizes) is checked in
 :func:`sweep.scenes.format.parse_scene`, which reads the validated sections.
 :func:`reference_markdown` writes ``docs/scene_reference.md`` from the same declarations
-(``python -m sweep.scenes.schema docs/scene_reference.md``; ``tests/test_scene_schema.py``
+(``python -m sweep.scenes docs/scene_reference.md``; ``tests/test_scene_schema.py``
 checks it is current).
 """
 from __future__ import annotations
 
 import math
-import sys
 from typing import Annotated, ClassVar, Literal, Optional, Union, get_args
 
 from pydantic import (BaseModel, ConfigDict, Discriminator, Field, Tag, ValidationError, field_validator,
@@ -701,7 +700,7 @@ SECTIONS = [
 def reference_markdown() -> str:
     """The scene-file field reference (docs/scene_reference.md), from the declarations above."""
     lines = ["# Scene file field reference", "",
-             "Generated from `sweep/scenes/schema.py` by `python -m sweep.scenes.schema "
+             "Generated from `sweep/scenes/schema.py` by `python -m sweep.scenes "
              "docs/scene_reference.md`; `tests/test_scene_schema.py` checks it is current. Units: mm, g, s, "
              "N, Pa, kg/m^3. A scene file is TOML; unknown keys are refused, and types are kept as written "
              "(`true` is no number, `24.5` no cell count, `\"1\"` no number). A field whose allowed values end "
@@ -719,12 +718,3 @@ def reference_markdown() -> str:
 def every_key() -> dict:
     """{section title: set of keys} that the schema accepts (for the reference's test)."""
     return {title: set(model.model_fields) for _, models in SECTIONS for model, title in models}
-
-
-if __name__ == "__main__":
-    text = reference_markdown()
-    if len(sys.argv) > 1:
-        with open(sys.argv[1], "w") as f:
-            f.write(text)
-    else:
-        sys.stdout.write(text)
