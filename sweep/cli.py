@@ -585,13 +585,8 @@ class _SetUpInterrupt:
         raise KeyboardInterrupt
 
     @classmethod
-    def unraisable(cls, hook):
-        def quiet(arg):
-            if arg.exc_type is KeyboardInterrupt:
-                cls.requested = True
-                return
-            hook(arg)
-        return quiet
+    def request(cls):
+        cls.requested = True
 
 
 def _run_set_up_handler(signum, frame):
@@ -620,7 +615,9 @@ def entry() -> int:
 
     if signal.getsignal(signal.SIGINT) is signal.default_int_handler:     # not where it is ignored
         signal.signal(signal.SIGINT, _SetUpInterrupt.handler)
-        sys.unraisablehook = _SetUpInterrupt.unraisable(sys.unraisablehook)
+        from sweep.engine import swallowed_interrupts      # the package only: no numerics
+
+        sys.unraisablehook = swallowed_interrupts(sys.unraisablehook, _SetUpInterrupt.request)
     try:
         return _main()
     except BrokenPipeError:        # output piped into `head`: stop quietly

@@ -201,7 +201,9 @@ def test_a_set_up_ctrl_c_swallowed_by_a_callback_still_stops_the_command(monkeyp
     monkeypatch.setattr(cli._SetUpInterrupt, "requested", False)
     cli.check_set_up()                                        # nothing pressed: goes on
     seen = []
-    hook = cli._SetUpInterrupt.unraisable(seen.append)
+    from sweep.engine import swallowed_interrupts
+
+    hook = swallowed_interrupts(seen.append, cli._SetUpInterrupt.request)   # as entry() installs it
     hook(types.SimpleNamespace(exc_type=ValueError))          # other unraisables still shown
     assert len(seen) == 1
     hook(types.SimpleNamespace(exc_type=KeyboardInterrupt))   # swallowed Ctrl-C: remembered

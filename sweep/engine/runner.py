@@ -22,7 +22,7 @@ import h5py
 import joblib
 from tqdm import tqdm
 
-from . import EngineWarning, filelock, storage
+from . import EngineWarning, filelock, storage, swallowed_interrupts
 from .choices import choose_chunk
 from .evaluate import evaluate_points, marker_errors
 from .model import scene_model
@@ -169,16 +169,8 @@ class _StopRequest:
             raise KeyboardInterrupt
         self.requested = True
 
-    def unraisable(self, hook):
-        """A sys.unraisablehook: the second Ctrl-C's KeyboardInterrupt, where it landed in a
-        callback that cannot raise (a weakref's), is not printed as a traceback; the stop stays
-        requested and the run stops at its next check (the next chunk or evaluation)."""
-        def quiet(arg):
-            if arg.exc_type is KeyboardInterrupt:
-                self.requested = True
-                return
-            hook(arg)
-        return quiet
+    def request(self):
+        self.requested = True
 
 
 def _closed_comm_filter(record: logging.LogRecord) -> bool:
@@ -311,7 +303,7 @@ def _locked_run(spec, out, opts: RunOptions):
     main_thread = threading.current_thread() is threading.main_thread()
     old_handler = signal.signal(signal.SIGINT, stop) if main_thread else None
     old_hook = sys.unraisablehook
-    sys.unraisablehook = stop.unraisable(old_hook)
+    sys.unraisablehook = swallowed_interrupts(old_hook, stop.request)   # the second Ctrl-C's, if swallowed
     try:
         summary = _run(spec, out, GridState(scene, P, cs, todo, resumed),
                        opts._replace(jobs=1 if in_process else jobs), stop, prestart)
