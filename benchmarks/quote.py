@@ -129,8 +129,36 @@ def render_accuracy_check(d: dict) -> str:
     return "\n".join(lines) + "\n"
 
 
+def render_bench_step(d: dict) -> str:
+    """One RK4 step of each system, engine (1 and 32 points) against plain NumPy/SciPy."""
+    lines = ["| nodes | system | engine, 1 point (ms/step) | engine, 32 points (ms per point-step) | "
+             "plain NumPy/SciPy, 1 point (ms/step) | plain / engine, 1 point | states agree to |",
+             "|---|---|---|---|---|---|---|"]
+    for r in d["results"]:
+        lines.append(f"| {r['nodes']:,} | {r['model'].replace('/', ' / ')} | {r['t_numba_1'] * 1e3:.3g} | "
+                     f"{r['t_numba_batch_per_point'] * 1e3:.3g} | {r['t_plain_1'] * 1e3:.3g} | "
+                     f"{r['ratio_plain_numba']:.2f} | {r['rel_diff']:.0e} |")
+    fc = d["first_call"]
+    cold = fc["cold cache (NUMBA_CACHE_DIR empty)"]["first_minus_second_s"]
+    warm = fc["warm cache"]["first_minus_second_s"]
+    return ("\n".join(lines) + f"\n\nFirst-call JIT compilation: {cold:.1f} s with an empty cache, {warm:.2f} s "
+            f"from the on-disk cache (what every sweep worker does). Measured {d['timestamp'][:10]}, "
+            f"{d['machine']['cpu_count']} cores, numba {d['machine']['numba']}.\n")
+
+
+def render_bench_solve(d: dict) -> str:
+    """The jitted KKT solves against SuperLU's own, per right-hand side."""
+    lines = ["| nodes | right-hand sides | engine (us per right-hand side) | SuperLU `solve` (us) | "
+             "SuperLU / engine |", "|---|---|---|---|---|"]
+    for r in d["rows"]:
+        lines.append(f"| {r['nodes']:,} | {r['rhs']} | {r['engine_us_per_rhs']:.0f} | "
+                     f"{r['superlu_us_per_rhs']:.0f} | {r['engine_speedup']:.2f} |")
+    return "\n".join(lines) + f"\n\n(Measured {d['date']}.)\n"
+
+
 RENDER = {"locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
-          "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check}
+          "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
+          "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve}
 
 
 def quote(text: str) -> tuple[str, list]:
