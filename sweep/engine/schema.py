@@ -201,9 +201,6 @@ def reference_markdown() -> str:
 
 
 if __name__ == "__main__":
-    text = reference_markdown()
-    if len(sys.argv) > 1:
-        with open(sys.argv[1], "w") as f:
-            f.write(text)
-    else:
-        sys.stdout.write(text)
+    from sweep import write_reference
+
+    write_reference(reference_markdown(), sys.argv)

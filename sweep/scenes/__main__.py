@@ -2,11 +2,8 @@
 (:mod:`sweep.scenes.schema`), to FILE or standard output (docs/scene_reference.md is this)."""
 import sys
 
+from sweep import write_reference
+
 from .schema import reference_markdown
 
-text = reference_markdown()
-if len(sys.argv) > 1:
-    with open(sys.argv[1], "w") as f:
-        f.write(text)
-else:
-    sys.stdout.write(text)
+write_reference(reference_markdown(), sys.argv)
