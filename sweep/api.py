@@ -37,12 +37,14 @@ def read_spec(path):
     return read_spec_file(path)
 
 
-def plan(inp):
+def plan(inp, jobs: int | None = None):
     """A read spec planned (:func:`sweep.engine.spec.plan`): the
-    :class:`~sweep.engine.spec.SweepSpec` a run takes."""
+    :class:`~sweep.engine.spec.SweepSpec` a run takes, its mesh, form and step chosen with
+    their reasons and estimates; with ``jobs``, also its chunks for that many workers
+    (``.chunks``, a :class:`~sweep.engine.choices.ChunkPlan`), which :func:`run` then uses."""
     from sweep.engine.spec import plan as plan_spec
 
-    return plan_spec(inp)
+    return plan_spec(inp, jobs=jobs)
 
 
 def load_spec(path):

@@ -62,7 +62,7 @@ def _spec_from(args, out=None):
     else:
         inp, default_out = read_spec_file(args.spec), ROOT / "results" / (Path(args.spec).stem + ".h5")
     spec = stored_plan(out or default_out, inp)
-    return (spec if spec is not None else plan(inp)), default_out
+    return (spec if spec is not None else plan(inp, jobs=args.jobs)), default_out
 
 
 def cmd_run(args) -> int:
@@ -94,15 +94,15 @@ def _cmd_run(args) -> int:
     if busy:
         print(f"error: {busy_message(early, busy)}", file=sys.stderr)
         return 2
+    if args.jobs < 1:
+        print("error: --jobs must be >= 1", file=sys.stderr)
+        return 2
     try:
         spec, default_out = _spec_from(args, Path(args.out) if args.out else None)
     except SpecError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     out = Path(args.out) if args.out else default_out
-    if args.jobs < 1:
-        print("error: --jobs must be >= 1", file=sys.stderr)
-        return 2
     args.quiet = args.quiet or args.silent
     if not args.quiet:
         print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
@@ -110,6 +110,8 @@ def _cmd_run(args) -> int:
         print(f"form: {spec['form_reason']}")
         print(f"mesh: {spec['mesh_reason']}")
         print(f"step: {spec['dt_reason']}")
+        if spec.chunks is not None and spec.chunks.jobs is not None:    # planned now (a resume keeps the file's)
+            print(f"chunks: {spec.chunks.reason}")
     for w in spec["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     try:

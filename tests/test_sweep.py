@@ -516,3 +516,29 @@ def test_auto_chunks_are_powers_of_two_within_their_limits_and_small_grids_stay_
                                                                         False)
     with pytest.raises(SpecError, match="chunk_size"):
         validate_spec(small_spec(chunk_size="big"))
+
+
+def test_the_chunks_are_part_of_a_runs_plan_and_the_run_keeps_them(tmp_path, monkeypatch):
+    """plan(inp, jobs) chooses the chunks (with the measured costs in the reason) apart from
+    the digest; a run of that plan uses them without measuring again, stores them, and the
+    plan read back from the file (a resume's) carries the file's chunks."""
+    from sweep.engine import choices, runner
+    from sweep.engine.spec import plan, read_spec, stored_plan
+
+    inp = read_spec(small_spec(chunk_size="auto"))
+    bare, planned = plan(inp), plan(inp, jobs=2)
+    assert bare.chunks is None and bare.digest == planned.digest
+    ch = planned.chunks
+    assert ch.jobs == 2 and ch.chunk_size & (ch.chunk_size - 1) == 0 and "measured" in ch.reason
+    assert ch.in_process                               # 36 points: less work than a worker's start
+    calls = []
+    monkeypatch.setattr(runner, "plan_chunks", lambda spec, jobs: calls.append(jobs) or choices.plan_chunks(spec, jobs))
+    out = tmp_path / "x.h5"
+    runner.run_sweep(planned, out, jobs=2, quiet=True, refine=False)
+    assert calls == []                                 # the plan's chunks, not measured again
+    with h5py.File(out, "r") as f:
+        assert int(f.attrs["chunk_size"]) == ch.chunk_size and f.attrs["chunk_reason"] == ch.reason
+    back = stored_plan(out, inp)
+    assert back.digest == planned.digest and (back.chunks.chunk_size, back.chunks.reason) == (ch.chunk_size, ch.reason)
+    runner.run_sweep(bare, tmp_path / "y.h5", jobs=1, quiet=True, refine=False)
+    assert calls == [1]                                # a plan without chunks: planned by the run

@@ -22,6 +22,8 @@ Step: step halving (Richardson, RK4 order 4) on a lattice of material points
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import itertools
 import time
 from functools import lru_cache
@@ -616,6 +618,26 @@ def choose_chunk(spec, jobs: int, clock=None):
     if in_process:
         reason += f"; about {total:.2g} s of work in all, less than starting {jobs} workers: computed in-process"
     return chunk, reason, in_process
+
+
+class ChunkPlan(NamedTuple):
+    """How a run splits its grid into tasks, for ``jobs`` workers: part of a run's plan
+    (:func:`sweep.engine.spec.plan` with ``jobs``), stored in its result file (``chunk_size``,
+    ``chunk_reason``) and kept by a resume."""
+
+    chunk_size: int          # points per task
+    reason: str              # why, with the measured costs
+    in_process: bool         # the grid is less work than starting the workers: no workers
+    jobs: int | None         # the workers it was planned for (None: read back from a file)
+
+
+def plan_chunks(spec, jobs: int) -> ChunkPlan:
+    """:func:`choose_chunk` after compiling the kernels (their compile time must not enter
+    the measured cost of a task)."""
+    from .evaluate import warm_jit
+
+    warm_jit()
+    return ChunkPlan(*choose_chunk(spec, jobs), jobs)
 
 
 def _largest_dofs(spec) -> int | None:

@@ -341,3 +341,24 @@ def rms_max(r, axis=-1):
         rms = np.sqrt(np.sum(r0**2, axis=axis) / n)
         mx = np.where(n > 0, np.max(np.abs(r0), axis=axis), np.nan)
     return np.where(n > 0, rms, np.nan), mx
+
+
+_JIT_SECONDS: list = []
+
+
+def warm_jit() -> float:
+    """Compile (or load from cache) every kernel once in this process; return the seconds that took."""
+    if _JIT_SECONDS:
+        return _JIT_SECONDS[0]
+    from kernels import (ConstraintSchedule, FEProblem, Load, edge_pressure_load, fixed_floor,
+                         material_batch, rectangle_mesh, simulate)
+
+    t0 = time.perf_counter()
+    mesh = rectangle_mesh(1.0, 0.5, 2, 1)
+    prob = FEProblem(mesh, 1.0, 1.0, ConstraintSchedule.always(fixed_floor(mesh)),
+                     [Load("p", edge_pressure_load(mesh, 1.0, 0.0, 1.0, 1.0))])
+    for model, kw in (("elastic", {}), ("maxwell", dict(C=1.0)), ("three_element", dict(C_ela=1.0, C_vis=1.0))):
+        for form in ("quasi_static", "dynamic"):
+            simulate(prob, material_batch(model, E=1.0, nu=0.3, **kw), [0.1], form=form)
+    _JIT_SECONDS.append(time.perf_counter() - t0)
+    return _JIT_SECONDS[0]

@@ -23,31 +23,10 @@ import joblib
 from tqdm import tqdm
 
 from . import EngineWarning, filelock, storage, swallowed_interrupts
-from .choices import choose_chunk
-from .evaluate import evaluate_points, marker_errors
+from .choices import plan_chunks
+from .evaluate import evaluate_points, marker_errors, warm_jit
 from .model import scene_model
 from .spec import SweepSpec
-
-
-_JIT_SECONDS: list = []
-
-
-def warm_jit() -> float:
-    """Compile (or load from cache) every kernel once in this process; return the seconds that took."""
-    if _JIT_SECONDS:
-        return _JIT_SECONDS[0]
-    from kernels import (ConstraintSchedule, FEProblem, Load, edge_pressure_load, fixed_floor,
-                         material_batch, rectangle_mesh, simulate)
-
-    t0 = time.perf_counter()
-    mesh = rectangle_mesh(1.0, 0.5, 2, 1)
-    prob = FEProblem(mesh, 1.0, 1.0, ConstraintSchedule.always(fixed_floor(mesh)),
-                     [Load("p", edge_pressure_load(mesh, 1.0, 0.0, 1.0, 1.0))])
-    for model, kw in (("elastic", {}), ("maxwell", dict(C=1.0)), ("three_element", dict(C_ela=1.0, C_vis=1.0))):
-        for form in ("quasi_static", "dynamic"):
-            simulate(prob, material_batch(model, E=1.0, nu=0.3, **kw), [0.1], form=form)
-    _JIT_SECONDS.append(time.perf_counter() - t0)
-    return _JIT_SECONDS[0]
 
 
 _WATCHDOG = None
@@ -285,10 +264,12 @@ def _locked_run(spec, out, opts: RunOptions):
         resumed = False
     in_process = False
     if not resumed:
-        warm_jit()                  # the chunk's measured cost must not include compiling
-        cs, why, in_process = choose_chunk(spec, jobs)
-        if not quiet:
-            print(f"chunks: {why}")
+        chunks = spec.chunks
+        if chunks is None or chunks.jobs != jobs:     # not planned for this many workers
+            chunks = plan_chunks(spec, jobs)
+            if not quiet:
+                print(f"chunks: {chunks.reason}")
+        cs, why, in_process = chunks.chunk_size, chunks.reason, chunks.in_process
     prestart = prestart_workers(jobs) if backend == "loky" and jobs > 1 and not in_process and \
         spec.n_points() >= PRESTART_MIN_POINTS else None
     if not resumed:

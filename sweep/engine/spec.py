@@ -39,7 +39,7 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -82,10 +82,14 @@ class SpecError(ValueError):
 class SweepSpec:
     """A validated, normalised, planned spec; ``canonical`` is its JSON text (hashed into
     ``digest``). ``input_digest``: the digest of the :class:`SweepInput` it was planned from
-    (stored in its result file, so that a resume of the same input takes the stored plan)."""
+    (stored in its result file, so that a resume of the same input takes the stored plan).
+    ``chunks``: how a run of it splits the grid (a :class:`~sweep.engine.choices.ChunkPlan`),
+    where it was planned for a number of workers; not part of the digest, since the same
+    sweep on another machine or with other workers gives the same results in other chunks."""
 
     data: dict
     input_digest: str | None = None
+    chunks: object = None
 
     @property
     def canonical(self) -> str:
@@ -441,12 +445,14 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
         notes=list(sdef.markers.notes) + locking_warnings(scene, values, fixed)))
 
 
-def plan(inp: SweepInput) -> SweepSpec:
+def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
     """The sweep's plan: the mesh level (by its measured marker error), the form (inertia or
     not) and the RK4 step (by its measured time error), each with its reason and estimate, on
-    top of a read spec; raise :class:`SpecError` where a check cannot be made. Seconds of FE
-    work for a fine mesh (docs/accuracy.md, "Accuracy reached per point")."""
-    from .choices import choose_form, choose_mesh, choose_time_step
+    top of a read spec; with ``jobs``, also the run's chunks for that many workers (by the
+    measured cost of a task, :func:`~sweep.engine.choices.plan_chunks`). Raise
+    :class:`SpecError` where a check cannot be made. Seconds of FE work for a fine mesh
+    (docs/accuracy.md, "Accuracy reached per point")."""
+    from .choices import choose_form, choose_mesh, choose_time_step, plan_chunks
 
     d = inp.data
     scene, model, values = inp.scene, d["model"], d["grid_values"]
@@ -486,7 +492,10 @@ def plan(inp: SweepInput) -> SweepSpec:
                 form_reason=form_reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,
                 warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, fixed))
-    return SweepSpec(data, input_digest=inp.digest)
+    spec = SweepSpec(data, input_digest=inp.digest)
+    if jobs is None:
+        return spec
+    return replace(spec, chunks=plan_chunks(spec, jobs))
 
 
 def stored_plan(path, inp: SweepInput) -> SweepSpec | None:
@@ -497,6 +506,7 @@ def stored_plan(path, inp: SweepInput) -> SweepSpec | None:
     import h5py
 
     from . import filelock, storage
+    from .choices import ChunkPlan
 
     path = Path(path)
     try:
@@ -506,11 +516,12 @@ def stored_plan(path, inp: SweepInput) -> SweepSpec | None:
             if f.attrs.get("input_digest") != inp.digest or f.attrs.get("attrs_checksum") != storage.attrs_digest(f):
                 return None
             stored, digest = json.loads(f.attrs["spec_json"]), f.attrs["spec_digest"]
+            chunks = ChunkPlan(int(f.attrs["chunk_size"]), str(f.attrs.get("chunk_reason", "")), False, None)
     except (OSError, KeyError, ValueError, TypeError, RuntimeError, AttributeError):
         return None
     data = {k: v for k, v in inp.data.items() if k not in INPUT_ONLY}
     data.update({k: stored[k] for k in PLANNED if k in stored})
-    spec = SweepSpec(data, input_digest=inp.digest)
+    spec = SweepSpec(data, input_digest=inp.digest, chunks=chunks)     # the file's chunks: a resume keeps them
     return spec if spec.digest == digest else None
 
 
