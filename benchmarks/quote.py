@@ -156,9 +156,87 @@ def render_bench_solve(d: dict) -> str:
     return "\n".join(lines) + f"\n\n(Measured {d['date']}.)\n"
 
 
+def render_bench_throughput(d: dict) -> str:
+    """End to end: the command against the plain scripts, medians (min-max) of the rounds."""
+    r, q = d["runs"], d["ratios"]
+
+    def med(k, per=None):
+        """'median s (min-max) | per-point us' of run k (the cell after the median left open)."""
+        x = r[k]
+        per_s = f" | {x['median_s'] / per * 1e6:.2g} us" if per else " |"
+        return f"{x['median_s']:.2f} s ({x['min_s']:.2f}-{x['max_s']:.2f}){per_s}"
+
+    rk4_j1 = r["rk4_20k_j1"]["median_s"] / 20_000 * 1e3
+    rk4_j2 = r["rk4_20k_j2"]["median_s"] / 20_000 * 1e3
+    prk4, bdf = d["plain_rk4_seconds_per_point"], d["solve_ivp_bdf_seconds_per_point"]
+    lines = ["| run | median (min-max) | per point |", "|---|---|---|",
+             f"| exact path, 200,000 points, displacements stored, `--jobs 1` | {med('exact_200k_j1', 200_000)} |",
+             f"| the same, `--jobs 2` | {med('exact_200k_j2', 200_000)} |",
+             f"| plain NumPy/SciPy exact-path script, same 200,000 points | {med('plain_exact_200k', 200_000)} |",
+             f"| exact path, 1,000,000 points, `store = \"errors\"`, `--jobs 2` | {med('exact_1M_errors_j2', 1e6)}"
+             f": {q['exact_1M_errors_points_per_s_j2']:,.0f} points/s |",
+             f"| RK4 path, 20,000 points, `--jobs 1` | {med('rk4_20k_j1')} {rk4_j1:.2f} ms "
+             f"({q['rk4_cli_seconds_per_point_j1_without_fixed_cost'] * 1e3:.2f} ms without the fixed cost: "
+             f"{q['rk4_cli_per_point_over_kernel']:.2f}x the kernel time) |",
+             f"| RK4 path, 20,000 points, `--jobs 2` | {med('rk4_20k_j2')} {rk4_j2:.2f} ms: "
+             f"{q['rk4_20k_speedup_1_to_2_jobs']:.2f}x faster than `--jobs 1` |",
+             f"| one point (the fixed cost of a run), `--jobs 1` / `--jobs 2` | {q['fixed_cost_s_j1']:.2f} s / "
+             f"{q['fixed_cost_s_j2']:.2f} s | |",
+             f"| plain NumPy RK4 loop per point (the engine's steps; {len(prk4['runs'])} sampled points) | "
+             f"{prk4['median_s'] * 1e3:.2f} ms ({prk4['min_s'] * 1e3:.2f}-{prk4['max_s'] * 1e3:.3g} ms) | "
+             f"{q['rk4_cli_vs_plain_rk4_loop']:.1f}x the engine's {rk4_j2:.2f} ms |",
+             f"| per-point `solve_ivp`, BDF, sparse Jacobian, rtol 1e-4 (same points) | "
+             f"{bdf['median_s'] * 1e3:.1f} ms ({bdf['min_s'] * 1e3:.1f}-{bdf['max_s'] * 1e3:.3g} ms) | "
+             f"{q['rk4_cli_vs_solve_ivp_bdf']:.0f}x the engine |"]
+    for key, label in (("exact_10M_errors_j2", "exact path, 10,000,000 points, `store = \"errors\"`, `--jobs 2` (`--memory`)"),
+                       ("exact_1M_displacements_j2", "exact path, 1,000,000 points, displacements stored (`--memory`)")):
+        m = d.get("memory", {}).get(key)
+        if m:
+            n = 1e7 if "10M" in key else 1e6
+            wk = (f"{m['peak_rss_largest_worker_mib']:.0f} MiB per worker" if m["peak_rss_largest_worker_mib"] > 0
+                  else "no worker (computed in-process)")
+            lines.append(f"| {label} | {m['wall_s']:.1f} s; file {m['file_bytes'] / 1e9:.2f} GB; peak RSS "
+                         f"{m['peak_rss_runner_mib']:.0f} MiB runner, {wk} | "
+                         f"{m['wall_s'] / n * 1e6:.2g} us: {n / m['wall_s']:,.0f} points/s |")
+    return ("\n".join(lines) + f"\n\nThe plain exact-path script's displacements agree with the engine's to "
+            f"{d['plain_vs_engine_max_abs_mm']:.1e} mm over all 200,000 points. Measured "
+            f"{str(d.get('date', d.get('created', '')))[:10]}.\n")
+
+
+def render_bench_engine(d: dict) -> str:
+    """One point of the ultrasonic scene against the ways a user would compute it."""
+    e, x, b, pl = d["engine"], d["engine_exact_path"], d["solve_ivp_bdf_dynamic"], d["plain_rk4_quasi_static"]
+    sn, sp, rf, m = d["scaling_nodes"], d["scaling_points"], d["roofline"], d["memory"]
+    lines = ["| what | measured |", "|---|---|",
+             f"| engine, batched quasi-static RK4 at {d['dt_fraction']:g} of its limit ({e['n_steps']} steps, "
+             f"{e['error_vs_exact_mm']:.1e} mm from exact) | {e['seconds_per_point'] * 1e3:.3g} ms/point |",
+             f"| per-point `solve_ivp` BDF, sparse Jacobian, on the dynamic eq. (9) (markers within "
+             f"{b['marker_difference_vs_engine_mm']:.1e} mm of the engine) | {b['seconds_per_point']:.2g} s/point: "
+             f"**{d['ratio_solve_ivp_over_engine']:,.0f}x** the engine |",
+             f"| per-point plain NumPy/SciPy RK4 of the same algorithm | {pl['seconds_per_point'] * 1e3:.3g} ms/point: "
+             f"**{d['ratio_plain_over_engine']:.1f}x** |",
+             f"| engine, exact path (correspondence principle, batched) | {x['seconds_per_point'] * 1e6:.2g} us/point: "
+             f"{d['ratio_plain_over_exact_path']:,.0f}x plain RK4, {d['ratio_solve_ivp_over_exact_path']:.2g}x "
+             "solve_ivp |",
+             f"| time per point against nodes ({sn['nodes'][0]:,} to {sn['nodes'][-1]:,}), batched | "
+             f"log-log slope {sn['loglog_slope']:.2f} |",
+             f"| time against points ({sp['points'][0]:,} to {sp['points'][-1]:,}), one worker | "
+             f"slope {sp['loglog_slope']:.2f} (set-up amortized) |",
+             f"| one batched RK4 step, {rf['points']} points | {rf['achieved_gflops']:.1f} GFLOP/s of a "
+             f"{rf['peak_gflops']:.0f} GFLOP/s dense-matmul peak ({rf['flop_fraction'] * 100:.0f} %); "
+             f"{rf['achieved_gbytes_s']:.0f} GB/s of a {rf['peak_gbytes_s']:.0f} GB/s copy bandwidth "
+             f"({rf['bandwidth_fraction'] * 100:.0f} %) |",
+             f"| {m['n_points']:,}-point elastic sweep streaming to HDF5 (2 workers) | {m['seconds']:.0f} s; file "
+             f"{m['file_mb']:.0f} MB; peak RSS {m['parent_peak_kb'] / 1024:,.0f} MiB parent, "
+             f"{m['children_peak_kb'] / 1024:,.0f} MiB largest worker |"]
+    return "\n".join(lines) + f"\n\nMeasured {d['created'][:10]}, ultrasonic scene on the " \
+        f"{d['mesh'][0]} x {d['mesh'][1]} mesh.\n"
+
+
 RENDER = {"locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
-          "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve}
+          "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
+          "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}
 
 
 def quote(text: str) -> tuple[str, list]:
