@@ -11,7 +11,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 # the end while the other process idled. Handing out the longest first (LPT scheduling) keeps
 # both busy to the end. The ranks are the modules' measured times on 2 cores, longest first;
 # modules not listed follow in their usual order. Only the order changes: every test runs.
-LONGEST_FIRST = ("test_result_safety.py", "test_sweep.py", "test_scene_pipeline.py", "test_compare.py",
+LONGEST_FIRST = ("test_result_safety.py", "test_commands.py", "test_sweep.py", "test_scene_pipeline.py", "test_compare.py",
                  "test_result_damage.py", "test_cli.py", "test_timeseries.py", "test_scene_files.py",
                  "test_scene_3d.py", "test_any_scene_analyses.py", "test_analysis.py",
                  "test_identifiability.py", "test_accuracy_control.py", "test_figures.py")

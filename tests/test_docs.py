@@ -323,3 +323,41 @@ def test_a_retyped_figure_in_a_quote_is_found(tmp_path):
     assert "| 0.130 | 0.122 |" in text
     _, changed = quote.quote(text.replace("| 0.130 | 0.122 |", "| 0.130 | 0.121 |"))
     assert changed == ["locking_3d.json"]
+
+
+# ------------------------------------------------------------------ every command shown is run
+def _runs_command(source: str, command: str) -> bool:
+    """Whether a test module's source runs ``command`` of the command line: the command as the
+    first argument of a call of the entry (``cli("study", ...)``, ``main(["study", ...])``,
+    ``[..., "run_sweep.py"), "study", ...]``, ``"-m", "sweep", "study"``), not followed by
+    ``--help``; or a call of the function the command runs (``run_study(``)."""
+    c = re.escape(command)
+    first = (rf"""(?:\bcli\(\s*|main\(\[\s*|run_sweep\.py["']\)?,\s*|["']-m["'],\s*["']sweep["'],\s*)"""
+             rf"""["']{c}["'](?!\s*,\s*["']--help)""")
+    return re.search(first, source) is not None or re.search(rf"\brun_{c}\(", source) is not None
+
+
+def test_every_command_the_docs_show_is_run_by_a_test():
+    """Each subcommand shown in the README or docs/ is run as a command by some test module
+    (the recipe's commands exactly as printed: tests/test_readme_recipe.py; an analysis in the
+    quick form a test can afford); a command shown with a placeholder file (x.h5, my_sweep.toml)
+    is parsed above, and its subcommand is run here on real files."""
+    shown = set()
+    for page in PAGES:
+        for _, command in command_lines(page):
+            argv = to_argv(command)
+            sub = argv[0] if argv and not argv[0].startswith("-") else "run"
+            shown.add(sub)
+    assert {"run", "scenes", "table", "verdict", "study", "reduction"} <= shown
+    sources = {p.name: p.read_text() for p in (ROOT / "tests").glob("test_*.py") if p.name != "test_docs.py"}
+    never = sorted(c for c in shown if not any(_runs_command(s, c) for s in sources.values()))
+    assert not never, f"shown in the docs, run by no test: {never}"
+
+
+def test_the_run_check_tells_a_module_that_runs_a_command_from_one_that_does_not():
+    assert _runs_command('subprocess.run([sys.executable, "run_sweep.py", "study", "--quick"])', "study")
+    assert _runs_command('p = cli("study", "--quick")', "study")
+    assert not _runs_command('subprocess.run([sys.executable, "run_sweep.py", "table"])', "study")
+    assert not _runs_command('for cmd in ("run", "study", "table"):', "study")    # a list of names
+    assert not _runs_command('cli("study", "--help")', "study")                  # its help only
+    assert _runs_command('rep = run_study(tmp_path, quick=True)', "study")
