@@ -389,6 +389,11 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
     E_pos = [e for e in values["E"] if e > 0]
     if not E_pos:
         return "quasi_static", "quasi-static: E = 0 everywhere, no elastic waves (pure viscous flow)"
+    if model == "elastic":      # decided by the model, not by a run (an undamped run only shows the swing)
+        return "quasi_static", ("quasi-static: the elastic model has no damping, so its dynamic form (eq. 9) "
+                                "oscillates about the equilibrium for ever, which a settled experiment does not "
+                                "show; its prediction is the equilibrium. To model inertia, use maxwell or "
+                                "three_element with form = 'dynamic'")
     visc = {k: [min(values[k])] for k in ("C", "C_ela", "C_vis") if k in values}
     corners = list(itertools.product(sorted({min(E_pos), max(E_pos)}), [max(values["nu"])],
                                      *visc.values()))
@@ -413,12 +418,6 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
                                 f"({why.split(':', 1)[-1].strip()}); its damping is so strong that inertia "
                                 f"acts only in the first instants ({where})")
     diff = float(np.nanmax(np.abs(dyn.u[:, :, ran] - qs.u[:, :, ran]))) * 1e3
-    if model == "elastic" and diff > INERTIA_BUDGET_MM:
-        return "quasi_static", (f"quasi-static: the elastic model has no damping, so its dynamic form "
-                                f"oscillates about the equilibrium for ever (by up to {diff:.2g} mm at the "
-                                f"compared markers, {where}), which a settled experiment does not show; its "
-                                "prediction is the equilibrium. To model inertia, use maxwell or "
-                                "three_element with form = 'dynamic'")
     if diff <= INERTIA_BUDGET_MM:
         return "quasi_static", (f"quasi-static: inertia moves the compared markers by at most {diff:.2g} mm "
                                 f"<= {INERTIA_BUDGET_MM} mm ({where}; dynamic and inertia-free runs compared)")
