@@ -39,7 +39,7 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +47,7 @@ import numpy as np
 from sweep.scenes import SceneError, load_scene, scene_from_source
 from sweep.scenes.format import Ref, check_nesting, check_parsed, read_text_file, show
 
-from .choices import TIME_BUDGET_MM
+from .choices import TIME_BUDGET_MM, ChunkPlan
 from .model import SceneModel, scene_model
 from .schema import MAX_NAME, SchemaError, SpecFields, check_fields, check_refine  # noqa: F401
 
@@ -89,7 +89,7 @@ class SweepSpec:
 
     data: dict
     input_digest: str | None = None
-    chunks: object = None
+    chunks: ChunkPlan | None = field(default=None, compare=False)
 
     @property
     def canonical(self) -> str:
@@ -493,9 +493,7 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,
                 warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, fixed))
     spec = SweepSpec(data, input_digest=inp.digest)
-    if jobs is None:
-        return spec
-    return replace(spec, chunks=plan_chunks(spec, jobs))
+    return spec if jobs is None else SweepSpec(data, inp.digest, plan_chunks(spec, jobs))
 
 
 def stored_plan(path, inp: SweepInput) -> SweepSpec | None:
@@ -506,7 +504,6 @@ def stored_plan(path, inp: SweepInput) -> SweepSpec | None:
     import h5py
 
     from . import filelock, storage
-    from .choices import ChunkPlan
 
     path = Path(path)
     try:
