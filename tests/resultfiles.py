@@ -59,6 +59,17 @@ def assert_identical(a, b):
     assert not diff, f"{a} differs from {b} in {diff}"
 
 
+def experiment_spec(n_E: int, starts: int, maxfev: int) -> dict:
+    """The worked lab example's three-element sweep over ``n_E`` moduli x 5 Poisson ratios in
+    chunks of 4 points, its refinement capped at ``starts`` x ``maxfev`` (metric max: Powell,
+    a slower refinement than least squares)."""
+    return {"scene": str(EXAMPLE / "my_experiment.toml"), "model": "three_element", "chunk_size": 4,
+            "form": "quasi_static", "metric": "max",
+            "grid": {"E": {"log": [6e3, 2.4e4], "n": n_E}, "nu": [0.3, 0.325, 0.35, 0.375, 0.4],
+                     "C_ela": [2e4], "C_vis": [4e5]},
+            "hypotheses": {"nx": 24, "ny": 10}, "refine": {"starts": starts, "maxfev": maxfev}}
+
+
 def reference_run(d: Path, spec: dict):
     """(spec file, an undisturbed run of it with 1 job) in folder ``d``."""
     path = d / "spec.json"

@@ -11,18 +11,14 @@ import h5py
 import numpy as np
 import pytest
 
-from resultfiles import (EXAMPLE, assert_identical, check, cli, flip, no_traceback, offset, one_error_line,
-                         reference_run, run)
+from resultfiles import (assert_identical, check, cli, experiment_spec, flip, no_traceback, offset,
+                         one_error_line, reference_run, run)
 
 pytestmark = pytest.mark.slow          # every test here runs sweeps (quick loop: -m 'not slow')
 
 #: the my_experiment sweep of test_result_safety.py on a fifth of its moduli: 100 points in 25
 #: chunks, and 4 capped refinements (1 start x 4 targets, 20 evaluations each)
-SPEC = {"scene": str(EXAMPLE / "my_experiment.toml"), "model": "three_element", "chunk_size": 4,
-        "form": "quasi_static", "metric": "max",
-        "grid": {"E": {"log": [6e3, 2.4e4], "n": 20}, "nu": [0.3, 0.325, 0.35, 0.375, 0.4], "C_ela": [2e4],
-                 "C_vis": [4e5]},
-        "hypotheses": {"nx": 24, "ny": 10}, "refine": {"starts": 1, "maxfev": 20}}
+SPEC = experiment_spec(n_E=20, starts=1, maxfev=20)
 
 
 @pytest.fixture(scope="module")

@@ -12,7 +12,7 @@ import time
 import h5py
 import pytest
 
-from resultfiles import (EXAMPLE, ROOT, assert_identical, check, command, one_error_line,
+from resultfiles import (ROOT, assert_identical, check, command, experiment_spec, one_error_line,
                          reference_run, run)
 
 pytestmark = pytest.mark.slow          # every test here runs sweeps (quick loop: -m 'not slow')
@@ -21,11 +21,7 @@ pytestmark = pytest.mark.slow          # every test here runs sweeps (quick loop
 #: measured 16 s of grid and 13 s of refinement on one busy core (the refinement was 131 s with
 #: 400 evaluations, the suite's largest cost): long enough for a second command (2-5 s to
 #: start) to meet each phase
-SPEC = {"scene": str(EXAMPLE / "my_experiment.toml"), "model": "three_element", "chunk_size": 4,
-        "form": "quasi_static", "metric": "max",    # Powell: a slower refinement than least squares
-        "grid": {"E": {"log": [6e3, 2.4e4], "n": 100}, "nu": [0.3, 0.325, 0.35, 0.375, 0.4], "C_ela": [2e4],
-                 "C_vis": [4e5]},
-        "hypotheses": {"nx": 24, "ny": 10}, "refine": {"starts": 2, "maxfev": 40}}
+SPEC = experiment_spec(n_E=100, starts=2, maxfev=40)
 
 
 @pytest.fixture(scope="module")
