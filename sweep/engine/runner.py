@@ -67,14 +67,34 @@ def _is_alive(pid: int) -> bool:
         return True
 
 
+#: how long a stop waits for the worker pool's own shutdown before killing its processes (s)
+SHUTDOWN_WAIT_S = 5.0
+_KILLED: list = []       # pools a stop has shut down (a later shutdown_workers does not wait on them)
+
+
 def shutdown_workers(kill: bool = False) -> None:
     """Stop joblib's reusable loky workers (at the end of a command, so that none outlives it);
-    ``kill``: at once, abandoning what they compute (a run stopped by Ctrl-C)."""
+    ``kill``: at once, abandoning what they compute (a run stopped by Ctrl-C).
+
+    A stop never waits on the pool for long: a KeyboardInterrupt that landed inside the pool's
+    own bookkeeping can leave its shutdown waiting for ever (seen once in a fresh-clone test run:
+    the resume message printed, the process still alive 20 s later). The shutdown runs in a
+    daemon thread; after ``SHUTDOWN_WAIT_S`` (stop) the workers are killed by pid."""
     from joblib.externals.loky import reusable_executor
 
     executor = reusable_executor._executor      # None when no worker was started
-    if executor is not None:
-        executor.shutdown(wait=True, kill_workers=kill)
+    if executor is None or executor in _KILLED:  # killed by a stop already: nothing to wait for
+        return
+    if kill:
+        _KILLED.append(executor)
+    procs = list(getattr(executor, "_processes", {}).values())
+    t = threading.Thread(target=executor.shutdown, kwargs=dict(wait=True, kill_workers=kill), daemon=True)
+    t.start()
+    t.join(SHUTDOWN_WAIT_S if kill else None)
+    if t.is_alive():
+        for proc in procs:
+            if proc.is_alive():
+                proc.kill()
 
 
 def _worker_setup(runner_pid):
