@@ -2,19 +2,35 @@
 
 With one Poisson ratio for every element of the model (nu_ela = nu_vis1 = nu_vis2),
 all stiffness and viscosity matrices are scalar multiples of one unit matrix
-K1 = J^mu + r J^lambda, so the quasi-static viscoelastic displacement under
-force control separates exactly (Boltzmann superposition of the 1D law):
+K1 = J^mu + r J^lambda, and the quasi-static equilibrium with constraints A^T u = b(t)
+reads, with G the 1D relaxation modulus (Pa) and * d the Stieltjes convolution in time,
 
-    u(t) = sum_l u1_l H_l(t),   H_l(t) = int_0^t J(t - s) d phi_l(s),
+    K1 (G * du)(t) + A lam(t) = f(t),     A^T u(t) = b(t).
 
-where u1_l is the elastic displacement at E = 1 Pa under load l's f0, J the creep
-compliance (1/Pa) and phi_l the load's time profile (jumps and ramps). It is a
-test oracle for the RK4 forms and, for qualifying scenes, an exact fast path: one
-static KKT solve per load, then closed-form time functions.
+Convolving both with the creep compliance J (1/Pa; J * dG = 1 for t > 0) and naming
+Lam = J * d lam (causal: zero while lam is) gives, at every instant,
 
-It does *not* apply (:func:`correspondence_applies` says why) to displacement
-control (non-zero constraint targets), constraints that switch (release), unequal
-Poisson ratios, or the dynamic form.
+    K1 u(t) + A Lam(t) = sum_l f0_l H_l(t),   A^T u(t) = sum_g b0_g psi_g(t),
+    H_l(t) = int_0^t J(t - s) d phi_l(s),
+
+a static KKT system whose right-hand side is known in closed form. So
+
+    u(t) = sum_l u1_l H_l(t) + sum_g v_g psi_g(t),
+
+u1_l the static displacement at E = 1 Pa under load l's f0 with the targets held at 0
+(force control: Boltzmann superposition of the 1D creep law), v_g the static displacement
+of group g's prescribed displacement b0_g with no force (displacement control: the free
+nodes follow the *elastic* solution of the current prescribed displacements at every
+instant, whatever E and the viscosities; only nu moves them).
+
+The step from lam to Lam holds while every constraint that ever acted still acts: a
+constraint added at t_k has lam = Lam = 0 before t_k, so a set that only grows keeps
+the form (the phase's own KKT system from t_k on). A released constraint (a lifted
+indenter) leaves Lam != 0 after its lam drops to 0: the material remembers it, and the
+form fails. It also fails for unequal Poisson ratios and for the dynamic form (inertia);
+:func:`correspondence_applies` says which. It is a test oracle for the RK4 forms and, for
+qualifying scenes, an exact fast path: one static KKT solve per load and per prescribed
+group, then closed-form time functions.
 """
 from __future__ import annotations
 
@@ -43,20 +59,26 @@ def creep_compliance_integral(model: str, tau, E, C_ela=0.0, C_vis=np.inf):
 
 
 def correspondence_applies(problem: FEProblem, materials: MaterialBatch, form: str):
-    """(True, '') if the exact path is valid for every point, else (False, reason)."""
+    """(True, case) if the exact path is valid for every point, else (False, reason).
+
+    ``case`` names what it solves: 'force control', 'displacement control' or 'force and
+    displacement control' (both act)."""
     if form != "quasi_static":
         return False, "the dynamic form has inertia: no correspondence with the 1D creep law"
-    if len(problem.schedule.phases) != 1:
-        return False, "constraints switch during the run (e.g. a release)"
-    for g in problem.schedule.phases[0][1].groups:
-        if np.any(g.b0 != 0):
-            return False, f"constraint {g.name!r} prescribes a displacement (displacement control)"
+    phases = problem.schedule.phases
+    for (_, before), (t1, after) in zip(phases, phases[1:]):
+        gone = [g.name for g in before.groups if not any(g is h for h in after.groups)]
+        if gone:
+            return False, (f"constraints {gone} are released at t = {t1:g} s (e.g. a lift): the material "
+                           "remembers the forces they carried")
     if not (np.array_equal(materials.nu_ela, materials.nu_vis1)
             and np.array_equal(materials.nu_ela, materials.nu_vis2)):
         return False, "unequal Poisson ratios of spring and dashpots"
-    if not problem.loads:
-        return False, "no loads"
-    return True, ""
+    pushed = any(np.any(g.b0 != 0) for _, cs in phases for g in cs.groups)
+    if not problem.loads and not pushed:
+        return False, "no loads and no prescribed displacement: nothing moves"
+    return True, ("force and displacement control" if problem.loads and pushed else
+                  "displacement control" if pushed else "force control")
 
 
 def _history(profile, model, t, E, C_ela, C_vis):
@@ -106,33 +128,56 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
     u = np.zeros((t_out.size, n_obs, P))
     limit = problem.size if divergence_limit is None else float(divergence_limit)
     peak = np.zeros(P)       # max over dofs and output times of |u| (m)
-    n_cols = [ld.f0.shape[1] if ld.f0.ndim == 2 else 1 for ld in problem.loads]
+    phases = problem.schedule.phases
+    pushed = [(p, r, g) for p, (_, cs) in enumerate(phases) for r, g in _rows(cs) if np.any(g.b0 != 0)]
+    widths = [ld.f0.shape[1] if ld.f0.ndim == 2 else 1 for ld in problem.loads] + \
+             [g.b0.shape[1] if g.b0.ndim == 2 else 1 for _, _, g in pushed]
+    n_cols = max(widths)
     if load_column is None:
-        column = np.arange(P) if max(n_cols) > 1 else np.zeros(P, dtype=np.int64)
+        column = np.arange(P) if n_cols > 1 else np.zeros(P, dtype=np.int64)
     else:
         column = np.asarray(load_column, dtype=np.int64).reshape(-1)
-        if column.shape != (P,) or np.any(column < 0) or np.any(column >= max(n_cols)):
-            raise ValueError(f"load_column must be ({P},) ints in [0, {max(n_cols)}), one per point")
-    for k, ld in zip(n_cols, problem.loads):
-        if k not in (1, max(n_cols)):
-            raise ValueError(f"load {ld.name!r} has {k} columns; the others have {max(n_cols)}")
+        if column.shape != (P,) or np.any(column < 0) or np.any(column >= n_cols):
+            raise ValueError(f"load_column must be ({P},) ints in [0, {n_cols}), one per point")
+    names = [ld.name for ld in problem.loads] + [g.name for _, _, g in pushed]
+    for k, name in zip(widths, names):
+        if k not in (1, n_cols):
+            raise ValueError(f"load or constraint {name!r} has {k} columns; the others have {n_cols}")
+    phase_of = np.array([problem.schedule.active(t) for t in t_out], dtype=np.int64)
+    psi = {id(g): np.array([g.profile(t) for t in t_out]) for _, _, g in pushed}
+    obs_rows = np.arange(n_obs)
     for nu_val in np.unique(nu):
         sel = np.flatnonzero(nu == nu_val)
         cols, inv = np.unique(column[sel], return_inverse=True)     # the static solves needed
         lam1 = nu_val / ((1 + nu_val) * (1 - 2 * nu_val))
         mu1 = 1.0 / (2 * (1 + nu_val))
-        kkt = problem.kkt(0, "stiffness", _ratio(lam1, mu1))
-        m = problem.schedule.phases[0][1].n_constraints
-        parts = []
-        for k, ld in zip(n_cols, problem.loads):
-            f0 = ld.f0.reshape(-1, k)[:, cols] if k > 1 else np.repeat(ld.f0.reshape(-1, 1), cols.size, axis=1)
-            u1, _ = kkt.solve(f0, np.zeros((m, cols.size)), scale=np.full(cols.size, mu1))  # E = 1 Pa
-            o1 = u1 if observe is None else observe @ u1                        # (n_obs, n_cols)
-            H = _history(ld.profile, materials.model, t_out, materials.E[sel], materials.C_ela[sel],
-                         materials.C_vis[sel])                                  # (n_t, n_sel)
-            u[:, :, sel] += o1[:, inv][None] * H[:, None, :]
-            parts.append((u1, inv, H))
-        peak[sel] = _peak(parts) if parts else 0.0
+        # force control: each load's creep history H_l(t) (n_t, n_sel), material by material
+        H = [_history(ld.profile, materials.model, t_out, materials.E[sel], materials.C_ela[sel],
+                      materials.C_vis[sel]) for ld in problem.loads]
+        for p, (_, cs) in enumerate(phases):
+            ti = np.flatnonzero(phase_of == p)
+            if ti.size == 0:
+                continue
+            kkt = problem.static_kkt(p, _ratio(lam1, mu1))
+            m = cs.n_constraints
+            acc = np.zeros((ti.size, n_obs, sel.size))
+            parts = []
+            for ld, H_l in zip(problem.loads, H):
+                u1, _ = kkt.solve(_columns(ld.f0, cols), np.zeros((m, cols.size)), scale=mu1)   # E = 1 Pa
+                o1 = u1 if observe is None else observe @ u1                    # (n_obs, n_cols)
+                acc += o1[:, inv][None] * H_l[ti][:, None, :]
+                parts.append((u1, inv, H_l[ti]))
+            # displacement control: each prescribed group's elastic field, the same for every material
+            for _, r, g in (x for x in pushed if x[0] == p):
+                c = np.zeros((m, cols.size))
+                c[r:r + g.A.shape[1]] = -_columns(g.b0, cols)       # -A^T u = c: A^T v = b0
+                v, _ = kkt.solve(np.zeros((n, cols.size)), c)
+                ov = v if observe is None else observe @ v
+                acc += ov[:, inv][None] * psi[id(g)][ti][:, None, None]
+                parts.append((v, inv, np.repeat(psi[id(g)][ti][:, None], sel.size, axis=1)))
+            u[np.ix_(ti, obs_rows, sel)] = acc
+            if parts:
+                peak[sel] = np.maximum(peak[sel], _peak(parts))
     unstable = ~(peak <= limit)
     u[:, :, unstable] = np.nan
     status = np.where(unstable, "unstable", "ok").astype(object)
@@ -142,6 +187,21 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
     nan = np.full(P, np.nan)
     return SimulationResult(t_out, u, status, reason, np.full(P, -1), nan, np.full(P, np.inf), nan, nan,
                             np.zeros(P), np.zeros(P, dtype=np.int64))
+
+
+def _rows(cs):
+    """(first row in the set's stacked A, group) of each group of constraint set ``cs``."""
+    r, out = 0, []
+    for g in cs.groups:
+        out.append((r, g))
+        r += g.A.shape[1]
+    return out
+
+
+def _columns(a, cols):
+    """Columns ``cols`` of a per-point array (rows, n_cols), or the single column repeated."""
+    return a.reshape(a.shape[0], -1)[:, cols] if a.ndim == 2 and a.shape[1] > 1 else \
+        np.repeat(a.reshape(-1, 1), cols.size, axis=1)
 
 
 def _peak(parts, block: int = 256) -> np.ndarray:

@@ -117,6 +117,54 @@ class KKTFactorization:
         return rhs[: self.n], rhs[self.n:]
 
 
+class StaticKKT:
+    """``[[B, -A], [-A^T, 0]]`` factorized by SuperLU for a few static solves (the exact path's
+    one solve per load and prescribed displacement), kept as SuperLU's own object.
+
+    :class:`KKTFactorization` hands its factors to Numba, which every RK4 stage needs; splitting
+    them costs as much again as the factorization (13 of 32 ms on the 96 x 40 mesh), which a
+    handful of solves never repays. Same matrix and ordering as :class:`KKTFactorization`, so
+    the solutions agree to round-off.
+    """
+
+    def __init__(self, B, A, dof_order=None):
+        B = sp.csc_matrix(B)
+        A = sp.csc_matrix(A)
+        self.n, self.m = A.shape
+        K = sp.bmat([[B, -A], [-A.T, None]], format="csc")
+        self._order = None
+        if dof_order is not None:
+            self._order = _saddle_order(np.asarray(dof_order, dtype=np.int64), A)
+            K = K[self._order][:, self._order].tocsc()
+        try:
+            self._f = spl.splu(K, permc_spec="MMD_AT_PLUS_A" if self._order is None else "NATURAL",
+                               diag_pivot_thresh=0.1)
+        except RuntimeError as exc:
+            raise ValueError("the KKT matrix is singular: the constraints leave the object free to drift, "
+                             "or some constraints are redundant") from exc
+        self.nbytes = int(12 * (self._f.L.nnz + self._f.U.nnz))
+        d = np.abs(self._f.U.diagonal())
+        if not np.all(np.isfinite(d)) or d.min() <= 1e-13 * d.max():
+            raise ValueError("the KKT matrix is numerically singular: the constraints leave the object free "
+                             "to drift, or some constraints are redundant")
+
+    def solve(self, r, c, scale=1.0):
+        """x (n, k), lam (m, k) of ``[[scale B, -A], [-A^T, 0]] [x; lam] = [r; c]``; r (n, k), c (m, k).
+
+        Column by column: SuperLU's multi-column solve uses BLAS-3, whose rounding depends on
+        how many columns come together, and a point's result must not depend on its chunk."""
+        r = np.asarray(r, dtype=np.float64).reshape(self.n, -1)
+        c = np.asarray(c, dtype=np.float64).reshape(self.m, -1)
+        rhs = np.vstack([r / scale, c])
+        z = np.empty_like(rhs)
+        for j in range(rhs.shape[1]):
+            if self._order is None:
+                z[:, j] = self._f.solve(rhs[:, j])
+            else:
+                z[self._order, j] = self._f.solve(rhs[self._order, j])
+        return z[: self.n], z[self.n:] * scale
+
+
 def _saddle_order(dof_order, A):
     """Order of the n + m KKT unknowns: the primal ones in ``dof_order``, each multiplier
     right after the last primal unknown its constraint involves."""

@@ -23,7 +23,7 @@ from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
                           QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, Coefficients, Operators,
                           Phase, Segment, StepGuard, _equilibrium, _rk4_segment,
                           rk4_stable_steps, workspace)
-from .kkt import KKTFactorization, nested_dissection_order
+from .kkt import KKTFactorization, StaticKKT, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
 
@@ -32,6 +32,8 @@ FORMS = ("dynamic", "quasi_static")
 #: factorizations one problem keeps (least recently used dropped first) beyond this many bytes
 #: of factors: a continuous refinement over nu makes one per value, and a 3D one holds 100s of MB
 KKT_CACHE_BYTES = 1 << 30
+#: static factorizations kept per problem (the exact path's, one per Poisson ratio and phase)
+STATIC_CACHE = 16
 
 
 class UnstableError(RuntimeError):
@@ -73,6 +75,7 @@ class FEProblem:
                     raise ValueError(f"constraint {g.name!r}: target b0 must be finite")
         self.size = float(np.ptp(mesh.nodes, axis=0).max())
         self._kkt: OrderedDict = OrderedDict()
+        self._static: OrderedDict = OrderedDict()     # StaticKKT by (phase, ratio): the exact path's
         self._made = [0]                    # a list: shared with every with_loads copy
         self._kappa: dict = {}
         # 3D: SuperLU's MMD ordering is slow and fill-heavy there; METIS nested dissection
@@ -88,7 +91,8 @@ class FEProblem:
         """Memory held by the problem's operators and cached factorizations (bytes)."""
         c = self.connection
         arrays = [c.J_lam, c.J_mu, self.mass, *c.csr, self.J_lam.data, self.J_mu.data]
-        return int(sum(a.nbytes for a in arrays) + sum(k.nbytes for k in self._kkt.values()))
+        return int(sum(a.nbytes for a in arrays) + sum(k.nbytes for k in self._kkt.values())
+                   + sum(k.nbytes for k in self._static.values()))
 
     def with_loads(self, loads) -> "FEProblem":
         """The same problem with other loads; operators and the KKT cache are shared, not copied."""
@@ -125,6 +129,21 @@ class FEProblem:
         # bounded: drop the least recently used (a dropped one is made again, bit for bit, if needed)
         while len(self._kkt) > 1 and sum(k.nbytes for k in self._kkt.values()) > KKT_CACHE_BYTES:
             self._kkt.popitem(last=False)
+        return f
+
+    def static_kkt(self, phase: int, ratio: float) -> StaticKKT:
+        """``[[J^mu + ratio J^lambda, -A], [-A^T, 0]]`` of one constraint phase for a few static
+        solves (:class:`~kernels.kkt.StaticKKT`), made once per (phase, ratio) and cached (the
+        last :data:`STATIC_CACHE` of them: a refinement visits ever new Poisson ratios)."""
+        key = (phase, ratio)
+        if key in self._static:
+            self._static.move_to_end(key)
+            return self._static[key]
+        f = StaticKKT(self.stiffness(ratio), self.schedule.phases[phase][1].A, self._dof_order)
+        self._static[key] = f
+        self._made[0] += 1
+        while len(self._static) > STATIC_CACHE:
+            self._static.popitem(last=False)
         return f
 
     def kappa_max(self, ratio: float) -> float:

@@ -3,9 +3,9 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from kernels import (ConstraintSchedule, FEProblem, Load, PiecewiseLinear, creep_compliance,
+from kernels import (ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear, creep_compliance,
                      creep_compliance_integral, correspondence_applies, edge_pressure_load,
-                     fixed_floor, material_batch, pushed_nodes, rectangle_mesh, simulate,
+                     fixed_floor, material_batch, pushed_nodes, rectangle_mesh, simulate, sliding_floor,
                      simulate_exact)
 
 
@@ -46,15 +46,88 @@ def test_exact_path_refuses_scenes_that_do_not_qualify():
     mesh = rectangle_mesh(0.075, 0.03, 8, 4)
     top = mesh.boundary_nodes("top")
     mats = material_batch("three_element", E=1e4, C_ela=1e4, C_vis=1e5, nu=0.3)
-    push = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule.always(
-        fixed_floor(mesh), pushed_nodes(mesh, [top[4]], -1e-3)))
-    assert "displacement control" in correspondence_applies(push, mats, "quasi_static")[1]
+    floor, push = fixed_floor(mesh), pushed_nodes(mesh, [top[4]], -1e-3, PiecewiseLinear.ramp_hold(1.0))
+    released = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, push))), (2.0, ConstraintSet((floor,))))))
+    ok, why = correspondence_applies(released, mats, "quasi_static")
+    assert not ok and "released at t = 2 s" in why and "push" in why
     with pytest.raises(ValueError, match="does not apply"):
-        simulate_exact(push, mats, [1.0])
+        simulate_exact(released, mats, [1.0])
     prob = lopsided_problem(PiecewiseLinear.constant())
     assert "dynamic" in correspondence_applies(prob, mats, "dynamic")[1]
     uneq = material_batch("three_element", E=1e4, C_ela=1e4, C_vis=1e5, nu=0.3, nu_vis2=0.2)
     assert "Poisson" in correspondence_applies(prob, uneq, "quasi_static")[1]
+    idle = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule.always(floor))
+    assert "nothing moves" in correspondence_applies(idle, mats, "quasi_static")[1]
+
+
+def pushed_problem(with_force: bool):
+    """Four top nodes pushed down 1-2 mm over 1 s and held, on a sliding floor; optionally an
+    off-centre pressure put on at t = 0 and lifted at 3 s as well."""
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    top = mesh.boundary_nodes("top")
+    push = pushed_nodes(mesh, top[4:8], -np.linspace(1e-3, 2e-3, 4), PiecewiseLinear.ramp_hold(1.0))
+    loads = [Load("w", edge_pressure_load(mesh, 0.075, 0.01, 0.03, 2000.0), PiecewiseLinear.box(3.0))] \
+        if with_force else []
+    return FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule.always(sliding_floor(mesh), push), loads)
+
+
+@pytest.mark.parametrize("with_force", [False, True])
+@pytest.mark.parametrize("model,kw", [("elastic", dict(E=1.2e4)), ("maxwell", dict(E=1.2e4, C=3e4)),
+                                      ("three_element", dict(E=1.2e4, C_ela=2e4, C_vis=2e5))])
+def test_displacement_control_follows_the_elastic_solution_as_rk4_does(with_force, model, kw):
+    """Prescribed displacements (and forces with them): the exact path is RK4's answer at every
+    output time, to RK4's own error at dt = 2 ms (the step the comparison measures too)."""
+    prob = pushed_problem(with_force)
+    mats = material_batch(model, nu=np.array([0.3, 0.42]), **kw)
+    ok, case = correspondence_applies(prob, mats, "quasi_static")
+    assert ok and case == ("force and displacement control" if with_force else "displacement control")
+    t = np.linspace(0.0, 6.0, 13)
+    ex = simulate_exact(prob, mats, t)
+    rk, fine = simulate(prob, mats, t, dt=0.004), simulate(prob, mats, t, dt=0.002)
+    scale = np.abs(fine.u).max()
+    assert scale > 1e-3
+    rk4_error = np.abs(rk.u - fine.u).max() * 16 / 15        # Richardson: RK4's error at 4 ms
+    assert np.abs(ex.u - fine.u).max() <= max(rk4_error, 1e-12 * scale)
+
+
+def test_displacement_control_alone_depends_on_nu_only():
+    """No force: every material of one Poisson ratio gives the same field (the elastic one), and
+    it is the static solution of the prescribed displacement times the push's profile."""
+    prob = pushed_problem(False)
+    t = np.array([0.25, 0.5, 1.0, 4.0])
+    runs = [simulate_exact(prob, material_batch(m, nu=0.35, **kw), t).u[..., 0] for m, kw in (
+        ("elastic", dict(E=3e3)), ("maxwell", dict(E=5e4, C=1e3)),
+        ("three_element", dict(E=1e4, C_ela=1e6, C_vis=1e4)))]
+    for u in runs[1:]:
+        assert np.allclose(u, runs[0], rtol=0, atol=1e-14)
+    profile = np.array([0.25, 0.5, 1.0, 1.0])
+    assert np.allclose(runs[0], profile[:, None] * runs[0][2][None], rtol=0, atol=1e-15)
+    other = simulate_exact(prob, material_batch("elastic", E=3e3, nu=0.45), t).u[..., 0]
+    assert np.abs(other - runs[0]).max() > 1e-2 * np.abs(runs[0]).max()
+
+
+def test_a_constraint_set_that_grows_keeps_the_exact_path():
+    """A second indenter that closes on the surface at t = 2 s where it already sits (it holds
+    those nodes where the first push put them), then the first push goes deeper: the set only
+    grows, so each phase's static solution is the answer; RK4 agrees at every output time."""
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    top = mesh.boundary_nodes("top")
+    floor = sliding_floor(mesh)
+    first = pushed_nodes(mesh, top[3:5], -1e-3, PiecewiseLinear((0.0, 1.0, 2.0, 3.0), (0.0, 1.0, 1.0, 2.0)))
+    at_2s = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule.always(floor, first))
+    mats = material_batch("three_element", E=1e4, C_ela=2e4, C_vis=2e5, nu=0.3)
+    held = simulate_exact(at_2s, mats, [2.0]).u[0, :, 0]
+    second = pushed_nodes(mesh, top[8:10], held[2 * top[8:10] + 1])       # held where they are
+    prob = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, first))), (2.0, ConstraintSet((floor, first, second))))))
+    assert correspondence_applies(prob, mats, "quasi_static")[0]
+    t = np.linspace(0.0, 5.0, 11)
+    ex = simulate_exact(prob, mats, t).u
+    rk, fine = simulate(prob, mats, t, dt=0.004).u, simulate(prob, mats, t, dt=0.002).u
+    late = t > 2.0
+    assert np.abs(ex[late] - simulate_exact(at_2s, mats, t[late]).u).max() > 1e-5   # the second one acts
+    assert np.abs(ex - fine).max() <= max(np.abs(rk - fine).max() * 16 / 15, 1e-12 * np.abs(fine).max())
 
 
 @pytest.mark.parametrize("model,soft,stiff", [
