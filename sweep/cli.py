@@ -108,6 +108,8 @@ def _cmd_run(args) -> int:
         print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
               f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
         print(f"form: {spec['form_reason']}")
+        if spec.data.get("integration_reason"):
+            print(f"time: {spec['integration_reason']}")
         print(f"mesh: {spec['mesh_reason']}")
         print(f"step: {spec['dt_reason']}")
         if spec.chunks is not None and spec.chunks.jobs is not None:    # planned now (a resume keeps the file's)

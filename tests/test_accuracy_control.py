@@ -23,7 +23,9 @@ VISC = {"maxwell": {"C": {"log": [3e4, 3e6], "n": 3}},
 
 
 def _spec(scene, model, grid, hyp):
-    return validate_spec({"scene": scene, "model": model, "form": "quasi_static", "grid": dict(grid, **VISC[model]),
+    # RK4 asked for: these tests check its step choice, which the exact path (auto) would not need
+    return validate_spec({"scene": scene, "model": model, "form": "quasi_static", "time_integration": "rk4",
+                          "grid": dict(grid, **VISC[model]),
                           "hypotheses": hyp, "refine": False})
 
 
@@ -217,7 +219,7 @@ def test_the_time_check_halves_steps_that_output_times_cut_short():
 
     root = Path(__file__).resolve().parents[1]
     spec = validate_spec({"scene": str(root / "tests" / "data" / "my_experiment" / "my_experiment.toml"),
-                          "model": "three_element", "form": "quasi_static",
+                          "model": "three_element", "form": "quasi_static", "time_integration": "rk4",
                           "grid": {"E": {"log": [6e3, 2.4e4], "n": 3}, "nu": [0.3, 0.4],
                                    "C_ela": {"log": [1e4, 4e4], "n": 3}, "C_vis": {"log": [2e5, 8e5], "n": 3}},
                           "hypotheses": {"nx": 24, "ny": 10}, "refine": False})

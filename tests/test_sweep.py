@@ -97,19 +97,25 @@ def test_spec_files_toml_and_json_agree(tmp_path):
 
 
 # -- points that fail never stop a sweep -----------------------------------------------
-def test_rejected_and_unstable_points_are_recorded_with_reasons():
+@pytest.mark.parametrize("integration", ["rk4", "auto"])
+def test_rejected_and_unstable_points_are_recorded_with_reasons(integration):
+    """RK4 refuses a point needing too many steps and flags one that flows past the block's size;
+    the exact path (auto, on this force-controlled scene) needs no steps, so it flags both."""
     spec = validate_spec(small_spec(grid={"E": [0.0, 1e4], "nu": [0.3], "C_ela": [0.0, 3e5],
-                                          "C_vis": [1e-2, 3e5], "offset_mm": [0.0]}))
+                                          "C_vis": [1e-2, 3e5], "offset_mm": [0.0]},
+                                    time_integration=integration))
+    assert spec["integration"] == ("rk4" if integration == "rk4" else "exact")
     pts = spec.points()
     res = evaluate_points(spec.data, pts)
     for i in range(spec.n_points()):
         E, C_ela, C_vis = pts["E"][i], pts["C_ela"][i], pts["C_vis"][i]
         if E == 0 and C_ela == 0:
             assert res["status"][i] == STATUS_REJECTED and "C_ela" in res["reason"][i]
-        elif C_vis < 1 and C_ela == 0:   # Maxwell relaxing in 1e-6 s: ~1e7 steps, refused
+        elif C_vis < 1 and C_ela == 0 and integration == "rk4":   # Maxwell relaxing in 1e-6 s: ~1e7 steps
             assert res["status"][i] == STATUS_REJECTED and "would need about" in res["reason"][i]
         elif C_vis < 1:      # 1e-2 Pa s: flows past the block's size within 6 s
-            assert res["status"][i] == STATUS_UNSTABLE and "exceeded" in res["reason"][i]
+            assert res["status"][i] == STATUS_UNSTABLE, res["reason"][i]
+            assert ("exceeded" if integration == "rk4" else "left small strain") in res["reason"][i]
             assert np.all(np.isnan(res["disp_mm"][i]))
         else:
             assert res["status"][i] == STATUS_OK and np.all(np.isfinite(res["disp_mm"][i]))
@@ -332,7 +338,7 @@ def test_three_element_fit_recovers_the_identifiable_combination(tmp_path):
 @pytest.mark.slow
 def test_exact_fast_path_agrees_with_rk4_and_records_its_cross_check(tmp_path):
     a, b = tmp_path / "rk4.h5", tmp_path / "exact.h5"
-    run_sweep(validate_spec(small_spec(refine=False)), a, jobs=1, quiet=True)
+    run_sweep(validate_spec(small_spec(refine=False, time_integration="rk4")), a, jobs=1, quiet=True)
     run_sweep(validate_spec(small_spec(refine=False, time_integration="exact", dt_fraction=0.05)), b,
               jobs=1, quiet=True)
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:

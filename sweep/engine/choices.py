@@ -17,8 +17,12 @@ point's.
 Form: both forms are run at the grid's least damped corners on the coarsest mesh level,
 and the marker difference at the compared times decides (:func:`choose_form`).
 
+Time integration (:func:`choose_integration`): exact in time (kernels/exact.py) wherever the
+scene's linear structure allows it (one Poisson ratio, no inertia, no constraint released),
+else RK4.
+
 Step: step halving (Richardson, RK4 order 4) on a lattice of material points
-(:func:`choose_time_step`).
+(:func:`choose_time_step`), only where RK4 runs.
 """
 from __future__ import annotations
 
@@ -30,7 +34,7 @@ from functools import lru_cache
 
 import numpy as np
 
-from kernels import material_batch, simulate
+from kernels import correspondence_applies, material_batch, simulate
 
 from . import caches
 from .estimates import _lattice_names, lattice_relative  # noqa: F401  (read per point)
@@ -425,6 +429,75 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
                        f"{INERTIA_BUDGET_MM} mm ({where}; dynamic and inertia-free runs compared)")
 
 
+#: what each case of the exact path solves, for the stored reason (kernels/exact.py)
+EXACT_CASES = {
+    "force control": "force control with one Poisson ratio: Boltzmann superposition of the creep law, "
+                     "u(t) = sum_l u1_l H_l(t), one static solve per load position and Poisson ratio and the "
+                     "material's creep in closed form",
+    "displacement control": "displacement control with no force acting: the free nodes follow the elastic "
+                            "solution of the prescribed displacements at every instant, whatever the material, "
+                            "so one static solve per geometry and Poisson ratio serves every E and viscosity",
+    "force and displacement control": "forces and prescribed displacements together: their superposition, "
+                                      "u(t) = sum_l u1_l H_l(t) + sum_g v_g psi_g(t), one static solve per load "
+                                      "and prescribed group",
+}
+
+
+class Integration(NamedTuple):
+    """The plan's time integration: ``integration`` 'exact' (exact in time where a group qualifies,
+    RK4 for any other) or 'rk4'; ``rk4_needed``: some group of the grid runs RK4 (its step must be
+    chosen); ``cases``: the exact path's cases met ('force control', ...); ``reason``: stored text."""
+
+    integration: str
+    rk4_needed: bool
+    cases: tuple
+    reason: str
+
+
+def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, asked: str) -> Integration:
+    """How the sweep integrates in time: the exact path of kernels/exact.py wherever the scene's
+    linear structure allows it, RK4 elsewhere (``asked`` 'auto'); RK4 alone (``asked`` 'rk4').
+
+    Decided on the structure, not by a run: the grid's hypothesis cases (:func:`spec_cases`: every
+    categorical value and both ends of every numeric axis, the offset's too) are built on the
+    coarsest mesh level and each asked whether the correspondence principle holds for it
+    (quasi-static, one Poisson ratio, no constraint released). ValueError where ``asked`` is
+    'exact' and some case does not qualify."""
+    from .scene_check import spec_cases
+
+    if asked == "rk4":
+        return Integration("rk4", True, (), "RK4 for every point, set by the spec (time_integration = 'rk4')")
+    coarse = scene.level_hyp(scene.mesh_levels[0]) if scene.mesh_levels and not any(
+        k in fixed or k in values for k in scene.mesh_keys) else {}
+    # any material of the model: the engine's models have one Poisson ratio, which is what counts
+    mats = material_batch(model, E=1.0, nu=0.3, **({"C": 1.0} if model == "maxwell" else
+                                                    {"C_ela": 1.0, "C_vis": 1.0} if model == "three_element" else {}))
+    cases, fails = set(), []
+    for hyp, off in spec_cases(scene, fixed, values):
+        h = scene.check(dict(hyp, **coarse))
+        ok, why = correspondence_applies(_problem(scene, h, off), mats, form)
+        if ok:
+            cases.add(why)
+        else:
+            fails.append((why, hyp))
+    cases = tuple(c for c in EXACT_CASES if c in cases)
+    if fails and (asked == "exact" or not cases):
+        why, hyp = fails[0]
+        at = ", ".join(f"{k} = {v}" for k, v in hyp.items() if k in values)
+        msg = f"the exact path does not apply: {why}" + (f" (at {at})" if at else "")
+        if asked == "exact":
+            raise ValueError(msg + "; use time_integration = 'auto' (exact where it applies) or 'rk4'")
+        return Integration("rk4", True, (), f"RK4 for every point: {msg}")
+    text = "; ".join(EXACT_CASES[c] for c in cases)
+    if fails:
+        why, hyp = fails[0]
+        at = ", ".join(f"{k} = {v}" for k, v in hyp.items() if k in values)
+        return Integration("exact", True, cases, f"exact in time where it applies ({text}); RK4 where it does "
+                           f"not: {why}" + (f" (at {at})" if at else ""))
+    return Integration("exact", False, cases, f"exact in time (kernels/exact.py) for every point: {text}; no "
+                       "RK4 step to choose; RK4 cross-checks each group's first point at dt_fraction")
+
+
 #: the default marker error budget of the time integration (mm): a tenth of the mesh budget,
 #: a fiftieth of Table I's 0.5 mm reading step
 TIME_BUDGET_MM = 0.01
@@ -602,7 +675,7 @@ def choose_chunk(spec, jobs: int, clock=None):
     cap = max(-(-P // (TASKS_PER_WORKER * max(jobs, 1))), 1)
     limits = {"a task of ~%.3g s" % budget: fits, f"{TASKS_PER_WORKER} tasks per worker": cap,
               "the largest chunk": MAX_CHUNK}
-    if spec["time_integration"] != "exact" or spec["form"] != "quasi_static":
+    if spec.data.get("integration", spec["time_integration"]) != "exact" or spec["form"] != "quasi_static":
         dofs = _largest_dofs(spec)
         if dofs:
             limits[f"{TASK_MEMORY_BYTES >> 20} MB of RK4 work space"] = \

@@ -71,7 +71,7 @@ def cached_observation(scene, hyp: dict, mesh, compared):
     return caches.OBSERVATIONS.get(key, make)
 
 
-def evaluate_points(spec: dict, params: dict) -> dict:
+def evaluate_points(spec: dict, params: dict, crosscheck: bool = True) -> dict:
     """Simulate the points ``params`` ({name: (n,) array}) of a validated spec's ``data``.
 
     Returns a dict of arrays: status (n,) int8, reason (n,) str, disp_mm
@@ -85,6 +85,11 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     simulates its distinct (material, offset) pairs in one batch observed at every
     marker placement of the group at once (a stacked operator), and the points'
     displacements, statuses and error estimates are gathered from it by indexing.
+
+    ``crosscheck``: run each exact group's first simulation by RK4 too (the grid's check of
+    the exact path, stored per point). A refinement's or an analysis' evaluations, one or a
+    few points each at ever new parameters, leave it out: on the default sweep it was 22 of
+    the refinement's 36 s, and the grid's groups have already checked the path.
     """
     scene = scene_model(spec["scene_source"])
     model, form = spec["model"], spec["form"]
@@ -141,7 +146,7 @@ def evaluate_points(spec: dict, params: dict) -> dict:
     bounds = np.flatnonzero(np.diff(group[order])) + 1
     batch = Batch(scene=scene, spec=spec, model=model, form=form, step_fraction=step_fraction,
                   compared=compared, mat_names=mat_names, cols=cols, offsets=offsets, combo=combo,
-                  checked=checked, mesh_rel=mesh_rel, time_rel=time_rel)
+                  checked=checked, mesh_rel=mesh_rel, time_rel=time_rel, crosscheck=crosscheck)
     for idx in np.split(order, bounds):
         if group[idx[0]] >= 0:
             _evaluate_group(batch, idx, out)
@@ -165,6 +170,7 @@ class Batch(NamedTuple):
     checked: list            # checked hypothesis dicts (or the ValueError a combination gave)
     mesh_rel: np.ndarray     # (n,) relative mesh error of each point (NaN: not estimated)
     time_rel: np.ndarray     # (n,) relative time error of each point
+    crosscheck: bool         # RK4 cross-check of each exact group's first simulation
 
 
 def _evaluate_group(batch: Batch, idx, out):
@@ -172,7 +178,7 @@ def _evaluate_group(batch: Batch, idx, out):
     import scipy.sparse as sp
 
     scene, spec, model, form, step_fraction, compared, mat_names, cols, offsets, combo, checked, mesh_rel, \
-        time_rel = batch
+        time_rel, crosscheck = batch
 
     t0 = time.perf_counter()
     n_states, n_obs = out["disp_mm"].shape[1:3]
@@ -224,7 +230,7 @@ def _evaluate_group(batch: Batch, idx, out):
         rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
                                      max_steps=spec["max_steps"], safety=step_fraction)
         per_offset = base.with_loads(list(base.loads) + loads)     # the load columns of distinct offsets
-        exact = (spec["time_integration"] == "exact" and stack is not None
+        exact = (spec.get("integration", spec["time_integration"]) == "exact" and stack is not None
                  and correspondence_applies(per_offset, mats, form)[0])
         if stack is None:
             res = None
@@ -232,10 +238,12 @@ def _evaluate_group(batch: Batch, idx, out):
             # the closed-form fast path: one static solve per (offset, nu), checked against RK4 on
             # the group's first simulation
             res = simulate_exact(per_offset, mats, t_out, observe=stack, load_column=off_col)
-            check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[:1]) for ld in loads]),
-                        mats.take([0]))
-            diff_mm = float(np.abs(check.u[..., 0] - res.u[..., 0]).max()) * 1e3 \
-                if check.status[0] == "ok" else np.nan
+            diff_mm = np.nan
+            if crosscheck:
+                check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[:1]) for ld in loads]),
+                            mats.take([0]))
+                diff_mm = float(np.abs(check.u[..., 0] - res.u[..., 0]).max()) * 1e3 \
+                    if check.status[0] == "ok" else np.nan
         else:
             res = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col) for ld in loads]), mats)
     except ValueError as exc:

@@ -54,7 +54,7 @@ def deformed_field(spec, params: dict):
     mats = material_batch(spec["model"], **material_arrays(spec["model"], mat, scene.plane(hyp)))
     t = scene.t_out(hyp)
     ok, _ = correspondence_applies(prob, mats, spec["form"])
-    if spec["time_integration"] == "exact" and ok:
+    if spec.data.get("integration", spec["time_integration"]) == "exact" and ok:
         res = simulate_exact(prob, mats, t)
     else:
         res = simulate(prob, mats, t, form=spec["form"], max_steps=spec["max_steps"],

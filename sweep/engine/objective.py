@@ -301,7 +301,7 @@ def evaluate(space: ParameterSpace, spec, X, data_mm=None) -> Evaluation:
     X = np.atleast_2d(np.asarray(X, dtype=np.float64))
     m = len(X)
     pts, per = space.points(X)
-    res = evaluate_points(spec.data, pts)
+    res = evaluate_points(spec.data, pts, crosscheck=False)      # the grid has checked the exact path
     runs = res["disp_mm"].reshape((m, per) + res["disp_mm"].shape[1:])
     status = np.asarray(res["status"]).reshape(m, per)
     reasons = np.asarray(res.get("reason", [""] * (m * per)), dtype=object).reshape(m, per)

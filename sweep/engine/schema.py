@@ -59,10 +59,12 @@ class SpecFields(_Strict):
     form: Literal["quasi_static", "dynamic", "auto"] = _field(
         "auto", "one of ['quasi_static', 'dynamic', 'auto']", "",
         "with or without inertia (eq. 9); auto: decided by measuring inertia's marker effect")
-    time_integration: Literal["rk4", "exact"] = _field(
-        "rk4", "one of ['rk4', 'exact']", "",
-        "fixed-step RK4 with the KKT factorization, or the correspondence-principle path where the scene "
-        "qualifies (force control, one nu), cross-checked by RK4")
+    time_integration: Literal["auto", "rk4", "exact"] = _field(
+        "auto", "one of ['auto', 'rk4', 'exact']", "",
+        "auto: exact in time wherever the scene's linear structure allows it (quasi-static, one nu, no "
+        "constraint released: force control by Boltzmann superposition, displacement control by the elastic "
+        "solution), RK4 with the KKT factorization elsewhere; rk4: RK4 for every point; exact: as auto, refused "
+        "where some point needs RK4. Exact groups are cross-checked by RK4")
     metric: Literal["rms", "max"] = _field("rms", "one of ['rms', 'max']", "",
                                            "what ranks the grid: RMS or max of the marker displacement error")
     dt_fraction: float = _field(0.25, "a number in (0, 1] (of the RK4 stability limit)", "",

@@ -7,8 +7,8 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
                                       # e.g. "my_block.toml" (relative to the spec file)
     model = "three_element"           # elastic | maxwell | three_element
     form = "auto"                     # quasi_static | dynamic (eq. 9) | auto (choices.choose_form)
-    time_integration = "rk4"          # or "exact": correspondence principle where the scene
-                                      # qualifies (force control, one nu), cross-checked by RK4
+    time_integration = "auto"         # exact in time where the scene's linear structure allows
+                                      # (choices.choose_integration), RK4 elsewhere; or "rk4", "exact"
     dt_fraction = 0.25                # largest RK4 step, as a fraction of its stability limit
     time_error_mm = 0.01              # marker error budget of the time integration: the step is
                                       # chosen for it (choices.choose_time_step); false: step at
@@ -308,8 +308,8 @@ class SweepInput:
 #: the fields of a SweepInput that only planning reads (not stored in a spec)
 INPUT_ONLY = ("fixed", "mesh_by_spec", "notes")
 #: the fields :func:`plan` adds or decides (stored with the spec, restored as they are)
-PLANNED = ("form", "form_reason", "mesh_reason", "mesh_estimate", "dt_reason", "step_fraction",
-           "time_estimate", "hypotheses", "warnings")
+PLANNED = ("form", "form_reason", "integration", "integration_reason", "mesh_reason", "mesh_estimate",
+           "dt_reason", "step_fraction", "time_estimate", "hypotheses", "warnings")
 
 
 def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> SweepInput:
@@ -452,7 +452,7 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
     measured cost of a task, :func:`~sweep.engine.choices.plan_chunks`). Raise
     :class:`SpecError` where a check cannot be made. Seconds of FE work for a fine mesh
     (docs/accuracy.md, "Accuracy reached per point")."""
-    from .choices import choose_form, choose_mesh, choose_time_step, plan_chunks
+    from .choices import choose_form, choose_integration, choose_mesh, choose_time_step, plan_chunks
 
     d = inp.data
     scene, model, values = inp.scene, d["model"], d["grid_values"]
@@ -477,7 +477,15 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
             raise SpecError(f"hypotheses: the form check failed: {exc}") from exc
     else:
         form_reason = "set by the spec"
-    if time_error is False:
+    try:
+        integ = choose_integration(scene, model, form, fixed, values, d["time_integration"])
+    except ValueError as exc:
+        raise SpecError(f"time_integration: {exc}") from None
+    if not integ.rk4_needed:
+        step_fraction, time_estimate = float(dt_fraction), None
+        dt_reason = (f"no RK4 step to choose: every point is exact in time; the RK4 cross-checks run at "
+                     f"{dt_fraction:g} x the stability limit (dt_fraction)")
+    elif time_error is False:
         step_fraction, time_estimate = float(dt_fraction), None
         dt_reason = (f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder), set by the spec "
                      "(time_error_mm = false): its time error is not estimated")
@@ -489,9 +497,9 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
             raise SpecError(f"hypotheses: the time-step check failed: {exc}") from exc
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
     data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values},
-                form_reason=form_reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
+                form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,
-                warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, fixed))
+                warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, fixed, integ.cases))
     spec = SweepSpec(data, input_digest=inp.digest)
     return spec if jobs is None else SweepSpec(data, inp.digest, plan_chunks(spec, jobs))
 
@@ -556,10 +564,12 @@ def locking_warnings(scene, values, fixed):
             for p in pats if nu_max > LOCKING_NU[p]]
 
 
-def scale_warnings(scene, model, form, values, fixed):
-    """A warning where the data cannot fix the moduli' scale: with prescribed displacements only
-    (no force acts) and no inertia, multiplying E and every viscosity by one factor leaves the
-    equations of motion (and every marker) unchanged, so a fit fixes C/E ratios, not E."""
+def scale_warnings(scene, model, form, values, fixed, exact_cases=()):
+    """A warning where the data cannot fix the moduli: with prescribed displacements only (no
+    force acts) and no inertia, multiplying E and every viscosity by one factor leaves the
+    equations of motion (and every marker) unchanged, so a fit fixes C/E ratios, not E; and where
+    no constraint is released either (``exact_cases`` is only 'displacement control', the exact
+    path's elastic following), the markers depend on nu alone and fix none of them."""
     import itertools
 
     if form != "quasi_static":
@@ -572,8 +582,15 @@ def scale_warnings(scene, model, form, values, fixed):
     swept = [k for k in MATERIAL_PARAMS[model] if k != "nu" and len(values.get(k, [])) > 1]
     if not swept:
         return []
+    others = [k for k in MATERIAL_PARAMS[model] if k != "nu"]
+    if tuple(exact_cases) == ("displacement control",):
+        return [f"scene {scene.name!r} prescribes displacements only (no force acts) and releases none: "
+                f"without inertia the free nodes follow the elastic solution of the prescribed "
+                f"displacements at every instant, so the markers depend on nu alone, not on "
+                f"{', '.join(others)}; this design identifies none of them: measure a force (or release the "
+                "indenter and watch the recovery)"]
     return [f"scene {scene.name!r} prescribes displacements only (no force acts): without inertia the "
-            f"markers depend on {', '.join(k for k in MATERIAL_PARAMS[model] if k != 'nu')} only through their "
+            f"markers depend on {', '.join(others)} only through their "
             f"ratios (scaling them together moves no marker), so this fit fixes " +
             (", ".join(f"{k}/E" for k in MATERIAL_PARAMS[model] if k not in ("E", "nu")) or "nothing of E") +
             ", not E itself; hold E fixed, or measure a force"]

@@ -223,6 +223,8 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
             f.attrs[key] = json.dumps(spec.data.get(key))
         f.attrs["warnings"] = json.dumps(spec["warnings"])
         f.attrs["time_integration"] = spec["time_integration"]
+        f.attrs["integration"] = spec.data.get("integration", spec["time_integration"])
+        f.attrs["integration_reason"] = spec.data.get("integration_reason", "")
         f.attrs["dt_fraction"] = spec["dt_fraction"]
         f.attrs["n_points"] = P
         f.attrs["chunk_size"] = cs
