@@ -41,6 +41,11 @@ from .estimates import _lattice_names, lattice_relative  # noqa: F401  (read per
 from .model import scene_model
 
 ERROR_BUDGET_MM = 0.1     # a fifth of Table I's 0.5 mm reading step
+#: the mesh budget by default (mesh_error_mm = 'auto'): this fraction of the scene's reading step,
+#: what the discretization may add to a reading's own rounding (Table I's 0.5 mm: 0.1 mm)
+MESH_BUDGET_FRACTION = 0.2
+#: the time budget by default (time_error_mm = 'auto'): this fraction of the mesh budget
+TIME_BUDGET_FRACTION = 0.1
 #: inertia's marker effect below which the inertia-free form is used: a tenth of the mesh budget
 INERTIA_BUDGET_MM = 0.01
 
@@ -328,9 +333,10 @@ def mesh_error_estimate(scene, model, fixed, values, compared, level=None):
     return out, mat, lattices
 
 
-def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic", level=None):
+def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic", level=None,
+                budget_mm: float = ERROR_BUDGET_MM):
     """(level, reason, estimate) for a sweep, level the chosen (nx, ny) or (nx, ny, nz): the coarsest level whose estimated marker error
-    at the grid's largest displacement is within the budget (``level``: the spec's own mesh,
+    at the grid's largest displacement is within ``budget_mm`` (``level``: the spec's own mesh,
     whose error is estimated instead). ``estimate``: {'error_mm', 'relative', 'amplitude_mm',
     'level'} or None where the mesh is not a checked rectangle.
 
@@ -352,7 +358,7 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
     if level is not None:
         chosen = tuple(level)
     else:
-        ok = [l for l in levels if l in worst and worst[l][0] <= ERROR_BUDGET_MM]
+        ok = [l for l in levels if l in worst and worst[l][0] <= budget_mm]
         chosen = ok[0] if ok else levels[-1]
     est, rel, amp, case = worst[chosen]
     where = ", ".join([f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in case.items()
@@ -363,7 +369,7 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
     n_pos = int(np.prod([len(v) for k, v in lattices[chosen]["axes"].items()
                          if k == "offset_mm" or k in load_position_hypotheses(scene)]))
     reason = (f"mesh {' x '.join(map(str, chosen))} ({scene.pattern(dict(hyp))}): estimated marker discretization "
-              f"error {est:.3f} mm {'<=' if est <= ERROR_BUDGET_MM else '>'} {ERROR_BUDGET_MM} mm at the "
+              f"error {est:.3f} mm {'<=' if est <= budget_mm else '>'} {budget_mm:g} mm at the "
               f"grid's worst case (largest displacement {amp:.3g} mm near {where}; relative error up to "
               f"{rel:.2%} of the elastic response against a Richardson reference from {scene.mesh_levels[-2]} "
               f"and {scene.mesh_levels[-1]}), over a lattice of {n_cases} case{'s' * (n_cases != 1)} ({n_pos} load "
@@ -371,7 +377,7 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
               f"(estimates by level {by_level} mm)")
     if level is not None:
         reason = "set by the spec; " + reason
-    elif est > ERROR_BUDGET_MM:
+    elif est > budget_mm:
         reason = "no level met the budget; the finest checked level is used. " + reason
     return tuple(int(a) for a in chosen), reason, dict(error_mm=est, relative=rel, amplitude_mm=amp,
                                                        level=[int(a) for a in chosen], lattice=lattices[chosen])

@@ -399,6 +399,20 @@ def fit_method_errors(f, spec_raw: dict, g, r: int, kind: str) -> tuple:
     return mesh, time
 
 
+def mesh_budget(spec_raw: dict) -> float:
+    """The mesh's marker error budget (mm) a stored spec was planned for (files from before the
+    budgets followed the data: the fixed 0.1 mm of then)."""
+    return spec_raw.get("mesh_budget_mm", ERROR_BUDGET_MM)
+
+
+def time_budget(spec_raw: dict) -> float:
+    """The time integration's marker error budget (mm) of a stored spec (see :func:`mesh_budget`)."""
+    if spec_raw.get("time_budget_mm") is not None:
+        return spec_raw["time_budget_mm"]
+    v = spec_raw.get("time_error_mm")
+    return v if isinstance(v, (int, float)) and not isinstance(v, bool) else TIME_BUDGET_MM
+
+
 def _estimate(v, budget) -> str:
     """A method-error estimate for the table: '-' not estimated, '!' above its budget."""
     if not np.isfinite(v):
@@ -409,7 +423,7 @@ def _estimate(v, budget) -> str:
 def over_budget_counts(f, spec_raw: dict, slab: int = 1 << 20) -> dict:
     """Over the ok points: {'mesh': (n above the mesh budget, largest estimate), 'time': (...),
     'n_ok': n}, read in slabs of ``slab`` rows (bounded memory on any grid)."""
-    budget = {"mesh": ERROR_BUDGET_MM, "time": spec_raw.get("time_error_mm") or TIME_BUDGET_MM}
+    budget = {"mesh": mesh_budget(spec_raw), "time": time_budget(spec_raw)}
     out = {k: [0, -np.inf, 0] for k in budget}        # n above, largest, n estimated
     n_ok = 0
     n = f["points/status"].shape[0]
@@ -445,7 +459,7 @@ def _fit_table(path) -> str:
         units = dict(scene_units, nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s", offset_mm="mm")
         pnames = list(axes)
         spec_raw = json.loads(f.attrs["spec_json"])
-        tbudget = spec_raw.get("time_error_mm") or TIME_BUDGET_MM
+        tbudget, mbudget = time_budget(spec_raw), mesh_budget(spec_raw)
         lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7} {'mesh mm':>8} {'time mm':>8}  "
                      "parameters")
         flagged, refinements = [], []
@@ -471,7 +485,7 @@ def _fit_table(path) -> str:
                 mark = " *" if on_edge else ""
                 em, et = fit_method_errors(f, spec_raw, g, r, kind)
                 lines.append(f"{target:<20} {kind:<8} {g['rms_mm'][r]:7.3f} {g['max_mm'][r]:7.3f} "
-                             f"{_estimate(em, ERROR_BUDGET_MM):>8} {_estimate(et, tbudget):>8}  "
+                             f"{_estimate(em, mbudget):>8} {_estimate(et, tbudget):>8}  "
                              + ", ".join(ps) + mark)
                 if on_edge:
                     flagged.append((target, kind, on_edge))
@@ -480,7 +494,7 @@ def _fit_table(path) -> str:
                                         float(g["optimality"][r])))
         c = over_budget_counts(f, spec_raw)
         lines.append(f"mesh, time: the estimated marker error of the mesh and of the RK4 step at each fit (0: exact "
-                     f"in time; -: not estimated; !: above its budget, mesh {ERROR_BUDGET_MM:g} mm, time "
+                     f"in time; -: not estimated; !: above its budget, mesh {mbudget:g} mm, time "
                      f"{tbudget:g} mm)")
         for k, what in (("mesh", "mesh"), ("time", "time integration")):
             n_above, largest, n_est, b = c[k]

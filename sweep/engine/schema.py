@@ -22,7 +22,7 @@ from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_valida
 
 from sweep.scenes.format import show
 
-from .choices import TIME_BUDGET_MM
+from .choices import MESH_BUDGET_FRACTION, TIME_BUDGET_FRACTION
 
 MAX_NAME = 200
 
@@ -70,10 +70,14 @@ class SpecFields(_Strict):
     dt_fraction: float = _field(0.25, "a number in (0, 1] (of the RK4 stability limit)", "",
                                 "the largest RK4 step, as a fraction of its stability limit",
                                 gt=0, le=1, allow_inf_nan=False)
-    time_error_mm: Union[Literal[False], float] = _field(
-        TIME_BUDGET_MM, "a number in (0, 10] mm (the marker error budget of the time integration) or false",
-        "mm", "the step is chosen so that the time integration's marker error stays within it; false: the "
-        "step is dt_fraction, unchecked")
+    mesh_error_mm: Union[Literal["auto"], float] = _field(
+        "auto", '"auto" or a number in (0, 10] mm (the marker error budget of the mesh)', "mm",
+        "the mesh is the coarsest level whose estimated marker error stays within it; auto: "
+        f"{MESH_BUDGET_FRACTION:g} x the scene's reading_step_mm (0.1 mm for Table I's 0.5 mm steps)")
+    time_error_mm: Union[Literal[False, "auto"], float] = _field(
+        "auto", '"auto", a number in (0, 10] mm (the marker error budget of the time integration) or false',
+        "mm", "the RK4 step is chosen so that the time integration's marker error stays within it; auto: "
+        f"{TIME_BUDGET_FRACTION:g} x the mesh budget; false: the step is dt_fraction, unchecked")
     top_k: int = _field(5, "an integer in [1, 100]", "", "best grid points kept per target", ge=1, le=100)
     chunk_size: Union[Literal["auto"], int] = _field(
         "auto", '"auto" (tasks of about a second, measured) or an integer in [1, 65536]', "",
@@ -117,10 +121,10 @@ class SpecFields(_Strict):
             raise ValueError("out of range")
         return v
 
-    @field_validator("time_error_mm")
+    @field_validator("time_error_mm", "mesh_error_mm")
     @classmethod
     def _budget(cls, v):
-        if v is not False and not (v == v and 0 < v <= 10):       # v == v: not NaN
+        if v is not False and v != "auto" and not (v == v and 0 < v <= 10):       # v == v: not NaN
             raise ValueError("out of range")
         return v
 

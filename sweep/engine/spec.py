@@ -10,7 +10,10 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
     time_integration = "auto"         # exact in time where the scene's linear structure allows
                                       # (choices.choose_integration), RK4 elsewhere; or "rk4", "exact"
     dt_fraction = 0.25                # largest RK4 step, as a fraction of its stability limit
-    time_error_mm = 0.01              # marker error budget of the time integration: the step is
+    mesh_error_mm = "auto"            # marker error budget of the mesh: a fifth of the scene's
+                                      # reading step ("auto") or a number
+    time_error_mm = "auto"            # marker error budget of the time integration (a tenth of the
+                                      # mesh budget): the step is
                                       # chosen for it (choices.choose_time_step); false: step at
                                       # dt_fraction unchecked
     trials = [1, 2]
@@ -47,7 +50,7 @@ import numpy as np
 from sweep.scenes import SceneError, load_scene, scene_from_source
 from sweep.scenes.format import Ref, check_nesting, check_parsed, read_text_file, show
 
-from .choices import TIME_BUDGET_MM, ChunkPlan
+from .choices import MESH_BUDGET_FRACTION, TIME_BUDGET_FRACTION, ChunkPlan
 from .model import SceneModel, scene_model
 from .schema import MAX_NAME, SchemaError, SpecFields, check_fields, check_refine  # noqa: F401
 
@@ -307,6 +310,8 @@ class SweepInput:
 
 #: the fields of a SweepInput that only planning reads (not stored in a spec)
 INPUT_ONLY = ("fixed", "mesh_by_spec", "notes")
+#: what reading a spec derives from its fields and scene (not fields a spec may give)
+DERIVED = ("mesh_budget_mm", "time_budget_mm")
 #: the fields :func:`plan` adds or decides (stored with the spec, restored as they are)
 PLANNED = ("form", "form_reason", "integration", "integration_reason", "mesh_reason", "mesh_estimate",
            "dt_reason", "step_fraction", "time_estimate", "hypotheses", "warnings")
@@ -344,8 +349,8 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
     # values as written (1 stays 1, not 1.0: the spec's digest is of what it says)
     name, model, form, integ, metric = (raw.get(k, getattr(fields, k)) for k in
                                         ("name", "model", "form", "time_integration", "metric"))
-    dt_fraction, time_error, top_k, chunk, max_steps, store, grid = (
-        raw.get(k, getattr(fields, k)) for k in ("dt_fraction", "time_error_mm", "top_k", "chunk_size",
+    dt_fraction, time_error, mesh_error, top_k, chunk, max_steps, store, grid = (
+        raw.get(k, getattr(fields, k)) for k in ("dt_fraction", "time_error_mm", "mesh_error_mm", "top_k", "chunk_size",
                                                  "max_steps", "store", "grid"))
     sizes = {k: _axis_length(k, v) for k, v in grid.items()}
     n_points = math.prod(sizes.values())          # Python ints: no wrap-around
@@ -435,12 +440,18 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
         raise SpecError(f"scene {scene_name!r}: {exc}") from None
     _check_markers_inside(scene, fixed, values, compared_mask, scene_name)
     mesh_by_spec = any(k in values or k in hyps_fixed for k in scene.mesh_keys)
+    # the error budgets follow the data: a fifth of the scene's reading step for the mesh, a tenth
+    # of that for the time integration, unless the spec gives them
+    mesh_budget = MESH_BUDGET_FRACTION * scene.reading_step_mm if mesh_error == "auto" else float(mesh_error)
+    time_budget = None if time_error is False else \
+        TIME_BUDGET_FRACTION * mesh_budget if time_error == "auto" else float(time_error)
     return SweepInput(dict(
         name=name if name is not None else f"{scene_name}-{model}", scene=scene_name,
         scene_source=sdef.source, model=model, form=form, time_integration=integ,
         dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric,
         top_k=top_k, chunk_size=chunk, store=store, max_steps=max_steps, grid_values=values,
-        refine={"starts": starts, "maxfev": maxfev}, time_error_mm=time_error,
+        refine={"starts": starts, "maxfev": maxfev}, time_error_mm=time_error, mesh_error_mm=mesh_error,
+        mesh_budget_mm=mesh_budget, time_budget_mm=time_budget,
         fixed=fixed, mesh_by_spec=mesh_by_spec,
         notes=list(sdef.markers.notes) + locking_warnings(scene, values, fixed)))
 
@@ -457,7 +468,7 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
     d = inp.data
     scene, model, values = inp.scene, d["model"], d["grid_values"]
     fixed, form, max_steps, dt_fraction = dict(d["fixed"]), d["form"], d["max_steps"], d["dt_fraction"]
-    time_error = d["time_error_mm"]
+    time_budget = d["time_budget_mm"]
     compared_mask = inp.compared_mask()
     mesh_estimate = None
     if d["mesh_by_spec"]:
@@ -465,7 +476,8 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
                        f"{', '.join(scene.mesh_keys)} to the engine for a checked choice)")
     else:
         try:
-            level, mesh_reason, mesh_estimate = choose_mesh(scene, fixed, values, compared_mask, model)
+            level, mesh_reason, mesh_estimate = choose_mesh(scene, fixed, values, compared_mask, model,
+                                                            budget_mm=d["mesh_budget_mm"])
         except ValueError as exc:
             raise SpecError(f"hypotheses: the mesh check failed: {exc}") from exc
         if level is not None:
@@ -485,14 +497,14 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
         step_fraction, time_estimate = float(dt_fraction), None
         dt_reason = (f"no RK4 step to choose: every point is exact in time; the RK4 cross-checks run at "
                      f"{dt_fraction:g} x the stability limit (dt_fraction)")
-    elif time_error is False:
+    elif time_budget is None:
         step_fraction, time_estimate = float(dt_fraction), None
         dt_reason = (f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder), set by the spec "
                      "(time_error_mm = false): its time error is not estimated")
     else:
         try:
             step_fraction, dt_reason, time_estimate = choose_time_step(
-                scene, model, form, values, fixed, compared_mask, max_steps, dt_fraction, float(time_error))
+                scene, model, form, values, fixed, compared_mask, max_steps, dt_fraction, time_budget)
         except ValueError as exc:
             raise SpecError(f"hypotheses: the time-step check failed: {exc}") from exc
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
@@ -534,7 +546,7 @@ def restore_spec(stored: dict) -> SweepSpec:
     """The spec of a result file (its ``spec_json``) as it was planned: its input is read and
     checked again (the scene from its carried source), its plan (mesh, form, step, reasons,
     estimates, warnings) taken as stored, never chosen again."""
-    d = {k: v for k, v in stored.items() if k not in PLANNED + ("scene_source", "grid_values")}
+    d = {k: v for k, v in stored.items() if k not in PLANNED + DERIVED + ("scene_source", "grid_values")}
     d["grid"] = stored["grid_values"]
     d["hypotheses"] = stored.get("hypotheses", {})
     d["form"] = stored.get("form", "auto")
