@@ -358,8 +358,12 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
     if level is not None:
         chosen = tuple(level)
     else:
-        ok = [l for l in levels if l in worst and worst[l][0] <= budget_mm]
-        chosen = ok[0] if ok else levels[-1]
+        # the coarsest level from which every finer checked one meets the budget too: where the
+        # estimates do not fall with the cell size (an indenter's contact set changes node by node
+        # with the mesh), a coarse level's small estimate is luck, not convergence
+        est = [worst[l][0] if l in worst else np.inf for l in levels]
+        ok = [i for i in range(len(levels)) if all(e <= budget_mm for e in est[i:])]
+        chosen = levels[ok[0]] if ok else levels[-1]
     est, rel, amp, case = worst[chosen]
     where = ", ".join([f"{k} = {v:.4g}" if isinstance(v, float) else f"{k} = {v}" for k, v in case.items()
                        if k in values or k in scene.observation_only]
