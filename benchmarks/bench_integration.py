@@ -80,6 +80,7 @@ def case(name, auto_args, rk4_args, repeat, d) -> dict:
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--cases", default="indent_hold,main", help="which cases, comma-separated")
     ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "bench_integration.json"))
     args = ap.parse_args(argv)
     from sweep.engine.spec import DEFAULT_SPEC
@@ -90,10 +91,9 @@ def main(argv=None):
         ih = tomllib.loads((REPO_ROOT / "specs" / "indent_hold.toml").read_text())
         rk4_ih = Path(d) / "indent_hold_rk4.json"
         rk4_ih.write_text(json.dumps(dict(ih, time_integration="rk4")))
-        results = dict(
-            indent_hold=case("indent_hold", ["run", str(REPO_ROOT / "specs" / "indent_hold.toml")],
-                             ["run", str(rk4_ih)], args.repeat, d),
-            main=case("main", [], ["run", str(rk4_main)], args.repeat, d))
+        cases = dict(indent_hold=(["run", str(REPO_ROOT / "specs" / "indent_hold.toml")], ["run", str(rk4_ih)]),
+                     main=([], ["run", str(rk4_main)]))
+        results = {name: case(name, *cases[name], args.repeat, d) for name in args.cases.split(",")}
     out = dict(machine=dict(platform=platform.platform(), processor=platform.processor(), cpus=os.cpu_count()),
                created=time.strftime("%Y-%m-%dT%H:%M:%S%z"), repeat=args.repeat, **results)
     Path(args.out).write_text(json.dumps(out, indent=1))

@@ -722,7 +722,7 @@ def _report(results, twins, pinned, quick, seconds) -> str:
                  f"{r['summary']['refined']['trial_1']['rms_mm']:.4f} mm, final {r['rms_mm']:.4f} mm")
     L += ["- Jacobian step check (h against h/2, max relative change): "
           + ", ".join(f"{SHORT[n]} {r['step_change']:.1e}" for n, r in results.items()),
-          "- the engine's RK4 against its closed form (cross-check on each chunk's first point, max): "
+          "- the engine's RK4 against its closed form (cross-check on one point of each chunk, max): "
           + ", ".join(f"{SHORT[n]} {r['crosscheck_mm']:.1e} mm" for n, r in results.items())]
     for n, r in results.items():
         if "bootstrap" in r:

@@ -505,7 +505,7 @@ def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, 
         return Integration("exact", True, cases, f"exact in time where it applies ({text}); RK4 where it does "
                            f"not: {why}" + (f" (at {at})" if at else ""))
     return Integration("exact", False, cases, f"exact in time (kernels/exact.py) for every point: {text}; no "
-                       "RK4 step to choose; RK4 cross-checks each group's first point at dt_fraction")
+                       "RK4 step to choose; RK4 cross-checks one point of each group (the one it integrates in the fewest steps) at dt_fraction")
 
 
 #: the default marker error budget of the time integration (mm): a tenth of the mesh budget,

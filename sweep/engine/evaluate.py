@@ -12,7 +12,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from kernels import correspondence_applies, material_batch, material_faults, simulate, simulate_exact
+from kernels import (correspondence_applies, material_batch, material_faults, simulate, simulate_exact,
+                     stability)
 
 from . import caches
 from .estimates import lattice_relative
@@ -76,8 +77,8 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True) -> dict:
 
     Returns a dict of arrays: status (n,) int8, reason (n,) str, disp_mm
     (n, n_states, n_markers_total, 2), seconds (n,), dt (n,), n_steps (n,), integrator,
-    crosscheck (largest marker difference exact vs RK4, mm, on each group's first
-    simulation), mesh_error and time_error (mm). Never raises for a bad point: it is
+    crosscheck (largest marker difference exact vs RK4, mm, on one simulation of each exact
+    group: the one RK4 integrates in the fewest steps), mesh_error and time_error (mm). Never raises for a bad point: it is
     'rejected' or 'unstable' with a reason.
 
     The work is array work per group of points that share one FE problem: each distinct
@@ -86,7 +87,7 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True) -> dict:
     marker placement of the group at once (a stacked operator), and the points'
     displacements, statuses and error estimates are gathered from it by indexing.
 
-    ``crosscheck``: run each exact group's first simulation by RK4 too (the grid's check of
+    ``crosscheck``: run one simulation of each exact group by RK4 too (the grid's check of
     the exact path, stored per point). A refinement's or an analysis' evaluations, one or a
     few points each at ever new parameters, leave it out: on the default sweep it was 22 of
     the refinement's 36 s, and the grid's groups have already checked the path.
@@ -170,7 +171,7 @@ class Batch(NamedTuple):
     checked: list            # checked hypothesis dicts (or the ValueError a combination gave)
     mesh_rel: np.ndarray     # (n,) relative mesh error of each point (NaN: not estimated)
     time_rel: np.ndarray     # (n,) relative time error of each point
-    crosscheck: bool         # RK4 cross-check of each exact group's first simulation
+    crosscheck: bool         # RK4 cross-check of one simulation of each exact group
 
 
 def _evaluate_group(batch: Batch, idx, out):
@@ -235,14 +236,18 @@ def _evaluate_group(batch: Batch, idx, out):
         if stack is None:
             res = None
         elif exact:
-            # the closed-form fast path: one static solve per (offset, nu), checked against RK4 on
-            # the group's first simulation
+            # the closed-form fast path: one static solve per (offset, nu) and prescribed group,
+            # checked against RK4 on one simulation of the group
             res = simulate_exact(per_offset, mats, t_out, observe=stack, load_column=off_col)
-            diff_mm = np.nan
+            diff_mm, checked_col = np.nan, 0
             if crosscheck:
-                check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[:1]) for ld in loads]),
-                            mats.take([0]))
-                diff_mm = float(np.abs(check.u[..., 0] - res.u[..., 0]).max()) * 1e3 \
+                # the group's material that RK4 integrates in the fewest steps (the largest stable
+                # step): the check is of the exact path on this geometry, which any material shows,
+                # and the stiffest one of a wide grid costs thousands of steps
+                checked_col = int(np.argmax(stability(per_offset, mats, form, float(t_out[-1]))[1]))
+                check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[[checked_col]])
+                                                                for ld in loads]), mats.take([checked_col]))
+                diff_mm = float(np.abs(check.u[..., 0] - res.u[..., checked_col]).max()) * 1e3 \
                     if check.status[0] == "ok" else np.nan
         else:
             res = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col) for ld in loads]), mats)
@@ -257,7 +262,7 @@ def _evaluate_group(batch: Batch, idx, out):
             out["reason"][live[combo[live] == c]] = f"scene: {placement[obs_of_combo[c]]}"
         return
     if exact:
-        out["crosscheck"][live[gp_live == 0]] = diff_mm
+        out["crosscheck"][live[gp_live == checked_col]] = diff_mm
     out["dt"][live] = res.dt[gp_live]
     out["n_steps"][live] = res.n_steps[gp_live]
     status = np.asarray(res.status, dtype=object)
