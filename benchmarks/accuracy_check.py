@@ -70,7 +70,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "accuracy_check.json"))
     args = ap.parse_args(argv)
     warm_jit()
-    spec = validate_spec(DEFAULT_SPEC)
+    spec = validate_spec(dict(DEFAULT_SPEC, time_integration="rk4"))     # RK4's errors, against the closed form
     scene = spec.scene
     new_level = (int(spec["hypotheses"]["nx"]), int(spec["hypotheses"]["ny"]))
     compared = np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])

@@ -200,8 +200,9 @@ def main(argv=None):
     # time against number of points
     # the grid this figure was measured on: the default sweep's before nu and the offset were
     # widened (kept fixed so that docs/performance.md's figure stays reproducible)
-    spec = validate_spec(dict(DEFAULT_SPEC, grid=dict(DEFAULT_SPEC["grid"], nu=[0.3, 0.4, 0.45],
-                                                      offset_mm={"lin": [-4.0, 4.0], "n": 9})))
+    # RK4 asked for: this is the RK4 engine's scaling (the default integrates this grid exactly in time)
+    spec = validate_spec(dict(DEFAULT_SPEC, time_integration="rk4",
+                              grid=dict(DEFAULT_SPEC["grid"], nu=[0.3, 0.4, 0.45], offset_mm={"lin": [-4.0, 4.0], "n": 9})))
     pts = spec.points()
     sizes, secs = [64, 256, 1024], []
     for n in sizes:

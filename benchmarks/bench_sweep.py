@@ -63,7 +63,7 @@ def batched(spec, points, lo, hi):
 def grid_rate(spec, jobs):
     """Grid throughput with warm workers: loky keeps its worker processes between runs, so a
     tiny sweep first takes their start-up (interpreter, imports, JIT cache load) out."""
-    tiny = validate_spec(dict(DEFAULT_SPEC, grid=dict(DEFAULT_SPEC["grid"], E=[1e4], nu=[0.3])))
+    tiny = validate_spec(dict(DEFAULT_SPEC, time_integration="rk4", grid=dict(DEFAULT_SPEC["grid"], E=[1e4], nu=[0.3])))
     with tempfile.TemporaryDirectory() as d:
         t0 = time.perf_counter()
         run_sweep(tiny, Path(d) / "warm.h5", jobs=jobs, quiet=True, refine=False)
@@ -79,7 +79,9 @@ def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "bench_sweep.json"))
     args = ap.parse_args(argv)
-    spec = validate_spec(DEFAULT_SPEC)
+    # RK4 asked for: the cost of an RK4 point and its scaling over cores (the default grid is
+    # integrated exactly in time since time_integration = "auto": benchmarks/bench_integration.py)
+    spec = validate_spec(dict(DEFAULT_SPEC, time_integration="rk4"))
     points = spec.points()
     jit = warm_jit()
     lo, hi = 0, 512

@@ -157,14 +157,15 @@ def _cmd_run(args) -> int:
         print("change the grid (materials, hypotheses), the form or max_steps and rerun with another --out",
               file=sys.stderr)
         return 3
-    png = _figures(spec, out)
-    if png is None:
-        return 5
     if not args.quiet:
         print(f"\n{summary['n_ok']} ok, {summary['n_unstable']} unstable, {summary['n_rejected']} rejected; "
               f"grid {summary['grid_seconds']:.1f} s, JIT warm-up {summary['jit_seconds']:.1f} s"
               + (" (resumed)" if summary["resumed"] else ""))
-        print(fit_table(out))
+        print(fit_table(out), flush=True)
+    # the figure last: the result file is sealed and its fits printed before matplotlib (1.5 s) starts
+    png = _figures(spec, out)
+    if png is None:
+        return 5
     if not args.silent:
         print(f"\nwrote {out} and {png}")
     return 0

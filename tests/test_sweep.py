@@ -516,8 +516,11 @@ def test_auto_chunks_are_powers_of_two_within_their_limits_and_small_grids_stay_
     P = spec.n_points()
     for jobs in (1, 2, 3):
         cs, why, in_process = choose_chunk(spec, jobs)
-        assert cs & (cs - 1) == 0 and 1 <= cs <= min(MAX_CHUNK, -(-P // (TASKS_PER_WORKER * jobs))), (cs, why)
         assert in_process == (jobs > 1) == ("computed in-process" in why)   # 36 points: less than a worker's start
+        if in_process:       # no workers to balance: one task of the whole small grid, its fixed cost paid once
+            assert cs == P and "the grid's size" in why, (cs, why)
+        else:
+            assert cs & (cs - 1) == 0 and 1 <= cs <= min(MAX_CHUNK, -(-P // (TASKS_PER_WORKER * jobs))), (cs, why)
     assert choose_chunk(validate_spec(small_spec(chunk_size=5)), 2) == (5, "5 points per task (set in the spec)",
                                                                         False)
     with pytest.raises(SpecError, match="chunk_size"):
@@ -535,7 +538,7 @@ def test_the_chunks_are_part_of_a_runs_plan_and_the_run_keeps_them(tmp_path, mon
     bare, planned = plan(inp), plan(inp, jobs=2)
     assert bare.chunks is None and bare.digest == planned.digest
     ch = planned.chunks
-    assert ch.jobs == 2 and ch.chunk_size & (ch.chunk_size - 1) == 0 and "measured" in ch.reason
+    assert ch.jobs == 2 and ch.chunk_size == 36 and "measured" in ch.reason
     assert ch.in_process                               # 36 points: less work than a worker's start
     calls = []
     monkeypatch.setattr(runner, "plan_chunks", lambda spec, jobs: calls.append(jobs) or choices.plan_chunks(spec, jobs))

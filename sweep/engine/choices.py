@@ -695,6 +695,13 @@ def choose_chunk(spec, jobs: int, clock=None):
     total = per_point * P + per_task * -(-P // chunk)
     # less work than starting the workers would cost: the runner computes it itself
     in_process = jobs > 1 and total < WORKER_START_SECONDS * jobs
+    if in_process:      # no workers to balance: tasks of ~TASK_SECONDS, each paying its fixed cost once
+        del limits[f"{TASKS_PER_WORKER} tasks per worker"]
+        why = min(limits, key=limits.get)
+        chunk = int(2 ** np.floor(np.log2(max(min(limits.values()), 1.0))))
+        if chunk >= P:
+            chunk, why = P, "the grid's size"
+        total = per_point * P + per_task * -(-P // chunk)
     reason = (f"{chunk} points per task (measured {per_point * 1e3:.3g} ms per point + "
               f"{per_task * 1e3:.3g} ms per task; limited by {why})")
     if in_process:
