@@ -282,24 +282,33 @@ def locate_points(mesh: TriMesh, points) -> tuple[np.ndarray, np.ndarray]:
     Raises ``ValueError`` naming the first point that lies outside the mesh.
     """
     pts = np.atleast_2d(np.asarray(points, dtype=np.float64))
-    p = mesh.nodes[mesh.tris]                      # (n_tris, 3, 2)
-    S2 = 2.0 * mesh.areas()
     tri = np.empty(len(pts), dtype=np.int64)
     weights = np.empty((len(pts), 3))
     tol = 1e-10
+    # candidates: the triangles whose bounding box (widened far beyond the barycentric tolerance)
+    # holds the point, in index order, so that the first containing one is the one a test of
+    # every triangle finds; the test itself is the same arithmetic, so the weights are the same bits
+    x, y = mesh.nodes[mesh.tris, 0], mesh.nodes[mesh.tris, 1]        # (n_tris, 3) each
+    margin = 1e-8 * float(np.ptp(mesh.nodes, axis=0).max())
+    x_lo = np.minimum(np.minimum(x[:, 0], x[:, 1]), x[:, 2]) - margin
+    x_hi = np.maximum(np.maximum(x[:, 0], x[:, 1]), x[:, 2]) + margin
+    y_lo = np.minimum(np.minimum(y[:, 0], y[:, 1]), y[:, 2]) - margin
+    y_hi = np.maximum(np.maximum(y[:, 0], y[:, 1]), y[:, 2]) + margin
     for n, q in enumerate(pts):
+        cand = np.flatnonzero((x_lo <= q[0]) & (q[0] <= x_hi) & (y_lo <= q[1]) & (q[1] <= y_hi))
+        pc = mesh.nodes[mesh.tris[cand]]                               # (n_cand, 3, 2)
+        S2 = 2.0 * signed_areas(mesh.nodes, mesh.tris[cand])
         # barycentric coordinate of vertex m = area of sub-triangle opposite m / S
-        lam = np.empty((mesh.n_tris, 3))
+        lam = np.empty((cand.size, 3))
         for m in range(3):
-            a, b = p[:, (m + 1) % 3], p[:, (m + 2) % 3]
+            a, b = pc[:, (m + 1) % 3], pc[:, (m + 2) % 3]
             lam[:, m] = ((b[:, 0] - a[:, 0]) * (q[1] - a[:, 1])
                          - (b[:, 1] - a[:, 1]) * (q[0] - a[:, 0])) / S2
         inside = np.flatnonzero(lam.min(axis=1) >= -tol)
         if inside.size == 0:
             raise ValueError(f"point {n} at {q.tolist()} lies outside the mesh")
-        t = inside[0]
-        tri[n] = t
-        weights[n] = lam[t]
+        tri[n] = cand[inside[0]]
+        weights[n] = lam[inside[0]]
     return tri, weights
 
 
