@@ -233,7 +233,24 @@ def render_bench_engine(d: dict) -> str:
         f"{d['mesh'][0]} x {d['mesh'][1]} mesh.\n"
 
 
-RENDER = {"locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+def render_bench_integration(d: dict) -> str:
+    """auto (exact where the scene allows) against RK4 for every point, end to end."""
+    label = {"main": "main job (`python run_sweep.py`), force control", "indent_hold":
+             "indent-and-hold (`specs/indent_hold.toml`), displacement control"}
+    lines = ["| command | points | auto, median s | RK4, s | speed-up | fits differ by (RMS, mm) | "
+             "RK4 steps per point, median / max |", "|---|---|---|---|---|---|---|"]
+    for name in ("main", "indent_hold"):
+        if name not in d:
+            continue
+        r = d[name]
+        lines.append(f"| {label[name]} | {r['points']:,} | {_g(r['auto_wall_s'])} | {_g(r['rk4_wall_s'])} | "
+                     f"{r['speedup']:.1f}x | {r['max_rms_difference_mm']:.1e} | "
+                     f"{r['rk4_median_steps']:,.0f} / {r['rk4_max_steps']:,} |")
+    return "\n".join(lines) + (f"\n\nMeasured {d['created'][:10]} ({d['machine']['cpus']} cores; auto: median of "
+                               f"{d['repeat']} runs, RK4 one run, both in the same benchmark run).\n")
+
+
+RENDER = {"bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
           "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
           "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}

@@ -493,7 +493,8 @@ def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, 
     cases = tuple(c for c in EXACT_CASES if c in cases)
     if fails and (asked == "exact" or not cases):
         why, hyp = fails[0]
-        at = ", ".join(f"{k} = {v}" for k, v in hyp.items() if k in values)
+        # where: only where some cases qualify (else every case fails alike)
+        at = ", ".join(f"{k} = {v}" for k, v in hyp.items() if k in values) if cases else ""
         msg = f"the exact path does not apply: {why}" + (f" (at {at})" if at else "")
         if asked == "exact":
             raise ValueError(msg + "; use time_integration = 'auto' (exact where it applies) or 'rk4'")
