@@ -81,3 +81,19 @@ def test_the_sweep_finds_the_hidden_poisson_ratio_and_every_material_fits_alike(
         assert np.ptp(r) <= 1e-9 * r.max(), (v, r)
     assert abs(refined_nu - 0.4) < 0.02
     assert refined_rms < 0.05                   # 0.1 mm rounding alone gives 0.029 mm RMS
+
+
+def test_a_released_indenter_needs_rk4_which_auto_chooses_and_exact_refuses():
+    """The MR bar is lifted after its hold: the material remembers the push, so no case of the
+    grid qualifies for the exact path; auto says so and integrates by RK4, exact is refused
+    naming the field."""
+    from sweep.engine.spec import SpecError, read_spec
+
+    base = dict(scene="mr_bar", model="three_element", refine=False, time_error_mm=False,
+                hypotheses={"nx": 11, "ny": 5}, grid={"E": [1e4], "nu": [0.3], "C_ela": [3e4], "C_vis": [3e5]})
+    auto = plan(read_spec(base))
+    assert auto["integration"] == "rk4"
+    assert "released at t = 61.001 s" in auto["integration_reason"] and " (at " not in auto["integration_reason"]
+    with pytest.raises(SpecError, match=r"^time_integration: the exact path does not apply: constraints \['push'\] "
+                                        r"are released"):
+        plan(read_spec(dict(base, time_integration="exact")))
