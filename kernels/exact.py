@@ -23,14 +23,30 @@ of group g's prescribed displacement b0_g with no force (displacement control: t
 nodes follow the *elastic* solution of the current prescribed displacements at every
 instant, whatever E and the viscosities; only nu moves them).
 
-The step from lam to Lam holds while every constraint that ever acted still acts: a
-constraint added at t_k has lam = Lam = 0 before t_k, so a set that only grows keeps
-the form (the phase's own KKT system from t_k on). A released constraint (a lifted
-indenter) leaves Lam != 0 after its lam drops to 0: the material remembers it, and the
-form fails. It also fails for unequal Poisson ratios and for the dynamic form (inertia);
-:func:`correspondence_applies` says which. It is a test oracle for the RK4 forms and, for
-qualifying scenes, an exact fast path: one static KKT solve per load and per prescribed
-group, then closed-form time functions.
+The step from lam to Lam needs lam's history: a constraint added at t_k has lam = Lam = 0
+before t_k, so a set that only grows keeps the form (the phase's own KKT system from t_k on).
+A constraint released at t1 (a lifted indenter) has lam = 0 after t1 but not Lam: the
+material remembers the forces it carried. With one release (two phases, the second's
+constraints a subset of the first's), that memory is known in closed form too. Before t1
+every component c of the response (a load, with chi_c = H_l; a prescribed group, with
+chi_c = psi_g) has released multipliers Lam_r = chi_c(t) mu_c,r (mu_c,r from the phase-0
+static solve), so lam_r = mu_c,r (G * d chi_c), cut to 0 at t1, and after it
+
+    Lam_r(t) = mu_c,r phi_c(t),   phi_c = J * d(cut_t1(G * d chi_c)),
+
+the 1D model's strain under the strain history chi_c until t1 and no stress after
+(:func:`release_strain`; for a load, G * d H_l is its profile, so phi_c is H of the profile
+cut at t1). From t1 on, the released constraints' memory is a force A_r mu_c,r phi_c(t) on the
+second phase's system: one more static solve per component, z_c, and
+
+    u(t) = sum_l u1_l' H_l(t) + sum_g v_g' psi_g(t) + sum_c z_c phi_c(t)   (t >= t1),
+
+primes for the second phase's static fields. The form fails for more than one release (or a
+release and an addition), for unequal Poisson ratios, for the dynamic form (inertia), and for a
+three-element material whose prescribed displacement jumps before its release (no
+instantaneous elasticity: an impulse); :func:`correspondence_applies` says which. It is a
+test oracle for the RK4 forms and, for qualifying scenes, an exact fast path: one static KKT
+solve per load and per prescribed group, then closed-form time functions.
 """
 from __future__ import annotations
 
@@ -66,19 +82,125 @@ def correspondence_applies(problem: FEProblem, materials: MaterialBatch, form: s
     if form != "quasi_static":
         return False, "the dynamic form has inertia: no correspondence with the 1D creep law"
     phases = problem.schedule.phases
-    for (_, before), (t1, after) in zip(phases, phases[1:]):
-        gone = [g.name for g in before.groups if not any(g is h for h in after.groups)]
-        if gone:
-            return False, (f"constraints {gone} are released at t = {t1:g} s (e.g. a lift): the material "
-                           "remembers the forces they carried")
+    release = _release(problem.schedule)
+    if release is None:
+        for (_, before), (t1, after) in zip(phases, phases[1:]):
+            gone = [g.name for g in before.groups if not any(g is h for h in after.groups)]
+            if gone:
+                return False, (f"constraints {gone} are released at t = {t1:g} s while others are added or "
+                               "released at other times: only one release, or a set that only grows, has "
+                               "the closed form")
+    elif materials.model == "three_element":
+        jumps = [g.name for g in phases[0][1].groups if np.any(g.b0 != 0) and _jumps(g.profile, release[0])]
+        if jumps:
+            return False, (f"prescribed displacement {jumps} jumps before its release: the three-element "
+                           "material (no instantaneous elasticity) takes an impulse there")
     if not (np.array_equal(materials.nu_ela, materials.nu_vis1)
             and np.array_equal(materials.nu_ela, materials.nu_vis2)):
         return False, "unequal Poisson ratios of spring and dashpots"
     pushed = any(np.any(g.b0 != 0) for _, cs in phases for g in cs.groups)
     if not problem.loads and not pushed:
         return False, "no loads and no prescribed displacement: nothing moves"
-    return True, ("force and displacement control" if problem.loads and pushed else
-                  "displacement control" if pushed else "force control")
+    case = ("force and displacement control" if problem.loads and pushed else
+            "displacement control" if pushed else "force control")
+    return True, case + (", released" if release is not None else "")
+
+
+def _release(schedule):
+    """(t1, released groups) where the schedule is one release: two phases, the second's groups a
+    strict subset of the first's (by identity); else None."""
+    phases = schedule.phases
+    if len(phases) != 2:
+        return None
+    (_, first), (t1, second) = phases
+    if not all(any(g is h for h in first.groups) for g in second.groups):
+        return None
+    gone = [g for g in first.groups if not any(g is h for h in second.groups)]
+    return (float(t1), gone) if gone else None
+
+
+def _left(profile, t):
+    """The profile's value just before t (its left limit)."""
+    tt, vv = profile.times, profile.values
+    k = int(np.searchsorted(tt, t, side="left")) - 1
+    if k < 0:
+        return 0.0 if t <= 0 else float(vv[0])
+    if k >= len(tt) - 1:
+        return float(vv[-1])
+    return float(vv[k] + (t - tt[k]) * (vv[k + 1] - vv[k]) / (tt[k + 1] - tt[k]))
+
+
+def _jumps(profile, t1) -> bool:
+    """Does the profile jump on [0, t1) (a value at t = 0 other than 0 is a jump from rest)?"""
+    tt, vv = profile.times, profile.values
+    if profile(0.0) != 0.0:
+        return True
+    return any(tt[k] == tt[k + 1] and vv[k] != vv[k + 1] and 0 < tt[k] < t1 for k in range(len(tt) - 1))
+
+
+def _truncated(profile, t1):
+    """The profile on [0, t1), then 0 (a load taken off at t1)."""
+    from .constraints import PiecewiseLinear
+
+    tt = [t for t in profile.times if t < t1]
+    vv = [v for t, v in zip(profile.times, profile.values) if t < t1]
+    return PiecewiseLinear(tuple(tt) + (t1, t1), tuple(vv) + (_left(profile, t1), 0.0))
+
+
+def release_strain(profile, t1, model, t, E, C_ela=0.0, C_vis=np.inf):
+    """Strain (n_t, P) at times ``t`` >= t1 of the 1D model under the strain history ``profile``
+    on [0, t1) and no stress from t1 on (the indenter lifted): the time function of a released
+    prescribed displacement (module docstring). Per piece of the history the internal strain obeys
+    a linear ODE with constant coefficients, solved in closed form:
+
+    * three-element (Kelvin E || C_ela in series with C_vis): the Kelvin strain e_k obeys
+      e_k' = beta s - alpha e_k under a strain rate s, alpha = E / (C_ela + C_vis),
+      beta = C_vis / (C_ela + C_vis); after the release the series dashpot stops and e_k decays
+      at E / C_ela; the strain is e_v(t1) + e_k(t);
+    * Maxwell (E in series with C): the elastic strain e_e' = s - (E / C) e_e, jumps of the
+      history go to the spring; after the release e_e = 0 and the strain is e_v(t1);
+    * elastic: 0 after the release.
+    The three-element history must not jump (:func:`correspondence_applies` refuses it)."""
+    t = np.atleast_1d(np.asarray(t, dtype=np.float64))[:, None]
+    E, C_ela, C_vis = (np.atleast_1d(np.asarray(x, dtype=np.float64)) for x in (E, C_ela, C_vis))
+    P = max(E.size, C_ela.size, C_vis.size)
+    E, C_ela, C_vis = (np.broadcast_to(x, (P,)) for x in (E, C_ela, C_vis))
+    if model == "elastic":
+        return np.zeros((t.shape[0], P))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if model == "maxwell":
+            alpha, beta = np.where(np.isfinite(C_vis), E / C_vis, 0.0), np.ones(P)
+        else:
+            fin = np.isfinite(C_vis)
+            alpha = np.where(fin, E / (C_ela + C_vis), 0.0)
+            beta = np.where(fin, C_vis / (C_ela + C_vis), 1.0)
+    e = np.zeros(P)                                     # the spring's (Kelvin) strain
+    e = e + profile(0.0)                                # a jump from rest at t = 0 (Maxwell, elastic only)
+    # the history's pieces on [0, t1): before its first time and after its last it holds (slope 0),
+    # and the internal strain relaxes there too
+    tt, vv = (0.0,) + tuple(profile.times) + (max(t1, profile.times[-1]),), \
+        (profile(0.0),) + tuple(profile.values) + (profile.values[-1],)
+    for k in range(len(tt) - 1):
+        a, b = max(tt[k], 0.0), min(tt[k + 1], t1)
+        if tt[k + 1] == tt[k]:
+            if 0 < tt[k] < t1:
+                e = e + (vv[k + 1] - vv[k])             # a later jump: to the spring
+            continue
+        if b <= a:
+            continue
+        slope = (vv[k + 1] - vv[k]) / (tt[k + 1] - tt[k])
+        tau = b - a
+        decay = np.exp(-alpha * tau)
+        grow = np.where(alpha > 0, -np.expm1(-alpha * tau) / np.where(alpha > 0, alpha, 1.0), tau)
+        e = e * decay + slope * beta * grow
+    total = _left(profile, t1)
+    flow = total - e                                     # the series dashpot's strain, frozen from t1
+    if model == "maxwell":
+        return np.broadcast_to(flow, (t.shape[0], P)).copy()
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        rate = np.where(C_ela > 0, E / np.where(C_ela > 0, C_ela, 1.0), np.inf)
+        kelvin = np.where(np.isinf(rate), 0.0, e * np.exp(-rate * np.maximum(t - t1, 0.0)))
+    return flow + kelvin
 
 
 def _history(profile, model, t, E, C_ela, C_vis):
@@ -144,6 +266,7 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
         if k not in (1, n_cols):
             raise ValueError(f"load or constraint {name!r} has {k} columns; the others have {n_cols}")
     phase_of = np.array([problem.schedule.active(t) for t in t_out], dtype=np.int64)
+    release = _release(problem.schedule)
     psi = {id(g): np.array([g.profile(t) for t in t_out]) for _, _, g in pushed}
     obs_rows = np.arange(n_obs)
     for nu_val in np.unique(nu):
@@ -175,6 +298,30 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
                 ov = v if observe is None else observe @ v
                 acc += ov[:, inv][None] * psi[id(g)][ti][:, None, None]
                 parts.append((v, inv, np.repeat(psi[id(g)][ti][:, None], sel.size, axis=1)))
+            if release is not None and p == 1:
+                # a release: the constraints lifted at t1 keep acting through the material's memory,
+                # each phase-0 component's released multipliers with its own time function
+                t1, gone = release
+                cs0 = phases[0][1]
+                m0 = cs0.n_constraints
+                kkt0 = problem.static_kkt(0, _ratio(lam1, mu1))
+                rel = [(r, g) for r, g in _rows(cs0) if any(g is h for h in gone)]
+                mat = (materials.model, t_out[ti], materials.E[sel], materials.C_ela[sel], materials.C_vis[sel])
+                comps = []
+                for ld in problem.loads:
+                    _, lam = kkt0.solve(_columns(ld.f0, cols), np.zeros((m0, cols.size)), scale=mu1)
+                    comps.append((lam, _history(_truncated(ld.profile, t1), *mat)))
+                for _, r, g in (x for x in pushed if x[0] == 0):
+                    c = np.zeros((m0, cols.size))
+                    c[r:r + g.A.shape[1]] = -_columns(g.b0, cols)
+                    _, lam = kkt0.solve(np.zeros((n, cols.size)), c, scale=mu1)
+                    comps.append((lam, release_strain(g.profile, t1, *mat)))
+                for lam, phi in comps:
+                    force = sum(g.A @ lam[r:r + g.A.shape[1]] for r, g in rel)      # A_r lam_r (N at E = 1 Pa)
+                    z, _ = kkt.solve(force, np.zeros((m, cols.size)), scale=mu1)
+                    oz = z if observe is None else observe @ z
+                    acc += oz[:, inv][None] * phi[:, None, :]
+                    parts.append((z, inv, phi))
             u[np.ix_(ti, obs_rows, sel)] = acc
             if parts:
                 peak[sel] = np.maximum(peak[sel], _peak(parts))

@@ -46,13 +46,20 @@ def test_exact_path_refuses_scenes_that_do_not_qualify():
     mesh = rectangle_mesh(0.075, 0.03, 8, 4)
     top = mesh.boundary_nodes("top")
     mats = material_batch("three_element", E=1e4, C_ela=1e4, C_vis=1e5, nu=0.3)
-    floor, push = fixed_floor(mesh), pushed_nodes(mesh, [top[4]], -1e-3, PiecewiseLinear.ramp_hold(1.0))
-    released = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
-        ((0.0, ConstraintSet((floor, push))), (2.0, ConstraintSet((floor,))))))
-    ok, why = correspondence_applies(released, mats, "quasi_static")
-    assert not ok and "released at t = 2 s" in why and "push" in why
+    floor = fixed_floor(mesh)
+    a = pushed_nodes(mesh, [top[2]], -1e-3, PiecewiseLinear.ramp_hold(1.0))
+    b = pushed_nodes(mesh, [top[6]], -1e-3, PiecewiseLinear.ramp_hold(1.0))
+    twice = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, a, b))), (2.0, ConstraintSet((floor, b))), (3.0, ConstraintSet((floor,))))))
+    ok, why = correspondence_applies(twice, mats, "quasi_static")
+    assert not ok and "released at t = 2 s" in why and "only one release" in why
     with pytest.raises(ValueError, match="does not apply"):
-        simulate_exact(released, mats, [1.0])
+        simulate_exact(twice, mats, [1.0])
+    jump = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, pushed_nodes(mesh, [top[4]], -1e-3)))), (2.0, ConstraintSet((floor,))))))
+    ok, why = correspondence_applies(jump, mats, "quasi_static")
+    assert not ok and "jumps before its release" in why
+    assert correspondence_applies(jump, material_batch("maxwell", E=1e4, C=1e5, nu=0.3), "quasi_static")[0]
     prob = lopsided_problem(PiecewiseLinear.constant())
     assert "dynamic" in correspondence_applies(prob, mats, "dynamic")[1]
     uneq = material_batch("three_element", E=1e4, C_ela=1e4, C_vis=1e5, nu=0.3, nu_vis2=0.2)
@@ -174,3 +181,58 @@ def test_shared_load_columns_give_the_per_point_columns_result():
     with pytest.raises(ValueError, match="load_column"):
         simulate_exact(FEProblem(mesh, 0.075, 1185.0, sched, [Load("w", f, prof)]), mats, t,
                        load_column=np.full(7, 3))
+
+
+def released_problem(with_force: bool):
+    """The MR bar's kind of history: five top nodes pushed 1-2 mm over 1 s, held, the indenter
+    lifted at 3 s (the surface set free); optionally a pressure acting throughout."""
+    mesh = rectangle_mesh(0.055, 0.025, 22, 10, "union_jack")
+    top = mesh.boundary_nodes("top")
+    floor = fixed_floor(mesh)
+    push = pushed_nodes(mesh, top[9:14], -np.linspace(1e-3, 2e-3, 5), PiecewiseLinear.ramp_hold(1.0))
+    loads = [Load("w", edge_pressure_load(mesh, 0.055, 0.01, 0.02, 1500.0), PiecewiseLinear.constant(1.0))] \
+        if with_force else []
+    return FEProblem(mesh, 0.055, 1050.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, push))), (3.0, ConstraintSet((floor,))))), loads)
+
+
+@pytest.mark.parametrize("with_force", [False, True])
+@pytest.mark.parametrize("model,kw", [("elastic", dict(E=1.2e4)), ("maxwell", dict(E=1.2e4, C=3e4)),
+                                      ("three_element", dict(E=1.2e4, C_ela=2e4, C_vis=2e5)),
+                                      ("three_element", dict(E=5e3, C_ela=1e3, C_vis=1e6))])
+def test_a_released_indenter_is_exact_too_as_rk4_shows(with_force, model, kw):
+    """After the lift the released constraints act through the material's memory: the closed form
+    (one more static solve, the 1D strain after a release) is RK4's answer at every output time,
+    before and after the release, to RK4's own error."""
+    prob = released_problem(with_force)
+    mats = material_batch(model, nu=np.array([0.3, 0.42]), **kw)
+    ok, case = correspondence_applies(prob, mats, "quasi_static")
+    assert ok and case.endswith(", released")
+    t = np.array([0.5, 1.0, 2.0, 3.0, 3.2, 4.0, 6.0, 10.0])
+    ex = simulate_exact(prob, mats, t)
+    rk, fine = simulate(prob, mats, t, dt=0.002), simulate(prob, mats, t, dt=0.001)
+    scale = np.abs(fine.u).max()
+    assert scale > 1e-3
+    late = t >= 3.0
+    assert np.abs(fine.u[late]).max() > 1e-6 * scale or model == "elastic"      # it has not all recovered
+    rk4_error = np.abs(rk.u - fine.u).max() * 16 / 15
+    assert np.abs(ex.u - fine.u).max() <= max(rk4_error, 1e-11 * scale)
+
+
+def test_the_strain_left_after_a_release_is_the_closed_form_of_each_model():
+    """The 1D time function of a released push, by hand: a ramp to strain 1 over 1 s, held to 3 s,
+    then no stress. Maxwell (tau = C / E = 2.5 s): the spring's strain 2.5 (1 - e^-0.4) e^-0.8 is
+    recovered at once, the dashpot's stays; three-element: its Kelvin part then creeps back."""
+    from kernels.exact import release_strain
+
+    ramp = PiecewiseLinear.ramp_hold(1.0)
+    t = np.array([3.0, 4.0, 10.0])
+    spring = 2.5 * (1 - np.exp(-0.4)) * np.exp(-0.8)
+    assert np.allclose(release_strain(ramp, 3.0, "maxwell", t, 1.2e4, 0.0, 3e4)[:, 0], 1 - spring, rtol=1e-13)
+    assert np.all(release_strain(ramp, 3.0, "elastic", t, 1.2e4)[:, 0] == 0)
+    # three-element with E = 1e4, C_ela = 1e4, C_vis = 1e4: e_k' = (s C_vis - E e_k) / (C_ela + C_vis)
+    a, b = 1e4 / 2e4, 0.5
+    ek1 = b * (1 - np.exp(-a)) / a                         # end of the ramp
+    ek3 = ek1 * np.exp(-2 * a)                             # end of the hold
+    expect = (1 - ek3) + ek3 * np.exp(-(t - 3.0))          # the series dashpot stays, Kelvin relaxes at E / C_ela
+    assert np.allclose(release_strain(ramp, 3.0, "three_element", t, 1e4, 1e4, 1e4)[:, 0], expect, rtol=1e-13)

@@ -83,17 +83,34 @@ def test_the_sweep_finds_the_hidden_poisson_ratio_and_every_material_fits_alike(
     assert refined_rms < 0.05                   # 0.1 mm rounding alone gives 0.029 mm RMS
 
 
-def test_a_released_indenter_needs_rk4_which_auto_chooses_and_exact_refuses():
-    """The MR bar is lifted after its hold: the material remembers the push, so no case of the
-    grid qualifies for the exact path; auto says so and integrates by RK4, exact is refused
-    naming the field."""
-    from sweep.engine.spec import SpecError, read_spec
+def test_the_mr_bar_released_after_its_hold_is_exact_in_time_as_rk4_shows():
+    """The MR bar is pushed, held and lifted: one release, so the plan integrates it exactly (the
+    released push acting through the material's memory), says so, and keeps the warning that a
+    recovery fixes only C/E ratios. On the scene's own problem the markers at the deformed and the
+    stationary frame are RK4's within RK4's error, for materials that recover fast and slowly."""
+    from sweep.engine.spec import read_spec
 
     base = dict(scene="mr_bar", model="three_element", refine=False, time_error_mm=False,
-                hypotheses={"nx": 11, "ny": 5}, grid={"E": [1e4], "nu": [0.3], "C_ela": [3e4], "C_vis": [3e5]})
-    auto = plan(read_spec(base))
-    assert auto["integration"] == "rk4"
-    assert "released at t = 61.001 s" in auto["integration_reason"] and " (at " not in auto["integration_reason"]
-    with pytest.raises(SpecError, match=r"^time_integration: the exact path does not apply: constraints \['push'\] "
-                                        r"are released"):
-        plan(read_spec(dict(base, time_integration="exact")))
+                hypotheses={"nx": 22, "ny": 10}, grid={"E": [1e4, 2e4], "nu": [0.3], "C_ela": [3e4], "C_vis": [3e5]})
+    spec = plan(read_spec(base))
+    assert spec["integration"] == "exact" and "release" in spec["integration_reason"]
+    assert any("ratios" in w for w in spec["warnings"])
+    scene = spec.scene
+    hyp = scene.check(dict(spec["hypotheses"]))
+    prob = scene.problem(hyp, 0.0)
+    obs, _ = scene.observation(hyp, prob.mesh, np.ones(len(scene.labels()), bool))
+    mats = material_batch("three_element", E=np.array([1e4, 2e4, 8e3]), nu=np.array([0.3, 0.45, 0.35]),
+                          C_ela=np.array([3e4, 1e3, 3e5]), C_vis=np.array([3e5, 3e6, 3e4]))
+    assert correspondence_applies(prob, mats, "quasi_static") == (True, "displacement control, released")
+    t = scene.t_out(hyp)
+    assert len(t) == 2 and t[1] > t[0] > 1.0                     # deformed, then after the release
+    ex = simulate_exact(prob, mats, t, observe=obs).u
+    coarse = simulate(prob, mats, t, observe=obs, safety=0.25)
+    fine = simulate(prob, mats, t, observe=obs, safety=0.125)
+    assert all(s == "ok" for s in fine.status)
+    scale = np.abs(fine.u).max()
+    assert np.abs(fine.u[1]).max() > 1e-3 * scale                # not every marker recovered
+    rk4_error = np.abs(coarse.u - fine.u).max() * 16 / 15
+    assert np.abs(ex - fine.u).max() <= max(rk4_error, 1e-11 * scale)
+    rk4 = plan(read_spec(dict(base, time_integration="rk4")))
+    assert rk4["integration"] == "rk4"

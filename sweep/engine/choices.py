@@ -18,8 +18,8 @@ Form: both forms are run at the grid's least damped corners on the coarsest mesh
 and the marker difference at the compared times decides (:func:`choose_form`).
 
 Time integration (:func:`choose_integration`): exact in time (kernels/exact.py) wherever the
-scene's linear structure allows it (one Poisson ratio, no inertia, no constraint released),
-else RK4.
+scene's linear structure allows it (one Poisson ratio, no inertia, constraints that only grow or
+are released once), else RK4.
 
 Step: step halving (Richardson, RK4 order 4) on a lattice of material points
 (:func:`choose_time_step`), only where RK4 runs.
@@ -453,10 +453,18 @@ EXACT_CASES = {
 }
 
 
+#: the suffix kernels.correspondence_applies gives a case with a release, and what the reason says of it
+RELEASED = ", released"
+RELEASE_TEXT = ("the indenter's release at its lift time in closed form too: after it the released constraints "
+                "act through the material's memory, each component's field (one more static solve) times the 1D "
+                "model's strain after a release of its history")
+
+
 class Integration(NamedTuple):
     """The plan's time integration: ``integration`` 'exact' (exact in time where a group qualifies,
     RK4 for any other) or 'rk4'; ``rk4_needed``: some group of the grid runs RK4 (its step must be
-    chosen); ``cases``: the exact path's cases met ('force control', ...); ``reason``: stored text."""
+    chosen); ``cases``: the exact path's cases met ('force control', ..., and 'released' where an
+    indenter is lifted); ``reason``: stored text."""
 
     integration: str
     rk4_needed: bool
@@ -471,7 +479,8 @@ def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, 
     Decided on the structure, not by a run: the grid's hypothesis cases (:func:`spec_cases`: every
     categorical value and both ends of every numeric axis, the offset's too) are built on the
     coarsest mesh level and each asked whether the correspondence principle holds for it
-    (quasi-static, one Poisson ratio, no constraint released). ValueError where ``asked`` is
+    (quasi-static, one Poisson ratio, constraints that only grow or are released once).
+    ValueError where ``asked`` is
     'exact' and some case does not qualify."""
     from .scene_check import spec_cases
 
@@ -490,7 +499,8 @@ def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, 
             cases.add(why)
         else:
             fails.append((why, hyp))
-    cases = tuple(c for c in EXACT_CASES if c in cases)
+    released = any(c.endswith(RELEASED) for c in cases)
+    cases = tuple(c for c in EXACT_CASES if c in {x.removesuffix(RELEASED) for x in cases})
     if fails and (asked == "exact" or not cases):
         why, hyp = fails[0]
         # where: only where some cases qualify (else every case fails alike)
@@ -499,14 +509,16 @@ def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, 
         if asked == "exact":
             raise ValueError(msg + "; use time_integration = 'auto' (exact where it applies) or 'rk4'")
         return Integration("rk4", True, (), f"RK4 for every point: {msg}")
-    text = "; ".join(EXACT_CASES[c] for c in cases)
+    text = "; ".join(EXACT_CASES[c] for c in cases) + (f"; {RELEASE_TEXT}" if released else "")
+    cases = cases + (("released",) if released else ())
     if fails:
         why, hyp = fails[0]
         at = ", ".join(f"{k} = {v}" for k, v in hyp.items() if k in values)
         return Integration("exact", True, cases, f"exact in time where it applies ({text}); RK4 where it does "
                            f"not: {why}" + (f" (at {at})" if at else ""))
     return Integration("exact", False, cases, f"exact in time (kernels/exact.py) for every point: {text}; no "
-                       "RK4 step to choose; RK4 cross-checks one point of each group (the one it integrates in the fewest steps) at dt_fraction")
+                       "RK4 step to choose; RK4 cross-checks one point of each group (the one it integrates in "
+                       "the fewest steps) at dt_fraction")
 
 
 #: the default marker error budget of the time integration (mm): a tenth of the mesh budget,
