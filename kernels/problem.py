@@ -131,6 +131,12 @@ class FEProblem:
             self._kkt.popitem(last=False)
         return f
 
+    def release_kkt(self) -> None:
+        """Drop the RK4 factorizations made so far (the static ones of :meth:`static_kkt` stay): a
+        problem the exact path serves needs them only for its one RK4 cross-check. Shared with
+        every :meth:`with_loads` copy."""
+        self._kkt.clear()
+
     def static_kkt(self, phase: int, ratio: float) -> StaticKKT:
         """``[[J^mu + ratio J^lambda, -A], [-A^T, 0]]`` of one constraint phase for a few static
         solves (:class:`~kernels.kkt.StaticKKT`), made once per (phase, ratio) and cached (the

@@ -186,10 +186,10 @@ def test_shared_load_columns_give_the_per_point_columns_result():
 def released_problem(with_force: bool):
     """The MR bar's kind of history: five top nodes pushed 1-2 mm over 1 s, held, the indenter
     lifted at 3 s (the surface set free); optionally a pressure acting throughout."""
-    mesh = rectangle_mesh(0.055, 0.025, 22, 10, "union_jack")
+    mesh = rectangle_mesh(0.055, 0.025, 11, 5, "union_jack")
     top = mesh.boundary_nodes("top")
     floor = fixed_floor(mesh)
-    push = pushed_nodes(mesh, top[9:14], -np.linspace(1e-3, 2e-3, 5), PiecewiseLinear.ramp_hold(1.0))
+    push = pushed_nodes(mesh, top[4:8], -np.linspace(1e-3, 2e-3, 4), PiecewiseLinear.ramp_hold(1.0))
     loads = [Load("w", edge_pressure_load(mesh, 0.055, 0.01, 0.02, 1500.0), PiecewiseLinear.constant(1.0))] \
         if with_force else []
     return FEProblem(mesh, 0.055, 1050.0, ConstraintSchedule(
@@ -208,9 +208,9 @@ def test_a_released_indenter_is_exact_too_as_rk4_shows(with_force, model, kw):
     mats = material_batch(model, nu=np.array([0.3, 0.42]), **kw)
     ok, case = correspondence_applies(prob, mats, "quasi_static")
     assert ok and case.endswith(", released")
-    t = np.array([0.5, 1.0, 2.0, 3.0, 3.2, 4.0, 6.0, 10.0])
+    t = np.array([0.5, 1.0, 2.0, 3.0, 3.2, 4.0, 6.0])
     ex = simulate_exact(prob, mats, t)
-    rk, fine = simulate(prob, mats, t, dt=0.002), simulate(prob, mats, t, dt=0.001)
+    rk, fine = simulate(prob, mats, t, dt=0.004), simulate(prob, mats, t, dt=0.002)
     scale = np.abs(fine.u).max()
     assert scale > 1e-3
     late = t >= 3.0

@@ -33,6 +33,12 @@ class BoundedCache:
         self._trim()
         return self._d[key]
 
+    def first(self, key) -> bool:
+        """True the first time ``key`` is asked for (it is then kept, as an entry of None)."""
+        new = key not in self._d
+        self.get(key, lambda: None)
+        return new
+
     def _trim(self) -> None:
         while len(self._d) > 1 and (len(self._d) > self.max_entries or (
                 self.size_of is not None and self.nbytes() > self.max_bytes)):
@@ -77,8 +83,12 @@ def describe() -> list:
 
 #: scene digest -> SceneModel (a worker sees one or two scenes; the analyses a few)
 SCENES = BoundedCache("scenes", 8)
-#: (scene, problem key) -> FE problem with its factorizations
-PROBLEMS = BoundedCache("problems", 16, max_bytes=2 << 30, size_of=lambda p: p.nbytes())
+#: (scene, problem key) -> FE problem with its factorizations (64: a chunk of the MR bar's grid
+#: spans its 54 (push depth, bar position) problems; the bytes bound keeps 3D ones few)
+PROBLEMS = BoundedCache("problems", 64, max_bytes=2 << 30, size_of=lambda p: p.nbytes())
+#: (scene, problem key) -> the exact path's RK4 cross-check of that problem already made in this
+#: process (a worker checks each problem once, not once per chunk)
+CROSSCHECKED = BoundedCache("cross-checked problems", 4096)
 #: (scene, hypotheses, compared markers) -> marker operator (or the ValueError building it gave)
 OBSERVATIONS = BoundedCache("observations", 64)
 #: scene digest -> scene source, for the mesh check's per-case cache (keyed by digest)

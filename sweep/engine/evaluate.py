@@ -7,6 +7,8 @@ observation-only hypotheses (where the markers sit) share one simulation.
 """
 from __future__ import annotations
 
+import hashlib
+import json
 import time
 from typing import NamedTuple
 
@@ -72,7 +74,7 @@ def cached_observation(scene, hyp: dict, mesh, compared):
     return caches.OBSERVATIONS.get(key, make)
 
 
-def evaluate_points(spec: dict, params: dict, crosscheck: bool = True) -> dict:
+def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str | None = None) -> dict:
     """Simulate the points ``params`` ({name: (n,) array}) of a validated spec's ``data``.
 
     Returns a dict of arrays: status (n,) int8, reason (n,) str, disp_mm
@@ -87,7 +89,8 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True) -> dict:
     marker placement of the group at once (a stacked operator), and the points'
     displacements, statuses and error estimates are gathered from it by indexing.
 
-    ``crosscheck``: run one simulation of each exact group by RK4 too (the grid's check of
+    ``crosscheck``: run one simulation of each exact group by RK4 too, once per FE problem and
+    ``run`` (a run's identity; default the spec's) in a process (:data:`caches.CROSSCHECKED`; the grid's check of
     the exact path, stored per point). A refinement's or an analysis' evaluations, one or a
     few points each at ever new parameters, leave it out: on the default sweep it was 22 of
     the refinement's 36 s, and the grid's groups have already checked the path.
@@ -147,7 +150,9 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True) -> dict:
     bounds = np.flatnonzero(np.diff(group[order])) + 1
     batch = Batch(scene=scene, spec=spec, model=model, form=form, step_fraction=step_fraction,
                   compared=compared, mat_names=mat_names, cols=cols, offsets=offsets, combo=combo,
-                  checked=checked, mesh_rel=mesh_rel, time_rel=time_rel, crosscheck=crosscheck)
+                  checked=checked, mesh_rel=mesh_rel, time_rel=time_rel, crosscheck=crosscheck,
+                  sweep_token=(run or hashlib.sha256(json.dumps(spec, sort_keys=True, default=str).encode()
+                                                     ).hexdigest()) if crosscheck else "")
     for idx in np.split(order, bounds):
         if group[idx[0]] >= 0:
             _evaluate_group(batch, idx, out)
@@ -172,6 +177,7 @@ class Batch(NamedTuple):
     mesh_rel: np.ndarray     # (n,) relative mesh error of each point (NaN: not estimated)
     time_rel: np.ndarray     # (n,) relative time error of each point
     crosscheck: bool         # RK4 cross-check of one simulation of each exact group
+    sweep_token: str         # the sweep's identity: each problem is cross-checked once per sweep
 
 
 def _evaluate_group(batch: Batch, idx, out):
@@ -179,7 +185,7 @@ def _evaluate_group(batch: Batch, idx, out):
     import scipy.sparse as sp
 
     scene, spec, model, form, step_fraction, compared, mat_names, cols, offsets, combo, checked, mesh_rel, \
-        time_rel, crosscheck = batch
+        time_rel, crosscheck, _ = batch
 
     t0 = time.perf_counter()
     n_states, n_obs = out["disp_mm"].shape[1:3]
@@ -240,7 +246,9 @@ def _evaluate_group(batch: Batch, idx, out):
             # checked against RK4 on one simulation of the group
             res = simulate_exact(per_offset, mats, t_out, observe=stack, load_column=off_col)
             diff_mm, checked_col = np.nan, 0
-            if crosscheck:
+            # once per FE problem, sweep and process: every chunk of a grid meets the same problems
+            ckey = (batch.sweep_token, scene.problem_key(hyp0, float(offsets[idx[0]])))
+            if crosscheck and caches.CROSSCHECKED.first(ckey):
                 # the group's material that RK4 integrates in the fewest steps (the largest stable
                 # step): the check is of the exact path on this geometry, which any material shows,
                 # and the stiffest one of a wide grid costs thousands of steps
@@ -249,6 +257,7 @@ def _evaluate_group(batch: Batch, idx, out):
                                                                 for ld in loads]), mats.take([checked_col]))
                 diff_mm = float(np.abs(check.u[..., 0] - res.u[..., checked_col]).max()) * 1e3 \
                     if check.status[0] == "ok" else np.nan
+                base.release_kkt()        # the RK4 factors served the check only (MBs per problem)
         else:
             res = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col) for ld in loads]), mats)
     except ValueError as exc:

@@ -14,6 +14,7 @@ import signal
 import sys
 import threading
 import time
+import uuid
 import warnings
 from pathlib import Path
 from typing import NamedTuple
@@ -97,10 +98,23 @@ def shutdown_workers(kill: bool = False) -> None:
                 proc.kill()
 
 
+#: loky restarts a worker whose memory grew more than 300 MB since its start, taking it for a
+#: leak; the engine's per-process caches are meant to grow (FE problems up to 2 GiB,
+#: sweep.engine.caches), and a restarted worker rebuilds every problem: on the MR bar's 54
+#: problems (26 MB each) the workers were replaced after every task. Bounded above our caches.
+WORKER_MEMORY_GROWTH_BYTES = 4 << 30
+
+
 def _worker_setup(runner_pid):
     if runner_pid is not None and os.getpid() != runner_pid:
         _start_watchdog(runner_pid)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
+        try:
+            from joblib.externals.loky import process_executor
+            process_executor._MAX_MEMORY_LEAK_SIZE = max(process_executor._MAX_MEMORY_LEAK_SIZE,
+                                                         WORKER_MEMORY_GROWTH_BYTES)
+        except (ImportError, AttributeError):      # another loky: its own guard stays
+            pass
         try:   # Ctrl-C in a terminal reaches the workers too: only the parent decides when to stop
             signal.signal(signal.SIGINT, signal.SIG_IGN)
         except ValueError:      # not the main thread (a dask worker thread)
@@ -135,10 +149,11 @@ def prestart_workers(jobs: int) -> threading.Thread:
     return thread
 
 
-def _evaluate_chunk(spec_data, c, params, runner_pid=None):
-    """One chunk, in a worker (``runner_pid``: the runner's pid) or in the runner itself (None)."""
+def _evaluate_chunk(spec_data, c, params, runner_pid=None, run=None):
+    """One chunk, in a worker (``runner_pid``: the runner's pid) or in the runner itself (None);
+    ``run``: the run's identity (each FE problem is cross-checked once per run and process)."""
     _worker_setup(runner_pid)
-    res = evaluate_points(spec_data, params)
+    res = evaluate_points(spec_data, params, run=run)
     errs = chunk_errors(spec_data, res["disp_mm"])
     if spec_data["store"] == "errors":        # nothing to send back or keep but the errors
         del res["disp_mm"]
@@ -338,6 +353,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
     jobs, backend, scheduler, _, quiet, _, refine = opts
 
     jit_s = warm_jit()
+    run = uuid.uuid4().hex          # this run's identity: its workers cross-check each problem once
     t0 = time.perf_counter()
     bar = tqdm(total=P, initial=P - sum(min(cs, P - c * cs) for c in todo), unit="pt", disable=quiet,
                desc=spec["name"][:40], smoothing=0.05)
@@ -355,7 +371,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
             # in-process (no pickling, same results) for one job, or where one chunk is left: starting
             # workers for a single task would cost more than the task
             if backend == "loky" and (jobs == 1 or len(todo) <= 1):
-                results = (_evaluate_chunk(spec.data, c, p) for c, p in tasks())
+                results = (_evaluate_chunk(spec.data, c, p, None, run) for c, p in tasks())
             else:
                 if prestart is not None:
                     prestart.join()        # its workers are the grid's
@@ -368,7 +384,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
                                       backend=None if backend == "dask" else backend)
                 pid = os.getpid()
-                results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p, pid) for c, p in tasks())
+                results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p, pid, run) for c, p in tasks())
                 stack.callback(results.close)       # closed (and cancelled) inside the warning filter
             if stop.requested:
                 raise KeyboardInterrupt
