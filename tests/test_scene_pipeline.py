@@ -31,8 +31,11 @@ def test_shipped_scene_files_reproduce_the_recorded_displacements(tmp_path, name
     A later change of defaults (mesh, step, form) must show up here, deliberately."""
     # the recorded meshes (24 x 10, 44 x 20): the engine's own choice now measures the error at the
     # grid's largest displacement and picks finer ones (issue 10), a deliberate change pinned here
+    # RK4 asked for (the default one in its file): the recordings are RK4's, and the default now
+    # integrates both grids exactly in time (tests/test_indent_hold.py, tests/test_exact.py check that)
     if spec is None:
-        s = validate_spec(dict(DEFAULT_SPEC, hypotheses=dict(DEFAULT_SPEC["hypotheses"], nx=24, ny=10)))
+        s = validate_spec(dict(DEFAULT_SPEC, time_integration="rk4",
+                               hypotheses=dict(DEFAULT_SPEC["hypotheses"], nx=24, ny=10)))
     else:
         s = load_spec_file(DATA / spec)
     out = tmp_path / "r.h5"
