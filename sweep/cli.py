@@ -111,6 +111,8 @@ def _cmd_run(args) -> int:
         if spec.data.get("integration_reason"):
             print(f"time: {spec['integration_reason']}")
         print(f"mesh: {spec['mesh_reason']}")
+        if spec.data.get("grid_level"):
+            print(f"grid mesh: {spec['grid_mesh_reason']}")
         print(f"step: {spec['dt_reason']}")
         if spec.chunks is not None and spec.chunks.jobs is not None:    # planned now (a resume keeps the file's)
             print(f"chunks: {spec.chunks.reason}")
@@ -159,7 +161,9 @@ def _cmd_run(args) -> int:
         return 3
     if not args.quiet:
         print(f"\n{summary['n_ok']} ok, {summary['n_unstable']} unstable, {summary['n_rejected']} rejected; "
-              f"grid {summary['grid_seconds']:.1f} s, JIT warm-up {summary['jit_seconds']:.1f} s"
+              f"grid {summary['grid_seconds']:.1f} s"
+              + (f", budget mesh {summary['budget_mesh_seconds']:.1f} s" if spec.data.get("grid_level") else "")
+              + f", JIT warm-up {summary['jit_seconds']:.1f} s"
               + (" (resumed)" if summary["resumed"] else ""))
         print(fit_table(out), flush=True)
     # the figure last: the result file is sealed and its fits printed before matplotlib (1.5 s) starts

@@ -387,6 +387,84 @@ def choose_mesh(scene, hyp: dict, values: dict, compared, model: str = "elastic"
                                                        level=[int(a) for a in chosen], lattice=lattices[chosen])
 
 
+class GridMesh(NamedTuple):
+    """The mesh the grid ranks on (:func:`choose_grid_mesh`). ``level``: None (the budget mesh for
+    every point) or a dict stored in the plan: {'level': [nx, ny(, nz)], 'hypotheses': its mesh
+    hypotheses, 'mesh_estimate'} (what the grid's points are computed and estimated with; their RK4
+    step and its estimate are the plan's, measured on the coarsest level, :func:`choose_time_step`);
+    ``reason``: stored text."""
+
+    level: dict | None
+    reason: str
+
+
+def choose_grid_mesh(scene, model, values, fixed, compared, asked, budget_estimate, rk4_needed,
+                     time_estimated) -> GridMesh:
+    """Which mesh the grid ranks on (multi-fidelity): the budget mesh, or the checked level one
+    coarser, whose points are re-evaluated on the budget mesh wherever their error interval
+    reaches the best's (:mod:`sweep.engine.fidelity`). ``budget_estimate``: the plan's
+    ``mesh_estimate`` (None: a mesh not chosen by the engine); ``time_estimated``: the RK4 step's
+    error is estimated (``time_error_mm`` not false).
+
+    ``asked`` 'budget': the budget mesh; 'coarse': the coarser level (ValueError where there is
+    none: a mesh set by the spec or a file, or the budget mesh the coarsest checked level);
+    'auto': the coarser level where points integrate by RK4 (a point's cost scales with the
+    mesh: about 4x the nodes and, the stable step falling with h^2, 4x the steps per halving in
+    2D), the budget mesh where every point is exact in time (the grid's cost is then one static
+    solve per FE problem, which re-evaluating candidates on the budget mesh would mostly repeat)
+    or where the coarser level's estimate does not exceed the budget level's (not converging:
+    its interval would be luck). The RK4 step needs no second check: with one Poisson ratio the
+    stiffness and the viscous operators are multiples of one unit stiffness, every mode relaxes
+    with the material's own time constants, and the step's relative error is the same on every
+    level (:func:`choose_time_step` measures it on the coarsest)."""
+    if asked == "budget":
+        return GridMesh(None, "the budget mesh for every point (grid_mesh = 'budget')")
+    budget_level = None if budget_estimate is None else budget_estimate["level"]
+    levels = [tuple(l) for l in scene.mesh_levels[:-1]] if scene.mesh_levels is not None else []
+    if budget_estimate is None or budget_level is None or tuple(budget_level) not in levels:
+        if asked == "coarse":
+            raise ValueError("grid_mesh = 'coarse' needs the mesh chosen by the engine from the scene's checked "
+                             "mesh_levels (the mesh is set by the spec or read from a file)")
+        return GridMesh(None, "the budget mesh for every point: the mesh is not a checked choice, so no "
+                              "coarser level has an estimated error")
+    i = levels.index(tuple(budget_level))
+    if i == 0:
+        if asked == "coarse":
+            raise ValueError(f"grid_mesh = 'coarse': the budget mesh {' x '.join(map(str, budget_level))} is "
+                             "the scene's coarsest checked level")
+        return GridMesh(None, "the budget mesh for every point: it is the scene's coarsest checked level")
+    if asked == "auto" and not rk4_needed:
+        return GridMesh(None, "the budget mesh for every point: every point is exact in time, so the grid costs "
+                              "one static solve per FE problem, which re-evaluating candidates on the budget "
+                              "mesh would mostly repeat (grid_mesh = 'coarse' asks for it anyway)")
+    if rk4_needed and not time_estimated:
+        if asked == "coarse":
+            raise ValueError("grid_mesh = 'coarse' needs the RK4 time error estimated (time_error_mm not false): "
+                             "a point's error interval includes it")
+        return GridMesh(None, "the budget mesh for every point: the RK4 time error is not estimated "
+                              "(time_error_mm = false), and a coarser grid's error interval would need it")
+    coarse = levels[i - 1]
+    # the budget mesh's check estimated every level: the same call again is its cache's
+    worst, _, lattices = mesh_error_estimate(scene, model, fixed, values, compared)
+    if coarse not in worst:
+        return GridMesh(None, f"the budget mesh for every point: the coarser level {' x '.join(map(str, coarse))} "
+                              "has no estimate (no case of the grid could be simulated on it)")
+    e, rel, amp, _ = worst[coarse]
+    est = dict(error_mm=e, relative=rel, amplitude_mm=amp, level=[int(a) for a in coarse], lattice=lattices[coarse])
+    if asked == "auto" and not est["error_mm"] > budget_estimate["error_mm"]:
+        return GridMesh(None, f"the budget mesh for every point: the coarser level {' x '.join(map(str, coarse))}'s "
+                              f"estimate {est['error_mm']:.3g} mm is not above the budget mesh's "
+                              f"{budget_estimate['error_mm']:.3g} mm (not converging: its interval would be luck)")
+    why = "asked for (grid_mesh = 'coarse')" if asked == "coarse" else \
+        "some points integrate by RK4, whose cost per point scales with the mesh"
+    text = (f"grid on {' x '.join(map(str, coarse))}, one level coarser than the budget mesh "
+            f"{' x '.join(map(str, budget_level))} ({why}): estimated marker error {est['error_mm']:.3f} mm at "
+            f"the grid's worst case against the budget mesh's {budget_estimate['error_mm']:.3f} mm; every point whose "
+            "error interval (both meshes' estimates, and both time errors) reaches the k-th best's is re-evaluated "
+            "on the budget mesh, and the best fits, the refinement and every reported number are on it")
+    return GridMesh(dict(level=[int(a) for a in coarse], hypotheses=scene.level_hyp(coarse), mesh_estimate=est), text)
+
+
 def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_steps: int, dt_fraction: float):
     """(form, reason): 'quasi_static' unless inertia measurably moves the markers.
 

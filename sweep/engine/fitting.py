@@ -21,52 +21,26 @@ import h5py
 
 from .choices import ERROR_BUDGET_MM, TIME_BUDGET_MM
 from .estimates import lattice_relative
+from .fidelity import combine_trials, trial_counts
+from .fidelity import summary as fidelity_summary, summary_line as fidelity_line
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
 from .objective import (EDGE_REL, FD_STEP, ParameterSpace, edges, evaluate, forward_jacobian,
                         min_over_offsets, target_columns, trial_columns)
+from .objective import grid_metric as _read_metric
 from .storage import seal, targets_of
-
-
-def _metric(res, metric):
-    """res (..., n_values) residuals -> rms or max over the last axis (missing readings skipped)."""
-    rms, mx = rms_max(res, axis=-1)
-    return rms if metric == "rms" else mx
-
-
-def _read_metric(f, spec, scene, target):
-    """Per-point metric (n_points,) for a single-offset target; inf where not ok."""
-    ok = f["points/status"][:] == STATUS_OK
-    if target in f["errors"]:
-        m = f[f"errors/{target}/{'rms_mm' if spec['metric'] == 'rms' else 'max_mm'}"][:]
-    else:                                        # computed from displacements, in slabs
-        meas = f["markers/measured_mm"][:]
-        cols = sum(target_columns(spec, scene, target).values(), [])
-        d = f["sim/displacement_mm"]
-        m = np.empty(d.shape[0])
-        for a in range(0, d.shape[0], 65536):
-            r = d[a:a + 65536][:, :, cols, :] - meas[None][:, :, cols, :]
-            m[a:a + 65536] = _metric(r.reshape(r.shape[0], -1), spec["metric"])
-    return np.where(ok & np.isfinite(m), m, np.inf)
 
 
 def _joint_grid(f, spec, scene):
     """Joint target with per-trial offsets: (metric (n_groups,), index (n_groups, n_trials)), each
-    trial at its own best grid offset (:func:`sweep.engine.objective.min_over_offsets`)."""
-    per_trial, idx, counts = [], [], []
+    trial at its own best grid offset (:func:`sweep.engine.objective.min_over_offsets`), combined
+    weighted by each trial's readings (:func:`sweep.engine.fidelity.combine_trials`)."""
+    per_trial, idx = [], []
     for t in spec["trials"]:
         m, i = min_over_offsets(_read_metric(f, spec, scene, f"trial_{t}"), spec.axes())
         per_trial.append(m)
         idx.append(i)
-        meas = f["markers/measured_mm"][:][:, target_columns(spec, scene, f"trial_{t}")[t]]
-        counts.append(int(np.isfinite(meas).sum()))
-    per_trial = np.array(per_trial)
-    counts = np.array(counts)[:, None]     # readings per trial (missing ones not counted)
-    if spec["metric"] == "rms":
-        with np.errstate(invalid="ignore"):
-            joint = np.sqrt(np.sum(counts * per_trial**2, axis=0) / counts.sum())
-    else:
-        joint = per_trial.max(axis=0)
+    joint = combine_trials(np.array(per_trial), trial_counts(f, spec, scene), spec["metric"])
     return np.where(np.isfinite(joint), joint, np.inf), np.array(idx).T
 
 
@@ -421,14 +395,18 @@ def _estimate(v, budget) -> str:
 
 
 def over_budget_counts(f, spec_raw: dict, slab: int = 1 << 20) -> dict:
-    """Over the ok points: {'mesh': (n above the mesh budget, largest estimate), 'time': (...),
-    'n_ok': n}, read in slabs of ``slab`` rows (bounded memory on any grid)."""
+    """Over the ok points on the budget mesh (every ok point but those a multi-fidelity grid left
+    on its coarser mesh, :mod:`sweep.engine.fidelity`): {'mesh': (n above the mesh budget, largest
+    estimate, n estimated, budget), 'time': (...), 'n_ok': n}, read in slabs of ``slab`` rows
+    (bounded memory on any grid)."""
     budget = {"mesh": mesh_budget(spec_raw), "time": time_budget(spec_raw)}
     out = {k: [0, -np.inf, 0] for k in budget}        # n above, largest, n estimated
     n_ok = 0
     n = f["points/status"].shape[0]
     for a in range(0, n, slab):
         ok = f["points/status"][a:a + slab] == STATUS_OK
+        if "points/budget_mesh" in f:
+            ok &= f["points/budget_mesh"][a:a + slab] == 1
         n_ok += int(ok.sum())
         for k in budget:
             v = f[f"points/{k}_error_mm"][a:a + slab][ok]
@@ -496,14 +474,18 @@ def _fit_table(path) -> str:
         lines.append(f"mesh, time: the estimated marker error of the mesh and of the RK4 step at each fit (0: exact "
                      f"in time; -: not estimated; !: above its budget, mesh {mbudget:g} mm, time "
                      f"{tbudget:g} mm)")
+        fid = fidelity_summary(f)
+        where = "ok points" if fid is None else "ok points on the budget mesh"
         for k, what in (("mesh", "mesh"), ("time", "time integration")):
             n_above, largest, n_est, b = c[k]
             if n_est:
-                lines.append(f"  {what}: estimated on {n_est} of {c['n_ok']} ok points, largest {largest:.2g} mm; "
+                lines.append(f"  {what}: estimated on {n_est} of {c['n_ok']} {where}, largest {largest:.2g} mm; "
                              + (f"{n_above} above the {b:g} mm budget (their fits and sensitivities carry that "
                                 "error)" if n_above else f"none above the {b:g} mm budget"))
             else:
                 lines.append(f"  {what}: not estimated for this sweep (see its {k if k == 'mesh' else 'dt'}_reason)")
+        if fid is not None:
+            lines.append(f"  {fidelity_line(fid)}")
         if refinements:
             metric = spec_raw["metric"]
             lines.append("refinement (" + ("least squares, ftol {ftol:g}, xtol {xtol:g}, gtol {gtol:g}"

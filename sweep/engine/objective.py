@@ -50,7 +50,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .evaluate import STATUS_OK, evaluate_points
+from .evaluate import STATUS_OK, evaluate_points, rms_max
 
 #: moduli and viscosities: fitted in log (where their lower bound is positive)
 LOG_PARAMETERS = ("E", "C", "C_ela", "C_vis")
@@ -363,6 +363,24 @@ def jacobian(space: ParameterSpace, spec, x, h=None, check: bool = False, data_m
     unit; ``h`` (n,) default 1e-3 of each coordinate's range (see :func:`central_jacobian`)."""
     h = 1e-3 * space.span() if h is None else h
     return central_jacobian(lambda X: residuals(space, spec, X, data_mm), x, h, check)
+
+
+def grid_metric(f, spec, scene, target):
+    """Per-point metric (n_points,) of a single-offset target over an open result file's grid
+    (its stored errors, or computed from its displacements in slabs); inf where not ok."""
+    ok = f["points/status"][:] == STATUS_OK
+    if target in f["errors"]:
+        m = f[f"errors/{target}/{'rms_mm' if spec['metric'] == 'rms' else 'max_mm'}"][:]
+    else:                                        # computed from displacements, in slabs
+        meas = f["markers/measured_mm"][:]
+        cols = sum(target_columns(spec, scene, target).values(), [])
+        d = f["sim/displacement_mm"]
+        m = np.empty(d.shape[0])
+        for a in range(0, d.shape[0], 65536):
+            r = d[a:a + 65536][:, :, cols, :] - meas[None][:, :, cols, :]
+            rms, mx = rms_max(r.reshape(r.shape[0], -1), axis=-1)
+            m[a:a + 65536] = rms if spec["metric"] == "rms" else mx
+    return np.where(ok & np.isfinite(m), m, np.inf)
 
 
 def min_over_offsets(metric, axes: dict) -> tuple:

@@ -23,7 +23,7 @@ import h5py
 import joblib
 from tqdm import tqdm
 
-from . import EngineWarning, filelock, storage, swallowed_interrupts
+from . import EngineWarning, fidelity, filelock, storage, swallowed_interrupts
 from .choices import plan_chunks
 from .evaluate import evaluate_points, marker_errors, warm_jit
 from .model import scene_model
@@ -149,15 +149,28 @@ def prestart_workers(jobs: int) -> threading.Thread:
     return thread
 
 
-def _evaluate_chunk(spec_data, c, params, runner_pid=None, run=None):
-    """One chunk, in a worker (``runner_pid``: the runner's pid) or in the runner itself (None);
-    ``run``: the run's identity (each FE problem is cross-checked once per run and process)."""
+def _evaluate_chunk(spec_data, c, params, runner_pid=None, run=None, rows=None):
+    """One chunk of the grid, on the grid's mesh (:func:`fidelity.grid_data`), in a worker
+    (``runner_pid``: the runner's pid) or in the runner itself (None); ``run``: the run's
+    identity (each FE problem is cross-checked once per run and process). ``rows``: the chunk's
+    points (positions in it) to re-evaluate on the budget mesh instead (``params`` theirs)."""
     _worker_setup(runner_pid)
-    res = evaluate_points(spec_data, params, run=run)
+    data = spec_data if rows is not None else fidelity.grid_data(spec_data)
+    res = evaluate_points(data, params, run=run)
     errs = chunk_errors(spec_data, res["disp_mm"])
+    if rows is None and fidelity.coarse_grid(spec_data):
+        res["grid_interval"] = fidelity.error_interval(spec_data, params, res, compared_mask(spec_data))
     if spec_data["store"] == "errors":        # nothing to send back or keep but the errors
         del res["disp_mm"]
-    return c, res, errs
+    return c, res, errs, rows
+
+
+def compared_mask(spec_data):
+    """(n_obs,) bool: the marker columns a spec compares."""
+    import numpy as np
+
+    scene = scene_model(spec_data["scene_source"])
+    return np.array([t in spec_data["trials"] and m in spec_data["markers"] for t, m in scene.labels()])
 
 
 def chunk_errors(spec_data, disp_mm) -> dict:
@@ -168,6 +181,58 @@ def chunk_errors(spec_data, disp_mm) -> dict:
     extra = {pub["target"]: scene.published_columns()} if spec_data["store"] == "errors" and pub else {}
     return marker_errors(disp_mm, scene.measured(), scene.labels(), spec_data["trials"], spec_data["markers"],
                          extra)
+
+
+def _budget_mesh_pass(spec, f, row_names, stack, opts: RunOptions, stop, run):
+    """Re-evaluate on the budget mesh every grid point some target may report
+    (:func:`fidelity.rows_to_reevaluate`), until none is left; where a point's shift between the
+    meshes exceeds its error interval, the intervals are widened and the candidates chosen again
+    (:func:`fidelity.interval_scale`). Each chunk's re-evaluated rows are written with its digest
+    again, so a killed run resumes here from what its file holds."""
+    import numpy as np
+
+    jobs, backend, scheduler, _, quiet, _, _ = opts
+    P, cs = spec.n_points(), int(f.attrs["chunk_size"])
+    metric = "rms_mm" if spec["metric"] == "rms" else "max_mm"
+    targets = [t for t in f["errors"]]
+    bar = None
+    try:
+        while True:
+            need = fidelity.rows_to_reevaluate(f, spec, fidelity.interval_scale(f))
+            todo = np.flatnonzero(need)
+            if todo.size == 0:
+                break
+            if bar is None:
+                bar = tqdm(total=int(todo.size), unit="pt", disable=quiet, desc="budget mesh", smoothing=0.05)
+            else:
+                bar.total += int(todo.size)
+                bar.refresh()
+            by_chunk = np.split(todo, np.flatnonzero(np.diff(todo // cs)) + 1)
+            tasks = [(int(r[0] // cs), r) for r in by_chunk]
+            if jobs == 1 or len(tasks) <= 1:
+                results = (_evaluate_chunk(spec.data, c, spec.points_at(r), None, run, r - c * cs)
+                           for c, r in tasks)
+            else:
+                stack.enter_context(_backend(backend, scheduler, jobs))
+                par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
+                                      backend=None if backend == "dask" else backend)
+                results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, spec.points_at(r), os.getpid(), run,
+                                                              r - c * cs) for c, r in tasks)
+                stack.callback(results.close)
+            for c, res, errs, at in results:
+                lo, hi = c * cs, min((c + 1) * cs, P)
+                old = np.array([f[f"errors/{t}/{metric}"][lo:hi][at] for t in targets])
+                new = np.array([errs[t][0 if metric == "rms_mm" else 1] for t in targets])
+                with np.errstate(invalid="ignore"):
+                    shift = np.nanmax(np.where(np.isfinite(old) & np.isfinite(new), np.abs(new - old), np.nan),
+                                      axis=0) if targets else np.full(len(at), np.nan)
+                storage.write_rows(f, c, lo, hi, at, res, errs, shift, row_names)
+                bar.update(len(at))
+                if stop.requested:
+                    raise KeyboardInterrupt
+    finally:
+        if bar is not None:
+            bar.close()
 
 
 class _StopRequest:
@@ -388,7 +453,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
                 stack.callback(results.close)       # closed (and cancelled) inside the warning filter
             if stop.requested:
                 raise KeyboardInterrupt
-            for c, res, errs in results:
+            for c, res, errs, _ in results:
                 # the chunk's grid points from the spec, written with its rows (a damaged
                 # /points/<parameter> is restored, never digested as it is)
                 params = spec.points_at(slice(c * cs, min((c + 1) * cs, P)))
@@ -397,12 +462,19 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
                 bar.update(len(res["status"]))
                 if stop.requested:
                     raise KeyboardInterrupt
+            bar.close()
+            wall = time.perf_counter() - t0
+            t1 = time.perf_counter()
+            if fidelity.coarse_grid(spec.data):
+                with storage.damage_guard(out):
+                    _budget_mesh_pass(spec, f, row_names, stack, opts, stop, run)
+            budget_s = time.perf_counter() - t1
     finally:
         bar.close()
     if stop.requested:
         raise KeyboardInterrupt
-    wall = time.perf_counter() - t0
-    summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall)
+    summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall,
+                   budget_mesh_seconds=budget_s)
     with storage.damage_guard(out, kinds=(OSError,)):    # not KeyError: a refinement's own errors stay
         summary.update(finalize(out, spec, quiet=quiet, do_refine=refine, stop=stop))   # best fits even with --no-refine
         summary.update(storage.status_counts(out), already_complete=False)

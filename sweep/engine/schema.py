@@ -78,6 +78,12 @@ class SpecFields(_Strict):
         "auto", '"auto", a number in (0, 10] mm (the marker error budget of the time integration) or false',
         "mm", "the RK4 step is chosen so that the time integration's marker error stays within it; auto: "
         f"{TIME_BUDGET_FRACTION:g} x the mesh budget; false: the step is dt_fraction, unchecked")
+    grid_mesh: Literal["auto", "budget", "coarse"] = _field(
+        "auto", "one of ['auto', 'budget', 'coarse']", "",
+        "the mesh the grid ranks on: coarse: the checked level one coarser than the budget's, every point whose "
+        "error interval reaches the best's re-evaluated on the budget mesh (top-k, refinement and every reported "
+        "number are on the budget mesh); budget: the budget mesh for every point; auto: coarse where points "
+        "integrate by RK4 (their cost scales with the mesh), budget where every point is exact in time")
     top_k: int = _field(5, "an integer in [1, 100]", "", "best grid points kept per target", ge=1, le=100)
     chunk_size: Union[Literal["auto"], int] = _field(
         "auto", '"auto" (tasks of about a second, measured) or an integer in [1, 65536]', "",

@@ -12,6 +12,8 @@ A spec (all lengths in mm, moduli in Pa, viscosities in Pa s)::
     dt_fraction = 0.25                # largest RK4 step, as a fraction of its stability limit
     mesh_error_mm = "auto"            # marker error budget of the mesh: a fifth of the scene's
                                       # reading step ("auto") or a number
+    grid_mesh = "auto"                # the grid ranks on one mesh level coarser, candidates re-evaluated
+                                      # on the budget mesh (choices.choose_grid_mesh); or "budget", "coarse"
     time_error_mm = "auto"            # marker error budget of the time integration (a tenth of the
                                       # mesh budget): the step is
                                       # chosen for it (choices.choose_time_step); false: step at
@@ -313,7 +315,8 @@ INPUT_ONLY = ("fixed", "mesh_by_spec", "notes")
 #: what reading a spec derives from its fields and scene (not fields a spec may give)
 DERIVED = ("mesh_budget_mm", "time_budget_mm")
 #: the fields :func:`plan` adds or decides (stored with the spec, restored as they are)
-PLANNED = ("form", "form_reason", "integration", "integration_reason", "mesh_reason", "mesh_estimate",
+PLANNED = ("grid_level", "grid_mesh_reason", "form", "form_reason", "integration", "integration_reason",
+           "mesh_reason", "mesh_estimate",
            "dt_reason", "step_fraction", "time_estimate", "hypotheses", "warnings")
 
 
@@ -349,9 +352,9 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
     # values as written (1 stays 1, not 1.0: the spec's digest is of what it says)
     name, model, form, integ, metric = (raw.get(k, getattr(fields, k)) for k in
                                         ("name", "model", "form", "time_integration", "metric"))
-    dt_fraction, time_error, mesh_error, top_k, chunk, max_steps, store, grid = (
+    dt_fraction, time_error, mesh_error, top_k, chunk, max_steps, store, grid, grid_mesh = (
         raw.get(k, getattr(fields, k)) for k in ("dt_fraction", "time_error_mm", "mesh_error_mm", "top_k", "chunk_size",
-                                                 "max_steps", "store", "grid"))
+                                                 "max_steps", "store", "grid", "grid_mesh"))
     sizes = {k: _axis_length(k, v) for k, v in grid.items()}
     n_points = math.prod(sizes.values())          # Python ints: no wrap-around
     if n_points > MAX_POINTS:
@@ -451,7 +454,7 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
         dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric,
         top_k=top_k, chunk_size=chunk, store=store, max_steps=max_steps, grid_values=values,
         refine={"starts": starts, "maxfev": maxfev}, time_error_mm=time_error, mesh_error_mm=mesh_error,
-        mesh_budget_mm=mesh_budget, time_budget_mm=time_budget,
+        mesh_budget_mm=mesh_budget, time_budget_mm=time_budget, grid_mesh=grid_mesh,
         fixed=fixed, mesh_by_spec=mesh_by_spec,
         notes=list(sdef.markers.notes) + locking_warnings(scene, values, fixed)))
 
@@ -463,7 +466,8 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
     measured cost of a task, :func:`~sweep.engine.choices.plan_chunks`). Raise
     :class:`SpecError` where a check cannot be made. Seconds of FE work for a fine mesh
     (docs/accuracy.md, "Accuracy reached per point")."""
-    from .choices import choose_form, choose_integration, choose_mesh, choose_time_step, plan_chunks
+    from .choices import (choose_form, choose_grid_mesh, choose_integration, choose_mesh, choose_time_step,
+                          plan_chunks)
 
     d = inp.data
     scene, model, values = inp.scene, d["model"], d["grid_values"]
@@ -507,7 +511,13 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
                 scene, model, form, values, fixed, compared_mask, max_steps, dt_fraction, time_budget)
         except ValueError as exc:
             raise SpecError(f"hypotheses: the time-step check failed: {exc}") from exc
+    try:
+        grid_mesh = choose_grid_mesh(scene, model, values, fixed, compared_mask, d["grid_mesh"], mesh_estimate,
+                                     integ.rk4_needed, time_budget is not None)
+    except ValueError as exc:
+        raise SpecError(str(exc)) from None
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
+    data.update(grid_level=grid_mesh.level, grid_mesh_reason=grid_mesh.reason)
     data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values},
                 form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,
@@ -554,8 +564,9 @@ def restore_spec(stored: dict) -> SweepSpec:
     data = {k: v for k, v in inp.data.items() if k not in INPUT_ONLY}
     data.update({k: stored[k] for k in PLANNED if k in stored})
     data.setdefault("hypotheses", {k: v for k, v in inp["fixed"].items() if k not in data["grid_values"]})
-    for k in ("form_reason", "mesh_reason", "dt_reason"):
+    for k in ("form_reason", "mesh_reason", "dt_reason", "grid_mesh_reason"):
         data.setdefault(k, "")
+    data.setdefault("grid_level", None)       # files from before the multi-fidelity grid
     data.setdefault("warnings", list(inp["notes"]))
     return SweepSpec(data, input_digest=inp.digest)
 

@@ -265,6 +265,16 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         _filled(g, "time_error_mm", (P,), np.float64, np.nan).attrs["meaning"] = \
             ("estimated marker error of the time integration (mm): the sweep's relative RK4 error (spec "
              "time_estimate) x the point's largest compared displacement; 0 exact in time; NaN not estimated")
+        if spec.data.get("grid_level"):          # the multi-fidelity grid (sweep.engine.fidelity)
+            _filled(g, "budget_mesh", (P,), np.uint8, 0).attrs["meaning"] = \
+                ("1: the point was computed on the budget mesh (spec mesh_estimate's level), 0: on the grid's "
+                 "coarser mesh (spec grid_level); its error interval did not reach any target's top-k")
+            _filled(g, "grid_interval_mm", (P,), np.float64, np.nan).attrs["meaning"] = \
+                ("error interval of the grid-mesh point (mm): how far a compared marker may move between the grid "
+                 "and the budget mesh, the sum of both meshes' mesh and time estimates at the point")
+            _filled(g, "grid_shift_mm", (P,), np.float64, np.nan).attrs["meaning"] = \
+                ("for a point re-evaluated on the budget mesh, the largest change of a target's metric from its "
+                 "grid-mesh value (mm), checked against its interval; NaN: not re-evaluated")
         gc = f.create_group("chunks")
         _filled(gc, "done", (n_chunks,), np.int8, 0)
         _filled(gc, "digest", (n_chunks,), f"S{DIGEST_LEN}", b"")
@@ -549,6 +559,53 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=No
     computed at): written over ``/points/<name>`` so that the digest covers the true grid, never a
     damaged copy (a flipped bit in /points/E must not be blessed by a resume's new digest)."""
     hi = lo + len(res["status"])
+    rows = _result_rows(f, res, errors)
+    if "points/budget_mesh" in f:          # a grid chunk of the multi-fidelity grid: on the grid mesh
+        rows["points/budget_mesh"] = np.zeros(hi - lo, np.uint8)
+        rows["points/grid_interval_mm"] = res["grid_interval"]
+        rows["points/grid_shift_mm"] = np.full(hi - lo, np.nan)
+    for nm, col in (params or {}).items():
+        d = f[f"points/{nm}"]
+        col = np.asarray(col)
+        rows[f"points/{nm}"] = col.astype(d.dtype) if d.dtype.kind == "S" else np.asarray(col, dtype=d.dtype)
+        if len(col) != hi - lo:
+            raise ValueError(f"chunk {c}: {len(col)} grid points for {hi - lo} rows")
+    for name, arr in rows.items():
+        f[name][lo:hi] = arr
+    names = row_datasets(f) if names is None else names
+    stored = {n: (rows[n] if n in rows else f[n][lo:hi]) for n in names}   # parameters: from creation
+    _commit_chunk(f, c, {n: np.asarray(stored[n], dtype=f[n].dtype) for n in names})
+
+
+def write_rows(f: h5py.File, c: int, lo: int, hi: int, at, res: dict, errors: dict, shift, names=None) -> None:
+    """Write re-evaluated points of chunk ``c`` (rows ``lo:hi``) on the budget mesh: ``at`` (m,) their
+    positions in the chunk, ``res``/``errors`` their results, ``shift`` (m,) mm their metrics' change
+    from the grid mesh; then the chunk's digest again (its flag stays done)."""
+    rows = _result_rows(f, res, errors)
+    rows["points/budget_mesh"] = np.ones(len(at), np.uint8)
+    rows["points/grid_shift_mm"] = np.asarray(shift, dtype=np.float64)
+    names = row_datasets(f) if names is None else names
+    stored = {}
+    for n in names:
+        slab = f[n][lo:hi]
+        if n in rows:
+            slab[at] = np.asarray(rows[n], dtype=slab.dtype) if slab.dtype.kind != "S" else rows[n]
+            f[n][lo:hi] = slab
+        stored[n] = slab
+    _commit_chunk(f, c, stored)
+
+
+def _commit_chunk(f, c, stored):
+    digest = chunk_digest(c, _digested(f, stored))
+    f.flush()
+    f["chunks/digest"][c] = digest
+    f["chunks/done"][c] = 1
+    f.flush()
+
+
+def _result_rows(f: h5py.File, res: dict, errors: dict) -> dict:
+    """{dataset: rows} of evaluated points' results (:func:`~sweep.engine.evaluate.evaluate_points`)
+    and their errors per target."""
     rows = {"points/status": res["status"],
             "points/seconds": res["seconds"], "points/dt": res["dt"], "points/n_steps": res["n_steps"],
             "points/integrator": res["integrator"], "points/crosscheck_mm": res["crosscheck"],
@@ -562,21 +619,7 @@ def write_chunk(f: h5py.File, c: int, lo: int, res: dict, errors: dict, names=No
     for t, (rms, mx) in errors.items():
         rows[f"errors/{t}/rms_mm"] = rms
         rows[f"errors/{t}/max_mm"] = mx
-    for nm, col in (params or {}).items():
-        d = f[f"points/{nm}"]
-        col = np.asarray(col)
-        rows[f"points/{nm}"] = col.astype(d.dtype) if d.dtype.kind == "S" else np.asarray(col, dtype=d.dtype)
-        if len(col) != hi - lo:
-            raise ValueError(f"chunk {c}: {len(col)} grid points for {hi - lo} rows")
-    for name, arr in rows.items():
-        f[name][lo:hi] = arr
-    names = row_datasets(f) if names is None else names
-    stored = {n: (rows[n] if n in rows else f[n][lo:hi]) for n in names}   # parameters: from creation
-    digest = chunk_digest(c, _digested(f, {n: np.asarray(stored[n], dtype=f[n].dtype) for n in names}))
-    f.flush()
-    f["chunks/digest"][c] = digest
-    f["chunks/done"][c] = 1
-    f.flush()
+    return rows
 
 
 DIGEST_LEN = 32      # hex characters of a BLAKE2b-128 digest
