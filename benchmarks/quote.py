@@ -250,7 +250,26 @@ def render_bench_integration(d: dict) -> str:
                                f"{d['repeat']} runs, RK4 one run, both in the same benchmark run).\n")
 
 
-RENDER = {"bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+def render_bench_fidelity(d: dict) -> str:
+    """The multi-fidelity grid against the budget mesh for every point, end to end (RK4)."""
+    m = d["median"]
+    lv, bl = (" x ".join(map(str, d[k])) for k in ("grid_level", "budget_level"))
+    lines = ["| grid_mesh | points | wall, median s | grid s | budget-mesh phase s | re-evaluated |",
+             "|---|---|---|---|---|---|",
+             f"| `\"budget\"` ({bl} for every point) | {d['points']:,} | {_g(m['budget']['wall_s'])} | "
+             f"{_g(m['budget']['grid_s'])} | - | - |",
+             f"| `\"auto\"` (grid on {lv}) | {d['points']:,} | {_g(m['auto']['wall_s'])} | {_g(m['auto']['grid_s'])} | "
+             f"{_g(m['auto']['budget_mesh_s'])} | {d['n_reevaluated']:,} |"]
+    return "\n".join(lines) + (
+        f"\n\n{d['speedup']:.2f}x end to end, {d['grid_speedup']:.2f}x over the grid and its re-evaluation; "
+        f"the same top-k points with equal errors: {'yes' if d['same_top_k'] else 'NO'}; refined fits' RMS "
+        f"within {d['max_refined_rms_difference_mm']:.1e} mm; the re-evaluated points moved by up to "
+        f"{d['largest_shift_mm']:.2g} mm, at most {d['largest_ratio']:.2f} of their intervals. Measured "
+        f"{d['created'][:10]} ({d['machine']['cpus']} cores; medians of {d['repeat']} runs each way, "
+        "alternating, in the same benchmark run).\n")
+
+
+RENDER = {"bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
           "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
           "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}

@@ -747,6 +747,7 @@ def choose_chunk(spec, jobs: int, clock=None):
     (every point is computed by the same operations in any batch), nor on where it runs.
     """
     from .evaluate import evaluate_points
+    from .fidelity import grid_data
 
     P = spec.n_points()
     if spec["chunk_size"] != "auto":
@@ -760,11 +761,12 @@ def choose_chunk(spec, jobs: int, clock=None):
 
     small, n_small = sample(8)
     large, n_large = sample(128)
-    evaluate_points(spec.data, small)              # warm-up: problems, factorizations, operators
+    data = grid_data(spec.data)                    # the grid's tasks run on the grid's mesh
+    evaluate_points(data, small)              # warm-up: problems, factorizations, operators
     t0 = clock()
-    evaluate_points(spec.data, small)
+    evaluate_points(data, small)
     t1 = clock()
-    evaluate_points(spec.data, large)
+    evaluate_points(data, large)
     t2 = clock()
     per_point = max((t2 - t1) - (t1 - t0), 0.0) / max(n_large - n_small, 1)
     per_task = max((t1 - t0) - per_point * n_small, 0.0)
