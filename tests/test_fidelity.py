@@ -117,23 +117,37 @@ def _check_intervals(path):
     assert seen.any() and np.all(shift[seen] <= interval[seen])
     assert s["scale"] == 1.0 and s["largest_ratio"] <= 1.0
     assert 0 < s["n_reevaluated"] < s["n_points"] / 2
-    return s
+    return s, f_chunks(path, s)
 
 
-@pytest.mark.parametrize("make,jobs", [(_small_default, 1), (_fixed_floor_rk4, 2)])
-def test_a_coarse_grid_reports_the_budget_meshs_top_k_and_refined_fits(tmp_path, make, jobs):
-    coarse = validate_spec(make(grid_mesh="coarse"))
+def f_chunks(path, s):
+    """How many chunks hold re-evaluated points."""
+    with h5py.File(path, "r") as f:
+        cs = int(f.attrs["chunk_size"])
+        return np.unique(np.flatnonzero(f["points/budget_mesh"][:] == 1) // cs).size
+
+
+@pytest.mark.parametrize("make,jobs,backend", [(_small_default, 1, "loky"), (_fixed_floor_rk4, 2, "loky"),
+                                                (_fixed_floor_rk4, 2, "dask")])
+def test_a_coarse_grid_reports_the_budget_meshs_top_k_and_refined_fits(tmp_path, make, jobs, backend):
+    """In one process, and over two workers in chunks of 8 (the candidates spread over several
+    tasks), by loky and by dask."""
+    if backend == "dask":
+        pytest.importorskip("dask.distributed")
+    coarse = validate_spec(make(grid_mesh="coarse", chunk_size=8 if jobs > 1 else "auto"))
     budget = validate_spec(make(grid_mesh="budget"))
     # one level coarser (the scene's levels halve the cells) than the budget mesh the fits use
     lv, bl = coarse["grid_level"]["level"], coarse["mesh_estimate"]["level"]
     assert [2 * a for a in lv] == bl and budget["grid_level"] is None
     assert [coarse["hypotheses"]["nx"], coarse["hypotheses"]["ny"]] == bl == budget["mesh_estimate"]["level"]
-    run_sweep(coarse, tmp_path / "coarse.h5", jobs=jobs, quiet=True)
+    run_sweep(coarse, tmp_path / "coarse.h5", jobs=jobs, backend=backend, quiet=True)
     run_sweep(budget, tmp_path / "budget.h5", jobs=1, quiet=True)
     with h5py.File(tmp_path / "budget.h5", "r") as f:
         assert "points/budget_mesh" not in f
     _same_fits(tmp_path / "coarse.h5", tmp_path / "budget.h5")
-    _check_intervals(tmp_path / "coarse.h5")
+    _, n_chunks = _check_intervals(tmp_path / "coarse.h5")
+    if jobs > 1:
+        assert n_chunks > 2                  # re-evaluated as several tasks over the workers
 
 
 def test_auto_ranks_on_the_coarser_mesh_only_where_points_integrate_by_rk4():
@@ -171,3 +185,33 @@ def test_a_damaged_chunk_is_recomputed_on_the_grid_mesh_and_its_candidates_again
     with h5py.File(out, "r") as f, h5py.File(ref, "r") as g:
         np.testing.assert_array_equal(f["points/budget_mesh"][:], g["points/budget_mesh"][:])
         np.testing.assert_array_equal(f["errors/joint_same_offset/rms_mm"][:], g["errors/joint_same_offset/rms_mm"][:])
+
+
+def test_a_run_stopped_in_the_budget_mesh_phase_resumes_to_the_same_fits(tmp_path, monkeypatch):
+    """Killed after its first re-evaluated chunk is written (the grid complete, the fits not yet
+    made), the run resumes from its file: the candidates are chosen again on the mixed grid and
+    the rest re-evaluated, to the fits of an undisturbed run."""
+    from sweep.engine import storage
+
+    spec = validate_spec(_small_default(grid_mesh="coarse", chunk_size=16))
+    ref = tmp_path / "ref.h5"
+    run_sweep(spec, ref, jobs=1, quiet=True)
+    out = tmp_path / "stopped.h5"
+    write_rows = storage.write_rows
+    calls = []
+
+    def stop_after_one(*a, **kw):
+        write_rows(*a, **kw)
+        calls.append(1)
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(storage, "write_rows", stop_after_one)
+    with pytest.raises(KeyboardInterrupt):
+        run_sweep(spec, out, jobs=1, quiet=True)
+    monkeypatch.setattr(storage, "write_rows", write_rows)
+    with h5py.File(out, "r") as f, h5py.File(ref, "r") as g:
+        assert int(f["complete"][()]) == 0 and np.all(f["chunks/done"][:] == 1)
+        assert 0 < int(f["points/budget_mesh"][:].sum()) < int(g["points/budget_mesh"][:].sum())
+    assert storage.verify(out)["damaged"] == []              # the rewritten chunk's digest holds
+    run_sweep(spec, out, jobs=1, quiet=True)
+    _same_fits(out, ref)

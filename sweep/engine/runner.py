@@ -183,12 +183,14 @@ def chunk_errors(spec_data, disp_mm) -> dict:
                          extra)
 
 
-def _budget_mesh_pass(spec, f, row_names, stack, opts: RunOptions, stop, run):
+def _budget_mesh_pass(spec, f, row_names, stack, ensure_backend, opts: RunOptions, stop, run):
     """Re-evaluate on the budget mesh every grid point some target may report
     (:func:`fidelity.rows_to_reevaluate`), until none is left; where a point's shift between the
     meshes exceeds its error interval, the intervals are widened and the candidates chosen again
     (:func:`fidelity.interval_scale`). Each chunk's re-evaluated rows are written with its digest
-    again, so a killed run resumes here from what its file holds."""
+    again, so a killed run resumes here from what its file holds. ``stack``: the run's exit
+    stack; ``ensure_backend()`` enters the run's parallel backend on it once (the grid's, where
+    it ran in parallel: one dask cluster per run)."""
     import numpy as np
 
     jobs, backend, scheduler, _, quiet, _, _ = opts
@@ -213,7 +215,7 @@ def _budget_mesh_pass(spec, f, row_names, stack, opts: RunOptions, stop, run):
                 results = (_evaluate_chunk(spec.data, c, spec.points_at(r), None, run, r - c * cs)
                            for c, r in tasks)
             else:
-                stack.enter_context(_backend(backend, scheduler, jobs))
+                ensure_backend()
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
                                       backend=None if backend == "dask" else backend)
                 results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, spec.points_at(r), os.getpid(), run,
@@ -423,6 +425,12 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
     bar = tqdm(total=P, initial=P - sum(min(cs, P - c * cs) for c in todo), unit="pt", disable=quiet,
                desc=spec["name"][:40], smoothing=0.05)
 
+    entered = []
+
+    def ensure_backend():
+        if not entered:
+            entered.append(stack.enter_context(_backend(backend, scheduler, jobs)))
+
     def tasks():
         for c in todo:
             lo, hi = c * cs, min((c + 1) * cs, P)
@@ -440,7 +448,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
             else:
                 if prestart is not None:
                     prestart.join()        # its workers are the grid's
-                stack.enter_context(_backend(backend, scheduler, jobs))
+                ensure_backend()
                 # chunks in flight when Ctrl-C stops the run are recomputed on resume: joblib's
                 # warning that it cancelled them tells the user nothing to act on
                 stack.enter_context(warnings.catch_warnings())
@@ -467,7 +475,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
             t1 = time.perf_counter()
             if fidelity.coarse_grid(spec.data):
                 with storage.damage_guard(out):
-                    _budget_mesh_pass(spec, f, row_names, stack, opts, stop, run)
+                    _budget_mesh_pass(spec, f, row_names, stack, ensure_backend, opts, stop, run)
             budget_s = time.perf_counter() - t1
     finally:
         bar.close()
