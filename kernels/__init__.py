@@ -16,6 +16,7 @@ from .integrators import (KIND_NAMES, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, rk4_amplif
                           rk4_stable_step, rk4_stable_steps)
 from .kkt import KKTFactorization
 from .materials import MODELS, MaterialBatch, creep_compliance, material_batch, material_faults
+from .misfit import marker_misfit
 from .mesh import TriMesh, check_mesh, interpolation_matrix, locate_points, rectangle_mesh
 from .tetmesh import (TetMesh, barycentric, box_mesh, check_tet_mesh, read_tet_mesh,
                       tet_interpolation_matrix, write_tet_mesh)

@@ -14,8 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from kernels import (correspondence_applies, material_batch, material_faults, simulate, simulate_exact,
-                     stability)
+from kernels import (correspondence_applies, marker_misfit, material_batch, material_faults, simulate,
+                     simulate_exact, stability)
 
 from . import caches
 from .estimates import lattice_relative
@@ -252,7 +252,12 @@ def _evaluate_group(batch: Batch, idx, out):
                 # the group's material that RK4 integrates in the fewest steps (the largest stable
                 # step): the check is of the exact path on this geometry, which any material shows,
                 # and the stiffest one of a wide grid costs thousands of steps
-                checked_col = int(np.argmax(stability(per_offset, mats, form, float(t_out[-1]))[1]))
+                # (on the distinct materials: the batch repeats each at every offset of the group)
+                fields = np.stack([mats.E, mats.C_ela, mats.C_vis, mats.nu_ela, mats.nu_vis1, mats.nu_vis2], axis=1)
+                _, first_col = np.unique(fields, axis=0, return_index=True)
+                first_col.sort()
+                dt_stable = stability(per_offset, mats.take(first_col), form, float(t_out[-1]))[1]
+                checked_col = int(first_col[int(np.argmax(dt_stable))])
                 check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[[checked_col]])
                                                                 for ld in loads]), mats.take([checked_col]))
                 diff_mm = float(np.abs(check.u[..., 0] - res.u[..., checked_col]).max()) * 1e3 \
@@ -331,21 +336,30 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None):
     ({target: marker columns}, e.g. a published subset). RMS is over markers,
     x/y components and states; readings missing from the data (NaN) are skipped.
     """
-    res = np.asarray(disp_mm) - np.asarray(measured_mm)[None]
-    out = {}
-
-    def metric(cols):
-        return rms_max(res[:, :, cols, :].reshape(res.shape[0], -1))
-
-    all_cols = []
-    for t in trials:
-        cols = [c for c, (tt, m) in enumerate(labels) if tt == t and m in markers]
-        all_cols += cols
-        out[f"trial_{t}"] = metric(cols)
+    per = {f"trial_{t}": [c for c, (tt, m) in enumerate(labels) if tt == t and m in markers] for t in trials}
     if len(trials) > 1:
-        out["joint_same_offset"] = metric(all_cols)
-    for name, cols in (extra or {}).items():
-        out[name] = metric(list(cols))
+        per["joint_same_offset"] = sum(per.values(), [])
+    per.update({name: [int(c) for c in cols] for name, cols in (extra or {}).items()})
+    # each compared column reduced once (kernels.marker_misfit), every target combined from those
+    # column by column, in the columns' order: elementwise, so a point's value is the same in any
+    # batch (a BLAS product's summation order follows the batch's shape)
+    used = sorted({c for cols in per.values() for c in cols})
+    at = {c: j for j, c in enumerate(used)}
+    disp = np.ascontiguousarray(disp_mm, dtype=np.float64)
+    n = disp.shape[0]
+    sq, count, largest = (np.empty((len(used), n)) for _ in range(3))
+    marker_misfit(disp, np.ascontiguousarray(measured_mm, dtype=np.float64), np.array(used, dtype=np.int64),
+                  sq, count, largest)
+    out = {}
+    for name, cols in per.items():
+        total, m, mx = np.zeros(n), np.zeros(n), np.zeros(n)
+        for c in cols:
+            total += sq[at[c]]
+            m += count[at[c]]
+            np.maximum(mx, largest[at[c]], out=mx)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms = np.sqrt(total / m)
+        out[name] = (np.where(m > 0, rms, np.nan), np.where(m > 0, mx, np.nan))
     return out
 
 
@@ -382,5 +396,7 @@ def warm_jit() -> float:
     for model, kw in (("elastic", {}), ("maxwell", dict(C=1.0)), ("three_element", dict(C_ela=1.0, C_vis=1.0))):
         for form in ("quasi_static", "dynamic"):
             simulate(prob, material_batch(model, E=1.0, nu=0.3, **kw), [0.1], form=form)
+    marker_misfit(np.zeros((1, 1, 1, 2)), np.zeros((1, 1, 2)), np.zeros(1, np.int64), np.empty((1, 1)),
+                  np.empty((1, 1)), np.empty((1, 1)))
     _JIT_SECONDS.append(time.perf_counter() - t0)
     return _JIT_SECONDS[0]
