@@ -551,3 +551,30 @@ def test_the_chunks_are_part_of_a_runs_plan_and_the_run_keeps_them(tmp_path, mon
     assert back.digest == planned.digest and (back.chunks.chunk_size, back.chunks.reason) == (ch.chunk_size, ch.reason)
     runner.run_sweep(bare, tmp_path / "y.h5", jobs=1, quiet=True, refine=False)
     assert calls == [1]                                # a plan without chunks: planned by the run
+
+
+def test_an_errors_only_file_of_format_4_is_verified_by_its_own_digest(tmp_path):
+    """Format 5 digests (SHA-256) an errors-only chunk's reason codes and the table rows they use; a
+    format-4 file (BLAKE2b of every point's text) still verifies, and damage to its table is still
+    caught."""
+    from sweep.engine import storage
+
+    grid = {"E": [0.0, 1e4], "nu": [0.3], "C_ela": [0.0, 3e5], "C_vis": [1e-2, 3e5], "offset_mm": [-2.0, 0.0]}
+    lean = tmp_path / "lean.h5"
+    run_sweep(validate_spec(small_spec(grid=grid, store="errors", chunk_size=3)), lean, jobs=1, quiet=True)
+    assert storage.verify(lean)["damaged"] == []
+    with h5py.File(lean, "r+") as f:          # the same file as format 4 wrote it
+        f.attrs["format_version"] = 4
+        names, cs, P = storage.row_datasets(f), int(f.attrs["chunk_size"]), int(f.attrs["n_points"])
+        old = f["chunks/digest"][:]
+        for c in range(f["chunks/done"].shape[0]):
+            rows = {n: f[n][c * cs:min((c + 1) * cs, P)] for n in names}
+            f["chunks/digest"][c] = storage.chunk_digest(c, storage._digested(f, rows), 4)
+        assert not np.array_equal(old, f["chunks/digest"][:])       # the two formats digest differently
+        f.attrs["attrs_checksum"] = storage.attrs_digest(f)
+        code = int(f["points/reason_code"][:].max())
+        users = np.unique(np.flatnonzero(f["points/reason_code"][:] == code) // cs)
+    assert storage.check_file(lean)["damaged"] == []
+    with h5py.File(lean, "r+") as f:
+        f["reasons/text"][code] = b"tampered"
+    assert storage.verify(lean)["damaged"] == users.tolist()

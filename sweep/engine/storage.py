@@ -44,9 +44,13 @@ from .evaluate import STATUS_NAMES
 from .model import scene_model
 
 FORMAT = "rheosweep-results"
-FORMAT_VERSION = 4        # 2: the spec carries its scene file (scene_source); 3: checksums;
-#                           4: refinement status, error estimates, grid-edge flags
-READABLE_VERSIONS = (2, 3, 4)   # what table, analyze, verdict ... read (older ones lack only additions)
+FORMAT_VERSION = 5        # 2: the spec carries its scene file (scene_source); 3: checksums;
+#                           4: refinement status, error estimates, grid-edge flags; 5: the multi-fidelity
+#                           grid's datasets, an errors-only chunk's digest covers its reason codes and the
+#                           table rows they use (format 4: every point's text, 240 bytes a point)
+READABLE_VERSIONS = (2, 3, 4, 5)   # what table, analyze, verdict ... read (older ones lack only additions)
+#: the formats whose checksums ``check`` verifies (each by its own digest of the chunks)
+VERIFIABLE_VERSIONS = (4, 5)
 REASON_LEN = 240
 SLAB = 65536
 #: rows of the reason table of an errors-only file (``store = "errors"``)
@@ -480,7 +484,7 @@ def finished_damage(f: h5py.File) -> str | None:
     """What a finished file lacks or no longer matches (its attributes, markers, fits: the cheap
     checksums, not the per-point chunks ``check`` verifies), in words, or None where it is whole."""
     version = f.attrs.get("format_version")
-    current = version == FORMAT_VERSION
+    current = version in VERIFIABLE_VERSIONS
     try:
         for key in FINISHED_ATTRS + (("attrs_checksum", "markers_checksum") if current else ()):
             if key not in f.attrs:
@@ -596,7 +600,7 @@ def write_rows(f: h5py.File, c: int, lo: int, hi: int, at, res: dict, errors: di
 
 
 def _commit_chunk(f, c, stored):
-    digest = chunk_digest(c, _digested(f, stored))
+    digest = chunk_digest(c, _digested(f, stored), file_version(f))
     f.flush()
     f["chunks/digest"][c] = digest
     f["chunks/done"][c] = 1
@@ -644,11 +648,19 @@ def reason_codes(f: h5py.File, reasons) -> np.ndarray:
 
 
 def _digested(f: h5py.File, rows: dict, table=None) -> dict:
-    """What a chunk's digest covers: its rows, with reason codes resolved to their text (so that
-    damage to the reason table is caught by the chunks that use it)."""
+    """What a chunk's digest covers: its rows, and in an errors-only file the reason table's rows
+    its codes use (so that damage to the reason table is caught by the chunks that use it).
+    Format 4 resolved every point's code to its text: 240 bytes a point, most of the runner's
+    time on a 10-million-point errors-only sweep (7.7 of its 17 s grid); its files are verified
+    as they were written."""
     if "points/reason_code" in rows:
         table = f["reasons/text"][:] if table is None else table
-        rows = dict(rows, **{"reasons/text": table[rows["points/reason_code"].astype(np.int64)]})
+        codes = np.asarray(rows["points/reason_code"]).astype(np.int64)
+        if file_version(f) < 5:
+            rows = dict(rows, **{"reasons/text": table[codes]})
+        else:
+            used = np.unique(codes)
+            rows = dict(rows, **{"reasons/used": used, "reasons/text": table[used]})
     return rows
 
 
@@ -663,16 +675,23 @@ def row_datasets(f: h5py.File) -> list:
     return sorted(names)
 
 
-def chunk_digest(c: int, rows: dict) -> bytes:
-    """Digest of chunk ``c`` from its rows {dataset name: array as stored}."""
-    h = hashlib.blake2b(digest_size=DIGEST_LEN // 2)
+def chunk_digest(c: int, rows: dict, version: int = FORMAT_VERSION) -> bytes:
+    """Digest of chunk ``c`` from its rows {dataset name: array as stored}: SHA-256 (format 5:
+    2.4x BLAKE2b's speed on this machine's SHA instructions, 1.4 against 0.6 GB/s, the runner's
+    largest cost on a 10-million-point sweep) or BLAKE2b (format 4), 128 bits either way."""
+    h = hashlib.sha256() if version >= 5 else hashlib.blake2b(digest_size=DIGEST_LEN // 2)
     h.update(int(c).to_bytes(8, "little"))
     for name in sorted(rows):
         a = np.ascontiguousarray(rows[name])
         h.update(name.encode())
         h.update(str(a.dtype.str).encode())
-        h.update(a.tobytes())
-    return h.hexdigest().encode()
+        h.update(a.reshape(-1).view(np.uint8) if a.size else b"")        # its bytes, not a copy
+    return h.hexdigest()[:DIGEST_LEN].encode()
+
+
+def file_version(f: h5py.File) -> int:
+    """The result format a file was written in (its digests' kind)."""
+    return int(f.attrs.get("format_version", FORMAT_VERSION))
 
 
 def group_digest(g: h5py.Group) -> str:
@@ -740,6 +759,7 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
         cs, P = int(f.attrs["chunk_size"]), int(f.attrs["n_points"])
         names = row_datasets(f)
         table = f["reasons/text"][:] if "reasons" in f else None
+        version = file_version(f)
         damaged = []
         per_slab = max(1, slab_points // cs)
         for c0 in range(0, len(done), per_slab):
@@ -754,7 +774,8 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
                 a, b = c * cs - lo, min((c + 1) * cs, P) - lo
                 rows = {n: v[a:b] for n, v in block.items()}
                 st = rows["points/status"]
-                if chunk_digest(c, _digested(f, rows, table)) != digests[c] or not np.all((st >= 1) & (st <= 3)):
+                if chunk_digest(c, _digested(f, rows, table), version) != digests[c] or \
+                        not np.all((st >= 1) & (st <= 3)):
                     damaged.append(c)
         flag_damaged = np.flatnonzero(bad_flags).tolist()
         damaged = sorted(set(damaged) | set(flag_damaged))
@@ -799,9 +820,9 @@ def check_file(path) -> dict:
                                   f"structure is damaged: {one_line(exc)})") from None
         if fmt != FORMAT:
             raise ResultFileError(f"{path} is not a sweep result file (format {fmt!r})")
-        if version != FORMAT_VERSION:
-            raise ResultFileError(f"{path} is result format {version}; only format {FORMAT_VERSION} files "
-                                  "carry checksums to verify")
+        if version not in VERIFIABLE_VERSIONS:
+            raise ResultFileError(f"{path} is result format {version}; only format "
+                                  f"{' and '.join(map(str, VERIFIABLE_VERSIONS))} files carry checksums to verify")
         with h5py.File(path, "r") as f:      # what verify reads, named where it is missing
             missing = next((f"attribute {k!r}" for k in CHECKED_ATTRS if k not in f.attrs), None) or \
                 next((f"/{n}" for n in CHECKED_PARTS if n not in f), None)
