@@ -215,3 +215,25 @@ def test_a_run_stopped_in_the_budget_mesh_phase_resumes_to_the_same_fits(tmp_pat
     assert storage.verify(out)["damaged"] == []              # the rewritten chunk's digest holds
     run_sweep(spec, out, jobs=1, quiet=True)
     _same_fits(out, ref)
+
+
+def test_intervals_a_re_evaluation_exceeded_are_widened_and_reach_more_points(tmp_path):
+    """Where a re-evaluated point moved by more than its interval (here: the intervals shrunk 50x
+    after the run), every interval is taken at the largest ratio seen x INTERVAL_GROWTH, and the
+    candidates grow again to cover what the narrower intervals left out."""
+    spec = validate_spec(_small_default(grid_mesh="coarse"))
+    out = tmp_path / "c.h5"
+    run_sweep(spec, out, jobs=1, quiet=True)
+    with h5py.File(out, "r+") as f:
+        assert fidelity.interval_scale(f) == 1.0
+        on = f["points/budget_mesh"][:] == 1
+        f["points/grid_interval_mm"][...] = f["points/grid_interval_mm"][:] / 50
+        shift, interval = f["points/grid_shift_mm"][:][on], f["points/grid_interval_mm"][:][on]
+        seen = np.isfinite(shift) & (interval > 0)
+        worst = float(np.max(shift[seen] / interval[seen]))
+        assert worst > 1
+        assert fidelity.interval_scale(f) == pytest.approx(worst * fidelity.INTERVAL_GROWTH)
+        f["points/budget_mesh"][...] = 0                  # as if none had been re-evaluated
+        narrow = fidelity.rows_to_reevaluate(f, spec, 1.0)
+        wide = fidelity.rows_to_reevaluate(f, spec, worst * fidelity.INTERVAL_GROWTH)
+    assert narrow.sum() < wide.sum() and np.all(wide[narrow])
