@@ -127,8 +127,14 @@ def f_chunks(path, s):
         return np.unique(np.flatnonzero(f["points/budget_mesh"][:] == 1) // cs).size
 
 
+def _outer_markers(**over):
+    """The default sweep comparing markers 1 and 5 alone: the published target (trial 1, markers
+    2-4) reads markers the sweep does not compare, and its intervals must cover them too."""
+    return _small_default(markers=[1, 5], **over)
+
+
 @pytest.mark.parametrize("make,jobs,backend", [(_small_default, 1, "loky"), (_fixed_floor_rk4, 2, "loky"),
-                                                (_fixed_floor_rk4, 2, "dask")])
+                                                (_fixed_floor_rk4, 2, "dask"), (_outer_markers, 1, "loky")])
 def test_a_coarse_grid_reports_the_budget_meshs_top_k_and_refined_fits(tmp_path, make, jobs, backend):
     """In one process, and over two workers in chunks of 8 (the candidates spread over several
     tasks), by loky and by dask."""
@@ -237,3 +243,18 @@ def test_intervals_a_re_evaluation_exceeded_are_widened_and_reach_more_points(tm
         narrow = fidelity.rows_to_reevaluate(f, spec, 1.0)
         wide = fidelity.rows_to_reevaluate(f, spec, worst * fidelity.INTERVAL_GROWTH)
     assert narrow.sum() < wide.sum() and np.all(wide[narrow])
+
+
+def test_points_without_an_interval_are_candidates_and_points_not_ok_bound_nothing():
+    """An ok point whose estimate is missing (d = inf) is re-evaluated, single and joint; a point not
+    ok (m = inf, whatever its d) neither counts toward the k-th upper bound nor blocks its group."""
+    m = np.array([1.0, 2.0, 5.0, np.inf, 9.0])
+    d = np.array([0.1, 0.1, 0.1, np.inf, np.inf])
+    assert fidelity.candidates(m, d, 1).tolist() == [True, False, False, False, True]
+    axes = {"E": [0, 1, 2], "offset_mm": [0.0, 1.0]}
+    per = np.array([[1.0, np.inf, 3.0, 3.1, 9.0, 8.0]])       # trial 1: E x offset, C order
+    dd = np.array([0.05, np.inf, 0.05, 0.05, np.inf, 0.05])
+    chosen = fidelity.joint_candidates(per, dd, axes, np.array([[4]]), "rms", 1)
+    # E = 0: its offset-0 point is the best (the other is not ok); E = 2: offset 0 has no interval,
+    # so its group may hold the best, and either of its offsets its minimum
+    assert chosen.tolist() == [True, False, False, False, True, True]

@@ -57,15 +57,22 @@ def grid_data(data: dict) -> dict:
     return dict(data, hypotheses=dict(data["hypotheses"], **g["hypotheses"]), mesh_estimate=g["mesh_estimate"])
 
 
-def error_interval(data: dict, params: dict, res: dict, compared) -> np.ndarray:
+def error_interval(data: dict, params: dict, res: dict, compared, read) -> np.ndarray:
     """(n,) mm: the grid points' error interval (module docstring) from their grid-mesh result
     ``res`` (:func:`~sweep.engine.evaluate.evaluate_points` of :func:`grid_data`) and the budget
     mesh's relative estimates in ``data`` at the same points; NaN where a point is not ok or an
-    estimate is missing."""
-    d = res["disp_mm"][:, :, compared]
-    n = d.shape[0]
-    with np.errstate(invalid="ignore"):
-        amp = np.fmax.reduce(np.abs(d).reshape(n, -1), axis=1) if d.size else np.full(n, np.nan)
+    estimate is missing. ``compared``: (n_obs,) bool, the columns the per-point estimates were
+    scaled by; ``read``: (n_obs,) bool, every column a target reads (a published subset may hold
+    uncompared markers): the interval is scaled to their largest displacement."""
+    def largest(mask):
+        d = res["disp_mm"][:, :, mask]
+        with np.errstate(invalid="ignore"):
+            return np.fmax.reduce(np.abs(d).reshape(n, -1), axis=1) if d.size else np.full(n, np.nan)
+
+    n = res["disp_mm"].shape[0]
+    amp = largest(read)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        grow = np.where(amp > 0, amp / largest(compared), 1.0)    # >= 1: the read columns' amplitude
 
     def rel(est):
         axes = est.get("lattice", {}).get("axes", {})
@@ -73,7 +80,7 @@ def error_interval(data: dict, params: dict, res: dict, compared) -> np.ndarray:
 
     mesh_b = rel(data["mesh_estimate"]) * amp
     # the time error's relative estimate holds on both meshes: each mesh's own, at its amplitude
-    out = res["mesh_error"] + 2.0 * res["time_error"] + mesh_b
+    out = (res["mesh_error"] + 2.0 * res["time_error"]) * grow + mesh_b
     return np.where(res["status"] == STATUS_OK, out, np.nan)
 
 
@@ -85,9 +92,11 @@ def candidates(m, d, k: int) -> np.ndarray:
     n_ok = int(ok.sum())
     if n_ok == 0:
         return ok
-    hi = (m + d)[ok]
+    hi = m[ok] + d[ok]
     u = np.partition(hi, min(k, n_ok) - 1)[min(k, n_ok) - 1]
-    return ok & (m - d <= u)
+    out = ok.copy()
+    out[ok] = m[ok] - d[ok] <= u          # (inf - inf, a point not ok, never computed)
+    return out
 
 
 def combine_trials(per_trial, counts, metric):
@@ -114,17 +123,21 @@ def joint_candidates(per_trial_m, d, axes: dict, counts, metric: str, k: int) ->
     M = np.asarray(per_trial_m, dtype=np.float64).reshape((len(per_trial_m),) + tuple(shape))
     D = np.asarray(d, dtype=np.float64).reshape(shape)[None]
     with np.errstate(invalid="ignore"):
-        lower_t = np.min(np.maximum(M - D, 0.0), axis=ax + 1)
-        upper_t = np.min(M + D, axis=ax + 1)
+        # a point not ok (M inf) bounds nothing, whatever its D
+        lo = np.where(np.isfinite(M), np.maximum(M - D, 0.0), np.inf)
+        hi = np.where(np.isfinite(M), M + D, np.inf)
+        lower_t = np.min(lo, axis=ax + 1)
+        upper_t = np.min(hi, axis=ax + 1)
     lower = combine_trials(lower_t.reshape(len(M), -1), counts, metric)
     upper = combine_trials(upper_t.reshape(len(M), -1), counts, metric)
-    ok = np.isfinite(upper)
-    groups = ok.copy()
-    if ok.any():
-        kk = min(k, int(ok.sum()))
-        groups &= lower <= np.partition(upper[ok], kk - 1)[kk - 1]
+    # a group with a value on the grid (finite lower bound) may be in the top-k whatever its upper
+    # bound (inf where an ok point has no interval)
+    groups = np.isfinite(lower)
+    if groups.any():
+        kk = min(k, int(groups.sum()))
+        groups &= lower <= np.partition(upper[groups], kk - 1)[kk - 1]
     g = np.expand_dims(groups.reshape([s for i, s in enumerate(shape) if i != ax]), ax)
-    reach = (M - D) <= np.expand_dims(upper_t, ax + 1)
+    reach = lo <= np.expand_dims(upper_t, ax + 1)
     return np.any(reach & g[None], axis=0).ravel()
 
 
@@ -163,7 +176,8 @@ def rows_to_reevaluate(f, spec, scale: float = 1.0) -> np.ndarray:
     scene = spec.scene
     on_budget = f["points/budget_mesh"][:] == 1
     d = np.where(on_budget, 0.0, scale * f["points/grid_interval_mm"][:])
-    d = np.where(np.isfinite(d), d, np.inf if not np.isfinite(scale) else 0.0)   # not ok: m is inf
+    # no interval where an ok point lacks an estimate: any value (a point not ok has m = inf anyway)
+    d = np.where(np.isfinite(d), d, np.inf)
     k = spec["top_k"]
     need = f["points/status"][:] == STATUS_UNSTABLE
     trial_m = {}

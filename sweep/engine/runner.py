@@ -159,7 +159,8 @@ def _evaluate_chunk(spec_data, c, params, runner_pid=None, run=None, rows=None):
     res = evaluate_points(data, params, run=run)
     errs = chunk_errors(spec_data, res["disp_mm"])
     if rows is None and fidelity.coarse_grid(spec_data):
-        res["grid_interval"] = fidelity.error_interval(spec_data, params, res, compared_mask(spec_data))
+        res["grid_interval"] = fidelity.error_interval(spec_data, params, res, compared_mask(spec_data),
+                                                       target_mask(spec_data))
     if spec_data["store"] == "errors":        # nothing to send back or keep but the errors
         del res["disp_mm"]
     return c, res, errs, rows
@@ -171,6 +172,18 @@ def compared_mask(spec_data):
 
     scene = scene_model(spec_data["scene_source"])
     return np.array([t in spec_data["trials"] and m in spec_data["markers"] for t, m in scene.labels()])
+
+
+def target_mask(spec_data):
+    """(n_obs,) bool: the marker columns some ranking target reads: the compared ones, and the
+    published subset's (its target is ranked whenever its trial is compared, its markers or not)."""
+    mask = compared_mask(spec_data)
+    scene = scene_model(spec_data["scene_source"])
+    pub = scene.scene.published
+    if pub is not None and pub["trial"] in spec_data["trials"]:
+        mask = mask.copy()
+        mask[list(scene.published_columns())] = True
+    return mask
 
 
 def chunk_errors(spec_data, disp_mm) -> dict:
@@ -223,11 +236,13 @@ def _budget_mesh_pass(spec, f, row_names, stack, ensure_backend, opts: RunOption
                 stack.callback(results.close)
             for c, res, errs, at in results:
                 lo, hi = c * cs, min((c + 1) * cs, P)
-                old = np.array([f[f"errors/{t}/{metric}"][lo:hi][at] for t in targets])
-                new = np.array([errs[t][0 if metric == "rms_mm" else 1] for t in targets])
-                with np.errstate(invalid="ignore"):
-                    shift = np.nanmax(np.where(np.isfinite(old) & np.isfinite(new), np.abs(new - old), np.nan),
-                                      axis=0) if targets else np.full(len(at), np.nan)
+                old = np.array([f[f"errors/{t}/{metric}"][lo:hi][at] for t in targets]).reshape(-1, len(at))
+                new = np.array([errs[t][0 if metric == "rms_mm" else 1] for t in targets]).reshape(-1, len(at))
+                both = np.isfinite(old) & np.isfinite(new)
+                # the largest change over the targets with a value on both meshes (NaN: none, e.g. a
+                # point unstable on the grid mesh)
+                moved = np.where(both, np.abs(np.where(both, new - old, 0.0)), -np.inf).max(axis=0, initial=-np.inf)
+                shift = np.where(np.isfinite(moved), moved, np.nan)
                 storage.write_rows(f, c, lo, hi, at, res, errs, shift, row_names)
                 bar.update(len(at))
                 if stop.requested:
@@ -428,8 +443,17 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
     entered = []
 
     def ensure_backend():
-        if not entered:
-            entered.append(stack.enter_context(_backend(backend, scheduler, jobs)))
+        """The run's parallel backend, entered once (the grid's and the budget-mesh phase's)."""
+        if entered:
+            return
+        if prestart is not None:
+            prestart.join()        # its workers are the run's
+        entered.append(stack.enter_context(_backend(backend, scheduler, jobs)))
+        # chunks in flight when Ctrl-C stops the run are recomputed on resume: joblib's
+        # warning that it cancelled them tells the user nothing to act on
+        stack.enter_context(warnings.catch_warnings())
+        warnings.filterwarnings("ignore", message=".*(tasks which were still being processed|"
+                                "successfully executed +but not used).*")
 
     def tasks():
         for c in todo:
@@ -446,14 +470,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
             if backend == "loky" and (jobs == 1 or len(todo) <= 1):
                 results = (_evaluate_chunk(spec.data, c, p, None, run) for c, p in tasks())
             else:
-                if prestart is not None:
-                    prestart.join()        # its workers are the grid's
                 ensure_backend()
-                # chunks in flight when Ctrl-C stops the run are recomputed on resume: joblib's
-                # warning that it cancelled them tells the user nothing to act on
-                stack.enter_context(warnings.catch_warnings())
-                warnings.filterwarnings("ignore", message=".*(tasks which were still being processed|"
-                                        "successfully executed +but not used).*")
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
                                       backend=None if backend == "dask" else backend)
                 pid = os.getpid()

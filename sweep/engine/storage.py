@@ -174,7 +174,8 @@ def estimated_bytes(spec, points, lay: "Layout") -> int:
     n_par = len(points)
     par = sum(64 if points[n].dtype == object else 8 for n in points)
     row = par + 1 + 8 * 6 + 1 + (2 if spec["store"] == "errors" else REASON_LEN) \
-        + 16 * len(stored_targets(spec)) + (n_states * n_obs * 16 if spec["store"] == "displacements" else 0)
+        + 16 * len(stored_targets(spec)) + (n_states * n_obs * 16 if spec["store"] == "displacements" else 0) \
+        + (17 if spec.data.get("grid_level") else 0)      # the multi-fidelity grid's three datasets
     n_tr = len(spec["trials"])
     per_target = k * (8 * n_tr + 16 + n_states * n_obs * 16 + n_par + par + 8 * n_tr) \
         + starts * (8 * 4 + 1 + 8 + 8 * n_tr + 2 * n_states * n_obs * 16 + n_par + par + 8 * n_tr)
