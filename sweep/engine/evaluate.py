@@ -74,6 +74,12 @@ def cached_observation(scene, hyp: dict, mesh, compared):
     return caches.OBSERVATIONS.get(key, make)
 
 
+def compared_mask(spec: dict) -> np.ndarray:
+    """(n_obs,) bool: the scene's marker columns a spec's data compares."""
+    scene = scene_model(spec["scene_source"])
+    return np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
+
+
 def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str | None = None) -> dict:
     """Simulate the points ``params`` ({name: (n,) array}) of a validated spec's ``data``.
 
@@ -97,7 +103,7 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str 
     """
     scene = scene_model(spec["scene_source"])
     model, form = spec["model"], spec["form"]
-    compared = np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
+    compared = compared_mask(spec)
     cols = {k: np.asarray(v) for k, v in params.items()}
     names = list(cols)
     n = len(cols[names[0]])

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from . import EngineWarning, fidelity, filelock, storage, swallowed_interrupts
 from .choices import plan_chunks
-from .evaluate import evaluate_points, marker_errors, warm_jit
+from .evaluate import compared_mask, evaluate_points, marker_errors, warm_jit
 from .model import scene_model
 from .spec import SweepSpec
 
@@ -164,14 +164,6 @@ def _evaluate_chunk(spec_data, c, params, runner_pid=None, run=None, rows=None):
     if spec_data["store"] == "errors":        # nothing to send back or keep but the errors
         del res["disp_mm"]
     return c, res, errs, rows
-
-
-def compared_mask(spec_data):
-    """(n_obs,) bool: the marker columns a spec compares."""
-    import numpy as np
-
-    scene = scene_model(spec_data["scene_source"])
-    return np.array([t in spec_data["trials"] and m in spec_data["markers"] for t, m in scene.labels()])
 
 
 def target_mask(spec_data):
