@@ -361,3 +361,16 @@ def test_the_run_check_tells_a_module_that_runs_a_command_from_one_that_does_not
     assert not _runs_command('for cmd in ("run", "study", "table"):', "study")    # a list of names
     assert not _runs_command('cli("study", "--help")', "study")                  # its help only
     assert _runs_command('rep = run_study(tmp_path, quick=True)', "study")
+
+
+def test_reference_command_takes_help_as_an_option_not_a_file(tmp_path, monkeypatch, capsys):
+    """``python -m sweep.engine.schema --help`` once wrote the reference into a file named --help."""
+    from sweep import write_reference
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as stop:
+        write_reference("# text\n", ["schema.py", "--help"])
+    assert stop.value.code == 0 and "usage" in capsys.readouterr().out
+    assert list(tmp_path.iterdir()) == []
+    write_reference("# text\n", ["schema.py", "ref.md"])
+    assert (tmp_path / "ref.md").read_text() == "# text\n"
