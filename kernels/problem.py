@@ -26,6 +26,7 @@ from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
 from .kkt import KKTFactorization, StaticKKT, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
+from .subspace import POINT_TOL, ReducedBatch, _expand, _rk4_reduced_segment, build_basis, worthwhile
 
 FORMS = ("dynamic", "quasi_static")
 
@@ -34,6 +35,10 @@ FORMS = ("dynamic", "quasi_static")
 KKT_CACHE_BYTES = 1 << 30
 #: static factorizations kept per problem (the exact path's, one per Poisson ratio and phase)
 STATIC_CACHE = 16
+#: invariant-subspace bases kept per problem (one per system, Poisson ratio and end time)
+SUBSPACE_CACHE = 8
+#: bytes of reduced operators (points x r x r x phases) one reduced sub-batch holds
+REDUCED_BYTES = 64 << 20
 
 
 class UnstableError(RuntimeError):
@@ -78,6 +83,9 @@ class FEProblem:
         self._static: OrderedDict = OrderedDict()     # StaticKKT by (phase, ratio): the exact path's
         self._made = [0]                    # a list: shared with every with_loads copy
         self._kappa: dict = {}
+        # SubspaceBasis (or None) by (kind, ratio, t_end, loads): shared with every with_loads copy, so a
+        # sweep's chunks at one load position build it once
+        self._subspace: OrderedDict = OrderedDict()
         # 3D: SuperLU's MMD ordering is slow and fill-heavy there; METIS nested dissection
         # (2D keeps SuperLU's ordering, and so its results to the bit)
         self._dof_order = nested_dissection_order(mesh) if mesh.dim == 3 else None
@@ -92,7 +100,8 @@ class FEProblem:
         c = self.connection
         arrays = [c.J_lam, c.J_mu, self.mass, *c.csr, self.J_lam.data, self.J_mu.data]
         return int(sum(a.nbytes for a in arrays) + sum(k.nbytes for k in self._kkt.values())
-                   + sum(k.nbytes for k in self._static.values()))
+                   + sum(k.nbytes for k in self._static.values())
+                   + sum(b.nbytes for b in self._subspace.values() if b is not None))
 
     def with_loads(self, loads) -> "FEProblem":
         """The same problem with other loads; operators and the KKT cache are shared, not copied."""
@@ -151,6 +160,29 @@ class FEProblem:
         while len(self._static) > STATIC_CACHE:
             self._static.popitem(last=False)
         return f
+
+    def subspace_basis(self, kind: int, ratio: float, t_end: float, phase_of):
+        """The invariant subspace of the quasi-static state (:func:`kernels.subspace.build_basis`) of
+        system ``kind`` at Lame ratio ``ratio`` up to ``t_end``, built once and cached; None where it
+        does not close. ``phase_of(p)`` gives phase p's operators and factors."""
+        key = (int(kind), float(ratio), float(t_end), self._loads_key())
+        if key in self._subspace:
+            self._subspace.move_to_end(key)
+            return self._subspace[key]
+        basis = build_basis(self, kind, ratio, t_end, phase_of)
+        self._subspace[key] = basis
+        while len(self._subspace) > SUBSPACE_CACHE:
+            self._subspace.popitem(last=False)
+        return basis
+
+    def _loads_key(self) -> tuple:
+        """The loads' identity: names, profiles and a digest of each f0 (a subspace holds their
+        directions, and :meth:`with_loads` copies share the cache)."""
+        import hashlib
+
+        return tuple((ld.name, ld.profile.times, ld.profile.values,
+                      hashlib.blake2b(np.ascontiguousarray(ld.f0).tobytes(), digest_size=16).hexdigest())
+                     for ld in self.loads)
 
     def kappa_max(self, ratio: float) -> float:
         """Largest eigenvalue of M^-1 (J^mu + ratio J^lambda) (1/s^2 per Pa), unconstrained."""
@@ -227,6 +259,8 @@ class SimulationResult:
     omega : (n_points,) CSM gain (1/s).
     drift : (n_points,) max constraint residual |A^T u - b| over all steps (m).
     n_steps : (n_points,) number of RK4 steps taken.
+    subspace_dim : (n_points,) size r of the invariant subspace RK4 ran in (0: the full state); see
+        :mod:`kernels.subspace`.
     """
 
     t: np.ndarray
@@ -240,6 +274,11 @@ class SimulationResult:
     omega: np.ndarray
     drift: np.ndarray
     n_steps: np.ndarray
+    subspace_dim: np.ndarray | None = None
+
+    def __post_init__(self):
+        if self.subspace_dim is None:
+            self.subspace_dim = np.zeros(np.asarray(self.status).shape[0], dtype=np.int64)
 
     @property
     def ok(self) -> np.ndarray:
@@ -331,7 +370,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
              *, dt=None, omega=None, observe=None, on_unstable: str = "raise",
              safety: float = 0.5, divergence_limit: float | None = None,
              enforce_stability: bool = True, max_steps: int = 1_000_000,
-             substeps: int = 1) -> SimulationResult:
+             substeps: int = 1, subspace: bool = True) -> SimulationResult:
     """Integrate a batch of parameter points through ``problem`` with fixed-step RK4.
 
     Parameters
@@ -374,6 +413,10 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         many equal ones: ``substeps = 2`` halves every step exactly, which step-halving
         error estimates need (halving ``dt`` alone does not, where the output times
         already cut the steps).
+    subspace : bool
+        Integrate the quasi-static systems in their invariant subspace where it closes and pays
+        (:mod:`kernels.subspace`): the same RK4 steps, the same discrete solution to round-off, at
+        O(r^2) a step. False: always the full state (benchmarks, the cross-check).
     """
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
@@ -426,6 +469,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     unstable = np.zeros(P, dtype=np.bool_)
     drift = np.zeros(P)
     n_steps = np.zeros(P, dtype=np.int64)
+    sub_dim = np.zeros(P, dtype=np.int64)
     # batch key: system, B-matrix ratio, step
     ratio = np.empty(P)
     for q in range(P):
@@ -446,8 +490,15 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                                                 else np.ones(cols.size))
         coef = Coefficients(*(np.ascontiguousarray(a) for a in
                               (k[:, cols], eta[:, cols], alpha[:, cols], g[:, cols], s, om[cols])))
-        _run_batch(BatchInputs(problem, kd, r, cols, coef), h, t_out, observe, limit,
-                   BatchOutputs(u_out, unstable, drift, n_steps), substeps)
+        outputs = BatchOutputs(u_out, unstable, drift, n_steps)
+        batch = BatchInputs(problem, kd, r, cols, coef)
+        if subspace:
+            cols = _run_reduced(batch, h, t_out, observe, limit, outputs, substeps, sub_dim)
+            if cols.size == 0:
+                continue
+            batch = BatchInputs(problem, kd, r, cols, Coefficients(
+                *(np.ascontiguousarray(a[..., np.searchsorted(batch.cols, cols)]) for a in coef)))
+        _run_batch(batch, h, t_out, observe, limit, outputs, substeps)
     status = np.where(refused, "refused", np.where(unstable, "unstable", "ok")).astype(object)
     reason = [f"refused: would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, stability "
               f"limit {dt_stable[q]:.3g} s, spectral radius {rho[q]:.3g} 1/s) > max_steps = {max_steps}"
@@ -463,7 +514,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         q = int(np.flatnonzero(unstable)[0])
         raise UnstableError(f"point {q} of {P}: {reason[q]}")
     return SimulationResult(t_out, u_out, status, reason, kind, dts, dt_stable, rho, om,
-                            drift, n_steps)
+                            drift, n_steps, sub_dim)
 
 
 class BatchInputs:
@@ -562,3 +613,93 @@ def _run_batch(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs, 
     record(t_end, sched.active(t_end))
     out.unstable[cols] = uns
     out.drift[cols] = guard.drift
+
+
+def _segments(problem, t_out, h, substeps):
+    """(t_a, t_b, steps) of every segment a batch of step h (s) integrates, in order."""
+    t_end = float(t_out[-1])
+    bps = np.unique(np.concatenate([problem.breakpoints(t_end), t_out]))
+    return [(a, b, substeps * int(np.ceil((b - a) / h - 1e-9))) for a, b in zip(bps[:-1], bps[1:])]
+
+
+def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs, substeps, sub_dim):
+    """Integrate the batch's points in the invariant subspace where it closes, pays and holds for
+    them (:mod:`kernels.subspace`); returns the columns left for the full state (all of them where
+    the subspace does not apply)."""
+    problem, kd, cols = batch.problem, batch.kind, batch.cols
+    if kd not in (QS_FLOW, QS_MAXWELL) or problem.n_points_of_data() is not None:
+        return cols
+    t_end = float(t_out[-1])
+    segs = _segments(problem, t_out, h, substeps)
+    steps = sum(s for _, _, s in segs)
+    n_pieces = problem.breakpoints(t_end).size - 1
+    n_phases = len({problem.schedule.active(t) for t in problem.breakpoints(t_end)[:-1]})
+    if not worthwhile(steps, n_pieces, n_phases, 1):
+        return cols
+    basis = problem.subspace_basis(kd, batch.ratio, t_end, lambda p: batch.phase(p)[1])
+    if basis is None or not worthwhile(steps, n_pieces, n_phases, basis.dim):
+        return cols
+    r = basis.dim
+    per = max(1, int(REDUCED_BYTES // (8 * r * max(r, 1) * n_phases)))
+    left = []
+    for s0 in range(0, cols.size, per):
+        idx = np.arange(s0, min(cols.size, s0 + per))
+        sub = BatchInputs(problem, kd, batch.ratio, cols[idx],
+                          Coefficients(*(np.ascontiguousarray(a[..., idx]) for a in batch.coef)))
+        red = ReducedBatch(basis, sub, kd)
+        keep = red.resid <= POINT_TOL
+        left.append(cols[idx][~keep])
+        if keep.any():
+            _integrate_reduced(sub, red, segs, t_out, observe, limit, out, keep)
+            sub_dim[cols[idx][keep]] = r
+    return np.concatenate(left) if left else cols[:0]
+
+
+def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out: BatchOutputs, keep):
+    """:func:`_run_batch` on the reduced state a (P, r): the same segments, steps and guards; the
+    state is expanded (Y = V a) only at the output times. Writes the ``keep`` columns."""
+    problem, kd, cols, coef = batch.problem, batch.kind, batch.cols, batch.coef
+    basis = red.basis
+    V = basis.V
+    nb_, n, r = V.shape
+    P = cols.size
+    a = np.zeros((P, r))
+    unstable = np.zeros(P, dtype=np.bool_)
+    drift = np.zeros(P)
+    n_steps = np.zeros(P, dtype=np.int64)
+    out_index = {float(t): i for i, t in enumerate(t_out)}
+    Vu = np.ascontiguousarray(V[0])
+    kc = cols[keep]
+
+    def record(t, phase):
+        i = out_index.get(float(t))
+        if i is None:
+            return
+        Y = np.empty((nb_, n, P))
+        _expand(V, a, Y)
+        if kd == QS_MAXWELL:
+            _, ph = batch.phase(phase)
+            u = np.empty((n, P))
+            _equilibrium(ph, coef, batch.segment(phase, t), 0.0, Y[0], Y[-1], True, u)
+            unstable[:] |= ~(np.abs(u).max(axis=0) <= limit)
+        else:
+            u = Y[0]
+        u = u[:, keep]
+        out.u[i][:, kc] = u if observe is None else observe @ u
+
+    sched = problem.schedule
+    for t_a, t_b, steps in segs:
+        phase = sched.active(t_a)
+        record(t_a, phase)
+        g0, g1 = red.forcing_at(t_a)
+        b, bd = problem.target_at(phase, t_a, cols)
+        _rk4_reduced_segment(a, red.R[phase], g0, g1, (t_b - t_a) / steps, steps, Vu, basis.rho, limit,
+                             unstable, red.C[phase], np.ascontiguousarray(b.T), np.ascontiguousarray(bd.T),
+                             kd != QS_MAXWELL, drift)
+        n_steps += steps
+        if unstable.all():
+            break
+    record(float(t_out[-1]), sched.active(float(t_out[-1])))
+    out.unstable[kc] = unstable[keep]
+    out.drift[kc] = drift[keep]
+    out.n_steps[kc] += n_steps[keep]

@@ -1,0 +1,423 @@
+"""RK4 in an invariant subspace of the quasi-static state: the same discrete trajectory for a fraction
+of the cost, where the state stays in a few directions.
+
+Inside a constraint phase p the quasi-static systems of :mod:`kernels.integrators` (QS_FLOW,
+QS_MAXWELL) are affine in their state Y (n_blocks * n,):
+
+    dY/dt = L_p(c) Y + c0 + tau c1,
+
+L_p(c) linear, c the point's coefficients (k, eta, alpha, g, scale, omega), (c0, c1) the segment's
+loads and targets through one KKT solve each. With one Poisson ratio every stiffness and viscosity
+is a scalar multiple of one unit matrix, the internal variables of the lambda and mu parts stay in
+the ratio of their moduli, and L_p(c) is a combination, with scalar weights that depend on c, of a
+few material-independent maps (a solve with K1 = J^mu + r J^lambda, the identity, A^T). So the
+smallest subspace V that holds every piece's forcing and is mapped into itself by every phase's
+L_p(c), for every c of that ratio, is small (of the order of the loads and prescribed groups times
+the phases) while Y has 2-3 n entries: the forcing directions are each one static solve; a
+release adds the memory of the forces the released constraints carried (cf.
+:mod:`kernels.exact`), any number of releases and additions included.
+
+With Y = V a, RK4 applied to  da/dt = R_p a + g0 + tau g1  (R_p = V^+ L_p V, g = V^+ c) gives
+V a_k = Y_k at every step, exactly, for RK4 is linear and V invariant: the reduced integration is
+the full one's discrete solution (to round-off), not an approximation of the ODE. Its step costs
+O(r^2) per point instead of four sparse KKT solves; setting it up costs r solves per phase and
+two per piece of the load and target profiles.
+
+How V is found, and what guards it (measured, not assumed):
+
+* V is built once per problem, system and ratio (cached) by a block Krylov closure: the forcing
+  of every piece and phase, then L_p applied to every new direction, under a fixed set of
+  :data:`CANONICAL` coefficient points with this ratio (not the batch's points, so the basis,
+  and every result, is the same for any chunking). A direction whose part outside V is below
+  :data:`ADD_TOL` of its norm adds nothing; growth past :data:`MAX_DIM` means the subspace did not
+  close (unequal Poisson ratios, inertia) and RK4 runs on the full state.
+* Each point's own L_p V and forcing are then checked: the part outside V, block by block,
+  must be below :data:`POINT_TOL` of the block's norm. A point that fails runs on the full state.
+* The blocks (displacement, internal variables) have different units: V is orthonormal in a
+  block-scaled inner product (scales from the forcing), so no block is lost to another's size.
+
+The divergence guard and the constraint drift of :func:`kernels.integrators._rk4_segment` are
+kept, step by step: |u| is bounded by rho |a|_2 (rho the largest row norm of V's displacement
+block), and computed exactly only where that bound passes the limit; the drift A^T u - b is
+C_p a - b (C_p = A_p^T V_u, m x r).
+"""
+from __future__ import annotations
+
+import numba as nb
+import numpy as np
+
+from .integrators import N_BLOCKS, QS_FLOW, QS_MAXWELL, Coefficients, Phase, Segment, _rhs, workspace
+
+#: relative size below which a new direction's part outside the basis counts as round-off
+ADD_TOL = 1e-8
+#: relative size of a point's L_p V or forcing outside the basis, per block, above which the
+#: point is integrated on the full state instead
+POINT_TOL = 1e-6
+#: largest basis kept: beyond it the state does not stay in a small subspace
+MAX_DIM = 120
+#: the subspace pays where the full RK4's 4 solves per step exceed this many times the reduced
+#: set-up's solves (r per phase, two per profile piece) per point
+PAYOFF = 2.0
+#: mu-part (k Pa, eta Pa s, alpha 1/s, g Pa, omega 1/s) of the coefficient points the basis is built
+#: under (the lambda part is ratio x mu); generic values, so that their combinations span every
+#: weight the maps can take
+CANONICAL = np.array([[1.0e4, 3.0e4, 0.50, 4.0e3, 0.8],
+                      [3.0e3, 2.0e5, 0.05, 1.0e3, 2.0],
+                      [5.0e4, 1.0e3, 4.00, 3.0e4, 0.3],
+                      [2.0e4, 7.0e4, 1.30, 9.0e3, 1.7],
+                      [7.0e2, 5.0e3, 0.20, 3.0e2, 5.0],
+                      [9.0e4, 4.0e5, 9.00, 6.0e4, 0.1]])
+#: columns of one batched application of L_p (memory: n_blocks * n * 8 bytes each, times ~10)
+COLUMNS = 512
+
+
+def canonical_coefficients(kind: int, ratio: float) -> Coefficients:
+    """The :data:`CANONICAL` points as the kernels take them, for system ``kind`` and Lame ratio
+    ``ratio`` (lambda part = ratio x mu part)."""
+    k, eta, alpha, g, om = (CANONICAL[:, i].copy() for i in range(5))
+    if kind == QS_MAXWELL:
+        eta = np.zeros_like(eta)
+    two = lambda mu: np.ascontiguousarray(np.vstack([ratio * mu, mu]))
+    scale = eta if kind == QS_FLOW else k
+    return Coefficients(two(k), two(eta), np.ascontiguousarray(np.vstack([alpha, alpha])), two(g),
+                        scale.copy(), om)
+
+
+def _repeat(coef: Coefficients, times: int) -> Coefficients:
+    """Each point's coefficients ``times`` times in a row (columns q*times ... q*times + times-1)."""
+    return Coefficients(*(np.ascontiguousarray(np.repeat(a, times, axis=-1)) for a in coef))
+
+
+def _apply(kind, phase: Phase, coef: Coefficients, Y, seg=None):
+    """F(0, Y) of phase ``phase`` for columns Y (n_blocks, n, W) with coefficients (W columns): with
+    ``seg`` None the linear part L Y (no loads or targets), with Y zero the forcing c0."""
+    nb_, n, W = Y.shape
+    m = phase.ops.a_ptr.shape[0] - 1
+    ph = Phase(phase.ops, phase.lu, workspace(nb_, n, m, W))
+    if seg is None:
+        z = np.zeros((n, W))
+        seg = Segment(z, z, np.zeros((m, W)), np.zeros((m, W)))
+    dY = np.zeros_like(Y)
+    _rhs(kind, 0.0, Y, dY, ph, coef, seg)
+    return dY
+
+
+def _pieces(problem, t_end):
+    """The starts of the profile pieces (kink-free intervals) on [0, t_end)."""
+    return problem.breakpoints(t_end)[:-1]
+
+
+def _rate_segment(seg: Segment) -> Segment:
+    """The segment whose forcing at tau = 0 is the slope c1 of ``seg``'s forcing."""
+    return Segment(seg.f_rate, np.zeros_like(seg.f_rate), seg.b_rate, np.zeros_like(seg.b_rate))
+
+
+class SubspaceBasis:
+    """An orthonormal basis of the state's invariant subspace for one problem, system and ratio.
+
+    Attributes
+    ----------
+    dim : r, the basis size.
+    V : (n_blocks, n, r) the basis in state units (Y = V a).
+    Vhat : (n_blocks * n, r) orthonormal in the scaled inner product: Vhat = D V.
+    D : (n_blocks,) the block scales.
+    pieces : (n_pieces,) starts of the profile pieces (s); phase of each in ``piece_phase``.
+    dims : {phase: r_p}, the size of the phase's subspace V_p (the first r_p columns; nested in time).
+    rho : largest row 2-norm of V's first block (bounds |u| by rho |a|_2).
+    n_solves : KKT solves the closure took.
+    """
+
+    def __init__(self, V, Vhat, D, pieces, piece_phase, dims, n_solves):
+        self.V, self.Vhat, self.D, self.dims = V, Vhat, D, dims
+        self.dim = V.shape[2]
+        self.pieces, self.piece_phase = pieces, piece_phase
+        self.rho = float(np.sqrt((V[0] ** 2).sum(axis=1)).max()) if self.dim else 0.0
+        self.n_solves = n_solves
+        self.nbytes = V.nbytes + Vhat.nbytes
+
+
+def build_basis(problem, kind: int, ratio: float, t_end: float, phase_of) -> SubspaceBasis | None:
+    """The invariant subspaces of ``kind`` on ``problem`` up to ``t_end``, or None where they do not
+    close within :data:`MAX_DIM` (or nothing is forced). ``phase_of(p)`` gives phase p's
+    :class:`~kernels.integrators.Phase` (the batch's operators and factors).
+
+    Nested in time: V_p, the state's subspace during phase p, is the closure under L_p of V_(p-1)
+    and phase p's forcing. Not the closure under every phase's map at once: words such as
+    L_1 L_2 L_1 ... never act on the state (phases follow each other) and would make it large.
+    ``dims[p]`` is r_p; V_p is the basis' first r_p columns."""
+    nb_, n = N_BLOCKS[kind], problem.mesh.n_dofs
+    can = canonical_coefficients(kind, ratio)
+    C = can.scale.size
+    cols = np.zeros(C, dtype=np.int64)           # shared (not per-point) loads: column 0
+    pieces = _pieces(problem, t_end)
+    sched = problem.schedule
+    piece_phase = np.array([sched.active(t) for t in pieces], dtype=np.int64)
+    order = list(dict.fromkeys(piece_phase.tolist()))      # phases in time order
+    solves = 0
+    forcing = {p: [] for p in order}
+    for t, p in zip(pieces, piece_phase):
+        f, fd = problem.load_at(t, cols)
+        b, bd = problem.target_at(p, t, cols)
+        seg = Segment(f, fd, b, bd)
+        zero = np.zeros((nb_, n, C))
+        forcing[p] += [_apply(kind, phase_of(p), can, zero, seg),
+                       _apply(kind, phase_of(p), can, zero, _rate_segment(seg))]
+        solves += 2 * C
+    forcing = {p: np.concatenate(x, axis=2) for p, x in forcing.items()}
+    # block scales from the forcing and its first images (each canonical point on its own columns)
+    first = [_apply(kind, phase_of(p), can, X[:, :, j * C:(j + 1) * C])
+             for p, X in forcing.items() for j in range(X.shape[2] // C)]
+    solves += len(first) * C
+    norms = np.sqrt((np.concatenate(list(forcing.values()) + first, axis=2) ** 2).sum(axis=1)).max(axis=1)
+    if not np.any(norms > 0):
+        return None
+    D = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
+    scaled = lambda X: (X * D[:, None, None]).reshape(nb_ * n, -1)
+    Vhat = np.zeros((nb_ * n, 0))
+    dims = {}
+    big = np.zeros(C)        # per canonical point: the largest image of a unit direction so far
+    step = max(1, COLUMNS // C)
+    for p in order:
+        Vhat, _ = _extend(Vhat, scaled(forcing[p]))
+        new = Vhat                    # every direction so far: the state at phase p's start, its forcing
+        while new.shape[1]:
+            if Vhat.shape[1] > MAX_DIM:
+                return None
+            Vn = new.reshape(nb_, n, -1) / D[:, None, None]
+            imgs, who = [], []
+            for s in range(0, Vn.shape[2], step):
+                blk = Vn[:, :, s:s + step]
+                w = blk.shape[2]
+                Y = np.ascontiguousarray(np.repeat(blk, C, axis=2))   # column j*C + i: direction j, point i
+                coef = Coefficients(*(np.ascontiguousarray(np.tile(a, (1,) * (a.ndim - 1) + (w,)))
+                                      for a in can))
+                imgs.append(_apply(kind, phase_of(p), coef, Y))
+                who.append(np.tile(np.arange(C), w))
+                solves += w * C
+            X, who = scaled(np.concatenate(imgs, axis=2)), np.concatenate(who)
+            np.maximum.at(big, who, np.sqrt((X ** 2).sum(axis=0)))
+            Vhat, new = _extend(Vhat, X, big[who])
+        dims[p] = Vhat.shape[1]
+    if Vhat.shape[1] > MAX_DIM:
+        return None
+    V = np.ascontiguousarray(Vhat.reshape(nb_, n, -1) / D[:, None, None])
+    return SubspaceBasis(V, np.ascontiguousarray(Vhat), D, pieces, piece_phase, dims, solves)
+
+
+def _extend(Vhat, X, ref=None):
+    """Vhat (N, r) orthonormal, X (N, w) candidates -> (Vhat extended, the new columns): the part of
+    X outside span(Vhat) above :data:`ADD_TOL` of each column's reference size, orthonormalized
+    (projection twice, then an SVD for the rank). ``ref`` (w,): by default each column's norm; for
+    images of unit directions the largest image of the same map, so that an image that is 0 in
+    exact arithmetic (round-off after a cancellation) adds nothing."""
+    nrm = np.sqrt((X ** 2).sum(axis=0))
+    ref = nrm if ref is None else np.maximum(ref, nrm)
+    X = X[:, nrm > 0] / ref[nrm > 0]
+    if X.shape[1] == 0:
+        return Vhat, X
+    for _ in range(2):
+        X = X - Vhat @ (Vhat.T @ X)
+    U, s, _ = np.linalg.svd(X, full_matrices=False)
+    keep = s > ADD_TOL * np.sqrt(X.shape[1])
+    new = U[:, keep]
+    for _ in range(2):
+        new = new - Vhat @ (Vhat.T @ new)
+        new /= np.sqrt((new ** 2).sum(axis=0))
+    return np.concatenate([Vhat, new], axis=1), new
+
+
+# -- per point: reduced operators and forcing ----------------------------------------------------
+@nb.njit(cache=True)
+def _project(Vhat, D, W, r, out, res, norm):
+    """For each point q and column c: out[q, :, c] = Vhat^T (D W_qc), res[q, c] = |D W_qc - Vhat out|
+    (the part outside span(Vhat)) and norm[q, c] = |D W_qc| (scaled 2-norms).
+
+    W (n_blocks, n, P * k) holds point q's k columns at q*k ... (q+1)*k - 1; plain loops, so each
+    point's numbers do not depend on the batch (BLAS may reorder sums with the matrix shape)."""
+    nb_, n, Wc = W.shape
+    P = out.shape[0]
+    k = Wc // P
+    x = np.empty(nb_ * n)
+    for q in range(P):
+        for c in range(k):
+            col = q * k + c
+            for b in range(nb_):
+                for i in range(n):
+                    x[b * n + i] = D[b] * W[b, i, col]
+            for j in range(r):
+                acc = 0.0
+                for i in range(nb_ * n):
+                    acc += Vhat[i, j] * x[i]
+                out[q, j, c] = acc
+            num = 0.0
+            den = 0.0
+            for i in range(nb_ * n):
+                rec = 0.0
+                for j in range(r):
+                    rec += Vhat[i, j] * out[q, j, c]
+                num += (x[i] - rec) ** 2
+                den += x[i] * x[i]
+            res[q, c] = np.sqrt(num)
+            norm[q, c] = np.sqrt(den)
+
+
+@nb.njit(cache=True)
+def _rk4_reduced_segment(a, R, g0, g1, dt, n_steps, Vu, rho, limit, unstable, C, b0, b1, track_drift,
+                         drift):
+    """RK4 on da/dt = R_q a + g0_q + tau g1_q, per point q, for n_steps steps of dt (s).
+
+    a (P, r) in place; R (P, r, r); g0, g1 (P, r); Vu (n, r) the displacement block of the basis,
+    rho its largest row norm; C (m, r) = A^T Vu and b0, b1 (P, m) the targets b0 + tau b1 (m) for
+    the drift |A^T u - b| (``track_drift``); ``unstable`` (P,) and ``drift`` (P,) as in
+    :func:`kernels.integrators._rk4_segment` (a diverged point is flagged and zeroed)."""
+    P, r = a.shape
+    m = C.shape[0]
+    n = Vu.shape[0]
+    k1 = np.empty(r)
+    k2 = np.empty(r)
+    k3 = np.empty(r)
+    k4 = np.empty(r)
+    yt = np.empty(r)
+    h2 = 0.5 * dt
+    h6 = dt / 6.0
+    for q in range(P):
+        if unstable[q]:
+            continue
+        Rq = R[q]
+        y = a[q]
+        for step in range(n_steps):
+            tau = step * dt
+            for i in range(r):
+                acc = g0[q, i] + tau * g1[q, i]
+                for j in range(r):
+                    acc += Rq[i, j] * y[j]
+                k1[i] = acc
+            for i in range(r):
+                yt[i] = y[i] + h2 * k1[i]
+            for i in range(r):
+                acc = g0[q, i] + (tau + h2) * g1[q, i]
+                for j in range(r):
+                    acc += Rq[i, j] * yt[j]
+                k2[i] = acc
+            for i in range(r):
+                yt[i] = y[i] + h2 * k2[i]
+            for i in range(r):
+                acc = g0[q, i] + (tau + h2) * g1[q, i]
+                for j in range(r):
+                    acc += Rq[i, j] * yt[j]
+                k3[i] = acc
+            for i in range(r):
+                yt[i] = y[i] + dt * k3[i]
+            for i in range(r):
+                acc = g0[q, i] + (tau + dt) * g1[q, i]
+                for j in range(r):
+                    acc += Rq[i, j] * yt[j]
+                k4[i] = acc
+            s2 = 0.0
+            for i in range(r):
+                y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+                s2 += y[i] * y[i]
+            if not (rho * np.sqrt(s2) <= limit):      # the bound passes the limit (or NaN): look exactly
+                big = 0.0
+                for i in range(n):
+                    acc = 0.0
+                    for j in range(r):
+                        acc += Vu[i, j] * y[j]
+                    if not (abs(acc) <= big):
+                        big = abs(acc)
+                if not (big <= limit):
+                    unstable[q] = True
+                    for i in range(r):
+                        y[i] = 0.0
+                    break
+            if track_drift:
+                t1 = tau + dt
+                for j in range(m):
+                    acc = -(b0[q, j] + t1 * b1[q, j])
+                    for i in range(r):
+                        acc += C[j, i] * y[i]
+                    if abs(acc) > drift[q]:
+                        drift[q] = abs(acc)
+
+
+@nb.njit(cache=True)
+def _expand(V, a, Y):
+    """Y (n_blocks, n, P) = V (n_blocks, n, r) a^T, a (P, r); plain loops (batch-independent bits)."""
+    nb_, n, r = V.shape
+    P = a.shape[0]
+    for b in range(nb_):
+        for i in range(n):
+            for q in range(P):
+                acc = 0.0
+                for j in range(r):
+                    acc += V[b, i, j] * a[q, j]
+                Y[b, i, q] = acc
+
+
+class ReducedBatch:
+    """One batch's reduced operators R_p (per phase used) and piece forcing (g0, g1), per point, with
+    each point's residual outside the basis (``resid``, (P,); the point qualifies where it is at most
+    :data:`POINT_TOL`): the largest part of a piece's forcing outside V_p relative to the forcing,
+    and of an image L_p v (v in V_p) relative to the largest such image (scaled norms)."""
+
+    def __init__(self, basis: SubspaceBasis, batch, kind):
+        V, r = basis.V, basis.dim
+        nb_, n, _ = V.shape
+        coef = batch.coef
+        P = coef.scale.size
+        self.basis = basis
+        self.resid = np.zeros(P)
+        self.R = {}
+        per = max(1, COLUMNS // max(r, 1))     # points per batched application
+        # L_p V_p's part outside V_p, against the largest image of a basis direction: an image that
+        # is 0 in exact arithmetic (a state at rest under phase p) is round-off, not a lost direction
+        op_res, op_ref = np.zeros(P), np.zeros(P)
+        for p, rp in basis.dims.items():
+            _, ph = batch.phase(p)
+            Vp, Vhp = V[:, :, :rp], np.ascontiguousarray(basis.Vhat[:, :rp])
+            # zero outside V_p: the later phases' directions stay exactly 0 while phase p runs
+            R = np.zeros((P, r, r))
+            for s in range(0, P, per):
+                q = np.arange(s, min(P, s + per))
+                Y = np.ascontiguousarray(np.tile(Vp, (1, 1, q.size)))    # column j*rp + i: point j, direction i
+                sub = Coefficients(*(np.ascontiguousarray(a[..., q]) for a in coef))
+                W = _apply(kind, ph, _repeat(sub, rp), Y)
+                out = np.empty((q.size, rp, rp))
+                res, nrm = np.empty((q.size, rp)), np.empty((q.size, rp))
+                _project(Vhp, basis.D, W, rp, out, res, nrm)
+                R[q, :rp, :rp] = out
+                op_res[q] = np.maximum(op_res[q], res.max(axis=1))
+                op_ref[q] = np.maximum(op_ref[q], nrm.max(axis=1))
+            self.R[p] = R
+        self.g0, self.g1 = [], []
+        for t, p in zip(basis.pieces, basis.piece_phase):
+            _, ph = batch.phase(p)
+            seg = batch.segment(p, t)
+            rp = basis.dims[p]
+            for store, sg in ((self.g0, seg), (self.g1, _rate_segment(seg))):
+                c = _apply(kind, ph, coef, np.zeros((nb_, n, P)), sg)
+                out = np.empty((P, rp, 1))
+                res, nrm = np.empty((P, 1)), np.empty((P, 1))
+                _project(np.ascontiguousarray(basis.Vhat[:, :rp]), basis.D, c, rp, out, res, nrm)
+                g = np.zeros((P, r))
+                g[:, :rp] = out[:, :, 0]
+                store.append(g)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    rel = np.where(res[:, 0] > 0, res[:, 0] / nrm[:, 0], 0.0)
+                self.resid = np.maximum(self.resid, rel)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            self.resid = np.maximum(self.resid, np.where(op_res > 0, op_res / op_ref, 0.0))
+        # the drift's A^T u = C_p a (m x r); a product of the shared basis, the same for every batch
+        self.C = {p: np.ascontiguousarray(batch.problem.schedule.phases[p][1].A.T @ V[0]) for p in self.R}
+
+    def forcing_at(self, t):
+        """(g0, g1) (P, r) of the segment starting at t (s): the piece's, shifted to t."""
+        k = int(np.searchsorted(self.basis.pieces, t, side="right")) - 1
+        return self.g0[k] + (t - self.basis.pieces[k]) * self.g1[k], self.g1[k]
+
+
+def worthwhile(n_steps_total: int, n_pieces: int, n_phases: int, dim: int) -> bool:
+    """Whether the reduced set-up (dim solves per phase and two per piece, per point) costs less than
+    :data:`PAYOFF` times less than the full RK4's four solves per step."""
+    return 4.0 * n_steps_total > PAYOFF * (dim * n_phases + 2 * n_pieces)
+

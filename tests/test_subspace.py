@@ -1,0 +1,114 @@
+"""RK4 in the invariant subspace (kernels/subspace.py) against RK4 on the full state: the same steps,
+so the same discrete solution to round-off, where the closed form does not apply (several
+releases, a release and a load removed, a jump before a release)."""
+import numpy as np
+import pytest
+
+from kernels import (ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
+                     correspondence_applies, edge_pressure_load, fixed_floor, material_batch, pushed_nodes,
+                     rectangle_mesh, simulate, stability)
+
+
+def released_twice(with_force=True, jump=False):
+    """Two top nodes pushed 1 mm over 1 s on a fixed floor, one released at 2 s and the other at
+    3 s (the closed form takes one release); optionally an off-centre pressure put on over 0.5 s,
+    partly lifted at 2.5 s and lifted at 4 s; ``jump``: the first push is a step at t = 0."""
+    mesh = rectangle_mesh(0.075, 0.03, 24, 10, "union_jack")
+    top = mesh.boundary_nodes("top")
+    floor = fixed_floor(mesh)
+    a = pushed_nodes(mesh, [top[5]], -1e-3, None if jump else PiecewiseLinear.ramp_hold(1.0))
+    b = pushed_nodes(mesh, [top[15]], -1.5e-3, PiecewiseLinear.ramp_hold(1.0))
+    loads = [Load("w", edge_pressure_load(mesh, 0.075, 0.01, 0.03, 2000.0),
+                  PiecewiseLinear((0.0, 0.5, 2.5, 2.5, 4.0, 4.0), (0.0, 1.0, 1.0, 0.3, 0.3, 0.0)))] \
+        if with_force else []
+    return FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, a, b))), (2.0, ConstraintSet((floor, b))), (3.0, ConstraintSet((floor,))))),
+        loads)
+
+
+MATERIALS = [("three_element", dict(E=[1e4, 2e4, 0.0, 1e4], C_ela=[1e4, 3e3, 2e4, 5e3],
+                                     C_vis=[1e4, 1e5, 3e4, np.inf])),     # E = 0 flow and a Voigt solid too
+             ("maxwell", dict(E=[1e4, 3e4, 5e3, 2e4], C=[1e4, 1e5, 3e3, 4e4]))]
+T = np.linspace(0.0, 6.0, 13)
+
+
+def _pair(prob, model, kw, **opts):
+    mats = material_batch(model, nu=np.array([0.3, 0.3, 0.45, 0.3]), **{k: np.array(v) for k, v in kw.items()})
+    full = simulate(prob, mats, T, subspace=False, **opts)
+    red = simulate(prob, mats, T, **opts)
+    return full, red
+
+
+@pytest.mark.parametrize("with_force", [True, False])
+@pytest.mark.parametrize("model,kw", MATERIALS)
+def test_subspace_rk4_is_full_rk4_to_round_off(model, kw, with_force):
+    prob = released_twice(with_force)
+    assert not correspondence_applies(prob, material_batch(model, nu=0.3, **{k: v[0] for k, v in kw.items()}),
+                                      "quasi_static")[0]      # RK4 is needed: the closed form refuses
+    full, red = _pair(prob, model, kw, dt=0.004)
+    assert np.all(full.subspace_dim == 0) and np.all(red.subspace_dim > 0)
+    assert np.all(red.status == "ok") and np.array_equal(full.n_steps, red.n_steps)
+    scale = np.abs(full.u).max()
+    assert scale > 5e-4                       # millimetres move: a test of something
+    assert np.abs(red.u - full.u).max() <= 1e-11 * scale
+    # the drift the CSM leaves is tracked in the subspace too (both at round-off here)
+    assert np.all(red.drift <= 1e-12) and np.all(full.drift <= 1e-12)
+    # small: a few directions per load, prescribed group and phase, nested in time
+    basis = next(b for b in prob._subspace.values() if b is not None)
+    dims = [basis.dims[p] for p in sorted(basis.dims)]
+    assert dims == sorted(dims) and dims[-1] <= 12
+
+
+def test_a_point_the_subspace_does_not_hold_runs_on_the_full_state():
+    """Unequal Poisson ratios of spring and dashpot break the scalar structure: that point's own
+    check fails and it is integrated on the full state; its batch-mate stays in the subspace."""
+    prob = released_twice()
+    mats = material_batch("three_element", E=np.array([1e4, 2e4]), C_ela=np.array([1e4, 3e3]),
+                          C_vis=np.array([1e4, 1e5]), nu=0.3, nu_vis2=np.array([0.3, 0.2]))
+    full = simulate(prob, mats, T, subspace=False, dt=0.004)
+    red = simulate(prob, mats, T, dt=0.004)
+    assert red.subspace_dim[0] > 0 and red.subspace_dim[1] == 0
+    assert np.abs(red.u - full.u).max() <= 1e-11 * np.abs(full.u).max()
+
+
+def test_a_jump_before_a_release():
+    """A prescribed step at t = 0 on a three-element material (an impulse the closed form refuses)."""
+    prob = released_twice(with_force=False, jump=True)
+    model, kw = MATERIALS[0]
+    full, red = _pair(prob, model, kw, dt=0.004)
+    assert np.all(red.subspace_dim > 0)
+    assert np.abs(red.u - full.u).max() <= 1e-10 * np.abs(full.u).max()
+
+
+def test_results_do_not_depend_on_the_batch():
+    """The basis is built under fixed coefficient points, not the batch's: a point alone and in a
+    batch gets the same bits."""
+    prob = released_twice()
+    model, kw = MATERIALS[0]
+    mats = material_batch(model, nu=0.3, **{k: np.array(v) for k, v in kw.items()})
+    together = simulate(prob, mats, T, dt=0.004)
+    for q in range(mats.n_points):
+        alone = simulate(prob, mats.take([q]), T, dt=0.004)
+        assert alone.subspace_dim[0] == together.subspace_dim[q] > 0
+        assert np.array_equal(alone.u[..., 0], together.u[..., q])
+
+
+def test_divergence_is_caught_in_the_subspace_as_on_the_full_state():
+    """A step past the stability limit (run anyway) diverges in both, flagged 'unstable'."""
+    prob = released_twice()
+    mats = material_batch("three_element", E=1e4, C_ela=1e2, C_vis=1e3, nu=0.3)     # fast: ~100 steps
+    dt_max = stability(prob, mats, "quasi_static", 6.0)[1][0]
+    opts = dict(dt=2.0 * dt_max, enforce_stability=False, on_unstable="flag")
+    full = simulate(prob, mats, T, subspace=False, **opts)
+    red = simulate(prob, mats, T, **opts)
+    assert full.status[0] == red.status[0] == "unstable" and red.subspace_dim[0] > 0
+    assert np.all(np.isnan(red.u))
+
+
+def test_dynamic_form_and_short_runs_stay_on_the_full_state():
+    prob = released_twice()
+    mats = material_batch("three_element", E=1e4, C_ela=1e4, C_vis=1e5, nu=0.3)
+    dyn = simulate(prob, mats, [0.002, 0.004], form="dynamic")       # inertia: no small subspace
+    assert dyn.subspace_dim[0] == 0
+    short = simulate(prob, mats, [0.01], dt=0.01)                       # one step: the set-up would not pay
+    assert short.subspace_dim[0] == 0
