@@ -26,7 +26,7 @@ from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
 from .kkt import KKTFactorization, StaticKKT, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
-from .subspace import POINT_TOL, ReducedBatch, _expand, _rk4_reduced_segment, build_basis, worthwhile
+from .subspace import MAX_CANCELLATION, POINT_TOL, ReducedBatch, _expand, _rk4_reduced_segment, build_basis, worthwhile
 
 FORMS = ("dynamic", "quasi_static")
 
@@ -647,7 +647,7 @@ def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs
         sub = BatchInputs(problem, kd, batch.ratio, cols[idx],
                           Coefficients(*(np.ascontiguousarray(a[..., idx]) for a in batch.coef)))
         red = ReducedBatch(basis, sub, kd)
-        keep = red.resid <= POINT_TOL
+        keep = (red.resid <= POINT_TOL) & (red.cancellation <= MAX_CANCELLATION)
         left.append(cols[idx][~keep])
         if keep.any():
             _integrate_reduced(sub, red, segs, t_out, observe, limit, out, keep)

@@ -49,10 +49,15 @@ import numpy as np
 from .integrators import N_BLOCKS, QS_FLOW, QS_MAXWELL, Coefficients, Phase, Segment, _rhs, workspace
 
 #: relative size below which a new direction's part outside the basis counts as round-off
-ADD_TOL = 1e-8
+ADD_TOL = 1e-11
 #: relative size of a point's L_p V or forcing outside the basis, per block, above which the
 #: point is integrated on the full state instead
 POINT_TOL = 1e-6
+#: the largest entry of a point's reduced operator against its largest eigenvalue (modulus) or fastest
+#: rate (relaxation, retardation, CSM gain; 1/s), whichever is larger: beyond it
+#: the basis, scaled for the canonical points, is ill-balanced for this point's blocks, each step's
+#: R a cancels that many digits, and the point runs on the full state
+MAX_CANCELLATION = 1e3
 #: largest basis kept: beyond it the state does not stay in a small subspace
 MAX_DIM = 120
 #: the subspace pays where the full RK4's 4 solves per step exceed this many times the reduced
@@ -357,7 +362,7 @@ def _expand(V, a, Y):
 class ReducedBatch:
     """One batch's reduced operators R_p (per phase used) and piece forcing (g0, g1), per point, with
     each point's residual outside the basis (``resid``, (P,); the point qualifies where it is at most
-    :data:`POINT_TOL`): the largest part of a piece's forcing outside V_p relative to the forcing,
+    :data:`POINT_TOL` and its ``cancellation`` at most :data:`MAX_CANCELLATION`): the largest part of a piece's forcing outside V_p relative to the forcing,
     and of an image L_p v (v in V_p) relative to the largest such image (scaled norms)."""
 
     def __init__(self, basis: SubspaceBasis, batch, kind):
@@ -407,6 +412,19 @@ class ReducedBatch:
                 self.resid = np.maximum(self.resid, rel)
         with np.errstate(invalid="ignore", divide="ignore"):
             self.resid = np.maximum(self.resid, np.where(op_res > 0, op_res / op_ref, 0.0))
+        # balance: |R| against its spectrum (the point's own check, so no batch-mate changes it)
+        # against the point's own fastest rate too: a pure flow (E = 0) has a nilpotent R
+        with np.errstate(invalid="ignore", divide="ignore"):
+            flow = np.where(coef.eta > 0, coef.g / np.where(coef.eta > 0, coef.eta, 1.0), 0.0)
+        rate = np.maximum(np.maximum(coef.alpha.max(axis=0), flow.max(axis=0)),
+                          coef.omega if kind == QS_FLOW else 0.0)
+        self.cancellation = np.zeros(P)
+        for R in self.R.values():
+            for q in range(P):
+                big = np.abs(R[q]).max()
+                if big > 0:
+                    lam = max(np.abs(np.linalg.eigvals(R[q])).max(), rate[q])
+                    self.cancellation[q] = max(self.cancellation[q], big / lam if lam > 0 else np.inf)
         # the drift's A^T u = C_p a (m x r); a product of the shared basis, the same for every batch
         self.C = {p: np.ascontiguousarray(batch.problem.schedule.phases[p][1].A.T @ V[0]) for p in self.R}
 

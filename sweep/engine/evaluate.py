@@ -14,8 +14,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from kernels import (correspondence_applies, marker_misfit, material_batch, material_faults, simulate,
-                     simulate_exact, stability)
+from kernels import (SimulationResult, correspondence_applies, marker_misfit, material_batch, material_faults,
+                     simulate, simulate_exact, stability)
 
 from . import caches
 from .estimates import lattice_relative
@@ -240,8 +240,9 @@ def _evaluate_group(batch: Batch, idx, out):
     try:
         loads = scene.loads(hyp0, offs, base.mesh)           # one column per distinct offset
         t_out = scene.t_out(hyp0)      # ValueError for frame times out of order
-        rk4 = lambda pr, m: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
-                                     max_steps=spec["max_steps"], safety=step_fraction)
+        rk4 = lambda pr, m, subspace=True: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
+                                                    max_steps=spec["max_steps"], safety=step_fraction,
+                                                    subspace=subspace)
         per_offset = base.with_loads(list(base.loads) + loads)     # the load columns of distinct offsets
         exact = (spec.get("integration", spec["time_integration"]) == "exact" and stack is not None
                  and correspondence_applies(per_offset, mats, form)[0])
@@ -265,10 +266,27 @@ def _evaluate_group(batch: Batch, idx, out):
                 dt_stable = stability(per_offset, mats.take(first_col), form, float(t_out[-1]))[1]
                 checked_col = int(first_col[int(np.argmax(dt_stable))])
                 check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[[checked_col]])
-                                                                for ld in loads]), mats.take([checked_col]))
+                                                                for ld in loads]), mats.take([checked_col]),
+                            subspace=False)       # the plain RK4: the reference both fast paths answer to
                 diff_mm = float(np.abs(check.u[..., 0] - res.u[..., checked_col]).max()) * 1e3 \
                     if check.status[0] == "ok" else np.nan
                 base.release_kkt()        # the RK4 factors served the check only (MBs per problem)
+        elif form == "quasi_static":
+            # by offset, each with its loads shared: RK4 runs in the invariant subspace of one load
+            # set (kernels/subspace.py) where it closes, the rest on the full state as before
+            res = _rk4_by_offset(rk4, base, loads, off_col, mats)
+            sub = np.flatnonzero(res.subspace_dim > 0)
+            diff_mm, checked_col = np.nan, -1
+            ckey = (batch.sweep_token, scene.problem_key(hyp0, float(offsets[idx[0]])))
+            if sub.size and crosscheck and caches.CROSSCHECKED.first(ckey):
+                # one point of the problem on the full state too: the subspace's own check, stored as
+                # the exact path's is (its fewest-steps point: the difference is round-off at any)
+                checked_col = int(sub[np.argmax(res.dt[sub])])
+                check = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col[[checked_col]])
+                                                                for ld in loads]), mats.take([checked_col]),
+                            subspace=False)
+                diff_mm = float(np.abs(check.u[..., 0] - res.u[..., checked_col]).max()) * 1e3 \
+                    if check.status[0] == "ok" and res.status[checked_col] == "ok" else np.nan
         else:
             res = rk4(base.with_loads(list(base.loads) + [_column(ld, off_col) for ld in loads]), mats)
     except ValueError as exc:
@@ -277,11 +295,13 @@ def _evaluate_group(batch: Batch, idx, out):
     spent = time.perf_counter() - t0
     out["seconds"][live] = spent / idx.size
     out["integrator"][live] = 1 if exact else 0
+    if res is not None and not exact:
+        out["integrator"][live[res.subspace_dim[gp_live] > 0]] = 2
     if res is None:                      # no marker placement of the group lies in the object
         for c in combos:
             out["reason"][live[combo[live] == c]] = f"scene: {placement[obs_of_combo[c]]}"
         return
-    if exact:
+    if exact or (form == "quasi_static" and checked_col >= 0):
         out["crosscheck"][live[gp_live == checked_col]] = diff_mm
     out["dt"][live] = res.dt[gp_live]
     out["n_steps"][live] = res.n_steps[gp_live]
@@ -315,6 +335,35 @@ def _evaluate_group(batch: Batch, idx, out):
         # stepped by RK4 (a recorded step): the sweep's relative time error; else exact in time
         stepped = np.isfinite(res.dt[g]) & (not exact)
         out["time_error"][q] = np.where(stepped, time_rel[q] * amp, 0.0)
+
+
+def _rk4_by_offset(rk4, base, loads, off_col, mats):
+    """``rk4`` of each distinct offset's points with that offset's load columns shared by them (one
+    column: what the invariant subspace needs), merged into one result in the points' order."""
+    parts = []
+    for o in range(int(off_col.max()) + 1 if off_col.size else 0):
+        sel = np.flatnonzero(off_col == o)
+        if sel.size:
+            parts.append((sel, rk4(base.with_loads(list(base.loads) + [_column(ld, [o]) for ld in loads]),
+                                   mats.take(sel))))
+    if len(parts) == 1:
+        return parts[0][1]
+    first = parts[0][1]
+    P = off_col.size
+    merged = {}
+    for name in ("status", "kind", "dt", "dt_stable", "spectral_radius", "omega", "drift", "n_steps",
+                 "subspace_dim"):
+        a = np.empty(P, dtype=getattr(first, name).dtype)
+        for sel, r in parts:
+            a[sel] = getattr(r, name)
+        merged[name] = a
+    u = np.empty(first.u.shape[:2] + (P,))
+    reason = [""] * P
+    for sel, r in parts:
+        u[..., sel] = r.u
+        for q, why in zip(sel, r.reason):
+            reason[q] = why
+    return SimulationResult(first.t, u, reason=reason, **merged)
 
 
 def _column(load, columns):
