@@ -26,7 +26,8 @@ from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
 from .kkt import KKTFactorization, StaticKKT, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
-from .subspace import MAX_CANCELLATION, POINT_TOL, ReducedBatch, _expand, _rk4_reduced_segment, build_basis, worthwhile
+from .subspace import (MAX_CANCELLATION, POINT_TOL, ReducedBatch, ReducedGuard, ReducedSegment, _expand,
+                       _rk4_reduced_segment, build_basis, worthwhile)
 
 FORMS = ("dynamic", "quasi_static")
 
@@ -693,9 +694,10 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
         record(t_a, phase)
         g0, g1 = red.forcing_at(t_a)
         b, bd = problem.target_at(phase, t_a, cols)
-        _rk4_reduced_segment(a, red.R[phase], g0, g1, (t_b - t_a) / steps, steps, Vu, basis.rho, limit,
-                             unstable, red.C[phase], np.ascontiguousarray(b.T), np.ascontiguousarray(bd.T),
-                             kd != QS_MAXWELL, drift)
+        _rk4_reduced_segment(a, ReducedSegment(red.R[phase], g0, g1), (t_b - t_a) / steps, steps,
+                             ReducedGuard(Vu, basis.rho, red.C[phase], np.ascontiguousarray(b.T),
+                                          np.ascontiguousarray(bd.T), kd != QS_MAXWELL),
+                             StepGuard(limit, unstable, drift))
         n_steps += steps
         if unstable.all():
             break

@@ -46,6 +46,8 @@ from __future__ import annotations
 import numba as nb
 import numpy as np
 
+from typing import NamedTuple
+
 from .integrators import N_BLOCKS, QS_FLOW, QS_MAXWELL, Coefficients, Phase, Segment, _rhs, workspace
 
 #: relative size below which a new direction's part outside the basis counts as round-off
@@ -266,15 +268,36 @@ def _project(Vhat, D, W, r, out, res, norm):
             norm[q, c] = np.sqrt(den)
 
 
-@nb.njit(cache=True)
-def _rk4_reduced_segment(a, R, g0, g1, dt, n_steps, Vu, rho, limit, unstable, C, b0, b1, track_drift,
-                         drift):
-    """RK4 on da/dt = R_q a + g0_q + tau g1_q, per point q, for n_steps steps of dt (s).
+class ReducedSegment(NamedTuple):
+    """A segment's reduced system da/dt = R a + g0 + tau g1, per point."""
 
-    a (P, r) in place; R (P, r, r); g0, g1 (P, r); Vu (n, r) the displacement block of the basis,
-    rho its largest row norm; C (m, r) = A^T Vu and b0, b1 (P, m) the targets b0 + tau b1 (m) for
-    the drift |A^T u - b| (``track_drift``); ``unstable`` (P,) and ``drift`` (P,) as in
-    :func:`kernels.integrators._rk4_segment` (a diverged point is flagged and zeroed)."""
+    R: np.ndarray        # (P, r, r) the phase's reduced operator (1/s)
+    g0: np.ndarray       # (P, r) the forcing at the segment's start
+    g1: np.ndarray       # (P, r) its slope (1/s)
+
+
+class ReducedGuard(NamedTuple):
+    """What the reduced time loop needs to watch |u| and the drift |A^T u - b| as the full one does."""
+
+    Vu: np.ndarray       # (n, r) the basis' displacement block (u = Vu a)
+    rho: float           # its largest row 2-norm: |u|_inf <= rho |a|_2
+    C: np.ndarray        # (m, r) A^T Vu of the phase
+    b0: np.ndarray       # (P, m) the targets at the segment's start (m)
+    b1: np.ndarray       # (P, m) their slope (m/s)
+    track_drift: bool    # the CSM forms' drift (not QS_MAXWELL's: it imposes A^T u = b exactly)
+
+
+@nb.njit(cache=True)
+def _rk4_reduced_segment(a, seg, dt, n_steps, watch, guard):
+    """RK4 on da/dt = R_q a + g0_q + tau g1_q (``seg``, a :class:`ReducedSegment`), per point q, for
+    n_steps steps of dt (s); a (P, r) in place.
+
+    ``watch`` (:class:`ReducedGuard`) and ``guard`` (:class:`~kernels.integrators.StepGuard`: limit,
+    unstable (P,), drift (P,)) as in :func:`kernels.integrators._rk4_segment`: a diverged point is
+    flagged and zeroed, the drift |A^T u - b| is the largest seen."""
+    R, g0, g1 = seg
+    Vu, rho, C, b0, b1, track_drift = watch
+    limit, unstable, drift = guard
     P, r = a.shape
     m = C.shape[0]
     n = Vu.shape[0]

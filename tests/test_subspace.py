@@ -112,3 +112,17 @@ def test_dynamic_form_and_short_runs_stay_on_the_full_state():
     assert dyn.subspace_dim[0] == 0
     short = simulate(prob, mats, [0.01], dt=0.01)                       # one step: the set-up would not pay
     assert short.subspace_dim[0] == 0
+
+
+def test_round_off_grows_at_most_like_the_step_count():
+    """A stiff retardation (C_ela / E = 1 ms, 1,450 steps to 2 s): the subspace's round-off accumulates
+    step by step (the full state's stays at 1e-15 here); bounded by 1e-15 of the displacement a step."""
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    prob = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule.always(fixed_floor(mesh)),
+                     [Load("w", edge_pressure_load(mesh, 0.075, 0.02, 0.05, 1500.0), PiecewiseLinear.constant())])
+    mats = material_batch("three_element", E=1.5e4, C_ela=15.0, C_vis=4e4, nu=0.3)
+    t = np.array([1.0, 2.0])
+    full, red = simulate(prob, mats, t, subspace=False), simulate(prob, mats, t)
+    assert red.subspace_dim[0] > 0 and red.n_steps[0] > 1000
+    gap = np.abs(red.u - full.u).max() / np.abs(full.u).max()
+    assert 0 <= gap <= 1e-15 * red.n_steps[0]

@@ -410,7 +410,7 @@ def test_batched_evaluation_equals_each_point_built_and_simulated_alone(integrat
             u = simulate(prob, mats, scene.t_out(hyp), safety=spec.data["step_fraction"]).u[:, :, 0]
         ref = (op @ u.T).T.reshape(res["disp_mm"].shape[1:]) * 1e3
         assert res["status"][i] == STATUS_OK
-        assert res["integrator"][i] == exact
+        assert (res["integrator"][i] == 1) == exact      # 0 or 2 (RK4 in the subspace) otherwise
         assert np.allclose(res["disp_mm"][i], ref, rtol=1e-12, atol=1e-12 * np.abs(ref).max()), i
     assert (n_exact > 0) == (integration == "exact")
 

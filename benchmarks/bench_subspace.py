@@ -1,0 +1,140 @@
+"""RK4 in the invariant subspace (kernels/subspace.py) against RK4 on the full state, same points.
+
+The scene the closed form refuses: an agar-like block (75 x 30 mm, NX x NY cells, union-jack
+triangles) on a fixed floor, two top nodes pushed 1 and 1.5 mm over 1 s, one released at 2 s and
+the other at 3 s, and an off-centre pressure put on over 0.5 s, partly lifted at 2.5 s and lifted
+at 4 s; output every 0.5 s to 6 s. A three-element grid of P points (E, C_ela, C_vis, one nu), the
+step the engine's default chooses (half the stability limit).
+
+For each mesh it reports, medians of ``--repeats`` alternating runs of :func:`kernels.simulate` with
+``subspace=False`` and ``True`` (a fresh problem each, so the basis build is counted):
+
+* the wall time of each and their ratio;
+* the cost per RK4 step and point: the full state's, and the subspace's integration alone (the
+  run minus its set-up: basis, reduced operators and forcing, timed separately);
+* the basis size per phase and its set-up's KKT solves;
+* the largest difference of the displacements, relative to the largest displacement.
+
+Run from the repository root::
+
+    python benchmarks/bench_subspace.py            # about 1-2 minutes
+    python benchmarks/bench_subspace.py --quick    # smoke run
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+import numpy as np  # noqa: E402
+
+import kernels.problem as kp  # noqa: E402
+from kernels import (ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,  # noqa: E402
+                     edge_pressure_load, fixed_floor, material_batch, pushed_nodes, rectangle_mesh,
+                     simulate)
+
+
+def scene(nx: int, ny: int) -> FEProblem:
+    mesh = rectangle_mesh(0.075, 0.03, nx, ny, "union_jack")
+    top = mesh.boundary_nodes("top")
+    floor = fixed_floor(mesh)
+    a = pushed_nodes(mesh, [top[nx // 5]], -1e-3, PiecewiseLinear.ramp_hold(1.0))
+    b = pushed_nodes(mesh, [top[3 * nx // 5]], -1.5e-3, PiecewiseLinear.ramp_hold(1.0))
+    load = Load("w", edge_pressure_load(mesh, 0.075, 0.01, 0.03, 2000.0),
+                PiecewiseLinear((0.0, 0.5, 2.5, 2.5, 4.0, 4.0), (0.0, 1.0, 1.0, 0.3, 0.3, 0.0)))
+    return FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, a, b))), (2.0, ConstraintSet((floor, b))), (3.0, ConstraintSet((floor,))))),
+        [load])
+
+
+def materials(P: int):
+    rng = np.random.default_rng(7)
+    return material_batch("three_element", E=10 ** rng.uniform(3.5, 4.5, P), C_ela=10 ** rng.uniform(2.0, 3.0, P),
+                          C_vis=10 ** rng.uniform(4, 5, P), nu=0.4)
+
+
+def one(nx, ny, mats, t, subspace):
+    """(wall s, set-up s, result, problem): a fresh problem, the set-up timed by wrapping it."""
+    prob = scene(nx, ny)
+    setup = [0.0]
+    orig_basis, orig_red = kp.build_basis, kp.ReducedBatch
+
+    def timed(f):
+        def g(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                setup[0] += time.perf_counter() - t0
+        return g
+
+    kp.build_basis, kp.ReducedBatch = timed(orig_basis), timed(orig_red)
+    try:
+        t0 = time.perf_counter()
+        res = simulate(prob, mats, t, subspace=subspace)
+        wall = time.perf_counter() - t0
+    finally:
+        kp.build_basis, kp.ReducedBatch = orig_basis, orig_red
+    return wall, setup[0], res, prob
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--quick", action="store_true", help="one small mesh, one repeat")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--points", type=int, default=16)
+    ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "bench_subspace.json"))
+    args = ap.parse_args(argv)
+    meshes = [(24, 10)] if args.quick else [(48, 20), (96, 40)]
+    repeats = 1 if args.quick else args.repeats
+    t = np.linspace(0.0, 6.0, 13)
+    mats = materials(4 if args.quick else args.points)
+    simulate(scene(8, 4), mats.take([0]), t)           # compile / load the JIT cache outside the timing
+    rows = []
+    for nx, ny in meshes:
+        walls = {False: [], True: []}
+        setups = []
+        for _ in range(repeats):
+            for sub in (False, True):
+                wall, setup, res, prob = one(nx, ny, mats, t, sub)
+                walls[sub].append(wall)
+                if sub:
+                    setups.append(setup)
+                    red, basis = res, next(b for b in prob._subspace.values() if b is not None)
+                else:
+                    full = res
+        steps = int(np.median(full.n_steps))
+        in_sub = int((red.subspace_dim > 0).sum())
+        wf, ws, su = (float(np.median(x)) for x in (walls[False], walls[True], setups))
+        P = mats.n_points
+        row = dict(mesh=f"{nx} x {ny}", n_dofs=prob.mesh.n_dofs, points=P, in_subspace=in_sub,
+                   median_steps=steps, full_s=wf, subspace_s=ws, ratio=wf / ws, setup_s=su,
+                   full_step_us=1e6 * wf / full.n_steps.sum(),
+                   subspace_step_us=1e6 * max(ws - su, 0.0) / red.n_steps[red.subspace_dim > 0].sum()
+                   if in_sub else float("nan"),
+                   dims={str(k): v for k, v in basis.dims.items()}, basis_solves=basis.n_solves,
+                   max_rel_diff=float(np.abs(red.u - full.u).max() / np.abs(full.u).max()))
+        rows.append(row)
+        print(f"{row['mesh']:>8} ({row['n_dofs']} dofs), {P} points ({in_sub} in the subspace), "
+              f"{steps} steps: full {wf:.2f} s, subspace {ws:.2f} s ({row['ratio']:.1f}x; set-up {su:.2f} s); "
+              f"per step and point {row['full_step_us']:.0f} us against {row['subspace_step_us']:.2f} us; "
+              f"basis {row['dims']} ({basis.n_solves} solves); largest difference {row['max_rel_diff']:.1e} "
+              "of the largest displacement")
+    out = dict(benchmark="bench_subspace", date=datetime.date.today().isoformat(),
+               machine=dict(platform=platform.platform(), cpus=os.cpu_count(), python=platform.python_version()),
+               command="python benchmarks/bench_subspace.py" + (" --quick" if args.quick else ""),
+               repeats=repeats, rows=rows)
+    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
