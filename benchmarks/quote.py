@@ -269,7 +269,22 @@ def render_bench_fidelity(d: dict) -> str:
         "alternating, in the same benchmark run).\n")
 
 
-RENDER = {"bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+def render_bench_subspace(d: dict) -> str:
+    """RK4 in the invariant subspace against RK4 on the full state, same points."""
+    lines = ["| mesh | points | steps per point | full state, s | subspace, s (its set-up) | speed-up | "
+             "per step and point: full / subspace | basis per phase | largest difference |",
+             "|---|---|---|---|---|---|---|---|---|"]
+    for r in d["rows"]:
+        dims = ", ".join(str(v) for v in r["dims"].values())
+        lines.append(f"| {r['mesh']} ({r['n_dofs']:,} dofs) | {r['points']} ({r['in_subspace']} in the subspace) | "
+                     f"{r['median_steps']:,} | {_g(r['full_s'])} | {_g(r['subspace_s'])} ({_g(r['setup_s'])}) | "
+                     f"{r['ratio']:.1f}x | {r['full_step_us']:.0f} us / {r['subspace_step_us']:.1f} us | {dims} | "
+                     f"{r['max_rel_diff']:.1e} |")
+    return "\n".join(lines) + (f"\n\nMeasured {d['date']} ({d['machine']['cpus']} cores; medians of {d['repeats']} "
+                               "alternating runs, fresh problems, in the same benchmark run).\n")
+
+
+RENDER = {"bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
           "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
           "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}

@@ -677,7 +677,7 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
         if i is None:
             return
         Y = np.empty((nb_, n, P))
-        _expand(V, a, Y)
+        _expand(V, a * red.scale, Y)
         if kd == QS_MAXWELL:
             _, ph = batch.phase(phase)
             u = np.empty((n, P))
@@ -695,7 +695,7 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
         g0, g1 = red.forcing_at(t_a)
         b, bd = problem.target_at(phase, t_a, cols)
         _rk4_reduced_segment(a, ReducedSegment(red.R[phase], g0, g1), (t_b - t_a) / steps, steps,
-                             ReducedGuard(Vu, basis.rho, red.C[phase], np.ascontiguousarray(b.T),
+                             ReducedGuard(Vu, basis.rho, red.scale, red.C[phase], np.ascontiguousarray(b.T),
                                           np.ascontiguousarray(bd.T), kd != QS_MAXWELL),
                              StepGuard(limit, unstable, drift))
         n_steps += steps

@@ -33,8 +33,12 @@ How V is found, and what guards it (measured, not assumed):
   close (unequal Poisson ratios, inertia) and RK4 runs on the full state.
 * Each point's own L_p V and forcing are then checked: the part outside V, block by block,
   must be below :data:`POINT_TOL` of the block's norm. A point that fails runs on the full state.
-* The blocks (displacement, internal variables) have different units: V is orthonormal in a
-  block-scaled inner product (scales from the forcing), so no block is lost to another's size.
+* The blocks (displacement, internal variables) have different units, and their ratio differs
+  from point to point. Each column of V lies in one group of blocks (:data:`GROUPS`), orthonormal
+  in a block-scaled inner product (scales from the forcing, so no block is lost to another's
+  size); each point then takes its own power-of-2 scale between the groups (exact: a diagonal
+  change of the reduced coordinates that balances R's coupling blocks). Without it, a material far
+  from the canonical points cancelled digits in every R a (2e-9 on a 10 Pa block).
 
 The divergence guard and the constraint drift of :func:`kernels.integrators._rk4_segment` are
 kept, step by step: |u| is bounded by rho |a|_2 (rho the largest row norm of V's displacement
@@ -74,6 +78,10 @@ CANONICAL = np.array([[1.0e4, 3.0e4, 0.50, 4.0e3, 0.8],
                       [2.0e4, 7.0e4, 1.30, 9.0e3, 1.7],
                       [7.0e2, 5.0e3, 0.20, 3.0e2, 5.0],
                       [9.0e4, 4.0e5, 9.00, 6.0e4, 0.1]])
+#: the groups of state blocks a basis column may span: the displacement apart from the internal
+#: variables (other units, and a scale between them that differs from point to point); Maxwell's two
+#: internal variables are displacements
+GROUPS = {QS_FLOW: ((0,), (1, 2)), QS_MAXWELL: ((0, 1),)}
 #: columns of one batched application of L_p (memory: n_blocks * n * 8 bytes each, times ~10)
 COLUMNS = 512
 
@@ -130,12 +138,13 @@ class SubspaceBasis:
     D : (n_blocks,) the block scales.
     pieces : (n_pieces,) starts of the profile pieces (s); phase of each in ``piece_phase``.
     dims : {phase: r_p}, the size of the phase's subspace V_p (the first r_p columns; nested in time).
+    group_of : (r,) the group of blocks (:data:`GROUPS`) each column lies in.
     rho : largest row 2-norm of V's first block (bounds |u| by rho |a|_2).
     n_solves : KKT solves the closure took.
     """
 
-    def __init__(self, V, Vhat, D, pieces, piece_phase, dims, n_solves):
-        self.V, self.Vhat, self.D, self.dims = V, Vhat, D, dims
+    def __init__(self, V, Vhat, D, pieces, piece_phase, dims, n_solves, group_of):
+        self.V, self.Vhat, self.D, self.dims, self.group_of = V, Vhat, D, dims, group_of
         self.dim = V.shape[2]
         self.pieces, self.piece_phase = pieces, piece_phase
         self.rho = float(np.sqrt((V[0] ** 2).sum(axis=1)).max()) if self.dim else 0.0
@@ -181,11 +190,13 @@ def build_basis(problem, kind: int, ratio: float, t_end: float, phase_of) -> Sub
     D = np.where(norms > 0, 1.0 / np.where(norms > 0, norms, 1.0), 1.0)
     scaled = lambda X: (X * D[:, None, None]).reshape(nb_ * n, -1)
     Vhat = np.zeros((nb_ * n, 0))
+    groups = GROUPS[kind]
+    group_of = []            # each column's group of blocks, appended as columns are
     dims = {}
     big = np.zeros(C)        # per canonical point: the largest image of a unit direction so far
     step = max(1, COLUMNS // C)
     for p in order:
-        Vhat, _ = _extend(Vhat, scaled(forcing[p]))
+        Vhat, _ = _extend_grouped(Vhat, scaled(forcing[p]), None, groups, n, group_of)
         new = Vhat                    # every direction so far: the state at phase p's start, its forcing
         while new.shape[1]:
             if Vhat.shape[1] > MAX_DIM:
@@ -203,12 +214,32 @@ def build_basis(problem, kind: int, ratio: float, t_end: float, phase_of) -> Sub
                 solves += w * C
             X, who = scaled(np.concatenate(imgs, axis=2)), np.concatenate(who)
             np.maximum.at(big, who, np.sqrt((X ** 2).sum(axis=0)))
-            Vhat, new = _extend(Vhat, X, big[who])
+            Vhat, new = _extend_grouped(Vhat, X, big[who], groups, n, group_of)
         dims[p] = Vhat.shape[1]
     if Vhat.shape[1] > MAX_DIM:
         return None
     V = np.ascontiguousarray(Vhat.reshape(nb_, n, -1) / D[:, None, None])
-    return SubspaceBasis(V, np.ascontiguousarray(Vhat), D, pieces, piece_phase, dims, solves)
+    return SubspaceBasis(V, np.ascontiguousarray(Vhat), D, pieces, piece_phase, dims, solves,
+                         np.array(group_of, dtype=np.int64))
+
+
+def _extend_grouped(Vhat, X, ref, groups, n, group_of):
+    """:func:`_extend` one group of blocks at a time, each candidate split into its groups' parts: every
+    column of the basis lies in one group (displacement, or internal variables), so that a point's
+    own scale between the groups is a diagonal change of the reduced coordinates (see
+    :class:`ReducedBatch`). Appends each new column's group to ``group_of``."""
+    new = []
+    for gi, blocks in enumerate(groups):
+        rows = np.zeros(X.shape[0], dtype=bool)
+        for b in blocks:
+            rows[b * n:(b + 1) * n] = True
+        Xg = np.where(rows[:, None], X, 0.0)
+        Vhat, add = _extend(Vhat, Xg, ref)
+        add[~rows] = 0.0          # exactly: the group's rows only (round-off of the projections)
+        Vhat[:, Vhat.shape[1] - add.shape[1]:] = add
+        group_of += [gi] * add.shape[1]
+        new.append(add)
+    return Vhat, np.concatenate(new, axis=1)
 
 
 def _extend(Vhat, X, ref=None):
@@ -281,6 +312,7 @@ class ReducedGuard(NamedTuple):
 
     Vu: np.ndarray       # (n, r) the basis' displacement block (u = Vu a)
     rho: float           # its largest row 2-norm: |u|_inf <= rho |a|_2
+    scale: np.ndarray    # (P, r) the point's coordinates: a = scale * b (b what the loop integrates)
     C: np.ndarray        # (m, r) A^T Vu of the phase
     b0: np.ndarray       # (P, m) the targets at the segment's start (m)
     b1: np.ndarray       # (P, m) their slope (m/s)
@@ -296,7 +328,7 @@ def _rk4_reduced_segment(a, seg, dt, n_steps, watch, guard):
     unstable (P,), drift (P,)) as in :func:`kernels.integrators._rk4_segment`: a diverged point is
     flagged and zeroed, the drift |A^T u - b| is the largest seen."""
     R, g0, g1 = seg
-    Vu, rho, C, b0, b1, track_drift = watch
+    Vu, rho, scale, C, b0, b1, track_drift = watch
     limit, unstable, drift = guard
     P, r = a.shape
     m = C.shape[0]
@@ -344,13 +376,13 @@ def _rk4_reduced_segment(a, seg, dt, n_steps, watch, guard):
             s2 = 0.0
             for i in range(r):
                 y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
-                s2 += y[i] * y[i]
+                s2 += (scale[q, i] * y[i]) ** 2
             if not (rho * np.sqrt(s2) <= limit):      # the bound passes the limit (or NaN): look exactly
                 big = 0.0
                 for i in range(n):
                     acc = 0.0
                     for j in range(r):
-                        acc += Vu[i, j] * y[j]
+                        acc += Vu[i, j] * (scale[q, j] * y[j])
                     if not (abs(acc) <= big):
                         big = abs(acc)
                 if not (big <= limit):
@@ -363,7 +395,7 @@ def _rk4_reduced_segment(a, seg, dt, n_steps, watch, guard):
                 for j in range(m):
                     acc = -(b0[q, j] + t1 * b1[q, j])
                     for i in range(r):
-                        acc += C[j, i] * y[i]
+                        acc += C[j, i] * (scale[q, i] * y[i])
                     if abs(acc) > drift[q]:
                         drift[q] = abs(acc)
 
@@ -436,6 +468,27 @@ class ReducedBatch:
         with np.errstate(invalid="ignore", divide="ignore"):
             self.resid = np.maximum(self.resid, np.where(op_res > 0, op_res / op_ref, 0.0))
         # balance: |R| against its spectrum (the point's own check, so no batch-mate changes it)
+        # the point's own scale between displacement and internal variables: a power of 2 (exact)
+        # that balances the coupling blocks of R, R <- T^-1 R T, g <- T^-1 g, a = T b (``scale``)
+        self.scale = np.ones((P, r))
+        if len(GROUPS[kind]) > 1 and r:
+            u = basis.group_of == 0
+            w = ~u
+            n_uw, n_wu = np.zeros(P), np.zeros(P)
+            for R in self.R.values():
+                if u.any() and w.any():
+                    n_uw = np.maximum(n_uw, np.abs(R[:, u][:, :, w]).reshape(P, -1).max(axis=1))
+                    n_wu = np.maximum(n_wu, np.abs(R[:, w][:, :, u]).reshape(P, -1).max(axis=1))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.where((n_uw > 0) & (n_wu > 0),
+                             2.0 ** np.round(0.5 * np.log2(np.where(n_uw > 0, n_wu / np.where(n_uw > 0, n_uw, 1.0), 1.0))),
+                             1.0)
+            self.scale[:, w] = t[:, None]
+            for R in self.R.values():
+                R *= self.scale[:, None, :]
+                R /= self.scale[:, :, None]
+            for g in self.g0 + self.g1:
+                g /= self.scale
         # against the point's own fastest rate too: a pure flow (E = 0) has a nilpotent R
         with np.errstate(invalid="ignore", divide="ignore"):
             flow = np.where(coef.eta > 0, coef.g / np.where(coef.eta > 0, coef.eta, 1.0), 0.0)

@@ -179,10 +179,8 @@ def test_short_retardation_limit_approaches_maxwell_and_stiff_limits_are_refused
     mx = simulate(prob, material_batch("maxwell", E=1.5e4, C=4e4, nu=NU), t).u
     gaps = []
     for tau in (1e-1, 1e-2, 1e-3):
-        # on the full state: the model's limit is what this measures, not the subspace's accumulated
-        # round-off (about 1e-15 of the displacement a step, tests/test_subspace.py)
         te = simulate(prob, material_batch("three_element", E=1.5e4, C_ela=1.5e4 * tau, C_vis=4e4, nu=NU),
-                      t, subspace=False).u
+                      t).u
         gaps.append(np.abs(te - mx).max() / np.abs(mx).max())
     # the gap is the Voigt transient ~exp(-t / tau): visible at tau = 0.1 s (e^-10 at 1 s, plus
     # RK4's error on it), gone to round-off for tau <= 0.01 s

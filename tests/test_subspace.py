@@ -116,7 +116,8 @@ def test_dynamic_form_and_short_runs_stay_on_the_full_state():
 
 def test_round_off_grows_at_most_like_the_step_count():
     """A stiff retardation (C_ela / E = 1 ms, 1,450 steps to 2 s): the subspace's round-off accumulates
-    step by step (the full state's stays at 1e-15 here); bounded by 1e-15 of the displacement a step."""
+    step by step (4e-13 here after 1,450 steps; the full state's stays at 4e-15); bounded by 1e-15 of the
+    displacement a step."""
     mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
     prob = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule.always(fixed_floor(mesh)),
                      [Load("w", edge_pressure_load(mesh, 0.075, 0.02, 0.05, 1500.0), PiecewiseLinear.constant())])
@@ -126,3 +127,17 @@ def test_round_off_grows_at_most_like_the_step_count():
     assert red.subspace_dim[0] > 0 and red.n_steps[0] > 1000
     gap = np.abs(red.u - full.u).max() / np.abs(full.u).max()
     assert 0 <= gap <= 1e-15 * red.n_steps[0]
+
+
+@pytest.mark.parametrize("factor", [1e-3, 1.0, 1e3])
+def test_points_far_from_the_basis_scale_are_balanced(factor):
+    """The basis is built under fixed coefficient points; a material 1000 times softer or stiffer
+    (and as much faster or slower) gets its own power-of-2 scale between displacement and internal
+    variables, and stays in the subspace at round-off (displacement control: a 20 Pa block under
+    the pressure would leave small strain)."""
+    prob = released_twice(with_force=False)
+    mats = material_batch("three_element", E=2e4 * factor, C_ela=4e3 * factor, C_vis=3e4 * factor, nu=0.35)
+    full = simulate(prob, mats, T, subspace=False, dt=0.004)
+    red = simulate(prob, mats, T, dt=0.004)
+    assert red.subspace_dim[0] > 0
+    assert np.abs(red.u - full.u).max() <= 1e-12 * np.abs(full.u).max()
