@@ -16,6 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.linalg as sla
 import scipy.sparse.linalg as spl
+from threadpoolctl import threadpool_limits
 
 from .constraints import ConstraintSchedule, Load
 from .elements import ConnectionOperator, lumped_mass
@@ -36,8 +37,11 @@ FORMS = ("dynamic", "quasi_static")
 KKT_CACHE_BYTES = 1 << 30
 #: static factorizations kept per problem (the exact path's, one per Poisson ratio and phase)
 STATIC_CACHE = 16
-#: invariant-subspace bases kept per problem (one per system, Poisson ratio and end time)
-SUBSPACE_CACHE = 8
+#: invariant-subspace bases kept per problem (one per system, Poisson ratio, end time and load set:
+#: a grid's nu values times its load positions), least recently used dropped first
+SUBSPACE_CACHE = 64
+#: ... and at most this many bytes of them
+SUBSPACE_BYTES = 256 << 20
 #: bytes of reduced operators (points x r x r x phases) one reduced sub-batch holds
 REDUCED_BYTES = 64 << 20
 
@@ -170,9 +174,13 @@ class FEProblem:
         if key in self._subspace:
             self._subspace.move_to_end(key)
             return self._subspace[key]
-        basis = build_basis(self, kind, ratio, t_end, phase_of)
+        # one BLAS thread: the basis comes from numpy's products and SVD, and each subspace point's bits
+        # inherit it, so it must not depend on the thread count (workers run one, a process may run many)
+        with threadpool_limits(limits=1):
+            basis = build_basis(self, kind, ratio, t_end, phase_of)
         self._subspace[key] = basis
-        while len(self._subspace) > SUBSPACE_CACHE:
+        while len(self._subspace) > 1 and (len(self._subspace) > SUBSPACE_CACHE or sum(
+                b.nbytes for b in self._subspace.values() if b is not None) > SUBSPACE_BYTES):
             self._subspace.popitem(last=False)
         return basis
 
@@ -181,7 +189,7 @@ class FEProblem:
         directions, and :meth:`with_loads` copies share the cache)."""
         import hashlib
 
-        return tuple((ld.name, ld.profile.times, ld.profile.values,
+        return tuple((ld.name, tuple(map(float, ld.profile.times)), tuple(map(float, ld.profile.values)),
                       hashlib.blake2b(np.ascontiguousarray(ld.f0).tobytes(), digest_size=16).hexdigest())
                      for ld in self.loads)
 
@@ -534,16 +542,27 @@ class BatchInputs:
         self.base = "mass" if kind in (DYN_ELASTIC, DYN_VISCO) else "stiffness"
         self.n_blocks = max(N_BLOCKS[kind], 1)
         self._phases = {}
+        self._ops = {}
+
+    def _operators(self, phase: int) -> Operators:
+        if phase not in self._ops:
+            A = self.problem.schedule.phases[phase][1].A.tocsc()
+            A.sort_indices()
+            self._ops[phase] = Operators(*self.problem.connection.csr, A.indptr.astype(np.int64),
+                                         A.indices.astype(np.int64), A.data.astype(np.float64))
+        return self._ops[phase]
+
+    def factors(self, phase: int) -> Phase:
+        """Phase k's operators and KKT factors with empty work arrays, for callers that bring their
+        own (the subspace's batched applications): no batch-wide work arrays made for nothing."""
+        kkt = self.problem.kkt(phase, self.base, self.ratio)
+        return Phase(self._operators(phase), kkt.lu, workspace(self.n_blocks, 0, 0, 0))
 
     def phase(self, phase: int):
         if phase not in self._phases:
-            pr = self.problem
-            kkt = pr.kkt(phase, self.base, self.ratio)
-            A = pr.schedule.phases[phase][1].A.tocsc()
-            A.sort_indices()
-            ops = Operators(*pr.connection.csr, A.indptr.astype(np.int64),
-                            A.indices.astype(np.int64), A.data.astype(np.float64))
-            n, m = A.shape
+            kkt = self.problem.kkt(phase, self.base, self.ratio)
+            ops = self._operators(phase)
+            n, m = self.problem.mesh.n_dofs, ops.a_ptr.size - 1
             work = workspace(self.n_blocks, n, m, self.cols.size)
             self._phases[phase] = (kkt, Phase(ops, kkt.lu, work))
         return self._phases[phase]
@@ -637,7 +656,7 @@ def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs
     n_phases = len({problem.schedule.active(t) for t in problem.breakpoints(t_end)[:-1]})
     if not worthwhile(steps, n_pieces, n_phases, 1):
         return cols
-    basis = problem.subspace_basis(kd, batch.ratio, t_end, lambda p: batch.phase(p)[1])
+    basis = problem.subspace_basis(kd, batch.ratio, t_end, batch.factors)
     if basis is None or not worthwhile(steps, n_pieces, n_phases, basis.dim):
         return cols
     r = basis.dim
@@ -647,18 +666,24 @@ def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs
         idx = np.arange(s0, min(cols.size, s0 + per))
         sub = BatchInputs(problem, kd, batch.ratio, cols[idx],
                           Coefficients(*(np.ascontiguousarray(a[..., idx]) for a in batch.coef)))
-        red = ReducedBatch(basis, sub, kd)
+        with threadpool_limits(limits=1):       # batch-independent bits (see subspace_basis)
+            red = ReducedBatch(basis, sub, kd)
         keep = (red.resid <= POINT_TOL) & (red.cancellation <= MAX_CANCELLATION)
         left.append(cols[idx][~keep])
         if keep.any():
-            _integrate_reduced(sub, red, segs, t_out, observe, limit, out, keep)
-            sub_dim[cols[idx][keep]] = r
+            if not keep.all():        # the points the basis does not hold go to the full state only
+                k = np.flatnonzero(keep)
+                sub = BatchInputs(problem, kd, batch.ratio, cols[idx][k],
+                                  Coefficients(*(np.ascontiguousarray(a[..., k]) for a in sub.coef)))
+                red = red.take(keep)
+            _integrate_reduced(sub, red, segs, t_out, observe, limit, out)
+            sub_dim[sub.cols] = r
     return np.concatenate(left) if left else cols[:0]
 
 
-def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out: BatchOutputs, keep):
-    """:func:`_run_batch` on the reduced state a (P, r): the same segments, steps and guards; the
-    state is expanded (Y = V a) only at the output times. Writes the ``keep`` columns."""
+def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out: BatchOutputs):
+    """:func:`_run_batch` on the reduced state (P, r): the same segments, steps and guards; the
+    state is expanded (Y = V a) only at the output times."""
     problem, kd, cols, coef = batch.problem, batch.kind, batch.cols, batch.coef
     basis = red.basis
     V = basis.V
@@ -670,7 +695,6 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
     n_steps = np.zeros(P, dtype=np.int64)
     out_index = {float(t): i for i, t in enumerate(t_out)}
     Vu = np.ascontiguousarray(V[0])
-    kc = cols[keep]
 
     def record(t, phase):
         i = out_index.get(float(t))
@@ -685,8 +709,7 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
             unstable[:] |= ~(np.abs(u).max(axis=0) <= limit)
         else:
             u = Y[0]
-        u = u[:, keep]
-        out.u[i][:, kc] = u if observe is None else observe @ u
+        out.u[i][:, cols] = u if observe is None else observe @ u
 
     sched = problem.schedule
     for t_a, t_b, steps in segs:
@@ -702,6 +725,6 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
         if unstable.all():
             break
     record(float(t_out[-1]), sched.active(float(t_out[-1])))
-    out.unstable[kc] = unstable[keep]
-    out.drift[kc] = drift[keep]
-    out.n_steps[kc] += n_steps[keep]
+    out.unstable[cols] = unstable
+    out.drift[cols] = drift
+    out.n_steps[cols] += n_steps

@@ -19,8 +19,9 @@ release adds the memory of the forces the released constraints carried (cf.
 
 With Y = V a, RK4 applied to  da/dt = R_p a + g0 + tau g1  (R_p = V^+ L_p V, g = V^+ c) gives
 V a_k = Y_k at every step, exactly, for RK4 is linear and V invariant: the reduced integration is
-the full one's discrete solution (to round-off), not an approximation of the ODE. Its step costs
-O(r^2) per point instead of four sparse KKT solves; setting it up costs r solves per phase and
+the full one's discrete solution (to round-off, which grows by about 1e-15 of the displacement a
+step), not an approximation of the ODE. Its step costs O(r^2) per point (and O(m r) for the drift
+of m constraints) instead of four sparse KKT solves; setting it up costs r solves per phase and
 two per piece of the load and target profiles.
 
 How V is found, and what guards it (measured, not assumed):
@@ -31,8 +32,9 @@ How V is found, and what guards it (measured, not assumed):
   and every result, is the same for any chunking). A direction whose part outside V is below
   :data:`ADD_TOL` of its norm adds nothing; growth past :data:`MAX_DIM` means the subspace did not
   close (unequal Poisson ratios, inertia) and RK4 runs on the full state.
-* Each point's own L_p V and forcing are then checked: the part outside V, block by block,
-  must be below :data:`POINT_TOL` of the block's norm. A point that fails runs on the full state.
+* Each point's own L_p V and forcing are then checked: their part outside V (scaled 2-norm, against
+  the forcing's norm and the largest image of a basis direction) must be below :data:`POINT_TOL`.
+  A point that fails, or whose numbers are not finite, runs on the full state.
 * The blocks (displacement, internal variables) have different units, and their ratio differs
   from point to point. Each column of V lies in one group of blocks (:data:`GROUPS`), orthonormal
   in a block-scaled inner product (scales from the forcing, so no block is lost to another's
@@ -56,9 +58,11 @@ from .integrators import N_BLOCKS, QS_FLOW, QS_MAXWELL, Coefficients, Phase, Seg
 
 #: relative size below which a new direction's part outside the basis counts as round-off
 ADD_TOL = 1e-11
-#: relative size of a point's L_p V or forcing outside the basis, per block, above which the
-#: point is integrated on the full state instead
-POINT_TOL = 1e-6
+#: relative size of a point's L_p V or forcing outside the basis (scaled 2-norm) above which the
+#: point is integrated on the full state instead: a direction the basis misses is frozen, and the
+#: trajectory's error grew to about 20x this residual (a dashpot's Poisson ratio off by 1e-8 gave
+#: 2e-8); points the basis holds show 1e-16 to 1e-15
+POINT_TOL = 1e-12
 #: the largest entry of a point's reduced operator against its largest eigenvalue (modulus) or fastest
 #: rate (relaxation, retardation, CSM gain; 1/s), whichever is larger: beyond it
 #: the basis, scaled for the canonical points, is ill-balanced for this point's blocks, each step's
@@ -82,8 +86,13 @@ CANONICAL = np.array([[1.0e4, 3.0e4, 0.50, 4.0e3, 0.8],
 #: variables (other units, and a scale between them that differs from point to point); Maxwell's two
 #: internal variables are displacements
 GROUPS = {QS_FLOW: ((0,), (1, 2)), QS_MAXWELL: ((0, 1),)}
-#: columns of one batched application of L_p (memory: n_blocks * n * 8 bytes each, times ~10)
-COLUMNS = 512
+#: bytes the work arrays of one batched application of L_p may take (about 24 n doubles a column)
+APPLY_BYTES = 64 << 20
+
+
+def _columns(n: int) -> int:
+    """Columns per batched application of L_p on n dofs, within :data:`APPLY_BYTES`."""
+    return max(1, min(512, APPLY_BYTES // (8 * 24 * n)))
 
 
 def canonical_coefficients(kind: int, ratio: float) -> Coefficients:
@@ -194,7 +203,7 @@ def build_basis(problem, kind: int, ratio: float, t_end: float, phase_of) -> Sub
     group_of = []            # each column's group of blocks, appended as columns are
     dims = {}
     big = np.zeros(C)        # per canonical point: the largest image of a unit direction so far
-    step = max(1, COLUMNS // C)
+    step = max(1, _columns(n) // C)
     for p in order:
         Vhat, _ = _extend_grouped(Vhat, scaled(forcing[p]), None, groups, n, group_of)
         new = Vhat                    # every direction so far: the state at phase p's start, its forcing
@@ -428,12 +437,12 @@ class ReducedBatch:
         self.basis = basis
         self.resid = np.zeros(P)
         self.R = {}
-        per = max(1, COLUMNS // max(r, 1))     # points per batched application
+        per = max(1, _columns(n) // max(r, 1))     # points per batched application
         # L_p V_p's part outside V_p, against the largest image of a basis direction: an image that
         # is 0 in exact arithmetic (a state at rest under phase p) is round-off, not a lost direction
         op_res, op_ref = np.zeros(P), np.zeros(P)
         for p, rp in basis.dims.items():
-            _, ph = batch.phase(p)
+            ph = batch.factors(p)
             Vp, Vhp = V[:, :, :rp], np.ascontiguousarray(basis.Vhat[:, :rp])
             # zero outside V_p: the later phases' directions stay exactly 0 while phase p runs
             R = np.zeros((P, r, r))
@@ -451,7 +460,7 @@ class ReducedBatch:
             self.R[p] = R
         self.g0, self.g1 = [], []
         for t, p in zip(basis.pieces, basis.piece_phase):
-            _, ph = batch.phase(p)
+            ph = batch.factors(p)
             seg = batch.segment(p, t)
             rp = basis.dims[p]
             for store, sg in ((self.g0, seg), (self.g1, _rate_segment(seg))):
@@ -462,11 +471,11 @@ class ReducedBatch:
                 g = np.zeros((P, r))
                 g[:, :rp] = out[:, :, 0]
                 store.append(g)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    rel = np.where(res[:, 0] > 0, res[:, 0] / nrm[:, 0], 0.0)
+                with np.errstate(invalid="ignore", divide="ignore"):    # NaN stays NaN: fails the check
+                    rel = np.where(res[:, 0] == 0, 0.0, res[:, 0] / nrm[:, 0])
                 self.resid = np.maximum(self.resid, rel)
         with np.errstate(invalid="ignore", divide="ignore"):
-            self.resid = np.maximum(self.resid, np.where(op_res > 0, op_res / op_ref, 0.0))
+            self.resid = np.maximum(self.resid, np.where(op_res == 0, 0.0, op_res / op_ref))
         # balance: |R| against its spectrum (the point's own check, so no batch-mate changes it)
         # the point's own scale between displacement and internal variables: a power of 2 (exact)
         # that balances the coupling blocks of R, R <- T^-1 R T, g <- T^-1 g, a = T b (``scale``)
@@ -497,12 +506,25 @@ class ReducedBatch:
         self.cancellation = np.zeros(P)
         for R in self.R.values():
             for q in range(P):
+                if not np.all(np.isfinite(R[q])):
+                    self.cancellation[q] = np.inf
+                    continue
                 big = np.abs(R[q]).max()
                 if big > 0:
                     lam = max(np.abs(np.linalg.eigvals(R[q])).max(), rate[q])
                     self.cancellation[q] = max(self.cancellation[q], big / lam if lam > 0 else np.inf)
         # the drift's A^T u = C_p a (m x r); a product of the shared basis, the same for every batch
         self.C = {p: np.ascontiguousarray(batch.problem.schedule.phases[p][1].A.T @ V[0]) for p in self.R}
+
+    def take(self, keep) -> "ReducedBatch":
+        """The same, for the points ``keep`` (bool (P,)) only."""
+        other = object.__new__(ReducedBatch)
+        other.basis, other.C = self.basis, self.C
+        other.resid, other.cancellation, other.scale = self.resid[keep], self.cancellation[keep], self.scale[keep]
+        other.R = {p: np.ascontiguousarray(R[keep]) for p, R in self.R.items()}
+        other.g0 = [np.ascontiguousarray(g[keep]) for g in self.g0]
+        other.g1 = [np.ascontiguousarray(g[keep]) for g in self.g1]
+        return other
 
     def forcing_at(self, t):
         """(g0, g1) (P, r) of the segment starting at t (s): the piece's, shifted to t."""
@@ -511,7 +533,10 @@ class ReducedBatch:
 
 
 def worthwhile(n_steps_total: int, n_pieces: int, n_phases: int, dim: int) -> bool:
-    """Whether the reduced set-up (dim solves per phase and two per piece, per point) costs less than
-    :data:`PAYOFF` times less than the full RK4's four solves per step."""
+    """Whether the full RK4's four solves a step exceed :data:`PAYOFF` times the reduced set-up's solves
+    (dim per phase and two per profile piece) per point. Decided on the step count and the basis
+    alone (not on whether the basis is cached, nor on the batch), so a point's path, and its bits, do
+    not depend on the run's history or chunking; the basis build (once per process and problem) is
+    not counted."""
     return 4.0 * n_steps_total > PAYOFF * (dim * n_phases + 2 * n_pieces)
 

@@ -71,6 +71,29 @@ def test_a_point_the_subspace_does_not_hold_runs_on_the_full_state():
     assert np.abs(red.u - full.u).max() <= 1e-11 * np.abs(full.u).max()
 
 
+@pytest.mark.parametrize("nu_vis2", [0.30001, 0.3000001, 0.30000001])
+def test_a_nearly_equal_poisson_ratio_is_not_let_through(nu_vis2):
+    """A dashpot's Poisson ratio off by 1e-5 to 1e-8: the basis misses a direction by 3.5e-7 to
+    3.5e-10 of the images, which would freeze it (errors 20x that); the point's check refuses."""
+    prob = released_twice()
+    mats = material_batch("three_element", E=2e4, C_ela=3e3, C_vis=1e5, nu=0.3, nu_vis2=nu_vis2)
+    red = simulate(prob, mats, T, dt=0.004)
+    full = simulate(prob, mats, T, dt=0.004, subspace=False)
+    assert red.subspace_dim[0] == 0 and np.array_equal(red.u, full.u)
+
+
+def test_profiles_given_as_arrays():
+    """A load profile of numpy arrays (not tuples) keys the basis cache as well."""
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    prof = PiecewiseLinear(np.array([0.0, 0.5, 2.0]), np.array([0.0, 1.0, 0.2]))
+    prob = FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule.always(fixed_floor(mesh)),
+                     [Load("w", edge_pressure_load(mesh, 0.075, 0.02, 0.05, 1500.0), prof)])
+    mats = material_batch("three_element", E=1.5e4, C_ela=150.0, C_vis=4e4, nu=0.3)
+    red, full = simulate(prob, mats, [1.0, 3.0]), simulate(prob, mats, [1.0, 3.0], subspace=False)
+    assert red.subspace_dim[0] > 0
+    assert np.abs(red.u - full.u).max() <= 1e-12 * np.abs(full.u).max()
+
+
 def test_a_jump_before_a_release():
     """A prescribed step at t = 0 on a three-element material (an impulse the closed form refuses)."""
     prob = released_twice(with_force=False, jump=True)

@@ -550,6 +550,11 @@ class Integration(NamedTuple):
     reason: str
 
 
+#: what the plan's reason adds where quasi-static points integrate by RK4
+SUBSPACE_TEXT = ("; quasi-static RK4 runs in the state's invariant subspace where it closes and repays its set-up "
+                 "(kernels/subspace.py: the same steps; one point per FE problem cross-checked on the full state)")
+
+
 def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, asked: str) -> Integration:
     """How the sweep integrates in time: the exact path of kernels/exact.py wherever the scene's
     linear structure allows it, RK4 elsewhere (``asked`` 'auto'); RK4 alone (``asked`` 'rk4').
@@ -562,8 +567,9 @@ def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, 
     'exact' and some case does not qualify."""
     from .scene_check import spec_cases
 
+    sub = (SUBSPACE_TEXT if form == "quasi_static" else "")
     if asked == "rk4":
-        return Integration("rk4", True, (), "RK4 for every point, set by the spec (time_integration = 'rk4')")
+        return Integration("rk4", True, (), "RK4 for every point, set by the spec (time_integration = 'rk4')" + sub)
     coarse = scene.level_hyp(scene.mesh_levels[0]) if scene.mesh_levels and not any(
         k in fixed or k in values for k in scene.mesh_keys) else {}
     # any material of the model: the engine's models have one Poisson ratio, which is what counts
@@ -586,14 +592,14 @@ def choose_integration(scene, model: str, form: str, fixed: dict, values: dict, 
         msg = f"the exact path does not apply: {why}" + (f" (at {at})" if at else "")
         if asked == "exact":
             raise ValueError(msg + "; use time_integration = 'auto' (exact where it applies) or 'rk4'")
-        return Integration("rk4", True, (), f"RK4 for every point: {msg}")
+        return Integration("rk4", True, (), f"RK4 for every point: {msg}" + sub)
     text = "; ".join(EXACT_CASES[c] for c in cases) + (f"; {RELEASE_TEXT}" if released else "")
     cases = cases + (("released",) if released else ())
     if fails:
         why, hyp = fails[0]
         at = ", ".join(f"{k} = {v}" for k, v in hyp.items() if k in values)
         return Integration("exact", True, cases, f"exact in time where it applies ({text}); RK4 where it does "
-                           f"not: {why}" + (f" (at {at})" if at else ""))
+                           f"not: {why}" + (f" (at {at})" if at else "") + sub)
     return Integration("exact", False, cases, f"exact in time (kernels/exact.py) for every point: {text}; no "
                        "RK4 step to choose; RK4 cross-checks one point of each group (the one it integrates in "
                        "the fewest steps) at dt_fraction")

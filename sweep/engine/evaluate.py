@@ -277,7 +277,8 @@ def _evaluate_group(batch: Batch, idx, out):
             res = _rk4_by_offset(rk4, base, loads, off_col, mats)
             sub = np.flatnonzero(res.subspace_dim > 0)
             diff_mm, checked_col = np.nan, -1
-            ckey = (batch.sweep_token, scene.problem_key(hyp0, float(offsets[idx[0]])))
+            # its own key: a problem with exact groups too gets both checks
+            ckey = (batch.sweep_token, scene.problem_key(hyp0, float(offsets[idx[0]])), "subspace")
             if sub.size and crosscheck and caches.CROSSCHECKED.first(ckey):
                 # one point of the problem on the full state too: the subspace's own check, stored as
                 # the exact path's is (its fewest-steps point: the difference is round-off at any)
@@ -340,8 +341,10 @@ def _evaluate_group(batch: Batch, idx, out):
 def _rk4_by_offset(rk4, base, loads, off_col, mats):
     """``rk4`` of each distinct offset's points with that offset's load columns shared by them (one
     column: what the invariant subspace needs), merged into one result in the points' order."""
+    if off_col.size == 0:
+        return rk4(base.with_loads(list(base.loads) + [_column(ld, off_col) for ld in loads]), mats)
     parts = []
-    for o in range(int(off_col.max()) + 1 if off_col.size else 0):
+    for o in range(int(off_col.max()) + 1):
         sel = np.flatnonzero(off_col == o)
         if sel.size:
             parts.append((sel, rk4(base.with_loads(list(base.loads) + [_column(ld, [o]) for ld in loads]),
@@ -451,6 +454,8 @@ def warm_jit() -> float:
     for model, kw in (("elastic", {}), ("maxwell", dict(C=1.0)), ("three_element", dict(C_ela=1.0, C_vis=1.0))):
         for form in ("quasi_static", "dynamic"):
             simulate(prob, material_batch(model, E=1.0, nu=0.3, **kw), [0.1], form=form)
+        if model != "elastic":       # enough steps for the invariant subspace: its kernels too
+            simulate(prob, material_batch(model, E=1.0, nu=0.3, **kw), [0.1], dt=1e-3)
     marker_misfit(np.zeros((1, 1, 1, 2)), np.zeros((1, 1, 2)), np.zeros(1, np.int64), np.empty((1, 1)),
                   np.empty((1, 1)), np.empty((1, 1)))
     _JIT_SECONDS.append(time.perf_counter() - t0)

@@ -61,10 +61,12 @@ class SpecFields(_Strict):
         "with or without inertia (eq. 9); auto: decided by measuring inertia's marker effect")
     time_integration: Literal["auto", "rk4", "exact"] = _field(
         "auto", "one of ['auto', 'rk4', 'exact']", "",
-        "auto: exact in time wherever the scene's linear structure allows it (quasi-static, one nu, no "
-        "constraint released: force control by Boltzmann superposition, displacement control by the elastic "
-        "solution), RK4 with the KKT factorization elsewhere; rk4: RK4 for every point; exact: as auto, refused "
-        "where some point needs RK4. Exact groups are cross-checked by RK4")
+        "auto: exact in time wherever the scene's linear structure allows it (quasi-static, one nu, "
+        "constraints that only grow or one release: force control by Boltzmann superposition, displacement "
+        "control by the elastic solution), RK4 with the KKT factorization elsewhere (quasi-static: in the "
+        "state's invariant subspace where it closes, the same steps); rk4: RK4 for every point; exact: as "
+        "auto, refused where some point needs RK4. Exact and subspace groups are cross-checked by RK4 on the "
+        "full state")
     metric: Literal["rms", "max"] = _field("rms", "one of ['rms', 'max']", "",
                                            "what ranks the grid: RMS or max of the marker displacement error")
     dt_fraction: float = _field(0.25, "a number in (0, 1] (of the RK4 stability limit)", "",
