@@ -343,7 +343,8 @@ def test_exact_fast_path_agrees_with_rk4_and_records_its_cross_check(tmp_path):
               jobs=1, quiet=True)
     with h5py.File(a, "r") as fa, h5py.File(b, "r") as fb:
         da, db = fa["sim/displacement_mm"][:], fb["sim/displacement_mm"][:]
-        assert np.all(fb["points/integrator"][:] == 1) and np.all(fa["points/integrator"][:] == 0)
+        # RK4: on the full state (0) or, where it repays its set-up, in the invariant subspace (2)
+        assert np.all(fb["points/integrator"][:] == 1) and np.all(np.isin(fa["points/integrator"][:], (0, 2)))
         cc = fb["points/crosscheck_mm"][:]
         assert np.isfinite(cc).sum() >= 1 and np.nanmax(cc) < 1e-3     # RK4 at 0.05 of its limit
         assert np.abs(da - db).max() < 0.02     # the default RK4 step (0.25 of the limit)
