@@ -3,7 +3,7 @@
 The scene the closed form refuses: an agar-like block (75 x 30 mm, NX x NY cells, union-jack
 triangles) on a fixed floor, two top nodes pushed 1 and 1.5 mm over 1 s, one released at 2 s and
 the other at 3 s, and an off-centre pressure put on over 0.5 s, partly lifted at 2.5 s and lifted
-at 4 s; output every 0.5 s to 6 s. A three-element grid of P points (E, C_ela, C_vis, one nu), the
+at 4 s; eight inner markers (a row at 10 mm and one at 20 mm height) observed every 0.5 s to 6 s. A three-element grid of P points (E, C_ela, C_vis, one nu), the
 step the engine's default chooses (half the stability limit).
 
 For each mesh it reports, medians of ``--repeats`` alternating runs of :func:`kernels.simulate` with
@@ -13,7 +13,10 @@ For each mesh it reports, medians of ``--repeats`` alternating runs of :func:`ke
 * the cost per RK4 step and point: the full state's, and the subspace's integration alone (the
   run minus its set-up: basis, reduced operators and forcing, timed separately);
 * the basis size per phase and its set-up's KKT solves;
-* the largest difference of the displacements, relative to the largest displacement.
+* the largest difference of the marker displacements, relative to the largest one;
+* on the finest mesh, the subspace alone on ``--many`` points of the same distribution (the
+  basis built once, then no KKT solve per point): its cost per point against the full state's
+  per point of the 16-point run.
 
 Run from the repository root::
 
@@ -38,8 +41,10 @@ import numpy as np  # noqa: E402
 
 import kernels.problem as kp  # noqa: E402
 from kernels import (ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,  # noqa: E402
-                     edge_pressure_load, fixed_floor, material_batch, pushed_nodes, rectangle_mesh,
-                     simulate)
+                     edge_pressure_load, fixed_floor, interpolation_matrix, material_batch, pushed_nodes,
+                     rectangle_mesh, simulate)
+
+MARKERS = np.array([[x, y] for y in (0.01, 0.02) for x in (0.015, 0.03, 0.045, 0.06)])   # (m)
 
 
 def scene(nx: int, ny: int) -> FEProblem:
@@ -79,7 +84,7 @@ def one(nx, ny, mats, t, subspace):
     kp.build_basis, kp.ReducedBatch = timed(orig_basis), timed(orig_red)
     try:
         t0 = time.perf_counter()
-        res = simulate(prob, mats, t, subspace=subspace)
+        res = simulate(prob, mats, t, subspace=subspace, observe=interpolation_matrix(prob.mesh, MARKERS))
         wall = time.perf_counter() - t0
     finally:
         kp.build_basis, kp.ReducedBatch = orig_basis, orig_red
@@ -91,6 +96,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="one small mesh, one repeat")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--points", type=int, default=16)
+    ap.add_argument("--many", type=int, default=1024, help="points of the subspace-only run")
     ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "bench_subspace.json"))
     args = ap.parse_args(argv)
     meshes = [(24, 10)] if args.quick else [(48, 20), (96, 40)]
@@ -128,10 +134,23 @@ def main(argv=None):
               f"per step and point {row['full_step_us']:.0f} us against {row['subspace_step_us']:.2f} us; "
               f"basis {row['dims']} ({basis.n_solves} solves); largest difference {row['max_rel_diff']:.1e} "
               "of the largest displacement")
+    nx, ny = meshes[-1]
+    many = materials(64 if args.quick else args.many)
+    runs = [one(nx, ny, many, t, True) for _ in range(repeats)]
+    wall = float(np.median([r[0] for r in runs]))
+    res = runs[0][2]
+    full_per_point = rows[-1]["full_s"] / rows[-1]["points"]
+    many_row = dict(mesh=f"{nx} x {ny}", points=many.n_points, in_subspace=int((res.subspace_dim > 0).sum()),
+                    median_steps=int(np.median(res.n_steps)), subspace_s=wall,
+                    setup_s=float(np.median([r[1] for r in runs])), per_point_ms=1e3 * wall / many.n_points,
+                    full_per_point_ms=1e3 * full_per_point, ratio=full_per_point / (wall / many.n_points))
+    print(f"{many_row['mesh']}, {many.n_points} points in the subspace alone: {wall:.2f} s "
+          f"({many_row['per_point_ms']:.2f} ms a point, set-up {many_row['setup_s']:.2f} s) against "
+          f"{many_row['full_per_point_ms']:.0f} ms a point on the full state: {many_row['ratio']:.0f}x")
     out = dict(benchmark="bench_subspace", date=datetime.date.today().isoformat(),
                machine=dict(platform=platform.platform(), cpus=os.cpu_count(), python=platform.python_version()),
                command="python benchmarks/bench_subspace.py" + (" --quick" if args.quick else ""),
-               repeats=repeats, rows=rows)
+               repeats=repeats, rows=rows, many=many_row)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {args.out}")
 

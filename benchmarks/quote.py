@@ -280,8 +280,13 @@ def render_bench_subspace(d: dict) -> str:
                      f"{r['median_steps']:,} | {_g(r['full_s'])} | {_g(r['subspace_s'])} ({_g(r['setup_s'])}) | "
                      f"{r['ratio']:.1f}x | {r['full_step_us']:.0f} us / {r['subspace_step_us']:.1f} us | {dims} | "
                      f"{r['max_rel_diff']:.1e} |")
-    return "\n".join(lines) + (f"\n\nMeasured {d['date']} ({d['machine']['cpus']} cores; medians of {d['repeats']} "
-                               "alternating runs, fresh problems, in the same benchmark run).\n")
+    m = d.get("many")
+    tail = (f"\n\nOn {m['mesh']}, {m['points']:,} points of the same distribution in the subspace alone "
+            f"({m['in_subspace']:,} in it): {_g(m['subspace_s'])} s, {m['per_point_ms']:.2f} ms a point (set-up "
+            f"{_g(m['setup_s'])} s), against {m['full_per_point_ms']:.0f} ms a point on the full state in the "
+            f"16-point run: {m['ratio']:.0f}x." if m else "")
+    return "\n".join(lines) + tail + (f"\n\nMeasured {d['date']} ({d['machine']['cpus']} cores; medians of "
+                                      f"{d['repeats']} alternating runs, fresh problems, in the same benchmark run).\n")
 
 
 RENDER = {"bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,

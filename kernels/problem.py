@@ -695,10 +695,18 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
     n_steps = np.zeros(P, dtype=np.int64)
     out_index = {float(t): i for i, t in enumerate(t_out)}
     Vu = np.ascontiguousarray(V[0])
+    # (n_obs, 1, r): the observation of the basis' displacement block, once (not n x r per output)
+    obs_V = None if observe is None else np.ascontiguousarray((observe @ Vu)[:, None, :])
 
     def record(t, phase):
         i = out_index.get(float(t))
         if i is None:
+            return
+        if kd != QS_MAXWELL and observe is not None:
+            # the observed displacements straight from the reduced state: (observe Vu) (scale a)
+            u_obs = np.empty((obs_V.shape[0], 1, P))
+            _expand(obs_V, a * red.scale, u_obs)
+            out.u[i][:, cols] = u_obs[:, 0]
             return
         Y = np.empty((nb_, n, P))
         _expand(V, a * red.scale, Y)

@@ -54,7 +54,9 @@ import numpy as np
 
 from typing import NamedTuple
 
-from .integrators import N_BLOCKS, QS_FLOW, QS_MAXWELL, Coefficients, Phase, Segment, _rhs, workspace
+from .integrators import (N_BLOCKS, QS_FLOW, QS_MAXWELL, Coefficients, Phase, Segment, _ATx, _connection, _rhs,
+                          workspace)
+from .kkt import _kkt_solve
 
 #: relative size below which a new direction's part outside the basis counts as round-off
 ADD_TOL = 1e-11
@@ -152,13 +154,19 @@ class SubspaceBasis:
     n_solves : KKT solves the closure took.
     """
 
-    def __init__(self, V, Vhat, D, pieces, piece_phase, dims, n_solves, group_of):
+    def __init__(self, V, Vhat, D, pieces, piece_phase, dims, *, n_solves, group_of, ratio):
         self.V, self.Vhat, self.D, self.dims, self.group_of = V, Vhat, D, dims, group_of
+        self.ratio = float(ratio)
+        self.components = None
         self.dim = V.shape[2]
         self.pieces, self.piece_phase = pieces, piece_phase
         self.rho = float(np.sqrt((V[0] ** 2).sum(axis=1)).max()) if self.dim else 0.0
         self.n_solves = n_solves
         self.nbytes = V.nbytes + Vhat.nbytes
+
+    def add_components(self, comps) -> None:
+        self.components = comps
+        self.nbytes += comps.nbytes
 
 
 def build_basis(problem, kind: int, ratio: float, t_end: float, phase_of) -> SubspaceBasis | None:
@@ -228,8 +236,11 @@ def build_basis(problem, kind: int, ratio: float, t_end: float, phase_of) -> Sub
     if Vhat.shape[1] > MAX_DIM:
         return None
     V = np.ascontiguousarray(Vhat.reshape(nb_, n, -1) / D[:, None, None])
-    return SubspaceBasis(V, np.ascontiguousarray(Vhat), D, pieces, piece_phase, dims, solves,
-                         np.array(group_of, dtype=np.int64))
+    basis = SubspaceBasis(V, np.ascontiguousarray(Vhat), D, pieces, piece_phase, dims, n_solves=solves,
+                          group_of=np.array(group_of, dtype=np.int64), ratio=ratio)
+    basis.add_components(components(problem, kind, basis, phase_of))
+    basis.n_solves += basis.components.n_solves
+    return basis
 
 
 def _extend_grouped(Vhat, X, ref, groups, n, group_of):
@@ -271,6 +282,200 @@ def _extend(Vhat, X, ref=None):
         new = new - Vhat @ (Vhat.T @ new)
         new /= np.sqrt((new ** 2).sum(axis=0))
     return np.concatenate([Vhat, new], axis=1), new
+
+
+# -- material-independent components ------------------------------------------------------------
+#
+# For fixed Y the right-hand side of kernels/integrators._rhs is linear in a few scalars of the
+# point's coefficients (the weights below), with material-independent maps: a solve with the unit
+# KKT matrix, the identity, A^T. So R_p(c) = sum_k w_k(c) R_pk with R_pk = Vhat_p^T D C_k V_p,
+# each computed once per basis. The weights are reparametrized around the one-Poisson-ratio
+# structure (g_l = r g_m, alpha_l = alpha_m, k_l = r k_m): the structured components map V_p into
+# itself (the closure under the canonical points, whose structured weights span their space,
+# makes V_p invariant under each), the others carry the point's departure from the structure
+# (delta), whose residual outside V_p is what the per-point check measures, without cancellation.
+#
+# QS_FLOW, blocks (u, w_l, w_m); v = (1/s) V1 + omega V2 with V1 = S[-(J^l W_l + J^m W_m); 0] and
+# V2 = S[0; A^T U] (S: the unit KKT solve's displacement part):
+#   (V1,0,0) 1/s | (V2,0,0) omega | (0,rV1,V1) g_m/s | (0,rV2,V2) g_m omega | (0,-W_l,-W_m) alpha_m
+#   (0,V1,0) delta_g/s | (0,V2,0) delta_g omega | (0,-W_l,0) delta_alpha
+# forcing of a segment (f, b, b_rate): F1 = S[f; 0], F2 = S[0; -b_rate], F3 = S[0; -b] with weights
+# (1/s, 1, omega), on (F,0,0); times g_m on (0,rF,F); times delta_g on (0,F,0).
+# QS_MAXWELL, blocks (uv_l, uv_m); u = a M1 + b M2, M1 = S[J^l UV_l; 0], M2 = S[J^m UV_m; 0],
+# a = k_l/s, b = k_m/s, eps = a - r b:
+#   (rM1+M2, rM1+M2) alpha_m b | (M1, M1) alpha_m eps | (-UV_l, -UV_m) alpha_m
+#   (rM1+M2, 0) delta_alpha b | (M1, 0) delta_alpha eps | (-UV_l, 0) delta_alpha
+# forcing (f, b): G1 = S[f; 0], G2 = S[0; -b] with weights (1/s, 1) times alpha_m on (G,G) and
+# delta_alpha on (G,0).
+
+class Components(NamedTuple):
+    """A basis' components: per phase (R_k (K, r_p, r_p), G (K, K), H (K, K)) in ``operators``, per
+    piece the forcing's at its start (``value``) and its slope (``rate``), each (F_k (K, r_p, 1), G,
+    H); G the Gram matrix of the components' parts outside V_p, H of the components (scaled)."""
+
+    operators: dict
+    value: list
+    rate: list
+    n_solves: int
+    nbytes: int
+
+
+def _kkt(phase: Phase, top, bottom):
+    """S[top; bottom]: the displacement part of the unit KKT solve, columns (n, W), (m, W)."""
+    n, W = top.shape
+    rhs = np.empty((n + bottom.shape[0], W))
+    rhs[:n] = top
+    rhs[n:] = bottom
+    tmp = np.empty_like(rhs)
+    _kkt_solve(phase.lu, rhs, tmp)
+    return np.ascontiguousarray(rhs[:n])
+
+
+def _conn(phase: Phase, zl, zm):
+    out = np.empty_like(zl)
+    _connection(phase.ops, np.ascontiguousarray(zl), np.ascontiguousarray(zm), out)
+    return out
+
+
+def _AT(phase: Phase, x):
+    out = np.empty((phase.ops.a_ptr.size - 1, x.shape[1]))
+    _ATx(phase.ops, np.ascontiguousarray(x), out)
+    return out
+
+
+def _operator_components(kind, r, V, phase):
+    """The K state arrays C_k V (each (n_blocks, n, r_p)) of the list above."""
+    z = np.zeros_like(V[0])
+    if kind == QS_FLOW:
+        U, Wl, Wm = V
+        V1 = _kkt(phase, -_conn(phase, Wl, Wm), np.zeros((phase.ops.a_ptr.size - 1, U.shape[1])))
+        V2 = _kkt(phase, z, _AT(phase, U))
+        return [np.stack(c) for c in ((V1, z, z), (V2, z, z), (z, r * V1, V1), (z, r * V2, V2), (z, -Wl, -Wm),
+                                      (z, V1, z), (z, V2, z), (z, -Wl, z))]
+    UVl, UVm = V
+    m0 = np.zeros((phase.ops.a_ptr.size - 1, UVl.shape[1]))
+    M1 = _kkt(phase, _conn(phase, UVl, z), m0)
+    M2 = _kkt(phase, _conn(phase, z, UVm), m0)
+    S = r * M1 + M2
+    return [np.stack(c) for c in ((S, S), (M1, M1), (-UVl, -UVm), (S, z), (M1, z), (-UVl, z))]
+
+
+def _forcing_components(kind, r, phase, f, b, b_rate):
+    """The forcing components of one segment (loads f (n, 1), targets b, b_rate (m, 1))."""
+    n = f.shape[0]
+    z = np.zeros((n, 1))
+    m0 = np.zeros_like(b)
+    if kind == QS_FLOW:
+        F = [_kkt(phase, f, m0), _kkt(phase, z, -b_rate), _kkt(phase, z, -b)]
+        return ([np.stack((x, z, z)) for x in F] + [np.stack((z, r * x, x)) for x in F]
+                + [np.stack((z, x, z)) for x in F])
+    G = [_kkt(phase, f, m0), _kkt(phase, z, -b)]
+    return [np.stack((x, x)) for x in G] + [np.stack((x, z)) for x in G]
+
+
+def operator_weights(kind, r, coef: Coefficients):
+    """(P, K) weights of :func:`_operator_components` for each point's coefficients."""
+    k, eta, alpha, g, s, om = coef
+    if kind == QS_FLOW:
+        dg = g[0] - r * g[1]
+        return np.ascontiguousarray(np.stack([1.0 / s, om, g[1] / s, g[1] * om, alpha[1], dg / s, dg * om,
+                                              alpha[0] - alpha[1]], axis=1))
+    a, b = k[0] / s, k[1] / s
+    eps, da = a - r * b, alpha[0] - alpha[1]
+    return np.ascontiguousarray(np.stack([alpha[1] * b, alpha[1] * eps, alpha[1], da * b, da * eps, da], axis=1))
+
+
+def forcing_weights(kind, r, coef: Coefficients):
+    """(P, K) weights of :func:`_forcing_components`."""
+    k, eta, alpha, g, s, om = coef
+    if kind == QS_FLOW:
+        base = np.stack([1.0 / s, np.ones_like(s), om], axis=1)
+        return np.ascontiguousarray(np.concatenate([base, base * g[1][:, None], base * (g[0] - r * g[1])[:, None]],
+                                                   axis=1))
+    base = np.stack([1.0 / s, np.ones_like(s)], axis=1)
+    return np.ascontiguousarray(np.concatenate([base * alpha[1][:, None], base * (alpha[0] - alpha[1])[:, None]],
+                                               axis=1))
+
+
+def _reduce(Vhat_p, D, comps):
+    """(F_k (K, r_p, c), G (K, K), H (K, K)) of component arrays (n_blocks, n, c), scaled by D."""
+    X = [(c * D[:, None, None]).reshape(Vhat_p.shape[0], -1) for c in comps]
+    F = np.stack([Vhat_p.T @ x for x in X])
+    N = [x - Vhat_p @ f for x, f in zip(X, F)]
+    N = [x - Vhat_p @ (Vhat_p.T @ x) for x in N]        # twice: the residual to round-off
+    K = len(X)
+    G, H = np.empty((K, K)), np.empty((K, K))
+    for i in range(K):
+        for j in range(K):
+            G[i, j] = float(np.sum(N[i] * N[j]))
+            H[i, j] = float(np.sum(X[i] * X[j]))
+    return np.ascontiguousarray(F), G, H
+
+
+def components(problem, kind, basis: SubspaceBasis, phase_of) -> Components:
+    """The material-independent components of ``basis`` (see the list above): per phase, the
+    operator's; per piece, its forcing's value and slope. A few solves per basis column and per
+    piece, once; the caller holds one BLAS thread (the bits must not depend on the thread count)."""
+    r = basis.ratio
+    ops, solves, nbytes = {}, 0, 0
+    for p, rp in basis.dims.items():
+        ph = phase_of(p)
+        comps = _operator_components(kind, r, np.ascontiguousarray(basis.V[:, :, :rp]), ph)
+        solves += 2 * rp
+        ops[p] = _reduce(np.ascontiguousarray(basis.Vhat[:, :rp]), basis.D, comps)
+        nbytes += ops[p][0].nbytes
+    cols = np.zeros(1, dtype=np.int64)
+    value, rate = [], []
+    for t, p in zip(basis.pieces, basis.piece_phase):
+        ph = phase_of(p)
+        f, fd = problem.load_at(t, cols)
+        b, bd = problem.target_at(p, t, cols)
+        Vh = np.ascontiguousarray(basis.Vhat[:, :basis.dims[p]])
+        value.append(_reduce(Vh, basis.D, _forcing_components(kind, r, ph, f, b, bd)))
+        rate.append(_reduce(Vh, basis.D, _forcing_components(kind, r, ph, fd, bd, np.zeros_like(bd))))
+        solves += 6 if kind == QS_FLOW else 4
+    return Components(ops, value, rate, solves, nbytes)
+
+
+@nb.njit(cache=True)
+def _combine(w, F, out):
+    """out[q] = sum_k w[q, k] F[k] (each (a, b)), k ascending: each point's bits its own."""
+    P, K = w.shape
+    _, a, b = F.shape
+    for q in range(P):
+        for i in range(a):
+            for j in range(b):
+                acc = 0.0
+                for k in range(K):
+                    acc += w[q, k] * F[k, i, j]
+                out[q, i, j] = acc
+
+
+@nb.njit(cache=True)
+def _quadratic(w, G, out):
+    """out[q] = w_q^T G w_q."""
+    P, K = w.shape
+    for q in range(P):
+        acc = 0.0
+        for i in range(K):
+            for j in range(K):
+                acc += w[q, i] * G[i, j] * w[q, j]
+        out[q] = acc
+
+
+def _squares(w, G, H):
+    """Per point (w^T G w, w^T H w), clipped at 0 (round-off): the squared part outside V_p and the
+    squared size (NaN where the weights are not finite: it fails the check)."""
+    res, ref = np.empty(w.shape[0]), np.empty(w.shape[0])
+    _quadratic(w, G, res)
+    _quadratic(w, H, ref)
+    return np.where(res < 0, 0.0, res), np.where(ref < 0, 0.0, ref)
+
+
+def _ratio_of(res, ref):
+    """sqrt(res / ref), 0 where res is 0 (NaN stays NaN)."""
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(res == 0, 0.0, np.sqrt(res / ref))
 
 
 # -- per point: reduced operators and forcing ----------------------------------------------------
@@ -426,15 +631,103 @@ def _expand(V, a, Y):
 class ReducedBatch:
     """One batch's reduced operators R_p (per phase used) and piece forcing (g0, g1), per point, with
     each point's residual outside the basis (``resid``, (P,); the point qualifies where it is at most
-    :data:`POINT_TOL` and its ``cancellation`` at most :data:`MAX_CANCELLATION`): the largest part of a piece's forcing outside V_p relative to the forcing,
-    and of an image L_p v (v in V_p) relative to the largest such image (scaled norms)."""
+    :data:`POINT_TOL` and its ``cancellation`` at most :data:`MAX_CANCELLATION`): the part of its
+    L_p V_p and of each piece's forcing outside V_p, relative to their size (scaled norms).
 
-    def __init__(self, basis: SubspaceBasis, batch, kind):
+    By default from the basis' material-independent components (no solve per point);
+    ``direct=True`` applies the jitted right-hand side to every point's basis columns instead
+    (the test oracle)."""
+
+    def __init__(self, basis: SubspaceBasis, batch, kind, direct: bool = False):
+        coef = batch.coef
+        P = coef.scale.size
+        r = basis.dim
+        self.basis = basis
+        if direct:
+            self._direct(basis, batch, kind)
+        else:
+            self._from_components(basis, batch, kind)
+        # balance: |R| against its spectrum (the point's own check, so no batch-mate changes it)
+        # the point's own scale between displacement and internal variables: a power of 2 (exact)
+        # that balances the coupling blocks of R, R <- T^-1 R T, g <- T^-1 g, a = T b (``scale``)
+        self.scale = np.ones((P, r))
+        if len(GROUPS[kind]) > 1 and r:
+            u = basis.group_of == 0
+            w = ~u
+            n_uw, n_wu = np.zeros(P), np.zeros(P)
+            for R in self.R.values():
+                if u.any() and w.any():
+                    n_uw = np.maximum(n_uw, np.abs(R[:, u][:, :, w]).reshape(P, -1).max(axis=1))
+                    n_wu = np.maximum(n_wu, np.abs(R[:, w][:, :, u]).reshape(P, -1).max(axis=1))
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = np.where((n_uw > 0) & (n_wu > 0),
+                             2.0 ** np.round(0.5 * np.log2(np.where(n_uw > 0, n_wu / np.where(n_uw > 0, n_uw, 1.0), 1.0))),
+                             1.0)
+            self.scale[:, w] = t[:, None]
+            for R in self.R.values():
+                R *= self.scale[:, None, :]
+                R /= self.scale[:, :, None]
+            for g in self.g0 + self.g1:
+                g /= self.scale
+        # against the point's own fastest rate too: a pure flow (E = 0) has a nilpotent R
+        with np.errstate(invalid="ignore", divide="ignore"):
+            flow = np.where(coef.eta > 0, coef.g / np.where(coef.eta > 0, coef.eta, 1.0), 0.0)
+        rate = np.maximum(np.maximum(coef.alpha.max(axis=0), flow.max(axis=0)),
+                          coef.omega if kind == QS_FLOW else 0.0)
+        self.cancellation = np.zeros(P)
+        for R in self.R.values():
+            for q in range(P):
+                if not np.all(np.isfinite(R[q])):
+                    self.cancellation[q] = np.inf
+                    continue
+                big = np.abs(R[q]).max()
+                if big > 0:
+                    lam = max(np.abs(np.linalg.eigvals(R[q])).max(), rate[q])
+                    self.cancellation[q] = max(self.cancellation[q], big / lam if lam > 0 else np.inf)
+        # the drift's A^T u = C_p a (m x r); a product of the shared basis, the same for every batch
+        self.C = {p: np.ascontiguousarray(batch.problem.schedule.phases[p][1].A.T @ basis.V[0]) for p in self.R}
+
+    def _from_components(self, basis: SubspaceBasis, batch, kind):
+        """R_p = sum_k w_k(c) R_pk and the forcing likewise, from the basis' material-independent
+        components (:func:`components`): no solve per point. The residual outside V_p is the
+        quadratic form w^T G w of the components' residual Gram matrix, against w^T H w."""
+        coef = batch.coef
+        P, r = coef.scale.size, basis.dim
+        comps = basis.components
+        self.R = {}
+        self.resid = np.zeros(P)
+        # over all phases together: a phase whose images are 0 (a state at rest) has no scale of its own
+        op_res, op_ref = np.zeros(P), np.zeros(P)
+        w = operator_weights(kind, basis.ratio, coef)
+        for p, rp in basis.dims.items():
+            Rk, G, H = comps.operators[p]
+            R = np.zeros((P, r, r))
+            out = np.empty((P, rp, rp))
+            _combine(w, Rk, out)
+            R[:, :rp, :rp] = out
+            self.R[p] = R
+            res, ref = _squares(w, G, H)
+            op_res, op_ref = op_res + res, op_ref + ref
+        self.resid = _ratio_of(op_res, op_ref)
+        wf = forcing_weights(kind, basis.ratio, coef)
+        self.g0, self.g1 = [], []
+        for k, p in enumerate(basis.piece_phase):
+            rp = basis.dims[p]
+            for store, (Fk, G, H) in ((self.g0, comps.value[k]), (self.g1, comps.rate[k])):
+                out = np.empty((P, rp, 1))
+                _combine(wf, Fk, out)
+                g = np.zeros((P, r))
+                g[:, :rp] = out[:, :, 0]
+                store.append(g)
+                self.resid = np.maximum(self.resid, _ratio_of(*_squares(wf, G, H)))
+
+    def _direct(self, basis: SubspaceBasis, batch, kind):
+        """R_p and the forcing by the jitted right-hand side applied to every point's basis columns
+        (r solves per phase and two per piece, per point): the test oracle of the components."""
         V, r = basis.V, basis.dim
         nb_, n, _ = V.shape
         coef = batch.coef
         P = coef.scale.size
-        self.basis = basis
         self.resid = np.zeros(P)
         self.R = {}
         per = max(1, _columns(n) // max(r, 1))     # points per batched application
@@ -476,45 +769,6 @@ class ReducedBatch:
                 self.resid = np.maximum(self.resid, rel)
         with np.errstate(invalid="ignore", divide="ignore"):
             self.resid = np.maximum(self.resid, np.where(op_res == 0, 0.0, op_res / op_ref))
-        # balance: |R| against its spectrum (the point's own check, so no batch-mate changes it)
-        # the point's own scale between displacement and internal variables: a power of 2 (exact)
-        # that balances the coupling blocks of R, R <- T^-1 R T, g <- T^-1 g, a = T b (``scale``)
-        self.scale = np.ones((P, r))
-        if len(GROUPS[kind]) > 1 and r:
-            u = basis.group_of == 0
-            w = ~u
-            n_uw, n_wu = np.zeros(P), np.zeros(P)
-            for R in self.R.values():
-                if u.any() and w.any():
-                    n_uw = np.maximum(n_uw, np.abs(R[:, u][:, :, w]).reshape(P, -1).max(axis=1))
-                    n_wu = np.maximum(n_wu, np.abs(R[:, w][:, :, u]).reshape(P, -1).max(axis=1))
-            with np.errstate(divide="ignore", invalid="ignore"):
-                t = np.where((n_uw > 0) & (n_wu > 0),
-                             2.0 ** np.round(0.5 * np.log2(np.where(n_uw > 0, n_wu / np.where(n_uw > 0, n_uw, 1.0), 1.0))),
-                             1.0)
-            self.scale[:, w] = t[:, None]
-            for R in self.R.values():
-                R *= self.scale[:, None, :]
-                R /= self.scale[:, :, None]
-            for g in self.g0 + self.g1:
-                g /= self.scale
-        # against the point's own fastest rate too: a pure flow (E = 0) has a nilpotent R
-        with np.errstate(invalid="ignore", divide="ignore"):
-            flow = np.where(coef.eta > 0, coef.g / np.where(coef.eta > 0, coef.eta, 1.0), 0.0)
-        rate = np.maximum(np.maximum(coef.alpha.max(axis=0), flow.max(axis=0)),
-                          coef.omega if kind == QS_FLOW else 0.0)
-        self.cancellation = np.zeros(P)
-        for R in self.R.values():
-            for q in range(P):
-                if not np.all(np.isfinite(R[q])):
-                    self.cancellation[q] = np.inf
-                    continue
-                big = np.abs(R[q]).max()
-                if big > 0:
-                    lam = max(np.abs(np.linalg.eigvals(R[q])).max(), rate[q])
-                    self.cancellation[q] = max(self.cancellation[q], big / lam if lam > 0 else np.inf)
-        # the drift's A^T u = C_p a (m x r); a product of the shared basis, the same for every batch
-        self.C = {p: np.ascontiguousarray(batch.problem.schedule.phases[p][1].A.T @ V[0]) for p in self.R}
 
     def take(self, keep) -> "ReducedBatch":
         """The same, for the points ``keep`` (bool (P,)) only."""

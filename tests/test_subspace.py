@@ -4,6 +4,7 @@ releases, a release and a load removed, a jump before a release)."""
 import numpy as np
 import pytest
 
+from kernels.integrators import Coefficients
 from kernels import (ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
                      correspondence_applies, edge_pressure_load, fixed_floor, material_batch, pushed_nodes,
                      rectangle_mesh, simulate, stability)
@@ -164,3 +165,30 @@ def test_points_far_from_the_basis_scale_are_balanced(factor):
     red = simulate(prob, mats, T, dt=0.004)
     assert red.subspace_dim[0] > 0
     assert np.abs(red.u - full.u).max() <= 1e-12 * np.abs(full.u).max()
+
+
+@pytest.mark.parametrize("model,kw", MATERIALS)
+def test_components_give_each_points_operators_without_a_solve(model, kw):
+    """R_p and the forcing from the basis' material-independent components (the default: no KKT
+    solve per point) against the jitted right-hand side applied to every point's basis columns."""
+    from kernels.problem import BatchInputs, _ratio
+    from kernels.subspace import ReducedBatch
+    prob = released_twice()
+    mats = material_batch(model, nu=0.3, **{k: np.array(v) for k, v in kw.items()})
+    k, eta, alpha, g, _ = mats.part_coefficients()
+    kind, _, _, om = stability(prob, mats, "quasi_static", 6.0)
+    for q in range(mats.n_points):
+        kd = int(kind[q])
+        s = eta[1, [q]] if kd == 2 else k[1, [q]]
+        coef = Coefficients(*(np.ascontiguousarray(a) for a in (k[:, [q]], eta[:, [q]], alpha[:, [q]], g[:, [q]], s,
+                                                                 om[[q]])))
+        ratio = _ratio(eta[0, q], eta[1, q]) if kd == 2 else _ratio(k[0, q], k[1, q])
+        batch = BatchInputs(prob, kd, ratio, np.array([q]), coef)
+        basis = prob.subspace_basis(kd, ratio, 6.0, batch.factors)
+        fast, slow = ReducedBatch(basis, batch, kd), ReducedBatch(basis, batch, kd, direct=True)
+        big = max(np.abs(R).max() for R in slow.R.values())
+        assert all(np.abs(fast.R[p] - slow.R[p]).max() <= 1e-13 * big for p in slow.R)
+        gbig = max(np.abs(x).max() for x in slow.g0 + slow.g1)
+        assert all(np.abs(x - y).max() <= 1e-13 * gbig for x, y in zip(fast.g0 + fast.g1, slow.g0 + slow.g1))
+        assert fast.resid[0] <= 1e-13 and slow.resid[0] <= 1e-13
+        assert np.array_equal(fast.scale, slow.scale)
