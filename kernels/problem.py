@@ -16,7 +16,7 @@ import numpy as np
 import scipy.sparse as sp
 import scipy.linalg as sla
 import scipy.sparse.linalg as spl
-from threadpoolctl import threadpool_limits
+from threadpoolctl import ThreadpoolController
 
 from .constraints import ConstraintSchedule, Load
 from .elements import ConnectionOperator, lumped_mass
@@ -44,6 +44,16 @@ SUBSPACE_CACHE = 64
 SUBSPACE_BYTES = 256 << 20
 #: bytes of reduced operators (points x r x r x phases) one reduced sub-batch holds
 REDUCED_BYTES = 64 << 20
+
+
+_BLAS = []
+
+
+def _one_blas_thread():
+    """A context with one BLAS thread; the controller (which reads the loaded libraries) made once."""
+    if not _BLAS:
+        _BLAS.append(ThreadpoolController())
+    return _BLAS[0].limit(limits=1)
 
 
 class UnstableError(RuntimeError):
@@ -176,7 +186,7 @@ class FEProblem:
             return self._subspace[key]
         # one BLAS thread: the basis comes from numpy's products and SVD, and each subspace point's bits
         # inherit it, so it must not depend on the thread count (workers run one, a process may run many)
-        with threadpool_limits(limits=1):
+        with _one_blas_thread():
             basis = build_basis(self, kind, ratio, t_end, phase_of)
         self._subspace[key] = basis
         while len(self._subspace) > 1 and (len(self._subspace) > SUBSPACE_CACHE or sum(
@@ -666,7 +676,7 @@ def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs
         idx = np.arange(s0, min(cols.size, s0 + per))
         sub = BatchInputs(problem, kd, batch.ratio, cols[idx],
                           Coefficients(*(np.ascontiguousarray(a[..., idx]) for a in batch.coef)))
-        with threadpool_limits(limits=1):       # batch-independent bits (see subspace_basis)
+        with _one_blas_thread():       # batch-independent bits (see subspace_basis)
             red = ReducedBatch(basis, sub, kd)
         keep = (red.resid <= POINT_TOL) & (red.cancellation <= MAX_CANCELLATION)
         left.append(cols[idx][~keep])

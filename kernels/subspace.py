@@ -676,14 +676,16 @@ class ReducedBatch:
                           coef.omega if kind == QS_FLOW else 0.0)
         self.cancellation = np.zeros(P)
         for R in self.R.values():
-            for q in range(P):
-                if not np.all(np.isfinite(R[q])):
-                    self.cancellation[q] = np.inf
-                    continue
-                big = np.abs(R[q]).max()
-                if big > 0:
-                    lam = max(np.abs(np.linalg.eigvals(R[q])).max(), rate[q])
-                    self.cancellation[q] = max(self.cancellation[q], big / lam if lam > 0 else np.inf)
+            finite = np.isfinite(R).reshape(P, -1).all(axis=1)
+            big = np.abs(np.where(finite[:, None, None], R, 0.0)).reshape(P, -1).max(axis=1)
+            live = finite & (big > 0)
+            lam = np.zeros(P)
+            if live.any():    # one LAPACK call over the stack: each matrix on its own
+                lam[live] = np.abs(np.linalg.eigvals(R[live])).max(axis=1)
+            lam = np.maximum(lam, rate)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                c = np.where(live, np.where(lam > 0, big / np.where(lam > 0, lam, 1.0), np.inf), 0.0)
+            self.cancellation = np.maximum(self.cancellation, np.where(finite, c, np.inf))
         # the drift's A^T u = C_p a (m x r); a product of the shared basis, the same for every batch
         self.C = {p: np.ascontiguousarray(batch.problem.schedule.phases[p][1].A.T @ basis.V[0]) for p in self.R}
 
