@@ -18,6 +18,11 @@ For each mesh it reports, medians of ``--repeats`` alternating runs of :func:`ke
   basis built once, then no KKT solve per point): its cost per point against the full state's
   per point of the 16-point run.
 
+and in 3D (``--no-3d`` leaves it out): the same scene on the 75 x 30 x 75 mm box at 28 x 12 x 28
+cells (10,933 nodes, the 3D benchmarks' box), two nodes pushed and released, a 40 mm disc of
+pressure; the full state on 2 points (one run: each costs tens of seconds), the subspace on
+``--many-3d`` points, basis included: points per minute each way.
+
 Run from the repository root::
 
     python benchmarks/bench_subspace.py            # about 1-2 minutes
@@ -41,8 +46,8 @@ import numpy as np  # noqa: E402
 
 import kernels.problem as kp  # noqa: E402
 from kernels import (ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,  # noqa: E402
-                     edge_pressure_load, fixed_floor, interpolation_matrix, material_batch, pushed_nodes,
-                     rectangle_mesh, simulate)
+                     box_mesh, disc_pressure_load, edge_pressure_load, fixed_floor, interpolation_matrix,
+                     material_batch, pushed_nodes, rectangle_mesh, simulate, tet_interpolation_matrix)
 
 MARKERS = np.array([[x, y] for y in (0.01, 0.02) for x in (0.015, 0.03, 0.045, 0.06)])   # (m)
 
@@ -58,6 +63,45 @@ def scene(nx: int, ny: int) -> FEProblem:
     return FEProblem(mesh, 0.075, 1185.0, ConstraintSchedule(
         ((0.0, ConstraintSet((floor, a, b))), (2.0, ConstraintSet((floor, b))), (3.0, ConstraintSet((floor,))))),
         [load])
+
+
+def scene_3d(cells):
+    """The two-release scene on the box (m): the pushed nodes the top nodes nearest (15, 37.5) and
+    (45, 37.5) mm, the disc centred at (37.5, 37.5) mm."""
+    mesh = box_mesh(0.075, 0.03, 0.075, *cells)
+    top = mesh.boundary_nodes("top")
+    xz = mesh.nodes[top][:, [0, 2]]
+    near = lambda x, z: int(top[np.argmin((xz[:, 0] - x) ** 2 + (xz[:, 1] - z) ** 2)])
+    floor = fixed_floor(mesh)
+    a = pushed_nodes(mesh, [near(0.015, 0.0375)], -1e-3, PiecewiseLinear.ramp_hold(1.0))
+    b = pushed_nodes(mesh, [near(0.045, 0.0375)], -1.5e-3, PiecewiseLinear.ramp_hold(1.0))
+    load = Load("w", disc_pressure_load(mesh, (0.0375, 0.0375), 0.02, 500.0),
+                PiecewiseLinear((0.0, 0.5, 2.5, 2.5, 4.0, 4.0), (0.0, 1.0, 1.0, 0.3, 0.3, 0.0)))
+    return FEProblem(mesh, None, 1185.0, ConstraintSchedule(
+        ((0.0, ConstraintSet((floor, a, b))), (2.0, ConstraintSet((floor, b))), (3.0, ConstraintSet((floor,))))),
+        [load])
+
+
+MARKERS_3D = np.array([[x, y, 0.0375] for y in (0.01, 0.02) for x in (0.015, 0.03, 0.045, 0.06)])
+
+
+def run_3d(cells, mats_full, mats_many, t):
+    """(row): wall and points per minute of the full state and of the subspace (basis included)."""
+    out = {}
+    for name, mats, sub in (("full", mats_full, False), ("subspace", mats_many, True)):
+        prob = scene_3d(cells)
+        obs = tet_interpolation_matrix(prob.mesh, MARKERS_3D)
+        t0 = time.perf_counter()
+        res = simulate(prob, mats, t, subspace=sub, observe=obs)
+        wall = time.perf_counter() - t0
+        out[name] = dict(points=mats.n_points, wall_s=wall, points_per_min=60.0 * mats.n_points / wall,
+                         in_subspace=int((res.subspace_dim > 0).sum()), median_steps=int(np.median(res.n_steps)),
+                         u=res.u)
+    q = mats_full.n_points
+    full_u, sub_u = out["full"].pop("u"), out["subspace"].pop("u")[..., :q]     # the same first points
+    return dict(cells=list(cells), **out,
+                max_rel_diff=float(np.abs(sub_u - full_u).max() / np.abs(full_u).max()),
+                ratio=out["subspace"]["points_per_min"] / out["full"]["points_per_min"])
 
 
 def materials(P: int):
@@ -97,6 +141,8 @@ def main(argv=None):
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--points", type=int, default=16)
     ap.add_argument("--many", type=int, default=1024, help="points of the subspace-only run")
+    ap.add_argument("--many-3d", type=int, default=2000, help="points of the 3D subspace run")
+    ap.add_argument("--no-3d", action="store_true", help="leave the 3D box out")
     ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "bench_subspace.json"))
     args = ap.parse_args(argv)
     meshes = [(24, 10)] if args.quick else [(48, 20), (96, 40)]
@@ -147,10 +193,20 @@ def main(argv=None):
     print(f"{many_row['mesh']}, {many.n_points} points in the subspace alone: {wall:.2f} s "
           f"({many_row['per_point_ms']:.2f} ms a point, set-up {many_row['setup_s']:.2f} s) against "
           f"{many_row['full_per_point_ms']:.0f} ms a point on the full state: {many_row['ratio']:.0f}x")
+    box = None
+    if not args.no_3d:
+        cells = (6, 3, 6) if args.quick else (28, 12, 28)
+        many3 = materials(8 if args.quick else args.many_3d)
+        box = run_3d(cells, many3.take([0, 1]), many3, t)
+        print(f"3D box {cells}: full state {box['full']['points']} points in {box['full']['wall_s']:.1f} s "
+              f"({box['full']['points_per_min']:.1f} points/min); subspace {box['subspace']['points']} points in "
+              f"{box['subspace']['wall_s']:.1f} s ({box['subspace']['points_per_min']:.0f} points/min, "
+              f"{box['subspace']['in_subspace']} in it), {box['ratio']:.0f}x; largest difference "
+              f"{box['max_rel_diff']:.1e}")
     out = dict(benchmark="bench_subspace", date=datetime.date.today().isoformat(),
                machine=dict(platform=platform.platform(), cpus=os.cpu_count(), python=platform.python_version()),
                command="python benchmarks/bench_subspace.py" + (" --quick" if args.quick else ""),
-               repeats=repeats, rows=rows, many=many_row)
+               repeats=repeats, rows=rows, many=many_row, box=box)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {args.out}")
 

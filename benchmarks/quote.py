@@ -285,6 +285,15 @@ def render_bench_subspace(d: dict) -> str:
             f"({m['in_subspace']:,} in it): {_g(m['subspace_s'])} s, {m['per_point_ms']:.2f} ms a point (set-up "
             f"{_g(m['setup_s'])} s), against {m['full_per_point_ms']:.0f} ms a point on the full state in the "
             f"16-point run: {m['ratio']:.0f}x." if m else "")
+    b = d.get("box")
+    if b:
+        f, su = b["full"], b["subspace"]
+        tail += (f"\n\nIn 3D, the box at {' x '.join(map(str, b['cells']))} cells: the full state "
+                 f"{f['points_per_min']:.1f} points/min ({f['points']} points in {_g(f['wall_s'])} s, "
+                 f"{f['median_steps']} steps each), the subspace {su['points_per_min']:,.0f} points/min "
+                 f"({su['points']:,} points in {_g(su['wall_s'])} s, its basis included; {su['in_subspace']:,} in "
+                 f"it): {b['ratio']:,.0f}x; marker displacements equal to {b['max_rel_diff']:.1e} of the largest "
+                 "(one run each way).")
     return "\n".join(lines) + tail + (f"\n\nMeasured {d['date']} ({d['machine']['cpus']} cores; medians of "
                                       f"{d['repeats']} alternating runs, fresh problems, in the same benchmark run).\n")
 
