@@ -533,6 +533,17 @@ class ReducedGuard(NamedTuple):
     track_drift: bool    # the CSM forms' drift (not QS_MAXWELL's: it imposes A^T u = b exactly)
 
 
+@nb.njit(cache=True, inline="always")
+def _slope(R, g0, g1, tau, y, out):
+    """out = R y + g0 + tau g1 (one RK4 stage of the reduced system)."""
+    r = y.shape[0]
+    for i in range(r):
+        acc = g0[i] + tau * g1[i]
+        for j in range(r):
+            acc += R[i, j] * y[j]
+        out[i] = acc
+
+
 @nb.njit(cache=True)
 def _rk4_reduced_segment(a, seg, dt, n_steps, watch, guard):
     """RK4 on da/dt = R_q a + g0_q + tau g1_q (``seg``, a :class:`ReducedSegment`), per point q, for
@@ -561,32 +572,16 @@ def _rk4_reduced_segment(a, seg, dt, n_steps, watch, guard):
         y = a[q]
         for step in range(n_steps):
             tau = step * dt
-            for i in range(r):
-                acc = g0[q, i] + tau * g1[q, i]
-                for j in range(r):
-                    acc += Rq[i, j] * y[j]
-                k1[i] = acc
+            _slope(Rq, g0[q], g1[q], tau, y, k1)
             for i in range(r):
                 yt[i] = y[i] + h2 * k1[i]
-            for i in range(r):
-                acc = g0[q, i] + (tau + h2) * g1[q, i]
-                for j in range(r):
-                    acc += Rq[i, j] * yt[j]
-                k2[i] = acc
+            _slope(Rq, g0[q], g1[q], tau + h2, yt, k2)
             for i in range(r):
                 yt[i] = y[i] + h2 * k2[i]
-            for i in range(r):
-                acc = g0[q, i] + (tau + h2) * g1[q, i]
-                for j in range(r):
-                    acc += Rq[i, j] * yt[j]
-                k3[i] = acc
+            _slope(Rq, g0[q], g1[q], tau + h2, yt, k3)
             for i in range(r):
                 yt[i] = y[i] + dt * k3[i]
-            for i in range(r):
-                acc = g0[q, i] + (tau + dt) * g1[q, i]
-                for j in range(r):
-                    acc += Rq[i, j] * yt[j]
-                k4[i] = acc
+            _slope(Rq, g0[q], g1[q], tau + dt, yt, k4)
             s2 = 0.0
             for i in range(r):
                 y[i] += h6 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
