@@ -282,18 +282,22 @@ def render_bench_subspace(d: dict) -> str:
                      f"{r['max_rel_diff']:.1e} |")
     m = d.get("many")
     tail = (f"\n\nOn {m['mesh']}, {m['points']:,} points of the same distribution in the subspace alone "
-            f"({m['in_subspace']:,} in it): {_g(m['subspace_s'])} s, {m['per_point_ms']:.2f} ms a point (set-up "
+            f"({m['in_subspace']:,} in it, a median of {m['median_steps']} steps): {_g(m['subspace_s'])} s, "
+            f"{m['per_point_ms']:.2f} ms a point (set-up "
             f"{_g(m['setup_s'])} s), against {m['full_per_point_ms']:.0f} ms a point on the full state in the "
-            f"16-point run: {m['ratio']:.0f}x." if m else "")
+            f"16-point run: {m['ratio']:.0f}x a point, "
+            f"{m['ratio'] * m['median_steps'] / d['rows'][-1]['median_steps']:.0f}x a point and step (by the medians)."
+            if m else "")
     b = d.get("box")
     if b:
         f, su = b["full"], b["subspace"]
         tail += (f"\n\nIn 3D, the box at {' x '.join(map(str, b['cells']))} cells: the full state "
                  f"{f['points_per_min']:.1f} points/min ({f['points']} points in {_g(f['wall_s'])} s, "
-                 f"{f['median_steps']} steps each), the subspace {su['points_per_min']:,.0f} points/min "
-                 f"({su['points']:,} points in {_g(su['wall_s'])} s, its basis included; {su['in_subspace']:,} in "
-                 f"it): {b['ratio']:,.0f}x; marker displacements equal to {b['max_rel_diff']:.1e} of the largest "
-                 "(one run each way).")
+                 f"a median of {f['median_steps']} steps), the subspace {su['points_per_min']:,.0f} points/min "
+                 f"({su['points']:,} points in {_g(su['wall_s'])} s, a median of {su['median_steps']} steps, its "
+                 f"basis included; {su['in_subspace']:,} in it): {b['ratio']:,.0f}x a point, "
+                 f"{b['ratio'] * su['median_steps'] / f['median_steps']:,.0f}x a point and step (by the medians); "
+                 f"marker displacements equal to {b['max_rel_diff']:.1e} of the largest (one run each way).")
     return "\n".join(lines) + tail + (f"\n\nMeasured {d['date']} ({d['machine']['cpus']} cores; medians of "
                                       f"{d['repeats']} alternating runs, fresh problems, in the same benchmark run).\n")
 
