@@ -664,10 +664,10 @@ def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs
     steps = sum(s for _, _, s in segs)
     n_pieces = problem.breakpoints(t_end).size - 1
     n_phases = len({problem.schedule.active(t) for t in problem.breakpoints(t_end)[:-1]})
-    if not worthwhile(steps, n_pieces, n_phases, 1):
+    if not worthwhile(steps, n_pieces, n_phases):
         return cols
     basis = problem.subspace_basis(kd, batch.ratio, t_end, batch.factors)
-    if basis is None or not worthwhile(steps, n_pieces, n_phases, basis.dim):
+    if basis is None:
         return cols
     r = basis.dim
     per = max(1, int(REDUCED_BYTES // (8 * r * max(r, 1) * n_phases)))

@@ -62,9 +62,10 @@ from .kkt import _kkt_solve
 ADD_TOL = 1e-11
 #: relative size of a point's L_p V or forcing outside the basis (scaled 2-norm) above which the
 #: point is integrated on the full state instead: a direction the basis misses is frozen, and the
-#: trajectory's error grew to about 20x this residual (a dashpot's Poisson ratio off by 1e-8 gave
-#: 2e-8); points the basis holds show 1e-16 to 1e-15
-POINT_TOL = 1e-12
+#: trajectory's error grew to about 20x this residual (a dashpot's Poisson ratio off by 1e-8:
+#: 3.5e-10, error 7e-9); points the basis holds show 1e-16 to 1e-12 (up to 1e-12 because the shared
+#: factorization's Lame ratio is rounded to 12 digits while each point keeps its own moduli)
+POINT_TOL = 1e-10
 #: the largest entry of a point's reduced operator against its largest eigenvalue (modulus) or fastest
 #: rate (relaxation, retardation, CSM gain; 1/s), whichever is larger: beyond it
 #: the basis, scaled for the canonical points, is ill-balanced for this point's blocks, each step's
@@ -72,8 +73,9 @@ POINT_TOL = 1e-12
 MAX_CANCELLATION = 1e3
 #: largest basis kept: beyond it the state does not stay in a small subspace
 MAX_DIM = 120
-#: the subspace pays where the full RK4's 4 solves per step exceed this many times the reduced
-#: set-up's solves (r per phase, two per profile piece) per point
+#: the subspace is used where a point's full RK4 (4 solves a step) exceeds this many times one solve
+#: per phase and two per profile piece: the basis' set-up per direction and per piece, which a few
+#: such points repay (a point in the subspace then takes no solve)
 PAYOFF = 2.0
 #: mu-part (k Pa, eta Pa s, alpha 1/s, g Pa, omega 1/s) of the coefficient points the basis is built
 #: under (the lambda part is ratio x mu); generic values, so that their combinations span every
@@ -154,15 +156,22 @@ class SubspaceBasis:
     n_solves : KKT solves the closure took.
     """
 
-    def __init__(self, V, Vhat, D, pieces, piece_phase, dims, *, n_solves, group_of, ratio):
-        self.V, self.Vhat, self.D, self.dims, self.group_of = V, Vhat, D, dims, group_of
+    def __init__(self, V, D, pieces, piece_phase, dims, *, n_solves, group_of, ratio):
+        # V only: Vhat = D V is made again where needed (the set-up, the test oracle), so a cached
+        # basis holds half the bytes
+        self.V, self.D, self.dims, self.group_of = V, D, dims, group_of
         self.ratio = float(ratio)
         self.components = None
         self.dim = V.shape[2]
         self.pieces, self.piece_phase = pieces, piece_phase
         self.rho = float(np.sqrt((V[0] ** 2).sum(axis=1)).max()) if self.dim else 0.0
         self.n_solves = n_solves
-        self.nbytes = V.nbytes + Vhat.nbytes
+        self.nbytes = V.nbytes
+
+    @property
+    def Vhat(self) -> np.ndarray:
+        """(n_blocks * n, r) the basis orthonormal in the scaled inner product (D V)."""
+        return np.ascontiguousarray((self.V * self.D[:, None, None]).reshape(-1, self.dim))
 
     def add_components(self, comps) -> None:
         self.components = comps
@@ -236,7 +245,7 @@ def build_basis(problem, kind: int, ratio: float, t_end: float, phase_of) -> Sub
     if Vhat.shape[1] > MAX_DIM:
         return None
     V = np.ascontiguousarray(Vhat.reshape(nb_, n, -1) / D[:, None, None])
-    basis = SubspaceBasis(V, np.ascontiguousarray(Vhat), D, pieces, piece_phase, dims, n_solves=solves,
+    basis = SubspaceBasis(V, D, pieces, piece_phase, dims, n_solves=solves,
                           group_of=np.array(group_of, dtype=np.int64), ratio=ratio)
     basis.add_components(components(problem, kind, basis, phase_of))
     basis.n_solves += basis.components.n_solves
@@ -398,18 +407,34 @@ def forcing_weights(kind, r, coef: Coefficients):
 
 
 def _reduce(Vhat_p, D, comps):
-    """(F_k (K, r_p, c), G (K, K), H (K, K)) of component arrays (n_blocks, n, c), scaled by D."""
-    X = [(c * D[:, None, None]).reshape(Vhat_p.shape[0], -1) for c in comps]
-    F = np.stack([Vhat_p.T @ x for x in X])
-    N = [x - Vhat_p @ f for x, f in zip(X, F)]
-    N = [x - Vhat_p @ (Vhat_p.T @ x) for x in N]        # twice: the residual to round-off
-    K = len(X)
-    G, H = np.empty((K, K)), np.empty((K, K))
-    for i in range(K):
-        for j in range(K):
-            G[i, j] = float(np.sum(N[i] * N[j]))
-            H[i, j] = float(np.sum(X[i] * X[j]))
-    return np.ascontiguousarray(F), G, H
+    """(F (K, r_p, c), G (c, K, K), H (c, K, K)) of K component arrays (n_blocks, n, c), scaled by D:
+    F the projections onto V_p; per column, G the Gram matrix of the parts outside V_p and H of the
+    components (so a point's column residual and size are quadratic forms in its weights)."""
+    X = np.stack([(cm * D[:, None, None]).reshape(Vhat_p.shape[0], -1) for cm in comps])   # (K, N, c)
+    F = np.einsum("Ni,kNc->kic", Vhat_p, X)
+    N = X - np.einsum("Ni,kic->kNc", Vhat_p, F)
+    N -= np.einsum("Ni,kic->kNc", Vhat_p, np.einsum("Ni,kNc->kic", Vhat_p, N))   # twice: to round-off
+    G = np.einsum("kNc,lNc->ckl", N, N)
+    H = np.einsum("kNc,lNc->ckl", X, X)
+    return np.ascontiguousarray(F), np.ascontiguousarray(G), np.ascontiguousarray(H)
+
+
+def _reduce_blocks(kind, r, basis, rp, ph):
+    """:func:`_reduce` of phase ``ph``'s operator components over V_p, a block of basis columns at a
+    time (the components of all r_p columns at once held K x n_blocks x n x r_p doubles, 3 GB for a
+    3D box at r = 120)."""
+    nb_, n, _ = basis.V.shape
+    K = 8 if kind == QS_FLOW else 6
+    step = max(1, int(APPLY_BYTES // (8 * 3 * K * nb_ * n)))
+    Vh = np.ascontiguousarray(basis.Vhat[:, :rp])
+    F, G, H = [], [], []
+    for c0 in range(0, rp, step):
+        Vc = np.ascontiguousarray(basis.V[:, :, c0:min(rp, c0 + step)])
+        f, g, h = _reduce(Vh, basis.D, _operator_components(kind, r, Vc, ph))
+        F.append(f)
+        G.append(g)
+        H.append(h)
+    return np.ascontiguousarray(np.concatenate(F, axis=2)), np.concatenate(G), np.concatenate(H)
 
 
 def components(problem, kind, basis: SubspaceBasis, phase_of) -> Components:
@@ -419,11 +444,9 @@ def components(problem, kind, basis: SubspaceBasis, phase_of) -> Components:
     r = basis.ratio
     ops, solves, nbytes = {}, 0, 0
     for p, rp in basis.dims.items():
-        ph = phase_of(p)
-        comps = _operator_components(kind, r, np.ascontiguousarray(basis.V[:, :, :rp]), ph)
+        ops[p] = _reduce_blocks(kind, r, basis, rp, phase_of(p))
         solves += 2 * rp
-        ops[p] = _reduce(np.ascontiguousarray(basis.Vhat[:, :rp]), basis.D, comps)
-        nbytes += ops[p][0].nbytes
+        nbytes += sum(x.nbytes for x in ops[p])
     cols = np.zeros(1, dtype=np.int64)
     value, rate = [], []
     for t, p in zip(basis.pieces, basis.piece_phase):
@@ -453,19 +476,24 @@ def _combine(w, F, out):
 
 @nb.njit(cache=True)
 def _quadratic(w, G, out):
-    """out[q] = w_q^T G w_q."""
+    """out[q] = max over columns c of w_q^T G[c] w_q (G (c, K, K)); NaN if any is NaN."""
     P, K = w.shape
     for q in range(P):
-        acc = 0.0
-        for i in range(K):
-            for j in range(K):
-                acc += w[q, i] * G[i, j] * w[q, j]
-        out[q] = acc
+        best = 0.0
+        for c in range(G.shape[0]):
+            acc = 0.0
+            for i in range(K):
+                for j in range(K):
+                    acc += w[q, i] * G[c, i, j] * w[q, j]
+            if not (acc <= best):      # NaN wins
+                best = acc
+        out[q] = best
 
 
 def _squares(w, G, H):
-    """Per point (w^T G w, w^T H w), clipped at 0 (round-off): the squared part outside V_p and the
-    squared size (NaN where the weights are not finite: it fails the check)."""
+    """Per point (max_c w^T G_c w, max_c w^T H_c w): the largest column's squared part outside V_p
+    and the largest column's squared size, as :meth:`ReducedBatch._direct` measures them (clipped at
+    0: round-off; NaN where the weights are not finite: it fails the check)."""
     res, ref = np.empty(w.shape[0]), np.empty(w.shape[0])
     _quadratic(w, G, res)
     _quadratic(w, H, ref)
@@ -686,14 +714,17 @@ class ReducedBatch:
 
     def _from_components(self, basis: SubspaceBasis, batch, kind):
         """R_p = sum_k w_k(c) R_pk and the forcing likewise, from the basis' material-independent
-        components (:func:`components`): no solve per point. The residual outside V_p is the
-        quadratic form w^T G w of the components' residual Gram matrix, against w^T H w."""
+        components (:func:`components`): no solve per point. The residual outside V_p, per
+        basis column, is the quadratic form w^T G_c w of the components' residual Gram matrix, and the
+        column's size w^T H_c w: the largest of the first over the largest of the second, as
+        :meth:`_direct` measures it."""
         coef = batch.coef
         P, r = coef.scale.size, basis.dim
         comps = basis.components
         self.R = {}
         self.resid = np.zeros(P)
-        # over all phases together: a phase whose images are 0 (a state at rest) has no scale of its own
+        # the largest column's residual over all phases against the largest image over all phases, as
+        # _direct: a phase whose images are 0 (a state at rest) has no scale of its own
         op_res, op_ref = np.zeros(P), np.zeros(P)
         w = operator_weights(kind, basis.ratio, coef)
         for p, rp in basis.dims.items():
@@ -704,7 +735,7 @@ class ReducedBatch:
             R[:, :rp, :rp] = out
             self.R[p] = R
             res, ref = _squares(w, G, H)
-            op_res, op_ref = op_res + res, op_ref + ref
+            op_res, op_ref = np.maximum(op_res, res), np.maximum(op_ref, ref)
         self.resid = _ratio_of(op_res, op_ref)
         wf = forcing_weights(kind, basis.ratio, coef)
         self.g0, self.g1 = [], []
@@ -783,11 +814,10 @@ class ReducedBatch:
         return self.g0[k] + (t - self.basis.pieces[k]) * self.g1[k], self.g1[k]
 
 
-def worthwhile(n_steps_total: int, n_pieces: int, n_phases: int, dim: int) -> bool:
-    """Whether the full RK4's four solves a step exceed :data:`PAYOFF` times the reduced set-up's solves
-    (dim per phase and two per profile piece) per point. Decided on the step count and the basis
-    alone (not on whether the basis is cached, nor on the batch), so a point's path, and its bits, do
-    not depend on the run's history or chunking; the basis build (once per process and problem) is
-    not counted."""
-    return 4.0 * n_steps_total > PAYOFF * (dim * n_phases + 2 * n_pieces)
+def worthwhile(n_steps_total: int, n_pieces: int, n_phases: int) -> bool:
+    """Whether a point's full RK4 (four solves a step) exceeds :data:`PAYOFF` times one solve per
+    phase and two per profile piece. Decided on the scene's steps and pieces alone (not on the basis,
+    whether it is cached, nor on the batch), so a point's path, and its bits, do not depend on the
+    run's history or chunking; in the subspace the point itself then takes no solve."""
+    return 4.0 * n_steps_total > PAYOFF * (n_phases + 2 * n_pieces)
 

@@ -167,14 +167,20 @@ def test_points_far_from_the_basis_scale_are_balanced(factor):
     assert np.abs(red.u - full.u).max() <= 1e-12 * np.abs(full.u).max()
 
 
+@pytest.mark.parametrize("nu,extra", [(0.3, {}), (0.37, {}), (0.26, {}), (0.3, {"nu_vis2": 0.3000001}),
+                                      (0.3, {"nu_vis1": 0.2})])
 @pytest.mark.parametrize("model,kw", MATERIALS)
-def test_components_give_each_points_operators_without_a_solve(model, kw):
-    """R_p and the forcing from the basis' material-independent components (the default: no KKT
-    solve per point) against the jitted right-hand side applied to every point's basis columns."""
+def test_components_give_each_points_operators_without_a_solve(model, kw, nu, extra):
+    """R_p, the forcing and the residual from the basis' material-independent components (the
+    default: no KKT solve per point) against the jitted right-hand side applied to every point's
+    basis columns: at ratios that round (0.37, 0.26: the factorization's Lame ratio has 12 digits)
+    and with a dashpot's Poisson ratio off (the weights' delta terms, which the check measures)."""
     from kernels.problem import BatchInputs, _ratio
-    from kernels.subspace import ReducedBatch
+    from kernels.subspace import POINT_TOL, ReducedBatch
+    if model == "maxwell" and "nu_vis1" in extra:
+        pytest.skip("the Maxwell model has one dashpot (nu_vis2)")
     prob = released_twice()
-    mats = material_batch(model, nu=0.3, **{k: np.array(v) for k, v in kw.items()})
+    mats = material_batch(model, nu=nu, **{k: np.array(v) for k, v in kw.items()}, **extra)
     k, eta, alpha, g, _ = mats.part_coefficients()
     kind, _, _, om = stability(prob, mats, "quasi_static", 6.0)
     for q in range(mats.n_points):
@@ -190,5 +196,11 @@ def test_components_give_each_points_operators_without_a_solve(model, kw):
         assert all(np.abs(fast.R[p] - slow.R[p]).max() <= 1e-13 * big for p in slow.R)
         gbig = max(np.abs(x).max() for x in slow.g0 + slow.g1)
         assert all(np.abs(x - y).max() <= 1e-13 * gbig for x, y in zip(fast.g0 + fast.g1, slow.g0 + slow.g1))
-        assert fast.resid[0] <= 1e-13 and slow.resid[0] <= 1e-13
-        assert np.array_equal(fast.scale, slow.scale)
+        # the same measure: equal where the residual is above round-off, both small where it is not
+        assert (np.isclose(fast.resid[0], slow.resid[0], rtol=0.05)
+                or max(fast.resid[0], slow.resid[0]) <= 1e-12)
+        if not extra:
+            assert fast.resid[0] <= POINT_TOL      # one nu, rounded ratio or not: the point qualifies
+        elif mats.E[q] > 0 and np.isfinite(mats.C_vis[q]):
+            assert fast.resid[0] > POINT_TOL       # off by 1e-7 or more: refused (a flow with E = 0 and
+            #                                        a Voigt solid keep their structure: one ratio acts)
