@@ -24,7 +24,7 @@ from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
                           QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, Coefficients, Operators,
                           Phase, Segment, StepGuard, _equilibrium, _rk4_segment,
                           rk4_stable_steps, workspace)
-from .kkt import KKTFactorization, StaticKKT, nested_dissection_order
+from .kkt import KKTFactorization, StaticKKT, _kkt_solve, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
 from .subspace import (MAX_CANCELLATION, POINT_TOL, ReducedBatch, ReducedGuard, ReducedSegment, _expand,
@@ -718,15 +718,12 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
             _expand(obs_V, a * red.scale, u_obs)
             out.u[i][:, cols] = u_obs[:, 0]
             return
+        if kd == QS_MAXWELL:
+            out.u[i][:, cols] = _maxwell_output(batch, red, phase, t, a * red.scale, observe, limit, unstable)
+            return
         Y = np.empty((nb_, n, P))
         _expand(V, a * red.scale, Y)
-        if kd == QS_MAXWELL:
-            _, ph = batch.phase(phase)
-            u = np.empty((n, P))
-            _equilibrium(ph, coef, batch.segment(phase, t), 0.0, Y[0], Y[-1], True, u)
-            unstable[:] |= ~(np.abs(u).max(axis=0) <= limit)
-        else:
-            u = Y[0]
+        u = Y[0]
         out.u[i][:, cols] = u if observe is None else observe @ u
 
     sched = problem.schedule
@@ -746,3 +743,53 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
     out.unstable[cols] = unstable
     out.drift[cols] = drift
     out.n_steps[cols] += n_steps
+
+
+def _maxwell_output(batch: BatchInputs, red, phase, t, A, observe, limit, unstable):
+    """The quasi-static Maxwell displacement u = S[(f + k_l J^l uv_l + k_m J^m uv_m)/s; -b] at an
+    output time from the reduced state A (P, r) (scale applied), observed: affine in A, so
+    (k_l/s) (observe M1 V) A + (k_m/s) (observe M2 V) A + (1/s) observe S[f; 0] + observe S[0; -b],
+    with M1 V = S[J^l V_l; 0] and M2 V = S[J^m V_m; 0] once per basis and phase and the two forcing
+    solves once per output time: no solve per point. The small-strain limit |u| <= limit is bounded
+    by the row norms; only a point whose bound passes it gets its u exactly (one solve)."""
+    problem, coef, basis = batch.problem, batch.coef, red.basis
+    k, s = coef.k, coef.scale
+    wl, wm, wf = k[0] / s, k[1] / s, 1.0 / s
+    M1V, M2V, rho1, rho2 = basis.maxwell_output(phase, batch.factors(phase))
+    ph = batch.factors(phase)
+    col0 = np.zeros(1, dtype=np.int64)
+    f, _ = problem.load_at(t, col0)
+    b, _ = problem.target_at(phase, t, col0)
+    Sf = basis_solve(ph, f, np.zeros_like(b))
+    Sb = basis_solve(ph, np.zeros_like(f), -b)
+    P = A.shape[0]
+    obs = (lambda x: x) if observe is None else (lambda x: observe @ x)
+    O1, O2, of, ob = (np.ascontiguousarray(obs(x)) for x in (M1V, M2V, Sf, Sb))
+    u = np.empty((O1.shape[0], 1, P))
+    v = np.empty_like(u)
+    _expand(O1[:, None, :], wl[:, None] * A, u)
+    _expand(O2[:, None, :], wm[:, None] * A, v)
+    u = u[:, 0] + v[:, 0] + of * wf[None, :] + ob
+    norm_a = np.sqrt((A ** 2).sum(axis=1))
+    bound = (np.abs(wl) * rho1 + np.abs(wm) * rho2) * norm_a + np.abs(wf) * np.abs(Sf).max() + np.abs(Sb).max()
+    look = ~(bound <= limit)
+    if look.any():        # the exact |u| where the bound does not settle it
+        q = np.flatnonzero(look)
+        full = np.empty((M1V.shape[0], 1, q.size))
+        rest = np.empty_like(full)
+        _expand(M1V[:, None, :], wl[q, None] * A[q], full)
+        _expand(M2V[:, None, :], wm[q, None] * A[q], rest)
+        uq = full[:, 0] + rest[:, 0] + Sf * wf[None, q] + Sb
+        unstable[q] |= ~(np.abs(uq).max(axis=0) <= limit)
+    return u
+
+
+def basis_solve(ph, top, bottom):
+    """S[top; bottom]: the displacement part of one unit KKT solve (n, W), (m, W)."""
+    n, W = top.shape
+    rhs = np.empty((n + bottom.shape[0], W))
+    rhs[:n] = top
+    rhs[n:] = bottom
+    tmp = np.empty_like(rhs)
+    _kkt_solve(ph.lu, rhs, tmp)
+    return np.ascontiguousarray(rhs[:n])

@@ -162,6 +162,7 @@ class SubspaceBasis:
         self.V, self.D, self.dims, self.group_of = V, D, dims, group_of
         self.ratio = float(ratio)
         self.components = None
+        self._maxwell = {}
         self.dim = V.shape[2]
         self.pieces, self.piece_phase = pieces, piece_phase
         self.rho = float(np.sqrt((V[0] ** 2).sum(axis=1)).max()) if self.dim else 0.0
@@ -172,6 +173,20 @@ class SubspaceBasis:
     def Vhat(self) -> np.ndarray:
         """(n_blocks * n, r) the basis orthonormal in the scaled inner product (D V)."""
         return np.ascontiguousarray((self.V * self.D[:, None, None]).reshape(-1, self.dim))
+
+    def maxwell_output(self, phase: int, ph: Phase):
+        """(M1 V, M2 V, their largest row 2-norms) of QS_MAXWELL's output u (see
+        :func:`kernels.problem._maxwell_output`): S[J^l V_l; 0] and S[J^m V_m; 0], (n, r), made once
+        per phase (2 r solves) and kept."""
+        if phase not in self._maxwell:
+            z = np.zeros_like(self.V[0])
+            m0 = np.zeros((ph.ops.a_ptr.size - 1, self.dim))
+            M1 = _kkt(ph, _conn(ph, self.V[0], z), m0)
+            M2 = _kkt(ph, _conn(ph, z, self.V[1]), m0)
+            rows = lambda M: float(np.sqrt((M ** 2).sum(axis=1)).max()) if M.size else 0.0
+            self._maxwell[phase] = (M1, M2, rows(M1), rows(M2))
+            self.nbytes += M1.nbytes + M2.nbytes
+        return self._maxwell[phase]
 
     def add_components(self, comps) -> None:
         self.components = comps

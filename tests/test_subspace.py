@@ -204,3 +204,17 @@ def test_components_give_each_points_operators_without_a_solve(model, kw, nu, ex
         elif mats.E[q] > 0 and np.isfinite(mats.C_vis[q]):
             assert fast.resid[0] > POINT_TOL       # off by 1e-7 or more: refused (a flow with E = 0 and
             #                                        a Voigt solid keep their structure: one ratio acts)
+
+
+def test_maxwell_outputs_without_a_solve_and_their_small_strain_limit():
+    """Quasi-static Maxwell's u is algebraic: at the outputs the subspace forms it from per-basis
+    solves (no solve per point), and flags a point that leaves small strain as the full state does."""
+    prob = released_twice()
+    mats = material_batch("maxwell", E=np.array([2e4, 0.5]), C=np.array([4e4, 1e3]), nu=0.3)
+    from kernels import interpolation_matrix
+    obs = interpolation_matrix(prob.mesh, np.array([[0.02, 0.01], [0.05, 0.02]]))
+    opts = dict(dt=0.004, on_unstable="flag", observe=obs)
+    full, red = simulate(prob, mats, T, subspace=False, **opts), simulate(prob, mats, T, **opts)
+    assert np.all(red.subspace_dim > 0)
+    assert list(full.status) == list(red.status) == ["ok", "unstable"]
+    assert np.abs(red.u[..., 0] - full.u[..., 0]).max() <= 1e-11 * np.abs(full.u[..., 0]).max()
