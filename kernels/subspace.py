@@ -425,12 +425,15 @@ def _reduce(Vhat_p, D, comps):
     """(F (K, r_p, c), G (c, K, K), H (c, K, K)) of K component arrays (n_blocks, n, c), scaled by D:
     F the projections onto V_p; per column, G the Gram matrix of the parts outside V_p and H of the
     components (so a point's column residual and size are quadratic forms in its weights)."""
+    # BLAS products: built once per basis, under one BLAS thread (the caller's), so the same bits
     X = np.stack([(cm * D[:, None, None]).reshape(Vhat_p.shape[0], -1) for cm in comps])   # (K, N, c)
-    F = np.einsum("Ni,kNc->kic", Vhat_p, X)
-    N = X - np.einsum("Ni,kic->kNc", Vhat_p, F)
-    N -= np.einsum("Ni,kic->kNc", Vhat_p, np.einsum("Ni,kNc->kic", Vhat_p, N))   # twice: to round-off
-    G = np.einsum("kNc,lNc->ckl", N, N)
-    H = np.einsum("kNc,lNc->ckl", X, X)
+    VT = Vhat_p.T
+    F = VT @ X                                    # (K, r_p, c)
+    N = X - Vhat_p @ F
+    N -= Vhat_p @ (VT @ N)                        # twice: the residual to round-off
+    Nt, Xt = N.transpose(2, 0, 1), X.transpose(2, 0, 1)      # (c, K, N)
+    G = Nt @ Nt.transpose(0, 2, 1)
+    H = Xt @ Xt.transpose(0, 2, 1)
     return np.ascontiguousarray(F), np.ascontiguousarray(G), np.ascontiguousarray(H)
 
 
