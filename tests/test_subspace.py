@@ -167,9 +167,11 @@ def test_points_far_from_the_basis_scale_are_balanced(factor):
     assert np.abs(red.u - full.u).max() <= 1e-12 * np.abs(full.u).max()
 
 
-@pytest.mark.parametrize("nu,extra", [(0.3, {}), (0.37, {}), (0.26, {}), (0.3, {"nu_vis2": 0.3000001}),
-                                      (0.3, {"nu_vis1": 0.2})])
-@pytest.mark.parametrize("model,kw", MATERIALS)
+NU_CASES = [(0.3, {}), (0.37, {}), (0.26, {}), (0.3, {"nu_vis2": 0.3000001}), (0.3, {"nu_vis1": 0.2})]
+
+
+@pytest.mark.parametrize("model,kw,nu,extra", [(m, kw, nu, ex) for m, kw in MATERIALS for nu, ex in NU_CASES
+                                               if not (m == "maxwell" and "nu_vis1" in ex)])   # one dashpot
 def test_components_give_each_points_operators_without_a_solve(model, kw, nu, extra):
     """R_p, the forcing and the residual from the basis' material-independent components (the
     default: no KKT solve per point) against the jitted right-hand side applied to every point's
@@ -177,8 +179,6 @@ def test_components_give_each_points_operators_without_a_solve(model, kw, nu, ex
     and with a dashpot's Poisson ratio off (the weights' delta terms, which the check measures)."""
     from kernels.problem import BatchInputs, _ratio
     from kernels.subspace import POINT_TOL, ReducedBatch
-    if model == "maxwell" and "nu_vis1" in extra:
-        pytest.skip("the Maxwell model has one dashpot (nu_vis2)")
     prob = released_twice()
     mats = material_batch(model, nu=nu, **{k: np.array(v) for k, v in kw.items()}, **extra)
     k, eta, alpha, g, _ = mats.part_coefficients()
