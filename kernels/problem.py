@@ -24,10 +24,10 @@ from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
                           QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, Coefficients, Operators,
                           Phase, Segment, StepGuard, _equilibrium, _rk4_segment,
                           rk4_stable_steps, workspace)
-from .kkt import KKTFactorization, StaticKKT, _kkt_solve, nested_dissection_order
+from .kkt import KKTFactorization, StaticKKT, nested_dissection_order
 from .materials import MaterialBatch
 from .mesh import TriMesh
-from .subspace import (MAX_CANCELLATION, POINT_TOL, ReducedBatch, ReducedGuard, ReducedSegment, _expand,
+from .subspace import (MAX_CANCELLATION, POINT_TOL, ReducedBatch, ReducedGuard, ReducedSegment, _expand, _kkt,
                        _rk4_reduced_segment, build_basis, worthwhile)
 
 FORMS = ("dynamic", "quasi_static")
@@ -760,8 +760,8 @@ def _maxwell_output(batch: BatchInputs, red, phase, t, A, observe, limit, unstab
     col0 = np.zeros(1, dtype=np.int64)
     f, _ = problem.load_at(t, col0)
     b, _ = problem.target_at(phase, t, col0)
-    Sf = basis_solve(ph, f, np.zeros_like(b))
-    Sb = basis_solve(ph, np.zeros_like(f), -b)
+    Sf = _kkt(ph, f, np.zeros_like(b))
+    Sb = _kkt(ph, np.zeros_like(f), -b)
     P = A.shape[0]
     obs = (lambda x: x) if observe is None else (lambda x: observe @ x)
     O1, O2, of, ob = (np.ascontiguousarray(obs(x)) for x in (M1V, M2V, Sf, Sb))
@@ -783,13 +783,3 @@ def _maxwell_output(batch: BatchInputs, red, phase, t, A, observe, limit, unstab
         unstable[q] |= ~(np.abs(uq).max(axis=0) <= limit)
     return u
 
-
-def basis_solve(ph, top, bottom):
-    """S[top; bottom]: the displacement part of one unit KKT solve (n, W), (m, W)."""
-    n, W = top.shape
-    rhs = np.empty((n + bottom.shape[0], W))
-    rhs[:n] = top
-    rhs[n:] = bottom
-    tmp = np.empty_like(rhs)
-    _kkt_solve(ph.lu, rhs, tmp)
-    return np.ascontiguousarray(rhs[:n])
