@@ -515,8 +515,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
             cols = _run_reduced(batch, h, t_out, observe, limit, outputs, substeps, sub_dim)
             if cols.size == 0:
                 continue
-            batch = BatchInputs(problem, kd, r, cols, Coefficients(
-                *(np.ascontiguousarray(a[..., np.searchsorted(batch.cols, cols)]) for a in coef)))
+            batch = batch.take(np.searchsorted(batch.cols, cols))
         _run_batch(batch, h, t_out, observe, limit, outputs, substeps)
     status = np.where(refused, "refused", np.where(unstable, "unstable", "ok")).astype(object)
     reason = [f"refused: would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, stability "
@@ -553,6 +552,11 @@ class BatchInputs:
         self.n_blocks = max(N_BLOCKS[kind], 1)
         self._phases = {}
         self._ops = {}
+
+    def take(self, positions) -> "BatchInputs":
+        """The same batch for its points at ``positions`` (indices into ``cols``)."""
+        return BatchInputs(self.problem, self.kind, self.ratio, self.cols[positions],
+                           Coefficients(*(np.ascontiguousarray(a[..., positions]) for a in self.coef)))
 
     def _operators(self, phase: int) -> Operators:
         if phase not in self._ops:
@@ -674,17 +678,14 @@ def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs
     left = []
     for s0 in range(0, cols.size, per):
         idx = np.arange(s0, min(cols.size, s0 + per))
-        sub = BatchInputs(problem, kd, batch.ratio, cols[idx],
-                          Coefficients(*(np.ascontiguousarray(a[..., idx]) for a in batch.coef)))
+        sub = batch.take(idx)
         with _one_blas_thread():       # batch-independent bits (see subspace_basis)
             red = ReducedBatch(basis, sub, kd)
         keep = (red.resid <= POINT_TOL) & (red.cancellation <= MAX_CANCELLATION)
         left.append(cols[idx][~keep])
         if keep.any():
             if not keep.all():        # the points the basis does not hold go to the full state only
-                k = np.flatnonzero(keep)
-                sub = BatchInputs(problem, kd, batch.ratio, cols[idx][k],
-                                  Coefficients(*(np.ascontiguousarray(a[..., k]) for a in sub.coef)))
+                sub = sub.take(np.flatnonzero(keep))
                 red = red.take(keep)
             _integrate_reduced(sub, red, segs, t_out, observe, limit, out)
             sub_dim[sub.cols] = r
@@ -694,7 +695,7 @@ def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs
 def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out: BatchOutputs):
     """:func:`_run_batch` on the reduced state (P, r): the same segments, steps and guards; the
     state is expanded (Y = V a) only at the output times."""
-    problem, kd, cols, coef = batch.problem, batch.kind, batch.cols, batch.coef
+    problem, kd, cols = batch.problem, batch.kind, batch.cols
     basis = red.basis
     V = basis.V
     nb_, n, r = V.shape
@@ -731,7 +732,8 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
         phase = sched.active(t_a)
         record(t_a, phase)
         g0, g1 = red.forcing_at(t_a)
-        b, bd = problem.target_at(phase, t_a, cols)
+        # the drift's targets (QS_MAXWELL imposes A^T u = b exactly and tracks none)
+        b, bd = problem.target_at(phase, t_a, cols) if kd != QS_MAXWELL else (np.zeros((0, P)),) * 2
         _rk4_reduced_segment(a, ReducedSegment(red.R[phase], g0, g1), (t_b - t_a) / steps, steps,
                              ReducedGuard(Vu, basis.rho, red.scale, red.C[phase], np.ascontiguousarray(b.T),
                                           np.ascontiguousarray(bd.T), kd != QS_MAXWELL),
@@ -755,8 +757,8 @@ def _maxwell_output(batch: BatchInputs, red, phase, t, A, observe, limit, unstab
     problem, coef, basis = batch.problem, batch.coef, red.basis
     k, s = coef.k, coef.scale
     wl, wm, wf = k[0] / s, k[1] / s, 1.0 / s
-    M1V, M2V, rho1, rho2 = basis.maxwell_output(phase, batch.factors(phase))
     ph = batch.factors(phase)
+    M1V, M2V, rho1, rho2 = basis.maxwell_output(phase, ph)
     col0 = np.zeros(1, dtype=np.int64)
     f, _ = problem.load_at(t, col0)
     b, _ = problem.target_at(phase, t, col0)

@@ -162,7 +162,7 @@ class SubspaceBasis:
         self.V, self.D, self.dims, self.group_of = V, D, dims, group_of
         self.ratio = float(ratio)
         self.components = None
-        self._maxwell = {}
+        self._maxwell, self._drift = {}, {}
         self.dim = V.shape[2]
         self.pieces, self.piece_phase = pieces, piece_phase
         self.rho = float(np.sqrt((V[0] ** 2).sum(axis=1)).max()) if self.dim else 0.0
@@ -173,6 +173,13 @@ class SubspaceBasis:
     def Vhat(self) -> np.ndarray:
         """(n_blocks * n, r) the basis orthonormal in the scaled inner product (D V)."""
         return np.ascontiguousarray((self.V * self.D[:, None, None]).reshape(-1, self.dim))
+
+    def drift_matrix(self, phase: int, A) -> np.ndarray:
+        """C_p = A_p^T V_u (m x r): the drift A^T u = C_p a of phase ``phase``, made once and kept."""
+        if phase not in self._drift:
+            self._drift[phase] = np.ascontiguousarray(A.T @ self.V[0])
+            self.nbytes += self._drift[phase].nbytes
+        return self._drift[phase]
 
     def maxwell_output(self, phase: int, ph: Phase):
         """(M1 V, M2 V, their largest row 2-norms) of QS_MAXWELL's output u (see
@@ -728,7 +735,7 @@ class ReducedBatch:
                 c = np.where(live, np.where(lam > 0, big / np.where(lam > 0, lam, 1.0), np.inf), 0.0)
             self.cancellation = np.maximum(self.cancellation, np.where(finite, c, np.inf))
         # the drift's A^T u = C_p a (m x r); a product of the shared basis, the same for every batch
-        self.C = {p: np.ascontiguousarray(batch.problem.schedule.phases[p][1].A.T @ basis.V[0]) for p in self.R}
+        self.C = {p: basis.drift_matrix(p, batch.problem.schedule.phases[p][1].A) for p in self.R}
 
     def _from_components(self, basis: SubspaceBasis, batch, kind):
         """R_p = sum_k w_k(c) R_pk and the forcing likewise, from the basis' material-independent
@@ -788,8 +795,7 @@ class ReducedBatch:
             for s in range(0, P, per):
                 q = np.arange(s, min(P, s + per))
                 Y = np.ascontiguousarray(np.tile(Vp, (1, 1, q.size)))    # column j*rp + i: point j, direction i
-                sub = Coefficients(*(np.ascontiguousarray(a[..., q]) for a in coef))
-                W = _apply(kind, ph, _repeat(sub, rp), Y)
+                W = _apply(kind, ph, _repeat(batch.take(q).coef, rp), Y)
                 out = np.empty((q.size, rp, rp))
                 res, nrm = np.empty((q.size, rp)), np.empty((q.size, rp))
                 _project(Vhp, basis.D, W, rp, out, res, nrm)

@@ -7,6 +7,7 @@ observation-only hypotheses (where the markers sit) share one simulation.
 """
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import time
@@ -354,9 +355,8 @@ def _rk4_by_offset(rk4, base, loads, off_col, mats):
     first = parts[0][1]
     P = off_col.size
     merged = {}
-    for name in ("status", "kind", "dt", "dt_stable", "spectral_radius", "omega", "drift", "n_steps",
-                 "subspace_dim"):
-        a = np.empty(P, dtype=getattr(first, name).dtype)
+    for name in (f.name for f in dataclasses.fields(SimulationResult) if f.name not in ("t", "u", "reason")):
+        a = np.empty(P, dtype=getattr(first, name).dtype)        # every per-point field
         for sel, r in parts:
             a[sel] = getattr(r, name)
         merged[name] = a
