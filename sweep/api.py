@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["read_spec", "plan", "load_spec", "default_spec", "run", "open_result", "best_fits", "fit_table"]
+__all__ = ["read_spec", "plan", "load_spec", "default_spec", "run", "open_result", "best_fits", "fit_intervals", "fit_table"]
 
 
 def read_spec(path):
@@ -162,6 +162,36 @@ def best_fits(path) -> dict:
                         cols[nm] = v.astype(str) if v.dtype.kind == "S" else v
                 out[target] = pd.DataFrame(cols)
     return out
+
+
+def fit_intervals(path):
+    """``pandas.DataFrame`` of every stored fit interval of a finished result, one row per
+    (target, kind 'grid' | 'refined', parameter): value, lower95, upper95, se (ln units for
+    log parameters), log, identified, scatter_factor, and the reason where none was computed
+    (a joint fit's per-trial offsets as ``offset_mm_<trial>``). The correlation matrices stay in
+    the file (``/best/<target>/interval/correlation``, ``/refined/...``). Files from before
+    intervals give an empty frame. Raises ResultFileError as :func:`open_result`."""
+    import pandas as pd
+
+    from sweep.engine.fitting import interval_labels, read_interval
+    from sweep.engine.storage import ResultFileError, open_finished, read_guard
+
+    rows = []
+    with read_guard(path, ResultFileError, "its fit intervals"):
+        with open_finished(path, ResultFileError) as f:
+            trials = json.loads(f.attrs["spec_json"]).get("trials", [])
+            for target in f["best"]:
+                for kind, grp in (("grid", "best"), ("refined", "refined")):
+                    d = read_interval(f[f"{grp}/{target}"])
+                    if d is None:
+                        continue
+                    for i, n in enumerate(interval_labels(d["parameters"], trials)):
+                        rows.append(dict(target=target, kind=kind, parameter=n, value=d["value"][i],
+                                         lower95=d["lower95"][i], upper95=d["upper95"][i], se=d["se"][i],
+                                         log=bool(d["log"][i]), identified=bool(d["identified"][i]),
+                                         scatter_factor=float(d["scatter_factor"]), reason=d["reason"]))
+    return pd.DataFrame(rows, columns=["target", "kind", "parameter", "value", "lower95", "upper95", "se", "log",
+                                       "identified", "scatter_factor", "reason"])
 
 
 def fit_table(path) -> str:

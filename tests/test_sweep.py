@@ -432,8 +432,9 @@ def test_an_errors_only_file_holds_the_same_errors_and_fits_and_is_smaller(tmp_p
             names = []
             a[grp].visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
             assert names
-            for n in names:
-                assert np.array_equal(a[grp][n][()], b[grp][n][()], equal_nan=True), (grp, n)
+            for n in names:        # numbers NaN-equal; the interval's names and reason as bytes
+                x, y = a[grp][n][()], b[grp][n][()]
+                assert np.array_equal(x, y, equal_nan=np.asarray(x).dtype.kind == "f"), (grp, n)
         assert "paper_t1_m2-4" in b["errors"] and "paper_t1_m2-4" not in a["errors"]
         assert np.array_equal(a["points/status"][:], b["points/status"][:])
         text = b["reasons/text"][:][b["points/reason_code"][:].astype(int)]

@@ -303,17 +303,117 @@ def _refine_start(spec, target, p0, stop) -> dict:
     return dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad, err=err, disp=disp)
 
 
+#: the datasets of a fit's ``interval`` group (:func:`fit_intervals`) and what each holds
+INTERVAL_MEANING = dict(
+    parameters="the fitted parameters (per-trial offsets of target 'joint' each 'offset_mm', trial order)",
+    log="1: the interval is multiplicative (value x/ exp(1.96 se), se in ln units); 0: value +/- 1.96 se",
+    value="the fit (Pa, Pa s, mm as the grid's axes)",
+    se="standard error in the fit's coordinates (ln units for log parameters), widened by scatter_factor "
+       "where it exceeds 1; inf: not identified",
+    lower95="the 95 % interval's lower end (physical units); NaN: not identified",
+    upper95="the 95 % interval's upper end (physical units); NaN: not identified",
+    identified="1: the data fix this parameter (its axis lies in the span of the Jacobian's determined "
+               "singular vectors); 0: they do not, and no interval exists",
+    correlation="correlation matrix of the fitted coordinates (NaN rows: not identified)",
+    singular_values="singular values of the residual Jacobian in coordinates scaled to the grid's ranges (mm)",
+    fixed_combinations="rows: combinations sum_i c_i x_i of unidentified parameters that the data fix (x the fit "
+                       "coordinates, ln for log parameters; largest |c_i| = 1)",
+    fixed_se="the standard error of each fixed combination (widened as se)",
+    scatter_factor="sqrt(RSS / its expectation under the reading-error model): above 1, the residuals exceed "
+                   "what the reading errors explain (the model misses the data) and the intervals are widened by it",
+    rank="the Jacobian's numerical rank",
+    step_agreement="relative change of the Jacobian between difference steps h and h/2",
+    n_residuals="the compared readings",
+    row="the fit's row in its group",
+    reason="'' or why no interval was computed",
+)
+
+
+def fit_intervals(path, spec, stop=None) -> dict:
+    """Write the 95 % intervals and correlations of every target's reported fits (its best grid
+    point, row 0 of ``/best/<target>``, and its best refined fit) into an ``interval`` group
+    beside them (:data:`INTERVAL_MEANING`); return {target: {'grid' | 'refined': FitInterval}}.
+
+    Each is :func:`sweep.engine.intervals.fit_interval` at the fit, in the target's
+    :class:`~sweep.engine.objective.ParameterSpace` (the grid's swept continuous parameters,
+    per-trial offsets for ``joint``). Metric 'max' is not a least-squares fit: no interval,
+    with the reason stored. Rerunning replaces the groups (a resumed finalisation)."""
+    from .intervals import FitInterval, fit_interval
+
+    axes = spec.axes()
+    names = list(axes)
+    out = {}
+    for target in targets_of(spec):
+        todo = []
+        with h5py.File(path, "r") as f:
+            for kind in ("grid", "refined"):
+                g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
+                rms = g["rms_mm"][:]
+                if not np.isfinite(rms).any():
+                    continue
+                r = 0 if kind == "grid" else int(np.nanargmin(rms))
+                todo.append((kind, r, _row_params(g, names, r)))
+        res = {}
+        for kind, r, p in todo:
+            if stop is not None and stop.requested:
+                raise KeyboardInterrupt
+            space = ParameterSpace.of_grid(axes, target, spec["trials"], start=p, scale="ln")
+            if spec["metric"] != "rms":
+                fi = FitInterval(tuple(space.names), tuple(space.log), np.full(space.size, np.nan),
+                                 reason="metric 'max' is not a least-squares fit: no Gauss-Newton interval")
+            else:
+                fi = fit_interval(space, spec, p)
+            res[kind] = (r, fi)
+        with h5py.File(path, "r+") as f:
+            for kind, (r, fi) in res.items():
+                g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
+                _write_interval(g, r, fi)
+            f.flush()
+        out[target] = {k: fi for k, (_, fi) in res.items()}
+    return out
+
+
+def _write_interval(g, row: int, fi) -> None:
+    if "interval" in g:
+        del g["interval"]
+    gi = g.create_group("interval")
+    vals = dict(parameters=np.array([n.encode() for n in fi.names], dtype="S64"),
+                log=np.array(fi.log, dtype=np.int8), value=np.asarray(fi.value, dtype=np.float64),
+                se=fi.se, lower95=fi.lower, upper95=fi.upper, identified=np.asarray(fi.identified, dtype=np.int8),
+                correlation=fi.correlation, singular_values=fi.singular_values,
+                fixed_combinations=np.array(fi.fixed_combinations, dtype=np.float64).reshape(
+                    len(fi.fixed_combinations), len(fi.names)),
+                fixed_se=np.asarray(fi.fixed_se, dtype=np.float64).reshape(-1),
+                scatter_factor=np.float64(fi.scatter_factor), rank=np.int64(fi.rank),
+                step_agreement=np.float64(fi.step_agreement), n_residuals=np.int64(fi.n_residuals),
+                row=np.int64(row), reason=np.bytes_(fi.reason.encode()[:240]))
+    for k, v in vals.items():
+        gi.create_dataset(k, data=v, track_times=False).attrs["meaning"] = INTERVAL_MEANING[k]
+
+
+def read_interval(g) -> dict | None:
+    """A fit group's stored ``interval`` as plain values, or None (files from before intervals)."""
+    if "interval" not in g:
+        return None
+    gi = g["interval"]
+    d = {k: gi[k][()] for k in gi}
+    d["parameters"] = [v.decode() for v in d["parameters"]]
+    d["reason"] = d["reason"].decode() if isinstance(d["reason"], bytes) else str(d["reason"])
+    return d
+
+
 def finalize(path, spec, quiet=False, do_refine=True, stop=None) -> dict:
-    """Best fits, refinement, then the seal (fits' digest, ``complete``). ``stop``: an object
-    whose ``requested`` turns true on Ctrl-C; the refinement stops at its next evaluation
-    with KeyboardInterrupt (the file stays resumable: this phase runs again)."""
+    """Best fits, refinement, their intervals, then the seal (fits' digest, ``complete``).
+    ``stop``: an object whose ``requested`` turns true on Ctrl-C; the refinement stops at its
+    next evaluation with KeyboardInterrupt (the file stays resumable: this phase runs again)."""
     best = best_fits(path, spec)
     refined = refine(path, spec, quiet=quiet, stop=stop) if do_refine and spec["refine"]["starts"] > 0 else {}
     if stop is not None and stop.requested:
         raise KeyboardInterrupt
+    intervals = fit_intervals(path, spec, stop=stop)
     with h5py.File(path, "r+") as f:
         seal(f)
-    return dict(best=best, refined=refined)
+    return dict(best=best, refined=refined, intervals=intervals)
 
 
 def _show(name, v, unit):
@@ -470,6 +570,7 @@ def _fit_table(path) -> str:
                 if kind == "refined" and "status" in g:
                     refinements.append((target, int(g["status"][r]), int(g["nfev"][r]), int(g["njev"][r]),
                                         float(g["optimality"][r])))
+        lines += _interval_lines(f, spec_raw, units)
         c = over_budget_counts(f, spec_raw)
         lines.append(f"mesh, time: the estimated marker error of the mesh and of the RK4 step at each fit (0: exact "
                      f"in time; -: not estimated; !: above its budget, mesh {mbudget:g} mm, time "
@@ -532,6 +633,100 @@ def _fit_table(path) -> str:
             lines.append(f"RMS     {paper_rms:13.2f} {gb['rms_mm'][0]:13.2f}"
                          + (f" {gr['rms_mm'][rr]:13.2f}" if rr is not None else ""))
     return "\n".join(lines)
+
+
+def _value(name, v, unit, digits=3) -> str:
+    """A value with its unit for the interval lines (moduli in kPa)."""
+    if name == "E":
+        return f"{v / 1e3:.{digits}g} kPa"
+    return f"{v:.{digits}g}" + (f" {unit}" if unit else "")
+
+
+def _coordinate(name, log) -> str:
+    return f"ln {name}" if log else name
+
+
+def interval_labels(names, trials) -> list:
+    """The stored interval parameters with per-trial offsets told apart: ``offset_mm_<trial>``
+    where ``offset_mm`` appears once per trial (target ``joint``), as :func:`sweep.api.best_fits`
+    names them."""
+    if list(names).count("offset_mm") == len(trials) > 1:
+        it = iter(trials)
+        return [f"offset_mm_{next(it)}" if n == "offset_mm" else n for n in names]
+    return list(names)
+
+
+def _axis_name(n) -> str:
+    return "offset_mm" if n.startswith("offset_mm_") else n
+
+
+def _interval_text(n, i, d, lg, unit, axes) -> str:
+    """One identified parameter's interval: 'E 9.8 [9.1, 10.6] kPa'; a 95 % interval wider than
+    the grid's range of that axis: 'nu 0.21 [wider than the grid]'."""
+    lo, hi, v = d["lower95"][i], d["upper95"][i], d["value"][i]
+    u = "kPa" if n == "E" else unit
+    show = (lambda x: f"{x / 1e3:.3g}") if n == "E" else (lambda x: f"{x:.3g}")
+    a = axes.get(_axis_name(n))
+    if a is not None and len(a) > 1:
+        glo, ghi = float(min(a)), float(max(a))
+        wide = (np.log(hi / lo) > np.log(ghi / glo)) if lg and glo > 0 and lo > 0 else (hi - lo > ghi - glo)
+        if wide:
+            return f"{n} {show(v)}{' ' + u if u else ''} [wider than the grid]"
+    return f"{n} {show(v)} [{show(lo)}, {show(hi)}]" + (f" {u}" if u else "")
+
+
+def _combination(row, names, log) -> str:
+    """sum_i c_i x_i as 'ln E + 0.36 ln C_ela - 0.2 nu' (largest |c| = 1, terms >= 0.005)."""
+    terms = [(c, _coordinate(n, lg)) for c, n, lg in zip(row, names, log) if abs(c) >= 0.005]
+    out = ""
+    for k, (c, x) in enumerate(terms):
+        mag = "" if abs(abs(c) - 1) < 5e-3 else f"{abs(c):.2g} "
+        out += (("-" if c < 0 else "") if k == 0 else (" - " if c < 0 else " + ")) + mag + x
+    return out
+
+
+def _interval_lines(f, spec_raw, units) -> list:
+    """The 95 % intervals of every fit that has them (:func:`fit_intervals`), one line a fit
+    (and one naming its strong correlations)."""
+    rows = []
+    axes = spec_raw["grid_values"]
+    for target in f["best"]:
+        for kind in ("grid", "refined"):
+            g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
+            d = read_interval(g)
+            if d is None:
+                continue
+            names, log = interval_labels(d["parameters"], spec_raw.get("trials", [])), d["log"].astype(bool)
+            if d["reason"]:
+                rows.append(f"  {target:<20} {kind:<8} no interval: {d['reason']}")
+                continue
+            parts = [_interval_text(n, i, d, log[i], units.get(_axis_name(n), ""), axes)
+                     for i, n in enumerate(names) if d["identified"][i]]
+            unident = [n for i, n in enumerate(names) if not d["identified"][i]]
+            if unident:
+                what = f"not identified: {', '.join(dict.fromkeys(unident))}"
+                fixed = [f"{_combination(row, names, log)} (+/- {1.959963984540054 * se:.2g})"
+                         for row, se in zip(d["fixed_combinations"], d.get("fixed_se", []))]
+                if fixed:
+                    what += " (the data fix only " + "; ".join(fixed) + ")"
+                parts.append(what)
+            sf = float(d["scatter_factor"])
+            parts.append(f"residuals {sf:.2g}x the reading error" + (" (intervals widened by it)" if sf > 1 else ""))
+            rows.append(f"  {target:<20} {kind:<8} " + "; ".join(parts))
+            corr = d["correlation"]
+            strong = [(names[i], names[j], corr[i, j]) for i in range(len(names)) for j in range(i + 1, len(names))
+                      if np.isfinite(corr[i, j]) and abs(corr[i, j]) >= STRONG_CORRELATION]
+            if strong:
+                rows.append(f"  {'':<29} correlated: " + ", ".join(f"{a} ~ {b} {c:+.2f}" for a, b, c in strong))
+    if not rows:
+        return []
+    step = scene_model(spec_raw["scene_source"]).reading_step_mm
+    return [f"95 % intervals at each fit (Jacobian at the fit; reading errors: rounding to {step:g} mm at an unknown "
+            "phase per marker component, shared by its frames; docs/accuracy.md#fit-intervals):"] + rows
+
+
+#: correlations the table names (the stored matrix holds them all)
+STRONG_CORRELATION = 0.9
 
 
 def per_frame_rms(f, spec, scene, target):

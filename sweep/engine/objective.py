@@ -276,14 +276,16 @@ class Evaluation:
     reason: tuple
 
 
-def as_residuals(spec, scene, target, marker_mm) -> np.ndarray:
+def as_residuals(spec, scene, target, marker_mm, readings=None) -> np.ndarray:
     """Per-marker values ``marker_mm`` (..., n_states, n_obs, 2) (a marker error, a displacement)
     -> (..., n_res): ``target``'s readings in the residual order (trial by trial, state, marker
     column, x/y; readings missing from the scene's data left out). ``spec``: a spec or its stored
-    JSON."""
+    JSON. ``readings`` (n_states, n_obs, 2) bool: which readings exist, instead of the scene's
+    data (a design check counts every frame of the marker file as read)."""
     meas = scene.measured()
+    have = np.isfinite(meas) if readings is None else np.asarray(readings, dtype=bool)
     marker_mm = np.asarray(marker_mm)
-    parts = [marker_mm[..., c, :][..., np.isfinite(meas[:, c, :])]
+    parts = [marker_mm[..., c, :][..., have[:, c, :]]
              for c in target_columns(spec, scene, target).values()]
     return np.concatenate(parts, axis=-1) if parts else np.empty(marker_mm.shape[:-3] + (0,))
 
@@ -293,10 +295,11 @@ def measured_vector(space, spec) -> np.ndarray:
     return as_residuals(spec, spec.scene, space.target, spec.scene.measured())
 
 
-def evaluate(space: ParameterSpace, spec, X, data_mm=None) -> Evaluation:
+def evaluate(space: ParameterSpace, spec, X, data_mm=None, readings=None) -> Evaluation:
     """Simulate the coordinate rows X (m, n) through the engine (``evaluate_points`` with the
     spec's scene, mesh and integrator) and form their residual vectors against the scene's data
-    or ``data_mm`` (n_res,) mm in residual order (its readings: those the scene has)."""
+    or ``data_mm`` (n_res,) mm in residual order (its readings: those the scene has, or
+    ``readings`` as in :func:`as_residuals`)."""
     scene = spec.scene
     X = np.atleast_2d(np.asarray(X, dtype=np.float64))
     m = len(X)
@@ -313,9 +316,11 @@ def evaluate(space: ParameterSpace, spec, X, data_mm=None) -> Evaluation:
     else:
         disp = runs[:, 0]
     if data_mm is None:
+        if readings is not None:
+            raise ValueError("readings other than the scene's need the data they hold (data_mm)")
         R = as_residuals(spec, scene, space.target, disp - scene.measured()[None])
     else:
-        R = as_residuals(spec, scene, space.target, disp) - np.asarray(data_mm, dtype=np.float64)
+        R = as_residuals(spec, scene, space.target, disp, readings) - np.asarray(data_mm, dtype=np.float64)
     ok = np.all(status == STATUS_OK, axis=1) & np.all(np.isfinite(R), axis=1)
     R = np.where(ok[:, None], R, np.nan)
     reason = tuple("" if ok[k] else next((str(reasons[k, i]) for i in range(per) if status[k, i] != STATUS_OK),

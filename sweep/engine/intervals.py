@@ -1,0 +1,325 @@
+"""Fit intervals: how precisely the data fix each fitted parameter, at a fit.
+
+Every reported fit (a target's best grid point and its best refined fit) gets a 95 %
+interval per fitted parameter and their correlation matrix, from the Jacobian of the
+target's residual vector at the fit (:func:`sweep.engine.objective.evaluate`, central
+differences through the engine) and a model of the reading errors.
+
+**The reading-error model** (the scene's ``reading_step_mm`` q). A marker's image
+coordinates are read on a grid of step q whose offset from the marker (its phase) is unknown:
+uniform over one step, independent between markers, components and trials, and the same in
+every frame of a trial, the initial one (frame 0, the reference of every displacement)
+included. A reading of position p errs by e(p) = q round(p / q) - p, a sawtooth, whose
+autocovariance over the phase is
+
+    E[e(p) e(p + delta)] = q^2 R(delta / q),   R(tau) = 1/12 - f (1 - f) / 2,  f = frac(|tau|)
+
+so the error of the displacement d_k = p_k - p_0 of frame k, e(p_0 + d_k) - e(p_0), has
+
+    Cov(eps_j, eps_k) = q^2 [R(d_j - d_k) - R(d_j) - R(d_k) + R(0)]            (1)
+
+within one marker component (0 between components). One snapshot: variance q^2 f (1 - f),
+f = frac(d / q), whose mean over f is the scene's sigma^2 = 2 q^2 / 12. A video whose marker
+moves a few hundredths of a step per frame: consecutive frames share almost all their error
+(R(d_j - d_k) ~ R(0)), so a thousand frames do not average it away as independent readings
+would. The displacements d in (1) are the fit's own (the truth is unknown), R averaged over
+how well the fit knows each lag (its linearised prediction error, and the residuals: where the
+data put the truth); without the averaging this is the analytic form of the Monte Carlo over
+phases that :mod:`sweep.analyses.timeseries` validated by bootstrap refits.
+
+**The intervals.** The fits are least squares on the unweighted residuals r (mm), so the
+linearised fit error is pinv(J) eps and its covariance is the sandwich
+pinv(J) Sigma pinv(J)^T (Sigma from (1), block by marker component). J is differenced in the
+fit's own coordinates: natural log for moduli and viscosities (95 % interval ``value x/ f``,
+f = exp(1.96 se)), the others as they are (``value +/- 1.96 se``). A parameter whose axis
+does not lie in the span of J's determined right singular vectors (singular value above
+:data:`RANK_REL` of the largest, in coordinates scaled by the grid's ranges, or above the
+difference steps' disagreement) is *not identified*: the data do not fix it, whatever its
+linearised variance says, and no interval is given.
+
+**Model misfit.** Where the residuals are larger than the reading errors explain, the reading
+error is not what limits the fit. The ratio f^2 = RSS / E[RSS] (E[RSS] the expected residual
+sum of squares at the fit under (1): tr((I - H) Sigma (I - H)^T), H = J pinv(J)) is stored as
+``scatter_factor`` f; where f > 1 every interval is widened by f (the Birge-ratio convention),
+and the table says so.
+
+Not modelled: errors of the model itself (mesh, time step: stated separately as the mesh and
+time error of each fit), and the initial positions' own rounding (second order: a position
+error times the strain there).
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .objective import ParameterSpace, as_residuals, evaluate
+
+#: two-sided 95 % normal quantile
+Z95 = 1.959963984540054
+#: a singular value of the range-scaled Jacobian below this fraction of the largest counts as 0
+RANK_REL = 1e-6
+#: central-difference step, as a fraction of each coordinate's grid range (ln for log parameters)
+INTERVAL_STEP = 1e-3
+
+
+#: below this lag uncertainty (in steps) the smoothed autocovariance is the closed form near the
+#: nearest kink; above it, the Fourier series (exact to 1e-10 with :data:`_HARMONICS` terms there)
+_SMALL_SD = 0.08
+_HARMONICS = np.arange(1, 13)
+
+
+def sawtooth_autocovariance(lag, step, sd=0.0) -> np.ndarray:
+    """q^2 R(lag / q) (mm^2) of the rounding errors of readings ``lag`` apart (mm, any shape) on
+    a grid of step q = ``step`` mm at a uniform unknown phase (module docstring), averaged over
+    a Gaussian uncertainty ``sd`` (mm, broadcast with ``lag``) of the lag itself.
+
+    sd = 0: R(tau) = 1/12 - f (1 - f) / 2, f = frac(|tau|). Small sd (below :data:`_SMALL_SD` of
+    a step): R is 1/12 - |u| / 2 + u^2 / 2 in u = tau - round(tau) up to its kinks at the
+    integers, so its Gaussian average is closed form (E|u + s Z| = u erf(u / (s sqrt 2))
+    + s sqrt(2 / pi) exp(-u^2 / (2 s^2))); larger sd: R = sum_n cos(2 pi n tau) / (2 pi^2 n^2), each
+    harmonic damped by exp(-2 pi^2 n^2 s^2)."""
+    from scipy.special import erf
+
+    tau = np.asarray(lag, dtype=np.float64) / step
+    s = np.broadcast_to(np.asarray(sd, dtype=np.float64) / step, tau.shape)
+    u = tau - np.round(tau)
+    small = s < _SMALL_SD
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ss = np.where(s > 0, s, 1.0)
+        mean_abs = np.where(s > 0, u * erf(u / (ss * math.sqrt(2.0)))
+                            + s * math.sqrt(2.0 / math.pi) * np.exp(-0.5 * (u / ss) ** 2), np.abs(u))
+    r = np.array(1.0 / 12.0 - 0.5 * mean_abs + 0.5 * (u * u + s * s), dtype=np.float64, ndmin=1)
+    if not small.all():
+        n = _HARMONICS
+        big = ~small
+        big = big.reshape(-1)
+        t, sb = tau.reshape(-1)[big][:, None], s.reshape(-1)[big][:, None]
+        r = r.reshape(-1)
+        r[big] = np.sum(np.cos(2 * math.pi * n * t) * np.exp(-2 * math.pi ** 2 * n ** 2 * sb ** 2)
+                        / (2 * math.pi ** 2 * n ** 2), axis=-1)
+    return step * step * r.reshape(tau.shape)
+
+
+def displacement_covariance(d_mm, step, sd_mm=None) -> np.ndarray:
+    """Covariance (n, n) mm^2 of the reading errors of one marker component's displacements
+    ``d_mm`` (n,) from its frame 0, eq. (1) of the module docstring. ``sd_mm``: None, or the
+    uncertainty of the lags as ((n,) of each d from frame 0, (n, n) between frames): eq. (1)
+    with R averaged over it (:func:`sawtooth_autocovariance`)."""
+    d = np.asarray(d_mm, dtype=np.float64)
+    s0, s = (0.0, 0.0) if sd_mm is None else sd_mm
+    R = lambda x, sd: sawtooth_autocovariance(x, step, sd)       # noqa: E731
+    Rd = R(d, s0)
+    return R(d[:, None] - d[None, :], s) - Rd[:, None] - Rd[None, :] + R(0.0, 0.0)
+
+
+def residual_blocks(spec, scene, target, readings=None) -> tuple:
+    """Where each residual of ``target`` comes from: (state, column, component) (n_res,) each,
+    in the residual order of :func:`sweep.engine.objective.as_residuals`, and the blocks
+    [index array (n_b,)] of residuals sharing one marker column and component (one rounding
+    phase), frames in order."""
+    n_states, n_obs, _ = scene.measured().shape
+    ids = np.arange(n_states * n_obs * 2, dtype=np.float64).reshape(n_states, n_obs, 2)
+    flat = as_residuals(spec, scene, target, ids, readings).astype(np.int64)
+    state, col, comp = np.unravel_index(flat, (n_states, n_obs, 2))
+    key = col * 2 + comp
+    order = np.argsort(key, kind="stable")
+    cuts = np.flatnonzero(np.diff(key[order])) + 1
+    return state, col, comp, np.split(order, cuts)
+
+
+@dataclass
+class FitInterval:
+    """A fit's intervals. Physical units: Pa, Pa s, mm, as the grid's axes.
+
+    names (n,) fitted parameters (per-trial offsets each named ``offset_mm``, trial order);
+    log (n,) whether the interval is multiplicative (ln coordinates); value (n,) the fit;
+    se (n,) standard errors in the fit's coordinates (ln units for log ones), widened by the
+    scatter factor where it exceeds 1, inf where not identified; lower, upper (n,) the 95 %
+    interval, NaN where not identified; identified (n,) bool; correlation (n, n) (NaN rows and
+    columns for the unidentified); singular_values (n,) of the range-scaled Jacobian;
+    null_combinations [(n,)] directions (range-scaled coordinates) along which the data do not
+    move; fixed_combinations [(n,)] what the data fix beyond the identified parameters: sum_i
+    c_i x_i (x the fit coordinates, ln for log parameters; largest |c_i| = 1), combinations of
+    unidentified parameters only (a snapshot of a creep: one combination of ln E, ln C_ela,
+    ln C_vis, a power law E C_ela^a C_vis^b); fixed_se (k,) each combination's standard error
+    (widened as se);
+    scatter_factor f (RSS over its expected value under the reading-error model, square
+    root); rank; step_agreement (relative change of J between steps h and h/2); n_residuals;
+    reason: '' or why no interval was computed (then everything else is NaN).
+    """
+
+    names: tuple
+    log: tuple
+    value: np.ndarray
+    se: np.ndarray = None
+    lower: np.ndarray = None
+    upper: np.ndarray = None
+    identified: np.ndarray = None
+    correlation: np.ndarray = None
+    singular_values: np.ndarray = None
+    null_combinations: list = field(default_factory=list)
+    fixed_combinations: list = field(default_factory=list)
+    fixed_se: np.ndarray = None
+    scatter_factor: float = math.nan
+    rank: int = 0
+    step_agreement: float = math.nan
+    n_residuals: int = 0
+    reason: str = ""
+
+    def __post_init__(self):
+        n = len(self.names)
+        if self.fixed_se is None:
+            self.fixed_se = np.full(len(self.fixed_combinations), np.nan)
+        for k in ("se", "lower", "upper", "singular_values"):
+            if getattr(self, k) is None:
+                setattr(self, k, np.full(n, np.nan))
+        if self.identified is None:
+            self.identified = np.zeros(n, dtype=bool)
+        if self.correlation is None:
+            self.correlation = np.full((n, n), np.nan)
+
+    @property
+    def factor95(self) -> np.ndarray:
+        """(n,) exp(1.96 se) for log parameters (the interval is value x/ factor), NaN otherwise."""
+        return np.where(np.array(self.log, dtype=bool), np.exp(Z95 * self.se), np.nan)
+
+    @property
+    def half95(self) -> np.ndarray:
+        """(n,) 1.96 se for linear parameters (value +/- half), NaN for log ones."""
+        return np.where(np.array(self.log, dtype=bool), np.nan, Z95 * self.se)
+
+
+def fit_interval(space: ParameterSpace, spec, params: dict, data_mm=None, readings=None) -> FitInterval:
+    """The 95 % intervals of the fit ``params`` (physical values by name; ``joint``: a per-trial
+    ``offset_mm`` list) of ``space``'s target, against the scene's data or ``data_mm`` (n_res,)
+    in residual order (over the scene's readings, or ``readings`` (n_states, n_obs, 2) bool:
+    :func:`sweep.engine.objective.as_residuals`). ``space`` must be in scale 'ln' (its bounds:
+    the grid's ranges).
+
+    Cost: one batch of 4 n + 1 points through the engine (n the fitted coordinates)."""
+    if space.scale != "ln":
+        raise ValueError(f"fit_interval needs a space in scale 'ln', not {space.scale!r}")
+    names, log = tuple(space.names), tuple(bool(v) for v in space.log)
+    n = space.size
+    x = np.asarray(space.scaled(params), dtype=np.float64)
+    value = space.physical(x)
+    out = FitInterval(names, log, value)
+    if n == 0:
+        out.reason = "no swept continuous parameter"
+        return out
+    span = space.span()
+    h = INTERVAL_STEP * span
+    eye = np.eye(n)
+    X = np.vstack([x[None], x + eye * h, x - eye * h, x + eye * h / 2, x - eye * h / 2])
+    ev = evaluate(space, spec, X, data_mm, readings)
+    if not ev.ok.all():
+        bad = int(np.flatnonzero(~ev.ok)[0])
+        out.reason = ("the fit itself was not simulated: " if bad == 0 else
+                      "a difference step next to the fit was not simulated: ") + ev.reason[bad]
+        return out
+    R = ev.residuals
+    r0 = R[0]
+    out.n_residuals = int(r0.size)
+    J1 = ((R[1:n + 1] - R[n + 1:2 * n + 1]) / (2 * h[:, None])).T
+    J = ((R[2 * n + 1:3 * n + 1] - R[3 * n + 1:]) / h[:, None]).T
+    out.step_agreement = float(np.abs(J - J1).max() / max(np.abs(J).max(), 1e-300))
+    # rank and the pseudo-inverse in coordinates scaled to the grid's ranges (dimensionless)
+    Ju = J * span[None, :]
+    # full V: with fewer readings than parameters the missing singular values are zeros
+    U, s, Vt = np.linalg.svd(Ju, full_matrices=True)
+    s = np.concatenate([s, np.zeros(n - s.size)])
+    out.singular_values = s
+    rel = max(RANK_REL, 10.0 * out.step_agreement)
+    keep = s > rel * s[0] if s[0] > 0 else np.zeros(n, dtype=bool)
+    out.rank = int(keep.sum())
+    out.null_combinations = [Vt[k] for k in range(n) if not keep[k]]
+    ident = np.sum(Vt[keep] ** 2, axis=0) > 1 - 1e-6
+    out.identified = ident
+    out.fixed_combinations = _fixed_combinations(Vt[keep], ident, span)
+    if not keep.any():
+        out.reason = "the residuals do not depend on any fitted parameter"
+        return out
+    M = (Vt[keep].T / s[keep]) @ U[:, np.flatnonzero(keep)].T   # (n, n_res): pinv(Ju)
+    scene = spec.scene
+    step = scene.reading_step_mm
+    state, col, comp, blocks = residual_blocks(spec, scene, space.target, readings)
+    disp = ev.displacement[0]                                  # (n_states, n_obs, 2) at the fit
+    data = [(b, disp[state[b], col[b], comp[b]]) for b in blocks]
+    # eq. (1) at the fit's displacements, then once more with R averaged over how well the fit
+    # knows each lag (its linearised prediction error): lags the fit pins (consecutive frames)
+    # keep the sawtooth's sharp covariance, lags it knows only to a step or more average it out
+    cov_u, expected = _sandwich(data, Ju, M, step, None)
+    cov_u, expected = _sandwich(data, Ju, M, step, cov_u * min(max(1.0, _ratio(r0, expected)), 1e3) ** 2, r0)
+    out.scatter_factor = _ratio(r0, expected)
+    widen = max(1.0, out.scatter_factor)
+    cov = cov_u * np.outer(span, span) * widen ** 2            # fit coordinates (ln for log ones)
+    sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
+    out.se = np.where(ident, sd, np.inf)
+    lo, hi = x - Z95 * sd, x + Z95 * sd
+    logv = np.array(log, dtype=bool)
+    out.lower = np.where(ident, np.where(logv, np.exp(np.where(logv, lo, 0.0)), lo), np.nan)
+    out.upper = np.where(ident, np.where(logv, np.exp(np.where(logv, hi, 0.0)), hi), np.nan)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        corr = cov / np.outer(sd, sd)
+    both = np.outer(ident, ident)
+    out.correlation = np.where(both, corr, np.nan)
+    out.fixed_se = np.array([math.sqrt(max(float(c @ cov @ c), 0.0)) for c in out.fixed_combinations])
+    return out
+
+
+def _ratio(r, expected) -> float:
+    """sqrt(RSS / E[RSS]): the residuals' size against what the reading errors explain."""
+    rss = float(r @ r)
+    return math.sqrt(rss / expected) if expected > 0 else (math.inf if rss > 0 else 1.0)
+
+
+def _sandwich(data, Ju, M, step, cov_lag, r=None) -> tuple:
+    """(pinv Sigma pinv^T (n, n) in range-scaled coordinates, E[RSS] mm^2) over the blocks
+    ``data`` [(residual indices (n_b,), fitted displacements (n_b,))]; Sigma by eq. (1), its R
+    averaged over how well the fit knows each lag: the linearised prediction error from
+    ``cov_lag`` (n, n; None: exact lags) and the residuals ``r`` (n_res,) mm, where the data put
+    the truth away from the fit (a lag from frame 0: the reading's residual; between two frames:
+    the difference of their residuals, small where consecutive frames share their error).
+    E[RSS] = tr((I - H) Sigma (I - H)^T) = tr(Sigma) - 2 tr(H Sigma) + tr(Ju^T Ju cov), H = Ju M."""
+    n = M.shape[0]
+    cov = np.zeros((n, n))
+    tr_sigma = tr_h_sigma = 0.0
+    for b, d in data:
+        Jb = Ju[b]
+        sd = None
+        if cov_lag is not None:
+            G = Jb @ cov_lag                                      # (n_b, n)
+            var = np.einsum("ij,ij->i", G, Jb)
+            cross = G @ Jb.T
+            rb = np.zeros(len(b)) if r is None else r[b]
+            sd = (np.sqrt(np.clip(var, 0.0, None) + rb ** 2),
+                  np.sqrt(np.clip(var[:, None] + var[None, :] - 2.0 * cross, 0.0, None)
+                          + (rb[:, None] - rb[None, :]) ** 2))
+        C = displacement_covariance(d, step, sd)
+        Mb = M[:, b]
+        cov += Mb @ C @ Mb.T
+        tr_sigma += float(np.trace(C))
+        tr_h_sigma += float(np.sum((Jb @ Mb) * C.T))            # tr(H_bb C_b)
+    return cov, tr_sigma - 2.0 * tr_h_sigma + float(np.sum((Ju.T @ Ju) * cov))
+
+
+def _fixed_combinations(V_kept, identified, span) -> list:
+    """The determined directions orthogonal to the identified axes, as fit-coordinate
+    coefficients (largest |c| = 1): in range-scaled coordinates u = x / span, a direction v
+    fixes v . u = sum v_i x_i / span_i."""
+    n = len(identified)
+    if V_kept.shape[0] <= int(np.sum(identified)):
+        return []
+    P = np.eye(n)[:, ~identified]                         # the unidentified axes
+    W = V_kept @ P                                        # the determined span, seen on them
+    _, sv, Wt = np.linalg.svd(W, full_matrices=False)
+    k = V_kept.shape[0] - int(np.sum(identified))
+    out = []
+    for v in Wt[:k]:
+        c = np.zeros(n)
+        c[~identified] = v
+        c = c / span
+        out.append(c / c[np.argmax(np.abs(c))])
+    return out
