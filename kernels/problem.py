@@ -639,7 +639,9 @@ def _run_batch(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs, 
             A = problem.schedule.phases[phase][1].A
             dv, _ = kkt.solve(np.zeros((n, P)), (A.T @ Y[1]) - seg.b_rate)
             Y[1] += dv
-        steps = substeps * int(np.ceil((t_b - t_a) / h - 1e-9))
+        # at least one step: a breakpoint within 1e-9 h of an output time leaves a sliver that
+        # ceil(.. - 1e-9) would give no step (and a 0 / 0 step size)
+        steps = substeps * max(1, int(np.ceil((t_b - t_a) / h - 1e-9)))
         _rk4_segment(kd, Y, (t_b - t_a) / steps, steps, ph, coef, seg, guard)
         out.n_steps[cols] += steps
         if uns.all():      # every point diverged: nothing left worth integrating
@@ -653,7 +655,7 @@ def _segments(problem, t_out, h, substeps):
     """(t_a, t_b, steps) of every segment a batch of step h (s) integrates, in order."""
     t_end = float(t_out[-1])
     bps = np.unique(np.concatenate([problem.breakpoints(t_end), t_out]))
-    return [(a, b, substeps * int(np.ceil((b - a) / h - 1e-9))) for a, b in zip(bps[:-1], bps[1:])]
+    return [(a, b, substeps * max(1, int(np.ceil((b - a) / h - 1e-9)))) for a, b in zip(bps[:-1], bps[1:])]
 
 
 def _run_reduced(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs, substeps, sub_dim):

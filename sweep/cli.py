@@ -4,6 +4,7 @@ are the same command.
     python run_sweep.py                      # the embedded default sweep (ultrasonic, three-element)
     python run_sweep.py run SPEC.toml        # a sweep from a spec file (TOML or JSON)
     python run_sweep.py scenes [FILE.toml]   # check and describe scene files (default: the shipped)
+    python run_sweep.py design [SPEC]        # before a sweep: what the design identifies, what would
     python run_sweep.py demo                 # the paper's Figs. 1-3 (push, hold, release)
     python run_sweep.py table RESULTS.h5     # the best fits of a result file
     python run_sweep.py analyze RESULTS.h5   # Sobol/Morris sensitivity, local Jacobian -> report
@@ -16,7 +17,7 @@ are the same command.
     python run_sweep.py check RESULTS.h5     # verify a result file's checksums (damage, truncation)
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
---scheduler ADDRESS, --quiet, --silent, --no-refine. Exit codes: 0 done, 2 bad input
+--scheduler ADDRESS, --quiet, --silent, --no-refine, --no-design-check. Exit codes: 0 done, 2 bad input
 (nothing written), 3 no point could be computed (the reasons are printed), 4 (``check``)
 a damaged result file, 5 (``run``) the result file is complete and intact but its figure
 could not be written (a full disk), 130 interrupted (resumable).
@@ -63,6 +64,74 @@ def _spec_from(args, out=None):
         inp, default_out = read_spec_file(args.spec), ROOT / "results" / (Path(args.spec).stem + ".h5")
     spec = stored_plan(out or default_out, inp)
     return (spec if spec is not None else plan(inp, jobs=args.jobs)), default_out
+
+
+def _design_line(spec, quiet, spec_path=None) -> None:
+    """The design check at the start of a run (sweep.engine.design.check_spec, the centre and
+    8 corners on the coarsest mesh): a warning where the design identifies fewer parameters
+    than the grid varies, one line saying so where it identifies them all."""
+    from sweep.engine import design
+
+    try:
+        d = design.check_spec(spec, max_corners=8)
+    except Exception as exc:       # noqa: BLE001 - a check that cannot run must not stop the sweep
+        print(f"warning: design check not made: {str(exc).splitlines()[0][:300]}", file=sys.stderr)
+        return
+    command = "run_sweep.py design" + (f" {spec_path}" if spec_path else "")
+    w = design.warning(d, command)
+    if w is not None:
+        print(f"warning: {w}", file=sys.stderr)
+    elif not quiet and not d.centre.reason:
+        print(f"design: identifies all {len(d.names)} parameters the grid varies (expected 95 % intervals at the "
+              f"grid's centre: {design.centre_words(d)}; {d.seconds:.1f} s, `{command}` for more)")
+    elif not quiet:
+        print(f"design: not checked: {d.centre.reason}")
+
+
+def cmd_design(args) -> int:
+    """What a design identifies before any sweep (sweep.engine.design); with --plan, the frame
+    times and lift time that identify the named parameters best, and the marker file to fill."""
+    import numpy as np
+
+    from sweep.engine import design
+    from sweep.engine.spec import DEFAULT_SPEC, SpecError, read_spec, read_spec_file
+
+    try:
+        inp = read_spec(DEFAULT_SPEC) if args.spec is None else read_spec_file(args.spec)
+        spec = design.design_spec(inp)
+    except (SpecError, ValueError) as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    if args.corners < 0:
+        print("error: --corners must be >= 0", file=sys.stderr)
+        return 2
+    d = design.check(spec, max_corners=args.corners)
+    d.suggestions = design.suggest(inp, spec, d)
+    print("\n".join(design.report_lines(d)))
+    if not args.plan:
+        return 0
+    names = [n.strip() for n in args.params.split(",")] if args.params else None
+    try:
+        cands = design.plan_design(inp, spec, d, names, args.frames, args.until, args.lift)
+    except ValueError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    print("\n".join(design.plan_lines(cands, names or list(d.names))))
+    best = cands[0] if cands and np.isfinite(cands[0].score) else None
+    if best is None:
+        print("no planned design identifies " + ", ".join(names or d.names) + "; nothing written")
+        return 1
+    stem = "default" if args.spec is None else Path(args.spec).stem
+    out = Path(args.out) if args.out else (Path(args.spec).parent if args.spec else Path.cwd()) / \
+        f"{stem}_planned_markers.csv"
+    try:
+        out.write_text(design.marker_template(spec.scene, best.times))
+    except OSError as exc:
+        print(f"error: cannot write {out}: {exc.strerror or exc}", file=sys.stderr)
+        return 2
+    print(f"wrote {out}: the marker file to fill in (initial positions, empty readings at the planned times)"
+          + (f"; lift the load at {best.lift_s:.3g} s (lift_s in the scene file)" if best.lift_s is not None else ""))
+    return 0
 
 
 def cmd_run(args) -> int:
@@ -118,6 +187,8 @@ def _cmd_run(args) -> int:
             print(f"chunks: {spec.chunks.reason}")
     for w in spec["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
+    if not args.no_design_check:
+        _design_line(spec, args.quiet, args.spec)
     try:
         check_set_up()
         if signal.getsignal(signal.SIGINT) is _run_set_up_handler:    # the runner installs its own
@@ -485,7 +556,7 @@ def main(argv=None) -> int:
             "study": cmd_study, "analyze": cmd_analyze, "compare": cmd_compare,
             "hypotheses": cmd_hypotheses, "identifiability": cmd_identifiability,
             "verdict": cmd_verdict, "timeseries": cmd_timeseries, "models": cmd_models,
-            "check": cmd_check, "reduction": cmd_reduction}[args.cmd](args)
+            "check": cmd_check, "reduction": cmd_reduction, "design": cmd_design}[args.cmd](args)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -512,6 +583,24 @@ def build_parser() -> argparse.ArgumentParser:
                                                          "result was written")
     r.add_argument("--silent", action="store_true", help="print nothing but errors")
     r.add_argument("--no-refine", action="store_true", help="skip the local refinement after the grid")
+    r.add_argument("--no-design-check", action="store_true", help="skip the design check at the start (which "
+                   "parameters the design identifies; `design SPEC` prints it in full)")
+    de = sub.add_parser("design", help="before a sweep: which parameters the design identifies, how precisely, "
+                        "and what would identify the rest")
+    de.add_argument("spec", nargs="?", help="spec file (.toml or .json); omitted: the embedded default")
+    de.add_argument("--corners", type=int, default=32, help="grid corners checked besides the centre (default 32; "
+                    "a seeded choice where the grid has more)")
+    de.add_argument("--plan", action="store_true", help="also choose frame times (and a lift time with --lift) "
+                    "that minimise the predicted intervals, and write the marker file to fill in")
+    de.add_argument("--for", dest="params", help="with --plan: the parameters to pin, comma-separated "
+                    "(default every one the grid varies)")
+    de.add_argument("--frames", type=int, help="with --plan: frames after t = 0 (default the marker file's)")
+    de.add_argument("--until", type=float, help="with --plan: the latest frame time, s (default twice the "
+                    "marker file's last)")
+    de.add_argument("--lift", nargs=2, type=float, metavar=("LO", "HI"), help="with --plan: lift the load at a "
+                    "time between LO and HI s (default: never lifted)")
+    de.add_argument("--out", help="with --plan: the marker file written (default "
+                    "<spec name>_planned_markers.csv beside the spec)")
     sc = sub.add_parser("scenes", help="check and describe scene files (default: the shipped ones)")
     sc.add_argument("files", nargs="*", help="scene files (.toml) to validate and describe")
     d = sub.add_parser("demo", help="the paper's Figs. 1-3 (PNG + XDMF under results/demo)")

@@ -191,3 +191,36 @@ def test_every_sweep_stores_and_prints_its_fits_intervals_and_a_displacement_con
     row = df[(df.kind == "refined") & (df.parameter == "nu")].iloc[0]
     assert row.identified and row.lower95 < 0.4 < row.upper95
     assert not df[df.parameter == "E"].identified.any()
+
+
+def test_as_many_readings_as_the_rank_leave_no_misfit_to_measure_and_no_warning(design_specs):
+    """One marker (2, off the centre) in one frame: 2 readings against E and nu, rank 2, every
+    reading fitted exactly, so the scatter factor is not estimable (NaN, no widening); against
+    E, nu, C_ela, C_vis the creep parameters are not identified. Nothing overflows or divides by
+    zero on the way (warnings are errors here)."""
+    import warnings
+
+    from sweep.analyses.timeseries import TRUTH
+    from sweep.engine.design import _raw_of
+    from sweep.engine.objective import as_residuals
+    from sweep.engine.spec import plan, read_spec
+
+    spec, video = design_specs["snapshot"]
+    d = spec.data
+    inp = read_spec(dict(scene=d["scene"], model=d["model"], form=d["form"], time_integration=d["time_integration"],
+                         trials=d["trials"], markers=[2], grid=d["grid_values"], hypotheses=d["hypotheses"],
+                         refine=d["refine"]), scene_source=d["scene_source"])
+    one = plan(read_spec(_raw_of(inp.data), scene_source=d["scene_source"]))
+    from sweep.engine.objective import ParameterSpace
+
+    space = ParameterSpace.of_grid(one.axes(), "trial_1", [1], start=TRUTH, scale="ln",
+                                   exclude=("offset_mm", "marker_height_mm", "C_ela", "C_vis"))
+    assert space.names == ("E", "nu")
+    data = as_residuals(one, one.scene, "trial_1", video["displacement_mm"])
+    assert data.size == 2
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        fi = iv.fit_interval(space, one, TRUTH, data)
+        fi4 = iv.fit_interval(_space(one), one, TRUTH, data)      # four parameters, two readings
+    assert fi.reason == "" and fi.rank == 2 and math.isnan(fi.scatter_factor) and fi.identified.all()
+    assert fi4.reason == "" and fi4.rank <= 2 and not fi4.identified[[0, 2, 3]].any()

@@ -77,7 +77,8 @@ def test_the_five_minute_recipe_runs_as_printed(tmp_path):
     (sweep_spec,) = _fenced(fit, "toml")
     (folder / "markers.csv").write_text(filled)
     (folder / "my_sweep.toml").write_text(sweep_spec)
-    run_cmd, table_cmd, verdict_cmd = _commands(fit)
+    design_cmd, run_cmd, table_cmd, verdict_cmd = _commands(fit)
+    assert "identifies" in _run(design_cmd, tmp_path).stdout
     _run(run_cmd, tmp_path)
     assert (tmp_path / "results" / "my_block.png").exists()
     assert "refined" in _run(table_cmd, tmp_path).stdout

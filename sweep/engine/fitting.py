@@ -320,7 +320,8 @@ INTERVAL_MEANING = dict(
                        "coordinates, ln for log parameters; largest |c_i| = 1)",
     fixed_se="the standard error of each fixed combination (widened as se)",
     scatter_factor="sqrt(RSS / its expectation under the reading-error model): above 1, the residuals exceed "
-                   "what the reading errors explain (the model misses the data) and the intervals are widened by it",
+                   "what the reading errors explain (the model misses the data) and the intervals are widened by it; "
+                   "NaN: no reading left over beyond the parameters",
     rank="the Jacobian's numerical rank",
     step_agreement="relative change of the Jacobian between difference steps h and h/2",
     n_residuals="the compared readings",
@@ -711,7 +712,9 @@ def _interval_lines(f, spec_raw, units) -> list:
                     what += " (the data fix only " + "; ".join(fixed) + ")"
                 parts.append(what)
             sf = float(d["scatter_factor"])
-            parts.append(f"residuals {sf:.2g}x the reading error" + (" (intervals widened by it)" if sf > 1 else ""))
+            parts.append("misfit not estimable (no reading left over beyond the parameters)" if not np.isfinite(sf)
+                         and np.isnan(sf) else
+                         f"residuals {sf:.2g}x the reading error" + (" (intervals widened by it)" if sf > 1 else ""))
             rows.append(f"  {target:<20} {kind:<8} " + "; ".join(parts))
             corr = d["correlation"]
             strong = [(names[i], names[j], corr[i, j]) for i in range(len(names)) for j in range(i + 1, len(names))

@@ -146,7 +146,7 @@ class FitInterval:
     ln C_vis, a power law E C_ela^a C_vis^b); fixed_se (k,) each combination's standard error
     (widened as se);
     scatter_factor f (RSS over its expected value under the reading-error model, square
-    root); rank; step_agreement (relative change of J between steps h and h/2); n_residuals;
+    root; NaN where no residual is left over: as many readings as the rank); rank; step_agreement (relative change of J between steps h and h/2); n_residuals;
     reason: '' or why no interval was computed (then everything else is NaN).
     """
 
@@ -250,27 +250,32 @@ def fit_interval(space: ParameterSpace, spec, params: dict, data_mm=None, readin
     # eq. (1) at the fit's displacements, then once more with R averaged over how well the fit
     # knows each lag (its linearised prediction error): lags the fit pins (consecutive frames)
     # keep the sawtooth's sharp covariance, lags it knows only to a step or more average it out
+    dof = out.n_residuals - out.rank           # residuals left over: none, and no misfit shows
     cov_u, expected = _sandwich(data, Ju, M, step, None)
-    cov_u, expected = _sandwich(data, Ju, M, step, cov_u * min(max(1.0, _ratio(r0, expected)), 1e3) ** 2, r0)
-    out.scatter_factor = _ratio(r0, expected)
-    widen = max(1.0, out.scatter_factor)
+    first = _ratio(r0, expected) if dof > 0 else 1.0
+    cov_u, expected = _sandwich(data, Ju, M, step, cov_u * min(max(1.0, first), 1e3) ** 2, r0)
+    out.scatter_factor = _ratio(r0, expected) if dof > 0 else math.nan
+    widen = max(1.0, out.scatter_factor) if dof > 0 else 1.0
     cov = cov_u * np.outer(span, span) * widen ** 2            # fit coordinates (ln for log ones)
     sd = np.sqrt(np.clip(np.diag(cov), 0.0, None))
     out.se = np.where(ident, sd, np.inf)
     lo, hi = x - Z95 * sd, x + Z95 * sd
     logv = np.array(log, dtype=bool)
-    out.lower = np.where(ident, np.where(logv, np.exp(np.where(logv, lo, 0.0)), lo), np.nan)
-    out.upper = np.where(ident, np.where(logv, np.exp(np.where(logv, hi, 0.0)), hi), np.nan)
+    with np.errstate(over="ignore"):            # an unidentified one's ends are NaN whatever they were
+        out.lower = np.where(ident, np.where(logv, np.exp(np.where(logv & ident, lo, 0.0)), lo), np.nan)
+        out.upper = np.where(ident, np.where(logv, np.exp(np.where(logv & ident, hi, 0.0)), hi), np.nan)
     with np.errstate(invalid="ignore", divide="ignore"):
         corr = cov / np.outer(sd, sd)
     both = np.outer(ident, ident)
     out.correlation = np.where(both, corr, np.nan)
-    out.fixed_se = np.array([math.sqrt(max(float(c @ cov @ c), 0.0)) for c in out.fixed_combinations])
+    with np.errstate(invalid="ignore", over="ignore"):
+        out.fixed_se = np.array([math.sqrt(max(float(c @ cov @ c), 0.0)) for c in out.fixed_combinations])
     return out
 
 
 def _ratio(r, expected) -> float:
-    """sqrt(RSS / E[RSS]): the residuals' size against what the reading errors explain."""
+    """sqrt(RSS / E[RSS]): the residuals' size against what the reading errors explain (inf where
+    they explain none: the readings cannot err, yet the fit misses them)."""
     rss = float(r @ r)
     return math.sqrt(rss / expected) if expected > 0 else (math.inf if rss > 0 else 1.0)
 

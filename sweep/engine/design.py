@@ -1,0 +1,547 @@
+"""A design check before any sweep: which parameters an experiment's design identifies, how
+precisely, why not, and which change to the design would identify the rest.
+
+The check is :func:`sweep.engine.intervals.fit_interval` run on the design instead of on
+data: at the grid's centre and corners (the swept continuous axes, moduli and viscosities in
+log; at most :data:`MAX_CORNERS` corners), on the scene's coarsest mesh level that simulates,
+every frame of the marker file and every compared marker counted as read (a planned
+experiment's file has empty readings), the simulated displacements taken as the data (no
+misfit: the intervals are the reading errors' alone, the rounding model of
+:mod:`sweep.engine.intervals` at the scene's ``reading_step_mm``). A parameter is identified
+by the design where it is identified at the centre; the corners say whether that holds over
+the grid.
+
+Suggestions (:func:`suggest`) are checked by the same computation on a changed design: the
+scene file and marker file rewritten (more frames over the same time, frames to twice the
+time, a load lifted at the last frame and the recovery filmed to twice the time), each planned
+and checked at the centre. :func:`plan_design` searches frame layouts and lift times within
+bounds for the smallest predicted intervals of named parameters, and
+:func:`marker_template` writes the marker file a lab fills in.
+
+Entry points: ``python run_sweep.py design SPEC`` (:func:`sweep.cli.cmd_design`) and the
+one-line check at the start of every ``run`` (:func:`check_spec`).
+"""
+from __future__ import annotations
+
+import itertools
+import math
+import time
+import tomllib
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .intervals import Z95, FitInterval, fit_interval
+from .objective import LOG_PARAMETERS, ParameterSpace, as_residuals, evaluate, swept_continuous
+
+#: the target a design is checked for: every compared trial and marker, one parameter set
+DESIGN_TARGET = "joint_same_offset"
+#: the most grid corners checked (a seeded choice of them beyond: 2^n grows fast)
+MAX_CORNERS = 32
+#: frames of a suggested video (over the scene's window, or to twice it)
+SUGGESTED_FRAMES = 20
+
+
+@dataclass
+class DesignCase:
+    """One checked point: its label ('centre', 'corner k'), physical parameters, and the
+    interval there (``interval.reason`` set where it could not be computed)."""
+
+    label: str
+    params: dict
+    interval: FitInterval
+
+
+@dataclass
+class Suggestion:
+    """A changed design and its predicted intervals at the centre (None: not checkable, with
+    ``note`` saying why)."""
+
+    what: str
+    interval: FitInterval | None
+    note: str = ""
+
+
+@dataclass
+class Design:
+    """What :func:`check` finds. ``names``/``log``: the swept continuous parameters (fit
+    coordinates, ln for log ones); ``cases``: centre first; ``identified`` (n,) at the centre;
+    ``everywhere`` (n,) at every case that could be computed; ``reasons`` {name: why not};
+    ``mesh``: the level used; ``n_readings``; ``seconds``."""
+
+    names: tuple
+    log: tuple
+    cases: list
+    identified: np.ndarray
+    everywhere: np.ndarray
+    reasons: dict
+    mesh: dict
+    n_readings: int
+    n_frames: int
+    seconds: float
+    suggestions: list = field(default_factory=list)
+
+    @property
+    def centre(self) -> FitInterval:
+        return self.cases[0].interval
+
+    @property
+    def unidentified(self) -> list:
+        return [n for n, ok in zip(self.names, self.identified) if not ok]
+
+
+# ------------------------------------------------------------------ the spec a check runs on
+def _raw_of(data: dict) -> dict:
+    """A read spec's data (:class:`~sweep.engine.spec.SweepInput`) as the raw spec it came
+    from, every hypothesis it fixed (defaults included) given explicitly."""
+    from .spec import DERIVED, INPUT_ONLY
+
+    d = {k: v for k, v in data.items() if k not in INPUT_ONLY + DERIVED + ("scene_source", "grid_values")}
+    d["grid"] = data["grid_values"]
+    d["hypotheses"] = {k: v for k, v in data["fixed"].items() if k not in data["grid_values"]}
+    return d
+
+
+def design_inputs(inp, scene_source: dict | None = None) -> list:
+    """The read spec ``inp`` (a :class:`~sweep.engine.spec.SweepInput`) on its scene's mesh
+    levels, coarsest first (one entry, the spec as given, where the spec or the scene fixes
+    the mesh), with the scene ``scene_source`` instead of its own if given."""
+    from .model import scene_model
+    from .spec import read_spec
+
+    raw = _raw_of(inp.data)
+    source = scene_source if scene_source is not None else inp.data["scene_source"]
+    scene = scene_model(source)
+    levels = scene.mesh_levels if scene.obj["shape"] in ("rectangle", "box") and not inp.data["mesh_by_spec"] \
+        else None
+    if not levels:
+        return [read_spec(raw, scene_source=source)]
+    out = []
+    for lv in levels:
+        r = dict(raw, hypotheses=dict(raw["hypotheses"], **scene.level_hyp(lv)))
+        out.append(read_spec(r, scene_source=source))
+    return out
+
+
+def on_mesh(spec, level_hyp: dict):
+    """A planned spec's copy on another mesh (its form, path and step fraction kept): what the
+    check at the start of a run simulates, without planning again."""
+    from .spec import SweepSpec
+
+    data = dict(spec.data, hypotheses=dict(spec.data["hypotheses"], **level_hyp), grid_level=None)
+    return SweepSpec(data)
+
+
+def every_reading(spec) -> np.ndarray:
+    """(n_states, n_obs, 2) bool: every frame of every marker counted as read (the design)."""
+    return np.ones(spec.scene.measured().shape, dtype=bool)
+
+
+# ------------------------------------------------------------------ the check
+def design_points(axes: dict, max_corners: int = MAX_CORNERS, seed: int = 0) -> list:
+    """[(label, {name: value})]: the grid's centre and corners over its swept continuous axes
+    (the middle in log for moduli and viscosities with a positive lower end), every other axis
+    at its first value; beyond ``max_corners`` corners, a seeded choice of them."""
+    swept = swept_continuous(axes)
+    base = {n: (v[0] if n not in swept else None) for n, v in axes.items()}
+    ends = {}
+    for n in swept:
+        lo, hi = float(min(axes[n])), float(max(axes[n]))
+        lg = n in LOG_PARAMETERS and lo > 0
+        base[n] = math.sqrt(lo * hi) if lg else 0.5 * (lo + hi)
+        ends[n] = (lo, hi)
+    out = [("centre", dict(base))]
+    corners = list(itertools.product((0, 1), repeat=len(swept)))
+    if len(corners) > max_corners:
+        pick = np.random.default_rng(seed).choice(len(corners), max_corners, replace=False)
+        corners = [corners[i] for i in sorted(pick)]
+    for k, c in enumerate(corners):
+        p = dict(base)
+        for n, side in zip(swept, c):
+            p[n] = ends[n][side]
+        out.append((f"corner {k + 1} (" + ", ".join(f"{n} {'lo' if s == 0 else 'hi'}" for n, s in zip(swept, c))
+                    + ")", p))
+    return out
+
+
+def _space(spec, params) -> ParameterSpace:
+    return ParameterSpace.of_grid(spec.axes(), DESIGN_TARGET, spec["trials"], start=params, scale="ln")
+
+
+def _simulated(spec, space, params, readings):
+    """The design's 'data' at ``params``: its simulated readings (n_res,), or None and the
+    engine's reason."""
+    n_res = as_residuals(spec, spec.scene, DESIGN_TARGET, np.zeros(spec.scene.measured().shape), readings).size
+    ev = evaluate(space, spec, space.scaled(params)[None], np.zeros(n_res), readings)
+    return (ev.residuals[0], "") if ev.ok[0] else (None, ev.reason[0])
+
+
+def interval_at(spec, params, readings=None) -> FitInterval:
+    """The predicted interval of the design ``spec`` at ``params`` (every reading by default)."""
+    readings = every_reading(spec) if readings is None else readings
+    space = _space(spec, params)
+    data, why = _simulated(spec, space, params, readings)
+    if data is None:
+        return FitInterval(tuple(space.names), tuple(space.log), space.physical(space.scaled(params)),
+                           reason=f"the design point was not simulated: {why}")
+    return fit_interval(space, spec, params, data, readings)
+
+
+def check(spec, max_corners: int = MAX_CORNERS) -> Design:
+    """The design check of a planned spec (on the mesh it names: :func:`check_spec` and
+    :func:`design_spec` put it on the coarsest level)."""
+    t0 = time.perf_counter()
+    readings = every_reading(spec)
+    cases = [DesignCase(label, p, interval_at(spec, p, readings))
+             for label, p in design_points(spec.axes(), max_corners)]
+    c = cases[0].interval
+    done = [k.interval for k in cases if not k.interval.reason]
+    everywhere = np.all([fi.identified for fi in done], axis=0) if done else np.zeros(len(c.names), bool)
+    scene = spec.scene
+    d = Design(tuple(c.names), tuple(c.log), cases, np.asarray(c.identified, dtype=bool), everywhere, {},
+               {k: spec["hypotheses"].get(k) for k in scene.mesh_keys}, int(c.n_residuals),
+               len(scene.state_names), time.perf_counter() - t0)
+    d.reasons = _reasons(spec, d)
+    return d
+
+
+def _reasons(spec, d: Design) -> dict:
+    """{parameter: why the design does not identify it}, in the words of its known causes."""
+    scene = spec.scene
+    hyp = _hyp(spec)
+    material = [n for n in d.unidentified if n in ("E", "C", "C_ela", "C_vis")]
+    out = {}
+    force = scene.has_force(hyp)
+    if material and spec["form"] == "quasi_static" and not force:
+        released = any(ld.get("lift_s") is not None for ld in scene.scene.loads)
+        why = ("the scene prescribes displacements only and measures no force: without inertia, scaling E "
+               "and every viscosity together moves no marker"
+               + ("" if released else ", and the markers follow the elastic solution of the push at every "
+                  "instant: they depend on nu alone"))
+        out.update({n: why for n in material})
+    elif material and d.n_frames == 1:
+        t = float(scene.t_out(hyp)[0]) if not scene.scene.markers.frame_times else None
+        when = f"t = {t:g} s" if t is not None else "its time"
+        why = (f"one frame sees one number of the material's creep, its compliance J at {when}, not the "
+               "moduli and viscosities apart")
+        out.update({n: why for n in material})
+    for n in d.unidentified:
+        out.setdefault(n, "no compared reading moves with it independently of the others")
+    return out
+
+
+# ------------------------------------------------------------------ changed designs
+def _frame_rows(scene, times) -> str:
+    """A marker CSV: every (trial, marker) at t = 0 (its initial position) and at ``times``
+    (s), the readings at the initial positions (placeholders: a design ignores them)."""
+    m = scene.scene.markers
+    three = scene.dim == 3 and np.isfinite(m.initial_z_mm).any()
+    rows = ["trial,marker,t_s,x_mm,y_mm" + (",z_mm" if three else "")]
+    for k, (t, mk) in enumerate(m.labels):
+        x, y = (float(v) for v in m.initial_image_mm[k])
+        z = f",{float(m.initial_z_mm[k])!r}" if three else ""
+        for ts in (0.0,) + tuple(times):
+            rows.append(f"{t},{mk},{float(ts)!r},{x!r},{y!r}{z}")
+    return "\n".join(rows) + "\n"
+
+
+def variant_source(source: dict, times=None, lift_s: float | None = None) -> dict:
+    """A scene source with its frames at ``times`` (s, after t = 0) and/or every load not yet
+    lifted lifted at ``lift_s`` (s): its scene file rewritten (tomli-w) and parsed again."""
+    import tomli_w
+
+    from sweep.scenes.format import parse_scene
+
+    from .model import scene_model
+
+    raw = tomllib.loads(source["toml"])
+    files = dict(source["files"])
+    if lift_s is not None:
+        for ld in raw.get("loads", []):
+            if ld.get("lift_s") is None:
+                ld["lift_s"] = float(lift_s)
+    if times is not None:
+        raw.get("markers", {}).pop("frame_times_s", None)
+        files[raw["markers"]["file"]] = _frame_rows(scene_model(source), times)
+    return parse_scene(tomli_w.dumps(raw), None, files).source
+
+
+def design_spec(inp, scene_source: dict | None = None):
+    """The planned spec of a design check: ``inp`` (a read spec) on the coarsest mesh level whose
+    grid centre simulates (the next finer where not: a punch on too few nodes, a marker
+    outside), with ``scene_source`` instead of the spec's scene if given."""
+    from .spec import plan
+
+    last = None
+    for d in design_inputs(inp, scene_source):
+        spec = plan(d)
+        centre = design_points(spec.axes(), 0)[0][1]
+        data, why = _simulated(spec, _space(spec, centre), centre, every_reading(spec))
+        if data is not None:
+            return spec
+        last = why
+    raise ValueError(f"the grid's centre could not be simulated on any mesh level: {last}")
+
+
+def _hyp(spec) -> dict:
+    """The hypothesis values of the grid's first point (fixed ones and every axis' first value)."""
+    names = {h.name for h in spec.scene.hypotheses}
+    return dict(spec["hypotheses"], **{k: v[0] for k, v in spec.axes().items() if k in names})
+
+
+def _window(spec) -> float:
+    return float(spec.scene.t_out(_hyp(spec))[-1])
+
+
+def suggest(inp, spec, d: Design) -> list:
+    """Changed designs for what ``d`` leaves unidentified, each checked at the centre: a video
+    over the same time, frames to twice the time, the loads lifted at the last frame and the
+    recovery filmed to twice the time; a measured force is named, not checked (the engine does
+    not take forces as data yet)."""
+    if d.identified.all():
+        return []
+    T = _window(spec)
+    centre = d.cases[0].params
+    source = inp.data["scene_source"]
+    scene = spec.scene
+    lifted = all(ld.get("lift_s") is not None for ld in scene.scene.loads)
+    changes = []
+    if d.n_frames < SUGGESTED_FRAMES:
+        changes.append((f"film {SUGGESTED_FRAMES} frames over the same {T:g} s",
+                        dict(times=np.linspace(T / SUGGESTED_FRAMES, T, SUGGESTED_FRAMES))))
+    changes.append((f"film {SUGGESTED_FRAMES} frames to {2 * T:g} s (twice as long)",
+                    dict(times=np.linspace(2 * T / SUGGESTED_FRAMES, 2 * T, SUGGESTED_FRAMES))))
+    if not lifted:
+        changes.append((f"lift the load at {T:g} s and film the recovery: {SUGGESTED_FRAMES} frames to {2 * T:g} s",
+                        dict(times=np.linspace(2 * T / SUGGESTED_FRAMES, 2 * T, SUGGESTED_FRAMES), lift_s=T)))
+    out = []
+    for what, kw in changes:
+        try:
+            vspec = design_spec(inp, variant_source(source, **kw))
+            out.append(Suggestion(what, interval_at(vspec, centre)))
+        except Exception as exc:        # noqa: BLE001 - a change the engine cannot model is reported, not raised
+            out.append(Suggestion(what, None, f"not checked: {str(exc).splitlines()[0][:200]}"))
+    if not scene.has_force(_hyp(spec)):
+        out.append(Suggestion("measure the indenter's force with a load cell", None,
+                              "not checked: the engine does not take measured forces as data yet"))
+    return out
+
+
+# ------------------------------------------------------------------ the words
+def _interval_words(name, fi: FitInterval, i) -> str:
+    if not fi.identified[i]:
+        return "not identified"
+    if fi.log[i]:
+        return f"x/ {math.exp(Z95 * fi.se[i]):.3g}"
+    return f"+/- {Z95 * fi.se[i]:.3g}"
+
+
+def _combinations(fi: FitInterval) -> list:
+    """The fixed combinations of unidentified parameters as 'ln E + 0.36 ln C_ela (+/- 0.05)'."""
+    out = []
+    for row, se in zip(fi.fixed_combinations, fi.fixed_se):
+        terms = [(v, ("ln " if lg else "") + n) for v, n, lg in zip(row, fi.names, fi.log) if abs(v) >= 0.005]
+        text = ""
+        for k, (v, x) in enumerate(terms):
+            mag = "" if abs(abs(v) - 1) < 5e-3 else f"{abs(v):.2g} "
+            text += (("-" if v < 0 else "") if k == 0 else (" - " if v < 0 else " + ")) + mag + x
+        out.append(f"{text} (+/- {Z95 * se:.2g})")
+    return out
+
+
+def _names(d) -> str:
+    return ", ".join(d) if d else "none"
+
+
+def report_lines(d: Design) -> list:
+    """The design check as text: what the design identifies and how precisely (the expected 95 %
+    interval at the centre, the range over the corners), what it does not and why, and the
+    checked suggestions with their predicted intervals."""
+    c = d.centre
+    lines = []
+    mesh = " x ".join(f"{int(v)}" for v in d.mesh.values() if v is not None) or "the scene's mesh"
+    lines.append(f"design check: {len(d.cases)} points (the grid's centre and {len(d.cases) - 1} corners) on the "
+                 f"coarsest mesh ({mesh}), {d.n_readings} readings ({d.n_frames} frame(s)), {d.seconds:.1f} s")
+    if c.reason:
+        lines.append(f"  no check at the centre: {c.reason}")
+        return lines
+    ident = [n for n, ok in zip(d.names, d.identified) if ok]
+    lines.append(f"  identifies {_names(ident)} of the {len(d.names)} parameters the grid varies"
+                 + (f"; not {_names(d.unidentified)}" if d.unidentified else ""))
+    done = [k.interval for k in d.cases[1:] if not k.interval.reason]
+    for i, n in enumerate(d.names):
+        if not d.identified[i]:
+            continue
+        span = ""
+        se = [fi.se[i] for fi in done if fi.identified[i]]
+        if se:
+            lo, hi = min(se), max(se)
+            span = (f" (x/ {math.exp(Z95 * lo):.3g} to x/ {math.exp(Z95 * hi):.3g} over the corners)" if c.log[i] else
+                    f" (+/- {Z95 * lo:.3g} to {Z95 * hi:.3g} over the corners)")
+        if not d.everywhere[i]:
+            span += f"; not identified at {sum(not fi.identified[i] for fi in done)} of {len(done)} corners"
+        lines.append(f"    {n}: expected 95 % interval {_interval_words(n, c, i)} at the centre" + span)
+    for combo in _combinations(c):
+        lines.append(f"    fixed in combination only: {combo}")
+    by_reason = {}
+    for n in d.unidentified:
+        by_reason.setdefault(d.reasons.get(n, ""), []).append(n)
+    for why, names in by_reason.items():
+        lines.append(f"    {', '.join(names)} not identified: {why}")
+    if d.suggestions:
+        lines.append("  what would identify them (each checked the same way, at the centre):")
+        for s in d.suggestions:
+            if s.interval is None:
+                lines.append(f"    {s.what}: {s.note}")
+            elif s.interval.reason:
+                lines.append(f"    {s.what}: not checked: {s.interval.reason}")
+            else:
+                fi = s.interval
+                got = [f"{n} {_interval_words(n, fi, i)}" for i, n in enumerate(fi.names) if fi.identified[i]]
+                combos = _combinations(fi)
+                lines.append(f"    {s.what}: identifies {_names(got)}"
+                             + (f"; fixes {'; '.join(combos)}" if combos else ""))
+    return lines
+
+
+def warning(d: Design, command: str = "run_sweep.py design SPEC") -> str | None:
+    """The warning ``run`` prints where the design identifies fewer parameters than the grid
+    varies (None where it identifies them all); ``command``: the design command to name."""
+    if d.centre.reason or d.identified.all():
+        return None
+    ident = [n for n, ok in zip(d.names, d.identified) if ok]
+    why = "; ".join(dict.fromkeys(f"{n}: {d.reasons[n]}" if len(set(d.reasons.values())) > 1 else d.reasons[n]
+                                  for n in d.unidentified))
+    return (f"design check: this design identifies {_names(ident)} of the {len(d.names)} parameters the grid "
+            f"varies, not {_names(d.unidentified)} ({why}); `{command}` says what would")
+
+
+def check_spec(spec, max_corners: int = MAX_CORNERS) -> Design:
+    """The check at the start of a run: ``spec`` (planned) on the scene's coarsest mesh level
+    (its form, path and step kept), the next finer where the centre does not simulate."""
+    scene = spec.scene
+    levels = scene.mesh_levels if scene.obj["shape"] in ("rectangle", "box") and \
+        not any(k in spec.axes() for k in scene.mesh_keys) else None
+    last = None
+    for lv in (levels or [None]):
+        s = spec if lv is None else on_mesh(spec, scene.level_hyp(lv))
+        d = check(s, max_corners)
+        if not d.centre.reason.startswith("the design point was not simulated"):
+            return d
+        last = d
+    return last
+
+
+# ------------------------------------------------------------------ planning a design
+@dataclass
+class PlannedDesign:
+    """A candidate of :func:`plan_design`: its frame times (s), lift time (s, None: none), the
+    predicted interval at the centre and the score (the sum of the named parameters' squared
+    standard errors in grid-range units; inf where one is not identified)."""
+
+    times: np.ndarray
+    lift_s: float | None
+    spacing: str
+    interval: FitInterval | None
+    score: float
+    note: str = ""
+
+
+def _score(fi: FitInterval | None, names, span: dict) -> float:
+    if fi is None or fi.reason:
+        return math.inf
+    total = 0.0
+    for n in names:
+        idx = [i for i, m in enumerate(fi.names) if m == n]
+        for i in idx:
+            if not fi.identified[i]:
+                return math.inf
+            total += (fi.se[i] / span[n]) ** 2
+    return total
+
+
+def frame_layout(n_frames: int, t_last: float, spacing: str) -> np.ndarray:
+    """``n_frames`` times after t = 0 up to ``t_last`` (s): 'uniform' (equal steps) or 'early'
+    (geometric from t_last / 100: dense where a fast relaxation happens)."""
+    if spacing == "uniform":
+        return np.linspace(t_last / n_frames, t_last, n_frames)
+    return np.geomspace(t_last / 100.0, t_last, n_frames)
+
+
+def plan_design(inp, spec, d: Design, names=None, n_frames=None, until=None, lift=None) -> list:
+    """Candidate designs, best first: ``n_frames`` frames (default the marker file's count, at
+    least 2) ending at a quarter, half, three quarters or all of ``until`` (s; default twice the
+    file's last time), spaced uniformly or densely early, with each load lifted at one of five
+    times in ``lift`` = (lo, hi) s (only before the last frame) or never; each checked at the
+    grid's centre and scored by the named parameters' predicted intervals (default every
+    parameter the grid varies)."""
+    names = list(names or d.names)
+    unknown = [n for n in names if n not in d.names]
+    if unknown:
+        raise ValueError(f"--for: {unknown} are not parameters the grid varies ({list(d.names)})")
+    T0 = _window(spec)
+    until = float(until) if until is not None else 2 * T0
+    n_frames = int(n_frames) if n_frames is not None else max(2, d.n_frames)
+    axes = spec.axes()
+    span = {}
+    for n in d.names:
+        lo, hi = float(min(axes[n])), float(max(axes[n]))
+        span[n] = math.log(hi / lo) if n in LOG_PARAMETERS and lo > 0 else (hi - lo)
+    lifts = [None] if lift is None else [None] + list(np.linspace(float(lift[0]), float(lift[1]), 5))
+    centre = d.cases[0].params
+    source = inp.data["scene_source"]
+    out = []
+    for frac in (0.25, 0.5, 0.75, 1.0):
+        for spacing in ("uniform", "early"):
+            times = frame_layout(n_frames, frac * until, spacing)
+            for L in lifts:
+                if L is not None and L >= times[-1]:
+                    continue
+                try:
+                    vspec = design_spec(inp, variant_source(source, times=times, lift_s=L))
+                    fi = interval_at(vspec, centre)
+                    out.append(PlannedDesign(times, L, spacing, fi, _score(fi, names, span)))
+                except Exception as exc:     # noqa: BLE001 - a candidate the engine cannot model is skipped, and said
+                    out.append(PlannedDesign(times, L, spacing, None, math.inf,
+                                             f"not checked: {str(exc).splitlines()[0][:200]}"))
+    out.sort(key=lambda c: (c.score, c.times[-1]))
+    return out
+
+
+def marker_template(scene, times) -> str:
+    """The marker CSV a lab fills in: every (trial, marker) at t = 0 with its initial position,
+    then one row per planned time with empty readings (fill them in after the experiment; the
+    engine refuses a file with no reading after t = 0)."""
+    m = scene.scene.markers
+    three = scene.dim == 3 and np.isfinite(m.initial_z_mm).any()
+    rows = ["# planned by `run_sweep.py design --plan`: initial positions (mm, image frame) at t = 0, then the "
+            "planned frame times with empty readings to fill in",
+            "trial,marker,t_s,x_mm,y_mm" + (",z_mm" if three else "")]
+    for k, (t, mk) in enumerate(m.labels):
+        x, y = (float(v) for v in m.initial_image_mm[k])
+        z = f",{float(m.initial_z_mm[k])!r}" if three else ""
+        rows.append(f"{t},{mk},0,{x!r},{y!r}{z}")
+        for ts in times:
+            rows.append(f"{t},{mk},{float(ts):.6g},,{',' if three else ''}")
+    return "\n".join(rows) + "\n"
+
+
+def centre_words(d: Design) -> str:
+    """The expected 95 % intervals at the centre, one short phrase each."""
+    c = d.centre
+    return ", ".join(f"{n} {_interval_words(n, c, i)}" for i, n in enumerate(c.names))
+
+
+def plan_lines(cands: list, names) -> list:
+    """The planned designs as text: the best five, each with its frames, lift and intervals."""
+    lines = [f"planned designs (frames and lift time minimising the predicted intervals of {', '.join(names)}; "
+             f"{len(cands)} candidates checked at the grid's centre), best first:"]
+    for c in cands[:5]:
+        when = f"{len(c.times)} frames {c.spacing} to {c.times[-1]:.3g} s" + \
+            (f", lifted at {c.lift_s:.3g} s" if c.lift_s is not None else ", never lifted")
+        if c.interval is None or c.interval.reason:
+            lines.append(f"  {when}: {c.note or c.interval.reason}")
+            continue
+        fi = c.interval
+        lines.append(f"  {when}: " + ", ".join(f"{n} {_interval_words(n, fi, i)}" for i, n in enumerate(fi.names)))
+    return lines
