@@ -191,10 +191,10 @@ def plot_best_fits(path, png) -> str:
                     hyp[n] = v
             offs = np.atleast_1d(ref[3].get("offset_mm", 0.0))
             offset = float(offs[trials.index(t)] if offs.size == len(trials) else offs[0])
-        hyp = scene.check(hyp)
+        hyp = scene.check(dict(hyp, **scene.trial_hypotheses.get(t, {})))     # the trial's own set-up
         times = scene.t_out(hyp)
         cols = [c for c, (tt, m) in enumerate(labels) if tt == t and m in markers]
-        p0 = scene.scene.markers.to_object(hyp)[cols]
+        p0 = scene.initial_positions_mm(hyp)[cols]
         ax = fig.add_subplot(rows, ncol, k + 1)
         _draw_object(ax, scene, hyp, offset, times[s])
         ax.plot(p0[:, 0], p0[:, 1], "o", color="0.6", ms=4, label="markers, initial")

@@ -214,13 +214,18 @@ def _canon(x):
         return ["nd", str(x.dtype), list(x.shape), x.tobytes().hex()]
     if dataclasses.is_dataclass(x):
         return [type(x).__name__] + [[f.name, _canon(getattr(x, f.name))] for f in dataclasses.fields(x)
-                                     if f.name not in ("source", "path")]
+                                     if f.name not in ("source", "path")
+                                     and not (f.name in ADDED_SINCE and getattr(x, f.name) == ADDED_SINCE[f.name])]
     if isinstance(x, dict):
         return ["dict"] + [[repr(k), _canon(v)] for k, v in x.items()]
     if isinstance(x, (list, tuple)):
         return [type(x).__name__] + [_canon(v) for v in x]
     return [type(x).__name__, repr(x)]
 
+
+#: SceneDef fields added after the digests below were recorded, and the value a scene without them
+#: holds (left out of the digest at that value: the old fields must still parse as they did)
+ADDED_SINCE = {"trial_hypotheses": {}}
 
 #: sha256 of every field of each file's SceneDef (types, reprs, array bytes; not its source text),
 #: recorded with the hand-written parser (commit 7018bef) before the schema replaced its checks

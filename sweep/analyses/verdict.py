@@ -259,7 +259,7 @@ def _initial_positions(scene, labels, params):
     for k, v in params.items():
         if k in hyp:
             hyp[k] = v[0] if isinstance(v, list) else v
-    ini = scene.scene.markers.to_object(scene.check(hyp))
+    ini = scene.initial_positions_mm(scene.check(hyp))
     return np.array([ini[row[tuple(lab)]] for lab in labels])
 
 

@@ -27,7 +27,9 @@ def lattice_relative(estimate, params, n: int | None = None) -> np.ndarray:
     """Per point (n,): the largest relative error of a mesh or time estimate's lattice nodes
     around each point (the 2^d vertices of its cell), else the estimate's worst overall.
     ``params``: {name: (n,) array} of the points' lattice coordinates (``n`` given where
-    ``params`` may be empty: an estimate without a lattice)."""
+    ``params`` may be empty: an estimate without a lattice). An axis ``params`` does not give
+    (a hypothesis each trial fixes for itself, [trials.N], where the point is a grid point, not
+    one trial's run) counts at its worst node."""
     lat = estimate.get("lattice")
     if n is None:
         n = len(next(iter(params.values())))
@@ -35,6 +37,10 @@ def lattice_relative(estimate, params, n: int | None = None) -> np.ndarray:
         return np.full(n, estimate["relative"])
     names = _lattice_names(lat)
     rel = np.array(lat["relative"], dtype=np.float64).reshape([len(lat["axes"][k]) for k in names])
+    missing = [i for i, k in enumerate(names) if k not in params]
+    if missing:
+        rel = np.max(rel, axis=tuple(missing))
+        names = [k for k in names if k in params]
     bounds = []
     for k in names:
         ax = np.asarray(lat["axes"][k])

@@ -76,7 +76,7 @@ def error_interval(data: dict, params: dict, res: dict, compared, read) -> np.nd
 
     def rel(est):
         axes = est.get("lattice", {}).get("axes", {})
-        return lattice_relative(est, {k: np.asarray(params[k], dtype=np.float64) for k in axes}, n)
+        return lattice_relative(est, {k: np.asarray(params[k], dtype=np.float64) for k in axes if k in params}, n)
 
     mesh_b = rel(data["mesh_estimate"]) * amp
     # the time error's relative estimate holds on both meshes: each mesh's own, at its amplitude

@@ -453,7 +453,7 @@ def fit_method_errors(f, spec_raw: dict, g, r: int, kind: str) -> tuple:
     amp = float(np.nanmax(np.abs(d))) if np.isfinite(d).any() else np.nan
     def at_fit(est):          # the estimate's relative error at the fit's own parameters
         axes = est.get("lattice", {}).get("axes", {})
-        pars = {k: np.atleast_1d(np.asarray(g[k][r], dtype=np.float64)) for k in axes}
+        pars = {k: np.atleast_1d(np.asarray(g[k][r], dtype=np.float64)) for k in axes if k in g}
         if "offset_mm" in pars and pars["offset_mm"].size > 1:       # per-trial offsets: the worst
             m = pars["offset_mm"].size
             pars = {k: (v if k == "offset_mm" else np.repeat(v[:1], m)) for k, v in pars.items()}

@@ -485,6 +485,47 @@ class SceneModel:
                                 .reshape(mesh.n_dofs, -1), self._profile(ld, hyp)))
         return out
 
+    # -- each trial's own set-up ([trials.N]) ---------------------------------------------
+    @property
+    def trial_hypotheses(self) -> dict:
+        """{trial: {hypothesis: value}}: what each trial fixed for itself, held in its runs."""
+        return self.scene.trial_hypotheses
+
+    def per_trial_names(self) -> list:
+        """The hypotheses some trial fixes for itself, sorted."""
+        return sorted({n for v in self.scene.trial_hypotheses.values() for n in v})
+
+    def trial_setups(self, trials, hyp: dict) -> list:
+        """[(values {hypothesis: value}, [trials])]: ``trials`` grouped by their own set-up, each
+        per-trial hypothesis at the trial's value or, for a trial that gives none, ``hyp``'s."""
+        names = self.per_trial_names()
+        groups = {}
+        for t in trials:
+            own = self.scene.trial_hypotheses.get(t, {})
+            vals = {n: own.get(n, hyp.get(n)) for n in names}
+            groups.setdefault(tuple(sorted(vals.items())), (vals, []))[1].append(t)
+        return list(groups.values())
+
+    def trial_axes(self, trials, hyp: dict) -> dict:
+        """{hypothesis: sorted distinct values} over the set-ups of ``trials``: the axes the plan's
+        checks (scene physics, mesh, form, path, step) cover besides the grid's, so that every
+        trial's own set-up is checked as a grid value would be."""
+        out = {}
+        for vals, _ in self.trial_setups(trials, hyp):
+            for k, v in vals.items():
+                out.setdefault(k, set()).add(v)
+        return {k: sorted(v) for k, v in out.items()}
+
+    def initial_positions_mm(self, hyp: dict) -> np.ndarray:
+        """Initial marker positions in the object frame (mm), (n_obs, 2) (x, y in 3D too), each
+        trial's at its own set-up's hypothesis values (a marker origin it fixed)."""
+        pos = self.scene.markers.to_object(hyp)
+        labels = self.labels()
+        for t, own in self.scene.trial_hypotheses.items():
+            rows = [c for c, (tt, _) in enumerate(labels) if tt == t]
+            pos[rows] = self.scene.markers.to_object(dict(hyp, **own))[rows]
+        return pos
+
     # -- markers ------------------------------------------------------------------------
     def marker_positions(self, hyp) -> np.ndarray:
         """Initial marker positions in the object frame (m), (n_obs, 2), or (n_obs, 3) in 3D."""

@@ -268,7 +268,16 @@ def check_scene_file(scene: SceneModel) -> list:
     check_scene(scene, cases[:1], levels, meshes)
     warnings = []
     defaults = cases[0][0]
+    per_trial = set(scene.per_trial_names())
+    for t, own in scene.trial_hypotheses.items():      # each trial's own set-up is what its runs model
+        try:
+            check_scene(scene, [(scene.check(dict(defaults, **own)), 0.0)], levels, meshes)
+        except SceneCheckError as exc:
+            raise SceneCheckError(f"trials.{t}", f"trial {t}'s own set-up ("
+                                  + ", ".join(f"{k} = {v!r}" for k, v in own.items()) + f"): {exc}") from None
     for hyp, offset in cases[1:]:
+        if any(hyp[k] != defaults[k] for k in per_trial):
+            continue             # a value no trial takes: the trials' own are checked above
         try:
             check_scene(scene, [(hyp, offset)], levels, meshes)
         except SceneCheckError as exc:

@@ -394,6 +394,14 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
             raise SpecError(f"hypotheses.{_key(k)}: unknown for scene {scene_name!r}; known {hyp_names}")
         if k in grid:
             raise SpecError(f"hypotheses.{k}: also in grid; give it in one place")
+    per_trial = scene.per_trial_names()
+    for where, table in (("grid", grid), ("hypotheses", hyps_fixed)):
+        for k in table:
+            if k in per_trial:
+                by = sorted(t for t, v in scene.trial_hypotheses.items() if k in v)
+                raise SpecError(f"{where}.{k}: the scene fixes it per trial ([trials.{by[0]}]"
+                                + (f" and {len(by) - 1} more" if len(by) > 1 else "") + "): a known value is "
+                                "held, not fitted or set by a spec; leave it out of the spec")
     values = {}
     for k in allowed:
         if k not in grid:
@@ -436,9 +444,18 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
     # the scene's physics on the meshes the sweep may use, before any FE work (milliseconds)
     from .scene_check import SceneCheckError, check_levels, check_scene, spec_cases
 
+    levels = check_levels(scene, any(k in values or k in hyps_fixed for k in scene.mesh_keys))
+    for t in sorted(trials):           # each trial's own set-up first, named as the scene file names it
+        own = scene.trial_hypotheses.get(t)
+        if not own:
+            continue
+        try:
+            check_scene(scene, spec_cases(scene, dict(fixed, **own), values), levels)
+        except SceneCheckError as exc:
+            raise SpecError(f"scene {scene_name!r}: trials.{t}: trial {t}'s own set-up ("
+                            + ", ".join(f"{k} = {v!r}" for k, v in own.items()) + f"): {exc}") from None
     try:
-        check_scene(scene, spec_cases(scene, fixed, values),
-                    check_levels(scene, any(k in values or k in hyps_fixed for k in scene.mesh_keys)))
+        check_scene(scene, spec_cases(scene, fixed, dict(values, **scene.trial_axes(sorted(trials), fixed))), levels)
     except SceneCheckError as exc:
         raise SpecError(f"scene {scene_name!r}: {exc}") from None
     _check_markers_inside(scene, fixed, values, compared_mask, scene_name)
@@ -470,8 +487,10 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
                           plan_chunks)
 
     d = inp.data
-    scene, model, values = inp.scene, d["model"], d["grid_values"]
+    scene, model = inp.scene, d["model"]
     fixed, form, max_steps, dt_fraction = dict(d["fixed"]), d["form"], d["max_steps"], d["dt_fraction"]
+    # the checks cover every trial's own set-up ([trials.N]) as they cover a grid axis
+    values = dict(d["grid_values"], **scene.trial_axes(d["trials"], fixed))
     time_budget = d["time_budget_mm"]
     compared_mask = inp.compared_mask()
     mesh_estimate = None
@@ -518,7 +537,7 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
         raise SpecError(str(exc)) from None
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
     data.update(grid_level=grid_mesh.level, grid_mesh_reason=grid_mesh.reason)
-    data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values},
+    data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in d["grid_values"]},
                 form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,
                 warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, fixed, integ.cases))

@@ -291,9 +291,10 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         m.create_dataset("labels", data=labels, track_times=False)
         m.create_dataset("measured_mm", data=scene.measured(), track_times=False)
         m.attrs["state_names"] = ",".join(scene.state_names)
-        m.create_dataset("initial_mm", data=scene.scene.markers.to_object(
+        m.create_dataset("initial_mm", data=scene.initial_positions_mm(
             dict(scene.defaults(), **spec["hypotheses"])), track_times=False).attrs["note"] = \
-            "initial positions in the object frame at the spec's fixed (or default) hypotheses"
+            "initial positions in the object frame at the spec's fixed (or default) hypotheses, each trial's at " \
+            "its own set-up ([trials.N])"
         m.create_dataset("nominal_times_s", data=scene.scene.markers.nominal_times_s, track_times=False)
         m.attrs["compared_trials"] = json.dumps(spec["trials"])
         m.attrs["compared_markers"] = json.dumps(spec["markers"])

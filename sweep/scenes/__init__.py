@@ -80,6 +80,12 @@ def describe_scenes(paths=None) -> str:
             lines.append(f"  WARNING: {note}")
         hyp = {h.name: h.default for h in s.hypotheses}
         pos = m.to_object(hyp)
+        labels = list(m.labels)
+        for t, own in s.trial_hypotheses.items():      # a trial's own set-up: its own origin
+            rows = [c for c, (tt, _) in enumerate(labels) if tt == t]
+            pos[rows] = m.to_object(dict(hyp, **own))[rows]
+            lines.append(f"  trial {t}'s own set-up ([trials.{t}], held in its runs, never fitted): "
+                         + ", ".join(f"{k} = {v}" for k, v in own.items()))
         W, H = o["width_mm"], o["height_mm"]
         out = [i for i, (x, y) in enumerate(pos) if not (-1e-9 <= x <= W * (1 + 1e-12) and -1e-9 <= y <= H * (1 + 1e-12))]
         lines.append("  initial marker positions (x, y) in mm, object frame, at the default hypotheses:")

@@ -188,6 +188,8 @@ class SceneDef:
     published: dict | None
     source: dict = field(repr=False)
     path: str = ""
+    #: {trial: {hypothesis: value}}: what each trial fixed for itself ([trials.N]), held in its runs
+    trial_hypotheses: dict = field(default_factory=dict)
 
     @property
     def digest(self) -> str:
@@ -743,6 +745,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
              "{hypothesis = \"name\"})")
 
     published = f.published and _published(f.published, files, base_dir, markers)
+    trial_hyps = _trial_hypotheses(f.trials, final, markers)
     if shape in ("rectangle", "box"):          # the mesh of the hypotheses' defaults
         dflt = {n: h.default for n, h in final.items()}
         check_mesh_size([value(obj[k], dflt) for k in (("nx", "ny", "nz") if box else ("nx", "ny"))],
@@ -751,7 +754,38 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     hyp_order = tuple(final[n] for n in list(declared) + [n for n in builtin if n not in declared])
     return SceneDef(name=name, title=name if f.scene.title is None else f.scene.title, doc=f.scene.doc, obj=obj,
                     supports=tuple(supports), loads=tuple(loads), markers=markers, hypotheses=hyp_order,
-                    published=published, source=source, path=str(path))
+                    published=published, source=source, path=str(path), trial_hypotheses=trial_hyps)
+
+
+def _trial_hypotheses(tables: dict, hyps: dict, markers) -> dict:
+    """``[trials.N]`` checked: N a trial of the marker file, each key a declared hypothesis (not a
+    mesh size: one mesh serves every trial), each value within its bounds or choices."""
+    out = {}
+    for key, vals in tables.items():
+        w = f"trials.{key}"
+        try:
+            t = int(key)
+        except ValueError:
+            t = None
+        if t is None or str(t) != key.strip():
+            _err(w, f"a trial number (an integer), got {key!r}")
+        if t not in markers.trials:
+            _err(w, f"trial {t} is not in the marker file (its trials: {list(markers.trials)})")
+        row = {}
+        for name, v in vals.items():
+            h = hyps.get(name)
+            if h is None:
+                _err(f"{w}.{name}", f"not a hypothesis of this scene (declared: {sorted(hyps)}); a trial's own "
+                     "set-up gives values of hypotheses the fields reference")
+            if name in ("nx", "ny", "nz"):
+                _err(f"{w}.{name}", "the mesh is one for every trial; not a trial's set-up")
+            try:
+                row[name] = h.check(v)
+            except ValueError as exc:
+                _err(f"{w}.{name}", str(exc))
+        if row:
+            out[t] = row
+    return out
 
 
 def _published(pub, files, base_dir, markers):

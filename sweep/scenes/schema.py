@@ -501,6 +501,10 @@ class SceneFile(_Strict):
     hypotheses: dict[str, HypothesisDecl] = F({}, "", "what the experiment does not fix",
                                               must="a table of hypotheses")
     published: Optional[PublishedSection] = F(None, "", "another simulation's errors")
+    trials: dict[str, dict[str, Annotated[Union[str, int, float], _Allowed("a number or a choice (text)")]]] = F(
+        {}, "", "each trial's own set-up: [trials.N] gives values of declared hypotheses that trial N fixed "
+        "(a load's position, mass, history or lift time, a marker origin), held, never fitted",
+        must="tables [trials.N] of hypothesis = value")
 
 
 # -- the first failure, in the reader's words ------------------------------------------------
@@ -712,6 +716,17 @@ def reference_markdown() -> str:
         lines += [f"## {heading}", ""]
         for model, title in models:
             lines += _table(model, "" if title == heading else title)
+    lines += ["## [trials.N]", "",
+              "Each trial's own set-up: `[trials.N]` (N a trial of the marker file) gives values of declared "
+              "[hypotheses](#hypothesesname) that trial N fixed for itself, such as where its weight was put "
+              "down (`x_mm = {hypothesis = \"weight_x_mm\"}` in the load, `weight_x_mm = 47.0` under "
+              "`[trials.2]`), its mass, history or lift time, or its marker origin. Trial N's runs hold these "
+              "values: they are known, never fitted, and a spec may neither sweep nor set them (it is refused, "
+              "naming the field). A trial that gives none takes the spec's value (or the default). Each value "
+              "must lie within its hypothesis' bounds or choices; mesh sizes are one for every trial. Every "
+              "trial's set-up is checked (scene physics, mesh, form, path and step) as a grid value would be, "
+              "and each trial's markers come from its own set-up's run ([scenes](scenes.md#each-trials-own-set-up)).",
+              ""]
     return "\n".join(lines)
 
 
