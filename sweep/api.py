@@ -185,6 +185,10 @@ def fit_intervals(path):
                     d = read_interval(f[f"{grp}/{target}"])
                     if d is None:
                         continue
+                    if not d["parameters"]:        # nothing fitted: the reason, on a row of its own
+                        rows.append(dict(target=target, kind=kind, parameter="", value=np.nan, lower95=np.nan,
+                                         upper95=np.nan, se=np.nan, log=False, identified=False,
+                                         scatter_factor=np.nan, reason=d["reason"]))
                     for i, n in enumerate(interval_labels(d["parameters"], trials)):
                         rows.append(dict(target=target, kind=kind, parameter=n, value=d["value"][i],
                                          lower95=d["lower95"][i], upper95=d["upper95"][i], se=d["se"][i],

@@ -18,7 +18,8 @@ are the same command.
 
 Common options of ``run``: --out FILE.h5, --jobs N, --resume, --backend {loky,dask}
 --scheduler ADDRESS, --quiet, --silent, --no-refine, --no-design-check. Exit codes: 0 done, 2 bad input
-(nothing written), 3 no point could be computed (the reasons are printed), 4 (``check``)
+(nothing written), 1 (``design --plan``) no planned design identifies the named parameters,
+3 no point could be computed (the reasons are printed), 4 (``check``)
 a damaged result file, 5 (``run``) the result file is complete and intact but its figure
 could not be written (a full disk), 130 interrupted (resumable).
 """

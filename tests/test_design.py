@@ -37,9 +37,10 @@ def test_indent_and_hold_markers_alone_identify_only_nu_and_lifting_the_indenter
     combos = np.array(lift.interval.fixed_combinations)
     assert combos.shape == (2, 4)
     # each fixed combination is a ratio: its ln E, ln C_ela, ln C_vis coefficients sum to zero, to
-    # the difference Jacobian's error over the gap to the smallest kept singular value (Wedin)
+    # the difference Jacobian's error (the h to h/2 change bounds the h/2 Jacobian's: its
+    # truncation error is a third of it) over the gap to the smallest kept singular value (Wedin)
     fi = lift.interval
-    tol = 10 * fi.step_agreement * fi.singular_values[0] / fi.singular_values[fi.rank - 1]
+    tol = fi.step_agreement * fi.singular_values[0] / fi.singular_values[fi.rank - 1]
     assert tol < 1e-4
     assert np.abs(combos[:, [0, 2, 3]].sum(axis=1)).max() < tol and np.abs(combos[:, 1]).max() < tol
     force = next(s for s in d.suggestions if "force" in s.what)
@@ -83,9 +84,10 @@ def test_a_snapshot_identifies_nu_and_one_creep_number_and_a_video_or_a_recovery
 
 
 def test_the_planned_design_is_the_best_checked_one_and_its_marker_file_reads_back(indent, studies, tmp_path):
-    """--plan's candidates are sorted by score, the best identifies the named parameter, and its
-    marker template holds every marker's initial position and the planned times with empty
-    readings: filled with one reading it is a scene's valid marker file again."""
+    """--plan's best candidate identifies the named parameter with the smallest predicted interval
+    of those checked, and its marker template holds every marker's initial position and the
+    planned times (exactly) with empty readings but one placeholder per trial: a scene reads it
+    as its marker file, and the design check runs on it."""
     from sweep.scenes.format import parse_scene
     import tomllib
 
@@ -93,22 +95,21 @@ def test_the_planned_design_is_the_best_checked_one_and_its_marker_file_reads_ba
     spec = design.design_spec(inp)
     d = design.check(spec, max_corners=0)
     cands = design.plan_design(inp, spec, d, ["C_vis"], n_frames=6, until=12.0, lift=(3.0, 9.0))
-    scores = [c.score for c in cands]
-    assert scores == sorted(scores) and np.isfinite(scores[0])
     best = cands[0]
-    assert best.interval.identified[list(best.interval.names).index("C_vis")]
-    assert len(best.times) == 6 and best.times[-1] <= 12.0 + 1e-9
+    i = list(best.interval.names).index("C_vis")
+    assert best.interval.identified[i]
+    assert all(not c.interval.identified[i] or c.interval.se[i] >= best.interval.se[i] - 1e-12
+               for c in cands if c.interval is not None and not c.interval.reason)
+    assert any(c.lift_s is not None for c in cands) and any(c.spacing == "early" for c in cands)
     text = design.marker_template(spec.scene, best.times)
     rows = [r for r in text.splitlines() if r and not r.startswith("#")]
-    n_obs = len(spec.scene.labels())
-    assert len(rows) == 1 + n_obs * 7 and rows[1].split(",")[2] == "0"
-    assert all(r.endswith(",,") for r in rows[1:] if r.split(",")[2] != "0")
-    filled = text.replace(f",{best.times[-1]:.6g},,", f",{best.times[-1]:.6g},0.0,0.0", 1)
+    n_obs, n_trials = len(spec.scene.labels()), len(spec.scene.trials)
+    assert len(rows) == 1 + n_obs * 7
+    assert sum(r.endswith(",,") for r in rows[1:]) == n_obs * 6 - n_trials
     src = spec.scene.scene.source
     raw = tomllib.loads(src["toml"])
-    files = dict(src["files"], **{raw["markers"]["file"]: filled})
-    sdef = parse_scene(src["toml"], None, files)
-    assert np.allclose(sdef.markers.nominal_times_s, best.times)
+    sdef = parse_scene(src["toml"], None, dict(src["files"], **{raw["markers"]["file"]: text}))
+    assert np.array_equal(sdef.markers.nominal_times_s, best.times)
     with pytest.raises(ValueError, match="--for"):
         design.plan_design(inp, spec, d, ["G"])
 

@@ -179,3 +179,30 @@ def test_tabulated_stability_radius_agrees_with_direct_search_and_is_never_optim
     table = rk4_stable_steps(ev)
     assert np.all(table <= direct * (1 + 1e-9))
     assert np.all(table >= direct * (1 - 1e-3))
+
+
+@pytest.mark.parametrize("subspace", [False, True])
+def test_a_breakpoint_a_sliver_away_from_an_output_gets_a_step_not_a_zero_over_zero(subspace):
+    """A load lifted at 0.3 s and an output at 0.3 s + 1e-13 (a planned frame next to a lift, as
+    the design check writes them): the sliver between them is integrated in one step of its own
+    length (it used to get 0 steps and a 0/0 step size), no warning is raised, and the run
+    agrees with the same run without the extra output (the sliver moves nothing measurable)."""
+    import warnings
+
+    from kernels import PiecewiseLinear
+
+    mesh = rectangle_mesh(W, H, 4, 2, "union_jack")
+    f = edge_pressure_load(mesh, THICK, 0.0, 0.5 * W, 1.0)
+    prob = FEProblem(mesh, THICK, RHO, ConstraintSchedule.always(fixed_floor(mesh)),
+                     [Load("p", f, PiecewiseLinear.box(0.3))])
+    mats = material_batch("three_element", E=np.array([10.0, 12.0]), nu=NU, C_ela=np.array([2.0, 3.0]),
+                          C_vis=np.array([5.0, 6.0]))
+    dt = 0.01
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        a = simulate(prob, mats, [0.1, 0.3, 0.3 + 1e-13, 0.6], dt=dt, subspace=subspace)
+        b = simulate(prob, mats, [0.1, 0.3, 0.6], dt=dt, subspace=subspace)
+    scale = np.abs(b.u).max()
+    assert np.all(np.isfinite(a.u))
+    assert np.abs(a.u[[0, 1, 3]] - b.u).max() < 1e-9 * scale
+    assert np.abs(a.u[2] - a.u[1]).max() < 1e-9 * scale

@@ -224,3 +224,33 @@ def test_as_many_readings_as_the_rank_leave_no_misfit_to_measure_and_no_warning(
         fi4 = iv.fit_interval(_space(one), one, TRUTH, data)      # four parameters, two readings
     assert fi.reason == "" and fi.rank == 2 and math.isnan(fi.scatter_factor) and fi.identified.all()
     assert fi4.reason == "" and fi4.rank <= 2 and not fi4.identified[[0, 2, 3]].any()
+
+
+def test_per_trial_offsets_and_a_categorical_axis_get_their_own_labels_and_are_held(tmp_path):
+    """The joint target fits one offset per trial: the API names them offset_mm_1, offset_mm_2 with
+    the fit's values; a categorical axis (the floor) is held at the fit's choice, not an interval
+    coordinate; metric 'max' stores its reason instead of an interval."""
+    import h5py
+
+    from sweep import api
+    from sweep.engine.fitting import read_interval
+    from sweep.engine.runner import run_sweep
+    from sweep.engine.spec import validate_spec
+
+    spec = {"scene": "ultrasonic", "model": "three_element", "chunk_size": 8, "top_k": 2,
+            "grid": {"E": {"log": [6e3, 2e4], "n": 3}, "nu": [0.3, 0.45], "C_ela": [3e4], "C_vis": [3e5],
+                     "offset_mm": [-2.0, 0.0, 2.0], "floor": ["sliding", "fixed"]},
+            "hypotheses": {"nx": 12, "ny": 5, "marker_height_mm": 12.0}, "refine": {"starts": 1, "maxfev": 30}}
+    out = tmp_path / "u.h5"
+    run_sweep(validate_spec(spec), out, jobs=1, quiet=True)
+    df = api.fit_intervals(out)
+    joint = df[(df.target == "joint") & (df.kind == "refined")]
+    assert list(joint.parameter) == ["E", "nu", "offset_mm_1", "offset_mm_2"]
+    with h5py.File(out, "r") as f:
+        offs = f["refined/joint/offset_mm"][0]
+        assert np.allclose(joint.value.to_numpy()[2:], offs)
+        assert read_interval(f["refined/trial_1"])["parameters"] == ["E", "nu", "offset_mm"]
+    out2 = tmp_path / "m.h5"
+    run_sweep(validate_spec(dict(spec, metric="max")), out2, jobs=1, quiet=True)
+    df2 = api.fit_intervals(out2)
+    assert df2.reason.str.contains("metric 'max' is not a least-squares fit").all() and not df2.identified.any()

@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .intervals import Z95, FitInterval, fit_interval
+from .intervals import Z95, FitInterval, combination_text, fit_interval
 from .objective import LOG_PARAMETERS, ParameterSpace, as_residuals, evaluate, swept_continuous
 
 #: the target a design is checked for: every compared trial and marker, one parameter set
@@ -80,6 +80,8 @@ class Design:
     n_frames: int
     seconds: float
     suggestions: list = field(default_factory=list)
+    mesh_note: str = "the coarsest mesh"
+    metric: str = "rms"
 
     @property
     def centre(self) -> FitInterval:
@@ -187,20 +189,31 @@ def interval_at(spec, params, readings=None) -> FitInterval:
     return fit_interval(space, spec, params, data, readings)
 
 
+def _mesh_note(spec) -> str:
+    """'the coarsest mesh (12 x 5)', or the spec's where it fixes the mesh (``design_mesh``: what
+    :func:`design_spec` and :func:`check_spec` chose)."""
+    scene = spec.scene
+    cells = " x ".join(str(int(spec["hypotheses"][k])) for k in scene.mesh_keys if k in spec["hypotheses"])
+    if not cells:
+        return "the scene's mesh"
+    return f"{spec.data.get('design_mesh', "the spec's")} mesh ({cells})"
+
+
 def check(spec, max_corners: int = MAX_CORNERS) -> Design:
     """The design check of a planned spec (on the mesh it names: :func:`check_spec` and
-    :func:`design_spec` put it on the coarsest level)."""
+    :func:`design_spec` put it on the coarsest level unless the spec fixes the mesh)."""
     t0 = time.perf_counter()
     readings = every_reading(spec)
-    cases = [DesignCase(label, p, interval_at(spec, p, readings))
-             for label, p in design_points(spec.axes(), max_corners)]
+    points = design_points(spec.axes(), max_corners if swept_continuous(spec.axes()) else 0)
+    cases = [DesignCase(label, p, interval_at(spec, p, readings)) for label, p in points]
     c = cases[0].interval
     done = [k.interval for k in cases if not k.interval.reason]
     everywhere = np.all([fi.identified for fi in done], axis=0) if done else np.zeros(len(c.names), bool)
     scene = spec.scene
     d = Design(tuple(c.names), tuple(c.log), cases, np.asarray(c.identified, dtype=bool), everywhere, {},
                {k: spec["hypotheses"].get(k) for k in scene.mesh_keys}, int(c.n_residuals),
-               len(scene.state_names), time.perf_counter() - t0)
+               len(scene.state_names), time.perf_counter() - t0, mesh_note=_mesh_note(spec),
+               metric=spec["metric"])
     d.reasons = _reasons(spec, d)
     return d
 
@@ -231,17 +244,24 @@ def _reasons(spec, d: Design) -> dict:
 
 
 # ------------------------------------------------------------------ changed designs
-def _frame_rows(scene, times) -> str:
-    """A marker CSV: every (trial, marker) at t = 0 (its initial position) and at ``times``
-    (s), the readings at the initial positions (placeholders: a design ignores them)."""
+def marker_rows(scene, times, placeholders: str = "every") -> str:
+    """A marker CSV: every (trial, marker) at t = 0 with its initial position (image frame), then
+    one row per time of ``times`` (s). ``placeholders`` 'every': each reading the initial
+    position (a changed design, whose readings a check ignores); 'one': empty readings but one
+    per trial, its first marker's at the first time (a file with no reading after t = 0 is
+    refused: the template a lab fills in)."""
     m = scene.scene.markers
     three = scene.dim == 3 and np.isfinite(m.initial_z_mm).any()
     rows = ["trial,marker,t_s,x_mm,y_mm" + (",z_mm" if three else "")]
+    seen = set()
     for k, (t, mk) in enumerate(m.labels):
         x, y = (float(v) for v in m.initial_image_mm[k])
         z = f",{float(m.initial_z_mm[k])!r}" if three else ""
-        for ts in (0.0,) + tuple(times):
-            rows.append(f"{t},{mk},{float(ts)!r},{x!r},{y!r}{z}")
+        rows.append(f"{t},{mk},0,{x!r},{y!r}{z}")
+        for j, ts in enumerate(times):
+            fill = placeholders == "every" or (j == 0 and t not in seen)
+            rows.append(f"{t},{mk},{float(ts)!r}," + (f"{x!r},{y!r}{z}" if fill else ("," + ("," if three else ""))))
+        seen.add(t)
     return "\n".join(rows) + "\n"
 
 
@@ -262,7 +282,7 @@ def variant_source(source: dict, times=None, lift_s: float | None = None) -> dic
                 ld["lift_s"] = float(lift_s)
     if times is not None:
         raw.get("markers", {}).pop("frame_times_s", None)
-        files[raw["markers"]["file"]] = _frame_rows(scene_model(source), times)
+        files[raw["markers"]["file"]] = marker_rows(scene_model(source), times)
     return parse_scene(tomli_w.dumps(raw), None, files).source
 
 
@@ -273,8 +293,10 @@ def design_spec(inp, scene_source: dict | None = None):
     from .spec import plan
 
     last = None
-    for d in design_inputs(inp, scene_source):
+    given = inp.data["mesh_by_spec"] or not inp.scene.mesh_levels
+    for k, d in enumerate(design_inputs(inp, scene_source)):
         spec = plan(d)
+        spec.data["design_mesh"] = "the spec's" if given else "the coarsest" if k == 0 else "the next finer"
         centre = design_points(spec.axes(), 0)[0][1]
         data, why = _simulated(spec, _space(spec, centre), centre, every_reading(spec))
         if data is not None:
@@ -338,15 +360,8 @@ def _interval_words(name, fi: FitInterval, i) -> str:
 
 def _combinations(fi: FitInterval) -> list:
     """The fixed combinations of unidentified parameters as 'ln E + 0.36 ln C_ela (+/- 0.05)'."""
-    out = []
-    for row, se in zip(fi.fixed_combinations, fi.fixed_se):
-        terms = [(v, ("ln " if lg else "") + n) for v, n, lg in zip(row, fi.names, fi.log) if abs(v) >= 0.005]
-        text = ""
-        for k, (v, x) in enumerate(terms):
-            mag = "" if abs(abs(v) - 1) < 5e-3 else f"{abs(v):.2g} "
-            text += (("-" if v < 0 else "") if k == 0 else (" - " if v < 0 else " + ")) + mag + x
-        out.append(f"{text} (+/- {Z95 * se:.2g})")
-    return out
+    return [f"{combination_text(row, fi.names, fi.log)} (+/- {Z95 * se:.2g})"
+            for row, se in zip(fi.fixed_combinations, fi.fixed_se)]
 
 
 def _names(d) -> str:
@@ -359,9 +374,12 @@ def report_lines(d: Design) -> list:
     checked suggestions with their predicted intervals."""
     c = d.centre
     lines = []
-    mesh = " x ".join(f"{int(v)}" for v in d.mesh.values() if v is not None) or "the scene's mesh"
-    lines.append(f"design check: {len(d.cases)} points (the grid's centre and {len(d.cases) - 1} corners) on the "
-                 f"coarsest mesh ({mesh}), {d.n_readings} readings ({d.n_frames} frame(s)), {d.seconds:.1f} s")
+    where = "the grid's centre" + (f" and {len(d.cases) - 1} corners" if len(d.cases) > 1 else "")
+    lines.append(f"design check: {len(d.cases)} point(s) ({where}) on {d.mesh_note}, {d.n_readings} readings "
+                 f"({d.n_frames} frame(s)), {d.seconds:.1f} s")
+    if d.metric != "rms":
+        lines.append(f"  (the spec's metric is {d.metric!r}, not least squares: these intervals are a least-squares "
+                     "fit's, a guide to what the design can identify)")
     if c.reason:
         lines.append(f"  no check at the centre: {c.reason}")
         return lines
@@ -420,11 +438,14 @@ def check_spec(spec, max_corners: int = MAX_CORNERS) -> Design:
     """The check at the start of a run: ``spec`` (planned) on the scene's coarsest mesh level
     (its form, path and step kept), the next finer where the centre does not simulate."""
     scene = spec.scene
-    levels = scene.mesh_levels if scene.obj["shape"] in ("rectangle", "box") and \
+    given = str(spec.data.get("mesh_reason", "")).startswith("set by the spec")
+    levels = scene.mesh_levels if scene.obj["shape"] in ("rectangle", "box") and not given and \
         not any(k in spec.axes() for k in scene.mesh_keys) else None
     last = None
-    for lv in (levels or [None]):
+    for k, lv in enumerate(levels or [None]):
         s = spec if lv is None else on_mesh(spec, scene.level_hyp(lv))
+        if lv is not None:
+            s.data["design_mesh"] = "the coarsest" if k == 0 else "the next finer"
         d = check(s, max_corners)
         if not d.centre.reason.startswith("the design point was not simulated"):
             return d
@@ -509,21 +530,13 @@ def plan_design(inp, spec, d: Design, names=None, n_frames=None, until=None, lif
 
 
 def marker_template(scene, times) -> str:
-    """The marker CSV a lab fills in: every (trial, marker) at t = 0 with its initial position,
-    then one row per planned time with empty readings (fill them in after the experiment; the
-    engine refuses a file with no reading after t = 0)."""
-    m = scene.scene.markers
-    three = scene.dim == 3 and np.isfinite(m.initial_z_mm).any()
-    rows = ["# planned by `run_sweep.py design --plan`: initial positions (mm, image frame) at t = 0, then the "
-            "planned frame times with empty readings to fill in",
-            "trial,marker,t_s,x_mm,y_mm" + (",z_mm" if three else "")]
-    for k, (t, mk) in enumerate(m.labels):
-        x, y = (float(v) for v in m.initial_image_mm[k])
-        z = f",{float(m.initial_z_mm[k])!r}" if three else ""
-        rows.append(f"{t},{mk},0,{x!r},{y!r}{z}")
-        for ts in times:
-            rows.append(f"{t},{mk},{float(ts):.6g},,{',' if three else ''}")
-    return "\n".join(rows) + "\n"
+    """The marker CSV a lab fills in: a comment, every (trial, marker) at t = 0 with its initial
+    position, then one row per planned time with empty readings, but one placeholder per trial
+    (its first marker at the first time, the initial position again: a file with no reading
+    after t = 0 is refused; overwrite it with the reading)."""
+    return ("# planned by `run_sweep.py design --plan`: initial positions (mm, image frame) at t = 0, then the "
+            "planned frame times; fill in the readings (each trial's first reading is a placeholder: its initial "
+            "position)\n" + marker_rows(scene, times, "one"))
 
 
 def centre_words(d: Design) -> str:

@@ -23,6 +23,7 @@ from .choices import ERROR_BUDGET_MM, TIME_BUDGET_MM
 from .estimates import lattice_relative
 from .fidelity import combine_trials, trial_counts
 from .fidelity import summary as fidelity_summary, summary_line as fidelity_line
+from .intervals import Z95, combination_text
 from .evaluate import STATUS_OK, evaluate_points, rms_max
 from .model import scene_model
 from .objective import (EDGE_REL, FD_STEP, ParameterSpace, edges, evaluate, forward_jacobian,
@@ -323,7 +324,8 @@ INTERVAL_MEANING = dict(
                    "what the reading errors explain (the model misses the data) and the intervals are widened by it; "
                    "NaN: no reading left over beyond the parameters",
     rank="the Jacobian's numerical rank",
-    step_agreement="relative change of the Jacobian between difference steps h and h/2",
+    step_agreement="relative change of the range-scaled Jacobian between difference steps h and h/2 (spectral "
+                   "norm): singular values below it count as 0",
     n_residuals="the compared readings",
     row="the fit's row in its group",
     reason="'' or why no interval was computed",
@@ -363,7 +365,11 @@ def fit_intervals(path, spec, stop=None) -> dict:
                 fi = FitInterval(tuple(space.names), tuple(space.log), np.full(space.size, np.nan),
                                  reason="metric 'max' is not a least-squares fit: no Gauss-Newton interval")
             else:
-                fi = fit_interval(space, spec, p)
+                try:
+                    fi = fit_interval(space, spec, p)
+                except Exception as exc:      # noqa: BLE001 - an interval that fails must not keep the file unsealed
+                    fi = FitInterval(tuple(space.names), tuple(space.log), np.full(space.size, np.nan),
+                                     reason=f"not computed: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}")
             res[kind] = (r, fi)
         with h5py.File(path, "r+") as f:
             for kind, (r, fi) in res.items():
@@ -398,8 +404,8 @@ def read_interval(g) -> dict | None:
         return None
     gi = g["interval"]
     d = {k: gi[k][()] for k in gi}
-    d["parameters"] = [v.decode() for v in d["parameters"]]
-    d["reason"] = d["reason"].decode() if isinstance(d["reason"], bytes) else str(d["reason"])
+    d["parameters"] = [v.decode(errors="replace") for v in d["parameters"]]
+    d["reason"] = d["reason"].decode(errors="replace") if isinstance(d["reason"], bytes) else str(d["reason"])
     return d
 
 
@@ -636,17 +642,6 @@ def _fit_table(path) -> str:
     return "\n".join(lines)
 
 
-def _value(name, v, unit, digits=3) -> str:
-    """A value with its unit for the interval lines (moduli in kPa)."""
-    if name == "E":
-        return f"{v / 1e3:.{digits}g} kPa"
-    return f"{v:.{digits}g}" + (f" {unit}" if unit else "")
-
-
-def _coordinate(name, log) -> str:
-    return f"ln {name}" if log else name
-
-
 def interval_labels(names, trials) -> list:
     """The stored interval parameters with per-trial offsets told apart: ``offset_mm_<trial>``
     where ``offset_mm`` appears once per trial (target ``joint``), as :func:`sweep.api.best_fits`
@@ -676,20 +671,10 @@ def _interval_text(n, i, d, lg, unit, axes) -> str:
     return f"{n} {show(v)} [{show(lo)}, {show(hi)}]" + (f" {u}" if u else "")
 
 
-def _combination(row, names, log) -> str:
-    """sum_i c_i x_i as 'ln E + 0.36 ln C_ela - 0.2 nu' (largest |c| = 1, terms >= 0.005)."""
-    terms = [(c, _coordinate(n, lg)) for c, n, lg in zip(row, names, log) if abs(c) >= 0.005]
-    out = ""
-    for k, (c, x) in enumerate(terms):
-        mag = "" if abs(abs(c) - 1) < 5e-3 else f"{abs(c):.2g} "
-        out += (("-" if c < 0 else "") if k == 0 else (" - " if c < 0 else " + ")) + mag + x
-    return out
-
-
 def _interval_lines(f, spec_raw, units) -> list:
     """The 95 % intervals of every fit that has them (:func:`fit_intervals`), one line a fit
     (and one naming its strong correlations)."""
-    rows = []
+    rows, reasons = [], set()
     axes = spec_raw["grid_values"]
     for target in f["best"]:
         for kind in ("grid", "refined"):
@@ -700,21 +685,21 @@ def _interval_lines(f, spec_raw, units) -> list:
             names, log = interval_labels(d["parameters"], spec_raw.get("trials", [])), d["log"].astype(bool)
             if d["reason"]:
                 rows.append(f"  {target:<20} {kind:<8} no interval: {d['reason']}")
+                reasons.add(d["reason"])
                 continue
             parts = [_interval_text(n, i, d, log[i], units.get(_axis_name(n), ""), axes)
                      for i, n in enumerate(names) if d["identified"][i]]
             unident = [n for i, n in enumerate(names) if not d["identified"][i]]
             if unident:
                 what = f"not identified: {', '.join(dict.fromkeys(unident))}"
-                fixed = [f"{_combination(row, names, log)} (+/- {1.959963984540054 * se:.2g})"
+                fixed = [f"{combination_text(row, names, log)} (+/- {Z95 * se:.2g})"
                          for row, se in zip(d["fixed_combinations"], d.get("fixed_se", []))]
                 if fixed:
                     what += " (the data fix only " + "; ".join(fixed) + ")"
                 parts.append(what)
             sf = float(d["scatter_factor"])
-            parts.append("misfit not estimable (no reading left over beyond the parameters)" if not np.isfinite(sf)
-                         and np.isnan(sf) else
-                         f"residuals {sf:.2g}x the reading error" + (" (intervals widened by it)" if sf > 1 else ""))
+            parts.append("misfit not estimable (no reading left over beyond the parameters)" if np.isnan(sf) else
+                         f"residuals {sf:.3g}x the reading error" + (" (intervals widened by it)" if sf > 1 else ""))
             rows.append(f"  {target:<20} {kind:<8} " + "; ".join(parts))
             corr = d["correlation"]
             strong = [(names[i], names[j], corr[i, j]) for i in range(len(names)) for j in range(i + 1, len(names))
@@ -723,9 +708,12 @@ def _interval_lines(f, spec_raw, units) -> list:
                 rows.append(f"  {'':<29} correlated: " + ", ".join(f"{a} ~ {b} {c:+.2f}" for a, b, c in strong))
     if not rows:
         return []
+    if len(reasons) == 1 and all(" no interval: " in r for r in rows):     # one reason for every fit
+        return [f"95 % intervals: none ({reasons.pop()})"]
     step = scene_model(spec_raw["scene_source"]).reading_step_mm
     return [f"95 % intervals at each fit (Jacobian at the fit; reading errors: rounding to {step:g} mm at an unknown "
-            "phase per marker component, shared by its frames; docs/accuracy.md#fit-intervals):"] + rows
+            "phase per marker component, shared by its frames; a grid row is linearised at its grid point, not at "
+            "a least-squares minimum: trust the refined row's; docs/accuracy.md#fit-intervals):"] + rows
 
 
 #: correlations the table names (the stored matrix holds them all)

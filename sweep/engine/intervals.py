@@ -33,8 +33,9 @@ pinv(J) Sigma pinv(J)^T (Sigma from (1), block by marker component). J is differ
 fit's own coordinates: natural log for moduli and viscosities (95 % interval ``value x/ f``,
 f = exp(1.96 se)), the others as they are (``value +/- 1.96 se``). A parameter whose axis
 does not lie in the span of J's determined right singular vectors (singular value above
-:data:`RANK_REL` of the largest, in coordinates scaled by the grid's ranges, or above the
-difference steps' disagreement) is *not identified*: the data do not fix it, whatever its
+:data:`RANK_REL` of the largest, in coordinates scaled by the grid's ranges, and above the
+change of J between difference steps h and h/2, spectral norm: Weyl's bound on how far a
+singular value can move) is *not identified*: the data do not fix it, whatever its
 linearised variance says, and no interval is given.
 
 **Model misfit.** Where the residuals are larger than the reading errors explain, the reading
@@ -146,7 +147,8 @@ class FitInterval:
     ln C_vis, a power law E C_ela^a C_vis^b); fixed_se (k,) each combination's standard error
     (widened as se);
     scatter_factor f (RSS over its expected value under the reading-error model, square
-    root; NaN where no residual is left over: as many readings as the rank); rank; step_agreement (relative change of J between steps h and h/2); n_residuals;
+    root; NaN where no residual is left over: as many readings as the rank); rank; step_agreement
+    (relative change of the range-scaled J between steps h and h/2, spectral norm); n_residuals;
     reason: '' or why no interval was computed (then everything else is NaN).
     """
 
@@ -224,14 +226,19 @@ def fit_interval(space: ParameterSpace, spec, params: dict, data_mm=None, readin
     out.n_residuals = int(r0.size)
     J1 = ((R[1:n + 1] - R[n + 1:2 * n + 1]) / (2 * h[:, None])).T
     J = ((R[2 * n + 1:3 * n + 1] - R[3 * n + 1:]) / h[:, None]).T
-    out.step_agreement = float(np.abs(J - J1).max() / max(np.abs(J).max(), 1e-300))
-    # rank and the pseudo-inverse in coordinates scaled to the grid's ranges (dimensionless)
+    # rank and the pseudo-inverse in coordinates scaled to the grid's ranges (dimensionless), the
+    # steps' agreement measured there too (it sets the rank's threshold)
     Ju = J * span[None, :]
-    # full V: with fewer readings than parameters the missing singular values are zeros
-    U, s, Vt = np.linalg.svd(Ju, full_matrices=True)
-    s = np.concatenate([s, np.zeros(n - s.size)])
+    # in the spectral norm: no singular value moves by more than it (Weyl), so one below it is
+    # indistinguishable from 0 whatever the data say
+    out.step_agreement = float(np.linalg.norm(Ju - J1 * span[None, :], 2) / max(np.linalg.norm(Ju, 2), 1e-300))
+    # thin SVD (memory n_res x n, not n_res^2: a video has 1e4 to 1e5 readings); with fewer
+    # readings than parameters, zero rows pad it so that V is whole and the missing values are 0
+    pad = np.vstack([Ju, np.zeros((max(0, n - Ju.shape[0]), n))])
+    U, s, Vt = np.linalg.svd(pad, full_matrices=False)
+    U = U[:Ju.shape[0]]
     out.singular_values = s
-    rel = max(RANK_REL, 10.0 * out.step_agreement)
+    rel = max(RANK_REL, out.step_agreement)
     keep = s > rel * s[0] if s[0] > 0 else np.zeros(n, dtype=bool)
     out.rank = int(keep.sum())
     out.null_combinations = [Vt[k] for k in range(n) if not keep[k]]
@@ -241,7 +248,7 @@ def fit_interval(space: ParameterSpace, spec, params: dict, data_mm=None, readin
     if not keep.any():
         out.reason = "the residuals do not depend on any fitted parameter"
         return out
-    M = (Vt[keep].T / s[keep]) @ U[:, np.flatnonzero(keep)].T   # (n, n_res): pinv(Ju)
+    M = (Vt[keep].T / s[keep]) @ U[:, keep].T                   # (n, n_res): pinv(Ju)
     scene = spec.scene
     step = scene.reading_step_mm
     state, col, comp, blocks = residual_blocks(spec, scene, space.target, readings)
@@ -327,4 +334,15 @@ def _fixed_combinations(V_kept, identified, span) -> list:
         c[~identified] = v
         c = c / span
         out.append(c / c[np.argmax(np.abs(c))])
+    return out
+
+
+def combination_text(row, names, log) -> str:
+    """sum_i c_i x_i as 'ln E + 0.36 ln C_ela - 0.2 nu' (terms with |c| >= 0.005; a unit
+    coefficient unwritten)."""
+    terms = [(c, ("ln " if lg else "") + n) for c, n, lg in zip(row, names, log) if abs(c) >= 0.005]
+    out = ""
+    for k, (c, x) in enumerate(terms):
+        mag = "" if abs(abs(c) - 1) < 5e-3 else f"{abs(c):.2g} "
+        out += (("-" if c < 0 else "") if k == 0 else (" - " if c < 0 else " + ")) + mag + x
     return out
