@@ -196,7 +196,8 @@ def _mesh_note(spec) -> str:
     cells = " x ".join(str(int(spec["hypotheses"][k])) for k in scene.mesh_keys if k in spec["hypotheses"])
     if not cells:
         return "the scene's mesh"
-    return f"{spec.data.get('design_mesh', "the spec's")} mesh ({cells})"
+    where = spec.data.get("design_mesh", "the spec's")
+    return f"{where} mesh ({cells})"
 
 
 def check(spec, max_corners: int = MAX_CORNERS) -> Design:
