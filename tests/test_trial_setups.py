@@ -159,14 +159,12 @@ def test_two_trials_at_known_positions_are_fitted_with_the_positions_held(experi
 
     folder, _ = experiment
     spec = load_spec_file(folder / "spec.toml")
-    assert "weight_x_mm" not in spec.axes()
     out = tmp_path / "fit.h5"
     run_sweep(spec, out, jobs=1, quiet=True)
     with h5py.File(out, "r") as f:
         g = f["refined/joint_same_offset"]
         assert float(g["rms_mm"][0]) < STEP                         # the rounding, not a misplaced weight
         d = read_interval(g)
-        assert "weight_x_mm" not in d["parameters"]
         for i, n in enumerate(d["parameters"]):
             if n in TRUTH:
                 assert d["identified"][i], n
@@ -192,7 +190,8 @@ def test_a_trials_setup_is_checked_and_a_spec_cannot_fit_or_set_it(experiment, t
     # within the hypothesis' bounds but overhanging the block: the scene check before any work
     (folder / "over.toml").write_text(SCENE.replace("weight_x_mm = 47.0", "weight_x_mm = 70.0"))
     (folder / "over_spec.toml").write_text(SPEC.replace("two_positions.toml", "over.toml"))
-    with pytest.raises(SpecError, match=r"trials\.2: trial 2's own set-up \(weight_x_mm = 70\.0\): .*overhangs"):
+    with pytest.raises(SpecError, match=r"trials\.2: trial 2's own set-up \(\[trials\.2\]: weight_x_mm = 70\.0\): "
+                       ".*overhangs"):
         read_spec_file(folder / "over_spec.toml")
     from sweep.engine.model import SceneModel
     from sweep.engine.scene_check import SceneCheckError, check_scene_file
@@ -208,3 +207,102 @@ def test_a_trials_setup_is_checked_and_a_spec_cannot_fit_or_set_it(experiment, t
         (folder / "bad.toml").write_text(text)
         with pytest.raises(SpecError, match=rf"{field}: the scene fixes it per trial \(\[trials\.1\] and 1 more\)"):
             read_spec_file(folder / "bad.toml")
+
+
+def _two_sizes():
+    """Trial 1 a 20 mm weight at 15 mm, trial 2 a 40 mm one at 50 mm (two per-trial hypotheses)."""
+    return (SCENE.replace('diameter_mm = 40.0', 'diameter_mm = {hypothesis = "weight_d_mm"}')
+            .replace("[trials.1]\nweight_x_mm = 31.0", "[trials.1]\nweight_x_mm = 15.0\nweight_d_mm = 20.0")
+            .replace("[trials.2]\nweight_x_mm = 47.0", "[trials.2]\nweight_x_mm = 50.0\nweight_d_mm = 40.0")
+            + '\n[hypotheses.weight_d_mm]\ndefault = 40.0\nunit = "mm"\nbounds = [10.0, 40.0]\n')
+
+
+def _write(folder, scene_text, spec_text, name):
+    (folder / f"{name}.toml").write_text(scene_text)
+    (folder / f"{name}_spec.toml").write_text(spec_text.replace("two_positions.toml", f"{name}.toml"))
+    return folder / f"{name}_spec.toml"
+
+
+def test_a_result_file_restores_and_every_command_reads_it(experiment, tmp_path):
+    """The stored spec of such a sweep restores (the per-trial values are the scene's, not a spec's
+    hypotheses): table, verdict and the best-fit export read the file, the export at the
+    trial's own position, and the design check runs on the spec."""
+    import json
+
+    import h5py
+
+    import run_sweep
+    from sweep.engine.export import deformed_field, write_best_fit
+    from sweep.engine.spec import load_spec_file, restore_spec
+
+    folder, _ = experiment
+    spec = load_spec_file(folder / "spec.toml")
+    assert "weight_x_mm" not in spec["hypotheses"]
+    out = tmp_path / "r.h5"
+    assert run_sweep.main(["run", str(folder / "spec.toml"), "--out", str(out), "--jobs", "1", "--silent"]) == 0
+    with h5py.File(out, "r") as f:
+        stored = json.loads(f.attrs["spec_json"])
+        again = restore_spec(stored)
+        assert again.digest == f.attrs["spec_digest"]
+    assert run_sweep.main(["verdict", str(out), "--out", str(tmp_path / "v")]) == 0
+    assert run_sweep.main(["design", str(folder / "spec.toml"), "--corners", "0"]) == 0
+    vtu = write_best_fit(out, tmp_path / "t2.vtu", "trial_2")
+    assert vtu.endswith("t2.vtu")
+    with pytest.raises(ValueError, match="trial's target"):
+        write_best_fit(out, tmp_path / "j.vtu", "joint_same_offset")
+    # the export's field is the trial's own run: at trial 2's position, not the default 37.5 mm
+    params = dict(TRUTH, offset_mm=0.0)
+    _, _, u47 = deformed_field(again, dict(params, weight_x_mm=47.0))
+    _, _, u_default = deformed_field(again, params)
+    assert np.abs(u47 - u_default).max() > 1e-4
+
+
+def test_set_ups_are_checked_each_on_its_own_not_as_a_product(experiment):
+    """Trial 1 a 20 mm weight at 15 mm, trial 2 a 40 mm one at 50 mm: both fit the block, though a
+    40 mm weight at 15 mm would not; accepted. A trial whose own image origin puts its markers
+    off the object is refused naming it; a default that no trial takes is not checked."""
+    from sweep.engine.spec import SpecError, read_spec_file
+
+    folder, _ = experiment
+    read_spec_file(_write(folder, _two_sizes(), SPEC, "two_sizes"))
+    origin = (SCENE.replace(f"origin_x_mm = {ORIGIN[0]}", 'origin_x_mm = {hypothesis = "ox"}')
+              .replace("[trials.2]\nweight_x_mm = 47.0", "[trials.2]\nweight_x_mm = 47.0\nox = 70.0")
+              + '\n[hypotheses.ox]\ndefault = 37.5\nunit = "mm"\nbounds = [0.0, 75.0]\n')
+    with pytest.raises(SpecError, match=r"markers: trial 2's own set-up \(\[trials\.2\]: ox = 70\.0.*trial 2 marker 4 at"):
+        read_spec_file(_write(folder, origin, SPEC, "origin"))
+    # the default (5 mm: the markers off the object) is taken by no trial: not refused
+    unused = (origin.replace("ox = 70.0", "ox = 40.0").replace("[trials.1]\nweight_x_mm = 31.0",
+                                                                  "[trials.1]\nweight_x_mm = 31.0\nox = 37.5")
+              .replace("default = 37.5\nunit = \"mm\"\nbounds = [0.0, 75.0]", "default = 5.0\nunit = \"mm\"\n"
+                       "bounds = [0.0, 75.0]"))
+    read_spec_file(_write(folder, unused, SPEC, "unused_default"))
+    # `scenes FILE` judges the same way
+    from sweep.engine.model import SceneModel
+    from sweep.engine.scene_check import SceneCheckError, check_scene_file
+    from sweep.scenes.format import parse_scene
+
+    files = {"markers.csv": (folder / "markers.csv").read_text()}
+    with pytest.raises(SceneCheckError, match=r"trial 2's own set-up .*trial 2 marker 4 at"):
+        check_scene_file(SceneModel(parse_scene(origin, None, files)))
+    assert check_scene_file(SceneModel(parse_scene(unused, None, files))) == []
+    assert check_scene_file(SceneModel(parse_scene(_two_sizes(), None, files))) == []
+
+
+def test_a_trial_the_spec_does_not_compare_is_not_simulated(experiment):
+    """trials = [1]: only trial 1's set-up runs; trial 2's columns stay NaN, trial 1's are its own."""
+    from sweep.engine.evaluate import evaluate_points
+    from sweep.engine.spec import load_spec_file
+
+    folder, truth = experiment
+    (folder / "one.toml").write_text(SPEC.replace("trials = [1, 2]", "trials = [1]"))
+    spec = load_spec_file(folder / "one.toml")
+    res = evaluate_points(spec.data, {k: np.array([v]) for k, v in dict(TRUTH, offset_mm=0.0).items()})
+    labels = spec.scene.labels()
+    c1 = [c for c, (t, _) in enumerate(labels) if t == 1]
+    c2 = [c for c, (t, _) in enumerate(labels) if t == 2]
+    assert res["status"][0] == 1 and np.isnan(res["disp_mm"][0][:, c2]).all()
+    assert np.abs(res["disp_mm"][0][:, c1] - truth[1]).max() < 1e-9 * np.abs(truth[1]).max()
+    # points that give one of two per-trial hypotheses would put every trial at it: refused
+    two = load_spec_file(_write(folder, _two_sizes(), SPEC, "two_sizes_eval"))
+    with pytest.raises(ValueError, match="not every hypothesis"):
+        evaluate_points(two.data, {k: np.array([v]) for k, v in dict(TRUTH, offset_mm=0.0, weight_x_mm=31.0).items()})

@@ -483,6 +483,8 @@ def spec_hypotheses(raw, spec):
             notes.append(f"{h.name} (a mesh choice)")
         elif h.name in grid:
             notes.append(f"{h.name} (in the spec's grid: {grid[h.name]})")
+        elif h.name in scene.per_trial_names():
+            notes.append(f"{h.name} (each trial fixes its own: [trials.N])")
         elif not used.get(h.name):
             notes.append(f"{h.name} (the scene uses it nowhere)")
         else:

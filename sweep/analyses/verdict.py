@@ -96,8 +96,8 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
         if not np.isfinite(rms).any():
             raise VerdictError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
         r = int(np.nanargmin(rms))
-        params = {k: _decode(g[k][r]) for k in g if k not in ("marker_error_mm", "rms_mm", "max_mm", "nfev",
-                                                                "start_index")}
+        params = {k: _decode(g[k][r]) for k in g if isinstance(g[k], h5py.Dataset)      # not its interval group
+                  and k not in ("marker_error_mm", "rms_mm", "max_mm", "nfev", "start_index")}
         err = g["marker_error_mm"][r]                              # (n_states, n_markers_total, 2)
         measured = f["markers/measured_mm"][:]
         labels = [tuple(int(v) for v in x) for x in f["markers/labels"][:]]

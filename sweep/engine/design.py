@@ -98,9 +98,12 @@ def _raw_of(data: dict) -> dict:
     from, every hypothesis it fixed (defaults included) given explicitly."""
     from .spec import DERIVED, INPUT_ONLY
 
+    from .model import scene_model
+
     d = {k: v for k, v in data.items() if k not in INPUT_ONLY + DERIVED + ("scene_source", "grid_values")}
     d["grid"] = data["grid_values"]
-    d["hypotheses"] = {k: v for k, v in data["fixed"].items() if k not in data["grid_values"]}
+    per_trial = set(scene_model(data["scene_source"]).per_trial_names())     # each trial's own: not a spec's
+    d["hypotheses"] = {k: v for k, v in data["fixed"].items() if k not in data["grid_values"] and k not in per_trial}
     return d
 
 

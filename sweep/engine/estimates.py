@@ -39,7 +39,8 @@ def lattice_relative(estimate, params, n: int | None = None) -> np.ndarray:
     rel = np.array(lat["relative"], dtype=np.float64).reshape([len(lat["axes"][k]) for k in names])
     missing = [i for i, k in enumerate(names) if k not in params]
     if missing:
-        rel = np.max(rel, axis=tuple(missing))
+        for ax in sorted(missing, reverse=True):      # NaN (a node no case reached) is not a maximum
+            rel = np.fmax.reduce(rel, axis=ax)
         names = [k for k in names if k in params]
     bounds = []
     for k in names:

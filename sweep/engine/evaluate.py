@@ -103,8 +103,13 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str 
     the refinement's 36 s, and the grid's groups have already checked the path.
     """
     scene = scene_model(spec["scene_source"])
-    if scene.trial_hypotheses and not any(k in params for k in scene.per_trial_names()):
-        return _by_trial_setup(scene, spec, params, crosscheck, run)
+    if scene.trial_hypotheses:
+        given = [k in params for k in scene.per_trial_names()]
+        if not any(given):
+            return _by_trial_setup(scene, spec, params, crosscheck, run)
+        if not all(given):      # some but not all: every trial would run at them, silently
+            raise ValueError(f"points give {[k for k, g in zip(scene.per_trial_names(), given) if g]} but not "
+                             f"every hypothesis the scene's trials fix for themselves {scene.per_trial_names()}")
     model, form = spec["model"], spec["form"]
     compared = compared_mask(spec)
     cols = {k: np.asarray(v) for k, v in params.items()}
@@ -170,37 +175,32 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str 
 
 def _by_trial_setup(scene, spec: dict, params: dict, crosscheck: bool, run) -> dict:
     """:func:`evaluate_points` of a scene whose trials fix hypotheses for themselves
-    ([trials.N]): every point simulated once per distinct set-up (its trials' hypothesis values
-    added as point columns, so each set-up is its own FE problem, checked, planned and cached
-    as any hypothesis value is), each trial's markers read from its own set-up's run. A point
-    is ok where every compared trial's run is; its estimates are the worst of them, its time
-    and steps their sum."""
+    ([trials.N]): every point simulated once per distinct set-up of the compared trials (its
+    values added as point columns, so each set-up is its own FE problem, checked, planned and
+    cached as any hypothesis value is), each trial's markers read from its own set-up's run;
+    trials the spec does not compare are not simulated (their columns NaN). A point is ok where
+    every set-up's run is; its reason names the set-up that failed worst, its estimates are the
+    worst of them, its time and steps their sum, its integrator full-state RK4 (0) where any
+    set-up took it, else the subspace (2), else the exact path (1)."""
     n = len(next(iter(params.values())))
-    compared = set(spec["trials"])
     labels = scene.labels()
     out = None
-    for vals, trials in scene.trial_setups(list(scene.trials), dict(spec["hypotheses"])):
-        mine = sorted(set(trials) & compared)
-        sub_spec = dict(spec, trials=mine or sorted(trials))
+    rank = {0: 0, 2: 1, 1: 2}                 # which integrator code a point reports: the least exact
+    for vals, trials in scene.trial_setups(list(spec["trials"]), dict(spec["hypotheses"])):
         extra = {k: np.full(n, v, dtype=object if isinstance(v, str) else np.float64) for k, v in vals.items()}
-        res = evaluate_points(sub_spec, dict(params, **extra), crosscheck, run)
+        res = evaluate_points(dict(spec, trials=sorted(trials)), dict(params, **extra), crosscheck, run)
         cols = [c for c, (t, _) in enumerate(labels) if t in trials]
-        fresh = out is None
-        if fresh:
+        bad = res["status"] != STATUS_OK
+        res["reason"] = np.where(bad, np.array([f"{scene.setup_label(vals, trials)}: {r}" for r in res["reason"]],
+                                               dtype=object), res["reason"])
+        if out is None:
             out = {k: np.array(v, copy=True) for k, v in res.items()}
             out["disp_mm"][:] = np.nan
-            if not mine:      # a set-up that compares nothing: its verdicts are not the point's
-                out["status"][:] = STATUS_OK
-                out["reason"][:] = ""
-                for k in ("mesh_error", "time_error", "crosscheck", "dt"):
-                    out[k][:] = np.nan
-                out["seconds"][:] = 0.0
-                out["n_steps"][:] = 0
-        out["disp_mm"][:, :, cols] = res["disp_mm"][:, :, cols]
-        if not mine or (fresh and mine):
+            out["disp_mm"][:, :, cols] = res["disp_mm"][:, :, cols]
             continue
-        out["reason"] = np.where((res["status"] != STATUS_OK) & (out["status"] == STATUS_OK), res["reason"],
-                                 out["reason"])
+        out["disp_mm"][:, :, cols] = res["disp_mm"][:, :, cols]
+        worse = res["status"] > out["status"]
+        out["reason"] = np.where(worse, res["reason"], out["reason"])
         out["status"] = np.maximum(out["status"], res["status"]).astype(np.int8)
         with np.errstate(invalid="ignore"):
             for k in ("mesh_error", "time_error", "crosscheck"):
@@ -208,6 +208,8 @@ def _by_trial_setup(scene, spec: dict, params: dict, crosscheck: bool, run) -> d
             out["dt"] = np.fmin(out["dt"], res["dt"])
         out["seconds"] = out["seconds"] + res["seconds"]
         out["n_steps"] = out["n_steps"] + res["n_steps"]
+        pick = np.vectorize(rank.get)(res["integrator"]) < np.vectorize(rank.get)(out["integrator"])
+        out["integrator"] = np.where(pick, res["integrator"], out["integrator"]).astype(out["integrator"].dtype)
     return out
 
 

@@ -97,4 +97,12 @@ def write_best_fit(path, out, target: str | None = None) -> str:
     params = best_point(path, target)
     if isinstance(params.get("offset_mm"), list):
         raise ValueError(f"target {target!r} has one load offset per trial: write a trial's target instead")
+    scene = spec.scene
+    if scene.trial_hypotheses:        # the field of one trial's own set-up ([trials.N]) is that trial's
+        if not target.startswith("trial_"):
+            raise ValueError(f"target {target!r} covers trials with their own set-ups ([trials.N]): write a "
+                             "trial's target (trial_<t>) instead")
+        t = int(target.split("_")[1])
+        (vals, _), = scene.trial_setups([t], dict(spec["hypotheses"]))
+        params = dict(params, **vals)
     return write_point(spec, params, out)

@@ -497,12 +497,13 @@ class SceneModel:
 
     def trial_setups(self, trials, hyp: dict) -> list:
         """[(values {hypothesis: value}, [trials])]: ``trials`` grouped by their own set-up, each
-        per-trial hypothesis at the trial's value or, for a trial that gives none, ``hyp``'s."""
+        per-trial hypothesis at the trial's value or, for a trial that gives none, ``hyp``'s (the
+        hypothesis' default where ``hyp`` has none)."""
         names = self.per_trial_names()
         groups = {}
         for t in trials:
             own = self.scene.trial_hypotheses.get(t, {})
-            vals = {n: own.get(n, hyp.get(n)) for n in names}
+            vals = {n: own[n] if n in own else hyp.get(n, self.hypothesis(n).default) for n in names}
             groups.setdefault(tuple(sorted(vals.items())), (vals, []))[1].append(t)
         return list(groups.values())
 
@@ -515,6 +516,17 @@ class SceneModel:
             for k, v in vals.items():
                 out.setdefault(k, set()).add(v)
         return {k: sorted(v) for k, v in out.items()}
+
+    def setup_label(self, vals: dict, trials) -> str:
+        """How messages name a set-up: "trial 2's own set-up ([trials.2]: weight_x_mm = 47.0)",
+        or "trial 3 (no [trials.3]: the defaults weight_x_mm = 37.5)"."""
+        own = [t for t in trials if self.scene.trial_hypotheses.get(t)]
+        ts = ", ".join(map(str, trials))
+        text = ", ".join(f"{k} = {v!r}" for k, v in vals.items())
+        plural = "s" if len(trials) > 1 else ""
+        if own:
+            return f"trial{plural} {ts}'s own set-up ([trials.{own[0]}]: {text})"
+        return f"trial{plural} {ts} (no [trials.N] of {'their' if plural else 'its'} own: the defaults {text})"
 
     def initial_positions_mm(self, hyp: dict) -> np.ndarray:
         """Initial marker positions in the object frame (mm), (n_obs, 2) (x, y in 3D too), each

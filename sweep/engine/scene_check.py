@@ -234,21 +234,23 @@ def _at(scene: SceneModel, hyp: dict, ld: dict) -> str:
     return f" (at hypotheses {', '.join(f'{n} = {hyp[n]!r}' for n in names)})" if names else ""
 
 
-def check_markers(scene: SceneModel, cases, mesh_hyp) -> None:
+def check_markers(scene: SceneModel, cases, mesh_hyp, setup=None, compared=None, who="") -> None:
     """Refuse a scene none of whose marker placements (the observation hypotheses' defaults
-    and ends) puts every marker on the object, with the message a sweep gives."""
-    obs = [scene.hypothesis(n) for n in scene.observation_only]
-    base = scene.defaults()
+    and ends) puts every marker on the object, with the message a sweep gives; ``setup``:
+    hypothesis values a set-up of trials fixes (held), ``compared`` (n_obs,) bool: its markers."""
+    setup = setup or {}
+    obs = [scene.hypothesis(n) for n in scene.observation_only if n not in setup]
+    base = dict(scene.defaults(), **setup)
     placements = [base] + [dict(base, **{h.name: v}) for h in obs for v in (h.bounds or ()) if v != base[h.name]]
     last = None
     mesh = scene.mesh(dict(cases[0][0], **mesh_hyp))
     for hyp in placements:
         try:
-            scene.observation(scene.check(hyp), mesh)
+            scene.observation(scene.check(hyp), mesh, compared)
             return
         except ValueError as exc:
             last = exc
-    raise SceneCheckError("markers", markers_outside(last, len(placements)))
+    raise SceneCheckError("markers", who + markers_outside(last, len(placements)))
 
 
 def markers_outside(exc, tried: int) -> str:
@@ -265,16 +267,20 @@ def check_scene_file(scene: SceneModel) -> list:
     cases = scene_cases(scene)
     levels = check_levels(scene, mesh_given=False)
     meshes = {}
-    check_scene(scene, cases[:1], levels, meshes)
-    warnings = []
     defaults = cases[0][0]
     per_trial = set(scene.per_trial_names())
-    for t, own in scene.trial_hypotheses.items():      # each trial's own set-up is what its runs model
+    # each set-up the trials run: the defaults where some trial takes them, each trial's own
+    setups = scene.trial_setups(list(scene.trials), defaults) if per_trial else [({}, list(scene.trials))]
+    for vals, ts in setups:
         try:
-            check_scene(scene, [(scene.check(dict(defaults, **own)), 0.0)], levels, meshes)
+            check_scene(scene, [(scene.check(dict(defaults, **vals)), 0.0)], levels, meshes)
         except SceneCheckError as exc:
-            raise SceneCheckError(f"trials.{t}", f"trial {t}'s own set-up ("
-                                  + ", ".join(f"{k} = {v!r}" for k, v in own.items()) + f"): {exc}") from None
+            if not vals:
+                raise
+            own = scene.trial_hypotheses.get(ts[0])
+            raise SceneCheckError(f"trials.{ts[0]}" if own else exc.field,
+                                  f"{scene.setup_label(vals, ts)}: {exc}") from None
+    warnings = []
     for hyp, offset in cases[1:]:
         if any(hyp[k] != defaults[k] for k in per_trial):
             continue             # a value no trial takes: the trials' own are checked above
@@ -283,5 +289,8 @@ def check_scene_file(scene: SceneModel) -> list:
         except SceneCheckError as exc:
             at = ", ".join(f"{k} = {v!r}" for k, v in hyp.items() if v != defaults[k])
             warnings.append(f"at {at} (an end of its range) {exc}; a sweep reaching it is refused")
-    check_markers(scene, cases, levels[0])
+    labels = scene.labels()
+    for vals, ts in setups:
+        check_markers(scene, cases, levels[0], vals, np.array([t in ts for t, _ in labels]),
+                      f"{scene.setup_label(vals, ts)}: " if vals else "")
     return warnings

@@ -445,20 +445,21 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
     from .scene_check import SceneCheckError, check_levels, check_scene, spec_cases
 
     levels = check_levels(scene, any(k in values or k in hyps_fixed for k in scene.mesh_keys))
-    for t in sorted(trials):           # each trial's own set-up first, named as the scene file names it
-        own = scene.trial_hypotheses.get(t)
-        if not own:
-            continue
+    # each set-up the compared trials ran (one where no trial fixes its own, [trials.N]): the
+    # grid's cases at its values, named as the scene file names it where it is a trial's own
+    setups = scene.trial_setups(sorted(trials), fixed) if scene.trial_hypotheses else [({}, sorted(trials))]
+    for vals, ts in setups:
         try:
-            check_scene(scene, spec_cases(scene, dict(fixed, **own), values), levels)
+            check_scene(scene, spec_cases(scene, dict(fixed, **vals), values), levels)
         except SceneCheckError as exc:
-            raise SpecError(f"scene {scene_name!r}: trials.{t}: trial {t}'s own set-up ("
-                            + ", ".join(f"{k} = {v!r}" for k, v in own.items()) + f"): {exc}") from None
-    try:
-        check_scene(scene, spec_cases(scene, fixed, dict(values, **scene.trial_axes(sorted(trials), fixed))), levels)
-    except SceneCheckError as exc:
-        raise SpecError(f"scene {scene_name!r}: {exc}") from None
-    _check_markers_inside(scene, fixed, values, compared_mask, scene_name)
+            who = f"{scene.setup_label(vals, ts)}: " if vals else ""
+            at = f"trials.{ts[0]}: " if vals and scene.trial_hypotheses.get(ts[0]) else ""
+            raise SpecError(f"scene {scene_name!r}: {at}{who}{exc}") from None
+    labels = scene.labels()
+    for vals, ts in setups:
+        mine = compared_mask & np.array([t in ts for t, _ in labels])
+        _check_markers_inside(scene, dict(fixed, **vals), values, mine, scene_name,
+                              f"{scene.setup_label(vals, ts)}: " if vals else "")
     mesh_by_spec = any(k in values or k in hyps_fixed for k in scene.mesh_keys)
     # the error budgets follow the data: a fifth of the scene's reading step for the mesh, a tenth
     # of that for the time integration, unless the spec gives them
@@ -483,39 +484,44 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
     measured cost of a task, :func:`~sweep.engine.choices.plan_chunks`). Raise
     :class:`SpecError` where a check cannot be made. Seconds of FE work for a fine mesh
     (docs/accuracy.md, "Accuracy reached per point")."""
-    from .choices import (choose_form, choose_grid_mesh, choose_integration, choose_mesh, choose_time_step,
-                          plan_chunks)
+    from .choices import choose_form, choose_grid_mesh, choose_integration, choose_time_step, plan_chunks
 
     d = inp.data
     scene, model = inp.scene, d["model"]
     fixed, form, max_steps, dt_fraction = dict(d["fixed"]), d["form"], d["max_steps"], d["dt_fraction"]
-    # the checks cover every trial's own set-up ([trials.N]) as they cover a grid axis
-    values = dict(d["grid_values"], **scene.trial_axes(d["trials"], fixed))
+    values = d["grid_values"]
     time_budget = d["time_budget_mm"]
-    compared_mask = inp.compared_mask()
+    # every set-up the compared trials ran ([trials.N]; one where no trial fixes its own): each is
+    # planned as a sweep of its own (its trials compared), and the plan takes the most demanding
+    setups = _setups(inp, fixed)
     mesh_estimate = None
     if d["mesh_by_spec"]:
         mesh_reason = (f"set by the spec: its discretization error is not estimated (leave "
                        f"{', '.join(scene.mesh_keys)} to the engine for a checked choice)")
     else:
         try:
-            level, mesh_reason, mesh_estimate = choose_mesh(scene, fixed, values, compared_mask, model,
-                                                            budget_mm=d["mesh_budget_mm"])
+            level, mesh_reason, mesh_estimate = _choose_mesh(scene, setups, values, model, d["mesh_budget_mm"])
         except ValueError as exc:
             raise SpecError(f"hypotheses: the mesh check failed: {exc}") from exc
         if level is not None:
             fixed = dict(fixed, **scene.level_hyp(level))
+            setups = [(dict(fx, **scene.level_hyp(level)), m, who) for fx, m, who in setups]
     if form == "auto":
         try:
-            form, form_reason = choose_form(scene, model, values, fixed, compared_mask, max_steps, dt_fraction)
+            forms = [choose_form(scene, model, values, fx, m, max_steps, dt_fraction) for fx, m, _ in setups]
         except ValueError as exc:
             raise SpecError(f"hypotheses: the form check failed: {exc}") from exc
+        form, form_reason = next((f for f in forms if f[0] == "dynamic"), forms[0])
     else:
         form_reason = "set by the spec"
     try:
-        integ = choose_integration(scene, model, form, fixed, values, d["time_integration"])
+        integs = [choose_integration(scene, model, form, fx, values, d["time_integration"]) for fx, _, _ in setups]
     except ValueError as exc:
         raise SpecError(f"time_integration: {exc}") from None
+    # RK4 for all where any set-up needs it throughout; exact with RK4 where it does not apply
+    # (decided per group of points) where any needs it somewhere; else exact everywhere
+    integ = next((i for i in integs if i.integration == "rk4"), None) or \
+        next((i for i in integs if i.rk4_needed), integs[0])
     if not integ.rk4_needed:
         step_fraction, time_estimate = float(dt_fraction), None
         dt_reason = (f"no RK4 step to choose: every point is exact in time; the RK4 cross-checks run at "
@@ -526,23 +532,60 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
                      "(time_error_mm = false): its time error is not estimated")
     else:
         try:
-            step_fraction, dt_reason, time_estimate = choose_time_step(
-                scene, model, form, values, fixed, compared_mask, max_steps, dt_fraction, time_budget)
+            steps = [choose_time_step(scene, model, form, values, fx, m, max_steps, dt_fraction, time_budget)
+                     for fx, m, _ in setups]
         except ValueError as exc:
             raise SpecError(f"hypotheses: the time-step check failed: {exc}") from exc
+        k = min(range(len(steps)), key=lambda i: steps[i][0])         # the smallest step any set-up needs
+        step_fraction, dt_reason, time_estimate = steps[k]
+        if len(setups) > 1:
+            dt_reason += f" (the smallest any trial's set-up needs: {setups[k][2]})"
+    asked = d["grid_mesh"]
+    if len(setups) > 1 and asked == "coarse":
+        raise SpecError("grid_mesh: 'coarse' is not available where the scene's trials fix their own set-up "
+                        "([trials.N]); leave it 'auto' (the budget mesh) or 'budget'")
     try:
-        grid_mesh = choose_grid_mesh(scene, model, values, fixed, compared_mask, d["grid_mesh"], mesh_estimate,
+        grid_mesh = choose_grid_mesh(scene, model, values, setups[0][0], setups[0][1],
+                                     "budget" if len(setups) > 1 else asked, mesh_estimate,
                                      integ.rk4_needed, time_budget is not None)
     except ValueError as exc:
         raise SpecError(str(exc)) from None
+    per_trial = set(scene.per_trial_names())
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
     data.update(grid_level=grid_mesh.level, grid_mesh_reason=grid_mesh.reason)
-    data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in d["grid_values"]},
+    data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values and k not in per_trial},
                 form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,
-                warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, fixed, integ.cases))
+                warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, setups[0][0], integ.cases))
     spec = SweepSpec(data, input_digest=inp.digest)
     return spec if jobs is None else SweepSpec(data, inp.digest, plan_chunks(spec, jobs))
+
+
+def _setups(inp: SweepInput, fixed: dict) -> list:
+    """[(hypotheses, compared mask (n_obs,), words)]: each set-up the compared trials ran (their
+    own [trials.N] values; one entry, the spec's, where no trial fixes its own)."""
+    scene, mask = inp.scene, inp.compared_mask()
+    if not scene.trial_hypotheses:
+        return [(fixed, mask, "")]
+    labels = scene.labels()
+    return [(dict(fixed, **vals), mask & np.array([t in ts for t, _ in labels]), scene.setup_label(vals, ts))
+            for vals, ts in scene.trial_setups(inp.data["trials"], fixed)]
+
+
+def _choose_mesh(scene, setups, values, model, budget):
+    """(level, reason, estimate): :func:`~sweep.engine.choices.choose_mesh` of each set-up; with
+    several, the finest level any needs, its estimate the worst set-up's at that level."""
+    from .choices import choose_mesh
+
+    picks = [choose_mesh(scene, fx, values, m, model, budget_mm=budget) for fx, m, _ in setups]
+    if len(picks) == 1 or all(p[0] is None for p in picks):
+        return picks[0]
+    level = max((p[0] for p in picks if p[0] is not None), key=lambda lv: int(np.prod(lv)))
+    at = [p if p[0] == level else choose_mesh(scene, fx, values, m, model, level=level, budget_mm=budget)
+          for p, (fx, m, _) in zip(picks, setups)]
+    k = max(range(len(at)), key=lambda i: (at[i][2] or {}).get("error_mm", -1.0))
+    lv, reason, est = at[k]
+    return level, f"{reason} (the finest level any trial's set-up needs; the worst set-up: {setups[k][2]})", est
 
 
 def stored_plan(path, inp: SweepInput) -> SweepSpec | None:
@@ -638,7 +681,7 @@ def scale_warnings(scene, model, form, values, fixed, exact_cases=()):
             ", not E itself; hold E fixed, or measure a force"]
 
 
-def _check_markers_inside(scene, fixed, values, compared_mask, scene_name):
+def _check_markers_inside(scene, fixed, values, compared_mask, scene_name, who=""):
     """Refuse a sweep none of whose marker placements puts every compared marker on the object."""
     import itertools
 
@@ -662,7 +705,7 @@ def _check_markers_inside(scene, fixed, values, compared_mask, scene_name):
     from .scene_check import markers_outside
 
     # worded as ``scenes FILE`` words it (sweep.engine.scene_check.check_markers)
-    raise SpecError(f"scene {scene_name!r}: markers: {markers_outside(last, tried)}")
+    raise SpecError(f"scene {scene_name!r}: markers: {who}{markers_outside(last, tried)}")
 
 
 def _check_readings(scene, trials, compared_mask):

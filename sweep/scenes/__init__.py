@@ -88,7 +88,8 @@ def describe_scenes(paths=None) -> str:
                          + ", ".join(f"{k} = {v}" for k, v in own.items()))
         W, H = o["width_mm"], o["height_mm"]
         out = [i for i, (x, y) in enumerate(pos) if not (-1e-9 <= x <= W * (1 + 1e-12) and -1e-9 <= y <= H * (1 + 1e-12))]
-        lines.append("  initial marker positions (x, y) in mm, object frame, at the default hypotheses:")
+        lines.append("  initial marker positions (x, y) in mm, object frame, at the default hypotheses"
+                     + (" (each trial's own set-up where it has one)" if s.trial_hypotheses else "") + ":")
         for t in m.trials:
             lines.append(f"    trial {t}: " + ", ".join(f"#{k} ({x:.1f}, {y:.1f})" for (tt, k), (x, y)
                                                     in zip(m.labels, pos) if tt == t))

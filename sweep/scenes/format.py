@@ -777,8 +777,9 @@ def _trial_hypotheses(tables: dict, hyps: dict, markers) -> dict:
             if h is None:
                 _err(f"{w}.{name}", f"not a hypothesis of this scene (declared: {sorted(hyps)}); a trial's own "
                      "set-up gives values of hypotheses the fields reference")
-            if name in ("nx", "ny", "nz"):
-                _err(f"{w}.{name}", "the mesh is one for every trial; not a trial's set-up")
+            if name in ("nx", "ny", "nz", "pattern"):
+                _err(f"{w}.{name}", "the mesh (its cells and triangulation) is one for every trial; not a "
+                     "trial's set-up")
             try:
                 row[name] = h.check(v)
             except ValueError as exc:

@@ -722,9 +722,10 @@ def reference_markdown() -> str:
               "down (`x_mm = {hypothesis = \"weight_x_mm\"}` in the load, `weight_x_mm = 47.0` under "
               "`[trials.2]`), its mass, history or lift time, or its marker origin. Trial N's runs hold these "
               "values: they are known, never fitted, and a spec may neither sweep nor set them (it is refused, "
-              "naming the field). A trial that gives none takes the spec's value (or the default). Each value "
-              "must lie within its hypothesis' bounds or choices; mesh sizes are one for every trial. Every "
-              "trial's set-up is checked (scene physics, mesh, form, path and step) as a grid value would be, "
+              "naming the field). A trial that gives none takes the hypothesis' default. Each value "
+              "must lie within its hypothesis' bounds or choices; the mesh (cells, triangulation) is one for every trial. Every "
+              "compared trial's set-up is checked (scene physics, markers on the object) and planned (mesh, form, "
+              "path, step: the most demanding set-up's) as a sweep of its own, "
               "and each trial's markers come from its own set-up's run ([scenes](scenes.md#each-trials-own-set-up)).",
               ""]
     return "\n".join(lines)
