@@ -15,7 +15,8 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 LONGEST_FIRST = ("test_result_damage.py", "test_result_safety.py", "test_sweep.py", "test_compare.py",
                  "test_scene_pipeline.py", "test_scene_files.py", "test_commands.py", "test_cli.py",
                  "test_timeseries.py", "test_any_scene_analyses.py", "test_accuracy_control.py",
-                 "test_hostile_input.py", "test_analysis.py", "test_scene_3d.py", "test_figures.py",
+                 "test_hostile_input.py", "test_intervals.py", "test_analysis.py", "test_scene_3d.py",
+                 "test_figures.py",
                  "test_identifiability.py")
 
 
