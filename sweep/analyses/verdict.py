@@ -278,7 +278,11 @@ def markers_figure(rep, scene, amplify=3.0) -> Figure:
         h = scene.check({k: v for k, v in dict(rep.get("hypotheses", {}), **rep["params"]).items()
                          if k in {hh.name for hh in scene.hypotheses}})
         row = {lab: i for i, lab in enumerate(scene.labels())}
-        z = scene.marker_positions(h)[[row[tuple(lab)] for lab in rep["labels"]], 2] * 1e3
+        depth = scene.marker_positions(h)[:, 2] * 1e3
+        for t, own in scene.trial_hypotheses.items():      # each trial at its own set-up ([trials.N])
+            rows = [i for lab, i in row.items() if lab[0] == t]
+            depth[rows] = scene.marker_positions(scene.check(dict(h, **own)))[rows, 2] * 1e3
+        z = depth[[row[tuple(lab)] for lab in rep["labels"]]]
     ns = len(rep["states"])
     shown = np.unique(np.round(np.linspace(0, ns - 1, min(ns, MAX_MAPS))).astype(int))
     circ = rep["resolution"] * amplify
