@@ -121,8 +121,8 @@ def test_run_warns_but_runs_where_the_design_identifies_fewer_parameters_than_th
     assert run_sweep.main(["run", str(ROOT / "specs" / "indent_hold.toml"), "--out", str(out), "--jobs", "1",
                            "--quiet"]) == 0
     err = capsys.readouterr().err
-    assert "warning: design check: this design identifies nu of the 4 parameters the grid varies, not E, C_ela, " \
-           "C_vis" in err and f"run_sweep.py design {ROOT / 'specs' / 'indent_hold.toml'}" in err
+    assert "warning: design check: this design identifies with the readings its data hold nu of the 4 " \
+           "parameters the grid varies, not E, C_ela, C_vis" in err and f"run_sweep.py design {ROOT / 'specs' / 'indent_hold.toml'}" in err
     assert out.exists()
     assert run_sweep.main(["run", str(ROOT / "specs" / "indent_hold.toml"), "--out", str(tmp_path / "b.h5"),
                            "--jobs", "1", "--quiet", "--no-design-check"]) == 0
@@ -137,3 +137,28 @@ def test_the_design_command_prints_the_check_and_the_suggestions(capsys):
     assert "identifies nu of the 4 parameters the grid varies; not E, C_ela, C_vis" in out
     assert "what would identify them" in out and "measure the indenter's force" in out
     assert run_sweep.main(["design", str(ROOT / "specs" / "indent_hold.toml"), "--corners", "-1"]) == 2
+
+
+def test_the_check_at_a_runs_start_counts_the_readings_the_data_hold(studies):
+    """A marker file of planned frames whose readings are still empty (one placeholder): the
+    design command (every frame counted as read) finds what the plan would identify, the run's
+    check (the readings the data hold) what the run can fit: less, and says so."""
+    import tomllib
+
+    from sweep.engine.spec import plan, read_spec
+
+    inp = studies["snapshot"]
+    spec = design.design_spec(inp)
+    times = np.linspace(1.0, 12.0, 12)
+    src = design.variant_source(spec["scene_source"], times=times)
+    raw = tomllib.loads(src["toml"])
+    files = dict(src["files"], **{raw["markers"]["file"]: design.marker_template(spec.scene, times)})
+    from sweep.scenes.format import parse_scene
+
+    planned = parse_scene(src["toml"], None, files).source
+    pspec = plan(read_spec(design._raw_of(inp.data), scene_source=planned))
+    every = design.check(pspec, max_corners=0)
+    held = design.check_spec(pspec, max_corners=0)
+    assert every.identified.all() and not every.data_readings
+    assert held.data_readings and held.identified.sum() < every.identified.sum()
+    assert "with the readings its data hold" in design.warning(held)

@@ -82,6 +82,8 @@ class Design:
     suggestions: list = field(default_factory=list)
     mesh_note: str = "the coarsest mesh"
     metric: str = "rms"
+    data_readings: bool = False
+    ranges: dict = field(default_factory=dict)       # {name: grid range in fit coordinates}
 
     @property
     def centre(self) -> FitInterval:
@@ -203,11 +205,13 @@ def _mesh_note(spec) -> str:
     return f"{where} mesh ({cells})"
 
 
-def check(spec, max_corners: int = MAX_CORNERS) -> Design:
+def check(spec, max_corners: int = MAX_CORNERS, data_readings: bool = False) -> Design:
     """The design check of a planned spec (on the mesh it names: :func:`check_spec` and
-    :func:`design_spec` put it on the coarsest level unless the spec fixes the mesh)."""
+    :func:`design_spec` put it on the coarsest level unless the spec fixes the mesh), every
+    frame of the marker file counted as read, or (``data_readings``) only the readings its data
+    hold (what a run will fit)."""
     t0 = time.perf_counter()
-    readings = every_reading(spec)
+    readings = np.isfinite(spec.scene.measured()) if data_readings else every_reading(spec)
     points = design_points(spec.axes(), max_corners if swept_continuous(spec.axes()) else 0)
     cases = [DesignCase(label, p, interval_at(spec, p, readings)) for label, p in points]
     c = cases[0].interval
@@ -217,9 +221,18 @@ def check(spec, max_corners: int = MAX_CORNERS) -> Design:
     d = Design(tuple(c.names), tuple(c.log), cases, np.asarray(c.identified, dtype=bool), everywhere, {},
                {k: spec["hypotheses"].get(k) for k in scene.mesh_keys}, int(c.n_residuals),
                len(scene.state_names), time.perf_counter() - t0, mesh_note=_mesh_note(spec),
-               metric=spec["metric"])
+               metric=spec["metric"], data_readings=data_readings, ranges=_ranges(spec))
     d.reasons = _reasons(spec, d)
     return d
+
+
+def _ranges(spec) -> dict:
+    """{parameter: its grid axis' range in the fit's coordinates (ln for moduli, viscosities)}."""
+    out = {}
+    for n in swept_continuous(spec.axes()):
+        lo, hi = float(min(spec.axes()[n])), float(max(spec.axes()[n]))
+        out[n] = math.log(hi / lo) if n in LOG_PARAMETERS and lo > 0 else hi - lo
+    return out
 
 
 def _reasons(spec, d: Design) -> dict:
@@ -379,8 +392,10 @@ def report_lines(d: Design) -> list:
     c = d.centre
     lines = []
     where = "the grid's centre" + (f" and {len(d.cases) - 1} corners" if len(d.cases) > 1 else "")
-    lines.append(f"design check: {len(d.cases)} point(s) ({where}) on {d.mesh_note}, {d.n_readings} readings "
-                 f"({d.n_frames} frame(s)), {d.seconds:.1f} s")
+    lines.append(f"design check: {len(d.cases)} point(s) ({where}) on {d.mesh_note}, {d.n_readings} marker "
+                 f"coordinates read ({d.n_frames} frame(s), " + ("the readings the data hold" if d.data_readings else
+                                                                "every frame of the marker file counted as read")
+                 + f"), {d.seconds:.1f} s")
     if d.metric != "rms":
         lines.append(f"  (the spec's metric is {d.metric!r}, not least squares: these intervals are a least-squares "
                      "fit's, a guide to what the design can identify)")
@@ -396,13 +411,18 @@ def report_lines(d: Design) -> list:
             continue
         span = ""
         se = [fi.se[i] for fi in done if fi.identified[i]]
+        rng = d.ranges.get(n, math.inf)
         if se:
             lo, hi = min(se), max(se)
             span = (f" (x/ {math.exp(Z95 * lo):.3g} to x/ {math.exp(Z95 * hi):.3g} over the corners)" if c.log[i] else
                     f" (+/- {Z95 * lo:.3g} to {Z95 * hi:.3g} over the corners)")
+            wide = sum(2 * Z95 * v > rng for v in se)
+            if wide:
+                span += f"; wider than the grid's range at {wide} of {len(se)} corners: not pinned there"
         if not d.everywhere[i]:
             span += f"; not identified at {sum(not fi.identified[i] for fi in done)} of {len(done)} corners"
-        lines.append(f"    {n}: expected 95 % interval {_interval_words(n, c, i)} at the centre" + span)
+        pinned = "" if 2 * Z95 * c.se[i] <= rng else " (wider than the grid's range: not pinned)"
+        lines.append(f"    {n}: expected 95 % interval {_interval_words(n, c, i)} at the centre{pinned}" + span)
     for combo in _combinations(c):
         lines.append(f"    fixed in combination only: {combo}")
     by_reason = {}
@@ -434,8 +454,9 @@ def warning(d: Design, command: str = "run_sweep.py design SPEC") -> str | None:
     ident = [n for n, ok in zip(d.names, d.identified) if ok]
     why = "; ".join(dict.fromkeys(f"{n}: {d.reasons[n]}" if len(set(d.reasons.values())) > 1 else d.reasons[n]
                                   for n in d.unidentified))
-    return (f"design check: this design identifies {_names(ident)} of the {len(d.names)} parameters the grid "
-            f"varies, not {_names(d.unidentified)} ({why}); `{command}` says what would")
+    held = " with the readings its data hold" if d.data_readings else ""
+    return (f"design check: this design identifies{held} {_names(ident)} of the {len(d.names)} parameters the "
+            f"grid varies, not {_names(d.unidentified)} ({why}); `{command}` says what would")
 
 
 def check_spec(spec, max_corners: int = MAX_CORNERS) -> Design:
@@ -450,7 +471,7 @@ def check_spec(spec, max_corners: int = MAX_CORNERS) -> Design:
         s = spec if lv is None else on_mesh(spec, scene.level_hyp(lv))
         if lv is not None:
             s.data["design_mesh"] = "the coarsest" if k == 0 else "the next finer"
-        d = check(s, max_corners)
+        d = check(s, max_corners, data_readings=True)
         if not d.centre.reason.startswith("the design point was not simulated"):
             return d
         last = d

@@ -613,10 +613,14 @@ def _fit_table(path) -> str:
         if flagged:
             lines.append("* on a grid edge (the fit may be limited by the grid, not the data; widen that axis):")
             for target, kind, sides in flagged:
+                d = read_interval(f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"])
+                unident = {n for n, ok in zip(d["parameters"], d["identified"]) if not ok} \
+                    if d is not None and not d["reason"] else set()
                 lines.append(f"  {target} {kind}: " + ", ".join(
                     f"{n} at its {side} edge {min(axes[n]) if side == 'lower' else max(axes[n]):g}"
                     + (f" {units.get(n, '')}" if units.get(n) else "")
-                    + f" (extend it {'below' if side == 'lower' else 'above'})" for n, side in sides))
+                    + (" (not identified by the data: a wider axis will not pin it)" if n in unident else
+                       f" (extend it {'below' if side == 'lower' else 'above'})") for n, side in sides))
         scene = scene_model(spec_raw["scene_source"])
         lines += _per_frame_lines(f, spec_raw, scene)
         pub = scene.scene.published

@@ -338,11 +338,12 @@ def _fixed_combinations(V_kept, identified, span) -> list:
 
 
 def combination_text(row, names, log) -> str:
-    """sum_i c_i x_i as 'ln E + 0.36 ln C_ela - 0.2 nu' (terms with |c| >= 0.005; a unit
-    coefficient unwritten)."""
-    terms = [(c, ("ln " if lg else "") + n) for c, n, lg in zip(row, names, log) if abs(c) >= 0.005]
+    """sum_i c_i x_i as 'ln E + 0.36 ln C_ela - 0.002 nu' (terms with |c| >= 1e-4, small ones
+    too: a combination nearly along one axis still involves the others; a unit coefficient
+    unwritten)."""
+    terms = [(c, ("ln " if lg else "") + n) for c, n, lg in zip(row, names, log) if abs(c) >= 1e-4]
     out = ""
     for k, (c, x) in enumerate(terms):
-        mag = "" if abs(abs(c) - 1) < 5e-3 else f"{abs(c):.2g} "
+        mag = "" if abs(abs(c) - 1) < 5e-5 else f"{abs(c):.2g} "
         out += (("-" if c < 0 else "") if k == 0 else (" - " if c < 0 else " + ")) + mag + x
     return out
