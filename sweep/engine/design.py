@@ -528,11 +528,7 @@ def plan_design(inp, spec, d: Design, names=None, n_frames=None, until=None, lif
     T0 = _window(spec)
     until = float(until) if until is not None else 2 * T0
     n_frames = int(n_frames) if n_frames is not None else max(2, d.n_frames)
-    axes = spec.axes()
-    span = {}
-    for n in d.names:
-        lo, hi = float(min(axes[n])), float(max(axes[n]))
-        span[n] = math.log(hi / lo) if n in LOG_PARAMETERS and lo > 0 else (hi - lo)
+    span = d.ranges or _ranges(spec)
     lifts = [None] if lift is None else [None] + list(np.linspace(float(lift[0]), float(lift[1]), 5))
     centre = d.cases[0].params
     source = inp.data["scene_source"]
