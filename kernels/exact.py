@@ -224,8 +224,101 @@ def _history(profile, model, t, E, C_ela, C_vis):
     return H
 
 
+def relaxation_parts(model: str, E, C_ela=0.0, C_vis=np.inf):
+    """The 1D relaxation modulus G(tau) = G1 exp(-c tau) + eta delta(tau) of each model, as
+    (G1 (Pa), c (1/s), eta (Pa s)) arrays (P,): the stress under a unit strain step (J * dG = 1).
+
+    * elastic: G = E (G1 = E, c = 0, eta = 0);
+    * Maxwell (E in series with C, passed as C_vis): G = E exp(-E tau / C);
+    * three-element (Kelvin E || C_ela in series with C_vis): with S = C_ela + C_vis,
+      G1 = E C_vis^2 / S^2, c = E / S, eta = C_ela C_vis / S (no instantaneous elasticity:
+      a strain step is an impulse eta delta). C_vis = inf gives the Kelvin solid (G1 = E, c = 0,
+      eta = C_ela), C_ela = 0 the Maxwell model.
+    From 1 / (s J(s)) = C_vis s (E + C_ela s) / (E + S s) by partial fractions."""
+    E, C_ela, C_vis = (np.atleast_1d(np.asarray(x, dtype=np.float64)) for x in (E, C_ela, C_vis))
+    P = max(E.size, C_ela.size, C_vis.size)
+    E, C_ela, C_vis = (np.broadcast_to(x, (P,)).astype(np.float64) for x in (E, C_ela, C_vis))
+    fin = np.isfinite(C_vis)
+    if model == "elastic":
+        return E.copy(), np.zeros(P), np.zeros(P)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        if model == "maxwell":
+            return E.copy(), np.where(fin, E / C_vis, 0.0), np.zeros(P)
+        S = C_ela + C_vis
+        w = np.where(fin, C_vis / S, 1.0)                   # C_vis / S, 1 for the Kelvin solid
+        return E * w * w, np.where(fin, E / S, 0.0), C_ela * w
+
+
+def relaxation_history(profile, model, t, E, C_ela=0.0, C_vis=np.inf):
+    """(G * d psi)(t) (n_t, P) (Pa per unit strain): the 1D stress under the strain history
+    ``psi`` (a piecewise-linear profile with jumps, acting from t = 0), in closed form. The
+    viscous impulse part eta psi'(t) takes the right-hand slope (the convention of
+    :meth:`~kernels.constraints.PiecewiseLinear.slope` and of the RK4 paths' output times).
+    The force of a prescribed displacement on the exact path: its multiplier at E = 1 Pa times
+    this (module docstring)."""
+    G1, c, eta = relaxation_parts(model, E, C_ela, C_vis)
+    t = np.atleast_1d(np.asarray(t, dtype=np.float64))[:, None]
+    tt = np.asarray(profile.times, dtype=np.float64)
+    vv = np.asarray(profile.values, dtype=np.float64)
+    G = lambda tau: G1 * np.exp(-c * np.maximum(tau, 0.0))
+    R = profile(0.0) * G(t)                               # a jump from rest at t = 0
+    for k in range(len(tt) - 1):
+        a, b = tt[k], tt[k + 1]
+        if b == a:
+            if a > 0:
+                R = R + np.where(t >= a, vv[k + 1] - vv[k], 0.0) * G(t - a)
+            continue
+        if b <= 0:
+            continue
+        a = max(a, 0.0)
+        s = (vv[k + 1] - vv[k]) / (tt[k + 1] - tt[k])
+        m = np.minimum(t, b)
+        dur = np.maximum(m - a, 0.0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            # int_a^m G1 exp(-c (t - r)) dr = G1 exp(-c (t - m)) (1 - exp(-c (m - a))) / c
+            part = np.where(c > 0, -np.expm1(-c * dur) / np.where(c > 0, c, 1.0), dur)
+        R = R + s * np.where(t > a, G1 * np.exp(-c * np.maximum(t - m, 0.0)) * part, 0.0)
+        R = R + s * eta * ((t >= a) & (t < b))          # the impulse part on the ramp
+    return R
+
+
+def reactions_in_closed_form(problem: FEProblem, names) -> tuple:
+    """(True, '') if :func:`simulate_exact` gives the forces of the constraint groups ``names``,
+    else (False, why): one phase, or one release that lifts every named group (its force is 0
+    after it). Constraints added later, or a named group that outlives a release, carry memory
+    terms the closed form here does not hold."""
+    names = tuple(names)
+    if not names:
+        return True, ""
+    phases = problem.schedule.phases
+    if len(phases) == 1:
+        return True, ""
+    release = _release(problem.schedule)
+    if release is None:
+        return False, "the constraint set changes other than by one release"
+    kept = {g.name for g in phases[1][1].groups}
+    left = [nm for nm in names if nm in kept]
+    if left:
+        return False, f"{left} outlive the release at t = {release[0]:g} s"
+    return True, ""
+
+
+def reaction_rows(schedule, names) -> list:
+    """Per constraint phase, the (n_reactions, m_phase) matrix that sums each named group's
+    multipliers (zero rows where a group is not active in that phase)."""
+    out = []
+    for _, cs in schedule.phases:
+        C = np.zeros((len(names), cs.n_constraints))
+        for r, g in _rows(cs):
+            for i, nm in enumerate(names):
+                if g.name == nm:
+                    C[i, r:r + g.A.shape[1]] = 1.0
+        out.append(C)
+    return out
+
+
 def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=None,
-                   divergence_limit: float | None = None, load_column=None) -> SimulationResult:
+                   divergence_limit: float | None = None, load_column=None, reactions=()) -> SimulationResult:
     """The quasi-static response of every point in closed form in time (see module docstring).
 
     A point whose displacement anywhere in the mesh exceeds ``divergence_limit`` (m,
@@ -238,10 +331,20 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
         default column q (or the single column). Points sharing a column and a Poisson
         ratio share one static solve: a sweep of many materials over a few load positions
         costs one solve per (position, nu), the rest is the closed-form H(t) per point.
+    reactions : sequence of str
+        Constraint group names whose forces are returned in ``reaction`` (see
+        :func:`~kernels.problem.simulate`): with Lam = sum_c mu_c chi_c(t) the static
+        multipliers at E = 1 Pa, lam = G * d Lam, so a load contributes mu_l phi_l(t) (G * dH_l is
+        its profile) and a prescribed group mu_g (G * d psi_g)(t) (:func:`relaxation_history`).
+        Refused where :func:`reactions_in_closed_form` says no.
     """
     ok, why = correspondence_applies(problem, materials, "quasi_static")
     if not ok:
         raise ValueError(f"the correspondence principle does not apply: {why}")
+    reactions = tuple(reactions)
+    ok, why = reactions_in_closed_form(problem, reactions)
+    if not ok:
+        raise ValueError(f"the forces of {list(reactions)} have no closed form here: {why}")
     t_out = np.atleast_1d(np.asarray(t_out, dtype=np.float64))
     P = materials.n_points
     n = problem.mesh.n_dofs
@@ -269,6 +372,8 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
     release = _release(problem.schedule)
     psi = {id(g): np.array([g.profile(t) for t in t_out]) for _, _, g in pushed}
     obs_rows = np.arange(n_obs)
+    rows_of = reaction_rows(problem.schedule, reactions)
+    reaction = np.zeros((t_out.size, len(reactions), P))
     for nu_val in np.unique(nu):
         sel = np.flatnonzero(nu == nu_val)
         cols, inv = np.unique(column[sel], return_inverse=True)     # the static solves needed
@@ -285,19 +390,30 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
             m = cs.n_constraints
             acc = np.zeros((ti.size, n_obs, sel.size))
             parts = []
+            C = rows_of[p]
+            force = reactions and (p == 0 or release is None)     # released: the named groups carry 0
             for ld, H_l in zip(problem.loads, H):
-                u1, _ = kkt.solve(_columns(ld.f0, cols), np.zeros((m, cols.size)), scale=mu1)   # E = 1 Pa
+                u1, lam = kkt.solve(_columns(ld.f0, cols), np.zeros((m, cols.size)), scale=mu1)   # E = 1 Pa
                 o1 = u1 if observe is None else observe @ u1                    # (n_obs, n_cols)
                 acc += o1[:, inv][None] * H_l[ti][:, None, :]
                 parts.append((u1, inv, H_l[ti]))
+                if force:              # a load's multipliers follow its profile (G * dH_l = phi_l)
+                    phi = np.array([ld.profile(t) for t in t_out[ti]])
+                    reaction[np.ix_(ti, np.arange(len(reactions)), sel)] += \
+                        (C @ lam)[:, inv][None] * phi[:, None, None]
             # displacement control: each prescribed group's elastic field, the same for every material
             for _, r, g in (x for x in pushed if x[0] == p):
                 c = np.zeros((m, cols.size))
                 c[r:r + g.A.shape[1]] = -_columns(g.b0, cols)       # -A^T u = c: A^T v = b0
-                v, _ = kkt.solve(np.zeros((n, cols.size)), c)
+                v, lam = kkt.solve(np.zeros((n, cols.size)), c, scale=mu1)
                 ov = v if observe is None else observe @ v
                 acc += ov[:, inv][None] * psi[id(g)][ti][:, None, None]
                 parts.append((v, inv, np.repeat(psi[id(g)][ti][:, None], sel.size, axis=1)))
+                if force:              # the elastic reaction at E = 1 Pa times G * d psi_g
+                    Rg = relaxation_history(g.profile, materials.model, t_out[ti], materials.E[sel],
+                                            materials.C_ela[sel], materials.C_vis[sel])
+                    reaction[np.ix_(ti, np.arange(len(reactions)), sel)] += \
+                        (C @ lam)[:, inv][None] * Rg[:, None, :]
             if release is not None and p == 1:
                 # a release: the constraints lifted at t1 keep acting through the material's memory,
                 # each phase-0 component's released multipliers with its own time function
@@ -327,13 +443,14 @@ def simulate_exact(problem: FEProblem, materials: MaterialBatch, t_out, observe=
                 peak[sel] = np.maximum(peak[sel], _peak(parts))
     unstable = ~(peak <= limit)
     u[:, :, unstable] = np.nan
+    reaction[:, :, unstable] = np.nan
     status = np.where(unstable, "unstable", "ok").astype(object)
     reason = [f"left small strain: |u| reached {peak[q]:.3g} m > {limit:.3g} m (the divergence limit, "
               "default the object's size): the material is too soft for this load" if unstable[q] else ""
               for q in range(P)]
     nan = np.full(P, np.nan)
     return SimulationResult(t_out, u, status, reason, np.full(P, -1), nan, np.full(P, np.inf), nan, nan,
-                            np.zeros(P), np.zeros(P, dtype=np.int64))
+                            np.zeros(P), np.zeros(P, dtype=np.int64), reaction=reaction)
 
 
 def _rows(cs):

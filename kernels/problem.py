@@ -22,7 +22,7 @@ from .constraints import ConstraintSchedule, Load
 from .elements import ConnectionOperator, lumped_mass
 from .integrators import (DYN_ELASTIC, DYN_VISCO, N_BLOCKS, QS_ELASTIC, QS_FLOW,
                           QS_MAXWELL, RK4_IMAG_LIMIT, RK4_REAL_LIMIT, Coefficients, Operators,
-                          Phase, Segment, StepGuard, _equilibrium, _rk4_segment,
+                          Phase, Segment, StepGuard, _equilibrium, _rhs, _rk4_segment,
                           rk4_stable_steps, workspace)
 from .kkt import KKTFactorization, StaticKKT, nested_dissection_order
 from .materials import MaterialBatch
@@ -280,6 +280,10 @@ class SimulationResult:
     n_steps : (n_points,) number of RK4 steps taken.
     subspace_dim : (n_points,) size r of the invariant subspace RK4 ran in (0: the full state); see
         :mod:`kernels.subspace`.
+    reaction : (n_out, n_reactions, n_points) the forces of the constraint groups named in
+        ``reactions`` (N): each the sum of its group's multipliers, the force the constraint applies
+        to the body along its constrained directions (for nodes pushed along one axis, the total
+        along +axis); 0 where the group is not active; NaN for unstable points.
     """
 
     t: np.ndarray
@@ -294,10 +298,13 @@ class SimulationResult:
     drift: np.ndarray
     n_steps: np.ndarray
     subspace_dim: np.ndarray | None = None
+    reaction: np.ndarray | None = None
 
     def __post_init__(self):
         if self.subspace_dim is None:
             self.subspace_dim = np.zeros(np.asarray(self.status).shape[0], dtype=np.int64)
+        if self.reaction is None:
+            self.reaction = np.zeros((np.size(self.t), 0, np.asarray(self.status).shape[0]))
 
     @property
     def ok(self) -> np.ndarray:
@@ -389,7 +396,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
              *, dt=None, omega=None, observe=None, on_unstable: str = "raise",
              safety: float = 0.5, divergence_limit: float | None = None,
              enforce_stability: bool = True, max_steps: int = 1_000_000,
-             substeps: int = 1, subspace: bool = True) -> SimulationResult:
+             substeps: int = 1, subspace: bool = True, reactions=()) -> SimulationResult:
     """Integrate a batch of parameter points through ``problem`` with fixed-step RK4.
 
     Parameters
@@ -436,6 +443,12 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         Integrate the quasi-static systems in their invariant subspace where it closes and pays
         (:mod:`kernels.subspace`): the same RK4 steps, the same discrete solution to round-off, at
         O(r^2) a step. False: always the full state (benchmarks, the cross-check).
+    reactions : sequence of str
+        Constraint group names (:class:`~kernels.constraints.ConstraintGroup` ``name``; groups of
+        one name are summed) whose forces are returned in ``reaction``: at every output time the
+        multipliers lam of the system's own KKT solve there (``K u - A lam = f`` quasi-static
+        elastic and Maxwell; the velocity-level solve of the flowing forms, the CSM's correction
+        included; ``M dv/dt - A lam = f - K u`` dynamic), one extra solve per output time.
     """
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
@@ -485,6 +498,13 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     k, eta, alpha, g, c2 = materials.part_coefficients()
     n_obs = problem.mesh.n_dofs if observe is None else observe.shape[0]
     u_out = np.empty((t_out.size, n_obs, P))
+    reactions = tuple(reactions)
+    unknown = sorted(set(reactions) - {g.name for _, cs in problem.schedule.phases for g in cs.groups})
+    if unknown:
+        raise ValueError(f"reactions {unknown}: no constraint group of that name")
+    from .exact import reaction_rows
+    react = ReactionOutput(reaction_rows(problem.schedule, reactions),
+                           np.zeros((t_out.size, len(reactions), P))) if reactions else None
     unstable = np.zeros(P, dtype=np.bool_)
     drift = np.zeros(P)
     n_steps = np.zeros(P, dtype=np.int64)
@@ -509,7 +529,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                                                 else np.ones(cols.size))
         coef = Coefficients(*(np.ascontiguousarray(a) for a in
                               (k[:, cols], eta[:, cols], alpha[:, cols], g[:, cols], s, om[cols])))
-        outputs = BatchOutputs(u_out, unstable, drift, n_steps)
+        outputs = BatchOutputs(u_out, unstable, drift, n_steps, react)
         batch = BatchInputs(problem, kd, r, cols, coef)
         if subspace:
             cols = _run_reduced(batch, h, t_out, observe, limit, outputs, substeps, sub_dim)
@@ -528,11 +548,14 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                f"(the divergence limit, default the object's size) with dt = {dts[q]:.4g} s "
                f"(estimated stable limit {dt_stable[q]:.4g} s)") if unstable[q] else "" for q in range(P)]
     u_out[:, :, unstable | refused] = np.nan
+    reaction = react.value if react is not None else None
+    if reaction is not None:
+        reaction[:, :, unstable | refused] = np.nan
     if on_unstable == "raise" and unstable.any():
         q = int(np.flatnonzero(unstable)[0])
         raise UnstableError(f"point {q} of {P}: {reason[q]}")
     return SimulationResult(t_out, u_out, status, reason, kind, dts, dt_stable, rho, om,
-                            drift, n_steps, sub_dim)
+                            drift, n_steps, sub_dim, reaction)
 
 
 class BatchInputs:
@@ -587,6 +610,13 @@ class BatchInputs:
         return Segment(f, fd, b, bd)
 
 
+class ReactionOutput(NamedTuple):
+    """Where :func:`simulate` gathers the named constraint groups' forces."""
+
+    rows: list             # per phase (n_reactions, m_phase): sums each group's multipliers
+    value: np.ndarray      # (n_out, n_reactions, P) the forces (N)
+
+
 class BatchOutputs(NamedTuple):
     """The arrays :func:`simulate` fills, over all P points; each batch writes its columns."""
 
@@ -594,6 +624,27 @@ class BatchOutputs(NamedTuple):
     unstable: np.ndarray   # (P,) bool
     drift: np.ndarray      # (P,) largest constraint residual |A^T u - b| (m)
     n_steps: np.ndarray    # (P,) int64 RK4 steps taken
+    reaction: ReactionOutput | None = None
+
+
+def _record_reaction(batch: BatchInputs, out: BatchOutputs, i: int, phase: int, t: float, Y, solved: bool):
+    """The named groups' forces at output ``i`` (time t, constraint phase ``phase``) from the full
+    state Y (n_blocks, n, P) of the batch's points: the multipliers of the KKT solve the system
+    makes at that state (``solved``: the equilibrium solve of QS_MAXWELL / QS_ELASTIC was just made
+    in the phase's work arrays), scaled back by the point's KKT scale."""
+    if out.reaction is None:
+        return
+    kd, coef = batch.kind, batch.coef
+    _, ph = batch.phase(phase)
+    n = batch.problem.mesh.n_dofs
+    if not solved:
+        seg = batch.segment(phase, t)
+        if kd in (QS_MAXWELL, QS_ELASTIC):
+            _equilibrium(ph, coef, seg, 0.0, Y[0], Y[-1], kd == QS_MAXWELL, np.empty((n, batch.cols.size)))
+        else:
+            _rhs(kd, 0.0, Y, np.empty_like(Y), ph, coef, seg)
+    lam = ph.work.rhs[n:] * coef.scale[None, :]
+    out.reaction.value[i][:, batch.cols] = out.reaction.rows[phase] @ lam
 
 
 def _run_batch(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs, substeps=1):
@@ -620,8 +671,10 @@ def _run_batch(batch: BatchInputs, h, t_out, observe, limit, out: BatchOutputs, 
             # the same small-strain limit as the integrated forms: an equilibrium is not
             # stepped, so it is checked where it is computed (E -> 0 gives |u| -> infinity)
             uns[:] |= ~(np.abs(u).max(axis=0) <= limit)
+            _record_reaction(batch, out, i, phase, t, Y, True)
         else:
             u = Y[0]
+            _record_reaction(batch, out, i, phase, t, Y, False)
         out.u[i][:, cols] = u if observe is None else observe @ u
 
     sched = problem.schedule
@@ -715,6 +768,10 @@ def _integrate_reduced(batch: BatchInputs, red, segs, t_out, observe, limit, out
         i = out_index.get(float(t))
         if i is None:
             return
+        if out.reaction is not None:      # the forces from the full state, expanded (one solve)
+            Yf = np.empty((nb_, n, P))
+            _expand(V, a * red.scale, Yf)
+            _record_reaction(batch, out, i, phase, t, Yf, False)
         if kd != QS_MAXWELL and observe is not None:
             # the observed displacements straight from the reduced state: (observe Vu) (scale a)
             u_obs = np.empty((obs_V.shape[0], 1, P))
