@@ -181,6 +181,8 @@ def _cmd_run(args) -> int:
         if spec.data.get("integration_reason"):
             print(f"time: {spec['integration_reason']}")
         print(f"mesh: {spec['mesh_reason']}")
+        if spec.data.get("force_mesh_error"):
+            print(f"forces: {spec['force_mesh_error']['reason']}")
         if spec.data.get("grid_level"):
             print(f"grid mesh: {spec['grid_mesh_reason']}")
         print(f"step: {spec['dt_reason']}")

@@ -146,7 +146,9 @@ def plot_best_fits(path, png) -> str:
     measured (black) and simulated displacements: the best joint fit (red) and the trial's
     own best fit (blue). For time series (three or more states) a second and third row show
     each marker's x and y displacement against time, measured (dots) and fitted (lines, the
-    trial's own best fit; a missing reading leaves a gap).
+    trial's own best fit; a missing reading leaves a gap). A scene with measured forces adds a
+    row: each trial's force records against time, measured (dots) and fitted (lines); the fits'
+    legend then gives their combined misfit (markers and forces, mm of marker reading error).
     """
     with h5py.File(path, "r") as f:
         spec = json.loads(f.attrs["spec_json"])
@@ -157,7 +159,15 @@ def plot_best_fits(path, png) -> str:
         markers = json.loads(f["markers"].attrs["compared_markers"])
         states = f["markers"].attrs["state_names"].split(",")
         names = list(spec["grid_values"])
-        fits = {k: v[:3] + (_params(v[3], v[4], names),) for k, v in _fits(f, meas).items()}
+        raw = _fits(f, meas)
+        fits = {k: v[:3] + (_params(v[3], v[4], names),) for k, v in raw.items()}
+        # measured forces ([forces]): the readings and each fit's forces, for a force-time panel per trial
+        forced = "forces" in f
+        if forced:
+            f_times = f["forces/times_s"][:]
+            f_meas = f["forces/measured_N"][:]
+            f_series = [tuple(x.decode().split(":", 1)) for x in f["forces/series"][:]]
+            f_fit = {k: v[3]["force_N"][v[4]] for k, v in raw.items() if "force_N" in v[3]}
         model = f.attrs["model"]
     n_states = meas.shape[0]
     series = n_states >= SERIES_STATES
@@ -165,10 +175,11 @@ def plot_best_fits(path, png) -> str:
     # trajectories of every marker in x and y
     maps = [(t, s) for t in trials for s in ([n_states - 1] if series else range(n_states))]
     ncol = len(trials) if series else len(maps)
-    rows = 3 if series else 1
+    rows = (3 if series else 1) + (1 if forced else 0)
     # constrained layout leaves room for the legends outside the axes (under the maps, right of the series)
-    fig = Figure(figsize=(5.6 * ncol + (1.0 if series else 0.0), 4.3 + (5.6 if series else 0.0)),
-                 layout="constrained")
+    fig = Figure(figsize=(5.6 * ncol + (1.0 if series or forced else 0.0),
+                          4.3 + (5.6 if series else 0.0) + (2.8 if forced else 0.0)), layout="constrained")
+    what = "misfit" if forced else "RMS"          # with forces: the combined misfit (table, docs/results.md)
     FigureCanvasAgg(fig)
     held = {k: v for k, v in spec["hypotheses"].items() if isinstance(v, str) and k != "pattern"}
     fig.suptitle(f"sweep {spec['name']!r}: {model} model, {spec['form'].replace('_', '-')} form"
@@ -200,10 +211,10 @@ def plot_best_fits(path, png) -> str:
         ax.plot(p0[:, 0], p0[:, 1], "o", color="0.6", ms=4, label="markers, initial")
         arrows = [("measured", meas[s, cols], "k")]
         if "joint" in fits:
-            arrows.append((f"joint fit ({fits['joint'][2]}, RMS {fits['joint'][1]:.2f} mm)",
+            arrows.append((f"joint fit ({fits['joint'][2]}, {what} {fits['joint'][1]:.2f} mm)",
                            fits["joint"][0][s, cols], "tab:red"))
         if own in fits:
-            arrows.append((f"trial {t} fit ({fits[own][2]}, RMS {fits[own][1]:.2f} mm)",
+            arrows.append((f"trial {t} fit ({fits[own][2]}, {what} {fits[own][1]:.2f} mm)",
                            fits[own][0][s, cols], "tab:blue"))
         # each arrow set narrower than the one below it: fits that nearly coincide stay visible
         for (name, d, colr), width in zip(arrows, (0.008, 0.0055, 0.003)):
@@ -241,4 +252,21 @@ def plot_best_fits(path, png) -> str:
                 if fit is not None:
                     axs.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0,
                                title="marker", title_fontsize=7, frameon=False)
+        if forced and s == n_states - 1:       # the trial's force records: measured against fitted
+            fkey = own if own in f_fit else ("joint" if "joint" in f_fit else None)
+            axf = fig.add_subplot(rows, ncol, (rows - 1) * ncol + (k + 1 if series else k + 1))
+            for j, (tt, ld) in enumerate(f_series):
+                if int(tt) != t:
+                    continue
+                colr = f"C{j % 10}"
+                have = np.isfinite(f_meas[:, j])
+                axf.plot(f_times[have], f_meas[have, j], ".", color=colr, ms=3, label=f"{ld}, measured")
+                if fkey is not None:
+                    axf.plot(f_times, f_fit[fkey][:, j], "-", color=colr, lw=1.2,
+                             label=f"{ld}, {fits[fkey][2]} fit")
+            axf.set_xlabel("time (s)")
+            axf.set_ylabel("force pressing in (N)")
+            axf.set_title(f"trial {t}: indenter force over time (dots measured, lines fit)", fontsize=9)
+            axf.grid(alpha=0.3)
+            axf.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False)
     return save_figure(fig, png, dpi=110, bbox_inches="tight")

@@ -163,7 +163,7 @@ def test_the_bar_lever_pushes_linearly_from_its_fulcrum():
     for end in ("none", "front", "back"):
         hyp = mr.check(dict(nx=12, ny=6, nz=12, fixed_end=end, push_depth_mm=d, pivot_beyond_mm=g))
         prob = mr.problem(hyp)
-        push = [gr for gr in prob.schedule.phases[0][1].groups if gr.name == "push"][0]
+        push = [gr for gr in prob.schedule.phases[0][1].groups if gr.name.startswith("load ")][0]
         A = sp.csc_matrix(push.A)
         assert np.all(np.diff(A.indptr) == 1)             # one DOF per column,
         assert np.all(A.indices % 3 == 1)                  # vertical

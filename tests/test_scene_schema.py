@@ -225,7 +225,7 @@ def _canon(x):
 
 #: SceneDef fields added after the digests below were recorded, and the value a scene without them
 #: holds (left out of the digest at that value: the old fields must still parse as they did)
-ADDED_SINCE = {"trial_hypotheses": {}}
+ADDED_SINCE = {"trial_hypotheses": {}, "forces": None}
 
 #: sha256 of every field of each file's SceneDef (types, reprs, array bytes; not its source text),
 #: recorded with the hand-written parser (commit 7018bef) before the schema replaced its checks

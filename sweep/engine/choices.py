@@ -32,6 +32,8 @@ import itertools
 import time
 from functools import lru_cache
 
+import math
+
 import numpy as np
 
 from kernels import correspondence_applies, material_batch, simulate
@@ -524,7 +526,9 @@ EXACT_CASES = {
                      "material's creep in closed form",
     "displacement control": "displacement control with no force acting: the free nodes follow the elastic "
                             "solution of the prescribed displacements at every instant, whatever the material, "
-                            "so one static solve per geometry and Poisson ratio serves every E and viscosity",
+                            "so one static solve per geometry and Poisson ratio serves every E and viscosity "
+                            "(an indenter's force: that solve's reaction times the material's relaxation "
+                            "modulus convolved with the push, in closed form)",
     "force and displacement control": "forces and prescribed displacements together: their superposition, "
                                       "u(t) = sum_l u1_l H_l(t) + sum_g v_g psi_g(t), one static solve per load "
                                       "and prescribed group",
@@ -839,3 +843,59 @@ def _largest_dofs(spec) -> int | None:
         return scene.mesh(scene.check(hyp)).n_dofs
     except (ValueError, TypeError):
         return None
+
+
+def force_mesh_error(scene, setups, values, level, mesh_by_spec: bool = False) -> dict | None:
+    """The relative mesh error of the measured forces ([forces]) on the sweep's mesh, or None
+    without forces: {'relative', 'levels', 'reactions_N', 'reason'}.
+
+    An indenter's force is its static elastic reaction (E = E_REF, at each grid-end nu and at the
+    largest push of every set-up) times the material's relaxation convolution (kernels/exact.py):
+    the mesh enters only through that reaction, one factor for every time and material. A rigid
+    indenter's contact set is the mesh's nodes under it, so the reaction does not converge
+    monotonically with the cells (the indent_hold cylinder: 1.13, 1.00, 1.05, 1.00 N from 40 x 16
+    to 320 x 128 cells); no Richardson order applies. The estimate is the spread instead: the
+    largest change of the reaction between the sweep's level and the next two finer ones (in 2D
+    the scene's levels continued by doubling the cells where they end sooner, up to 4 x 160 x 64
+    cells; the previous level where no finer one is left), relative to its own value. A spec's own mesh
+    (``mesh_by_spec``) is compared with the scene's levels around its cell count."""
+    if scene.forces is None:
+        return None
+    levels = [tuple(lv) for lv in scene.mesh_levels] if scene.mesh_levels else []
+    if level is None or not levels:
+        return dict(relative=math.nan, levels=[], reactions_N=[], reason="not estimated: the scene has no mesh "
+                    "levels (a mesh file); the forces' mesh error is unknown")
+    level = tuple(int(a) for a in level)
+    ladder = sorted(set(levels) | {level}, key=lambda lv: int(np.prod(lv)))
+    k = ladder.index(level)
+    while scene.dim == 2 and len(ladder) < k + 3 and int(np.prod(ladder[-1])) * 4 <= 4 * 160 * 64:
+        ladder.append(tuple(2 * a for a in ladder[-1]))     # 2D: one static solve on a doubled mesh is cheap
+    pick = ladder[k:k + 3] if k + 1 < len(ladder) else ladder[max(0, k - 1):k + 1]
+    if len(pick) < 2:
+        return dict(relative=math.nan, levels=[list(level)], reactions_N=[], reason="not estimated: one mesh level")
+    names = {x.name for x in scene.hypotheses}
+    worst, table = 0.0, []
+    for fx, _, _ in setups:
+        nus = sorted({float(min(values["nu"])), float(max(values["nu"]))}) if "nu" in values else \
+            [float(fx.get("nu", 0.3))]
+        h0 = {k: v for k, v in fx.items() if k in names}
+        for nu in nus:
+            reac = []
+            for lv in pick:
+                h = scene.check(dict(h0, **scene.level_hyp(lv)))
+                prob = _problem(scene, h, 0.0)
+                t, _, rows = scene.simulation_times(h)
+                res = simulate(prob, material_batch("elastic", E=E_REF, nu=nu), t,
+                               reactions=scene.reaction_groups())
+                reac.append(np.abs(res.reaction[rows][:, :, 0]).max(axis=0))      # (n_loads,) N
+            reac = np.array(reac)
+            ref = np.where(reac[0] > 0, reac[0], np.nan)
+            spread = np.nanmax(np.abs(np.diff(reac, axis=0)) / ref[None]) if reac.shape[0] > 1 else np.nan
+            table.append(reac[:, 0].tolist())
+            if np.isfinite(spread) and spread > worst:
+                worst = float(spread)
+    lv_text = ", ".join("x".join(map(str, lv)) for lv in pick)
+    return dict(relative=worst, levels=[list(lv) for lv in pick], reactions_N=table,
+                reason=(f"the indenters' static reaction changes by up to {100 * worst:.2g} % between mesh levels "
+                        f"{lv_text} (elastic, E = {E_REF:g} Pa, nu at the grid's ends): taken as the forces' relative "
+                        "mesh error, a systematic factor on every force reading (the fit intervals include it)"))

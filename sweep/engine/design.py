@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .intervals import Z95, FitInterval, combination_text, fit_interval
-from .objective import LOG_PARAMETERS, ParameterSpace, as_residuals, evaluate, swept_continuous
+from .objective import LOG_PARAMETERS, ParameterSpace, evaluate, residual_vector, swept_continuous
 
 #: the target a design is checked for: every compared trial and marker, one parameter set
 DESIGN_TARGET = "joint_same_offset"
@@ -178,7 +178,9 @@ def _space(spec, params) -> ParameterSpace:
 def _simulated(spec, space, params, readings):
     """The design's 'data' at ``params``: its simulated readings (n_res,), or None and the
     engine's reason."""
-    n_res = as_residuals(spec, spec.scene, DESIGN_TARGET, np.zeros(spec.scene.measured().shape), readings).size
+    sc = spec.scene
+    n_res = residual_vector(spec, sc, DESIGN_TARGET, np.zeros(sc.measured().shape), sc.measured_force(),
+                            readings).size
     ev = evaluate(space, spec, space.scaled(params)[None], np.zeros(n_res), readings)
     return (ev.residuals[0], "") if ev.ok[0] else (None, ev.reason[0])
 
@@ -241,7 +243,7 @@ def _reasons(spec, d: Design) -> dict:
     hyp = _hyp(spec)
     material = [n for n in d.unidentified if n in ("E", "C", "C_ela", "C_vis")]
     out = {}
-    force = scene.has_force(hyp)
+    force = scene.has_force(hyp) or scene.forces is not None
     if material and spec["form"] == "quasi_static" and not force:
         released = any(ld.get("lift_s") is not None for ld in scene.scene.loads)
         why = ("the scene prescribes displacements only and measures no force: without inertia, scaling E "

@@ -17,10 +17,11 @@ import numpy as np
 
 from kernels import (SimulationResult, correspondence_applies, marker_misfit, material_batch, material_faults,
                      simulate, simulate_exact, stability)
+from kernels.exact import reactions_in_closed_form
 
 from . import caches
 from .estimates import lattice_relative
-from .model import plane_stress_equivalent, scene_model
+from .model import plane_stress_equivalent, reaction_group, scene_model
 
 STATUS_PENDING, STATUS_OK, STATUS_UNSTABLE, STATUS_REJECTED = 0, 1, 2, 3
 STATUS_NAMES = ("pending", "ok", "unstable", "rejected")
@@ -85,7 +86,9 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str 
     """Simulate the points ``params`` ({name: (n,) array}) of a validated spec's ``data``.
 
     Returns a dict of arrays: status (n,) int8, reason (n,) str, disp_mm
-    (n, n_states, n_markers_total, 2), seconds (n,), dt (n,), n_steps (n,), integrator,
+    (n, n_states, n_markers_total, 2), with measured forces ([forces]) force_N
+    (n, n_force_times, n_series) (the force each record's indenter presses with, N, at the
+    record's trial's run), seconds (n,), dt (n,), n_steps (n,), integrator,
     crosscheck (largest marker difference exact vs RK4, mm, on one simulation of each exact
     group: the one RK4 integrates in the fewest steps), mesh_error and time_error (mm). Never raises for a bad point: it is
     'rejected' or 'unstable' with a reason.
@@ -125,6 +128,8 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str 
                dt=np.full(n, np.nan), n_steps=np.zeros(n, np.int64),
                integrator=np.zeros(n, np.int8), crosscheck=np.full(n, np.nan),
                mesh_error=np.full(n, np.nan), time_error=np.full(n, np.nan))
+    if scene.forces is not None:
+        out["force_N"] = np.full((n, scene.force_times().size, len(scene.force_series())), np.nan)
     if n == 0:
         return out
     # error estimates per point: the sweep's relative errors (choices) times the point's own
@@ -193,12 +198,18 @@ def _by_trial_setup(scene, spec: dict, params: dict, crosscheck: bool, run) -> d
         bad = res["status"] != STATUS_OK
         res["reason"] = np.where(bad, np.array([f"{scene.setup_label(vals, trials)}: {r}" for r in res["reason"]],
                                                dtype=object), res["reason"])
+        series = [j for j, (t, _) in enumerate(scene.force_series()) if t in trials]
         if out is None:
             out = {k: np.array(v, copy=True) for k, v in res.items()}
             out["disp_mm"][:] = np.nan
             out["disp_mm"][:, :, cols] = res["disp_mm"][:, :, cols]
+            if "force_N" in out:
+                out["force_N"][:] = np.nan
+                out["force_N"][:, :, series] = res["force_N"][:, :, series]
             continue
         out["disp_mm"][:, :, cols] = res["disp_mm"][:, :, cols]
+        if "force_N" in out:
+            out["force_N"][:, :, series] = res["force_N"][:, :, series]
         worse = res["status"] > out["status"]
         out["reason"] = np.where(worse, res["reason"], out["reason"])
         out["status"] = np.maximum(out["status"], res["status"]).astype(np.int8)
@@ -287,19 +298,22 @@ def _evaluate_group(batch: Batch, idx, out):
     offs, off_col = np.unique(offsets[gsel], return_inverse=True)
     try:
         loads = scene.loads(hyp0, offs, base.mesh)           # one column per distinct offset
-        t_out = scene.t_out(hyp0)      # ValueError for frame times out of order
+        # the frames' times and the force readings' (ValueError for frame times out of order)
+        t_out, frame_rows, force_rows = scene.simulation_times(hyp0)
+        reactions = scene.reaction_groups()
         rk4 = lambda pr, m, subspace=True: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
                                                     max_steps=spec["max_steps"], safety=step_fraction,
-                                                    subspace=subspace)
+                                                    subspace=subspace, reactions=reactions)
         per_offset = base.with_loads(list(base.loads) + loads)     # the load columns of distinct offsets
         exact = (spec.get("integration", spec["time_integration"]) == "exact" and stack is not None
-                 and correspondence_applies(per_offset, mats, form)[0])
+                 and correspondence_applies(per_offset, mats, form)[0]
+                 and reactions_in_closed_form(per_offset, reactions)[0])
         if stack is None:
             res = None
         elif exact:
             # the closed-form fast path: one static solve per (offset, nu) and prescribed group,
             # checked against RK4 on one simulation of the group
-            res = simulate_exact(per_offset, mats, t_out, observe=stack, load_column=off_col)
+            res = simulate_exact(per_offset, mats, t_out, observe=stack, load_column=off_col, reactions=reactions)
             diff_mm, checked_col = np.nan, 0
             # once per FE problem, sweep and process: every chunk of a grid meets the same problems
             ckey = (batch.sweep_token, scene.problem_key(hyp0, float(offsets[idx[0]])))
@@ -374,7 +388,10 @@ def _evaluate_group(batch: Batch, idx, out):
         if q.size == 0:
             continue
         r = row0[okey]
-        d = np.moveaxis(res.u[:, r:r + 2 * n_obs][:, :, g], 2, 0).reshape(q.size, n_states, n_obs, 2) * 1e3
+        d = np.moveaxis(res.u[frame_rows, r:r + 2 * n_obs][:, :, g], 2, 0).reshape(q.size, n_states, n_obs, 2) * 1e3
+        if "force_N" in out:          # each record's indenter, at this run (every trial of the set-up)
+            which = [reactions.index(reaction_group(ld)) for _, ld in scene.force_series()]
+            out["force_N"][q] = np.moveaxis(scene.pressing_force(res.reaction[force_rows][:, which][:, :, g]), 2, 0)
         d[:, :, ~placement[okey][1]] = np.nan     # uncompared markers outside the object: not observed
         out["disp_mm"][q] = d
         out["status"][q] = STATUS_OK
@@ -402,18 +419,21 @@ def _rk4_by_offset(rk4, base, loads, off_col, mats):
     first = parts[0][1]
     P = off_col.size
     merged = {}
-    for name in (f.name for f in dataclasses.fields(SimulationResult) if f.name not in ("t", "u", "reason")):
+    for name in (f.name for f in dataclasses.fields(SimulationResult) if f.name not in ("t", "u", "reason",
+                                                                                           "reaction")):
         a = np.empty(P, dtype=getattr(first, name).dtype)        # every per-point field
         for sel, r in parts:
             a[sel] = getattr(r, name)
         merged[name] = a
     u = np.empty(first.u.shape[:2] + (P,))
+    reaction = np.empty(first.reaction.shape[:2] + (P,))
     reason = [""] * P
     for sel, r in parts:
         u[..., sel] = r.u
+        reaction[..., sel] = r.reaction
         for q, why in zip(sel, r.reason):
             reason[q] = why
-    return SimulationResult(first.t, u, reason=reason, **merged)
+    return SimulationResult(first.t, u, reason=reason, reaction=reaction, **merged)
 
 
 def _column(load, columns):
@@ -424,7 +444,27 @@ def _column(load, columns):
     return load
 
 
-def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None):
+def force_misfit(force_N, measured_N, series, trials):
+    """Per point (n,): (sum of squared force residuals (N^2), their count, the largest |residual| (N))
+    over the records of ``trials``; ``force_N`` (n, n_force_times, n_series), ``measured_N``
+    (n_force_times, n_series) (NaN: no reading), ``series`` [(trial, load)] of each record.
+    Summed record by record, time by time: a point's value is the same in any batch."""
+    force_N = np.asarray(force_N, dtype=np.float64)
+    n = force_N.shape[0]
+    sq, cnt, mx = np.zeros(n), np.zeros(n), np.zeros(n)
+    for j, (t, _) in enumerate(series):
+        if t not in trials:
+            continue
+        have = np.isfinite(measured_N[:, j])
+        r = force_N[:, have, j] - measured_N[have, j][None]
+        for k in range(r.shape[1]):
+            sq += r[:, k] ** 2
+            np.maximum(mx, np.abs(r[:, k]), out=mx)
+        cnt += have.sum()
+    return sq, cnt, mx
+
+
+def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None, forces=None):
     """Error metrics of simulated against measured marker displacements (mm).
 
     Parameters
@@ -440,6 +480,12 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None):
     'joint_same_offset' (all compared markers at once), and each of ``extra``
     ({target: marker columns}, e.g. a published subset). RMS is over markers,
     x/y components and states; readings missing from the data (NaN) are skipped.
+
+    ``forces``: (force_N (n, n_force_times, n_series), measured_N (n_force_times, n_series),
+    series [(trial, load)], weight mm per N) of a scene with measured forces: each trial target's
+    (and the joint one's) RMS and max then take its trials' force readings too, each residual times
+    ``weight`` (sigma_marker / sigma_force): the RMS is sigma_marker sqrt(chi^2 / n_readings), the
+    chi-square of markers and forces in mm of marker reading error (published targets: markers only).
     """
     per = {f"trial_{t}": [c for c, (tt, m) in enumerate(labels) if tt == t and m in markers] for t in trials}
     if len(trials) > 1:
@@ -456,12 +502,21 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None):
     marker_misfit(disp, np.ascontiguousarray(measured_mm, dtype=np.float64), np.array(used, dtype=np.int64),
                   sq, count, largest)
     out = {}
+    of_trials = {f"trial_{t}": [t] for t in trials}
+    if len(trials) > 1:
+        of_trials["joint_same_offset"] = list(trials)
     for name, cols in per.items():
         total, m, mx = np.zeros(n), np.zeros(n), np.zeros(n)
         for c in cols:
             total += sq[at[c]]
             m += count[at[c]]
             np.maximum(mx, largest[at[c]], out=mx)
+        if forces is not None and name in of_trials:
+            f_N, meas_N, series, weight = forces
+            fs, fc, fm = force_misfit(f_N, meas_N, series, of_trials[name])
+            total += weight**2 * fs
+            m += fc
+            np.maximum(mx, weight * fm, out=mx)
         with np.errstate(invalid="ignore", divide="ignore"):
             rms = np.sqrt(total / m)
         out[name] = (np.where(m > 0, rms, np.nan), np.where(m > 0, mx, np.nan))

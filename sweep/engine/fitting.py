@@ -77,8 +77,40 @@ def prefetch_displacements(f, spec, indices) -> None:
         return
     spec = spec if spec is not None else restore_spec(json.loads(f.attrs["spec_json"]))
     res = evaluate_points(spec.data, spec.points_at(np.array(todo)))
-    for i, d in zip(todo, res["disp_mm"]):
+    forces = f._forces = getattr(f, "_forces", {})
+    for k, (i, d) in enumerate(zip(todo, res["disp_mm"])):
         cache[i] = d
+        if "force_N" in res:
+            forces[i] = res["force_N"][k]
+
+
+def point_forces(f, spec, index) -> np.ndarray:
+    """(n_force_times, n_series) N of grid point ``index`` (a scene with measured forces): read
+    from ``/sim/force_N``, or recomputed for an errors-only file as its displacements are."""
+    if "sim/force_N" in f:
+        return f["sim/force_N"][index]
+    cache = getattr(f, "_forces", None)
+    if cache is None or int(index) not in cache:
+        if hasattr(f, "_displacements"):
+            f._displacements.pop(int(index), None)
+        prefetch_displacements(f, spec, [index])
+    return f._forces[int(index)]
+
+
+def force_metrics(spec, scene, target, err, force) -> dict:
+    """A fit's misfit with its forces ([forces]): {'rms', 'max'} of the combined residual vector
+    (markers in mm, forces times the weight: :func:`sweep.engine.objective.residual_vector`) and
+    its parts {'marker_rms_mm', 'force_rms_N', 'chi2'}. ``err`` (n_states, n_obs, 2) marker
+    errors, ``force`` (n_force_times, n_series) N the fit's forces (each record's trial's run)."""
+    from .objective import force_parts, residual_vector
+
+    R = residual_vector(spec, scene, target, err, force - scene.measured_force())
+    rF = force_parts(spec, scene, target, force - scene.measured_force())
+    rm = R[:R.size - rF.size]
+    rms, mx = rms_max(R)
+    return dict(rms=float(rms), max=float(mx), marker_rms_mm=float(rms_max(rm)[0]) if rm.size else np.nan,
+                force_rms_N=float(np.sqrt(np.mean(rF ** 2))) if rF.size else np.nan,
+                chi2=float(np.sum(R ** 2) / scene.marker_sigma_mm() ** 2))
 
 
 def _both_metrics(err, cols_by_trial):
@@ -125,6 +157,7 @@ def best_fits(path, spec):
                 top = top[np.isfinite(m[top])]
                 rows = top
             prefetch_displacements(f, spec, rows)
+            forced = scene.forces is not None and "force_N" in g
             for r, row in enumerate(rows):
                 if target == "joint":
                     errs = {t: _marker_error(f, int(i)) for t, i in zip(spec["trials"], row)}
@@ -137,6 +170,12 @@ def best_fits(path, spec):
                     g["index"][r] = row
                     for nm in names:   # offsets per trial; everything else is shared
                         g[nm][r] = param(nm, row) if nm == "offset_mm" else param(nm, int(row[0]))
+                    if forced:         # each record from its own trial's point
+                        force = np.full(scene.measured_force().shape, np.nan)
+                        for t, i in zip(spec["trials"], row):
+                            js = [j for j, (tt, _) in enumerate(scene.force_series()) if tt == t]
+                            force[:, js] = point_forces(f, spec, int(i))[:, js]
+                        err = comb
                 else:
                     err = _marker_error(f, int(row))
                     rms, mx = _both_metrics(err, cols)
@@ -144,6 +183,14 @@ def best_fits(path, spec):
                     g["index"][r] = row
                     for nm in names:
                         g[nm][r] = param(nm, int(row))
+                    if forced:
+                        force = point_forces(f, spec, int(row))
+                if forced:             # the combined misfit the grid ranked by, and its parts
+                    fm = force_metrics(spec, scene, target, err, force)
+                    rms, mx = fm["rms"], fm["max"]
+                    g["force_N"][r] = force
+                    for nm in ("marker_rms_mm", "force_rms_N", "chi2"):
+                        g[nm][r] = fm[nm]
                 g["rms_mm"][r] = rms
                 g["max_mm"][r] = mx
                 g["on_edge"][r] = edge_vector(spec.axes(), _row_params(g, names, r))
@@ -223,6 +270,10 @@ def refine(path, spec, quiet=True, stop=None):
                 g["start_index"][r] = res["start"]
                 g["marker_error_mm"][r] = res["err"]
                 g["displacement_mm"][r] = res["disp"]
+                if "force" in res and "force_N" in g:
+                    g["force_N"][r] = res["force"]
+                    for nm in ("marker_rms_mm", "force_rms_N", "chi2"):
+                        g[nm][r] = res[nm]
                 for n in names:
                     v = res["pts"][n]
                     if multi and n == "offset_mm":
@@ -301,7 +352,12 @@ def _refine_start(spec, target, p0, stop) -> dict:
     disp = ev.displacement[0]          # each trial's columns from its own offset's run ('joint')
     err = disp - spec.scene.measured()
     rms, mx = _both_metrics(err, target_columns(spec, spec.scene, target))
-    return dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad, err=err, disp=disp)
+    out = dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad, err=err, disp=disp)
+    if ev.force is not None:       # the combined misfit it minimised, and its parts
+        fm = force_metrics(spec, spec.scene, target, err, ev.force[0])
+        out.update(rms=fm["rms"], mx=fm["max"], force=ev.force[0],
+                   **{k: fm[k] for k in ("marker_rms_mm", "force_rms_N", "chi2")})
+    return out
 
 
 #: the datasets of a fit's ``interval`` group (:func:`fit_intervals`) and what each holds
@@ -545,9 +601,12 @@ def _fit_table(path) -> str:
         pnames = list(axes)
         spec_raw = json.loads(f.attrs["spec_json"])
         tbudget, mbudget = time_budget(spec_raw), mesh_budget(spec_raw)
-        lines.append(f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7} {'mesh mm':>8} {'time mm':>8}  "
+        forced = "forces" in f
+        lines.append(f"{'target':<20} {'kind':<8} {'misfit' if forced else 'RMS mm':>7} {'max':>7} "
+                     f"{'mesh mm':>8} {'time mm':>8}  parameters" if forced else
+                     f"{'target':<20} {'kind':<8} {'RMS mm':>7} {'max mm':>7} {'mesh mm':>8} {'time mm':>8}  "
                      "parameters")
-        flagged, refinements = [], []
+        flagged, refinements, force_rows = [], [], []
         for target in f["best"]:
             for kind in ("grid", "refined"):
                 g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
@@ -574,9 +633,15 @@ def _fit_table(path) -> str:
                              + ", ".join(ps) + mark)
                 if on_edge:
                     flagged.append((target, kind, on_edge))
+                if forced and "chi2" in g:
+                    n_read = int(read_interval(g)["n_residuals"]) if read_interval(g) is not None else 0
+                    force_rows.append((target, kind, float(g["marker_rms_mm"][r]), float(g["force_rms_N"][r]),
+                                       float(g["chi2"][r]), n_read))
                 if kind == "refined" and "status" in g:
                     refinements.append((target, int(g["status"][r]), int(g["nfev"][r]), int(g["njev"][r]),
                                         float(g["optimality"][r])))
+        if forced:
+            lines += _force_lines(f, force_rows)
         lines += _interval_lines(f, spec_raw, units)
         c = over_budget_counts(f, spec_raw)
         lines.append(f"mesh, time: the estimated marker error of the mesh and of the RK4 step at each fit (0: exact "
@@ -714,10 +779,32 @@ def _interval_lines(f, spec_raw, units) -> list:
         return []
     if len(reasons) == 1 and all(" no interval: " in r for r in rows):     # one reason for every fit
         return [f"95 % intervals: none ({reasons.pop()})"]
-    step = scene_model(spec_raw["scene_source"]).reading_step_mm
+    scene = scene_model(spec_raw["scene_source"])
+    step = scene.reading_step_mm
+    forces = ""
+    if scene.forces is not None:
+        fd, eps = scene.forces, (spec_raw.get("force_mesh_error") or {}).get("relative")
+        forces = (f"; forces: rounding to {fd.reading_step_N:g} N at an unknown phase per record"
+                  if fd.reading_step_N is not None else f"; forces: independent, sd {fd.sigma_N:g} N") + \
+            (f", and their mesh error {100 * eps:.2g} % as one factor on each load's readings"
+             if eps is not None and np.isfinite(eps) and eps > 0 else ", their mesh error not estimated")
     return [f"95 % intervals at each fit (Jacobian at the fit; reading errors: rounding to {step:g} mm at an unknown "
-            "phase per marker component, shared by its frames; a grid row is linearised at its grid point, not at "
-            "a least-squares minimum: trust the refined row's; docs/accuracy.md#fit-intervals):"] + rows
+            f"phase per marker component, shared by its frames{forces}; a grid row is linearised at its grid point, "
+            "not at a least-squares minimum: trust the refined row's; docs/accuracy.md#fit-intervals):"] + rows
+
+
+def _force_lines(f, rows) -> list:
+    """What a fit's combined misfit holds, where the scene measured forces."""
+    gf = f["forces"]
+    sig_m = float(gf.attrs["sigma_N"]) * float(gf.attrs["weight_mm_per_N"])
+    out = [f"misfit, max: markers and forces together (each force residual times {float(gf.attrs['weight_mm_per_N']):.3g} "
+           f"mm/N = sigma_marker / sigma_force: the RMS is sigma_marker sqrt(chi2 / n), sigma_marker {sig_m:.3g} mm, "
+           f"sigma_force {float(gf.attrs['sigma_N']):.3g} N); its parts:"]
+    for target, kind, m_rms, f_rms, chi2, n in rows:
+        per = f", {chi2 / n:.3g} per reading" if n else ""
+        out.append(f"  {target:<20} {kind:<8} marker RMS {m_rms:.3g} mm, force RMS {f_rms:.3g} N; "
+                   f"chi2 {chi2:.4g} over {n or '?'} readings{per}")
+    return out
 
 
 #: correlations the table names (the stored matrix holds them all)

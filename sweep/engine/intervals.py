@@ -44,8 +44,20 @@ sum of squares at the fit under (1): tr((I - H) Sigma (I - H)^T), H = J pinv(J))
 ``scatter_factor`` f; where f > 1 every interval is widened by f (the Birge-ratio convention),
 and the table says so.
 
-Not modelled: errors of the model itself (mesh, time step: stated separately as the mesh and
-time error of each fit), and the initial positions' own rounding (second order: a position
+**Measured forces** ([forces]; their residuals weighted by sigma_marker / sigma_force, see
+:mod:`sweep.engine.objective`). A load cell reads the force itself, not a change from a first
+reading: with a reading step q_F (``reading_step_N``) at an unknown phase, shared by a record's
+readings, Cov(eps_j, eps_k) = q_F^2 R(F_j - F_k) (R averaged over the lags' uncertainty as for
+markers: readings many steps apart are independent, a slow relaxation's consecutive readings
+share their error); with ``sd_N`` the readings are independent. The force's mesh error is a
+systematic one: on the exact path the mesh enters the force only through the indenter's static
+reaction, one factor for every time and material, so the plan's estimate of its relative size
+epsilon (spec ``force_mesh_error``: the spread of that reaction between mesh levels) enters Sigma
+as the rank-one term (epsilon F)(epsilon F)^T over each load's readings. That error does not
+average away with more readings: it bounds how well a force record can fix the moduli.
+
+Not modelled: errors of the markers' own model (mesh, time step: stated separately as the mesh
+and time error of each fit), and the initial positions' own rounding (second order: a position
 error times the strain there).
 """
 from __future__ import annotations
@@ -55,7 +67,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .objective import ParameterSpace, as_residuals, evaluate
+from .objective import ParameterSpace, as_residuals, evaluate, force_parts, force_trials, n_marker_residuals
 
 #: two-sided 95 % normal quantile
 Z95 = 1.959963984540054
@@ -253,14 +265,16 @@ def fit_interval(space: ParameterSpace, spec, params: dict, data_mm=None, readin
     step = scene.reading_step_mm
     state, col, comp, blocks = residual_blocks(spec, scene, space.target, readings)
     disp = ev.displacement[0]                                  # (n_states, n_obs, 2) at the fit
-    data = [(b, disp[state[b], col[b], comp[b]]) for b in blocks]
+    data = [(b, disp[state[b], col[b], comp[b]], step, "marker") for b in blocks]
+    data += force_blocks(spec, scene, space.target, ev.force, readings)
+    systematic = force_systematic(spec, scene, space.target, ev.force, readings)
     # eq. (1) at the fit's displacements, then once more with R averaged over how well the fit
     # knows each lag (its linearised prediction error): lags the fit pins (consecutive frames)
     # keep the sawtooth's sharp covariance, lags it knows only to a step or more average it out
     dof = out.n_residuals - out.rank           # residuals left over: none, and no misfit shows
-    cov_u, expected = _sandwich(data, Ju, M, step, None)
+    cov_u, expected = _sandwich(data, Ju, M, None, systematic=systematic)
     first = _ratio(r0, expected) if dof > 0 else 1.0
-    cov_u, expected = _sandwich(data, Ju, M, step, cov_u * min(max(1.0, first), 1e3) ** 2, r0)
+    cov_u, expected = _sandwich(data, Ju, M, cov_u * min(max(1.0, first), 1e3) ** 2, r0, systematic)
     out.scatter_factor = _ratio(r0, expected) if dof > 0 else math.nan
     widen = max(1.0, out.scatter_factor) if dof > 0 else 1.0
     cov = cov_u * np.outer(span, span) * widen ** 2            # fit coordinates (ln for log ones)
@@ -287,18 +301,65 @@ def _ratio(r, expected) -> float:
     return math.sqrt(rss / expected) if expected > 0 else (math.inf if rss > 0 else 1.0)
 
 
-def _sandwich(data, Ju, M, step, cov_lag, r=None) -> tuple:
+def _force_records(spec, scene, target, force, readings=None):
+    """(record of each force residual (n_f,) int, the fit's forces there times the weight (n_f,)
+    mm, index of the first force residual), or None without compared forces."""
+    if force is None or not force_trials(spec, scene, target):
+        return None
+    ids = np.broadcast_to(np.arange(len(scene.force_series()), dtype=np.float64)[None, :],
+                          scene.forces.measured_N.shape)
+    which = force_parts(spec, scene, target, ids).astype(np.int64)
+    fitted = force_parts(spec, scene, target, force[0]) * scene.force_weight()
+    return which, fitted, n_marker_residuals(spec, scene, target, readings)
+
+
+def force_blocks(spec, scene, target, force, readings=None) -> list:
+    """The force records' blocks of ``target``'s residuals for :func:`_sandwich`: [(residual
+    indices (n_b,), the fit's forces times the weight (n_b,) mm, the reading step times the weight
+    (mm), 'force') or (..., the readings' sd times the weight (mm: sigma_marker), 'force_sd')],
+    one per record."""
+    got = _force_records(spec, scene, target, force, readings)
+    if got is None:
+        return []
+    which, fitted, n_m = got
+    fd, w = scene.forces, scene.force_weight()
+    q, kind = (fd.reading_step_N * w, "force") if fd.reading_step_N is not None else (fd.sigma_N * w, "force_sd")
+    return [(n_m + np.flatnonzero(which == j), fitted[which == j], q, kind) for j in np.unique(which)]
+
+
+def force_systematic(spec, scene, target, force, readings=None) -> list:
+    """[(residual indices, g (n_b,) mm)]: per measured load, the rank-one mesh error g g^T of its
+    force readings (the fit's forces times the plan's relative force mesh error, weighted; module
+    docstring); [] without forces or without an estimate."""
+    eps = float((spec.data.get("force_mesh_error") or {}).get("relative", 0.0) or 0.0)
+    got = _force_records(spec, scene, target, force, readings)
+    if got is None or eps <= 0:
+        return []
+    which, fitted, n_m = got
+    load = np.array([scene.force_series()[j][1] for j in which], dtype=object)
+    return [(n_m + np.flatnonzero(load == ld), eps * fitted[load == ld]) for ld in sorted(set(load))]
+
+
+def _sandwich(data, Ju, M, cov_lag, r=None, systematic=()) -> tuple:
     """(pinv Sigma pinv^T (n, n) in range-scaled coordinates, E[RSS] mm^2) over the blocks
-    ``data`` [(residual indices (n_b,), fitted displacements (n_b,))]; Sigma by eq. (1), its R
-    averaged over how well the fit knows each lag: the linearised prediction error from
-    ``cov_lag`` (n, n; None: exact lags) and the residuals ``r`` (n_res,) mm, where the data put
-    the truth away from the fit (a lag from frame 0: the reading's residual; between two frames:
-    the difference of their residuals, small where consecutive frames share their error).
+    ``data`` [(residual indices (n_b,), fitted values (n_b,), reading step (mm, or None:
+    independent readings of sigma_marker), 'marker' or 'force')]; a marker block's Sigma by eq.
+    (1), a force block's q^2 R(F_j - F_k) (module docstring), R averaged over how well the fit
+    knows each lag: the linearised prediction error from ``cov_lag`` (n, n; None: exact lags) and
+    the residuals ``r`` (n_res,) mm, where the data put the truth away from the fit (a lag from
+    frame 0: the reading's residual; between two frames: the difference of their residuals, small
+    where consecutive frames share their error). ``systematic`` [(indices, g)]: rank-one terms
+    g g^T added to Sigma (a force's mesh error).
     E[RSS] = tr((I - H) Sigma (I - H)^T) = tr(Sigma) - 2 tr(H Sigma) + tr(Ju^T Ju cov), H = Ju M."""
     n = M.shape[0]
     cov = np.zeros((n, n))
     tr_sigma = tr_h_sigma = 0.0
-    for b, d in data:
+    for b, g in systematic:
+        Mg = M[:, b] @ g
+        cov += np.outer(Mg, Mg)
+        tr_sigma += float(g @ g)
+        tr_h_sigma += float(g @ (Ju[b] @ Mg))
+    for b, d, step, kind in data:
         Jb = Ju[b]
         sd = None
         if cov_lag is not None:
@@ -309,7 +370,12 @@ def _sandwich(data, Ju, M, step, cov_lag, r=None) -> tuple:
             sd = (np.sqrt(np.clip(var, 0.0, None) + rb ** 2),
                   np.sqrt(np.clip(var[:, None] + var[None, :] - 2.0 * cross, 0.0, None)
                           + (rb[:, None] - rb[None, :]) ** 2))
-        C = displacement_covariance(d, step, sd)
+        if kind == "marker":
+            C = displacement_covariance(d, step, sd)
+        elif kind == "force_sd":  # a force record of independent readings (sd_N), times the weight
+            C = np.eye(len(b)) * step ** 2
+        else:                     # a force record read on a step at one unknown phase: q^2 R(F_j - F_k)
+            C = sawtooth_autocovariance(d[:, None] - d[None, :], step, 0.0 if sd is None else sd[1])
         Mb = M[:, b]
         cov += Mb @ C @ Mb.T
         tr_sigma += float(np.trace(C))

@@ -19,6 +19,8 @@ Units: the scene is in mm, g, s; everything handed to ``kernels`` is SI (m, kg, 
 """
 from __future__ import annotations
 
+import dataclasses
+
 import math
 
 import numpy as np
@@ -192,10 +194,60 @@ class SceneModel:
         return self.scene.markers.measured_mm.copy()
 
     def t_out(self, hyp) -> np.ndarray:
+        """The marker frames' times (s) (n_states,)."""
         t = self.scene.markers.times(hyp)
         if np.any(np.diff(t) <= 0) or t[0] <= 0:
             raise ValueError(f"frame times {t.tolist()} s must be > 0 and increase")
         return t
+
+    # -- measured forces ([forces]) -------------------------------------------------------
+    @property
+    def forces(self):
+        """The scene's :class:`~sweep.scenes.format.ForceData`, or None."""
+        return self.scene.forces
+
+    def force_series(self) -> list:
+        """(trial, load name) of each measured force record, in storage order ([] without forces)."""
+        return [] if self.forces is None else list(self.forces.series)
+
+    def measured_force(self) -> np.ndarray:
+        """(n_force_times, n_series) N, the force pressing into the object; NaN = no reading."""
+        return np.zeros((0, 0)) if self.forces is None else self.forces.measured_N.copy()
+
+    def force_times(self) -> np.ndarray:
+        """(n_force_times,) s, every time some force record has a reading."""
+        return np.zeros(0) if self.forces is None else self.forces.times_s.copy()
+
+    def marker_sigma_mm(self) -> float:
+        """The marker readings' standard deviation per component (mm): reading_step_mm / sqrt(12)."""
+        return self.reading_step_mm / np.sqrt(12.0)
+
+    def force_weight(self) -> float:
+        """mm per N: a force residual times this is in units of marker reading error (sigma_marker /
+        sigma_force), so the summed squares of markers (mm) and weighted forces over sigma_marker^2
+        are the chi-square of both; 0 without forces."""
+        return 0.0 if self.forces is None else self.marker_sigma_mm() / self.forces.sigma_N
+
+    def reaction_groups(self) -> tuple:
+        """The constraint group names whose reactions give the measured loads' forces (sorted loads)."""
+        return () if self.forces is None else tuple(reaction_group(ld) for ld in self.forces.loads)
+
+    def simulation_times(self, hyp) -> tuple:
+        """(t (n_t,) s, frame rows (n_states,), force rows (n_force_times,)): the times a run outputs
+        (the frames' and the force readings', merged) and where each sits in them. A reading at
+        t = 0 is the state before any load moves."""
+        frames = self.t_out(hyp)
+        if self.forces is None:
+            return frames, np.arange(frames.size), np.zeros(0, np.int64)
+        t = np.union1d(frames, self.force_times())
+        return t, np.searchsorted(t, frames), np.searchsorted(t, self.force_times())
+
+    @staticmethod
+    def pressing_force(reaction_N) -> np.ndarray:
+        """An indenter's force pressing into the object (N, > 0 pressing) from its group's reaction
+        (the force the constraint applies to the body along +y: pressing down on the top is
+        negative)."""
+        return -np.asarray(reaction_N)
 
     # -- which points share a problem -------------------------------------------------------
     def offset_is_structural(self, hyp) -> bool:
@@ -394,7 +446,9 @@ class SceneModel:
                                      f"pushed {value(ld['depth_mm'], hyp):g} mm deep) touches no top node of the mesh "
                                      f"({_spacing(mesh, top)}): push it deeper (depth_mm), make it wider "
                                      "(diameter_mm) or give finer mesh cells")
-                groups = [pushed_nodes(mesh, contact, -(d - gap[inside]), self._profile(ld, hyp))]
+                # named for its load: the force a load cell reads on it is this group's reaction
+                groups = [dataclasses.replace(pushed_nodes(mesh, contact, -(d - gap[inside]), self._profile(ld, hyp)),
+                                              name=reaction_group(ld["name"]))]
             elif kind == "point_force":
                 x = self._load_x(ld, hyp, offset_mm) if ld["moves_with_offset"] else mm(value(ld["x_mm"], hyp))
                 y = mm(value(ld["y_mm"], hyp))
@@ -587,6 +641,11 @@ class SceneModel:
         P = interp(mesh, np.where(inside[:, None], pts, pts[np.flatnonzero(inside)[0]]))
         keep = sp.diags(np.repeat(inside.astype(float), 2))
         return (keep @ P).tocsr(), inside
+
+
+def reaction_group(load_name: str) -> str:
+    """The constraint group name of an indenter (its reaction is the force on it)."""
+    return f"load {load_name}"
 
 
 def _region_text(region) -> str:

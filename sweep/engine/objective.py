@@ -33,6 +33,12 @@ the same convention is :func:`min_over_offsets` (each trial's best offset at eve
 displacement, mm, over the target's compared readings, in this order: trial by trial in the
 order :func:`target_columns` gives them; within a trial, state (frame) by state, then marker
 column in label order, then x before y; readings missing from the data (NaN) are left out.
+A scene with measured forces ([forces]) appends its force readings of the target's trials
+(:func:`force_parts`: record by record, time by time), each simulated minus measured force times
+:meth:`~sweep.engine.model.SceneModel.force_weight` (sigma_marker / sigma_force, mm per N): every
+residual is then in units of the marker reading error, so the sum of squares over sigma_marker^2
+is the chi-square of markers and forces together, and every least-squares fit, Jacobian and
+interval of the package weights each reading by its own error.
 
 **Jacobians.** :func:`forward_jacobian` (the refinement's: forward differences of step
 :data:`FD_STEP` in unit coordinates, stepping inward at an upper bound, one batch of points)
@@ -274,6 +280,7 @@ class Evaluation:
     runs: np.ndarray
     ok: np.ndarray
     reason: tuple
+    force: np.ndarray | None = None     # (m, n_force_times, n_series) N, each record's trial's run; None: no forces
 
 
 def as_residuals(spec, scene, target, marker_mm, readings=None) -> np.ndarray:
@@ -290,16 +297,57 @@ def as_residuals(spec, scene, target, marker_mm, readings=None) -> np.ndarray:
     return np.concatenate(parts, axis=-1) if parts else np.empty(marker_mm.shape[:-3] + (0,))
 
 
+def force_trials(spec, scene, target) -> list:
+    """The trials whose force records a target compares (none for a published target: it
+    compares markers only)."""
+    pub = scene.scene.published
+    if scene.forces is None or (pub is not None and target == pub["target"]):
+        return []
+    return list(target_columns(spec, scene, target))
+
+
+def force_parts(spec, scene, target, force_N, readings=None) -> np.ndarray:
+    """Per-record forces ``force_N`` (..., n_force_times, n_series) (N) -> (..., n_fres): the
+    target's force readings in residual order (record by record in storage order, then time),
+    unweighted; ``readings`` (n_force_times, n_series) bool instead of the scene's."""
+    force_N = np.asarray(force_N, dtype=np.float64)
+    trials = force_trials(spec, scene, target)
+    if not trials:
+        return np.empty(force_N.shape[:-2] + (0,))
+    have = np.isfinite(scene.measured_force()) if readings is None else np.asarray(readings, dtype=bool)
+    parts = [force_N[..., :, j][..., have[:, j]] for j, (t, _) in enumerate(scene.force_series()) if t in trials]
+    return np.concatenate(parts, axis=-1) if parts else np.empty(force_N.shape[:-2] + (0,))
+
+
+def n_marker_residuals(spec, scene, target, readings=None) -> int:
+    """How many of a target's residuals are marker readings (the force readings follow them)."""
+    return as_residuals(spec, scene, target, np.zeros(scene.measured().shape), readings).size
+
+
+def residual_vector(spec, scene, target, marker_mm, force_N=None, readings=None, force_readings=None):
+    """Per-marker values ``marker_mm`` (..., n_states, n_obs, 2) and per-record forces ``force_N``
+    (..., n_force_times, n_series) -> (..., n_res) in the residual order: the markers'
+    (:func:`as_residuals`), then the forces' (:func:`force_parts`) times the scene's force weight
+    (mm per N)."""
+    R = as_residuals(spec, scene, target, marker_mm, readings)
+    if not force_trials(spec, scene, target):
+        return R
+    Rf = force_parts(spec, scene, target, force_N, force_readings) * scene.force_weight()
+    return np.concatenate([R, Rf], axis=-1)
+
+
 def measured_vector(space, spec) -> np.ndarray:
-    """The scene's measured displacements (n_res,) mm of the target's readings, in residual order."""
-    return as_residuals(spec, spec.scene, space.target, spec.scene.measured())
+    """The scene's measured readings (n_res,) of the target in residual order: displacements (mm),
+    then forces times the force weight (mm per N)."""
+    sc = spec.scene
+    return residual_vector(spec, sc, space.target, sc.measured(), sc.measured_force())
 
 
-def evaluate(space: ParameterSpace, spec, X, data_mm=None, readings=None) -> Evaluation:
+def evaluate(space: ParameterSpace, spec, X, data_mm=None, readings=None, force_readings=None) -> Evaluation:
     """Simulate the coordinate rows X (m, n) through the engine (``evaluate_points`` with the
     spec's scene, mesh and integrator) and form their residual vectors against the scene's data
-    or ``data_mm`` (n_res,) mm in residual order (its readings: those the scene has, or
-    ``readings`` as in :func:`as_residuals`)."""
+    or ``data_mm`` (n_res,) in residual order (its readings: those the scene has, or
+    ``readings`` / ``force_readings`` as in :func:`residual_vector`)."""
     scene = spec.scene
     X = np.atleast_2d(np.asarray(X, dtype=np.float64))
     m = len(X)
@@ -315,17 +363,29 @@ def evaluate(space: ParameterSpace, spec, X, data_mm=None, readings=None) -> Eva
             disp[:, :, c] = runs[:, i][:, :, c]
     else:
         disp = runs[:, 0]
+    force = None
+    if "force_N" in res:
+        fr = res["force_N"].reshape((m, per) + res["force_N"].shape[1:])
+        if space.offset_trials:         # each record from its own trial's run
+            force = np.full(fr.shape[:1] + fr.shape[2:], np.nan)
+            for i, t in enumerate(space.offset_trials):
+                js = [j for j, (tt, _) in enumerate(scene.force_series()) if tt == t]
+                force[:, :, js] = fr[:, i][:, :, js]
+        else:
+            force = fr[:, 0]
     if data_mm is None:
-        if readings is not None:
+        if readings is not None or force_readings is not None:
             raise ValueError("readings other than the scene's need the data they hold (data_mm)")
-        R = as_residuals(spec, scene, space.target, disp - scene.measured()[None])
+        R = residual_vector(spec, scene, space.target, disp - scene.measured()[None],
+                            None if force is None else force - scene.measured_force()[None])
     else:
-        R = as_residuals(spec, scene, space.target, disp, readings) - np.asarray(data_mm, dtype=np.float64)
+        R = residual_vector(spec, scene, space.target, disp, force, readings, force_readings) \
+            - np.asarray(data_mm, dtype=np.float64)
     ok = np.all(status == STATUS_OK, axis=1) & np.all(np.isfinite(R), axis=1)
     R = np.where(ok[:, None], R, np.nan)
     reason = tuple("" if ok[k] else next((str(reasons[k, i]) for i in range(per) if status[k, i] != STATUS_OK),
                                          "a residual is not finite") for k in range(m))
-    return Evaluation(R, disp, runs, ok, reason)
+    return Evaluation(R, disp, runs, ok, reason, force)
 
 
 def residuals(space: ParameterSpace, spec, X, data_mm=None) -> np.ndarray:

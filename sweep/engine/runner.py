@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from . import EngineWarning, fidelity, filelock, storage, swallowed_interrupts
 from .choices import plan_chunks
-from .evaluate import compared_mask, evaluate_points, marker_errors, warm_jit
+from .evaluate import compared_mask, evaluate_points, force_misfit, marker_errors, warm_jit
 from .model import scene_model
 from .spec import SweepSpec
 
@@ -157,12 +157,15 @@ def _evaluate_chunk(spec_data, c, params, runner_pid=None, run=None, rows=None):
     _worker_setup(runner_pid)
     data = spec_data if rows is not None else fidelity.grid_data(spec_data)
     res = evaluate_points(data, params, run=run)
-    errs = chunk_errors(spec_data, res["disp_mm"])
+    errs = chunk_errors(spec_data, res["disp_mm"], res.get("force_N"))
+    if "force_N" in res:
+        res["error_parts"] = error_parts(spec_data, res["disp_mm"], res["force_N"])
     if rows is None and fidelity.coarse_grid(spec_data):
         res["grid_interval"] = fidelity.error_interval(spec_data, params, res, compared_mask(spec_data),
                                                        target_mask(spec_data))
     if spec_data["store"] == "errors":        # nothing to send back or keep but the errors
         del res["disp_mm"]
+        res.pop("force_N", None)
     return c, res, errs, rows
 
 
@@ -178,14 +181,45 @@ def target_mask(spec_data):
     return mask
 
 
-def chunk_errors(spec_data, disp_mm) -> dict:
-    """{target: (rms (n,), max (n,))} of a chunk's displacements, every target the file stores
-    (computed where the chunk was, so the runner only writes)."""
+def chunk_errors(spec_data, disp_mm, force_N=None) -> dict:
+    """{target: (rms (n,), max (n,))} of a chunk's displacements (and, for a scene with measured
+    forces, its forces: the combined misfit of :func:`~sweep.engine.evaluate.marker_errors`), every
+    target the file stores (computed where the chunk was, so the runner only writes)."""
     scene = scene_model(spec_data["scene_source"])
     pub = scene.scene.published
     extra = {pub["target"]: scene.published_columns()} if spec_data["store"] == "errors" and pub else {}
+    forces = None if scene.forces is None else (force_N, scene.measured_force(), scene.force_series(),
+                                                scene.force_weight())
     return marker_errors(disp_mm, scene.measured(), scene.labels(), spec_data["trials"], spec_data["markers"],
-                         extra)
+                         extra, forces)
+
+
+def error_parts(spec_data, disp_mm, force_N) -> dict:
+    """{target: {'marker_rms_mm', 'force_rms_N', 'chi2'}: (n,) arrays} of a scene with measured
+    forces: the unweighted marker RMS, the force RMS and the chi-square sum over both (each
+    residual over its own reading error) of each trial target and the joint one."""
+    import numpy as np
+
+    scene = scene_model(spec_data["scene_source"])
+    trials = spec_data["trials"]
+    markers_only = marker_errors(disp_mm, scene.measured(), scene.labels(), trials, spec_data["markers"])
+    combined = chunk_errors(spec_data, disp_mm, force_N)
+    sig_m = scene.marker_sigma_mm()
+    labels = scene.labels()
+    meas = scene.measured()
+    out = {}
+    groups = {f"trial_{t}": [t] for t in trials}
+    if len(trials) > 1:
+        groups["joint_same_offset"] = list(trials)
+    for name, ts in groups.items():
+        fs, fc, _ = force_misfit(force_N, scene.measured_force(), scene.force_series(), ts)
+        cols = [c for c, (t, mk) in enumerate(labels) if t in ts and mk in spec_data["markers"]]
+        n_m = int(np.isfinite(meas[:, cols]).sum())
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[name] = dict(marker_rms_mm=markers_only[name][0],
+                             force_rms_N=np.where(fc > 0, np.sqrt(fs / np.where(fc > 0, fc, 1)), np.nan),
+                             chi2=combined[name][0] ** 2 * (n_m + fc) / sig_m**2)
+    return out
 
 
 def _budget_mesh_pass(spec, f, row_names, stack, ensure_backend, opts: RunOptions, stop, run):

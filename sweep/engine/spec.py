@@ -316,7 +316,7 @@ INPUT_ONLY = ("fixed", "mesh_by_spec", "notes")
 DERIVED = ("mesh_budget_mm", "time_budget_mm")
 #: the fields :func:`plan` adds or decides (stored with the spec, restored as they are)
 PLANNED = ("grid_level", "grid_mesh_reason", "form", "form_reason", "integration", "integration_reason",
-           "mesh_reason", "mesh_estimate",
+           "mesh_reason", "mesh_estimate", "force_mesh_error",
            "dt_reason", "step_fraction", "time_estimate", "hypotheses", "warnings")
 
 
@@ -484,7 +484,8 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
     measured cost of a task, :func:`~sweep.engine.choices.plan_chunks`). Raise
     :class:`SpecError` where a check cannot be made. Seconds of FE work for a fine mesh
     (docs/accuracy.md, "Accuracy reached per point")."""
-    from .choices import choose_form, choose_grid_mesh, choose_integration, choose_time_step, plan_chunks
+    from .choices import (choose_form, choose_grid_mesh, choose_integration, choose_time_step, force_mesh_error,
+                          plan_chunks)
 
     d = inp.data
     scene, model = inp.scene, d["model"]
@@ -550,8 +551,14 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
                                      integ.rk4_needed, time_budget is not None)
     except ValueError as exc:
         raise SpecError(str(exc)) from None
+    try:
+        force_error = force_mesh_error(scene, setups, values, tuple(scene.level_hyp(
+            [fixed[k] for k in scene.mesh_keys]).values()) if all(k in fixed for k in scene.mesh_keys) else None)
+    except ValueError as exc:
+        raise SpecError(f"forces: the force mesh check failed: {exc}") from exc
     per_trial = set(scene.per_trial_names())
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
+    data.update(force_mesh_error=force_error)
     data.update(grid_level=grid_mesh.level, grid_mesh_reason=grid_mesh.reason)
     data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values and k not in per_trial},
                 form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
@@ -657,7 +664,7 @@ def scale_warnings(scene, model, form, values, fixed, exact_cases=()):
     path's elastic following), the markers depend on nu alone and fix none of them."""
     import itertools
 
-    if form != "quasi_static":
+    if form != "quasi_static" or scene.forces is not None:     # a measured force fixes the scale
         return []
     cats = {k: v for k, v in values.items() if k in {h.name for h in scene.hypotheses}}
     for combo in itertools.product(*cats.values()) if cats else [()]:

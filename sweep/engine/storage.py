@@ -66,6 +66,26 @@ def stored_targets(spec) -> list:
         pub is not None and t == pub["target"] and spec["store"] == "displacements")]
 
 
+#: the parts of a combined misfit stored beside rms_mm where a scene has measured forces
+FORCE_PARTS = ("marker_rms_mm", "force_rms_N", "chi2")
+
+
+def _force_fit_datasets(g, rows: int, fd, target, spec) -> None:
+    """A best or refined fit group's force datasets (a scene with measured forces)."""
+    if fd is None or target not in _force_targets(spec):
+        return
+    _filled(g, "force_N", (rows,) + fd.measured_N.shape, np.float64, np.nan).attrs["meaning"] = \
+        "the fit's force of each measured record (N, > 0 pressing), at /forces/times_s"
+    for nm, what in zip(FORCE_PARTS, ("RMS of the marker residuals alone (mm)", "RMS of the force residuals (N)",
+                                      "sum of every residual squared over its own reading error squared")):
+        _filled(g, nm, (rows,), np.float64, np.nan).attrs["meaning"] = what
+
+
+def _force_targets(spec) -> list:
+    """The targets whose misfit takes the measured forces: each trial's and the joint ones."""
+    return [t for t in targets_of(spec) if t.startswith("trial_") or t in ("joint", "joint_same_offset")]
+
+
 class ResultFileError(ValueError):
     """A result file that does not fit the request (other spec, not a sweep result, ...)."""
 
@@ -224,7 +244,7 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         f.attrs["form_reason"] = spec["form_reason"]
         f.attrs["mesh_reason"] = spec["mesh_reason"]
         f.attrs["dt_reason"] = spec["dt_reason"]
-        for key in ("mesh_estimate", "time_estimate"):
+        for key in ("mesh_estimate", "time_estimate", "force_mesh_error"):
             f.attrs[key] = json.dumps(spec.data.get(key))
         f.attrs["warnings"] = json.dumps(spec["warnings"])
         f.attrs["time_integration"] = spec["time_integration"]
@@ -287,6 +307,25 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         sim.attrs["store"] = spec["store"]
         if spec["store"] == "displacements":
             _filled(sim, "displacement_mm", (P, n_states, n_obs, 2), np.float64, np.nan)
+        fd = scene.forces
+        if fd is not None:
+            n_ft, n_s = fd.measured_N.shape
+            if spec["store"] == "displacements":
+                _filled(sim, "force_N", (P, n_ft, n_s), np.float64, np.nan).attrs["meaning"] = \
+                    ("the force each measured record's indenter presses into the object with (N, > 0 pressing; "
+                     "2D: on the slice's thickness), at /forces/times_s")
+            gf = f.create_group("forces")
+            gf.create_dataset("times_s", data=fd.times_s, track_times=False)
+            gf.create_dataset("measured_N", data=fd.measured_N, track_times=False).attrs["meaning"] = \
+                "the load cell's readings (N, > 0 pressing), NaN where a record has none"
+            gf.create_dataset("series", data=np.array([f"{t}:{ld}" for t, ld in fd.series], dtype="S128"),
+                              track_times=False).attrs["meaning"] = "trial:load of each record (column)"
+            gf.attrs["sigma_N"] = fd.sigma_N
+            gf.attrs["weight_mm_per_N"] = scene.force_weight()
+            gf.attrs["meaning"] = ("with measured forces, every rms_mm and max_mm of /errors, /best and /refined "
+                                   "is the combined misfit: each force residual times weight_mm_per_N (sigma_marker "
+                                   "/ sigma_force) beside the marker residuals (mm), so rms_mm = sigma_marker "
+                                   "sqrt(chi2 / n_readings); marker_rms_mm, force_rms_N and chi2 give the parts")
         m = f.create_group("markers")
         m.create_dataset("labels", data=labels, track_times=False)
         m.create_dataset("measured_mm", data=scene.measured(), track_times=False)
@@ -311,6 +350,9 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
             ge = e.create_group(t)
             _filled(ge, "rms_mm", (P,), np.float64, np.nan)
             _filled(ge, "max_mm", (P,), np.float64, np.nan)
+            if fd is not None and t in _force_targets(spec):
+                for nm in FORCE_PARTS:
+                    _filled(ge, nm, (P,), np.float64, np.nan)
         b = f.create_group("best")
         r = f.create_group("refined")
         n_tr = len(spec["trials"])
@@ -321,6 +363,7 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
             _filled(gb, "rms_mm", (k,), np.float64, np.nan)
             _filled(gb, "max_mm", (k,), np.float64, np.nan)
             _filled(gb, "marker_error_mm", (k, n_states, n_obs, 2), np.float64, np.nan)
+            _force_fit_datasets(gb, k, fd, t, spec)
             _edge_dataset(gb, k, names)
             for nm in names:
                 dt = "S64" if points[nm].dtype == object else np.float64
@@ -340,6 +383,7 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
             _filled(gr, "start_index", (starts, n_tr) if multi else (starts,), np.int64, -1)
             _filled(gr, "marker_error_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
             _filled(gr, "displacement_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
+            _force_fit_datasets(gr, starts, fd, t, spec)
             _edge_dataset(gr, starts, names)
             for nm in names:
                 dt = "S64" if points[nm].dtype == object else np.float64
@@ -625,6 +669,12 @@ def _result_rows(f: h5py.File, res: dict, errors: dict) -> dict:
     for t, (rms, mx) in errors.items():
         rows[f"errors/{t}/rms_mm"] = rms
         rows[f"errors/{t}/max_mm"] = mx
+    for t, parts in res.get("error_parts", {}).items():
+        for nm, v in parts.items():
+            if f"errors/{t}/{nm}" in f:
+                rows[f"errors/{t}/{nm}"] = v
+    if "sim/force_N" in f and "force_N" in res:
+        rows["sim/force_N"] = res["force_N"]
     return rows
 
 

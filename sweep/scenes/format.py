@@ -170,6 +170,127 @@ class MarkerData:
 
 
 @dataclass(frozen=True)
+class ForceData:
+    """Forces a load cell measured on the scene's indenters (``[forces]``).
+
+    Attributes
+    ----------
+    series : tuple of (trial, load name)
+        One per measured record, sorted; the load a cylinder of the scene.
+    times_s : (n_times,)
+        Every time (s) some record has a reading, ascending (>= 0).
+    measured_N : (n_times, n_series)
+        The force the indenter presses into the object with (N, > 0 pressing), NaN where a record
+        has no reading at that time. In 2D the force on the slice of ``thickness_mm``.
+    sigma_N : float
+        The readings' standard deviation (N): ``sd_N``, or ``reading_step_N / sqrt(12)``.
+    reading_step_N : float or None
+    file_name : str
+    """
+
+    series: tuple
+    times_s: np.ndarray
+    measured_N: np.ndarray
+    sigma_N: float
+    reading_step_N: float | None
+    file_name: str
+
+    @property
+    def loads(self) -> tuple:
+        """The measured loads' names, sorted."""
+        return tuple(sorted({ld for _, ld in self.series}))
+
+
+FORCE_COLUMNS = ("trial", "load", "t_s", "force_N")
+
+
+def read_force_table(text: str, where: str) -> dict:
+    """Parse a force CSV: {(trial, load): [(t, force), ...]} in file order. Columns trial (an
+    integer), load (a load's name), t_s (s, >= 0), force_N (N; empty or nan = no reading). Lines
+    starting with '#' are comments."""
+    if text.startswith("\ufeff"):
+        text = text[1:]
+    numbered = [(k, ln) for k, ln in enumerate(text.splitlines(), start=1)
+                if ln.strip() and not ln.lstrip().startswith("#")]
+    if not numbered:
+        _err(where, "no header line")
+    try:
+        rows = list(csv.reader(io.StringIO("\n".join(ln for _, ln in numbered))))
+    except csv.Error as exc:
+        _err(where, f"is not a force table ({exc})")
+    head = [h.strip() for h in rows[0]]
+    if sorted(head) != sorted(FORCE_COLUMNS):
+        _err(where, f"columns must be {list(FORCE_COLUMNS)}, got {show(head)}")
+    col = {c: i for i, c in enumerate(head)}
+    table: dict = {}
+    for k, r in enumerate(rows[1:], start=1):
+        at = f"{where}, line {numbered[k][0]}"
+        if len(r) != len(head):
+            _err(at, f"{len(r)} fields, the header has {len(head)}")
+        get = lambda c: r[col[c]].strip()
+        try:
+            trial = int(get("trial"))
+        except ValueError:
+            _err(at, f"trial must be an integer, got {show(get('trial'))}")
+        if not 0 <= trial <= MAX_LABEL:
+            _err(at, f"trial must be a whole number from 0 to {MAX_LABEL:,}, got {trial}")
+        load = get("load")
+        if not load or len(load) > 200 or not load.isprintable():
+            _err(at, f"load must name a load of the scene (printable text), got {show(load)}")
+        try:
+            t = float(get("t_s"))
+        except ValueError:
+            _err(at, f"t_s must be a number (s), got {show(get('t_s'))}")
+        if not (math.isfinite(t) and t >= 0):
+            _err(at, f"t_s must be finite and >= 0, got {t}")
+        v = get("force_N")
+        try:
+            F = float(v) if v not in ("", "nan", "NaN", "NA") else math.nan
+        except ValueError:
+            _err(at, f"force_N must be a number (N) or empty, got {show(v)}")
+        if math.isinf(F):
+            _err(at, f"force_N must be finite, got {show(v)}")
+        seq = table.setdefault((trial, load), [])
+        if seq and t <= seq[-1][0]:
+            _err(at, f"readings out of time order for trial {trial}, load {load!r}: t = {t:g} s after "
+                 f"t = {seq[-1][0]:g} s")
+        seq.append((t, F))
+    if not table:
+        _err(where, "no data rows")
+    return table
+
+
+def _force_data(fs, files, base, loads, markers) -> ForceData:
+    """The ``[forces]`` section's data, checked against the scene's loads and marker trials."""
+    where = "forces"
+    table = read_force_table(_read_file(files, base, fs.file, f"{where}.file"), f"force file {fs.file!r}")
+    kinds = {ld["name"]: ld["kind"] for ld in loads}
+    for (trial, load), seq in sorted(table.items()):
+        if load not in kinds:
+            _err(f"force file {fs.file!r}", f"load {load!r} (trial {trial}) is no load of the scene; its loads: "
+                 f"{sorted(kinds)}")
+        if kinds[load] != "cylinder":
+            _err(f"force file {fs.file!r}", f"load {load!r} is a {kinds[load]}: its force is known from the scene "
+                 "(a weight's mass, a point force's or pressure's value), not measured; forces are read on "
+                 "indenters (kind = 'cylinder'), whose force follows from the material")
+        if trial not in markers.trials:
+            _err(f"force file {fs.file!r}", f"trial {trial} (load {load!r}) has no markers; the marker file's "
+                 f"trials: {list(markers.trials)}")
+        if not any(math.isfinite(F) for _, F in seq):
+            _err(f"force file {fs.file!r}", f"trial {trial}, load {load!r}: every force_N is empty")
+    series = tuple(sorted(table))
+    times = np.array(sorted({t for seq in table.values() for t, F in seq if math.isfinite(F)}))
+    meas = np.full((times.size, len(series)), np.nan)
+    at = {t: k for k, t in enumerate(times)}
+    for j, key in enumerate(series):
+        for t, F in table[key]:
+            if math.isfinite(F):
+                meas[at[t], j] = F
+    sigma = fs.sd_N if fs.sd_N is not None else fs.reading_step_N / math.sqrt(12.0)
+    return ForceData(series, times, meas, float(sigma), fs.reading_step_N, fs.file)
+
+
+@dataclass(frozen=True)
 class SceneDef:
     """A validated scene file: everything the engine needs to model the experiment.
 
@@ -190,6 +311,8 @@ class SceneDef:
     path: str = ""
     #: {trial: {hypothesis: value}}: what each trial fixed for itself ([trials.N]), held in its runs
     trial_hypotheses: dict = field(default_factory=dict)
+    #: forces measured on indenters ([forces]), or None
+    forces: ForceData | None = None
 
     @property
     def digest(self) -> str:
@@ -745,6 +868,7 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
              "{hypothesis = \"name\"})")
 
     published = f.published and _published(f.published, files, base_dir, markers)
+    forces = None if f.forces is None else _force_data(f.forces, files, base_dir, loads, markers)
     trial_hyps = _trial_hypotheses(f.trials, final, markers)
     if shape in ("rectangle", "box"):          # the mesh of the hypotheses' defaults
         dflt = {n: h.default for n, h in final.items()}
@@ -754,7 +878,8 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     hyp_order = tuple(final[n] for n in list(declared) + [n for n in builtin if n not in declared])
     return SceneDef(name=name, title=name if f.scene.title is None else f.scene.title, doc=f.scene.doc, obj=obj,
                     supports=tuple(supports), loads=tuple(loads), markers=markers, hypotheses=hyp_order,
-                    published=published, source=source, path=str(path), trial_hypotheses=trial_hyps)
+                    published=published, source=source, path=str(path), trial_hypotheses=trial_hyps,
+                    forces=forces)
 
 
 def _trial_hypotheses(tables: dict, hyps: dict, markers) -> dict:

@@ -434,6 +434,25 @@ class MarkersSection(_Strict):
         default_text="the file's t_s")
 
 
+class ForcesSection(_Strict):
+    """``[forces]``: forces a load cell measured on the scene's indenters."""
+
+    file: Path_ = F(..., "", "the force CSV (trial, load, t_s, force_N; an empty force_N = no reading)")
+    reading_step_N: Optional[Num(0.0, open_lo=True, ref=False)] = F(
+        None, "N", "the load cell's reading step: the error model sigma = step / sqrt(12) per reading",
+        default_text="give this or sd_N")
+    sd_N: Optional[Num(0.0, open_lo=True, ref=False)] = F(
+        None, "N", "the readings' standard deviation (independent noise), instead of reading_step_N",
+        default_text="give this or reading_step_N")
+
+    @model_validator(mode="after")
+    def _one_error(self):
+        if (self.reading_step_N is None) == (self.sd_N is None):
+            raise ValueError("give the readings' error as reading_step_N (a step: sigma = step / sqrt(12)) or "
+                             "sd_N (a standard deviation), exactly one of them")
+        return self
+
+
 class HypothesisDecl(_Strict):
     """``[hypotheses.NAME]``: something the experiment does not fix; a sweep may vary it."""
 
@@ -498,6 +517,7 @@ class SceneFile(_Strict):
         "the object)")
     loads: list[Load] = F([], "", "what acts on it", must="a list of [[loads]] tables")
     markers: MarkersSection = F(..., "", "the marker data")
+    forces: Optional[ForcesSection] = F(None, "", "forces measured on indenters (a load cell)")
     hypotheses: dict[str, HypothesisDecl] = F({}, "", "what the experiment does not fix",
                                               must="a table of hypotheses")
     published: Optional[PublishedSection] = F(None, "", "another simulation's errors")
@@ -695,6 +715,7 @@ SECTIONS = [
                                    (RegionBox, "`region = {x_mm = [lo, hi], y_mm = [lo, hi]}`")]),
     ("`[[loads]]`, one table per `kind`", [(c, f'`kind = "{k}"`') for k, c in _LOADS.items()]),
     ("`[markers]`", [(MarkersSection, "`[markers]`")]),
+    ("`[forces]`", [(ForcesSection, "`[forces]`")]),
     ("`[hypotheses.NAME]`", [(HypothesisDecl, "`[hypotheses.NAME]`"),
                              (HypRef, 'A reference: `{hypothesis = "NAME", scale = s, add = a}`')]),
     ("`[published]`", [(PublishedSection, "`[published]`")]),

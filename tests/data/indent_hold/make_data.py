@@ -1,5 +1,7 @@
-"""Make the synthetic marker data of the shipped indent-and-hold scene
-(``sweep/scenes/data/indent_hold_markers.csv``; the scene is ``sweep/scenes/indent_hold.toml``).
+"""Make the synthetic marker and force data of the shipped indent-and-hold scenes
+(``sweep/scenes/data/indent_hold_markers.csv``, ``indent_hold_forces.csv``; the scenes are
+``sweep/scenes/indent_hold.toml``, markers only, and ``indent_hold_force.toml``, with the load
+cell's record).
 
 The experiment: a 50 mm wide x 20 mm high x 50 mm deep agar block glued to its plate; a
 rigid cylinder 10 mm across is pushed 3 mm into the centre of the top face over 1 s and held
@@ -15,9 +17,13 @@ The data are made by a path INDEPENDENT of the one the engine takes for this sce
 * space: a 200 x 80 union-jack mesh (0.25 mm cells), finer than every level the engine
   chooses from, with the cylinder's contact built here (top nodes the undeformed surface
   would penetrate at full depth follow its lower surface), not by ``sweep.engine.model``;
-* the hidden material :data:`TRUTH`; markers from a seeded jitter around a row.
+* the hidden material :data:`TRUTH`; markers from a seeded jitter around a row;
+* the force: the pushed nodes' summed constraint multipliers of the same RK4 run (the force the
+  cylinder presses with), every :data:`FORCE_STEP_S`, rounded to :data:`FORCE_READING_STEP_N`
+  (the engine takes its own reaction on its own mesh, by the exact path's relaxation
+  convolution).
 
-Deterministic: ``python tests/data/indent_hold/make_data.py`` rewrites the CSV byte for
+Deterministic: ``python tests/data/indent_hold/make_data.py`` rewrites the CSVs byte for
 byte (seed :data:`SEED`, about a minute); ``--check`` only compares.
 """
 from __future__ import annotations
@@ -37,6 +43,10 @@ from kernels import (ConstraintSchedule, FEProblem, PiecewiseLinear, fixed_floor
                      interpolation_matrix, material_batch, pushed_nodes, rectangle_mesh, simulate)
 
 OUT = ROOT / "sweep" / "scenes" / "data" / "indent_hold_markers.csv"
+FORCES_OUT = ROOT / "sweep" / "scenes" / "data" / "indent_hold_forces.csv"
+FORCE_STEP_S = 0.25
+FORCE_TIMES_S = np.arange(FORCE_STEP_S, 20.0 + 1e-9, FORCE_STEP_S)
+FORCE_READING_STEP_N = 0.01          # the load cell resolves 10 mN
 SEED = 20261218
 W_MM, H_MM, D_MM = 50.0, 20.0, 50.0
 DENSITY = 1050.0                     # kg/m^3
@@ -68,20 +78,30 @@ def marker_positions(rng) -> np.ndarray:
     return np.array(ROW_MM) + rng.uniform(-0.5, 0.5, size=(len(ROW_MM), 2))
 
 
-def simulate_markers(pos_mm: np.ndarray) -> np.ndarray:
-    """(n_frames - 1, 5, 2) mm marker displacements (object axes) at FRAMES_S[1:]."""
+def simulate_truth(pos_mm: np.ndarray):
+    """((n_frames - 1, 5, 2) mm marker displacements (object axes) at FRAMES_S[1:], (n,) N the
+    force the cylinder presses with at FORCE_TIMES_S), from one RK4 run at every time of both."""
     prob = truth_problem()
     mats = material_batch("three_element", **{k: np.array([v]) for k, v in TRUTH.items()})
     P = interpolation_matrix(prob.mesh, pos_mm * 1e-3)
-    res = simulate(prob, mats, FRAMES_S[1:], form="quasi_static", observe=P, dt=DT_S)
+    t = np.union1d(FRAMES_S[1:], FORCE_TIMES_S)
+    res = simulate(prob, mats, t, form="quasi_static", observe=P, dt=DT_S, reactions=("push",))
     assert res.status[0] == "ok", res.reason[0]
-    return res.u[:, :, 0].reshape(FRAMES_S.size - 1, -1, 2) * 1e3
+    disp = res.u[np.searchsorted(t, FRAMES_S[1:]), :, 0].reshape(FRAMES_S.size - 1, -1, 2) * 1e3
+    force = -res.reaction[np.searchsorted(t, FORCE_TIMES_S), 0, 0]      # pressing down: a negative reaction
+    return disp, force
 
 
-def make_csv() -> str:
+def simulate_markers(pos_mm: np.ndarray) -> np.ndarray:
+    """(n_frames - 1, 5, 2) mm marker displacements (object axes) at FRAMES_S[1:]."""
+    return simulate_truth(pos_mm)[0]
+
+
+def make_csvs() -> tuple:
+    """(marker CSV, force CSV) texts."""
     rng = np.random.default_rng(SEED)
     pos = marker_positions(rng)
-    disp = simulate_markers(pos)
+    disp, force = simulate_truth(pos)
     image = lambda xy: np.stack([xy[..., 0], H_MM - xy[..., 1]], axis=-1)
     read = lambda v: np.round(np.asarray(v) / READING_STEP_MM) * READING_STEP_MM
     cur = np.concatenate([read(image(pos))[None], read(image(pos[None] + disp))])   # (n_frames, 5, 2)
@@ -95,21 +115,32 @@ def make_csv() -> str:
         for m in range(len(ROW_MM)):
             x, y = (0.0 if v == 0 else v for v in cur[k, m])         # no "-0.0"
             buf.write(f"1,{m + 1},{t:g},{x:.1f},{y:.1f},{'initial' if k == 0 else f'frame_{k:02d}'}\n")
-    return buf.getvalue()
+    fb = io.StringIO()
+    fb.write("# Synthetic load-cell record of the indent_hold_force scene (made by tests/data/indent_hold/"
+             f"make_data.py, seed {SEED}; do not edit by hand).\n"
+             "# The force the cylinder presses into the block with (N, the whole 50 mm depth), read every "
+             f"{FORCE_STEP_S:g} s,\n# rounded to {FORCE_READING_STEP_N:g} N.\n"
+             "trial,load,t_s,force_N\n")
+    for t, F in zip(FORCE_TIMES_S, np.round(force / FORCE_READING_STEP_N) * FORCE_READING_STEP_N):
+        fb.write(f"1,indenter,{t:g},{F:.2f}\n")
+    return buf.getvalue(), fb.getvalue()
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--check", action="store_true", help="only check the CSV is up to date")
     args = ap.parse_args(argv)
-    text = make_csv()
-    if args.check:
-        same = OUT.is_file() and OUT.read_text() == text
-        print("indent_hold_markers.csv is up to date" if same else "indent_hold_markers.csv differs")
-        return 0 if same else 1
-    OUT.write_text(text)
-    print(f"wrote {OUT} ({text.count(chr(10))} lines)")
-    return 0
+    texts = make_csvs()
+    bad = 0
+    for path, text in zip((OUT, FORCES_OUT), texts):
+        if args.check:
+            same = path.is_file() and path.read_text() == text
+            print(f"{path.name} is up to date" if same else f"{path.name} differs")
+            bad += not same
+        else:
+            path.write_text(text)
+            print(f"wrote {path} ({text.count(chr(10))} lines)")
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":
