@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .intervals import Z95, FitInterval, combination_text, fit_interval
-from .objective import LOG_PARAMETERS, ParameterSpace, evaluate, residual_vector, swept_continuous
+from .objective import LOG_PARAMETERS, ParameterSpace, evaluate, force_parts, residual_vector, swept_continuous
 
 #: the target a design is checked for: every compared trial and marker, one parameter set
 DESIGN_TARGET = "joint_same_offset"
@@ -84,6 +84,7 @@ class Design:
     metric: str = "rms"
     data_readings: bool = False
     ranges: dict = field(default_factory=dict)       # {name: grid range in fit coordinates}
+    n_force_readings: int = 0                        # measured forces ([forces]) the check counts
 
     @property
     def centre(self) -> FitInterval:
@@ -224,6 +225,9 @@ def check(spec, max_corners: int = MAX_CORNERS, data_readings: bool = False) -> 
                {k: spec["hypotheses"].get(k) for k in scene.mesh_keys}, int(c.n_residuals),
                len(scene.state_names), time.perf_counter() - t0, mesh_note=_mesh_note(spec),
                metric=spec["metric"], data_readings=data_readings, ranges=_ranges(spec))
+    n_f = int(force_parts(spec, scene, DESIGN_TARGET, scene.measured_force()).size)
+    d.n_readings -= n_f                # the residuals: marker coordinates, then force readings
+    d.n_force_readings = n_f
     d.reasons = _reasons(spec, d)
     return d
 
@@ -284,9 +288,27 @@ def marker_rows(scene, times, placeholders: str = "every") -> str:
     return "\n".join(rows) + "\n"
 
 
-def variant_source(source: dict, times=None, lift_s: float | None = None) -> dict:
+#: the force file a design's suggested load cell writes into its variant scene
+DESIGN_FORCE_FILE = "design_forces.csv"
+#: the suggested load cell's resolution, as a fraction of the largest force the grid's centre predicts
+FORCE_RESOLUTION = 1e-3
+
+
+def force_rows(scene, times) -> str:
+    """A force CSV for a suggested load cell: every cylinder of the scene, every trial, at
+    ``times`` (s), each reading a placeholder 0 (a design check replaces readings by the model's)."""
+    rows = ["trial,load,t_s,force_N"]
+    for t in scene.trials:
+        for ld in scene.scene.loads:
+            if ld["kind"] == "cylinder":
+                rows += [f"{t},{ld['name']},{float(ts)!r},0" for ts in times]
+    return "\n".join(rows) + "\n"
+
+
+def variant_source(source: dict, times=None, lift_s: float | None = None, forces=None) -> dict:
     """A scene source with its frames at ``times`` (s, after t = 0) and/or every load not yet
-    lifted lifted at ``lift_s`` (s): its scene file rewritten (tomli-w) and parsed again."""
+    lifted lifted at ``lift_s`` (s) and/or (``forces`` = (times (s), reading step N)) a load cell
+    on every cylinder read at those times: its scene file rewritten (tomli-w) and parsed again."""
     import tomli_w
 
     from sweep.scenes.format import parse_scene
@@ -302,6 +324,10 @@ def variant_source(source: dict, times=None, lift_s: float | None = None) -> dic
     if times is not None:
         raw.get("markers", {}).pop("frame_times_s", None)
         files[raw["markers"]["file"]] = marker_rows(scene_model(source), times)
+    if forces is not None:
+        f_times, step = forces
+        raw["forces"] = {"file": DESIGN_FORCE_FILE, "reading_step_N": float(step)}
+        files[DESIGN_FORCE_FILE] = force_rows(scene_model(source), f_times)
     return parse_scene(tomli_w.dumps(raw), None, files).source
 
 
@@ -311,11 +337,25 @@ def design_spec(inp, scene_source: dict | None = None):
     outside), with ``scene_source`` instead of the spec's scene if given."""
     from .spec import plan
 
+    from .model import scene_model
+    from .spec import read_spec
+
     last = None
     given = inp.data["mesh_by_spec"] or not inp.scene.mesh_levels
+    source = scene_source if scene_source is not None else inp.data["scene_source"]
+    forced = None
+    if scene_model(source).forces is not None:
+        # the forces' mesh error is the sweep's mesh's (a systematic of the fit it predicts), not the
+        # coarse level's the check simulates on: the plan of the sweep itself gives it
+        raw = _raw_of(inp.data)
+        if not inp.data["mesh_by_spec"]:          # the engine's own mesh choice, as the sweep makes it
+            raw["hypotheses"] = {k: v for k, v in raw["hypotheses"].items() if k not in inp.scene.mesh_keys}
+        forced = plan(read_spec(raw, scene_source=source)).data.get("force_mesh_error")
     for k, d in enumerate(design_inputs(inp, scene_source)):
         spec = plan(d)
         spec.data["design_mesh"] = "the spec's" if given else "the coarsest" if k == 0 else "the next finer"
+        if forced is not None:
+            spec.data["force_mesh_error"] = forced
         centre = design_points(spec.axes(), 0)[0][1]
         data, why = _simulated(spec, _space(spec, centre), centre, every_reading(spec))
         if data is not None:
@@ -337,8 +377,8 @@ def _window(spec) -> float:
 def suggest(inp, spec, d: Design) -> list:
     """Changed designs for what ``d`` leaves unidentified, each checked at the centre: a video
     over the same time, frames to twice the time, the loads lifted at the last frame and the
-    recovery filmed to twice the time; a measured force is named, not checked (the engine does
-    not take forces as data yet)."""
+    recovery filmed to twice the time; where the scene pushes cylinders and measures no force, a
+    load cell on them (:func:`_load_cell`)."""
     if d.identified.all():
         return []
     T = _window(spec)
@@ -362,10 +402,36 @@ def suggest(inp, spec, d: Design) -> list:
             out.append(Suggestion(what, interval_at(vspec, centre)))
         except Exception as exc:        # noqa: BLE001 - a change the engine cannot model is reported, not raised
             out.append(Suggestion(what, None, f"not checked: {str(exc).splitlines()[0][:200]}"))
-    if not scene.has_force(_hyp(spec)):
-        out.append(Suggestion("measure the indenter's force with a load cell", None,
-                              "not checked: the engine does not take measured forces as data yet"))
+    cylinders = [ld for ld in scene.scene.loads if ld["kind"] == "cylinder"]
+    if cylinders and scene.forces is None:
+        out.append(_load_cell(inp, spec, centre))
     return out
+
+
+def _load_cell(inp, spec, centre) -> Suggestion:
+    """The suggestion to measure every cylinder's force at the design's frame times, checked: a
+    load cell resolving :data:`FORCE_RESOLUTION` of the largest force the centre predicts (a first
+    variant with a nominal step gives that force)."""
+    source = inp.data["scene_source"]
+    frames = spec.scene.t_out(_hyp(spec))
+    # four readings per frame interval from the start: a load cell samples faster than a camera, and
+    # the push itself (where a viscous material's force shows its dashpots) lies between frames
+    n = 4 * frames.size
+    times = np.linspace(frames[-1] / n, frames[-1], n)
+    what = "measure the indenter's force with a load cell"
+    try:
+        first = design_spec(inp, variant_source(source, forces=(times, 1.0)))
+        space = _space(first, centre)
+        ev = evaluate(space, first, space.scaled(centre)[None])
+        peak = float(np.nanmax(np.abs(ev.force))) if ev.force is not None and ev.ok[0] else math.nan
+        if not (np.isfinite(peak) and peak > 0):
+            return Suggestion(what, None, "not checked: the grid's centre predicts no force on the indenter")
+        step = 10.0 ** math.floor(math.log10(FORCE_RESOLUTION * peak))
+        vspec = design_spec(inp, variant_source(source, forces=(times, step)))
+        return Suggestion(f"{what}, read every {times[0]:.3g} s and resolving {step:.2g} N (0.1 % of the "
+                          f"{peak:.3g} N the grid's centre predicts)", interval_at(vspec, centre))
+    except Exception as exc:        # noqa: BLE001 - reported, not raised
+        return Suggestion(what, None, f"not checked: {str(exc).splitlines()[0][:200]}")
 
 
 # ------------------------------------------------------------------ the words
@@ -394,9 +460,11 @@ def report_lines(d: Design) -> list:
     c = d.centre
     lines = []
     where = "the grid's centre" + (f" and {len(d.cases) - 1} corners" if len(d.cases) > 1 else "")
+    forces = f" and {d.n_force_readings} force readings" if d.n_force_readings else ""
     lines.append(f"design check: {len(d.cases)} point(s) ({where}) on {d.mesh_note}, {d.n_readings} marker "
-                 f"coordinates read ({d.n_frames} frame(s), " + ("the readings the data hold" if d.data_readings else
-                                                                "every frame of the marker file counted as read")
+                 f"coordinates{forces} read ({d.n_frames} frame(s), " + ("the readings the data hold" if d.data_readings
+                                                                        else "every frame of the marker file counted "
+                                                                        "as read")
                  + f"), {d.seconds:.1f} s")
     if d.metric != "rms":
         lines.append(f"  (the spec's metric is {d.metric!r}, not least squares: these intervals are a least-squares "
