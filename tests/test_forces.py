@@ -1,0 +1,187 @@
+"""Measured forces as data ([forces]): the indent-and-hold experiment with its load cell.
+
+The data (sweep/scenes/data/indent_hold_markers.csv, indent_hold_forces.csv) come from one
+full-state RK4 run of the three-element model on a 200 x 80 mesh with the cylinder's contact
+built there (tests/data/indent_hold/make_data.py); the engine fits them on its own mesh (80 x 32)
+by the exact path, the force by the closed-form relaxation convolution of its own static
+reaction. Markers alone fix nu only (test_design.py); with the force, every parameter's 95 %
+interval must hold the hidden truth.
+"""
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from sweep.engine import design
+from sweep.engine.evaluate import evaluate_points
+from sweep.engine.spec import load_spec_file, read_spec_file, validate_spec
+from sweep.scenes.format import SceneError, parse_scene
+
+ROOT = Path(__file__).resolve().parents[1]
+SPEC = ROOT / "specs" / "indent_hold_force.toml"
+SCENE = ROOT / "sweep" / "scenes" / "indent_hold_force.toml"
+
+
+def _make_data():
+    spec = importlib.util.spec_from_file_location("indent_hold_make_data", ROOT / "tests/data/indent_hold/make_data.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+TRUTH = _make_data().TRUTH
+
+
+@pytest.fixture(scope="module")
+def fitted(tmp_path_factory):
+    from sweep import api
+
+    out = tmp_path_factory.mktemp("forces") / "indent_hold_force.h5"
+    api.run(api.load_spec(SPEC), out, jobs=1)
+    return out
+
+
+def test_the_committed_force_record_is_what_make_data_makes():
+    markers, forces = _make_data().make_csvs()
+    assert (ROOT / "sweep/scenes/data/indent_hold_forces.csv").read_text() == forces
+    assert (ROOT / "sweep/scenes/data/indent_hold_markers.csv").read_text() == markers
+
+
+def test_the_fit_with_the_force_holds_the_hidden_truth_in_every_interval(fitted):
+    with h5py.File(fitted, "r") as f:
+        g = f["refined/trial_1"]
+        r = int(np.nanargmin(g["rms_mm"][:]))
+        gi = g["interval"]
+        names = [n.decode() for n in gi["parameters"][:]]
+        lo, hi, ident = gi["lower95"][:], gi["upper95"][:], gi["identified"][:]
+        assert gi["reason"][()] == b""
+        for i, n in enumerate(names):
+            if n == "offset_mm":
+                continue
+            assert ident[i], n
+            assert lo[i] <= TRUTH[n] <= hi[i], (n, lo[i], TRUTH[n], hi[i])
+            if n != "nu":     # identified, not merely bounded: within a factor 1.2 either way
+                assert hi[i] / lo[i] < 1.44, (n, lo[i], hi[i])
+        # the force's mesh error (the plan's, a systematic factor) sets the moduli's width: without
+        # it the 80 readings of 0.01 N would claim +/- 0.3 %, far below the mesh's own 1-4 %
+        spec = json.loads(f.attrs["spec_json"])
+        eps = spec["force_mesh_error"]["relative"]
+        assert 0.005 < eps < 0.2
+        k = names.index("E")
+        assert math.exp(1.96 * gi["se"][k]) > 1 + eps
+        assert float(gi["scatter_factor"][()]) < 1.5          # the model explains the data to their errors
+        assert g["status"][r] in (1, 2, 3, 4)
+
+
+def test_the_stored_chi_square_is_every_residual_over_its_own_reading_error(fitted):
+    """The combined misfit and its parts, recomputed here from the stored forces and marker errors."""
+    with h5py.File(fitted, "r") as f:
+        sig_f = float(f["forces"].attrs["sigma_N"])
+        meas_f = f["forces/measured_N"][:]
+        for grp in ("best", "refined"):
+            g = f[f"{grp}/trial_1"]
+            r = 0 if grp == "best" else int(np.nanargmin(g["rms_mm"][:]))
+            em = g["marker_error_mm"][r]
+            em = em[np.isfinite(em)]
+            ef = (g["force_N"][r] - meas_f)[np.isfinite(meas_f)]
+            sig_m = 0.1 / math.sqrt(12)
+            chi2 = np.sum((em / sig_m) ** 2) + np.sum((ef / sig_f) ** 2)
+            assert g["chi2"][r] == pytest.approx(chi2, rel=1e-9)
+            assert g["marker_rms_mm"][r] == pytest.approx(np.sqrt(np.mean(em ** 2)), rel=1e-9)
+            assert g["force_rms_N"][r] == pytest.approx(np.sqrt(np.mean(ef ** 2)), rel=1e-9)
+            # the ranked misfit: sigma_marker sqrt(chi2 / n)
+            assert g["rms_mm"][r] == pytest.approx(sig_m * np.sqrt(chi2 / (em.size + ef.size)), rel=1e-9)
+        # the grid's own errors rank by the same misfit: its best row is the stored best
+        best = int(f["best/trial_1/index"][0])
+        assert f["errors/trial_1/rms_mm"][best] == pytest.approx(f["best/trial_1/rms_mm"][0], rel=1e-12)
+        assert np.nanargmin(f["errors/trial_1/rms_mm"][:]) == best
+        assert f["errors/trial_1/chi2"][best] == pytest.approx(f["best/trial_1/chi2"][0], rel=1e-9)
+
+
+def test_the_force_on_the_exact_path_is_rk4s():
+    """The engine's force of the scene at the hidden truth: exact path (relaxation convolution)
+    against RK4 on the same mesh, step halved for RK4's own error."""
+    base = dict(scene="indent_hold_force", model="three_element", refine=False,
+                grid={k: [v] for k, v in TRUTH.items()}, hypotheses=dict(nx=20, ny=8))
+    pts = {k: np.array([v]) for k, v in TRUTH.items()} | {"offset_mm": np.zeros(1)}
+    ex = evaluate_points(validate_spec(base).data, pts)
+    assert ex["integrator"][0] == 1
+    runs = [evaluate_points(validate_spec(dict(base, time_integration="rk4", dt_fraction=fr)).data, pts)
+            for fr in (0.25, 0.125)]
+    assert all(r["integrator"][0] != 1 for r in runs)
+    coarse, fine = (r["force_N"][0, :, 0] for r in runs)
+    err = np.abs(coarse - fine).max() * 16 / 15
+    assert np.abs(ex["force_N"][0, :, 0]).max() > 1.0
+    assert np.abs(ex["force_N"][0, :, 0] - fine).max() <= max(2 * err, 1e-9)
+
+
+def test_markers_alone_fix_nu_and_a_load_cell_fixes_every_parameter():
+    spec = design.design_spec(read_spec_file(SPEC))
+    d = design.check(spec, max_corners=0)
+    assert d.identified.all() and d.n_force_readings == 80
+    alone = design.design_spec(read_spec_file(ROOT / "specs" / "indent_hold.toml"))
+    d0 = design.check(alone, max_corners=0)
+    assert list(np.array(d0.names)[d0.identified]) == ["nu"]
+    cell = design._load_cell(read_spec_file(ROOT / "specs" / "indent_hold.toml"), alone, d0.cases[0].params)
+    assert cell.interval is not None and cell.interval.identified.all(), cell.note
+
+
+# -- the force file, checked -------------------------------------------------------------------
+
+def _scene(forces_csv, section='[forces]\nfile = "f.csv"\nreading_step_N = 0.01\n', loads=None):
+    text = SCENE.read_text().split("[forces]")[0] + section
+    if loads is not None:
+        text = text.replace('kind = "cylinder"', loads, 1)
+    files = {"data/indent_hold_markers.csv": (ROOT / "sweep/scenes/data/indent_hold_markers.csv").read_text(),
+             "f.csv": forces_csv}
+    return parse_scene(text, files=files)
+
+
+@pytest.mark.parametrize("csv,match", [
+    ("trial,load,t_s,force_N\n1,nope,1,2\n", "no load of the scene"),
+    ("trial,load,t_s,force_N\n2,indenter,1,2\n", "trial 2 .* has no markers"),
+    ("trial,load,t_s,force_N\n1,indenter,2,2\n1,indenter,1,2\n", "out of time order"),
+    ("trial,load,time,force_N\n1,indenter,1,2\n", "columns must be"),
+    ("trial,load,t_s,force_N\n1,indenter,1,\n", "every force_N is empty"),
+    ("trial,load,t_s,force_N\n1,indenter,1,inf\n", "must be finite"),
+    ("trial,load,t_s,force_N\n1,indenter,-1,2\n", "t_s must be finite and >= 0"),
+    ("trial,load,t_s,force_N\n1,indenter,1,2 N\n", "force_N must be a number"),
+])
+def test_a_bad_force_file_is_refused_naming_what(csv, match):
+    with pytest.raises(SceneError, match=match):
+        _scene(csv)
+
+
+def test_the_reading_error_is_a_step_or_a_deviation_not_both():
+    ok = "trial,load,t_s,force_N\n1,indenter,1,2\n1,indenter,2,\n"
+    assert _scene(ok).forces.sigma_N == pytest.approx(0.01 / math.sqrt(12))
+    assert _scene(ok, '[forces]\nfile = "f.csv"\nsd_N = 0.003\n').forces.sigma_N == 0.003
+    for sec in ('[forces]\nfile = "f.csv"\n', '[forces]\nfile = "f.csv"\nsd_N = 0.1\nreading_step_N = 0.1\n'):
+        with pytest.raises(SceneError, match="exactly one"):
+            _scene(ok, sec)
+    sd = _scene(ok)
+    assert sd.forces.measured_N.shape == (1, 1) and sd.forces.times_s.tolist() == [1.0]   # the empty one skipped
+
+
+def test_a_weights_force_is_known_not_measured():
+    weight = 'kind = "weight"\nmass_g = 10.0\nmodel = "pressure"'
+    text = SCENE.read_text().split("[forces]")[0]
+    text = text.replace('''kind = "cylinder"            # frictionless rigid cylinder; its contact set is fixed at full depth
+diameter_mm = 10.0
+depth_mm = 3.0''', weight + "\ndiameter_mm = 10.0")
+    text = text.replace("history = [[0.0, 0.0], [1.0, 1.0]]        # pushed down over 1 s, then held (no lift)", "")
+    files = {"data/indent_hold_markers.csv": (ROOT / "sweep/scenes/data/indent_hold_markers.csv").read_text(),
+             "f.csv": "trial,load,t_s,force_N\n1,indenter,1,2\n"}
+    with pytest.raises(SceneError, match="known from the scene"):
+        parse_scene(text + '[forces]\nfile = "f.csv"\nreading_step_N = 0.01\n', files=files)
+
+
+def test_without_forces_nothing_changes():
+    """A scene without [forces] keeps its residual vector and stores no force datasets."""
+    spec = load_spec_file(ROOT / "specs" / "indent_hold.toml")
+    assert spec.scene.forces is None and spec.data["force_mesh_error"] is None
+    assert spec.scene.reaction_groups() == ()
