@@ -91,7 +91,10 @@ def open_result(path):
     and per-point field of ``/points`` over ``point``; ``displacement_mm`` (point, state,
     marker, axis) where the file keeps it; ``measured_mm`` (state, marker, axis),
     ``initial_mm`` (marker, axis); ``rms_mm`` and ``max_mm`` (target, point) for the single-offset targets
-    (``joint``, one offset per trial, is a minimum over offset pairs: :func:`best_fits`).
+    (``joint``, one offset per trial, is a minimum over offset pairs: :func:`best_fits`). With
+    measured forces ([forces]) ``rms_mm`` and ``max_mm`` are the combined misfit, beside
+    ``marker_rms_mm``, ``force_rms_N`` and ``chi2`` (target, point), ``measured_force_N``
+    (force_time_s, record) and ``force_N`` (point, force_time_s, record) where the file keeps it.
     The file's attributes (spec, reasons, provenance) are the dataset's ``attrs``. A file that
     is unfinished, damaged or no result raises :class:`~sweep.engine.storage.ResultFileError`
     in one line, as ``rheosweep table`` says it."""
@@ -122,6 +125,15 @@ def open_result(path):
                 coords["target"] = targets
                 for key in ("rms_mm", "max_mm"):
                     data[key] = (("target", "point"), np.stack([f[f"errors/{t}/{key}"][:] for t in targets]))
+                for key in ("marker_rms_mm", "force_rms_N", "chi2"):      # measured forces: the misfit's parts
+                    if all(key in f[f"errors/{t}"] for t in targets):
+                        data[key] = (("target", "point"), np.stack([f[f"errors/{t}/{key}"][:] for t in targets]))
+            if "forces" in f:
+                coords["force_time_s"] = f["forces/times_s"][:]
+                coords["record"] = [x.decode() for x in f["forces/series"][:]]
+                data["measured_force_N"] = (("force_time_s", "record"), f["forces/measured_N"][:])
+                if "sim/force_N" in f:
+                    data["force_N"] = (("point", "force_time_s", "record"), f["sim/force_N"][:])
             attrs = {k: _text(v) if not isinstance(v, np.ndarray) else v.tolist() for k, v in f.attrs.items()}
     ds = xr.Dataset(data, coords=coords, attrs=attrs)
     ds["time_s"].attrs.update(long_name="the data file's nominal time of each frame", units="s")
@@ -131,8 +143,9 @@ def open_result(path):
 
 def best_fits(path) -> dict:
     """``{target: pandas.DataFrame}`` of a finished result's top grid points (``/best``), rank 0
-    first: rms_mm, max_mm, the grid index and the parameters (a joint fit's per-trial offsets
-    as ``offset_mm_<trial>`` columns). Raises ResultFileError as :func:`open_result`."""
+    first: rms_mm, max_mm (with measured forces the combined misfit, and marker_rms_mm, force_rms_N,
+    chi2), the grid index and the parameters (a joint fit's per-trial offsets as
+    ``offset_mm_<trial>`` columns). Raises ResultFileError as :func:`open_result`."""
     import pandas as pd
 
     from sweep.engine.storage import ResultFileError, open_finished, read_guard
@@ -147,6 +160,9 @@ def best_fits(path) -> dict:
                 rms = g["rms_mm"][:]
                 keep = np.isfinite(rms)
                 cols = {"rms_mm": rms[keep], "max_mm": g["max_mm"][:][keep]}
+                for key in ("marker_rms_mm", "force_rms_N", "chi2"):      # measured forces: the misfit's parts
+                    if key in g:
+                        cols[key] = g[key][:][keep]
                 index = g["index"][:][keep]
                 if index.ndim == 1:
                     cols["index"] = index

@@ -359,7 +359,9 @@ def cmd_analyze(args) -> int:
     for j, o in enumerate(rep["outputs"]):
         st = rep["sobol"]["ST"][j]
         print(f"  {o:<34} ST: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, st)))
-    print("  singular values of the marker Jacobian: " + ", ".join(f"{v:.3g}" for v in rep["singular_values"]))
+    print("  singular values of the residual Jacobian (markers" + (" and forces" if any(
+        "force of" in o for o in rep.get("outputs", ())) else "") + "): "
+          + ", ".join(f"{v:.3g}" for v in rep["singular_values"]))
     print(f"wrote the report under {Path(args.out) if args.out else Path(args.results).with_name(Path(args.results).stem + '_analysis')}")
     return 0
 
@@ -381,6 +383,9 @@ def cmd_verdict(args) -> int:
     counts = {c: int((rep["cls"] == c).sum()) for c in ("reproduced", "within resolution", "not reproduced")}
     print(f"{args.results}, target {rep['target']}: RMS {rep['rms']:.2f} mm; marker states "
           + ", ".join(f"{k} {v}" for k, v in counts.items()))
+    for d in rep.get("forces") or ():
+        print(f"  force of trial {d['trial']}, {d['load']}: residual RMS {d['rms']:.3g} N over {d['n']} readings, "
+              f"{d['within']} within 2 sigma ({2 * d['sigma']:.3g} N)")
     print(f"wrote {rep['report']}")
     return 0
 

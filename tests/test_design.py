@@ -43,8 +43,11 @@ def test_indent_and_hold_markers_alone_identify_only_nu_and_lifting_the_indenter
     tol = fi.step_agreement * fi.singular_values[0] / fi.singular_values[fi.rank - 1]
     assert tol < 1e-4
     assert np.abs(combos[:, [0, 2, 3]].sum(axis=1)).max() < tol and np.abs(combos[:, 1]).max() < tol
+    # the load cell, checked: its force (the elastic reaction convolved with the relaxation modulus)
+    # fixes every modulus and viscosity the markers leave open
     force = next(s for s in d.suggestions if "force" in s.what)
-    assert force.interval is None and "does not take measured forces" in force.note
+    assert force.interval is not None and force.interval.identified.all(), force.note
+    assert force.interval.n_residuals > lift.interval.n_residuals
     text = "\n".join(design.report_lines(d))
     assert "E, C_ela, C_vis not identified" in text and "nu: expected 95 % interval +/-" in text
 

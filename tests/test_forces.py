@@ -88,7 +88,7 @@ def test_the_stored_chi_square_is_every_residual_over_its_own_reading_error(fitt
             em = g["marker_error_mm"][r]
             em = em[np.isfinite(em)]
             ef = (g["force_N"][r] - meas_f)[np.isfinite(meas_f)]
-            sig_m = 0.1 / math.sqrt(12)
+            sig_m = math.sqrt(2) * 0.1 / math.sqrt(12)       # a displacement: two readings rounded to 0.1 mm
             chi2 = np.sum((em / sig_m) ** 2) + np.sum((ef / sig_f) ** 2)
             assert g["chi2"][r] == pytest.approx(chi2, rel=1e-9)
             assert g["marker_rms_mm"][r] == pytest.approx(np.sqrt(np.mean(em ** 2)), rel=1e-9)

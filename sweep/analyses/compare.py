@@ -16,7 +16,9 @@ residual sum of squares SSE over n values has log-likelihood
 -n/2 log(2 pi sigma^2) - SSE / (2 sigma^2); AIC = 2k - 2 logL, BIC = k log n - 2 logL,
 k the number of parameters the fit adjusted (the size of its
 :class:`~sweep.engine.objective.ParameterSpace`: swept continuous parameters, with one offset
-per trial for the 'joint' target).
+per trial for the 'joint' target). A scene with measured forces ([forces]) adds their residuals,
+each times sigma_marker / sigma_force (:mod:`sweep.engine.objective`): one Gaussian of sigma
+for every value, the log-likelihood of markers and forces together.
 """
 from __future__ import annotations
 
@@ -25,7 +27,7 @@ import json
 import numpy as np
 
 from sweep.engine.model import scene_model
-from sweep.engine.objective import ParameterSpace, as_residuals
+from sweep.engine.objective import ParameterSpace, residual_vector
 from sweep.engine.storage import open_finished
 
 SIGMA_READ_MM = 0.5 / np.sqrt(12.0)
@@ -96,8 +98,10 @@ def fit_summary(path, target: str = "joint"):
             raise CompareError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
         r = int(np.nanargmin(g["rms_mm"][:]))
         scene = scene_model(spec["scene_source"])
-        # the fit's residual vector (readings missing from the data are not fitted)
-        res = as_residuals(spec, scene, target, g["marker_error_mm"][r])
+        # the fit's residual vector (readings missing from the data are not fitted); with measured
+        # forces their residuals too, each times sigma_marker / sigma_force (one sigma for all)
+        force = g["force_N"][r] - scene.measured_force() if "force_N" in g else None
+        res = residual_vector(spec, scene, target, g["marker_error_mm"][r], force)
         axes = spec["grid_values"]
         # the fitted coordinates: the swept continuous parameters, one offset per trial for 'joint'
         k = ParameterSpace.of_grid(axes, target, spec["trials"]).size
@@ -107,7 +111,7 @@ def fit_summary(path, target: str = "joint"):
         hyp = {kk: v for kk, v in spec["hypotheses"].items()
                if isinstance(v, str) and kk not in ("pattern",)}         # the categorical hypotheses
         label = f"{spec['model']} " + ", ".join(f"{kk}={v}" for kk, v in hyp.items())
-        data = f.attrs.get("markers_digest", "")
+        data = f.attrs.get("markers_digest", "") + f.attrs.get("forces_digest", "")
     sse = float(np.sum(res**2))
     return dict(file=str(path), label=label, n=int(res.size), k=int(k), sse=sse,
                 rms=float(np.sqrt(sse / res.size)), sigma=reading_sigma(scene), data=data)

@@ -95,8 +95,9 @@ class SweepFunction:
     held at its values).
 
     ``__call__`` gives the outputs shown by Sobol and Morris: each compared marker's x and
-    y displacement (mm) of the first compared trial at the last compared state, and the fit
-    error RMS (mm). :meth:`residuals` gives the whole residual vector the fit target
+    y displacement (mm) of the first compared trial at the last compared state, its measured
+    force records' forces (N) at their largest and last readings, and the fit error RMS (mm; with
+    forces the combined misfit). :meth:`residuals` gives the whole residual vector the fit target
     compares (:func:`sweep.engine.objective.residuals`): the one whose Jacobian says what the
     data identify.
     """
@@ -110,8 +111,21 @@ class SweepFunction:
         t0 = spec["trials"][0]
         self.cols = [c for c, (t, m) in enumerate(self.labels) if t == t0 and m in spec["markers"]]
         last = scene.state_names[-1]
-        self.output_names = [f"trial {t0} marker {self.labels[c][1]} {ax} at {last} (mm)"
-                             for c in self.cols for ax in "xy"] + [f"fit error RMS, {space.target} (mm)"]
+        # measured forces ([forces]): each of the first trial's records at its largest reading and at
+        # its last (a push's force shows its dashpots, a hold's its relaxation)
+        self.force_at = []
+        if scene.forces is not None:
+            meas = scene.measured_force()
+            times = scene.force_times()
+            for j, (t, ld) in enumerate(scene.force_series()):
+                if t != t0:
+                    continue
+                have = np.flatnonzero(np.isfinite(meas[:, j]))
+                for i in dict.fromkeys([int(have[np.argmax(np.abs(meas[have, j]))]), int(have[-1])]):
+                    self.force_at.append((i, j, f"trial {t0} force of {ld} at t = {times[i]:g} s (N)"))
+        self.output_names = ([f"trial {t0} marker {self.labels[c][1]} {ax} at {last} (mm)"
+                              for c in self.cols for ax in "xy"] + [name for _, _, name in self.force_at]
+                             + [f"fit error RMS, {space.target} (mm)"])
 
     def _run(self, X, chunk, fill):
         X = np.atleast_2d(X)
@@ -128,7 +142,8 @@ class SweepFunction:
             d = ev.displacement[:, -1]                              # last state (n, n_markers, 2)
             with np.errstate(invalid="ignore"):
                 rms = rms_max(ev.residuals, axis=1)[0]
-            return np.column_stack([d[:, self.cols, :].reshape(len(d), -1), rms])
+            forces = [ev.force[:, i, j] for i, j, _ in self.force_at]
+            return np.column_stack([d[:, self.cols, :].reshape(len(d), -1)] + forces + [rms])
         return self._run(X, chunk, fill)
 
     def residuals(self, X, chunk=256):
@@ -308,14 +323,16 @@ def sobol_figure(sob, names, outputs) -> Figure:
         cb = fig.colorbar(im, ax=ax, shrink=0.9)
         cb.set_label(f"Sobol {what} (share of the output's variance)", fontsize=8)
         cb.ax.tick_params(labelsize=8)
-    fig.suptitle(f"Sobol sensitivity of the marker displacements and the fit error ({sob['n_runs']} runs; "
+    what = "marker displacements, forces" if any("force of" in o for o in outputs) else "marker displacements"
+    fig.suptitle(f"Sobol sensitivity of the {what} and the fit error ({sob['n_runs']} runs; "
                  "parameters not analysed held at the best fit); 95 % confidence intervals in report.md",
                  fontsize=10)
     return fig
 
 
 def morris_figure(mor, names, outputs) -> Figure:
-    """Morris mu* as an outputs x parameters heat map (every output is in mm)."""
+    """Morris mu* as an outputs x parameters heat map (each output in its own unit: mm, or N for a
+    measured force)."""
     n_out = len(outputs)
     mu = np.asarray(mor["mu_star"], dtype=np.float64)
     fig = Figure(figsize=(3.6 + 0.75 * len(names) + 1.4, 0.34 * n_out + 2.0), layout="constrained")
@@ -325,7 +342,7 @@ def morris_figure(mor, names, outputs) -> Figure:
     im = _heatmap(ax, mu, names, outputs, vmax, "Oranges", ".2g")
     ax.set_title("Morris mu*: mean |elementary effect|", fontsize=10)
     cb = fig.colorbar(im, ax=ax, shrink=0.9)
-    cb.set_label("mu* (mm of output per full range of the parameter)", fontsize=8)
+    cb.set_label("mu* (output's unit, mm or N, per full range of the parameter)", fontsize=8)
     cb.ax.tick_params(labelsize=8)
     fig.suptitle(f"Morris screening ({mor['n_runs']} runs; parameters not analysed held at the best fit)",
                  fontsize=10)

@@ -96,8 +96,9 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
         if not np.isfinite(rms).any():
             raise VerdictError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
         r = int(np.nanargmin(rms))
-        params = {k: _decode(g[k][r]) for k in g if isinstance(g[k], h5py.Dataset)      # not its interval group
-                  and k not in ("marker_error_mm", "rms_mm", "max_mm", "nfev", "start_index")}
+        # the fitted parameters only (the group also holds displacements, forces, statuses, intervals)
+        params = {k: _decode(g[k][r]) for k in spec["grid_values"] if k in g}
+        forces = _forces(f, g, r, scene, list(target_columns(spec, scene, target))) if "force_N" in g else None
         err = g["marker_error_mm"][r]                              # (n_states, n_markers_total, 2)
         measured = f["markers/measured_mm"][:]
         labels = [tuple(int(v) for v in x) for x in f["markers/labels"][:]]
@@ -158,7 +159,7 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
                measured=measured[:, cols], simulated=simulated[:, cols], residual=err[:, cols],
                cls=cls[:, cols], detectable=detectable[:, cols], best_single=best_single[:, cols],
                single_cls=single_cls[:, cols], reach=reach[:, cols], n_points=int(status.size), n_ok=n_ok,
-               height_mm=float(scene.height_mm))
+               height_mm=float(scene.height_mm), forces=forces)
     with write_guard(out_dir, VerdictError):          # a full disk: one line, not a traceback
         _plot(rep, scene, out_dir / "markers.png")
         (out_dir / "report.md").write_text(_report(rep))
@@ -206,8 +207,37 @@ def _report(rep) -> str:
                      f"{rep['best_single'][s, j]:.2f}, {rep['single_cls'][s, j]} | {rep['reach'][s, j]:.2f}"
                      f"{' *' if over[s, j] else ''} |")
         L.append("")
+    if rep.get("forces"):
+        L += _force_report(rep["forces"])
     L += ["![measured and simulated marker displacements](markers.png)", "", "## Verdict", "", _text(rep), ""]
     return "\n".join(L)
+
+
+def _forces(f, g, r, scene, trials) -> list:
+    """Per measured force record of the target's trials: (trial, load, readings, residual RMS (N),
+    largest |residual| (N), how many within 2 sigma_force, sigma_force (N))."""
+    meas = f["forces/measured_N"][:]
+    fit = g["force_N"][r]
+    sig = float(f["forces"].attrs["sigma_N"])
+    out = []
+    for j, key in enumerate(f["forces/series"][:]):
+        t, ld = key.decode().split(":", 1)
+        if int(t) not in trials:
+            continue
+        have = np.isfinite(meas[:, j])
+        res = fit[have, j] - meas[have, j]
+        out.append(dict(trial=int(t), load=ld, n=int(have.sum()), rms=float(np.sqrt(np.mean(res ** 2))),
+                        max=float(np.abs(res).max()), within=int(np.sum(np.abs(res) <= 2 * sig)), sigma=sig))
+    return out
+
+
+def _force_report(forces) -> list:
+    L = ["## Measured forces", "", "The fit's force of each record against the load cell's readings (sigma_force "
+         f"{forces[0]['sigma']:.3g} N per reading: the reading step / sqrt(12), or the file's sd).", "",
+         "| trial, load | readings | residual RMS (N) | largest residual (N) | within 2 sigma |", "|---|---|---|---|---|"]
+    for d in forces:
+        L.append(f"| {d['trial']}, {d['load']} | {d['n']} | {d['rms']:.3g} | {d['max']:.3g} | {d['within']} of {d['n']} |")
+    return L + [""]
 
 
 def _text(rep) -> str:

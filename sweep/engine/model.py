@@ -219,8 +219,11 @@ class SceneModel:
         return np.zeros(0) if self.forces is None else self.forces.times_s.copy()
 
     def marker_sigma_mm(self) -> float:
-        """The marker readings' standard deviation per component (mm): reading_step_mm / sqrt(12)."""
-        return self.reading_step_mm / np.sqrt(12.0)
+        """A marker displacement's reading error per component (mm): sqrt(2) reading_step_mm /
+        sqrt(12), the difference of two readings rounded to the step (the scene's error model, as
+        ``verdict`` and ``compare`` take it; on average over the rounding phase also the shared-phase
+        model of :mod:`sweep.engine.intervals`)."""
+        return float(np.sqrt(2.0) * self.reading_step_mm / np.sqrt(12.0))
 
     def force_weight(self) -> float:
         """mm per N: a force residual times this is in units of marker reading error (sigma_marker /

@@ -236,6 +236,9 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         f.attrs["scene_digest"] = hashlib.sha256(sdef.source["toml"].encode()).hexdigest()
         f.attrs["markers_file"] = sdef.markers_file
         f.attrs["markers_digest"] = sdef.data_digest()
+        if sdef.forces is not None:
+            f.attrs["forces_digest"] = hashlib.sha256(sdef.source["files"].get(sdef.forces.file_name, "")
+                                                      .encode()).hexdigest()
         f.attrs["scene_json"] = json.dumps(dict(obj=sdef.obj, hypotheses={
             h.name: dict(default=h.default, doc=h.doc, unit=h.unit, bounds=h.bounds, choices=h.choices)
             for h in scene.hypotheses}, state_names=scene.state_names), default=str)
