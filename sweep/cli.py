@@ -183,6 +183,8 @@ def _cmd_run(args) -> int:
         print(f"mesh: {spec['mesh_reason']}")
         if spec.data.get("force_mesh_error"):
             print(f"forces: {spec['force_mesh_error']['reason']}")
+        if spec.data.get("gravity_reason"):
+            print(f"weight: {spec['gravity_reason']}")
         if spec.data.get("grid_level"):
             print(f"grid mesh: {spec['grid_mesh_reason']}")
         print(f"step: {spec['dt_reason']}")

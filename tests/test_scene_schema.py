@@ -217,7 +217,8 @@ def _canon(x):
                                      if f.name not in ("source", "path")
                                      and not (f.name in ADDED_SINCE and getattr(x, f.name) == ADDED_SINCE[f.name])]
     if isinstance(x, dict):
-        return ["dict"] + [[repr(k), _canon(v)] for k, v in x.items()]
+        return ["dict"] + [[repr(k), _canon(v)] for k, v in x.items()
+                           if not (k in ADDED_KEYS and v == ADDED_KEYS[k])]
     if isinstance(x, (list, tuple)):
         return [type(x).__name__] + [_canon(v) for v in x]
     return [type(x).__name__, repr(x)]
@@ -226,6 +227,8 @@ def _canon(x):
 #: SceneDef fields added after the digests below were recorded, and the value a scene without them
 #: holds (left out of the digest at that value: the old fields must still parse as they did)
 ADDED_SINCE = {"trial_hypotheses": {}, "forces": None}
+#: keys of the parsed dicts (the object's) added since, and the value a scene without them holds
+ADDED_KEYS = {"gravity": False, "rested_s": None}
 
 #: sha256 of every field of each file's SceneDef (types, reprs, array bytes; not its source text),
 #: recorded with the hand-written parser (commit 7018bef) before the schema replaced its checks

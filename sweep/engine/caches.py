@@ -91,5 +91,7 @@ PROBLEMS = BoundedCache("problems", 64, max_bytes=2 << 30, size_of=lambda p: p.n
 CROSSCHECKED = BoundedCache("cross-checked problems", 4096)
 #: (scene, hypotheses, compared markers) -> marker operator (or the ValueError building it gave)
 OBSERVATIONS = BoundedCache("observations", 64)
+#: the self-weight's static displacement at E = 1 Pa per (scene, problem, nu) (sweep.engine.gravity)
+GRAVITY = BoundedCache("self-weight fields", 64)
 #: scene digest -> scene source, for the mesh check's per-case cache (keyed by digest)
 SOURCES = BoundedCache("scene sources", 256)

@@ -19,7 +19,7 @@ from kernels import (SimulationResult, correspondence_applies, marker_misfit, ma
                      simulate, simulate_exact, stability)
 from kernels.exact import reactions_in_closed_form
 
-from . import caches
+from . import caches, gravity
 from .estimates import lattice_relative
 from .model import plane_stress_equivalent, reaction_group, scene_model
 
@@ -355,6 +355,18 @@ def _evaluate_group(batch: Batch, idx, out):
     except ValueError as exc:
         out["reason"][live] = f"simulation refused: {exc}"
         return
+    if gravity.applies(scene) and res is not None:
+        why = gravity.refusal(scene, base, model)
+        if why:
+            out["reason"][live] = f"scene: {why}"
+            return
+        if gravity.flows(model):         # the creep under the object's own weight after frame 0
+            pkey = scene.problem_key(hyp0, float(offsets[idx[0]]))
+            for nu in np.unique(mats.nu_ela):
+                q = np.flatnonzero(mats.nu_ela == nu)
+                u1 = gravity.unit_field(scene, base, float(nu), stack, pkey)
+                tf = gravity.time_factor(scene, model, t_out, mats.E[q], mats.C_ela[q], mats.C_vis[q])
+                res.u[:, :, q] += u1[None, :, None] * tf[:, None, :]
     spent = time.perf_counter() - t0
     out["seconds"][live] = spent / idx.size
     out["integrator"][live] = 1 if exact else 0

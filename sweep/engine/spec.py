@@ -316,7 +316,7 @@ INPUT_ONLY = ("fixed", "mesh_by_spec", "notes")
 DERIVED = ("mesh_budget_mm", "time_budget_mm")
 #: the fields :func:`plan` adds or decides (stored with the spec, restored as they are)
 PLANNED = ("grid_level", "grid_mesh_reason", "form", "form_reason", "integration", "integration_reason",
-           "mesh_reason", "mesh_estimate", "force_mesh_error",
+           "mesh_reason", "mesh_estimate", "force_mesh_error", "gravity_reason",
            "dt_reason", "step_fraction", "time_estimate", "hypotheses", "warnings")
 
 
@@ -556,9 +556,19 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
             [fixed[k] for k in scene.mesh_keys]).values()) if all(k in fixed for k in scene.mesh_keys) else None)
     except ValueError as exc:
         raise SpecError(f"forces: the force mesh check failed: {exc}") from exc
+    from . import gravity
+
+    if gravity.applies(scene) and gravity.flows(model):
+        try:
+            why = gravity.refusal(scene, scene.problem(scene.check(
+                {k: v for k, v in setups[0][0].items() if k in {h.name for h in scene.hypotheses}})), model)
+        except ValueError:
+            why = ""          # a set-up the scene check refuses is reported by the grid, point by point
+        if why:
+            raise SpecError(f"object.gravity: {why}")
     per_trial = set(scene.per_trial_names())
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
-    data.update(force_mesh_error=force_error)
+    data.update(force_mesh_error=force_error, gravity_reason=gravity.reason(scene, model))
     data.update(grid_level=grid_mesh.level, grid_mesh_reason=grid_mesh.reason)
     data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values and k not in per_trial},
                 form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,

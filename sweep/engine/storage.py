@@ -247,6 +247,7 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         f.attrs["form_reason"] = spec["form_reason"]
         f.attrs["mesh_reason"] = spec["mesh_reason"]
         f.attrs["dt_reason"] = spec["dt_reason"]
+        f.attrs["gravity_reason"] = spec.data.get("gravity_reason", "")
         for key in ("mesh_estimate", "time_estimate", "force_mesh_error"):
             f.attrs[key] = json.dumps(spec.data.get(key))
         f.attrs["warnings"] = json.dumps(spec["warnings"])

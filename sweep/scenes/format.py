@@ -751,7 +751,10 @@ def parse_scene(text: str, base_dir=None, files=None, path: str = "") -> SceneDe
     obj = dict(shape=shape, width_mm=W, height_mm=H, thickness_mm=None if box else D, depth_mm=D if box else None,
                mass_g=mass, density_kg_m3=ob.density_kg_m3, area_mm2=None if mass is None else
                area / D if shape == "tet_mesh" else area, mesh_file=getattr(ob, "mesh_file", None),
-               plane="3d" if box else p.choice(ob, "plane", "object"))
+               plane="3d" if box else p.choice(ob, "plane", "object"), gravity=bool(ob.gravity),
+               rested_s=ob.rested_s)
+    if ob.rested_s is not None and not ob.gravity:
+        _err("object.rested_s", "only with gravity = true (how long the object rested under its own weight)")
     if shape in ("rectangle", "box"):
         keys = ("nx", "ny", "nz") if box else ("nx", "ny")
         for k in keys:        # a hypothesis' bounds may exceed the cells allowed: its mesh is counted below

@@ -174,6 +174,14 @@ class _Object(_Strict):
         None, "g", "the object's total mass (give it or density_kg_m3)")
     density_kg_m3: Optional[Num(0.0, MAX_DENSITY, open_lo=True, ref=False)] = F(
         None, "kg/m^3", "the object's density (give it or mass_g)")
+    gravity: Annotated[bool, _Allowed("true or false")] = F(
+        False, "", "apply the object's own weight (its density x 9.81 m/s^2 along -y) from before frame 0: frame "
+        "0 is then its rest state under it, and only what the weight does after frame 0 moves a marker (false: "
+        "its mass sets inertia only)")
+    rested_s: Optional[Num(0.0, open_lo=True, ref=False)] = F(
+        None, "s", "with gravity = true: how long the object rested under its own weight before frame 0",
+        default_text="long enough for every retarded strain to settle (a flowing material then creeps at its "
+        "steady rate)")
 
     @model_validator(mode="after")
     def _one_mass(self):
