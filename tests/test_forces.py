@@ -185,3 +185,31 @@ def test_without_forces_nothing_changes():
     spec = load_spec_file(ROOT / "specs" / "indent_hold.toml")
     assert spec.scene.forces is None and spec.data["force_mesh_error"] is None
     assert spec.scene.reaction_groups() == ()
+
+
+def test_each_trials_force_comes_from_its_own_set_up(tmp_path):
+    """Two trials of the indenter at known different positions ([trials.2]): each force record is
+    its own trial's run, the same force as a one-trial scene with the indenter there."""
+    markers = (ROOT / "sweep/scenes/data/indent_hold_markers.csv").read_text()
+    rows = [ln for ln in markers.splitlines() if ln and not ln.startswith("#")]
+    two = "\n".join(rows + [("2" + ln[1:]) for ln in rows[1:]]) + "\n"
+    forces = (ROOT / "sweep/scenes/data/indent_hold_forces.csv").read_text()
+    frows = [ln for ln in forces.splitlines() if ln and not ln.startswith("#")]
+    (tmp_path / "m.csv").write_text(two)
+    (tmp_path / "f.csv").write_text("\n".join(frows + [("2" + ln[1:]) for ln in frows[1:]]) + "\n")
+    text = SCENE.read_text().replace("data/indent_hold_markers.csv", "m.csv").replace(
+        "data/indent_hold_forces.csv", "f.csv")
+    at = text.replace("x_mm = 25.0\n", 'x_mm = {hypothesis = "bar_x_mm"}\n', 1)
+    at += '\n[hypotheses.bar_x_mm]\ndefault = 25.0\nbounds = [20.0, 30.0]\n\n[trials.2]\nbar_x_mm = 30.0\n'
+    (tmp_path / "two.toml").write_text(at)
+    (tmp_path / "one.toml").write_text(text.replace("x_mm = 25.0\n", "x_mm = 30.0\n", 1))
+    pts = {k: np.array([v]) for k, v in TRUTH.items()} | {"offset_mm": np.zeros(1)}
+    base = dict(model="three_element", refine=False, grid={k: [v] for k, v in TRUTH.items()},
+                hypotheses=dict(nx=20, ny=8))
+    both = evaluate_points(validate_spec(dict(base, scene="two.toml", trials=[1, 2]), base_dir=tmp_path).data, pts)
+    one = evaluate_points(validate_spec(dict(base, scene="one.toml"), base_dir=tmp_path).data, pts)
+    first = evaluate_points(validate_spec(dict(base, scene=str(SCENE))).data, pts)
+    assert both["status"][0] == 1, both["reason"][0]
+    np.testing.assert_allclose(both["force_N"][0, :, 0], first["force_N"][0, :, 0], rtol=1e-12)
+    np.testing.assert_allclose(both["force_N"][0, :, 1], one["force_N"][0, :, 0], rtol=1e-12)
+    assert np.abs(both["force_N"][0, :, 1] - both["force_N"][0, :, 0]).max() > 1e-3    # the positions differ
