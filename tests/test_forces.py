@@ -117,6 +117,14 @@ def test_the_force_on_the_exact_path_is_rk4s():
     err = np.abs(coarse - fine).max() * 16 / 15
     assert np.abs(ex["force_N"][0, :, 0]).max() > 1.0
     assert np.abs(ex["force_N"][0, :, 0] - fine).max() <= max(2 * err, 1e-9)
+    # the planned step (no dt_fraction given) holds the forces within the time budget too, weighted
+    # as the fit weighs them (mm of marker reading error per N)
+    planned = validate_spec(dict(base, time_integration="rk4"))
+    est = planned["time_estimate"]
+    assert est["error_mm"] <= est["budget_mm"]
+    got = evaluate_points(planned.data, pts)["force_N"][0, :, 0]
+    w = planned.scene.force_weight()
+    assert np.abs(got - ex["force_N"][0, :, 0]).max() * w <= 2 * est["budget_mm"]
 
 
 def test_markers_alone_fix_nu_and_a_load_cell_fixes_every_parameter():

@@ -645,11 +645,22 @@ def _time_samples(values, model):
     return samples, axes, valid
 
 
-def _marker_runs(prob, mats, t_out, obs, fraction, max_steps, substeps=1):
+def _marker_runs(prob, mats, times, obs, fraction, max_steps, substeps=1, scene=None):
+    """((n_values, P) mm, ok (P,), result): every compared marker coordinate at the frames and,
+    for a scene with measured forces, every measured indenter's force at the readings' times
+    times the scene's force weight (mm of marker reading error per N), so that one time budget
+    holds for both as the fit weighs them; ``times`` = (t_out, frame rows, force rows)."""
+    t_out, frames, force_rows = times
+    forces = scene is not None and scene.forces is not None
     res = simulate(prob, mats, t_out, form="quasi_static", observe=obs, on_unstable="flag",
-                   max_steps=max_steps, safety=fraction, substeps=substeps)
+                   max_steps=max_steps, safety=fraction, substeps=substeps,
+                   reactions=scene.reaction_groups() if forces else ())
     ok = np.array([s == "ok" for s in res.status])
-    return res.u * 1e3, ok, res
+    P = res.u.shape[-1]
+    parts = [(res.u[frames] * 1e3).reshape(-1, P)]
+    if forces:
+        parts.append((res.reaction[force_rows] * scene.force_weight()).reshape(-1, P))
+    return np.concatenate(parts, axis=0), ok, res
 
 
 def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_fraction,
@@ -657,7 +668,8 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     """(fraction, reason, estimate) of the RK4 step for a quasi-static sweep: the largest step
     (as a fraction of each point's stability limit, at most ``dt_fraction``) whose marker error,
     measured by step halving on the grid's bounding material points (:func:`_time_samples`,
-    at the middle of its other axes), is within ``budget_mm``.
+    at the middle of its other axes), is within ``budget_mm``; with measured forces their error
+    counts too, weighted as the fit weighs them (:func:`_marker_runs`).
 
     RK4's global error is O(dt^4), so u(dt) - u(dt/2) = (15/16) e(dt) (Richardson): the
     estimate is 16/15 of the halving difference, its worst over the samples. A step that
@@ -682,22 +694,22 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     off = float(offs[len(offs) // 2])
     prob = _problem(scene, hyp, off)
     obs, _ = scene.observation(hyp, prob.mesh, np.asarray(compared))
-    t_out = scene.t_out(hyp)
+    times = scene.simulation_times(hyp)         # the frames' times and any force readings'
     samples, lattice_axes, valid = _time_samples(values, model)
     mats = material_batch(model, **samples)
     f = float(dt_fraction)
     tried = []
     for _ in range(8):
-        u1, ok1, res = _marker_runs(prob, mats, t_out, obs, f, max_steps)
+        u1, ok1, res = _marker_runs(prob, mats, times, obs, f, max_steps, scene=scene)
         # every step of the first run exactly halved (dt / 2 alone may not halve a step that an
         # output time already cut short: then both runs would agree and the estimate be 0)
-        u2, ok2, _ = _marker_runs(prob, mats, t_out, obs, f, 2 * max_steps, substeps=2)
+        u2, ok2, _ = _marker_runs(prob, mats, times, obs, f, 2 * max_steps, substeps=2, scene=scene)
         ok = ok1 & ok2
         if not ok.any():
             return f, (f"RK4 step {f:g} x its stability limit: no bounding sample of the grid could be "
                        "stepped to measure its time error (unstable or over max_steps)"), None
-        err = np.abs(u1[..., ok] - u2[..., ok]).max(axis=(0, 1)) * 16 / 15        # per sample, mm
-        amp = np.abs(u2[..., ok]).max(axis=(0, 1))
+        err = np.abs(u1[..., ok] - u2[..., ok]).max(axis=0) * 16 / 15        # per sample, mm
+        amp = np.abs(u2[..., ok]).max(axis=0)
         q = int(np.argmax(err))
         tried.append((f, float(err[q])))
         if err[q] <= budget_mm:
