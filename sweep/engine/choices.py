@@ -421,6 +421,14 @@ def choose_grid_mesh(scene, model, values, fixed, compared, asked, budget_estima
     level (:func:`choose_time_step` measures it on the coarsest)."""
     if asked == "budget":
         return GridMesh(None, "the budget mesh for every point (grid_mesh = 'budget')")
+    if scene.forces is not None:
+        # a point's error interval between the meshes is its markers' (fidelity.error_interval); a
+        # measured force's mesh error (non-monotone with the cells, plan's force_mesh_error) is not in it
+        if asked == "coarse":
+            raise ValueError("grid_mesh = 'coarse' is not available for a scene with measured forces ([forces]): "
+                             "the multi-fidelity interval bounds the markers' mesh error, not the forces'")
+        return GridMesh(None, "the budget mesh for every point: the scene measures forces, whose mesh error the "
+                              "coarse grid's marker interval does not bound")
     budget_level = None if budget_estimate is None else budget_estimate["level"]
     levels = [tuple(l) for l in scene.mesh_levels[:-1]] if scene.mesh_levels is not None else []
     if budget_estimate is None or budget_level is None or tuple(budget_level) not in levels:
