@@ -364,6 +364,9 @@ def cmd_analyze(args) -> int:
     print("  singular values of the residual Jacobian (markers" + (" and forces" if any(
         "force of" in o for o in rep.get("outputs", ())) else "") + "): "
           + ", ".join(f"{v:.3g}" for v in rep["singular_values"]))
+    if any("force of" in o for o in rep.get("outputs", ())):
+        print("  (its local standard errors take every reading as independent; the fit intervals of `table` add "
+              "the rounding model and the forces' mesh error, a systematic factor: trust those for precision)")
     print(f"wrote the report under {Path(args.out) if args.out else Path(args.results).with_name(Path(args.results).stem + '_analysis')}")
     return 0
 

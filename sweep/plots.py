@@ -179,7 +179,8 @@ def plot_best_fits(path, png) -> str:
     # constrained layout leaves room for the legends outside the axes (under the maps, right of the series)
     fig = Figure(figsize=(5.6 * ncol + (1.0 if series or forced else 0.0),
                           4.3 + (5.6 if series else 0.0) + (2.8 if forced else 0.0)), layout="constrained")
-    what = "misfit" if forced else "RMS"          # with forces: the combined misfit (table, docs/results.md)
+    what = "misfit" if forced else "RMS"          # with forces: the combined misfit (table, docs/scenes.md)
+    unit = " (markers and forces, mm of marker reading error)" if forced else " mm"
     FigureCanvasAgg(fig)
     held = {k: v for k, v in spec["hypotheses"].items() if isinstance(v, str) and k != "pattern"}
     fig.suptitle(f"sweep {spec['name']!r}: {model} model, {spec['form'].replace('_', '-')} form"
@@ -211,10 +212,10 @@ def plot_best_fits(path, png) -> str:
         ax.plot(p0[:, 0], p0[:, 1], "o", color="0.6", ms=4, label="markers, initial")
         arrows = [("measured", meas[s, cols], "k")]
         if "joint" in fits:
-            arrows.append((f"joint fit ({fits['joint'][2]}, {what} {fits['joint'][1]:.2f} mm)",
+            arrows.append((f"joint fit ({fits['joint'][2]}, {what} {fits['joint'][1]:.2f}{unit})",
                            fits["joint"][0][s, cols], "tab:red"))
         if own in fits:
-            arrows.append((f"trial {t} fit ({fits[own][2]}, {what} {fits[own][1]:.2f} mm)",
+            arrows.append((f"trial {t} fit ({fits[own][2]}, {what} {fits[own][1]:.2f}{unit})",
                            fits[own][0][s, cols], "tab:blue"))
         # each arrow set narrower than the one below it: fits that nearly coincide stay visible
         for (name, d, colr), width in zip(arrows, (0.008, 0.0055, 0.003)):
@@ -261,12 +262,13 @@ def plot_best_fits(path, png) -> str:
                 colr = f"C{j % 10}"
                 have = np.isfinite(f_meas[:, j])
                 axf.plot(f_times[have], f_meas[have, j], ".", color=colr, ms=3, label=f"{ld}, measured")
-                if fkey is not None:
-                    axf.plot(f_times, f_fit[fkey][:, j], "-", color=colr, lw=1.2,
-                             label=f"{ld}, {fits[fkey][2]} fit")
+                if fkey is not None:    # the model at the readings' times only: joined, not resolved between
+                    axf.plot(f_times, f_fit[fkey][:, j], "-", color=colr, lw=0.8, alpha=0.7)
+                    axf.plot(f_times, f_fit[fkey][:, j], "x", color=colr, ms=3.5, label=f"{ld}, {fits[fkey][2]} fit")
             axf.set_xlabel("time (s)")
             axf.set_ylabel("force pressing in (N)")
-            axf.set_title(f"trial {t}: indenter force over time (dots measured, lines fit)", fontsize=9)
+            axf.set_title(f"trial {t}: indenter force (dots measured; crosses the fit at the same times, joined)",
+                          fontsize=9)
             axf.grid(alpha=0.3)
             axf.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False)
     return save_figure(fig, png, dpi=110, bbox_inches="tight")

@@ -113,7 +113,7 @@ def test_a_flowing_material_under_an_indenter_with_gravity_is_refused(tmp_path):
            'history = [[0.0, 0.0], [1.0, 1.0]]\n')
     _scene(tmp_path, "gravity = true", cyl)
     base = dict(scene="s.toml", form="quasi_static", refine=False, hypotheses={"nx": 16, "ny": 6})
-    with pytest.raises(SpecError, match="object.gravity: .*indenter or punch"):
+    with pytest.raises(SpecError, match="object.gravity: .*loads .bar.: an indenter, a punch"):
         validate_spec(dict(base, model="three_element", grid={"E": [1e4], "nu": [0.3], "C_ela": [3e3],
                                                                "C_vis": [6e4]}), base_dir=tmp_path)
     elastic = validate_spec(dict(base, model="elastic", grid={"E": [1e4], "nu": [0.3]}), base_dir=tmp_path)

@@ -112,9 +112,11 @@ def fit_summary(path, target: str = "joint"):
                if isinstance(v, str) and kk not in ("pattern",)}         # the categorical hypotheses
         label = f"{spec['model']} " + ", ".join(f"{kk}={v}" for kk, v in hyp.items())
         data = f.attrs.get("markers_digest", "") + f.attrs.get("forces_digest", "")
+        weights = (float(f["forces"].attrs["sigma_N"]), float(f["forces"].attrs["weight_mm_per_N"])) \
+            if "forces" in f else None
     sse = float(np.sum(res**2))
     return dict(file=str(path), label=label, n=int(res.size), k=int(k), sse=sse,
-                rms=float(np.sqrt(sse / res.size)), sigma=reading_sigma(scene), data=data)
+                rms=float(np.sqrt(sse / res.size)), sigma=reading_sigma(scene), data=data, weights=weights)
 
 
 def compare(paths, target: str = "joint", sigma: float | None = None) -> list:
@@ -126,8 +128,15 @@ def compare(paths, target: str = "joint", sigma: float | None = None) -> list:
     """
     rows = [fit_summary(p, target) for p in paths]
     if len({r["data"] for r in rows}) > 1:
-        raise CompareError("the files fit different marker data (their markers_digest differ): "
-                           + ", ".join(f"{r['file']} {r['data'][:12]}" for r in rows))
+        markers = len({r["data"][:64] for r in rows}) > 1
+        raise CompareError(f"the files fit different {'marker' if markers else 'force'} data (their "
+                           f"{'markers' if markers else 'forces'}_digest differ): "
+                           + ", ".join(f"{r['file']} {r['data'][:12] if markers else r['data'][64:76]}" for r in rows))
+    if len({r["weights"] for r in rows}) > 1:
+        raise CompareError("the files weigh their measured forces by different reading errors ([forces] reading_step_N "
+                           "or sd_N), so their misfits are not one likelihood: "
+                           + ", ".join(f"{r['file']} sigma_force {r['weights'][0] if r['weights'] else 'none'} N"
+                                       for r in rows))
     return rank(rows, rows[0]["sigma"] if sigma is None else sigma)
 
 

@@ -904,10 +904,14 @@ def force_mesh_error(scene, setups, values, level, mesh_by_spec: bool = False) -
             for lv in pick:
                 h = scene.check(dict(h0, **scene.level_hyp(lv)))
                 prob = _problem(scene, h, 0.0)
-                t, _, rows = scene.simulation_times(h)
+                # the elastic reaction follows each push's history: its largest value is at a kink of
+                # the histories (a handful of static solves, whatever the load cell's rate)
+                t_end = float(scene.simulation_times(h)[0][-1])
+                t = prob.breakpoints(t_end)
+                t = t[t > 0]
                 res = simulate(prob, material_batch("elastic", E=E_REF, nu=nu), t,
                                reactions=scene.reaction_groups())
-                reac.append(np.abs(res.reaction[rows][:, :, 0]).max(axis=0))      # (n_loads,) N
+                reac.append(np.abs(res.reaction[:, :, 0]).max(axis=0))      # (n_loads,) N
             reac = np.array(reac)
             ref = np.where(reac[0] > 0, reac[0], np.nan)
             spread = np.nanmax(np.abs(np.diff(reac, axis=0)) / ref[None]) if reac.shape[0] > 1 else np.nan

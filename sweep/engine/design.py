@@ -225,8 +225,10 @@ def check(spec, max_corners: int = MAX_CORNERS, data_readings: bool = False) -> 
                {k: spec["hypotheses"].get(k) for k in scene.mesh_keys}, int(c.n_residuals),
                len(scene.state_names), time.perf_counter() - t0, mesh_note=_mesh_note(spec),
                metric=spec["metric"], data_readings=data_readings, ranges=_ranges(spec))
+    # the readings counted, not the interval's residuals (none where no parameter is swept)
     n_f = int(force_parts(spec, scene, DESIGN_TARGET, scene.measured_force()).size)
-    d.n_readings -= n_f                # the residuals: marker coordinates, then force readings
+    d.n_readings = int(residual_vector(spec, scene, DESIGN_TARGET, np.zeros(scene.measured().shape),
+                                       scene.measured_force(), readings).size) - n_f
     d.n_force_readings = n_f
     d.reasons = _reasons(spec, d)
     return d
@@ -379,7 +381,9 @@ def suggest(inp, spec, d: Design) -> list:
     over the same time, frames to twice the time, the loads lifted at the last frame and the
     recovery filmed to twice the time; where the scene pushes cylinders and measures no force, a
     load cell on them (:func:`_load_cell`)."""
-    if d.identified.all():
+    c = d.centre
+    pinned = all(2 * Z95 * c.se[i] <= d.ranges.get(n, math.inf) for i, n in enumerate(d.names) if d.identified[i])
+    if d.identified.all() and pinned:
         return []
     T = _window(spec)
     centre = d.cases[0].params
@@ -473,7 +477,9 @@ def report_lines(d: Design) -> list:
         lines.append(f"  no check at the centre: {c.reason}")
         return lines
     ident = [n for n, ok in zip(d.names, d.identified) if ok]
+    loose = [n for i, n in enumerate(d.names) if d.identified[i] and 2 * Z95 * c.se[i] > d.ranges.get(n, math.inf)]
     lines.append(f"  identifies {_names(ident)} of the {len(d.names)} parameters the grid varies"
+                 + (f" ({_names(loose)} only to wider than the grid's range: not pinned)" if loose else "")
                  + (f"; not {_names(d.unidentified)}" if d.unidentified else ""))
     done = [k.interval for k in d.cases[1:] if not k.interval.reason]
     for i, n in enumerate(d.names):
@@ -501,7 +507,8 @@ def report_lines(d: Design) -> list:
     for why, names in by_reason.items():
         lines.append(f"    {', '.join(names)} not identified: {why}")
     if d.suggestions:
-        lines.append("  what would identify them (each checked the same way, at the centre):")
+        lines.append("  what would identify them better (each checked the same way, at the centre):" if not d.unidentified
+                     else "  what would identify them (each checked the same way, at the centre):")
         for s in d.suggestions:
             if s.interval is None:
                 lines.append(f"    {s.what}: {s.note}")

@@ -403,7 +403,11 @@ def _evaluate_group(batch: Batch, idx, out):
         d = np.moveaxis(res.u[frame_rows, r:r + 2 * n_obs][:, :, g], 2, 0).reshape(q.size, n_states, n_obs, 2) * 1e3
         if "force_N" in out:          # each record's indenter, at this run (every trial of the set-up)
             which = [reactions.index(reaction_group(ld)) for _, ld in scene.force_series()]
-            out["force_N"][q] = np.moveaxis(scene.pressing_force(res.reaction[force_rows][:, which][:, :, g]), 2, 0)
+            F = np.moveaxis(scene.pressing_force(res.reaction[force_rows][:, which][:, :, g]), 2, 0) + 0.0
+            # a reading at t = 0 is of the rest state, as marker frame 0 is: before anything moves, no
+            # force (the run's outputs take the value just after each instant, a push's start included)
+            F[:, scene.force_times() == 0.0] = 0.0
+            out["force_N"][q] = F
         d[:, :, ~placement[okey][1]] = np.nan     # uncompared markers outside the object: not observed
         out["disp_mm"][q] = d
         out["status"][q] = STATUS_OK

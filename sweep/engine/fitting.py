@@ -634,7 +634,7 @@ def _fit_table(path) -> str:
                 if on_edge:
                     flagged.append((target, kind, on_edge))
                 if forced and "chi2" in g:
-                    n_read = int(read_interval(g)["n_residuals"]) if read_interval(g) is not None else 0
+                    n_read = _n_readings(spec_raw, target)
                     force_rows.append((target, kind, float(g["marker_rms_mm"][r]), float(g["force_rms_N"][r]),
                                        float(g["chi2"][r]), n_read))
                 if kind == "refined" and "status" in g:
@@ -791,6 +791,14 @@ def _interval_lines(f, spec_raw, units) -> list:
     return [f"95 % intervals at each fit (Jacobian at the fit; reading errors: rounding to {step:g} mm at an unknown "
             f"phase per marker component, shared by its frames{forces}; a grid row is linearised at its grid point, "
             "not at a least-squares minimum: trust the refined row's; docs/accuracy.md#fit-intervals):"] + rows
+
+
+def _n_readings(spec_raw, target) -> int:
+    """The readings a target compares: marker coordinates and, with measured forces, force readings."""
+    from .objective import residual_vector
+
+    scene = scene_model(spec_raw["scene_source"])
+    return int(residual_vector(spec_raw, scene, target, scene.measured(), scene.measured_force()).size)
 
 
 def _force_lines(f, rows) -> list:

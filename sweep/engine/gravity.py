@@ -54,10 +54,11 @@ def refusal(scene, problem, model: str) -> str:
     supports = len(scene.scene.supports)
     held = sorted({g.name for _, cs in problem.schedule.phases for g in cs.groups[supports:]})
     if held:
-        return (f"gravity = true with a flowing material ({model}) and constraints besides the supports "
-                f"({', '.join(held)}): the creep under the object's own weight and what an indenter or punch holds "
-                "do not superpose, and the engine does not model them together; set gravity = false (the weight "
-                "left out, as the README says), or use the elastic model")
+        what = ", ".join(repr(n[len("load "):]) if n.startswith("load ") else n for n in held)
+        return (f"gravity = true with a flowing material ({model}) and loads that hold part of the surface "
+                f"(loads {what}: an indenter, a punch or a pushed node): the creep under the object's own weight and "
+                "what they hold do not superpose, and the engine does not model them together; set gravity = false "
+                "(the weight left out: docs/scenes.md#the-objects-own-weight), or use the elastic model")
     return ""
 
 

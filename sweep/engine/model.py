@@ -237,8 +237,9 @@ class SceneModel:
 
     def simulation_times(self, hyp) -> tuple:
         """(t (n_t,) s, frame rows (n_states,), force rows (n_force_times,)): the times a run outputs
-        (the frames' and the force readings', merged) and where each sits in them. A reading at
-        t = 0 is the state before any load moves."""
+        (the frames' and the force readings', merged) and where each sits in them. A run's output
+        at an instant is the value just after it; a force reading at t = 0 is of the rest state
+        before any load moves (0: :func:`~sweep.engine.evaluate.evaluate_points` sets it)."""
         frames = self.t_out(hyp)
         if self.forces is None:
             return frames, np.arange(frames.size), np.zeros(0, np.int64)
@@ -424,13 +425,14 @@ class SceneModel:
                                          f"covers {contact.size} top node{'s' * (contact.size != 1)} of the "
                                          f"mesh ({_spacing(mesh, top)}); it needs at least 2: widen it "
                                          "(diameter_mm) or give finer mesh cells")
-                    groups = [rigid_punch(mesh, contact)]
+                    groups = [dataclasses.replace(rigid_punch(mesh, contact), name=reaction_group(ld["name"]))]
                     F = p * np.pi * R**2 if mesh.dim == 3 else p * 2 * R * D
                     loads.append(Load(ld["name"], point_load(mesh, contact[0], -F), self._profile(ld, hyp)))
                 else:   # 'node': the paper's single pushed node, pushed while the weight is set down
                     node = top[np.argmin(r2)]
-                    groups = [pushed_nodes(mesh, [node], -mm(value(ld["push_depth_mm"], hyp)),
-                                           self._profile(ld, hyp, t_place=ld["place_s"]))]
+                    groups = [dataclasses.replace(pushed_nodes(mesh, [node], -mm(value(ld["push_depth_mm"], hyp)),
+                                                               self._profile(ld, hyp, t_place=ld["place_s"])),
+                                                  name=reaction_group(ld["name"]))]
             elif kind == "cylinder":
                 R = mm(value(ld["diameter_mm"], hyp)) / 2
                 d = mm(value(ld["depth_mm"], hyp))

@@ -573,7 +573,8 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
     data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values and k not in per_trial},
                 form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,
-                warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, setups[0][0], integ.cases))
+                warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, setups[0][0], integ.cases)
+                + force_warnings(scene, setups[0][0], model))
     spec = SweepSpec(data, input_digest=inp.digest)
     return spec if jobs is None else SweepSpec(data, inp.digest, plan_chunks(spec, jobs))
 
@@ -696,6 +697,41 @@ def scale_warnings(scene, model, form, values, fixed, exact_cases=()):
             f"ratios (scaling them together moves no marker), so this fit fixes " +
             (", ".join(f"{k}/E" for k in MATERIAL_PARAMS[model] if k not in ("E", "nu")) or "nothing of E") +
             ", not E itself; hold E fixed, or measure a force"]
+
+
+def force_warnings(scene, fixed, model) -> list:
+    """What to tell about a force record ([forces]) before a run: readings at an instant where a
+    push changes its rate (a viscous material's force jumps there; the model takes the value just
+    after it), records whose readings are mostly negative (the force pressing in is positive: a
+    load cell's sign reversed?), and a cylinder that retracts (its contact set stays bonded, so
+    the model pulls on the surface where a real indenter would lose contact)."""
+    fd = scene.forces
+    if fd is None:
+        return []
+    out = []
+    hyp = scene.check({k: v for k, v in fixed.items() if k in {h.name for h in scene.hypotheses}})
+    for ld in scene.scene.loads:
+        if ld["kind"] != "cylinder" or ld["name"] not in fd.loads:
+            continue
+        prof = scene._profile(ld, hyp)
+        kinks = sorted({float(t) for t in prof.times if t > 0})
+        at = [t for t in kinks if np.any(np.isclose(fd.times_s, t, rtol=0, atol=1e-9 * max(1.0, t)))]
+        if at and model != "elastic":
+            out.append(f"force readings of load {ld['name']!r} at t = {', '.join(f'{t:g}' for t in at)} s fall on "
+                       "an instant where its push changes rate: a viscous material's force jumps there, and the "
+                       "model takes the value just after it (a load cell's reading there may be either side)")
+        v = np.asarray(prof.values, dtype=float)
+        if np.any(np.diff(np.abs(v)) < 0) and float(prof(float(fd.times_s[-1]))) != 0.0 and "lift_s" not in ld:
+            out.append(f"load {ld['name']!r} retracts (its history decreases): its contact set stays bonded, so "
+                       "the model's indenter pulls on the surface where a real one would lose contact; a force "
+                       "record there is compared with that pull")
+    for j, (t, ld) in enumerate(fd.series):
+        r = fd.measured_N[:, j]
+        r = r[np.isfinite(r)]
+        if r.size and np.mean(r < 0) > 0.5:
+            out.append(f"force record of trial {t}, load {ld!r}: {int(np.sum(r < 0))} of {r.size} readings are "
+                       "negative, but force_N is the force pressing in (> 0): is the load cell's sign reversed?")
+    return out
 
 
 def _check_markers_inside(scene, fixed, values, compared_mask, scene_name, who=""):

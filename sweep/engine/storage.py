@@ -396,7 +396,7 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         f.create_dataset("complete", data=np.int8(0), track_times=False)
         f.create_dataset("final_digest", data=np.bytes_(b""), dtype=f"S{DIGEST_LEN}", track_times=False)
         _dimension_scales(f, P)
-        f.attrs["markers_checksum"] = group_digest(f["markers"])
+        f.attrs["markers_checksum"] = measured_digest(f)
         f.attrs["attrs_checksum"] = attrs_digest(f)        # the last attribute written
 
 
@@ -544,8 +544,9 @@ def finished_damage(f: h5py.File) -> str | None:
                 return f"its {'group' if name in ('best', 'refined') else 'dataset'} /{name} is missing"
         if "attrs_checksum" in f.attrs and attrs_digest(f) != f.attrs["attrs_checksum"]:
             return "its attributes (the spec, the scene, provenance) no longer match their checksum"
-        if "markers_checksum" in f.attrs and group_digest(f["markers"]) != f.attrs["markers_checksum"]:
-            return "its measured markers (/markers) no longer match their checksum"
+        if "markers_checksum" in f.attrs and measured_digest(f) != f.attrs["markers_checksum"]:
+            return ("its measured markers (/markers)" + (" or forces (/forces)" if "forces" in f else "")
+                    + " no longer match their checksum")
         if "final_digest" in f and final_digest(f) != f["final_digest"][()]:
             return "its best and refined fits (/best, /refined) no longer match their checksum"
         spec = json.loads(f.attrs["spec_json"])
@@ -750,6 +751,16 @@ def file_version(f: h5py.File) -> int:
     return int(f.attrs.get("format_version", FORMAT_VERSION))
 
 
+def measured_digest(f: h5py.File) -> str:
+    """The checksum of the data a file fits: /markers, and /forces where the scene measured forces
+    (a file without forces keeps its markers' digest as before)."""
+    if "forces" not in f:
+        return group_digest(f["markers"])
+    attrs = repr(sorted((k, str(v)) for k, v in f["forces"].attrs.items()))      # sigma_N, the weight
+    return hashlib.blake2b((group_digest(f["markers"]) + group_digest(f["forces"]) + attrs).encode(),
+                           digest_size=DIGEST_LEN // 2).hexdigest()
+
+
 def group_digest(g: h5py.Group) -> str:
     """Digest of every dataset under ``g`` (names, dtypes, values)."""
     h = hashlib.blake2b(digest_size=DIGEST_LEN // 2)
@@ -838,7 +849,7 @@ def verify(path, slab_points: int = 1 << 18) -> dict:
         # the completion flag is 0 or 1 too: another byte there is read as finished, so that the
         # fits are held to their digest (and made again by a resume)
         complete = complete_flag != 0
-        markers_ok = group_digest(f["markers"]) == f.attrs.get("markers_checksum") and \
+        markers_ok = measured_digest(f) == f.attrs.get("markers_checksum") and \
             attrs_digest(f) == f.attrs.get("attrs_checksum")
         final_ok = (complete_flag == 1 and final_digest(f) == f["final_digest"][()]) if complete else None
     return dict(damaged=damaged, pending=int((~done).sum()), n_chunks=int(done.size), markers_ok=markers_ok,

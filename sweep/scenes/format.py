@@ -226,7 +226,9 @@ def read_force_table(text: str, where: str) -> dict:
     for k, r in enumerate(rows[1:], start=1):
         at = f"{where}, line {numbered[k][0]}"
         if len(r) != len(head):
-            _err(at, f"{len(r)} fields, the header has {len(head)}")
+            _err(at, f"{len(r)} fields, the header has {len(head)}" + (
+                " (a decimal comma? numbers take a decimal point, fields are separated by commas)"
+                if len(r) > len(head) else ""))
         get = lambda c: r[col[c]].strip()
         try:
             trial = int(get("trial"))
@@ -251,7 +253,9 @@ def read_force_table(text: str, where: str) -> dict:
         if math.isinf(F):
             _err(at, f"force_N must be finite, got {show(v)}")
         seq = table.setdefault((trial, load), [])
-        if seq and t <= seq[-1][0]:
+        if seq and t == seq[-1][0]:
+            _err(at, f"trial {trial}, load {load!r}: t = {t:g} s is given twice (one reading per time)")
+        if seq and t < seq[-1][0]:
             _err(at, f"readings out of time order for trial {trial}, load {load!r}: t = {t:g} s after "
                  f"t = {seq[-1][0]:g} s")
         seq.append((t, F))
