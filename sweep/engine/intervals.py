@@ -313,6 +313,11 @@ def _force_records(spec, scene, target, force, readings=None):
     return which, fitted, n_marker_residuals(spec, scene, target, readings)
 
 
+#: a force record longer than this many readings takes its rounding errors as independent in the
+#: intervals (its covariance would be n^2 doubles: a 1 kHz load cell over 20 s, 3.2 GB)
+MAX_FORCE_BLOCK = 4000
+
+
 def force_blocks(spec, scene, target, force, readings=None) -> list:
     """The force records' blocks of ``target``'s residuals for :func:`_sandwich`: [(residual
     indices (n_b,), the fit's forces times the weight (n_b,) mm, the reading step times the weight
@@ -324,7 +329,14 @@ def force_blocks(spec, scene, target, force, readings=None) -> list:
     which, fitted, n_m = got
     fd, w = scene.forces, scene.force_weight()
     q, kind = (fd.reading_step_N * w, "force") if fd.reading_step_N is not None else (fd.sigma_N * w, "force_sd")
-    return [(n_m + np.flatnonzero(which == j), fitted[which == j], q, kind) for j in np.unique(which)]
+    out = []
+    for j in np.unique(which):
+        b = np.flatnonzero(which == j)
+        if kind == "force" and b.size > MAX_FORCE_BLOCK:      # its rounding errors taken as independent
+            out.append((n_m + b, fitted[b], q / math.sqrt(12.0), "force_sd"))
+        else:
+            out.append((n_m + b, fitted[b], q, kind))
+    return out
 
 
 def force_systematic(spec, scene, target, force, readings=None) -> list:
