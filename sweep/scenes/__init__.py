@@ -67,7 +67,8 @@ def describe_scenes(paths=None) -> str:
         if o.get("mesh_levels"):
             lines.append("  mesh: chosen per sweep from the levels " + ", ".join(" x ".join(map(str, lv)) for lv in
                                                                           o["mesh_levels"])
-                         + " (the coarsest within the 0.1 mm marker error budget; a spec's mesh cells override)")
+                         + " (the coarsest within the sweep's marker error budget, by default a fifth of the reading step; "
+                         "a spec's mesh cells override)")
         else:
             lines.append(f"  mesh: {o['mesh_file']} as given")
         m = s.markers
@@ -78,6 +79,16 @@ def describe_scenes(paths=None) -> str:
                      f"step {m.reading_step_mm:g} mm, resolution {m.resolution_mm:g} mm")
         for note in m.notes:
             lines.append(f"  WARNING: {note}")
+        if s.forces is not None:
+            fd = s.forces
+            err = (f"reading step {fd.reading_step_N:g} N" if fd.reading_step_N is not None else f"sd {fd.sigma_N:g} N")
+            lines.append(f"  forces ({fd.file_name}): " + "; ".join(
+                f"trial {t} {ld!r} {int(np.isfinite(fd.measured_N[:, j]).sum())} readings" for j, (t, ld) in
+                enumerate(fd.series)) + f" at t = {fd.times_s[0]:g} to {fd.times_s[-1]:g} s; {err}")
+        lines.append("  own weight: " + (f"applied (gravity = true) from {o['rested_s']:g} s before frame 0"
+                                         if o.get("gravity") and o.get("rested_s") is not None else
+                                         "applied (gravity = true) from long before frame 0" if o.get("gravity")
+                                         else "not applied (gravity = false): its mass sets inertia only"))
         hyp = {h.name: h.default for h in s.hypotheses}
         pos = m.to_object(hyp)
         labels = list(m.labels)
