@@ -221,3 +221,16 @@ def test_each_trials_force_comes_from_its_own_set_up(tmp_path):
     np.testing.assert_allclose(both["force_N"][0, :, 0], first["force_N"][0, :, 0], rtol=1e-12)
     np.testing.assert_allclose(both["force_N"][0, :, 1], one["force_N"][0, :, 0], rtol=1e-12)
     assert np.abs(both["force_N"][0, :, 1] - both["force_N"][0, :, 0]).max() > 1e-3    # the positions differ
+
+
+def test_the_verdict_sets_each_force_record_against_its_reading_error(fitted, tmp_path):
+    from sweep.analyses.verdict import verdict
+
+    rep = verdict(fitted, out_dir=tmp_path / "v")
+    (d,) = rep["forces"]
+    assert (d["trial"], d["load"], d["n"]) == (1, "indenter", 80)
+    # the fit reproduces the load cell to its reading error: most readings within 2 sigma
+    assert d["rms"] < 2 * d["sigma"] and d["within"] >= 0.9 * d["n"]
+    assert (tmp_path / "v" / "forces.png").stat().st_size > 10_000
+    assert "## Measured forces" in (tmp_path / "v" / "report.md").read_text()
+    assert set(rep["params"]) == {"E", "nu", "C_ela", "C_vis", "offset_mm"}      # the fitted parameters only

@@ -162,6 +162,8 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
                height_mm=float(scene.height_mm), forces=forces)
     with write_guard(out_dir, VerdictError):          # a full disk: one line, not a traceback
         _plot(rep, scene, out_dir / "markers.png")
+        if rep.get("forces"):
+            save_figure(forces_figure(rep["forces"]), out_dir / "forces.png", dpi=110)
         (out_dir / "report.md").write_text(_report(rep))
         _store(rep, out_dir / "verdict.h5")
     rep["report"] = str(out_dir / "report.md")
@@ -215,8 +217,10 @@ def _report(rep) -> str:
 
 def _forces(f, g, r, scene, trials) -> list:
     """Per measured force record of the target's trials: (trial, load, readings, residual RMS (N),
-    largest |residual| (N), how many within 2 sigma_force, sigma_force (N))."""
+    largest |residual| (N), how many within 2 sigma_force, sigma_force (N), and for the figure the
+    times (s), measured and fitted forces (N) of its readings)."""
     meas = f["forces/measured_N"][:]
+    times = f["forces/times_s"][:]
     fit = g["force_N"][r]
     sig = float(f["forces"].attrs["sigma_N"])
     out = []
@@ -227,8 +231,34 @@ def _forces(f, g, r, scene, trials) -> list:
         have = np.isfinite(meas[:, j])
         res = fit[have, j] - meas[have, j]
         out.append(dict(trial=int(t), load=ld, n=int(have.sum()), rms=float(np.sqrt(np.mean(res ** 2))),
-                        max=float(np.abs(res).max()), within=int(np.sum(np.abs(res) <= 2 * sig)), sigma=sig))
+                        max=float(np.abs(res).max()), within=int(np.sum(np.abs(res) <= 2 * sig)), sigma=sig,
+                        t=times[have], measured=meas[have, j], fitted=fit[have, j]))
     return out
+
+
+def forces_figure(forces) -> Figure:
+    """Each force record: measured and fitted force against time, and the residual with its
+    2 sigma band."""
+    fig = Figure(figsize=(7.5, 5.2), layout="constrained")
+    FigureCanvasAgg(fig)
+    ax, axr = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
+    for k, d in enumerate(forces):
+        c = f"C{k % 10}"
+        name = f"trial {d['trial']}, {d['load']}"
+        ax.plot(d["t"], d["measured"], ".", color=c, ms=4, label=f"{name}: measured")
+        ax.plot(d["t"], d["fitted"], "x-", color=c, ms=3.5, lw=0.8, alpha=0.8, label=f"{name}: fit, at the readings")
+        axr.plot(d["t"], d["fitted"] - d["measured"], ".", color=c, ms=4)
+    sig = forces[0]["sigma"]
+    axr.axhspan(-2 * sig, 2 * sig, color="0.85", label="2 sigma of a reading")
+    ax.set_ylabel("force pressing in (N)")
+    axr.set_ylabel("fit - measured (N)")
+    axr.set_xlabel("time (s)")
+    ax.set_title("measured forces against the fit", fontsize=10)
+    ax.legend(fontsize=7, frameon=False)
+    axr.legend(fontsize=7, frameon=False, loc="upper right")
+    for a in (ax, axr):
+        a.grid(alpha=0.3)
+    return fig
 
 
 def _force_report(forces) -> list:
@@ -237,7 +267,7 @@ def _force_report(forces) -> list:
          "| trial, load | readings | residual RMS (N) | largest residual (N) | within 2 sigma |", "|---|---|---|---|---|"]
     for d in forces:
         L.append(f"| {d['trial']}, {d['load']} | {d['n']} | {d['rms']:.3g} | {d['max']:.3g} | {d['within']} of {d['n']} |")
-    return L + [""]
+    return L + ["", "![measured and fitted forces](forces.png)", ""]
 
 
 def _text(rep) -> str:
