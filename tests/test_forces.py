@@ -78,23 +78,31 @@ def test_the_fit_with_the_force_holds_the_hidden_truth_in_every_interval(fitted)
 
 
 def test_the_stored_chi_square_is_every_residual_over_its_own_reading_error(fitted):
-    """The combined misfit and its parts, recomputed here from the stored forces and marker errors."""
+    """The combined misfit and its parts, recomputed here from the stored forces and marker errors:
+    the force readings' generalised chi-square r^T Sigma^-1 r for Sigma = sigma^2 I + (eps m)(eps m)^T
+    (reading error and the mesh's scale factor along the model's force m), by Sherman-Morrison."""
     with h5py.File(fitted, "r") as f:
         sig_f = float(f["forces"].attrs["sigma_N"])
         meas_f = f["forces/measured_N"][:]
+        eps = json.loads(f.attrs["spec_json"])["force_mesh_error"]["relative"]
         for grp in ("best", "refined"):
             g = f[f"{grp}/trial_1"]
             r = 0 if grp == "best" else int(np.nanargmin(g["rms_mm"][:]))
             em = g["marker_error_mm"][r]
             em = em[np.isfinite(em)]
-            ef = (g["force_N"][r] - meas_f)[np.isfinite(meas_f)]
+            m = g["force_N"][r][np.isfinite(meas_f)]
+            ef = m - meas_f[np.isfinite(meas_f)]
             sig_m = math.sqrt(2) * 0.1 / math.sqrt(12)       # a displacement: two readings rounded to 0.1 mm
-            chi2 = np.sum((em / sig_m) ** 2) + np.sum((ef / sig_f) ** 2)
+            # Sigma^-1 = (I - a m m^T) / sigma^2, a = eps^2 / (sigma^2 + eps^2 |m|^2)
+            chi2_f = (ef @ ef - eps ** 2 * (m @ ef) ** 2 / (sig_f ** 2 + eps ** 2 * m @ m)) / sig_f ** 2
+            assert chi2_f <= np.sum((ef / sig_f) ** 2)           # the record's scale weighs less than its shape
+            chi2 = np.sum((em / sig_m) ** 2) + chi2_f
             assert g["chi2"][r] == pytest.approx(chi2, rel=1e-9)
             assert g["marker_rms_mm"][r] == pytest.approx(np.sqrt(np.mean(em ** 2)), rel=1e-9)
-            assert g["force_rms_N"][r] == pytest.approx(np.sqrt(np.mean(ef ** 2)), rel=1e-9)
+            # n readings and the one profiled scale of the load
+            assert g["force_rms_N"][r] == pytest.approx(sig_f * np.sqrt(chi2_f / (ef.size + 1)), rel=1e-9)
             # the ranked misfit: sigma_marker sqrt(chi2 / n)
-            assert g["rms_mm"][r] == pytest.approx(sig_m * np.sqrt(chi2 / (em.size + ef.size)), rel=1e-9)
+            assert g["rms_mm"][r] == pytest.approx(sig_m * np.sqrt(chi2 / (em.size + ef.size + 1)), rel=1e-9)
         # the grid's own errors rank by the same misfit: its best row is the stored best
         best = int(f["best/trial_1/index"][0])
         assert f["errors/trial_1/rms_mm"][best] == pytest.approx(f["best/trial_1/rms_mm"][0], rel=1e-12)
@@ -234,3 +242,21 @@ def test_the_verdict_sets_each_force_record_against_its_reading_error(fitted, tm
     assert (tmp_path / "v" / "forces.png").stat().st_size > 10_000
     assert "## Measured forces" in (tmp_path / "v" / "report.md").read_text()
     assert set(rep["params"]) == {"E", "nu", "C_ela", "C_vis", "offset_mm"}      # the fitted parameters only
+
+
+def test_with_the_moduli_held_the_force_does_not_widen_nu(tmp_path):
+    """E, C_ela, C_vis held at the truth, nu fitted: the force's scale is known only to the mesh's
+    error, which the fit profiles out, so the force record neither pulls nu nor widens its interval
+    (least squares with the forces weighed by their reading error alone gave 0.403 [0.361, 0.446])."""
+    from sweep import api
+
+    widths = {}
+    for scene in ("indent_hold", "indent_hold_force"):
+        raw = dict(scene=scene, model="three_element", grid=dict(E=15e3, C_ela=3e4, C_vis=5e5, nu=[0.35, 0.4, 0.45]))
+        out = tmp_path / f"{scene}.h5"
+        api.run(validate_spec(raw), out, jobs=1)
+        iv = api.fit_intervals(out)
+        row = iv[(iv["target"] == "trial_1") & (iv["kind"] == "refined") & (iv["parameter"] == "nu")].iloc[0]
+        assert row["lower95"] <= TRUTH["nu"] <= row["upper95"]
+        widths[scene] = row["upper95"] - row["lower95"]
+    assert widths["indent_hold_force"] <= 1.05 * widths["indent_hold"]

@@ -100,8 +100,7 @@ def fit_summary(path, target: str = "joint"):
         scene = scene_model(spec["scene_source"])
         # the fit's residual vector (readings missing from the data are not fitted); with measured
         # forces their residuals too, each times sigma_marker / sigma_force (one sigma for all)
-        force = g["force_N"][r] - scene.measured_force() if "force_N" in g else None
-        res = residual_vector(spec, scene, target, g["marker_error_mm"][r], force)
+        res = residual_vector(spec, scene, target, g["marker_error_mm"][r], g["force_N"][r] if "force_N" in g else None)
         axes = spec["grid_values"]
         # the fitted coordinates: the swept continuous parameters, one offset per trial for 'joint'
         k = ParameterSpace.of_grid(axes, target, spec["trials"]).size

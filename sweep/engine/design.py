@@ -32,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .intervals import Z95, FitInterval, combination_text, fit_interval
-from .objective import LOG_PARAMETERS, ParameterSpace, evaluate, force_parts, residual_vector, swept_continuous
+from .objective import LOG_PARAMETERS, ParameterSpace, evaluate, force_parts, readings_vector, swept_continuous
 
 #: the target a design is checked for: every compared trial and marker, one parameter set
 DESIGN_TARGET = "joint_same_offset"
@@ -180,10 +180,14 @@ def _simulated(spec, space, params, readings):
     """The design's 'data' at ``params``: its simulated readings (n_res,), or None and the
     engine's reason."""
     sc = spec.scene
-    n_res = residual_vector(spec, sc, DESIGN_TARGET, np.zeros(sc.measured().shape), sc.measured_force(),
+    n_res = readings_vector(spec, sc, DESIGN_TARGET, np.zeros(sc.measured().shape), sc.measured_force(),
                             readings).size
     ev = evaluate(space, spec, space.scaled(params)[None], np.zeros(n_res), readings)
-    return (ev.residuals[0], "") if ev.ok[0] else (None, ev.reason[0])
+    if not ev.ok[0]:
+        return None, ev.reason[0]
+    # the model's own readings (markers, forces times the weight) at the design point: the data
+    return readings_vector(spec, sc, DESIGN_TARGET, ev.displacement[0],
+                           None if ev.force is None else ev.force[0], readings), ""
 
 
 def interval_at(spec, params, readings=None) -> FitInterval:
@@ -227,7 +231,7 @@ def check(spec, max_corners: int = MAX_CORNERS, data_readings: bool = False) -> 
                metric=spec["metric"], data_readings=data_readings, ranges=_ranges(spec))
     # the readings counted, not the interval's residuals (none where no parameter is swept)
     n_f = int(force_parts(spec, scene, DESIGN_TARGET, scene.measured_force()).size)
-    d.n_readings = int(residual_vector(spec, scene, DESIGN_TARGET, np.zeros(scene.measured().shape),
+    d.n_readings = int(readings_vector(spec, scene, DESIGN_TARGET, np.zeros(scene.measured().shape),
                                        scene.measured_force(), readings).size) - n_f
     d.n_force_readings = n_f
     d.reasons = _reasons(spec, d)

@@ -460,23 +460,33 @@ def _column(load, columns):
     return load
 
 
-def force_misfit(force_N, measured_N, series, trials):
+def force_misfit(force_N, measured_N, series, trials, eps: float = 0.0, sigma_N: float = 1.0):
     """Per point (n,): (sum of squared force residuals (N^2), their count, the largest |residual| (N))
-    over the records of ``trials``; ``force_N`` (n, n_force_times, n_series), ``measured_N``
-    (n_force_times, n_series) (NaN: no reading), ``series`` [(trial, load)] of each record.
-    Summed record by record, time by time: a point's value is the same in any batch."""
+    over the records of ``trials``, each load's scale profiled out against the force mesh error
+    ``eps`` as :func:`sweep.engine.objective.profiled_forces` does (one more residual per load;
+    ``eps`` 0: the plain residuals); ``force_N`` (n, n_force_times, n_series), ``measured_N``
+    (n_force_times, n_series) (NaN: no reading), ``series`` [(trial, load)] of each record. Summed
+    along each row: a point's value is the same in any batch."""
     force_N = np.asarray(force_N, dtype=np.float64)
     n = force_N.shape[0]
     sq, cnt, mx = np.zeros(n), np.zeros(n), np.zeros(n)
-    for j, (t, _) in enumerate(series):
+    by_load: dict = {}
+    for j, (t, ld) in enumerate(series):
         if t not in trials:
             continue
         have = np.isfinite(measured_N[:, j])
-        r = force_N[:, have, j] - measured_N[have, j][None]
-        for k in range(r.shape[1]):
-            sq += r[:, k] ** 2
-            np.maximum(mx, np.abs(r[:, k]), out=mx)
-        cnt += have.sum()
+        mod, res = by_load.setdefault(ld, ([], []))
+        mod.append(force_N[:, have, j])
+        res.append(force_N[:, have, j] - measured_N[have, j][None])
+    for ld in sorted(by_load):
+        m = np.concatenate(by_load[ld][0], axis=1)
+        r = np.concatenate(by_load[ld][1], axis=1)
+        if eps > 0:
+            delta = -(m * r).sum(axis=1) / ((m * m).sum(axis=1) + (sigma_N / eps) ** 2)
+            r = np.concatenate([r + delta[:, None] * m, (delta * (sigma_N / eps))[:, None]], axis=1)
+        sq += (r ** 2).sum(axis=1)
+        np.maximum(mx, np.abs(r).max(axis=1, initial=0.0), out=mx)
+        cnt += r.shape[1]
     return sq, cnt, mx
 
 
@@ -498,7 +508,8 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None, for
     x/y components and states; readings missing from the data (NaN) are skipped.
 
     ``forces``: (force_N (n, n_force_times, n_series), measured_N (n_force_times, n_series),
-    series [(trial, load)], weight mm per N) of a scene with measured forces: each trial target's
+    series [(trial, load)], weight mm per N, force mesh error eps, sigma_force N) of a scene with
+    measured forces (each load's scale profiled out, :func:`force_misfit`): each trial target's
     (and the joint one's) RMS and max then take its trials' force readings too, each residual times
     ``weight`` (sigma_marker / sigma_force): the RMS is sigma_marker sqrt(chi^2 / n_readings), the
     chi-square of markers and forces in mm of marker reading error (published targets: markers only).
@@ -528,8 +539,8 @@ def marker_errors(disp_mm, measured_mm, labels, trials, markers, extra=None, for
             m += count[at[c]]
             np.maximum(mx, largest[at[c]], out=mx)
         if forces is not None and name in of_trials:
-            f_N, meas_N, series, weight = forces
-            fs, fc, fm = force_misfit(f_N, meas_N, series, of_trials[name])
+            f_N, meas_N, series, weight, eps, sigma_N = forces
+            fs, fc, fm = force_misfit(f_N, meas_N, series, of_trials[name], eps, sigma_N)
             total += weight**2 * fs
             m += fc
             np.maximum(mx, weight * fm, out=mx)

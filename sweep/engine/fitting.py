@@ -102,11 +102,12 @@ def force_metrics(spec, scene, target, err, force) -> dict:
     (markers in mm, forces times the weight: :func:`sweep.engine.objective.residual_vector`) and
     its parts {'marker_rms_mm', 'force_rms_N', 'chi2'}. ``err`` (n_states, n_obs, 2) marker
     errors, ``force`` (n_force_times, n_series) N the fit's forces (each record's trial's run)."""
-    from .objective import force_parts, residual_vector
+    from .objective import n_marker_residuals, residual_vector
 
-    R = residual_vector(spec, scene, target, err, force - scene.measured_force())
-    rF = force_parts(spec, scene, target, force - scene.measured_force())
-    rm = R[:R.size - rF.size]
+    R = residual_vector(spec, scene, target, err, force)
+    n_m = n_marker_residuals(spec, scene, target)
+    rm = R[:n_m]
+    rF = R[n_m:] / scene.force_weight()              # N: the profiled force residuals, one more per load
     rms, mx = rms_max(R)
     return dict(rms=float(rms), max=float(mx), marker_rms_mm=float(rms_max(rm)[0]) if rm.size else np.nan,
                 force_rms_N=float(np.sqrt(np.mean(rF ** 2))) if rF.size else np.nan,
@@ -795,10 +796,10 @@ def _interval_lines(f, spec_raw, units) -> list:
 
 def _n_readings(spec_raw, target) -> int:
     """The readings a target compares: marker coordinates and, with measured forces, force readings."""
-    from .objective import residual_vector
+    from .objective import readings_vector
 
     scene = scene_model(spec_raw["scene_source"])
-    return int(residual_vector(spec_raw, scene, target, scene.measured(), scene.measured_force()).size)
+    return int(readings_vector(spec_raw, scene, target, scene.measured(), scene.measured_force()).size)
 
 
 def _force_lines(f, rows) -> list:
@@ -806,8 +807,8 @@ def _force_lines(f, rows) -> list:
     gf = f["forces"]
     sig_m = float(gf.attrs["sigma_N"]) * float(gf.attrs["weight_mm_per_N"])
     out = [f"misfit, max: markers and forces together (each force residual times {float(gf.attrs['weight_mm_per_N']):.3g} "
-           f"mm/N = sigma_marker / sigma_force: the RMS is sigma_marker sqrt(chi2 / n), sigma_marker {sig_m:.3g} mm, "
-           f"sigma_force {float(gf.attrs['sigma_N']):.3g} N); its parts:"]
+           f"mm/N = sigma_marker / sigma_force, each load's mesh scale profiled out: the RMS is sigma_marker "
+           f"sqrt(chi2 / n), sigma_marker {sig_m:.3g} mm, sigma_force {float(gf.attrs['sigma_N']):.3g} N); its parts:"]
     for target, kind, m_rms, f_rms, chi2, n in rows:
         per = f", {chi2 / n:.3g} per reading" if n else ""
         out.append(f"  {target:<20} {kind:<8} marker RMS {m_rms:.3g} mm, force RMS {f_rms:.3g} N; "

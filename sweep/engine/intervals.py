@@ -67,7 +67,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .objective import ParameterSpace, as_residuals, evaluate, force_parts, force_trials, n_marker_residuals
+from .objective import (ParameterSpace, as_residuals, evaluate, force_loads, force_mesh_epsilon, force_parts,
+                        force_trials, n_marker_residuals)
 
 #: two-sided 95 % normal quantile
 Z95 = 1.959963984540054
@@ -266,15 +267,14 @@ def fit_interval(space: ParameterSpace, spec, params: dict, data_mm=None, readin
     state, col, comp, blocks = residual_blocks(spec, scene, space.target, readings)
     disp = ev.displacement[0]                                  # (n_states, n_obs, 2) at the fit
     data = [(b, disp[state[b], col[b], comp[b]], step, "marker") for b in blocks]
-    data += force_blocks(spec, scene, space.target, ev.force, readings)
-    systematic = force_systematic(spec, scene, space.target, ev.force, readings)
+    groups = force_groups(spec, scene, space.target, ev.force, readings)
     # eq. (1) at the fit's displacements, then once more with R averaged over how well the fit
     # knows each lag (its linearised prediction error): lags the fit pins (consecutive frames)
     # keep the sawtooth's sharp covariance, lags it knows only to a step or more average it out
     dof = out.n_residuals - out.rank           # residuals left over: none, and no misfit shows
-    cov_u, expected = _sandwich(data, Ju, M, None, systematic=systematic)
+    cov_u, expected = _sandwich(data, Ju, M, None, groups=groups)
     first = _ratio(r0, expected) if dof > 0 else 1.0
-    cov_u, expected = _sandwich(data, Ju, M, cov_u * min(max(1.0, first), 1e3) ** 2, r0, systematic)
+    cov_u, expected = _sandwich(data, Ju, M, cov_u * min(max(1.0, first), 1e3) ** 2, r0, groups)
     out.scatter_factor = _ratio(r0, expected) if dof > 0 else math.nan
     widen = max(1.0, out.scatter_factor) if dof > 0 else 1.0
     cov = cov_u * np.outer(span, span) * widen ** 2            # fit coordinates (ln for log ones)
@@ -301,58 +301,48 @@ def _ratio(r, expected) -> float:
     return math.sqrt(rss / expected) if expected > 0 else (math.inf if rss > 0 else 1.0)
 
 
-def _force_records(spec, scene, target, force, readings=None):
-    """(record of each force residual (n_f,) int, the fit's forces there times the weight (n_f,)
-    mm, index of the first force residual), or None without compared forces."""
-    if force is None or not force_trials(spec, scene, target):
-        return None
-    ids = np.broadcast_to(np.arange(len(scene.force_series()), dtype=np.float64)[None, :],
-                          scene.forces.measured_N.shape)
-    which = force_parts(spec, scene, target, ids).astype(np.int64)
-    fitted = force_parts(spec, scene, target, force[0]) * scene.force_weight()
-    return which, fitted, n_marker_residuals(spec, scene, target, readings)
-
-
 #: a force record longer than this many readings takes its rounding errors as independent in the
 #: intervals (its covariance would be n^2 doubles: a 1 kHz load cell over 20 s, 3.2 GB)
 MAX_FORCE_BLOCK = 4000
 
 
-def force_blocks(spec, scene, target, force, readings=None) -> list:
-    """The force records' blocks of ``target``'s residuals for :func:`_sandwich`: [(residual
-    indices (n_b,), the fit's forces times the weight (n_b,) mm, the reading step times the weight
-    (mm), 'force') or (..., the readings' sd times the weight (mm: sigma_marker), 'force_sd')],
-    one per record."""
-    got = _force_records(spec, scene, target, force, readings)
-    if got is None:
+def force_groups(spec, scene, target, force, readings=None) -> list:
+    """Each measured load's part of ``target``'s residuals for :func:`_sandwich`: dicts of ``idx``
+    (its readings' residual indices, then its profiled scale's), ``records`` [(positions in the load,
+    the fit's forces times the weight (mm), the reading step times the weight (mm) or the sd times
+    the weight, 'force' | 'force_sd')], ``g`` the mesh error's systematic eps F (mm, F the fit's
+    forces) and ``A`` (n_L + 1, n_L), the profiled residuals' response to an error of the
+    readings (:func:`sweep.engine.objective.profiled_forces`: -(I - m m^T / D) and (sigma / eps)
+    m^T / D, D = m.m + sigma^2 / eps^2); [] without compared forces."""
+    if force is None or not force_trials(spec, scene, target):
         return []
-    which, fitted, n_m = got
     fd, w = scene.forces, scene.force_weight()
-    q, kind = (fd.reading_step_N * w, "force") if fd.reading_step_N is not None else (fd.sigma_N * w, "force_sd")
+    n_m = n_marker_residuals(spec, scene, target, readings)
+    ids = np.broadcast_to(np.arange(len(scene.force_series()), dtype=np.float64)[None, :], fd.measured_N.shape)
+    which = force_parts(spec, scene, target, ids).astype(np.int64)
+    m_N = force_parts(spec, scene, target, force[0])
+    n_f = m_N.size
+    eps, sigma = force_mesh_epsilon(spec), fd.sigma_N
+    q, kind = (fd.reading_step_N * w, "force") if fd.reading_step_N is not None else (sigma * w, "force_sd")
     out = []
-    for j in np.unique(which):
-        b = np.flatnonzero(which == j)
-        if kind == "force" and b.size > MAX_FORCE_BLOCK:      # its rounding errors taken as independent
-            out.append((n_m + b, fitted[b], q / math.sqrt(12.0), "force_sd"))
+    for k, (_, pos) in enumerate(force_loads(spec, scene, target)):
+        recs = []
+        for j in np.unique(which[pos]):
+            local = np.flatnonzero(which[pos] == j)
+            big = kind == "force" and local.size > MAX_FORCE_BLOCK      # its rounding taken as independent
+            recs.append((local, m_N[pos][local] * w, q / math.sqrt(12.0) if big else q, "force_sd" if big else kind))
+        m = m_N[pos]
+        if eps > 0:
+            D = float(m @ m) + (sigma / eps) ** 2
+            A = np.vstack([-(np.eye(pos.size) - np.outer(m, m) / D), (sigma / eps) * m[None, :] / D])
+            idx = np.concatenate([n_m + pos, [n_m + n_f + k]])
         else:
-            out.append((n_m + b, fitted[b], q, kind))
+            A, idx = -np.eye(pos.size), n_m + pos
+        out.append(dict(idx=idx, records=recs, g=eps * m * w, A=A))
     return out
 
 
-def force_systematic(spec, scene, target, force, readings=None) -> list:
-    """[(residual indices, g (n_b,) mm)]: per measured load, the rank-one mesh error g g^T of its
-    force readings (the fit's forces times the plan's relative force mesh error, weighted; module
-    docstring); [] without forces or without an estimate."""
-    eps = float((spec.data.get("force_mesh_error") or {}).get("relative", 0.0) or 0.0)
-    got = _force_records(spec, scene, target, force, readings)
-    if got is None or eps <= 0:
-        return []
-    which, fitted, n_m = got
-    load = np.array([scene.force_series()[j][1] for j in which], dtype=object)
-    return [(n_m + np.flatnonzero(load == ld), eps * fitted[load == ld]) for ld in sorted(set(load))]
-
-
-def _sandwich(data, Ju, M, cov_lag, r=None, systematic=()) -> tuple:
+def _sandwich(data, Ju, M, cov_lag, r=None, groups=()) -> tuple:
     """(pinv Sigma pinv^T (n, n) in range-scaled coordinates, E[RSS] mm^2) over the blocks
     ``data`` [(residual indices (n_b,), fitted values (n_b,), reading step (mm, or None:
     independent readings of sigma_marker), 'marker' or 'force')]; a marker block's Sigma by eq.
@@ -360,38 +350,46 @@ def _sandwich(data, Ju, M, cov_lag, r=None, systematic=()) -> tuple:
     knows each lag: the linearised prediction error from ``cov_lag`` (n, n; None: exact lags) and
     the residuals ``r`` (n_res,) mm, where the data put the truth away from the fit (a lag from
     frame 0: the reading's residual; between two frames: the difference of their residuals, small
-    where consecutive frames share their error). ``systematic`` [(indices, g)]: rank-one terms
-    g g^T added to Sigma (a force's mesh error).
+    where consecutive frames share their error). ``groups``: each measured load's residuals
+    (:func:`force_groups`): its readings' covariance C (a block per record, as above for a step
+    at one phase: q^2 R(F_j - F_k); independent for sd_N) and the mesh's systematic g g^T, carried
+    through the profile of its scale: A (C + g g^T) A^T.
     E[RSS] = tr((I - H) Sigma (I - H)^T) = tr(Sigma) - 2 tr(H Sigma) + tr(Ju^T Ju cov), H = Ju M."""
     n = M.shape[0]
     cov = np.zeros((n, n))
     tr_sigma = tr_h_sigma = 0.0
-    for b, g in systematic:
-        Mg = M[:, b] @ g
-        cov += np.outer(Mg, Mg)
-        tr_sigma += float(g @ g)
-        tr_h_sigma += float(g @ (Ju[b] @ Mg))
-    for b, d, step, kind in data:
-        Jb = Ju[b]
-        sd = None
-        if cov_lag is not None:
-            G = Jb @ cov_lag                                      # (n_b, n)
-            var = np.einsum("ij,ij->i", G, Jb)
-            cross = G @ Jb.T
-            rb = np.zeros(len(b)) if r is None else r[b]
-            sd = (np.sqrt(np.clip(var, 0.0, None) + rb ** 2),
-                  np.sqrt(np.clip(var[:, None] + var[None, :] - 2.0 * cross, 0.0, None)
-                          + (rb[:, None] - rb[None, :]) ** 2))
-        if kind == "marker":
-            C = displacement_covariance(d, step, sd)
-        elif kind == "force_sd":  # a force record of independent readings (sd_N), times the weight
-            C = np.eye(len(b)) * step ** 2
-        else:                     # a force record read on a step at one unknown phase: q^2 R(F_j - F_k)
-            C = sawtooth_autocovariance(d[:, None] - d[None, :], step, 0.0 if sd is None else sd[1])
-        Mb = M[:, b]
+
+    def lag_sd(Jb, rb):
+        if cov_lag is None:
+            return None
+        G = Jb @ cov_lag                                      # (n_b, n)
+        var = np.einsum("ij,ij->i", G, Jb)
+        cross = G @ Jb.T
+        return (np.sqrt(np.clip(var, 0.0, None) + rb ** 2),
+                np.sqrt(np.clip(var[:, None] + var[None, :] - 2.0 * cross, 0.0, None)
+                        + (rb[:, None] - rb[None, :]) ** 2))
+
+    def add(b, C):
+        nonlocal cov, tr_sigma, tr_h_sigma
+        Jb, Mb = Ju[b], M[:, b]
         cov += Mb @ C @ Mb.T
         tr_sigma += float(np.trace(C))
         tr_h_sigma += float(np.sum((Jb @ Mb) * C.T))            # tr(H_bb C_b)
+
+    for b, d, step, kind in data:                               # marker components, eq. (1)
+        add(b, displacement_covariance(d, step, lag_sd(Ju[b], np.zeros(len(b)) if r is None else r[b])))
+    for grp in groups:                                          # measured loads
+        reads = grp["idx"][:grp["A"].shape[1]]                  # the readings' residuals (not the scale's)
+        C = np.outer(grp["g"], grp["g"])                        # the mesh's systematic factor
+        for loc, d, step, kind in grp["records"]:
+            if kind == "force_sd":
+                C[np.ix_(loc, loc)] += np.eye(len(loc)) * step ** 2
+                continue
+            sd = lag_sd(Ju[reads[loc]], np.zeros(len(loc)) if r is None else r[reads[loc]])
+            C[np.ix_(loc, loc)] += sawtooth_autocovariance(d[:, None] - d[None, :], step,
+                                                           0.0 if sd is None else sd[1])
+        A = grp["A"]
+        add(grp["idx"], A @ C @ A.T)
     return cov, tr_sigma - 2.0 * tr_h_sigma + float(np.sum((Ju.T @ Ju) * cov))
 
 

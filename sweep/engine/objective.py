@@ -38,7 +38,10 @@ A scene with measured forces ([forces]) appends its force readings of the target
 :meth:`~sweep.engine.model.SceneModel.force_weight` (sigma_marker / sigma_force, mm per N): every
 residual is then in units of the marker reading error, so the sum of squares over sigma_marker^2
 is the chi-square of markers and forces together, and every least-squares fit, Jacobian and
-interval of the package weights each reading by its own error.
+interval of the package weights each reading by its own error. The force's mesh error, one
+unknown scale factor per load (the plan's ``force_mesh_error``), is profiled out of the force
+residuals in closed form with its prior (:func:`profiled_forces`, one more residual per load):
+generalised least squares, so a record's overall scale weighs only as much as the mesh knows it.
 
 **Jacobians.** :func:`forward_jacobian` (the refinement's: forward differences of step
 :data:`FD_STEP` in unit coordinates, stepping inward at an upper bound, one batch of points)
@@ -324,23 +327,84 @@ def n_marker_residuals(spec, scene, target, readings=None) -> int:
     return as_residuals(spec, scene, target, np.zeros(scene.measured().shape), readings).size
 
 
-def residual_vector(spec, scene, target, marker_mm, force_N=None, readings=None, force_readings=None):
-    """Per-marker values ``marker_mm`` (..., n_states, n_obs, 2) and per-record forces ``force_N``
-    (..., n_force_times, n_series) -> (..., n_res) in the residual order: the markers'
-    (:func:`as_residuals`), then the forces' (:func:`force_parts`) times the scene's force weight
-    (mm per N)."""
+def force_mesh_epsilon(spec) -> float:
+    """The plan's relative force mesh error (``force_mesh_error``), 0 where none is stated."""
+    d = spec.data if hasattr(spec, "data") else spec
+    eps = (d.get("force_mesh_error") or {}).get("relative")
+    return float(eps) if eps is not None and np.isfinite(eps) and eps > 0 else 0.0
+
+
+def force_loads(spec, scene, target, readings=None) -> list:
+    """[(load, positions (n_L,) in :func:`force_parts` order)]: each measured load's readings of the
+    target, loads sorted."""
+    trials = force_trials(spec, scene, target)
+    if not trials:
+        return []
+    series = scene.force_series()
+    ids = np.broadcast_to(np.arange(len(series), dtype=np.float64)[None, :], scene.measured_force().shape)
+    which = force_parts(spec, scene, target, ids, readings).astype(np.int64)
+    load = np.array([series[j][1] for j in which], dtype=object)
+    return [(ld, np.flatnonzero(load == ld)) for ld in sorted(set(load))]
+
+
+def profiled_forces(model_N, data_N, loads, eps: float, sigma_N: float) -> np.ndarray:
+    """Force residuals (..., n_f + n_loads) N of the model's forces ``model_N`` against the readings
+    ``data_N`` (..., n_f) (:func:`force_parts` order), the force mesh error ``eps`` taken as each
+    load's unknown scale factor 1 + delta with prior N(0, eps^2), profiled out in closed form:
+    delta = m.(y - m) / (m.m + sigma^2 / eps^2), residuals (1 + delta) m - y, and one per load,
+    delta sigma / eps. Their squares over sigma^2 sum to r^T (sigma^2 I + eps^2 m m^T)^-1 r (r = m - y):
+    generalised least squares with the mesh's systematic along the model's own force, so the
+    record's overall scale weighs only as much as the mesh knows it and its shape fully. ``eps``
+    0: the plain residuals m - y (n_f)."""
+    m = np.asarray(model_N, dtype=np.float64)
+    y = np.asarray(data_N, dtype=np.float64)
+    r = m - y
+    if eps <= 0:
+        return r
+    out, prior = r.copy(), []
+    for _, pos in loads:
+        mp = m[..., pos]
+        # summed along the row (no BLAS product): a point's value is the same in any batch
+        delta = -(mp * r[..., pos]).sum(axis=-1) / ((mp * mp).sum(axis=-1) + (sigma_N / eps) ** 2)
+        out[..., pos] = r[..., pos] + delta[..., None] * mp
+        prior.append(delta * (sigma_N / eps))
+    return np.concatenate([out, np.stack(prior, axis=-1)], axis=-1)
+
+
+def residual_vector(spec, scene, target, marker_mm, force_model=None, readings=None, force_readings=None,
+                    force_data=None):
+    """Marker residuals ``marker_mm`` (..., n_states, n_obs, 2) and the model's per-record forces
+    ``force_model`` (..., n_force_times, n_series) N -> (..., n_res) in the residual order: the
+    markers' (:func:`as_residuals`), then the forces' against the readings (``force_data`` (n_f,) N
+    in :func:`force_parts` order, default the scene's), the mesh's scale profiled out
+    (:func:`profiled_forces`: n_f readings and one entry per load), times the scene's force
+    weight (mm per N)."""
     R = as_residuals(spec, scene, target, marker_mm, readings)
     if not force_trials(spec, scene, target):
         return R
-    Rf = force_parts(spec, scene, target, force_N, force_readings) * scene.force_weight()
-    return np.concatenate([R, Rf], axis=-1)
+    m = force_parts(spec, scene, target, force_model, force_readings)
+    y = force_parts(spec, scene, target, scene.measured_force(), force_readings) if force_data is None else force_data
+    Rf = profiled_forces(m, y, force_loads(spec, scene, target, force_readings), force_mesh_epsilon(spec),
+                         scene.forces.sigma_N) * scene.force_weight()
+    return np.concatenate([np.broadcast_to(R, Rf.shape[:-1] + R.shape[-1:]), Rf], axis=-1)
+
+
+def readings_vector(spec, scene, target, marker_mm, force_N=None, readings=None, force_readings=None):
+    """The readings themselves (or a model's), (..., n_m + n_f): marker values ``marker_mm`` as
+    :func:`as_residuals` orders them, then the forces ``force_N`` (N, :func:`force_parts` order)
+    times the force weight: what ``data_mm`` of :func:`evaluate` holds."""
+    R = as_residuals(spec, scene, target, marker_mm, readings)
+    if not force_trials(spec, scene, target):
+        return R
+    return np.concatenate([R, force_parts(spec, scene, target, force_N, force_readings) * scene.force_weight()],
+                          axis=-1)
 
 
 def measured_vector(space, spec) -> np.ndarray:
-    """The scene's measured readings (n_res,) of the target in residual order: displacements (mm),
-    then forces times the force weight (mm per N)."""
+    """The scene's measured readings (n_m + n_f,) of the target: displacements (mm), then forces
+    times the force weight (mm per N) (:func:`readings_vector`)."""
     sc = spec.scene
-    return residual_vector(spec, sc, space.target, sc.measured(), sc.measured_force())
+    return readings_vector(spec, sc, space.target, sc.measured(), sc.measured_force())
 
 
 def evaluate(space: ParameterSpace, spec, X, data_mm=None, readings=None, force_readings=None) -> Evaluation:
@@ -376,11 +440,18 @@ def evaluate(space: ParameterSpace, spec, X, data_mm=None, readings=None, force_
     if data_mm is None:
         if readings is not None or force_readings is not None:
             raise ValueError("readings other than the scene's need the data they hold (data_mm)")
-        R = residual_vector(spec, scene, space.target, disp - scene.measured()[None],
-                            None if force is None else force - scene.measured_force()[None])
+        R = residual_vector(spec, scene, space.target, disp - scene.measured()[None], force)
     else:
-        R = residual_vector(spec, scene, space.target, disp, force, readings, force_readings) \
-            - np.asarray(data_mm, dtype=np.float64)
+        # data_mm: readings in the order of readings_vector (markers, then forces times the weight)
+        data = np.asarray(data_mm, dtype=np.float64)
+        n_m = n_marker_residuals(spec, scene, space.target, readings)
+        Rm = as_residuals(spec, scene, space.target, disp, readings) - data[:n_m]
+        if force_trials(spec, scene, space.target):
+            R = residual_vector(spec, scene, space.target, np.zeros(disp.shape), force, readings, force_readings,
+                                force_data=data[n_m:] / scene.force_weight())
+            R[:, :n_m] = Rm
+        else:
+            R = Rm
     ok = np.all(status == STATUS_OK, axis=1) & np.all(np.isfinite(R), axis=1)
     R = np.where(ok[:, None], R, np.nan)
     reason = tuple("" if ok[k] else next((str(reasons[k, i]) for i in range(per) if status[k, i] != STATUS_OK),

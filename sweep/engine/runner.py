@@ -188,8 +188,11 @@ def chunk_errors(spec_data, disp_mm, force_N=None) -> dict:
     scene = scene_model(spec_data["scene_source"])
     pub = scene.scene.published
     extra = {pub["target"]: scene.published_columns()} if spec_data["store"] == "errors" and pub else {}
+    from .objective import force_mesh_epsilon
+
     forces = None if scene.forces is None else (force_N, scene.measured_force(), scene.force_series(),
-                                                scene.force_weight())
+                                                scene.force_weight(), force_mesh_epsilon(spec_data),
+                                                scene.forces.sigma_N)
     return marker_errors(disp_mm, scene.measured(), scene.labels(), spec_data["trials"], spec_data["markers"],
                          extra, forces)
 
@@ -199,6 +202,8 @@ def error_parts(spec_data, disp_mm, force_N) -> dict:
     forces: the unweighted marker RMS, the force RMS and the chi-square sum over both (each
     residual over its own reading error) of each trial target and the joint one."""
     import numpy as np
+
+    from .objective import force_mesh_epsilon
 
     scene = scene_model(spec_data["scene_source"])
     trials = spec_data["trials"]
@@ -212,7 +217,8 @@ def error_parts(spec_data, disp_mm, force_N) -> dict:
     if len(trials) > 1:
         groups["joint_same_offset"] = list(trials)
     for name, ts in groups.items():
-        fs, fc, _ = force_misfit(force_N, scene.measured_force(), scene.force_series(), ts)
+        eps = force_mesh_epsilon(spec_data)
+        fs, fc, _ = force_misfit(force_N, scene.measured_force(), scene.force_series(), ts, eps, scene.forces.sigma_N)
         cols = [c for c, (t, mk) in enumerate(labels) if t in ts and mk in spec_data["markers"]]
         n_m = int(np.isfinite(meas[:, cols]).sum())
         with np.errstate(invalid="ignore", divide="ignore"):

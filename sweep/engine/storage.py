@@ -76,7 +76,8 @@ def _force_fit_datasets(g, rows: int, fd, target, spec) -> None:
         return
     _filled(g, "force_N", (rows,) + fd.measured_N.shape, np.float64, np.nan).attrs["meaning"] = \
         "the fit's force of each measured record (N, > 0 pressing), at /forces/times_s"
-    for nm, what in zip(FORCE_PARTS, ("RMS of the marker residuals alone (mm)", "RMS of the force residuals (N)",
+    for nm, what in zip(FORCE_PARTS, ("RMS of the marker residuals alone (mm)", "RMS of the force residuals (N), "
+                                      "each load's mesh scale profiled out (its readings and one prior residual)",
                                       "sum of every residual squared over its own reading error squared")):
         _filled(g, nm, (rows,), np.float64, np.nan).attrs["meaning"] = what
 
@@ -327,9 +328,11 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
             gf.attrs["sigma_N"] = fd.sigma_N
             gf.attrs["weight_mm_per_N"] = scene.force_weight()
             gf.attrs["meaning"] = ("with measured forces, every rms_mm and max_mm of /errors, /best and /refined "
-                                   "is the combined misfit: each force residual times weight_mm_per_N (sigma_marker "
-                                   "/ sigma_force) beside the marker residuals (mm), so rms_mm = sigma_marker "
-                                   "sqrt(chi2 / n_readings); marker_rms_mm, force_rms_N and chi2 give the parts")
+                                   "is the combined misfit: each force residual (each load's mesh scale factor "
+                                   "profiled out with its prior, one more residual per load) times weight_mm_per_N "
+                                   "(sigma_marker / sigma_force) beside the marker residuals (mm), so rms_mm = "
+                                   "sigma_marker sqrt(chi2 / n_residuals); marker_rms_mm, force_rms_N and chi2 give "
+                                   "the parts")
         m = f.create_group("markers")
         m.create_dataset("labels", data=labels, track_times=False)
         m.create_dataset("measured_mm", data=scene.measured(), track_times=False)
