@@ -888,7 +888,7 @@ def force_mesh_error(scene, setups, values, level, mesh_by_spec: bool = False) -
     level = tuple(int(a) for a in level)
     ladder = sorted(set(levels) | {level}, key=lambda lv: int(np.prod(lv)))
     k = ladder.index(level)
-    while scene.dim == 2 and len(ladder) < k + 3 and int(np.prod(ladder[-1])) * 4 <= 4 * 160 * 64:
+    while scene.dim == 2 and len(ladder) < k + 3 and int(np.prod(ladder[-1])) <= 160 * 64:
         ladder.append(tuple(2 * a for a in ladder[-1]))     # 2D: one static solve on a doubled mesh is cheap
     pick = ladder[k:k + 3] if k + 1 < len(ladder) else ladder[max(0, k - 1):k + 1]
     if len(pick) < 2:

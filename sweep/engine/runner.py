@@ -159,7 +159,7 @@ def _evaluate_chunk(spec_data, c, params, runner_pid=None, run=None, rows=None):
     res = evaluate_points(data, params, run=run)
     errs = chunk_errors(spec_data, res["disp_mm"], res.get("force_N"))
     if "force_N" in res:
-        res["error_parts"] = error_parts(spec_data, res["disp_mm"], res["force_N"])
+        res["error_parts"] = error_parts(spec_data, res["disp_mm"], res["force_N"], errs)
     if rows is None and fidelity.coarse_grid(spec_data):
         res["grid_interval"] = fidelity.error_interval(spec_data, params, res, compared_mask(spec_data),
                                                        target_mask(spec_data))
@@ -197,10 +197,11 @@ def chunk_errors(spec_data, disp_mm, force_N=None) -> dict:
                          extra, forces)
 
 
-def error_parts(spec_data, disp_mm, force_N) -> dict:
+def error_parts(spec_data, disp_mm, force_N, combined) -> dict:
     """{target: {'marker_rms_mm', 'force_rms_N', 'chi2'}: (n,) arrays} of a scene with measured
     forces: the unweighted marker RMS, the force RMS and the chi-square sum over both (each
-    residual over its own reading error) of each trial target and the joint one."""
+    residual over its own reading error) of each trial target and the joint one; ``combined``
+    the chunk's errors (:func:`chunk_errors`), whose RMS the chi-square is taken from."""
     import numpy as np
 
     from .objective import force_mesh_epsilon
@@ -208,7 +209,6 @@ def error_parts(spec_data, disp_mm, force_N) -> dict:
     scene = scene_model(spec_data["scene_source"])
     trials = spec_data["trials"]
     markers_only = marker_errors(disp_mm, scene.measured(), scene.labels(), trials, spec_data["markers"])
-    combined = chunk_errors(spec_data, disp_mm, force_N)
     sig_m = scene.marker_sigma_mm()
     labels = scene.labels()
     meas = scene.measured()
@@ -216,8 +216,8 @@ def error_parts(spec_data, disp_mm, force_N) -> dict:
     groups = {f"trial_{t}": [t] for t in trials}
     if len(trials) > 1:
         groups["joint_same_offset"] = list(trials)
+    eps = force_mesh_epsilon(spec_data)
     for name, ts in groups.items():
-        eps = force_mesh_epsilon(spec_data)
         fs, fc, _ = force_misfit(force_N, scene.measured_force(), scene.force_series(), ts, eps, scene.forces.sigma_N)
         cols = [c for c, (t, mk) in enumerate(labels) if t in ts and mk in spec_data["markers"]]
         n_m = int(np.isfinite(meas[:, cols]).sum())
