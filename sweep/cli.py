@@ -688,16 +688,18 @@ class _SetUpInterrupt:
     callback that cannot raise (a weakref's, a ``__del__``) is swallowed ("Exception ignored")
     and the command would run on. :func:`check_set_up` raises it again at the next step."""
 
-    requested = False
+    @staticmethod
+    def handler(signum, frame):
+        from sweep.engine import note_interrupt
 
-    @classmethod
-    def handler(cls, signum, frame):
-        cls.requested = True
+        note_interrupt()
         raise KeyboardInterrupt
 
-    @classmethod
-    def request(cls):
-        cls.requested = True
+    @staticmethod
+    def request():
+        from sweep.engine import note_interrupt
+
+        note_interrupt()
 
 
 def _run_set_up_handler(signum, frame):
@@ -715,7 +717,9 @@ def _run_set_up_handler(signum, frame):
 
 def check_set_up() -> None:
     """Raise KeyboardInterrupt where a Ctrl-C of the set-up was swallowed."""
-    if _SetUpInterrupt.requested:
+    from sweep.engine import interrupt_pending
+
+    if interrupt_pending():
         raise KeyboardInterrupt
 
 

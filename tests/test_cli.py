@@ -159,6 +159,104 @@ def test_kill_9_of_the_command_leaves_no_worker(tmp_path):
     assert not alive, f"workers {alive} outlived a kill -9 of their command by 10 s"
 
 
+def _session(psutil, sid):
+    """Every live process of session ``sid`` (the command's, its workers', their trackers')."""
+    out = []
+    for p in psutil.process_iter():
+        try:
+            if os.getsid(p.pid) == sid and p.status() != psutil.STATUS_ZOMBIE:
+                out.append(p.pid)
+        except (psutil.Error, OSError):
+            pass
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("when", ["set-up 0.5 s", "chunks line", "chunks line + 0.1 s", "chunks line + 0.2 s",
+                                  "chunks line + 0.4 s", "chunks line + 0.7 s", "chunks line + 1 s", "grid"])
+def test_kill_9_at_any_moment_leaves_no_process(tmp_path, when):
+    """A kill -9 of ``run --jobs 2`` while the workers are still being started ahead of the grid
+    (right after the ``chunks:`` line) once left both loky workers and their resource trackers
+    running for minutes: each worker is guarded from its start (sweep.engine.orphans)."""
+    psutil = pytest.importorskip("psutil")
+    spec = _write(tmp_path, dict(SMALL, chunk_size=16, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 48})))
+    proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out",
+                             str(tmp_path / "r.h5"), "--jobs", "2", "--no-design-check"],
+                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    try:
+        if when.startswith("set-up"):
+            time.sleep(0.5)
+        else:
+            for line in proc.stdout:
+                if line.startswith("chunks:"):
+                    break
+            if when == "grid":       # the workers exist and compute
+                deadline = time.time() + 60
+                while time.time() < deadline and len([c for c in psutil.Process(proc.pid).children()
+                                                      if "loky" in " ".join(c.cmdline())]) < 2:
+                    time.sleep(0.1)
+                time.sleep(1.0)
+            elif "+" in when:
+                time.sleep(float(when.split("+")[1].split()[0]))
+        assert proc.poll() is None, "the run ended before it could be killed"
+        os.kill(proc.pid, signal.SIGKILL)
+        proc.wait()
+        deadline = time.time() + 10
+        while time.time() < deadline and _session(psutil, proc.pid):
+            time.sleep(0.2)
+        left = _session(psutil, proc.pid)
+        described = [" ".join(psutil.Process(p).cmdline())[:120] for p in left if psutil.pid_exists(p)]
+        assert not left, f"processes outlived a kill -9 ({when}) of their command by 10 s: {described}"
+    finally:
+        for pid in _session(psutil, proc.pid):
+            os.kill(pid, signal.SIGKILL)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("when", ["set-up 0.5 s", "chunks line", "chunks line + 0.2 s", "chunks line + 0.5 s",
+                                  "chunks line + 1 s", "chunks line + 2 s", "grid"])
+def test_ctrl_c_at_any_moment_stops_with_the_resume_line_and_nothing_else(tmp_path, when):
+    """Every Ctrl-C stops the run (exit 130) with its resume line: no loky thread traceback
+    printed before it, no Ctrl-C swallowed in a weakref callback (once, right after the
+    ``chunks:`` line, the sweep ran on to exit 0), and no process left behind."""
+    psutil = pytest.importorskip("psutil")
+    spec = _write(tmp_path, dict(SMALL, chunk_size=16, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 48})))
+    # a terminal's Ctrl-C reaches the whole foreground process group: the workers get it too
+    proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out",
+                             str(tmp_path / "r.h5"), "--jobs", "2", "--no-design-check"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        if when.startswith("set-up"):
+            time.sleep(0.5)
+        else:
+            for line in proc.stdout:
+                if line.startswith("chunks:"):
+                    break
+            if when == "grid":
+                deadline = time.time() + 60
+                while time.time() < deadline and len([c for c in psutil.Process(proc.pid).children()
+                                                      if "loky" in " ".join(c.cmdline())]) < 2:
+                    time.sleep(0.1)
+                time.sleep(1.0)
+            elif "+" in when:
+                time.sleep(float(when.split("+")[1].split()[0]))
+        assert proc.poll() is None, "the run ended before it could be stopped"
+        os.killpg(proc.pid, signal.SIGINT)
+        _, err = proc.communicate(timeout=120)
+        assert proc.returncode == 130, (when, proc.returncode, err[-2000:])
+        assert "Traceback" not in err and "Exception ignored" not in err and "Warning" not in err, err
+        assert re.search(r"(resume|rerun) with: ", err), err
+        deadline = time.time() + 10
+        while time.time() < deadline and _session(psutil, proc.pid):
+            time.sleep(0.2)
+        assert not _session(psutil, proc.pid), "processes outlived the stopped command"
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+        for pid in _session(psutil, proc.pid):
+            os.kill(pid, signal.SIGKILL)
+
+
 @pytest.mark.slow
 def test_analyze_names_its_target_and_refuses_an_unknown_one(tmp_path):
     spec = tmp_path / "s.json"

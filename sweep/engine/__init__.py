@@ -17,3 +17,19 @@ def swallowed_interrupts(hook, on_interrupt):
             return
         hook(arg)
     return quiet
+
+
+_PENDING = []       # a Ctrl-C of this process not yet acted on (see note_interrupt)
+
+
+def note_interrupt() -> None:
+    """Remember a Ctrl-C whose KeyboardInterrupt may not arrive where it was raised (a weakref
+    callback, a ``__del__`` swallow it as "Exception ignored"): the command's next check
+    (:func:`interrupt_pending`; the runner's, as it starts) stops it instead."""
+    if not _PENDING:
+        _PENDING.append(True)
+
+
+def interrupt_pending() -> bool:
+    """True once :func:`note_interrupt` was called in this process."""
+    return bool(_PENDING)

@@ -23,49 +23,20 @@ import h5py
 import joblib
 from tqdm import tqdm
 
-from . import EngineWarning, fidelity, filelock, storage, swallowed_interrupts
+from . import EngineWarning, fidelity, filelock, interrupt_pending, orphans, storage, swallowed_interrupts
 from .choices import plan_chunks
 from .evaluate import compared_mask, evaluate_points, force_misfit, marker_errors, warm_jit
 from .model import scene_model
 from .spec import SweepSpec
 
 
-_WATCHDOG = None
+def loky_backend():
+    """joblib's loky backend whose workers are guarded from their first moment
+    (:func:`.orphans.guard_worker` as the executor's initializer): every ``Parallel`` of a run
+    passes the same initializer and runner pid, so that they reuse one pool."""
+    from joblib._parallel_backends import LokyBackend
 
-
-def _watch_parent(parent: int):
-    """In a worker: exit as soon as the process that started it is gone (a kill -9 of the
-    command must not leave workers computing for nobody)."""
-    while True:
-        time.sleep(0.5)
-        if os.getppid() != parent:
-            os._exit(1)
-
-
-def _start_watchdog(runner_pid: int):
-    """Once per worker process (not in the runner itself, nor in a dask worker's threads).
-
-    The parent watched is the runner (a loky worker's parent), not whatever ``os.getppid()``
-    says when the first task arrives: a worker still importing when the command was killed
-    gets its first task after it was reparented, and watching its new parent kept it alive."""
-    global _WATCHDOG
-    if _WATCHDOG is None and os.getpid() != runner_pid \
-            and threading.current_thread() is threading.main_thread():
-        parent = os.getppid()
-        if parent != runner_pid and not _is_alive(runner_pid):
-            parent = runner_pid             # already reparented: the watchdog exits at once
-        _WATCHDOG = threading.Thread(target=_watch_parent, args=(parent,), daemon=True)
-        _WATCHDOG.start()
-
-
-def _is_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-        return True
-    except ProcessLookupError:
-        return False
-    except PermissionError:       # alive, another user's
-        return True
+    return LokyBackend(initializer=orphans.guard_worker, initargs=(os.getpid(),))
 
 
 #: how long a stop waits for the worker pool's own shutdown before killing its processes (s)
@@ -88,6 +59,7 @@ def shutdown_workers(kill: bool = False) -> None:
         return
     if kill:
         _KILLED.append(executor)
+        _quiet_pool_threads()
     procs = list(getattr(executor, "_processes", {}).values())
     t = threading.Thread(target=executor.shutdown, kwargs=dict(wait=True, kill_workers=kill), daemon=True)
     t.start()
@@ -96,6 +68,24 @@ def shutdown_workers(kill: bool = False) -> None:
         for proc in procs:
             if proc.is_alive():
                 proc.kill()
+
+
+def _quiet_pool_threads() -> None:
+    """Once the pool is being killed (a stop), an exception in its own bookkeeping threads is
+    the kill's, not news: loky's manager thread can find a cancelled task's id gone
+    (``KeyError`` in ``add_call_item_to_queue``) and printed its traceback before the resume
+    line. Exceptions of every other thread still go to the previous hook."""
+    previous = threading.excepthook
+    if getattr(previous, "_rheosweep_quiet", False):
+        return
+
+    def hook(args):
+        if type(args.thread).__module__.startswith(("joblib.", "loky.", "concurrent.futures")):
+            return
+        previous(args)
+
+    hook._rheosweep_quiet = True
+    threading.excepthook = hook
 
 
 #: loky restarts a worker whose memory grew more than 300 MB since its start, taking it for a
@@ -107,7 +97,7 @@ WORKER_MEMORY_GROWTH_BYTES = 4 << 30
 
 def _worker_setup(runner_pid):
     if runner_pid is not None and os.getpid() != runner_pid:
-        _start_watchdog(runner_pid)
+        orphans.guard_worker(runner_pid)      # (a loky worker's initializer did it already)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
         try:
             from joblib.externals.loky import process_executor
@@ -139,8 +129,32 @@ def prestart_workers(jobs: int) -> threading.Thread:
     pid = os.getpid()
 
     def start():
+        # the workers are started from this thread and inherit its signal mask: with SIGINT
+        # blocked, a Ctrl-C while they are still starting (before their initializer ignores it)
+        # cannot print a worker's KeyboardInterrupt traceback (the runner still gets it)
+        # (the resource trackers first: multiprocessing's unblocks SIGINT after starting its own.
+        # A stop kills the workers, and a tracker then finds their semaphores already unlinked
+        # and warned "resource_tracker: /loky-...: FileNotFoundError" after the resume line:
+        # the trackers alone start with that message ignored, the workers keep every warning)
+        saved = os.environ.get("PYTHONWARNINGS")
+        os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [saved, "ignore:resource_tracker:UserWarning"]))
         try:
-            joblib.Parallel(n_jobs=jobs, backend="loky")(joblib.delayed(_warm_worker)(pid) for _ in range(jobs))
+            from joblib.externals.loky.backend import resource_tracker as loky_tracker
+            from multiprocessing import resource_tracker
+
+            loky_tracker.ensure_running()
+            resource_tracker.ensure_running()
+        except (ImportError, AttributeError, OSError):
+            pass
+        finally:
+            if saved is None:
+                os.environ.pop("PYTHONWARNINGS", None)
+            else:
+                os.environ["PYTHONWARNINGS"] = saved
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+        try:
+            joblib.Parallel(n_jobs=jobs, backend=loky_backend())(
+                joblib.delayed(_warm_worker)(pid) for _ in range(jobs))
         except BaseException:        # (a start that fails is reported by the grid's own Parallel)
             pass
 
@@ -262,7 +276,7 @@ def _budget_mesh_pass(spec, f, row_names, stack, ensure_backend, opts: RunOption
             else:
                 ensure_backend()
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
-                                      backend=None if backend == "dask" else backend)
+                                      backend=None if backend == "dask" else loky_backend())
                 results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, spec.points_at(r), os.getpid(), run,
                                                               r - c * cs) for c, r in tasks)
                 stack.callback(results.close)
@@ -295,10 +309,11 @@ class _StopRequest:
     def __call__(self, signum, frame):
         if self.requested:
             raise KeyboardInterrupt
-        self.requested = True
+        self.request()
 
     def request(self):
         self.requested = True
+        _quiet_pool_threads()      # the pool is about to be cancelled: its threads' errors are ours
 
 
 def _closed_comm_filter(record: logging.LogRecord) -> bool:
@@ -430,6 +445,8 @@ def _locked_run(spec, out, opts: RunOptions):
             cs = int(f.attrs["chunk_size"])       # a resume keeps the file's chunks
     todo = [c for c in range(len(done)) if not done[c]]
     stop = _StopRequest()
+    if interrupt_pending():      # a Ctrl-C of the set-up that was swallowed (a weakref callback's)
+        stop.request()
     main_thread = threading.current_thread() is threading.main_thread()
     old_handler = signal.signal(signal.SIGINT, stop) if main_thread else None
     old_hook = sys.unraisablehook
@@ -466,6 +483,8 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
     scene, P, cs, todo, resumed = grid
     jobs, backend, scheduler, _, quiet, _, refine = opts
 
+    if stop.requested:
+        raise KeyboardInterrupt
     jit_s = warm_jit()
     run = uuid.uuid4().hex          # this run's identity: its workers cross-check each problem once
     t0 = time.perf_counter()
@@ -478,8 +497,10 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
         """The run's parallel backend, entered once (the grid's and the budget-mesh phase's)."""
         if entered:
             return
-        if prestart is not None:
-            prestart.join()        # its workers are the run's
+        # its workers are the run's; started here if not yet (a small grid): from a thread with
+        # SIGINT blocked, never from the main one (prestart_workers)
+        if backend == "loky":
+            (prestart or prestart_workers(jobs)).join()
         entered.append(stack.enter_context(_backend(backend, scheduler, jobs)))
         # chunks in flight when Ctrl-C stops the run are recomputed on resume: joblib's
         # warning that it cancelled them tells the user nothing to act on
@@ -504,7 +525,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
             else:
                 ensure_backend()
                 par = joblib.Parallel(n_jobs=jobs, return_as="generator_unordered",
-                                      backend=None if backend == "dask" else backend)
+                                      backend=None if backend == "dask" else loky_backend())
                 pid = os.getpid()
                 results = par(joblib.delayed(_evaluate_chunk)(spec.data, c, p, pid, run) for c, p in tasks())
                 stack.callback(results.close)       # closed (and cancelled) inside the warning filter
