@@ -82,7 +82,8 @@ def compared_mask(spec: dict) -> np.ndarray:
     return np.array([t in spec["trials"] and m in spec["markers"] for t, m in scene.labels()])
 
 
-def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str | None = None) -> dict:
+def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str | None = None,
+                    scene=None) -> dict:
     """Simulate the points ``params`` ({name: (n,) array}) of a validated spec's ``data``.
 
     Returns a dict of arrays: status (n,) int8, reason (n,) str, disp_mm
@@ -104,8 +105,11 @@ def evaluate_points(spec: dict, params: dict, crosscheck: bool = True, run: str 
     the exact path, stored per point). A refinement's or an analysis' evaluations, one or a
     few points each at ever new parameters, leave it out: on the default sweep it was 22 of
     the refinement's 36 s, and the grid's groups have already checked the path.
+
+    ``scene``: the spec's scene read at other times (:meth:`SceneModel.observed_at`, a figure's
+    path between the frames); default the spec's own.
     """
-    scene = scene_model(spec["scene_source"])
+    scene = scene if scene is not None else scene_model(spec["scene_source"])
     if scene.trial_hypotheses:
         given = [k in params for k in scene.per_trial_names()]
         if not any(given):
@@ -193,7 +197,7 @@ def _by_trial_setup(scene, spec: dict, params: dict, crosscheck: bool, run) -> d
     rank = {0: 0, 2: 1, 1: 2}                 # which integrator code a point reports: the least exact
     for vals, trials in scene.trial_setups(list(spec["trials"]), dict(spec["hypotheses"])):
         extra = {k: np.full(n, v, dtype=object if isinstance(v, str) else np.float64) for k, v in vals.items()}
-        res = evaluate_points(dict(spec, trials=sorted(trials)), dict(params, **extra), crosscheck, run)
+        res = evaluate_points(dict(spec, trials=sorted(trials)), dict(params, **extra), crosscheck, run, scene)
         cols = [c for c, (t, _) in enumerate(labels) if t in trials]
         bad = res["status"] != STATUS_OK
         res["reason"] = np.where(bad, np.array([f"{scene.setup_label(vals, trials)}: {r}" for r in res["reason"]],

@@ -200,6 +200,23 @@ class SceneModel:
             raise ValueError(f"frame times {t.tolist()} s must be > 0 and increase")
         return t
 
+    def observed_at(self, times_s) -> "SceneModel":
+        """This scene read at ``times_s`` (n_t,) s (> 0, ascending) instead of its frames and force
+        readings, with no readings (NaN): what :func:`~sweep.engine.evaluate.evaluate_points`
+        simulates to draw a point's path between the frames and before the first one. Its FE
+        problems and marker operators are the scene's own (neither depends on when it is read),
+        so it keeps the scene's digest and the problems cached under it."""
+        import dataclasses
+
+        t = np.asarray(times_s, dtype=np.float64)
+        m = self.scene.markers
+        markers = dataclasses.replace(m, measured_mm=np.full((t.size,) + m.measured_mm.shape[1:], np.nan),
+                                      nominal_times_s=t, frame_times=None,
+                                      state_names=tuple(f"sample_{i}" for i in range(t.size)))
+        forces = None if self.forces is None else dataclasses.replace(
+            self.forces, times_s=t, measured_N=np.full((t.size, len(self.forces.series)), np.nan))
+        return SceneModel(dataclasses.replace(self.scene, markers=markers, forces=forces))
+
     # -- measured forces ([forces]) -------------------------------------------------------
     @property
     def forces(self):
