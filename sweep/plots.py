@@ -75,7 +75,8 @@ def set_titles(fig, title: str, subtitle: str = "") -> None:
     it shows (scene, model, sweep), wrapped."""
     if len(title) > TITLE_CHARS:
         raise ValueError(f"a title of {len(title)} characters: {title!r} (put the details in the subtitle)")
-    sub = "\n".join(textwrap.wrap(subtitle, 110)) if subtitle else ""
+    # wrapped to the figure's width (about 10 characters an inch at the title's size)
+    sub = "\n".join(textwrap.wrap(subtitle, max(40, int(10 * fig.get_figwidth())))) if subtitle else ""
     fig.suptitle(title + ("\n" + sub if sub else ""))
 
 
@@ -385,7 +386,8 @@ def plot_best_fits(path, png) -> str:
         pad = 0.06 * (hi - lo).max()
         ax.set_xlim(lo[0] - pad, hi[0] + pad)
         ax.set_ylim(lo[1] - pad, hi[1] + 2 * pad)        # room above for the top markers' labels
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="datalim")   # fills its box: no label pushed over a neighbour
+        ax.set_autoscale_on(True)      # not fixed: the aspect widens x or y, about the limits set
         ax.set_xlabel("x (mm)")
         ax.set_ylabel("y (mm)")
         when = states[s] if states[s].startswith("t=") else f"{states[s]}, t = {times[s]:g} s"

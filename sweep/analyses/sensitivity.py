@@ -18,6 +18,7 @@ import json
 from pathlib import Path
 
 import h5py
+import matplotlib
 import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
@@ -27,7 +28,19 @@ from sweep.engine.objective import (LOG_PARAMETERS, ParameterSpace, central_jaco
                                     target_columns)
 from sweep.engine.spec import SpecError, restore_spec
 from sweep.engine.storage import open_finished, read_guard
-from sweep.plots import save_figure, write_guard
+from sweep.plots import FLAG, save_figure, set_titles, styled, write_guard
+
+#: an output whose spread over a sample is at most this fraction of the sample's largest value
+#: (any output) has no variance to apportion: zero by symmetry (a centred marker's x), its
+#: indices are round-off over round-off (Sobol gave nu 0.64 +/- 1.17 where Morris gave 1e-13)
+NO_VARIANCE_REL = 1e-9
+
+
+def no_variance(Y) -> np.ndarray:
+    """(n_out,) bool: the outputs of the sample ``Y`` (n, n_out) with no variance (:data:`NO_VARIANCE_REL`)."""
+    Y = np.asarray(Y, dtype=np.float64)
+    scale = float(np.abs(Y).max()) if Y.size else 0.0
+    return np.ptp(Y, axis=0) <= NO_VARIANCE_REL * scale
 
 LOG_PARAMS = LOG_PARAMETERS
 
@@ -46,7 +59,8 @@ def sobol_indices(model, problem: dict, n_base: int, seed: int = 0) -> dict:
     problem : SALib problem dict (num_vars, names, bounds)
     n_base : Saltelli base sample size (a power of 2); model runs = n_base (D + 2)
 
-    Returns {'S1', 'S1_conf', 'ST', 'ST_conf'}: arrays (n_out, D), and 'n_runs'.
+    Returns {'S1', 'S1_conf', 'ST', 'ST_conf'}: arrays (n_out, D), NaN for an output with no
+    variance (:func:`no_variance`, also returned as 'no_variance' (n_out,) bool), and 'n_runs'.
     """
     from SALib.analyze import sobol as sobol_analyze
     from SALib.sample import sobol as sobol_sample
@@ -57,20 +71,23 @@ def sobol_indices(model, problem: dict, n_base: int, seed: int = 0) -> dict:
         raise AnalysisError(f"{int(np.sum(~np.isfinite(Y).all(axis=1)))} of {len(Y)} Sobol runs failed "
                             "(unstable or rejected points): narrow the parameter ranges")
     out = {k: np.empty((Y.shape[1], problem["num_vars"])) for k in ("S1", "S1_conf", "ST", "ST_conf")}
+    flat = no_variance(Y)
     for j in range(Y.shape[1]):
-        if np.ptp(Y[:, j]) == 0:          # a constant output has no variance to apportion
+        if flat[j]:                       # no variance to apportion: no index, not a zero one
             for k in out:
-                out[k][j] = 0.0
+                out[k][j] = np.nan
             continue
         S = sobol_analyze.analyze(problem, Y[:, j], calc_second_order=False, seed=seed)
         for k in out:
             out[k][j] = S[k]
+    out["no_variance"] = flat
     out["n_runs"] = len(X)
     return out
 
 
 def morris_screening(model, problem: dict, n_trajectories: int, seed: int = 0) -> dict:
-    """Morris elementary effects: mu_star, mu_star_conf, sigma, arrays (n_out, D)."""
+    """Morris elementary effects: mu_star, mu_star_conf, sigma, arrays (n_out, D), and
+    'no_variance' (n_out,) bool (:func:`no_variance`: their effects are round-off)."""
     from SALib.analyze import morris as morris_analyze
     from SALib.sample import morris as morris_sample
 
@@ -83,6 +100,7 @@ def morris_screening(model, problem: dict, n_trajectories: int, seed: int = 0) -
         S = morris_analyze.analyze(problem, X, Y[:, j], seed=seed)
         for k in out:
             out[k][j] = S[k]
+    out["no_variance"] = no_variance(Y)
     out["n_runs"] = len(X)
     return out
 
@@ -242,14 +260,25 @@ def _log_ticks(axis, lo, hi):
     axis.set_minor_formatter(NullFormatter())
 
 
+def flat_parameters(values, dchi2, level=2.30) -> bool:
+    """Is a parameter not identified over its grid: every grid value of it within the 68 %
+    region (delta chi2 <= ``level``) of the profile over the other (``dchi2`` (n_values, ...))."""
+    d = np.asarray(dchi2, dtype=np.float64)
+    prof = np.min(d.reshape(d.shape[0], -1), axis=1)
+    return bool(np.all(prof <= level)) and len(values) > 1
+
+
+@styled
 def profiles_figure(prof, scene=None, max_pairs=6) -> Figure | None:
-    """Delta chi-square maps over pairs of swept parameters (at most ``max_pairs``), three a row."""
+    """Delta chi-square maps over pairs of swept parameters (at most ``max_pairs``), three a row;
+    a parameter the profile leaves flat over its grid (:func:`flat_parameters`) is named in the
+    panel as not identified; the best grid point a large white-edged star."""
     pairs = list(prof)[:max_pairs]
     if not pairs:
         return None
     ncol = min(len(pairs), 3)
     nrow = -(-len(pairs) // ncol)
-    fig = Figure(figsize=(4.4 * ncol, 3.6 * nrow + 0.6), layout="constrained")
+    fig = Figure(figsize=(4.8 * ncol, 3.9 * nrow + 0.9), layout="constrained")
     FigureCanvasAgg(fig)
     for k, (a, b) in enumerate(pairs):
         va, vb, d = prof[(a, b)]
@@ -257,22 +286,27 @@ def profiles_figure(prof, scene=None, max_pairs=6) -> Figure | None:
         A, B = np.meshgrid(va, vb, indexing="ij")
         cs = ax.contourf(A, B, np.minimum(d, 100.0), levels=np.linspace(0.0, 100.0, 21), cmap="viridis_r")
         if np.ptp(d[np.isfinite(d)]) > 0:
-            ax.contour(A, B, d, levels=[2.30, 6.18], colors=["w", "r"], linewidths=1.2)
+            ax.contour(A, B, d, levels=[2.30, 6.18], colors=["w", FLAG], linewidths=1.6)
         i_best = np.unravel_index(np.argmin(np.where(np.isfinite(d), d, np.inf)), d.shape)
-        ax.plot(va[i_best[0]], vb[i_best[1]], "+", color="k", ms=9, mew=1.5)
+        ax.plot(va[i_best[0]], vb[i_best[1]], marker="*", color="k", mec="w", mew=1.2, ms=16, ls="none",
+                clip_on=False, zorder=5, label="best grid point")
         for name, vals, axis, scale in ((a, va, ax.xaxis, ax.set_xscale), (b, vb, ax.yaxis, ax.set_yscale)):
             if name in LOG_PARAMS and np.min(vals) > 0:
                 scale("log")
                 _log_ticks(axis, float(np.min(vals)), float(np.max(vals)))
-        ax.tick_params(labelsize=8)
-        ax.set_xlabel(parameter_label(a, scene), fontsize=9)
-        ax.set_ylabel(parameter_label(b, scene), fontsize=9)
-        ax.set_title(f"{b} against {a}", fontsize=9)
+        flat = [n for n, vals, dd in ((a, va, d), (b, vb, d.T)) if flat_parameters(vals, dd)]
+        if flat:        # a uniform colour is not a good fit everywhere: the grid does not pin it
+            ax.text(0.5, 0.5, "flat: " + " and ".join(flat) + "\nnot identified\n(all its grid within 68 %)",
+                    transform=ax.transAxes, ha="center", va="center", color="k",
+                    bbox=dict(boxstyle="round", fc="w", ec=FLAG, lw=1.5, alpha=0.9))
+        ax.set_xlabel(parameter_label(a, scene))
+        ax.set_ylabel(parameter_label(b, scene))
+        ax.set_title(f"{b} against {a}")
         cb = fig.colorbar(cs, ax=ax, ticks=[0, 25, 50, 75, 100])
-        cb.set_label("delta chi2 (capped at 100)", fontsize=8)
-        cb.ax.tick_params(labelsize=8)
-    fig.suptitle("Grid profile likelihood over parameter pairs (other axes minimized out); contours: delta chi2 "
-                 "2.30 (white, 68 %) and 6.18 (red, 95 %); +: best grid point", fontsize=10)
+        cb.set_label("delta chi2 (capped at 100)")
+    set_titles(fig, "Grid profile likelihood over parameter pairs",
+               "other axes minimized out; contours delta chi2 2.30 (white, 68 %) and 6.18 (purple, 95 %); "
+               "star: the best grid point; flat: not identified over the grid")
     return fig
 
 
@@ -292,60 +326,80 @@ def _tick(name) -> str:
     return name + log
 
 
-def _heatmap(ax, values, names, outputs, vmax, cmap, fmt, show_y=True):
-    """An outputs x parameters map of ``values`` with each value written in its cell (``fmt``)."""
+def _heatmap(ax, values, names, outputs, vmax, cmap, fmt, show_y=True, flat=None):
+    """An outputs x parameters map of ``values`` with each value written in its cell (``fmt``);
+    the rows ``flat`` (n_out,) bool (outputs with no variance) grey and hatched, written so, not
+    coloured: an index of round-off is no sensitivity."""
+    from matplotlib.patches import Rectangle
+
     values = np.asarray(values, dtype=np.float64)
-    im = ax.imshow(values, aspect="auto", cmap=cmap, vmin=0.0, vmax=vmax, interpolation="nearest")
+    flat = np.zeros(len(values), bool) if flat is None else np.asarray(flat, bool)
+    shown = np.where(flat[:, None], np.nan, values)
+    cm = matplotlib.colormaps[cmap].copy()
+    cm.set_bad("0.92")
+    im = ax.imshow(shown, aspect="auto", cmap=cm, vmin=0.0, vmax=vmax, interpolation="nearest")
     for (i, j), v in np.ndenumerate(values):
+        if flat[i]:
+            continue
         text = format(v, fmt)
         ax.text(j, i, text[1:] if text.startswith("-") and float(text) == 0 else text, ha="center", va="center",
-                fontsize=8, color="w" if np.clip(v, 0, vmax) > 0.55 * vmax else "k")
-    ax.set_xticks(np.arange(len(names)), [_tick(n) for n in names], fontsize=8)
+                color="w" if np.clip(v, 0, vmax) > 0.55 * vmax else "k")
+    for i in np.flatnonzero(flat):
+        ax.add_patch(Rectangle((-0.5, i - 0.5), len(names), 1.0, fill=False, hatch="//", ec="0.6", lw=0))
+        ax.text((len(names) - 1) / 2, i, "no variance: zero or constant over the sample", ha="center",
+                va="center", color="k", bbox=dict(fc="w", ec="none", pad=1.0))
+    ax.set_xticks(np.arange(len(names)), [_tick(n) for n in names])
     if show_y:
-        ax.set_yticks(np.arange(len(outputs)), outputs, fontsize=8)
-        ax.set_ylabel("output", fontsize=9)
+        ax.set_yticks(np.arange(len(outputs)), outputs)
+        for lab, f in zip(ax.get_yticklabels(), flat):
+            if f:
+                lab.set_color("0.45")
+        ax.set_ylabel("output")
     else:                                       # the y axis is shared: keep its labels, hide them here
         ax.tick_params(labelleft=False)
     ax.tick_params(length=0)
-    ax.set_xlabel("parameter (sampled over its grid range)", fontsize=9)
+    ax.set_xlabel("parameter (sampled over its grid range)")
     return im
 
 
+@styled
 def sobol_figure(sob, names, outputs) -> Figure:
     """Total and first-order Sobol indices as two outputs x parameters heat maps."""
     n_out = len(outputs)
-    fig = Figure(figsize=(3.6 + 2 * (0.75 * len(names) + 1.0), 0.34 * n_out + 2.0), layout="constrained")
+    fig = Figure(figsize=(4.2 + 2 * (0.85 * len(names) + 1.2), 0.4 * n_out + 2.6), layout="constrained")
     FigureCanvasAgg(fig)
     axs = fig.subplots(1, 2, sharey=True)
+    flat = sob.get("no_variance")
     for ax, key, what in ((axs[0], "ST", "total-order index ST"), (axs[1], "S1", "first-order index S1")):
-        im = _heatmap(ax, sob[key], names, outputs, 1.0, "Blues", ".2f", show_y=ax is axs[0])
-        ax.set_title(f"{what}", fontsize=10)
+        im = _heatmap(ax, sob[key], names, outputs, 1.0, "Blues", ".2f", show_y=ax is axs[0], flat=flat)
+        ax.set_title(f"{what}")
         cb = fig.colorbar(im, ax=ax, shrink=0.9)
-        cb.set_label(f"Sobol {what} (share of the output's variance)", fontsize=8)
-        cb.ax.tick_params(labelsize=8)
+        cb.set_label(f"{key}: share of the output's variance")
     what = "marker displacements, forces" if any("force of" in o for o in outputs) else "marker displacements"
-    fig.suptitle(f"Sobol sensitivity of the {what} and the fit error ({sob['n_runs']} runs; "
-                 "parameters not analysed held at the best fit); 95 % confidence intervals in report.md",
-                 fontsize=10)
+    set_titles(fig, "Sobol sensitivity of each output",
+               f"the {what} and the fit error, {sob['n_runs']} runs; parameters not analysed held at the best "
+               "fit; 95 % confidence intervals in report.md")
     return fig
 
 
+@styled
 def morris_figure(mor, names, outputs) -> Figure:
     """Morris mu* as an outputs x parameters heat map (each output in its own unit: mm, or N for a
     measured force)."""
     n_out = len(outputs)
     mu = np.asarray(mor["mu_star"], dtype=np.float64)
-    fig = Figure(figsize=(3.6 + 0.75 * len(names) + 1.4, 0.34 * n_out + 2.0), layout="constrained")
+    fig = Figure(figsize=(4.4 + 0.85 * len(names) + 2.0, 0.4 * n_out + 2.6), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.subplots()
-    vmax = float(np.nanmax(mu)) if np.isfinite(mu).any() and np.nanmax(mu) > 0 else 1.0
-    im = _heatmap(ax, mu, names, outputs, vmax, "Oranges", ".2g")
-    ax.set_title("Morris mu*: mean |elementary effect|", fontsize=10)
+    flat = mor.get("no_variance")
+    live = mu if flat is None else mu[~np.asarray(flat, bool)]
+    vmax = float(np.nanmax(live)) if np.isfinite(live).any() and np.nanmax(live) > 0 else 1.0
+    im = _heatmap(ax, mu, names, outputs, vmax, "Oranges", ".2g", flat=flat)
+    ax.set_title("mu*: mean |elementary effect|")
     cb = fig.colorbar(im, ax=ax, shrink=0.9)
-    cb.set_label("mu* (output's unit, mm or N, per full range of the parameter)", fontsize=8)
-    cb.ax.tick_params(labelsize=8)
-    fig.suptitle(f"Morris screening ({mor['n_runs']} runs; parameters not analysed held at the best fit)",
-                 fontsize=10)
+    cb.set_label("mu* (mm or N, per full range\nof the parameter)")
+    set_titles(fig, "Morris screening of each output",
+               f"{mor['n_runs']} runs; parameters not analysed held at the best fit")
     return fig
 
 
@@ -470,9 +524,10 @@ def _write(out_dir, res):
              f"## Global (SALib, {sob['n_runs']} Sobol runs, {mor['n_runs']} Morris runs)", "",
              "Total-order Sobol index ST (95 % confidence) per output:", "",
              "| output | " + " | ".join(names) + " |", "|---|" + "---|" * len(names)]
+    flat = sob.get("no_variance", np.zeros(len(outputs), bool))
     for j, o in enumerate(outputs):
-        lines.append(f"| {o} | " + " | ".join(f"{sob['ST'][j, i]:.2f} +/- {sob['ST_conf'][j, i]:.2f}"
-                                             for i in range(len(names))) + " |")
+        lines.append(f"| {o} | " + (" | ".join(["no variance"] * len(names)) if flat[j] else " | ".join(
+            f"{sob['ST'][j, i]:.2f} +/- {sob['ST_conf'][j, i]:.2f}" for i in range(len(names)))) + " |")
     lines += ["", "![Sobol](sobol.png)", "", "![Morris](morris.png)", "",
               "## Local, at the best fit", "",
               f"Central differences in the scaled inputs; steps h and h/2 agree to {rep['jacobian_step_agreement']:.1e} "

@@ -36,7 +36,8 @@ from sweep.engine.evaluate import STATUS_OK, rms_max
 from sweep.engine.fitting import target_columns
 from sweep.engine.model import scene_model
 from sweep.engine.storage import open_finished, read_guard
-from sweep.plots import save_figure, write_guard
+from sweep.plots import (FLAG, JOINT_FIT, MEASURED, MIN_FONT_PT, OWN_FIT, save_figure, series_style, set_titles,
+                         simulated_path, styled, write_guard)
 
 BLOCK = 65536          # rows of /sim read at a time (a 1e6-point file does not fit in memory twice)
 
@@ -99,6 +100,10 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
         # the fitted parameters only (the group also holds displacements, forces, statuses, intervals)
         params = {k: _decode(g[k][r]) for k in spec["grid_values"] if k in g}
         forces = _forces(f, g, r, scene, list(target_columns(spec, scene, target))) if "force_N" in g else None
+        for d in forces or ():      # the fit's force between and before the readings, from t = 0
+            path_ = simulated_path(spec, {k: _decode(g[k][r]) for k in spec["grid_values"] if k in g}, d["trial"])
+            if path_ is not None and path_[2] is not None:
+                d["path_t"], d["path_N"] = path_[0], path_[2][:, d["series"]]
         err = g["marker_error_mm"][r]                              # (n_states, n_markers_total, 2)
         measured = f["markers/measured_mm"][:]
         labels = [tuple(int(v) for v in x) for x in f["markers/labels"][:]]
@@ -230,32 +235,44 @@ def _forces(f, g, r, scene, trials) -> list:
             continue
         have = np.isfinite(meas[:, j])
         res = fit[have, j] - meas[have, j]
-        out.append(dict(trial=int(t), load=ld, n=int(have.sum()), rms=float(np.sqrt(np.mean(res ** 2))),
+        out.append(dict(trial=int(t), load=ld, series=j, n=int(have.sum()), rms=float(np.sqrt(np.mean(res ** 2))),
                         max=float(np.abs(res).max()), within=int(np.sum(np.abs(res) <= 2 * sig)), sigma=sig,
                         t=times[have], measured=meas[have, j], fitted=fit[have, j]))
     return out
 
 
+@styled
 def forces_figure(forces) -> Figure:
-    """Each force record: measured and fitted force against time, and the residual with its
-    2 sigma band."""
-    fig = Figure(figsize=(7.5, 5.2), layout="constrained")
+    """Each force record: measured (symbols) and the fit simulated from t = 0 (lines; joined at the
+    readings where it could not be simulated again) against time, and the residual at the readings
+    with its 2 sigma band."""
+    fig = Figure(figsize=(8.5, 5.6), layout="constrained")
     FigureCanvasAgg(fig)
     ax, axr = fig.subplots(2, 1, sharex=True, height_ratios=(2, 1))
     for k, d in enumerate(forces):
-        c = f"C{k % 10}"
+        st = series_style(k)
         name = f"trial {d['trial']}, {d['load']}"
-        ax.plot(d["t"], d["measured"], ".", color=c, ms=4, label=f"{name}: measured")
-        ax.plot(d["t"], d["fitted"], "x-", color=c, ms=3.5, lw=0.8, alpha=0.8, label=f"{name}: fit, at the readings")
-        axr.plot(d["t"], d["fitted"] - d["measured"], ".", color=c, ms=4)
+        ax.plot(d["t"], d["measured"], ls="none", marker=st["marker"], color=st["color"], ms=4, mfc="none",
+                label=f"{name}: measured")
+        if "path_t" in d:
+            ax.plot(d["path_t"], d["path_N"], ls=st["ls"], color=st["color"], lw=1.5,
+                    label=f"{name}: fit, simulated from t = 0")
+        else:
+            ax.plot(d["t"], d["fitted"], ls=st["ls"], color=st["color"], lw=1.5,
+                    label=f"{name}: fit, joined at the readings")
+        axr.plot(d["t"], d["fitted"] - d["measured"], ls="none", marker=st["marker"], color=st["color"], ms=4,
+                 mfc="none")
     sig = forces[0]["sigma"]
-    axr.axhspan(-2 * sig, 2 * sig, color="0.85", label="2 sigma of a reading")
+    axr.axhspan(-2 * sig, 2 * sig, color="0.88", label="2 sigma of a reading")
+    ax.set_xlim(0.0, None)
     ax.set_ylabel("force pressing in (N)")
     axr.set_ylabel("fit - measured (N)")
     axr.set_xlabel("time (s)")
-    ax.set_title("measured forces against the fit", fontsize=10)
-    ax.legend(fontsize=7, frameon=False)
-    axr.legend(fontsize=7, frameon=False, loc="upper right")
+    ax.set_title("force against time")
+    axr.set_title("residual at the readings")
+    set_titles(fig, "Measured forces against the fit")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
+    axr.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
     for a in (ax, axr):
         a.grid(alpha=0.3)
     return fig
@@ -327,9 +344,12 @@ def _initial_positions(scene, labels, params):
 MAX_MAPS = 6
 
 
+@styled
 def markers_figure(rep, scene, amplify=3.0) -> Figure:
     """Maps of measured and simulated marker displacements, one per state (a time series: up to
-    :data:`MAX_MAPS` of its states), one legend below them all."""
+    :data:`MAX_MAPS` of its states, two a row), one legend below them all: the measured move a
+    black arrow on top, the simulated one a dashed line to an open square, the resolution a circle
+    around the measured end; a marker not reproduced has its circle and number in :data:`FLAG`."""
     from matplotlib.lines import Line2D
 
     pos = _initial_positions(scene, rep["labels"], dict(rep.get("hypotheses", {}), **rep["params"]))
@@ -344,6 +364,7 @@ def markers_figure(rep, scene, amplify=3.0) -> Figure:
             depth[rows] = scene.marker_positions(scene.check(dict(h, **own)))[rows, 2] * 1e3
         z = depth[[row[tuple(lab)] for lab in rep["labels"]]]
     ns = len(rep["states"])
+    sim_colour = JOINT_FIT if str(rep["target"]).startswith("joint") else OWN_FIT
     shown = np.unique(np.round(np.linspace(0, ns - 1, min(ns, MAX_MAPS))).astype(int))
     circ = rep["resolution"] * amplify
     # one extent for every map: initial positions, arrow ends and circles, with room for the labels
@@ -352,47 +373,63 @@ def markers_figure(rep, scene, amplify=3.0) -> Figure:
     lo, hi = pts.min(axis=0) - circ, pts.max(axis=0) + circ
     pad = 0.06 * (hi - lo).max()
     lo, hi = lo - pad, hi + pad
-    ncol = min(len(shown), 3)
+    # markers in a flat band: the map at least 0.6 as high as wide (not a strip), centred on them
+    grow = max(0.0, 0.6 * (hi[0] - lo[0]) - (hi[1] - lo[1])) / 2
+    lo[1], hi[1] = lo[1] - grow, hi[1] + grow
+    ncol = min(len(shown), 2)
     nrow = -(-len(shown) // ncol)
-    w = 6.4 if ncol == 1 else 5.2              # inches a map, of which ~1 for its y label and ticks
-    h = float(np.clip((w - 0.8) * (hi[1] - lo[1]) / (hi[0] - lo[0]), 1.6, 5.0)) + 0.75
+    w = 7.0 if ncol == 1 else 6.2              # inches a map, of which ~1 for its y label and ticks
+    h = float(np.clip((w - 0.8) * (hi[1] - lo[1]) / (hi[0] - lo[0]), 3.0, 6.0)) + 0.75
     fig = Figure(figsize=(w * ncol, h * nrow + 1.0), layout="constrained")
     FigureCanvasAgg(fig)
     for k, s in enumerate(shown):
         state = rep["states"][s]
         ax = fig.add_subplot(nrow, ncol, k + 1)
-        ax.plot(pos[:, 0], pos[:, 1], "o", color="0.6", ms=5)
-        for vec, c in ((rep["measured"][s], "k"), (rep["simulated"][s], "r")):
-            ok = np.isfinite(vec).all(axis=1)
-            ax.quiver(pos[ok, 0], pos[ok, 1], vec[ok, 0], vec[ok, 1], color=c, angles="xy", scale_units="xy",
-                      scale=1.0 / amplify, width=0.005)
+        ax.plot(pos[:, 0], pos[:, 1], "o", color="0.55", ms=5, ls="none")
+        sim = rep["simulated"][s]
+        ok = np.isfinite(sim).all(axis=1)
+        seg = np.full((3 * ok.sum(), 2), np.nan)            # start, end, gap: one line for every marker
+        seg[0::3], seg[1::3] = pos[ok], pos[ok] + amplify * sim[ok]
+        ax.plot(seg[:, 0], seg[:, 1], "--", color=sim_colour, lw=1.0, zorder=1.5)
+        ax.plot(*(pos[ok] + amplify * sim[ok]).T, ls="none", marker="s", ms=8, mfc="none", mec=sim_colour, mew=1.6,
+                zorder=4)
+        vec = rep["measured"][s]
+        ok = np.isfinite(vec).all(axis=1)
+        ax.quiver(pos[ok, 0], pos[ok, 1], vec[ok, 0], vec[ok, 1], color=MEASURED, angles="xy", scale_units="xy",
+                  scale=1.0 / amplify, width=0.005, zorder=3)
         for j, (t, m) in enumerate(rep["labels"]):
             text = str(m) if rep["single_trial"] else f"{t}.{m}"
             if z is not None:                       # a 3D scene's x-y projection: say where in z
                 text += f" (z {z[j]:.0f})"
             # markers that coincide in the projection get their labels one above the other
             k = int(np.sum(np.all(np.abs(pos[:j] - pos[j]) < 0.5, axis=1)))
-            ax.annotate(text, pos[j], textcoords="offset points", xytext=(4, 4 - 10 * k), fontsize=8)
+            bad = rep["cls"][s, j] == "not reproduced"
+            ax.annotate(text, pos[j], textcoords="offset points", xytext=(4, 4 - 11 * k), fontsize=MIN_FONT_PT,
+                        color=FLAG if bad else "k", fontweight="bold" if bad else "normal")
             if np.isfinite(rep["measured"][s, j]).all():
-                ax.add_patch(_circle(pos[j] + rep["measured"][s, j] * amplify, circ))
+                ax.add_patch(_circle(pos[j] + rep["measured"][s, j] * amplify, circ, bad))
         ax.set_xlim(lo[0], hi[0])                   # one extent and scale for every map
         ax.set_ylim(lo[1], hi[1])
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="datalim")   # fills its box: no label pushed over a neighbour
+        ax.set_autoscale_on(True)      # not fixed: the aspect widens x or y, about the limits set
         ax.set_xlabel("x (mm, object frame)" + ("; x-y projection of the 3D scene" if z is not None else ""))
         ax.set_ylabel("y (mm, object frame, up)")
         n_bad = int(np.sum(rep["cls"][s] == "not reproduced"))
-        ax.set_title(f"{state}: {n_bad} of {int(np.sum(rep['cls'][s] != 'no reading'))} markers not reproduced",
-                     fontsize=9)
+        ax.set_title(f"{state}: {n_bad} of {int(np.sum(rep['cls'][s] != 'no reading'))} markers not reproduced")
         ax.grid(alpha=0.3)
-    handles = [Line2D([], [], ls="", marker="o", color="0.6", ms=5, label="initial position"),
-               Line2D([], [], color="k", lw=2, label=f"measured displacement (x{amplify:g})"),
-               Line2D([], [], color="r", lw=2, label=f"simulated, {rep['fit_note']} (x{amplify:g})"),
-               Line2D([], [], ls="", marker="o", ms=10, mfc="none", mec="0.5", label=f"resolution "
-                      f"{rep['resolution']:g} mm (x{amplify:g}) around the measured end")]
-    fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=8, frameon=False)
+    handles = [Line2D([], [], ls="", marker="o", color="0.55", ms=5, label="initial position"),
+               Line2D([], [], color=MEASURED, lw=2, label=f"measured displacement (x{amplify:g})"),
+               Line2D([], [], color=sim_colour, lw=1.0, ls="--", marker="s", ms=8, mfc="none", mew=1.6,
+                      label=f"simulated (x{amplify:g})"),
+               Line2D([], [], ls="", marker="o", ms=12, mfc="none", mec="0.35", mew=1.2, label=f"resolution "
+                      f"{rep['resolution']:g} mm (x{amplify:g}) around the measured end"),
+               Line2D([], [], ls="", marker="o", ms=12, mfc="none", mec=FLAG, mew=2.2,
+                      label="not reproduced (beyond the resolution)")]
+    fig.legend(handles=handles, loc="outside lower center", ncol=2 if ncol > 1 else 1, frameon=False)
     more = f"; {len(shown)} of {ns} states shown (all in report.md)" if len(shown) < ns else ""
-    fig.suptitle(f"{rep['scene']}, target {rep['target']}: marker displacements measured and simulated\n"
-                 f"arrows x{amplify:g}, resolution {rep['resolution']:g} mm{more}", fontsize=10)
+    set_titles(fig, "Marker by marker: measured and simulated",
+               f"scene {rep['scene']}, simulated: the {rep['fit_note']}; arrows x{amplify:g}, resolution "
+               f"{rep['resolution']:g} mm{more}")
     return fig
 
 
@@ -400,10 +437,11 @@ def _plot(rep, scene, png, amplify=3.0):
     return save_figure(markers_figure(rep, scene, amplify), png, dpi=110)
 
 
-def _circle(center, radius):
+def _circle(center, radius, flagged=False):
+    """The resolution around a measured end: grey, or :data:`FLAG` and thick where not reproduced."""
     from matplotlib.patches import Circle
 
-    return Circle(center, radius, fill=False, edgecolor="0.5", lw=0.6, ls="--")
+    return Circle(center, radius, fill=False, edgecolor=FLAG if flagged else "0.35", lw=2.2 if flagged else 1.2)
 
 
 def _store(rep, path):
