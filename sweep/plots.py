@@ -405,9 +405,13 @@ def plot_best_fits(path, png) -> str:
     # one key for every map (each map's own numbers are in its title): below a row of maps; with
     # time rows right of the last map, as their legends are right of them
     if series or forced:
-        fig.axes[min(ncol, len(maps)) - 1].legend(handles=list(handles.values()), labels=list(handles),
-                                                  loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0,
-                                                  frameon=False)
+        key_ax = fig.axes[min(ncol, len(maps)) - 1]
+        for ax in fig.axes[:len(maps)]:       # the other maps' artists are in this key: unlabelled there
+            if ax is not key_ax:
+                for h in ax.get_legend_handles_labels()[0]:
+                    h.set_label("_" + h.get_label())
+        key_ax.legend(handles=list(handles.values()), labels=list(handles), loc="upper left",
+                      bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
     else:
         fig.legend(handles=list(handles.values()), labels=list(handles), loc="outside lower center",
                    ncol=min(len(handles), 4), frameon=False)
@@ -429,8 +433,9 @@ def plot_best_fits(path, png) -> str:
                     elif fkey is not None:     # the frames only: joined
                         axs.plot(np.r_[0.0, times], np.r_[0.0, fits[fkey][0][:, c, comp]], ls=st["ls"],
                                  color=st["color"], lw=1.5)
-                    axs.plot([], [], ls=st["ls"], marker=st["marker"], color=st["color"], mfc="none",
-                             label=f"#{labels[c][1]}")
+                    if comp == 0:          # the key, once a trial: the y panel below reads the same
+                        axs.plot([], [], ls=st["ls"], marker=st["marker"], color=st["color"], mfc="none",
+                                 label=f"#{labels[c][1]}")
                 axs.set_xlim(0.0, 1.02 * (path_t[0][-1] if path_t is not None else times[-1]))
                 axs.set_xlabel("time (s)")
                 axs.set_ylabel(f"{'xy'[comp]} displacement (mm{', up' if comp else ''})")

@@ -1,10 +1,14 @@
-"""Every figure the commands write reads well: a sensible size (not a strip), axes labelled
-(with units where the quantity has one), titles, tick labels that do not overlap, fonts of
-at least 8 pt where the figure is dense, and legends that hide no data.
+"""Every figure the commands write reads well: a sensible size (not a strip), a short title in
+words with the scene and model below it, axes labelled (with units), tick labels that do not
+overlap, fonts of at least 9 pt at the saved size, legends that hide no data and cover no
+label, measured and fitted displacements told apart where they coincide, per-marker errors
+written, time series from t = 0 along the simulated path, outputs and parameters the data do
+not identify marked as such.
 
-One small sweep (ultrasonic, three-element, 12 x 5 mesh, 144 points) goes through the commands'
-own functions: ``run`` (plot_best_fits), ``verdict``, ``analyze`` and ``demo``, and a small time
-series (the lab example's scene file) through ``run`` and ``verdict``; the figures are kept as
+The figures are the gallery's (sweep/gallery.py, docs/gallery.md): small sweeps of the ultrasonic
+scene (two trials, two states), a lab's creep video (20 frames), a cylinder pushed over 1 s with
+a load cell, and a prediction (one grid point, no readings) go through the commands' own
+functions (``run``'s plot_best_fits, ``verdict``, ``analyze``, ``demo``); the figures are kept as
 they are saved (sweep.plots.record_figures) and inspected after drawing.
 """
 from itertools import combinations
@@ -14,49 +18,23 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from sweep.analyses.demo import run_demo
-from sweep.analyses.sensitivity import analyze, parameter_label
-from sweep.analyses.verdict import verdict
+from sweep.analyses.sensitivity import morris_figure, no_variance, parameter_label, profiles_figure, sobol_figure
 from sweep.engine.model import shipped
-from sweep.engine.runner import run_sweep
-from sweep.engine.spec import validate_spec
-from sweep.plots import plot_best_fits, record_figures
+from sweep.gallery import FIGURES, draw_all
+from sweep.plots import MIN_FONT_PT, OKABE_ITO, TITLE_CHARS
 
 pytestmark = pytest.mark.slow          # every test here runs sweeps (quick loop: -m 'not slow')
 
-SPEC = {"name": "figures", "scene": "ultrasonic", "model": "three_element", "top_k": 2,
-        "grid": {"E": {"log": [6e3, 2e4], "n": 3}, "nu": [0.3, 0.45], "C_ela": {"log": [1e4, 1e5], "n": 2},
-                 "C_vis": {"log": [1e5, 1e6], "n": 2}, "offset_mm": [-2.0, 0.0, 2.0],
-                 "marker_height_mm": [10.0, 14.0]},
-        "hypotheses": {"nx": 12, "ny": 5}, "refine": {"starts": 1, "maxfev": 30}}
-#: a time series: the lab example's 10 s creep video (20 frames, two trials, six markers)
-SERIES = {"name": "figures, time series", "scene": str(Path(__file__).parent / "data" / "my_experiment" /
-                                                        "my_experiment.toml"),
-          "model": "three_element", "top_k": 2,
-          "grid": {"E": {"log": [8e3, 1.6e4], "n": 2}, "nu": [0.35], "C_ela": [2e4],
-                   "C_vis": {"log": [2e5, 8e5], "n": 2}, "offset_mm": [-1.0, 0.0, 1.0]},
-          "hypotheses": {"nx": 12, "ny": 5}, "refine": {"starts": 1, "maxfev": 20}}
-PNGS = ("s.png", "v/markers.png", "a/sobol.png", "a/morris.png", "a/profiles.png",
-        "demo/deformed_meshes.png", "demo/pushed_point.png", "series/t.png", "series/v/markers.png")
-DENSE = ("v/markers.png", "a/sobol.png", "a/morris.png", "a/profiles.png", "series/v/markers.png")  # >= 8 pt
+#: the PNGs the commands write on the gallery's cases (sweep/gallery.py), relative to its folder
+PNGS = tuple(f for f, _, _ in FIGURES)
+S, SV, SA = "ultrasonic.png", "ultrasonic_verdict/markers.png", "ultrasonic_analysis"
+TIME_SERIES = ("series.png", "forces.png", "predict.png")
 
 
 @pytest.fixture(scope="module")
 def out(tmp_path_factory):
     d = tmp_path_factory.mktemp("figures")
-    h5, ts = d / "s.h5", d / "series" / "t.h5"
-    run_sweep(validate_spec(SPEC), h5, jobs=1, quiet=True)
-    run_sweep(validate_spec(SERIES), ts, jobs=1, quiet=True)
-    with record_figures() as figs:
-        plot_best_fits(h5, d / "s.png")
-        rep = verdict(h5, d / "v")
-        analyze(h5, d / "a", n_base=16, n_trajectories=4, target="joint_same_offset")   # offset analysed
-        run_demo(d / "demo", n_frames=31)
-        plot_best_fits(ts, d / "series" / "t.png")
-        verdict(ts, d / "series" / "v")
-    figs = {str(Path(p).relative_to(d)): f for p, f in figs.items()}
-    for f in figs.values():
-        f.canvas.draw()                      # layout as saved: positions and extents are final
+    figs, rep = draw_all(d)
     return d, figs, rep
 
 
@@ -87,7 +65,7 @@ def _texts(fig):
 def test_every_figure_is_written_and_sized_to_read(out):
     d, figs, _ = out
     assert sorted(figs) == sorted(PNGS), "every PNG the commands write is saved through save_figure"
-    assert sorted(str(p.relative_to(d)) for p in d.rglob("*.png")) == sorted(PNGS)
+    assert sorted(p.relative_to(d).as_posix() for p in d.rglob("*.png")) == sorted(PNGS)
     for name in PNGS:
         png = d / name
         assert png.stat().st_size > 0, name
@@ -120,7 +98,7 @@ def test_every_data_axes_has_labels_and_every_figure_titles(out):
         assert titled or sup, name
 
 
-def test_tick_labels_do_not_overlap_and_dense_figures_use_8pt_or_more(out):
+def test_tick_labels_do_not_overlap_and_every_figure_uses_9pt_or_more(out):
     _, figs, _ = out
     for name, fig in figs.items():
         r = fig.canvas.get_renderer()
@@ -131,9 +109,8 @@ def test_tick_labels_do_not_overlap_and_dense_figures_use_8pt_or_more(out):
                 for a, b in combinations(boxes, 2):
                     assert a.intersection(a, b) is None or a.intersection(a, b).width * \
                         a.intersection(a, b).height < 1.0, f"{name}: tick labels overlap ({ax.get_title()!r})"
-        if name in DENSE:
-            small = [(t.get_text(), t.get_fontsize()) for t in _texts(fig) if t.get_fontsize() < 8]
-            assert not small, f"{name}: text under 8 pt: {small[:5]}"
+        small = [(t.get_text(), t.get_fontsize()) for t in _texts(fig) if t.get_fontsize() < MIN_FONT_PT]
+        assert not small, f"{name}: text under {MIN_FONT_PT} pt: {small[:5]}"
 
 
 def _points_px(ax, r):
@@ -186,7 +163,7 @@ def test_legends_exist_for_several_series_and_hide_no_data(out):
 
 def test_verdict_figure_and_report_say_what_they_show(out):
     d, figs, rep = out
-    fig = figs["v/markers.png"]
+    fig = figs[SV]
     sup = fig._suptitle.get_text()
     assert "resolution 0.5 mm" in sup and rep["resolution"] == 0.5
     assert fig.legends, "one legend for every map, outside them"
@@ -195,14 +172,14 @@ def test_verdict_figure_and_report_say_what_they_show(out):
     assert any("resolution 0.5 mm" in t for t in labels)
     for ax in _data_axes(fig):
         assert "mm" in ax.get_xlabel() and "mm" in ax.get_ylabel()
-    text = (d / "v" / "report.md").read_text()
+    text = (d / "ultrasonic_verdict" / "report.md").read_text()
     assert "any point: largest simulated move (mm) |" in text and "resolution 0 mm" not in text
     assert "the larger of |x|, |y| of the simulated displacement" in text
 
 
 def test_sensitivity_figures_are_grids_with_units(out):
     _, figs, _ = out
-    for name in ("a/sobol.png", "a/morris.png"):
+    for name in (f"{SA}/sobol.png", f"{SA}/morris.png"):
         fig = figs[name]
         maps = [ax for ax in fig.axes if ax.images]
         assert len(maps) == (2 if "sobol" in name else 1)
@@ -212,9 +189,9 @@ def test_sensitivity_figures_are_grids_with_units(out):
         assert len(cells) == n_out * n_par, "every index is written in its cell"
         bars = [a for a in fig.axes if _is_colorbar(a)]
         assert len(bars) == len(maps) and all(b.get_ylabel() for b in bars)
-    assert "mm" in [a for a in figs["a/morris.png"].axes if _is_colorbar(a)][0].get_ylabel()
-    labels = {ax.get_xlabel() for ax in _data_axes(figs["a/profiles.png"])} | \
-        {ax.get_ylabel() for ax in _data_axes(figs["a/profiles.png"])}
+    assert "mm" in [a for a in figs[f"{SA}/morris.png"].axes if _is_colorbar(a)][0].get_ylabel()
+    labels = {ax.get_xlabel() for ax in _data_axes(figs[f"{SA}/profiles.png"])} | \
+        {ax.get_ylabel() for ax in _data_axes(figs[f"{SA}/profiles.png"])}
     for want in ("E (Pa)", "C_ela (Pa s)", "C_vis (Pa s)", "load offset (mm)", "marker_height_mm (mm)",
                  "nu (Poisson's ratio)"):
         assert want in labels, (want, labels)
@@ -229,16 +206,194 @@ def test_parameter_labels_read_units_from_the_engine_and_the_scene():
 
 def test_time_series_figures_keep_their_legends_beside_the_curves(out):
     _, figs, _ = out
-    fig = figs["series/t.png"]
+    fig = figs["series.png"]
     series = [ax for ax in _data_axes(fig) if ax.get_xlabel() == "time (s)"]
     assert len(series) == 4                  # x and y of each trial
     r = fig.canvas.get_renderer()
-    for ax in series:
-        leg = ax.get_legend()
-        assert leg is not None and len(leg.get_texts()) == 6          # one entry per marker
-        assert not leg.get_window_extent(r).overlaps(ax.get_window_extent(r))
-    sup = figs["series/v/markers.png"]._suptitle.get_text()
+    legends = [ax.get_legend() for ax in series if ax.get_legend() is not None]
+    assert len(legends) == 2 and all(len(leg.get_texts()) == 6 for leg in legends)    # one entry a marker
+    for leg in legends:
+        for ax in _data_axes(fig):
+            assert not leg.get_window_extent(r).overlaps(ax.get_window_extent(r))
+    sup = figs["series_verdict/markers.png"]._suptitle.get_text()
     assert "6 of 20 states shown" in sup      # a map per state would be a 20-panel strip
+
+
+def _title_lines(fig):
+    sup = fig._suptitle.get_text() if fig._suptitle is not None else ""
+    return sup.split("\n")
+
+
+def test_titles_are_a_few_words_with_the_scene_and_model_below(out):
+    _, figs, _ = out
+    for name, fig in figs.items():
+        lines = _title_lines(fig)
+        assert len(lines[0]) <= TITLE_CHARS, f"{name}: a title of {len(lines[0])} characters: {lines[0]!r}"
+        assert "_" not in lines[0], f"{name}: code names in the title {lines[0]!r} (words; names below)"
+    for name, scene in ((S, "ultrasonic"), ("series.png", "my_experiment"), ("forces.png", "indent_hold_force"),
+                        ("predict.png", "my_experiment")):
+        sub = " ".join(_title_lines(figs[name])[1:])
+        assert f"scene {scene}" in sub and "three_element model" in sub, (name, sub)
+    assert "scene ultrasonic" in " ".join(_title_lines(figs[SV])[1:])
+    assert _title_lines(figs["predict.png"])[0] == "Predicted marker displacements"
+
+
+def _label_boxes(fig, r):
+    """(what, box) of every axis label and axes title of ``fig``."""
+    out = []
+    for ax in fig.axes:
+        for what, t in (("x label", ax.xaxis.label), ("y label", ax.yaxis.label), ("title", ax.title)):
+            if t.get_visible() and t.get_text().strip():
+                out.append((f"{what} {t.get_text()!r}", t.get_window_extent(r)))
+    return out
+
+
+def test_no_legend_covers_an_axis_label_or_title(out):
+    _, figs, _ = out
+    for name, fig in figs.items():
+        r = fig.canvas.get_renderer()
+        legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+        for leg in legends:
+            box = leg.get_window_extent(r).shrunk(0.98, 0.98)
+            for what, lab in _label_boxes(fig, r):
+                assert not box.overlaps(lab), f"{name}: a legend covers the {what}"
+        boxes = _label_boxes(fig, r)          # nor one label another (an x label over the next row's title)
+        for (wa, a), (wb, b) in combinations(boxes, 2):
+            i = a.intersection(a, b)
+            assert i is None or i.width * i.height < 4.0, f"{name}: the {wa} and the {wb} overlap"
+        sup = fig._suptitle
+        if sup is not None:
+            for what, lab in boxes:
+                assert not sup.get_window_extent(r).overlaps(lab), f"{name}: the title covers the {what}"
+
+
+def test_time_series_start_at_t0_along_the_simulated_path(out):
+    _, figs, _ = out
+    for name in TIME_SERIES + ("forces_verdict/forces.png",):
+        axes = [ax for ax in _data_axes(figs[name]) if ax.get_xlabel() == "time (s)"]
+        assert axes, name
+        for ax in axes:
+            assert ax.get_xlim()[0] <= 0.0, f"{name}: {ax.get_title()!r} starts at {ax.get_xlim()[0]} s"
+            paths = [ln for ln in ax.lines if ln.get_linestyle() not in ("None", "", " ") and len(ln.get_xdata()) > 1]
+            if "residual" in ax.get_title():
+                continue
+            assert paths, f"{name}: {ax.get_title()!r} has no simulated line"
+            for ln in paths:
+                t = np.asarray(ln.get_xdata(), dtype=float)
+                assert t[0] == 0.0, f"{name}: a line of {ax.get_title()!r} starts at {t[0]} s, not t = 0"
+                assert t.size > 200, f"{name}: {t.size} instants, the frames only (not the simulated path)"
+    # the push 0-1 s (frames from 1 s): drawn, the path rising through it
+    ax = next(a for a in figs["forces.png"].axes if a.get_title() == "trial 1: marker y")
+    ln = next(ln for ln in ax.lines if len(ln.get_xdata()) > 200)
+    t, y = np.asarray(ln.get_xdata()), np.asarray(ln.get_ydata())
+    inside = (t > 0) & (t < 1)
+    assert inside.sum() >= 10 and y[inside].min() < 0, "the push before the first frame is not drawn"
+
+
+def _maps(fig):
+    return [ax for ax in fig.axes if ax.get_xlabel().startswith("x (mm")]
+
+
+def test_measured_and_fitted_displacements_stay_visible_where_they_coincide(out):
+    from matplotlib.quiver import Quiver
+
+    _, figs, _ = out
+    palette = {c.lower() for c in OKABE_ITO.values()}
+    for name in (S, "series.png", "forces.png"):
+        for ax in _maps(figs[name]):
+            # (labelled in the one key of the figure, "_"-prefixed in the other maps)
+            fits = [ln for ln in ax.lines if ln.get_label().lstrip("_") in ("joint fit of all trials",
+                                                                           "the trial's own fit")]
+            assert fits, f"{name}: no fit drawn"
+            for ln in fits:            # open symbols: what lies under them shows through
+                assert ln.get_markerfacecolor() == "none" and ln.get_linestyle() in ("None", "", " ")
+                assert str(ln.get_markeredgecolor()).lower() in palette
+            if len(fits) == 2:         # different shapes and sizes: a circle inside a square
+                a, b = fits
+                assert a.get_marker() != b.get_marker() and abs(a.get_markersize() - b.get_markersize()) >= 3
+                assert a.get_markeredgecolor() != b.get_markeredgecolor()
+            arrows = [c for c in ax.collections if isinstance(c, Quiver)]
+            assert len(arrows) == 1 and arrows[0].get_zorder() > max(ln.get_zorder() for ln in ax.lines
+                                                                     if ln.get_linestyle() == "--")
+    for name in TIME_SERIES:           # coinciding curves: told apart by style, not colour alone
+        for ax in (a for a in figs[name].axes if a.get_title().startswith("trial") and "marker" in a.get_title()):
+            styles = [(ln.get_color(), str(ln.get_linestyle()), ln.get_marker()) for ln in ax.lines
+                      if len(ln.get_xdata()) > 200]
+            assert len(set(styles)) == len(styles) and len({s[1] for s in styles}) >= min(len(styles), 4), name
+
+
+def test_each_marker_carries_its_error(out):
+    import re
+
+    _, figs, _ = out
+    for ax in _maps(figs[S]):
+        notes = [t.get_text() for t in ax.texts if re.fullmatch(r"#\d+\n(\d+\.\d\d|-)", t.get_text())]
+        assert len(notes) == 5, notes          # five markers a trial
+    leg = figs[S].legends[0]
+    assert any("measured to its fitted end" in t.get_text() for t in leg.get_texts())
+
+
+def test_a_prediction_draws_its_path_and_claims_no_measurement(out):
+    _, figs, _ = out
+    fig = figs["predict.png"]
+    (m,) = _maps(fig)
+    labels = m.get_legend_handles_labels()[1] + [t.get_text() for t in m.get_legend().get_texts()]
+    assert not any("measured" == lab for lab in labels), labels     # nothing measured at the last frame
+    assert any("simulated" in lab for lab in labels)
+    for ax in (a for a in fig.axes if a.get_xlabel() == "time (s)"):
+        lo, hi = ax.get_xlim()
+        assert lo <= 0 and hi >= 9.0, (lo, hi)                       # the 10 s of the frames, not +/- 0.04 s
+
+
+def test_verdict_flags_the_markers_not_reproduced(out):
+    from matplotlib.colors import to_hex
+    from matplotlib.patches import Circle
+
+    from sweep.plots import FLAG
+
+    _, figs, rep = out
+    fig = figs[SV]
+    (ax,) = [a for a in fig.axes if a.get_xlabel().startswith("x (mm")]
+    n_bad = int(np.sum(rep["cls"][-1] == "not reproduced"))
+    assert n_bad > 0
+    flagged = [t for t in ax.texts if to_hex(t.get_color()) == FLAG.lower()]
+    assert len(flagged) == n_bad and all(t.get_fontweight() == "bold" for t in flagged)
+    rings = [p for p in ax.patches if isinstance(p, Circle)]
+    assert sum(to_hex(p.get_edgecolor()) == FLAG.lower() for p in rings) == n_bad
+    assert all(p.get_linewidth() >= 1.2 for p in rings)         # resolution circles seen, not hairlines
+    r = fig.canvas.get_renderer()
+    box = ax.get_window_extent(r)
+    assert box.height >= 0.4 * box.width, "a flat strip of a map"
+
+
+def test_outputs_with_no_variance_are_marked_not_coloured():
+    rng = np.random.default_rng(0)
+    Y = np.column_stack([rng.normal(size=64), 1e-13 * rng.normal(size=64), np.full(64, 2.0)])
+    assert no_variance(Y).tolist() == [False, True, True]
+    names, outputs = ["E", "nu"], ["marker 1 x (mm)", "marker 3 x (mm)", "fit error (mm)"]
+    sob = {k: np.array([[0.6, 0.3], [0.64, 1.17], [0.1, 0.2]]) for k in ("S1", "ST")}
+    sob.update(no_variance=np.array([False, True, False]), n_runs=64)
+    mor = dict(mu_star=np.array([[0.5, 0.1], [1e-13, 2e-13], [0.2, 0.1]]), no_variance=sob["no_variance"], n_runs=30)
+    for fig in (sobol_figure(sob, names, outputs), morris_figure(mor, names, outputs)):
+        fig.canvas.draw()
+        for ax in (a for a in fig.axes if a.images):
+            shown = np.ma.getmaskarray(ax.images[0].get_array())
+            assert shown[1].all() and not shown[[0, 2]].any(), "the flat row is not coloured"
+            cells = [t.get_text() for t in ax.texts]
+            assert "0.64" not in cells and "1e-13" not in cells
+            assert any("no variance" in t for t in cells)
+
+
+def test_profiles_say_a_flat_parameter_is_not_identified_and_show_the_best_point():
+    va, vb = np.array([1e4, 3e4, 1e5]), np.array([1e5, 3e5, 1e6])
+    d = np.array([[40.0, 40.0, 41.0], [0.0, 0.5, 1.0], [30.0, 30.5, 31.0]])      # C_vis flat, E pinned
+    fig = profiles_figure({("E", "C_vis"): (va, vb, d)}, shipped("ultrasonic"))
+    fig.canvas.draw()
+    (ax,) = [a for a in fig.axes if a.get_xlabel() == "E (Pa)"]
+    notes = [t.get_text() for t in ax.texts]
+    assert any("C_vis" in t and "not identified" in t for t in notes) and not any("E and" in t for t in notes)
+    best = [ln for ln in ax.lines if ln.get_label() == "best grid point"]
+    assert len(best) == 1 and best[0].get_markersize() >= 12 and best[0].get_markeredgecolor() == "w"
 
 
 def test_demo_meshes_have_axis_labels(out):

@@ -31,7 +31,7 @@ from kernels import (MODELS, ConstraintSchedule, ConstraintSet, FEProblem, Mater
                      PiecewiseLinear, SimulationResult, TriMesh, fixed_floor, material_batch,
                      pushed_nodes, rectangle_mesh, simulate)
 from kernels.mesh import PATTERNS
-from sweep.plots import save_figure
+from sweep.plots import JOINT_FIT, OWN_FIT, save_figure, set_titles, styled
 
 MODEL_LABELS = {"elastic": "elastic (Fig. 1)", "maxwell": "Maxwell (Fig. 2)",
                 "three_element": "three-element (Fig. 3)"}
@@ -295,6 +295,7 @@ def _phase_of(scene: DemoScene, t: float) -> str:
     return "release"
 
 
+@styled
 def _plot_snapshots(scene, mesh, node, t_out, u_hist, path):
     """Grid of deformed meshes: one row per model, one column per snapshot time."""
     times = scene.snapshot_times
@@ -307,7 +308,7 @@ def _plot_snapshots(scene, mesh, node, t_out, u_hist, path):
     outline = np.array([[0, 0], [scene.width, 0], [scene.width, scene.height],
                         [0, scene.height], [0, 0]], dtype=np.float64)
 
-    fig = Figure(figsize=(3.0 * len(times), 1.7 * len(MODELS) + 0.5), layout="constrained")
+    fig = Figure(figsize=(3.0 * len(times), 1.7 * len(MODELS) + 1.0), layout="constrained")
     FigureCanvasAgg(fig)
     axes = fig.subplots(len(MODELS), len(times), sharex=True, sharey=True, squeeze=False)
     for r, model in enumerate(MODELS):
@@ -316,22 +317,23 @@ def _plot_snapshots(scene, mesh, node, t_out, u_hist, path):
             p = mesh.nodes + u_hist[model][i].reshape(-1, 2)
             ax.plot(outline[:, 0], outline[:, 1], color="0.75", lw=0.8, ls="--")
             ax.axhline(0.0, color="k", lw=1.5)
-            ax.triplot(p[:, 0], p[:, 1], mesh.tris, color="tab:blue", lw=0.6)
-            ax.plot(p[node, 0], p[node, 1], "o", color="tab:red", ms=4)
+            ax.triplot(p[:, 0], p[:, 1], mesh.tris, color=OWN_FIT, lw=0.6)
+            ax.plot(p[node, 0], p[node, 1], "o", color=JOINT_FIT, ms=4)
             ax.set_xlim(xlim)
             ax.set_ylim(ylim)
             ax.set_aspect("equal")
             if r == 0:
-                ax.set_title(f"t = {t_out[i]:g} s ({_phase_of(scene, t_out[i])})", fontsize=9)
+                ax.set_title(f"t = {t_out[i]:g} s ({_phase_of(scene, t_out[i])})")
             if c == 0:
-                ax.set_ylabel(f"{MODEL_LABELS[model]}\ny (m)", fontsize=9)
+                ax.set_ylabel(f"{MODEL_LABELS[model]}\ny (m)")
             if r == len(MODELS) - 1:
-                ax.set_xlabel("x (m)", fontsize=9)
-    fig.suptitle("Deformed meshes, displacement at true scale (dashed: initial shape; "
-                 "dot: pushed node); the paper's unit-free numbers read as SI", fontsize=10)
+                ax.set_xlabel("x (m)")
+    set_titles(fig, "Deformed meshes of the three models", "displacement at true scale; dashed: initial "
+               "shape; dot: pushed node; the paper's unit-free numbers read as SI")
     save_figure(fig, path, dpi=120)
 
 
+@styled
 def _plot_pushed_point(scene, node, t_out, u_hist, path):
     """Vertical displacement of the pushed node against time, phases shaded."""
     fig = Figure(figsize=(7.5, 4.0), layout="constrained")
@@ -340,7 +342,7 @@ def _plot_pushed_point(scene, node, t_out, u_hist, path):
     for name, a, b in scene.phases():
         ax.axvspan(a, b, color=PHASE_COLOURS[name], alpha=0.12, lw=0)
         ax.text(0.5 * (a + b), 1.02, name, transform=ax.get_xaxis_transform(),
-                ha="center", va="bottom", fontsize=9)
+                ha="center", va="bottom")
     held = t_out <= scene.t_release
     # While the push is on the three curves coincide; line styles keep each visible, and
     # the prescribed target is drawn last, on top.
@@ -352,6 +354,6 @@ def _plot_pushed_point(scene, node, t_out, u_hist, path):
     ax.set_xlim(0.0, scene.t_end)
     ax.set_xlabel("time t (s)")
     ax.set_ylabel("vertical displacement of pushed node (m)")
-    ax.legend(fontsize=8, loc="upper center")
-    ax.set_title("Pushed node (centre of the top face): push, hold, release", fontsize=10, pad=18)
+    ax.legend(loc="upper center")
+    ax.set_title("Pushed node (centre of the top face): push, hold, release", pad=18)
     save_figure(fig, path, dpi=120)

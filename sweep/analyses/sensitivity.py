@@ -335,8 +335,7 @@ def _heatmap(ax, values, names, outputs, vmax, cmap, fmt, show_y=True, flat=None
     values = np.asarray(values, dtype=np.float64)
     flat = np.zeros(len(values), bool) if flat is None else np.asarray(flat, bool)
     shown = np.where(flat[:, None], np.nan, values)
-    cm = matplotlib.colormaps[cmap].copy()
-    cm.set_bad("0.92")
+    cm = matplotlib.colormaps[cmap].with_extremes(bad="0.92")
     im = ax.imshow(shown, aspect="auto", cmap=cm, vmin=0.0, vmax=vmax, interpolation="nearest")
     for (i, j), v in np.ndenumerate(values):
         if flat[i]:
