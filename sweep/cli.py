@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import sys
 from pathlib import Path
 
@@ -54,15 +55,29 @@ def again() -> str:
     return f"rheosweep {rest}".rstrip()
 
 
+def beside(spec_path, name: str) -> Path:
+    """Where a command's output for the spec file ``spec_path`` goes without ``--out``: ``name``
+    beside the spec (a lab's results belong with its experiment, not in this tool's checkout),
+    or in the current directory where the spec's folder cannot be written."""
+    folder = Path(spec_path).resolve().parent
+    return (folder if os.access(folder, os.W_OK) else Path.cwd()) / name
+
+
+def default_result(spec_path) -> Path:
+    """``run``'s result file without ``--out``: ``SPEC.h5`` beside the spec file; the embedded
+    default sweep's is ``results/default_sweep.h5`` in this checkout (the main job's)."""
+    if spec_path is None:
+        return ROOT / "results" / "default_sweep.h5"
+    return beside(spec_path, Path(spec_path).stem + ".h5")
+
+
 def _spec_from(args, out=None):
     """The run's planned spec and its default result path: read (milliseconds), then the plan
     ``out`` stored for the same input (a resume), else planned (seconds of mesh and step checks)."""
     from sweep.engine.spec import DEFAULT_SPEC, plan, read_spec, read_spec_file, stored_plan
 
-    if args.spec is None:
-        inp, default_out = read_spec(DEFAULT_SPEC), ROOT / "results" / "default_sweep.h5"
-    else:
-        inp, default_out = read_spec_file(args.spec), ROOT / "results" / (Path(args.spec).stem + ".h5")
+    default_out = default_result(args.spec)
+    inp = read_spec(DEFAULT_SPEC) if args.spec is None else read_spec_file(args.spec)
     spec = stored_plan(out or default_out, inp)
     return (spec if spec is not None else plan(inp, jobs=args.jobs)), default_out
 
@@ -158,8 +173,7 @@ def _cmd_run(args) -> int:
 
     # a file another run is writing is refused before the spec's checks (seconds of mesh and
     # step checks): the runner takes the lock itself, this only answers sooner
-    early = Path(args.out) if args.out else ROOT / "results" / (
-        "default_sweep.h5" if args.spec is None else Path(args.spec).stem + ".h5")
+    early = Path(args.out) if args.out else default_result(args.spec)
     busy = holder(early)
     if busy:
         print(f"error: {busy_message(early, busy)}", file=sys.stderr)
@@ -241,7 +255,12 @@ def _cmd_run(args) -> int:
               + (f", budget mesh {summary['budget_mesh_seconds']:.1f} s" if spec.data.get("grid_level") else "")
               + f", JIT warm-up {summary['jit_seconds']:.1f} s"
               + (" (resumed)" if summary["resumed"] else ""))
-        print(fit_table(out), flush=True)
+        if spec.n_points() > 1:
+            print(fit_table(out), flush=True)
+    if spec.n_points() == 1:       # a prediction: the positions to expect, as a marker file
+        csv = _prediction(out, args.silent)
+        if csv is None:
+            return 5
     # the figure last: the result file is sealed and its fits printed before matplotlib (1.5 s) starts
     png = _figures(spec, out)
     if png is None:
@@ -249,6 +268,34 @@ def _cmd_run(args) -> int:
     if not args.silent:
         print(f"\nwrote {out} and {png}")
     return 0
+
+
+#: a prediction prints at most this many marker rows (all are in its CSV)
+PREDICTION_ROWS = 24
+
+
+def _prediction(out: Path, silent: bool):
+    """A one-point sweep's predicted marker positions: printed (the first rows) and written
+    beside the result as ``<stem>_predicted_markers.csv`` in the marker format; its path, or
+    None after saying in one line that it could not be written."""
+    from sweep.engine.export import predicted_markers
+
+    text = predicted_markers(out)
+    csv = out.with_name(out.stem + "_predicted_markers.csv")
+    try:
+        csv.write_text(text)
+    except OSError as exc:
+        print(f"error: {out} is complete, but {csv} could not be written ({exc.strerror or exc})", file=sys.stderr)
+        return None
+    if not silent:
+        rows = text.splitlines()
+        print("\npredicted marker positions (image frame, mm; t = 0: the initial positions):")
+        print("\n".join("  " + r for r in rows[:PREDICTION_ROWS + 1]))
+        if len(rows) > PREDICTION_ROWS + 1:
+            print(f"  ... {len(rows) - PREDICTION_ROWS - 1} more rows in {csv}")
+        print(f"wrote {csv} (the marker file's format: what the experiment should show; "
+              f"the misfit to the file's readings: python run_sweep.py table {out})")
+    return csv
 
 
 def _figures(spec, out: Path):
@@ -412,8 +459,8 @@ def _ranked_study(run, folder, args) -> int:
     from sweep.engine.storage import ResultFileError
 
     spec = getattr(args, "spec", None)
-    # a spec's study goes beside the ultrasonic one, named after the spec file
-    out = args.out or ROOT / "results" / (folder if spec is None else f"{folder}_{Path(spec).stem}")
+    # a spec's study goes beside the spec, named after it (the shipped one's under results/)
+    out = args.out or (ROOT / "results" / folder if spec is None else beside(spec, f"{Path(spec).stem}_{folder}"))
     try:
         rep = run(out, jobs=args.jobs, quick=args.quick, spec_path=spec)
     except (ResultFileError, SpecError) as exc:      # a file left by another version of these sweeps; a bad spec
@@ -584,9 +631,10 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("run", help="run a sweep (default: the embedded default spec)")
     r.add_argument("spec", nargs="?", help="spec file (.toml or .json) naming a shipped scene or a scene "
                                            "file; omitted: the embedded default")
-    r.add_argument("--out", help="result file (.h5); default results/<spec file name>.h5 beside this "
-                                 "script (the embedded default: results/default_sweep.h5)")
-    r.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    r.add_argument("-o", "--out", help="result file (.h5); default SPEC.h5 beside the spec file (the current "
+                                       "directory where that folder is read-only; the embedded default: "
+                                       "results/default_sweep.h5 in this checkout)")
+    r.add_argument("-j", "--jobs", type=int, default=2, help="worker processes (default 2)")
     r.add_argument("--resume", action="store_true", help="continue an existing result file (required to exist)")
     r.add_argument("--backend", choices=("loky", "dask"), default="loky",
                    help="worker processes on this machine (loky, default) or a dask.distributed cluster")
@@ -612,22 +660,22 @@ def build_parser() -> argparse.ArgumentParser:
                     "marker file's last)")
     de.add_argument("--lift", nargs=2, type=float, metavar=("LO", "HI"), help="with --plan: lift the load at a "
                     "time between LO and HI s (default: never lifted)")
-    de.add_argument("--out", help="with --plan: the marker file written (default "
+    de.add_argument("-o", "--out", help="with --plan: the marker file written (default "
                     "<spec name>_planned_markers.csv beside the spec)")
     sc = sub.add_parser("scenes", help="check and describe scene files (default: the shipped ones)")
     sc.add_argument("files", nargs="*", help="scene files (.toml) to validate and describe")
     d = sub.add_parser("demo", help="the paper's Figs. 1-3 (PNG + XDMF under results/demo)")
-    d.add_argument("--out", help="output folder (default results/demo)")
+    d.add_argument("-o", "--out", help="output folder (default results/demo)")
     st = sub.add_parser("study", help="speed/accuracy, stability, locking charts -> results/study/")
-    st.add_argument("--out", help="output folder (default results/study)")
+    st.add_argument("-o", "--out", help="output folder (default results/study)")
     st.add_argument("--quick", action="store_true", help="fewer levels and cases (for tests)")
     an = sub.add_parser("analyze", help="Sobol/Morris sensitivity and local Jacobian of a finished sweep")
     an.add_argument("results", help="a finished sweep result file (.h5)")
-    an.add_argument("--out", help="report folder (default RESULTS_analysis/ beside the file)")
+    an.add_argument("-o", "--out", help="report folder (default RESULTS_analysis/ beside the file)")
     an.add_argument("--target", help="fit target to analyse around (default joint, as verdict, or the "
                                      "file's only one)")
-    an.add_argument("--n-base", type=int, default=256, help="Saltelli base sample (power of 2)")
-    an.add_argument("--trajectories", type=int, default=20, help="Morris trajectories")
+    an.add_argument("--n-base", type=int, default=256, help="Saltelli base sample (power of 2; default 256)")
+    an.add_argument("--trajectories", type=int, default=20, help="Morris trajectories (default 20)")
     cp = sub.add_parser("compare", help="AIC/BIC of finished sweeps fitted to the same data")
     cp.add_argument("results", nargs="+", help="finished sweep result files (.h5) fitted to the same data")
     cp.add_argument("--target", default="joint", help="fit target to compare (default joint)")
@@ -635,37 +683,37 @@ def build_parser() -> argparse.ArgumentParser:
                         "categorical hypotheses of a spec's scene")
     hy.add_argument("spec", nargs="?", help="a spec file: compare hypotheses for its scene; omitted: the "
                                             "ultrasonic study")
-    hy.add_argument("--out", help="output folder (default results/hypotheses, with a spec "
-                                  "results/hypotheses_<spec name>)")
-    hy.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    hy.add_argument("-o", "--out", help="output folder (default results/hypotheses; with a spec "
+                                  "<spec name>_hypotheses beside it)")
+    hy.add_argument("-j", "--jobs", type=int, default=2, help="worker processes (default 2)")
     hy.add_argument("--quick", action="store_true", help="small grids (for tests)")
     mo = sub.add_parser("models", help="elastic, Maxwell, three-element fitted to the same data: AIC/BIC, "
                         "cross-validation -> results/models/")
     mo.add_argument("spec", nargs="?", help="a spec file: compare models for its scene; omitted: the "
                                             "ultrasonic study")
-    mo.add_argument("--out", help="output folder (default results/models, with a spec results/models_<spec name>)")
-    mo.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    mo.add_argument("-o", "--out", help="output folder (default results/models; with a spec <spec name>_models beside it)")
+    mo.add_argument("-j", "--jobs", type=int, default=2, help="worker processes (default 2)")
     mo.add_argument("--quick", action="store_true", help="small grids (for tests)")
     ve = sub.add_parser("verdict", help="marker by marker: how well a finished sweep reproduces each marker")
     ve.add_argument("results", help="a finished sweep result file (.h5)")
-    ve.add_argument("--out", help="report folder (default RESULTS_verdict/ beside the file)")
+    ve.add_argument("-o", "--out", help="report folder (default RESULTS_verdict/ beside the file)")
     ve.add_argument("--target", help="fit target (default joint, or the file's only one)")
     ve.add_argument("--markers", help="fit to these markers only, e.g. 5 (best grid point), report all")
     ide = sub.add_parser("identifiability", help="which measurement separates E from the viscosities: "
                          "synthetic snapshot vs time series -> results/identifiability/")
-    ide.add_argument("--out", help="output folder (default results/identifiability)")
+    ide.add_argument("-o", "--out", help="output folder (default results/identifiability)")
     ide.add_argument("--realizations", type=int, default=20, help="noise realizations per design (default 20)")
     ide.add_argument("--seed", type=int, default=0, help="seed of the synthetic noise (default 0)")
     ide.add_argument("--quiet", action="store_true", help="no progress output")
     ts = sub.add_parser("timeseries", help="what marker time series identify that one snapshot cannot: "
                         "synthetic ultrasound videos fitted through scene files -> results/timeseries/")
-    ts.add_argument("--out", help="output folder (default results/timeseries)")
-    ts.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    ts.add_argument("-o", "--out", help="output folder (default results/timeseries)")
+    ts.add_argument("-j", "--jobs", type=int, default=2, help="worker processes (default 2)")
     ts.add_argument("--quick", action="store_true", help="small grids, no bootstrap (for tests)")
     rd = sub.add_parser("reduction", help="3D scenes against their 2D reductions: which does each scene need? "
                         "-> results/reduction/")
-    rd.add_argument("--out", help="output folder (default results/reduction)")
-    rd.add_argument("--jobs", type=int, default=2, help="worker processes (default 2)")
+    rd.add_argument("-o", "--out", help="output folder (default results/reduction)")
+    rd.add_argument("-j", "--jobs", type=int, default=2, help="worker processes (default 2)")
     rd.add_argument("--quick", action="store_true", help="small grids and coarse meshes (for tests)")
     t = sub.add_parser("table", help="print the best fits of a result file")
     t.add_argument("results", help="a finished sweep result file (.h5)")

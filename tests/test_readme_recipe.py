@@ -64,15 +64,28 @@ def test_the_five_minute_recipe_runs_as_printed(tmp_path):
     out = _run(cmd, tmp_path).stdout
     assert "my_block" in out
     (spec,) = _fenced(predict, "toml")
-    (folder / "predict.toml").write_text(spec)
-    run_cmd, show_cmd = _commands(predict)
-    _run(run_cmd, tmp_path)
-    shown = _run(show_cmd, tmp_path).stdout
-    with h5py.File(tmp_path / "results" / "predict.h5") as f:
+    assert "my_block/guess.toml" in predict
+    (folder / "guess.toml").write_text(spec)
+    (run_cmd,) = _commands(predict)
+    shown = _run(run_cmd, tmp_path).stdout
+    # written beside the spec, as the README says, not into this checkout
+    assert (folder / "guess.h5").exists() and (folder / "guess.png").exists()
+    with h5py.File(folder / "guess.h5") as f:
         disp = f["sim/displacement_mm"][0]
     assert disp.ndim == 3 and disp.shape[-1] == 2 and np.isfinite(disp).all()
     assert np.abs(disp).max() > 0.1           # a 300 g weight moves the markers visibly
-    assert len(shown.split()) >= disp.size    # the printed array
+    csv = (folder / "guess_predicted_markers.csv").read_text()
+    rows = [r.split(",") for r in csv.splitlines()[1:]]
+    assert csv.startswith("trial,marker,t_s,x_mm,y_mm") and len(rows) == disp.shape[1] * (disp.shape[0] + 1)
+    assert all(r in shown for r in csv.splitlines()[1:])      # printed as written
+    assert "RMS" not in shown                 # a prediction is not a fit to the placeholder reading
+    # the file is a marker file: the image positions it predicts are the initial ones plus the
+    # simulated displacement (this scene's image y points down: y_up = -y_image)
+    initial = {(r[0], r[1]): (float(r[3]), float(r[4])) for r in rows if r[2] == "0"}
+    last = [r for r in rows if float(r[2]) == max(float(q[2]) for q in rows)]
+    for j, r in enumerate(last):
+        x0, y0 = initial[(r[0], r[1])]
+        assert abs(float(r[3]) - x0 - disp[-1, j, 0]) < 1e-4 and abs(float(r[4]) - y0 + disp[-1, j, 1]) < 1e-4
     (filled,) = _fenced(fit, "")
     (sweep_spec,) = _fenced(fit, "toml")
     (folder / "markers.csv").write_text(filled)
@@ -80,8 +93,8 @@ def test_the_five_minute_recipe_runs_as_printed(tmp_path):
     design_cmd, run_cmd, table_cmd, verdict_cmd = _commands(fit)
     assert "identifies" in _run(design_cmd, tmp_path).stdout
     _run(run_cmd, tmp_path)
-    assert (tmp_path / "results" / "my_block.png").exists()
+    assert (folder / "my_sweep.png").exists()
     assert "refined" in _run(table_cmd, tmp_path).stdout
     _run(verdict_cmd, tmp_path)
-    report = tmp_path / "results" / "my_block_verdict" / "report.md"
-    assert report.exists(), "the README says verdict writes results/my_block_verdict/report.md"
+    report = folder / "my_sweep_verdict" / "report.md"
+    assert report.exists(), "the README says verdict writes my_block/my_sweep_verdict/report.md"

@@ -106,3 +106,40 @@ def write_best_fit(path, out, target: str | None = None) -> str:
         (vals, _), = scene.trial_setups([t], dict(spec["hypotheses"]))
         params = dict(params, **vals)
     return write_point(spec, params, out)
+
+
+def predicted_markers(path) -> str:
+    """A one-point sweep's simulated marker positions as a marker CSV (the scene's own format:
+    ``trial,marker,t_s,x_mm,y_mm``, image frame, mm; ``z_mm`` at t = 0 in 3D, where it places
+    a marker): the frame at t = 0 with the initial positions, then every compared frame with the
+    initial image position plus the simulated displacement read along the image axes. Such a
+    file is the experiment a lab will see, and it loads like one (``[markers] file``)."""
+    from .model import scene_model
+
+    with open_finished(path, ValueError) as f:
+        if f["points/status"].shape[0] != 1:
+            raise ValueError(f"{path} holds {f['points/status'].shape[0]} points: a prediction is one point")
+        if "displacement_mm" not in f["sim"]:
+            raise ValueError(f"{path} keeps no simulated displacements (/sim/displacement_mm)")
+        disp = f["sim/displacement_mm"][0]                 # (n_states, n_markers, 2), object axes
+        labels = [tuple(int(v) for v in x) for x in f["markers/labels"][:]]
+        times = f["markers/nominal_times_s"][:]
+        scene = scene_model(json.loads(f.attrs["spec_json"])["scene_source"])
+    m = scene.scene.markers
+    where = {lab: k for k, lab in enumerate(m.labels)}
+    ex, ey = (np.asarray(a, dtype=np.float64) for a in m.axes)
+    three = scene.dim == 3 and np.isfinite(m.initial_z_mm).any()
+    rows = ["trial,marker,t_s,x_mm,y_mm" + (",z_mm" if three else "")]
+    for j, (trial, marker) in enumerate(labels):
+        x0, y0 = (float(v) for v in m.initial_image_mm[where[(trial, marker)]])
+        z = f",{float(m.initial_z_mm[where[(trial, marker)]]):.6g}" if three else ""
+        rows.append(f"{trial},{marker},0,{x0:.6g},{y0:.6g}{z}")
+        for s, t in enumerate(times):
+            d = disp[s, j]
+            if not np.isfinite(d).all():
+                rows.append(f"{trial},{marker},{float(t):.6g},,," if three else f"{trial},{marker},{float(t):.6g},,")
+                continue
+            # image axes are orthonormal object vectors: the image components are projections
+            x, y = x0 + float(ex[:d.size] @ d), y0 + float(ey[:d.size] @ d)
+            rows.append(f"{trial},{marker},{float(t):.6g},{x:.6g},{y:.6g}" + ("," if three else ""))
+    return "\n".join(rows) + "\n"
