@@ -580,3 +580,36 @@ def test_an_errors_only_file_of_format_4_is_verified_by_its_own_digest(tmp_path)
     with h5py.File(lean, "r+") as f:
         f["reasons/text"][code] = b"tampered"
     assert storage.verify(lean)["damaged"] == users.tolist()
+
+
+@pytest.mark.slow
+def test_workers_whose_caches_grow_are_not_restarted_as_leaking():
+    """loky restarts a worker whose resident memory grew past a fixed limit, taking it for a
+    leak; a 3D sweep's problem caches grow past any such limit (4.4 GiB, 'A worker stopped
+    while some jobs were given to the executor'). The engine's workers keep their caches: the
+    limit is set to 1 byte here, as for caches outgrowing any fixed bound, and every task must
+    still run in one of the two first workers, with no warning."""
+    import warnings
+
+    import joblib
+
+    from sweep.engine.runner import _worker_setup, loky_backend
+
+    def task(runner_pid, held=[]):
+        _worker_setup(runner_pid)
+        from joblib.externals.loky import process_executor
+        process_executor._MAX_MEMORY_LEAK_SIZE = 1      # any growth now exceeds loky's limit
+        held.append(np.ones(2_000_000))                 # a cache that grows, 16 MB a task
+        time.sleep(1.2)                                 # past loky's 1 s between its checks
+        return os.getpid()
+
+    from sweep.engine.runner import shutdown_workers
+
+    shutdown_workers()        # a fresh pool: the workers' first task is this test's
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        pids = joblib.Parallel(n_jobs=2, backend=loky_backend())(
+            joblib.delayed(task)(os.getpid()) for _ in range(6))
+    shutdown_workers()
+    assert len(set(pids)) <= 2, f"workers were restarted as leaking: {pids}"
+    assert not [w for w in caught if "worker stopped" in str(w.message)], [str(w.message) for w in caught]

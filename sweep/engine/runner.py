@@ -88,22 +88,26 @@ def _quiet_pool_threads() -> None:
     threading.excepthook = hook
 
 
-#: loky restarts a worker whose memory grew more than 300 MB since its start, taking it for a
-#: leak; the engine's per-process caches are meant to grow (FE problems up to 2 GiB,
-#: sweep.engine.caches), and a restarted worker rebuilds every problem: on the MR bar's 54
-#: problems (26 MB each) the workers were replaced after every task. Bounded above our caches.
-WORKER_MEMORY_GROWTH_BYTES = 4 << 30
+#: loky restarts a worker whose resident memory grew more than 300 MB since its first task,
+#: taking it for a leak. The engine's per-process caches are meant to grow and are bounded by the
+#: engine itself (sweep.engine.caches), in bytes it counts, not in resident memory: a 3D problem's
+#: SuperLU factorizations hold about twice what ``StaticKKT.nbytes`` counts (172 against 92 MiB
+#: at 24 x 8 x 24), so a PROBLEMS cache at its 2 GiB bound is over 4 GiB resident. Any fixed limit
+#: on the growth is a second bound that disagrees with the first (4 GiB was one: a 3D sweep's
+#: workers grew 4.4 GiB, were restarted with "A worker stopped while some jobs were given to the
+#: executor", and rebuilt every problem), so our workers run without loky's guard; loky then
+#: only collects garbage between tasks.
 
 
 def _worker_setup(runner_pid):
     if runner_pid is not None and os.getpid() != runner_pid:
         orphans.guard_worker(runner_pid)      # (a loky worker's initializer did it already)
         os.environ.setdefault("OMP_NUM_THREADS", "1")
-        try:
+        try:   # read by the worker's loop after each task (loky's process_executor._process_worker)
             from joblib.externals.loky import process_executor
-            process_executor._MAX_MEMORY_LEAK_SIZE = max(process_executor._MAX_MEMORY_LEAK_SIZE,
-                                                         WORKER_MEMORY_GROWTH_BYTES)
-        except (ImportError, AttributeError):      # another loky: its own guard stays
+            if hasattr(process_executor, "_USE_PSUTIL"):
+                process_executor._USE_PSUTIL = False
+        except ImportError:      # another loky: its own guard stays
             pass
         try:   # Ctrl-C in a terminal reaches the workers too: only the parent decides when to stop
             signal.signal(signal.SIGINT, signal.SIG_IGN)
