@@ -196,9 +196,10 @@ def test_a_set_up_ctrl_c_swallowed_by_a_callback_still_stops_the_command(monkeyp
     line remembers it and stops at its next step instead of running the sweep on."""
     import types
 
+    import sweep.engine
     from sweep import cli
 
-    monkeypatch.setattr(cli._SetUpInterrupt, "requested", False)
+    monkeypatch.setattr(sweep.engine, "_PENDING", [])
     cli.check_set_up()                                        # nothing pressed: goes on
     seen = []
     from sweep.engine import swallowed_interrupts
@@ -212,3 +213,18 @@ def test_a_set_up_ctrl_c_swallowed_by_a_callback_still_stops_the_command(monkeyp
         cli.check_set_up()
     with pytest.raises(KeyboardInterrupt):
         cli._SetUpInterrupt.handler(2, None)
+    # and the runner, once it has its own handler, still stops (once, a Ctrl-C swallowed right
+    # after the `chunks:` line let the sweep run on to exit 0): before any point is computed
+    from sweep.engine.runner import run_sweep
+    from sweep.engine.spec import validate_spec
+
+    import tempfile
+    with tempfile.TemporaryDirectory() as d:
+        spec = validate_spec({"scene": "ultrasonic", "model": "elastic", "form": "quasi_static", "refine": False,
+                              "grid": {"E": [1e4], "nu": [0.3]}, "hypotheses": {"nx": 12, "ny": 5}})
+        with pytest.raises(KeyboardInterrupt):
+            run_sweep(spec, Path(d) / "r.h5", jobs=1, quiet=True)
+        import h5py
+
+        with h5py.File(Path(d) / "r.h5") as f:
+            assert not f["chunks/done"][:].any()          # nothing computed, the file resumable
