@@ -71,6 +71,15 @@ def default_result(spec_path) -> Path:
     return beside(spec_path, Path(spec_path).stem + ".h5")
 
 
+def _wrapped(text: str) -> str:
+    """One of ``run``'s set-up lines wrapped to the summary's width, continuation lines indented."""
+    import textwrap
+
+    from sweep.engine.fitting import SUMMARY_WIDTH
+
+    return textwrap.fill(text, width=SUMMARY_WIDTH, subsequent_indent="      ", break_on_hyphens=False)
+
+
 def _spec_from(args, out=None):
     """The run's planned spec and its default result path: read (milliseconds), then the plan
     ``out`` stored for the same input (a resume), else planned (seconds of mesh and step checks)."""
@@ -79,7 +88,8 @@ def _spec_from(args, out=None):
     default_out = default_result(args.spec)
     inp = read_spec(DEFAULT_SPEC) if args.spec is None else read_spec_file(args.spec)
     spec = stored_plan(out or default_out, inp)
-    return (spec if spec is not None else plan(inp, jobs=args.jobs)), default_out
+    quiet = getattr(args, "quiet", False) or getattr(args, "silent", False)
+    return (spec if spec is not None else plan(inp, jobs=args.jobs, quiet=quiet)), default_out
 
 
 def _design_line(spec, quiet, spec_path=None) -> None:
@@ -165,7 +175,7 @@ def cmd_run(args) -> int:
 def _cmd_run(args) -> int:
     import signal
 
-    from sweep.engine.fitting import fit_table
+    from sweep.engine.fitting import run_summary
     from sweep.engine.runner import run_sweep
     from sweep.engine.spec import SpecError
     from sweep.engine.storage import ResultFileError
@@ -191,19 +201,15 @@ def _cmd_run(args) -> int:
     if not args.quiet:
         print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
               f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
-        print(f"form: {spec['form_reason']}")
-        if spec.data.get("integration_reason"):
-            print(f"time: {spec['integration_reason']}")
-        print(f"mesh: {spec['mesh_reason']}")
-        if spec.data.get("force_mesh_error"):
-            print(f"forces: {spec['force_mesh_error']['reason']}")
-        if spec.data.get("gravity_reason"):
-            print(f"weight: {spec['gravity_reason']}")
-        if spec.data.get("grid_level"):
-            print(f"grid mesh: {spec['grid_mesh_reason']}")
-        print(f"step: {spec['dt_reason']}")
+        # each choice with its reason, wrapped to the summary's width (a reason is a paragraph)
+        for head, key in (("form", "form_reason"), ("time", "integration_reason"), ("mesh", "mesh_reason"),
+                          ("forces", None), ("weight", "gravity_reason"), ("grid mesh", "grid_mesh_reason"),
+                          ("step", "dt_reason")):
+            text = (spec.data.get("force_mesh_error") or {}).get("reason") if key is None else spec.data.get(key)
+            if text and (key != "grid_mesh_reason" or spec.data.get("grid_level")):
+                print(_wrapped(f"{head}: {text}"))
         if spec.chunks is not None and spec.chunks.jobs is not None:    # planned now (a resume keeps the file's)
-            print(f"chunks: {spec.chunks.reason}")
+            print(_wrapped(f"chunks: {spec.chunks.reason}"))
     for w in spec["warnings"]:
         print(f"warning: {w}", file=sys.stderr)
     if not args.no_design_check:
@@ -256,7 +262,7 @@ def _cmd_run(args) -> int:
               + f", JIT warm-up {summary['jit_seconds']:.1f} s"
               + (" (resumed)" if summary["resumed"] else ""))
         if spec.n_points() > 1:
-            print(fit_table(out), flush=True)
+            print(run_summary(out), flush=True)
     if spec.n_points() == 1:       # a prediction: the positions to expect, as a marker file
         csv = _prediction(out, args.silent)
         if csv is None:
@@ -267,6 +273,10 @@ def _cmd_run(args) -> int:
         return 5
     if not args.silent:
         print(f"\nwrote {out} and {png}")
+        if not args.quiet:
+            print(f"next: python run_sweep.py table {out}   (every fit: grid and refined rows, method errors, "
+                  f"refinement, per-frame errors)\n      python run_sweep.py verdict {out}   (marker by marker: "
+                  f"reproduced or not)\n      python run_sweep.py analyze {out}   (what the data identify)")
     return 0
 
 
@@ -398,7 +408,7 @@ def cmd_analyze(args) -> int:
 
     try:
         rep = analyze(args.results, args.out, n_base=args.n_base, n_trajectories=args.trajectories,
-                      target=args.target)
+                      target=args.target, quiet=False)
     except AnalysisError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2

@@ -150,7 +150,7 @@ def write_gallery(folder, work=None, dpi=90) -> Path:
         folder.mkdir(parents=True, exist_ok=True)
         for old in folder.glob("*.png"):
             old.unlink()
-        page = [f"# Gallery: every figure the commands write", "",
+        page = ["# Gallery: every figure the commands write", "",
                 "Drawn from small, fast sweeps (coarse meshes, a few grid points each) by the commands' own "
                 "functions; the figures of a real sweep look the same with more detail. Regenerate this page "
                 "and its images with", "", f"    python -m sweep.gallery {folder.as_posix()}", "",

@@ -257,6 +257,72 @@ def test_ctrl_c_at_any_moment_stops_with_the_resume_line_and_nothing_else(tmp_pa
             os.kill(pid, signal.SIGKILL)
 
 
+def _on_a_terminal(argv, cols=140, timeout=300) -> str:
+    """Run ``argv`` with a pseudo-terminal as its standard output and error (``cols`` wide):
+    what a user at a terminal sees, carriage returns and all."""
+    import fcntl
+    import pty
+    import struct
+    import termios
+
+    master, slave = pty.openpty()
+    fcntl.ioctl(slave, termios.TIOCSWINSZ, struct.pack("HHHH", 50, cols, 0, 0))
+    proc = subprocess.Popen(argv, stdout=slave, stderr=slave, stdin=subprocess.DEVNULL, close_fds=True)
+    os.close(slave)
+    chunks = []
+    deadline = time.time() + timeout
+    while time.time() < deadline:
+        try:
+            data = os.read(master, 65536)
+        except OSError:            # the child closed the terminal
+            break
+        if not data:
+            break
+        chunks.append(data)
+    proc.wait(timeout=30)
+    os.close(master)
+    assert proc.returncode == 0, b"".join(chunks)[-3000:]
+    return b"".join(chunks).decode(errors="replace")
+
+
+def _bars(text) -> dict:
+    """{phase: its last drawn state} of the progress bars in a terminal's output."""
+    out = {}
+    for piece in re.split(r"[\r\n]", re.sub(r"\x1b\[[0-9;]*[A-Za-z]", "", text)):
+        m = re.match(r"(\S+(?: \S+)?) +\d+%\|", piece)
+        if m:
+            out[m.group(1)] = piece
+    return out
+
+
+@pytest.mark.slow
+def test_every_phase_shows_progress_on_a_terminal_and_none_in_a_log(tmp_path):
+    """Set-up checks, grid, refinement and intervals each draw one bar in one format (phase in
+    words, count of its total, time spent and left) on a terminal; the analysis its Sobol,
+    Morris and Jacobian runs. Output that is not a terminal (an overnight log) gets no bar."""
+    spec = _write(tmp_path, dict(SMALL, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 5},
+                                                  nu=[0.3, 0.35, 0.4])))
+    out = tmp_path / "r.h5"
+    seen = _on_a_terminal([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "-o", str(out), "-j", "1"])
+    bars = _bars(seen)
+    for phase, unit in (("set-up", "checks"), ("grid", "pt"), ("refinement", "fits"), ("intervals", "fits")):
+        assert phase in bars, (phase, list(bars))
+        last = bars[phase]
+        assert re.search(rf"100%\|.*\| (\d+)/\1 {unit} \[.* spent, .* left", last), last
+    assert "best fits" in seen and "next: python run_sweep.py table" in seen     # the summary's end
+    # the summary fits a screen: no line of it wider than 120 characters (but for its paths)
+    summary = [ln for ln in seen[seen.index("best fits"):].splitlines() if str(tmp_path) not in ln]
+    assert max(len(ln) for ln in summary) <= 120, summary
+    assert len(summary) <= 40, summary
+    log = cli("run", spec, "-o", tmp_path / "log.h5", "-j", "1")
+    assert log.returncode == 0 and "\r" not in log.stderr and "%|" not in log.stderr, log.stderr[-500:]
+    shown = _on_a_terminal([sys.executable, str(ROOT / "run_sweep.py"), "analyze", str(out), "--n-base", "16",
+                            "--trajectories", "4", "-o", str(tmp_path / "an")])
+    bars = _bars(shown)
+    for phase in ("Sobol", "Morris", "Jacobians"):
+        assert phase in bars and re.search(r"100%\|.*\| (\d+)/\1 runs", bars[phase]), (phase, list(bars))
+
+
 @pytest.mark.slow
 def test_analyze_names_its_target_and_refuses_an_unknown_one(tmp_path):
     spec = tmp_path / "s.json"

@@ -14,6 +14,7 @@ singular values and the parameter combinations they belong to.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -26,6 +27,7 @@ from matplotlib.figure import Figure
 from sweep.engine.evaluate import STATUS_OK, rms_max
 from sweep.engine.objective import (LOG_PARAMETERS, ParameterSpace, central_jacobian, evaluate,
                                     target_columns)
+from sweep.engine.progress import bar as progress_bar
 from sweep.engine.spec import SpecError, restore_spec
 from sweep.engine.storage import open_finished, read_guard
 from sweep.plots import FLAG, save_figure, set_titles, styled, write_guard
@@ -145,6 +147,19 @@ class SweepFunction:
                               for c in self.cols for ax in "xy"] + [name for _, _, name in self.force_at]
                              + [f"fit error RMS, {space.target} (mm)"])
 
+    #: the progress bar the evaluations count into (:meth:`shown`), or None
+    bar = None
+
+    @contextlib.contextmanager
+    def shown(self, phase: str, total: int, quiet: bool = False):
+        """Count this function's evaluations into one phase's progress bar while in the block."""
+        with progress_bar(phase, total, "runs", quiet) as b:
+            self.bar = b
+            try:
+                yield b
+            finally:
+                self.bar = None
+
     def _run(self, X, chunk, fill):
         X = np.atleast_2d(X)
         out = None
@@ -153,6 +168,8 @@ class SweepFunction:
             Y = fill(ev)
             Y[~ev.ok] = np.nan
             out = Y if out is None else np.vstack([out, Y])
+            if self.bar is not None:
+                self.bar.update(len(Y))
         return out
 
     def __call__(self, X, chunk=256):
@@ -403,13 +420,13 @@ def morris_figure(mor, names, outputs) -> Figure:
 
 
 # --------------------------------------------------------------------------- the command
-def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=None) -> dict:
+def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=None, quiet=True) -> dict:
     """Sensitivity around a target's best refined fit (default: 'joint', as ``verdict``, or the
     file's only target), written to ``out_dir`` (default ``<file>_analysis/``): report.md,
     sobol.png, morris.png, profiles.png, analysis.h5. For 'joint' each trial keeps its own fitted
     load offset, held fixed. Returns the report's numbers (:func:`sensitivity`'s ``rep``)."""
     path = Path(path)
-    res = sensitivity(path, n_base, n_trajectories, seed, target)
+    res = sensitivity(path, n_base, n_trajectories, seed, target, quiet=quiet)
     out_dir = Path(out_dir) if out_dir else path.with_name(path.stem + "_analysis")
     with write_guard(out_dir, AnalysisError):
         out_dir.mkdir(parents=True, exist_ok=True)
@@ -420,7 +437,7 @@ def analyze(path, out_dir=None, n_base=256, n_trajectories=20, seed=0, target=No
     return res["rep"]
 
 
-def sensitivity(path, n_base=256, n_trajectories=20, seed=0, target=None) -> dict:
+def sensitivity(path, n_base=256, n_trajectories=20, seed=0, target=None, quiet=True) -> dict:
     """The numbers of :func:`analyze`, computed and not written: {rep (the report's numbers, JSON
     ready), sobol, morris (SALib's indices), J (outputs x parameters), s, Vt (the SVD of the
     residual Jacobian), names, outputs, profiles (:func:`profile_grid`), scene}."""
@@ -464,13 +481,18 @@ def sensitivity(path, n_base=256, n_trajectories=20, seed=0, target=None) -> dic
     model = SweepFunction(spec, space)
     bounds = model.bounds
     problem = dict(num_vars=len(names), names=names, bounds=bounds)
-    sob = sobol_indices(model, problem, n_base, seed)
-    mor = morris_screening(model, problem, n_trajectories, seed)
+    D = len(names)
+    with model.shown("Sobol", n_base * (D + 2), quiet):
+        sob = sobol_indices(model, problem, n_base, seed)
+    with model.shown("Morris", n_trajectories * (D + 1), quiet):
+        mor = morris_screening(model, problem, n_trajectories, seed)
     lo, hi = space.scaled_bounds()
     x0 = np.clip(space.scaled(base), lo, hi)
-    J, agree = local_jacobian(model, x0)
-    # what the data identify: the Jacobian of every compared reading (all trials and frames)
-    Jr, agree_r = central_jacobian(model.residuals, x0, 1e-3 * space.span(), check=True)
+    with model.shown("Jacobians", 8 * D, quiet) as b:
+        J, agree = local_jacobian(model, x0)
+        # what the data identify: the Jacobian of every compared reading (all trials and frames)
+        Jr, agree_r = central_jacobian(model.residuals, x0, 1e-3 * space.span(), check=True)
+        b.total = max(b.total, b.n)
     U, s, Vt = np.linalg.svd(Jr, full_matrices=False)
     from .compare import reading_sigma
 
@@ -538,17 +560,20 @@ def _write(out_dir, res):
         comb = ", ".join(f"{Vt[k, i]:+.2f} {names[i]}" for i in range(len(names)))
         lines.append(f"- sigma_{k + 1} = {sv:.3g}: {comb}")
     ratio = s[0] / s[-1] if s[-1] > 0 else np.inf
+    ident = identified_parameters(Vt, s)
+    # a parameter along an unidentified direction has no standard error (the pseudo-inverse's
+    # was round-off, "E +/- 1.48e-16"): it is named so, not given a number
+    ses = ", ".join(f"{n} +/- {e:.3g}" if ident[i] else f"{n} not identified"
+                    for i, (n, e) in enumerate(zip(names, rep["standard_errors"])))
     lines += ["", f"Condition number sigma_1 / sigma_min = {ratio:.3g}: combinations with small singular values "
               "move the markers little and are poorly identified by this data.", "",
               f"Gauss-Newton standard errors (reading-step error {rep['sigma_mm']:.3f} mm, rank {rep['jacobian_rank']} of "
               f"{len(names)}; directions outside the rank are unidentified, not small): "
-              + ", ".join(f"{n} +/- {e:.3g}" for n, e in zip(names, rep["standard_errors"]))
-              + " (scaled units: log10 for moduli and viscosities).", "",
+              + ses + " (scaled units: log10 for moduli and viscosities).", "",
               "![profiles](profiles.png) — grid profile likelihoods over parameter pairs (other axes "
               f"minimized out; the stored per-point errors of target `{rep['profile_target']}`), delta "
               "chi-square contours at 2.30 / 6.18.", "",
               "## What the data identify", ""]
-    ident = identified_parameters(Vt, s)
     se = rep["standard_errors"]
     for i, n in enumerate(names):
         lines.append(f"- {n}: " + (f"identified, +/- {se[i]:.3g} (Gauss-Newton)" if ident[i] else

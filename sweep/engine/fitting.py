@@ -247,59 +247,84 @@ def refine(path, spec, quiet=True, stop=None):
     :data:`STATUS_KEPT_START`). Stored per start: status, evaluations, Jacobians and the final
     projected gradient.
     """
-    axes = spec.axes()
-    names = list(axes)
+    from .progress import bar
+
     starts = spec["refine"]["starts"]
     out = {}
-    for target in targets_of(spec):
-        with h5py.File(path, "r") as f:
-            g = f[f"best/{target}"]
-            n_rows = int(np.sum(g["rms_mm"][:] == g["rms_mm"][:]))
-            rows = [_row_params(g, names, r) for r in range(min(starts, n_rows))]
-            start_idx = g["index"][:min(starts, n_rows)]
-        results = [_refine_start(spec, target, p0, stop) | dict(start=start_idx[r]) for r, p0 in enumerate(rows)]
-        multi = target == "joint"
-        with h5py.File(path, "r+") as f:
-            g = f[f"refined/{target}"]
-            for r, res in enumerate(results):
-                g["rms_mm"][r] = res["rms"]
-                g["max_mm"][r] = res["mx"]
-                g["nfev"][r] = res["nfev"]
-                g["njev"][r] = res["njev"]
-                g["status"][r] = res["status"]
-                g["optimality"][r] = res["grad"]
-                g["start_index"][r] = res["start"]
-                g["marker_error_mm"][r] = res["err"]
-                g["displacement_mm"][r] = res["disp"]
-                if "force" in res and "force_N" in g:
-                    g["force_N"][r] = res["force"]
-                    for nm in ("marker_rms_mm", "force_rms_N", "chi2"):
-                        g[nm][r] = res[nm]
-                for n in names:
-                    v = res["pts"][n]
-                    if multi and n == "offset_mm":
-                        g[n][r] = v
-                    else:
-                        g[n][r] = v[0].encode() if isinstance(v[0], str) else v[0]
-                g["on_edge"][r] = edge_vector(axes, _row_params(g, names, r))
-            f.flush()
-        if results:
-            best = min(results, key=lambda d: d["rms"] if spec["metric"] == "rms" else d["mx"])
-            out[target] = dict(rms_mm=best["rms"], max_mm=best["mx"], status=best["status"],
-                               params={n: (_decode(best["pts"][n][0]) if not (multi and n == "offset_mm")
-                                           else best["pts"][n].tolist()) for n in names})
+    with h5py.File(path, "r") as f:
+        n_fits = {t: min(starts, int(np.sum(~np.isnan(f[f"best/{t}/rms_mm"][:])))) for t in targets_of(spec)}
+    shown = bar("refinement", sum(n_fits.values()), "fits", quiet)
+    try:
+        for target in targets_of(spec):
+            _refine_target(path, spec, target, n_fits[target], stop, shown, out)
+    finally:
+        shown.close()
     return out
 
 
-def _refine_start(spec, target, p0, stop) -> dict:
-    """One refinement of ``target`` from the grid point ``p0`` (physical values by name)."""
+def _refine_target(path, spec, target, n_fits, stop, shown, out) -> None:
+    """:func:`refine` of one target: its ``n_fits`` best grid points refined, written, and its
+    best refined fit put into ``out``; ``shown``: the refinement's progress bar."""
+    axes = spec.axes()
+    names = list(axes)
+    with h5py.File(path, "r") as f:
+        g = f[f"best/{target}"]
+        rows = [_row_params(g, names, r) for r in range(n_fits)]
+        start_idx = g["index"][:n_fits]
+    results = []
+    for r, p0 in enumerate(rows):
+        shown.set_postfix_str(f"{target} from grid fit {r + 1}", refresh=True)
+        results.append(_refine_start(spec, target, p0, stop,
+                                     lambda n: shown.set_postfix_str(f"{target} from grid fit {r + 1}, "
+                                                                     f"{n} points simulated")) | dict(start=start_idx[r]))
+        shown.update(1)
+    multi = target == "joint"
+    with h5py.File(path, "r+") as f:
+        g = f[f"refined/{target}"]
+        for r, res in enumerate(results):
+            g["rms_mm"][r] = res["rms"]
+            g["max_mm"][r] = res["mx"]
+            g["nfev"][r] = res["nfev"]
+            g["njev"][r] = res["njev"]
+            g["status"][r] = res["status"]
+            g["optimality"][r] = res["grad"]
+            g["start_index"][r] = res["start"]
+            g["marker_error_mm"][r] = res["err"]
+            g["displacement_mm"][r] = res["disp"]
+            if "force" in res and "force_N" in g:
+                g["force_N"][r] = res["force"]
+                for nm in ("marker_rms_mm", "force_rms_N", "chi2"):
+                    g[nm][r] = res[nm]
+            for n in names:
+                v = res["pts"][n]
+                if multi and n == "offset_mm":
+                    g[n][r] = v
+                else:
+                    g[n][r] = v[0].encode() if isinstance(v[0], str) else v[0]
+            g["on_edge"][r] = edge_vector(axes, _row_params(g, names, r))
+        f.flush()
+    if results:
+        best = min(results, key=lambda d: d["rms"] if spec["metric"] == "rms" else d["mx"])
+        out[target] = dict(rms_mm=best["rms"], max_mm=best["mx"], status=best["status"],
+                           params={n: (_decode(best["pts"][n][0]) if not (multi and n == "offset_mm")
+                                       else best["pts"][n].tolist()) for n in names})
+
+
+def _refine_start(spec, target, p0, stop, note=None) -> dict:
+    """One refinement of ``target`` from the grid point ``p0`` (physical values by name);
+    ``note(n)``: told the number of evaluations so far (the progress display)."""
     maxfev = spec["refine"]["maxfev"]
     space = ParameterSpace.of_grid(spec.axes(), target, spec["trials"], start=p0)
     x0 = space.scaled(p0)
 
+    count = [0]
+
     def simulate_rows(X):
         if stop is not None and stop.requested:      # Ctrl-C: stop at this evaluation
             raise KeyboardInterrupt
+        count[0] += len(np.atleast_2d(X))
+        if note is not None:
+            note(count[0])
         return evaluate(space, spec, X)
 
     def filled(R):            # a point the engine refuses (unstable, rejected) is a step to reject
@@ -389,7 +414,7 @@ INTERVAL_MEANING = dict(
 )
 
 
-def fit_intervals(path, spec, stop=None) -> dict:
+def fit_intervals(path, spec, stop=None, quiet=True) -> dict:
     """Write the 95 % intervals and correlations of every target's reported fits (its best grid
     point, row 0 of ``/best/<target>``, and its best refined fit) into an ``interval`` group
     beside them (:data:`INTERVAL_MEANING`); return {target: {'grid' | 'refined': FitInterval}}.
@@ -398,43 +423,55 @@ def fit_intervals(path, spec, stop=None) -> dict:
     :class:`~sweep.engine.objective.ParameterSpace` (the grid's swept continuous parameters,
     per-trial offsets for ``joint``). Metric 'max' is not a least-squares fit: no interval,
     with the reason stored. Rerunning replaces the groups (a resumed finalisation)."""
+    from .progress import bar
+
+    out = {}
+    with h5py.File(path, "r") as f:
+        total = sum(np.isfinite(f[f"{k}/{t}/rms_mm"][:]).any() for t in targets_of(spec) for k in ("best", "refined"))
+    with bar("intervals", int(total), "fits", quiet) as shown:
+        for target in targets_of(spec):
+            _target_intervals(path, spec, target, stop, shown, out)
+    return out
+
+
+def _target_intervals(path, spec, target, stop, shown, out) -> None:
+    """:func:`fit_intervals` of one target's grid and refined fits (``shown``: the progress bar)."""
     from .intervals import FitInterval, fit_interval
 
     axes = spec.axes()
     names = list(axes)
-    out = {}
-    for target in targets_of(spec):
-        todo = []
-        with h5py.File(path, "r") as f:
-            for kind in ("grid", "refined"):
-                g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
-                rms = g["rms_mm"][:]
-                if not np.isfinite(rms).any():
-                    continue
-                r = 0 if kind == "grid" else int(np.nanargmin(rms))
-                todo.append((kind, r, _row_params(g, names, r)))
-        res = {}
-        for kind, r, p in todo:
-            if stop is not None and stop.requested:
-                raise KeyboardInterrupt
-            space = ParameterSpace.of_grid(axes, target, spec["trials"], start=p, scale="ln")
-            if spec["metric"] != "rms":
+    todo = []
+    with h5py.File(path, "r") as f:
+        for kind in ("grid", "refined"):
+            g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
+            rms = g["rms_mm"][:]
+            if not np.isfinite(rms).any():
+                continue
+            r = 0 if kind == "grid" else int(np.nanargmin(rms))
+            todo.append((kind, r, _row_params(g, names, r)))
+    res = {}
+    for kind, r, p in todo:
+        if stop is not None and stop.requested:
+            raise KeyboardInterrupt
+        space = ParameterSpace.of_grid(axes, target, spec["trials"], start=p, scale="ln")
+        if spec["metric"] != "rms":
+            fi = FitInterval(tuple(space.names), tuple(space.log), np.full(space.size, np.nan),
+                             reason="metric 'max' is not a least-squares fit: no Gauss-Newton interval")
+        else:
+            try:
+                fi = fit_interval(space, spec, p)
+            except Exception as exc:      # noqa: BLE001 - an interval that fails must not keep the file unsealed
                 fi = FitInterval(tuple(space.names), tuple(space.log), np.full(space.size, np.nan),
-                                 reason="metric 'max' is not a least-squares fit: no Gauss-Newton interval")
-            else:
-                try:
-                    fi = fit_interval(space, spec, p)
-                except Exception as exc:      # noqa: BLE001 - an interval that fails must not keep the file unsealed
-                    fi = FitInterval(tuple(space.names), tuple(space.log), np.full(space.size, np.nan),
-                                     reason=f"not computed: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}")
-            res[kind] = (r, fi)
-        with h5py.File(path, "r+") as f:
-            for kind, (r, fi) in res.items():
-                g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
-                _write_interval(g, r, fi)
-            f.flush()
-        out[target] = {k: fi for k, (_, fi) in res.items()}
-    return out
+                                 reason=f"not computed: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}")
+        res[kind] = (r, fi)
+        shown.set_postfix_str(f"{target} {kind}", refresh=False)
+        shown.update(1)
+    with h5py.File(path, "r+") as f:
+        for kind, (r, fi) in res.items():
+            g = f[f"best/{target}"] if kind == "grid" else f[f"refined/{target}"]
+            _write_interval(g, r, fi)
+        f.flush()
+    out[target] = {k: fi for k, (_, fi) in res.items()}
 
 
 def _write_interval(g, row: int, fi) -> None:
@@ -474,7 +511,7 @@ def finalize(path, spec, quiet=False, do_refine=True, stop=None) -> dict:
     refined = refine(path, spec, quiet=quiet, stop=stop) if do_refine and spec["refine"]["starts"] > 0 else {}
     if stop is not None and stop.requested:
         raise KeyboardInterrupt
-    intervals = fit_intervals(path, spec, stop=stop)
+    intervals = fit_intervals(path, spec, stop=stop, quiet=quiet)
     with h5py.File(path, "r+") as f:
         seal(f)
     return dict(best=best, refined=refined, intervals=intervals)
@@ -877,3 +914,97 @@ def grid_edges(path, target: str, rel: float = EDGE_REL) -> list:
         r = int(np.nanargmin(rms))
         axes = spec["grid_values"]
         return edges(axes, {n: g[n][r] for n in axes if not isinstance(axes[n][0], str)}, rel)
+
+
+#: the end-of-run summary's line width (characters)
+SUMMARY_WIDTH = 120
+
+
+def run_summary(path, width: int = SUMMARY_WIDTH) -> str:
+    """The end of a run on one screen: each target's best fit (refined where there is one)
+    with its misfit, units and 95 % intervals (``not identified`` where the data do not fix a
+    parameter), how many fits sit on a grid edge, the largest method errors, and the
+    published comparison where the scene has one. The whole table: :func:`fit_table`."""
+    from .storage import ResultFileError, read_guard
+
+    with read_guard(path, ResultFileError, "its best fits, markers or stored spec"):
+        return _run_summary(path, width)
+
+
+def _run_summary(path, width) -> str:
+    import textwrap
+
+    def wrap(text, indent="      "):
+        return textwrap.fill(text, width=width, subsequent_indent=indent, break_on_hyphens=False)
+
+    lines = []
+    with h5py.File(path, "r") as f:
+        spec_raw = json.loads(f.attrs["spec_json"])
+        axes = spec_raw["grid_values"]
+        scene = scene_model(spec_raw["scene_source"])
+        units = dict({h.name: h.unit for h in scene.hypotheses}, nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s",
+                     offset_mm="mm")
+        forced = "forces" in f
+        n_edge = 0
+        lines.append("best fits (refined where refined; 95 % intervals; 'not identified': the data do not fix it):")
+        for target in f["best"]:
+            kind = "refined" if target in f["refined"] and np.isfinite(f[f"refined/{target}/rms_mm"][:]).any() \
+                else "grid"
+            g = f[f"refined/{target}"] if kind == "refined" else f[f"best/{target}"]
+            if not np.isfinite(g["rms_mm"][:]).any():
+                continue
+            r = int(np.nanargmin(g["rms_mm"][:])) if kind == "refined" else 0
+            misfit = (f"misfit {g['rms_mm'][r]:.3g} (markers {g['marker_rms_mm'][r]:.3g} mm, forces "
+                      f"{g['force_rms_N'][r]:.3g} N)" if forced and "chi2" in g else f"RMS {g['rms_mm'][r]:.3f} mm")
+            vals = {}
+            for n in axes:
+                v = g[n][r]
+                vals[n] = v.decode() if isinstance(v, bytes) else (v if np.ndim(v) else float(v))
+            n_edge += bool(edges(axes, vals))
+            d = read_interval(g)
+            parts = []
+            if d is not None and not d["reason"]:
+                names, log = interval_labels(d["parameters"], spec_raw.get("trials", [])), d["log"].astype(bool)
+                parts = [_interval_text(n, i, d, log[i], units.get(_axis_name(n), ""), axes)
+                         for i, n in enumerate(names) if d["identified"][i]]
+                unident = [n for i, n in enumerate(names) if not d["identified"][i]]
+                if unident:
+                    parts.append("not identified: " + ", ".join(dict.fromkeys(unident)))
+                shown = {_axis_name(n) for n in names}
+            else:
+                shown = set()
+            # what the interval does not cover: categorical and held values, at the fit
+            for n, v in vals.items():
+                if n in shown or len(axes[n]) < 2 and n not in ("E", "nu"):
+                    continue
+                if isinstance(v, str):
+                    parts.append(f"{n} {v}")
+                elif np.ndim(v):
+                    parts.append(f"{n} [{', '.join(f'{x:.2f}' for x in v)}] {units.get(n, '')}".rstrip())
+                else:
+                    parts.append(_show(n, float(v), units.get(n, "")).replace("=", " "))
+            lines.append(wrap(f"  {target:<18} {kind:<7} {misfit}: " + "; ".join(parts)))
+        if n_edge:
+            lines.append(f"  ({n_edge} of these on a grid edge: `table` names the axis to widen)")
+        from .storage import target_words
+
+        lines.append(wrap("targets: " + "; ".join(f"{t}: {target_words(t, scene)}" for t in f["best"]), "  "))
+        c = over_budget_counts(f, spec_raw)
+        errs = []
+        for k, what in (("mesh", "mesh"), ("time", "time step")):
+            n_above, largest, n_est, b = c[k]
+            if n_est:
+                errs.append(f"{what} <= {largest:.2g} mm (budget {b:g} mm" + (f", {n_above} points above)"
+                                                                               if n_above else ")"))
+            else:
+                errs.append(f"{what} not estimated")
+        lines.append(wrap("method errors at the markers: " + ", ".join(errs), "  "))
+        pub = scene.scene.published
+        if pub is not None and pub["target"] in f["refined"]:
+            gr = f[f"refined/{pub['target']}"]
+            if np.isfinite(gr["rms_mm"][:]).any():
+                rep, tr, ms = pub["errors"], pub["trial"], pub["markers"]
+                paper = float(np.sqrt(np.mean(np.square([rep[(tr, m)] for m in ms]))))
+                lines.append(f"published comparison (trial {tr}, markers {', '.join(map(str, ms))}): RMS "
+                             f"{paper:.2f} mm published, {np.nanmin(gr['rms_mm'][:]):.2f} mm here")
+    return "\n".join(lines)

@@ -21,9 +21,8 @@ from typing import NamedTuple
 
 import h5py
 import joblib
-from tqdm import tqdm
 
-from . import EngineWarning, fidelity, filelock, interrupt_pending, orphans, storage, swallowed_interrupts
+from . import EngineWarning, fidelity, filelock, interrupt_pending, orphans, progress, storage, swallowed_interrupts
 from .choices import plan_chunks
 from .evaluate import compared_mask, evaluate_points, force_misfit, marker_errors, warm_jit
 from .model import scene_model
@@ -268,7 +267,7 @@ def _budget_mesh_pass(spec, f, row_names, stack, ensure_backend, opts: RunOption
             if todo.size == 0:
                 break
             if bar is None:
-                bar = tqdm(total=int(todo.size), unit="pt", disable=quiet, desc="budget mesh", smoothing=0.05)
+                bar = progress.bar("budget mesh", int(todo.size), "pt", quiet)
             else:
                 bar.total += int(todo.size)
                 bar.refresh()
@@ -492,8 +491,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
     jit_s = warm_jit()
     run = uuid.uuid4().hex          # this run's identity: its workers cross-check each problem once
     t0 = time.perf_counter()
-    bar = tqdm(total=P, initial=P - sum(min(cs, P - c * cs) for c in todo), unit="pt", disable=quiet,
-               desc=spec["name"][:40], smoothing=0.05)
+    bar = progress.bar("grid", P, "pt", quiet, initial=P - sum(min(cs, P - c * cs) for c in todo))
 
     entered = []
 

@@ -477,7 +477,21 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
         notes=list(sdef.markers.notes) + locking_warnings(scene, values, fixed)))
 
 
-def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
+#: the set-up checks :func:`plan` may make (mesh, form, time integration, step, grid mesh, force
+#: mesh, weight, chunks): its progress bar's length
+PLAN_CHECKS = 8
+
+
+def plan(inp: SweepInput, jobs: int | None = None, quiet: bool = True) -> SweepSpec:
+    """:func:`_plan`, with its checks shown as the command's ``set-up`` progress (on a terminal,
+    unless ``quiet``; :mod:`sweep.engine.progress`)."""
+    from .progress import Steps
+
+    with Steps("set-up", PLAN_CHECKS, quiet) as steps:
+        return _plan(inp, jobs, steps)
+
+
+def _plan(inp: SweepInput, jobs, steps) -> SweepSpec:
     """The sweep's plan: the mesh level (by its measured marker error), the form (inertia or
     not) and the RK4 step (by its measured time error), each with its reason and estimate, on
     top of a read spec; with ``jobs``, also the run's chunks for that many workers (by the
@@ -500,6 +514,7 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
         mesh_reason = (f"set by the spec: its discretization error is not estimated (leave "
                        f"{', '.join(scene.mesh_keys)} to the engine for a checked choice)")
     else:
+        steps.start("mesh check")
         try:
             level, mesh_reason, mesh_estimate = _choose_mesh(scene, setups, values, model, d["mesh_budget_mm"])
         except ValueError as exc:
@@ -508,6 +523,7 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
             fixed = dict(fixed, **scene.level_hyp(level))
             setups = [(dict(fx, **scene.level_hyp(level)), m, who) for fx, m, who in setups]
     if form == "auto":
+        steps.start("form check")
         try:
             forms = [choose_form(scene, model, values, fx, m, max_steps, dt_fraction) for fx, m, _ in setups]
         except ValueError as exc:
@@ -515,6 +531,7 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
         form, form_reason = next((f for f in forms if f[0] == "dynamic"), forms[0])
     else:
         form_reason = "set by the spec"
+    steps.start("time integration")
     try:
         integs = [choose_integration(scene, model, form, fx, values, d["time_integration"]) for fx, _, _ in setups]
     except ValueError as exc:
@@ -532,25 +549,29 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
         dt_reason = (f"RK4 step {dt_fraction:g} x its stability limit (half-octave ladder), set by the spec "
                      "(time_error_mm = false): its time error is not estimated")
     else:
+        steps.start("time-step check")
         try:
-            steps = [choose_time_step(scene, model, form, values, fx, m, max_steps, dt_fraction, time_budget)
+            picks = [choose_time_step(scene, model, form, values, fx, m, max_steps, dt_fraction, time_budget)
                      for fx, m, _ in setups]
         except ValueError as exc:
             raise SpecError(f"hypotheses: the time-step check failed: {exc}") from exc
-        k = min(range(len(steps)), key=lambda i: steps[i][0])         # the smallest step any set-up needs
-        step_fraction, dt_reason, time_estimate = steps[k]
+        k = min(range(len(picks)), key=lambda i: picks[i][0])         # the smallest step any set-up needs
+        step_fraction, dt_reason, time_estimate = picks[k]
         if len(setups) > 1:
             dt_reason += f" (the smallest any trial's set-up needs: {setups[k][2]})"
     asked = d["grid_mesh"]
     if len(setups) > 1 and asked == "coarse":
         raise SpecError("grid_mesh: 'coarse' is not available where the scene's trials fix their own set-up "
                         "([trials.N]); leave it 'auto' (the budget mesh) or 'budget'")
+    steps.start("grid mesh")
     try:
         grid_mesh = choose_grid_mesh(scene, model, values, setups[0][0], setups[0][1],
                                      "budget" if len(setups) > 1 else asked, mesh_estimate,
                                      integ.rk4_needed, time_budget is not None)
     except ValueError as exc:
         raise SpecError(str(exc)) from None
+    if scene.forces is not None:
+        steps.start("force mesh check")
     try:
         force_error = force_mesh_error(scene, setups, values, tuple(scene.level_hyp(
             [fixed[k] for k in scene.mesh_keys]).values()) if all(k in fixed for k in scene.mesh_keys) else None)
@@ -576,7 +597,10 @@ def plan(inp: SweepInput, jobs: int | None = None) -> SweepSpec:
                 warnings=list(d["notes"]) + scale_warnings(scene, model, form, values, setups[0][0], integ.cases)
                 + force_warnings(scene, setups[0][0], model))
     spec = SweepSpec(data, input_digest=inp.digest)
-    return spec if jobs is None else SweepSpec(data, inp.digest, plan_chunks(spec, jobs))
+    if jobs is None:
+        return spec
+    steps.start("chunks")
+    return SweepSpec(data, inp.digest, plan_chunks(spec, jobs))
 
 
 def _setups(inp: SweepInput, fixed: dict) -> list:

@@ -128,6 +128,21 @@ def targets_of(spec) -> list:
     return t
 
 
+def target_words(target: str, scene=None) -> str:
+    """What a ranking target fits, in words (the summary's and the table's legend)."""
+    if target.startswith("trial_"):
+        return f"trial {target[6:]} alone"
+    if target == "joint":
+        return "all trials, one material, each trial its own load offset"
+    if target == "joint_same_offset":
+        return "all trials, one material and one load offset"
+    pub = scene.scene.published if scene is not None else None
+    if pub is not None and target == pub["target"]:
+        return (f"the paper's comparison: trial {pub['trial']}, markers "
+                f"{', '.join(map(str, pub['markers']))} only")
+    return target
+
+
 def _filled(g, name, shape, dtype, fill):
     d = g.create_dataset(name, shape=shape, dtype=dtype, fillvalue=fill, track_times=False)
     n = shape[0] if shape else 0
