@@ -71,6 +71,13 @@ def default_result(spec_path) -> Path:
     return beside(spec_path, Path(spec_path).stem + ".h5")
 
 
+def warn(text: str) -> None:
+    """One ``warning:`` line on standard error; on a terminal wrapped to the summary's width
+    (a log keeps it on one line, for grep)."""
+    line = f"warning: {text}"
+    print(_wrapped(line) if sys.stderr.isatty() else line, file=sys.stderr)
+
+
 def _wrapped(text: str) -> str:
     """One of ``run``'s set-up lines wrapped to the summary's width, continuation lines indented."""
     import textwrap
@@ -106,7 +113,7 @@ def _design_line(spec, quiet, spec_path=None) -> None:
     command = "run_sweep.py design" + (f" {spec_path}" if spec_path else "")
     w = design.warning(d, command)
     if w is not None:
-        print(f"warning: {w}", file=sys.stderr)
+        warn(w)
     elif not quiet and not d.centre.reason:
         print(f"design: identifies all {len(d.names)} parameters the grid varies (expected 95 % intervals at the "
               f"grid's centre: {design.centre_words(d)}; {d.seconds:.1f} s, `{command}` for more)")
@@ -211,7 +218,7 @@ def _cmd_run(args) -> int:
         if spec.chunks is not None and spec.chunks.jobs is not None:    # planned now (a resume keeps the file's)
             print(_wrapped(f"chunks: {spec.chunks.reason}"))
     for w in spec["warnings"]:
-        print(f"warning: {w}", file=sys.stderr)
+        warn(w)
     if not args.no_design_check:
         _design_line(spec, args.quiet, args.spec)
     try:
@@ -345,7 +352,7 @@ def cmd_scenes(args) -> int:
         print(f"error: {exc}", file=sys.stderr)
         return 2
     for w in warnings:
-        print(f"warning: {w}", file=sys.stderr)
+        warn(w)
     return 0
 
 
@@ -606,7 +613,7 @@ def _engine_warnings_as_lines() -> None:
 
     def show(message, category, filename, lineno, file=None, line=None):
         if issubclass(category, EngineWarning):
-            print(f"warning: {message}", file=sys.stderr)
+            warn(message)
         else:
             default(message, category, filename, lineno, file, line)
 

@@ -33,7 +33,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
 from sweep.engine.evaluate import STATUS_OK, rms_max
-from sweep.engine.fitting import target_columns
+from sweep.engine.fitting import MATERIAL_UNITS, parameter_words, target_columns
 from sweep.engine.model import scene_model
 from sweep.engine.storage import open_finished, read_guard
 from sweep.plots import (FLAG, JOINT_FIT, MEASURED, MIN_FONT_PT, OWN_FIT, save_figure, series_style, set_titles,
@@ -158,7 +158,9 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
     with write_guard(out_dir, VerdictError):
         out_dir.mkdir(parents=True, exist_ok=True)
     rms_all = float(rms_max(err[:, cols].ravel())[0])
+    units = {h.name: h.unit for h in scene.hypotheses}
     rep = dict(file=str(path), scene=scene.name, target=target, rms=rms_all, params=params, fit_note=fit_note,
+               units=units,
                hypotheses=dict(spec["hypotheses"]),
                single_trial=len(scene.trials) == 1, sigma=sigma, resolution=res, labels=[labels[c] for c in cols], states=list(scene.state_names),
                measured=measured[:, cols], simulated=simulated[:, cols], residual=err[:, cols],
@@ -187,7 +189,8 @@ def _report(rep) -> str:
     over = rep["reach"] > H
     L = [f"# Marker by marker: {Path(rep['file']).name} (scene {rep['scene']}, target {rep['target']})", "",
          f"Fit shown: the {rep['fit_note']}; RMS over the target's markers {rep['rms']:.2f} mm; " + ", ".join(
-             f"{k} = {v if isinstance(v, (str, list)) else f'{v:.4g}'}" for k, v in rep["params"].items()) + ".", "",
+             parameter_words(k, v, rep.get("units", {}).get(k, MATERIAL_UNITS.get(k, "")))
+             for k, v in rep["params"].items()) + ".", "",
          f"Reading error sigma = {rep['sigma']:.2f} mm per component (the data's reading step); resolution "
          f"{rep['resolution']:g} mm. Classes: reproduced (residual <= 2 sigma = {2 * rep['sigma']:.2f} mm in "
          f"x and y), within resolution (<= {rep['resolution']:g} mm), not reproduced. 'Detectable': the measured "

@@ -524,6 +524,22 @@ def _show(name, v, unit):
     return f"{name}={v:.4g}" + (f" {unit}" if unit else "")
 
 
+#: the material parameters' units (a scene's hypotheses carry their own)
+MATERIAL_UNITS = dict(E="Pa", nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s", offset_mm="mm")
+
+
+def parameter_words(name, v, unit="") -> str:
+    """'E = 10.35 kPa', 'offset_mm = [-1.4, 2.13] mm', 'floor = sliding': a fitted value as a
+    reader takes it, 4 significant digits, with its unit (E in kPa)."""
+    if isinstance(v, bytes):
+        v = v.decode()
+    if isinstance(v, str):
+        return f"{name} = {v}"
+    if np.ndim(v):
+        return f"{name} = [{', '.join(f'{float(x):.3g}' for x in np.ravel(v))}]" + (f" {unit}" if unit else "")
+    return _show(name, float(v), unit).replace("=", " = ", 1)
+
+
 def edge_vector(axes: dict, params: dict) -> np.ndarray:
     """(n_params,) int8 in ``axes`` order: -1 / +1 where ``params`` sit on a lower / upper grid edge
     (:func:`sweep.engine.objective.edges`), 2 where per-trial offsets sit on both."""
@@ -720,8 +736,9 @@ def _fit_table(path) -> str:
                 unident = {n for n, ok in zip(d["parameters"], d["identified"]) if not ok} \
                     if d is not None and not d["reason"] else set()
                 lines.append(f"  {target} {kind}: " + ", ".join(
-                    f"{n} at its {side} edge {min(axes[n]) if side == 'lower' else max(axes[n]):g}"
-                    + (f" {units.get(n, '')}" if units.get(n) else "")
+                    f"{n} at its {side} edge "
+                    + _show(n, float(min(axes[n]) if side == 'lower' else max(axes[n])), units.get(n, "")).split(
+                        "=", 1)[1]
                     + (" (not identified by the data: a wider axis will not pin it)" if n in unident else
                        f" (extend it {'below' if side == 'lower' else 'above'})") for n, side in sides))
         scene = scene_model(spec_raw["scene_source"])
@@ -883,8 +900,9 @@ def _per_frame_lines(f, spec, scene):
         rms, kind = per_frame_rms(f, spec, scene, target)
         if rms is None:
             continue
-        if len(states) <= 8:
-            out.append(f"{target:<20} {kind:<8} " + ", ".join(f"{n} {v:.3f}" for n, v in zip(states, rms)))
+        if len(states) <= 8:      # a frame without a reading of the target's markers: '-', not nan
+            out.append(f"{target:<20} {kind:<8} " + ", ".join(f"{n} {v:.3f}" if np.isfinite(v) else f"{n} - (no reading)"
+                                                             for n, v in zip(states, rms)))
         else:
             k = int(np.nanargmax(rms))
             at = f"t = {times[k]:g} s in the data file"
