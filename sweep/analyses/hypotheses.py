@@ -41,6 +41,7 @@ from scipy.stats import f as f_dist
 from .compare import SIGMA_MM, fit_summary, rank, rank_files, read_spec, scene_sigmas, trial_scatter_sigma
 from sweep.engine.fitting import grid_edges
 from sweep.engine.objective import ParameterSpace, residuals
+from sweep.engine.progress import counted
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import SpecError, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
@@ -197,18 +198,17 @@ def compare_hypotheses(out_dir, jobs=2, quick=False) -> dict:
     best_load}. Computes only; :func:`write_report` reports it."""
     out_dir = Path(out_dir)
     files = {}
-    for load, hyp, extra in LOADS:
-        for pos, offsets in positions(quick):
-            spec = copy.deepcopy(base_spec(quick))
-            spec["name"] = _label(load, pos)
-            spec["hypotheses"].update(hyp)
-            spec["grid"].update(extra)
-            spec["grid"]["offset_mm"] = [float(o) for o in offsets]
-            path = _file(out_dir, load, pos)
-            spec = validate_spec(spec)
-            if not is_complete(path, spec):         # a finished file of this spec is reused as it is
-                run_sweep(spec, path, jobs=jobs, quiet=True)
-            files[(load, pos)] = path
+    for (load, hyp, extra), (pos, offsets) in counted(itertools.product(LOADS, positions(quick)), "sweeps", "sweeps"):
+        spec = copy.deepcopy(base_spec(quick))
+        spec["name"] = _label(load, pos)
+        spec["hypotheses"].update(hyp)
+        spec["grid"].update(extra)
+        spec["grid"]["offset_mm"] = [float(o) for o in offsets]
+        path = _file(out_dir, load, pos)
+        spec = validate_spec(spec)
+        if not is_complete(path, spec):         # a finished file of this spec is reused as it is
+            run_sweep(spec, path, jobs=jobs, quiet=True)
+        files[(load, pos)] = path
     sig_rep = trial_scatter_sigma()
     tables, tables_rep, offset_tests = {}, {}, {}
     for target in ("trial_1", "trial_2", "joint"):
@@ -522,7 +522,7 @@ def compare_spec_hypotheses(out_dir, jobs, quick, spec_path) -> dict:
                         "listing them in the spec's [grid] with one value, e.g. "
                         f"{names[0][0]} = [\"{names[0][1][0]}\"]")
     files, specs, skipped = {}, {}, {}
-    for combo in combos:
+    for combo in counted(combos, "sweeps", "sweeps"):
         label = _combo_label(combo)
         sp = copy.deepcopy(raw)
         sp["name"] = f"hypotheses: {label} ({raw.get('name', 'spec')})"

@@ -235,10 +235,10 @@ def run_identifiability(out_dir="results/identifiability", realizations=20, seed
 
 def study(realizations=20, seed=0, quiet=True) -> list:
     """:func:`study_design` of every design (the computing of :func:`run_identifiability`)."""
-    from tqdm import tqdm
+    from sweep.engine.progress import bar as progress_bar
 
     results = []
-    with tqdm(total=realizations * len(DESIGNS), desc="synthetic fits", unit="fit", disable=quiet) as bar:
+    with progress_bar("synthetic fits", realizations * len(DESIGNS), "fits", quiet) as bar:
         for d in DESIGNS:
             results.append(study_design(d, realizations=realizations, seed=seed, progress=bar))
     return results

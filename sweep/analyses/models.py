@@ -30,6 +30,7 @@ from matplotlib.figure import Figure
 
 from .compare import SIGMA_MM, rank_files, read_spec, scene_sigmas, trial_scatter_sigma
 from sweep.engine.objective import min_over_offsets
+from sweep.engine.progress import counted
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import DEFAULT_SPEC, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
@@ -144,7 +145,7 @@ def compare_models(out_dir, jobs=2, quick=False) -> dict:
     there) ranked per target, and cross-validated: {tables, tables_rep, cv, sigma_rep}."""
     out_dir = Path(out_dir)
     files = {}
-    for model, extra in MODELS:
+    for model, extra in counted(MODELS, "sweeps", "sweeps"):
         path = out_dir / f"{model}.h5"
         spec = validate_spec(model_spec(model, extra, quick))
         if not is_complete(path, spec):             # a finished file of this spec is reused as it is
@@ -263,7 +264,7 @@ def compare_spec_models(out_dir, jobs, quick, spec_path) -> dict:
     raw, base, user = read_spec(spec_path)
     scene = user.scene
     files, specs = {}, {}
-    for model, extra in MODELS:
+    for model, extra in counted(MODELS, "sweeps", "sweeps"):
         path = out_dir / f"{model}.h5"
         spec = validate_spec(spec_model_spec(raw, model, extra, quick), base_dir=base)
         if not is_complete(path, spec):             # a finished file of this spec is reused as it is

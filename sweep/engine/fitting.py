@@ -706,9 +706,16 @@ def _fit_table(path) -> str:
         for k, what in (("mesh", "mesh"), ("time", "time integration")):
             n_above, largest, n_est, b = c[k]
             if n_est:
+                planned = (spec_raw.get("mesh_estimate") or {}).get("error_mm") if k == "mesh" else None
+                # the plan's figure is the worst case over its check lattice, between and beyond the
+                # grid's points: it may exceed the budget where no point does ("no level met the
+                # budget (0.108 mm)" at planning, "largest 0.099" here): both are said
+                lattice = (f" (the plan's worst case over its check lattice, {planned:.3g} mm, is above it: "
+                           "the plan found no level within the budget there)"
+                           if planned is not None and np.isfinite(planned) and planned > b else "")
                 lines.append(f"  {what}: estimated on {n_est} of {c['n_ok']} {where}, largest {largest:.2g} mm; "
                              + (f"{n_above} above the {b:g} mm budget (their fits and sensitivities carry that "
-                                "error)" if n_above else f"none above the {b:g} mm budget"))
+                                "error)" if n_above else f"none above the {b:g} mm budget") + lattice)
             else:
                 lines.append(f"  {what}: not estimated for this sweep (see its {k if k == 'mesh' else 'dt'}_reason)")
         if fid is not None:

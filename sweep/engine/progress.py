@@ -47,3 +47,12 @@ class Steps:
             self._bar.update(max(self._bar.total - self._bar.n, 0))
         self._bar.close()
         return False
+
+
+def counted(items, phase: str, unit: str, quiet: bool = False):
+    """Iterate over ``items`` (a sequence), the phase's bar counting them (a study's sweeps)."""
+    items = list(items)
+    with bar(phase, len(items), unit, quiet) as b:
+        for x in items:
+            yield x
+            b.update(1)

@@ -65,10 +65,14 @@ def describe_scenes(paths=None) -> str:
                      + ", ".join(f"{sp['region']} {_show(sp['kind'])}" for sp in s.supports))
         lines.append("  loads: " + ("; ".join(_load_line(ld) for ld in s.loads) or "none"))
         if o.get("mesh_levels"):
-            lines.append("  mesh: chosen per sweep from the levels " + ", ".join(" x ".join(map(str, lv)) for lv in
-                                                                          o["mesh_levels"])
+            # the finest level is the error estimate's Richardson reference, never a sweep's mesh
+            # (sweep.engine.choices.choose_mesh)
+            names = [" x ".join(map(str, lv)) for lv in o["mesh_levels"]]
+            usable, ref = (names[:-1], f"{names[-1]} is only the reference its error is measured against; ") \
+                if len(names) > 1 else (names, "")
+            lines.append("  mesh: chosen per sweep from the levels " + ", ".join(usable)
                          + " (the coarsest within the sweep's marker error budget, by default a fifth of the reading step; "
-                         "a spec's mesh cells override)")
+                         f"{ref}a spec's mesh cells override)")
         else:
             lines.append(f"  mesh: {o['mesh_file']} as given")
         m = s.markers
