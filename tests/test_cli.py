@@ -171,6 +171,35 @@ def _session(psutil, sid):
     return out
 
 
+def _start_run(tmp_path, stderr):
+    """``run --jobs 2`` of 96 points in 6 chunks (workers started ahead of the grid), in a
+    session of its own (its workers and their trackers share it: :func:`_session`)."""
+    spec = _write(tmp_path, dict(SMALL, chunk_size=16, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 48})))
+    return subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out",
+                             str(tmp_path / "r.h5"), "--jobs", "2", "--no-design-check"],
+                            stdout=subprocess.PIPE, stderr=stderr, text=True, start_new_session=True)
+
+
+def _wait_for(proc, when: str, psutil) -> None:
+    """Until the moment ``when`` of the run: 'set-up 0.5 s' after its start, 'chunks line
+    [+ T s]' after its ``chunks:`` line (the workers being started), or 'grid' (both workers
+    exist and compute)."""
+    if when.startswith("set-up"):
+        time.sleep(0.5)
+        return
+    for line in proc.stdout:
+        if line.startswith("chunks:"):
+            break
+    if when == "grid":
+        deadline = time.time() + 60
+        while time.time() < deadline and len([c for c in psutil.Process(proc.pid).children()
+                                              if "loky" in " ".join(c.cmdline())]) < 2:
+            time.sleep(0.1)
+        time.sleep(1.0)
+    elif "+" in when:
+        time.sleep(float(when.split("+")[1].split()[0]))
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("when", ["set-up 0.5 s", "chunks line", "chunks line + 0.1 s", "chunks line + 0.2 s",
                                   "chunks line + 0.4 s", "chunks line + 0.7 s", "chunks line + 1 s", "grid"])
@@ -179,25 +208,9 @@ def test_kill_9_at_any_moment_leaves_no_process(tmp_path, when):
     (right after the ``chunks:`` line) once left both loky workers and their resource trackers
     running for minutes: each worker is guarded from its start (sweep.engine.orphans)."""
     psutil = pytest.importorskip("psutil")
-    spec = _write(tmp_path, dict(SMALL, chunk_size=16, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 48})))
-    proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out",
-                             str(tmp_path / "r.h5"), "--jobs", "2", "--no-design-check"],
-                            stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True, start_new_session=True)
+    proc = _start_run(tmp_path, stderr=subprocess.DEVNULL)
     try:
-        if when.startswith("set-up"):
-            time.sleep(0.5)
-        else:
-            for line in proc.stdout:
-                if line.startswith("chunks:"):
-                    break
-            if when == "grid":       # the workers exist and compute
-                deadline = time.time() + 60
-                while time.time() < deadline and len([c for c in psutil.Process(proc.pid).children()
-                                                      if "loky" in " ".join(c.cmdline())]) < 2:
-                    time.sleep(0.1)
-                time.sleep(1.0)
-            elif "+" in when:
-                time.sleep(float(when.split("+")[1].split()[0]))
+        _wait_for(proc, when, psutil)
         assert proc.poll() is None, "the run ended before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
@@ -220,26 +233,10 @@ def test_ctrl_c_at_any_moment_stops_with_the_resume_line_and_nothing_else(tmp_pa
     printed before it, no Ctrl-C swallowed in a weakref callback (once, right after the
     ``chunks:`` line, the sweep ran on to exit 0), and no process left behind."""
     psutil = pytest.importorskip("psutil")
-    spec = _write(tmp_path, dict(SMALL, chunk_size=16, grid=dict(SMALL["grid"], E={"log": [6e3, 2.4e4], "n": 48})))
     # a terminal's Ctrl-C reaches the whole foreground process group: the workers get it too
-    proc = subprocess.Popen([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "--out",
-                             str(tmp_path / "r.h5"), "--jobs", "2", "--no-design-check"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    proc = _start_run(tmp_path, stderr=subprocess.PIPE)
     try:
-        if when.startswith("set-up"):
-            time.sleep(0.5)
-        else:
-            for line in proc.stdout:
-                if line.startswith("chunks:"):
-                    break
-            if when == "grid":
-                deadline = time.time() + 60
-                while time.time() < deadline and len([c for c in psutil.Process(proc.pid).children()
-                                                      if "loky" in " ".join(c.cmdline())]) < 2:
-                    time.sleep(0.1)
-                time.sleep(1.0)
-            elif "+" in when:
-                time.sleep(float(when.split("+")[1].split()[0]))
+        _wait_for(proc, when, psutil)
         assert proc.poll() is None, "the run ended before it could be stopped"
         os.killpg(proc.pid, signal.SIGINT)
         _, err = proc.communicate(timeout=120)
