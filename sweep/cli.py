@@ -44,15 +44,20 @@ def _home() -> Path:
 ROOT = _home()
 
 
+def program() -> str:
+    """The command as the user typed it: ``python PATH/run_sweep.py``, ``python -m sweep`` or
+    ``rheosweep`` (for the commands a message suggests)."""
+    first = Path(sys.argv[0]).name if sys.argv else ""
+    if first == "run_sweep.py":
+        return f"python {sys.argv[0]}"
+    if first == "__main__.py":
+        return "python -m sweep"
+    return "rheosweep"
+
+
 def again() -> str:
     """The command line that was run, as the user would type it again (for resume hints)."""
-    first = Path(sys.argv[0]).name if sys.argv else ""
-    rest = " ".join(sys.argv[1:])
-    if first == "run_sweep.py":
-        return f"python {' '.join(sys.argv)}"
-    if first == "__main__.py":
-        return f"python -m sweep {rest}".rstrip()
-    return f"rheosweep {rest}".rstrip()
+    return f"{program()} {' '.join(sys.argv[1:])}".rstrip()
 
 
 def beside(spec_path, name: str) -> Path:
@@ -60,7 +65,20 @@ def beside(spec_path, name: str) -> Path:
     beside the spec (a lab's results belong with its experiment, not in this tool's checkout),
     or in the current directory where the spec's folder cannot be written."""
     folder = Path(spec_path).resolve().parent
-    return (folder if os.access(folder, os.W_OK) else Path.cwd()) / name
+    if any(folder.is_relative_to(ROOT / d) for d in SHIPPED) and (ROOT / "run_sweep.py").is_file():
+        return ROOT / "results" / name          # this checkout's own specs: its tracked folders stay clean
+    if os.access(folder, os.W_OK):
+        return folder / name
+    # said (once), so that a resume is run from here too (the file is looked for in the same place)
+    if (folder, name) not in _NOTED:
+        _NOTED.add((folder, name))
+        print(f"note: {folder} is read-only: {name} goes to the current directory, {Path.cwd()}", file=sys.stderr)
+    return Path.cwd() / name
+
+
+_NOTED: set = set()
+#: the checkout's folders of shipped specs and test data, whose outputs go to its results/
+SHIPPED = ("specs", "tests", "sweep")
 
 
 def default_result(spec_path) -> Path:
@@ -155,8 +173,8 @@ def cmd_design(args) -> int:
         print("no planned design identifies " + ", ".join(names or d.names) + "; nothing written")
         return 1
     stem = "default" if args.spec is None else Path(args.spec).stem
-    out = Path(args.out) if args.out else (Path(args.spec).parent if args.spec else Path.cwd()) / \
-        f"{stem}_planned_markers.csv"
+    out = Path(args.out) if args.out else (beside(args.spec, f"{stem}_planned_markers.csv") if args.spec else
+                                           Path.cwd() / f"{stem}_planned_markers.csv")
     try:
         out.write_text(design.marker_template(spec.scene, best.times))
     except OSError as exc:
@@ -280,10 +298,13 @@ def _cmd_run(args) -> int:
         return 5
     if not args.silent:
         print(f"\nwrote {out} and {png}")
-        if not args.quiet:
-            print(f"next: python run_sweep.py table {out}   (every fit: grid and refined rows, method errors, "
-                  f"refinement, per-frame errors)\n      python run_sweep.py verdict {out}   (marker by marker: "
-                  f"reproduced or not)\n      python run_sweep.py analyze {out}   (what the data identify)")
+        if not args.quiet and spec.n_points() > 1:
+            cmd = program()
+            print(f"next: {cmd} table {out}   (every fit: grid and refined rows, method errors, refinement, "
+                  "per-frame errors)")
+            if spec["refine"]["starts"] > 0 and not args.no_refine:     # both read the refined fits
+                print(f"      {cmd} verdict {out}   (marker by marker: reproduced or not)\n"
+                      f"      {cmd} analyze {out}   (what the data identify)")
     return 0
 
 
@@ -311,7 +332,7 @@ def _prediction(out: Path, silent: bool):
         if len(rows) > PREDICTION_ROWS + 1:
             print(f"  ... {len(rows) - PREDICTION_ROWS - 1} more rows in {csv}")
         print(f"wrote {csv} (the marker file's format: what the experiment should show; "
-              f"the misfit to the file's readings: python run_sweep.py table {out})")
+              f"the misfit to the file's readings: {program()} table {out})")
     return csv
 
 
@@ -422,9 +443,11 @@ def cmd_analyze(args) -> int:
     names = rep["parameters"]
     print(f"sensitivity of {args.results} around the best '{rep['target']}' fit "
           f"({rep['sobol']['n_runs']} Sobol + {rep['morris']['n_runs']} Morris runs)")
+    flat = rep["sobol"].get("no_variance") or [False] * len(rep["outputs"])
     for j, o in enumerate(rep["outputs"]):
         st = rep["sobol"]["ST"][j]
-        print(f"  {o:<34} ST: " + ", ".join(f"{n} {v:.2f}" for n, v in zip(names, st)))
+        print(f"  {o:<34} ST: " + ("no variance (zero or constant over the sample)" if flat[j] else
+                                   ", ".join(f"{n} {v:.2f}" for n, v in zip(names, st))))
     print("  singular values of the residual Jacobian (markers" + (" and forces" if any(
         "force of" in o for o in rep.get("outputs", ())) else "") + "): "
           + ", ".join(f"{v:.3g}" for v in rep["singular_values"]))
@@ -649,8 +672,8 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("spec", nargs="?", help="spec file (.toml or .json) naming a shipped scene or a scene "
                                            "file; omitted: the embedded default")
     r.add_argument("-o", "--out", help="result file (.h5); default SPEC.h5 beside the spec file (the current "
-                                       "directory where that folder is read-only; the embedded default: "
-                                       "results/default_sweep.h5 in this checkout)")
+                                       "directory where that folder is read-only); the embedded default: "
+                                       "results/default_sweep.h5, the checkout's own specs/: results/SPEC.h5")
     r.add_argument("-j", "--jobs", type=int, default=2, help="worker processes (default 2)")
     r.add_argument("--resume", action="store_true", help="continue an existing result file (required to exist)")
     r.add_argument("--backend", choices=("loky", "dask"), default="loky",

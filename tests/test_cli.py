@@ -384,3 +384,25 @@ def test_the_shutdown_log_filter_drops_only_a_closed_comm():
     assert not _closed_comm_filter(record(distributed.comm.core.CommClosedError("Stream is closed")))
     assert _closed_comm_filter(record(ValueError("a real error")))
     assert _closed_comm_filter(logging.LogRecord("tornado.application", logging.ERROR, __file__, 1, "x", None, None))
+
+
+def test_results_go_beside_the_spec_or_where_the_user_is(tmp_path, monkeypatch, capsys):
+    """Without --out a result goes beside its spec file; where that folder is read-only, to the
+    current directory, said once; this checkout's own specs keep their results in results/."""
+    from sweep import cli
+
+    spec = tmp_path / "lab" / "gel.toml"
+    spec.parent.mkdir()
+    spec.write_text("")
+    assert cli.default_result(spec) == spec.parent / "gel.h5"
+    assert cli.default_result(None) == cli.ROOT / "results" / "default_sweep.h5"
+    assert cli.default_result(cli.ROOT / "specs" / "mr_bar.toml") == cli.ROOT / "results" / "mr_bar.h5"
+    here = tmp_path / "here"
+    here.mkdir()
+    monkeypatch.chdir(here)
+    monkeypatch.setattr(cli.os, "access", lambda path, mode: Path(path) != spec.parent)
+    monkeypatch.setattr(cli, "_NOTED", set())
+    assert cli.default_result(spec) == here / "gel.h5"
+    assert cli.default_result(spec) == here / "gel.h5"
+    err = capsys.readouterr().err
+    assert err.count("is read-only") == 1 and str(here) in err

@@ -79,6 +79,7 @@ def test_the_five_minute_recipe_runs_as_printed(tmp_path):
     assert csv.startswith("trial,marker,t_s,x_mm,y_mm") and len(rows) == disp.shape[1] * (disp.shape[0] + 1)
     assert all(r in shown for r in csv.splitlines()[1:])      # printed as written
     assert "RMS" not in shown                 # a prediction is not a fit to the placeholder reading
+    assert " verdict " not in shown and " analyze " not in shown     # nothing suggested that needs a fit
     # the file is a marker file: the image positions it predicts are the initial ones plus the
     # simulated displacement (this scene's image y points down: y_up = -y_image)
     initial = {(r[0], r[1]): (float(r[3]), float(r[4])) for r in rows if r[2] == "0"}

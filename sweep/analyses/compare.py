@@ -95,7 +95,7 @@ def fit_summary(path, target: str = "joint"):
             raise CompareError(f"{path} has no target {target!r} (available: {list(f['refined'])})")
         g = f[f"refined/{target}"]
         if not np.isfinite(g["rms_mm"][:]).any():
-            raise CompareError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
+            raise CompareError(f"{path} has no refined fit for {target!r} (its sweep was not refined: --no-refine, or a spec with [refine] starts = 0; rerun it with a refinement into a new file)")
         r = int(np.nanargmin(g["rms_mm"][:]))
         scene = scene_model(spec["scene_source"])
         # the fit's residual vector (readings missing from the data are not fitted); with measured

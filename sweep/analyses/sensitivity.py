@@ -462,7 +462,7 @@ def sensitivity(path, n_base=256, n_trajectories=20, seed=0, target=None, quiet=
     elif target not in targets:
         raise AnalysisError(f"{path} has no target {target!r} (available: {targets})")
     if target is None or target not in best:
-        raise AnalysisError(f"{path} has no refined fit to analyse around (run without --no-refine)")
+        raise AnalysisError(f"{path} has no refined fit to analyse around (its sweep was not refined: --no-refine, or a spec with [refine] starts = 0; rerun it with a refinement into a new file)")
     try:
         spec = restore_spec(raw)
     except SpecError as exc:

@@ -95,7 +95,7 @@ def verdict(path, out_dir=None, target=None, markers=None) -> dict:
         g = f[f"refined/{target}"]
         rms = g["rms_mm"][:]
         if not np.isfinite(rms).any():
-            raise VerdictError(f"{path} has no refined fit for {target!r} (run without --no-refine)")
+            raise VerdictError(f"{path} has no refined fit for {target!r} (its sweep was not refined: --no-refine, or a spec with [refine] starts = 0; rerun it with a refinement into a new file)")
         r = int(np.nanargmin(rms))
         # the fitted parameters only (the group also holds displacements, forces, statuses, intervals)
         params = {k: _decode(g[k][r]) for k in spec["grid_values"] if k in g}

@@ -993,8 +993,10 @@ def _run_summary(path, width) -> str:
                 parts = [_interval_text(n, i, d, log[i], units.get(_axis_name(n), ""), axes)
                          for i, n in enumerate(names) if d["identified"][i]]
                 unident = [n for i, n in enumerate(names) if not d["identified"][i]]
-                if unident:
-                    parts.append("not identified: " + ", ".join(dict.fromkeys(unident)))
+                if unident:      # the fit's own value is said, marked as not fixed by the data
+                    parts.append("not identified: " + ", ".join(
+                        parameter_words(n, vals[n], units.get(n, "")).replace(" = ", " ")
+                        if n in vals and not np.ndim(vals[n]) else n for n in dict.fromkeys(unident)))
                 shown = {_axis_name(n) for n in names}
             else:
                 shown = set()
@@ -1018,7 +1020,9 @@ def _run_summary(path, width) -> str:
         errs = []
         for k, what in (("mesh", "mesh"), ("time", "time step")):
             n_above, largest, n_est, b = c[k]
-            if n_est:
+            if n_est and k == "time" and largest == 0:
+                errs.append("time: exact (closed form in time)")
+            elif n_est:
                 errs.append(f"{what} <= {largest:.2g} mm (budget {b:g} mm" + (f", {n_above} points above)"
                                                                                if n_above else ")"))
             else:

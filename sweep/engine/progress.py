@@ -18,9 +18,10 @@ BAR_FORMAT = ("{desc} {percentage:3.0f}%|{bar:24}| {n_fmt}/{total_fmt} {unit} "
 
 def bar(phase: str, total: int, unit: str, quiet: bool = False, initial: int = 0) -> tqdm:
     """A phase's bar: ``total`` items of ``unit`` ('pt', 'fit', 'check', 'run'), ``initial``
-    already done (a resumed grid). Closed by the caller (or used as a context manager)."""
+    already done (a resumed grid). Closed by the caller (or used as a context manager). A phase
+    with nothing to do (``total`` 0) shows nothing."""
     return tqdm(total=total, initial=initial, unit=unit, desc=f"{phase:<{PHASE_WIDTH}}", bar_format=BAR_FORMAT,
-                disable=True if quiet else None, smoothing=0.05, dynamic_ncols=True, leave=True)
+                disable=True if quiet or total == 0 else None, smoothing=0.05, dynamic_ncols=True, leave=True)
 
 
 class Steps:
@@ -45,6 +46,8 @@ class Steps:
         if exc[0] is None:
             self._bar.set_postfix_str("done", refresh=False)
             self._bar.update(max(self._bar.total - self._bar.n, 0))
+        else:           # a refused spec: its one-line error alone, no half bar above it
+            self._bar.leave = False
         self._bar.close()
         return False
 

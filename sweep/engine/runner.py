@@ -125,35 +125,42 @@ def _warm_worker(runner_pid) -> int:
 PRESTART_MIN_POINTS = 64
 
 
+def _start_trackers() -> None:
+    """Start loky's and multiprocessing's resource trackers now, in the calling thread (before
+    any other thread of the run reads the environment): each starts its tracker with SIGINT
+    blocked, and multiprocessing's unblocks SIGINT in the calling thread afterwards, so they
+    must not start from the thread that starts the workers. A stop kills the workers, and a
+    tracker then finds their semaphores already unlinked and warned "resource_tracker:
+    /loky-...: FileNotFoundError" after the resume line: the trackers alone start with that
+    message ignored (the workers keep every warning)."""
+    saved = os.environ.get("PYTHONWARNINGS")
+    os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [saved, "ignore:resource_tracker:UserWarning"]))
+    try:
+        from joblib.externals.loky.backend import resource_tracker as loky_tracker
+        from multiprocessing import resource_tracker
+
+        loky_tracker.ensure_running()
+        resource_tracker.ensure_running()
+    except (ImportError, AttributeError, OSError):
+        pass
+    finally:
+        if saved is None:
+            os.environ.pop("PYTHONWARNINGS", None)
+        else:
+            os.environ["PYTHONWARNINGS"] = saved
+
+
 def prestart_workers(jobs: int) -> threading.Thread:
     """Start joblib's loky workers now, in a thread, while the runner sets up (the chunk
     measurement, the file): worker start (interpreter, imports, JIT cache, ~1 s) then overlaps
     it. The grid's own ``joblib.Parallel`` reuses them (same executor arguments)."""
     pid = os.getpid()
+    _start_trackers()
 
     def start():
         # the workers are started from this thread and inherit its signal mask: with SIGINT
         # blocked, a Ctrl-C while they are still starting (before their initializer ignores it)
         # cannot print a worker's KeyboardInterrupt traceback (the runner still gets it)
-        # (the resource trackers first: multiprocessing's unblocks SIGINT after starting its own.
-        # A stop kills the workers, and a tracker then finds their semaphores already unlinked
-        # and warned "resource_tracker: /loky-...: FileNotFoundError" after the resume line:
-        # the trackers alone start with that message ignored, the workers keep every warning)
-        saved = os.environ.get("PYTHONWARNINGS")
-        os.environ["PYTHONWARNINGS"] = ",".join(filter(None, [saved, "ignore:resource_tracker:UserWarning"]))
-        try:
-            from joblib.externals.loky.backend import resource_tracker as loky_tracker
-            from multiprocessing import resource_tracker
-
-            loky_tracker.ensure_running()
-            resource_tracker.ensure_running()
-        except (ImportError, AttributeError, OSError):
-            pass
-        finally:
-            if saved is None:
-                os.environ.pop("PYTHONWARNINGS", None)
-            else:
-                os.environ["PYTHONWARNINGS"] = saved
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
         try:
             joblib.Parallel(n_jobs=jobs, backend=loky_backend())(
@@ -452,7 +459,7 @@ def _locked_run(spec, out, opts: RunOptions):
         stop.request()
     main_thread = threading.current_thread() is threading.main_thread()
     old_handler = signal.signal(signal.SIGINT, stop) if main_thread else None
-    old_hook = sys.unraisablehook
+    old_hook, old_thread_hook = sys.unraisablehook, threading.excepthook
     sys.unraisablehook = swallowed_interrupts(old_hook, stop.request)   # the second Ctrl-C's, if swallowed
     try:
         summary = _run(spec, out, GridState(scene, P, cs, todo, resumed),
@@ -466,6 +473,8 @@ def _locked_run(spec, out, opts: RunOptions):
         if main_thread:
             signal.signal(signal.SIGINT, old_handler)
         sys.unraisablehook = old_hook
+        if not stop.requested:       # a stop's filter of the killed pool's threads outlives the run:
+            threading.excepthook = old_thread_hook   # their last words may come after it returns
     summary["repaired_chunks"] = repaired
     return summary
 

@@ -478,8 +478,8 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
 
 
 #: the set-up checks :func:`plan` may make (mesh, form, time integration, step, grid mesh, force
-#: mesh, weight, chunks): its progress bar's length
-PLAN_CHECKS = 8
+#: mesh, chunks): its progress bar's length
+PLAN_CHECKS = 7
 
 
 def plan(inp: SweepInput, jobs: int | None = None, quiet: bool = True) -> SweepSpec:
