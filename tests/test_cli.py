@@ -306,7 +306,8 @@ def test_every_phase_shows_progress_on_a_terminal_and_none_in_a_log(tmp_path):
         assert phase in bars, (phase, list(bars))
         last = bars[phase]
         assert re.search(rf"100%\|.*\| (\d+)/\1 {unit} \[.* spent, .* left", last), last
-    assert "best fits" in seen and "next: python run_sweep.py table" in seen     # the summary's end
+    assert "best fits" in seen and f"next: python {ROOT / 'run_sweep.py'} table" in seen    # the summary's end,
+    assert "run_sweep.py verdict" in seen and "run_sweep.py analyze" in seen       # in the command as typed
     # the summary fits a screen: no line of it wider than 120 characters (but for its paths)
     summary = [ln for ln in seen[seen.index("best fits"):].splitlines() if str(tmp_path) not in ln]
     assert max(len(ln) for ln in summary) <= 120, summary
