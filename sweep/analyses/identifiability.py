@@ -41,6 +41,8 @@ from .sensitivity import covariance_from_jacobian, identified_parameters
 from .compare import SIGMA_MM
 from sweep.engine.model import shipped
 from sweep.engine.objective import ParameterSpace, central_jacobian
+from sweep.plots import (FLAG, MEASURED, OKABE_ITO, SERIES_COLOURS, save_figure, series_style, set_titles,
+                         styled)
 
 ULTRASONIC = shipped("ultrasonic")
 
@@ -335,71 +337,91 @@ def _verdict(results) -> str:
     return text
 
 
+#: the scene and model of every figure, in words (the subtitles)
+SCENE_WORDS = (f"scene ultrasonic ({SCENE_HYPOTHESES['load_model']} load, {SCENE_HYPOTHESES['floor']} floor), "
+               "three_element model, trial 1's five markers")
+
+
+def _design_tick(name: str) -> str:
+    return {"snapshot": "snapshot\nat 6 s", "frames_0.6s": "frames every\n0.6 s to 6 s",
+            "creep_recovery": "creep and\nrecovery"}.get(name, name.replace("_", "\n"))
+
+
+@styled
 def _plot_curves(png):
     """Marker 2's vertical displacement against time: truth and two snapshot-equivalent materials."""
     fine = Design("fine", tuple(np.round(np.linspace(0.05, 12.0, 240), 10)), 6.0, "")
     exp = SyntheticExperiment(fine)
     mats = [TRUTH] + snapshot_equivalents()
     Y = exp(np.array([scaled(m) for m in mats])).reshape(len(mats), len(fine.frames_s), exp.n_markers, 2)
-    fig = Figure(figsize=(7.5, 4.2))
+    fig = Figure(figsize=(7.5, 5.6), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     t = np.array(fine.frames_s)
-    for m, y, ls in zip(mats, Y, ("-", "--", ":")):
-        ax.plot(t, y[:, 1, 1], ls, label=f"E {m['E'] / 1e3:.1f} kPa, C_ela {m['C_ela']:.3g}, "
+    for i, (m, y) in enumerate(zip(mats, Y)):
+        st = series_style(i)
+        ax.plot(t, y[:, 1, 1], ls=st["ls"], color=st["color"], lw=1.8,
+                label=("truth: " if i == 0 else "") + f"E {m['E'] / 1e3:.1f} kPa, C_ela {m['C_ela']:.3g} Pa s, "
                 f"C_vis {m['C_vis']:.3g} Pa s")
     fr = np.array(DESIGNS[2].frames_s)
-    ax.errorbar(fr, np.interp(fr, t, Y[0, :, 1, 1]), yerr=SIGMA_MM, fmt="none", ecolor="k", alpha=0.4,
-                label=f"0.6 s frames, +/- sigma {SIGMA_MM:.2f} mm")
-    ax.axvline(6.0, color="r", alpha=0.4, label="Table I's image (6 s); weight lifted")
-    ax.set_xlabel("time (s)")
+    ax.errorbar(fr, np.interp(fr, t, Y[0, :, 1, 1]), yerr=SIGMA_MM, fmt="none", ecolor=MEASURED, alpha=0.5,
+                label=f"0.6 s frames, +/- sigma {SIGMA_MM:.2f} mm (the reading error)")
+    ax.axvline(6.0, color="0.4", ls=":", lw=1.2, label="6 s: Table I's image; the weight is lifted")
+    ax.set_xlabel("time after the weight was set down (s)")
     ax.set_ylabel("marker 2 vertical displacement (mm)")
-    ax.set_title("three materials one 6 s image cannot tell apart", fontsize=10)
-    ax.legend(fontsize=7)
+    fig.legend(loc="outside lower center", ncol=1, frameon=False)
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
+    set_titles(fig, "Three materials one 6 s image cannot tell apart",
+               SCENE_WORDS + "; the same displacement at 6 s, apart before and after")
+    save_figure(fig, png, dpi=110)
 
 
+@styled
 def _plot_recovery(results, png):
     x0 = scaled(TRUTH)
-    fig = Figure(figsize=(10, 3.6))
+    fig = Figure(figsize=(10.5, 4.6), layout="constrained")
     FigureCanvasAgg(fig)
     for j, k in enumerate(LOG):
         ax = fig.add_subplot(1, 3, j + 1)
         i = PARAMS.index(k)
         for n, r in enumerate(results):
             e = r["recovered"][:, i] - x0[i]
-            ax.plot(np.full(e.size, n) + np.linspace(-0.15, 0.15, e.size), e, "o", ms=3, alpha=0.6)
+            ax.plot(np.full(e.size, n) + np.linspace(-0.15, 0.15, e.size), e, "o", ms=4, alpha=0.7,
+                    color=SERIES_COLOURS[n % len(SERIES_COLOURS)])
             if r["identified"][i]:
-                ax.errorbar(n + 0.3, 0.0, yerr=r["se"][i], fmt="_k", capsize=4)
+                ax.errorbar(n + 0.3, 0.0, yerr=r["se"][i], fmt="_", color=OKABE_ITO["black"], capsize=4)
             else:
-                ax.text(n, 0.0, "unidentified", rotation=90, ha="center", va="center", fontsize=7, alpha=0.7)
+                ax.text(n + 0.3, 0.0, "not identified", rotation=90, ha="center", va="center", color=FLAG,
+                        fontweight="bold")
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_xticks(range(len(results)))
-        ax.set_xticklabels([r["design"].name for r in results], fontsize=7)
+        ax.set_xticklabels([_design_tick(r["design"].name) for r in results])
+        ax.set_xlim(-0.5, len(results) - 0.3)
         ax.set_xlabel("measurement design")
         ax.set_ylabel(f"log10({k} fitted / true)")
-        ax.set_title(k, fontsize=10)
+        ax.set_title(f"{k} ({UNITS[k]})")
         ax.grid(alpha=0.3)
-    fig.suptitle("fits of synthetic noisy data (dots) and Gauss-Newton +/- 1 SE (bars)", fontsize=10)
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
+    n = len(results[0]["recovered"]) if results else 0
+    set_titles(fig, "Fitting noisy synthetic data back: E and the viscosities",
+               SCENE_WORDS + f"; dots: {n} fits of noisy data per design; bars: Gauss-Newton +/- 1 standard error")
+    save_figure(fig, png, dpi=110)
 
 
+@styled
 def _plot_singular(results, png):
-    fig = Figure(figsize=(6, 3.8))
+    fig = Figure(figsize=(6.5, 5.0), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    for r in results:
-        ax.semilogy(range(1, 7), np.maximum(r["s"], 1e-17), "o-", label=r["design"].name)
-    ax.set_xlabel("singular value index")
+    for n, r in enumerate(results):
+        ax.semilogy(range(1, 7), np.maximum(r["s"], 1e-17), **series_style(n), label=r["design"].name)
+    ax.set_xlabel("singular value index (largest first)")
     ax.set_ylabel("singular value (mm per scaled unit)")
-    ax.set_title("singular values of the Jacobian, per measurement design", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(loc="lower left", title="measurement design")
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
+    set_titles(fig, "Singular values of the Jacobian per design",
+               SCENE_WORDS + "; six fitted parameters (log10 E, nu, log10 C_ela, log10 C_vis, offset, "
+               "marker height): a value near zero is a direction the data do not see")
+    save_figure(fig, png, dpi=110)
 
 
 def _store(results, path, realizations, seed):

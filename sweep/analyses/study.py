@@ -24,6 +24,7 @@ Units: mm for marker errors, s for times, SI elsewhere.
 from __future__ import annotations
 
 import json
+import textwrap
 import time
 import warnings
 from dataclasses import dataclass
@@ -38,6 +39,7 @@ from kernels import (ConstraintSchedule, FEProblem, Load, material_batch, rectan
 
 from sweep.engine import EngineWarning
 from sweep.engine.model import shipped
+from sweep.plots import FLAG, OKABE_ITO, save_figure, series_style, set_titles, styled
 
 ULTRASONIC = shipped("ultrasonic")
 READING_STEP_MM = ULTRASONIC.reading_step_mm     # Table I is read at 0.5 mm steps
@@ -419,87 +421,124 @@ def _pareto(points):
     return idx
 
 
-def plot_speed_accuracy(conv, tconv, peer, dyn, png, engine=None):
-    fig = Figure(figsize=(7.5, 5.5))
+def _wrap(label, width=46):
+    return "\n".join(textwrap.wrap(label, width))
+
+
+def _sci(v: float) -> str:
+    """3e4, not 3e+04."""
+    m, e = f"{v:.1e}".split("e")
+    return f"{float(m):g}e{int(e)}"
+
+
+def _point_words(point: StudyPoint) -> str:
+    return (f"E {point.E / 1e3:g} kPa, nu {point.nu:g}, C_ela {_sci(point.C_ela)} Pa s, C_vis {_sci(point.C_vis)} Pa s, "
+            f"marker height {point.marker_height_mm:g} mm")
+
+
+#: reference lines: the data's reading step and the discretization's error budget (black, two styles)
+REFERENCE = dict(color=OKABE_ITO["black"], lw=1.0)
+
+
+@styled
+def plot_speed_accuracy(conv, tconv, peer, dyn, png, engine=None, point: StudyPoint = StudyPoint()):
+    """Marker error against time per sweep point: the mesh series (time exact), RK4's steps,
+    scipy's BDF and Radau, the dynamic form (run, or its estimated cost where it is not), the
+    Pareto front, and the engine's own operating point for the default sweep."""
+    fig = Figure(figsize=(10.5, 6.0), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     series = []
-    for pat, mk in (("union_jack", "o-"), ("right", "s-")):
+    for pat in ("union_jack", "right"):
         d = conv[pat]
-        series.append((f"mesh refinement, {pat} (time exact): mesh error", d["seconds_per_point"], d["max_error_mm"],
-                       mk))
-    series.append(("RK4 quasi-static (24x10), steps 0.06-0.9 of limit: time error only",
-                   [r["seconds_per_point"] for r in tconv["rk4"]], [r["error_mm"] for r in tconv["rk4"]], "^-"))
-    for m, mk in (("BDF", "v--"), ("Radau", "d--")):
+        series.append((f"mesh refinement, {pat} triangles (time exact): mesh error", d["seconds_per_point"],
+                       d["max_error_mm"]))
+    series.append(("RK4 quasi-static (24 x 10), steps 0.06-0.9 of its limit: time error only",
+                   [r["seconds_per_point"] for r in tconv["rk4"]], [r["error_mm"] for r in tconv["rk4"]]))
+    for m in ("BDF", "Radau"):
         rows = [r for r in peer["rows"] if r["method"] == m]
-        series.append((f"solve_ivp {m} (24x10), rtol 1e-3-1e-7: time error only", [r["seconds_per_point"] for r in rows],
-                       [max(r["error_mm"], 1e-12) for r in rows], mk))
+        series.append((f"scipy solve_ivp {m} (24 x 10), rtol 1e-3 to 1e-7: time error only",
+                       [r["seconds_per_point"] for r in rows], [max(r["error_mm"], 1e-12) for r in rows]))
     for r in dyn:
-        lab = f"dynamic RK4 {r['mesh'][0]}x{r['mesh'][1]}"
+        lab = f"dynamic RK4 {r['mesh'][0]} x {r['mesh'][1]}"
         if r.get("ran"):
-            series.append((lab, [r["seconds"]], [r["error_vs_quasi_static_mm"]], "*"))
-        else:     # not run: only its cost is known, so it is drawn as a time, not a point
-            ax.axvline(r["estimated_seconds"], color="tab:brown", ls="-." if r["mesh"][0] > 12 else ":",
-                       lw=1.2, label=f"{lab}: estimated time per point (not run, error not measured)")
+            series.append((lab, [r["seconds"]], [r["error_vs_quasi_static_mm"]]))
+        else:     # not run: only its cost is known, so it is drawn as a time, not a point (flagged)
+            ax.axvline(r["estimated_seconds"], color=FLAG, ls="-." if r["mesh"][0] > 12 else ":", lw=1.4,
+                       label=_wrap(f"{lab}: estimated time per point (not run, error not measured)"))
     allpts = []
-    for lab, t, e, mk in series:
-        ax.loglog(t, e, mk, label=lab, ms=6)
+    for i, (lab, t, e) in enumerate(series):
+        st = series_style(i)
+        ax.loglog(t, e, color=st["color"], ls=st["ls"] if len(t) > 1 else "none", marker=st["marker"], ms=6,
+                  label=_wrap(lab))
         allpts += list(zip(t, e))
     par = _pareto(allpts)
     pts = sorted(allpts[i] for i in par)
-    ax.loglog([p[0] for p in pts], [p[1] for p in pts], "k:", lw=2, label="Pareto front of the points drawn")
+    ax.loglog([p[0] for p in pts], [p[1] for p in pts], ":", color="0.35", lw=2.5,
+              label="Pareto front of the points drawn")
     if engine:       # the engine's own operating point for the default sweep, and where it was
         rows = engine["rows"]
         ax.loglog([r["seconds_per_point"] for r in rows], [r["error_mm"] for r in rows], "-", color="0.5", lw=1,
                   zorder=2)
         for r, mk in zip(rows, ("X", "P", "*")):
-            ax.loglog([r["seconds_per_point"]], [r["error_mm"]], mk, ms=13, mec="k", zorder=5,
-                      label=f"engine, default sweep ({r['name']}): {r['level'][0]}x{r['level'][1]}, RK4 at "
-                            f"{r['fraction']:g} of its limit: mesh + time error")
-    ax.axhline(READING_STEP_MM, color="tab:red", lw=1, label="Table I reading step 0.5 mm")
-    ax.axhline(ERROR_BUDGET_MM, color="tab:orange", lw=1, ls="--", label="budget 0.1 mm")
+            ax.loglog([r["seconds_per_point"]], [r["error_mm"]], mk, ms=13, mec="k", color=OKABE_ITO["yellow"],
+                      zorder=5, label=_wrap(f"engine, default sweep ({r['name']}): {r['level'][0]} x "
+                                            f"{r['level'][1]}, RK4 at {r['fraction']:g} of its limit: mesh + "
+                                            "time error"))
+    ax.axhline(READING_STEP_MM, ls="-", **REFERENCE, label=f"Table I reading step {READING_STEP_MM} mm")
+    ax.axhline(ERROR_BUDGET_MM, ls="--", **REFERENCE, label=f"error budget {ERROR_BUDGET_MM} mm")
     ax.set_xlabel("time per sweep point (s)")
-    ax.set_ylabel("max marker error at 6 s (mm)")
-    ax.set_title("ultrasonic scene, three-element: speed against accuracy")
-    ax.legend(fontsize=7.5, loc="upper left", bbox_to_anchor=(1.02, 1.0), frameon=False)
+    ax.set_ylabel("largest marker error at 6 s (mm)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
     ax.grid(alpha=0.3, which="both")
-    fig.savefig(png, dpi=120, bbox_inches="tight")
+    set_titles(fig, "Speed against accuracy of the solvers",
+               f"scene ultrasonic, three_element model at {_point_words(point)}; each method's error against "
+               "its own converged reference")
+    return save_figure(fig, png, dpi=120, bbox_inches="tight")
 
 
+@styled
 def plot_stability(cases, png):
-    fig = Figure(figsize=(6.5, 5))
+    """Measured critical RK4 step against the engine's prediction, both forms."""
+    fig = Figure(figsize=(6.5, 5.5), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
-    for form, mk in (("dynamic", "o"), ("quasi_static", "s")):
+    for i, (form, words) in enumerate((("dynamic", "dynamic form"), ("quasi_static", "quasi-static form"))):
+        st = series_style(i)
         c = [x for x in cases if x["form"] == form and np.isfinite(x["measured_dt"])]
-        ax.loglog([x["predicted_dt"] for x in c], [x["measured_dt"] for x in c], mk, label=form)
+        ax.loglog([x["predicted_dt"] for x in c], [x["measured_dt"] for x in c], ls="none", marker=st["marker"],
+                  color=st["color"], ms=7, mfc="none", mew=1.5, label=words)
     lim = [min(x["predicted_dt"] for x in cases) / 2, max(x["predicted_dt"] for x in cases) * 2]
-    ax.loglog(lim, lim, "k-", lw=0.8, label="measured = predicted")
-    ax.set_xlabel("predicted RK4 limit (s)")
+    ax.loglog(lim, lim, "-", color=OKABE_ITO["black"], lw=0.8, label="measured = predicted")
+    ax.set_xlabel("predicted RK4 step limit (s)")
     ax.set_ylabel("measured critical step (s)")
-    ax.set_title("RK4 stability across E, viscosity, rho, omega, mesh")
-    ax.legend()
+    ax.legend(loc="best")
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
+    set_titles(fig, "RK4 stability: measured against predicted step",
+               "three_element material on the 75 x 30 mm block (union_jack mesh, sliding floor), varied in E, "
+               "viscosity, density, CSM gain and mesh size")
+    return save_figure(fig, png, dpi=120)
 
 
-def plot_locking(rows, png):
-    fig = Figure(figsize=(6.5, 4.5))
+@styled
+def plot_locking(rows, png, nx=24, ny=10):
+    """Marker error of linear triangles (both patterns) against a P2 reference as nu -> 0.5."""
+    fig = Figure(figsize=(6.5, 5.0), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     x = [0.5 - r["nu"] for r in rows]
-    for pat, mk in (("union_jack", "o-"), ("right", "s-")):
-        ax.loglog(x, [r[f"{pat}_error_mm"] for r in rows], mk, label=f"P1 {pat}")
-    ax.axhline(ERROR_BUDGET_MM, color="tab:orange", ls="--", lw=1, label="budget 0.1 mm")
+    for i, pat in enumerate(("union_jack", "right")):
+        ax.loglog(x, [r[f"{pat}_error_mm"] for r in rows], **series_style(i), label=f"P1, {pat} triangles")
+    ax.axhline(ERROR_BUDGET_MM, ls="--", **REFERENCE, label=f"error budget {ERROR_BUDGET_MM} mm")
     ax.invert_xaxis()
-    ax.set_xlabel("0.5 - nu")
-    ax.set_ylabel("max marker error vs P2 (mm)")
-    ax.set_title("volumetric locking of linear triangles (24x10 mesh)")
-    ax.legend()
+    ax.set_xlabel("0.5 - nu (Poisson's ratio; right: nearly incompressible)")
+    ax.set_ylabel("largest marker error against P2 (mm)")
+    ax.legend(loc="best")
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(png, dpi=120)
+    set_titles(fig, "Volumetric locking of linear triangles",
+               f"scene ultrasonic, elastic model at E {StudyPoint().E / 1e3:g} kPa, {nx} x {ny} mesh, against P2 "
+               "elements on a mesh twice as fine (scikit-fem)")
+    return save_figure(fig, png, dpi=120)
 
 
 def run_study(out_dir="results/study", quick=False) -> dict:
@@ -526,7 +565,7 @@ def run_study(out_dir="results/study", quick=False) -> dict:
     report = dict(point=point.__dict__, convergence=conv, time=tconv, peers=peer, dynamic=dyn,
                   stiffness=stiff, stability=stab, locking=lock, choice=choice, engine=engine)
     (out_dir / "study.json").write_text(json.dumps(report, indent=1, default=float))
-    plot_speed_accuracy(conv, tconv, peer, dyn, out_dir / "speed_accuracy.png", engine)
+    plot_speed_accuracy(conv, tconv, peer, dyn, out_dir / "speed_accuracy.png", engine, point)
     if stab:
         plot_stability(stab, out_dir / "stability.png")
     if lock:
