@@ -342,6 +342,12 @@ SCENE_WORDS = (f"scene ultrasonic ({SCENE_HYPOTHESES['load_model']} load, {SCENE
                "three_element model, trial 1's five markers")
 
 
+def _sci(v: float) -> str:
+    """2.55e4, not 2.55e+04."""
+    m, e = f"{v:.2e}".split("e")
+    return f"{float(m):g}e{int(e)}"
+
+
 def _design_tick(name: str) -> str:
     return {"snapshot": "snapshot\nat 6 s", "frames_0.6s": "frames every\n0.6 s to 6 s",
             "creep_recovery": "creep and\nrecovery"}.get(name, name.replace("_", "\n"))
@@ -361,8 +367,8 @@ def _plot_curves(png):
     for i, (m, y) in enumerate(zip(mats, Y)):
         st = series_style(i)
         ax.plot(t, y[:, 1, 1], ls=st["ls"], color=st["color"], lw=1.8,
-                label=("truth: " if i == 0 else "") + f"E {m['E'] / 1e3:.1f} kPa, C_ela {m['C_ela']:.3g} Pa s, "
-                f"C_vis {m['C_vis']:.3g} Pa s")
+                label=("truth: " if i == 0 else "") + f"E {m['E'] / 1e3:.1f} kPa, C_ela {_sci(m['C_ela'])} Pa s, "
+                f"C_vis {_sci(m['C_vis'])} Pa s")
     fr = np.array(DESIGNS[2].frames_s)
     ax.errorbar(fr, np.interp(fr, t, Y[0, :, 1, 1]), yerr=SIGMA_MM, fmt="none", ecolor=MEASURED, alpha=0.5,
                 label=f"0.6 s frames, +/- sigma {SIGMA_MM:.2f} mm (the reading error)")
@@ -386,12 +392,12 @@ def _plot_recovery(results, png):
         i = PARAMS.index(k)
         for n, r in enumerate(results):
             e = r["recovered"][:, i] - x0[i]
-            ax.plot(np.full(e.size, n) + np.linspace(-0.15, 0.15, e.size), e, "o", ms=4, alpha=0.7,
+            ax.plot(np.full(e.size, n) + np.linspace(-0.12, 0.12, e.size), e, "o", ms=4, alpha=0.7,
                     color=SERIES_COLOURS[n % len(SERIES_COLOURS)])
             if r["identified"][i]:
                 ax.errorbar(n + 0.3, 0.0, yerr=r["se"][i], fmt="_", color=OKABE_ITO["black"], capsize=4)
             else:
-                ax.text(n + 0.3, 0.0, "not identified", rotation=90, ha="center", va="center", color=FLAG,
+                ax.text(n + 0.32, 0.0, "not identified", rotation=90, ha="center", va="center", color=FLAG,
                         fontweight="bold")
         ax.axhline(0.0, color="k", lw=0.8)
         ax.set_xticks(range(len(results)))
@@ -399,7 +405,7 @@ def _plot_recovery(results, png):
         ax.set_xlim(-0.5, len(results) - 0.3)
         ax.set_xlabel("measurement design")
         ax.set_ylabel(f"log10({k} fitted / true)")
-        ax.set_title(f"{k} ({UNITS[k]})")
+        ax.set_title(k)
         ax.grid(alpha=0.3)
     n = len(results[0]["recovered"]) if results else 0
     set_titles(fig, "Fitting noisy synthetic data back: E and the viscosities",
@@ -413,14 +419,14 @@ def _plot_singular(results, png):
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 1, 1)
     for n, r in enumerate(results):
-        ax.semilogy(range(1, 7), np.maximum(r["s"], 1e-17), **series_style(n), label=r["design"].name)
-    ax.set_xlabel("singular value index (largest first)")
+        ax.semilogy(range(1, 7), np.maximum(r["s"], 1e-17), **series_style(n),
+                    label=_design_tick(r["design"].name).replace("\n", " "))
+    ax.set_xlabel("singular value index (largest first; 6 fitted parameters)")
     ax.set_ylabel("singular value (mm per scaled unit)")
     ax.legend(loc="lower left", title="measurement design")
     ax.grid(alpha=0.3)
     set_titles(fig, "Singular values of the Jacobian per design",
-               SCENE_WORDS + "; six fitted parameters (log10 E, nu, log10 C_ela, log10 C_vis, offset, "
-               "marker height): a value near zero is a direction the data do not see")
+               SCENE_WORDS + "; six fitted parameters: a value near zero is a direction the data do not see")
     save_figure(fig, png, dpi=110)
 
 
