@@ -80,6 +80,17 @@ def set_titles(fig, title: str, subtitle: str = "") -> None:
     fig.suptitle(title + ("\n" + sub if sub else ""))
 
 
+def legend_below(ax, ncol=2, gap_pt=36, **kwargs):
+    """``ax``'s legend under it, below its tick labels and x label (``gap_pt`` points under the
+    axes' bottom edge: a 9 pt tick row and a 10 pt label need about 30), centred: a key that
+    covers no data and no label. Constrained layout makes room for it."""
+    from matplotlib.transforms import offset_copy
+
+    return ax.legend(loc="upper center", bbox_to_anchor=(0.5, 0.0),
+                     bbox_transform=offset_copy(ax.transAxes, ax.figure, y=-gap_pt, units="points"),
+                     ncol=ncol, frameon=False, **kwargs)
+
+
 _RECORDERS: list = []
 
 

@@ -71,6 +71,7 @@ from kernels import (ConstraintSchedule, FEProblem, Load, PiecewiseLinear, creep
                      edge_pressure_load, interpolation_matrix, material_batch, rectangle_mesh,
                      simulate_exact, sliding_floor)
 from sweep.engine.objective import ParameterSpace, central_jacobian, evaluate, measured_vector
+from sweep.plots import FLAG, MEASURED, OKABE_ITO, SERIES_COLOURS, legend_below, save_figure, series_style, set_titles, styled
 
 # ------------------------------------------------------------------ the experiment, in SI
 #: Table I's experiment restated for the independent generator (SI: m, kg)
@@ -611,6 +612,9 @@ SHORT = {"snapshot": "(a) snapshot at 6 s", "creep": "(b) creep video to 6 s",
          "creep_recovery": "(c) creep + recovery to 12 s"}
 
 
+#: E, C_ela, C_vis in the intervals' panel (colours apart from the markers' first three)
+PARAMETER_COLOURS = (OKABE_ITO["blue"], OKABE_ITO["vermillion"], OKABE_ITO["black"])
+
 MODEL_NAMES = {"rounding": "rounding-aware", "bootstrap": "rounding, bootstrap", "iid": "iid errors"}
 
 
@@ -772,39 +776,41 @@ def _verdict(results, pinned) -> str:
     return " ".join(txt)
 
 
+@styled
 def _figure(results, png):
     """Left: vertical marker displacements against time, readings and the engine's fit, design (c),
     with the snapshot's readings; right: fit / truth of E, C_ela, C_vis with 95 % intervals."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=(13, 5))
+    fig = Figure(figsize=(13, 6.4), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(1, 2, 1)
     cr = results["creep_recovery"]
     t = cr["video"]["t_s"]
     meas = (cr["video"]["readings_mm"] - cr["video"]["initial_mm"][None]).reshape(t.size, -1)
     fit = cr["fit_mm"]
-    colours = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:purple")
-    for m in range(5):      # markers 4, 5 dashed: they nearly mirror 2, 1 about the centre line
-        ax.plot(t, meas[:, 2 * m + 1], ".", ms=2.5, color=colours[m], alpha=0.45)
-        ax.plot(t, fit[:, 2 * m + 1], "-" if m < 3 else "--", lw=1.3, color=colours[m], label=f"marker {m + 1}")
+    for m in range(5):      # a line style each: markers 4, 5 nearly mirror 2, 1 about the centre line
+        st = dict(series_style(m), color=SERIES_COLOURS[(0, 1, 2, 3, 6)[m]])     # 5 black, not 1's orange's near twin
+        ax.plot(t, meas[:, 2 * m + 1], ".", ms=2.5, color=st["color"], alpha=0.45)
+        ax.plot(t, fit[:, 2 * m + 1], ls=st["ls"], lw=1.5, color=st["color"], label=f"marker {m + 1}")
     ax.plot([], [], ".", color="0.35", label="readings (0.5 mm steps)")
     ax.plot([], [], "-", color="0.35", label="engine's fit")
     sn = results["snapshot"]["video"]
-    ax.plot(np.full(5, 6.0), (sn["readings_mm"][0] - sn["initial_mm"])[:, 1], "kx", ms=8, mew=1.5,
+    ax.plot(np.full(5, 6.0), (sn["readings_mm"][0] - sn["initial_mm"])[:, 1], "x", color=MEASURED, ms=8, mew=1.5,
             label="(a) the snapshot's readings")
     ax.axvline(6.0, color="k", ls=":", lw=0.8, label="6 s: snapshot; (c) weight lifted")
     ax.set_xlabel("time after the weight was set down (s)")
     ax.set_ylabel("vertical marker displacement (mm)")
-    ax.set_title(f"design (c): {FPS} frames/s to 12 s, weight lifted at 6 s", fontsize=10)
-    ax.legend(fontsize=7, loc="lower center", ncol=3)
+    ax.set_title("design (c): readings and the engine's fit")
+    legend_below(ax, ncol=3)
     ax.set_ylim(-6.5, 0.6)
     ax.grid(alpha=0.3)
 
     ax = fig.add_subplot(1, 2, 2)
     names = list(results)
     x_true = scaled(TRUTH)
+    colours = PARAMETER_COLOURS
     for j, k in enumerate(LOG):
         i = PARAMS.index(k)
         for n_, name in enumerate(names):
@@ -825,7 +831,7 @@ def _figure(results, png):
                     ax.annotate("", xy=(x, 18.0), xytext=(x, 1 / 18.0),
                                 arrowprops=dict(arrowstyle="<->", color=colours[j], lw=1.5))
                     ax.plot(x, ratio, "o", ms=4, color=colours[j])
-    ax.text(0, 19, "not identified", ha="center", va="bottom", fontsize=8)
+    ax.text(0, 19, "not identified", ha="center", va="bottom", color=FLAG, fontweight="bold")
     ax.axhline(1.0, color="k", lw=0.8)
     for y in (PIN_FACTOR, 1 / PIN_FACTOR):
         ax.axhline(y, color="0.5", ls="--", lw=0.8)
@@ -839,13 +845,16 @@ def _figure(results, png):
     ax.set_yscale("log")
     ax.set_ylim(1 / 25, 250)
     ax.set_xticks(range(len(names)))
-    ax.set_xticklabels([SHORT[n] for n in names], fontsize=8)
+    ax.set_xticklabels([SHORT[n] for n in names])
     ax.set_xlim(-0.6, len(names) - 0.4)
     ax.set_xlabel("measurement design")
     ax.set_ylabel("fitted / true value (ratio), with 95 % interval")
-    ax.set_title("E, C_ela, C_vis: fits and 95 % intervals per design", fontsize=10)
-    ax.legend(fontsize=7, loc="upper right", ncol=2, title="* centred on the full fit: widths only",
-              title_fontsize=7)
+    ax.set_title("E, C_ela, C_vis: fits and 95 % intervals per design")
+    legend_below(ax, ncol=3, title="* centred on the full fit: widths only")
     ax.grid(alpha=0.3, which="both")
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
+    set_titles(fig, "What marker time series buy",
+               f"scenes ts_snapshot, ts_creep, ts_creep_recovery: synthetic data of Table I's block (the weight "
+               f"centred, sliding floor), three_element model, trial 1's five markers read at 0.5 mm; (a) one "
+               f"image at 6 s, (b) "
+               f"{FPS} frames/s to 6 s, (c) the same to 12 s, the weight lifted at 6 s")
+    save_figure(fig, png, dpi=110)
