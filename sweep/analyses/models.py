@@ -33,6 +33,7 @@ from sweep.engine.objective import min_over_offsets
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import DEFAULT_SPEC, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
+from sweep.plots import SERIES_COLOURS, save_figure, set_titles, styled
 
 MODELS = (
     ("elastic", {}),
@@ -207,8 +208,23 @@ def _verdict(tables, tables_rep, cv) -> str:
     return t
 
 
-def _plot(tables, cv, png, title=None, cv_note=""):
-    fig = Figure(figsize=(10, 3.6 if title is None else 4.0))
+#: the ultrasonic study's scene in words (the figure's subtitle)
+SCENE_WORDS = (f"scene ultrasonic ({SCENE_HYPOTHESES['load_model']} load, {SCENE_HYPOTHESES['floor']} floor), "
+               "Table I's two trials")
+
+
+def _headroom(ax, frac=0.45):
+    """Room above the bars for the key (it covers none of them)."""
+    lo, hi = ax.get_ylim()
+    ax.set_ylim(lo, hi + frac * (hi - lo))
+
+
+@styled
+def _plot(tables, cv, png, subtitle=None, cv_note=""):
+    """AIC against the best model per fit target (left); cross-validated RMS, or where there is
+    none the best RMS per target (right). ``subtitle``: the scene and data (the ultrasonic
+    study's by default)."""
+    fig = Figure(figsize=(10, 4.8), layout="constrained")
     FigureCanvasAgg(fig)
     models = [m for m, _ in MODELS]
     ax = fig.add_subplot(1, 2, 1)
@@ -216,41 +232,48 @@ def _plot(tables, cv, png, title=None, cv_note=""):
     for i, target in enumerate(tables):
         by = {r["label"]: r for r in tables[target]}
         a0 = min(r["AIC"] for r in tables[target])
-        ax.bar(np.arange(len(models)) + (i - (len(tables) - 1) / 2) * w, [by[m]["AIC"] - a0 for m in models], w,
-               label=target)
+        x = np.arange(len(models)) + (i - (len(tables) - 1) / 2) * w
+        d = [by[m]["AIC"] - a0 for m in models]
+        ax.bar(x, d, w, label=target.replace("_", " "), color=SERIES_COLOURS[i % len(SERIES_COLOURS)])
+        for xx, dd in zip(x, d):             # a bar of height 0 is the best model, not a missing one
+            if dd == 0:
+                ax.text(xx, 0, "best", rotation=90, ha="center", va="bottom")
     ax.set_xticks(range(len(models)))
     ax.set_xticklabels(models)
     ax.set_ylabel("AIC - best AIC (reading-step sigma)")
     ax.set_xlabel("material model")
-    ax.set_title("AIC relative to the best model, per fit target", fontsize=9)
-    ax.legend(fontsize=8)
+    ax.set_title("AIC against the best model, per fit target")
+    _headroom(ax)
+    ax.legend(loc="upper center", ncol=len(tables), title="fit target")
     ax.grid(alpha=0.3, axis="y")
     ax = fig.add_subplot(1, 2, 2)
     if cv:
         ab, ba = next(iter(cv.values()))             # '1->2', '2->1' for the ultrasonic trials
-        for sign, key in ((-1, ab), (1, ba)):
+        for i, (sign, key) in enumerate(((-1, ab), (1, ba))):
             ax.bar(np.arange(len(models)) + sign * 0.2, [cv[m][key] for m in models], 0.4,
-                   label=f"trial {key.replace('->', ' -> ')}")
+                   label=f"trial {key.replace('->', ' -> ')}", color=SERIES_COLOURS[(i + 3) % len(SERIES_COLOURS)])
         ax.set_ylabel("cross-validated RMS (mm)")
-        ax.set_title("cross-validation: fitted to one trial, RMS on the other", fontsize=9)
-        ax.legend(fontsize=8)
+        ax.set_title("fitted to one trial, RMS on the other")
+        _headroom(ax)
+        ax.legend(loc="upper center", ncol=2, title="material of trial -> predicted trial")
     else:                        # no cross-validation (a spec's scene): the best RMS per target instead
         for i, target in enumerate(tables):
             by = {r["label"]: r for r in tables[target]}
             ax.bar(np.arange(len(models)) + (i - (len(tables) - 1) / 2) * w, [by[m]["rms"] for m in models], w,
-                   label=target)
+                   label=target.replace("_", " "), color=SERIES_COLOURS[i % len(SERIES_COLOURS)])
         ax.set_ylabel("best RMS (mm)")
-        ax.set_title(f"best RMS per fit target; cross-validation skipped: {cv_note}" if cv_note else
-                     "best RMS per fit target", fontsize=7, wrap=True)
-        ax.legend(fontsize=8)
+        ax.set_title("best RMS per fit target (no cross-validation)" if cv_note else "best RMS per fit target")
+        _headroom(ax)
+        ax.legend(loc="upper center", ncol=len(tables), title="fit target")
     ax.set_xticks(range(len(models)))
     ax.set_xticklabels(models)
     ax.set_xlabel("material model")
     ax.grid(alpha=0.3, axis="y")
-    if title is not None:
-        fig.suptitle(title, fontsize=9)
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
+    sub = (subtitle or SCENE_WORDS) + "; elastic, maxwell and three_element models, each fitted to the same data"
+    if not cv and cv_note:
+        sub += f"; cross-validation skipped: {cv_note}"
+    set_titles(fig, "Which material model do the data need?", sub)
+    save_figure(fig, png, dpi=110)
 
 
 # -- any scene, from a user's spec -------------------------------------------------------------
@@ -304,8 +327,8 @@ def write_spec_report(res, out_dir, quick=False) -> None:
     out_dir = Path(out_dir)
     info = res["info"]
     cv = res.get("cv")
-    title = f"Model choice: scene {info['scene']}, data {info['data_file']}, sigma {info['sigma']:.3f} mm (reading step)"
-    _plot(res["tables"], cv, out_dir / "model_choice.png", title=title, cv_note=info["cv_note"])
+    sub = f"scene {info['scene']}, data {info['data_file']}, sigma {info['sigma']:.3f} mm (reading step)"
+    _plot(res["tables"], cv, out_dir / "model_choice.png", subtitle=sub, cv_note=info["cv_note"])
     (out_dir / "report.md").write_text(_report_spec(res["tables"], res["tables_rep"], cv, info, quick))
 
 
