@@ -44,6 +44,7 @@ from sweep.engine.objective import ParameterSpace, residuals
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import SpecError, restore_spec, validate_spec
 from sweep.engine.storage import is_complete, open_finished
+from sweep.plots import SERIES_COLOURS, save_figure, series_style, set_titles, styled
 
 LOADS = (
     ("pressure, sliding floor", {"load_model": "pressure", "floor": "sliding"}, {}),
@@ -262,45 +263,65 @@ def write_report(res, out_dir, quick=False) -> None:
     profiles read from its sweeps) and hypotheses.h5."""
     out_dir = Path(out_dir)
     files, profiles, sig_rep, best_load = res["files"], res["profiles"], res["sigma_rep"], res["best_load"]
-    fig = Figure(figsize=(11, 7.6))
-    FigureCanvasAgg(fig)
-    for k, trial in enumerate((1, 2)):
-        ax = fig.add_subplot(2, 2, k + 1)
-        for load, _, _ in LOADS:
-            off, prof = offset_profile(files[(load, "fitted offset")], trial)
-            ax.plot(off, prof, "o-", label=load, ms=3)
-        ax.axvline(0.0, color="k", lw=0.8, ls=":", label="centred")
-        ax.axvline(-NODE_SPACING_MM, color="r", lw=0.8, ls="--", label="one node left (the paper's)")
-        ax.set_xlabel("load offset (mm, + is +x of Table I)")
-        ax.set_ylabel(f"best RMS on the grid, trial {trial} (mm)")
-        ax.set_title(f"trial {trial}: best error over the grid's E, nu, marker height (and push depth)",
-                     fontsize=9)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=6, loc="upper center", ncol=2, framealpha=0.9)
-        ax = fig.add_subplot(2, 2, k + 3)
-        pr = profiles[trial]
-        _profile_panel(ax, pr, [(pr["sigma_fit"], "o-", f"sigma from the residuals ({pr['sigma_fit']:.2f} mm)"),
-                                (sig_rep, "s--", f"sigma of the trial scatter ({sig_rep:.2f} mm)")],
-                       f"trial {trial}: continuous profile likelihood, {best_load}")
-    fig.tight_layout()
-    fig.savefig(out_dir / "error_vs_offset.png", dpi=110)
+    _plot_offsets(files, profiles, sig_rep, best_load, out_dir / "error_vs_offset.png")
     tables, tables_rep, offset_tests, intervals = res["tables"], res["tables_rep"], res["offset_tests"], res["intervals"]
     report = _report(tables, tables_rep, offset_tests, intervals, sig_rep, quick)
     (out_dir / "report.md").write_text(report)
     _store(out_dir / "hypotheses.h5", tables, tables_rep, offset_tests, intervals, sig_rep, profiles)
 
 
-def _profile_panel(ax, pr, curves, title):
-    """Delta chi2 of a continuous offset profile ``pr`` for each (sigma mm, style, label) in ``curves``."""
-    for sigma, style, label in curves:
-        ax.plot(pr["offsets"], (pr["sse"] - pr["sse_min"]) / sigma**2, style, ms=3, label=label)
-    ax.axhline(1.0, color="k", lw=0.8, label="delta chi2 = 1 (68 %)")
-    ax.set_ylim(0, 12)
+#: the ultrasonic study's scene in words (the figure's subtitle)
+SCENE_WORDS = "scene ultrasonic, elastic model, Table I's two trials"
+
+
+@styled
+def _plot_offsets(files, profiles, sig_rep, best_load, png):
+    """Top: each load hypothesis' best grid error against the load offset, per trial; bottom: the
+    preferred load's continuous profile likelihood of the offset, per trial."""
+    fig = Figure(figsize=(13, 8.4), layout="constrained")
+    FigureCanvasAgg(fig)
+    for k, trial in enumerate((1, 2)):
+        ax = fig.add_subplot(2, 2, k + 1)
+        for i, (load, _, _) in enumerate(LOADS):
+            off, prof = offset_profile(files[(load, "fitted offset")], trial)
+            ax.plot(off, prof, **series_style(i), ms=4, label=load)
+        ax.axvline(0.0, color="k", lw=1.0, ls=":", label="centred")
+        ax.axvline(-NODE_SPACING_MM, color="0.4", lw=1.0, ls="--", label="one node left (the paper's)")
+        ax.set_xlabel("load offset (mm, + is +x of Table I)")
+        ax.set_ylabel("best RMS on the grid (mm)")
+        ax.set_title(f"trial {trial}: best grid error per load hypothesis")
+        ax.grid(alpha=0.3)
+        if k == 1:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False,
+                      title="load, floor")
+        ax = fig.add_subplot(2, 2, k + 3)
+        pr = profiles[trial]
+        _profile_panel(ax, pr, [(pr["sigma_fit"], f"sigma from the residuals ({pr['sigma_fit']:.2f} mm)"),
+                                (sig_rep, f"sigma of the trial scatter ({sig_rep:.2f} mm)")],
+                       f"trial {trial}: profile likelihood of the offset", key=k == 1)
+    set_titles(fig, "Where did the weight sit?",
+               f"{SCENE_WORDS}; top: the best error over the grid's E, nu, marker height (and push depth) at each "
+               f"load offset; bottom: the continuous profile of the preferred load, {best_load}")
+    save_figure(fig, png, dpi=110)
+
+
+def _profile_panel(ax, pr, curves, title, key=True):
+    """Delta chi2 of a continuous offset profile ``pr`` for each (sigma mm, label) in ``curves``;
+    ``key``: its legend right of the panel."""
+    top = 12.0
+    for i, (sigma, label) in enumerate(curves):
+        d = (pr["sse"] - pr["sse_min"]) / sigma**2
+        ax.plot(pr["offsets"], d, **series_style(i), ms=4, label=label)
+        if np.isfinite(d).any():
+            top = max(top, 1.05 * float(np.nanmax(d)))
+    ax.axhline(1.0, color="k", lw=0.8, label="delta chi2 = 1 (68 % interval)")
+    ax.set_ylim(0, top)                # 0-12 about the interval; higher where no sample comes near the best fit
     ax.set_xlabel("load offset (mm)")
-    ax.set_ylabel("delta chi2 (profile)")
-    ax.set_title(title, fontsize=9)
+    ax.set_ylabel("delta chi2 of the profile")
+    ax.set_title(title)
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    if key:
+        ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
 
 
 def _nest(rows):
@@ -595,11 +616,14 @@ def write_spec_report(res, out_dir, quick=False) -> None:
                                                     res["profiles"], res["info"], quick))
 
 
+@styled
 def _plot_spec(tables, files, profiles, info, png):
+    """Top: AIC against the best combination per fit target; per trial, each combination's best
+    grid error against the load offset and the best one's continuous profile."""
     trials = list(profiles)
     rows = 3 if trials else 1
     cols = max(len(trials), 1)
-    fig = Figure(figsize=(max(6.0 * cols, 9.0), 3.8 * rows))
+    fig = Figure(figsize=(max(6.0 * cols, 9.0) + 3.0, 3.9 * rows + 0.8), layout="constrained")
     FigureCanvasAgg(fig)
     gs = fig.add_gridspec(rows, cols)
     ax = fig.add_subplot(gs[0, :])
@@ -608,35 +632,43 @@ def _plot_spec(tables, files, profiles, info, png):
     for i, (target, rs) in enumerate(tables.items()):
         by = {r["label"]: r for r in rs}
         a0 = min(r["AIC"] for r in rs)
-        ax.barh(np.arange(len(labels)) + (i - (len(tables) - 1) / 2) * w, [by[lab]["AIC"] - a0 for lab in labels],
-                w, label=target)
+        y = np.arange(len(labels)) + (i - (len(tables) - 1) / 2) * w
+        d = [by[lab]["AIC"] - a0 for lab in labels]
+        ax.barh(y, d, w, label=target.replace("_", " "), color=SERIES_COLOURS[i % len(SERIES_COLOURS)])
+        for yy, dd in zip(y, d):          # a bar of length 0 is the best combination, not a missing one
+            if dd == 0:
+                ax.text(0.0, yy, " best", ha="left", va="center", color=SERIES_COLOURS[i % len(SERIES_COLOURS)])
     ax.set_yticks(range(len(labels)))
-    ax.set_yticklabels(labels, fontsize=8)
+    ax.set_yticklabels(labels)
     ax.invert_yaxis()
     ax.set_xlabel(f"AIC - best AIC (sigma {info['sigma']:.3f} mm, the reading step)")
+    ax.set_ylabel("hypotheses")
     ax.set_xscale("symlog", linthresh=10.0)
     ax.grid(alpha=0.3, axis="x")
-    ax.legend(fontsize=8)
-    ax.set_title(f"Hypotheses of scene {info['scene']}, data {info['data_file']} ({info['model']} model)",
-                 fontsize=10)
+    ax.legend(loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0, frameon=False, title="fit target")
+    ax.set_title("AIC against the best combination (0: the best)")
     for k, trial in enumerate(trials):
         ax = fig.add_subplot(gs[1, k])
-        for label, path in files.items():
+        for i, (label, path) in enumerate(files.items()):
             off, prof = offset_profile(path, trial)
-            ax.plot(off, prof, "o-", ms=3, label=label)
+            ax.plot(off, prof, **series_style(i), ms=4, label=label)
         ax.set_xlabel("load offset (mm)")
-        ax.set_ylabel(f"best RMS on the grid, trial {trial} (mm)")
-        ax.set_title(f"trial {trial}: best error over the grid's other parameters, per hypothesis", fontsize=9)
+        ax.set_ylabel("best RMS on the grid (mm)")
+        ax.set_title(f"trial {trial}: best grid error per hypothesis")
         ax.grid(alpha=0.3)
-        ax.legend(fontsize=6)
+        if k == len(trials) - 1:
+            ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), borderaxespad=0.0, frameon=False)
         ax = fig.add_subplot(gs[2, k])
         pr = profiles[trial]
-        curves = [(info["sigma"], "o-", f"reading-step sigma ({info['sigma']:.3f} mm)")]
+        curves = [(info["sigma"], f"reading-step sigma ({info['sigma']:.3f} mm)")]
         if np.isfinite(pr["sigma_fit"]):
-            curves.append((pr["sigma_fit"], "s--", f"sigma from the residuals ({pr['sigma_fit']:.3f} mm)"))
-        _profile_panel(ax, pr, curves, f"trial {trial}: continuous profile, {info['best']}")
-    fig.tight_layout()
-    fig.savefig(png, dpi=110)
+            curves.append((pr["sigma_fit"], f"sigma from the residuals ({pr['sigma_fit']:.3f} mm)"))
+        _profile_panel(ax, pr, curves, f"trial {trial}: profile likelihood of the offset", key=k == len(trials) - 1)
+    set_titles(fig, "Which hypotheses explain the data?",
+               f"scene {info['scene']}, data {info['data_file']}, {info['model']} model"
+               + (f"; per trial: each combination's best grid error against the load offset, and the continuous "
+                  f"profile of the best, {info['best']}" if trials else ""))
+    save_figure(fig, png, dpi=110)
 
 
 def _report_spec(tables, tables_rep, intervals, profiles, info, quick) -> str:
