@@ -47,7 +47,7 @@ from sweep.engine.fitting import target_columns
 from sweep.engine.runner import run_sweep
 from sweep.engine.spec import validate_spec
 from sweep.engine.storage import is_complete, open_finished
-from sweep.plots import save_figure
+from sweep.plots import OKABE_ITO, SERIES_COLOURS, legend_below, save_figure, series_style, set_titles, styled
 
 BUDGET_MM = 0.1
 REDUCTIONS = (
@@ -279,26 +279,32 @@ def mr_answer(out_dir, jobs=2, quick=False) -> dict:
     return rep
 
 
+@styled
 def _chart(sa, diffs, png):
-    fig = Figure(figsize=(7.0, 5.6))
+    """Cost per point against marker error per mesh level, 2D and 3D, with each 2D reduction's
+    difference from 3D (the floor no 2D mesh goes below) and the error budget."""
+    fig = Figure(figsize=(8.0, 7.6), layout="constrained")
     FigureCanvasAgg(fig)
     ax = fig.add_subplot(111)
-    for (label, rows), mk in zip(sa.items(), ("o-", "s-")):
+    for i, (label, rows) in enumerate(sa.items()):
         x = [r["seconds_per_point"] * 1e3 for r in rows]
         y = [r["error_mm"] for r in rows]
-        ax.loglog(x, y, mk, label=f"{label}: mesh error of its own model")
+        ax.loglog(x, y, **series_style(i), ms=6, label=f"{label}: mesh error of its own model")
         for r, xx, yy in zip(rows, x, y):
-            ax.annotate(" x ".join(map(str, r["level"])), (xx, yy), textcoords="offset points", xytext=(4, 4),
-                        fontsize=7)
+            ax.annotate(" x ".join(map(str, r["level"])), (xx, yy), textcoords="offset points", xytext=(5, 4),
+                        color=SERIES_COLOURS[i % len(SERIES_COLOURS)])
     for (label, d), ls in zip(diffs.items(), (":", "--", "-.")):
-        ax.axhline(d["max_diff_mm"], color="0.4", ls=ls, lw=1,
+        ax.axhline(d["max_diff_mm"], color="0.4", ls=ls, lw=1.2,
                    label=f"2D {label}: its difference from 3D at the same parameters")
-    ax.axhline(BUDGET_MM, color="tab:red", lw=1, label=f"marker error budget {BUDGET_MM} mm")
-    ax.set_xlabel("cost per point, batched exact path, factorization included (ms, one process)")
+    ax.axhline(BUDGET_MM, color=OKABE_ITO["black"], lw=1.2, label=f"marker error budget {BUDGET_MM} mm")
+    ax.set_xlabel("cost per point (ms, one process; batched exact path, factorization included)")
     ax.set_ylabel("largest marker error (mm)")
-    ax.set_title("Ultrasonic scene: cost against marker accuracy, 2D and 3D")
-    ax.legend(fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False)
-    fig.tight_layout()
+    ax.margins(x=0.2)            # room for the level labels right of the last point
+    legend_below(ax, ncol=1)
+    ax.grid(alpha=0.3, which="both")
+    set_titles(fig, "Cost against marker accuracy, 2D and 3D",
+               "scene ultrasonic_3d and its 2D reductions (scene ultrasonic), elastic model, sliding floor, the "
+               "weight as a pressure; labels: mesh cells")
     return save_figure(fig, png, dpi=120)
 
 
