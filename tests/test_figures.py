@@ -9,7 +9,10 @@ The figures are the gallery's (sweep/gallery.py, docs/gallery.md): small sweeps 
 scene (two trials, two states), a lab's creep video (20 frames), a cylinder pushed over 1 s with
 a load cell, and a prediction (one grid point, no readings) go through the commands' own
 functions (``run``'s plot_best_fits, ``verdict``, ``analyze``, ``demo``); the figures are kept as
-they are saved (sweep.plots.record_figures) and inspected after drawing.
+they are saved (sweep.plots.record_figures) and inspected after drawing. The analysis commands'
+figures (study, hypotheses, identifiability, timeseries, models, reduction; the gallery's
+``--all``) are drawn by their plotting functions on small synthetic inputs and held to the same
+checks.
 """
 from itertools import combinations
 from pathlib import Path
@@ -23,7 +26,7 @@ from sweep.engine.model import shipped
 from sweep.gallery import FIGURES, draw_all
 from sweep.plots import MIN_FONT_PT, OKABE_ITO, TITLE_CHARS
 
-pytestmark = pytest.mark.slow          # every test here runs sweeps (quick loop: -m 'not slow')
+pytestmark = pytest.mark.slow          # the tests here run sweeps (quick loop: -m 'not slow')
 
 #: the PNGs the commands write on the gallery's cases (sweep/gallery.py), relative to its folder
 PNGS = tuple(f for f, _, _ in FIGURES)
@@ -403,3 +406,108 @@ def test_demo_meshes_have_axis_labels(out):
     assert len(axes) == 15
     assert {_label_of(ax, "x") for ax in axes} == {"x (m)"}
     assert all(_label_of(ax, "y").endswith("y (m)") for ax in axes)
+
+
+# ------------------------------------------------------------------ the analysis commands' figures
+# Drawn by each command's own plotting function on small synthetic inputs (no sweep): the gallery's
+# `--all` draws them on the commands' quick runs.
+
+def _check_reads_well(name, fig):
+    """What every figure must pass: a short title in words, text >= 9 pt, every data axes labelled,
+    no legend over an axis label, a title or another label, nor over the points of its axes."""
+    fig.canvas.draw()
+    r = fig.canvas.get_renderer()
+    lines = _title_lines(fig)
+    assert lines[0] and len(lines[0]) <= TITLE_CHARS and "_" not in lines[0], (name, lines[0])
+    assert len(lines) >= 2, f"{name}: no subtitle (scene, model)"
+    small = [(t.get_text(), t.get_fontsize()) for t in _texts(fig) if t.get_fontsize() < MIN_FONT_PT]
+    assert not small, f"{name}: text under {MIN_FONT_PT} pt: {small[:5]}"
+    for ax in _data_axes(fig):
+        assert _label_of(ax, "x") and _label_of(ax, "y"), f"{name}: {ax.get_title()!r} lacks an axis label"
+    legends = list(fig.legends) + [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
+    boxes = _label_boxes(fig, r) + [("title", fig._suptitle.get_window_extent(r))]
+    for leg in legends:
+        box = leg.get_window_extent(r).shrunk(0.98, 0.98)
+        for what, lab in boxes:
+            assert not box.overlaps(lab), f"{name}: a legend covers the {what}"
+        for ax in _data_axes(fig):
+            if box.overlaps(ax.get_window_extent(r)):
+                pts = _points_px(ax, r)
+                inside = (pts[:, 0] > box.x0) & (pts[:, 0] < box.x1) & (pts[:, 1] > box.y0) & (pts[:, 1] < box.y1)
+                assert not inside.any(), f"{name}: a legend covers {int(inside.sum())} points of {ax.get_title()!r}"
+
+
+def _study_inputs():
+    conv = {p: dict(seconds_per_point=[1e-4, 4e-4, 2e-3], max_error_mm=[0.4, 0.1, 0.025]) for p in ("union_jack", "right")}
+    tconv = dict(rk4=[dict(seconds_per_point=1e-4 * 2 ** k, error_mm=0.5 / 16 ** k, dt=0.01 / 2 ** k) for k in range(4)])
+    peer = dict(rows=[dict(method=m, seconds_per_point=s, error_mm=e) for m in ("BDF", "Radau")
+                      for s, e in ((0.5, 1e-3), (2.0, 1e-6))])
+    dyn = [dict(mesh=(12, 5), ran=False, estimated_seconds=1e4)]
+    engine = dict(rows=[dict(name=n, level=lv, fraction=0.25, seconds_per_point=s, error_mm=e)
+                        for n, lv, s, e in (("first", (24, 10), 5e-4, 0.05), ("now", (96, 40), 1e-2, 0.004))])
+    stab = [dict(form=f, predicted_dt=p, measured_dt=1.05 * p) for f, ps in (("dynamic", (1e-4, 1e-3)),
+                                                                           ("quasi_static", (1e-2, 1e-1))) for p in ps]
+    lock = [dict(nu=nu, union_jack_error_mm=0.03, right_error_mm=0.08 / (0.5 - nu) * 0.2) for nu in (0.3, 0.45, 0.49, 0.499)]
+    return conv, tconv, peer, dyn, engine, stab, lock
+
+
+def test_analysis_figures_read_well_on_synthetic_inputs(tmp_path, monkeypatch):
+    from sweep.analyses import hypotheses, identifiability, models, reduction, study, timeseries
+    from sweep.plots import record_figures
+
+    rng = np.random.default_rng(0)
+    conv, tconv, peer, dyn, engine, stab, lock = _study_inputs()
+    design = identifiability.DESIGNS
+    ident = [dict(design=d, recovered=identifiability.scaled(identifiability.TRUTH) + 0.05 * rng.normal(size=(4, 6)),
+                  identified=np.array([n > 0] * 6), se=np.full(6, 0.1), s=np.logspace(2, -1 - 10 * (n == 0), 6))
+             for n, d in enumerate(design)]
+    tables = {t: [dict(label=m, AIC=a, rms=0.3 + 0.1 * a) for m, a in (("elastic", 9.0), ("maxwell", 2.0),
+                                                                    ("three_element", 0.0))]
+              for t in ("trial_1", "trial_2", "joint")}
+    cv = {m: {"1->2": 0.9 - 0.05 * i, "2->1": 1.0 - 0.05 * i} for i, (m, _) in enumerate(models.MODELS)}
+    off = np.array([-6.0, -3.125, 0.0, 3.125, 6.0])
+    monkeypatch.setattr(hypotheses, "offset_profile", lambda path, trial: (off, 1.0 + 0.02 * (off - trial) ** 2))
+    prof = {t: dict(offsets=off, sse=40 + (off - t) ** 2, sse_min=40.0, sigma_fit=0.9) for t in (1, 2)}
+    files = {(load, "fitted offset"): None for load, _, _ in hypotheses.LOADS}
+    combos = ["floor=sliding, plane=strain", "floor=fixed, plane=strain"]
+    htables = {t: [dict(label=c, AIC=10.0 * i) for i, c in enumerate(combos)] for t in ("trial_1", "joint")}
+    info = dict(main="joint", sigma=0.204, scene="my_experiment", data_file="markers.csv", model="three_element",
+                best=combos[0])
+    sa = {"3D": [dict(level=[6, 2, 6], seconds_per_point=2e-3, error_mm=1.2), dict(level=[12, 4, 12],
+                                                                                 seconds_per_point=1e-2, error_mm=0.5)],
+          "2D plane strain, contact pressure": [dict(level=[12, 5], seconds_per_point=2.5e-4, error_mm=0.5),
+                                                dict(level=[24, 10], seconds_per_point=4e-4, error_mm=0.13)]}
+    diffs = {"plane strain, contact pressure": dict(max_diff_mm=3.6), "plane stress, depth average": dict(max_diff_mm=4.5)}
+    t = np.linspace(0.04, 12.0, 60)
+    shape = np.where(t < 6, -t / 6, -(1 - (t - 6) / 12))[:, None, None] * np.array([[0.1, 3.0]] * 5)[None]
+    video = dict(t_s=t, initial_mm=np.zeros((5, 2)), readings_mm=np.round(2 * shape) / 2)
+    x = timeseries.scaled(timeseries.TRUTH)
+    ts = {n: dict(video=video if n != "snapshot" else dict(video, t_s=t[:1] * 0 + 6.0, readings_mm=shape[29:30]),
+                  fit_mm=shape.reshape(t.size, -1), x=x,
+                  rounding=dict(factor95=np.full(6, np.inf if n == "snapshot" else 1.4)),
+                  iid=dict(factor95=np.full(6, 1.1)), height_known=dict(rounding=dict(E=1.2, C_ela=1.3, C_vis=1.5)))
+          for n in ("snapshot", "creep", "creep_recovery")}
+    with record_figures() as figs:
+        study.plot_speed_accuracy(conv, tconv, peer, dyn, tmp_path / "speed_accuracy.png", engine)
+        study.plot_stability(stab, tmp_path / "stability.png")
+        study.plot_locking(lock, tmp_path / "locking.png")
+        identifiability._plot_recovery(ident, tmp_path / "recovery.png")
+        identifiability._plot_singular(ident, tmp_path / "singular_values.png")
+        models._plot(tables, cv, tmp_path / "model_choice.png")
+        models._plot(tables, None, tmp_path / "model_choice_spec.png", subtitle="scene my_experiment, data markers.csv",
+                     cv_note="needs exactly two trials (the spec compares 1)")
+        hypotheses._plot_offsets(files, prof, 0.94, "pressure, fixed floor", tmp_path / "error_vs_offset.png")
+        hypotheses._plot_spec(htables, dict.fromkeys(combos), {1: prof[1]}, info, tmp_path / "hypotheses.png")
+        reduction._chart(sa, diffs, tmp_path / "reduction.png")
+        timeseries._figure(ts, tmp_path / "timeseries.png")
+    assert len(figs) == 11
+    for name, fig in figs.items():
+        _check_reads_well(Path(name).name, fig)
+    # what the data do not identify is flagged in words, in the flag colour
+    from matplotlib.colors import to_hex
+
+    from sweep.plots import FLAG
+    for name in ("recovery.png", "timeseries.png"):
+        fig = figs[str(tmp_path / name)]
+        notes = [t for ax in fig.axes for t in ax.texts if "not identified" in t.get_text()]
+        assert notes and all(to_hex(t.get_color()) == FLAG.lower() for t in notes), name
