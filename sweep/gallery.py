@@ -13,7 +13,7 @@ the command's own function (``run``: :func:`sweep.plots.plot_best_fits`; ``verdi
 adds the analysis commands (:data:`ANALYSES`: ``study``, ``hypotheses``, ``identifiability``,
 ``timeseries``, ``models``, ``reduction``), each run in its quickest form through its own
 function into a temporary work folder, timed, and shown under a heading of its own (about
-four minutes more).
+three to five minutes more on two cores).
 
 The cases, each a scene the figures must serve:
 
@@ -321,15 +321,8 @@ def write_gallery(folder, work=None, dpi=90, analyses=False) -> Path:
             if rel in figs:
                 page += show(rel, what, f"## `{command}`: {rel.split('/')[-1]} ({rel.split('/')[0].split('.')[0]})")
         if analyses:
-            total = time.perf_counter() - t0
-            page += ["# The analysis commands", "",
-                     "Each run in its quickest form through its own function, into the gallery's work folder "
-                     "(a temporary one unless `--work` names one; their reports are not shown here). `" + again
-                     + "` took " + _minutes(total) + f" on the machine that drew this page ({os.cpu_count()} CPU "
-                     "cores, one worker process): "
-                     + "; ".join(f"{k} {_minutes(v)}" for k, v in seconds.items())
-                     + ", the rest writing the images. The quick forms' numbers are not the ones to quote; "
-                     "the figures look the same with more detail.", ""]
+            page += ["# The analysis commands", ""]
+            timing = len(page)           # the timing paragraph goes here, once every image is written
             for command, line, what, shown in ANALYSES:
                 page += [f"## `{command}`", "", f"{what[:1].upper()}{what[1:]}. Written by {line} "
                          f"(here in {_minutes(seconds[command])}).", ""]
@@ -337,6 +330,15 @@ def write_gallery(folder, work=None, dpi=90, analyses=False) -> Path:
                     if rel not in figs:
                         raise RuntimeError(f"{command} wrote no {rel}")
                     page += show(rel, fig_what, f"### {rel.split('/')[-1]} ({'/'.join(rel.split('/')[:-1])})")
+        if analyses:
+            total = time.perf_counter() - t0
+            page[timing:timing] = [
+                "Each run in its quickest form through its own function, into the gallery's work folder (a "
+                "temporary one unless `--work` names one; their reports are not shown here). `" + again + "` took "
+                + _minutes(total) + f" on the machine that drew this page ({os.cpu_count()} CPU cores shared, one "
+                "worker process), images included: " + "; ".join(f"{k} {_minutes(v)}" for k, v in seconds.items())
+                + ". The quick forms' numbers are not the ones to quote; the figures look the same with more "
+                "detail.", ""]
         out = folder.with_suffix(".md")
         out.write_text("\n".join(page))
         return out
@@ -352,7 +354,7 @@ def main(argv=None) -> int:
     p.add_argument("--dpi", type=int, default=90)
     p.add_argument("--all", action="store_true", dest="analyses",
                    help="also run the analysis commands (study, hypotheses, identifiability, timeseries, models, "
-                        "reduction) in their quickest form and show their figures (about four minutes more)")
+                        "reduction) in their quickest form and show their figures (three to five minutes more on two cores)")
     args = p.parse_args(argv)
     t0 = time.perf_counter()
     out = write_gallery(args.folder, args.work, args.dpi, analyses=args.analyses)
