@@ -125,7 +125,7 @@ ANALYSES = (
 )
 
 #: the lab example with its floor turned into a hypothesis, and a small spec of it (the spec form
-#: of ``hypotheses``; tests/test_any_scene_analyses.py runs the same)
+#: of ``hypotheses``; tests/test_any_scene_analyses.py imports them)
 LAB_FLOOR = '''
 [hypotheses.floor]
 default = "sliding"

@@ -18,32 +18,8 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 LAB = ROOT / "tests" / "data" / "my_experiment"
 
-FLOOR = '''
-[hypotheses.floor]
-default = "sliding"
-choices = ["sliding", "fixed"]
-doc = "the plate is wet (sliding) or the block stuck to it (fixed)"
-'''
-
-SPEC = '''
-name = "lab block: small study"
-scene = "my_experiment.toml"      # beside this spec
-model = "three_element"
-trials = [1, 2]
-top_k = 3
-[grid]
-E = {log = [6e3, 2.4e4], n = 4}
-nu = [0.3, 0.4]
-C_ela = {log = [1e4, 4e4], n = 2}
-C_vis = {log = [2e5, 8e5], n = 2}
-offset_mm = {lin = [-1.0, 1.0], n = 5}
-[hypotheses]
-nx = 12
-ny = 5
-[refine]
-starts = 1
-maxfev = 60
-'''
+# the same scene change and spec the gallery draws (one copy)
+from sweep.gallery import LAB_FLOOR as FLOOR, LAB_SPEC as SPEC  # noqa: E402
 
 
 @pytest.fixture(scope="module")

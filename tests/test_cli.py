@@ -171,6 +171,14 @@ def _session(psutil, sid):
     return out
 
 
+def _left_after(psutil, sid, seconds) -> list:
+    """The processes of session ``sid`` still alive after waiting up to ``seconds`` for none."""
+    deadline = time.time() + seconds
+    while time.time() < deadline and _session(psutil, sid):
+        time.sleep(0.2)
+    return _session(psutil, sid)
+
+
 def _start_run(tmp_path, stderr):
     """``run --jobs 2`` of 96 points in 6 chunks (workers started ahead of the grid), in a
     session of its own (its workers and their trackers share it: :func:`_session`)."""
@@ -214,10 +222,7 @@ def test_kill_9_at_any_moment_leaves_no_process(tmp_path, when):
         assert proc.poll() is None, "the run ended before it could be killed"
         os.kill(proc.pid, signal.SIGKILL)
         proc.wait()
-        deadline = time.time() + 10
-        while time.time() < deadline and _session(psutil, proc.pid):
-            time.sleep(0.2)
-        left = _session(psutil, proc.pid)
+        left = _left_after(psutil, proc.pid, 10)
         described = [" ".join(psutil.Process(p).cmdline())[:120] for p in left if psutil.pid_exists(p)]
         assert not left, f"processes outlived a kill -9 ({when}) of their command by 10 s: {described}"
     finally:
@@ -243,10 +248,7 @@ def test_ctrl_c_at_any_moment_stops_with_the_resume_line_and_nothing_else(tmp_pa
         assert proc.returncode == 130, (when, proc.returncode, err[-2000:])
         assert "Traceback" not in err and "Exception ignored" not in err and "Warning" not in err, err
         assert re.search(r"(resume|rerun) with: ", err), err
-        deadline = time.time() + 10
-        while time.time() < deadline and _session(psutil, proc.pid):
-            time.sleep(0.2)
-        assert not _session(psutil, proc.pid), "processes outlived the stopped command"
+        assert not _left_after(psutil, proc.pid, 10), "processes outlived the stopped command"
     finally:
         if proc.poll() is None:
             proc.kill()

@@ -651,7 +651,7 @@ def _fit_table(path) -> str:
         labels = [tuple(x) for x in f["markers/labels"][:]]
         axes = json.loads(f.attrs["spec_json"])["grid_values"]
         scene_units = {h.name: h.unit for h in scene_model(json.loads(f.attrs["spec_json"])["scene_source"]).hypotheses}
-        units = dict(scene_units, nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s", offset_mm="mm")
+        units = dict(scene_units, **MATERIAL_UNITS)
         pnames = list(axes)
         spec_raw = json.loads(f.attrs["spec_json"])
         tbudget, mbudget = time_budget(spec_raw), mesh_budget(spec_raw)
@@ -967,8 +967,11 @@ def _run_summary(path, width) -> str:
         spec_raw = json.loads(f.attrs["spec_json"])
         axes = spec_raw["grid_values"]
         scene = scene_model(spec_raw["scene_source"])
-        units = dict({h.name: h.unit for h in scene.hypotheses}, nu="", C="Pa s", C_ela="Pa s", C_vis="Pa s",
-                     offset_mm="mm")
+        units = dict({h.name: h.unit for h in scene.hypotheses}, **MATERIAL_UNITS)
+
+        def words(n, v):          # 'E 10.35 kPa', 'floor sliding'
+            return parameter_words(n, v, units.get(n, "")).replace(" = ", " ", 1)
+
         forced = "forces" in f
         n_edge = 0
         lines.append("best fits (refined where refined; 95 % intervals; 'not identified': the data do not fix it):")
@@ -995,21 +998,13 @@ def _run_summary(path, width) -> str:
                 unident = [n for i, n in enumerate(names) if not d["identified"][i]]
                 if unident:      # the fit's own value is said, marked as not fixed by the data
                     parts.append("not identified: " + ", ".join(
-                        parameter_words(n, vals[n], units.get(n, "")).replace(" = ", " ")
-                        if n in vals and not np.ndim(vals[n]) else n for n in dict.fromkeys(unident)))
+                        words(n, vals[n]) if n in vals and not np.ndim(vals[n]) else n for n in dict.fromkeys(unident)))
                 shown = {_axis_name(n) for n in names}
             else:
                 shown = set()
             # what the interval does not cover: categorical and held values, at the fit
-            for n, v in vals.items():
-                if n in shown or len(axes[n]) < 2 and n not in ("E", "nu"):
-                    continue
-                if isinstance(v, str):
-                    parts.append(f"{n} {v}")
-                elif np.ndim(v):
-                    parts.append(f"{n} [{', '.join(f'{x:.2f}' for x in v)}] {units.get(n, '')}".rstrip())
-                else:
-                    parts.append(_show(n, float(v), units.get(n, "")).replace("=", " "))
+            parts += [words(n, v) for n, v in vals.items()
+                      if n not in shown and (len(axes[n]) > 1 or n in ("E", "nu"))]
             lines.append(wrap(f"  {target:<18} {kind:<7} {misfit}: " + "; ".join(parts)))
         if n_edge:
             lines.append(f"  ({n_edge} of these on a grid edge: `table` names the axis to widen)")

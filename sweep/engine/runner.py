@@ -108,10 +108,6 @@ def _worker_setup(runner_pid):
                 process_executor._USE_PSUTIL = False
         except ImportError:      # another loky: its own guard stays
             pass
-        try:   # Ctrl-C in a terminal reaches the workers too: only the parent decides when to stop
-            signal.signal(signal.SIGINT, signal.SIG_IGN)
-        except ValueError:      # not the main thread (a dask worker thread)
-            pass
 
 
 def _warm_worker(runner_pid) -> int:
