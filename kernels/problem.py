@@ -104,6 +104,7 @@ class FEProblem:
         # 3D: SuperLU's MMD ordering is slow and fill-heavy there; METIS nested dissection
         # (2D keeps SuperLU's ordering, and so its results to the bit)
         self._dof_order = nested_dissection_order(mesh) if mesh.dim == 3 else None
+        self._finite = []                   # the finite-strain operator, made on first use (shared by copies)
 
     @property
     def n_factorizations(self) -> int:
@@ -117,6 +118,15 @@ class FEProblem:
         return int(sum(a.nbytes for a in arrays) + sum(k.nbytes for k in self._kkt.values())
                    + sum(k.nbytes for k in self._static.values())
                    + sum(b.nbytes for b in self._subspace.values() if b is not None))
+
+    def finite_operator(self):
+        """The mesh's reference gradients and measures for finite strain (:class:`kernels.finite.FiniteOperator`),
+        made once and shared with every :meth:`with_loads` copy."""
+        if not self._finite:
+            from .finite import FiniteOperator
+
+            self._finite.append(FiniteOperator(self.mesh, 1.0 if self.thickness is None else self.thickness))
+        return self._finite[0]
 
     def with_loads(self, loads) -> "FEProblem":
         """The same problem with other loads; operators and the KKT cache are shared, not copied."""
@@ -396,7 +406,8 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
              *, dt=None, omega=None, observe=None, on_unstable: str = "raise",
              safety: float = 0.5, divergence_limit: float | None = None,
              enforce_stability: bool = True, max_steps: int = 1_000_000,
-             substeps: int = 1, subspace: bool = True, reactions=()) -> SimulationResult:
+             substeps: int = 1, subspace: bool = True, reactions=(), kinematics: str = "small",
+             hyperelastic: str = "svk", newton: str = "auto") -> SimulationResult:
     """Integrate a batch of parameter points through ``problem`` with fixed-step RK4.
 
     Parameters
@@ -449,7 +460,29 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         multipliers lam of the system's own KKT solve there (``K u - A lam = f`` quasi-static
         elastic and Maxwell; the velocity-level solve of the flowing forms, the CSM's correction
         included; ``M dv/dt - A lam = f - K u`` dynamic), one extra solve per output time.
+    kinematics : {'small', 'finite'}
+        Small strain (the seed paper's models), or total-Lagrangian finite strain
+        (:mod:`kernels.finite`, :mod:`kernels.finite_solve`): Green-Lagrange strain and second
+        Piola-Kirchhoff stress, the same forms, steps and KKT factorizations; never the subspace.
+    hyperelastic : {'svk', 'neo_hookean'}
+        The elastic model's law in finite strain: St. Venant-Kirchhoff (the paper's lambda and mu on
+        (E, S)) or compressible neo-Hookean. The viscous models use the Lame-part law on (E, S).
+    newton : {'auto', 'modified', 'newton'}
+        How the inertia-free finite-strain forms solve equilibrium (:mod:`kernels.finite_solve`).
+        A point whose solve does not converge gets status 'failed' with the reason.
     """
+    from .finite import HYPERELASTIC, KINEMATICS
+    from .finite_solve import MAX_HALVINGS, MAX_MODIFIED, MAX_NEWTON, NEWTON_METHODS, NEWTON_TOL
+
+    if kinematics not in KINEMATICS:
+        raise ValueError(f"kinematics must be one of {KINEMATICS}, got {kinematics!r}")
+    if hyperelastic not in HYPERELASTIC:
+        raise ValueError(f"hyperelastic must be one of {tuple(HYPERELASTIC)}, got {hyperelastic!r}")
+    if newton not in NEWTON_METHODS:
+        raise ValueError(f"newton must be one of {NEWTON_METHODS}, got {newton!r}")
+    if hyperelastic != "svk" and materials.model != "elastic":
+        raise ValueError(f"hyperelastic = {hyperelastic!r} is an elastic law: the {materials.model} model uses the "
+                         "Lame-part law on (E, S) (hyperelastic = 'svk')")
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
     if on_unstable not in ("raise", "flag"):
@@ -509,6 +542,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     drift = np.zeros(P)
     n_steps = np.zeros(P, dtype=np.int64)
     sub_dim = np.zeros(P, dtype=np.int64)
+    failed = np.zeros(P, dtype=np.bool_)
     # batch key: system, B-matrix ratio, step
     ratio = np.empty(P)
     for q in range(P):
@@ -531,13 +565,19 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                               (k[:, cols], eta[:, cols], alpha[:, cols], g[:, cols], s, om[cols])))
         outputs = BatchOutputs(u_out, unstable, drift, n_steps, react)
         batch = BatchInputs(problem, kd, r, cols, coef)
+        if kinematics == "finite":
+            from .finite_solve import run_finite_batch
+
+            run_finite_batch(batch, h, t_out, observe, limit, outputs, substeps, hyperelastic, newton, failed)
+            continue
         if subspace:
             cols = _run_reduced(batch, h, t_out, observe, limit, outputs, substeps, sub_dim)
             if cols.size == 0:
                 continue
             batch = batch.take(np.searchsorted(batch.cols, cols))
         _run_batch(batch, h, t_out, observe, limit, outputs, substeps)
-    status = np.where(refused, "refused", np.where(unstable, "unstable", "ok")).astype(object)
+    status = np.where(refused, "refused", np.where(unstable, "unstable",
+                                                   np.where(failed, "failed", "ok"))).astype(object)
     reason = [f"refused: would need about {est_steps[q]:.3g} RK4 steps (dt = {dts[q]:.3g} s, stability "
               f"limit {dt_stable[q]:.3g} s, spectral radius {rho[q]:.3g} 1/s) > max_steps = {max_steps}"
               if refused[q] else
@@ -546,13 +586,23 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                if np.isnan(dts[q]) else
                f"diverged or left small strain: |u| became non-finite or exceeded {limit:.3g} m "
                f"(the divergence limit, default the object's size) with dt = {dts[q]:.4g} s "
-               f"(estimated stable limit {dt_stable[q]:.4g} s)") if unstable[q] else "" for q in range(P)]
-    u_out[:, :, unstable | refused] = np.nan
+               f"(estimated stable limit {dt_stable[q]:.4g} s)" if kinematics == "small" else
+               f"diverged or inverted: in finite strain |u| became non-finite or exceeded {limit:.3g} m (the "
+               "divergence limit, default the object's size), or some cell turned inside out (det F <= 0: the "
+               "material collapsed under this load" + (", which St. Venant-Kirchhoff does in compression; "
+                                                       "neo-Hookean resists it)" if materials.model == "elastic"
+                                                       and hyperelastic == "svk" else ")")) if unstable[q] else
+              (f"failed: the finite-strain equilibrium (newton = {newton!r}) did not converge to "
+               f"{NEWTON_TOL:g} of |u| within {MAX_MODIFIED} modified and {MAX_NEWTON} full Newton iterations, "
+               f"with the load increment halved {MAX_HALVINGS} times (a limit point of the load path, an "
+               "inverted cell, or a load the material cannot carry)") if failed[q] else "" for q in range(P)]
+    gone = unstable | refused | failed
+    u_out[:, :, gone] = np.nan
     reaction = react.value if react is not None else None
     if reaction is not None:
-        reaction[:, :, unstable | refused] = np.nan
-    if on_unstable == "raise" and unstable.any():
-        q = int(np.flatnonzero(unstable)[0])
+        reaction[:, :, gone] = np.nan
+    if on_unstable == "raise" and (unstable | failed).any():
+        q = int(np.flatnonzero(unstable | failed)[0])
         raise UnstableError(f"point {q} of {P}: {reason[q]}")
     return SimulationResult(t_out, u_out, status, reason, kind, dts, dt_stable, rho, om,
                             drift, n_steps, sub_dim, reaction)

@@ -1,0 +1,486 @@
+"""Finite-strain time integration of a batch of points: the same forms, steps and KKT matrices as small strain.
+
+* **Dynamic form** (eq. 9): M dv/dt - A lam = f - f_int(u, v, w); the KKT matrix of lumped mass and
+  constraints does not depend on the deformation, so RK4 runs on the one precomputed factorization
+  of the small-strain path, with only the internal force (:func:`kernels.finite.internal_force`)
+  nonlinear. Internal variables per cell and Lame part: dw_a/dt = -alpha_a w_a + g_a dE_a/dt.
+* **Inertia-free forms** need equilibrium at every RK4 stage:
+
+  - elastic: f_int(u) - A lam = f, A^T u = b at each output time;
+  - Maxwell (eta = 0): the same with S = k_a (E - Ev_a) per part, dEv_a/dt = alpha_a (E_a - Ev_a);
+  - flowing (every eta > 0): the velocity from K_eta(u) v - A lam = f - f_w(u, w), A^T v = db/dt -
+    omega (A^T u - b), linear in v with a matrix that depends on u.
+
+  Each is solved by Newton on the KKT system, either ``'newton'`` (the tangent assembled and factorized
+  at every iteration, per point) or ``'modified'`` (the small-strain KKT factorization of the point's
+  Poisson ratio, shared by the batch, reused for every iteration: converges linearly at a rate set by
+  how far the deformation has moved the tangent from the undeformed stiffness). ``'auto'`` runs the
+  modified iteration and switches a point to full Newton when it contracts by less than
+  :data:`SLOW_CONTRACTION` per iteration (measured in ``benchmarks/bench_finite.py``).
+
+Loads keep their reference nodal forces (dead loads) unless a load carries a ``follow`` rule
+(:func:`weight_on_deformed_contact`): a weight's total stays m g, vertical, spread over the nodes that
+are under its footprint in the deformed configuration.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .finite import (HYPERELASTIC, LAW_PARTS, FiniteOperator, cell_strains, internal_force, min_jacobian,
+                     n_voigt, tangent)
+from .integrators import DYN_ELASTIC, DYN_VISCO, QS_ELASTIC, QS_FLOW, QS_MAXWELL
+from .kkt import StaticKKT
+
+NEWTON_METHODS = ("auto", "modified", "newton")
+#: relative size of the last Newton correction that counts as converged (of the largest displacement)
+NEWTON_TOL = 1e-10
+#: iterations of each method before a point counts as failed
+MAX_MODIFIED = 60
+MAX_NEWTON = 25
+#: a modified iteration whose correction shrinks by less than this factor hands the point to full Newton
+SLOW_CONTRACTION = 0.5
+#: load continuation: halvings of a failed load increment before a point counts as failed
+MAX_HALVINGS = 6
+
+
+class NewtonFailure(RuntimeError):
+    pass
+
+
+@dataclass
+class NewtonStats:
+    """Iterations and factorizations of a batch's equilibrium solves (for the benchmark and the reason)."""
+
+    solves: int = 0
+    iterations: int = 0
+    factorizations: int = 0
+    max_iterations: int = 0
+
+    def add(self, its, facts=0):
+        self.solves += 1
+        self.iterations += its
+        self.factorizations += facts
+        self.max_iterations = max(self.max_iterations, its)
+
+
+class Law:
+    """The stress law of a batch of P points: the coefficient rows of :func:`kernels.finite.internal_force`."""
+
+    def __init__(self, law, cl, el, sl, cm, em, sm):
+        self.law = int(law)
+        P = np.size(cl)
+        f = lambda x: np.ascontiguousarray(np.broadcast_to(np.asarray(x, dtype=np.float64), (P,)))
+        self.cl, self.el, self.sl, self.cm, self.em, self.sm = map(f, (cl, el, sl, cm, em, sm))
+
+    def take(self, idx):
+        return Law(self.law, *(a[idx] for a in (self.cl, self.el, self.sl, self.cm, self.em, self.sm)))
+
+
+class FiniteBatch:
+    """A batch of points of one system ``kind`` on one problem, with its finite-strain operator."""
+
+    def __init__(self, problem, op: FiniteOperator, kind: int, k, eta, alpha, g, hyperelastic="svk"):
+        self.problem, self.op, self.kind = problem, op, kind
+        self.k, self.eta, self.alpha, self.g = k, eta, alpha, g      # (2, P) per Lame part
+        self.P = k.shape[1]
+        self.dim = op.dim
+        self.n_cells = op.cells.shape[0]
+        self.nv = n_voigt(op.dim)
+        z = np.zeros(self.P)
+        if kind in (QS_ELASTIC, DYN_ELASTIC):
+            law = HYPERELASTIC[hyperelastic]
+            self.law = Law(law, k[0], z, z, k[1], z, z)
+        elif kind == QS_MAXWELL:
+            self.law = Law(LAW_PARTS, k[0], z, -k[0], k[1], z, -k[1])
+        elif kind == QS_FLOW:             # the internal variables' stress; the rate part is the velocity solve
+            self.law = Law(LAW_PARTS, z, z, np.ones(self.P), z, z, np.ones(self.P))
+        else:                             # dynamic viscous: S = sum_a P_a(eta_a dE/dt + w_a)
+            self.law = Law(LAW_PARTS, z, eta[0], np.ones(self.P), z, eta[1], np.ones(self.P))
+        self.energy = np.zeros(self.P)
+
+    def force(self, U, V, wl, Wm, law=None, out=None):
+        law = self.law if law is None else law
+        out = np.empty_like(U) if out is None else out
+        internal_force(law.law, self.dim, self.op.dofs, self.op.grads, self.op.weight, U, V, wl, Wm,
+                       law.cl, law.el, law.sl, law.cm, law.em, law.sm, out, self.energy[:U.shape[1]])
+        return out
+
+    def strains(self, U, V=None):
+        tr = np.empty((self.n_cells, U.shape[1]))
+        E = np.empty((self.n_cells, self.nv, U.shape[1]))
+        cell_strains(self.dim, self.op.dofs, self.op.grads, U, U if V is None else V, tr, E, V is not None)
+        return tr, E
+
+
+def _converged(du, u, size):
+    scale = np.maximum(np.abs(u).max(axis=0), 1e-9 * size)
+    return np.abs(du).max(axis=0) <= NEWTON_TOL * scale
+
+
+def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto", stats=None, ratio=None,
+                law=None, rate=None):
+    """Solve f_int(u) - A lam = f, A^T u = b for every point; u0 (n, P) the start.
+
+    ``rate`` (for the flowing form): solve the velocity problem K_eta(u) v - A lam = f, A^T v = b instead,
+    linear in v at the fixed u = ``rate``; u0 is then the start for v. Returns (u, lam, ok (P,), its (P,)).
+    Points that do not converge keep ok False; their u is the last iterate.
+    """
+    problem = batch.problem
+    A = problem.schedule.phases[phase][1].A
+    n, P = u0.shape
+    law = batch.law if law is None else law
+    size = problem.size
+    # the small-strain KKT matrix of the batch's Lame ratio, scaled per point by its mu-modulus
+    if rate is None:
+        lam0, mu0 = law.cl, law.cm
+    else:
+        lam0, mu0 = law.el, law.em
+    ratio = float(f"{lam0[0] / mu0[0]:.12g}") if ratio is None else ratio
+    kkt = problem.kkt(phase, "stiffness", ratio)
+    u = np.array(u0, dtype=np.float64, copy=True)
+    lam = np.zeros((A.shape[1], P))
+    ok = np.zeros(P, dtype=bool)
+    its = np.zeros(P, dtype=np.int64)
+    full = np.zeros(P, dtype=bool) if method != "newton" else np.ones(P, dtype=bool)
+    last = np.full(P, np.inf)
+    zero_w = np.zeros((batch.n_cells, P))
+    zero_W = np.zeros((batch.n_cells, batch.nv, P))
+
+    def residual(cols):
+        if rate is None:
+            fi = batch.force(u[:, cols], u[:, cols], wl[:, cols], Wm[:, :, cols], law=law.take(cols))
+        else:       # d f / d v . v at the fixed u: the rate part of the parts law alone
+            lr = Law(LAW_PARTS, 0.0 * law.el[cols], law.el[cols], 0.0 * law.el[cols], 0.0 * law.el[cols],
+                     law.em[cols], 0.0 * law.el[cols])
+            fi = np.empty((n, cols.size))
+            internal_force(LAW_PARTS, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight,
+                           rate[:, cols], u[:, cols], zero_w[:, cols], zero_W[:, :, cols], lr.cl, lr.el, lr.sl,
+                           lr.cm, lr.em, lr.sm, fi, np.empty(cols.size))
+        return f[:, cols] - fi, b[:, cols] - A.T @ u[:, cols]
+
+    max_total = MAX_MODIFIED + MAX_NEWTON
+    for it in range(max_total):
+        todo = np.flatnonzero(~ok & (its < max_total))
+        if todo.size == 0:
+            break
+        mod = todo[~full[todo]]
+        new = todo[full[todo]]
+        if mod.size:
+            r, c = residual(mod)
+            # K0 du - A lam_new = r  (the multiplier solved for in total: the constraint is linear)
+            du, lnew = kkt.solve(r, -c, scale=mu0[mod])
+            lam[:, mod] = lnew
+            with np.errstate(invalid="ignore"):
+                nrm = np.abs(du).max(axis=0)
+                u[:, mod] += du
+                conv = _converged(du, u[:, mod], size)
+                slow = (nrm > SLOW_CONTRACTION * last[mod]) & ~conv
+            last[mod] = nrm
+            its[mod] += 1
+            ok[mod] = conv & np.all(np.isfinite(u[:, mod]), axis=0)
+            if method == "auto":
+                full[mod[slow | (its[mod] >= MAX_MODIFIED)]] = True
+            elif method == "modified":
+                its[mod[~np.isfinite(nrm)]] = max_total
+        for q in new:
+            r, c = residual(np.array([q]))
+            Ke = np.empty((batch.n_cells, batch.op.dofs.shape[1], batch.op.dofs.shape[1]))
+            if rate is None:
+                tangent(law.law, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, u, q, wl, Wm,
+                        law.cl[q], law.sl[q], law.cm[q], law.sm[q], True, Ke)
+            else:
+                tangent(LAW_PARTS, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, rate, q, zero_w,
+                        zero_W, law.el[q], 0.0, law.em[q], 0.0, False, Ke)
+            if not np.all(np.isfinite(Ke)):
+                its[q] = max_total
+                continue
+            try:
+                K = StaticKKT(batch.op.assemble(Ke) / mu0[q], A, problem._dof_order)
+            except ValueError:          # a singular tangent: a limit point of the load path
+                its[q] = max_total
+                continue
+            if stats is not None:
+                stats.factorizations += 1
+            du, lnew = K.solve(r, -c, scale=mu0[q])
+            lam[:, q] = lnew[:, 0]
+            u[:, q] += du[:, 0]
+            its[q] += 1
+            ok[q] = bool(_converged(du, u[:, [q]], size)[0]) and np.all(np.isfinite(u[:, q]))
+            if rate is not None:         # linear in v: one exact solve is the answer
+                ok[q] = np.all(np.isfinite(u[:, q]))
+    if stats is not None:
+        for q in range(P):
+            stats.add(int(its[q]))
+    return u, lam, ok, its
+
+
+def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, method="auto", stats=None, law=None):
+    """:func:`equilibrium` at (f_to, b_to) from the converged state u0 at (f_from, b_from), with the load
+    increment halved (at most :data:`MAX_HALVINGS` times) for points that do not converge in one go."""
+    u, lam, ok, its = equilibrium(batch, phase, f_to, b_to, u0, wl, Wm, method, stats, law=law)
+    if ok.all():
+        return u, lam, ok
+    bad = np.flatnonzero(~ok)
+    lw = (batch.law if law is None else law).take(bad)
+    s0 = np.zeros(bad.size)          # the fraction of the increment reached
+    ub = u0[:, bad].copy()
+    step = np.full(bad.size, 0.5)
+    good = np.zeros(bad.size, dtype=bool)
+    lam_b = np.zeros((lam.shape[0], bad.size))
+    for _ in range(64):
+        live = np.flatnonzero(~good & (step >= 0.5 ** MAX_HALVINGS))
+        if live.size == 0:
+            break
+        s1 = np.minimum(s0[live] + step[live], 1.0)
+        cols = bad[live]
+        ft = f_from[:, cols] + s1 * (f_to[:, cols] - f_from[:, cols])
+        bt = b_from[:, cols] + s1 * (b_to[:, cols] - b_from[:, cols])
+        sb = _SubBatch(batch, cols)
+        ut, lt, okt, _ = equilibrium(sb, phase, ft, bt, ub[:, live], wl[:, cols], Wm[:, :, cols], method, stats,
+                                     law=lw.take(live))
+        for j, pos in enumerate(live):
+            if okt[j]:
+                s0[pos] = s1[j]
+                ub[:, pos] = ut[:, j]
+                lam_b[:, pos] = lt[:, j]
+                step[pos] = min(2 * step[pos], 1.0 - s0[pos]) if s0[pos] < 1.0 else 1.0
+                good[pos] = s0[pos] >= 1.0
+            else:
+                step[pos] *= 0.5
+    u[:, bad] = ub
+    lam[:, bad] = lam_b
+    ok[bad] = good
+    return u, lam, ok
+
+
+class _SubBatch(FiniteBatch):
+    """The points ``cols`` of a batch (same operator and law rows), for the continuation's sub-solves."""
+
+    def __init__(self, batch, cols):
+        self.__dict__.update(batch.__dict__)
+        self.k, self.eta, self.alpha, self.g = (a[:, cols] for a in (batch.k, batch.eta, batch.alpha, batch.g))
+        self.P = len(cols)
+        self.law = batch.law.take(cols)
+        self.energy = np.zeros(self.P)
+
+
+def _rk4_combine(y, k1, k2, k3, k4, dt):
+    return y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hyperelastic, newton, failed,
+                     stats=None):
+    """Integrate one batch (one system, Lame ratio and step h (s)) in finite strain to the output times.
+
+    ``batch_inputs`` is the small-strain path's :class:`kernels.problem.BatchInputs` (its KKT phases and
+    segments are reused: the dynamic form's mass-and-constraints factorization, the inertia-free forms'
+    undeformed stiffness for the modified Newton iteration). Fills ``out`` as
+    :func:`kernels.problem._run_batch` does; points whose equilibrium does not converge are marked in
+    ``failed`` (P,) (their displacements NaN, never 'ok').
+    """
+    problem, kd, cols, coef = batch_inputs.problem, batch_inputs.kind, batch_inputs.cols, batch_inputs.coef
+    op = problem.finite_operator()
+    P = cols.size
+    n = problem.mesh.n_dofs
+    fb = FiniteBatch(problem, op, kd, coef.k, coef.eta, coef.alpha, coef.g, hyperelastic)
+    nc, nv = fb.n_cells, fb.nv
+    t_end = float(t_out[-1])
+    bps = np.unique(np.concatenate([problem.breakpoints(t_end), t_out]))
+    out_index = {float(t): i for i, t in enumerate(t_out)}
+    bad = np.zeros(P, dtype=bool)           # failed equilibrium
+    uns = np.zeros(P, dtype=bool)           # diverged
+    drift = np.zeros(P)
+    sched = problem.schedule
+    u = np.zeros((n, P))
+    v = np.zeros((n, P))
+    wl = np.zeros((nc, P))
+    Wm = np.zeros((nc, nv, P))
+    omega = coef.omega
+    react = out.reaction
+
+    A_of = {}
+
+    def A_(phase):            # ConstraintSet.A stacks its groups on every call: once per phase here
+        if phase not in A_of:
+            A_of[phase] = sched.phases[phase][1].A.tocsr()
+        return A_of[phase]
+
+    def loads(phase, t):
+        f, _ = problem.load_at(t, cols)
+        b, _ = problem.target_at(phase, t, cols)
+        return f, b
+
+    def solve_eq(phase, t, u0, wl_, Wm_, prev):
+        """u at time t from the start u0; prev (f, b) the loads u0 balances (for the continuation)."""
+        f, b = loads(phase, t)
+        if prev is None:
+            prev = (np.zeros_like(f), np.zeros_like(b))
+        live = ~(bad | uns)
+        uu, lam, ok = u0.copy(), np.zeros((A_(phase).shape[1], P)), np.ones(P, dtype=bool)
+        if live.any():
+            q = np.flatnonzero(live)
+            sb = _SubBatch(fb, q) if q.size < P else fb
+            uq, lq, okq = equilibrium_path(sb, phase, prev[0][:, q], f[:, q], prev[1][:, q], b[:, q], u0[:, q],
+                                           wl_[:, q], Wm_[:, :, q], newton, stats)
+            uu[:, q], lam[:, q], ok[q] = uq, lq, okq
+        bad[:] |= ~ok
+        return uu, lam, (f, b)
+
+    def record(t, phase, lam=None):
+        i = out_index.get(float(t))
+        if i is None:
+            return
+        uo = u
+        out.u[i][:, cols] = uo if observe is None else observe @ uo
+        if react is not None:
+            if lam is None:
+                lam = _dynamic_multipliers(phase, t)
+            out.reaction.value[i][:, cols] = react.rows[phase] @ lam
+
+    def _dynamic_multipliers(phase, t):
+        """The multipliers of the solve the system makes at the current state (dynamic / flowing)."""
+        if kd in (DYN_ELASTIC, DYN_VISCO):
+            _, lam = dyn_accel(phase, t, u, v, wl, Wm)
+            return lam
+        _, lam = flow_rate(phase, t, u, wl, Wm, v)
+        return lam
+
+    def dyn_accel(phase, t, U, V, WL, WM):
+        kkt, _ = batch_inputs.phase(phase)
+        A = A_(phase)
+        f, fd = problem.load_at(t, cols)
+        b, bd = problem.target_at(phase, t, cols)
+        fi = fb.force(U, V, WL, WM)
+        res = A.T @ U - b
+        c = 2.0 * omega * (A.T @ V - bd) + omega ** 2 * res
+        acc, lam = kkt.solve(f - fi, c)
+        return acc, lam
+
+    def flow_rate(phase, t, U, WL, WM, V0):
+        A = A_(phase)
+        f, fd = problem.load_at(t, cols)
+        b, bd = problem.target_at(phase, t, cols)
+        fw = fb.force(U, U, WL, WM)
+        rhs_c = bd - omega * (A.T @ U - b)
+        live = np.flatnonzero(~(bad | uns))
+        Vn = V0.copy()
+        lam = np.zeros((A.shape[1], P))
+        if live.size:
+            sb = _SubBatch(fb, live) if live.size < P else fb
+            z = np.zeros(live.size)
+            lr = Law(LAW_PARTS, z, coef.eta[0, live], z, z, coef.eta[1, live], z)
+            vq, lq, okq, _ = equilibrium(sb, phase, (f - fw)[:, live], rhs_c[:, live], V0[:, live],
+                                         wl[:, live], Wm[:, :, live], newton, stats, law=lr, rate=U[:, live])
+            Vn[:, live], lam[:, live] = vq, lq
+            bad[live[~okq]] = True
+        return Vn, lam
+
+    jac = np.empty(P)
+
+    def check(U):
+        """Divergence (|u| past the limit, or non-finite) and inverted cells (det F <= 0: SVK has no
+        barrier against it, and a collapsed block is not an answer) end a point."""
+        big = np.abs(U).max(axis=0)
+        min_jacobian(fb.dim, op.dofs, op.grads, U, jac)
+        uns[:] |= ~(big <= limit) | ~(jac > 0.0)
+
+    prev = None
+    for t_a, t_b in zip(bps[:-1], bps[1:]):
+        phase = sched.active(t_a)
+        if kd == QS_ELASTIC:
+            u, lam, prev = solve_eq(phase, t_a, u, wl, Wm, prev)
+            check(u)
+            record(t_a, phase, lam)
+            continue
+        if kd == QS_MAXWELL:
+            u, lam, prev = solve_eq(phase, t_a, u, wl, Wm, prev)
+            check(u)
+            record(t_a, phase, lam)
+        elif kd == QS_FLOW:
+            v, lam = flow_rate(phase, t_a, u, wl, Wm, v)
+            record(t_a, phase, lam)
+        else:
+            kkt, _ = batch_inputs.phase(phase)
+            A = A_(phase)
+            _, bd = problem.target_at(phase, t_a, cols)
+            dv, _ = kkt.solve(np.zeros((n, P)), (A.T @ v) - bd)     # impulse projection, as small strain
+            v = v + dv
+            record(t_a, phase)
+        steps = substeps * max(1, int(np.ceil((t_b - t_a) / h - 1e-9)))
+        dt = (t_b - t_a) / steps
+        for s in range(steps):
+            t = t_a + s * dt
+            if kd in (DYN_ELASTIC, DYN_VISCO):
+                def F(tt, y):
+                    U, V, WL, WM = y
+                    acc, _ = dyn_accel(phase, tt, U, V, WL, WM)
+                    if kd == DYN_VISCO:
+                        trd, Ed = fb.strains(U, V)
+                        return (V, acc, -coef.alpha[0] * WL + coef.g[0] * trd, -coef.alpha[1] * WM + coef.g[1] * Ed)
+                    return (V, acc, 0.0 * WL, 0.0 * WM)
+                y = (u, v, wl, Wm)
+            elif kd == QS_MAXWELL:
+                ustage = [u]
+
+                def F(tt, y):
+                    WL, WM = y
+                    uq, _, _ = solve_eq(phase, tt, ustage[0], WL, WM, prev_of(tt))
+                    ustage[0] = uq
+                    tr, E = fb.strains(uq)
+                    return (coef.alpha[0] * (tr - WL), coef.alpha[1] * (E - WM))
+                y = (wl, Wm)
+            else:                           # QS_FLOW
+                vstage = [v]
+
+                def F(tt, y):
+                    U, WL, WM = y
+                    vq, _ = flow_rate(phase, tt, U, WL, WM, vstage[0])
+                    vstage[0] = vq
+                    trd, Ed = fb.strains(U, vq)
+                    return (vq, -coef.alpha[0] * WL + coef.g[0] * trd, -coef.alpha[1] * WM + coef.g[1] * Ed)
+                y = (u, wl, Wm)
+            if kd == QS_MAXWELL:
+                # the stages' equilibria start from the last one; their loads' continuation from the step's start
+                f0, b0 = loads(phase, t)
+                prev_state = (f0, b0)
+                prev_of = lambda tt, ps=prev_state: ps
+            k1 = F(t, y)
+            k2 = F(t + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(y, k1)))
+            k3 = F(t + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(y, k2)))
+            k4 = F(t + dt, tuple(a + dt * b for a, b in zip(y, k3)))
+            y = tuple(_rk4_combine(a, b1, b2, b3, b4, dt) for a, b1, b2, b3, b4 in zip(y, k1, k2, k3, k4))
+            if kd in (DYN_ELASTIC, DYN_VISCO):
+                u, v, wl, Wm = y
+            elif kd == QS_MAXWELL:
+                wl, Wm = y
+                u = ustage[0]           # the last stage's equilibrium: the next solve's start
+            else:
+                u, wl, Wm = y
+            if kd != QS_MAXWELL:
+                check(u)
+                res = np.abs(A_(phase).T @ u - problem.target_at(phase, t + dt, cols)[0])
+                drift[:] = np.maximum(drift, np.where(uns | bad, 0.0, res.max(axis=0) if res.size else 0.0))
+                for arr in (u, v, wl, Wm):
+                    arr[..., uns | bad] = 0.0
+            if (uns | bad).all():
+                break
+        out.n_steps[cols] += steps
+        if (uns | bad).all():
+            break
+    # the last output: its state
+    phase = sched.active(t_end)
+    if kd in (QS_ELASTIC, QS_MAXWELL):
+        u, lam, prev = solve_eq(phase, t_end, u, wl, Wm, prev)
+        check(u)
+        record(t_end, phase, lam)
+    else:
+        if kd == QS_FLOW:
+            v, lam = flow_rate(phase, t_end, u, wl, Wm, v)
+            record(t_end, phase, lam)
+        else:
+            record(t_end, phase)
+    out.unstable[cols] = uns
+    out.drift[cols] = drift
+    failed[cols] = bad & ~uns
