@@ -323,3 +323,210 @@ def test_homogeneous_uniaxial_stretch(dim, law, stretch):
           f"reaction rel err {err_R:.1e}")
     assert abs(l2 - 1) > 0.02                            # the lateral strain is there to be got right
     assert err_u <= 1e-9 and err_R <= 1e-9
+
+
+# ------------------------------------------------------------------------------------------------------------
+# 2. small-load limit
+
+
+def _repeat(m, n):
+    from kernels import MaterialBatch
+    return MaterialBatch(m.model, *(np.repeat(getattr(m, a), n) for a in
+                                    ("E", "C_ela", "C_vis", "nu_ela", "nu_vis1", "nu_vis2")))
+
+
+SMALL_LOAD_CASES = {
+    "elastic_svk": (material_batch("elastic", E=E_Y, nu=NU), "quasi_static", [1.0], None, "svk"),
+    "elastic_neo_hookean": (material_batch("elastic", E=E_Y, nu=NU), "quasi_static", [1.0], None, "neo_hookean"),
+    "maxwell_qs": (material_batch("maxwell", E=E_Y, C=3e4, nu=NU), "quasi_static", [0.5, 1.0], 0.05, "svk"),
+    "three_element_qs": (material_batch("three_element", E=E_Y, C_ela=2e3, C_vis=3e4, nu=NU), "quasi_static",
+                         [0.5, 1.0], 0.1, "svk"),
+    "three_element_dynamic": (material_batch("three_element", E=E_Y, C_ela=3.0, C_vis=300.0, nu=NU), "dynamic",
+                              [0.002, 0.005, 0.01], 5e-4, "svk"),
+}
+
+
+@pytest.mark.parametrize("case", list(SMALL_LOAD_CASES))
+def test_small_load_limit_is_the_small_strain_model(case):
+    """Truth: finite strain linearizes to the small-strain model (E -> eps, S -> sigma, F -> I), so with the
+    same RK4 steps the difference of the two solutions is O(p^2) in the load p: its log-log slope over
+    p = 10, 20, 40, 80 Pa is 2 (+/- 0.1), and the relative difference falls like p (-> 0)."""
+    m, form, t_out, dt, hyper = SMALL_LOAD_CASES[case]
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5)
+    p = np.array([10.0, 20.0, 40.0, 80.0])
+    f = edge_pressure_load(mesh, H2D, 0.0275, 0.0475, p)         # one load per point
+    prob = FEProblem(mesh, H2D, 1000.0, ConstraintSchedule.always(fixed_floor(mesh)),
+                     [Load("w", f, PiecewiseLinear.constant())])
+    m = _repeat(m, p.size)
+    rf = simulate(prob, m, t_out, form=form, dt=dt, kinematics="finite", hyperelastic=hyper)
+    rs = simulate(prob, m, t_out, form=form, dt=dt, kinematics="small", subspace=False)
+    assert list(rf.status) == ["ok"] * 4 and list(rs.status) == ["ok"] * 4
+    d = np.sqrt(((rf.u - rs.u) ** 2).sum(axis=(0, 1)))
+    rel = d / np.sqrt((rs.u ** 2).sum(axis=(0, 1)))
+    slope = np.polyfit(np.log(p), np.log(d), 1)[0]
+    print(f"small-load {case}: rel diff {' '.join(f'{x:.3e}' for x in rel)}, slope {slope:.4f}")
+    assert abs(slope - 2.0) <= 0.1
+    assert np.all(np.diff(rel) > 0) and rel[0] < 1e-3 and np.allclose(rel[1:] / rel[:-1], 2.0, rtol=0.05)
+    assert rel[-1] > 1e-3           # the finite-strain effect is there at 80 Pa (the test can tell)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# 5. creep of a finite-strain Maxwell bar
+
+
+def bar_problem(P, L=0.04, Hgt=0.01, model=None):
+    """Plane-strain bar [0, L] x [0, Hgt], rollers on x = 0 and y = 0, a uniform dead nominal traction P (Pa)
+    along +x on x = L (consistent nodal forces); returns (problem, right-edge nodes)."""
+    mesh = rectangle_mesh(L, Hgt, 4, 2, "union_jack")
+    X = mesh.nodes
+    groups = [group(mesh, "x0", np.flatnonzero(np.isclose(X[:, 0], 0)), 0),
+              group(mesh, "y0", np.flatnonzero(np.isclose(X[:, 1], 0)), 1)]
+    right = mesh.boundary_nodes("right")
+    f = np.zeros(mesh.n_dofs)
+    y = X[right, 1]
+    for a, b, s in zip(right[:-1], right[1:], np.diff(y)):
+        f[2 * a] += 0.5 * P * H2D * s
+        f[2 * b] += 0.5 * P * H2D * s
+    assert np.isclose(f.sum(), P * Hgt * H2D)
+    return FEProblem(mesh, H2D, 1000.0, ConstraintSchedule.always(*groups),
+                     [Load("pull", f, PiecewiseLinear.constant())]), right
+
+
+def test_maxwell_bar_creep_closed_form():
+    """Truth: the closed-form creep of a finite-strain Maxwell bar with nu = 0 (lambda = 0, no lateral
+    strain) under a constant dead nominal stress P: S11 = E (E11 - Ev), dEv/dt = S11 / C and P = l S11 give
+    l^3/3 + (P/E) ln l = P t / C + const, with l(0) from the instantaneous SVK response P = E l0 (l0^2 - 1)/2
+    (both solved by brentq). RK4 (steps 0.5, 0.25, 0.125 s by substeps) converges to it at order 4.
+
+    nu = 1e-12, not 0: material_batch(..., nu=0) gives NaN relaxation coefficients for the viscous models
+    (MaterialBatch.part_coefficients: alpha_lam = k_lam / (c1 + c2)_lam = 0/0), in small strain too; with
+    nu = 1e-12 the lateral coupling is ~1e-12, far below the errors measured here."""
+    Ey, C, P = 1.5e4, 3e4, 3000.0
+    prob, right = bar_problem(P)
+    L = 0.04
+    t = np.array([0.0, 0.5, 1.0, 2.0])
+    l0 = brentq(lambda l: Ey * l * (l * l - 1) / 2 - P, 1.0, 2.0, xtol=1e-15, rtol=1e-15)
+    K = l0 ** 3 / 3 + P / Ey * np.log(l0)
+    lt = np.array([brentq(lambda l: l ** 3 / 3 + P / Ey * np.log(l) - P * tt / C - K, 1.0, 3.0, xtol=1e-15,
+                          rtol=1e-15) for tt in t])
+    m = material_batch("maxwell", E=[Ey], C=[C], nu=1e-12)
+    errs = []
+    for sub in (1, 2, 4):
+        r = simulate(prob, m, t, kinematics="finite", dt=0.5, substeps=sub)
+        assert r.status[0] == "ok", r.reason[0]
+        u = r.u[:, :, 0]
+        l_sim = 1 + u[:, 2 * right] / L
+        assert np.abs(u[:, 1::2]).max() <= 1e-12 * L             # no lateral strain
+        errs.append(np.abs(l_sim - lt[:, None]).max())
+    order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    print(f"Maxwell creep: l(t) = {np.array2string(lt, precision=6)}, |l_FE - l| at dt 0.5/0.25/0.125 s = "
+          f"{np.array2string(np.array(errs), precision=3)}, order {np.array2string(order, precision=3)}")
+    assert lt[-1] - lt[0] > 0.1                      # a finite creep strain
+    assert errs[-1] <= 1e-10
+    assert np.all((order > 3.7) & (order < 4.3))
+
+
+# ------------------------------------------------------------------------------------------------------------
+# 6. energy conservation of the undamped dynamics
+
+
+class Driver:
+    """A hand-written RK4 for M a = f(t) - f_int(u) with the fixed DOFs eliminated (their a = 0), using only
+    the project's internal_force and lumped_mass: independent of run_finite_batch and the KKT machinery."""
+
+    def __init__(self, mesh, law, f, profile, rho=1000.0):
+        self.op = FiniteOperator(mesh, H2D)
+        self.law = HYPER_LAW[law]
+        self.M = lumped_mass(mesh, H2D, rho)
+        self.free = np.ones(mesh.n_dofs)
+        b = mesh.boundary_nodes("bottom")
+        self.free[2 * b] = self.free[2 * b + 1] = 0.0
+        self.f, self.profile = f, profile
+        nc = self.op.cells.shape[0]
+        self.z1, self.z3 = np.zeros((nc, 1)), np.zeros((nc, 3, 1))
+        self.c = [np.full(1, x) for x in (LAM, 0.0, 0.0, MU, 0.0, 0.0)]
+        self.U, self.out, self.e = np.zeros((mesh.n_dofs, 1)), np.zeros((mesh.n_dofs, 1)), np.zeros(1)
+
+    def fint(self, u):
+        self.U[:, 0] = u
+        internal_force(self.law, 2, self.op.dofs, self.op.grads, self.op.weight, self.U, self.U, self.z1, self.z3,
+                       *self.c, self.out, self.e)
+        return self.out[:, 0]
+
+    def acc(self, t, u):
+        return self.free * (self.profile(t) * self.f - self.fint(u)) / self.M
+
+    def energy(self, u, v):
+        """kinetic + strain energy - f . u (conserved once the load is constant)."""
+        self.fint(u)
+        return 0.5 * v @ (self.M * v) + self.e[0] - self.f @ u
+
+    def run(self, breaks, h, every=None):
+        """RK4 through the breakpoints (steps of at most h, shortened to land on each); returns the states at
+        the breakpoints and the energy every ``every`` steps of the last interval."""
+        u = np.zeros_like(self.f)
+        v = np.zeros_like(self.f)
+        states, H = [], []
+        for ta, tb in zip(breaks[:-1], breaks[1:]):
+            n = max(1, int(np.ceil((tb - ta) / h - 1e-9)))
+            d = (tb - ta) / n
+            for s in range(n):
+                t = ta + s * d
+                a1 = self.acc(t, u)
+                a2 = self.acc(t + d / 2, u + d / 2 * v)
+                a3 = self.acc(t + d / 2, u + d / 2 * (v + d / 2 * a1))
+                a4 = self.acc(t + d, u + d * (v + d / 2 * a2))
+                u, v = u + d * v + d * d / 6 * (a1 + a2 + a3), v + d / 6 * (a1 + 2 * a2 + 2 * a3 + a4)
+                if every and tb == breaks[-1] and (s + 1) % every == 0:
+                    H.append(self.energy(u, v))
+            states.append(u.copy())
+        return np.array(states), np.array(H)
+
+
+HYPER_LAW = {"svk": LAW_PARTS, "neo_hookean": LAW_NEO_HOOKE}
+
+
+def energy_problem(law):
+    mesh = rectangle_mesh(0.075, 0.03, 6, 3)
+    f = edge_pressure_load(mesh, H2D, 0.0275, 0.0475, 1500.0)
+    prof = PiecewiseLinear.ramp_hold(0.05)   # a smooth start: the grid's top modes are barely excited
+    prob = FEProblem(mesh, H2D, 1000.0, ConstraintSchedule.always(fixed_floor(mesh)), [Load("w", f, prof)])
+    return mesh, f, prof, prob
+
+
+@pytest.mark.parametrize("law", ["svk", "neo_hookean"])
+def test_run_finite_batch_dynamic_matches_an_independent_rk4(law):
+    """Truth: the hand-written RK4 (Driver) on the same mesh, load and steps: with A^T u = 0 at the start the
+    CSM/KKT path of simulate(form='dynamic', kinematics='finite') is the same recursion, so the trajectories
+    agree to round-off (1e-9 relative) over 0.3 s (about 5 periods of the lowest mode)."""
+    mesh, f, prof, prob = energy_problem(law)
+    m = material_batch("elastic", E=[E_Y], nu=NU)
+    t_out = np.array([0.05, 0.1, 0.2, 0.3])
+    dt = 6e-4
+    r = simulate(prob, m, t_out, form="dynamic", dt=dt, kinematics="finite", hyperelastic=law)
+    assert r.status[0] == "ok", r.reason[0]
+    states, _ = Driver(mesh, law, f, prof).run(np.r_[0.0, t_out], dt)
+    err = np.abs(r.u[:, :, 0] - states).max() / np.abs(states).max()
+    print(f"dynamic {law}: simulate vs driver |du|/|u| = {err:.1e} (max |u| {np.abs(states).max():.3e} m)")
+    assert np.abs(states).max() > 0.02 * 0.03      # a few per cent strain: the nonlinearity is exercised
+    assert err <= 1e-9
+
+
+@pytest.mark.parametrize("law", ["svk", "neo_hookean"])
+def test_undamped_dynamics_conserves_energy(law):
+    """Truth: the undamped finite-strain dynamics under a constant dead load conserve kinetic + strain energy
+    - f . u (the internal force is the gradient of the kernel's strain energy). After the load's 0.05 s ramp,
+    over 5.5 s (about 100 periods of the lowest mode, 0.055 s) the relative drift is small and falls at
+    RK4's order (>= 3.5; the linear part of RK4's energy error is O(dt^5)) when dt halves."""
+    mesh, f, prof, prob = energy_problem(law)
+    from kernels import stability
+    dt_stable = stability(prob, material_batch("elastic", E=[E_Y], nu=NU), "dynamic", 1.0)[1][0]
+    drifts = []
+    for frac in (0.25, 0.125):
+        _, H = Driver(mesh, law, f, prof).run(np.array([0.0, 0.05, 5.6]), frac * dt_stable, every=50)
+        drifts.append(np.abs(H - H[0]).max() / abs(H[0]))
+    order = np.log2(drifts[0] / drifts[1])
+    print(f"energy {law}: dt_stable {dt_stable:.3e} s, drift at dt/4, dt/8: {drifts[0]:.2e}, {drifts[1]:.2e}, "
+          f"order {order:.2f}")
+    assert drifts[1] <= 2e-5
+    assert order >= 3.5
