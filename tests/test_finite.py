@@ -530,3 +530,71 @@ def test_undamped_dynamics_conserves_energy(law):
           f"order {order:.2f}")
     assert drifts[1] <= 2e-5
     assert order >= 3.5
+
+
+# ------------------------------------------------------------------------------------------------------------
+# the tangent and the Newton methods
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("name", list(LAWS))
+def test_tangent_is_the_derivative_of_the_internal_force(dim, name):
+    """Truth: K = d f_int / d u by central differences of internal_force (step 1e-7 of the mesh size) at a
+    general deformed state, for SVK, neo-Hookean and the parts law with internal variables (whose stress
+    enters the geometric term); the rate terms are left out (the tangent is d/du at fixed v = 0)."""
+    from kernels.finite import tangent
+    law, coef = LAWS[name]
+    coef = (coef[0], 0.0, coef[2], coef[3], 0.0, coef[5])          # no rate terms
+    mesh = small_mesh(dim)
+    op = FiniteOperator(mesh, H2D)
+    rng = np.random.default_rng(5)
+    size = np.ptp(mesh.nodes, axis=0).max()
+    u = 0.04 * size * rng.standard_normal(mesh.n_dofs)
+    nc = op.cells.shape[0]
+    wl = 0.01 * rng.standard_normal((nc, 1))
+    Wm = 0.01 * rng.standard_normal((nc, n_voigt(dim), 1))
+    Ke = np.empty((nc, op.dofs.shape[1], op.dofs.shape[1]))
+    tangent(law, dim, op.dofs, op.grads, op.weight, u.reshape(-1, 1), 0, wl, Wm, coef[0], coef[2], coef[3],
+            coef[5], True, Ke)
+    K = op.assemble(Ke).toarray()
+    eps = 1e-7 * size
+    cols = np.eye(mesh.n_dofs)
+    up = force(op, law, u[:, None] + eps * cols, None, np.repeat(wl, mesh.n_dofs, 1),
+               np.repeat(Wm, mesh.n_dofs, 2), coef)[0]
+    um = force(op, law, u[:, None] - eps * cols, None, np.repeat(wl, mesh.n_dofs, 1),
+               np.repeat(Wm, mesh.n_dofs, 2), coef)[0]
+    K_fd = (up - um) / (2 * eps)
+    err = np.abs(K - K_fd).max() / np.abs(K_fd).max()
+    print(f"tangent {dim}D {name}: |K - K_fd|/|K| = {err:.1e}")
+    assert err <= 1e-6
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+@pytest.mark.parametrize("law", ["svk", "neo_hookean"])
+def test_newton_methods_agree_and_full_newton_is_quadratic(dim, law):
+    """Truth: the three equilibrium methods solve one BVP (the 15 % compression of the FElupe test), so they
+    agree to their tolerance; full Newton with the exact tangent converges quadratically: a handful of
+    iterations (<= 8) from u = 0, fewer than the modified iteration on the undeformed stiffness."""
+    from kernels.finite_solve import FiniteBatch, NewtonStats, equilibrium
+    from kernels.integrators import QS_ELASTIC
+    mesh = oracle_mesh(dim)
+    Hgt = float(np.ptp(mesh.nodes[:, 1]))
+    prob = FEProblem(mesh, H2D if dim == 2 else None, 1000.0,
+                     ConstraintSchedule.always(fixed_floor(mesh), pushed_nodes(mesh, mesh.boundary_nodes("top"),
+                                                                               -0.15 * Hgt)), [])
+    k, eta, alpha, g, _ = material_batch("elastic", E=[E_Y], nu=NU).part_coefficients()
+    fb = FiniteBatch(prob, prob.finite_operator(), QS_ELASTIC, k, eta, alpha, g, law)
+    b, _ = prob.target_at(0, 1.0, np.array([0]))
+    n = mesh.n_dofs
+    sols, its = {}, {}
+    for meth in ("newton", "modified", "auto"):
+        st = NewtonStats()
+        u, _, ok, it = equilibrium(fb, 0, np.zeros((n, 1)), b, np.zeros((n, 1)), np.zeros((fb.n_cells, 1)),
+                                   np.zeros((fb.n_cells, fb.nv, 1)), meth, st)
+        assert ok[0], meth
+        sols[meth], its[meth] = u[:, 0], int(it[0])
+    print(f"Newton {dim}D {law}: iterations {its}")
+    scale = np.abs(sols["newton"]).max()
+    for meth in ("modified", "auto"):
+        assert np.abs(sols[meth] - sols["newton"]).max() <= 1e-9 * scale
+    assert its["newton"] <= 8 and its["newton"] < its["modified"]
