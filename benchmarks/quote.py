@@ -302,7 +302,42 @@ def render_bench_subspace(d: dict) -> str:
                                       f"{d['repeats']} alternating runs, fresh problems, in the same benchmark run).\n")
 
 
-RENDER = {"bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+def render_bench_finite(d: dict) -> str:
+    """Finite strain against small strain per point and RK4 step; Newton per method; FElupe."""
+    lines = ["| form | points | RK4 steps a point | small strain, s | finite strain, s | finite per point-step | "
+             "finite / small |", "|---|---|---|---|---|---|---|"]
+    for r in d["step_cost"]:
+        steps = "one equilibrium" if r["steps_per_point"] == 0 else f"{r['steps_per_point']:.0f}"
+        unit = "point" if r["steps_per_point"] == 0 else "point-step"
+        lines.append(f"| {r['case']} | {r['points']} | {steps} | {_g(r['small_s'])} | {_g(r['finite_s'])} | "
+                     f"{r['finite_per_point_step_s'] * 1e3:.3g} ms a {unit} | {r['ratio']:.1f}x |")
+    lines += ["", "| law | E (Pa) | largest strain (small-strain solution) | modified | newton | auto |",
+              "|---|---|---|---|---|---|"]
+    cell = {}
+    for r in d["newton"]:
+        cell[(r["law"], r["E"], r["method"])] = r
+    for law in ("svk", "neo_hookean"):
+        for E in sorted({r["E"] for r in d["newton"] if r["law"] == law}):
+            rs = [cell[(law, E, m)] for m in ("modified", "newton", "auto")]
+            strain = next((r["max_strain"] for r in rs if r["max_strain"] is not None), None)
+            s = (f"{strain:.3f} ({rs[0]['small_strain_max_strain']:.3f})" if strain is not None
+                 else f"- ({rs[0]['small_strain_max_strain']:.3f})")
+            cells = [f"{'ok' if r['status'] == 'ok' else '**' + r['status'] + '**'} {r['iterations']} it / "
+                     f"{r['factorizations']} LU, {_g(r['wall_s'])} s" for r in rs]
+            lines.append(f"| {law.replace('_', '-')} | {E:,.0f} | {s} | " + " | ".join(cells) + " |")
+    tail = ""
+    if d.get("felupe"):
+        parts = [f"E = {r['E']:,.0f} Pa: {_g(r['felupe_s'])} s ({r['felupe_iterations']} iterations), "
+                 f"largest |u| {r['max_u_mm']:.3f} mm, {r['max_abs_diff_mm']:.1e} mm from ours" for r in d["felupe"]]
+        tail = (f"\n\nFElupe {d['felupe'][0]['felupe']} (`newtonraphson`, neo-Hookean, same mesh and loads): "
+                + "; ".join(parts) + ".")
+    return "\n".join(lines) + tail + (f"\n\nMeasured {d['date']} ({d['machine']['cpus']} shared cores; medians of "
+                                       f"{d['repeats']} alternating runs, ratios from the same run; a failed or "
+                                       "slow Newton run timed once; iterations and LU factorizations over every "
+                                       "solve of the run, load halvings included).\n")
+
+
+RENDER = {"bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
           "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
           "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}

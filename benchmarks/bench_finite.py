@@ -1,0 +1,253 @@
+"""Finite strain (kernels/finite.py, kernels/finite_solve.py) on the ultrasonic scene: cost, Newton, FElupe.
+
+The main job's Table I scene at its default 96 x 40 mesh (75 x 30 mm block, h = 75 mm, fixed floor,
+500 g on a 40 mm x 75 mm contact as an edge pressure), with :func:`kernels.simulate` and
+``subspace=False`` (full state) both ways:
+
+1. **Cost per point and RK4 step**, finite strain against small strain, for each form: quasi-static
+   Maxwell (C = 3e5 Pa s), quasi-static three-element (C_ela = 3e4, C_vis = 3e5), dynamic
+   three-element (C_ela = 3, C_vis = 300 Pa s, t_out = 2 ms: the dynamic form is only runnable at
+   such viscosities) and quasi-static elastic (one equilibrium: finite Newton against the
+   small-strain static solve; its cost is per point). Batches of 1 and 8 points (E spread over
+   1.5e4..3.2e4 Pa). Both ways warmed up first (JIT, the problem's cached factorizations), then
+   ``--repeats`` alternating runs (one fewer for 8 points): medians, and the ratio finite / small of those medians.
+2. **Newton convergence at the strains the scenes reach**: the elastic point at E = 1.5e3, 4e3,
+   1.5e4, 3.2e4 Pa (the default sweep's range), St. Venant-Kirchhoff and neo-Hookean, with
+   ``newton = 'modified'``, ``'newton'`` and ``'auto'``: status, iterations and factorizations
+   (:class:`kernels.finite_solve.NewtonStats`, every solve of the run, load halvings included;
+   none allowed where the small-strain strain passes 1 (E = 1.5e3): every method fails there and
+   the halvings alone cost minutes),
+   wall time, the largest |u| and the largest principal Green-Lagrange strain of the solution (and
+   of the small-strain solution, which exists for every E). ``--quick`` allows no load halving.
+3. **FElupe** (``felupe.newtonraphson``, its own assembly and SuperLU solve) on the same nodes,
+   cells, fixed floor and nodal loads (per unit thickness: our forces / h), plane strain,
+   ``felupe.NeoHookeCompressible`` (the same W): its wall time and its largest displacement
+   difference from our ``'newton'`` solution.
+
+Run from the repository root::
+
+    python benchmarks/bench_finite.py            # about 4 minutes on 2 cores
+    python benchmarks/bench_finite.py --quick    # smoke run (1 repeat, no load halvings), about 1.5 minutes
+"""
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+REPO_ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO_ROOT))
+
+import numba  # noqa: E402
+import numpy as np  # noqa: E402
+
+import kernels.finite_solve as fs  # noqa: E402
+from kernels import (ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,  # noqa: E402
+                     edge_pressure_load, fixed_floor, material_batch, rectangle_mesh, simulate)
+from kernels.elements import lame_parameters  # noqa: E402
+from kernels.finite import cell_strains  # noqa: E402
+
+H = 0.075
+NX, NY = 96, 40
+
+
+def scene():
+    mesh = rectangle_mesh(0.075, 0.03, NX, NY)
+    sched = ConstraintSchedule(((0.0, ConstraintSet((fixed_floor(mesh),))),))
+    f = edge_pressure_load(mesh, 0.075, 0.0175, 0.0575, 4.905 / (0.04 * 0.075))   # 500 g (Pa)
+    return FEProblem(mesh, H, 1000.0, sched, [Load("w", f, PiecewiseLinear.constant())]), f
+
+
+_STATS = [None]
+_run_finite_batch = fs.run_finite_batch
+
+
+def _counting(*a, **k):            # simulate() passes no stats: count every equilibrium of the run
+    k["stats"] = _STATS[0]
+    return _run_finite_batch(*a, **k)
+
+
+fs.run_finite_batch = _counting
+
+
+def timed(fn):
+    t0 = time.perf_counter()
+    r = fn()
+    return time.perf_counter() - t0, r
+
+
+def max_principal_strain(prob, u):
+    """Largest |principal value| of the Green-Lagrange strain over the cells of u (n_dofs,)."""
+    op = prob.finite_operator()
+    nc = op.cells.shape[0]
+    U = np.ascontiguousarray(u.reshape(-1, 1))
+    tr, E = np.empty((nc, 1)), np.empty((nc, 3, 1))
+    cell_strains(2, op.dofs, op.grads, U, U, tr, E, False)
+    a, b, c = E[:, 0, 0], E[:, 1, 0], E[:, 2, 0]
+    r = np.sqrt(0.25 * (a - b) ** 2 + c ** 2)
+    return float(np.max(np.maximum(np.abs(0.5 * (a + b) + r), np.abs(0.5 * (a + b) - r))))
+
+
+def step_cost(prob, repeats):
+    E8 = np.geomspace(1.5e4, 3.2e4, 8)
+    cases = [("quasi-static Maxwell", "quasi_static", lambda E: material_batch("maxwell", E=E, nu=0.3, C=3e5), [6.0]),
+             ("quasi-static three-element", "quasi_static",
+              lambda E: material_batch("three_element", E=E, nu=0.3, C_ela=3e4, C_vis=3e5), [6.0]),
+             ("dynamic three-element", "dynamic",
+              lambda E: material_batch("three_element", E=E, nu=0.3, C_ela=3.0, C_vis=300.0), [0.002]),
+             ("quasi-static elastic (one equilibrium)", "quasi_static",
+              lambda E: material_batch("elastic", E=E, nu=0.3), [6.0])]
+    rows = []
+    for name, form, mat, t_out in cases:
+        for P in (1, 8):
+            m = mat(E8 if P == 8 else [1.5e4])
+            run = {kin: (lambda kin=kin: simulate(prob, m, t_out, form=form, kinematics=kin, subspace=False,
+                                                  on_unstable="flag")) for kin in ("small", "finite")}
+            if P == 1:          # warm-up: JIT and the problem's cached factorizations (shared by the P = 8 runs)
+                res = {kin: run[kin]() for kin in run}
+            walls = {"small": [], "finite": []}
+            for _ in range(repeats if P == 1 else max(1, repeats - 1)):
+                for kin in ("small", "finite"):
+                    w, res[kin] = timed(run[kin])
+                    walls[kin].append(w)
+            st = {kin: list(res[kin].status) for kin in res}
+            steps = {kin: int(res[kin].n_steps.sum()) for kin in res}
+            med = {kin: float(np.median(walls[kin])) for kin in walls}
+            per = {kin: med[kin] / max(steps[kin], P) for kin in med}      # per point-step (elastic: per point)
+            ux = {kin: float(np.nanmax(np.abs(res[kin].u))) for kin in res}
+            row = dict(case=name, form=form, points=P, steps_per_point=steps["finite"] / P,
+                       small_s=med["small"], finite_s=med["finite"], small_runs=walls["small"],
+                       finite_runs=walls["finite"], small_per_point_step_s=per["small"],
+                       finite_per_point_step_s=per["finite"], ratio=med["finite"] / med["small"],
+                       status=st, max_u_mm=dict(small=ux["small"] * 1e3, finite=ux["finite"] * 1e3))
+            rows.append(row)
+            print(f"{name}, P = {P}: {row['steps_per_point']:.0f} steps a point; small {med['small']:.3f} s, "
+                  f"finite {med['finite']:.3f} s ({per['finite'] * 1e3:.1f} ms a point-step): "
+                  f"{row['ratio']:.1f}x; status {set(st['finite'])}", flush=True)
+    return rows
+
+
+def newton_table(prob, repeats, quick):
+    rows, sols = [], {}
+    halvings = fs.MAX_HALVINGS
+    for law in ("svk", "neo_hookean"):
+        for E in (1.5e3, 4e3, 1.5e4, 3.2e4):
+            m = material_batch("elastic", E=[E], nu=0.3)
+            small = simulate(prob, m, [6.0], subspace=False, on_unstable="flag")
+            eps_small = max_principal_strain(prob, small.u[0, :, 0])
+            # where the small-strain strain passes 1 every method fails and each load halving costs tens
+            # of seconds of failing full Newton (the NH newton run took 181 s): one try, no halving
+            one_go = quick or eps_small > 1.0
+            for method in ("modified", "newton", "auto"):
+                if one_go:
+                    fs.MAX_HALVINGS = 0
+                try:
+                    walls = []
+                    for k in range(repeats):
+                        _STATS[0] = fs.NewtonStats()
+                        w, r = timed(lambda: simulate(prob, m, [6.0], kinematics="finite", subspace=False,
+                                                      on_unstable="flag", hyperelastic=law, newton=method))
+                        walls.append(w)
+                        if r.status[0] != "ok" or w > 5.0:     # a failure or a slow one is timed once
+                            break
+                finally:
+                    fs.MAX_HALVINGS = halvings
+                s = _STATS[0]
+                ok = r.status[0] == "ok"
+                u = r.u[0, :, 0]
+                row = dict(law=law, E=E, method=method, status=str(r.status[0]), wall_s=float(np.median(walls)),
+                           runs=walls, solves=s.solves, iterations=s.iterations, factorizations=s.factorizations,
+                           max_iterations=s.max_iterations, max_u_mm=float(np.abs(u).max() * 1e3) if ok else None,
+                           max_strain=max_principal_strain(prob, u) if ok else None,
+                           small_strain_max_strain=eps_small, small_max_u_mm=float(np.abs(small.u).max() * 1e3),
+                           max_halvings=0 if one_go else halvings)
+                rows.append(row)
+                if ok:
+                    sols[(law, E, method)] = u
+                print(f"{law:>11} E = {E:7.0f}: {method:>8} {row['status']:>6} {row['wall_s']:7.2f} s, "
+                      f"{s.iterations} iterations in {s.solves} solves, {s.factorizations} factorizations; "
+                      f"strain {row['max_strain'] if ok else float('nan'):.3f} (small strain: {eps_small:.3f})",
+                      flush=True)
+    return rows, sols
+
+
+def felupe_compare(prob, f, sols, repeats):
+    import felupe as fe
+
+    mesh = prob.mesh
+    out = []
+    for E in (4e3, 1.5e4):
+        ours = sols.get(("neo_hookean", E, "newton"))
+        lam, mu = (float(x) for x in lame_parameters(E, 0.3))
+        walls, diff, its = [], None, None
+        for _ in range(repeats):
+            t0 = time.perf_counter()
+            fm = fe.Mesh(np.asarray(mesh.nodes, dtype=float), np.asarray(mesh.cells), "triangle")
+            region = fe.RegionTriangle(fm)
+            u = fe.FieldPlaneStrain(region, dim=2)
+            field = fe.FieldContainer([u])
+            bounds = {"floor": fe.Boundary(u, fy=0.0)}
+            dof0, dof1 = fe.dof.partition(field, bounds)
+            solid = fe.SolidBody(fe.NeoHookeCompressible(mu=mu, lmbda=lam), field)
+            F = np.asarray(f).reshape(-1, 2) / H                    # per unit thickness
+            idx = np.flatnonzero(np.abs(F).sum(axis=1) > 0)
+            load = fe.PointLoad(field, idx, F[idx])
+            t1 = time.perf_counter()
+            res = fe.newtonraphson(field, items=[solid, load], dof1=dof1, dof0=dof0, tol=1e-12, maxiter=40,
+                                   verbose=0)
+            t2 = time.perf_counter()
+            walls.append((t2 - t0, t2 - t1))
+            its = int(res.iterations)
+            theirs = field[0].values.ravel()
+            if ours is not None:
+                diff = float(np.abs(theirs - ours).max())
+        row = dict(E=E, law="neo_hookean", felupe_s=float(np.median([w[0] for w in walls])),
+                   felupe_solve_s=float(np.median([w[1] for w in walls])), felupe_iterations=its,
+                   max_abs_diff_mm=None if diff is None else diff * 1e3,
+                   max_u_mm=float(np.abs(theirs).max() * 1e3), felupe=fe.__version__)
+        out.append(row)
+        print(f"FElupe E = {E:.0f}: {row['felupe_s']:.2f} s ({row['felupe_solve_s']:.2f} s Newton, {its} iterations); "
+              f"largest |u| {row['max_u_mm']:.4f} mm, differs from ours by "
+              f"{'-' if diff is None else f'{diff * 1e3:.1e}'} mm", flush=True)
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--quick", action="store_true", help="1 repeat, no load halvings")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "bench_finite.json"))
+    args = ap.parse_args(argv)
+    repeats = 1 if args.quick else args.repeats
+    t0 = time.perf_counter()
+    prob, f = scene()
+    steps = step_cost(prob, repeats)
+    newton, sols = newton_table(prob, repeats, args.quick)
+    for r in newton:      # the finite solution's distance from ours with 'newton' (the same equations)
+        u = sols.get((r["law"], r["E"], r["method"]))
+        ref = sols.get((r["law"], r["E"], "newton"))
+        r["max_abs_diff_vs_newton_mm"] = (None if u is None or ref is None else float(np.abs(u - ref).max() * 1e3))
+    try:
+        felupe = felupe_compare(prob, f, sols, 1 if args.quick else 2)
+    except ImportError:
+        felupe = None
+        print("felupe not installed: no comparison")
+    out = dict(benchmark="bench_finite", date=datetime.date.today().isoformat(),
+               machine=dict(platform=platform.platform(), cpus=os.cpu_count(), python=platform.python_version(),
+                            numpy=np.__version__, numba=numba.__version__,
+                            note="2 shared cores, noisy: medians of alternating repeats, ratios from the same run"),
+               command="python benchmarks/bench_finite.py" + (" --quick" if args.quick else ""),
+               mesh=dict(cells=[NX, NY], nodes=int(prob.mesh.n_nodes), dofs=int(prob.mesh.n_dofs)),
+               repeats=repeats, newton_tol=fs.NEWTON_TOL, slow_contraction=fs.SLOW_CONTRACTION,
+               step_cost=steps, newton=newton, felupe=felupe, wall_s=time.perf_counter() - t0)
+    Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+    print(f"wrote {args.out} ({out['wall_s']:.0f} s)")
+
+
+if __name__ == "__main__":
+    main()
