@@ -96,7 +96,7 @@ class FiniteOperator:
         return sp.csr_matrix((data, self.pattern[1], self.pattern[0]), shape=(n, n))
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _search_sorted_rows(ix, ip, rows, cols):
     out = np.empty(rows.size, dtype=np.int64)
     for t in range(rows.size):
@@ -113,7 +113,7 @@ def _search_sorted_rows(ix, ip, rows, cols):
     return out
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _gradient(dofs, grads, p, U, q, dim, out):
     """out (3, 3) = grad_X of the field U[:, q] on cell p (zero outside the in-plane block in 2D)."""
     for i in range(3):
@@ -127,7 +127,7 @@ def _gradient(dofs, grads, p, U, q, dim, out):
                 out[i, J] += ua * grads[p, a, J]
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _inverse_sym(C, dim, out):
     """out = C^-1 of the in-plane (2D) or full (3D) symmetric C (3, 3); returns det C."""
     if dim == 2:
@@ -152,7 +152,7 @@ def _inverse_sym(C, dim, out):
     return d
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _voigt_index(dim):
     """(ncomp, 2) index pairs of the Voigt order of the module docstring."""
     if dim == 2:
@@ -160,7 +160,7 @@ def _voigt_index(dim):
     return np.array([[0, 0], [1, 1], [2, 2], [0, 1], [1, 2], [0, 2]])
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def _stress(law, dim, F, Fd, have_rate, w_l, W_m, vi, cl, el, sl, cm, em, sm, E, Ed, Ci, S):
     """S (3, 3) of one cell and point from F, dF/dt (Fd) and the internal variables (w_l, W_m[:]).
 
@@ -216,7 +216,7 @@ def _stress(law, dim, F, Fd, have_rate, w_l, W_m, vi, cl, el, sl, cm, em, sm, E,
     return 0.5 * cl * trE * trE + cm * eE
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def internal_force(law, dim, dofs, grads, weight, U, V, w_l, W_m, cl, el, sl, cm, em, sm, out, energy):
     """out (n, P) = sum_p V_p F S g_a, the internal nodal forces (N) of P points.
 
@@ -270,7 +270,7 @@ def internal_force(law, dim, dofs, grads, weight, U, V, w_l, W_m, cl, el, sl, cm
                     out[dofs[p, dim * a + i], q] += w * acc
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def cell_strains(dim, dofs, grads, U, V, tr_out, E_out, rate):
     """Per cell: tr X (n_cells, P) and X in Voigt order (n_cells, ncomp, P), X = E (``rate`` False,
     from U) or dE/dt = sym(F^T grad V) (``rate`` True)."""
@@ -301,7 +301,7 @@ def cell_strains(dim, dofs, grads, U, V, tr_out, E_out, rate):
             tr_out[p, q] = tr
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def tangent(law, dim, dofs, grads, weight, U, q, w_l, W_m, cl, sl, cm, sm, geometric, out):
     """Element tangent matrices d f_int / d u of point q, out (n_cells, k, k) (N/m).
 
@@ -388,7 +388,7 @@ def tangent(law, dim, dofs, grads, weight, U, q, w_l, W_m, cl, sl, cm, sm, geome
                 out[p, r, s_] = w * val
 
 
-@nb.njit(cache=True)
+@nb.njit(cache=True, error_model="numpy")
 def min_jacobian(dim, dofs, grads, U, out):
     """out (P,) = the smallest det F over the cells of each point (<= 0: some cell is inverted)."""
     P = U.shape[1]

@@ -37,12 +37,14 @@ NEWTON_METHODS = ("auto", "modified", "newton")
 #: relative size of the last Newton correction that counts as converged (of the largest displacement)
 NEWTON_TOL = 1e-10
 #: iterations of each method before a point counts as failed
-MAX_MODIFIED = 60
-MAX_NEWTON = 25
+MAX_MODIFIED = 40
+MAX_NEWTON = 20
 #: a modified iteration whose correction shrinks by less than this factor hands the point to full Newton
 SLOW_CONTRACTION = 0.5
 #: load continuation: halvings of a failed load increment before a point counts as failed
 MAX_HALVINGS = 6
+#: sub-solves the continuation may spend on a batch before its remaining points count as failed
+MAX_SUBSOLVES = 24
 
 
 class NewtonFailure(RuntimeError):
@@ -99,6 +101,9 @@ class FiniteBatch:
         else:                             # dynamic viscous: S = sum_a P_a(eta_a dE/dt + w_a)
             self.law = Law(LAW_PARTS, z, eta[0], np.ones(self.P), z, eta[1], np.ones(self.P))
         self.energy = np.zeros(self.P)
+        self.ids = np.arange(self.P)        # each point's number in the batch (sub-batches keep them)
+        #: StaticKKT of each point's last tangent, by (phase, 'u' or 'rate', point): the next solve's matrix
+        self.tangents = {}
 
     def force(self, U, V, wl, Wm, law=None, out=None):
         law = self.law if law is None else law
@@ -126,6 +131,12 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
     ``rate`` (for the flowing form): solve the velocity problem K_eta(u) v - A lam = f, A^T v = b instead,
     linear in v at the fixed u = ``rate``; u0 is then the start for v. Returns (u, lam, ok (P,), its (P,)).
     Points that do not converge keep ok False; their u is the last iterate.
+
+    Methods: 'modified' iterates with the undeformed (small-strain) KKT factorization shared by the batch;
+    'newton' factorizes the tangent at every iterate; 'auto' iterates with the point's last tangent
+    factorization (kept across calls: the RK4 stages' equilibria are close to each other), the undeformed
+    one until it has one, and refactorizes at the current iterate only where a correction shrinks by less
+    than :data:`SLOW_CONTRACTION` (restarting from u0 if the iterate is no longer finite).
     """
     problem = batch.problem
     A = problem.schedule.phases[phase][1].A
@@ -133,83 +144,103 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
     law = batch.law if law is None else law
     size = problem.size
     # the small-strain KKT matrix of the batch's Lame ratio, scaled per point by its mu-modulus
-    if rate is None:
-        lam0, mu0 = law.cl, law.cm
-    else:
-        lam0, mu0 = law.el, law.em
+    lam0, mu0 = (law.cl, law.cm) if rate is None else (law.el, law.em)
     ratio = float(f"{lam0[0] / mu0[0]:.12g}") if ratio is None else ratio
     kkt = problem.kkt(phase, "stiffness", ratio)
     u = np.array(u0, dtype=np.float64, copy=True)
     lam = np.zeros((A.shape[1], P))
     ok = np.zeros(P, dtype=bool)
     its = np.zeros(P, dtype=np.int64)
-    full = np.zeros(P, dtype=bool) if method != "newton" else np.ones(P, dtype=bool)
     last = np.full(P, np.inf)
     zero_w = np.zeros((batch.n_cells, P))
     zero_W = np.zeros((batch.n_cells, batch.nv, P))
+    cache = batch.tangents
+    keys = [(phase, "rate" if rate is not None else "u", int(batch.ids[q])) for q in range(P)]
+    if method != "auto":
+        for key in keys:
+            cache.pop(key, None)
+    cap = MAX_NEWTON if method == "newton" else MAX_MODIFIED
 
     def residual(cols):
         if rate is None:
             fi = batch.force(u[:, cols], u[:, cols], wl[:, cols], Wm[:, :, cols], law=law.take(cols))
         else:       # d f / d v . v at the fixed u: the rate part of the parts law alone
-            lr = Law(LAW_PARTS, 0.0 * law.el[cols], law.el[cols], 0.0 * law.el[cols], 0.0 * law.el[cols],
-                     law.em[cols], 0.0 * law.el[cols])
+            z = np.zeros(cols.size)
             fi = np.empty((n, cols.size))
             internal_force(LAW_PARTS, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight,
-                           rate[:, cols], u[:, cols], zero_w[:, cols], zero_W[:, :, cols], lr.cl, lr.el, lr.sl,
-                           lr.cm, lr.em, lr.sm, fi, np.empty(cols.size))
+                           rate[:, cols], u[:, cols], zero_w[:, cols], zero_W[:, :, cols], z, law.el[cols], z,
+                           z, law.em[cols], z, fi, np.empty(cols.size))
         return f[:, cols] - fi, b[:, cols] - A.T @ u[:, cols]
 
-    max_total = MAX_MODIFIED + MAX_NEWTON
-    for it in range(max_total):
-        todo = np.flatnonzero(~ok & (its < max_total))
+    def factorize(q):
+        """The KKT matrix of point q's tangent at its current iterate (None where singular or not finite)."""
+        Ke = np.empty((batch.n_cells, batch.op.dofs.shape[1], batch.op.dofs.shape[1]))
+        if rate is None:
+            tangent(law.law, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, u, q, wl, Wm,
+                    law.cl[q], law.sl[q], law.cm[q], law.sm[q], True, Ke)
+        else:
+            tangent(LAW_PARTS, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, rate, q, zero_w,
+                    zero_W, law.el[q], 0.0, law.em[q], 0.0, False, Ke)
+        if not np.all(np.isfinite(Ke)):
+            return None
+        try:
+            K = StaticKKT(batch.op.assemble(Ke) / mu0[q], A, problem._dof_order)
+        except ValueError:          # a singular tangent: a limit point of the load path
+            return None
+        if stats is not None:
+            stats.factorizations += 1
+        return K
+
+    for it in range(cap):
+        todo = np.flatnonzero(~ok & (its < cap))
         if todo.size == 0:
             break
-        mod = todo[~full[todo]]
-        new = todo[full[todo]]
-        if mod.size:
-            r, c = residual(mod)
+        if method == "newton":            # a fresh tangent at every iterate
+            for q in todo:
+                K = factorize(q)
+                if K is None:
+                    its[q] = cap
+                else:
+                    cache[keys[q]] = K
+        shared = np.array([q for q in todo if keys[q] not in cache], dtype=np.int64)
+        own = [q for q in todo if keys[q] in cache]
+        du = np.zeros((n, todo.size))
+        pos = {q: j for j, q in enumerate(todo)}
+        if shared.size:
+            r, c = residual(shared)
             # K0 du - A lam_new = r  (the multiplier solved for in total: the constraint is linear)
-            du, lnew = kkt.solve(r, -c, scale=mu0[mod])
-            lam[:, mod] = lnew
-            with np.errstate(invalid="ignore"):
-                nrm = np.abs(du).max(axis=0)
-                u[:, mod] += du
-                conv = _converged(du, u[:, mod], size)
-                slow = (nrm > SLOW_CONTRACTION * last[mod]) & ~conv
-            last[mod] = nrm
-            its[mod] += 1
-            ok[mod] = conv & np.all(np.isfinite(u[:, mod]), axis=0)
-            if method == "auto":
-                full[mod[slow | (its[mod] >= MAX_MODIFIED)]] = True
-            elif method == "modified":
-                its[mod[~np.isfinite(nrm)]] = max_total
-        for q in new:
+            d, lnew = kkt.solve(r, -c, scale=mu0[shared])
+            lam[:, shared] = lnew
+            du[:, [pos[q] for q in shared]] = d
+        for q in own:
             r, c = residual(np.array([q]))
-            Ke = np.empty((batch.n_cells, batch.op.dofs.shape[1], batch.op.dofs.shape[1]))
-            if rate is None:
-                tangent(law.law, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, u, q, wl, Wm,
-                        law.cl[q], law.sl[q], law.cm[q], law.sm[q], True, Ke)
-            else:
-                tangent(LAW_PARTS, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, rate, q, zero_w,
-                        zero_W, law.el[q], 0.0, law.em[q], 0.0, False, Ke)
-            if not np.all(np.isfinite(Ke)):
-                its[q] = max_total
-                continue
-            try:
-                K = StaticKKT(batch.op.assemble(Ke) / mu0[q], A, problem._dof_order)
-            except ValueError:          # a singular tangent: a limit point of the load path
-                its[q] = max_total
-                continue
-            if stats is not None:
-                stats.factorizations += 1
-            du, lnew = K.solve(r, -c, scale=mu0[q])
+            d, lnew = cache[keys[q]].solve(r, -c, scale=mu0[q])
             lam[:, q] = lnew[:, 0]
-            u[:, q] += du[:, 0]
-            its[q] += 1
-            ok[q] = bool(_converged(du, u[:, [q]], size)[0]) and np.all(np.isfinite(u[:, q]))
-            if rate is not None:         # linear in v: one exact solve is the answer
-                ok[q] = np.all(np.isfinite(u[:, q]))
+            du[:, pos[q]] = d[:, 0]
+        with np.errstate(invalid="ignore"):
+            nrm = np.abs(du).max(axis=0)
+            u[:, todo] += du
+            conv = _converged(du, u[:, todo], size) & np.all(np.isfinite(u[:, todo]), axis=0)
+            slow = ~conv & ~(nrm <= SLOW_CONTRACTION * last[todo])
+        last[todo] = nrm
+        its[todo] += 1
+        ok[todo] = conv
+        if rate is not None:
+            # linear in v: a solve with its own tangent is exact
+            ok[[q for q in own if np.all(np.isfinite(u[:, q]))]] = True
+        if method == "modified":
+            its[todo[~np.isfinite(nrm)]] = cap
+        elif method == "auto":
+            for j in np.flatnonzero(slow & (its[todo] < cap)):
+                q = todo[j]
+                if not np.all(np.isfinite(u[:, q])) or nrm[j] > 10.0 * size:
+                    u[:, q] = u0[:, q]          # left the basin: start again, from a tangent at u0
+                K = factorize(q)
+                if K is None:
+                    its[q] = cap
+                else:
+                    cache[keys[q]] = K
+                last[q] = np.inf
     if stats is not None:
         for q in range(P):
             stats.add(int(its[q]))
@@ -229,7 +260,7 @@ def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, metho
     step = np.full(bad.size, 0.5)
     good = np.zeros(bad.size, dtype=bool)
     lam_b = np.zeros((lam.shape[0], bad.size))
-    for _ in range(64):
+    for _ in range(MAX_SUBSOLVES):
         live = np.flatnonzero(~good & (step >= 0.5 ** MAX_HALVINGS))
         if live.size == 0:
             break
@@ -264,6 +295,8 @@ class _SubBatch(FiniteBatch):
         self.P = len(cols)
         self.law = batch.law.take(cols)
         self.energy = np.zeros(self.P)
+        self.ids = batch.ids[np.asarray(cols)]
+        self.tangents = batch.tangents
 
 
 def _rk4_combine(y, k1, k2, k3, k4, dt):

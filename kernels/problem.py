@@ -472,7 +472,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         A point whose solve does not converge gets status 'failed' with the reason.
     """
     from .finite import HYPERELASTIC, KINEMATICS
-    from .finite_solve import MAX_HALVINGS, MAX_MODIFIED, MAX_NEWTON, NEWTON_METHODS, NEWTON_TOL
+    from .finite_solve import MAX_HALVINGS, MAX_MODIFIED, MAX_NEWTON, MAX_SUBSOLVES, NEWTON_METHODS, NEWTON_TOL
 
     if kinematics not in KINEMATICS:
         raise ValueError(f"kinematics must be one of {KINEMATICS}, got {kinematics!r}")
@@ -593,9 +593,10 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                                                        "neo-Hookean resists it)" if materials.model == "elastic"
                                                        and hyperelastic == "svk" else ")")) if unstable[q] else
               (f"failed: the finite-strain equilibrium (newton = {newton!r}) did not converge to "
-               f"{NEWTON_TOL:g} of |u| within {MAX_MODIFIED} modified and {MAX_NEWTON} full Newton iterations, "
-               f"with the load increment halved {MAX_HALVINGS} times (a limit point of the load path, an "
-               "inverted cell, or a load the material cannot carry)") if failed[q] else "" for q in range(P)]
+               f"{NEWTON_TOL:g} of |u| within {MAX_NEWTON if newton == 'newton' else MAX_MODIFIED} iterations, "
+               f"nor with the load increment halved up to {MAX_HALVINGS} times in {MAX_SUBSOLVES} solves (a limit "
+               "point of the load path, an inverted cell, or a load the material cannot carry)")
+              if failed[q] else "" for q in range(P)]
     gone = unstable | refused | failed
     u_out[:, :, gone] = np.nan
     reaction = react.value if react is not None else None

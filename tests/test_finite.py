@@ -396,7 +396,9 @@ def test_maxwell_bar_creep_closed_form():
     """Truth: the closed-form creep of a finite-strain Maxwell bar with nu = 0 (lambda = 0, no lateral
     strain) under a constant dead nominal stress P: S11 = E (E11 - Ev), dEv/dt = S11 / C and P = l S11 give
     l^3/3 + (P/E) ln l = P t / C + const, with l(0) from the instantaneous SVK response P = E l0 (l0^2 - 1)/2
-    (both solved by brentq). RK4 (steps 0.5, 0.25, 0.125 s by substeps) converges to it at order 4.
+    (both solved by brentq). RK4 (steps 1, 0.5, 0.25 s by substeps) converges to it at order 4. (At 0.125 s
+    the RK4 error, ~6e-12, is below the equilibrium's own tolerance, NEWTON_TOL of |u| ~ 2.5e-11 in stretch:
+    the order measured there would be the solver's, not RK4's.)
 
     nu = 1e-12, not 0: material_batch(..., nu=0) gives NaN relaxation coefficients for the viscous models
     (MaterialBatch.part_coefficients: alpha_lam = k_lam / (c1 + c2)_lam = 0/0), in small strain too; with
@@ -404,7 +406,7 @@ def test_maxwell_bar_creep_closed_form():
     Ey, C, P = 1.5e4, 3e4, 3000.0
     prob, right = bar_problem(P)
     L = 0.04
-    t = np.array([0.0, 0.5, 1.0, 2.0])
+    t = np.array([0.0, 1.0, 2.0, 4.0])
     l0 = brentq(lambda l: Ey * l * (l * l - 1) / 2 - P, 1.0, 2.0, xtol=1e-15, rtol=1e-15)
     K = l0 ** 3 / 3 + P / Ey * np.log(l0)
     lt = np.array([brentq(lambda l: l ** 3 / 3 + P / Ey * np.log(l) - P * tt / C - K, 1.0, 3.0, xtol=1e-15,
@@ -412,17 +414,17 @@ def test_maxwell_bar_creep_closed_form():
     m = material_batch("maxwell", E=[Ey], C=[C], nu=1e-12)
     errs = []
     for sub in (1, 2, 4):
-        r = simulate(prob, m, t, kinematics="finite", dt=0.5, substeps=sub)
+        r = simulate(prob, m, t, kinematics="finite", dt=1.0, substeps=sub)
         assert r.status[0] == "ok", r.reason[0]
         u = r.u[:, :, 0]
         l_sim = 1 + u[:, 2 * right] / L
         assert np.abs(u[:, 1::2]).max() <= 1e-12 * L             # no lateral strain
         errs.append(np.abs(l_sim - lt[:, None]).max())
     order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
-    print(f"Maxwell creep: l(t) = {np.array2string(lt, precision=6)}, |l_FE - l| at dt 0.5/0.25/0.125 s = "
+    print(f"Maxwell creep: l(t) = {np.array2string(lt, precision=6)}, |l_FE - l| at dt 1/0.5/0.25 s = "
           f"{np.array2string(np.array(errs), precision=3)}, order {np.array2string(order, precision=3)}")
     assert lt[-1] - lt[0] > 0.1                      # a finite creep strain
-    assert errs[-1] <= 1e-10
+    assert errs[-1] <= 1e-9
     assert np.all((order > 3.7) & (order < 4.3))
 
 
