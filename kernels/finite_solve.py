@@ -160,6 +160,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
         for key in keys:
             cache.pop(key, None)
     cap = MAX_NEWTON if method == "newton" else MAX_MODIFIED
+    restarted = np.zeros(P, dtype=bool)     # 'auto' points sent back to u0: full Newton from there on
 
     def residual(cols):
         if rate is None:
@@ -195,8 +196,8 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
         todo = np.flatnonzero(~ok & (its < cap))
         if todo.size == 0:
             break
-        if method == "newton":            # a fresh tangent at every iterate
-            for q in todo:
+        if method == "newton" or restarted.any():            # a fresh tangent at every iterate
+            for q in (todo if method == "newton" else todo[restarted[todo]]):
                 K = factorize(q)
                 if K is None:
                     its[q] = cap
@@ -222,6 +223,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
             u[:, todo] += du
             conv = _converged(du, u[:, todo], size) & np.all(np.isfinite(u[:, todo]), axis=0)
             slow = ~conv & ~(nrm <= SLOW_CONTRACTION * last[todo])
+        last_before = last[todo].copy()
         last[todo] = nrm
         its[todo] += 1
         ok[todo] = conv
@@ -233,8 +235,11 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
         elif method == "auto":
             for j in np.flatnonzero(slow & (its[todo] < cap)):
                 q = todo[j]
-                if not np.all(np.isfinite(u[:, q])) or nrm[j] > 10.0 * size:
-                    u[:, q] = u0[:, q]          # left the basin: start again, from a tangent at u0
+                if not restarted[q] and (nrm[j] > last_before[j] or not np.all(np.isfinite(u[:, q]))):
+                    # growing corrections: the iterate left Newton's basin; start again from u0, with a
+                    # fresh tangent at every iterate from there (full Newton, as 'newton' would)
+                    u[:, q] = u0[:, q]
+                    restarted[q] = True
                 K = factorize(q)
                 if K is None:
                     its[q] = cap

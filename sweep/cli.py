@@ -227,7 +227,7 @@ def _cmd_run(args) -> int:
         print(f"sweep {spec['name']!r}: {spec.n_points()} points, model {spec['model']}, "
               f"scene {spec['scene']}, {args.jobs} job(s), backend {args.backend} -> {out}")
         # each choice with its reason, wrapped to the summary's width (a reason is a paragraph)
-        for head, key in (("form", "form_reason"), ("time", "integration_reason"), ("mesh", "mesh_reason"),
+        for head, key in (("form", "form_reason"), ("strain", "kinematics_reason"), ("time", "integration_reason"), ("mesh", "mesh_reason"),
                           ("forces", None), ("weight", "gravity_reason"), ("grid mesh", "grid_mesh_reason"),
                           ("step", "dt_reason")):
             text = (spec.data.get("force_mesh_error") or {}).get("reason") if key is None else spec.data.get(key)

@@ -527,6 +527,59 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
                        f"{INERTIA_BUDGET_MM} mm ({where}; dynamic and inertia-free runs compared)")
 
 
+def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, compared, max_steps: int,
+                      dt_fraction: float, hyperelastic: str, budget_mm: float):
+    """(kinematics, reason): 'finite' where finite strain moves a compared marker by more than the mesh
+    budget at the grid's softest corners, else 'small'.
+
+    Both kinematics are run at the grid's softest corners (smallest E with both ends of nu, smallest
+    viscosities: the largest strains) at the middle load position, on the scene's coarsest mesh level, to
+    the compared times. The budget is the mesh's: a model error the discretization is not allowed is
+    not allowed the kinematics either. A corner whose finite-strain solve fails (a load the material
+    cannot carry in finite strain) decides for finite strain too: small strain has no answer there that
+    could be trusted, and the sweep stores such points as failed, with their reason.
+    """
+    hyp = _first_hyp(fixed, values)
+    if scene.mesh_levels is not None:
+        hyp.update(scene.level_hyp(scene.mesh_levels[0]))
+    hyp = scene.check({k: v for k, v in hyp.items()})
+    E_pos = [e for e in values["E"] if e > 0]
+    if not E_pos:
+        raise ValueError("E = 0 everywhere: a pure flow has no elastic part to compare")
+    visc = {k: [min(values[k])] for k in ("C", "C_ela", "C_vis") if k in values}
+    corners = list(itertools.product([min(E_pos)], sorted({min(values["nu"]), max(values["nu"])}), *visc.values()))
+    names = ["E", "nu"] + list(visc)
+    cols = {n: np.array([c[i] for c in corners], dtype=np.float64) for i, n in enumerate(names)}
+    offs = values.get("offset_mm", [0.0])
+    off = float(offs[len(offs) // 2])
+    prob = _problem(scene, hyp, off)
+    obs, _ = scene.observation(hyp, prob.mesh, compared)
+    t_out = scene.t_out(hyp)
+    mats = material_batch(model, **cols)
+    kw = dict(form=form, observe=obs, on_unstable="flag", max_steps=max_steps, safety=dt_fraction, subspace=False)
+    small = simulate(prob, mats, t_out, **kw)
+    big = simulate(prob, mats, t_out, kinematics="finite",
+                   hyperelastic=hyperelastic if model == "elastic" else "svk", **kw)
+    law = (f"{hyperelastic.replace('_', '-')}" if model == "elastic" else "the Lame-part law on (E, S)")
+    where = (f"at the grid's softest corners ({', '.join(names)} = "
+             + "; ".join(", ".join(f"{v:.3g}" for v in c) for c in corners)
+             + f") on the {prob.mesh.n_nodes}-node mesh, to t = {t_out[-1]:g} s; finite strain with {law}")
+    ok = np.array([a == "ok" and b == "ok" for a, b in zip(small.status, big.status)])
+    lost = [q for q in range(len(corners)) if small.status[q] == "ok" and big.status[q] != "ok"]
+    if lost:
+        return "finite", (f"finite strain: at {len(lost)} of {len(corners)} corners the finite-strain solve ends "
+                          f"({big.reason[lost[0]].split(':', 1)[0]}) where small strain answers, so small strain "
+                          f"is far outside its range there ({where})")
+    if not ok.any():
+        raise ValueError(f"no corner of the grid runs in either kinematics ({small.reason[0] or big.reason[0]})")
+    diff = float(np.nanmax(np.abs(big.u[:, :, ok] - small.u[:, :, ok]))) * 1e3
+    if diff <= budget_mm:
+        return "small", (f"small strain: finite strain moves the compared markers by at most {diff:.2g} mm <= the "
+                         f"mesh budget {budget_mm:g} mm ({where})")
+    return "finite", (f"finite strain: it moves the compared markers by up to {diff:.2g} mm > the mesh budget "
+                      f"{budget_mm:g} mm ({where})")
+
+
 #: what each case of the exact path solves, for the stored reason (kernels/exact.py)
 EXACT_CASES = {
     "force control": "force control with one Poisson ratio: Boltzmann superposition of the creep law, "

@@ -305,11 +305,14 @@ def _evaluate_group(batch: Batch, idx, out):
         # the frames' times and the force readings' (ValueError for frame times out of order)
         t_out, frame_rows, force_rows = scene.simulation_times(hyp0)
         reactions = scene.reaction_groups()
+        kin = spec.get("kinematics_used", "small")
+        large = dict(kinematics=kin, hyperelastic=spec.get("hyperelastic", "neo_hookean")
+                     if model == "elastic" else "svk") if kin == "finite" else {}
         rk4 = lambda pr, m, subspace=True: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
                                                     max_steps=spec["max_steps"], safety=step_fraction,
-                                                    subspace=subspace, reactions=reactions)
+                                                    subspace=subspace, reactions=reactions, **large)
         per_offset = base.with_loads(list(base.loads) + loads)     # the load columns of distinct offsets
-        exact = (spec.get("integration", spec["time_integration"]) == "exact" and stack is not None
+        exact = (spec.get("integration", spec["time_integration"]) == "exact" and stack is not None and not large
                  and correspondence_applies(per_offset, mats, form)[0]
                  and reactions_in_closed_form(per_offset, reactions)[0])
         if stack is None:

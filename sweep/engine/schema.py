@@ -67,6 +67,15 @@ class SpecFields(_Strict):
         "state's invariant subspace where it closes, the same steps); rk4: RK4 for every point; exact: as "
         "auto, refused where some point needs RK4. Exact and subspace groups are cross-checked by RK4 on the "
         "full state")
+    kinematics: Literal["small", "finite", "auto"] = _field(
+        "small", "one of ['small', 'finite', 'auto']", "",
+        "small strain (the seed paper's models), finite strain (total Lagrangian: Green-Lagrange strain, second "
+        "Piola-Kirchhoff stress; kernels/finite.py), or auto: finite where it moves a compared marker at the "
+        "grid's softest corners by more than the mesh budget (choices.choose_kinematics)")
+    hyperelastic: Literal["neo_hookean", "svk"] = _field(
+        "neo_hookean", "one of ['neo_hookean', 'svk']", "",
+        "the elastic model's law in finite strain: compressible neo-Hookean or St. Venant-Kirchhoff (the "
+        "viscous models apply their law per Lame part to (E, S))")
     metric: Literal["rms", "max"] = _field("rms", "one of ['rms', 'max']", "",
                                            "what ranks the grid: RMS or max of the marker displacement error")
     dt_fraction: float = _field(0.25, "a number in (0, 1] (of the RK4 stability limit)", "",

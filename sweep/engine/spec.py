@@ -315,7 +315,9 @@ INPUT_ONLY = ("fixed", "mesh_by_spec", "notes")
 #: what reading a spec derives from its fields and scene (not fields a spec may give)
 DERIVED = ("mesh_budget_mm", "time_budget_mm")
 #: the fields :func:`plan` adds or decides (stored with the spec, restored as they are)
-PLANNED = ("grid_level", "grid_mesh_reason", "form", "form_reason", "integration", "integration_reason",
+PLANNED = ("grid_level", "grid_mesh_reason", "form", "form_reason", "kinematics_used", "kinematics_reason",
+           "integration",
+           "integration_reason",
            "mesh_reason", "mesh_estimate", "force_mesh_error", "gravity_reason",
            "dt_reason", "step_fraction", "time_estimate", "hypotheses", "warnings")
 
@@ -352,6 +354,7 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
     # values as written (1 stays 1, not 1.0: the spec's digest is of what it says)
     name, model, form, integ, metric = (raw.get(k, getattr(fields, k)) for k in
                                         ("name", "model", "form", "time_integration", "metric"))
+    kinematics, hyperelastic = (raw.get(k, getattr(fields, k)) for k in ("kinematics", "hyperelastic"))
     dt_fraction, time_error, mesh_error, top_k, chunk, max_steps, store, grid, grid_mesh = (
         raw.get(k, getattr(fields, k)) for k in ("dt_fraction", "time_error_mm", "mesh_error_mm", "top_k", "chunk_size",
                                                  "max_steps", "store", "grid", "grid_mesh"))
@@ -466,7 +469,12 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
     mesh_budget = MESH_BUDGET_FRACTION * scene.reading_step_mm if mesh_error == "auto" else float(mesh_error)
     time_budget = None if time_error is False else \
         TIME_BUDGET_FRACTION * mesh_budget if time_error == "auto" else float(time_error)
+    # only where it is not the default: a small-strain spec keeps its digest (and its result files their plan)
+    finite = {} if kinematics == "small" else dict(kinematics=kinematics, hyperelastic=hyperelastic)
+    if kinematics == "small" and "hyperelastic" in raw:
+        finite["hyperelastic"] = hyperelastic      # said, so kept (it acts where kinematics is finite only)
     return SweepInput(dict(
+        **finite,
         name=name if name is not None else f"{scene_name}-{model}", scene=scene_name,
         scene_source=sdef.source, model=model, form=form, time_integration=integ,
         dt_fraction=float(dt_fraction), trials=sorted(trials), markers=sorted(markers), metric=metric,
@@ -477,9 +485,9 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
         notes=list(sdef.markers.notes) + locking_warnings(scene, values, fixed)))
 
 
-#: the set-up checks :func:`plan` may make (mesh, form, time integration, step, grid mesh, force
-#: mesh, chunks): its progress bar's length
-PLAN_CHECKS = 7
+#: the set-up checks :func:`plan` may make (mesh, form, kinematics, time integration, step, grid mesh,
+#: force mesh, chunks): its progress bar's length
+PLAN_CHECKS = 8
 
 
 def plan(inp: SweepInput, jobs: int | None = None, quiet: bool = True) -> SweepSpec:
@@ -531,9 +539,40 @@ def _plan(inp: SweepInput, jobs, steps) -> SweepSpec:
         form, form_reason = next((f for f in forms if f[0] == "dynamic"), forms[0])
     else:
         form_reason = "set by the spec"
+    kin = d.get("kinematics", "small")
+    kin_reason = None
+    if kin == "auto":
+        steps.start("kinematics check")
+        from .choices import choose_kinematics
+
+        try:
+            kins = [choose_kinematics(scene, model, form, values, fx, m, max_steps, dt_fraction,
+                                      d.get("hyperelastic", "neo_hookean"), d["mesh_budget_mm"]) for fx, m, _ in setups]
+        except ValueError as exc:
+            raise SpecError(f"kinematics: the kinematics check failed: {exc}") from exc
+        kin, kin_reason = next((k for k in kins if k[0] == "finite"), kins[0])
+    elif kin == "finite":
+        kin_reason = "finite strain, set by the spec"
+    if kin == "finite":
+        from . import gravity
+
+        if gravity.applies(scene):
+            raise SpecError("kinematics: finite strain with object.gravity = true is not modelled (the rest state "
+                            "under the object's weight is superposed, which only small strain allows); use "
+                            "kinematics = 'small' or gravity = false")
+        if d["time_integration"] == "exact":
+            raise SpecError("time_integration: 'exact' rests on the superposition of small strain; finite strain "
+                            "integrates by RK4 (time_integration = 'auto' or 'rk4')")
     steps.start("time integration")
     try:
-        integs = [choose_integration(scene, model, form, fx, values, d["time_integration"]) for fx, _, _ in setups]
+        integs = [choose_integration(scene, model, form, fx, values,
+                                     "rk4" if kin == "finite" else d["time_integration"]) for fx, _, _ in setups]
+        if kin == "finite":
+            integs = [i._replace(reason="RK4 for every point: finite strain is nonlinear, so neither the exact path "
+                                 "nor the invariant subspace (both superpose) applies; " + (
+                                     "equilibrium at every RK4 stage by Newton on the KKT system"
+                                     if form == "quasi_static" else "the dynamic form on the one mass-and-"
+                                     "constraints factorization")) for i in integs]
     except ValueError as exc:
         raise SpecError(f"time_integration: {exc}") from None
     # RK4 for all where any set-up needs it throughout; exact with RK4 where it does not apply
@@ -591,6 +630,8 @@ def _plan(inp: SweepInput, jobs, steps) -> SweepSpec:
     data = {k: v for k, v in d.items() if k not in INPUT_ONLY}
     data.update(force_mesh_error=force_error, gravity_reason=gravity.reason(scene, model))
     data.update(grid_level=grid_mesh.level, grid_mesh_reason=grid_mesh.reason)
+    if kin_reason is not None:
+        data.update(kinematics_used=kin, kinematics_reason=kin_reason)
     data.update(form=form, hypotheses={k: v for k, v in fixed.items() if k not in values and k not in per_trial},
                 form_reason=form_reason, integration=integ.integration, integration_reason=integ.reason, mesh_reason=mesh_reason, mesh_estimate=mesh_estimate,
                 dt_reason=dt_reason, step_fraction=step_fraction, time_estimate=time_estimate,

@@ -261,6 +261,8 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
         f.attrs["model"] = spec["model"]
         f.attrs["form"] = spec["form"]
         f.attrs["form_reason"] = spec["form_reason"]
+        f.attrs["kinematics"] = spec.data.get("kinematics_used", "small")
+        f.attrs["kinematics_reason"] = spec.data.get("kinematics_reason") or "small strain (the default)"
         f.attrs["mesh_reason"] = spec["mesh_reason"]
         f.attrs["dt_reason"] = spec["dt_reason"]
         f.attrs["gravity_reason"] = spec.data.get("gravity_reason", "")
