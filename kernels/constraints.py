@@ -90,12 +90,41 @@ class ConstraintGroup:
 
 
 @dataclass(frozen=True)
+class FollowingPressure:
+    """A pressure on a fixed chord [x_lo, x_hi] (m) *in space* of a 2D mesh's top (or bottom) edge: where
+    the edge has moved, the nodes under the chord now carry it (a weight stays where it was put, on the
+    deformed contact). Its direction stays vertical and its total p h (x_hi - x_lo) (N) fixed; only the
+    finite-strain path reads it (small strain's edge is where it was). Arrays (n_points,) or scalars."""
+
+    thickness: float
+    x_lo: np.ndarray
+    x_hi: np.ndarray
+    pressure: np.ndarray
+    side: str = "top"
+
+
+@dataclass(frozen=True)
 class Load:
-    """External nodal forces ``f0 phi(t)``; f0 (n_dofs,) or (n_dofs, n_points) (N)."""
+    """External nodal forces ``f0 phi(t)``; f0 (n_dofs,) or (n_dofs, n_points) (N).
+
+    ``follow``: the pressure f0 was made from, for finite strain to place it on the deformed edge
+    (:class:`FollowingPressure`); None: a dead load (the nodal forces stay on the same nodes)."""
 
     name: str
     f0: np.ndarray
     profile: PiecewiseLinear = field(default_factory=PiecewiseLinear.constant)
+    follow: "FollowingPressure | None" = None
+
+    def columns(self, columns) -> "Load":
+        """The load with one f0 column per point: column ``columns[q]`` of its distinct ones (its following
+        pressure's chords and pressures too)."""
+        if self.f0.ndim != 2:
+            return self
+        fp = self.follow
+        if fp is not None:
+            pick = lambda a: np.broadcast_to(np.asarray(a, dtype=np.float64), (self.f0.shape[1],))[columns]
+            fp = FollowingPressure(fp.thickness, pick(fp.x_lo), pick(fp.x_hi), pick(fp.pressure), fp.side)
+        return Load(self.name, np.ascontiguousarray(self.f0[:, columns]), self.profile, fp)
 
 
 def _select(n_dofs: int, dofs) -> sp.csc_matrix:
@@ -223,6 +252,26 @@ def edge_pressure_load(mesh: TriMesh, thickness: float, x_lo, x_hi, pressure, si
             f[2 * nodes[s] + 1, q] += sign * pressure[q] * thickness * Na
             f[2 * nodes[s + 1] + 1, q] += sign * pressure[q] * thickness * Nb
     return f[:, 0] if f.shape[1] == 1 else f
+
+
+def edge_pressure_on(xs, nodes, n_dofs, thickness, x_lo, x_hi, pressure, side="top"):
+    """:func:`edge_pressure_load` on edge nodes at positions ``xs`` (n_edge, P) (m): the nodes ``nodes`` of the
+    edge in their order along it, where they are now. Vectorized over the segments; returns (n_dofs, P) (N)."""
+    xs = np.asarray(xs, dtype=np.float64)
+    P = xs.shape[1]
+    x_lo, x_hi, pressure = (np.broadcast_to(np.asarray(a, dtype=np.float64), (P,)) for a in (x_lo, x_hi, pressure))
+    xa, xb = xs[:-1], xs[1:]                                   # (n_seg, P)
+    a, b = np.maximum(xa, x_lo[None]), np.minimum(xb, x_hi[None])
+    L = xb - xa
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Na = np.where(b > a, ((xb - a) ** 2 - (xb - b) ** 2) / (2 * L), 0.0)
+        Nb = np.where(b > a, ((b - xa) ** 2 - (a - xa) ** 2) / (2 * L), 0.0)
+    sign = -1.0 if side == "top" else 1.0
+    f = np.zeros((n_dofs, P))
+    w = sign * pressure[None] * thickness
+    np.add.at(f, 2 * nodes[:-1] + 1, w * Na)
+    np.add.at(f, 2 * nodes[1:] + 1, w * Nb)
+    return f
 
 
 def rigid_body_modes(mesh) -> np.ndarray:

@@ -31,6 +31,7 @@ import numpy as np
 from .finite import (HYPERELASTIC, LAW_PARTS, FiniteOperator, cell_strains, internal_force, min_jacobian,
                      n_voigt, tangent)
 from .integrators import DYN_ELASTIC, DYN_VISCO, QS_ELASTIC, QS_FLOW, QS_MAXWELL
+from .constraints import FollowingPressure, edge_pressure_on
 from .kkt import StaticKKT
 
 NEWTON_METHODS = ("auto", "modified", "newton")
@@ -44,11 +45,49 @@ SLOW_CONTRACTION = 0.5
 #: load continuation: halvings of a failed load increment before a point counts as failed
 MAX_HALVINGS = 6
 #: sub-solves the continuation may spend on a batch before its remaining points count as failed
-MAX_SUBSOLVES = 24
+MAX_SUBSOLVES = 8
 
 
-class NewtonFailure(RuntimeError):
-    pass
+class Forces:
+    """The external force of P points at one instant: dead nodal forces (n, P) plus following pressures, each
+    (:class:`~kernels.constraints.FollowingPressure` of the P points, amplitude) placed on the edge where it is
+    at the state it is asked at (``value``). Without following pressures, the dead part alone."""
+
+    def __init__(self, dead, follow=(), edges=None, X=None):
+        self.dead, self.follow, self.edges, self.X = dead, list(follow), edges, X
+
+    def value(self, U, idx=None):
+        """f (n, len(idx)) at displacements U (n, len(idx)) of the points ``idx`` (default all)."""
+        idx = np.arange(self.dead.shape[1]) if idx is None else np.asarray(idx)
+        f = self.dead[:, idx].copy()
+        for fp, amp in self.follow:
+            if amp == 0.0:
+                continue
+            nodes = self.edges[fp.side]
+            xs = self.X[nodes, 0][:, None] + U[2 * nodes]
+            f += amp * edge_pressure_on(xs, nodes, f.shape[0], fp.thickness, fp.x_lo[idx], fp.x_hi[idx],
+                                        fp.pressure[idx], fp.side)
+        return f
+
+    def take(self, idx):
+        idx = np.asarray(idx)
+        pick = lambda fp: FollowingPressure(fp.thickness, fp.x_lo[idx], fp.x_hi[idx], fp.pressure[idx], fp.side)
+        return Forces(self.dead[:, idx], [(pick(fp), a) for fp, a in self.follow], self.edges, self.X)
+
+    def blend(self, other, s):
+        """(1 - s) self + s other, point by point (s (P,)): the continuation's intermediate loads (the
+        following pressures' amplitudes blended; the two must have the same ones)."""
+        s = np.asarray(s, dtype=np.float64)
+        dead = self.dead + s[None] * (other.dead - self.dead)
+        follow = []
+        for (fp, a), (_, b) in zip(self.follow, other.follow):
+            follow.append((FollowingPressure(fp.thickness, fp.x_lo, fp.x_hi, fp.pressure * (a + s * (b - a)), fp.side),
+                           1.0))
+        return Forces(dead, follow, self.edges, self.X)
+
+
+def forces_of(f):
+    return f if isinstance(f, Forces) else Forces(np.asarray(f, dtype=np.float64))
 
 
 @dataclass
@@ -162,9 +201,12 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
     cap = MAX_NEWTON if method == "newton" else MAX_MODIFIED
     restarted = np.zeros(P, dtype=bool)     # 'auto' points sent back to u0: full Newton from there on
 
+    ext = forces_of(f) if rate is None else None
+
     def residual(cols):
         if rate is None:
             fi = batch.force(u[:, cols], u[:, cols], wl[:, cols], Wm[:, :, cols], law=law.take(cols))
+            return ext.value(u[:, cols], cols) - fi, b[:, cols] - A.T @ u[:, cols]
         else:       # d f / d v . v at the fixed u: the rate part of the parts law alone
             z = np.zeros(cols.size)
             fi = np.empty((n, cols.size))
@@ -255,6 +297,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
 def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, method="auto", stats=None, law=None):
     """:func:`equilibrium` at (f_to, b_to) from the converged state u0 at (f_from, b_from), with the load
     increment halved (at most :data:`MAX_HALVINGS` times) for points that do not converge in one go."""
+    f_from, f_to = forces_of(f_from), forces_of(f_to)
     u, lam, ok, its = equilibrium(batch, phase, f_to, b_to, u0, wl, Wm, method, stats, law=law)
     if ok.all():
         return u, lam, ok
@@ -271,7 +314,7 @@ def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, metho
             break
         s1 = np.minimum(s0[live] + step[live], 1.0)
         cols = bad[live]
-        ft = f_from[:, cols] + s1 * (f_to[:, cols] - f_from[:, cols])
+        ft = f_from.take(cols).blend(f_to.take(cols), s1)
         bt = b_from[:, cols] + s1 * (b_to[:, cols] - b_from[:, cols])
         sb = _SubBatch(batch, cols)
         ut, lt, okt, _ = equilibrium(sb, phase, ft, bt, ub[:, live], wl[:, cols], Wm[:, :, cols], method, stats,
@@ -345,22 +388,42 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hype
             A_of[phase] = sched.phases[phase][1].A.tocsr()
         return A_of[phase]
 
-    def loads(phase, t):
+    X = problem.mesh.nodes
+    following = [ld for ld in problem.loads if ld.follow is not None and problem.mesh.dim == 2]
+    edges = {ld.follow.side: problem.mesh.boundary_nodes(ld.follow.side) for ld in following}
+    n_data = problem.n_points_of_data()
+
+    def own(fp):
+        """The batch's points' chords and pressures (a load of one column serves every point)."""
+        pick = lambda a: np.broadcast_to(np.asarray(a, dtype=np.float64), (n_data or 1,))[
+            cols if n_data else np.zeros(P, dtype=np.int64)]
+        return FollowingPressure(fp.thickness, pick(fp.x_lo), pick(fp.x_hi), pick(fp.pressure), fp.side)
+
+    mine = [(ld, own(ld.follow)) for ld in following]
+
+    def forces(t):
+        """The external force at time t: the dead loads, and each following pressure on the deformed edge."""
         f, _ = problem.load_at(t, cols)
+        for ld, _ in mine:        # its reference forces are replaced by its placement at the state
+            f0 = ld.f0[:, cols] if ld.f0.ndim == 2 and ld.f0.shape[1] > 1 else ld.f0.reshape(-1, 1)
+            f = f - f0 * ld.profile(t)
+        return Forces(f, [(fp, ld.profile(t)) for ld, fp in mine], edges, X)
+
+    def loads(phase, t):
         b, _ = problem.target_at(phase, t, cols)
-        return f, b
+        return forces(t), b
 
     def solve_eq(phase, t, u0, wl_, Wm_, prev):
         """u at time t from the start u0; prev (f, b) the loads u0 balances (for the continuation)."""
         f, b = loads(phase, t)
         if prev is None:
-            prev = (np.zeros_like(f), np.zeros_like(b))
+            prev = (Forces(np.zeros_like(f.dead), [(fp, 0.0) for fp, _ in f.follow], edges, X), np.zeros_like(b))
         live = ~(bad | uns)
         uu, lam, ok = u0.copy(), np.zeros((A_(phase).shape[1], P)), np.ones(P, dtype=bool)
         if live.any():
             q = np.flatnonzero(live)
             sb = _SubBatch(fb, q) if q.size < P else fb
-            uq, lq, okq = equilibrium_path(sb, phase, prev[0][:, q], f[:, q], prev[1][:, q], b[:, q], u0[:, q],
+            uq, lq, okq = equilibrium_path(sb, phase, prev[0].take(q), f.take(q), prev[1][:, q], b[:, q], u0[:, q],
                                            wl_[:, q], Wm_[:, :, q], newton, stats)
             uu[:, q], lam[:, q], ok[q] = uq, lq, okq
         bad[:] |= ~ok
@@ -388,7 +451,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hype
     def dyn_accel(phase, t, U, V, WL, WM):
         kkt, _ = batch_inputs.phase(phase)
         A = A_(phase)
-        f, fd = problem.load_at(t, cols)
+        f = forces(t).value(U)
         b, bd = problem.target_at(phase, t, cols)
         fi = fb.force(U, V, WL, WM)
         res = A.T @ U - b
@@ -398,7 +461,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hype
 
     def flow_rate(phase, t, U, WL, WM, V0):
         A = A_(phase)
-        f, fd = problem.load_at(t, cols)
+        f = forces(t).value(U)
         b, bd = problem.target_at(phase, t, cols)
         fw = fb.force(U, U, WL, WM)
         rhs_c = bd - omega * (A.T @ U - b)

@@ -98,8 +98,11 @@ class MaterialBatch:
             finite = np.isfinite(c2)
             s = c1 + c2
             eta = np.where(finite, np.where(s > 0, c1 * c2 / np.where(s > 0, s, 1.0), 0.0), c1)
-            alpha = np.where(finite, k / s, 0.0)
-            g = np.where(finite, k * (c2 / s) ** 2, k)
+            # a part with neither stiffness nor viscosity (the lambda part at nu = 0: k = c1 = c2 = 0) carries
+            # nothing: rate and gain 0, not 0/0
+            live = finite & (s > 0)
+            alpha = np.where(live, k / np.where(s > 0, s, 1.0), 0.0)
+            g = np.where(live, k * (c2 / np.where(s > 0, s, 1.0)) ** 2, np.where(finite, 0.0, k))
         return k, eta, alpha, g, c2
 
     def take(self, idx) -> "MaterialBatch":

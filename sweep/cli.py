@@ -552,6 +552,20 @@ def cmd_timeseries(args) -> int:
 def cmd_models(args) -> int:
     from sweep.analyses.models import run_models
 
+    if args.kinematics == "both":
+        from functools import partial
+
+        from sweep.analyses.kinematics import run_kinematics
+
+        models = None if not args.models else [m.strip() for m in args.models.split(",")]
+        try:
+            return _ranked_study(partial(run_kinematics, models=models), "models", args)
+        except ValueError as exc:
+            print(f"error: {exc}", file=sys.stderr)
+            return 2
+    if args.models:
+        print("error: --models selects models for --kinematics both only", file=sys.stderr)
+        return 2
     return _ranked_study(run_models, "models", args)
 
 
@@ -734,6 +748,11 @@ def build_parser() -> argparse.ArgumentParser:
     mo.add_argument("-o", "--out", help="output folder (default results/models; with a spec <spec name>_models beside it)")
     mo.add_argument("-j", "--jobs", type=int, default=2, help="worker processes (default 2)")
     mo.add_argument("--quick", action="store_true", help="small grids (for tests)")
+    mo.add_argument("--kinematics", choices=("small", "both"), default="small",
+                    help="both: every model fitted in small and in finite strain, per-axis errors -> kinematics.md "
+                         "(default small: the seed paper's models only)")
+    mo.add_argument("--models", help="with --kinematics both: the models compared, e.g. elastic or "
+                                     "elastic,maxwell (default all three)")
     ve = sub.add_parser("verdict", help="marker by marker: how well a finished sweep reproduces each marker")
     ve.add_argument("results", help="a finished sweep result file (.h5)")
     ve.add_argument("-o", "--out", help="report folder (default RESULTS_verdict/ beside the file)")

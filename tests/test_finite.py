@@ -399,10 +399,7 @@ def test_maxwell_bar_creep_closed_form():
     (both solved by brentq). RK4 (steps 1, 0.5, 0.25 s by substeps) converges to it at order 4. (At 0.125 s
     the RK4 error, ~6e-12, is below the equilibrium's own tolerance, NEWTON_TOL of |u| ~ 2.5e-11 in stretch:
     the order measured there would be the solver's, not RK4's.)
-
-    nu = 1e-12, not 0: material_batch(..., nu=0) gives NaN relaxation coefficients for the viscous models
-    (MaterialBatch.part_coefficients: alpha_lam = k_lam / (c1 + c2)_lam = 0/0), in small strain too; with
-    nu = 1e-12 the lateral coupling is ~1e-12, far below the errors measured here."""
+    """
     Ey, C, P = 1.5e4, 3e4, 3000.0
     prob, right = bar_problem(P)
     L = 0.04
@@ -411,7 +408,7 @@ def test_maxwell_bar_creep_closed_form():
     K = l0 ** 3 / 3 + P / Ey * np.log(l0)
     lt = np.array([brentq(lambda l: l ** 3 / 3 + P / Ey * np.log(l) - P * tt / C - K, 1.0, 3.0, xtol=1e-15,
                           rtol=1e-15) for tt in t])
-    m = material_batch("maxwell", E=[Ey], C=[C], nu=1e-12)
+    m = material_batch("maxwell", E=[Ey], C=[C], nu=0.0)
     errs = []
     for sub in (1, 2, 4):
         r = simulate(prob, m, t, kinematics="finite", dt=1.0, substeps=sub)
@@ -600,3 +597,79 @@ def test_newton_methods_agree_and_full_newton_is_quadratic(dim, law):
     for meth in ("modified", "auto"):
         assert np.abs(sols[meth] - sols["newton"]).max() <= 1e-9 * scale
     assert its["newton"] <= 8 and its["newton"] < its["modified"]
+
+
+def test_a_viscous_point_at_nu_zero_runs_in_both_kinematics():
+    """nu = 0 leaves the lambda part with no stiffness and no viscosity: it carries nothing (rate and gain 0,
+    not 0/0). The Maxwell bar of the creep test at nu = 0 runs in small and finite strain, and small strain's
+    creep is the 1D law's, eps = P J(t) (J = 1/E + t/C), to RK4's error."""
+    Ey, C, P = 1.5e4, 3e4, 30.0
+    prob, right = bar_problem(P)
+    t = np.array([1.0, 2.0])
+    m = material_batch("maxwell", E=[Ey], C=[C], nu=0.0)
+    k = m.part_coefficients()
+    assert np.all(np.isfinite(np.concatenate([np.ravel(a) for a in k[:4]])))
+    for kin in ("small", "finite"):
+        r = simulate(prob, m, t, kinematics=kin, dt=0.25)
+        assert r.status[0] == "ok", r.reason[0]
+        eps = r.u[:, 2 * right, 0].mean(axis=1) / 0.04
+        if kin == "small":
+            np.testing.assert_allclose(eps, P * (1 / Ey + t / C), rtol=1e-9)
+        else:                 # off small strain's by the order of its square (the creep strain, not P/E)
+            e_small = P * (1 / Ey + t / C)
+            assert np.all(np.abs(eps - e_small) <= 2 * e_small ** 2)
+
+
+# ------------------------------------------------------------------------------------------------------------
+# following pressure: a weight stays on the deformed contact
+
+
+def test_following_pressure_on_the_undeformed_edge_is_the_consistent_edge_load():
+    """Truth: kernels.edge_pressure_load (its own per-segment loop) on the same chords, partial segments
+    included; a rigid shift d of the edge is the chord shifted by -d in the reference frame; the total stays
+    p h (x_hi - x_lo), vertical."""
+    from kernels.constraints import edge_pressure_on
+
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5)
+    nodes = mesh.boundary_nodes("top")
+    xs = mesh.nodes[nodes, 0][:, None] * np.ones(3)
+    lo, hi, p = np.array([0.01, 0.0203, 0.03]), np.array([0.0507, 0.04, 0.075]), np.array([1e3, 2e3, 5e2])
+    f = edge_pressure_on(xs, nodes, mesh.n_dofs, 0.075, lo, hi, p)
+    np.testing.assert_allclose(f, edge_pressure_load(mesh, 0.075, lo, hi, p), rtol=1e-13, atol=1e-15)
+    d = 0.0031
+    g = edge_pressure_on(xs + d, nodes, mesh.n_dofs, 0.075, lo, hi, p)
+    np.testing.assert_allclose(g, edge_pressure_load(mesh, 0.075, lo - d, np.minimum(hi - d, 0.075), p),
+                               rtol=1e-13, atol=1e-15)
+    assert np.abs(g[0::2]).max() == 0.0
+    np.testing.assert_allclose(-g[1::2].sum(axis=0)[:2], (p * 0.075 * (hi - lo))[:2], rtol=1e-13)
+
+
+def test_a_weight_that_follows_the_contact_is_in_equilibrium_where_it_lies():
+    """Truth: a fixed point. An off-centre weight on a fixed floor, finite strain: the top moves sideways
+    under it, so the following pressure sits on other nodes than the dead one (the two solutions differ).
+    The dead load made of the following pressure placed on the converged deformed edge gives the same
+    solution again (to Newton's tolerance): the engine's answer is in equilibrium with the load where it
+    lies."""
+    from kernels import FollowingPressure
+    from kernels.constraints import edge_pressure_on
+
+    mesh = rectangle_mesh(0.075, 0.03, 24, 10, "union_jack")
+    sched = ConstraintSchedule(((0.0, ConstraintSet((fixed_floor(mesh),))),))
+    lo, hi, p = 0.005, 0.035, 4000.0
+    f0 = edge_pressure_load(mesh, 0.075, lo, hi, p)
+    m = material_batch("elastic", E=[2e4], nu=0.4)
+    follow = FEProblem(mesh, 0.075, 1000.0, sched, [Load("w", f0, PiecewiseLinear.constant(),
+                                                         FollowingPressure(0.075, lo, hi, p))])
+    dead = FEProblem(mesh, 0.075, 1000.0, sched, [Load("w", f0, PiecewiseLinear.constant())])
+    rf = simulate(follow, m, [1.0], kinematics="finite", hyperelastic="neo_hookean")
+    rd = simulate(dead, m, [1.0], kinematics="finite", hyperelastic="neo_hookean")
+    u = rf.u[0, :, 0]
+    assert np.abs(u - rd.u[0, :, 0]).max() > 1e-2 * np.abs(u).max()      # following matters here
+    nodes = mesh.boundary_nodes("top")
+    placed = edge_pressure_on(mesh.nodes[nodes, 0][:, None] + u[2 * nodes][:, None], nodes, mesh.n_dofs, 0.075,
+                              lo, hi, p)[:, 0]
+    again = simulate(FEProblem(mesh, 0.075, 1000.0, sched, [Load("w", placed, PiecewiseLinear.constant())]), m, [1.0],
+                     kinematics="finite", hyperelastic="neo_hookean")
+    np.testing.assert_allclose(again.u[0, :, 0], u, atol=1e-8 * np.abs(u).max())
+    # small strain ignores the following rule: the same as the dead load
+    np.testing.assert_array_equal(simulate(follow, m, [1.0]).u, simulate(dead, m, [1.0]).u)

@@ -475,6 +475,19 @@ def choose_grid_mesh(scene, model, values, fixed, compared, asked, budget_estima
     return GridMesh(dict(level=[int(a) for a in coarse], hypotheses=scene.level_hyp(coarse), mesh_estimate=est), text)
 
 
+def _corner_runs(scene, hyp, model, values, compared, E_values, nu_values):
+    """What a check at grid corners runs: the corners (E_values x nu_values x the smallest of each viscosity),
+    their names, the FE problem at the middle load position, the observation, the times and the materials."""
+    visc = {k: [min(values[k])] for k in ("C", "C_ela", "C_vis") if k in values}
+    corners = list(itertools.product(E_values, nu_values, *visc.values()))
+    names = ["E", "nu"] + list(visc)
+    cols = {n: np.array([c[i] for c in corners], dtype=np.float64) for i, n in enumerate(names)}
+    offs = values.get("offset_mm", [0.0])
+    prob = _problem(scene, hyp, float(offs[len(offs) // 2]))
+    obs, _ = scene.observation(hyp, prob.mesh, compared)
+    return corners, names, prob, obs, scene.t_out(hyp), material_batch(model, **cols)
+
+
 def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_steps: int, dt_fraction: float):
     """(form, reason): 'quasi_static' unless inertia measurably moves the markers.
 
@@ -496,17 +509,8 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
                                 "oscillates about the equilibrium for ever, which a settled experiment does not "
                                 "show; its prediction is the equilibrium. To model inertia, use maxwell or "
                                 "three_element with form = 'dynamic'")
-    visc = {k: [min(values[k])] for k in ("C", "C_ela", "C_vis") if k in values}
-    corners = list(itertools.product(sorted({min(E_pos), max(E_pos)}), [max(values["nu"])],
-                                     *visc.values()))
-    names = ["E", "nu"] + list(visc)
-    cols = {n: np.array([c[i] for c in corners], dtype=np.float64) for i, n in enumerate(names)}
-    offs = values.get("offset_mm", [0.0])
-    off = float(offs[len(offs) // 2])
-    prob = _problem(scene, hyp, off)
-    obs, _ = scene.observation(hyp, prob.mesh, compared)
-    t_out = scene.t_out(hyp)
-    mats = material_batch(model, **cols)
+    corners, names, prob, obs, t_out, mats = _corner_runs(scene, hyp, model, values, compared,
+                                                          sorted({min(E_pos), max(E_pos)}), [max(values["nu"])])
     qs = simulate(prob, mats, t_out, form="quasi_static", observe=obs, on_unstable="flag",
                   max_steps=max_steps, safety=dt_fraction)
     dyn = simulate(prob, mats, t_out, form="dynamic", observe=obs, on_unstable="flag",
@@ -546,16 +550,8 @@ def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, c
     E_pos = [e for e in values["E"] if e > 0]
     if not E_pos:
         raise ValueError("E = 0 everywhere: a pure flow has no elastic part to compare")
-    visc = {k: [min(values[k])] for k in ("C", "C_ela", "C_vis") if k in values}
-    corners = list(itertools.product([min(E_pos)], sorted({min(values["nu"]), max(values["nu"])}), *visc.values()))
-    names = ["E", "nu"] + list(visc)
-    cols = {n: np.array([c[i] for c in corners], dtype=np.float64) for i, n in enumerate(names)}
-    offs = values.get("offset_mm", [0.0])
-    off = float(offs[len(offs) // 2])
-    prob = _problem(scene, hyp, off)
-    obs, _ = scene.observation(hyp, prob.mesh, compared)
-    t_out = scene.t_out(hyp)
-    mats = material_batch(model, **cols)
+    corners, names, prob, obs, t_out, mats = _corner_runs(scene, hyp, model, values, compared, [min(E_pos)],
+                                                          sorted({min(values["nu"]), max(values["nu"])}))
     kw = dict(form=form, observe=obs, on_unstable="flag", max_steps=max_steps, safety=dt_fraction, subspace=False)
     small = simulate(prob, mats, t_out, **kw)
     big = simulate(prob, mats, t_out, kinematics="finite",

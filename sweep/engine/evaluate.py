@@ -461,10 +461,7 @@ def _rk4_by_offset(rk4, base, loads, off_col, mats):
 
 def _column(load, columns):
     """``load`` with one f0 column per point: column ``columns[q]`` of the distinct ones."""
-    f0 = load.f0
-    if f0.ndim == 2:
-        return type(load)(load.name, np.ascontiguousarray(f0[:, columns]), load.profile)
-    return load
+    return load.columns(columns)
 
 
 def force_misfit(force_N, measured_N, series, trials, eps: float = 0.0, sigma_N: float = 1.0):

@@ -27,7 +27,7 @@ import numpy as np
 
 from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
                      TriMesh, barycentric, box_mesh, check_mesh, check_tet_mesh, disc_pressure_load, edge_pressure_load, fixed_floor,
-                     interpolation_matrix, point_load, pushed_nodes, rectangle_mesh, rigid_punch,
+                     FollowingPressure, interpolation_matrix, point_load, pushed_nodes, rectangle_mesh, rigid_punch,
                      sliding_floor, tet_interpolation_matrix)
 from kernels.constraints import _select
 from kernels.mesh import SIDE_ANGLE_DEG, SIDE_BAND
@@ -551,8 +551,11 @@ class SceneModel:
                     out.append(Load(ld["name"], disc_pressure_load(mesh, C, R, F / (math.pi * R**2)),
                                     self._profile(ld, hyp)))
                     continue
+                # finite strain keeps the weight's pressure on the chord under it in space (the deformed
+                # contact); small strain reads f0 alone
                 out.append(Load(ld["name"], edge_pressure_load(mesh, D, x_c - R, x_c + R, p)
-                                .reshape(mesh.n_dofs, -1), self._profile(ld, hyp)))
+                                .reshape(mesh.n_dofs, -1), self._profile(ld, hyp),
+                                FollowingPressure(D, x_c - R, x_c + R, np.full(offs.size, p))))
             elif ld["kind"] == "pressure":
                 sh = mm(offs) if ld["moves_with_offset"] else np.zeros(offs.size)
                 x0 = mm(value(ld["from_x_mm"], hyp)) + sh
