@@ -87,7 +87,7 @@ def max_principal_strain(prob, u):
     nc = op.cells.shape[0]
     U = np.ascontiguousarray(u.reshape(-1, 1))
     tr, E = np.empty((nc, 1)), np.empty((nc, 3, 1))
-    cell_strains(2, op.dofs, op.grads, U, U, tr, E, False)
+    cell_strains(2, op.geometry, U, U, tr, E, False)
     a, b, c = E[:, 0, 0], E[:, 1, 0], E[:, 2, 0]
     r = np.sqrt(0.25 * (a - b) ** 2 + c ** 2)
     return float(np.max(np.maximum(np.abs(0.5 * (a + b) + r), np.abs(0.5 * (a + b) - r))))

@@ -28,6 +28,8 @@ Displacements are node-major, dof = dim * node + component, (n_dofs, P) for P po
 """
 from __future__ import annotations
 
+from typing import NamedTuple
+
 import numba as nb
 import numpy as np
 import scipy.sparse as sp
@@ -42,6 +44,35 @@ KINEMATICS = ("small", "finite")
 
 def n_voigt(dim: int) -> int:
     return 3 if dim == 2 else 6
+
+
+# -- what the jitted kernels take, by name (compiled to plain structs, as kernels.integrators' are)
+class Cells(NamedTuple):
+    """A mesh's reference geometry for finite strain (:class:`FiniteOperator`)."""
+
+    dofs: np.ndarray      # (n_cells, k) int64, global DOFs of each cell in local order
+    grads: np.ndarray     # (n_cells, dim + 1, dim) grad_X N_a (1/m)
+    weight: np.ndarray    # (n_cells,) reference area x thickness, or volume (m^3)
+
+
+class Fields(NamedTuple):
+    """The state of P points: nodal fields and the internal variables per cell."""
+
+    U: np.ndarray         # (n, P) displacements (m)
+    V: np.ndarray         # (n, P) velocities (m/s; read only where a rate coefficient is nonzero)
+    w_l: np.ndarray       # (n_cells, P) lambda part's internal variable
+    W_m: np.ndarray       # (n_cells, ncomp, P) mu part's, Voigt order
+
+
+class LawRows(NamedTuple):
+    """The stress law's coefficients per point (P,) (module docstring): S = z_lam I + 2 Z_mu."""
+
+    cl: np.ndarray        # on tr E (Pa)
+    el: np.ndarray        # on tr dE/dt (Pa s)
+    sl: np.ndarray        # on w_l
+    cm: np.ndarray        # on E (Pa)
+    em: np.ndarray        # on dE/dt (Pa s)
+    sm: np.ndarray        # on W_m
 
 
 class FiniteOperator:
@@ -88,6 +119,7 @@ class FiniteOperator:
         pos[:] = for_start + _search_sorted_rows(ix, ip, rows, cols)
         self.scatter = pos
         self.nnz = ix.size
+        self.geometry = Cells(self.dofs, self.grads, self.weight)
 
     def assemble(self, K_e) -> sp.csr_matrix:
         """Global CSR (n_dofs, n_dofs) of element matrices (n_cells, k, k)."""
@@ -161,11 +193,15 @@ def _voigt_index(dim):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def _stress(law, dim, F, Fd, have_rate, w_l, W_m, vi, cl, el, sl, cm, em, sm, E, Ed, Ci, S):
-    """S (3, 3) of one cell and point from F, dF/dt (Fd) and the internal variables (w_l, W_m[:]).
+def _stress(law, dim, F, Fd, have_rate, iv, vi, c6, wk):
+    """S (3, 3) of one cell and point from F, dF/dt (Fd) and the internal variables iv = (w_l, W_m[:]);
+    c6 = (cl, el, sl, cm, em, sm) scalars; wk = (E, Ed, Ci, S) (3, 3) work arrays.
 
-    Also leaves E and dE/dt (3, 3) in E, Ed (the rate only where ``have_rate``). Returns the
+    Also leaves E and dE/dt in E, Ed (the rate only where ``have_rate``); S in S. Returns the
     strain energy density of the elastic laws (J/m^3; for the parts law that of c alone)."""
+    w_l, W_m = iv
+    cl, el, sl, cm, em, sm = c6
+    E, Ed, Ci, S = wk
     for I in range(dim):
         for J in range(dim):
             c = 0.0
@@ -217,13 +253,16 @@ def _stress(law, dim, F, Fd, have_rate, w_l, W_m, vi, cl, el, sl, cm, em, sm, E,
 
 
 @nb.njit(cache=True, error_model="numpy")
-def internal_force(law, dim, dofs, grads, weight, U, V, w_l, W_m, cl, el, sl, cm, em, sm, out, energy):
+def internal_force(law, dim, cells, fields, rows, out, energy):
     """out (n, P) = sum_p V_p F S g_a, the internal nodal forces (N) of P points.
 
-    U, V (n, P): displacement (m) and velocity (m/s; read only where some e != 0); w_l (n_cells, P)
-    and W_m (n_cells, ncomp, P) internal variables; cl ... sm (P,) the law's coefficients (module
-    docstring); energy (P,) receives the elastic strain energy (J). Cells whose F inverts give NaN.
+    ``cells`` the geometry (:class:`Cells`), ``fields`` the state (:class:`Fields`), ``rows`` the law's
+    coefficients (:class:`LawRows`); energy (P,) receives the elastic strain energy (J). Cells whose F
+    inverts give NaN (neo-Hookean).
     """
+    dofs, grads, weight = cells.dofs, cells.grads, cells.weight
+    U, V, w_l, W_m = fields.U, fields.V, fields.w_l, fields.W_m
+    cl, el, sl, cm, em, sm = rows.cl, rows.el, rows.sl, rows.cm, rows.em, rows.sm
     n, P = out.shape
     for i in range(n):
         for q in range(P):
@@ -233,10 +272,8 @@ def internal_force(law, dim, dofs, grads, weight, U, V, w_l, W_m, cl, el, sl, cm
     nen = dim + 1
     F = np.zeros((3, 3))
     Fd = np.zeros((3, 3))
-    E = np.zeros((3, 3))
-    Ed = np.zeros((3, 3))
-    Ci = np.zeros((3, 3))
     S = np.zeros((3, 3))
+    wk = (np.zeros((3, 3)), np.zeros((3, 3)), np.zeros((3, 3)), S)
     PS = np.zeros((3, 3))
     vi = _voigt_index(dim)
     ncomp = vi.shape[0]
@@ -253,8 +290,8 @@ def internal_force(law, dim, dofs, grads, weight, U, V, w_l, W_m, cl, el, sl, cm
                 _gradient(dofs, grads, p, V, q, dim, Fd)
             for c in range(ncomp):
                 Wq[c] = W_m[p, c, q]
-            psi = _stress(law, dim, F, Fd, have_rate, w_l[p, q], Wq, vi, cl[q], el[q], sl[q], cm[q], em[q], sm[q],
-                          E, Ed, Ci, S)
+            psi = _stress(law, dim, F, Fd, have_rate, (w_l[p, q], Wq), vi,
+                          (cl[q], el[q], sl[q], cm[q], em[q], sm[q]), wk)
             energy[q] += w * psi
             for i in range(dim):
                 for J in range(dim):
@@ -271,9 +308,10 @@ def internal_force(law, dim, dofs, grads, weight, U, V, w_l, W_m, cl, el, sl, cm
 
 
 @nb.njit(cache=True, error_model="numpy")
-def cell_strains(dim, dofs, grads, U, V, tr_out, E_out, rate):
+def cell_strains(dim, cells, U, V, tr_out, E_out, rate):
     """Per cell: tr X (n_cells, P) and X in Voigt order (n_cells, ncomp, P), X = E (``rate`` False,
-    from U) or dE/dt = sym(F^T grad V) (``rate`` True)."""
+    from U) or dE/dt = sym(F^T grad V) (``rate`` True); ``cells`` the geometry (:class:`Cells`)."""
+    dofs, grads = cells.dofs, cells.grads
     P = U.shape[1]
     F = np.zeros((3, 3))
     G = np.zeros((3, 3))
@@ -302,14 +340,18 @@ def cell_strains(dim, dofs, grads, U, V, tr_out, E_out, rate):
 
 
 @nb.njit(cache=True, error_model="numpy")
-def tangent(law, dim, dofs, grads, weight, U, q, w_l, W_m, cl, sl, cm, sm, geometric, out):
+def tangent(law, dim, cells, U, q, iv, c4, geometric, out):
     """Element tangent matrices d f_int / d u of point q, out (n_cells, k, k) (N/m).
 
     K[ai, bk] = V_p (delta_ik g_a . S g_b [geometric] + dE^{ai} : CC : dE^{bk}), dE^{bk} = sym(F^T e_k g_b^T):
     SVK parts CC = lambda I x I + 2 mu II; neo-Hookean CC = lambda C^-1 x C^-1 + 2 (mu - lambda ln J) II_{C^-1}.
     ``geometric`` False leaves the first term out: with (cl, cm) = (eta_lam, eta_mu) and no stress that is
-    the matrix of the flowing form's velocity solve, d f / d v.
+    the matrix of the flowing form's velocity solve, d f / d v. ``iv`` = (w_l (n_cells, P), W_m (n_cells,
+    ncomp, P)) the internal variables; ``c4`` = (cl, sl, cm, sm) point q's coefficients.
     """
+    dofs, grads, weight = cells.dofs, cells.grads, cells.weight
+    w_l, W_m = iv
+    cl, sl, cm, sm = c4
     nen = dim + 1
     k = dim * nen
     F = np.zeros((3, 3))
@@ -317,6 +359,7 @@ def tangent(law, dim, dofs, grads, weight, U, q, w_l, W_m, cl, sl, cm, sm, geome
     Ed = np.zeros((3, 3))
     Ci = np.zeros((3, 3))
     S = np.zeros((3, 3))
+    wk = (E, Ed, Ci, S)
     dE = np.zeros((k, 3, 3))
     tr = np.zeros(k)
     cc = np.zeros(k)                 # C^-1 : dE (neo-Hookean)
@@ -332,9 +375,9 @@ def tangent(law, dim, dofs, grads, weight, U, q, w_l, W_m, cl, sl, cm, sm, geome
         for c in range(ncomp):
             Wq[c] = W_m[p, c, q]
         if geometric:
-            _stress(law, dim, F, F, False, w_l[p, q], Wq, vi, cl, 0.0, sl, cm, 0.0, sm, E, Ed, Ci, S)
+            _stress(law, dim, F, F, False, (w_l[p, q], Wq), vi, (cl, 0.0, sl, cm, 0.0, sm), wk)
         elif law == LAW_NEO_HOOKE:
-            _stress(law, dim, F, F, False, 0.0, Wq, vi, cl, 0.0, 0.0, cm, 0.0, 0.0, E, Ed, Ci, S)
+            _stress(law, dim, F, F, False, (0.0, Wq), vi, (cl, 0.0, 0.0, cm, 0.0, 0.0), wk)
         lnJ = 0.0
         if law == LAW_NEO_HOOKE:
             detC = 1.0
@@ -389,8 +432,9 @@ def tangent(law, dim, dofs, grads, weight, U, q, w_l, W_m, cl, sl, cm, sm, geome
 
 
 @nb.njit(cache=True, error_model="numpy")
-def min_jacobian(dim, dofs, grads, U, out):
+def min_jacobian(dim, cells, U, out):
     """out (P,) = the smallest det F over the cells of each point (<= 0: some cell is inverted)."""
+    dofs, grads = cells.dofs, cells.grads
     P = U.shape[1]
     F = np.zeros((3, 3))
     for q in range(P):

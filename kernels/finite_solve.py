@@ -28,8 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .finite import (HYPERELASTIC, LAW_PARTS, FiniteOperator, cell_strains, internal_force, min_jacobian,
-                     n_voigt, tangent)
+from .finite import (HYPERELASTIC, LAW_PARTS, FiniteOperator, Fields, LawRows, cell_strains, internal_force,
+                     min_jacobian, n_voigt, tangent)
 from .integrators import DYN_ELASTIC, DYN_VISCO, QS_ELASTIC, QS_FLOW, QS_MAXWELL
 from .constraints import FollowingPressure, edge_pressure_on
 from .kkt import StaticKKT
@@ -118,6 +118,9 @@ class Law:
     def take(self, idx):
         return Law(self.law, *(a[idx] for a in (self.cl, self.el, self.sl, self.cm, self.em, self.sm)))
 
+    def rows(self) -> LawRows:
+        return LawRows(self.cl, self.el, self.sl, self.cm, self.em, self.sm)
+
 
 class FiniteBatch:
     """A batch of points of one system ``kind`` on one problem, with its finite-strain operator."""
@@ -147,14 +150,14 @@ class FiniteBatch:
     def force(self, U, V, wl, Wm, law=None, out=None):
         law = self.law if law is None else law
         out = np.empty_like(U) if out is None else out
-        internal_force(law.law, self.dim, self.op.dofs, self.op.grads, self.op.weight, U, V, wl, Wm,
-                       law.cl, law.el, law.sl, law.cm, law.em, law.sm, out, self.energy[:U.shape[1]])
+        internal_force(law.law, self.dim, self.op.geometry, Fields(U, V, wl, Wm), law.rows(), out,
+                       self.energy[:U.shape[1]])
         return out
 
     def strains(self, U, V=None):
         tr = np.empty((self.n_cells, U.shape[1]))
         E = np.empty((self.n_cells, self.nv, U.shape[1]))
-        cell_strains(self.dim, self.op.dofs, self.op.grads, U, U if V is None else V, tr, E, V is not None)
+        cell_strains(self.dim, self.op.geometry, U, U if V is None else V, tr, E, V is not None)
         return tr, E
 
 
@@ -163,7 +166,7 @@ def _converged(du, u, size):
     return np.abs(du).max(axis=0) <= NEWTON_TOL * scale
 
 
-def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto", stats=None, ratio=None,
+def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="auto", stats=None, ratio=None,
                 law=None, rate=None):
     """Solve f_int(u) - A lam = f, A^T u = b for every point; u0 (n, P) the start.
 
@@ -210,20 +213,20 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
         else:       # d f / d v . v at the fixed u: the rate part of the parts law alone
             z = np.zeros(cols.size)
             fi = np.empty((n, cols.size))
-            internal_force(LAW_PARTS, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight,
-                           rate[:, cols], u[:, cols], zero_w[:, cols], zero_W[:, :, cols], z, law.el[cols], z,
-                           z, law.em[cols], z, fi, np.empty(cols.size))
+            internal_force(LAW_PARTS, batch.dim, batch.op.geometry,
+                           Fields(rate[:, cols], u[:, cols], zero_w[:, cols], zero_W[:, :, cols]),
+                           LawRows(z, law.el[cols], z, z, law.em[cols], z), fi, np.empty(cols.size))
         return f[:, cols] - fi, b[:, cols] - A.T @ u[:, cols]
 
     def factorize(q):
         """The KKT matrix of point q's tangent at its current iterate (None where singular or not finite)."""
         Ke = np.empty((batch.n_cells, batch.op.dofs.shape[1], batch.op.dofs.shape[1]))
         if rate is None:
-            tangent(law.law, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, u, q, wl, Wm,
-                    law.cl[q], law.sl[q], law.cm[q], law.sm[q], True, Ke)
+            tangent(law.law, batch.dim, batch.op.geometry, u, q, (wl, Wm), (law.cl[q], law.sl[q], law.cm[q], law.sm[q]),
+                    True, Ke)
         else:
-            tangent(LAW_PARTS, batch.dim, batch.op.dofs, batch.op.grads, batch.op.weight, rate, q, zero_w,
-                    zero_W, law.el[q], 0.0, law.em[q], 0.0, False, Ke)
+            tangent(LAW_PARTS, batch.dim, batch.op.geometry, rate, q, (zero_w, zero_W), (law.el[q], 0.0, law.em[q], 0.0),
+                    False, Ke)
         if not np.all(np.isfinite(Ke)):
             return None
         try:
@@ -294,11 +297,11 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, method="auto",
     return u, lam, ok, its
 
 
-def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, method="auto", stats=None, law=None):
+def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, *, method="auto", stats=None, law=None):
     """:func:`equilibrium` at (f_to, b_to) from the converged state u0 at (f_from, b_from), with the load
     increment halved (at most :data:`MAX_HALVINGS` times) for points that do not converge in one go."""
     f_from, f_to = forces_of(f_from), forces_of(f_to)
-    u, lam, ok, its = equilibrium(batch, phase, f_to, b_to, u0, wl, Wm, method, stats, law=law)
+    u, lam, ok, its = equilibrium(batch, phase, f_to, b_to, u0, wl, Wm, method=method, stats=stats, law=law)
     if ok.all():
         return u, lam, ok
     bad = np.flatnonzero(~ok)
@@ -317,8 +320,8 @@ def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, metho
         ft = f_from.take(cols).blend(f_to.take(cols), s1)
         bt = b_from[:, cols] + s1 * (b_to[:, cols] - b_from[:, cols])
         sb = _SubBatch(batch, cols)
-        ut, lt, okt, _ = equilibrium(sb, phase, ft, bt, ub[:, live], wl[:, cols], Wm[:, :, cols], method, stats,
-                                     law=lw.take(live))
+        ut, lt, okt, _ = equilibrium(sb, phase, ft, bt, ub[:, live], wl[:, cols], Wm[:, :, cols], method=method,
+                                     stats=stats, law=lw.take(live))
         for j, pos in enumerate(live):
             if okt[j]:
                 s0[pos] = s1[j]
@@ -351,7 +354,7 @@ def _rk4_combine(y, k1, k2, k3, k4, dt):
     return y + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hyperelastic, newton, failed,
+def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, hyperelastic, newton, failed,
                      stats=None):
     """Integrate one batch (one system, Lame ratio and step h (s)) in finite strain to the output times.
 
@@ -424,7 +427,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hype
             q = np.flatnonzero(live)
             sb = _SubBatch(fb, q) if q.size < P else fb
             uq, lq, okq = equilibrium_path(sb, phase, prev[0].take(q), f.take(q), prev[1][:, q], b[:, q], u0[:, q],
-                                           wl_[:, q], Wm_[:, :, q], newton, stats)
+                                           wl_[:, q], Wm_[:, :, q], method=newton, stats=stats)
             uu[:, q], lam[:, q], ok[q] = uq, lq, okq
         bad[:] |= ~ok
         return uu, lam, (f, b)
@@ -473,7 +476,8 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hype
             z = np.zeros(live.size)
             lr = Law(LAW_PARTS, z, coef.eta[0, live], z, z, coef.eta[1, live], z)
             vq, lq, okq, _ = equilibrium(sb, phase, (f - fw)[:, live], rhs_c[:, live], V0[:, live],
-                                         wl[:, live], Wm[:, :, live], newton, stats, law=lr, rate=U[:, live])
+                                         wl[:, live], Wm[:, :, live], method=newton, stats=stats, law=lr,
+                                         rate=U[:, live])
             Vn[:, live], lam[:, live] = vq, lq
             bad[live[~okq]] = True
         return Vn, lam
@@ -484,7 +488,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, hype
         """Divergence (|u| past the limit, or non-finite) and inverted cells (det F <= 0: SVK has no
         barrier against it, and a collapsed block is not an answer) end a point."""
         big = np.abs(U).max(axis=0)
-        min_jacobian(fb.dim, op.dofs, op.grads, U, jac)
+        min_jacobian(fb.dim, op.geometry, U, jac)
         uns[:] |= ~(big <= limit) | ~(jac > 0.0)
 
     prev = None

@@ -568,7 +568,8 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         if kinematics == "finite":
             from .finite_solve import run_finite_batch
 
-            run_finite_batch(batch, h, t_out, observe, limit, outputs, substeps, hyperelastic, newton, failed)
+            run_finite_batch(batch, h, t_out, observe, limit, outputs, substeps, hyperelastic=hyperelastic,
+                             newton=newton, failed=failed)
             continue
         if subspace:
             cols = _run_reduced(batch, h, t_out, observe, limit, outputs, substeps, sub_dim)

@@ -16,7 +16,7 @@ from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProbl
                      box_mesh, edge_pressure_load, fixed_floor, lame_parameters, lumped_mass, material_batch,
                      pushed_nodes, rectangle_mesh, simulate)
 from kernels.elements import ConnectionOperator
-from kernels.finite import LAW_NEO_HOOKE, LAW_PARTS, FiniteOperator, internal_force, n_voigt
+from kernels.finite import LAW_NEO_HOOKE, LAW_PARTS, Fields, FiniteOperator, LawRows, internal_force, n_voigt
 
 E_Y, NU = 1.5e4, 0.3
 LAM, MU = (float(x) for x in lame_parameters(E_Y, NU))
@@ -165,8 +165,8 @@ def force(op, law, U, V=None, wl=None, Wm=None, coef=(LAM, 0.0, 0.0, MU, 0.0, 0.
     c = [np.full(P, float(x)) for x in coef]
     out = np.empty_like(U)
     energy = np.empty(P)
-    internal_force(law, op.dim, op.dofs, op.grads, op.weight, np.ascontiguousarray(U), np.ascontiguousarray(V),
-                   wl, Wm, *c, out, energy)
+    internal_force(law, op.dim, op.geometry, Fields(np.ascontiguousarray(U), np.ascontiguousarray(V), wl, Wm),
+                   LawRows(*c), out, energy)
     return out, energy
 
 
@@ -448,8 +448,8 @@ class Driver:
 
     def fint(self, u):
         self.U[:, 0] = u
-        internal_force(self.law, 2, self.op.dofs, self.op.grads, self.op.weight, self.U, self.U, self.z1, self.z3,
-                       *self.c, self.out, self.e)
+        internal_force(self.law, 2, self.op.geometry, Fields(self.U, self.U, self.z1, self.z3), LawRows(*self.c),
+                       self.out, self.e)
         return self.out[:, 0]
 
     def acc(self, t, u):
@@ -553,8 +553,7 @@ def test_tangent_is_the_derivative_of_the_internal_force(dim, name):
     wl = 0.01 * rng.standard_normal((nc, 1))
     Wm = 0.01 * rng.standard_normal((nc, n_voigt(dim), 1))
     Ke = np.empty((nc, op.dofs.shape[1], op.dofs.shape[1]))
-    tangent(law, dim, op.dofs, op.grads, op.weight, u.reshape(-1, 1), 0, wl, Wm, coef[0], coef[2], coef[3],
-            coef[5], True, Ke)
+    tangent(law, dim, op.geometry, u.reshape(-1, 1), 0, (wl, Wm), (coef[0], coef[2], coef[3], coef[5]), True, Ke)
     K = op.assemble(Ke).toarray()
     eps = 1e-7 * size
     cols = np.eye(mesh.n_dofs)
@@ -589,7 +588,7 @@ def test_newton_methods_agree_and_full_newton_is_quadratic(dim, law):
     for meth in ("newton", "modified", "auto"):
         st = NewtonStats()
         u, _, ok, it = equilibrium(fb, 0, np.zeros((n, 1)), b, np.zeros((n, 1)), np.zeros((fb.n_cells, 1)),
-                                   np.zeros((fb.n_cells, fb.nv, 1)), meth, st)
+                                   np.zeros((fb.n_cells, fb.nv, 1)), method=meth, stats=st)
         assert ok[0], meth
         sols[meth], its[meth] = u[:, 0], int(it[0])
     print(f"Newton {dim}D {law}: iterations {its}")

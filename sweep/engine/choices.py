@@ -531,8 +531,7 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
                        f"{INERTIA_BUDGET_MM} mm ({where}; dynamic and inertia-free runs compared)")
 
 
-def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, compared, max_steps: int,
-                      dt_fraction: float, hyperelastic: str, budget_mm: float):
+def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, compared, inp: dict):
     """(kinematics, reason): 'finite' where finite strain moves a compared marker by more than the mesh
     budget at the grid's softest corners, else 'small'.
 
@@ -541,8 +540,11 @@ def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, c
     the compared times. The budget is the mesh's: a model error the discretization is not allowed is
     not allowed the kinematics either. A corner whose finite-strain solve fails (a load the material
     cannot carry in finite strain) decides for finite strain too: small strain has no answer there that
-    could be trusted, and the sweep stores such points as failed, with their reason.
+    could be trusted, and the sweep stores such points as failed, with their reason. ``inp``: the read spec's
+    data (its max_steps, dt_fraction, hyperelastic and mesh_budget_mm).
     """
+    max_steps, dt_fraction, budget_mm = inp["max_steps"], inp["dt_fraction"], inp["mesh_budget_mm"]
+    hyperelastic = inp.get("hyperelastic", "neo_hookean")
     hyp = _first_hyp(fixed, values)
     if scene.mesh_levels is not None:
         hyp.update(scene.level_hyp(scene.mesh_levels[0]))

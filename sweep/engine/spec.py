@@ -546,8 +546,7 @@ def _plan(inp: SweepInput, jobs, steps) -> SweepSpec:
         from .choices import choose_kinematics
 
         try:
-            kins = [choose_kinematics(scene, model, form, values, fx, m, max_steps, dt_fraction,
-                                      d.get("hyperelastic", "neo_hookean"), d["mesh_budget_mm"]) for fx, m, _ in setups]
+            kins = [choose_kinematics(scene, model, form, values, fx, m, d) for fx, m, _ in setups]
         except ValueError as exc:
             raise SpecError(f"kinematics: the kinematics check failed: {exc}") from exc
         kin, kin_reason = next((k for k in kins if k[0] == "finite"), kins[0])
