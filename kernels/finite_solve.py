@@ -46,6 +46,8 @@ SLOW_CONTRACTION = 0.5
 MAX_HALVINGS = 6
 #: sub-solves the continuation may spend on a batch before its remaining points count as failed
 MAX_SUBSOLVES = 8
+#: iterations of each continuation sub-solve (a short increment converges in a few, or is halved)
+SUBSOLVE_ITERATIONS = 15
 
 
 class Forces:
@@ -68,6 +70,34 @@ class Forces:
             f += amp * edge_pressure_on(xs, nodes, f.shape[0], fp.thickness, fp.x_lo[idx], fp.x_hi[idx],
                                         fp.pressure[idx], fp.side)
         return f
+
+    def stiffness(self, U, q):
+        """d f / d u (n, n) sparse of point q at its displacements U (n, 1): a following pressure's nodal forces
+        move with the x positions of its edge's nodes (central differences, one per edge node: the forces are
+        piecewise quadratic in them). Subtracted from the tangent, it keeps Newton quadratic."""
+        import scipy.sparse as sp
+
+        n = self.dead.shape[0]
+        rows, cols, vals = [], [], []
+        for fp, amp in self.follow:
+            if amp == 0.0:
+                continue
+            nodes = self.edges[fp.side]
+            one = Forces(np.zeros((n, 1)), [(FollowingPressure(fp.thickness, fp.x_lo[[q]], fp.x_hi[[q]],
+                                                               fp.pressure[[q]], fp.side), amp)], self.edges, self.X)
+            h = 1e-7 * max(float(np.ptp(self.X[:, 0])), 1e-12)
+            for j in nodes:
+                Up, Um = U.copy(), U.copy()
+                Up[2 * j] += h
+                Um[2 * j] -= h
+                d = (one.value(Up, [0]) - one.value(Um, [0]))[:, 0] / (2 * h)
+                nz = np.flatnonzero(d)
+                rows.append(nz)
+                cols.append(np.full(nz.size, 2 * j))
+                vals.append(d[nz])
+        if not rows:
+            return sp.csr_matrix((n, n))
+        return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
 
     def take(self, idx):
         idx = np.asarray(idx)
@@ -167,7 +197,7 @@ def _converged(du, u, size):
 
 
 def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="auto", stats=None, ratio=None,
-                law=None, rate=None):
+                law=None, rate=None, cap=None):
     """Solve f_int(u) - A lam = f, A^T u = b for every point; u0 (n, P) the start.
 
     ``rate`` (for the flowing form): solve the velocity problem K_eta(u) v - A lam = f, A^T v = b instead,
@@ -201,7 +231,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
     if method != "auto":
         for key in keys:
             cache.pop(key, None)
-    cap = MAX_NEWTON if method == "newton" else MAX_MODIFIED
+    cap = (MAX_NEWTON if method == "newton" else MAX_MODIFIED) if cap is None else cap
     restarted = np.zeros(P, dtype=bool)     # 'auto' points sent back to u0: full Newton from there on
 
     ext = forces_of(f) if rate is None else None
@@ -229,8 +259,11 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
                     False, Ke)
         if not np.all(np.isfinite(Ke)):
             return None
+        Kt = batch.op.assemble(Ke)
+        if rate is None and ext.follow:
+            Kt = Kt - ext.stiffness(u[:, [q]], q)      # the following pressure's own derivative
         try:
-            K = StaticKKT(batch.op.assemble(Ke) / mu0[q], A, problem._dof_order)
+            K = StaticKKT(Kt / mu0[q], A, problem._dof_order)
         except ValueError:          # a singular tangent: a limit point of the load path
             return None
         if stats is not None:
@@ -321,7 +354,7 @@ def equilibrium_path(batch, phase, f_from, f_to, b_from, b_to, u0, wl, Wm, *, me
         bt = b_from[:, cols] + s1 * (b_to[:, cols] - b_from[:, cols])
         sb = _SubBatch(batch, cols)
         ut, lt, okt, _ = equilibrium(sb, phase, ft, bt, ub[:, live], wl[:, cols], Wm[:, :, cols], method=method,
-                                     stats=stats, law=lw.take(live))
+                                     stats=stats, law=lw.take(live), cap=SUBSOLVE_ITERATIONS)
         for j, pos in enumerate(live):
             if okt[j]:
                 s0[pos] = s1[j]

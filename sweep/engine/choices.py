@@ -814,11 +814,16 @@ RK4_DOUBLES_PER_DOF = 16
 TASK_MEMORY_BYTES = 256 * 2**20
 
 
+#: seconds a point of the chunk measurement's first sample may take before the second is made smaller
+COSTLY_POINT_S = 0.02
+
+
 def choose_chunk(spec, jobs: int, clock=None):
     """Points per task for ``spec``: (chunk_size, reason, in_process).
 
     A spec's integer ``chunk_size`` is kept. ``"auto"`` measures the cost of the engine's
-    own evaluation on the grid: two samples (4 blocks of 8 and of 128 consecutive points,
+    own evaluation on the grid: two samples (4 blocks of 8 and of 128 consecutive points, 16 where the
+    first costs more than COSTLY_POINT_S a point,
     spread over the grid, timed after a warm-up on the first that builds its FE problems) give a
     cost per task ``a`` and per point ``b``; the chunk is the largest power of two with
     ``a + b chunk <= max(TASK_SECONDS, a / FIXED_SHARE)``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
@@ -841,12 +846,14 @@ def choose_chunk(spec, jobs: int, clock=None):
         return spec.points_at(rows), rows.size
 
     small, n_small = sample(8)
-    large, n_large = sample(128)
     data = grid_data(spec.data)                    # the grid's tasks run on the grid's mesh
     evaluate_points(data, small)              # warm-up: problems, factorizations, operators
     t0 = clock()
     evaluate_points(data, small)
     t1 = clock()
+    # costly points (finite strain: Newton at every stage) are measured on 16 a block, not 128: the
+    # measurement must not cost a tenth of the grid
+    large, n_large = sample(128 if (t1 - t0) / max(n_small, 1) < COSTLY_POINT_S else 16)
     evaluate_points(data, large)
     t2 = clock()
     per_point = max((t2 - t1) - (t1 - t0), 0.0) / max(n_large - n_small, 1)
