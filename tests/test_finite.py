@@ -672,3 +672,23 @@ def test_a_weight_that_follows_the_contact_is_in_equilibrium_where_it_lies():
     np.testing.assert_allclose(again.u[0, :, 0], u, atol=1e-8 * np.abs(u).max())
     # small strain ignores the following rule: the same as the dead load
     np.testing.assert_array_equal(simulate(follow, m, [1.0]).u, simulate(dead, m, [1.0]).u)
+
+
+def test_following_pressure_stiffness_is_the_derivative_of_its_forces():
+    """Truth: central differences of the following pressure's nodal forces along a random displacement
+    direction (all DOFs at once, not node by node as the stiffness is built): d f = K du."""
+    from kernels import FollowingPressure
+    from kernels.finite_solve import Forces
+
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    rng = np.random.default_rng(3)
+    edges = {"top": mesh.boundary_nodes("top")}
+    fp = FollowingPressure(0.075, np.array([0.0123]), np.array([0.0467]), np.array([2e3]))
+    F = Forces(np.zeros((mesh.n_dofs, 1)), [(fp, 0.8)], edges, mesh.nodes)
+    u = 1e-3 * rng.standard_normal((mesh.n_dofs, 1))
+    du = rng.standard_normal((mesh.n_dofs, 1))
+    K = F.stiffness(u, 0)
+    h = 1e-7
+    fd = (F.value(u + h * du) - F.value(u - h * du)) / (2 * h)
+    np.testing.assert_allclose(K @ du, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
+    assert np.abs(fd).max() > 0                       # the forces do move with the edge

@@ -11,6 +11,10 @@ comparison's sweeps (:mod:`sweep.analyses.models`: the same scene, grid, trials 
   one trial predicting the other, its own offset re-fitted), and leave-one-marker-out: the best grid point
   of the fit to all markers but one, scored on that marker alone (from the stored grids, no new simulation).
 
+On the ultrasonic study the grid is :data:`STUDY_GRID` on the 48 x 20 mesh for both kinematics (the model
+comparison's own grid and 96 x 40 mesh would take an hour of finite-strain points); a spec's study takes the
+spec's grid, mesh and refinement as they are.
+
 ``--models elastic`` restricts the comparison (each finite-strain sweep integrates every point with Newton
 at every RK4 stage: the viscous models' sweeps cost far more than the elastic one's).
 """
@@ -36,6 +40,14 @@ from .compare import SIGMA_MM, rank_files, read_spec, scene_sigmas
 from .models import MODELS, cross_validation, model_spec, spec_model_spec
 
 KINEMATICS = ("small", "finite")
+#: the ultrasonic study's grid in both kinematics: the model comparison's axes around its fits (its small-strain
+#: best fits sit at E 3.5 kPa, offsets -5.5 to -6 mm), E from 2.2 kPa (at 1.5 kPa, the comparison's lowest, the
+#: finite-strain solve fails under the 500 g weight), on the 48 x 20 mesh for both (a finite-strain point costs
+#: about 0.5-3 s there: the comparison's 1,485 simulations on 96 x 40 would take an hour on two cores)
+STUDY_GRID = {"E": {"log": [2.2e3, 3.2e4], "n": 8}, "nu": [0.2, 0.3, 0.4, 0.45],
+              "offset_mm": {"lin": [-12.0, 4.0], "n": 9}, "marker_height_mm": [4.0, 7.0, 10.0, 14.0, 18.0]}
+STUDY_MESH = {"nx": 48, "ny": 20}
+STUDY_REFINE = {"starts": 1, "maxfev": 150}
 
 
 def axis_rms(path, target):
@@ -98,7 +110,17 @@ def run_kinematics(out_dir, jobs=2, quick=False, spec_path=None, models=None) ->
         make = lambda model, extra: spec_model_spec(raw, model, extra, quick)
     else:
         base, sigma, trials = None, SIGMA_MM, [1, 2]
-        make = lambda model, extra: model_spec(model, extra, quick)
+
+        def make(model, extra):
+            spec = model_spec(model, extra, quick)
+            if not quick:
+                spec["grid"] = dict(STUDY_GRID, **extra)
+                spec["hypotheses"].update(STUDY_MESH)
+                spec["refine"] = dict(STUDY_REFINE)
+                # a task per (E, nu): its 45 points are 9 simulations (the marker heights only observe them);
+                # the measured chunk of 1 point would simulate each 5 times
+                spec["chunk_size"] = 45
+            return spec
     files = {}
     runs = [(m, e, k) for m, e in chosen for k in KINEMATICS]
     for model, extra, kin in counted(runs, "sweeps", "sweeps"):

@@ -873,6 +873,16 @@ def choose_chunk(spec, jobs: int, clock=None):
                 TASK_MEMORY_BYTES / (8 * RK4_DOUBLES_PER_DOF * dofs)
     why = min(limits, key=limits.get)
     chunk = int(2 ** np.floor(np.log2(max(min(limits.values()), 1.0))))
+    # consecutive points that differ only in trailing observation-only axes (marker placement) share one
+    # simulation within a task: a chunk smaller than their block would simulate each of them again
+    shared = 1
+    obs_only = set(spec.scene.observation_only)
+    for name, vals in reversed(list(spec.axes().items())):
+        if name not in obs_only:
+            break
+        shared *= len(vals)
+    if chunk < shared <= P:
+        chunk, why = shared, f"the {shared} points that share one simulation (marker placements observe it)"
     total = per_point * P + per_task * -(-P // chunk)
     # less work than starting the workers would cost: the runner computes it itself
     in_process = jobs > 1 and total < WORKER_START_SECONDS * jobs
