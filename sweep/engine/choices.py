@@ -475,6 +475,15 @@ def choose_grid_mesh(scene, model, values, fixed, compared, asked, budget_estima
     return GridMesh(dict(level=[int(a) for a in coarse], hypotheses=scene.level_hyp(coarse), mesh_estimate=est), text)
 
 
+def _coarse_hyp(scene, fixed, values):
+    """The grid's first hypothesis case on the scene's coarsest mesh level, checked: where the corner
+    checks run."""
+    hyp = _first_hyp(fixed, values)
+    if scene.mesh_levels is not None:
+        hyp.update(scene.level_hyp(scene.mesh_levels[0]))
+    return scene.check(hyp)
+
+
 def _corner_runs(scene, hyp, model, values, compared, E_values, nu_values):
     """What a check at grid corners runs: the corners (E_values x nu_values x the smallest of each viscosity),
     their names, the FE problem at the middle load position, the observation, the times and the materials."""
@@ -497,10 +506,7 @@ def choose_form(scene, model: str, values: dict, fixed: dict, compared, max_step
     ``max_steps`` RK4 steps, the dynamic form could run no point of the grid: the
     inertia-free form is used, with the single-mode estimate of what inertia changes.
     """
-    hyp = _first_hyp(fixed, values)
-    if scene.mesh_levels is not None:
-        hyp.update(scene.level_hyp(scene.mesh_levels[0]))
-    hyp = scene.check({k: v for k, v in hyp.items()})
+    hyp = _coarse_hyp(scene, fixed, values)
     E_pos = [e for e in values["E"] if e > 0]
     if not E_pos:
         return "quasi_static", "quasi-static: E = 0 everywhere, no elastic waves (pure viscous flow)"
@@ -545,10 +551,7 @@ def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, c
     """
     max_steps, dt_fraction, budget_mm = inp["max_steps"], inp["dt_fraction"], inp["mesh_budget_mm"]
     hyperelastic = inp.get("hyperelastic", "neo_hookean")
-    hyp = _first_hyp(fixed, values)
-    if scene.mesh_levels is not None:
-        hyp.update(scene.level_hyp(scene.mesh_levels[0]))
-    hyp = scene.check({k: v for k, v in hyp.items()})
+    hyp = _coarse_hyp(scene, fixed, values)
     E_pos = [e for e in values["E"] if e > 0]
     if not E_pos:
         raise ValueError("E = 0 everywhere: a pure flow has no elastic part to compare")
