@@ -37,6 +37,10 @@ from .kkt import StaticKKT
 NEWTON_METHODS = ("auto", "modified", "newton")
 #: relative size of the last Newton correction that counts as converged (of the largest displacement)
 NEWTON_TOL = 1e-10
+#: the smallest correction (of the object's size) a converged solve must reach: rounding in the
+#: deformed positions X + u is ~1e-16 of the size, so an equilibrium at rest (u = 0: a block released
+#: by a bar) cannot meet NEWTON_TOL of |u|; 1e-13 of a 55 mm block is 5.5e-12 mm
+ROUNDOFF_TOL = 1e-13
 #: iterations of each method before a point counts as failed
 MAX_MODIFIED = 40
 MAX_NEWTON = 20
@@ -192,8 +196,10 @@ class FiniteBatch:
 
 
 def _converged(du, u, size):
-    scale = np.maximum(np.abs(u).max(axis=0), 1e-9 * size)
-    return np.abs(du).max(axis=0) <= NEWTON_TOL * scale
+    """Per point: the correction within NEWTON_TOL of the largest |u|, or within rounding (ROUNDOFF_TOL of
+    the object's size) where u is near rest."""
+    tol = np.maximum(NEWTON_TOL * np.abs(u).max(axis=0), ROUNDOFF_TOL * size)
+    return np.abs(du).max(axis=0) <= tol
 
 
 def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="auto", stats=None, ratio=None,
@@ -233,6 +239,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
             cache.pop(key, None)
     cap = (MAX_NEWTON if method == "newton" else MAX_MODIFIED) if cap is None else cap
     restarted = np.zeros(P, dtype=bool)     # 'auto' points sent back to u0: full Newton from there on
+    fresh = np.zeros(P, dtype=bool)         # points whose cached tangent was factorized in this call
 
     ext = forces_of(f) if rate is None else None
 
@@ -281,6 +288,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
                     its[q] = cap
                 else:
                     cache[keys[q]] = K
+                    fresh[q] = True
         shared = np.array([q for q in todo if keys[q] not in cache], dtype=np.int64)
         own = [q for q in todo if keys[q] in cache]
         du = np.zeros((n, todo.size))
@@ -306,8 +314,9 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
         its[todo] += 1
         ok[todo] = conv
         if rate is not None:
-            # linear in v: a solve with its own tangent is exact
-            ok[[q for q in own if np.all(np.isfinite(u[:, q]))]] = True
+            # linear in v: a solve with the tangent at this very u (factorized in this call) is exact; one
+            # kept from an earlier stage's u is not, and iterates to the tolerance like any other
+            ok[[q for q in own if fresh[q] and np.all(np.isfinite(u[:, q]))]] = True
         if method == "modified":
             its[todo[~np.isfinite(nrm)]] = cap
         elif method == "auto":
@@ -323,6 +332,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
                     its[q] = cap
                 else:
                     cache[keys[q]] = K
+                    fresh[q] = True
                 last[q] = np.inf
     if stats is not None:
         for q in range(P):
@@ -437,33 +447,58 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
 
     mine = [(ld, own(ld.follow)) for ld in following]
 
+    # the start of the RK4 interval being stepped (None between intervals): inside an interval every load
+    # and target is linear in time, and a stage at its end takes the interval's own piece, the left limit,
+    # not the slope or the jump that follows the kink (as small strain's segments do): RK4 keeps its order
+    seg = [None]
+
+    def psi(profile, t):
+        ta = seg[0]
+        return profile(t) if ta is None else profile(ta) + profile.slope(ta) * (t - ta)
+
     def forces(t):
         """The external force at time t: the dead loads, and each following pressure on the deformed edge."""
-        f, _ = problem.load_at(t, cols)
+        if seg[0] is None:
+            f, _ = problem.load_at(t, cols)
+        else:
+            fa, fd = problem.load_at(seg[0], cols)
+            f = fa + fd * (t - seg[0])
         for ld, _ in mine:        # its reference forces are replaced by its placement at the state
             f0 = ld.f0[:, cols] if ld.f0.ndim == 2 and ld.f0.shape[1] > 1 else ld.f0.reshape(-1, 1)
-            f = f - f0 * ld.profile(t)
-        return Forces(f, [(fp, ld.profile(t)) for ld, fp in mine], edges, X)
+            f = f - f0 * psi(ld.profile, t)
+        return Forces(f, [(fp, psi(ld.profile, t)) for ld, fp in mine], edges, X)
+
+    def targets(phase, t):
+        """The constraint targets b and their rates at time t (on the interval's piece, as :func:`forces`)."""
+        if seg[0] is None:
+            return problem.target_at(phase, t, cols)
+        b, bd = problem.target_at(phase, seg[0], cols)
+        return b + bd * (t - seg[0]), bd
 
     def loads(phase, t):
-        b, _ = problem.target_at(phase, t, cols)
+        b, _ = targets(phase, t)
         return forces(t), b
 
     def solve_eq(phase, t, u0, wl_, Wm_, prev):
-        """u at time t from the start u0; prev (f, b) the loads u0 balances (for the continuation)."""
+        """u at time t from the start u0; prev: the forces u0 balances (for the continuation). The
+        constraints' continuation starts from the values u0 gives them, A^T u0: within a phase those are
+        its targets, which u0 meets; after a phase switch (a contact set made or lifted) the rows are the
+        new phase's, not the last solve's."""
         f, b = loads(phase, t)
         if prev is None:
-            prev = (Forces(np.zeros_like(f.dead), [(fp, 0.0) for fp, _ in f.follow], edges, X), np.zeros_like(b))
+            prev = Forces(np.zeros_like(f.dead), [(fp, 0.0) for fp, _ in f.follow], edges, X)
+        f_from = prev
+        b_from = A_(phase).T @ u0
         live = ~(bad | uns)
         uu, lam, ok = u0.copy(), np.zeros((A_(phase).shape[1], P)), np.ones(P, dtype=bool)
         if live.any():
             q = np.flatnonzero(live)
             sb = _SubBatch(fb, q) if q.size < P else fb
-            uq, lq, okq = equilibrium_path(sb, phase, prev[0].take(q), f.take(q), prev[1][:, q], b[:, q], u0[:, q],
+            uq, lq, okq = equilibrium_path(sb, phase, f_from.take(q), f.take(q), b_from[:, q], b[:, q], u0[:, q],
                                            wl_[:, q], Wm_[:, :, q], method=newton, stats=stats)
             uu[:, q], lam[:, q], ok[q] = uq, lq, okq
         bad[:] |= ~ok
-        return uu, lam, (f, b)
+        return uu, lam, f
 
     def record(t, phase, lam=None):
         i = out_index.get(float(t))
@@ -488,7 +523,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
         kkt, _ = batch_inputs.phase(phase)
         A = A_(phase)
         f = forces(t).value(U)
-        b, bd = problem.target_at(phase, t, cols)
+        b, bd = targets(phase, t)
         fi = fb.force(U, V, WL, WM)
         res = A.T @ U - b
         c = 2.0 * omega * (A.T @ V - bd) + omega ** 2 * res
@@ -498,7 +533,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
     def flow_rate(phase, t, U, WL, WM, V0):
         A = A_(phase)
         f = forces(t).value(U)
-        b, bd = problem.target_at(phase, t, cols)
+        b, bd = targets(phase, t)
         fw = fb.force(U, U, WL, WM)
         rhs_c = bd - omega * (A.T @ U - b)
         live = np.flatnonzero(~(bad | uns))
@@ -548,6 +583,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
             record(t_a, phase)
         steps = substeps * max(1, int(np.ceil((t_b - t_a) / h - 1e-9)))
         dt = (t_b - t_a) / steps
+        seg[0] = t_a
         for s in range(steps):
             t = t_a + s * dt
             if kd in (DYN_ELASTIC, DYN_VISCO):
@@ -581,9 +617,8 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
                 y = (u, wl, Wm)
             if kd == QS_MAXWELL:
                 # the stages' equilibria start from the last one; their loads' continuation from the step's start
-                f0, b0 = loads(phase, t)
-                prev_state = (f0, b0)
-                prev_of = lambda tt, ps=prev_state: ps
+                f0, _ = loads(phase, t)
+                prev_of = lambda tt, ps=f0: ps
             k1 = F(t, y)
             k2 = F(t + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(y, k1)))
             k3 = F(t + 0.5 * dt, tuple(a + 0.5 * dt * b for a, b in zip(y, k2)))
@@ -598,12 +633,13 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
                 u, wl, Wm = y
             if kd != QS_MAXWELL:
                 check(u)
-                res = np.abs(A_(phase).T @ u - problem.target_at(phase, t + dt, cols)[0])
+                res = np.abs(A_(phase).T @ u - targets(phase, t + dt)[0])
                 drift[:] = np.maximum(drift, np.where(uns | bad, 0.0, res.max(axis=0) if res.size else 0.0))
                 for arr in (u, v, wl, Wm):
                     arr[..., uns | bad] = 0.0
             if (uns | bad).all():
                 break
+        seg[0] = None
         out.n_steps[cols] += steps
         if (uns | bad).all():
             break

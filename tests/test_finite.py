@@ -692,3 +692,61 @@ def test_following_pressure_stiffness_is_the_derivative_of_its_forces():
     fd = (F.value(u + h * du) - F.value(u - h * du)) / (2 * h)
     np.testing.assert_allclose(K @ du, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
     assert np.abs(fd).max() > 0                       # the forces do move with the edge
+
+
+@pytest.mark.parametrize("continued", [False, True])
+def test_a_contact_set_that_grows_between_phases_reaches_the_same_equilibrium(continued, monkeypatch):
+    """A push whose contact set grows at t = 0.5 (more top nodes prescribed: the constraint rows change,
+    as a bar or indenter's contact set does when it is made or lifted): the elastic equilibrium at t = 1
+    depends only on the constraints then, so it must equal the solve with the larger set from the start.
+    ``continued``: one Newton iteration per full solve, so that every solve after the switch goes through
+    the load continuation, whose constraint targets then start from the values the state gives the new
+    phase's rows (they were the last phase's, of another length: a crash)."""
+    import kernels.finite_solve as fs
+
+    if continued:
+        monkeypatch.setattr(fs, "MAX_NEWTON", 1)
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    top = mesh.boundary_nodes("top")
+    x = mesh.nodes[top, 0]
+    narrow, wide = top[np.abs(x - 0.0375) <= 0.0126], top[np.abs(x - 0.0375) <= 0.0251]
+    d, ramp = -0.45 * 0.03, PiecewiseLinear.ramp_hold(1.0)
+    floor = fixed_floor(mesh)
+
+    def run(schedule):
+        prob = FEProblem(mesh, H2D, 1000.0, schedule, [])
+        return simulate(prob, material_batch("elastic", E=[E_Y], nu=NU), [0.25, 1.0], kinematics="finite",
+                        hyperelastic="neo_hookean", newton="newton")
+
+    grown = run(ConstraintSchedule(((0.0, ConstraintSet((floor, pushed_nodes(mesh, narrow, d, ramp)))),
+                                    (0.5, ConstraintSet((floor, pushed_nodes(mesh, wide, d, ramp)))))))
+    direct = run(ConstraintSchedule.always(floor, pushed_nodes(mesh, wide, d, ramp)))
+    assert grown.status[0] == "ok" and direct.status[0] == "ok", (grown.reason[0], direct.reason[0])
+    u, ref = grown.u[-1, :, 0], direct.u[-1, :, 0]
+    assert np.abs(ref).max() > 0.4 * abs(d)
+    np.testing.assert_allclose(u, ref, atol=1e-8 * np.abs(ref).max())
+    assert not np.allclose(grown.u[0, :, 0], direct.u[0, :, 0], atol=1e-3 * abs(d))    # phase 0 was narrower
+
+
+@pytest.mark.parametrize("newton", ["auto", "newton"])
+def test_flowing_form_keeps_rk4_order_through_a_ramp_kink(newton):
+    """The inertia-free three-element form (a velocity solve per RK4 stage) under a push that ramps to 20 %
+    of the height in 1 s and is held: the observed order of RK4 by step halving is 4, and 'auto' (a
+    tangent kept from an earlier stage) reaches full Newton's solution. Two defects showed here: the last
+    stage of the interval before the kink took the push's slope after it (first order), and a kept tangent
+    was taken for the exact one of the linear velocity problem (an error of 2e-6 m on 6e-3 m)."""
+    mesh = rectangle_mesh(0.075, 0.03, 8, 4, "union_jack")
+    push = pushed_nodes(mesh, mesh.boundary_nodes("top"), -0.2 * 0.03, PiecewiseLinear.ramp_hold(1.0))
+    prob = FEProblem(mesh, H2D, 1000.0, ConstraintSchedule.always(fixed_floor(mesh), push), [])
+    mats = material_batch("three_element", E=[1e4], nu=0.4, C_ela=[3e3], C_vis=[3e4])
+    t = np.linspace(0.5, 5.0, 10)
+    run = lambda k, how=newton: simulate(prob, mats, t, form="quasi_static", kinematics="finite",
+                                         hyperelastic="svk", newton=how, subspace=False, substeps=k).u
+    u = {k: run(k) for k in (1, 2, 4, 8)}
+    e = [np.abs(u[k] - u[2 * k]).max() for k in (1, 2, 4)]
+    orders = np.log2(np.array(e[:-1]) / np.array(e[1:]))
+    print(f"{newton}: halving differences {e}, orders {orders}")
+    assert np.all(orders > 3.7), orders
+    assert e[0] < 1e-4 * 0.2 * 0.03
+    if newton == "auto":
+        assert np.abs(u[1] - run(1, "newton")).max() <= 1e-9 * np.abs(u[1]).max()
