@@ -27,6 +27,7 @@ def runs(tmp_path_factory):
         path = d / f"{kin}.h5"
         api.run(spec, path, jobs=1)
         out[kin] = (spec, api.open_result(path))
+        out[f"{kin} file"] = path
     return out
 
 
@@ -79,3 +80,71 @@ def test_the_engines_finite_points_are_the_kernels(runs):
         s = small["displacement_mm"].sel(point=small["E"] == E).values[0]
         diff = np.nanmax(np.abs(stored - s))
         assert (diff > 0.1) == bigger, diff
+
+
+def test_the_summary_says_what_a_finite_strain_time_error_of_zero_is(runs):
+    """An elastic inertia-free sweep has no time step in either kinematics: small strain is closed form in
+    time, finite strain an equilibrium per compared time solved by Newton; the run summary says which."""
+    from sweep.engine.fitting import run_summary
+
+    finite, small = (" ".join(run_summary(runs[f"{k} file"]).split()) for k in ("auto", "small"))
+    assert "time: none (an equilibrium per compared time, Newton to 1e-10 of |u|)" in finite
+    assert "time: exact" not in finite
+    assert "time: exact (closed form in time)" in small
+
+
+def test_the_3d_lever_in_finite_strain_through_the_engine(tmp_path):
+    """Table II's 3D lever (mr_bar_3d: tetrahedra, the bar's prescribed push, then its release) through the
+    engine in finite strain. Truth: the elastic block is back at rest once the bar is lifted (the last
+    image), in either kinematics; in the deformed image the finite-strain markers differ from small strain
+    by a share of the displacement of the order of the push's strain (8-16 %: measured 3-9 %). The
+    release ends at rest, u = 0, which a Newton tolerance relative to |u| alone cannot reach reliably (2 of these 8
+    releases failed before the rounding floor ROUNDOFF_TOL)."""
+    from sweep.analyses.reduction import mr_specs
+
+    raw = dict(mr_specs(quick=True)["3D lever"], refine=False)
+    ds = {}
+    for kin in ("small", "finite"):
+        spec = validate_spec(dict(raw, kinematics=kin))
+        api.run(spec, tmp_path / f"{kin}.h5", jobs=1)
+        ds[kin] = api.open_result(tmp_path / f"{kin}.h5")
+    from sweep.engine.evaluate import STATUS_NAMES
+
+    assert all(STATUS_NAMES[s] == "ok" for s in ds["finite"]["status"].values), ds["finite"]["reason"].values
+    assert ds["finite"].attrs["kinematics"] == "finite"
+    fin, small = (ds[k]["displacement_mm"].values for k in ("finite", "small"))     # (point, state, marker, axis)
+    assert np.abs(fin[:, -1]).max() < 1e-6            # released: at rest again
+    assert ds["finite"]["time_s"].values.tolist() == [61.0, 121.001]     # the deformed and stationary images
+    push = np.abs(small[:, 0]).max(axis=(1, 2))          # per point, the deformed image's largest move
+    diff = np.abs(fin[:, 0] - small[:, 0]).max(axis=(1, 2))
+    depth = ds["small"]["push_depth_mm"].values
+    strain = depth / 25.0                                # the push over the block's 25 mm height
+    assert np.all(diff > 0.2 * strain * push), (diff, push)
+    assert np.all(diff < 1.5 * strain * push), (diff, push)
+
+
+def test_the_finite_strain_step_is_measured_in_finite_strain():
+    """The indent-and-hold scene under displacement control: small strain is exact in time (its markers
+    follow the elastic solution), finite strain is not. The plan's step for a finite-strain three-element
+    sweep is measured in finite strain, shrunk to a budget the small-strain check alone would have met at
+    0.25, and its stated error is the actual one: against a reference at 16 times the steps, on the same
+    problem, at the chosen step the error is within the budget and within a factor 2 of the estimate."""
+    from kernels import material_batch, simulate
+    from sweep.engine.choices import _problem
+
+    raw = dict(scene="indent_hold", model="three_element", time_integration="rk4", refine=False,
+               time_error_mm=2e-4, grid={"E": [1e4], "nu": [0.4], "C_ela": [3e4], "C_vis": [5e5]})
+    small, finite = (validate_spec(dict(raw, kinematics=k)) for k in ("small", "finite"))
+    assert small["step_fraction"] == 0.25 and small["time_estimate"]["error_mm"] < 1e-12
+    f, est = finite["step_fraction"], finite["time_estimate"]["error_mm"]
+    assert f < 0.25 and "in finite strain, measured again" in finite["dt_reason"]
+    scene = finite.scene
+    hyp = scene.check(dict(scene.defaults(), **scene.level_hyp(scene.mesh_levels[0])))
+    prob = _problem(scene, hyp, 0.0)
+    obs, _ = scene.observation(hyp, prob.mesh, np.ones(len(scene.labels()), bool))
+    run = lambda k: simulate(prob, material_batch("three_element", E=[1e4], nu=0.4, C_ela=[3e4], C_vis=[5e5]),
+                             scene.t_out(hyp), form="quasi_static", observe=obs, safety=f, substeps=k,
+                             kinematics="finite", hyperelastic="svk").u * 1e3
+    actual = np.abs(run(1) - run(16)).max()
+    assert actual <= 2e-4
+    assert 0.5 * actual <= est <= 2.0 * actual, (actual, est)

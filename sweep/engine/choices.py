@@ -40,7 +40,7 @@ from kernels import correspondence_applies, material_batch, simulate
 
 from . import caches
 from .estimates import _lattice_names, lattice_relative  # noqa: F401  (read per point)
-from .model import scene_model
+from .model import scene_model, strain_keywords
 
 ERROR_BUDGET_MM = 0.1     # a fifth of Table I's 0.5 mm reading step
 #: the mesh budget by default (mesh_error_mm = 'auto'): this fraction of the scene's reading step,
@@ -559,8 +559,7 @@ def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, c
                                                           sorted({min(values["nu"]), max(values["nu"])}))
     kw = dict(form=form, observe=obs, on_unstable="flag", max_steps=max_steps, safety=dt_fraction, subspace=False)
     small = simulate(prob, mats, t_out, **kw)
-    big = simulate(prob, mats, t_out, kinematics="finite",
-                   hyperelastic=hyperelastic if model == "elastic" else "svk", **kw)
+    big = simulate(prob, mats, t_out, **strain_keywords(model, "finite", hyperelastic), **kw)
     law = (f"{hyperelastic.replace('_', '-')}" if model == "elastic" else "the Lame-part law on (E, S)")
     where = (f"at the grid's softest corners ({', '.join(names)} = "
              + "; ".join(", ".join(f"{v:.3g}" for v in c) for c in corners)
@@ -707,16 +706,17 @@ def _time_samples(values, model):
     return samples, axes, valid
 
 
-def _marker_runs(prob, mats, times, obs, fraction, max_steps, substeps=1, scene=None):
+def _marker_runs(prob, mats, times, obs, fraction, max_steps, substeps=1, scene=None, strain=None):
     """((n_values, P) mm, ok (P,), result): every compared marker coordinate at the frames and,
     for a scene with measured forces, every measured indenter's force at the readings' times
     times the scene's force weight (mm of marker reading error per N), so that one time budget
-    holds for both as the fit weighs them; ``times`` = (t_out, frame rows, force rows)."""
+    holds for both as the fit weighs them; ``times`` = (t_out, frame rows, force rows); ``strain``:
+    simulate's kinematics keywords (``kinematics``, ``hyperelastic``), default small strain."""
     t_out, frames, force_rows = times
     forces = scene is not None and scene.forces is not None
     res = simulate(prob, mats, t_out, form="quasi_static", observe=obs, on_unstable="flag",
                    max_steps=max_steps, safety=fraction, substeps=substeps,
-                   reactions=scene.reaction_groups() if forces else ())
+                   reactions=scene.reaction_groups() if forces else (), **(strain or {}))
     ok = np.array([s == "ok" for s in res.status])
     P = res.u.shape[-1]
     parts = [(res.u[frames] * 1e3).reshape(-1, P)]
@@ -725,8 +725,8 @@ def _marker_runs(prob, mats, times, obs, fraction, max_steps, substeps=1, scene=
     return np.concatenate(parts, axis=0), ok, res
 
 
-def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_fraction,
-                     budget_mm=TIME_BUDGET_MM):
+def choose_time_step(scene, model, form, values, fixed, compared, stepping, budget_mm=TIME_BUDGET_MM,
+                     strain=None):
     """(fraction, reason, estimate) of the RK4 step for a quasi-static sweep: the largest step
     (as a fraction of each point's stability limit, at most ``dt_fraction``) whose marker error,
     measured by step halving on the grid's bounding material points (:func:`_time_samples`,
@@ -738,7 +738,13 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     misses the budget is shrunk by (budget / estimate)^(1/4) (with a 0.8 margin) and
     measured again. ``estimate``: {'fraction', 'error_mm' (worst sample), 'relative' (worst
     error / that sample's largest marker displacement), 'budget_mm', 'samples'}.
+
+    ``stepping`` = (max_steps, dt_fraction) of the spec. ``strain``: the sweep's kinematics keywords
+    (``{"kinematics": "finite", "hyperelastic": ...}``; default small strain): a finite-strain sweep's
+    step is measured again in finite strain on the samples that bound it (:func:`_verify_finite`), where
+    the equilibrium solved at every stage follows the deformation, and shrunk until they meet the budget.
     """
+    max_steps, dt_fraction = stepping
     if form != "quasi_static" or model == "elastic":
         why = ("no time stepping: the elastic quasi-static response is an equilibrium per compared time"
                if model == "elastic" and form == "quasi_static" else
@@ -759,44 +765,90 @@ def choose_time_step(scene, model, form, values, fixed, compared, max_steps, dt_
     times = scene.simulation_times(hyp)         # the frames' times and any force readings'
     samples, lattice_axes, valid = _time_samples(values, model)
     mats = material_batch(model, **samples)
+
+    def halving(m, f, kw):
+        """(err mm, amp mm, ok) per sample of ``m``: 16/15 of the step-halving difference (Richardson)."""
+        u1, ok1, _ = _marker_runs(prob, m, times, obs, f, max_steps, scene=scene, strain=kw)
+        # every step of the first run exactly halved (dt / 2 alone may not halve a step that an
+        # output time already cut short: then both runs would agree and the estimate be 0)
+        u2, ok2, _ = _marker_runs(prob, m, times, obs, f, 2 * max_steps, substeps=2, scene=scene, strain=kw)
+        return np.abs(u1 - u2).max(axis=0) * 16 / 15, np.abs(u2).max(axis=0), ok1 & ok2
+
     f = float(dt_fraction)
     tried = []
     for _ in range(8):
-        u1, ok1, res = _marker_runs(prob, mats, times, obs, f, max_steps, scene=scene)
-        # every step of the first run exactly halved (dt / 2 alone may not halve a step that an
-        # output time already cut short: then both runs would agree and the estimate be 0)
-        u2, ok2, _ = _marker_runs(prob, mats, times, obs, f, 2 * max_steps, substeps=2, scene=scene)
-        ok = ok1 & ok2
+        err, amp, ok = halving(mats, f, None)
         if not ok.any():
             return f, (f"RK4 step {f:g} x its stability limit: no bounding sample of the grid could be "
                        "stepped to measure its time error (unstable or over max_steps)"), None
-        err = np.abs(u1[..., ok] - u2[..., ok]).max(axis=0) * 16 / 15        # per sample, mm
-        amp = np.abs(u2[..., ok]).max(axis=0)
+        err, amp = err[ok], amp[ok]
         q = int(np.argmax(err))
         tried.append((f, float(err[q])))
         if err[q] <= budget_mm:
             break
         f = f * min(0.5, 0.8 * (budget_mm / err[q]) ** 0.25)
     worst = {n: float(v[ok][q]) for n, v in samples.items()}
+    rel = err / np.maximum(amp, 1e-300)
+    worst_err, finite_note = float(err[q]), ""
+    if strain:
+        f, worst_err, rel, finite_note = _verify_finite(halving, mats.take(np.flatnonzero(ok)), err, amp, f,
+                                                        budget_mm, strain)
     # per point, the estimate is the relative error of the lattice nodes around it (lattice_relative)
     # times its own amplitude
     rel_all = np.full(valid.size, np.nan)
     rel_valid = np.full(int(valid.sum()), np.nan)
-    rel_valid[ok] = err / np.maximum(amp, 1e-300)
+    rel_valid[ok] = rel
     rel_all[valid] = rel_valid
-    est = dict(fraction=f, error_mm=float(err[q]), relative=float(np.nanmax(rel_all)),
+    est = dict(fraction=f, error_mm=worst_err, relative=float(np.nanmax(rel_all)),
                budget_mm=budget_mm, samples=int(ok.sum()),
                lattice=dict(names=list(lattice_axes),
                             axes={k: [float(x) for x in v] for k, v in lattice_axes.items()},
                             relative=[None if not np.isfinite(r) else float(r) for r in rel_all]))
     reason = (f"RK4 step {f:.3g} x each point's stability limit (half-octave ladder): estimated marker time "
-              f"error {err[q]:.2g} mm {'<=' if err[q] <= budget_mm else '>'} {budget_mm:g} mm, by step halving "
-              f"on {int(ok.sum())} bounding material points of the grid (worst at "
+              f"error {worst_err:.2g} mm {'<=' if worst_err <= budget_mm else '>'} {budget_mm:g} mm, by step "
+              f"halving on {int(ok.sum())} bounding material points of the grid (worst at "
               + ", ".join(f"{k} = {v:.3g}" for k, v in worst.items())
-              + "; tried " + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried) + ")")
-    if err[q] > budget_mm:
+              + "; tried " + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried) + ")" + finite_note)
+    if worst_err > budget_mm:
         reason = "the budget was not met in 8 halvings; " + reason
     return f, reason, est
+
+
+#: bounding samples of the time-step check whose error is measured again in finite strain: those of the
+#: largest small-strain error and the one of the largest displacement (where the nonlinearity is largest)
+FINITE_TIME_SAMPLES = 4
+
+
+def _verify_finite(halving, mats, err, amp, f, budget_mm, strain):
+    """The finite-strain part of :func:`choose_time_step`: (fraction, worst error mm, relative errors per
+    sample, reason note). The small-strain step check bounds the grid on every sample (a finite-strain
+    sample costs a Newton solve per RK4 stage); its step is measured again by halving in finite strain on
+    the :data:`FINITE_TIME_SAMPLES` samples that bound it, and shrunk (by the same rule) until they meet the
+    budget too. Each sample's relative error is the larger of its small-strain one (scaled by RK4's
+    (f_new / f)^4 where the step was shrunk) and the largest relative error measured in finite strain (the
+    finite-strain error need not follow the small-strain one: under displacement control small strain is
+    exact in time, finite strain is not)."""
+    pick = list(np.argsort(err)[::-1][: FINITE_TIME_SAMPLES - 1])
+    pick = np.array(list(dict.fromkeys(pick + [int(np.argmax(amp))])))
+    f0, tried, worst, rel_f = f, [], None, 0.0
+    for _ in range(8):
+        e, a, okf = halving(mats.take(pick), f, strain)
+        if not okf.any():
+            break
+        worst = float(e[okf].max())
+        rel_f = float((e[okf] / np.maximum(a[okf], 1e-300)).max())
+        tried.append((f, worst))
+        if worst <= budget_mm:
+            break
+        f = f * min(0.5, 0.8 * (budget_mm / worst) ** 0.25)
+    if worst is None:
+        return f, float(err.max()), err / np.maximum(amp, 1e-300), (
+            f"; not verified in finite strain: none of its {pick.size} largest-error samples could be stepped")
+    scale = (f / f0) ** 4
+    rel = np.maximum(err * scale / np.maximum(amp, 1e-300), rel_f)
+    note = (f"; in finite strain, measured again on the {pick.size} samples of largest error and displacement: "
+            + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried))
+    return f, max(worst, float(err.max()) * scale), rel, note
 
 
 #: what one task (a chunk of points) should cost: long enough that scheduling, pickling and the

@@ -21,7 +21,7 @@ from kernels.exact import reactions_in_closed_form
 
 from . import caches, gravity
 from .estimates import lattice_relative
-from .model import plane_stress_equivalent, reaction_group, scene_model
+from .model import plane_stress_equivalent, reaction_group, scene_model, strain_keywords
 
 STATUS_PENDING, STATUS_OK, STATUS_UNSTABLE, STATUS_REJECTED = 0, 1, 2, 3
 STATUS_NAMES = ("pending", "ok", "unstable", "rejected")
@@ -306,8 +306,7 @@ def _evaluate_group(batch: Batch, idx, out):
         t_out, frame_rows, force_rows = scene.simulation_times(hyp0)
         reactions = scene.reaction_groups()
         kin = spec.get("kinematics_used", "small")
-        large = dict(kinematics=kin, hyperelastic=spec.get("hyperelastic", "neo_hookean")
-                     if model == "elastic" else "svk") if kin == "finite" else {}
+        large = strain_keywords(model, kin, spec.get("hyperelastic", "neo_hookean"))
         rk4 = lambda pr, m, subspace=True: simulate(pr, m, t_out, form=form, observe=stack, on_unstable="flag",
                                                     max_steps=spec["max_steps"], safety=step_fraction,
                                                     subspace=subspace, reactions=reactions, **large)

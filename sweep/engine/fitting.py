@@ -19,6 +19,7 @@ import json
 import numpy as np
 import h5py
 
+from kernels.finite_solve import NEWTON_TOL
 from .choices import ERROR_BUDGET_MM, TIME_BUDGET_MM
 from .estimates import lattice_relative
 from .fidelity import combine_trials, trial_counts
@@ -1015,7 +1016,10 @@ def _run_summary(path, width) -> str:
         errs = []
         for k, what in (("mesh", "mesh"), ("time", "time step")):
             n_above, largest, n_est, b = c[k]
-            if n_est and k == "time" and largest == 0:
+            if n_est and k == "time" and largest == 0 and spec_raw.get("kinematics_used") == "finite":
+                # no step: Newton's equilibrium per compared time, converged to NEWTON_TOL of the largest |u|
+                errs.append(f"time: none (an equilibrium per compared time, Newton to {NEWTON_TOL:g} of |u|)")
+            elif n_est and k == "time" and largest == 0:
                 errs.append("time: exact (closed form in time)")
             elif n_est:
                 errs.append(f"{what} <= {largest:.2g} mm (budget {b:g} mm" + (f", {n_above} points above)"

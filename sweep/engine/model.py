@@ -687,6 +687,15 @@ def _spacing(mesh, top) -> str:
     return f"{x.size} top nodes, up to {gaps.max():.3g} mm apart" if gaps.size else f"{x.size} top node"
 
 
+def strain_keywords(model: str, kinematics: str = "small", hyperelastic: str = "neo_hookean") -> dict:
+    """``kernels.simulate``'s kinematics keywords for a sweep of ``model``: none in small strain; in finite
+    strain the spec's ``hyperelastic`` law for the elastic model, and the Lame-part law on (E, S) (the
+    kernel's 'svk' elastic part) for the viscous ones, which have no other (docs/three_element_model.md §5)."""
+    if kinematics != "finite":
+        return {}
+    return dict(kinematics="finite", hyperelastic=hyperelastic if model == "elastic" else "svk")
+
+
 def plane_stress_equivalent(E, nu):
     """Plane-strain constants that reproduce plane stress: E* = E (1 + 2 nu)/(1 + nu)^2, nu* = nu/(1 + nu).
 

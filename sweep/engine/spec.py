@@ -508,6 +508,7 @@ def _plan(inp: SweepInput, jobs, steps) -> SweepSpec:
     (docs/accuracy.md, "Accuracy reached per point")."""
     from .choices import (choose_form, choose_grid_mesh, choose_integration, choose_time_step, force_mesh_error,
                           plan_chunks)
+    from .model import strain_keywords
 
     d = inp.data
     scene, model = inp.scene, d["model"]
@@ -589,8 +590,9 @@ def _plan(inp: SweepInput, jobs, steps) -> SweepSpec:
     else:
         steps.start("time-step check")
         try:
-            picks = [choose_time_step(scene, model, form, values, fx, m, max_steps, dt_fraction, time_budget)
-                     for fx, m, _ in setups]
+            strain = strain_keywords(model, kin, d.get("hyperelastic", "neo_hookean"))
+            picks = [choose_time_step(scene, model, form, values, fx, m, (max_steps, dt_fraction), time_budget,
+                                      strain) for fx, m, _ in setups]
         except ValueError as exc:
             raise SpecError(f"hypotheses: the time-step check failed: {exc}") from exc
         k = min(range(len(picks)), key=lambda i: picks[i][0])         # the smallest step any set-up needs
