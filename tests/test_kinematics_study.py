@@ -68,3 +68,14 @@ def test_leave_one_marker_out_scores_markers_the_fit_did_not_see(study):
     for label, per in study["lomo"].items():
         vals = per[1]
         assert len(vals) >= 3 and all(np.isfinite(v) and v > 0 for v in vals.values())
+
+
+def test_the_answer_is_read_against_the_scenes_own_reading_step():
+    """Table I's readings are 0.5 mm steps, Table II's whole mm: the report's threshold and its figure's line
+    are the scene's, recovered from the sigma it was made from."""
+    from sweep.analyses.compare import SIGMA_MM, reading_sigma
+    from sweep.analyses.kinematics import _reading_step
+    from sweep.engine.model import shipped
+
+    assert _reading_step(SIGMA_MM) == pytest.approx(0.5)
+    assert _reading_step(reading_sigma(shipped("mr_bar"))) == pytest.approx(1.0)

@@ -198,7 +198,8 @@ def _answer(tables, axes, sigma) -> str:
                 parts.append(f"{m}, {t.replace('_', ' ')}: x RMS {s[t][0]:.3f} -> {f[t][0]:.3f} mm, "
                              f"y RMS {s[t][1]:.3f} -> {f[t][1]:.3f} mm (small -> finite)")
     best = {t: min(rows, key=lambda r: r["rms"]) for t, rows in tables.items()}
-    reach = [t for t, r in best.items() if r["rms"] <= 0.5]
+    step = _reading_step(sigma)
+    reach = [t for t, r in best.items() if r["rms"] <= step]
     txt = "; ".join(parts) + ". "
     dx = [axes[f"{m} (finite)"][t][0] - axes[f"{m} (small)"][t][0] for m in models for t in axes.get(f"{m} (small)", {})
           if f"{m} (finite)" in axes and t in axes[f"{m} (finite)"]]
@@ -207,8 +208,14 @@ def _answer(tables, axes, sigma) -> str:
                 f" the x-axis error (change {min(dx):+.3f} to {max(dx):+.3f} mm). ")
     txt += ("The best fit of each target: " + "; ".join(f"{t.replace('_', ' ')} {r['label']} RMS {r['rms']:.3f} mm"
                                                       for t, r in best.items())
-            + (f"; {'none' if not reach else ', '.join(reach)} within the 0.5 mm reading step." ))
+            + f"; {'none' if not reach else ', '.join(reach)} within the {step:.2g} mm reading step.")
     return txt
+
+
+def _reading_step(sigma) -> float:
+    """The scene's reading step (mm) its sigma was made from (:func:`~sweep.analyses.compare.reading_sigma`:
+    sigma = sqrt(2) step / sqrt(12)): Table I's 0.5 mm, Table II's 1 mm."""
+    return float(sigma * np.sqrt(6.0))
 
 
 @styled
@@ -225,7 +232,8 @@ def _plot(axes, sigma, png, spec_path):
             ax.bar(x, [axes[lab].get(t, (np.nan, np.nan))[axis] for t in targets], w, label=lab,
                    color=SERIES_COLOURS[i % len(SERIES_COLOURS)], hatch="//" if lab.endswith("(finite)") else None,
                    edgecolor="black", linewidth=0.5)
-        ax.axhline(0.5, color="0.3", lw=1, ls="--", label="0.5 mm reading step" if k == 0 else None)
+        step = _reading_step(sigma)
+        ax.axhline(step, color="0.3", lw=1, ls="--", label=f"{step:.2g} mm reading step" if k == 0 else None)
         ax.set_xticks(range(len(targets)))
         ax.set_xticklabels([t.replace("_", " ") for t in targets])
         ax.set_ylabel(f"{name}-axis RMS of the best fit (mm)")
