@@ -274,6 +274,39 @@ def edge_pressure_on(xs, nodes, n_dofs, thickness, x_lo, x_hi, pressure, side="t
     return f
 
 
+def edge_pressure_stiffness(xs, nodes, thickness, x_lo, x_hi, pressure, side="top"):
+    """d f / d x of :func:`edge_pressure_on` for one point: the y-forces' derivatives with respect to the x
+    positions ``xs`` (n_edge,) (m) of the edge nodes, in closed form (four entries a covered segment).
+
+    Returns (rows, cols, vals) of the (n_dofs, n_dofs) sparse derivative (N/m). On a segment [xa, xb] with
+    covered part [a, b] = [max(xa, x_lo), min(xb, x_hi)], L = xb - xa, the shares are
+    Na = ((xb - a)^2 - (xb - b)^2) / 2L and Nb = ((b - xa)^2 - (a - xa)^2) / 2L, where a moves with xa only
+    while xa > x_lo and b with xb only while xb < x_hi (the forces are piecewise smooth in xs: at a chord
+    end's crossing the derivative is one-sided).
+    """
+    xs = np.asarray(xs, dtype=np.float64)
+    xa, xb = xs[:-1], xs[1:]
+    a, b = np.maximum(xa, x_lo), np.minimum(xb, x_hi)
+    on = np.flatnonzero(b > a)
+    xa, xb, a, b = xa[on], xb[on], a[on], b[on]
+    al = (xa > x_lo).astype(np.float64)         # da/dxa
+    be = (xb < x_hi).astype(np.float64)         # db/dxb
+    L = xb - xa
+    nA = (xb - a) ** 2 - (xb - b) ** 2
+    nB = (b - xa) ** 2 - (a - xa) ** 2
+    # quotient rule with dL/dxa = -1, dL/dxb = 1
+    dNa_a = (-2.0 * al * (xb - a) * L + nA) / (2.0 * L ** 2)
+    dNa_b = ((2.0 * (xb - a) - 2.0 * (xb - b) * (1.0 - be)) * L - nA) / (2.0 * L ** 2)
+    dNb_a = ((-2.0 * (b - xa) - 2.0 * (a - xa) * (al - 1.0)) * L + nB) / (2.0 * L ** 2)
+    dNb_b = (2.0 * (b - xa) * be * L - nB) / (2.0 * L ** 2)
+    w = (-1.0 if side == "top" else 1.0) * float(pressure) * thickness
+    na, nb = nodes[:-1][on], nodes[1:][on]
+    rows = np.concatenate([2 * na + 1, 2 * na + 1, 2 * nb + 1, 2 * nb + 1])
+    cols = np.concatenate([2 * na, 2 * nb, 2 * na, 2 * nb])
+    vals = w * np.concatenate([dNa_a, dNa_b, dNb_a, dNb_b])
+    return rows, cols, vals
+
+
 def rigid_body_modes(mesh) -> np.ndarray:
     """Translations and infinitesimal rotations about the centroid: (n_dofs, 3) in 2D
     (x, y, rotation about z), (n_dofs, 6) in 3D (x, y, z, rotations about x, y, z)."""

@@ -31,7 +31,7 @@ import numpy as np
 from .finite import (HYPERELASTIC, LAW_PARTS, FiniteOperator, Fields, LawRows, cell_strains, internal_force,
                      min_jacobian, n_voigt, tangent)
 from .integrators import DYN_ELASTIC, DYN_VISCO, QS_ELASTIC, QS_FLOW, QS_MAXWELL
-from .constraints import FollowingPressure, edge_pressure_on
+from .constraints import FollowingPressure, edge_pressure_on, edge_pressure_stiffness
 from .kkt import StaticKKT
 
 NEWTON_METHODS = ("auto", "modified", "newton")
@@ -77,8 +77,8 @@ class Forces:
 
     def stiffness(self, U, q):
         """d f / d u (n, n) sparse of point q at its displacements U (n, 1): a following pressure's nodal forces
-        move with the x positions of its edge's nodes (central differences, one per edge node: the forces are
-        piecewise quadratic in them). Subtracted from the tangent, it keeps Newton quadratic."""
+        move with the x positions of its edge's nodes (:func:`~kernels.constraints.edge_pressure_stiffness`,
+        in closed form). Subtracted from the tangent, it keeps Newton quadratic."""
         import scipy.sparse as sp
 
         n = self.dead.shape[0]
@@ -87,18 +87,12 @@ class Forces:
             if amp == 0.0:
                 continue
             nodes = self.edges[fp.side]
-            one = Forces(np.zeros((n, 1)), [(FollowingPressure(fp.thickness, fp.x_lo[[q]], fp.x_hi[[q]],
-                                                               fp.pressure[[q]], fp.side), amp)], self.edges, self.X)
-            h = 1e-7 * max(float(np.ptp(self.X[:, 0])), 1e-12)
-            for j in nodes:
-                Up, Um = U.copy(), U.copy()
-                Up[2 * j] += h
-                Um[2 * j] -= h
-                d = (one.value(Up, [0]) - one.value(Um, [0]))[:, 0] / (2 * h)
-                nz = np.flatnonzero(d)
-                rows.append(nz)
-                cols.append(np.full(nz.size, 2 * j))
-                vals.append(d[nz])
+            xs = self.X[nodes, 0] + U[2 * nodes, 0]
+            r, c, v = edge_pressure_stiffness(xs, nodes, fp.thickness, float(fp.x_lo[q]), float(fp.x_hi[q]),
+                                              float(fp.pressure[q]), fp.side)
+            rows.append(r)
+            cols.append(c)
+            vals.append(amp * v)
         if not rows:
             return sp.csr_matrix((n, n))
         return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
@@ -240,6 +234,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
     cap = (MAX_NEWTON if method == "newton" else MAX_MODIFIED) if cap is None else cap
     restarted = np.zeros(P, dtype=bool)     # 'auto' points sent back to u0: full Newton from there on
     fresh = np.zeros(P, dtype=bool)         # points whose cached tangent was factorized in this call
+    current = np.zeros(P, dtype=bool)       # ... and at the point's current iterate (not to be factorized again)
 
     ext = forces_of(f) if rate is None else None
 
@@ -283,6 +278,8 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
             break
         if method == "newton" or restarted.any():            # a fresh tangent at every iterate
             for q in (todo if method == "newton" else todo[restarted[todo]]):
+                if current[q]:      # factorized at this iterate at the end of the last iteration
+                    continue
                 K = factorize(q)
                 if K is None:
                     its[q] = cap
@@ -307,6 +304,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
         with np.errstate(invalid="ignore"):
             nrm = np.abs(du).max(axis=0)
             u[:, todo] += du
+            current[todo] = False
             conv = _converged(du, u[:, todo], size) & np.all(np.isfinite(u[:, todo]), axis=0)
             slow = ~conv & ~(nrm <= SLOW_CONTRACTION * last[todo])
         last_before = last[todo].copy()
@@ -333,6 +331,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
                 else:
                     cache[keys[q]] = K
                     fresh[q] = True
+                    current[q] = True
                 last[q] = np.inf
     if stats is not None:
         for q in range(P):

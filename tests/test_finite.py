@@ -674,16 +674,18 @@ def test_a_weight_that_follows_the_contact_is_in_equilibrium_where_it_lies():
     np.testing.assert_array_equal(simulate(follow, m, [1.0]).u, simulate(dead, m, [1.0]).u)
 
 
-def test_following_pressure_stiffness_is_the_derivative_of_its_forces():
+@pytest.mark.parametrize("chord", [(0.0123, 0.0467), (0.0131, 0.0169)])
+def test_following_pressure_stiffness_is_the_derivative_of_its_forces(chord):
     """Truth: central differences of the following pressure's nodal forces along a random displacement
-    direction (all DOFs at once, not node by node as the stiffness is built): d f = K du."""
+    direction (all DOFs at once; the stiffness is in closed form): d f = K du. Chords across several
+    segments (covered whole, and partly at either end) and inside one segment (both ends in it)."""
     from kernels import FollowingPressure
     from kernels.finite_solve import Forces
 
     mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
     rng = np.random.default_rng(3)
     edges = {"top": mesh.boundary_nodes("top")}
-    fp = FollowingPressure(0.075, np.array([0.0123]), np.array([0.0467]), np.array([2e3]))
+    fp = FollowingPressure(0.075, np.array([chord[0]]), np.array([chord[1]]), np.array([2e3]))
     F = Forces(np.zeros((mesh.n_dofs, 1)), [(fp, 0.8)], edges, mesh.nodes)
     u = 1e-3 * rng.standard_normal((mesh.n_dofs, 1))
     du = rng.standard_normal((mesh.n_dofs, 1))
