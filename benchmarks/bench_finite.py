@@ -19,7 +19,14 @@ The main job's Table I scene at its default 96 x 40 mesh (75 x 30 mm block, h = 
    the halvings alone cost minutes),
    wall time, the largest |u| and the largest principal Green-Lagrange strain of the solution (and
    of the small-strain solution, which exists for every E). ``--quick`` allows no load halving.
-3. **FElupe** (``felupe.newtonraphson``, its own assembly and SuperLU solve) on the same nodes,
+3. **The weight on the deformed contact** (the load of the Table I studies in finite strain: a following
+   pressure): one neo-Hookean equilibrium at E = 4e3 and 1.5e4 Pa, on the 96 x 40 mesh and the
+   kinematics study's 48 x 20, with the pressure's load stiffness
+   in closed form (``kernels.constraints.edge_pressure_stiffness``) against the central differences
+   it replaced (one pair of force evaluations per edge node, kept here as the baseline), and the
+   small-strain static solve, all in the same run; iterations, LU factorizations and the two
+   solutions' largest difference.
+4. **FElupe** (``felupe.newtonraphson``, its own assembly and SuperLU solve) on the same nodes,
    cells, fixed floor and nodal loads (per unit thickness: our forces / h), plane strain,
    ``felupe.NeoHookeCompressible`` (the same W): its wall time and its largest displacement
    difference from our ``'newton'`` solution.
@@ -176,6 +183,81 @@ def newton_table(prob, repeats, quick):
     return rows, sols
 
 
+def _central_difference_stiffness(self, U, q):
+    """The following pressure's stiffness as it was built before the closed form: central differences of
+    its nodal forces, one pair per edge node (the baseline of :func:`following_load`)."""
+    import scipy.sparse as sp
+    from kernels import FollowingPressure
+
+    n = self.dead.shape[0]
+    rows, cols, vals = [], [], []
+    for fp, amp in self.follow:
+        if amp == 0.0:
+            continue
+        one = fs.Forces(np.zeros((n, 1)), [(FollowingPressure(fp.thickness, fp.x_lo[[q]], fp.x_hi[[q]],
+                                                              fp.pressure[[q]], fp.side), amp)], self.edges, self.X)
+        h = 1e-7 * max(float(np.ptp(self.X[:, 0])), 1e-12)
+        for j in self.edges[fp.side]:
+            Up, Um = U.copy(), U.copy()
+            Up[2 * j] += h
+            Um[2 * j] -= h
+            d = (one.value(Up, [0]) - one.value(Um, [0]))[:, 0] / (2 * h)
+            nz = np.flatnonzero(d)
+            rows.append(nz)
+            cols.append(np.full(nz.size, 2 * j))
+            vals.append(d[nz])
+    if not rows:
+        return sp.csr_matrix((n, n))
+    return sp.csr_matrix((np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))), shape=(n, n))
+
+
+def following_load(prob, repeats):
+    """The weight on the deformed contact (the Table I studies' load in finite strain): one neo-Hookean
+    equilibrium with the following pressure's stiffness in closed form against central differences (the
+    earlier code, :func:`_central_difference_stiffness`), and the small-strain static solve, same run."""
+    from kernels import FollowingPressure
+
+    p = 4.905 / (0.04 * 0.075)
+    closed = fs.Forces.stiffness
+    rows = []
+    for (nx, ny), E in [((NX, NY), 4e3), ((NX, NY), 1.5e4), ((48, 20), 4e3), ((48, 20), 1.5e4)]:
+        mesh = prob.mesh if (nx, ny) == (NX, NY) else rectangle_mesh(0.075, 0.03, nx, ny)
+        sched = ConstraintSchedule(((0.0, ConstraintSet((fixed_floor(mesh),))),))
+        f = edge_pressure_load(mesh, 0.075, 0.0175, 0.0575, p)
+        fol = FEProblem(mesh, H, 1000.0, sched,
+                        [Load("w", f, PiecewiseLinear.constant(), FollowingPressure(H, 0.0175, 0.0575, p))])
+        m = material_batch("elastic", E=[E], nu=0.3)
+        walls = {"small": [], "closed form": [], "central differences": []}
+        sol, its = {}, {}
+        for rep in range(repeats + 1):          # the first round warms up (JIT, the problem's factorizations)
+            for way in walls:
+                fs.Forces.stiffness = _central_difference_stiffness if way == "central differences" else closed
+                st = fs.NewtonStats()
+                _STATS[0] = st
+                kin = "small" if way == "small" else "finite"
+                try:
+                    w, r = timed(lambda: simulate(fol, m, [1.0], form="quasi_static", kinematics=kin,
+                                                  hyperelastic="neo_hookean", subspace=False, on_unstable="flag"))
+                finally:
+                    fs.Forces.stiffness = closed
+                if rep:
+                    walls[way].append(w)
+                sol[way], its[way] = r.u[0, :, 0], (st.iterations, st.factorizations, r.status[0])
+        med = {k: float(np.median(v)) for k, v in walls.items()}
+        row = dict(cells=[nx, ny], E=E, law="neo_hookean", small_s=med["small"], closed_s=med["closed form"],
+                   central_s=med["central differences"], speedup=med["central differences"] / med["closed form"],
+                   ratio_to_small=med["closed form"] / med["small"],
+                   iterations=dict(closed=its["closed form"][:2], central=its["central differences"][:2]),
+                   status=dict(closed=its["closed form"][2], central=its["central differences"][2]),
+                   max_u_mm=float(np.abs(sol["closed form"]).max() * 1e3),
+                   max_abs_diff_mm=float(np.abs(sol["closed form"] - sol["central differences"]).max() * 1e3))
+        rows.append(row)
+        print(f"following weight, {nx} x {ny}, E = {E:.0f}: closed form {med['closed form']:.3f} s, central differences "
+              f"{med['central differences']:.3f} s ({row['speedup']:.1f}x), small {med['small']:.4f} s; "
+              f"iterations/LU {row['iterations']}; solutions differ by {row['max_abs_diff_mm']:.1e} mm", flush=True)
+    return rows
+
+
 def felupe_compare(prob, f, sols, repeats):
     import felupe as fe
 
@@ -227,6 +309,7 @@ def main(argv=None):
     t0 = time.perf_counter()
     prob, f = scene()
     steps = step_cost(prob, repeats)
+    following = following_load(prob, repeats)
     newton, sols = newton_table(prob, repeats, args.quick)
     for r in newton:      # the finite solution's distance from ours with 'newton' (the same equations)
         u = sols.get((r["law"], r["E"], r["method"]))
@@ -244,7 +327,7 @@ def main(argv=None):
                command="python benchmarks/bench_finite.py" + (" --quick" if args.quick else ""),
                mesh=dict(cells=[NX, NY], nodes=int(prob.mesh.n_nodes), dofs=int(prob.mesh.n_dofs)),
                repeats=repeats, newton_tol=fs.NEWTON_TOL, slow_contraction=fs.SLOW_CONTRACTION,
-               step_cost=steps, newton=newton, felupe=felupe, wall_s=time.perf_counter() - t0)
+               step_cost=steps, following=following, newton=newton, felupe=felupe, wall_s=time.perf_counter() - t0)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {args.out} ({out['wall_s']:.0f} s)")
 

@@ -337,7 +337,24 @@ def render_bench_finite(d: dict) -> str:
                                        "solve of the run, load halvings included).\n")
 
 
-RENDER = {"bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+def render_finite_law_reach(d: dict) -> str:
+    """Per scene, law and load: does the finite-strain point converge (ok, failed, diverged)?"""
+    short = {"ok": "ok", "failed": "**failed**", "diverged or inverted": "**diverged**"}
+    out = []
+    for scene, head, fmt in (("table1", "E (kPa), Table I weight", lambda v: f"{v / 1e3:.1f}"),
+                             ("table2", "push (mm), Table II bar", lambda v: f"{v:g}")):
+        rows = [r for r in d["rows"] if r["scene"] == scene]
+        vals = [p["value"] for p in rows[0]["points"]]
+        out += [f"| model, law \\ {head} | " + " | ".join(fmt(v) for v in vals) + " |",
+                "|---|" + "---|" * len(vals)]
+        for r in rows:
+            out.append(f"| {r['model'].replace('_', '-')}, {r['law'].replace('_', '-')} | " + " | ".join(short.get(p["outcome"], p["outcome"])
+                                                                 for p in r["points"]) + " |")
+        out.append("")
+    return "\n".join(out) + f"\nMeasured {d['date']} (`{d['command']}`; each point as a sweep stores it).\n"
+
+
+RENDER = {"finite_law_reach.json": render_finite_law_reach, "bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
           "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
           "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}

@@ -148,3 +148,46 @@ def test_the_finite_strain_step_is_measured_in_finite_strain():
     actual = np.abs(run(1) - run(16)).max()
     assert actual <= 2e-4
     assert 0.5 * actual <= est <= 2.0 * actual, (actual, est)
+
+
+class _Samples:
+    """Stand-in for a MaterialBatch of bounding samples: take() keeps the sample numbers."""
+
+    def __init__(self, idx):
+        self.idx = np.asarray(idx, dtype=np.int64)
+
+    def take(self, sel):
+        return _Samples(self.idx[np.asarray(sel, dtype=np.int64)])
+
+
+def test_the_finite_step_check_passes_over_samples_with_no_finite_solution():
+    """The finite-strain re-measurement of the step takes the samples of largest small-strain error first.
+    Where those have no finite-strain solution (a soft corner whose springs collapse: its points fail in
+    the sweep as well), it must go on to the next ones that converge, not leave the step unmeasured. A
+    stand-in halving: RK4's error 1e-3 mm (f / 0.25)^4 on samples 4-7, no solution on 0-3 (the largest
+    small-strain errors). Truth: the shrink the rule gives on the converging ones, and their errors."""
+    from sweep.engine.choices import _verify_finite
+
+    err = np.array([9e-3, 8e-3, 7e-3, 6e-3, 1e-4, 2e-4, 3e-4, 4e-4])       # small strain, mm
+    amp = np.array([5.0, 5.0, 5.0, 9.0, 1.0, 1.0, 1.0, 2.0])
+    collapses = np.arange(8) < 4
+    seen = []
+
+    def halving(m, f, strain):
+        seen.append(m.idx.copy())
+        e = np.where(collapses[m.idx], np.nan, 1e-3 * (f / 0.25) ** 4 * (1 + m.idx / 10))
+        return e, np.full(m.idx.size, 2.0), ~collapses[m.idx]
+
+    f, worst, rel, note = _verify_finite(halving, _Samples(np.arange(8)), err, amp, 0.25, 5e-4, "finite")
+    measured = np.unique(np.concatenate(seen))
+    assert set(range(4, 8)) <= set(measured)            # every converging sample measured
+    assert not collapses[seen[-1]].any()                 # the shrunk step re-measured on them alone
+    assert "passed over" in note and "not verified" not in note
+    # the worst converging sample (7) at 1.7e-3 (f / 0.25)^4 mm meets 5e-4 mm after the rule's shrinks
+    assert 1.7e-3 * (f / 0.25) ** 4 <= 5e-4 < 1.7e-3 * (2 * f / 0.25) ** 4
+    assert worst >= 1.7e-3 * (f / 0.25) ** 4 - 1e-15
+
+    none = _verify_finite(lambda m, f, s: (np.full(m.idx.size, np.nan), np.ones(m.idx.size),
+                                           np.zeros(m.idx.size, dtype=bool)),
+                          _Samples(np.arange(8)), err, amp, 0.25, 5e-4, "finite")
+    assert none[0] == 0.25 and "not verified in finite strain: none of its 8 samples" in none[3]

@@ -827,27 +827,48 @@ def _verify_finite(halving, mats, err, amp, f, budget_mm, strain):
     budget too. Each sample's relative error is the larger of its small-strain one (scaled by RK4's
     (f_new / f)^4 where the step was shrunk) and the largest relative error measured in finite strain (the
     finite-strain error need not follow the small-strain one: under displacement control small strain is
-    exact in time, finite strain is not)."""
-    pick = list(np.argsort(err)[::-1][: FINITE_TIME_SAMPLES - 1])
-    pick = np.array(list(dict.fromkeys(pick + [int(np.argmax(amp))])))
-    f0, tried, worst, rel_f = f, [], None, 0.0
-    for _ in range(8):
+    exact in time, finite strain is not).
+
+    The samples are taken in order of small-strain error (the largest displacement's among the first); those
+    with no finite-strain solution (a soft corner whose springs collapse under the load: its points fail in
+    the sweep too) are passed over for the next ones, until FINITE_TIME_SAMPLES converge or none is left."""
+    K = FINITE_TIME_SAMPLES
+    order = [int(i) for i in np.argsort(err)[::-1]]
+    cand = list(dict.fromkeys(order[: K - 1] + [int(np.argmax(amp))] + order))
+    good, e_good, a_good, lost = [], [], [], 0
+    lo = 0
+    while len(good) < K and lo < len(cand):
+        batch = np.array(cand[lo: lo + K - len(good)], dtype=np.int64)
+        lo += batch.size
+        e, a, okf = halving(mats.take(batch), f, strain)
+        good += [int(q) for q in batch[okf]]
+        e_good += list(e[okf])
+        a_good += list(a[okf])
+        lost += int((~okf).sum())
+    if not good:
+        return f, float(err.max()), err / np.maximum(amp, 1e-300), (
+            f"; not verified in finite strain: none of its {len(cand)} samples could be stepped there")
+    pick = np.array(good, dtype=np.int64)
+    e, a = np.array(e_good), np.array(a_good)
+    f0, worst = f, float(e.max())
+    rel_f = float((e / np.maximum(a, 1e-300)).max())
+    tried = [(f, worst)]
+    for _ in range(7):
+        if worst <= budget_mm:
+            break
+        f = f * min(0.5, 0.8 * (budget_mm / worst) ** 0.25)
         e, a, okf = halving(mats.take(pick), f, strain)
         if not okf.any():
             break
         worst = float(e[okf].max())
         rel_f = float((e[okf] / np.maximum(a[okf], 1e-300)).max())
         tried.append((f, worst))
-        if worst <= budget_mm:
-            break
-        f = f * min(0.5, 0.8 * (budget_mm / worst) ** 0.25)
-    if worst is None:
-        return f, float(err.max()), err / np.maximum(amp, 1e-300), (
-            f"; not verified in finite strain: none of its {pick.size} largest-error samples could be stepped")
     scale = (f / f0) ** 4
     rel = np.maximum(err * scale / np.maximum(amp, 1e-300), rel_f)
-    note = (f"; in finite strain, measured again on the {pick.size} samples of largest error and displacement: "
-            + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried))
+    skipped = (f" ({lost} larger-error sample{'s' if lost > 1 else ''} passed over: no finite-strain solution "
+               "there, its points fail in the sweep too)") if lost else ""
+    note = (f"; in finite strain, measured again on the {pick.size} samples of largest error and displacement"
+            f"{skipped}: " + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried))
     return f, max(worst, float(err.max()) * scale), rel, note
 
 
