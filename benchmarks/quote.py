@@ -325,6 +325,15 @@ def render_bench_finite(d: dict) -> str:
             cells = [f"{'ok' if r['status'] == 'ok' else '**' + r['status'] + '**'} {r['iterations']} it / "
                      f"{r['factorizations']} LU, {_g(r['wall_s'])} s" for r in rs]
             lines.append(f"| {law.replace('_', '-')} | {E:,.0f} | {s} | " + " | ".join(cells) + " |")
+    if d.get("following"):
+        lines += ["", "| weight on the deformed contact | E (Pa) | small strain, s | finite, load stiffness in closed "
+                  "form, s | finite, by central differences, s | closed form faster by | finite / small | "
+                  "iterations / LU | solutions differ by |", "|---|---|---|---|---|---|---|---|---|"]
+        for r in d["following"]:
+            lines.append(f"| {_level(r['cells'])} | {r['E']:,.0f} | {_g(r['small_s'])} | {_g(r['closed_s'])} | "
+                         f"{_g(r['central_s'])} | {r['speedup']:.1f}x | {r['ratio_to_small']:.0f}x | "
+                         f"{r['iterations']['closed'][0]} / {r['iterations']['closed'][1]} | "
+                         f"{r['max_abs_diff_mm']:.1e} mm |")
     tail = ""
     if d.get("felupe"):
         parts = [f"E = {r['E']:,.0f} Pa: {_g(r['felupe_s'])} s ({r['felupe_iterations']} iterations), "
@@ -335,6 +344,24 @@ def render_bench_finite(d: dict) -> str:
                                        f"{d['repeats']} alternating runs, ratios from the same run; a failed or "
                                        "slow Newton run timed once; iterations and LU factorizations over every "
                                        "solve of the run, load halvings included).\n")
+
+
+def render_finite_mesh_error(d: dict) -> str:
+    """Per scene case and kinematics: each level's marker error against the Richardson reference."""
+    lines = ["| scene, case | kinematics | levels | observed order | error per level (mm) |", "|---|---|---|---|---|"]
+    for r in d["rows"]:
+        levels = ", ".join(_level(lv) for lv in r["levels"])
+        if "error_mm" in r:
+            order = "-" if r["observed_order"] is None else f"{r['observed_order']:.2f}"
+            errs = ", ".join(f"{e:.3f}" for e in r["error_mm"])
+        elif "difference_mm" in r:
+            order = "-"
+            errs = (f"finest level {r['status'][2]}; the two coarsest differ by {r['difference_mm']:.3f}")
+        else:
+            order, errs = "-", "levels " + ", ".join(r["status"])
+        scene = "Table I" if r["scene"] == "table1" else "Table II"
+        lines.append(f"| {scene}, {r['case']} | {r['kinematics']} | {levels} | {order} | {errs} |")
+    return "\n".join(lines) + f"\n\nMeasured {d['date']} (`{d['command']}`).\n"
 
 
 def render_finite_law_reach(d: dict) -> str:
@@ -354,7 +381,7 @@ def render_finite_law_reach(d: dict) -> str:
     return "\n".join(out) + f"\nMeasured {d['date']} (`{d['command']}`; each point as a sweep stores it).\n"
 
 
-RENDER = {"finite_law_reach.json": render_finite_law_reach, "bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+RENDER = {"finite_mesh_error.json": render_finite_mesh_error, "finite_law_reach.json": render_finite_law_reach, "bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
           "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
           "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}

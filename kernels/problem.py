@@ -584,7 +584,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
               if refused[q] else
               (f"left small strain: the equilibrium |u| exceeded {limit:.3g} m (the divergence limit, "
                "default the object's size): the material is too soft for this load"
-               if np.isnan(dts[q]) else
+               if np.isnan(dts[q]) and kinematics == "small" else
                f"diverged or left small strain: |u| became non-finite or exceeded {limit:.3g} m "
                f"(the divergence limit, default the object's size) with dt = {dts[q]:.4g} s "
                f"(estimated stable limit {dt_stable[q]:.4g} s)" if kinematics == "small" else

@@ -752,3 +752,21 @@ def test_flowing_form_keeps_rk4_order_through_a_ramp_kink(newton):
     assert e[0] < 1e-4 * 0.2 * 0.03
     if newton == "auto":
         assert np.abs(u[1] - run(1, "newton")).max() <= 1e-9 * np.abs(u[1]).max()
+
+
+def test_an_elastic_equilibrium_that_collapses_in_finite_strain_says_so_in_finite_strain_words():
+    """A neo-Hookean block under a weight it cannot carry (E = 1 kPa under 1.6 kPa): its one equilibrium
+    ends unstable, and the stored reason is finite strain's (diverged or inverted), not small strain's
+    'left small strain' that an equilibrium without a step used to get in either kinematics."""
+    mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
+    sched = ConstraintSchedule(((0.0, ConstraintSet((fixed_floor(mesh),))),))
+    f = edge_pressure_load(mesh, 0.075, 0.0175, 0.0575, 1635.0)
+    prob = FEProblem(mesh, 0.075, 1000.0, sched, [Load("w", f, PiecewiseLinear.constant())])
+    m = material_batch("elastic", E=[1e3, 3e4], nu=0.3)
+    res = simulate(prob, m, [1.0], form="quasi_static", kinematics="finite", hyperelastic="neo_hookean",
+                   on_unstable="flag")
+    assert list(res.status) == ["unstable", "ok"]
+    assert res.reason[0].startswith("diverged or inverted: in finite strain"), res.reason[0]
+    assert "small strain" not in res.reason[0]
+    small = simulate(prob, m, [1.0], form="quasi_static", on_unstable="flag")
+    assert small.status[0] == "ok"            # small strain answers (under the size limit)

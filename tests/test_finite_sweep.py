@@ -190,4 +190,4 @@ def test_the_finite_step_check_passes_over_samples_with_no_finite_solution():
     none = _verify_finite(lambda m, f, s: (np.full(m.idx.size, np.nan), np.ones(m.idx.size),
                                            np.zeros(m.idx.size, dtype=bool)),
                           _Samples(np.arange(8)), err, amp, 0.25, 5e-4, "finite")
-    assert none[0] == 0.25 and "not verified in finite strain: none of its 8 samples" in none[3]
+    assert none[0] == 0.25 and "not verified in finite strain: none of the 8 samples tried" in none[3]
