@@ -326,7 +326,7 @@ def render_bench_finite(d: dict) -> str:
                      f"{r['factorizations']} LU, {_g(r['wall_s'])} s" for r in rs]
             lines.append(f"| {law.replace('_', '-')} | {E:,.0f} | {s} | " + " | ".join(cells) + " |")
     if d.get("following"):
-        lines += ["", "| weight on the deformed contact | E (Pa) | small strain, s | finite, load stiffness in closed "
+        lines += ["", "| weight on the deformed contact: mesh | E (Pa) | small strain, s | finite, load stiffness in closed "
                   "form, s | finite, by central differences, s | closed form faster by | finite / small | "
                   "iterations / LU | solutions differ by |", "|---|---|---|---|---|---|---|---|---|"]
         for r in d["following"]:
