@@ -797,7 +797,8 @@ def _interval_text(n, i, d, lg, unit, axes) -> str:
     a = axes.get(_axis_name(n))
     if a is not None and len(a) > 1:
         glo, ghi = float(min(a)), float(max(a))
-        wide = (np.log(hi / lo) > np.log(ghi / glo)) if lg and glo > 0 and lo > 0 else (hi - lo > ghi - glo)
+        with np.errstate(over="ignore", divide="ignore"):     # a lower bound next to 0: 'wider' all the same
+            wide = (np.log(hi / lo) > np.log(ghi / glo)) if lg and glo > 0 and lo > 0 else (hi - lo > ghi - glo)
         if wide:
             return f"{n} {show(v)}{' ' + u if u else ''} [wider than the grid]"
     return f"{n} {show(v)} [{show(lo)}, {show(hi)}]" + (f" {u}" if u else "")
