@@ -182,7 +182,7 @@ def test_the_finite_step_check_passes_over_samples_with_no_finite_solution():
     measured = np.unique(np.concatenate(seen))
     assert set(range(4, 8)) <= set(measured)            # every converging sample measured
     assert not collapses[seen[-1]].any()                 # the shrunk step re-measured on them alone
-    assert "passed over" in note and "not verified" not in note
+    assert "have no finite-strain solution" in note and "not verified" not in note
     # the worst converging sample (7) at 1.7e-3 (f / 0.25)^4 mm meets 5e-4 mm after the rule's shrinks
     assert 1.7e-3 * (f / 0.25) ** 4 <= 5e-4 < 1.7e-3 * (2 * f / 0.25) ** 4
     assert worst >= 1.7e-3 * (f / 0.25) ** 4 - 1e-15
@@ -191,3 +191,26 @@ def test_the_finite_step_check_passes_over_samples_with_no_finite_solution():
                                            np.zeros(m.idx.size, dtype=bool)),
                           _Samples(np.arange(8)), err, amp, 0.25, 5e-4, "finite")
     assert none[0] == 0.25 and "not verified in finite strain: none of the 8 samples tried" in none[3]
+
+
+def test_the_finite_step_check_finds_the_few_samples_that_survive_a_collapse():
+    """40 samples, small-strain error and displacement falling together, of which only the 5 least displaced
+    have a finite-strain solution (Table I's viscous grids: every corner softer than about 22 kPa collapses
+    under the weight). Taking the next samples in order of error would try 16 collapsing ones and leave the
+    step unmeasured; spreading the tries over the displacements left must reach the survivors."""
+    from sweep.engine.choices import FINITE_SCREEN_BATCHES, _verify_finite
+
+    amp = np.linspace(10.0, 1.0, 40)
+    err = 4e-5 * amp                            # within the 5e-4 mm budget in small strain
+    survives = amp < 2.0
+    tried = []
+
+    def halving(m, f, strain):
+        tried.append(m.idx.copy())
+        ok = survives[m.idx]
+        return np.where(ok, 1e-4 * (f / 0.25) ** 4, np.nan), amp[m.idx], ok
+
+    f, worst, rel, note = _verify_finite(halving, _Samples(np.arange(40)), err, amp, 0.25, 5e-4, "finite")
+    assert len(tried) <= FINITE_SCREEN_BATCHES
+    assert "not verified" not in note and "have no finite-strain solution" in note, note
+    assert f == 0.25 and np.isclose(worst, max(1e-4, err.max()))

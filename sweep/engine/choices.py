@@ -815,7 +815,7 @@ def choose_time_step(scene, model, form, values, fixed, compared, stepping, budg
 
 
 #: at most this many batches of samples are tried for a finite-strain solution (the first of largest error
-#: and displacement; the next ones passed over to where the last collapsed)
+#: and displacement; the next spread over the samples displaced less than any that collapsed)
 FINITE_SCREEN_BATCHES = 4
 #: bounding samples of the time-step check whose error is measured again in finite strain: those of the
 #: largest small-strain error and the one of the largest displacement (where the nonlinearity is largest)
@@ -834,16 +834,23 @@ def _verify_finite(halving, mats, err, amp, f, budget_mm, strain):
 
     The samples are taken in order of small-strain error (the largest displacement's among the first); those
     with no finite-strain solution (a soft corner whose springs collapse under the load: its points fail in
-    the sweep too) are passed over for the next ones displaced less than any that collapsed, in at most
-    :data:`FINITE_SCREEN_BATCHES` tries, until FINITE_TIME_SAMPLES converge."""
+    the sweep too) are passed over: the next tries spread over the samples displaced less than any that
+    collapsed (collapse goes with displacement), in at most :data:`FINITE_SCREEN_BATCHES` tries, until
+    FINITE_TIME_SAMPLES converge."""
     K = FINITE_TIME_SAMPLES
     order = [int(i) for i in np.argsort(err)[::-1]]
     cand = list(dict.fromkeys(order[: K - 1] + [int(np.argmax(amp))] + order))
     good, e_good, a_good, lost = [], [], [], 0
-    for _ in range(FINITE_SCREEN_BATCHES):
+    for it in range(FINITE_SCREEN_BATCHES):
         if len(good) >= K or not cand:
             break
-        batch = np.array(cand[: K - len(good)], dtype=np.int64)
+        need = K - len(good)
+        if it == 0:
+            batch = np.array(cand[:need], dtype=np.int64)
+        else:       # spread over the displacements left, the least displaced among them
+            by_amp = sorted(cand, key=lambda q: amp[q])
+            batch = np.array([by_amp[i] for i in np.unique(np.linspace(0, len(by_amp) - 1, need).round()
+                                                             .astype(np.int64))], dtype=np.int64)
         e, a, okf = halving(mats.take(batch), f, strain)
         good += [int(q) for q in batch[okf]]
         e_good += list(e[okf])
@@ -852,7 +859,7 @@ def _verify_finite(halving, mats, err, amp, f, budget_mm, strain):
         # collapse goes with displacement: a sample displaced (in small strain) at least as much as one
         # that collapsed is not tried
         cap = min([amp[q] for q in batch[~okf]], default=np.inf)
-        cand = [q for q in cand[batch.size:] if amp[q] < cap]
+        cand = [q for q in cand if q not in set(batch.tolist()) and amp[q] < cap]
     if not good:
         return f, float(err.max()), err / np.maximum(amp, 1e-300), (
             f"; not verified in finite strain: none of the {lost} samples tried could be stepped there")
@@ -873,10 +880,10 @@ def _verify_finite(halving, mats, err, amp, f, budget_mm, strain):
         tried.append((f, worst))
     scale = (f / f0) ** 4
     rel = np.maximum(err * scale / np.maximum(amp, 1e-300), rel_f)
-    skipped = (f" ({lost} larger-error sample{'s' if lost > 1 else ''} passed over: no finite-strain solution "
-               "there, and such points fail in the sweep too)") if lost else ""
-    note = (f"; in finite strain, measured again on the {pick.size} samples of largest error and displacement"
-            f"{skipped}: " + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried))
+    which = (f"{pick.size} samples ({lost} of larger error or displacement tried first have no finite-strain "
+             "solution: such points fail in the sweep too)") if lost else (
+        f"the {pick.size} samples of largest error and displacement")
+    note = f"; in finite strain, measured again on {which}: " + ", ".join(f"{a:.3g}: {b:.2g} mm" for a, b in tried)
     return f, max(worst, float(err.max()) * scale), rel, note
 
 
