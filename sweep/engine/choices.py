@@ -859,7 +859,8 @@ def _verify_finite(halving, mats, err, amp, f, budget_mm, strain):
         # collapse goes with displacement: a sample displaced (in small strain) at least as much as one
         # that collapsed is not tried
         cap = min([amp[q] for q in batch[~okf]], default=np.inf)
-        cand = [q for q in cand if q not in set(batch.tolist()) and amp[q] < cap]
+        done = set(batch.tolist())
+        cand = [q for q in cand if q not in done and amp[q] < cap]
     if not good:
         return f, float(err.max()), err / np.maximum(amp, 1e-300), (
             f"; not verified in finite strain: none of the {lost} samples tried could be stepped there")
