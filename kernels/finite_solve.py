@@ -37,6 +37,12 @@ from .kkt import StaticKKT
 NEWTON_METHODS = ("auto", "modified", "newton")
 #: relative size of the last Newton correction that counts as converged (of the largest displacement)
 NEWTON_TOL = 1e-10
+#: the flowing form's velocity solve (linear in v, iterated on a kept factorization): its last correction
+#: within this of the largest |v|. A stage velocity off by delta |v| moves the step's displacement by at most
+#: delta |v| dt, so the run's displacements by about delta times the distance travelled: 1e-8 of a few mm,
+#: against RK4 step errors of 1e-6 mm and more where the plan measures them (benchmarks/bench_finite.py
+#: measures the difference from NEWTON_TOL; it saves about a fifth of the iterations)
+RATE_TOL = 1e-8
 #: the smallest correction (of the object's size) a converged solve must reach: rounding in the
 #: deformed positions X + u is ~1e-16 of the size, so an equilibrium at rest (u = 0: a block released
 #: by a bar) cannot meet NEWTON_TOL of |u|; 1e-13 of a 55 mm block is 5.5e-12 mm
@@ -189,10 +195,11 @@ class FiniteBatch:
         return tr, E
 
 
-def _converged(du, u, size):
-    """Per point: the correction within NEWTON_TOL of the largest |u|, or within rounding (ROUNDOFF_TOL of
-    the object's size) where u is near rest."""
-    tol = np.maximum(NEWTON_TOL * np.abs(u).max(axis=0), ROUNDOFF_TOL * size)
+def _converged(du, u, size, rel=None):
+    """Per point: the correction within ``rel`` (default NEWTON_TOL) of the largest |u|, or within rounding
+    (ROUNDOFF_TOL of the object's size) where u is near rest."""
+    rel = NEWTON_TOL if rel is None else rel
+    tol = np.maximum(rel * np.abs(u).max(axis=0), ROUNDOFF_TOL * size)
     return np.abs(du).max(axis=0) <= tol
 
 
@@ -237,31 +244,44 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
     current = np.zeros(P, dtype=bool)       # ... and at the point's current iterate (not to be factorized again)
 
     ext = forces_of(f) if rate is None else None
+    k_el = batch.op.dofs.shape[1]
+    # the velocity problem is linear in v: its operator d f / d v at the fixed u (the rate part of the
+    # parts law, no geometric term) is assembled once per point and call, and each iteration's residual
+    # is a sparse product instead of an element loop (None where the tangent is not finite)
+    K_rate = {}
+
+    def rate_matrix(q):
+        if q not in K_rate:
+            Ke = np.empty((batch.n_cells, k_el, k_el))
+            tangent(LAW_PARTS, batch.dim, batch.op.geometry, rate, q, (zero_w, zero_W),
+                    (law.el[q], 0.0, law.em[q], 0.0), False, Ke)
+            K_rate[q] = batch.op.assemble(Ke) if np.all(np.isfinite(Ke)) else None
+        return K_rate[q]
 
     def residual(cols):
         if rate is None:
             fi = batch.force(u[:, cols], u[:, cols], wl[:, cols], Wm[:, :, cols], law=law.take(cols))
             return ext.value(u[:, cols], cols) - fi, b[:, cols] - A.T @ u[:, cols]
-        else:       # d f / d v . v at the fixed u: the rate part of the parts law alone
-            z = np.zeros(cols.size)
-            fi = np.empty((n, cols.size))
-            internal_force(LAW_PARTS, batch.dim, batch.op.geometry,
-                           Fields(rate[:, cols], u[:, cols], zero_w[:, cols], zero_W[:, :, cols]),
-                           LawRows(z, law.el[cols], z, z, law.em[cols], z), fi, np.empty(cols.size))
+        fi = np.full((n, cols.size), np.nan)
+        for j, q in enumerate(cols):
+            Kq = rate_matrix(q)
+            if Kq is not None:
+                fi[:, j] = Kq @ u[:, q]
         return f[:, cols] - fi, b[:, cols] - A.T @ u[:, cols]
 
     def factorize(q):
         """The KKT matrix of point q's tangent at its current iterate (None where singular or not finite)."""
-        Ke = np.empty((batch.n_cells, batch.op.dofs.shape[1], batch.op.dofs.shape[1]))
         if rate is None:
+            Ke = np.empty((batch.n_cells, k_el, k_el))
             tangent(law.law, batch.dim, batch.op.geometry, u, q, (wl, Wm), (law.cl[q], law.sl[q], law.cm[q], law.sm[q]),
                     True, Ke)
+            if not np.all(np.isfinite(Ke)):
+                return None
+            Kt = batch.op.assemble(Ke)
         else:
-            tangent(LAW_PARTS, batch.dim, batch.op.geometry, rate, q, (zero_w, zero_W), (law.el[q], 0.0, law.em[q], 0.0),
-                    False, Ke)
-        if not np.all(np.isfinite(Ke)):
-            return None
-        Kt = batch.op.assemble(Ke)
+            Kt = rate_matrix(q)
+            if Kt is None:
+                return None
         if rate is None and ext.follow:
             Kt = Kt - ext.stiffness(u[:, [q]], q)      # the following pressure's own derivative
         try:
@@ -305,7 +325,7 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
             nrm = np.abs(du).max(axis=0)
             u[:, todo] += du
             current[todo] = False
-            conv = _converged(du, u[:, todo], size) & np.all(np.isfinite(u[:, todo]), axis=0)
+            conv = _converged(du, u[:, todo], size, None if rate is None else RATE_TOL) & np.all(np.isfinite(u[:, todo]), axis=0)
             slow = ~conv & ~(nrm <= SLOW_CONTRACTION * last[todo])
         last_before = last[todo].copy()
         last[todo] = nrm

@@ -568,6 +568,57 @@ def test_tangent_is_the_derivative_of_the_internal_force(dim, name):
 
 
 @pytest.mark.parametrize("dim", [2, 3])
+def test_the_velocity_solve_is_the_rate_force_inverted_to_its_tolerance(dim):
+    """The flowing form's velocity problem, K_eta(u) v - A lam = r, A^T v = c at a fixed deformed u.
+    Truth 1: the operator the solve assembles (tangent of the rate part, no geometric term) is the rate part
+    of internal_force, which is linear in v: K v = f_eta(u, v) to rounding for a random v. Truth 2: a dense
+    direct solve of that KKT system (numpy, columns of f_eta by unit velocities) -- the iterated solve on the
+    undeformed stiffness (modified) and on a stale tangent ('auto' after a solve at another u) both reach it
+    within RATE_TOL of |v| (the tolerance that bounds the velocities' share of the step error)."""
+    from kernels.finite import tangent
+    from kernels.finite_solve import RATE_TOL, FiniteBatch, Law, equilibrium
+    from kernels.integrators import QS_FLOW
+    mesh = small_mesh(dim)
+    prob = FEProblem(mesh, H2D if dim == 2 else None, 1000.0, ConstraintSchedule.always(fixed_floor(mesh)), [])
+    op = prob.finite_operator()
+    n, nc, nv = mesh.n_dofs, op.cells.shape[0], n_voigt(dim)
+    rng = np.random.default_rng(11)
+    size = np.ptp(mesh.nodes, axis=0).max()
+    G = 0.1 * rng.standard_normal((dim, dim))              # a smooth deformation, strains ~ 0.1
+    u = ((mesh.nodes - mesh.nodes.min(axis=0)) @ G.T).reshape(-1, 1) + 0.002 * size * rng.standard_normal((n, 1))
+    el, em = 0.3 * LAM * 10.0, 0.7 * MU * 10.0           # Pa s
+    coef = (0.0, el, 0.0, 0.0, em, 0.0)
+    Ke = np.empty((nc, op.dofs.shape[1], op.dofs.shape[1]))
+    tangent(LAW_PARTS, dim, op.geometry, u, 0, (np.zeros((nc, 1)), np.zeros((nc, nv, 1))), (el, 0.0, em, 0.0),
+            False, Ke)
+    K = op.assemble(Ke)
+    v = rng.standard_normal((n, 1))
+    f_eta = force(op, LAW_PARTS, u, v, coef=coef)[0]
+    assert np.abs(K @ v - f_eta).max() <= 1e-12 * np.abs(f_eta).max()
+    # the dense truth from internal_force's columns
+    Kd = force(op, LAW_PARTS, np.repeat(u, n, 1), np.eye(n), coef=coef)[0]
+    A = fixed_floor(mesh).A.toarray()
+    m = A.shape[1]
+    r = rng.standard_normal((n, 1))
+    c = np.zeros((m, 1))
+    x = np.linalg.solve(np.block([[Kd, -A], [-A.T, np.zeros((m, m))]]), np.vstack([r, -c]))
+    v_true = x[:n]
+    k = np.zeros((2, 1))
+    eta = np.array([[el], [em]])
+    fb = FiniteBatch(prob, op, QS_FLOW, k, eta, np.ones((2, 1)), np.ones((2, 1)))
+    z = np.zeros(1)
+    law = Law(LAW_PARTS, z, eta[0], z, z, eta[1], z)
+    w0, W0 = np.zeros((nc, 1)), np.zeros((nc, nv, 1))
+    for how, at in (("modified", u), ("auto", 0.6 * u), ("auto", u)):   # 'auto' at u: the tangent kept from 0.6 u
+        vs, _, ok, its = equilibrium(fb, 0, r, c, np.zeros((n, 1)), w0, W0, method=how, law=law, rate=at)
+        assert ok[0]
+        if at is u:
+            err = np.abs(vs - v_true).max() / np.abs(v_true).max()
+            print(f"{dim}D {how}: {int(its[0])} iterations, |v - v_direct| / |v| = {err:.1e}")
+            assert its[0] > 1 and err <= RATE_TOL
+
+
+@pytest.mark.parametrize("dim", [2, 3])
 @pytest.mark.parametrize("law", ["svk", "neo_hookean"])
 def test_newton_methods_agree_and_full_newton_is_quadratic(dim, law):
     """Truth: the three equilibrium methods solve one BVP (the 15 % compression of the FElupe test), so they
