@@ -260,6 +260,15 @@ def internal_force(law, dim, cells, fields, rows, out, energy):
     coefficients (:class:`LawRows`); energy (P,) receives the elastic strain energy (J). Cells whose F
     inverts give NaN (neo-Hookean).
     """
+    # the element loop inlined with dim a constant: its 2 x 2 / 3 x 3 loops unroll
+    if dim == 2:
+        _internal_force(law, 2, cells, fields, rows, out, energy)
+    else:
+        _internal_force(law, 3, cells, fields, rows, out, energy)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _internal_force(law, dim, cells, fields, rows, out, energy):
     dofs, grads, weight = cells.dofs, cells.grads, cells.weight
     U, V, w_l, W_m = fields.U, fields.V, fields.w_l, fields.W_m
     cl, el, sl, cm, em, sm = rows.cl, rows.el, rows.sl, rows.cm, rows.em, rows.sm
@@ -311,6 +320,13 @@ def internal_force(law, dim, cells, fields, rows, out, energy):
 def cell_strains(dim, cells, U, V, tr_out, E_out, rate):
     """Per cell: tr X (n_cells, P) and X in Voigt order (n_cells, ncomp, P), X = E (``rate`` False,
     from U) or dE/dt = sym(F^T grad V) (``rate`` True); ``cells`` the geometry (:class:`Cells`)."""
+    if dim == 2:       # dim a constant in the inlined body (see internal_force)
+        return _cell_strains(2, cells, U, V, tr_out, E_out, rate)
+    return _cell_strains(3, cells, U, V, tr_out, E_out, rate)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _cell_strains(dim, cells, U, V, tr_out, E_out, rate):
     dofs, grads = cells.dofs, cells.grads
     P = U.shape[1]
     F = np.zeros((3, 3))
@@ -349,6 +365,13 @@ def tangent(law, dim, cells, U, q, iv, c4, geometric, out):
     the matrix of the flowing form's velocity solve, d f / d v. ``iv`` = (w_l (n_cells, P), W_m (n_cells,
     ncomp, P)) the internal variables; ``c4`` = (cl, sl, cm, sm) point q's coefficients.
     """
+    if dim == 2:       # dim a constant in the inlined body (see internal_force)
+        return _tangent(law, 2, cells, U, q, iv, c4, geometric, out)
+    return _tangent(law, 3, cells, U, q, iv, c4, geometric, out)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _tangent(law, dim, cells, U, q, iv, c4, geometric, out):
     dofs, grads, weight = cells.dofs, cells.grads, cells.weight
     w_l, W_m = iv
     cl, sl, cm, sm = c4
@@ -434,6 +457,13 @@ def tangent(law, dim, cells, U, q, iv, c4, geometric, out):
 @nb.njit(cache=True, error_model="numpy")
 def min_jacobian(dim, cells, U, out):
     """out (P,) = the smallest det F over the cells of each point (<= 0: some cell is inverted)."""
+    if dim == 2:       # dim a constant in the inlined body (see internal_force)
+        return _min_jacobian(2, cells, U, out)
+    return _min_jacobian(3, cells, U, out)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _min_jacobian(dim, cells, U, out):
     dofs, grads = cells.dofs, cells.grads
     P = U.shape[1]
     F = np.zeros((3, 3))
