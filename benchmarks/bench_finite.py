@@ -19,22 +19,25 @@ The main job's Table I scene at its default 96 x 40 mesh (75 x 30 mm block, h = 
    the halvings alone cost minutes),
    wall time, the largest |u| and the largest principal Green-Lagrange strain of the solution (and
    of the small-strain solution, which exists for every E). ``--quick`` allows no load halving.
-3. **The weight on the deformed contact** (the load of the Table I studies in finite strain: a following
+3. **The velocity solve's tolerance** (the inertia-free three-element form, 1 and 8 points):
+   :data:`kernels.finite_solve.RATE_TOL` against NEWTON_TOL, which it used before: wall time, iterations and
+   the largest displacement difference at the output times.
+4. **The weight on the deformed contact** (the load of the Table I studies in finite strain: a following
    pressure): one neo-Hookean equilibrium at E = 4e3 and 1.5e4 Pa, on the 96 x 40 mesh and the
    kinematics study's 48 x 20, with the pressure's load stiffness
    in closed form (``kernels.constraints.edge_pressure_stiffness``) against the central differences
    it replaced (one pair of force evaluations per edge node, kept here as the baseline), and the
    small-strain static solve, all in the same run; iterations, LU factorizations and the two
    solutions' largest difference.
-4. **FElupe** (``felupe.newtonraphson``, its own assembly and SuperLU solve) on the same nodes,
+5. **FElupe** (``felupe.newtonraphson``, its own assembly and SuperLU solve) on the same nodes,
    cells, fixed floor and nodal loads (per unit thickness: our forces / h), plane strain,
    ``felupe.NeoHookeCompressible`` (the same W): its wall time and its largest displacement
    difference from our ``'newton'`` solution.
 
 Run from the repository root::
 
-    python benchmarks/bench_finite.py            # about 4 minutes on 2 cores
-    python benchmarks/bench_finite.py --quick    # smoke run (1 repeat, no load halvings), about 1.5 minutes
+    python benchmarks/bench_finite.py            # about 2 minutes on 2 cores
+    python benchmarks/bench_finite.py --quick    # smoke run (1 repeat, no load halvings), about 1 minute
 """
 from __future__ import annotations
 
@@ -258,6 +261,42 @@ def following_load(prob, repeats):
     return rows
 
 
+def velocity_tolerance(prob, repeats):
+    """The flowing form's velocity solve to RATE_TOL against NEWTON_TOL (what it used before): the quasi-static
+    three-element points of :func:`step_cost`, 1 and 8 points, alternating runs; iterations (every velocity
+    solve) and the largest displacement difference at the output times."""
+    rate_tol = fs.RATE_TOL
+    E8 = np.geomspace(1.5e4, 3.2e4, 8)
+    t = [2.0, 4.0, 6.0]
+    rows = []
+    for P in (1, 8):
+        m = material_batch("three_element", E=E8 if P == 8 else [1.5e4], nu=0.3, C_ela=3e4, C_vis=3e5)
+        walls, its, u = {"rate_tol": [], "newton_tol": []}, {}, {}
+        for rep in range(repeats + 1):          # the first round warms up
+            for way in walls:
+                fs.RATE_TOL = rate_tol if way == "rate_tol" else fs.NEWTON_TOL
+                st = fs.NewtonStats()
+                _STATS[0] = st
+                try:
+                    w, r = timed(lambda: simulate(prob, m, t, form="quasi_static", kinematics="finite",
+                                                  subspace=False, on_unstable="flag"))
+                finally:
+                    fs.RATE_TOL = rate_tol
+                if rep:
+                    walls[way].append(w)
+                its[way], u[way] = st.iterations, r.u
+        med = {k: float(np.median(v)) for k, v in walls.items()}
+        d = float(np.nanmax(np.abs(u["rate_tol"] - u["newton_tol"])))
+        row = dict(points=P, rate_tol=rate_tol, newton_tol=fs.NEWTON_TOL, rate_tol_s=med["rate_tol"],
+                   newton_tol_s=med["newton_tol"], speedup=med["newton_tol"] / med["rate_tol"],
+                   iterations=its, max_abs_diff_mm=d * 1e3,
+                   max_u_mm=float(np.nanmax(np.abs(u["newton_tol"])) * 1e3))
+        rows.append(row)
+        print(f"velocity solve to {rate_tol:g} against {fs.NEWTON_TOL:g}, P = {P}: {med['rate_tol']:.3f} s against "
+              f"{med['newton_tol']:.3f} s; iterations {its}; displacements differ by {d * 1e3:.1e} mm", flush=True)
+    return rows
+
+
 def felupe_compare(prob, f, sols, repeats):
     import felupe as fe
 
@@ -310,6 +349,7 @@ def main(argv=None):
     prob, f = scene()
     steps = step_cost(prob, repeats)
     following = following_load(prob, repeats)
+    velocity = velocity_tolerance(prob, repeats)
     newton, sols = newton_table(prob, repeats, args.quick)
     for r in newton:      # the finite solution's distance from ours with 'newton' (the same equations)
         u = sols.get((r["law"], r["E"], r["method"]))
@@ -327,7 +367,7 @@ def main(argv=None):
                command="python benchmarks/bench_finite.py" + (" --quick" if args.quick else ""),
                mesh=dict(cells=[NX, NY], nodes=int(prob.mesh.n_nodes), dofs=int(prob.mesh.n_dofs)),
                repeats=repeats, newton_tol=fs.NEWTON_TOL, slow_contraction=fs.SLOW_CONTRACTION,
-               step_cost=steps, following=following, newton=newton, felupe=felupe, wall_s=time.perf_counter() - t0)
+               step_cost=steps, following=following, velocity_tolerance=velocity, newton=newton, felupe=felupe, wall_s=time.perf_counter() - t0)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {args.out} ({out['wall_s']:.0f} s)")
 

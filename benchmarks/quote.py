@@ -334,6 +334,14 @@ def render_bench_finite(d: dict) -> str:
                          f"{_g(r['central_s'])} | {r['speedup']:.1f}x | {r['ratio_to_small']:.0f}x | "
                          f"{r['iterations']['closed'][0]} / {r['iterations']['closed'][1]} | "
                          f"{r['max_abs_diff_mm']:.1e} mm |")
+    if d.get("velocity_tolerance"):
+        lines += ["", "| inertia-free three-element: points | velocity solve to | wall, s | to NEWTON_TOL, s | faster by | "
+                  "iterations (against) | displacements differ by | largest displacement |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in d["velocity_tolerance"]:
+            lines.append(f"| {r['points']} | {r['rate_tol']:g} of \|v\| | {_g(r['rate_tol_s'])} | {_g(r['newton_tol_s'])} | "
+                         f"{r['speedup']:.2f}x | {r['iterations']['rate_tol']} ({r['iterations']['newton_tol']}) | "
+                         f"{r['max_abs_diff_mm']:.1e} mm | {r['max_u_mm']:.2f} mm |")
     tail = ""
     if d.get("felupe"):
         parts = [f"E = {r['E']:,.0f} Pa: {_g(r['felupe_s'])} s ({r['felupe_iterations']} iterations), "
