@@ -6,8 +6,8 @@ and run in the same code with their numbers taken as SI values.
 
 ``kernels`` never imports ``sweep``.
 """
-from .constraints import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FollowingPressure, Load,
-                          PiecewiseLinear, disc_pressure_load, edge_pressure_load, fixed_floor, point_load,
+from .constraints import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FollowingDisc, FollowingPressure,
+                          Load, PiecewiseLinear, disc_pressure_load, edge_pressure_load, fixed_floor, point_load,
                           pushed_nodes, rigid_body_modes, rigid_punch, sliding_floor)
 from .elements import (ConnectionOperator, assemble, connection_matrices, element_dofs,
                        lame_parameters, lumped_mass)

@@ -8,7 +8,7 @@ times (push, hold, release). Loads are the same idea for forces: f(t) = f0 phi(t
 """
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import scipy.sparse as sp
@@ -102,18 +102,121 @@ class FollowingPressure:
     pressure: np.ndarray
     side: str = "top"
 
+    # the interface finite strain reads a following load by (kernels.finite_solve.Forces), shared with
+    # FollowingDisc: the surface it acts on, its points, and its forces and their derivative at a state
+    def surface_key(self):
+        return ("edge", self.side)
+
+    def surface(self, mesh):
+        """The edge's nodes in their order along it (n_edge,)."""
+        return mesh.boundary_nodes(self.side)
+
+    def columns(self, columns, n):
+        """The load of the points ``columns`` of its n (its arrays, or scalars, broadcast to n first)."""
+        pick = lambda a: np.broadcast_to(np.asarray(a, dtype=np.float64), (n,))[columns]
+        return FollowingPressure(self.thickness, pick(self.x_lo), pick(self.x_hi), pick(self.pressure), self.side)
+
+    def take(self, idx):
+        return FollowingPressure(self.thickness, self.x_lo[idx], self.x_hi[idx], self.pressure[idx], self.side)
+
+    def scaled(self, s):
+        """The load with its pressures times s (P,) (the continuation's blend)."""
+        return replace(self, pressure=self.pressure * s)
+
+    def on(self, X, U, nodes, n_dofs):
+        """Nodal forces (n_dofs, P) at displacements U (n_dofs, P) of the reference nodes X (n_nodes, 2)."""
+        xs = X[nodes, 0][:, None] + U[2 * nodes]
+        return edge_pressure_on(xs, nodes, n_dofs, self.thickness, self.x_lo, self.x_hi, self.pressure, self.side)
+
+    def stiffness(self, X, U, nodes, q):
+        """(rows, cols, vals) of d f / d u of point q at its displacements U (n_dofs,)."""
+        xs = X[nodes, 0] + U[2 * nodes]
+        return edge_pressure_stiffness(xs, nodes, self.thickness, float(self.x_lo[q]), float(self.x_hi[q]),
+                                       float(self.pressure[q]), self.side)
+
+
+@dataclass(frozen=True)
+class FollowingDisc:
+    """A weight's pressure on a disc fixed *in space* over a 3D mesh's top face: centres (x, z) (n_points, 2)
+    (m), radius R (m), pressure (n_points,) (Pa). Where the top has moved, the facets now under the disc
+    carry it (by the quadrature of :func:`disc_pressure_load` on their deformed (x, z) projections). Its
+    direction stays vertical and its total p pi R^2 (N) fixed; only the finite-strain path reads it."""
+
+    centres: np.ndarray
+    radius: float
+    pressure: np.ndarray
+    levels: int = 16
+
+    def surface_key(self):
+        return ("faces", "top")
+
+    def surface(self, mesh):
+        """The top face's triangles (n_faces, 3)."""
+        return mesh.side_faces("top")
+
+    def columns(self, columns, n):
+        C = np.broadcast_to(np.atleast_2d(np.asarray(self.centres, dtype=np.float64)), (n, 2))[columns]
+        p = np.broadcast_to(np.asarray(self.pressure, dtype=np.float64), (n,))[columns]
+        return FollowingDisc(C, self.radius, p, self.levels)
+
+    def take(self, idx):
+        return FollowingDisc(self.centres[idx], self.radius, self.pressure[idx], self.levels)
+
+    def scaled(self, s):
+        return replace(self, pressure=self.pressure * s)
+
+    def on(self, X, U, faces, n_dofs):
+        """Nodal forces (n_dofs, P) at displacements U (n_dofs, P) of the reference nodes X (n_nodes, 3); NaN
+        for a point whose disc covers no facet (it has left the top: no force to place)."""
+        P = U.shape[1]
+        f = np.zeros((n_dofs, P))
+        for k in range(P):
+            xz = _deformed_xz(X, U[:, k], faces)
+            share, _ = _disc_face_shares(xz, self.centres[k], self.radius, self.levels, False)
+            np.add.at(f[:, k], (3 * faces + 1).ravel(), share.ravel())
+            cov = f[:, k].sum()           # as disc_pressure_load scales it: the same forces on the undeformed top
+            f[:, k] *= -self.pressure[k] * np.pi * self.radius ** 2 / cov if cov > 0.0 else np.nan
+        return f
+
+    def stiffness(self, X, U, faces, q):
+        """(rows, cols, vals) of d f / d u of point q at its displacements U (n_dofs,): the y forces' derivatives
+        with respect to the x and z positions of the top's nodes, in closed form (the quadrature's shares
+        through the sub-triangle centroids, the facets' areas and the rim ramp; then the scaling to the
+        weight, f = -W s / cov, cov = sum s: d f = -W (d s / cov - s d cov / cov^2))."""
+        xz = _deformed_xz(X, U, faces)
+        share, dshare = _disc_face_shares(xz, self.centres[q], self.radius, self.levels, True)
+        n = X.size
+        s_nodes = np.zeros(n)
+        np.add.at(s_nodes, (3 * faces + 1).ravel(), share.ravel())
+        cov = s_nodes.sum()
+        if not cov > 0.0:
+            return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0)
+        W = float(self.pressure[q]) * np.pi * self.radius ** 2
+        # the facets' own blocks: row (face node a, y), column (face node b, x or z)
+        ra = np.broadcast_to((3 * faces + 1)[:, :, None, None], dshare.shape)
+        cb = np.broadcast_to((3 * faces[:, None, :, None] + np.array([0, 2])[None, None, None, :]), dshare.shape)
+        # the scaling's rank-one coupling: the node shares s_i times the covered area's gradient
+        dcov = np.zeros(n)
+        np.add.at(dcov, (3 * faces[:, :, None] + np.array([0, 2])[None, None, :]).ravel(), dshare.sum(axis=1).ravel())
+        i, j = np.flatnonzero(s_nodes), np.flatnonzero(dcov)
+        rows = np.concatenate([ra.ravel(), np.repeat(i, j.size)])
+        cols = np.concatenate([cb.ravel(), np.tile(j, i.size)])
+        vals = np.concatenate([(-W / cov * dshare).ravel(), (W / cov ** 2 * np.outer(s_nodes[i], dcov[j])).ravel()])
+        return rows, cols, vals
+
 
 @dataclass(frozen=True)
 class Load:
     """External nodal forces ``f0 phi(t)``; f0 (n_dofs,) or (n_dofs, n_points) (N).
 
-    ``follow``: the pressure f0 was made from, for finite strain to place it on the deformed edge
-    (:class:`FollowingPressure`); None: a dead load (the nodal forces stay on the same nodes)."""
+    ``follow``: the pressure f0 was made from, for finite strain to place it on the deformed surface
+    (:class:`FollowingPressure` on a 2D edge, :class:`FollowingDisc` on a 3D top); None: a dead load (the
+    nodal forces stay on the same nodes)."""
 
     name: str
     f0: np.ndarray
     profile: PiecewiseLinear = field(default_factory=PiecewiseLinear.constant)
-    follow: "FollowingPressure | None" = None
+    follow: "FollowingPressure | FollowingDisc | None" = None
 
     def columns(self, columns) -> "Load":
         """The load with one f0 column per point: column ``columns[q]`` of its distinct ones (its following
@@ -122,8 +225,7 @@ class Load:
             return self
         fp = self.follow
         if fp is not None:
-            pick = lambda a: np.broadcast_to(np.asarray(a, dtype=np.float64), (self.f0.shape[1],))[columns]
-            fp = FollowingPressure(fp.thickness, pick(fp.x_lo), pick(fp.x_hi), pick(fp.pressure), fp.side)
+            fp = fp.columns(columns, self.f0.shape[1])
         return Load(self.name, np.ascontiguousarray(self.f0[:, columns]), self.profile, fp)
 
 
@@ -520,6 +622,90 @@ def disc_coverage(mesh, centres, radius: float, levels: int = 16) -> np.ndarray:
     return _disc_shares(mesh, centres, radius, levels)[1] / (np.pi * radius**2)
 
 
+def _deformed_xz(X, u, faces):
+    """(n_faces, 3, 2) the (x, z) positions of the facets' corners at displacements u (n_dofs,)."""
+    x = X + u.reshape(X.shape)
+    return x[faces][:, :, [0, 2]]
+
+
+_BARY = {}
+
+
+def _sub_centroids(levels):
+    """Barycentric coordinates (levels^2, 3) of the centroids of a triangle's levels^2 sub-triangles."""
+    L = int(levels)
+    if L not in _BARY:
+        bary = []
+        for i in range(L):
+            for j in range(L - i):
+                bary.append(((i + 1 / 3) / L, (j + 1 / 3) / L))                 # upward sub-triangles
+                if i + j < L - 1:
+                    bary.append(((i + 2 / 3) / L, (j + 2 / 3) / L))             # downward ones
+        bary = np.array(bary)
+        _BARY[L] = np.column_stack([1 - bary.sum(axis=1), bary])
+    return _BARY[L]
+
+
+def _disc_face_shares(xz, centre, radius, levels, grad):
+    """The disc's unscaled shares (n_faces, 3) of the facets' corners, by the sub-triangle quadrature of
+    :func:`disc_pressure_load` on the facets' (x, z) corners ``xz`` (n_faces, 3, 2); with ``grad``, also their
+    derivatives (n_faces, 3, 3, 2): share a of a facet by corner b's x (0) or z (1) position."""
+    bary = _sub_centroids(levels)
+    L = int(levels)
+    nq = bary.shape[0]
+    e1, e2 = xz[:, 1] - xz[:, 0], xz[:, 2] - xz[:, 0]
+    cross = e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0]
+    area = 0.5 * np.abs(cross)
+    share = np.zeros(xz.shape[:2])
+    dshare = np.zeros(xz.shape[:2] + (3, 2)) if grad else None
+    # only the facets that can reach the disc: a corner within R + the facet's size + the rim ramp
+    ramp_all = np.sqrt(2.0 * area) / L
+    reach = np.sqrt(((xz - xz.mean(axis=1, keepdims=True)) ** 2).sum(axis=2)).max(axis=1)
+    dc = np.sqrt(((xz.mean(axis=1) - centre) ** 2).sum(axis=1))
+    on = np.flatnonzero(dc <= radius + reach + ramp_all)
+    if on.size == 0:
+        return share, dshare
+    xz_, A, cr = xz[on], area[on], cross[on]
+    q = np.einsum("qa,fad->fqd", bary, xz_)                                 # (n_f, n_q, 2)
+    d = q - centre
+    r = np.sqrt((d ** 2).sum(axis=2))                                       # (n_f, n_q)
+    ramp = ramp_all[on][:, None]
+    raw = 0.5 + (radius - r) / ramp
+    inside = np.clip(raw, 0.0, 1.0)
+    w = (A / nq)[:, None]
+    share[on] = np.einsum("fq,qa->fa", inside * w, bary)
+    if grad:
+        e1, e2 = e1[on], e2[on]
+        sg = np.sign(cr)[:, None]
+        dA = np.empty((on.size, 3, 2))                    # d area / d (corner b, x or z)
+        dA[:, 1] = 0.5 * sg * np.column_stack([e2[:, 1], -e2[:, 0]])
+        dA[:, 2] = 0.5 * sg * np.column_stack([-e1[:, 1], e1[:, 0]])
+        dA[:, 0] = -(dA[:, 1] + dA[:, 2])
+        band = ((raw > 0.0) & (raw < 1.0)).astype(np.float64)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dr = np.where(r[..., None] > 0.0, d / r[..., None], 0.0)        # d r / d q (n_f, n_q, 2)
+        dramp = (ramp[:, :, None] / (2.0 * A[:, None, None])) * dA        # (n_f, 3, 2)
+        # d inside / d (b, c) = band (-(1/ramp) dr_c bary_b - (R - r)/ramp^2 dramp_bc)
+        g1 = (band / ramp)[..., None] * dr                                  # (n_f, n_q, 2)
+        g2 = band * (radius - r) / ramp ** 2                                # (n_f, n_q)
+        wq = w[:, :, None]
+        # sum_q bary_qa [d inside_q w + inside_q d w]
+        t1 = -np.einsum("qa,qb,fqc->fabc", bary, bary, g1 * wq)
+        t2 = -np.einsum("qa,fq,fbc->fabc", bary, g2 * w, dramp)
+        t3 = np.einsum("qa,fq,fbc->fabc", bary, inside, dA / nq)
+        dshare[on] = t1 + t2 + t3
+    return share, dshare
+
+
+def disc_pressure_on(X, U, faces, n_dofs, centres, radius, pressure, levels=16):
+    """:func:`disc_pressure_load` on the top's facets ``faces`` where they are at displacements U (n_dofs, P)
+    of the reference nodes X (n_nodes, 3): (n_dofs, P) (N), each column's total -p pi R^2 in y."""
+    P = U.shape[1]
+    C = np.broadcast_to(np.atleast_2d(np.asarray(centres, dtype=np.float64)), (P, 2))
+    p = np.broadcast_to(np.asarray(pressure, dtype=np.float64), (P,))
+    return FollowingDisc(C, radius, p, levels).on(X, U, faces, n_dofs)
+
+
 def _disc_shares(mesh, centres, radius, levels):
     """(unscaled nodal shares (n_dofs, n_points), covered area (n_points,) m^2) of discs on the top
     face: the quadrature of :func:`disc_pressure_load` before it scales to the weight."""
@@ -530,28 +716,11 @@ def _disc_shares(mesh, centres, radius, levels):
     C = np.atleast_2d(np.asarray(centres, dtype=np.float64))
     faces = mesh.side_faces("top")       # the top side as boundary_nodes('top') finds it
     xz = mesh.nodes[faces][:, :, [0, 2]]                                   # (n_f, 3, 2)
-    e1, e2 = xz[:, 1] - xz[:, 0], xz[:, 2] - xz[:, 0]
-    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
-    # centroids of the levels^2 sub-triangles, as barycentric coordinates (n_q, 3)
-    L = int(levels)
-    bary = []
-    for i in range(L):
-        for j in range(L - i):
-            bary.append(((i + 1 / 3) / L, (j + 1 / 3) / L))                 # upward sub-triangles
-            if i + j < L - 1:
-                bary.append(((i + 2 / 3) / L, (j + 2 / 3) / L))             # downward ones
-    bary = np.array(bary)
-    bary = np.column_stack([1 - bary.sum(axis=1), bary])                   # (L^2, 3)
-    q = np.einsum("qa,fad->fqd", bary, xz)                                 # (n_f, n_q, 2)
-    w = area[:, None] / bary.shape[0]                                      # (n_f, 1)
     f = np.zeros((mesh.n_dofs, C.shape[0]))
     rows = 3 * faces + 1                                                   # (n_f, 3) y DOFs
-    ramp = np.sqrt(2.0 * area)[:, None] / L                                # (n_f, 1) sub-triangle size
     covered = np.zeros(C.shape[0])
     for k in range(C.shape[0]):
-        r = np.sqrt(((q - C[k]) ** 2).sum(axis=2))                          # (n_f, n_q)
-        inside = np.clip(0.5 + (radius - r) / ramp, 0.0, 1.0)
-        share = np.einsum("fq,qa->fa", inside * w, bary)                   # (n_f, 3)
+        share, _ = _disc_face_shares(xz, C[k], radius, levels, False)
         np.add.at(f[:, k], rows.ravel(), share.ravel())
         covered[k] = f[:, k].sum()
     return f, covered

@@ -19,8 +19,9 @@
   :data:`SLOW_CONTRACTION` per iteration (measured in ``benchmarks/bench_finite.py``).
 
 Loads keep their reference nodal forces (dead loads) unless a load carries a ``follow`` rule
-(:func:`weight_on_deformed_contact`): a weight's total stays m g, vertical, spread over the nodes that
-are under its footprint in the deformed configuration.
+(:class:`~kernels.constraints.FollowingPressure` on a 2D edge, :class:`~kernels.constraints.FollowingDisc` on
+a 3D top): a weight's total stays m g, vertical, spread over the nodes that are under its footprint, fixed
+in space, in the deformed configuration.
 """
 from __future__ import annotations
 
@@ -31,7 +32,6 @@ import numpy as np
 from .finite import (HYPERELASTIC, LAW_PARTS, FiniteOperator, Fields, LawRows, cell_strains, internal_force,
                      min_jacobian, n_voigt, tangent)
 from .integrators import DYN_ELASTIC, DYN_VISCO, QS_ELASTIC, QS_FLOW, QS_MAXWELL
-from .constraints import FollowingPressure, edge_pressure_on, edge_pressure_stiffness
 from .kkt import StaticKKT
 
 NEWTON_METHODS = ("auto", "modified", "newton")
@@ -61,12 +61,14 @@ SUBSOLVE_ITERATIONS = 15
 
 
 class Forces:
-    """The external force of P points at one instant: dead nodal forces (n, P) plus following pressures, each
-    (:class:`~kernels.constraints.FollowingPressure` of the P points, amplitude) placed on the edge where it is
-    at the state it is asked at (``value``). Without following pressures, the dead part alone."""
+    """The external force of P points at one instant: dead nodal forces (n, P) plus following loads, each
+    (:class:`~kernels.constraints.FollowingPressure` on a 2D edge or :class:`~kernels.constraints.FollowingDisc`
+    on a 3D top, of the P points; amplitude) placed on the surface where it is at the state it is asked at
+    (``value``). ``surfaces``: each following load's surface (its ``surface_key()``: nodes or facets); X the
+    reference nodes. Without following loads, the dead part alone."""
 
-    def __init__(self, dead, follow=(), edges=None, X=None):
-        self.dead, self.follow, self.edges, self.X = dead, list(follow), edges, X
+    def __init__(self, dead, follow=(), surfaces=None, X=None):
+        self.dead, self.follow, self.surfaces, self.X = dead, list(follow), surfaces, X
 
     def value(self, U, idx=None):
         """f (n, len(idx)) at displacements U (n, len(idx)) of the points ``idx`` (default all)."""
@@ -75,16 +77,14 @@ class Forces:
         for fp, amp in self.follow:
             if amp == 0.0:
                 continue
-            nodes = self.edges[fp.side]
-            xs = self.X[nodes, 0][:, None] + U[2 * nodes]
-            f += amp * edge_pressure_on(xs, nodes, f.shape[0], fp.thickness, fp.x_lo[idx], fp.x_hi[idx],
-                                        fp.pressure[idx], fp.side)
+            f += amp * fp.take(idx).on(self.X, U, self.surfaces[fp.surface_key()], f.shape[0])
         return f
 
     def stiffness(self, U, q):
-        """d f / d u (n, n) sparse of point q at its displacements U (n, 1): a following pressure's nodal forces
-        move with the x positions of its edge's nodes (:func:`~kernels.constraints.edge_pressure_stiffness`,
-        in closed form). Subtracted from the tangent, it keeps Newton quadratic."""
+        """d f / d u (n, n) sparse of point q at its displacements U (n, 1): a following load's nodal forces
+        move with the in-plane positions of its surface's nodes (``stiffness`` of each load, in closed form:
+        :func:`~kernels.constraints.edge_pressure_stiffness`, :meth:`~kernels.constraints.FollowingDisc.stiffness`).
+        Subtracted from the tangent, it keeps Newton quadratic."""
         import scipy.sparse as sp
 
         n = self.dead.shape[0]
@@ -92,10 +92,7 @@ class Forces:
         for fp, amp in self.follow:
             if amp == 0.0:
                 continue
-            nodes = self.edges[fp.side]
-            xs = self.X[nodes, 0] + U[2 * nodes, 0]
-            r, c, v = edge_pressure_stiffness(xs, nodes, fp.thickness, float(fp.x_lo[q]), float(fp.x_hi[q]),
-                                              float(fp.pressure[q]), fp.side)
+            r, c, v = fp.stiffness(self.X, U[:, 0], self.surfaces[fp.surface_key()], q)
             rows.append(r)
             cols.append(c)
             vals.append(amp * v)
@@ -105,19 +102,15 @@ class Forces:
 
     def take(self, idx):
         idx = np.asarray(idx)
-        pick = lambda fp: FollowingPressure(fp.thickness, fp.x_lo[idx], fp.x_hi[idx], fp.pressure[idx], fp.side)
-        return Forces(self.dead[:, idx], [(pick(fp), a) for fp, a in self.follow], self.edges, self.X)
+        return Forces(self.dead[:, idx], [(fp.take(idx), a) for fp, a in self.follow], self.surfaces, self.X)
 
     def blend(self, other, s):
         """(1 - s) self + s other, point by point (s (P,)): the continuation's intermediate loads (the
-        following pressures' amplitudes blended; the two must have the same ones)."""
+        following loads' amplitudes blended; the two must have the same ones)."""
         s = np.asarray(s, dtype=np.float64)
         dead = self.dead + s[None] * (other.dead - self.dead)
-        follow = []
-        for (fp, a), (_, b) in zip(self.follow, other.follow):
-            follow.append((FollowingPressure(fp.thickness, fp.x_lo, fp.x_hi, fp.pressure * (a + s * (b - a)), fp.side),
-                           1.0))
-        return Forces(dead, follow, self.edges, self.X)
+        follow = [(fp.scaled(a + s * (b - a)), 1.0) for (fp, a), (_, b) in zip(self.follow, other.follow)]
+        return Forces(dead, follow, self.surfaces, self.X)
 
 
 def forces_of(f):
@@ -454,15 +447,13 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
         return A_of[phase]
 
     X = problem.mesh.nodes
-    following = [ld for ld in problem.loads if ld.follow is not None and problem.mesh.dim == 2]
-    edges = {ld.follow.side: problem.mesh.boundary_nodes(ld.follow.side) for ld in following}
+    following = [ld for ld in problem.loads if ld.follow is not None]
+    edges = {ld.follow.surface_key(): ld.follow.surface(problem.mesh) for ld in following}
     n_data = problem.n_points_of_data()
 
     def own(fp):
-        """The batch's points' chords and pressures (a load of one column serves every point)."""
-        pick = lambda a: np.broadcast_to(np.asarray(a, dtype=np.float64), (n_data or 1,))[
-            cols if n_data else np.zeros(P, dtype=np.int64)]
-        return FollowingPressure(fp.thickness, pick(fp.x_lo), pick(fp.x_hi), pick(fp.pressure), fp.side)
+        """The batch's points' chords (discs) and pressures (a load of one column serves every point)."""
+        return fp.columns(cols if n_data else np.zeros(P, dtype=np.int64), n_data or 1)
 
     mine = [(ld, own(ld.follow)) for ld in following]
 

@@ -13,8 +13,8 @@ import scipy.sparse as sp
 from scipy.optimize import brentq
 
 from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
-                     box_mesh, edge_pressure_load, fixed_floor, lame_parameters, lumped_mass, material_batch,
-                     pushed_nodes, rectangle_mesh, simulate)
+                     box_mesh, disc_pressure_load, edge_pressure_load, fixed_floor, lame_parameters, lumped_mass,
+                     material_batch, pushed_nodes, rectangle_mesh, simulate)
 from kernels.elements import ConnectionOperator
 from kernels.finite import LAW_NEO_HOOKE, LAW_PARTS, Fields, FiniteOperator, LawRows, internal_force, n_voigt
 
@@ -735,7 +735,7 @@ def test_following_pressure_stiffness_is_the_derivative_of_its_forces(chord):
 
     mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
     rng = np.random.default_rng(3)
-    edges = {"top": mesh.boundary_nodes("top")}
+    edges = {("edge", "top"): mesh.boundary_nodes("top")}
     fp = FollowingPressure(0.075, np.array([chord[0]]), np.array([chord[1]]), np.array([2e3]))
     F = Forces(np.zeros((mesh.n_dofs, 1)), [(fp, 0.8)], edges, mesh.nodes)
     u = 1e-3 * rng.standard_normal((mesh.n_dofs, 1))
@@ -745,6 +745,88 @@ def test_following_pressure_stiffness_is_the_derivative_of_its_forces(chord):
     fd = (F.value(u + h * du) - F.value(u - h * du)) / (2 * h)
     np.testing.assert_allclose(K @ du, fd, rtol=1e-6, atol=1e-9 * np.abs(fd).max())
     assert np.abs(fd).max() > 0                       # the forces do move with the edge
+
+
+def disc_box():
+    return box_mesh(0.04, 0.03, 0.04, 5, 3, 5, "mirrored")
+
+
+def test_following_disc_on_the_undeformed_top_is_the_disc_load_and_moves_with_space():
+    """Truth: disc_pressure_load (the dead 3D weight). On the undeformed top the following disc gives its
+    forces exactly; after a rigid (x, z) translation d of the body it gives the dead load of the disc moved
+    by -d (the disc stays where it is in space, the top slides under it); on a general deformed top its
+    forces stay vertical with the weight's total p pi R^2, and a vertical motion alone changes nothing."""
+    from kernels import FollowingDisc
+
+    mesh = disc_box()
+    X, n, faces = mesh.nodes, mesh.n_dofs, mesh.side_faces("top")
+    C, R, p = np.array([[0.018, 0.021], [0.023, 0.017]]), 0.011, np.array([900.0, 1200.0])
+    fd = FollowingDisc(C, R, p)
+    np.testing.assert_array_equal(fd.on(X, np.zeros((n, 2)), faces, n), disc_pressure_load(mesh, C, R, p))
+    d = np.array([0.0013, 0.0, -0.0007])
+    moved = np.tile(d, mesh.n_nodes)[:, None].repeat(2, axis=1)
+    ref = disc_pressure_load(mesh, C - d[[0, 2]], R, p)
+    np.testing.assert_allclose(fd.on(X, moved, faces, n), ref, atol=1e-13 * np.abs(ref).max())
+    rng = np.random.default_rng(4)
+    u = ((X - X.min(axis=0)) @ (0.1 * rng.standard_normal((3, 3))).T).ravel() + 2e-4 * rng.standard_normal(n)
+    F = fd.on(X, np.repeat(u[:, None], 2, axis=1), faces, n)
+    assert np.abs(F[0::3]).max() == 0.0 and np.abs(F[2::3]).max() == 0.0
+    np.testing.assert_allclose(F[1::3].sum(axis=0), -p * np.pi * R ** 2, rtol=1e-13)
+    assert np.abs(F - disc_pressure_load(mesh, C, R, p)).max() > 1e-2 * np.abs(F).max()    # it did move
+    up = u.copy()
+    up[1::3] += 1e-3 * rng.standard_normal(mesh.n_nodes)
+    np.testing.assert_array_equal(fd.on(X, np.repeat(up[:, None], 2, axis=1), faces, n), F)
+
+
+@pytest.mark.parametrize("centre", [(0.018, 0.021), (0.0335, 0.006)])
+def test_following_disc_stiffness_is_the_derivative_of_its_forces(centre):
+    """Truth: central differences of the following disc's nodal forces along a random displacement direction
+    (all DOFs at once): d f = K du, K in closed form (the quadrature's rim ramp, the facets' areas and the
+    scaling to the weight). A disc well inside the top, and one near a corner (its rim across the edge
+    facets)."""
+    from kernels import FollowingDisc
+    from kernels.finite_solve import Forces
+
+    mesh = disc_box()
+    rng = np.random.default_rng(6)
+    fd = FollowingDisc(np.array([centre]), 0.006, np.array([1500.0]))
+    F = Forces(np.zeros((mesh.n_dofs, 1)), [(fd, 0.7)], {("faces", "top"): mesh.side_faces("top")}, mesh.nodes)
+    X = mesh.nodes
+    u = (((X - X.min(axis=0)) @ (0.05 * rng.standard_normal((3, 3))).T).ravel()
+         + 1e-4 * rng.standard_normal(mesh.n_dofs))[:, None]
+    du = rng.standard_normal((mesh.n_dofs, 1))
+    K = F.stiffness(u, 0)
+    h = 1e-8
+    fdiff = (F.value(u + h * du) - F.value(u - h * du)) / (2 * h)
+    assert np.abs(fdiff).max() > 0                    # the forces do move with the top
+    np.testing.assert_allclose(K @ du, fdiff, rtol=1e-5, atol=1e-7 * np.abs(fdiff).max())
+
+
+def test_a_3d_weight_that_follows_the_top_is_in_equilibrium_where_it_lies():
+    """Truth: a fixed point, as in 2D. An off-centre disc weight on a block with a fixed floor, finite strain
+    (neo-Hookean): the top moves sideways under it, so the following disc sits on other facets than the dead
+    one (the two solutions differ); the dead load of the disc placed on the converged deformed top gives
+    the same solution again (to Newton's tolerance). Small strain reads the dead forces alone."""
+    from kernels import FollowingDisc
+
+    mesh = box_mesh(0.04, 0.03, 0.04, 6, 4, 6, "mirrored")
+    sched = ConstraintSchedule(((0.0, ConstraintSet((fixed_floor(mesh),))),))
+    C, R, p = np.array([[0.012, 0.02]]), 0.009, 2500.0
+    f0 = disc_pressure_load(mesh, C, R, p)
+    m = material_batch("elastic", E=[1.2e4], nu=0.4)
+    follow = FEProblem(mesh, None, 1000.0, sched, [Load("w", f0, PiecewiseLinear.constant(),
+                                                        FollowingDisc(C, R, np.array([p])))])
+    dead = FEProblem(mesh, None, 1000.0, sched, [Load("w", f0, PiecewiseLinear.constant())])
+    rf = simulate(follow, m, [1.0], kinematics="finite", hyperelastic="neo_hookean")
+    rd = simulate(dead, m, [1.0], kinematics="finite", hyperelastic="neo_hookean")
+    assert rf.status[0] == "ok" and rd.status[0] == "ok"
+    u = rf.u[0, :, 0]
+    assert np.abs(u - rd.u[0, :, 0]).max() > 1e-3 * np.abs(u).max()      # following matters here
+    placed = FollowingDisc(C, R, np.array([p])).on(mesh.nodes, u[:, None], mesh.side_faces("top"), mesh.n_dofs)
+    again = simulate(FEProblem(mesh, None, 1000.0, sched, [Load("w", placed, PiecewiseLinear.constant())]), m,
+                     [1.0], kinematics="finite", hyperelastic="neo_hookean")
+    np.testing.assert_allclose(again.u[0, :, 0], u, atol=1e-8 * np.abs(u).max())
+    np.testing.assert_array_equal(simulate(follow, m, [1.0]).u, simulate(dead, m, [1.0]).u)
 
 
 @pytest.mark.parametrize("continued", [False, True])

@@ -123,6 +123,42 @@ def test_the_3d_lever_in_finite_strain_through_the_engine(tmp_path):
     assert np.all(diff < 1.5 * strain * push), (diff, push)
 
 
+def test_the_3d_weight_follows_the_top_through_the_engine(tmp_path):
+    """Table I's 3D scene (ultrasonic_3d: the 500 g disc on the top face), off-centre, finite strain through
+    the engine. Truth: the stored markers are a direct kernel solve of the scene's problem, whose weight is
+    the disc fixed in space (kernels.FollowingDisc), and not the solve with that disc as a dead load, which
+    differs by more than the solver tolerance: the engine hands the 3D weight's following rule on."""
+    import dataclasses
+
+    from kernels import FEProblem, FollowingDisc, material_batch, simulate
+    from sweep.engine.choices import _problem
+    from sweep.engine.evaluate import STATUS_NAMES, compared_mask
+
+    raw = {"scene": "ultrasonic_3d", "model": "elastic", "kinematics": "finite", "trials": [1], "refine": False,
+           "grid": {"E": [1.2e4], "nu": 0.4, "offset_mm": 15.0, "marker_height_mm": 10.0},
+           "hypotheses": {"floor": "fixed", "load_model": "pressure", "nx": 6, "ny": 2, "nz": 6},
+           "grid_mesh": "budget"}
+    spec = validate_spec(raw)
+    api.run(spec, tmp_path / "w3d.h5", jobs=1)
+    ds = api.open_result(tmp_path / "w3d.h5")
+    assert ds.attrs["kinematics"] == "finite"
+    assert STATUS_NAMES[int(ds["status"].values[0])] == "ok", ds["reason"].values
+    scene = spec.scene
+    hyp = scene.check(dict(spec["hypotheses"], marker_height_mm=10.0))
+    prob = _problem(scene, hyp, 15.0)
+    assert isinstance(prob.loads[0].follow, FollowingDisc)
+    obs, _ = scene.observation(hyp, prob.mesh, compared_mask(spec))
+    m = material_batch("elastic", E=[1.2e4], nu=0.4)
+    run = lambda p: simulate(p, m, scene.t_out(hyp), observe=obs, kinematics="finite",
+                             hyperelastic="neo_hookean").u[:, :, 0]
+    dead = FEProblem(prob.mesh, prob.thickness, prob.density, prob.schedule,
+                     [dataclasses.replace(ld, follow=None) for ld in prob.loads])
+    stored = ds["displacement_mm"].values[0]                               # (state, marker, axis)
+    direct, dead_u = (u.reshape(u.shape[0], -1, 2) * 1e3 for u in (run(prob), run(dead)))
+    np.testing.assert_allclose(stored, direct[-stored.shape[0]:, : stored.shape[1]], atol=1e-9)
+    assert np.abs(stored - dead_u[-stored.shape[0]:, : stored.shape[1]]).max() > 1e-4
+
+
 def test_the_finite_strain_step_is_measured_in_finite_strain():
     """The indent-and-hold scene under displacement control: small strain is exact in time (its markers
     follow the elastic solution), finite strain is not. The plan's step for a finite-strain three-element

@@ -27,7 +27,7 @@ import numpy as np
 
 from kernels import (ConstraintGroup, ConstraintSchedule, ConstraintSet, FEProblem, Load, PiecewiseLinear,
                      TriMesh, barycentric, box_mesh, check_mesh, check_tet_mesh, disc_pressure_load, edge_pressure_load, fixed_floor,
-                     FollowingPressure, interpolation_matrix, point_load, pushed_nodes, rectangle_mesh, rigid_punch,
+                     FollowingDisc, FollowingPressure, interpolation_matrix, point_load, pushed_nodes, rectangle_mesh, rigid_punch,
                      sliding_floor, tet_interpolation_matrix)
 from kernels.constraints import _select
 from kernels.mesh import SIDE_ANGLE_DEG, SIDE_BAND
@@ -545,11 +545,13 @@ class SceneModel:
                 x_c = self._load_x(ld, hyp, offs) * np.ones(offs.size)
                 self._check_on_object(ld, x_c, R, self._load_z(ld, hyp))
                 if mesh.dim == 3:
-                    # the whole weight on its disc: F / (pi R^2) over the disc
+                    # the whole weight on its disc: F / (pi R^2) over the disc; finite strain keeps the disc
+                    # where it is in space, on the deformed top
                     F = value(ld["mass_g"], hyp) * 1e-3 * G
                     C = np.column_stack([x_c, np.full(offs.size, self._load_z(ld, hyp))])
                     out.append(Load(ld["name"], disc_pressure_load(mesh, C, R, F / (math.pi * R**2)),
-                                    self._profile(ld, hyp)))
+                                    self._profile(ld, hyp),
+                                    FollowingDisc(C, R, np.full(offs.size, F / (math.pi * R**2)))))
                     continue
                 # finite strain keeps the weight's pressure on the chord under it in space (the deformed
                 # contact); small strain reads f0 alone
