@@ -19,17 +19,20 @@ The main job's Table I scene at its default 96 x 40 mesh (75 x 30 mm block, h = 
    the halvings alone cost minutes),
    wall time, the largest |u| and the largest principal Green-Lagrange strain of the solution (and
    of the small-strain solution, which exists for every E). ``--quick`` allows no load halving.
-3. **The velocity solve's tolerance** (the inertia-free three-element form, 1 and 8 points):
+3. **The 3D weight on the deformed top** (:class:`kernels.FollowingDisc`): one neo-Hookean equilibrium of
+   the block in 3D (12 x 4 x 12 cells, the 500 g disc 15 mm off centre) with the disc following, against
+   the same disc as a dead load and the small-strain solve, at E = 4e3 and 1.5e4 Pa.
+4. **The velocity solve's tolerance** (the inertia-free three-element form, 1 and 8 points):
    :data:`kernels.finite_solve.RATE_TOL` against NEWTON_TOL, which it used before: wall time, iterations and
    the largest displacement difference at the output times.
-4. **The weight on the deformed contact** (the load of the Table I studies in finite strain: a following
+5. **The weight on the deformed contact** (the load of the Table I studies in finite strain: a following
    pressure): one neo-Hookean equilibrium at E = 4e3 and 1.5e4 Pa, on the 96 x 40 mesh and the
    kinematics study's 48 x 20, with the pressure's load stiffness
    in closed form (``kernels.constraints.edge_pressure_stiffness``) against the central differences
    it replaced (one pair of force evaluations per edge node, kept here as the baseline), and the
    small-strain static solve, all in the same run; iterations, LU factorizations and the two
    solutions' largest difference.
-5. **FElupe** (``felupe.newtonraphson``, its own assembly and SuperLU solve) on the same nodes,
+6. **FElupe** (``felupe.newtonraphson``, its own assembly and SuperLU solve) on the same nodes,
    cells, fixed floor and nodal loads (per unit thickness: our forces / h), plane strain,
    ``felupe.NeoHookeCompressible`` (the same W): its wall time and its largest displacement
    difference from our ``'newton'`` solution.
@@ -38,6 +41,7 @@ Run from the repository root::
 
     python benchmarks/bench_finite.py            # about 2 minutes on 2 cores
     python benchmarks/bench_finite.py --quick    # smoke run (1 repeat, no load halvings), about 1 minute
+    python benchmarks/bench_finite.py --only-disc  # the 3D following disc's section alone
 """
 from __future__ import annotations
 
@@ -198,9 +202,9 @@ def _central_difference_stiffness(self, U, q):
         if amp == 0.0:
             continue
         one = fs.Forces(np.zeros((n, 1)), [(FollowingPressure(fp.thickness, fp.x_lo[[q]], fp.x_hi[[q]],
-                                                              fp.pressure[[q]], fp.side), amp)], self.edges, self.X)
+                                                              fp.pressure[[q]], fp.side), amp)], self.surfaces, self.X)
         h = 1e-7 * max(float(np.ptp(self.X[:, 0])), 1e-12)
-        for j in self.edges[fp.side]:
+        for j in self.surfaces[fp.surface_key()]:
             Up, Um = U.copy(), U.copy()
             Up[2 * j] += h
             Um[2 * j] -= h
@@ -258,6 +262,50 @@ def following_load(prob, repeats):
         print(f"following weight, {nx} x {ny}, E = {E:.0f}: closed form {med['closed form']:.3f} s, central differences "
               f"{med['central differences']:.3f} s ({row['speedup']:.1f}x), small {med['small']:.4f} s; "
               f"iterations/LU {row['iterations']}; solutions differ by {row['max_abs_diff_mm']:.1e} mm", flush=True)
+    return rows
+
+
+def following_disc(repeats):
+    """The 3D weight on the deformed top (kernels.FollowingDisc, its stiffness in closed form): one neo-Hookean
+    equilibrium of Table I's block in 3D (75 x 30 x 75 mm, 12 x 4 x 12 cells, fixed floor, 500 g on a 40 mm
+    disc 15 mm off centre) with the disc following against the same disc as a dead load, and the small-strain
+    static solve, same run: wall time, iterations / LU and the two finite solutions' largest difference."""
+    from kernels import FollowingDisc, box_mesh, disc_pressure_load
+
+    mesh = box_mesh(0.075, 0.03, 0.075, 12, 4, 12, "mirrored")
+    sched = ConstraintSchedule(((0.0, ConstraintSet((fixed_floor(mesh),))),))
+    C, R = np.array([[0.0525, 0.0375]]), 0.02
+    p = 4.905 / (np.pi * R ** 2)
+    f = disc_pressure_load(mesh, C, R, p)
+    probs = {"small": FEProblem(mesh, None, 1000.0, sched, [Load("w", f, PiecewiseLinear.constant())]),
+             "following": FEProblem(mesh, None, 1000.0, sched, [Load("w", f, PiecewiseLinear.constant(),
+                                                                     FollowingDisc(C, R, np.array([p])))])}
+    probs["dead"] = probs["small"]
+    rows = []
+    for E in (4e3, 1.5e4):
+        m = material_batch("elastic", E=[E], nu=0.3)
+        walls = {k: [] for k in probs}
+        sol, its = {}, {}
+        for rep in range(repeats + 1):          # the first round warms up
+            for way, pr in probs.items():
+                st = fs.NewtonStats()
+                _STATS[0] = st
+                kin = "small" if way == "small" else "finite"
+                w, r = timed(lambda: simulate(pr, m, [1.0], form="quasi_static", kinematics=kin,
+                                              hyperelastic="neo_hookean", subspace=False, on_unstable="flag"))
+                if rep:
+                    walls[way].append(w)
+                sol[way], its[way] = r.u[0, :, 0], (st.iterations, st.factorizations, str(r.status[0]))
+        med = {k: float(np.median(v)) for k, v in walls.items()}
+        row = dict(cells=[12, 4, 12], dofs=int(mesh.n_dofs), E=E, small_s=med["small"], dead_s=med["dead"],
+                   following_s=med["following"], iterations=dict(dead=its["dead"][:2], following=its["following"][:2]),
+                   status=dict(dead=its["dead"][2], following=its["following"][2]),
+                   max_u_mm=float(np.abs(sol["following"]).max() * 1e3),
+                   following_vs_dead_mm=float(np.abs(sol["following"] - sol["dead"]).max() * 1e3))
+        rows.append(row)
+        print(f"3D following disc, E = {E:.0f}: following {med['following']:.3f} s, dead {med['dead']:.3f} s, small "
+              f"{med['small']:.4f} s; iterations/LU {row['iterations']}; |u| {row['max_u_mm']:.3f} mm, following "
+              f"moves it by {row['following_vs_dead_mm']:.3f} mm", flush=True)
     return rows
 
 
@@ -343,13 +391,23 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="1 repeat, no load halvings")
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--out", default=str(REPO_ROOT / "benchmarks" / "bench_finite.json"))
+    ap.add_argument("--only-disc", action="store_true",
+                    help="rerun the 3D following disc's section alone, the others kept from --out")
     args = ap.parse_args(argv)
     repeats = 1 if args.quick else args.repeats
     t0 = time.perf_counter()
+    if args.only_disc:
+        out = json.loads(Path(args.out).read_text())
+        out["following_disc"] = following_disc(repeats)
+        out["following_disc_date"] = datetime.date.today().isoformat()
+        Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
+        print(f"updated following_disc in {args.out} ({time.perf_counter() - t0:.0f} s)")
+        return
     prob, f = scene()
     steps = step_cost(prob, repeats)
     following = following_load(prob, repeats)
     velocity = velocity_tolerance(prob, repeats)
+    disc = following_disc(repeats)
     newton, sols = newton_table(prob, repeats, args.quick)
     for r in newton:      # the finite solution's distance from ours with 'newton' (the same equations)
         u = sols.get((r["law"], r["E"], r["method"]))
@@ -367,7 +425,9 @@ def main(argv=None):
                command="python benchmarks/bench_finite.py" + (" --quick" if args.quick else ""),
                mesh=dict(cells=[NX, NY], nodes=int(prob.mesh.n_nodes), dofs=int(prob.mesh.n_dofs)),
                repeats=repeats, newton_tol=fs.NEWTON_TOL, slow_contraction=fs.SLOW_CONTRACTION,
-               step_cost=steps, following=following, velocity_tolerance=velocity, newton=newton, felupe=felupe, wall_s=time.perf_counter() - t0)
+               step_cost=steps, following=following, velocity_tolerance=velocity, following_disc=disc,
+               following_disc_date=datetime.date.today().isoformat(), newton=newton, felupe=felupe,
+               wall_s=time.perf_counter() - t0)
     Path(args.out).write_text(json.dumps(out, indent=1) + "\n")
     print(f"wrote {args.out} ({out['wall_s']:.0f} s)")
 

@@ -334,6 +334,15 @@ def render_bench_finite(d: dict) -> str:
                          f"{_g(r['central_s'])} | {r['speedup']:.1f}x | {r['ratio_to_small']:.0f}x | "
                          f"{r['iterations']['closed'][0]} / {r['iterations']['closed'][1]} | "
                          f"{r['max_abs_diff_mm']:.1e} mm |")
+    if d.get("following_disc"):
+        lines += ["", "| 3D weight on the deformed top: mesh (DOFs) | E (Pa) | small strain, s | finite, dead disc, s | "
+                  "finite, following disc, s | iterations / LU (dead) | following moves u by | largest displacement |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for r in d["following_disc"]:
+            it = r["iterations"]
+            lines.append(f"| {_level(r['cells'])} ({r['dofs']:,}) | {r['E']:,.0f} | {_g(r['small_s'])} | {_g(r['dead_s'])} | "
+                         f"{_g(r['following_s'])} | {it['following'][0]} / {it['following'][1]} ({it['dead'][0]} / "
+                         f"{it['dead'][1]}) | {r['following_vs_dead_mm']:.3f} mm | {r['max_u_mm']:.2f} mm |")
     if d.get("velocity_tolerance"):
         lines += ["", "| inertia-free three-element: points | velocity solve to | wall, s | to NEWTON_TOL, s | faster by | "
                   "iterations (against) | displacements differ by | largest displacement |",
