@@ -649,24 +649,31 @@ def test_newton_methods_agree_and_full_newton_is_quadratic(dim, law):
     assert its["newton"] <= 8 and its["newton"] < its["modified"]
 
 
-def test_a_viscous_point_at_nu_zero_runs_in_both_kinematics():
+@pytest.mark.parametrize("model", ["maxwell", "three_element"])
+def test_a_viscous_point_at_nu_zero_runs_in_both_kinematics(model):
     """nu = 0 leaves the lambda part with no stiffness and no viscosity: it carries nothing (rate and gain 0,
-    not 0/0). The Maxwell bar of the creep test at nu = 0 runs in small and finite strain, and small strain's
-    creep is the 1D law's, eps = P J(t) (J = 1/E + t/C), to RK4's error."""
-    Ey, C, P = 1.5e4, 3e4, 30.0
+    not 0/0). The bar of the creep test at nu = 0 runs in small and finite strain, and small strain's creep
+    is the 1D law's, eps = P J(t) (kernels.creep_compliance: Maxwell 1/E + t/C; three-element
+    (1/E)(1 - exp(-E t/C_ela)) + t/C_vis), to RK4's error. (The three-element bar at nu = 0 ran as a Maxwell
+    one with C = C_ela + C_vis: its empty lambda part has no viscosity, which once made it 'not flowing'.)"""
+    from kernels import creep_compliance
+
+    Ey, C, Ce, P = 1.5e4, 3e4, 3e3, 30.0
     prob, right = bar_problem(P)
-    t = np.array([1.0, 2.0])
-    m = material_batch("maxwell", E=[Ey], C=[C], nu=0.0)
+    t = np.array([0.5, 1.0, 2.0])
+    kw = dict(C=[C]) if model == "maxwell" else dict(C_ela=[Ce], C_vis=[C])
+    m = material_batch(model, E=[Ey], nu=0.0, **kw)
     k = m.part_coefficients()
     assert np.all(np.isfinite(np.concatenate([np.ravel(a) for a in k[:4]])))
+    J = creep_compliance(model, t, Ey, 0.0 if model == "maxwell" else Ce, C)
     for kin in ("small", "finite"):
-        r = simulate(prob, m, t, kinematics=kin, dt=0.25)
+        r = simulate(prob, m, t, kinematics=kin, dt=0.01, form="quasi_static", subspace=False)
         assert r.status[0] == "ok", r.reason[0]
         eps = r.u[:, 2 * right, 0].mean(axis=1) / 0.04
         if kin == "small":
-            np.testing.assert_allclose(eps, P * (1 / Ey + t / C), rtol=1e-9)
+            np.testing.assert_allclose(eps, P * J, rtol=1e-7)
         else:                 # off small strain's by the order of its square (the creep strain, not P/E)
-            e_small = P * (1 / Ey + t / C)
+            e_small = P * J
             assert np.all(np.abs(eps - e_small) <= 2 * e_small ** 2)
 
 
