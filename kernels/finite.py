@@ -19,8 +19,12 @@ Stress laws (``law``):
   s = 1 and dw_a/dt = -alpha_a w_a + g_a dE_a/dt; quasi-static Maxwell: c = k, s = -k, w_a the
   dashpot's strain Ev_a with dEv_a/dt = alpha_a (E_a - Ev_a)).
 * ``LAW_NEO_HOOKE``: compressible neo-Hookean, W = mu/2 (I_1 - 3) - mu ln J + lambda/2 (ln J)^2,
-  S = mu (I - C^-1) + lambda ln J C^-1 (c = (lambda, mu); elastic model only). J <= 0 (an inverted
-  cell) gives NaN, which the callers' guards report.
+  S = mu (I - C^-1) + lambda ln J C^-1 (c = (lambda, mu)), plus the internal variables' stress
+  s_lam w_lam I + 2 s_mu W_mu: the elastic model (s = 0), and the quasi-static Maxwell model with
+  neo-Hookean springs (S = S_nh(E) - H, H = 2 k_mu W_mu the spring's relaxed history, s_mu = -k_mu;
+  docs/three_element_model.md section 5). J <= 0 (an inverted cell) gives NaN, which the callers'
+  guards report. The other viscous forms keep the parts law's stress (their internal stress W is
+  driven by the rate of S_nh instead: :func:`neo_hooke_stress`).
 
 Symmetric tensors per cell are stored in Voigt order: 2D (xx, yy, xy), 3D (xx, yy, zz, xy, yz, xz).
 Displacements are node-major, dof = dim * node + component, (n_dofs, P) for P points, as in
@@ -37,7 +41,7 @@ import scipy.sparse as sp
 from .elements import element_dofs
 
 LAW_PARTS, LAW_NEO_HOOKE = 0, 1
-#: the elastic laws a finite-strain elastic point may use (the viscous models use the parts law)
+#: the elastic laws of a finite-strain point: the elastic model's, and the viscous models' springs
 HYPERELASTIC = {"svk": LAW_PARTS, "neo_hookean": LAW_NEO_HOOKE}
 KINEMATICS = ("small", "finite")
 
@@ -229,6 +233,16 @@ def _stress(law, dim, F, Fd, have_rate, iv, vi, c6, wk):
         for I in range(dim):
             for J in range(dim):
                 S[I, J] = cm * ((1.0 if I == J else 0.0) - Ci[I, J]) + cl * lnJ * Ci[I, J]
+        # the internal variables' stress (the neo-Hookean Maxwell spring's history, S = S_nh(E) - H)
+        if sl != 0.0:
+            for I in range(dim):
+                S[I, I] += sl * w_l
+        if sm != 0.0:
+            for c in range(vi.shape[0]):
+                I, J = vi[c, 0], vi[c, 1]
+                S[I, J] += 2.0 * sm * W_m[c]
+                if I != J:
+                    S[J, I] += 2.0 * sm * W_m[c]
         # I_1 - 3 with the plane-strain C_zz = 1 counted (trC over dim, + 1 in 2D)
         return 0.5 * cm * (trC - dim) - cm * lnJ + 0.5 * cl * lnJ * lnJ
     trE = 0.0
@@ -353,6 +367,72 @@ def _cell_strains(dim, cells, U, V, tr_out, E_out, rate):
                 if I == J:
                     tr += x
             tr_out[p, q] = tr
+
+
+@nb.njit(cache=True, error_model="numpy")
+def neo_hooke_stress(dim, cells, U, V, cl, cm, out, rate):
+    """Per cell, Voigt order, out (n_cells, ncomp, P): the neo-Hookean stress S_nh(E) of U (``rate`` False) or
+    its rate dS_nh/dt = (mu - lambda ln J) C^-1 dC C^-1 + lambda/2 tr(C^-1 dC) C^-1, dC = 2 sym(F^T grad V)
+    (``rate`` True); cl, cm (P,) its lambda, mu (Pa). NaN where det C <= 0. The viscous models' springs in
+    finite strain with ``hyperelastic = 'neo_hookean'`` (docs/three_element_model.md, section 5)."""
+    if dim == 2:
+        _neo_hooke_stress(2, cells, U, V, cl, cm, out, rate)
+    else:
+        _neo_hooke_stress(3, cells, U, V, cl, cm, out, rate)
+
+
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _neo_hooke_stress(dim, cells, U, V, cl, cm, out, rate):
+    dofs, grads = cells.dofs, cells.grads
+    P = U.shape[1]
+    F = np.zeros((3, 3))
+    G = np.zeros((3, 3))
+    C = np.zeros((3, 3))
+    Ci = np.zeros((3, 3))
+    Cd = np.zeros((3, 3))
+    T = np.zeros((3, 3))
+    vi = _voigt_index(dim)
+    for p in range(dofs.shape[0]):
+        for q in range(P):
+            _gradient(dofs, grads, p, U, q, dim, F)
+            for i in range(dim):
+                F[i, i] += 1.0
+            if rate:
+                _gradient(dofs, grads, p, V, q, dim, G)
+            for I in range(dim):
+                for J in range(dim):
+                    c = 0.0
+                    cd = 0.0
+                    for k in range(dim):
+                        c += F[k, I] * F[k, J]
+                        if rate:
+                            cd += F[k, I] * G[k, J] + G[k, I] * F[k, J]
+                    C[I, J] = c
+                    Cd[I, J] = cd
+            detC = _inverse_sym(C, dim, Ci)
+            if not (detC > 0.0):
+                for c in range(vi.shape[0]):
+                    out[p, c, q] = np.nan
+                continue
+            lnJ = 0.5 * np.log(detC)
+            if not rate:
+                for c in range(vi.shape[0]):
+                    I, J = vi[c, 0], vi[c, 1]
+                    out[p, c, q] = cm[q] * ((1.0 if I == J else 0.0) - Ci[I, J]) + cl[q] * lnJ * Ci[I, J]
+                continue
+            tr = 0.0                       # tr(C^-1 dC) and T = C^-1 dC C^-1
+            for I in range(dim):
+                for J in range(dim):
+                    tr += Ci[I, J] * Cd[J, I]
+                    acc = 0.0
+                    for K in range(dim):
+                        for L in range(dim):
+                            acc += Ci[I, K] * Cd[K, L] * Ci[L, J]
+                    T[I, J] = acc
+            a = cm[q] - cl[q] * lnJ
+            for c in range(vi.shape[0]):
+                I, J = vi[c, 0], vi[c, 1]
+                out[p, c, q] = a * T[I, J] + 0.5 * cl[q] * tr * Ci[I, J]
 
 
 @nb.njit(cache=True, error_model="numpy")

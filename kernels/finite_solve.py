@@ -29,8 +29,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .finite import (HYPERELASTIC, LAW_PARTS, FiniteOperator, Fields, LawRows, cell_strains, internal_force,
-                     min_jacobian, n_voigt, tangent)
+from .finite import (HYPERELASTIC, LAW_NEO_HOOKE, LAW_PARTS, FiniteOperator, Fields, LawRows, cell_strains,
+                     internal_force, min_jacobian, n_voigt, neo_hooke_stress, tangent)
 from .integrators import DYN_ELASTIC, DYN_VISCO, QS_ELASTIC, QS_FLOW, QS_MAXWELL
 from .kkt import StaticKKT
 
@@ -160,9 +160,22 @@ class FiniteBatch:
         self.n_cells = op.cells.shape[0]
         self.nv = n_voigt(op.dim)
         z = np.zeros(self.P)
+        #: the viscous models' springs neo-Hookean (docs/three_element_model.md section 5): their internal stress
+        #: is then one tensor per cell (in W_m; w_l stays 0), which needs the Lame parts to share one relaxation
+        #: rate and one drive per unit stiffness (one Poisson ratio for every element of the model)
+        self.nh_springs = hyperelastic == "neo_hookean" and kind not in (QS_ELASTIC, DYN_ELASTIC)
+        same = (np.isclose(alpha[0], alpha[1], rtol=1e-12, atol=0.0)
+                & np.isclose(g[0] * k[1], g[1] * k[0], rtol=1e-12, atol=0.0))
+        absent = (k[0] == 0.0) & (g[0] == 0.0)        # nu = 0: no lambda part to share them
+        if self.nh_springs and not np.all(same | absent):
+            raise ValueError("neo-Hookean springs in a viscous model need one Poisson ratio for its spring and "
+                             "dashpots (the Lame parts' relaxation rates and drives per stiffness equal); "
+                             "use hyperelastic = 'svk' for Lame-part laws with different ratios")
         if kind in (QS_ELASTIC, DYN_ELASTIC):
             law = HYPERELASTIC[hyperelastic]
             self.law = Law(law, k[0], z, z, k[1], z, z)
+        elif kind == QS_MAXWELL and self.nh_springs:      # S = S_nh(E) - H, H = 2 k_mu W_m
+            self.law = Law(LAW_NEO_HOOKE, k[0], z, z, k[1], z, -k[1])
         elif kind == QS_MAXWELL:
             self.law = Law(LAW_PARTS, k[0], z, -k[0], k[1], z, -k[1])
         elif kind == QS_FLOW:             # the internal variables' stress; the rate part is the velocity solve
@@ -179,6 +192,13 @@ class FiniteBatch:
         out = np.empty_like(U) if out is None else out
         internal_force(law.law, self.dim, self.op.geometry, Fields(U, V, wl, Wm), law.rows(), out,
                        self.energy[:U.shape[1]])
+        return out
+
+    def nh_stress(self, U, V=None):
+        """The springs' neo-Hookean stress S_nh(E) (n_cells, ncomp, P) at U, or its rate at (U, V)."""
+        out = np.empty((self.n_cells, self.nv, U.shape[1]))
+        neo_hooke_stress(self.dim, self.op.geometry, U, U if V is None else V, np.ascontiguousarray(self.k[0]),
+                         np.ascontiguousarray(self.k[1]), out, V is not None)
         return out
 
     def strains(self, U, V=None):
@@ -560,6 +580,15 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
             bad[live[~okq]] = True
         return Vn, lam
 
+    def w_rates(U, V, WL, WM):
+        """The internal stresses' rates of the flowing and dynamic viscous forms: per Lame part
+        dw_a/dt = -alpha_a w_a + g_a dE_a/dt (St. Venant-Kirchhoff springs), or with neo-Hookean springs one
+        tensor, dW/dt = -alpha W + (g / k) dS_nh/dt, W = 2 W_m (docs/three_element_model.md section 5)."""
+        if fb.nh_springs:
+            return (0.0 * WL, -coef.alpha[1] * WM + (coef.g[1] / (2.0 * coef.k[1])) * fb.nh_stress(U, V))
+        trd, Ed = fb.strains(U, V)
+        return (-coef.alpha[0] * WL + coef.g[0] * trd, -coef.alpha[1] * WM + coef.g[1] * Ed)
+
     jac = np.empty(P)
 
     def check(U):
@@ -601,8 +630,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
                     U, V, WL, WM = y
                     acc, _ = dyn_accel(phase, tt, U, V, WL, WM)
                     if kd == DYN_VISCO:
-                        trd, Ed = fb.strains(U, V)
-                        return (V, acc, -coef.alpha[0] * WL + coef.g[0] * trd, -coef.alpha[1] * WM + coef.g[1] * Ed)
+                        return (V, acc) + w_rates(U, V, WL, WM)
                     return (V, acc, 0.0 * WL, 0.0 * WM)
                 y = (u, v, wl, Wm)
             elif kd == QS_MAXWELL:
@@ -612,6 +640,8 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
                     WL, WM = y
                     uq, _, _ = solve_eq(phase, tt, ustage[0], WL, WM, prev_of(tt))
                     ustage[0] = uq
+                    if fb.nh_springs:       # dH/dt = alpha S = alpha (S_nh(E) - H), H = 2 k_mu W_m
+                        return (0.0 * WL, coef.alpha[1] * (fb.nh_stress(uq) / (2.0 * coef.k[1]) - WM))
                     tr, E = fb.strains(uq)
                     return (coef.alpha[0] * (tr - WL), coef.alpha[1] * (E - WM))
                 y = (wl, Wm)
@@ -622,8 +652,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
                     U, WL, WM = y
                     vq, _ = flow_rate(phase, tt, U, WL, WM, vstage[0])
                     vstage[0] = vq
-                    trd, Ed = fb.strains(U, vq)
-                    return (vq, -coef.alpha[0] * WL + coef.g[0] * trd, -coef.alpha[1] * WM + coef.g[1] * Ed)
+                    return (vq,) + w_rates(U, vq, WL, WM)
                 y = (u, wl, Wm)
             if kd == QS_MAXWELL:
                 # the stages' equilibria start from the last one; their loads' continuation from the step's start

@@ -469,8 +469,10 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         (:mod:`kernels.finite`, :mod:`kernels.finite_solve`): Green-Lagrange strain and second
         Piola-Kirchhoff stress, the same forms, steps and KKT factorizations; never the subspace.
     hyperelastic : {'svk', 'neo_hookean'}
-        The elastic model's law in finite strain: St. Venant-Kirchhoff (the paper's lambda and mu on
-        (E, S)) or compressible neo-Hookean. The viscous models use the Lame-part law on (E, S).
+        The springs' law in finite strain: St. Venant-Kirchhoff (the paper's lambda and mu on (E, S); for
+        the viscous models the Lame-part law on (E, S)) or compressible neo-Hookean (for the viscous
+        models the same rate equations driven by the neo-Hookean stress: docs/three_element_model.md
+        section 5; one Poisson ratio for all their elements).
     newton : {'auto', 'modified', 'newton'}
         How the inertia-free finite-strain forms solve equilibrium (:mod:`kernels.finite_solve`).
         A point whose solve does not converge gets status 'failed' with the reason.
@@ -484,9 +486,6 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
         raise ValueError(f"hyperelastic must be one of {tuple(HYPERELASTIC)}, got {hyperelastic!r}")
     if newton not in NEWTON_METHODS:
         raise ValueError(f"newton must be one of {NEWTON_METHODS}, got {newton!r}")
-    if hyperelastic != "svk" and materials.model != "elastic":
-        raise ValueError(f"hyperelastic = {hyperelastic!r} is an elastic law: the {materials.model} model uses the "
-                         "Lame-part law on (E, S) (hyperelastic = 'svk')")
     if form not in FORMS:
         raise ValueError(f"form must be one of {FORMS}, got {form!r}")
     if on_unstable not in ("raise", "flag"):
@@ -595,8 +594,8 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                f"diverged or inverted: in finite strain |u| became non-finite or exceeded {limit:.3g} m (the "
                "divergence limit, default the object's size), or some cell turned inside out (det F <= 0: the "
                "material collapsed under this load" + (", which St. Venant-Kirchhoff does in compression; "
-                                                       "neo-Hookean resists it)" if materials.model == "elastic"
-                                                       and hyperelastic == "svk" else ")")) if unstable[q] else
+                                                       "neo-Hookean resists it)" if hyperelastic == "svk"
+                                                       else ")")) if unstable[q] else
               (f"failed: the finite-strain equilibrium (newton = {newton!r}) did not converge to "
                f"{NEWTON_TOL:g} of |u| within {MAX_NEWTON if newton == 'newton' else MAX_MODIFIED} iterations, "
                f"nor with the load increment halved up to {MAX_HALVINGS} times in {MAX_SUBSOLVES} solves (a limit "

@@ -179,7 +179,9 @@ def small_mesh(dim):
 LAWS = {"svk": (LAW_PARTS, (LAM, 0.0, 0.0, MU, 0.0, 0.0)),
         "neo_hookean": (LAW_NEO_HOOKE, (LAM, 0.0, 0.0, MU, 0.0, 0.0)),
         # viscous parts law: c, eta (rate) and the internal-variable terms all nonzero
-        "parts_viscous": (LAW_PARTS, (0.7 * LAM, 0.3 * LAM, -0.4, 0.8 * MU, 0.2 * MU, -0.6))}
+        "parts_viscous": (LAW_PARTS, (0.7 * LAM, 0.3 * LAM, -0.4, 0.8 * MU, 0.2 * MU, -0.6)),
+        # neo-Hookean springs with the history stress of the inertia-free Maxwell form (S = S_nh(E) - H)
+        "neo_hookean_history": (LAW_NEO_HOOKE, (LAM, 0.0, -0.4 * LAM, MU, 0.0, -0.6 * MU))}
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -423,6 +425,85 @@ def test_maxwell_bar_creep_closed_form():
     assert lt[-1] - lt[0] > 0.1                      # a finite creep strain
     assert errs[-1] <= 1e-9
     assert np.all((order > 3.7) & (order < 4.3))
+
+
+def test_neo_hookean_maxwell_bar_creep_closed_form():
+    """Truth: the closed-form creep of a finite-strain Maxwell bar with neo-Hookean springs, nu = 0 (lambda = 0:
+    no lateral stress at C_22 = 1), under a constant dead nominal stress P. The law S = S_nh(E) - H,
+    dH/dt = alpha S (alpha = E/C), with S11_nh = (E/2)(1 - 1/l^2) and P = l S11, integrates to
+    -E/l + P ln l = E P t / C + const, l(0) from the instantaneous spring (E/2)(l0 - 1/l0) = P (brentq). The
+    quasi-static form (u from equilibrium at each stage, H integrated by RK4) converges to it at order 4. At
+    small strain the law is the linear Maxwell model; the SVK bar creeps as l^3/3 + (P/E) ln l instead, 0.1
+    further here (the test would not tell the springs apart otherwise)."""
+    Ey, C, P = 1.5e4, 3e4, 3000.0
+    prob, right = bar_problem(P)
+    L = 0.04
+    t = np.array([0.0, 1.0, 2.0, 4.0])
+    l0 = brentq(lambda l: 0.5 * Ey * (l - 1 / l) - P, 1.0, 2.0, xtol=1e-15, rtol=1e-15)
+    K = -Ey / l0 + P * np.log(l0)
+    lt = np.array([brentq(lambda l: -Ey / l + P * np.log(l) - Ey * P * tt / C - K, 1.0, 3.0, xtol=1e-15,
+                          rtol=1e-15) for tt in t])
+    s0 = brentq(lambda a: Ey * a * (a * a - 1) / 2 - P, 1.0, 2.0)
+    l_svk = brentq(lambda l: l ** 3 / 3 + P / Ey * np.log(l) - P * 4.0 / C - s0 ** 3 / 3 - P / Ey * np.log(s0),
+                   1.0, 3.0)
+    assert abs(l_svk - lt[-1]) > 0.05
+    m = material_batch("maxwell", E=[Ey], C=[C], nu=0.0)
+    errs = []
+    for sub in (1, 2, 4, 8):
+        r = simulate(prob, m, t, kinematics="finite", hyperelastic="neo_hookean", dt=1.0, substeps=sub)
+        assert r.status[0] == "ok", r.reason[0]
+        u = r.u[:, :, 0]
+        l_sim = 1 + u[:, 2 * right] / L
+        assert np.abs(u[:, 1::2]).max() <= 1e-12 * L             # no lateral strain
+        errs.append(np.abs(l_sim - lt[:, None]).max())
+    order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    print(f"neo-Hookean Maxwell creep: l(t) = {np.array2string(lt, precision=6)}, |l_FE - l| at dt 1/0.5/0.25/0.125 s"
+          f" = {np.array2string(np.array(errs), precision=3)}, order {np.array2string(order, precision=3)}")
+    assert lt[-1] - lt[0] > 0.1
+    assert errs[-1] <= 2e-9
+    assert np.all((order > 3.7) & (order < 4.3))
+
+
+def test_neo_hookean_three_element_bar_creep_matches_its_1d_law():
+    """Truth: the 1D law of the inertia-free three-element bar with neo-Hookean springs (nu = 0, a dead nominal
+    stress P from t = 0), integrated by scipy's DOP853 to 1e-12: per unit reference area P = l S11,
+    S11 = 2 eta_mu dE11/dt + W, dW/dt = -alpha W + gamma dS_nh/dt with S_nh = k_mu (1 - 1/l^2),
+    eta_mu = C_ela C_vis / (2 (C_ela + C_vis)), alpha = E / (C_ela + C_vis), gamma = C_vis^2 / (C_ela + C_vis)^2,
+    k_mu = E/2, from l = 1, W = 0 (the dashpots allow no jump). The flowing form (a velocity solve per RK4
+    stage, W integrated) converges to it at order 4. With SVK springs the drive is gamma 2 k_mu dE11/dt
+    instead: the engine's SVK bar matches that law as well, and the two laws differ by far more than
+    either error."""
+    from scipy.integrate import solve_ivp
+
+    Ey, Ce, Cv, P = 1.5e4, 3e3, 3e4, 3000.0
+    km, eta = Ey / 2, Ce * Cv / (2 * (Ce + Cv))
+    alpha, gamma = Ey / (Ce + Cv), Cv ** 2 / (Ce + Cv) ** 2
+
+    def rhs(t, y, nh=True):
+        l, W = y
+        ld = (P / l - W) / (2 * eta * l)
+        drive = km * 2 * ld / l ** 3 if nh else 2 * km * l * ld
+        return [ld, -alpha * W + gamma * drive]
+
+    t = np.array([0.5, 1.0, 2.0, 3.0])
+    ref = solve_ivp(rhs, (0, t[-1]), [1.0, 0.0], method="DOP853", rtol=1e-12, atol=1e-14, t_eval=t).y[0]
+    svk = solve_ivp(lambda tt, y: rhs(tt, y, False), (0, t[-1]), [1.0, 0.0], method="DOP853", rtol=1e-12,
+                    atol=1e-14, t_eval=t).y[0]
+    prob, right = bar_problem(P)
+    m = material_batch("three_element", E=[Ey], C_ela=[Ce], C_vis=[Cv], nu=0.0)
+    run = lambda law, sub: 1 + simulate(prob, m, t, form="quasi_static", kinematics="finite", hyperelastic=law,
+                                        dt=0.25, substeps=sub, subspace=False).u[:, 2 * right, 0] / 0.04
+    errs = [np.abs(run("neo_hookean", sub) - ref[:, None]).max() for sub in (2, 4, 8, 16)]
+    order = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    e_svk = np.abs(run("svk", 16) - svk[:, None]).max()
+    print(f"neo-Hookean three-element creep: l(t) = {np.array2string(ref, precision=6)} (SVK "
+          f"{np.array2string(svk, precision=6)}); errors {np.array2string(np.array(errs), precision=3)}, order "
+          f"{np.array2string(order, precision=3)}; SVK's at the finest step {e_svk:.1e}")
+    assert ref[-1] - 1 > 0.1
+    assert np.all((order > 3.7) & (order < 4.4))
+    assert errs[-1] <= 1e-6 * (ref[-1] - 1)
+    assert e_svk <= 1e-7 * (svk[-1] - 1)              # the SVK springs' own 1D law, the same way
+    assert np.abs(svk - ref).max() > 1e3 * errs[-1]
 
 
 # ------------------------------------------------------------------------------------------------------------

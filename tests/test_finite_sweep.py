@@ -180,7 +180,7 @@ def test_the_finite_strain_step_is_measured_in_finite_strain():
     obs, _ = scene.observation(hyp, prob.mesh, np.ones(len(scene.labels()), bool))
     run = lambda k: simulate(prob, material_batch("three_element", E=[1e4], nu=0.4, C_ela=[3e4], C_vis=[5e5]),
                              scene.t_out(hyp), form="quasi_static", observe=obs, safety=f, substeps=k,
-                             kinematics="finite", hyperelastic="svk").u * 1e3
+                             kinematics="finite", hyperelastic="neo_hookean").u * 1e3    # the spec's default
     actual = np.abs(run(1) - run(16)).max()
     assert actual <= 2e-4
     assert 0.5 * actual <= est <= 2.0 * actual, (actual, est)

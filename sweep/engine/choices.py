@@ -40,7 +40,7 @@ from kernels import correspondence_applies, material_batch, simulate
 
 from . import caches
 from .estimates import _lattice_names, lattice_relative  # noqa: F401  (read per point)
-from .model import scene_model, strain_keywords
+from .model import finite_law, scene_model, strain_keywords
 
 ERROR_BUDGET_MM = 0.1     # a fifth of Table I's 0.5 mm reading step
 #: the mesh budget by default (mesh_error_mm = 'auto'): this fraction of the scene's reading step,
@@ -560,7 +560,7 @@ def choose_kinematics(scene, model: str, form: str, values: dict, fixed: dict, c
     kw = dict(form=form, observe=obs, on_unstable="flag", max_steps=max_steps, safety=dt_fraction, subspace=False)
     small = simulate(prob, mats, t_out, **kw)
     big = simulate(prob, mats, t_out, **strain_keywords(model, "finite", hyperelastic), **kw)
-    law = (f"{hyperelastic.replace('_', '-')}" if model == "elastic" else "the Lame-part law on (E, S)")
+    law = finite_law(model, hyperelastic)
     where = (f"at the grid's softest corners ({', '.join(names)} = "
              + "; ".join(", ".join(f"{v:.3g}" for v in c) for c in corners)
              + f") on the {prob.mesh.n_nodes}-node mesh, to t = {t_out[-1]:g} s; finite strain with {law}")

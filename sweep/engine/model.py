@@ -691,11 +691,18 @@ def _spacing(mesh, top) -> str:
 
 def strain_keywords(model: str, kinematics: str = "small", hyperelastic: str = "neo_hookean") -> dict:
     """``kernels.simulate``'s kinematics keywords for a sweep of ``model``: none in small strain; in finite
-    strain the spec's ``hyperelastic`` law for the elastic model, and the Lame-part law on (E, S) (the
-    kernel's 'svk' elastic part) for the viscous ones, which have no other (docs/three_element_model.md §5)."""
+    strain the spec's ``hyperelastic`` law: the elastic model's, or the viscous models' springs (their rate
+    laws on (E, S) driven by a neo-Hookean or St. Venant-Kirchhoff stress, docs/three_element_model.md §5)."""
     if kinematics != "finite":
         return {}
-    return dict(kinematics="finite", hyperelastic=hyperelastic if model == "elastic" else "svk")
+    return dict(kinematics="finite", hyperelastic=hyperelastic)
+
+
+def finite_law(model: str, hyperelastic: str = "neo_hookean") -> str:
+    """The finite-strain law of a sweep of ``model`` in words (stored in its plan's reasons: a law that changes
+    makes a different sweep, never one resumed into another)."""
+    spring = "neo-Hookean" if hyperelastic == "neo_hookean" else "St. Venant-Kirchhoff"
+    return spring if model == "elastic" else f"the {model.replace('_', '-')} rate laws on (E, S), {spring} springs"
 
 
 def plane_stress_equivalent(E, nu):

@@ -74,8 +74,8 @@ class SpecFields(_Strict):
         "grid's softest corners by more than the mesh budget (choices.choose_kinematics)")
     hyperelastic: Literal["neo_hookean", "svk"] = _field(
         "neo_hookean", "one of ['neo_hookean', 'svk']", "",
-        "the elastic model's law in finite strain: compressible neo-Hookean or St. Venant-Kirchhoff (the "
-        "viscous models apply their law per Lame part to (E, S))")
+        "the springs' law in finite strain: compressible neo-Hookean or St. Venant-Kirchhoff (the elastic "
+        "model's law; the viscous models' rate laws on (E, S) driven by it; docs/three_element_model.md §5)")
     metric: Literal["rms", "max"] = _field("rms", "one of ['rms', 'max']", "",
                                            "what ranks the grid: RMS or max of the marker displacement error")
     dt_fraction: float = _field(0.25, "a number in (0, 1] (of the RK4 stability limit)", "",

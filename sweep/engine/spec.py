@@ -53,7 +53,7 @@ from sweep.scenes import SceneError, load_scene, scene_from_source
 from sweep.scenes.format import Ref, check_nesting, check_parsed, read_text_file, show
 
 from .choices import MESH_BUDGET_FRACTION, TIME_BUDGET_FRACTION, ChunkPlan
-from .model import SceneModel, scene_model
+from .model import SceneModel, finite_law, scene_model
 from .schema import MAX_NAME, SchemaError, SpecFields, check_fields, check_refine  # noqa: F401
 
 MATERIAL_PARAMS = {
@@ -552,7 +552,7 @@ def _plan(inp: SweepInput, jobs, steps) -> SweepSpec:
             raise SpecError(f"kinematics: the kinematics check failed: {exc}") from exc
         kin, kin_reason = next((k for k in kins if k[0] == "finite"), kins[0])
     elif kin == "finite":
-        kin_reason = "finite strain, set by the spec"
+        kin_reason = f"finite strain, set by the spec ({finite_law(model, d.get('hyperelastic', 'neo_hookean'))})"
     if kin == "finite":
         from . import gravity
 
