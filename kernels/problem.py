@@ -31,6 +31,11 @@ from .subspace import (MAX_CANCELLATION, POINT_TOL, ReducedBatch, ReducedGuard, 
                        _rk4_reduced_segment, build_basis, worthwhile)
 
 FORMS = ("dynamic", "quasi_static")
+#: finite strain: a point whose explicit RK4 diverges is run again at twice the steps, this many times,
+#: before it counts as unstable. Its step comes from small strain's rates, and a spring that stiffens
+#: (neo-Hookean in compression) can need a smaller one: the MR bar's three-element point at a 5 mm push
+#: diverges at 1x and 2x the steps and converges at 4x. A collapse of the material stays unstable.
+FINITE_STEP_RETRIES = 2
 
 #: factorizations one problem keeps (least recently used dropped first) beyond this many bytes
 #: of factors: a continuous refinement over nu makes one per value, and a 3D one holds 100s of MB
@@ -546,6 +551,7 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     n_steps = np.zeros(P, dtype=np.int64)
     sub_dim = np.zeros(P, dtype=np.int64)
     failed = np.zeros(P, dtype=np.bool_)
+    retried = np.zeros(P, dtype=np.int64)          # finite strain: the step halvings a diverging point got
     # batch key: system, B-matrix ratio, step
     ratio = np.empty(P)
     for q in range(P):
@@ -573,6 +579,15 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
 
             run_finite_batch(batch, h, t_out, observe, limit, outputs, substeps, hyperelastic=hyperelastic,
                              newton=newton, failed=failed)
+            for k_retry in range(1, FINITE_STEP_RETRIES + 1 if kd != QS_ELASTIC else 1):
+                pos = np.flatnonzero(unstable[cols])
+                if pos.size == 0:
+                    break
+                again = cols[pos]
+                unstable[again], n_steps[again], drift[again] = False, 0, 0.0
+                run_finite_batch(batch.take(pos), h, t_out, observe, limit, outputs, substeps * 2 ** k_retry,
+                                 hyperelastic=hyperelastic, newton=newton, failed=failed)
+                retried[again] = k_retry
             continue
         if subspace:
             cols = _run_reduced(batch, h, t_out, observe, limit, outputs, substeps, sub_dim)
@@ -595,7 +610,8 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                "divergence limit, default the object's size), or some cell turned inside out (det F <= 0: the "
                "material collapsed under this load" + (", which St. Venant-Kirchhoff does in compression; "
                                                        "neo-Hookean resists it)" if hyperelastic == "svk"
-                                                       else ")")) if unstable[q] else
+                                                       else ")")
+               + (f", also with {2 ** retried[q]} x the RK4 steps" if retried[q] else "")) if unstable[q] else
               (f"failed: the finite-strain equilibrium (newton = {newton!r}) did not converge to "
                f"{NEWTON_TOL:g} of |u| within {MAX_NEWTON if newton == 'newton' else MAX_MODIFIED} iterations, "
                f"nor with the load increment halved up to {MAX_HALVINGS} times in {MAX_SUBSOLVES} solves (a limit "

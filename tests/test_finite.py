@@ -975,6 +975,37 @@ def test_flowing_form_keeps_rk4_order_through_a_ramp_kink(newton):
         assert np.abs(u[1] - run(1, "newton")).max() <= 1e-9 * np.abs(u[1]).max()
 
 
+def test_a_finite_strain_point_that_diverges_at_its_step_is_run_again_at_twice_the_steps(monkeypatch):
+    """A bar pushed 20 % into a neo-Hookean three-element block (the MR scene's lever, small): the RK4 step
+    from small strain's rates is too large once the spring stiffens in compression, and the flowing form
+    diverges at it (without retries: unstable). The engine runs such a point again at twice the steps: it is
+    then ok, and bit for bit the run asked for at that step. A collapse (SVK springs, pushed 32 %) stays
+    unstable, and its reason says it was tried at 4 x the steps too."""
+    import kernels.problem as kp
+
+    mesh = rectangle_mesh(0.055, 0.025, 11, 5, "union_jack")
+    top = mesh.boundary_nodes("top")
+    x = mesh.nodes[top, 0]
+    bar = top[(x >= 0.02) & (x <= 0.035)]
+    m = material_batch("three_element", E=[8e3], nu=0.3, C_ela=[3e4], C_vis=[3e5])
+
+    def run(depth, law="neo_hookean", substeps=1):
+        push = pushed_nodes(mesh, bar, -depth, PiecewiseLinear.ramp_hold(1.0))
+        prob = FEProblem(mesh, H2D, 1000.0, ConstraintSchedule.always(fixed_floor(mesh), push), [])
+        return simulate(prob, m, [2.0, 30.0], form="quasi_static", kinematics="finite", hyperelastic=law,
+                        on_unstable="flag", subspace=False, substeps=substeps)
+
+    with monkeypatch.context() as mp:
+        mp.setattr(kp, "FINITE_STEP_RETRIES", 0)
+        assert run(0.005).status[0] == "unstable"
+    r, fine = run(0.005), run(0.005, substeps=2)
+    assert r.status[0] == "ok" and fine.status[0] == "ok"
+    assert r.n_steps[0] == fine.n_steps[0]
+    np.testing.assert_array_equal(r.u, fine.u)
+    c = run(0.008, law="svk")
+    assert c.status[0] == "unstable" and c.reason[0].endswith("also with 4 x the RK4 steps")
+
+
 def test_an_elastic_equilibrium_that_collapses_in_finite_strain_says_so_in_finite_strain_words():
     """A neo-Hookean block under a weight it cannot carry (E = 1 kPa under 1.6 kPa): its one equilibrium
     ends unstable, and the stored reason is finite strain's (diverged or inverted), not small strain's
