@@ -163,6 +163,16 @@ def _gradient(dofs, grads, p, U, q, dim, out):
                 out[i, J] += ua * grads[p, a, J]
 
 
+@nb.njit(cache=True, error_model="numpy", inline="always")
+def _deformation(dofs, grads, p, U, V, q, dim, F, G, rate):
+    """F = I + grad_X U[:, q] on cell p, and G = grad_X V[:, q] where ``rate`` (both (3, 3))."""
+    _gradient(dofs, grads, p, U, q, dim, F)
+    for i in range(dim):
+        F[i, i] += 1.0
+    if rate:
+        _gradient(dofs, grads, p, V, q, dim, G)
+
+
 @nb.njit(cache=True, error_model="numpy")
 def _inverse_sym(C, dim, out):
     """out = C^-1 of the in-plane (2D) or full (3D) symmetric C (3, 3); returns det C."""
@@ -348,11 +358,7 @@ def _cell_strains(dim, cells, U, V, tr_out, E_out, rate):
     vi = _voigt_index(dim)
     for p in range(dofs.shape[0]):
         for q in range(P):
-            _gradient(dofs, grads, p, U, q, dim, F)
-            for i in range(dim):
-                F[i, i] += 1.0
-            if rate:
-                _gradient(dofs, grads, p, V, q, dim, G)
+            _deformation(dofs, grads, p, U, V, q, dim, F, G, rate)
             tr = 0.0
             for c in range(vi.shape[0]):
                 I, J = vi[c, 0], vi[c, 1]
@@ -394,11 +400,7 @@ def _neo_hooke_stress(dim, cells, U, V, cl, cm, out, rate):
     vi = _voigt_index(dim)
     for p in range(dofs.shape[0]):
         for q in range(P):
-            _gradient(dofs, grads, p, U, q, dim, F)
-            for i in range(dim):
-                F[i, i] += 1.0
-            if rate:
-                _gradient(dofs, grads, p, V, q, dim, G)
+            _deformation(dofs, grads, p, U, V, q, dim, F, G, rate)
             for I in range(dim):
                 for J in range(dim):
                     c = 0.0
