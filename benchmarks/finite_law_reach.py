@@ -1,9 +1,9 @@
 """Where each finite-strain law still has an equilibrium on the paper's two scenes.
 
-The viscous models' finite-strain law is the seed paper's Lame-part split carried over to
-(E, S) (docs/three_element_model.md §5): St. Venant-Kirchhoff springs, which soften in
-compression and collapse past about 40 % local strain. The elastic model may use neo-Hookean
-instead. This script runs the engine (``run_sweep``, grid only, the step the engine's own
+The viscous models' finite-strain law is the seed paper's rate laws carried over to (E, S)
+(docs/three_element_model.md §5), with St. Venant-Kirchhoff springs, which soften in compression
+and collapse past about 40 % local strain, or neo-Hookean ones (``hyperelastic``, the default for
+every model). This script runs the engine (``run_sweep``, grid only, the step the engine's own
 stability rule gives, no refinement) at the fitted geometry of each scene in finite strain, and
 records for each law and load which points converge:
 
@@ -13,9 +13,9 @@ records for each law and load which points converge:
 * **Table II** (``specs/mr_bar.toml``'s scene, bar at offset 4 mm, agar bottom 2 mm, on the 88 x 40
   mesh its finite-strain study ran on, E = 8e3 Pa, nu = 0.3): push depth 1..6 mm.
 
-Laws: elastic neo-Hookean (``hyperelastic = "neo_hookean"``), elastic St. Venant-Kirchhoff
-(``"svk"``), quasi-static Maxwell (C = 3e5 Pa s) and quasi-static three-element (C_ela = 3e4 Pa,
-C_vis = 3e5 Pa s), both on the parts law. Each point's status and reason come from the result
+Laws: the elastic model, quasi-static Maxwell (C = 3e5 Pa s) and quasi-static three-element
+(C_ela = 3e4 Pa, C_vis = 3e5 Pa s), each with neo-Hookean (``hyperelastic = "neo_hookean"``) and
+St. Venant-Kirchhoff (``"svk"``) springs. Each point's status and reason come from the result
 file, as a sweep stores them.
 
 Run from the repository root::
@@ -47,7 +47,7 @@ from sweep.engine.evaluate import STATUS_NAMES  # noqa: E402
 from sweep.engine.runner import run_sweep  # noqa: E402
 from sweep.engine.spec import validate_spec  # noqa: E402
 
-LAWS = (("elastic", "neo_hookean"), ("elastic", "svk"), ("maxwell", None), ("three_element", None))
+LAWS = tuple((m, law) for m in ("elastic", "maxwell", "three_element") for law in ("neo_hookean", "svk"))
 VISCOSITY = {"elastic": {}, "maxwell": {"C": [3e5]}, "three_element": {"C_ela": [3e4], "C_vis": [3e5]}}
 TABLE1_E = [float(x) for x in np.geomspace(2.2e3, 3.2e4, 8)]
 TABLE2_PUSH = [1.0, 2.0, 3.0, 4.0, 5.0, 6.0]
@@ -67,17 +67,16 @@ def _spec(scene, model, hyperelastic):
                 "agar_bottom_y_mm": [2.0]}
     grid.update(VISCOSITY[model])
     spec["grid"] = grid
-    spec["name"] = f"finite-strain reach: {model} ({hyperelastic or 'parts law'}) on {scene}"
+    spec["name"] = f"finite-strain reach: {model} ({hyperelastic} springs) on {scene}"
     spec["kinematics"] = "finite"
     spec["time_error_mm"] = False          # the engine's step (0.25 of the stability limit), unchecked here
     spec["chunk_size"] = 1
-    if hyperelastic is not None:
-        spec["hyperelastic"] = hyperelastic
+    spec["hyperelastic"] = hyperelastic
     return validate_spec(spec, base_dir=base)
 
 
 def probe(scene, model, hyperelastic, folder, jobs):
-    path = Path(folder) / f"{scene}_{model}_{hyperelastic or 'parts'}.h5"
+    path = Path(folder) / f"{scene}_{model}_{hyperelastic}.h5"
     t0 = time.perf_counter()
     run_sweep(_spec(scene, model, hyperelastic), path, jobs=jobs, quiet=True, refine=False)
     wall = time.perf_counter() - t0
@@ -90,7 +89,7 @@ def probe(scene, model, hyperelastic, folder, jobs):
     # the outcome: ok, or the reason's lead ('failed': Newton did not converge; 'diverged or inverted')
     rows = [dict(value=float(axis[i]), status=st[i], seconds=float(secs[i]),
                  outcome="ok" if st[i] == "ok" else reason[i].split(":")[0]) for i in order]
-    law = hyperelastic or "parts law (SVK springs)"
+    law = hyperelastic
     print(f"{scene}, {model} ({law}): " + ", ".join(f"{r['value']:g} {r['outcome']}" for r in rows)
           + f" ({wall:.0f} s)", flush=True)
     return dict(scene=scene, model=model, law=law, axis="E_Pa" if scene == "table1" else "push_depth_mm",
