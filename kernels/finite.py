@@ -164,13 +164,11 @@ def _gradient(dofs, grads, p, U, q, dim, out):
 
 
 @nb.njit(cache=True, error_model="numpy", inline="always")
-def _deformation(dofs, grads, p, U, V, q, dim, F, G, rate):
-    """F = I + grad_X U[:, q] on cell p, and G = grad_X V[:, q] where ``rate`` (both (3, 3))."""
+def _deformation(dofs, grads, p, U, q, dim, F):
+    """F (3, 3) = I + grad_X U[:, q] on cell p."""
     _gradient(dofs, grads, p, U, q, dim, F)
     for i in range(dim):
         F[i, i] += 1.0
-    if rate:
-        _gradient(dofs, grads, p, V, q, dim, G)
 
 
 @nb.njit(cache=True, error_model="numpy")
@@ -316,9 +314,7 @@ def _internal_force(law, dim, cells, fields, rows, out, energy):
         w = weight[p]
         for q in range(P):
             have_rate = el[q] != 0.0 or em[q] != 0.0
-            _gradient(dofs, grads, p, U, q, dim, F)
-            for i in range(dim):
-                F[i, i] += 1.0
+            _deformation(dofs, grads, p, U, q, dim, F)
             if have_rate:
                 _gradient(dofs, grads, p, V, q, dim, Fd)
             for c in range(ncomp):
@@ -358,7 +354,9 @@ def _cell_strains(dim, cells, U, V, tr_out, E_out, rate):
     vi = _voigt_index(dim)
     for p in range(dofs.shape[0]):
         for q in range(P):
-            _deformation(dofs, grads, p, U, V, q, dim, F, G, rate)
+            _deformation(dofs, grads, p, U, q, dim, F)
+            if rate:
+                _gradient(dofs, grads, p, V, q, dim, G)
             tr = 0.0
             for c in range(vi.shape[0]):
                 I, J = vi[c, 0], vi[c, 1]
@@ -400,7 +398,9 @@ def _neo_hooke_stress(dim, cells, U, V, cl, cm, out, rate):
     vi = _voigt_index(dim)
     for p in range(dofs.shape[0]):
         for q in range(P):
-            _deformation(dofs, grads, p, U, V, q, dim, F, G, rate)
+            _deformation(dofs, grads, p, U, q, dim, F)
+            if rate:
+                _gradient(dofs, grads, p, V, q, dim, G)
             for I in range(dim):
                 for J in range(dim):
                     c = 0.0
@@ -474,9 +474,7 @@ def _tangent(law, dim, cells, U, q, iv, c4, geometric, out):
     Wq = np.zeros(ncomp)
     for p in range(dofs.shape[0]):
         w = weight[p]
-        _gradient(dofs, grads, p, U, q, dim, F)
-        for i in range(dim):
-            F[i, i] += 1.0
+        _deformation(dofs, grads, p, U, q, dim, F)
         for c in range(ncomp):
             Wq[c] = W_m[p, c, q]
         if geometric:
@@ -553,9 +551,7 @@ def _min_jacobian(dim, cells, U, out):
         out[q] = np.inf
     for p in range(dofs.shape[0]):
         for q in range(P):
-            _gradient(dofs, grads, p, U, q, dim, F)
-            for i in range(dim):
-                F[i, i] += 1.0
+            _deformation(dofs, grads, p, U, q, dim, F)
             if dim == 2:
                 d = F[0, 0] * F[1, 1] - F[0, 1] * F[1, 0]
             else:
