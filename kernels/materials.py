@@ -97,12 +97,14 @@ class MaterialBatch:
         with np.errstate(divide="ignore", invalid="ignore"):
             finite = np.isfinite(c2)
             s = c1 + c2
-            eta = np.where(finite, np.where(s > 0, c1 * c2 / np.where(s > 0, s, 1.0), 0.0), c1)
             # a part with neither stiffness nor viscosity (the lambda part at nu = 0: k = c1 = c2 = 0) carries
-            # nothing: rate and gain 0, not 0/0
-            live = finite & (s > 0)
-            alpha = np.where(live, k / np.where(s > 0, s, 1.0), 0.0)
-            g = np.where(live, k * (c2 / np.where(s > 0, s, 1.0)) ** 2, np.where(finite, 0.0, k))
+            # nothing: rate and gain 0, not 0/0. At nu < 0 the lambda part's Lame pairs are negative, s < 0,
+            # and its constants are the same ratios (alpha = k / s > 0 as the mu part's)
+            live = finite & (s != 0)
+            s_ = np.where(s != 0, s, 1.0)
+            eta = np.where(finite, np.where(s != 0, c1 * c2 / s_, 0.0), c1)
+            alpha = np.where(live, k / s_, 0.0)
+            g = np.where(live, k * (c2 / s_) ** 2, np.where(finite, 0.0, k))
         return k, eta, alpha, g, c2
 
     def take(self, idx) -> "MaterialBatch":

@@ -336,8 +336,8 @@ def system_kind(materials: MaterialBatch, form: str) -> np.ndarray:
         return np.full(P, QS_ELASTIC)
     # a part with no stiffness, viscosity or gain (the lambda part at nu = 0) carries nothing and does not
     # make a flowing model a Maxwell one (it did: the three-element model at nu = 0 ran as Maxwell)
-    present = (k > 0) | (eta > 0) | (g > 0)
-    flow = np.all((eta > 0) | ~present, axis=0)
+    present = (k != 0) | (eta != 0) | (g != 0)
+    flow = np.all((eta != 0) | ~present, axis=0)       # the lambda part's eta < 0 at nu < 0 flows too
     return np.where(flow, QS_FLOW, QS_MAXWELL)
 
 
@@ -388,7 +388,7 @@ def stability(problem: FEProblem, materials: MaterialBatch, form: str, t_end: fl
         phys[q] = np.linalg.eigvals(Mm).reshape(q.size, -1)
     q = np.flatnonzero(kind == QS_FLOW)
     with np.errstate(divide="ignore", invalid="ignore"):      # an absent part (eta = g = 0) adds no rate
-        phys[q, :2] = -(alpha[:, q] + np.where(eta[:, q] > 0, g[:, q] / eta[:, q], 0.0)).T
+        phys[q, :2] = -(alpha[:, q] + np.where(eta[:, q] != 0, g[:, q] / eta[:, q], 0.0)).T
     q = np.flatnonzero(kind == QS_MAXWELL)
     phys[q, :2] = -alpha[:, q].T
     rho_phys = np.abs(phys).max(axis=1)

@@ -63,6 +63,22 @@ def test_quasi_static_creep_matches_closed_form(model, kw, pattern):
     assert np.ptp(uy) <= 1e-12 * np.abs(uy).max()
 
 
+@pytest.mark.parametrize("model,kw", CASES[1:])
+def test_quasi_static_creep_at_a_negative_poisson_ratio(model, kw):
+    """nu = -0.2: the lambda part's Lame pairs are negative (s = c1 + c2 < 0), and its constants are the same
+    ratios as the mu part's. The block's creep is still -p (1 - nu^2) J(t). (A test of nu = 0's empty part
+    once zeroed every part with s <= 0, which made the Maxwell block 51 % and the three-element block 17 %
+    off here.)"""
+    nu = -0.2
+    mesh, prob = block(PiecewiseLinear.constant(1.0))
+    t = np.linspace(0.0, 6.0, 13)
+    res = simulate(prob, material_batch(model, nu=nu, **kw), t, dt=0.01)
+    _, eyy = strains(mesh, res.u[:, :, 0])
+    J = creep_compliance(model, t, kw["E"], kw.get("C_ela", 0.0), kw.get("C", kw.get("C_vis", np.inf)))
+    ex = -P * (1 - nu ** 2) * J
+    assert np.abs(eyy - ex).max() <= 1e-9 * np.abs(ex).max()
+
+
 @pytest.mark.parametrize("model,kw", CASES)
 def test_quasi_static_recovery_matches_superposition(model, kw):
     t_off = 3.0
