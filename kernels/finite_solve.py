@@ -584,8 +584,9 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
         """The internal stresses' rates of the flowing and dynamic viscous forms: per Lame part
         dw_a/dt = -alpha_a w_a + g_a dE_a/dt (St. Venant-Kirchhoff springs), or with neo-Hookean springs one
         tensor, dW/dt = -alpha W + (g / k) dS_nh/dt, W = 2 W_m (docs/three_element_model.md section 5)."""
-        if fb.nh_springs:
-            return (0.0 * WL, -coef.alpha[1] * WM + (coef.g[1] / (2.0 * coef.k[1])) * fb.nh_stress(U, V))
+        if fb.nh_springs:           # gamma = g / k, 0 for a pure flow (E = 0: no spring, no drive)
+            gam = np.divide(coef.g[1], 2.0 * coef.k[1], out=np.zeros(P), where=coef.k[1] != 0)
+            return (0.0 * WL, -coef.alpha[1] * WM + gam * fb.nh_stress(U, V))
         trd, Ed = fb.strains(U, V)
         return (-coef.alpha[0] * WL + coef.g[0] * trd, -coef.alpha[1] * WM + coef.g[1] * Ed)
 

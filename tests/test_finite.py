@@ -464,6 +464,20 @@ def test_neo_hookean_maxwell_bar_creep_closed_form():
     assert np.all((order > 3.7) & (order < 4.3))
 
 
+def test_a_pure_flow_is_the_same_with_either_spring():
+    """The three-element model at E = 0 is two dashpots in series (no spring): its internal stress stays 0
+    whatever the springs' law, so neo-Hookean and St. Venant-Kirchhoff springs give the same creep, to
+    rounding (the neo-Hookean drive g/k was 0/0 there: NaN, every such point 'unstable')."""
+    prob, right = bar_problem(300.0)
+    m = material_batch("three_element", E=[0.0], nu=0.3, C_ela=[3e3], C_vis=[3e4])
+    run = lambda law: simulate(prob, m, [0.5, 1.0], form="quasi_static", kinematics="finite", hyperelastic=law,
+                               dt=0.1, subspace=False)
+    a, b = run("neo_hookean"), run("svk")
+    assert a.status[0] == "ok" and b.status[0] == "ok", a.reason[0]
+    assert np.abs(a.u).max() > 1e-4
+    np.testing.assert_allclose(a.u, b.u, rtol=0, atol=1e-12 * np.abs(b.u).max())
+
+
 def test_neo_hookean_three_element_bar_creep_matches_its_1d_law():
     """Truth: the 1D law of the inertia-free three-element bar with neo-Hookean springs (nu = 0, a dead nominal
     stress P from t = 0), integrated by scipy's DOP853 to 1e-12: per unit reference area P = l S11,
