@@ -159,6 +159,29 @@ def test_the_3d_weight_follows_the_top_through_the_engine(tmp_path):
     assert np.abs(stored - dead_u[-stored.shape[0]:, : stored.shape[1]]).max() > 1e-4
 
 
+def test_a_viscous_finite_strain_sweep_names_its_springs_and_old_files_keep_theirs():
+    """Since the viscous models' springs follow hyperelastic (neo-Hookean by default; St. Venant-Kirchhoff
+    before, whatever the spec said), a viscous finite-strain spec carries its spring law in its input (so a
+    result file made before has another input digest: never resumed with the other law), and a stored spec
+    without it restores with the SVK springs it was computed with. Small strain and the elastic model keep
+    their digests."""
+    from sweep.engine.spec import read_spec, restore_spec
+
+    base = {"scene": "ultrasonic", "model": "maxwell", "trials": [1], "refine": False,
+            "grid": {"E": [8e3], "nu": 0.3, "C": [3e5], "offset_mm": 0.0, "marker_height_mm": 10.0},
+            "hypotheses": {"floor": "fixed", "load_model": "pressure", "nx": 24, "ny": 10}}
+    assert read_spec(dict(base, kinematics="finite"))["springs"] == "neo_hookean"
+    assert read_spec(dict(base, kinematics="finite", hyperelastic="svk"))["springs"] == "svk"
+    assert "springs" not in read_spec(base).data
+    assert "springs" not in read_spec(dict(base, model="elastic", grid={
+        k: v for k, v in base["grid"].items() if k != "C"}, kinematics="finite")).data
+    spec = validate_spec(dict(base, kinematics="finite", time_error_mm=False))
+    stored = json.loads(json.dumps(spec.data))
+    assert restore_spec(stored)["hyperelastic"] == "neo_hookean"
+    legacy = {k: v for k, v in stored.items() if k != "springs"}      # it said neo_hookean, and ran SVK
+    assert restore_spec(legacy)["hyperelastic"] == "svk"
+
+
 def test_the_finite_strain_step_is_measured_in_finite_strain():
     """The indent-and-hold scene under displacement control: small strain is exact in time (its markers
     follow the elastic solution), finite strain is not. The plan's step for a finite-strain three-element

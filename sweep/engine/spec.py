@@ -313,7 +313,7 @@ class SweepInput:
 #: the fields of a SweepInput that only planning reads (not stored in a spec)
 INPUT_ONLY = ("fixed", "mesh_by_spec", "notes")
 #: what reading a spec derives from its fields and scene (not fields a spec may give)
-DERIVED = ("mesh_budget_mm", "time_budget_mm")
+DERIVED = ("mesh_budget_mm", "time_budget_mm", "springs")
 #: the fields :func:`plan` adds or decides (stored with the spec, restored as they are)
 PLANNED = ("grid_level", "grid_mesh_reason", "form", "form_reason", "kinematics_used", "kinematics_reason",
            "integration",
@@ -471,6 +471,10 @@ def read_spec(raw: dict, base_dir=None, scene_source: dict | None = None) -> Swe
         TIME_BUDGET_FRACTION * mesh_budget if time_error == "auto" else float(time_error)
     # only where it is not the default: a small-strain spec keeps its digest (and its result files their plan)
     finite = {} if kinematics == "small" else dict(kinematics=kinematics, hyperelastic=hyperelastic)
+    if finite and model != "elastic":
+        # the viscous models' springs follow hyperelastic since 2026-12-25 (SVK before, whatever it said):
+        # in the input, so that a result file made before is a different sweep, never resumed with the other law
+        finite["springs"] = hyperelastic
     if kinematics == "small" and "hyperelastic" in raw:
         finite["hyperelastic"] = hyperelastic      # said, so kept (it acts where kinematics is finite only)
     return SweepInput(dict(
@@ -703,6 +707,8 @@ def restore_spec(stored: dict) -> SweepSpec:
     checked again (the scene from its carried source), its plan (mesh, form, step, reasons,
     estimates, warnings) taken as stored, never chosen again."""
     d = {k: v for k, v in stored.items() if k not in PLANNED + DERIVED + ("scene_source", "grid_values")}
+    if stored.get("kinematics", "small") != "small" and stored["model"] != "elastic" and "springs" not in stored:
+        d["hyperelastic"] = "svk"         # a viscous finite-strain file from before the springs followed it
     d["grid"] = stored["grid_values"]
     d["hypotheses"] = stored.get("hypotheses", {})
     d["form"] = stored.get("form", "auto")
