@@ -179,7 +179,12 @@ def test_a_viscous_finite_strain_sweep_names_its_springs_and_old_files_keep_thei
     stored = json.loads(json.dumps(spec.data))
     assert restore_spec(stored)["hyperelastic"] == "neo_hookean"
     legacy = {k: v for k, v in stored.items() if k != "springs"}      # it said neo_hookean, and ran SVK
+    legacy["kinematics_reason"] = "finite strain, set by the spec"
     assert restore_spec(legacy)["hyperelastic"] == "svk"
+    # a file of the day the springs changed, before they entered the input: its reason names them
+    named = {k: v for k, v in stored.items() if k != "springs"}
+    assert "neo-Hookean springs" in named["kinematics_reason"]
+    assert restore_spec(named)["hyperelastic"] == "neo_hookean"
 
 
 def test_the_finite_strain_step_is_measured_in_finite_strain():

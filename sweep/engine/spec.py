@@ -707,7 +707,8 @@ def restore_spec(stored: dict) -> SweepSpec:
     checked again (the scene from its carried source), its plan (mesh, form, step, reasons,
     estimates, warnings) taken as stored, never chosen again."""
     d = {k: v for k, v in stored.items() if k not in PLANNED + DERIVED + ("scene_source", "grid_values")}
-    if stored.get("kinematics", "small") != "small" and stored["model"] != "elastic" and "springs" not in stored:
+    if (stored.get("kinematics", "small") != "small" and stored["model"] != "elastic" and "springs" not in stored
+            and "springs" not in str(stored.get("kinematics_reason", ""))):
         d["hyperelastic"] = "svk"         # a viscous finite-strain file from before the springs followed it
     d["grid"] = stored["grid_values"]
     d["hypotheses"] = stored.get("hypotheses", {})
