@@ -348,7 +348,7 @@ def render_bench_finite(d: dict) -> str:
                   "iterations (against) | displacements differ by | largest displacement |",
                   "|---|---|---|---|---|---|---|---|"]
         for r in d["velocity_tolerance"]:
-            lines.append(f"| {r['points']} | {r['rate_tol']:g} of \|v\| | {_g(r['rate_tol_s'])} | {_g(r['newton_tol_s'])} | "
+            lines.append(f"| {r['points']} | {r['rate_tol']:g} of \\|v\\| | {_g(r['rate_tol_s'])} | {_g(r['newton_tol_s'])} | "
                          f"{r['speedup']:.2f}x | {r['iterations']['rate_tol']} ({r['iterations']['newton_tol']}) | "
                          f"{r['max_abs_diff_mm']:.1e} mm | {r['max_u_mm']:.2f} mm |")
     tail = ""
