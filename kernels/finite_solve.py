@@ -430,14 +430,15 @@ def _rk4_combine(y, k1, k2, k3, k4, dt):
 
 
 def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, hyperelastic, newton, failed,
-                     stats=None):
+                     stats=None, lost_at=None):
     """Integrate one batch (one system, Lame ratio and step h (s)) in finite strain to the output times.
 
     ``batch_inputs`` is the small-strain path's :class:`kernels.problem.BatchInputs` (its KKT phases and
     segments are reused: the dynamic form's mass-and-constraints factorization, the inertia-free forms'
     undeformed stiffness for the modified Newton iteration). Fills ``out`` as
     :func:`kernels.problem._run_batch` does; points whose equilibrium does not converge are marked in
-    ``failed`` (P,) (their displacements NaN, never 'ok').
+    ``failed`` (P,) (their displacements NaN, never 'ok'); ``lost_at`` (P,), if given, gets the time (s)
+    at which each diverging point was found lost (inf for the others).
     """
     problem, kd, cols, coef = batch_inputs.problem, batch_inputs.kind, batch_inputs.cols, batch_inputs.coef
     op = problem.finite_operator()
@@ -592,24 +593,28 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
 
     jac = np.empty(P)
 
-    def check(U):
+    lost = np.full(P, np.inf)
+
+    def check(U, t):
         """Divergence (|u| past the limit, or non-finite) and inverted cells (det F <= 0: SVK has no
-        barrier against it, and a collapsed block is not an answer) end a point."""
+        barrier against it, and a collapsed block is not an answer) end a point; ``t`` (s): when."""
         big = np.abs(U).max(axis=0)
         min_jacobian(fb.dim, op.geometry, U, jac)
-        uns[:] |= ~(big <= limit) | ~(jac > 0.0)
+        gone = ~(big <= limit) | ~(jac > 0.0)
+        lost[gone & ~uns] = t
+        uns[:] |= gone
 
     prev = None
     for t_a, t_b in zip(bps[:-1], bps[1:]):
         phase = sched.active(t_a)
         if kd == QS_ELASTIC:
             u, lam, prev = solve_eq(phase, t_a, u, wl, Wm, prev)
-            check(u)
+            check(u, t_a)
             record(t_a, phase, lam)
             continue
         if kd == QS_MAXWELL:
             u, lam, prev = solve_eq(phase, t_a, u, wl, Wm, prev)
-            check(u)
+            check(u, t_a)
             record(t_a, phase, lam)
         elif kd == QS_FLOW:
             v, lam = flow_rate(phase, t_a, u, wl, Wm, v)
@@ -672,7 +677,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
             else:
                 u, wl, Wm = y
             if kd != QS_MAXWELL:
-                check(u)
+                check(u, t + dt)
                 res = np.abs(A_(phase).T @ u - targets(phase, t + dt)[0])
                 drift[:] = np.maximum(drift, np.where(uns | bad, 0.0, res.max(axis=0) if res.size else 0.0))
                 for arr in (u, v, wl, Wm):
@@ -687,7 +692,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
     phase = sched.active(t_end)
     if kd in (QS_ELASTIC, QS_MAXWELL):
         u, lam, prev = solve_eq(phase, t_end, u, wl, Wm, prev)
-        check(u)
+        check(u, t_end)
         record(t_end, phase, lam)
     else:
         if kd == QS_FLOW:
@@ -698,3 +703,5 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
     out.unstable[cols] = uns
     out.drift[cols] = drift
     failed[cols] = bad & ~uns
+    if lost_at is not None:
+        lost_at[cols] = lost

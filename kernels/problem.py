@@ -34,7 +34,10 @@ FORMS = ("dynamic", "quasi_static")
 #: finite strain: a point whose explicit RK4 diverges is run again at twice the steps, this many times,
 #: before it counts as unstable. Its step comes from small strain's rates, and a spring that stiffens
 #: (neo-Hookean in compression) can need a smaller one: the MR bar's three-element point at a 5 mm push
-#: diverges at 1x and 2x the steps and converges at 4x. A collapse of the material stays unstable.
+#: diverges at 1x the steps and converges at 2x. A collapse of the material stays unstable. When a point is
+#: lost does not tell the two apart: the MR bar's 6 mm push is lost at t = 3, 2, 2 s at 1x, 2x, 4x the
+#: steps, a time that has converged with the step, and is ok at 16x (the stiffened spring's stability
+#: limit, not a collapse). A retry past max_steps is not run.
 FINITE_STEP_RETRIES = 2
 
 #: factorizations one problem keeps (least recently used dropped first) beyond this many bytes
@@ -552,6 +555,8 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
     sub_dim = np.zeros(P, dtype=np.int64)
     failed = np.zeros(P, dtype=np.bool_)
     retried = np.zeros(P, dtype=np.int64)          # finite strain: the step halvings a diverging point got
+    lost_at = np.full(P, np.inf)                   # ... the time (s) its last run was lost at
+    capped = np.zeros(P, dtype=np.bool_)           # ... not run again: max_steps
     # batch key: system, B-matrix ratio, step
     ratio = np.empty(P)
     for q in range(P):
@@ -578,15 +583,17 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
             from .finite_solve import run_finite_batch
 
             run_finite_batch(batch, h, t_out, observe, limit, outputs, substeps, hyperelastic=hyperelastic,
-                             newton=newton, failed=failed)
+                             newton=newton, failed=failed, lost_at=lost_at)
             for k_retry in range(1, FINITE_STEP_RETRIES + 1 if kd != QS_ELASTIC else 1):
-                pos = np.flatnonzero(unstable[cols])
+                lost = unstable[cols]
+                capped[cols[lost]] = est_steps[cols[lost]] * 2 ** k_retry > max_steps
+                pos = np.flatnonzero(lost & ~capped[cols])
                 if pos.size == 0:
                     break
                 again = cols[pos]
                 unstable[again], n_steps[again], drift[again] = False, 0, 0.0
                 run_finite_batch(batch.take(pos), h, t_out, observe, limit, outputs, substeps * 2 ** k_retry,
-                                 hyperelastic=hyperelastic, newton=newton, failed=failed)
+                                 hyperelastic=hyperelastic, newton=newton, failed=failed, lost_at=lost_at)
                 retried[again] = k_retry
             continue
         if subspace:
@@ -611,7 +618,10 @@ def simulate(problem: FEProblem, materials: MaterialBatch, t_out, form: str = "q
                "material collapsed under this load" + (", which St. Venant-Kirchhoff does in compression; "
                                                        "neo-Hookean resists it)" if hyperelastic == "svk"
                                                        else ")")
-               + (f", also with {2 ** retried[q]} x the RK4 steps" if retried[q] else "")) if unstable[q] else
+               + (f"; lost at t = {lost_at[q]:.4g} s" if np.isfinite(lost_at[q]) else "")
+               + (f", also with {2 ** retried[q]} x the RK4 steps" if retried[q] else "")
+               + (f" (not run at {2 ** (retried[q] + 1)} x: it would need more than max_steps = {max_steps})"
+                  if capped[q] else "")) if unstable[q] else
               (f"failed: the finite-strain equilibrium (newton = {newton!r}) did not converge to "
                f"{NEWTON_TOL:g} of |u| within {MAX_NEWTON if newton == 'newton' else MAX_MODIFIED} iterations, "
                f"nor with the load increment halved up to {MAX_HALVINGS} times in {MAX_SUBSOLVES} solves (a limit "

@@ -993,8 +993,9 @@ def test_a_finite_strain_point_that_diverges_at_its_step_is_run_again_at_twice_t
     """A bar pushed 20 % into a neo-Hookean three-element block (the MR scene's lever, small): the RK4 step
     from small strain's rates is too large once the spring stiffens in compression, and the flowing form
     diverges at it (without retries: unstable). The engine runs such a point again at twice the steps: it is
-    then ok, and bit for bit the run asked for at that step. A collapse (SVK springs, pushed 32 %) stays
-    unstable, and its reason says it was tried at 4 x the steps too."""
+    then ok, and bit for bit the run asked for at that step; with max_steps too small for twice the steps it is
+    not run again, and says so. A collapse (SVK springs, pushed 32 %) stays unstable, and its reason says when
+    it was lost and that it was tried at 4 x the steps too."""
     import kernels.problem as kp
 
     mesh = rectangle_mesh(0.055, 0.025, 11, 5, "union_jack")
@@ -1003,11 +1004,11 @@ def test_a_finite_strain_point_that_diverges_at_its_step_is_run_again_at_twice_t
     bar = top[(x >= 0.02) & (x <= 0.035)]
     m = material_batch("three_element", E=[8e3], nu=0.3, C_ela=[3e4], C_vis=[3e5])
 
-    def run(depth, law="neo_hookean", substeps=1):
+    def run(depth, law="neo_hookean", substeps=1, max_steps=1_000_000):
         push = pushed_nodes(mesh, bar, -depth, PiecewiseLinear.ramp_hold(1.0))
         prob = FEProblem(mesh, H2D, 1000.0, ConstraintSchedule.always(fixed_floor(mesh), push), [])
         return simulate(prob, m, [2.0, 30.0], form="quasi_static", kinematics="finite", hyperelastic=law,
-                        on_unstable="flag", subspace=False, substeps=substeps)
+                        on_unstable="flag", subspace=False, substeps=substeps, max_steps=max_steps)
 
     with monkeypatch.context() as mp:
         mp.setattr(kp, "FINITE_STEP_RETRIES", 0)
@@ -1016,8 +1017,13 @@ def test_a_finite_strain_point_that_diverges_at_its_step_is_run_again_at_twice_t
     assert r.status[0] == "ok" and fine.status[0] == "ok"
     assert r.n_steps[0] == fine.n_steps[0]
     np.testing.assert_array_equal(r.u, fine.u)
+    steps_1x = int(np.ceil(30.0 / r.dt[0]))               # what simulate estimates for one run at 1 x
+    capped = run(0.005, max_steps=steps_1x + 1)
+    assert capped.status[0] == "unstable"
+    assert capped.reason[0].endswith(f"(not run at 2 x: it would need more than max_steps = {steps_1x + 1})")
     c = run(0.008, law="svk")
-    assert c.status[0] == "unstable" and c.reason[0].endswith("also with 4 x the RK4 steps")
+    assert c.status[0] == "unstable"
+    assert c.reason[0].endswith("; lost at t = 12 s, also with 4 x the RK4 steps"), c.reason[0]
 
 
 def test_an_elastic_equilibrium_that_collapses_in_finite_strain_says_so_in_finite_strain_words():
