@@ -254,3 +254,28 @@ def test_displacement_control_fixes_ratios_not_the_modulus_and_is_warned():
     assert np.abs(d_mr).max() > 0.5
     np.testing.assert_allclose(d_mr[1], d_mr[0], rtol=1e-6, atol=1e-9)
     assert np.abs(d_us[1] - d_us[0]).max() > 0.1 * np.abs(d_us[0]).max()
+    held = validate_spec(dict(scene="mr_bar", model="three_element", grid=dict(grid, E=[8e3]),
+                              form="quasi_static", hypotheses={"nx": 22, "ny": 10}, refine=False))
+    assert any(w.endswith("E is held at 8000 Pa, so the fitted C_ela, C_vis are those ratios times it")
+               for w in held["warnings"])
+
+
+@pytest.mark.slow
+def test_displacement_control_fixes_ratios_in_finite_strain_too():
+    """The same scaling in finite strain (neo-Hookean three-element, quasi-static): the second Piola-Kirchhoff
+    stress and the rate laws are linear in E, C_ela, C_vis, so with the bar's displacements prescribed the
+    markers move the same; specs/mr_bar_near_fit.toml holds E fixed on this ground."""
+    from sweep.engine.evaluate import STATUS_OK, evaluate_points
+
+    grid = {"E": [8e3, 1.6e4], "nu": [0.3], "C_ela": [2e4, 4e4], "C_vis": [3e5, 6e5],
+            "push_depth_mm": [4.0]}
+    mr = validate_spec(dict(scene="mr_bar", model="three_element", grid=grid, form="quasi_static",
+                            kinematics="finite", hypotheses={"nx": 22, "ny": 10}, refine=False,
+                            time_error_mm=False))
+    pts = {"E": np.array([8e3, 1.6e4]), "nu": np.array([0.3, 0.3]), "C_ela": np.array([2e4, 4e4]),
+           "C_vis": np.array([3e5, 6e5]), "push_depth_mm": np.array([4.0, 4.0]), "offset_mm": np.zeros(2)}
+    res = evaluate_points(mr.data, pts)
+    assert list(res["status"]) == [STATUS_OK, STATUS_OK], res["reason"]
+    d = res["disp_mm"]
+    assert np.abs(d).max() > 1.0
+    np.testing.assert_allclose(d[1], d[0], rtol=1e-6, atol=1e-9)

@@ -765,11 +765,14 @@ def scale_warnings(scene, model, form, values, fixed, exact_cases=()):
                 f"displacements at every instant, so the markers depend on nu alone, not on "
                 f"{', '.join(others)}; this design identifies none of them: measure a force (or release the "
                 "indenter and watch the recovery)"]
+    ratios = [k for k in MATERIAL_PARAMS[model] if k not in ("E", "nu")]
+    held = values.get("E", [])
+    advice = (f"E is held at {held[0]:g} Pa, so the fitted {', '.join(ratios)} are those ratios times it"
+              if len(held) == 1 else "hold E fixed, or measure a force")
     return [f"scene {scene.name!r} prescribes displacements only (no force acts): without inertia the "
             f"markers depend on {', '.join(others)} only through their "
             f"ratios (scaling them together moves no marker), so this fit fixes " +
-            (", ".join(f"{k}/E" for k in MATERIAL_PARAMS[model] if k not in ("E", "nu")) or "nothing of E") +
-            ", not E itself; hold E fixed, or measure a force"]
+            (", ".join(f"{k}/E" for k in ratios) or "nothing of E") + f", not E itself; {advice}"]
 
 
 def force_warnings(scene, fixed, model) -> list:
