@@ -36,7 +36,7 @@ FORMS = ("dynamic", "quasi_static")
 #: (neo-Hookean in compression) can need a smaller one: the MR bar's three-element point at a 5 mm push
 #: diverges at 1x the steps and converges at 2x. A collapse of the material stays unstable. When a point is
 #: lost does not tell the two apart: the MR bar's 6 mm push is lost at t = 3, 2, 2 s at 1x, 2x, 4x the
-#: steps, a time that has converged with the step, and is ok at 16x (the stiffened spring's stability
+#: steps, a time that has converged with the step, and is ok at 8x (the stiffened spring's stability
 #: limit, not a collapse). A retry past max_steps is not run.
 FINITE_STEP_RETRIES = 2
 
