@@ -529,6 +529,29 @@ def test_auto_chunks_are_powers_of_two_within_their_limits_and_small_grids_stay_
         validate_spec(small_spec(chunk_size="big"))
 
 
+def test_a_costly_simulation_is_a_task_of_its_own_and_is_measured_no_further(monkeypatch):
+    """Where one simulation takes more than a task's seconds (a finite-strain point: ~15 s on the MR bar), the
+    chunk is the points that share it (here the marker heights, observation-only), found from that one
+    simulation run twice: the samples of 8 and 16 blocks would cost a share of a small grid."""
+    from sweep.engine import choices, evaluate
+
+    spec = validate_spec(small_spec(chunk_size="auto", hypotheses={"nx": 12, "ny": 5},
+                                    grid=dict(small_spec()["grid"], marker_height_mm=[8.0, 12.0, 16.0])))
+    sizes = []
+    real = evaluate.evaluate_points
+    monkeypatch.setattr(evaluate, "evaluate_points", lambda data, pts, **kw: sizes.append(len(pts["E"])) or
+                        real(data, pts, **kw))
+    ticks = iter(np.arange(0.0, 100.0, 1.5))           # every reading of the clock 1.5 s after the last
+    cs, why, in_process = choices.choose_chunk(spec, 2, clock=lambda: next(ticks))
+    assert sizes == [3, 3]                              # one simulation (3 marker heights), run twice
+    assert (cs, in_process) == (3, False)
+    assert why == ("3 points per task (measured 1.5 s for one simulation, more than a task's 1 s: a task per "
+                   "simulation, the 3 points that share it)")
+    sizes.clear()
+    cs, why, _ = choices.choose_chunk(spec, 2)            # the real clock: cheap points, measured in full
+    assert len(sizes) == 5 and "ms per point" in why, (sizes, why)
+
+
 def test_the_chunks_are_part_of_a_runs_plan_and_the_run_keeps_them(tmp_path, monkeypatch):
     """plan(inp, jobs) chooses the chunks (with the measured costs in the reason) apart from
     the digest; a run of that plan uses them without measuring again, stores them, and the

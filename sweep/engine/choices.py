@@ -908,6 +908,10 @@ TASK_MEMORY_BYTES = 256 * 2**20
 
 #: seconds a point of the chunk measurement's first sample may take before the second is made smaller
 COSTLY_POINT_S = 0.02
+#: seconds one simulation may take (its FE problem already built) before the measurement stops there:
+#: each such simulation is a task of its own, and sampling more would cost a share of a small grid
+#: (a finite-strain point of the MR bar on 88 x 40 takes ~15 s; the samples evaluate up to 128 points)
+COSTLY_SIMULATION_S = TASK_SECONDS
 
 
 def choose_chunk(spec, jobs: int, clock=None):
@@ -917,7 +921,9 @@ def choose_chunk(spec, jobs: int, clock=None):
     own evaluation on the grid: two samples (4 blocks of 8 and of 128 consecutive points, 16 where the
     first costs more than COSTLY_POINT_S a point,
     spread over the grid, timed after a warm-up on the first that builds its FE problems) give a
-    cost per task ``a`` and per point ``b``; the chunk is the largest power of two with
+    cost per task ``a`` and per point ``b``. They are preceded by one simulation (the points that share
+    it), run twice: where the second run alone takes more than COSTLY_SIMULATION_S, that is a task
+    already, and the chunk is those points, measured no further; the chunk is the largest power of two with
     ``a + b chunk <= max(TASK_SECONDS, a / FIXED_SHARE)``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
     within ``TASK_MEMORY_BYTES``. Where the whole grid is less work than starting the
     workers (``WORKER_START_SECONDS`` each) ``in_process`` is True (and the reason says
@@ -931,6 +937,25 @@ def choose_chunk(spec, jobs: int, clock=None):
     if spec["chunk_size"] != "auto":
         return int(spec["chunk_size"]), f"{spec['chunk_size']} points per task (set in the spec)", False
     clock = time.perf_counter if clock is None else clock
+    # consecutive points that differ only in trailing observation-only axes (marker placement) share one
+    # simulation within a task: a chunk smaller than their block would simulate each of them again
+    shared = 1
+    obs_only = set(spec.scene.observation_only)
+    for name, vals in reversed(list(spec.axes().items())):
+        if name not in obs_only:
+            break
+        shared *= len(vals)
+    data = grid_data(spec.data)                    # the grid's tasks run on the grid's mesh
+    one = spec.points_at(np.arange(min(shared, P)))
+    evaluate_points(data, one)                     # builds its FE problem
+    t0 = clock()
+    evaluate_points(data, one)
+    one_s = clock() - t0
+    if one_s > COSTLY_SIMULATION_S:
+        n = min(shared, P)
+        return n, (f"{n} point{'s' if n > 1 else ''} per task (measured {one_s:.3g} s for one simulation, "
+                   f"more than a task's {TASK_SECONDS:g} s: a task per simulation"
+                   + (f", the {n} points that share it" if n > 1 else "") + ")"), False
     starts = np.unique(np.linspace(0, max(P - 128, 0), 4).astype(np.int64))
 
     def sample(m):
@@ -938,7 +963,6 @@ def choose_chunk(spec, jobs: int, clock=None):
         return spec.points_at(rows), rows.size
 
     small, n_small = sample(8)
-    data = grid_data(spec.data)                    # the grid's tasks run on the grid's mesh
     evaluate_points(data, small)              # warm-up: problems, factorizations, operators
     t0 = clock()
     evaluate_points(data, small)
@@ -965,14 +989,6 @@ def choose_chunk(spec, jobs: int, clock=None):
                 TASK_MEMORY_BYTES / (8 * RK4_DOUBLES_PER_DOF * dofs)
     why = min(limits, key=limits.get)
     chunk = int(2 ** np.floor(np.log2(max(min(limits.values()), 1.0))))
-    # consecutive points that differ only in trailing observation-only axes (marker placement) share one
-    # simulation within a task: a chunk smaller than their block would simulate each of them again
-    shared = 1
-    obs_only = set(spec.scene.observation_only)
-    for name, vals in reversed(list(spec.axes().items())):
-        if name not in obs_only:
-            break
-        shared *= len(vals)
     if chunk < shared <= P:
         chunk, why = shared, f"the {shared} points that share one simulation (marker placements observe it)"
     total = per_point * P + per_task * -(-P // chunk)
