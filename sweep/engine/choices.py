@@ -946,13 +946,13 @@ def choose_chunk(spec, jobs: int, clock=None):
             break
         shared *= len(vals)
     data = grid_data(spec.data)                    # the grid's tasks run on the grid's mesh
-    one = spec.points_at(np.arange(min(shared, P)))
+    n = min(shared, P)
+    one = spec.points_at(np.arange(n))
     evaluate_points(data, one)                     # builds its FE problem
     t0 = clock()
     evaluate_points(data, one)
     one_s = clock() - t0
     if one_s > COSTLY_SIMULATION_S:
-        n = min(shared, P)
         return n, (f"{n} point{'s' if n > 1 else ''} per task (measured {one_s:.3g} s for one simulation, "
                    f"more than a task's {TASK_SECONDS:g} s: a task per simulation"
                    + (f", the {n} points that share it" if n > 1 else "") + ")"), False
