@@ -114,3 +114,70 @@ def test_max_metric_refinement_is_never_worse_than_its_start(exact_data, tmp_pat
             g, b = f[f"refined/{target}"], f[f"best/{target}"]
             assert g["max_mm"][0] <= b["max_mm"][0] + 1e-12
             assert int(g["status"][0]) in (0, 2, 5)
+
+
+@pytest.mark.slow
+def test_the_refinement_over_two_workers_writes_what_one_process_does(exact_data, tmp_path, monkeypatch):
+    """Every (target, start) a task of the run's workers (sweep.engine.runner.WorkerPool): the refined fits,
+    their evaluations and statuses are bit for bit those of the refinement in one process."""
+    import sweep.engine.fitting as fitting
+    from sweep.engine.runner import run_sweep
+    from sweep.engine.spec import validate_spec
+
+    pooled = []
+    real = fitting._refine_pooled
+    monkeypatch.setattr(fitting, "_refine_pooled", lambda *a: pooled.append(a[3]) or real(*a))
+
+    spec = _spec(exact_data, maxfev=20)
+    spec["refine"]["starts"] = 2                  # 8 tasks: 4 targets x 2 starts
+    files = {}
+    for jobs in (1, 2):
+        files[jobs] = tmp_path / f"j{jobs}.h5"
+        run_sweep(validate_spec(spec), files[jobs], jobs=jobs, quiet=True)
+    assert len(pooled) == 1 and pooled[0].jobs == 2      # one process, then the pool of two
+    with h5py.File(files[1], "r") as a, h5py.File(files[2], "r") as b:
+        names = []
+        a["refined"].visit(lambda n: names.append(n) if isinstance(a["refined"][n], h5py.Dataset) else None)
+        assert len(names) > 40
+        for n in names:
+            x, y = a["refined"][n][()], b["refined"][n][()]
+            assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), n
+        assert np.isfinite(a["refined/joint/rms_mm"][:]).all() and (a["refined/joint/nfev"][:] > 0).all()
+
+
+def _wait_for_stop(seconds, *, stop):
+    """A pool task: returns its pid, or raises KeyboardInterrupt (as a refinement does) once stopped."""
+    import os
+    import time
+
+    t0 = time.time()
+    while time.time() - t0 < seconds:
+        if stop.requested:
+            raise KeyboardInterrupt
+        time.sleep(0.01)
+    return os.getpid()
+
+
+def test_a_worker_pool_runs_its_tasks_in_the_workers_and_ends_them_on_a_stop():
+    """The refinement's pool: tasks run in worker processes; the runner's stop (the first Ctrl-C) ends a
+    running task at its next check (it comes back as None), not when it would have finished."""
+    import os
+    import threading
+    import time
+
+    from sweep.engine.runner import WorkerPool, _StopRequest, shutdown_workers
+
+    stop = _StopRequest()
+    try:
+        pool = WorkerPool(2, stop)
+        got = dict(pool(_wait_for_stop, [(0.05,), (0.05,), (0.05,)]))
+        assert sorted(got) == [0, 1, 2] and os.getpid() not in got.values(), got
+        t0 = time.time()
+        threading.Timer(1.0, stop.request).start()        # Ctrl-C, 1 s into two tasks of 60 s
+        i, res = next(iter(pool(_wait_for_stop, [(60.0,), (60.0,)])))
+        took = time.time() - t0
+        # the first task back came back stopped (None), soon after the stop, not after its 60 s
+        assert res is None and 1.0 <= took < 10, (res, took)
+        assert not stop.files            # the pool's stop file is gone with its call
+    finally:
+        shutdown_workers(kill=True)

@@ -104,7 +104,8 @@ def test_a_second_run_is_refused_in_every_phase_of_the_first(hdf5_locking, refer
 # -- Ctrl-C, in every phase -------------------------------------------------------------------
 
 @pytest.mark.parametrize("phase,jobs,presses", [("set-up", 1, 1), ("grid", 2, 1), ("grid", 2, 2),
-                                                ("refine", 1, 1), ("refine", 2, 2)])
+                                                ("refine", 1, 1), ("refine", 2, 1),
+                                                ("refine", 2, 2)])
 def test_ctrl_c_stops_every_phase_with_the_resume_message(phase, jobs, presses, reference, tmp_path):
     spec, ref = reference
     out = tmp_path / "r.h5"

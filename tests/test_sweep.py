@@ -547,6 +547,10 @@ def test_a_costly_simulation_is_a_task_of_its_own_and_is_measured_no_further(mon
     assert (cs, in_process) == (3, False)
     assert why == ("3 points per task (measured 1.5 s for one simulation, more than a task's 1 s: a task per "
                    "simulation, the 3 points that share it)")
+    sizes.clear()                                       # a first run of 12 s: costly already, not run again
+    ticks = iter(np.arange(0.0, 100.0, 12.0))
+    cs, why, _ = choices.choose_chunk(spec, 2, clock=lambda: next(ticks))
+    assert sizes == [3] and cs == 3 and "measured 12 s for one simulation with its set-up" in why, (sizes, why)
     sizes.clear()
     cs, why, _ = choices.choose_chunk(spec, 2)            # the real clock: cheap points, measured in full
     assert len(sizes) == 5 and "ms per point" in why, (sizes, why)

@@ -912,6 +912,11 @@ COSTLY_POINT_S = 0.02
 #: each such simulation is a task of its own, and sampling more would cost a share of a small grid
 #: (a finite-strain point of the MR bar on 88 x 40 takes ~15 s; the samples evaluate up to 128 points)
 COSTLY_SIMULATION_S = TASK_SECONDS
+#: seconds the first run of that simulation (its FE problem built too) may take before it alone decides:
+#: a problem's set-up (mesh, operators, factorizations) is seconds at most on the meshes the engine plans,
+#: so a first run past this is a costly simulation already, and running it again would cost as much (the
+#: 3D lever's three-element points in finite strain: 150 s each)
+COSTLY_FIRST_RUN_S = 10 * COSTLY_SIMULATION_S
 
 
 def choose_chunk(spec, jobs: int, clock=None):
@@ -922,8 +927,9 @@ def choose_chunk(spec, jobs: int, clock=None):
     first costs more than COSTLY_POINT_S a point,
     spread over the grid, timed after a warm-up on the first that builds its FE problems) give a
     cost per task ``a`` and per point ``b``. They are preceded by one simulation (the points that share
-    it), run twice: where the second run alone takes more than COSTLY_SIMULATION_S, that is a task
-    already, and the chunk is those points, measured no further; the chunk is the largest power of two with
+    it), run twice: where the second run alone takes more than COSTLY_SIMULATION_S (or the first, with
+    the problem's set-up, more than COSTLY_FIRST_RUN_S: then once), that is a task already, and the
+    chunk is those points, measured no further; the chunk is the largest power of two with
     ``a + b chunk <= max(TASK_SECONDS, a / FIXED_SHARE)``, at most ``P / (TASKS_PER_WORKER jobs)`` and, for RK4,
     within ``TASK_MEMORY_BYTES``. Where the whole grid is less work than starting the
     workers (``WORKER_START_SECONDS`` each) ``in_process`` is True (and the reason says
@@ -948,12 +954,17 @@ def choose_chunk(spec, jobs: int, clock=None):
     data = grid_data(spec.data)                    # the grid's tasks run on the grid's mesh
     n = min(shared, P)
     one = spec.points_at(np.arange(n))
-    evaluate_points(data, one)                     # builds its FE problem
     t0 = clock()
-    evaluate_points(data, one)
-    one_s = clock() - t0
+    evaluate_points(data, one)                     # builds its FE problem
+    first_s = clock() - t0
+    if first_s > COSTLY_FIRST_RUN_S:
+        one_s, what = first_s, "one simulation with its set-up"
+    else:
+        t0 = clock()
+        evaluate_points(data, one)
+        one_s, what = clock() - t0, "one simulation"
     if one_s > COSTLY_SIMULATION_S:
-        return n, (f"{n} point{'s' if n > 1 else ''} per task (measured {one_s:.3g} s for one simulation, "
+        return n, (f"{n} point{'s' if n > 1 else ''} per task (measured {one_s:.3g} s for {what}, "
                    f"more than a task's {TASK_SECONDS:g} s: a task per simulation"
                    + (f", the {n} points that share it" if n > 1 else "") + ")"), False
     starts = np.unique(np.linspace(0, max(P - 128, 0), 4).astype(np.int64))

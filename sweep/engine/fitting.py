@@ -233,7 +233,7 @@ STATUS_KEPT_START = 5
 REFUSED_RESIDUAL_MM = 1e3
 
 
-def refine(path, spec, quiet=True, stop=None):
+def refine(path, spec, quiet=True, stop=None, pool=None):
     """Local optimisation from the best grid points of every target.
 
     Metric 'rms': bounded least squares on the target's residual vector
@@ -247,6 +247,13 @@ def refine(path, spec, quiet=True, stop=None):
     refined fit is never worse than its grid start (the start is kept, with status
     :data:`STATUS_KEPT_START`). Stored per start: status, evaluations, Jacobians and the final
     projected gradient.
+
+    ``pool``: where the starts run. None: one after the other in this process. Else a callable
+    ``pool(fn, arglist)`` that runs ``fn(*args, stop=...)`` for each entry on the run's workers
+    and yields ``(position, result)`` as each ends (:class:`sweep.engine.runner.WorkerPool`):
+    every (target, start) is one task, since each is an independent optimisation of its own, and
+    each target is written once its starts are all back. Each task computes what it would in
+    this process, so the file is the same for any number of workers.
     """
     from .progress import bar
 
@@ -256,22 +263,28 @@ def refine(path, spec, quiet=True, stop=None):
         n_fits = {t: min(starts, int(np.sum(~np.isnan(f[f"best/{t}/rms_mm"][:])))) for t in targets_of(spec)}
     shown = bar("refinement", sum(n_fits.values()), "fits", quiet)
     try:
-        for target in targets_of(spec):
-            _refine_target(path, spec, target, n_fits[target], stop, shown, out)
+        if pool is None or sum(n_fits.values()) < 2:
+            for target in targets_of(spec):
+                _refine_target(path, spec, target, n_fits[target], stop, shown, out)
+        else:
+            _refine_pooled(path, spec, n_fits, pool, stop, shown, out)
     finally:
         shown.close()
     return out
 
 
-def _refine_target(path, spec, target, n_fits, stop, shown, out) -> None:
-    """:func:`refine` of one target: its ``n_fits`` best grid points refined, written, and its
-    best refined fit put into ``out``; ``shown``: the refinement's progress bar."""
-    axes = spec.axes()
-    names = list(axes)
+def _start_points(path, spec, target, n_fits):
+    """The ``n_fits`` best grid points of ``target``: ([physical values by name], their grid indices)."""
+    names = list(spec.axes())
     with h5py.File(path, "r") as f:
         g = f[f"best/{target}"]
-        rows = [_row_params(g, names, r) for r in range(n_fits)]
-        start_idx = g["index"][:n_fits]
+        return [_row_params(g, names, r) for r in range(n_fits)], g["index"][:n_fits]
+
+
+def _refine_target(path, spec, target, n_fits, stop, shown, out) -> None:
+    """:func:`refine` of one target in this process: its ``n_fits`` best grid points refined, written, and
+    its best refined fit put into ``out``; ``shown``: the refinement's progress bar."""
+    rows, start_idx = _start_points(path, spec, target, n_fits)
     results = []
     for r, p0 in enumerate(rows):
         shown.set_postfix_str(f"{target} from grid fit {r + 1}", refresh=True)
@@ -279,6 +292,35 @@ def _refine_target(path, spec, target, n_fits, stop, shown, out) -> None:
                                      lambda n: shown.set_postfix_str(f"{target} from grid fit {r + 1}, "
                                                                      f"{n} points simulated")) | dict(start=start_idx[r]))
         shown.update(1)
+    _write_refined(path, spec, target, results, out)
+
+
+def _refine_pooled(path, spec, n_fits, pool, stop, shown, out) -> None:
+    """:func:`refine` with every (target, start) a task of ``pool``; a target is written when its last start
+    ends. A stop (Ctrl-C) reaches the tasks through the pool; a task stopped returns None."""
+    tasks, starts = [], {}
+    for target, n in n_fits.items():
+        rows, starts[target] = _start_points(path, spec, target, n)
+        tasks += [(target, r, p0) for r, p0 in enumerate(rows)]
+    results = {t: [None] * n for t, n in n_fits.items()}
+    left = dict(n_fits)
+    shown.set_postfix_str(f"{len(tasks)} starts over the workers", refresh=True)
+    for i, res in pool(_refine_start, [(spec, t, p0) for t, _, p0 in tasks]):
+        if res is None or (stop is not None and stop.requested):
+            raise KeyboardInterrupt
+        target, r, _ = tasks[i]
+        results[target][r] = res | dict(start=starts[target][r])
+        shown.update(1)
+        shown.set_postfix_str(f"{target} from grid fit {r + 1} done", refresh=True)
+        left[target] -= 1
+        if left[target] == 0:
+            _write_refined(path, spec, target, results[target], out)
+
+
+def _write_refined(path, spec, target, results, out) -> None:
+    """One target's refined starts (in start order) into ``/refined/<target>``, its best into ``out``."""
+    axes = spec.axes()
+    names = list(axes)
     multi = target == "joint"
     with h5py.File(path, "r+") as f:
         g = f[f"refined/{target}"]
@@ -504,12 +546,14 @@ def read_interval(g) -> dict | None:
     return d
 
 
-def finalize(path, spec, quiet=False, do_refine=True, stop=None) -> dict:
+def finalize(path, spec, quiet=False, do_refine=True, stop=None, pool=None) -> dict:
     """Best fits, refinement, their intervals, then the seal (fits' digest, ``complete``).
     ``stop``: an object whose ``requested`` turns true on Ctrl-C; the refinement stops at its
-    next evaluation with KeyboardInterrupt (the file stays resumable: this phase runs again)."""
+    next evaluation with KeyboardInterrupt (the file stays resumable: this phase runs again).
+    ``pool``: the workers the refinement's starts run on (:func:`refine`; None: this process)."""
     best = best_fits(path, spec)
-    refined = refine(path, spec, quiet=quiet, stop=stop) if do_refine and spec["refine"]["starts"] > 0 else {}
+    refined = refine(path, spec, quiet=quiet, stop=stop, pool=pool) \
+        if do_refine and spec["refine"]["starts"] > 0 else {}
     if stop is not None and stop.requested:
         raise KeyboardInterrupt
     intervals = fit_intervals(path, spec, stop=stop, quiet=quiet)

@@ -1,7 +1,8 @@
 """Run a sweep: chunks of points over processes (joblib), results streamed into HDF5 by the parent.
 
 Parallelism is at one level only: joblib processes over chunks, each running
-single-threaded Numba kernels. The parent alone writes the file. The JIT cache is
+single-threaded Numba kernels, then the same processes over the refinement's starts
+(:class:`WorkerPool`). The parent alone writes the file. The JIT cache is
 warmed in the parent before workers start, so they load compiled kernels
 instead of compiling them.
 """
@@ -307,10 +308,12 @@ def _budget_mesh_pass(spec, f, row_names, stack, ensure_backend, opts: RunOption
 class _StopRequest:
     """SIGINT handler: the first Ctrl-C asks to stop after the chunk being written, the second
     stops at once. (A KeyboardInterrupt raised at an arbitrary bytecode can be swallowed, e.g.
-    inside a weakref callback; a flag checked between chunks cannot.)"""
+    inside a weakref callback; a flag checked between chunks cannot.) ``files``: paths created
+    when a stop is asked, the workers' view of it (:class:`WorkerPool`)."""
 
     def __init__(self):
         self.requested = False
+        self.files = []
 
     def __call__(self, signum, frame):
         if self.requested:
@@ -320,6 +323,65 @@ class _StopRequest:
     def request(self):
         self.requested = True
         _quiet_pool_threads()      # the pool is about to be cancelled: its threads' errors are ours
+        for path in self.files:
+            with contextlib.suppress(OSError):
+                Path(path).touch()
+
+
+class _FileStop:
+    """A worker's view of the runner's stop: ``requested`` once the runner has created ``path``
+    (a worker ignores SIGINT; the runner's handler creates the file)."""
+
+    def __init__(self, path):
+        self.path = path
+
+    @property
+    def requested(self) -> bool:
+        return os.path.exists(self.path)
+
+
+def _pooled(fn, i, args, stop_path, runner_pid):
+    """Task ``i`` of a :class:`WorkerPool`, in a worker: ``(i, fn(*args, stop=...))``, or ``(i, None)``
+    when the run's stop ended it (``fn`` raises KeyboardInterrupt at its next check)."""
+    _worker_setup(runner_pid)
+    try:
+        return i, fn(*args, stop=_FileStop(stop_path))
+    except KeyboardInterrupt:
+        return i, None
+
+
+class WorkerPool:
+    """The run's loky workers for the tasks after its grid (the refinement's starts, each minutes long
+    in finite strain): ``pool(fn, arglist)`` runs ``fn(*args, stop=...)`` per entry and yields
+    ``(position, result)`` as each ends. One level of parallelism still: the grid's pool is done, and
+    each task runs single-threaded kernels. The first Ctrl-C reaches a running task through a file the
+    runner's stop creates (checked at each of its evaluations: it ends within one simulation);
+    the workers are the grid's, or started here (from a thread with SIGINT blocked) on a resume
+    whose grid was complete."""
+
+    def __init__(self, jobs: int, stop: _StopRequest):
+        self.jobs, self.stop = jobs, stop
+
+    def __call__(self, fn, arglist):
+        import tempfile
+
+        prestart_workers(self.jobs).join()        # the running workers answer at once
+        with tempfile.TemporaryDirectory(prefix="rheosweep-stop-") as tmp, warnings.catch_warnings():
+            # tasks cancelled by a stop are recomputed on resume: joblib's warning says nothing to act on
+            warnings.filterwarnings("ignore", message=".*(tasks which were still being processed|"
+                                    "successfully executed +but not used).*")
+            stop_path = os.path.join(tmp, "stop")
+            self.stop.files.append(stop_path)
+            if self.stop.requested:
+                Path(stop_path).touch()
+            par = joblib.Parallel(n_jobs=self.jobs, return_as="generator_unordered", backend=loky_backend())
+            pid = os.getpid()
+            results = par(joblib.delayed(_pooled)(fn, i, a, stop_path, pid) for i, a in enumerate(arglist))
+            try:
+                yield from results
+            finally:
+                results.close()
+                self.stop.files.remove(stop_path)
 
 
 def _closed_comm_filter(record: logging.LogRecord) -> bool:
@@ -561,6 +623,8 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
     summary = dict(out=str(out), n_points=P, resumed=resumed, jit_seconds=jit_s, grid_seconds=wall,
                    budget_mesh_seconds=budget_s)
     with storage.damage_guard(out, kinds=(OSError,)):    # not KeyError: a refinement's own errors stay
-        summary.update(finalize(out, spec, quiet=quiet, do_refine=refine, stop=stop))   # best fits even with --no-refine
+        # the refinement's starts on the run's workers (loky; dask's cluster runs the grid only)
+        pool = WorkerPool(jobs, stop) if backend == "loky" and jobs > 1 else None
+        summary.update(finalize(out, spec, quiet=quiet, do_refine=refine, stop=stop, pool=pool))   # best fits even with --no-refine
         summary.update(storage.status_counts(out), already_complete=False)
     return summary
