@@ -145,12 +145,14 @@ def test_the_refinement_over_two_workers_writes_what_one_process_does(exact_data
         assert np.isfinite(a["refined/joint/rms_mm"][:]).all() and (a["refined/joint/nfev"][:] > 0).all()
 
 
-def _wait_for_stop(seconds, *, stop):
-    """A pool task: returns its pid, or raises KeyboardInterrupt (as a refinement does) once stopped."""
+def _wait_for_stop(seconds, *, stop, note):
+    """A pool task: returns its pid, or raises KeyboardInterrupt (as a refinement does) once stopped;
+    tells ``note`` 7 points simulated (as a refinement tells its evaluations)."""
     import os
     import time
 
     t0 = time.time()
+    note(7)
     while time.time() - t0 < seconds:
         if stop.requested:
             raise KeyboardInterrupt
@@ -159,8 +161,9 @@ def _wait_for_stop(seconds, *, stop):
 
 
 def test_a_worker_pool_runs_its_tasks_in_the_workers_and_ends_them_on_a_stop():
-    """The refinement's pool: tasks run in worker processes; the runner's stop (the first Ctrl-C) ends a
-    running task at its next check (it comes back as None), not when it would have finished."""
+    """The refinement's pool: tasks run in worker processes, what they simulate reaches the progress
+    display, and the runner's stop (the first Ctrl-C) ends a running task at its next check (it comes back
+    as None), not when it would have finished."""
     import os
     import threading
     import time
@@ -172,12 +175,13 @@ def test_a_worker_pool_runs_its_tasks_in_the_workers_and_ends_them_on_a_stop():
         pool = WorkerPool(2, stop)
         got = dict(pool(_wait_for_stop, [(0.05,), (0.05,), (0.05,)]))
         assert sorted(got) == [0, 1, 2] and os.getpid() not in got.values(), got
-        t0 = time.time()
-        threading.Timer(1.0, stop.request).start()        # Ctrl-C, 1 s into two tasks of 60 s
-        i, res = next(iter(pool(_wait_for_stop, [(60.0,), (60.0,)])))
+        t0, seen = time.time(), []
+        threading.Timer(2.0, stop.request).start()        # Ctrl-C, 2 s into two tasks of 60 s
+        i, res = next(iter(pool(_wait_for_stop, [(60.0,), (60.0,)], seen.append)))
         took = time.time() - t0
+        assert 14 in seen, seen               # the two running tasks' notes, summed, reached the watcher
         # the first task back came back stopped (None), soon after the stop, not after its 60 s
-        assert res is None and 1.0 <= took < 10, (res, took)
+        assert res is None and 2.0 <= took < 10, (res, took)
         assert not stop.files            # the pool's stop file is gone with its call
     finally:
         shutdown_workers(kill=True)

@@ -249,8 +249,9 @@ def refine(path, spec, quiet=True, stop=None, pool=None):
     projected gradient.
 
     ``pool``: where the starts run. None: one after the other in this process. Else a callable
-    ``pool(fn, arglist)`` that runs ``fn(*args, stop=...)`` for each entry on the run's workers
-    and yields ``(position, result)`` as each ends (:class:`sweep.engine.runner.WorkerPool`):
+    ``pool(fn, arglist, watch)`` that runs ``fn(*args, stop=..., note=...)`` for each entry on the run's
+    workers and yields ``(position, result)`` as each ends (:class:`sweep.engine.runner.WorkerPool`;
+    ``watch(n)`` is told the points its running tasks have simulated, for the progress display):
     every (target, start) is one task, since each is an independent optimisation of its own, and
     each target is written once its starts are all back. Each task computes what it would in
     this process, so the file is the same for any number of workers.
@@ -304,14 +305,20 @@ def _refine_pooled(path, spec, n_fits, pool, stop, shown, out) -> None:
         tasks += [(target, r, p0) for r, p0 in enumerate(rows)]
     results = {t: [None] * n for t, n in n_fits.items()}
     left = dict(n_fits)
-    shown.set_postfix_str(f"{len(tasks)} starts over the workers", refresh=True)
-    for i, res in pool(_refine_start, [(spec, t, p0) for t, _, p0 in tasks]):
+    running = [len(tasks)]
+
+    def watch(n):                   # (from the pool's thread) what the running starts have simulated
+        shown.set_postfix_str(f"{running[0]} start{'s' * (running[0] != 1)} running, {n} points simulated",
+                              refresh=True)
+
+    watch(0)
+    for i, res in pool(_refine_start, [(spec, t, p0) for t, _, p0 in tasks], watch):
         if res is None or (stop is not None and stop.requested):
             raise KeyboardInterrupt
         target, r, _ = tasks[i]
         results[target][r] = res | dict(start=starts[target][r])
+        running[0] -= 1
         shown.update(1)
-        shown.set_postfix_str(f"{target} from grid fit {r + 1} done", refresh=True)
         left[target] -= 1
         if left[target] == 0:
             _write_refined(path, spec, target, results[target], out)

@@ -340,33 +340,50 @@ class _FileStop:
         return os.path.exists(self.path)
 
 
-def _pooled(fn, i, args, stop_path, runner_pid):
-    """Task ``i`` of a :class:`WorkerPool`, in a worker: ``(i, fn(*args, stop=...))``, or ``(i, None)``
-    when the run's stop ended it (``fn`` raises KeyboardInterrupt at its next check)."""
+#: how often a pool task writes how many points it has simulated, and the runner reads them (s)
+NOTE_EVERY_S = 0.5
+
+
+def _pooled(fn, i, args, stop_path, count_path, runner_pid):
+    """Task ``i`` of a :class:`WorkerPool`, in a worker: ``(i, fn(*args, stop=..., note=...))``, or
+    ``(i, None)`` when the run's stop ended it (``fn`` raises KeyboardInterrupt at its next check).
+    ``note(n)``: the task's points simulated so far, written to ``count_path`` at most every
+    NOTE_EVERY_S (replaced whole: the runner never reads half a number)."""
     _worker_setup(runner_pid)
+    last = [-float("inf")]
+
+    def note(n):
+        now = time.monotonic()
+        if now - last[0] >= NOTE_EVERY_S:
+            last[0] = now
+            with contextlib.suppress(OSError):
+                Path(count_path + ".part").write_text(str(int(n)))
+                os.replace(count_path + ".part", count_path)
+
     try:
-        return i, fn(*args, stop=_FileStop(stop_path))
+        return i, fn(*args, stop=_FileStop(stop_path), note=note)
     except KeyboardInterrupt:
         return i, None
 
 
 class WorkerPool:
     """The run's loky workers for the tasks after its grid (the refinement's starts, each minutes long
-    in finite strain): ``pool(fn, arglist)`` runs ``fn(*args, stop=...)`` per entry and yields
-    ``(position, result)`` as each ends. One level of parallelism still: the grid's pool is done, and
-    each task runs single-threaded kernels. The first Ctrl-C reaches a running task through a file the
-    runner's stop creates (checked at each of its evaluations: it ends within one simulation);
-    the workers are the grid's, or started here (from a thread with SIGINT blocked) on a resume
-    whose grid was complete."""
+    in finite strain): ``pool(fn, arglist, watch)`` runs ``fn(*args, stop=..., note=...)`` per entry and
+    yields ``(position, result)`` as each ends; ``watch(n)``, if given, is told every NOTE_EVERY_S the
+    points the tasks still running have simulated (what they pass to ``note``), from a thread. One level
+    of parallelism still: the grid's pool is done, and each task runs single-threaded kernels. The first
+    Ctrl-C reaches a running task through a file the runner's stop creates (checked at each of its
+    evaluations: it ends within one simulation); the workers are the grid's, or started here (from a
+    thread with SIGINT blocked) on a resume whose grid was complete."""
 
     def __init__(self, jobs: int, stop: _StopRequest):
         self.jobs, self.stop = jobs, stop
 
-    def __call__(self, fn, arglist):
+    def __call__(self, fn, arglist, watch=None):
         import tempfile
 
         prestart_workers(self.jobs).join()        # the running workers answer at once
-        with tempfile.TemporaryDirectory(prefix="rheosweep-stop-") as tmp, warnings.catch_warnings():
+        with tempfile.TemporaryDirectory(prefix="rheosweep-pool-") as tmp, warnings.catch_warnings():
             # tasks cancelled by a stop are recomputed on resume: joblib's warning says nothing to act on
             warnings.filterwarnings("ignore", message=".*(tasks which were still being processed|"
                                     "successfully executed +but not used).*")
@@ -374,12 +391,33 @@ class WorkerPool:
             self.stop.files.append(stop_path)
             if self.stop.requested:
                 Path(stop_path).touch()
+            counts = [os.path.join(tmp, f"count-{i}") for i in range(len(arglist))]
+            ended = threading.Event()
+            back = set()
+
+            def watching():
+                while not ended.wait(NOTE_EVERY_S):
+                    n = 0
+                    for i, path in enumerate(counts):
+                        if i not in back:
+                            with contextlib.suppress(OSError, ValueError):
+                                n += int(Path(path).read_text())
+                    watch(n)
+
+            watcher = threading.Thread(target=watching, name="rheosweep-pool-watch", daemon=True)
+            if watch is not None:
+                watcher.start()
             par = joblib.Parallel(n_jobs=self.jobs, return_as="generator_unordered", backend=loky_backend())
             pid = os.getpid()
-            results = par(joblib.delayed(_pooled)(fn, i, a, stop_path, pid) for i, a in enumerate(arglist))
+            results = par(joblib.delayed(_pooled)(fn, i, a, stop_path, counts[i], pid) for i, a in enumerate(arglist))
             try:
-                yield from results
+                for i, res in results:
+                    back.add(i)
+                    yield i, res
             finally:
+                ended.set()
+                if watcher.is_alive():
+                    watcher.join()
                 results.close()
                 self.stop.files.remove(stop_path)
 
