@@ -398,7 +398,20 @@ def render_finite_law_reach(d: dict) -> str:
     return "\n".join(out) + f"\nMeasured {d['date']} (`{d['command']}`; each point as a sweep stores it).\n"
 
 
-RENDER = {"finite_mesh_error.json": render_finite_mesh_error, "finite_law_reach.json": render_finite_law_reach, "bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
+def render_bench_refine(d: dict) -> str:
+    """The refinement phase in one process against over the workers, per case."""
+    jobs = d["jobs"]
+    lines = [f"| case | starts (tasks) | one process, median s | {jobs} workers, median s | speed-up | same refined fits |",
+             "|---|---|---|---|---|---|"]
+    for r in d["rows"]:
+        m = r["median_s"]
+        lines.append(f"| {r['case']} | {r['tasks']} | {_g(m['one process'])} | {_g(m[f'{jobs} workers'])} | "
+                     f"{r['speedup']:.2f}x | {'yes' if r['identical'] else 'no'} |")
+    return "\n".join(lines) + f"\n\nMeasured {d['date']} (`{d['command']}`, {d['machine']['cpus']} cores; medians of " \
+        f"{d['repeats']} alternating runs each way, in the same run).\n"
+
+
+RENDER = {"bench_refine.json": render_bench_refine, "finite_mesh_error.json": render_finite_mesh_error, "finite_law_reach.json": render_finite_law_reach, "bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
           "bench_sweep.json": render_bench_sweep, "accuracy_check.json": render_accuracy_check,
           "bench_step.json": render_bench_step, "bench_solve.json": render_bench_solve,
           "bench_throughput.json": render_bench_throughput, "bench_engine.json": render_bench_engine}

@@ -314,6 +314,11 @@ def test_every_phase_shows_progress_on_a_terminal_and_none_in_a_log(tmp_path):
     summary = [ln for ln in seen[seen.index("best fits"):].splitlines() if str(tmp_path) not in ln]
     assert max(len(ln) for ln in summary) <= 120, summary
     assert len(summary) <= 40, summary
+    # with 2 workers the refinement's starts run on them: the same bar, and what the running ones do
+    two = _on_a_terminal([sys.executable, str(ROOT / "run_sweep.py"), "run", str(spec), "-o", str(tmp_path / "j2.h5"),
+                          "-j", "2"])
+    assert re.search(r"100%\|.*\| (\d+)/\1 fits \[.* spent, .* left", _bars(two)["refinement"]), _bars(two)
+    assert re.search(r"\d+ starts running, \d+ points simulated", two), two[-2000:]
     log = cli("run", spec, "-o", tmp_path / "log.h5", "-j", "1")
     assert log.returncode == 0 and "\r" not in log.stderr and "%|" not in log.stderr, log.stderr[-500:]
     shown = _on_a_terminal([sys.executable, str(ROOT / "run_sweep.py"), "analyze", str(out), "--n-base", "16",
