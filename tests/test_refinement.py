@@ -185,3 +185,37 @@ def test_a_worker_pool_runs_its_tasks_in_the_workers_and_ends_them_on_a_stop():
         assert not stop.files            # the pool's stop file is gone with its call
     finally:
         shutdown_workers(kill=True)
+
+
+@pytest.mark.slow
+def test_a_resumed_refinement_keeps_the_targets_its_stopped_run_wrote(exact_data, tmp_path, monkeypatch):
+    """A run stopped in its refinement keeps each target it finished (written whole when its starts end):
+    the resume refines only the others, and the file ends as an undisturbed run's, bit for bit."""
+    import sweep.engine.fitting as fitting
+
+    spec = _spec(exact_data, maxfev=20)
+    ref = tmp_path / "ref.h5"
+    _run(spec, ref)
+    out = tmp_path / "resumed.h5"
+    shutil.copy(ref, out)
+    with h5py.File(out, "r+") as f:          # as a run stopped before trial_2 and joint were written
+        for t in ("trial_2", "joint"):
+            g = f[f"refined/{t}"]
+            g["rms_mm"][:] = np.nan
+            g["status"][:] = -2
+        f["complete"][()] = 0
+    calls = []
+    real = fitting._refine_start
+    monkeypatch.setattr(fitting, "_refine_start", lambda spec_, target, *a, **kw: calls.append(target) or
+                        real(spec_, target, *a, **kw))
+    summary = _run(spec, out)
+    assert sorted(calls) == ["joint", "trial_2"], calls
+    assert set(summary["refined"]) == {"trial_1", "trial_2", "joint_same_offset", "joint"}
+    with h5py.File(ref, "r") as a, h5py.File(out, "r") as b:
+        assert int(b["complete"][()]) == 1
+        for grp in ("refined", "best"):
+            names = []
+            a[grp].visit(lambda n: names.append(n) if isinstance(a[grp][n], h5py.Dataset) else None)
+            for n in names:
+                x, y = a[grp][n][()], b[grp][n][()]
+                assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), (grp, n)

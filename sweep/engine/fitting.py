@@ -254,7 +254,8 @@ def refine(path, spec, quiet=True, stop=None, pool=None):
     ``watch(n)`` is told the points its running tasks have simulated, for the progress display):
     every (target, start) is one task, since each is an independent optimisation of its own, and
     each target is written once its starts are all back. Each task computes what it would in
-    this process, so the file is the same for any number of workers.
+    this process, so the file is the same for any number of workers. A target the file already holds
+    refined (its run was stopped after it, and resumed) is kept, not refined again.
     """
     from .progress import bar
 
@@ -262,16 +263,38 @@ def refine(path, spec, quiet=True, stop=None, pool=None):
     out = {}
     with h5py.File(path, "r") as f:
         n_fits = {t: min(starts, int(np.sum(~np.isnan(f[f"best/{t}/rms_mm"][:])))) for t in targets_of(spec)}
-    shown = bar("refinement", sum(n_fits.values()), "fits", quiet)
+    # a resumed run keeps the targets its stopped run refined (each is written whole, once its starts end)
+    kept = {t: _already_refined(path, spec, t, n) for t, n in n_fits.items()}
+    out.update({t: v for t, v in kept.items() if v is not None})
+    todo = {t: n for t, n in n_fits.items() if kept[t] is None}
+    shown = bar("refinement", sum(n_fits.values()), "fits", quiet, initial=sum(n_fits.values()) - sum(todo.values()))
     try:
-        if pool is None or sum(n_fits.values()) < 2:
-            for target in targets_of(spec):
-                _refine_target(path, spec, target, n_fits[target], stop, shown, out)
+        if pool is None or sum(todo.values()) < 2:
+            for target, n in todo.items():
+                _refine_target(path, spec, target, n, stop, shown, out)
         else:
-            _refine_pooled(path, spec, n_fits, pool, stop, shown, out)
+            _refine_pooled(path, spec, todo, pool, stop, shown, out)
     finally:
         shown.close()
-    return out
+    return {t: out[t] for t in n_fits if t in out}
+
+
+def _already_refined(path, spec, target, n_fits) -> dict | None:
+    """The summary of ``target``'s refined fits as this file holds them (as :func:`_write_refined` puts it
+    into ``out``) where an earlier run of it wrote them all, from the grid points ``/best`` holds now (a
+    run stopped in its refinement and resumed: the best fits are recomputed the same); else None."""
+    if n_fits == 0:
+        return None
+    names = list(spec.axes())
+    with h5py.File(path, "r") as f:
+        g, b = f[f"refined/{target}"], f[f"best/{target}"]
+        if not (np.isfinite(g["rms_mm"][:n_fits]).all() and (g["status"][:n_fits] != -2).all()
+                and np.array_equal(g["start_index"][:n_fits], b["index"][:n_fits])):
+            return None
+        score = g["rms_mm" if spec["metric"] == "rms" else "max_mm"][:n_fits]
+        r = int(np.argmin(score))
+        return dict(rms_mm=float(g["rms_mm"][r]), max_mm=float(g["max_mm"][r]), status=int(g["status"][r]),
+                    params=_row_params(g, names, r))
 
 
 def _start_points(path, spec, target, n_fits):
@@ -556,7 +579,8 @@ def read_interval(g) -> dict | None:
 def finalize(path, spec, quiet=False, do_refine=True, stop=None, pool=None) -> dict:
     """Best fits, refinement, their intervals, then the seal (fits' digest, ``complete``).
     ``stop``: an object whose ``requested`` turns true on Ctrl-C; the refinement stops at its
-    next evaluation with KeyboardInterrupt (the file stays resumable: this phase runs again).
+    next evaluation with KeyboardInterrupt (the file stays resumable: this phase runs again, for the
+    targets not yet refined).
     ``pool``: the workers the refinement's starts run on (:func:`refine`; None: this process)."""
     best = best_fits(path, spec)
     refined = refine(path, spec, quiet=quiet, stop=stop, pool=pool) \
