@@ -9,15 +9,15 @@ refinement and intervals, on a copy of a finished grid) both ways, in the same r
 * **finite strain**: the ultrasonic study's elastic model in finite strain (``kinematics = "finite"``,
   the weight as a pressure that follows the deformed contact) on the kinematics study's 48 x 20 mesh,
   a small grid (E 4 values, nu 0.3/0.4, offset -8..-4 mm, marker height 10/14 mm), 5 targets x 1 start
-  of at most 40 evaluations (5 tasks).
+  of at most 10 evaluations (5 tasks), timed once each way (a round is minutes).
 
-The grid runs first, with its workers (not timed). Then ``--repeats`` alternating runs of each way
-(workers already started, as after a grid): medians and the ratio. The refined fits of the two ways
+The grid runs first, with its workers (not timed; it warms the runner's and the workers' caches, as in a
+run). Then ``--repeats`` alternating runs of each way (1 for the finite case): medians and the ratio. The refined fits of the two ways
 are compared dataset by dataset (they must be the same bits).
 
 Run from the repository root::
 
-    python benchmarks/bench_refine.py             # about 6 minutes on 2 cores
+    python benchmarks/bench_refine.py             # about 7 minutes on 2 cores
     python benchmarks/bench_refine.py --quick     # 1 repeat, the finite case only
 """
 from __future__ import annotations
@@ -54,12 +54,12 @@ def _cases(quick):
     finite = model_spec("elastic", {})
     finite["hypotheses"].update(STUDY_MESH)
     finite.update(kinematics="finite", name="refinement benchmark: elastic, finite strain, 48 x 20",
-                  refine={"starts": 1, "maxfev": 40}, chunk_size=8)
+                  refine={"starts": 1, "maxfev": 10}, chunk_size=8)
     finite["grid"] = {"E": {"log": [4e3, 1.6e4], "n": 4}, "nu": [0.3, 0.4], "offset_mm": {"lin": [-8.0, -4.0], "n": 3},
                       "marker_height_mm": [10.0, 14.0]}
-    cases = [("finite strain (elastic, 48 x 20)", finite)]
+    cases = [("finite strain (elastic, 48 x 20)", finite, 1)]
     if not quick:
-        cases.insert(0, ("main job (default sweep)", copy.deepcopy(DEFAULT_SPEC)))
+        cases.insert(0, ("main job (default sweep)", copy.deepcopy(DEFAULT_SPEC), None))
     return cases
 
 
@@ -84,7 +84,7 @@ def time_case(label, raw, repeats, tmp):
     prestart_workers(JOBS).join()
     times = {"one process": [], f"{JOBS} workers": []}
     files = {}
-    for rep in range(repeats + 1):                                    # the first round warms both ways
+    for rep in range(repeats):
         for way in times:
             path = Path(tmp) / f"{way.replace(' ', '_')}.h5"
             shutil.copy(grid, path)
@@ -92,8 +92,7 @@ def time_case(label, raw, repeats, tmp):
             pool = None if way == "one process" else WorkerPool(JOBS, stop)
             t0 = time.perf_counter()
             finalize(path, spec, quiet=True, do_refine=True, stop=stop, pool=pool)
-            if rep:
-                times[way].append(time.perf_counter() - t0)
+            times[way].append(time.perf_counter() - t0)
             files[way] = _refined(path)
     with h5py.File(grid, "r") as f:
         n_tasks = sum(min(spec["refine"]["starts"], int(np.isfinite(f[f"best/{t}/rms_mm"][:]).sum()))
@@ -103,7 +102,7 @@ def time_case(label, raw, repeats, tmp):
     one, two = med["one process"], med[f"{JOBS} workers"]
     print(f"{label}: {n_tasks} starts; one process {one:.2f} s, {JOBS} workers {two:.2f} s "
           f"({one / two:.2f}x); same refined fits: {same}", flush=True)
-    return dict(case=label, tasks=n_tasks, seconds={w: v for w, v in times.items()},
+    return dict(case=label, tasks=n_tasks, repeats=repeats, seconds={w: v for w, v in times.items()},
                 median_s=med, speedup=one / two, identical=bool(same))
 
 
@@ -117,9 +116,9 @@ def main(argv=None):
     t0 = time.perf_counter()
     rows = []
     try:
-        for label, raw in _cases(args.quick):
+        for label, raw, n in _cases(args.quick):
             with tempfile.TemporaryDirectory() as tmp:
-                rows.append(time_case(label, raw, repeats, tmp))
+                rows.append(time_case(label, raw, n or repeats, tmp))
     finally:
         shutdown_workers()
     out = dict(benchmark="bench_refine", date=datetime.date.today().isoformat(),

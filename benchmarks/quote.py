@@ -401,14 +401,14 @@ def render_finite_law_reach(d: dict) -> str:
 def render_bench_refine(d: dict) -> str:
     """The refinement phase in one process against over the workers, per case."""
     jobs = d["jobs"]
-    lines = [f"| case | starts (tasks) | one process, median s | {jobs} workers, median s | speed-up | same refined fits |",
-             "|---|---|---|---|---|---|"]
+    lines = [f"| case | starts (tasks) | runs each way | one process, median s | {jobs} workers, median s | speed-up | "
+             "same refined fits |", "|---|---|---|---|---|---|---|"]
     for r in d["rows"]:
         m = r["median_s"]
-        lines.append(f"| {r['case']} | {r['tasks']} | {_g(m['one process'])} | {_g(m[f'{jobs} workers'])} | "
-                     f"{r['speedup']:.2f}x | {'yes' if r['identical'] else 'no'} |")
-    return "\n".join(lines) + f"\n\nMeasured {d['date']} (`{d['command']}`, {d['machine']['cpus']} cores; medians of " \
-        f"{d['repeats']} alternating runs each way, in the same run).\n"
+        lines.append(f"| {r['case']} | {r['tasks']} | {r['repeats']} | {_g(m['one process'])} | "
+                     f"{_g(m[f'{jobs} workers'])} | {r['speedup']:.2f}x | {'yes' if r['identical'] else 'no'} |")
+    return "\n".join(lines) + f"\n\nMeasured {d['date']} (`{d['command']}`, {d['machine']['cpus']} cores; the two ways " \
+        "alternating, in the same run, after the grid).\n"
 
 
 RENDER = {"bench_refine.json": render_bench_refine, "finite_mesh_error.json": render_finite_mesh_error, "finite_law_reach.json": render_finite_law_reach, "bench_finite.json": render_bench_finite, "bench_subspace.json": render_bench_subspace, "bench_fidelity.json": render_bench_fidelity, "bench_integration.json": render_bench_integration, "locking_3d.json": render_locking_3d, "bench_3d.json": render_bench_3d,
