@@ -44,7 +44,8 @@ import numpy as np  # noqa: E402
 from sweep.analyses.kinematics import STUDY_MESH  # noqa: E402
 from sweep.analyses.models import model_spec  # noqa: E402
 from sweep.engine.fitting import finalize  # noqa: E402
-from sweep.engine.runner import WorkerPool, _StopRequest, prestart_workers, run_sweep, shutdown_workers  # noqa: E402
+from sweep.engine.runner import (WorkerPool, _StopRequest, prestart_workers, run_sweep,  # noqa: E402
+                                 shutdown_workers)
 from sweep.engine.spec import DEFAULT_SPEC, validate_spec  # noqa: E402
 
 JOBS = 2

@@ -267,7 +267,8 @@ def refine(path, spec, quiet=True, stop=None, pool=None):
     kept = {t: _already_refined(path, spec, t, n) for t, n in n_fits.items()}
     out.update({t: v for t, v in kept.items() if v is not None})
     todo = {t: n for t, n in n_fits.items() if kept[t] is None}
-    shown = bar("refinement", sum(n_fits.values()), "fits", quiet, initial=sum(n_fits.values()) - sum(todo.values()))
+    total = sum(n_fits.values())
+    shown = bar("refinement", total, "fits", quiet, initial=total - sum(todo.values()))
     try:
         if pool is None or sum(todo.values()) < 2:
             for target, n in todo.items():

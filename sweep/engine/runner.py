@@ -374,8 +374,8 @@ class WorkerPool:
     of parallelism still: the grid's pool is done, and each task runs single-threaded kernels. The first
     Ctrl-C reaches a running task through a file the runner's stop creates (checked before each of its
     evaluations: it ends within one, a Jacobian's columns being one batch: over a minute for a
-    finite-strain refinement on a busy machine, seconds in small strain); the workers are the grid's, or started here (from a
-    thread with SIGINT blocked) on a resume whose grid was complete."""
+    finite-strain refinement on a busy machine, seconds in small strain); the workers are the grid's,
+    or started here (from a thread with SIGINT blocked) on a resume whose grid was complete."""
 
     def __init__(self, jobs: int, stop: _StopRequest):
         self.jobs, self.stop = jobs, stop
@@ -664,6 +664,7 @@ def _run(spec, out, grid: GridState, opts: RunOptions, stop, prestart=None):
     with storage.damage_guard(out, kinds=(OSError,)):    # not KeyError: a refinement's own errors stay
         # the refinement's starts on the run's workers (loky; dask's cluster runs the grid only)
         pool = WorkerPool(jobs, stop) if backend == "loky" and jobs > 1 else None
-        summary.update(finalize(out, spec, quiet=quiet, do_refine=refine, stop=stop, pool=pool))   # best fits even with --no-refine
+        # (best fits even with --no-refine)
+        summary.update(finalize(out, spec, quiet=quiet, do_refine=refine, stop=stop, pool=pool))
         summary.update(storage.status_counts(out), already_complete=False)
     return summary
