@@ -32,6 +32,7 @@ import numpy as np
 from .finite import (HYPERELASTIC, LAW_NEO_HOOKE, LAW_PARTS, FiniteOperator, Fields, LawRows, cell_strains,
                      internal_force, min_jacobian, n_voigt, neo_hooke_stress, tangent)
 from .integrators import DYN_ELASTIC, DYN_VISCO, QS_ELASTIC, QS_FLOW, QS_MAXWELL
+from .interrupt import poll
 from .kkt import StaticKKT
 
 NEWTON_METHODS = ("auto", "modified", "newton")
@@ -606,6 +607,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
 
     prev = None
     for t_a, t_b in zip(bps[:-1], bps[1:]):
+        poll()
         phase = sched.active(t_a)
         if kd == QS_ELASTIC:
             u, lam, prev = solve_eq(phase, t_a, u, wl, Wm, prev)
@@ -630,6 +632,7 @@ def run_finite_batch(batch_inputs, h, t_out, observe, limit, out, substeps, *, h
         dt = (t_b - t_a) / steps
         seg[0] = t_a
         for s in range(steps):
+            poll()                   # a caller's stop ends the batch here, not after it (kernels.interrupt)
             t = t_a + s * dt
             if kd in (DYN_ELASTIC, DYN_VISCO):
                 def F(tt, y):

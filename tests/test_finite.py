@@ -1042,3 +1042,32 @@ def test_an_elastic_equilibrium_that_collapses_in_finite_strain_says_so_in_finit
     assert "small strain" not in res.reason[0]
     small = simulate(prob, m, [1.0], form="quasi_static", on_unstable="flag")
     assert small.status[0] == "ok"            # small strain answers (under the size limit)
+
+
+def test_a_callers_stop_ends_a_finite_strain_simulation_between_its_steps():
+    """kernels.interrupt: inside ``stop_when(test)`` a finite-strain simulation asks ``test`` once a time
+    step and raises KeyboardInterrupt at the first true answer, mid-run (a refinement's Ctrl-C then waits
+    for one step, not a Jacobian's batch). A test that never says stop changes nothing, bit for bit."""
+    from kernels.interrupt import poll, stop_when
+
+    prob, _ = bar_problem(3000.0)
+    m = material_batch("maxwell", E=[1.5e4], C=[3e4], nu=0.0)
+    t = np.array([0.0, 1.0, 2.0, 4.0])
+    run = lambda: simulate(prob, m, t, kinematics="finite", dt=0.25)
+    free = run()
+    asked = []
+    with stop_when(lambda: asked.append(1) or False):
+        watched = run()
+    np.testing.assert_array_equal(free.u, watched.u)
+    assert len(asked) >= 16                      # 4 s at 0.25 s: asked at every step at least
+    asked.clear()
+    with stop_when(lambda: asked.append(1) or len(asked) == 5):
+        with pytest.raises(KeyboardInterrupt):
+            run()
+    assert len(asked) == 5                       # it stopped at the fifth question: mid-run
+    with stop_when(lambda: True):
+        with stop_when(lambda: False):           # the innermost test is the one asked
+            poll()
+        with pytest.raises(KeyboardInterrupt):
+            poll()
+    poll()                                       # outside any stop_when: never raises

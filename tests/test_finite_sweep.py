@@ -278,3 +278,27 @@ def test_the_finite_step_check_finds_the_few_samples_that_survive_a_collapse():
     assert len(tried) <= FINITE_SCREEN_BATCHES
     assert "not verified" not in note and "have no finite-strain solution" in note, note
     assert f == 0.25 and np.isclose(worst, max(1e-4, err.max()))
+
+
+def test_a_stop_ends_a_finite_strain_refinement_inside_its_evaluation():
+    """A refinement's stop (Ctrl-C: ``stop.requested``) is asked before each evaluation and, through
+    kernels.interrupt, at every time step of a finite-strain simulation: a stop that turns true at its
+    third question ends the refinement inside its first evaluation (one evaluation noted), not at the
+    next one after the batch (which noted two before)."""
+    from sweep.engine import fitting
+
+    spec = validate_spec(dict(SPEC, kinematics="finite", refine={"starts": 1, "maxfev": 10}))
+
+    class Stop:
+        asked = 0
+
+        @property
+        def requested(self):
+            self.asked += 1
+            return self.asked >= 3
+
+    stop, notes = Stop(), []
+    with pytest.raises(KeyboardInterrupt):
+        fitting._refine_start(spec, "trial_1", {"E": 8e3, "nu": 0.3, "offset_mm": 0.0, "marker_height_mm": 10.0},
+                              stop, notes.append)
+    assert stop.asked == 3 and notes == [1], (stop.asked, notes)

@@ -15,11 +15,13 @@ the marker displacement error, in mm.
 """
 from __future__ import annotations
 
+import contextlib
 import json
 import numpy as np
 import h5py
 
 from kernels.finite_solve import NEWTON_TOL
+from kernels.interrupt import stop_when
 from .choices import ERROR_BUDGET_MM, TIME_BUDGET_MM
 from .estimates import lattice_relative
 from .fidelity import combine_trials, trial_counts
@@ -384,9 +386,21 @@ def _write_refined(path, spec, target, results, out) -> None:
                                        else best["pts"][n].tolist()) for n in names})
 
 
+def _stoppable(stop):
+    """The context in which a stop (``stop.requested``) ends a simulation at its next time step
+    (:mod:`kernels.interrupt`), not after the batch of evaluations it belongs to."""
+    return contextlib.nullcontext() if stop is None else stop_when(lambda: stop.requested)
+
+
 def _refine_start(spec, target, p0, stop, note=None) -> dict:
     """One refinement of ``target`` from the grid point ``p0`` (physical values by name);
-    ``note(n)``: told the number of evaluations so far (the progress display)."""
+    ``note(n)``: told the number of evaluations so far (the progress display). A stop raises
+    KeyboardInterrupt at the next evaluation or time step."""
+    with _stoppable(stop):
+        return _refine_from(spec, target, p0, stop, note)
+
+
+def _refine_from(spec, target, p0, stop, note) -> dict:
     maxfev = spec["refine"]["maxfev"]
     space = ParameterSpace.of_grid(spec.axes(), target, spec["trials"], start=p0)
     x0 = space.scaled(p0)
@@ -533,7 +547,8 @@ def _target_intervals(path, spec, target, stop, shown, out) -> None:
                              reason="metric 'max' is not a least-squares fit: no Gauss-Newton interval")
         else:
             try:
-                fi = fit_interval(space, spec, p)
+                with _stoppable(stop):
+                    fi = fit_interval(space, spec, p)
             except Exception as exc:      # noqa: BLE001 - an interval that fails must not keep the file unsealed
                 fi = FitInterval(tuple(space.names), tuple(space.log), np.full(space.size, np.nan),
                                  reason=f"not computed: {type(exc).__name__}: {str(exc).splitlines()[0][:160]}")

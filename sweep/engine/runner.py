@@ -373,8 +373,9 @@ class WorkerPool:
     points the tasks still running have simulated (what they pass to ``note``), from a thread. One level
     of parallelism still: the grid's pool is done, and each task runs single-threaded kernels. The first
     Ctrl-C reaches a running task through a file the runner's stop creates (checked before each of its
-    evaluations: it ends within one, a Jacobian's columns being one batch: over a minute for a
-    finite-strain refinement on a busy machine, seconds in small strain); the workers are the grid's,
+    evaluations and, in finite strain, at every time step of a simulation: :mod:`kernels.interrupt`;
+    it ends within one step, where it once waited for a Jacobian's batch, over a minute for a
+    finite-strain refinement on a busy machine); the workers are the grid's,
     or started here (from a thread with SIGINT blocked) on a resume whose grid was complete."""
 
     def __init__(self, jobs: int, stop: _StopRequest):
