@@ -111,6 +111,36 @@ def test_difference_jacobians_on_analytic_functions():
     np.testing.assert_allclose(forward_jacobian(lin, x0, lin(x0)[0]), A, atol=1e-8)
 
 
+def test_the_forward_jacobian_steps_away_from_refused_points():
+    """Next to a boundary past which the engine refuses points (NaN rows: a finite-strain solve that
+    fails), the refinement's Jacobian steps that coordinate the other way, in one more batch of only
+    those coordinates, and matches the analytic derivative; a coordinate refused on both sides, or
+    whose other side is past a bound, gets a zero column (held), never the refused stand-in's 1e9."""
+    A = np.array([[1.0, -2.0, 0.5], [0.0, 3.0, 1.0], [2.0, 0.0, -1.0]])
+    x0 = np.array([0.3, 0.6, 0.4])
+    batches = []
+
+    def refusing(X):        # r = A x + x0^2 e0; refused where x0 > 0.3 + FD/2 or |x2 - 0.4| > FD/2
+        X = np.atleast_2d(X)
+        batches.append(len(X))
+        R = X @ A.T + np.column_stack([X[:, 0] ** 2, 0 * X[:, 0], 0 * X[:, 0]])
+        out = (X[:, 0] > 0.3 + FD_STEP / 2) | (np.abs(X[:, 2] - 0.4) > FD_STEP / 2)
+        R[out] = np.nan
+        return R
+
+    exact = A + np.array([[2 * x0[0], 0, 0], [0, 0, 0], [0, 0, 0]])
+    J = forward_jacobian(refusing, x0, refusing(x0)[0])
+    assert batches == [1, 3, 2]                # the base, the forward batch, the two refused stepped back
+    np.testing.assert_allclose(J[:, :2], exact[:, :2], atol=5 * FD_STEP)   # column 0 stepped backward
+    np.testing.assert_array_equal(J[:, 2], 0.0)                            # refused both ways: held
+    at_edge = np.array([0.3, 1.0 - FD_STEP / 4, 0.4])      # steps inward at the bound; refused there
+    edge = lambda X: np.where((np.atleast_2d(X)[:, 1] < 1.0 - FD_STEP / 2)[:, None], np.nan,
+                              np.atleast_2d(X) @ A.T)
+    Je = forward_jacobian(edge, at_edge, edge(at_edge)[0])
+    np.testing.assert_array_equal(Je[:, 1], 0.0)           # the other side is past the bound: held
+    np.testing.assert_allclose(Je[:, [0, 2]], A[:, [0, 2]], atol=1e-8)
+
+
 def test_engine_jacobian_agrees_with_other_steps_and_the_forward_one(sweep):
     path, spec = sweep
     with h5py.File(path, "r") as f:

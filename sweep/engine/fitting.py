@@ -242,7 +242,7 @@ def refine(path, spec, quiet=True, stop=None, pool=None):
     (:func:`sweep.engine.objective.evaluate`; ``scipy.optimize.least_squares``, trust-region
     reflective) to :data:`REFINE_TOL`, with the forward-difference Jacobian of
     :func:`sweep.engine.objective.forward_jacobian`, its columns simulated as one batch of
-    points. Metric 'max' (not a sum of squares): bounded Powell. The coordinates are the
+    points (a column whose step the engine refuses is stepped the other way, in one more batch). Metric 'max' (not a sum of squares): bounded Powell. The coordinates are the
     target's :class:`~sweep.engine.objective.ParameterSpace` in the unit scale (the grid's
     swept continuous parameters, moduli and viscosities in log, one offset per trial for
     ``joint``), refined within the grid's range; categorical ones stay at the start point's. A
@@ -428,7 +428,8 @@ def _refine_from(spec, target, p0, stop, note) -> dict:
         return cache[key]
 
     def jacobian(x):
-        return forward_jacobian(lambda X: filled(simulate_rows(X).residuals), x, residual(x), FD_STEP)
+        # refused rows stay NaN here: forward_jacobian steps those coordinates the other way
+        return forward_jacobian(lambda X: simulate_rows(X).residuals, x, residual(x), FD_STEP)
 
     def score(vec):
         if not np.all(np.isfinite(vec)):

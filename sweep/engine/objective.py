@@ -464,16 +464,30 @@ def residuals(space: ParameterSpace, spec, X, data_mm=None) -> np.ndarray:
     return evaluate(space, spec, X, data_mm).residuals
 
 
-def forward_jacobian(rows, x, r0, step: float = FD_STEP, upper: float = 1.0) -> np.ndarray:
-    """d r / d x (n_res, n) by forward differences of ``step``, stepping inward (-step) where
-    x + step would pass ``upper``; ``rows(X (n, n)) -> (n, n_res)`` evaluates one batch, ``r0``
-    (n_res,) the residual at x."""
+def forward_jacobian(rows, x, r0, step: float = FD_STEP, upper: float = 1.0, lower: float = 0.0) -> np.ndarray:
+    """d r / d x (n_res, n) by one-sided differences of ``step``: forward, or inward (-step) where
+    x + step would pass ``upper``; ``rows(X (k, n)) -> (k, n_res)`` evaluates one batch (NaN rows: points
+    the engine refuses), ``r0`` (n_res,) the residual at x.
+
+    A coordinate whose step lands on a refused point (a finite-strain solve that fails, a marker
+    that leaves the object) is stepped the other way, in one more batch of those coordinates only:
+    next to such a boundary the difference is taken on the side that has a solution. Before, the
+    refused point's stand-in residual (:data:`sweep.engine.fitting.REFUSED_RESIDUAL_MM`) entered the
+    difference, a column of 1e9 mm per unit that froze the trust region (Table I's three-element
+    joint fit in finite strain: gradient norm 3.6e9, radius 5e-9). A coordinate refused on both sides
+    gets a zero column: the iteration holds it where it is."""
     x = np.asarray(x, dtype=float)
     h = np.where(x + step <= upper, step, -step)
-    R = rows(x[None] + np.diag(h))
+    R = np.array(rows(x[None] + np.diag(h)), dtype=float)
+    refused = ~np.isfinite(R).all(axis=1)
+    back = np.flatnonzero(refused & (x - h >= lower) & (x - h <= upper))
+    if back.size:
+        h[back] = -h[back]
+        R[back] = rows(x[None] + np.diag(h)[back])
+        refused = ~np.isfinite(R).all(axis=1)
     J = np.empty((np.size(r0), x.size))
     for i in range(x.size):
-        J[:, i] = (R[i] - r0) / h[i]
+        J[:, i] = 0.0 if refused[i] else (R[i] - r0) / h[i]
     return J
 
 
