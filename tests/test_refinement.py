@@ -219,3 +219,41 @@ def test_a_resumed_refinement_keeps_the_targets_its_stopped_run_wrote(exact_data
             for n in names:
                 x, y = a[grp][n][()], b[grp][n][()]
                 assert np.array_equal(x, y, equal_nan=x.dtype.kind == "f"), (grp, n)
+
+
+def test_a_refinement_next_to_refused_points_steps_away_and_says_so(exact_data, tmp_path, monkeypatch):
+    """The engine refuses every point whose dashpot is stiffer than C_vis = 2.8e5 Pa s here (as a
+    finite-strain solve fails where a material cannot carry its load), while the data's optimum is
+    C_vis = 3.1e5 Pa s, inside that region, and the grid's best (2e5) outside it. Each refinement ends on
+    the region's edge, never on a refused point. Its forward Jacobian, whose steps there point into the
+    region, steps away from it: a projected gradient of the misfit's size, where differencing the refused
+    stand-in gave about 1e9 and froze the trust region. The refused points it met are counted, stored and
+    named by the table's refinement line."""
+    import sweep.engine.fitting as fitting
+    from sweep.engine.fitting import fit_table
+    from sweep.engine.objective import Evaluation, ParameterSpace
+
+    edge = 2.8e5
+    real = fitting.evaluate
+
+    def refusing(space: ParameterSpace, spec, X, *a, **kw):
+        ev = real(space, spec, X, *a, **kw)
+        stiff = (np.asarray(space.points(np.atleast_2d(X))[0]["C_vis"], dtype=float).reshape(len(ev.ok), -1)
+                 > edge).any(axis=1)
+        R = np.where(stiff[:, None], np.nan, ev.residuals)
+        return Evaluation(R, ev.displacement, ev.runs, ev.ok & ~stiff,
+                          tuple("refused (test)" if s else r for s, r in zip(stiff, ev.reason)), ev.force)
+
+    monkeypatch.setattr(fitting, "evaluate", refusing)
+    out = tmp_path / "edge.h5"
+    _run(_spec(exact_data, maxfev=60), out)
+    with h5py.File(out, "r") as f:
+        for target in ("trial_1", "trial_2"):
+            g, b = f[f"refined/{target}"], f[f"best/{target}"]
+            assert np.isclose(b["C_vis"][0], 2e5), b["C_vis"][0]       # the grid's best, outside the region
+            assert 2.2e5 < g["C_vis"][0] <= edge, g["C_vis"][0]       # moved, and stopped on its edge
+            assert g["rms_mm"][0] < b["rms_mm"][0]
+            assert g["refused"][0] > 0
+            assert np.isfinite(g["optimality"][0]) and g["optimality"][0] < 1e3, g["optimality"][0]
+    text = fit_table(out)
+    assert "of its simulated points refused" in text, text

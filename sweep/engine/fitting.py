@@ -364,6 +364,8 @@ def _write_refined(path, spec, target, results, out) -> None:
             g["njev"][r] = res["njev"]
             g["status"][r] = res["status"]
             g["optimality"][r] = res["grad"]
+            if "refused" in g:           # (files written before 2026-12-25 have no such dataset)
+                g["refused"][r] = res["refused"]
             g["start_index"][r] = res["start"]
             g["marker_error_mm"][r] = res["err"]
             g["displacement_mm"][r] = res["disp"]
@@ -406,6 +408,7 @@ def _refine_from(spec, target, p0, stop, note) -> dict:
     x0 = space.scaled(p0)
 
     count = [0]
+    refused = [0]           # simulated points the engine refused (no solution there, or rejected)
 
     def simulate_rows(X):
         if stop is not None and stop.requested:      # Ctrl-C: stop at this evaluation
@@ -413,7 +416,9 @@ def _refine_from(spec, target, p0, stop, note) -> dict:
         count[0] += len(np.atleast_2d(X))
         if note is not None:
             note(count[0])
-        return evaluate(space, spec, X)
+        ev = evaluate(space, spec, X)
+        refused[0] += int(np.count_nonzero(~ev.ok))
+        return ev
 
     def filled(R):            # a point the engine refuses (unstable, rejected) is a step to reject
         return np.where(np.isfinite(R).all(axis=-1, keepdims=True), R, REFUSED_RESIDUAL_MM)
@@ -467,7 +472,8 @@ def _refine_from(spec, target, p0, stop, note) -> dict:
     disp = ev.displacement[0]          # each trial's columns from its own offset's run ('joint')
     err = disp - spec.scene.measured()
     rms, mx = _both_metrics(err, target_columns(spec, spec.scene, target))
-    out = dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad, err=err, disp=disp)
+    out = dict(pts=pts, rms=rms, mx=mx, nfev=nfev, njev=njev, status=status, grad=grad, err=err, disp=disp,
+               refused=refused[0])
     if ev.force is not None:       # the combined misfit it minimised, and its parts
         fm = force_metrics(spec, spec.scene, target, err, ev.force[0])
         out.update(rms=fm["rms"], mx=fm["max"], force=ev.force[0],
@@ -786,7 +792,7 @@ def _fit_table(path) -> str:
                                        float(g["chi2"][r]), n_read))
                 if kind == "refined" and "status" in g:
                     refinements.append((target, int(g["status"][r]), int(g["nfev"][r]), int(g["njev"][r]),
-                                        float(g["optimality"][r])))
+                                        float(g["optimality"][r]), int(g["refused"][r]) if "refused" in g else 0))
         if forced:
             lines += _force_lines(f, force_rows)
         lines += _interval_lines(f, spec_raw, units)
@@ -818,17 +824,22 @@ def _fit_table(path) -> str:
             lines.append("refinement (" + ("least squares, ftol {ftol:g}, xtol {xtol:g}, gtol {gtol:g}"
                                            .format(**REFINE_TOL) if metric == "rms" else "Powell, metric max")
                          + "; parameters scaled to [0, 1] over the grid):")
-            for target, st, nfev, njev, opt in refinements:
+            for target, st, nfev, njev, opt, n_refused in refinements:
                 what = LSQ_STATUS.get(st, "not refined") if st != STATUS_KEPT_START else \
                     "the optimiser ended above its grid start, which is kept"
                 if metric != "rms" and st in (0, 2):
                     what = "stopped at the evaluation cap" if st == 0 else "converged (Powell xtol 1e-4)"
+                elif st == 3 and opt > KINK_GRADIENT and n_refused:
+                    what = ("stopped: the step shrank below xtol next to points the engine refuses (no "
+                            "solution there: a finite-strain collapse, a marker outside the object), so the fit "
+                            "sits at the edge of the region that has a solution, not at a smooth optimum")
                 elif st == 3 and opt > KINK_GRADIENT:
                     what = ("stopped: the step shrank below xtol while the gradient is not small, a kink of "
                             "the misfit (a marker crossing a triangle edge, or an RK4 step jumping a "
                             "half-octave), not a smooth optimum")
                 lines.append(f"  {target:<20} {what}; {nfev} evaluations"
-                             + (f" + {njev} Jacobians, final |projected gradient| {opt:.2g}" if njev else ""))
+                             + (f" + {njev} Jacobians, final |projected gradient| {opt:.2g}" if njev else "")
+                             + (f"; {n_refused} of its simulated points refused" if n_refused else ""))
         if flagged:
             lines.append("* on a grid edge (the fit may be limited by the grid, not the data; widen that axis):")
             for target, kind, sides in flagged:

@@ -404,6 +404,9 @@ def _create(tmp, spec, scene, points, lay: "Layout", argv, chunk_reason):
                                      "grid start, which is kept; -2 not refined")
             _filled(gr, "optimality", (starts,), np.float64, np.nan).attrs["meaning"] = \
                 "inf-norm of the final projected gradient of the cost, parameters scaled to [0, 1]"
+            _filled(gr, "refused", (starts,), np.int64, 0).attrs["meaning"] = \
+                ("points of the refinement the engine refused (no solution, or rejected): its trial steps and "
+                 "Jacobian steps into them; a fit that stops next to them sits at that region's edge")
             _filled(gr, "start_index", (starts, n_tr) if multi else (starts,), np.int64, -1)
             _filled(gr, "marker_error_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
             _filled(gr, "displacement_mm", (starts, n_states, n_obs, 2), np.float64, np.nan)
