@@ -1028,8 +1028,10 @@ def test_a_finite_strain_point_that_diverges_at_its_step_is_run_again_at_twice_t
 
 def test_an_elastic_equilibrium_that_collapses_in_finite_strain_says_so_in_finite_strain_words():
     """A neo-Hookean block under a weight it cannot carry (E = 1 kPa under 1.6 kPa): its one equilibrium
-    ends unstable, and the stored reason is finite strain's (diverged or inverted), not small strain's
-    'left small strain' that an equilibrium without a step used to get in either kinematics."""
+    fails, and the stored reason is finite strain's, not small strain's 'left small strain' that an
+    equilibrium without a step used to get in either kinematics. (Until 2026-12-25 the Newton iteration
+    ended on a state with cells inside out, taken as converged and then flagged 'diverged or inverted';
+    such a root is no longer an equilibrium, so the load path is halved until it fails.)"""
     mesh = rectangle_mesh(0.075, 0.03, 12, 5, "union_jack")
     sched = ConstraintSchedule(((0.0, ConstraintSet((fixed_floor(mesh),))),))
     f = edge_pressure_load(mesh, 0.075, 0.0175, 0.0575, 1635.0)
@@ -1037,8 +1039,9 @@ def test_an_elastic_equilibrium_that_collapses_in_finite_strain_says_so_in_finit
     m = material_batch("elastic", E=[1e3, 3e4], nu=0.3)
     res = simulate(prob, m, [1.0], form="quasi_static", kinematics="finite", hyperelastic="neo_hookean",
                    on_unstable="flag")
-    assert list(res.status) == ["unstable", "ok"]
-    assert res.reason[0].startswith("diverged or inverted: in finite strain"), res.reason[0]
+    assert list(res.status) == ["failed", "ok"]
+    assert res.reason[0].startswith("failed: the finite-strain equilibrium"), res.reason[0]
+    assert "a load the material cannot carry" in res.reason[0]
     assert "small strain" not in res.reason[0]
     small = simulate(prob, m, [1.0], form="quasi_static", on_unstable="flag")
     assert small.status[0] == "ok"            # small strain answers (under the size limit)

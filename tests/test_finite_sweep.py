@@ -302,3 +302,27 @@ def test_a_stop_ends_a_finite_strain_refinement_inside_its_evaluation():
         fitting._refine_start(spec, "trial_1", {"E": 8e3, "nu": 0.3, "offset_mm": 0.0, "marker_height_mm": 10.0},
                               stop, notes.append)
     assert stop.asked == 3 and notes == [1], (stop.asked, notes)
+
+
+def test_an_inside_out_root_is_not_taken_for_the_equilibrium():
+    """Table I's finite-strain elastic fit (trial 1): at E = 4.49 kPa, between two points that have a
+    solution, the weight's full load in one Newton solve fails, the halved load converges, and the
+    remaining half used to end on a state with a cell inside out (det F = -1.5), accepted as converged
+    and then stored as unstable ('lost at t = 0'). An equilibrium now needs every det F > 0, so the
+    load path is halved again and reaches the physical state: every E has a solution, and a softer
+    block sinks further (markers move monotonically with E)."""
+    from sweep.engine.evaluate import STATUS_OK, evaluate_points
+
+    Es = np.array([4.40e3, 4.488e3, 4.533e3])
+    NU, OFF, MH = 0.3079324310917241, -3.7158073080722733, 13.082009075300151      # the refined fit's
+    spec = validate_spec({"scene": "ultrasonic", "model": "elastic", "kinematics": "finite", "form": "quasi_static",
+                          "trials": [1], "refine": False,
+                          "grid": {"E": Es.tolist(), "nu": NU, "offset_mm": OFF, "marker_height_mm": MH},
+                          "hypotheses": {"floor": "fixed", "load_model": "pressure", "nx": 48, "ny": 20}})
+    sink = []
+    for E in Es:            # one point a call, as a refinement evaluates it (a batch takes other Newton paths)
+        res = evaluate_points(spec.data, {"E": np.array([E]), "nu": np.array([NU]), "offset_mm": np.array([OFF]),
+                                          "marker_height_mm": np.array([MH])}, crosscheck=False)
+        assert res["status"][0] == STATUS_OK, (E, res["reason"][0])
+        sink.append(np.nanmax(np.abs(res["disp_mm"][0, -1])))          # the largest marker displacement
+    assert np.all(np.diff(sink) < 0), sink                             # stiffer: less
