@@ -340,17 +340,20 @@ def equilibrium(batch: FiniteBatch, phase: int, f, b, u0, wl, Wm, *, method="aut
             u[:, todo] += du
             current[todo] = False
             conv = _converged(du, u[:, todo], size, None if rate is None else RATE_TOL) & np.all(np.isfinite(u[:, todo]), axis=0)
+            inside_out = np.zeros(todo.size, dtype=bool)
             if rate is None and conv.any():
                 # a root with a cell turned inside out (det F <= 0) is not the body's equilibrium: the
                 # iteration can land on one from far (a weight's full load in one go), where the load
                 # path, halved by equilibrium_path, reaches the physical one
                 jc = np.empty(int(conv.sum()))
                 min_jacobian(batch.dim, batch.op.geometry, np.ascontiguousarray(u[:, todo[conv]]), jc)
-                conv[np.flatnonzero(conv)[~(jc > 0.0)]] = False
+                inside_out[np.flatnonzero(conv)[~(jc > 0.0)]] = True
+                conv &= ~inside_out
             slow = ~conv & ~(nrm <= SLOW_CONTRACTION * last[todo])
         last_before = last[todo].copy()
         last[todo] = nrm
         its[todo] += 1
+        its[todo[inside_out]] = cap       # its corrections have vanished: further iterations stay there
         ok[todo] = conv
         if rate is not None:
             # linear in v: a solve with the tangent at this very u (factorized in this call) is exact; one

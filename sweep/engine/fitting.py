@@ -242,7 +242,8 @@ def refine(path, spec, quiet=True, stop=None, pool=None):
     (:func:`sweep.engine.objective.evaluate`; ``scipy.optimize.least_squares``, trust-region
     reflective) to :data:`REFINE_TOL`, with the forward-difference Jacobian of
     :func:`sweep.engine.objective.forward_jacobian`, its columns simulated as one batch of
-    points (a column whose step the engine refuses is stepped the other way, in one more batch). Metric 'max' (not a sum of squares): bounded Powell. The coordinates are the
+    points (a column whose step the engine refuses is stepped the other way, in one more batch).
+    Metric 'max' (not a sum of squares): bounded Powell. The coordinates are the
     target's :class:`~sweep.engine.objective.ParameterSpace` in the unit scale (the grid's
     swept continuous parameters, moduli and viscosities in log, one offset per trial for
     ``joint``), refined within the grid's range; categorical ones stay at the start point's. A
